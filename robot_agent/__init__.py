@@ -1,0 +1,1 @@
+"""Robot agent process: one robot, its own maps, talking only over Zenoh."""

@@ -1,0 +1,236 @@
+"""Every tunable of a run: one frozen dataclass, the paper's Table 1 values as defaults.
+
+A setting has a name, a type, a default, a unit and a one-line meaning; `swarm settings`
+prints them, `--set key=value` overrides them, and the run's MCAP stores them as JSON.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from dataclasses import dataclass, field
+from typing import Any
+
+
+class SettingsError(ValueError):
+    """A setting has a bad name or value; the message names the setting."""
+
+
+def _s(default: Any, unit: str, doc: str, choices: tuple[str, ...] | None = None) -> Any:
+    meta = {"unit": unit, "doc": doc}
+    if choices:
+        meta["choices"] = choices
+    return field(default=default, metadata=meta)
+
+
+@dataclass(frozen=True)
+class Settings:
+    """All settings of a run (paper Table 1 unless said otherwise)."""
+
+    # --- the run ---------------------------------------------------------------
+    world: str = _s("rooms1", "", "world name (built-in) or path to a world TOML file")
+    robots: int = _s(3, "", "number of robots N")
+    iterations: int = _s(1000, "ticks", "number of iterations (Table 1: 1000)")
+    seed: int = _s(0, "", "run seed: root of the numpy SeedSequence of every process")
+    strategy: str = _s("ias-ss", "", "steering strategy", ("ias-ss", "uniform"))
+    integration: bool = _s(True, "", "merge maps with robots met within the radio radius")
+    fusion: str = _s(
+        "average",
+        "",
+        "cell fusion rule: 'average' (the paper: mean of probabilities) or 'logodds' "
+        "(adds the peer's evidence gained since the last merge, counting none twice)",
+        ("average", "logodds"),
+    )
+    # --- motion ----------------------------------------------------------------
+    dt: float = _s(1.0, "s", "simulated seconds per iteration (not given by the paper)")
+    speed: float = _s(0.5, "m/s", "forward speed (Table 1: 0.5)")
+    robot_radius: float = _s(0.22, "m", "robot disc radius (Pioneer 2DX is 0.44 m x 0.38 m)")
+    # --- IAS-SS (Table 1, equations 1-6) -----------------------------------------
+    sense_radius: float = _s(8.0, "m", "R_D: pheromone sensing and deposit radius (8.00)")
+    intervals: int = _s(360, "", "S: number of angle intervals over [-90, +90] deg (360)")
+    u_fraction: float = _s(0.30, "", "size of subset U as a fraction of S (30 %)")
+    v_fraction: float = _s(0.10, "", "size of subset V as a fraction of S (10 %)")
+    gamma: float = _s(0.5, "", "steering smoothing gamma in theta(t)=theta(t-1)+gamma*A* (0.5)")
+    sigma_factor: float = _s(0.4, "", "sigma = sigma_factor * R_D, deposit dispersion (0.4)")
+    delta: float = _s(0.1, "", "deposit strength delta in (0, 1) (not given by the paper)")
+    rho: float = _s(1e-4, "1/tick", "evaporation rate rho (1e-4)")
+    tau0: float = _s(0.5, "", "pheromone of a never-touched cell, tau(0) (0.5)")
+    obstacle_tau: float = _s(1.0, "", "pheromone set at laser hits so that walls repel")
+    arc_samples: int = _s(3, "", "points averaged along each interval's arc")
+    # --- integration (Algorithm 1) ---------------------------------------------
+    radius: float = _s(8.0, "m", "R_C: communication radius (8.00)")
+    itbegin_threshold: int = _s(100, "ticks", "first iteration at which merging may start (100)")
+    it_interval: int = _s(50, "ticks", "merge a pair again only after more than this (50)")
+    # --- maps --------------------------------------------------------------------
+    cell_size: float = _s(0.1, "m", "map cell edge")
+    tile_cells: int = _s(32, "cells", "tile edge in cells (maps grow tile by tile)")
+    l_occ: float = _s(0.85, "logodds", "inverse sensor model: log-odds added at a hit")
+    l_free: float = _s(-0.4, "logodds", "inverse sensor model: log-odds added along a beam")
+    l_max: float = _s(4.0, "logodds", "log-odds clamp, |l| <= l_max")
+    # --- sensors -----------------------------------------------------------------
+    laser_beams: int = _s(181, "", "laser beams over the field of view (SICK LMS200: 181)")
+    laser_fov: float = _s(180.0, "deg", "laser field of view")
+    laser_range: float = _s(8.0, "m", "laser maximum range")
+    noise: bool = _s(False, "", "turn sensor and odometry noise on")
+    odom_noise: float = _s(0.01, "", "odometry noise: std of drift per metre / per radian")
+    range_noise: float = _s(0.02, "m", "laser and rendezvous range noise std")
+    bearing_noise: float = _s(0.01, "rad", "rendezvous bearing noise std")
+    # --- runtime -------------------------------------------------------------------
+    log_every: int = _s(10, "ticks", "map snapshots to the log every this many ticks")
+    checkpoint_every: int = _s(10, "ticks", "agent and world checkpoints every this many ticks")
+    share_timeout: float = _s(5.0, "s", "longest wait for an announced share")
+    tick_timeout: float = _s(10.0, "s", "longest wait of the world for a robot's cmd")
+    max_message_bytes: int = _s(16 * 1024 * 1024, "B", "largest accepted message, decompressed")
+    realtime: float = _s(0.0, "x", "pace the clock at this many times real time (0: as fast)")
+
+    # ---------------------------------------------------------------------------
+    def __post_init__(self) -> None:
+        self.validate()
+
+    @property
+    def sigma(self) -> float:
+        """Deposit dispersion sigma [m]."""
+        return self.sigma_factor * self.sense_radius
+
+    def validate(self) -> None:
+        """Raise SettingsError naming the first bad setting."""
+        pos = {
+            "robots": self.robots >= 1,
+            "iterations": self.iterations >= 1,
+            "dt": self.dt > 0,
+            "speed": self.speed >= 0,
+            "robot_radius": self.robot_radius > 0,
+            "sense_radius": self.sense_radius > 0,
+            "intervals": self.intervals >= 2,
+            "u_fraction": 0 < self.u_fraction <= 1,
+            "v_fraction": 0 <= self.v_fraction < 1 and self.u_fraction + self.v_fraction <= 1,
+            "gamma": 0 <= self.gamma <= 1,
+            "sigma_factor": self.sigma_factor > 0,
+            "delta": 0 < self.delta < 1,
+            "rho": 0 <= self.rho < 1,
+            "tau0": 0 <= self.tau0 <= 1,
+            "obstacle_tau": 0 <= self.obstacle_tau <= 1,
+            "arc_samples": self.arc_samples >= 1,
+            "radius": self.radius >= 0,
+            "itbegin_threshold": self.itbegin_threshold >= 0,
+            "it_interval": self.it_interval >= 0,
+            "cell_size": self.cell_size > 0,
+            "tile_cells": self.tile_cells >= 4,
+            "l_occ": self.l_occ > 0,
+            "l_free": self.l_free < 0,
+            "l_max": self.l_max > 0,
+            "laser_beams": self.laser_beams >= 2,
+            "laser_fov": 0 < self.laser_fov <= 360,
+            "laser_range": self.laser_range > 0,
+            "odom_noise": self.odom_noise >= 0,
+            "range_noise": self.range_noise >= 0,
+            "bearing_noise": self.bearing_noise >= 0,
+            "log_every": self.log_every >= 1,
+            "checkpoint_every": self.checkpoint_every >= 1,
+            "share_timeout": self.share_timeout > 0,
+            "tick_timeout": self.tick_timeout > 0,
+            "max_message_bytes": self.max_message_bytes >= 1024,
+            "realtime": self.realtime >= 0,
+            "seed": self.seed >= 0,
+        }
+        for name, ok in pos.items():
+            value = getattr(self, name)
+            if isinstance(value, float) and not math.isfinite(value):
+                raise SettingsError(f"setting '{name}': {value!r} is not a finite number")
+            if not ok:
+                raise SettingsError(f"setting '{name}': value {value!r} is out of range")
+        for f in dataclasses.fields(self):
+            choices = f.metadata.get("choices")
+            if choices and getattr(self, f.name) not in choices:
+                raise SettingsError(
+                    f"setting '{f.name}': {getattr(self, f.name)!r} is not one of {', '.join(choices)}"
+                )
+
+    # ---------------------------------------------------------------------------
+    def replace(self, **changes: Any) -> Settings:
+        """A copy with some settings changed (validated)."""
+        unknown = set(changes) - {f.name for f in dataclasses.fields(self)}
+        if unknown:
+            raise SettingsError(f"unknown setting '{sorted(unknown)[0]}' (see `swarm settings`)")
+        return dataclasses.replace(self, **changes)
+
+    def with_overrides(self, pairs: list[str] | tuple[str, ...]) -> Settings:
+        """Apply `key=value` strings, converting each value to the setting's type."""
+        changes: dict[str, Any] = {}
+        types = {f.name: type(f.default) for f in dataclasses.fields(self)}
+        for pair in pairs:
+            if "=" not in pair:
+                raise SettingsError(f"--set expects KEY=VALUE, got {pair!r}")
+            key, raw = pair.split("=", 1)
+            key = key.strip().replace("-", "_")
+            if key not in types:
+                raise SettingsError(f"unknown setting '{key}' (see `swarm settings`)")
+            changes[key] = parse_value(key, types[key], raw.strip())
+        return self.replace(**changes)
+
+    def to_dict(self) -> dict[str, Any]:
+        return dataclasses.asdict(self)
+
+    @classmethod
+    def from_dict(cls, data: dict[str, Any]) -> Settings:
+        """Build from a dict (e.g. the `run` metadata of a log); unknown keys are an error."""
+        if not isinstance(data, dict):
+            raise SettingsError("settings must be a mapping")
+        names = {f.name: f for f in dataclasses.fields(cls)}
+        out: dict[str, Any] = {}
+        for key, value in data.items():
+            if key not in names:
+                raise SettingsError(f"unknown setting '{key}'")
+            out[key] = coerce_value(key, type(names[key].default), value)
+        return cls(**out)
+
+
+def coerce_value(key: str, kind: type, value: Any) -> Any:
+    """Check a decoded value against a setting's type (ints accepted for floats)."""
+    if kind is bool:
+        if not isinstance(value, bool):
+            raise SettingsError(f"setting '{key}': expected true/false, got {value!r}")
+        return value
+    if kind is int:
+        if isinstance(value, bool) or not isinstance(value, int):
+            raise SettingsError(f"setting '{key}': expected an integer, got {value!r}")
+        return value
+    if kind is float:
+        if isinstance(value, bool) or not isinstance(value, (int, float)):
+            raise SettingsError(f"setting '{key}': expected a number, got {value!r}")
+        return float(value)
+    if not isinstance(value, str):
+        raise SettingsError(f"setting '{key}': expected text, got {value!r}")
+    return value
+
+
+def parse_value(key: str, kind: type, raw: str) -> Any:
+    """Parse a command-line string into a setting's type."""
+    try:
+        if kind is bool:
+            low = raw.lower()
+            if low in ("1", "true", "yes", "on"):
+                return True
+            if low in ("0", "false", "no", "off"):
+                return False
+            raise ValueError(raw)
+        if kind is int:
+            return int(raw)
+        if kind is float:
+            return float(raw)
+    except ValueError:
+        raise SettingsError(
+            f"setting '{key}': cannot read {raw!r} as {kind.__name__}"
+        ) from None
+    return raw
+
+
+def describe() -> list[tuple[str, str, str, str]]:
+    """(name, default, unit, meaning) for every setting, in declaration order."""
+    rows = []
+    for f in dataclasses.fields(Settings):
+        doc = f.metadata.get("doc", "")
+        if f.metadata.get("choices"):
+            doc += f" [{'|'.join(f.metadata['choices'])}]"
+        rows.append((f.name, repr(f.default), f.metadata.get("unit", ""), doc))
+    return rows

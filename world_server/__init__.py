@@ -1,0 +1,1 @@
+"""World server process: pymunk physics, sensing and the lock-step clock."""
