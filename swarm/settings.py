@@ -37,12 +37,13 @@ class Settings:
     fusion: str = _s(
         "average",
         "",
-        "cell fusion rule: 'average' (the paper: mean of probabilities) or 'logodds' "
-        "(adds the peer's evidence gained since the last merge, counting none twice)",
-        ("average", "logodds"),
+        "cell fusion rule: 'average' (the paper: mean of the two occupancy probabilities) or "
+        "'max' (the more certain of the two: merging the same evidence twice counts it once)",
+        ("average", "max"),
     )
     # --- motion ----------------------------------------------------------------
-    dt: float = _s(1.0, "s", "simulated seconds per iteration (not given by the paper)")
+    dt: float = _s(0.1, "s", "simulated seconds per iteration (not given by the paper; "
+                   "0.1 s is Player/Stage's default step)")
     speed: float = _s(0.5, "m/s", "forward speed (Table 1: 0.5)")
     robot_radius: float = _s(0.22, "m", "robot disc radius (Pioneer 2DX is 0.44 m x 0.38 m)")
     # --- IAS-SS (Table 1, equations 1-6) -----------------------------------------
@@ -52,10 +53,12 @@ class Settings:
     v_fraction: float = _s(0.10, "", "size of subset V as a fraction of S (10 %)")
     gamma: float = _s(0.5, "", "steering smoothing gamma in theta(t)=theta(t-1)+gamma*A* (0.5)")
     sigma_factor: float = _s(0.4, "", "sigma = sigma_factor * R_D, deposit dispersion (0.4)")
-    delta: float = _s(0.1, "", "deposit strength delta in (0, 1) (not given by the paper)")
+    delta: float = _s(0.02, "", "deposit strength delta in (0, 1) (not given by the paper)")
     rho: float = _s(1e-4, "1/tick", "evaporation rate rho (1e-4)")
     tau0: float = _s(0.5, "", "pheromone of a never-touched cell, tau(0) (0.5)")
     obstacle_tau: float = _s(1.0, "", "pheromone set at laser hits so that walls repel")
+    share_epsilon: float = _s(0.02, "", "a pheromone tile is shared again once a cell changed "
+                              "by this much (dead band of the deltas)")
     arc_samples: int = _s(3, "", "points averaged along each interval's arc")
     # --- integration (Algorithm 1) ---------------------------------------------
     radius: float = _s(8.0, "m", "R_C: communication radius (8.00)")
@@ -111,6 +114,7 @@ class Settings:
             "tau0": 0 <= self.tau0 <= 1,
             "obstacle_tau": 0 <= self.obstacle_tau <= 1,
             "arc_samples": self.arc_samples >= 1,
+            "share_epsilon": 0 <= self.share_epsilon <= 1,
             "radius": self.radius >= 0,
             "itbegin_threshold": self.itbegin_threshold >= 0,
             "it_interval": self.it_interval >= 0,

@@ -1,0 +1,158 @@
+"""Tile deltas on the wire: which tiles changed since the last share, zstd-compressed.
+
+A tile block is a zstd frame holding a msgpack list of [layer, tx, ty, raw cells]. Layers
+travel as float32 log-odds (occupancy), float32 tau at the sender's map time (pheromone,
+NaN unknown) and uint8 (trace). Decoding caps the decompressed size and checks every tile,
+so a malformed block raises `MessageError` and nothing else.
+"""
+
+from __future__ import annotations
+
+import io
+from dataclasses import dataclass, field
+
+import msgpack
+import numpy as np
+import zstandard
+
+from swarm.errors import MessageError
+from swarm.maps import LAYERS, RobotMap
+
+LAYER_DTYPES: dict[str, np.dtype] = {
+    "occupancy": np.dtype("<f4"),
+    "pheromone": np.dtype("<f4"),
+    "trace": np.dtype("u1"),
+}
+
+Tile = tuple[str, int, int, np.ndarray]  # layer, tx, ty, values [iy, ix]
+TileKey = tuple[str, int, int]
+
+_COMPRESSOR = zstandard.ZstdCompressor(level=3)
+_DECOMPRESSOR = zstandard.ZstdDecompressor()
+
+
+def compress(data: bytes) -> bytes:
+    return _COMPRESSOR.compress(data)
+
+
+def decompress_capped(blob: bytes, cap: int) -> bytes:
+    """Decompress one zstd frame, refusing output larger than `cap` bytes (bombs)."""
+    if not isinstance(blob, (bytes, bytearray, memoryview)):
+        raise MessageError("tiles", "compressed block is not bytes")
+    out = bytearray()
+    try:
+        with _DECOMPRESSOR.stream_reader(io.BytesIO(bytes(blob))) as reader:
+            while True:
+                chunk = reader.read(min(1 << 20, cap + 1 - len(out)))
+                if not chunk:
+                    break
+                out += chunk
+                if len(out) > cap:
+                    raise MessageError("oversized", f"decompressed tiles exceed {cap} bytes")
+    except zstandard.ZstdError as exc:
+        raise MessageError("zstd", f"bad compressed block: {exc}") from None
+    return bytes(out)
+
+
+def encode_tiles(tiles: list[Tile]) -> bytes:
+    """Pack and compress tiles (an empty list gives a valid, tiny block)."""
+    body = [[layer, int(tx), int(ty), np.ascontiguousarray(v, dtype=LAYER_DTYPES[layer]).tobytes()]
+            for layer, tx, ty, v in tiles]
+    return compress(msgpack.packb(body, use_bin_type=True))
+
+
+def decode_tiles(blob: bytes, tile_cells: int, cap: int, max_tiles: int = 100_000) -> list[Tile]:
+    """Inverse of `encode_tiles`; validates layer names, indices and tile sizes."""
+    raw = decompress_capped(blob, cap)
+    try:
+        body = msgpack.unpackb(raw, raw=False, strict_map_key=True)
+    except Exception as exc:  # msgpack raises several unrelated types
+        raise MessageError("msgpack", f"tiles are not msgpack: {exc}") from None
+    if not isinstance(body, list):
+        raise MessageError("shape", "tiles must be a list")
+    if len(body) > max_tiles:
+        raise MessageError("oversized", f"{len(body)} tiles exceed {max_tiles}")
+    out: list[Tile] = []
+    seen: set[TileKey] = set()
+    for i, item in enumerate(body):
+        if not (isinstance(item, list) and len(item) == 4):
+            raise MessageError("shape", f"tile {i} is not [layer, tx, ty, cells]")
+        layer, tx, ty, cells = item
+        if layer not in LAYER_DTYPES:
+            raise MessageError("value", f"tile {i}: unknown layer {layer!r}")
+        for name, v in (("tx", tx), ("ty", ty)):
+            if isinstance(v, bool) or not isinstance(v, int) or abs(v) > 1_000_000:
+                raise MessageError("value", f"tile {i}: bad {name} {v!r}")
+        if not isinstance(cells, bytes):
+            raise MessageError("type", f"tile {i}: cells are not bytes")
+        dt = LAYER_DTYPES[layer]
+        if len(cells) != tile_cells * tile_cells * dt.itemsize:
+            raise MessageError("shape", f"tile {i}: {len(cells)} bytes, expected "
+                               f"{tile_cells * tile_cells * dt.itemsize}")
+        if (layer, tx, ty) in seen:
+            raise MessageError("value", f"tile {i}: duplicate tile {layer} ({tx}, {ty})")
+        seen.add((layer, tx, ty))
+        vals = np.frombuffer(cells, dtype=dt).reshape(tile_cells, tile_cells)
+        if layer == "occupancy" and not np.all(np.isfinite(vals)):
+            raise MessageError("value", f"tile {i}: non-finite occupancy")
+        if layer == "pheromone":
+            ok = np.isnan(vals) | ((vals >= 0) & (vals <= 1))
+            if not np.all(ok):
+                raise MessageError("value", f"tile {i}: pheromone outside [0, 1]")
+        if layer == "trace" and np.any(vals > 1):
+            raise MessageError("value", f"tile {i}: trace values must be 0 or 1")
+        out.append((layer, tx, ty, vals))
+    return out
+
+
+def group_tiles(tiles: list[Tile]) -> dict[str, list[tuple[int, int, np.ndarray]]]:
+    """{layer: [(tx, ty, values)]} for `integration.merge_tiles`."""
+    out: dict[str, list[tuple[int, int, np.ndarray]]] = {}
+    for layer, tx, ty, v in tiles:
+        out.setdefault(layer, []).append((tx, ty, v))
+    return out
+
+
+def map_tiles(robot: RobotMap, since: dict[TileKey, int] | None = None
+              ) -> tuple[list[Tile], dict[TileKey, int]]:
+    """Tiles whose version differs from `since` (all tiles when None), and their versions.
+
+    Pheromone tiles are evaluated at the map's time, so the receiver needs no stamps.
+    """
+    tiles: list[Tile] = []
+    versions: dict[TileKey, int] = {}
+    pm = robot.pheromone
+    for layer in LAYERS:
+        grid = robot.layer(layer)
+        for tx, ty, ver in grid.tiles():
+            key = (layer, tx, ty)
+            versions[key] = ver
+            if since is not None and since.get(key) == ver:
+                continue
+            vals = grid.tile(tx, ty)
+            if layer == "pheromone":
+                rs, cs = grid.tile_slices(tx, ty)
+                vals = vals * pm.decay(robot.time - pm.stamp.data[rs, cs])
+            tiles.append((layer, tx, ty, vals.astype(LAYER_DTYPES[layer])))
+    return tiles, versions
+
+
+@dataclass
+class DeltaTracker:
+    """Per peer, the tile versions last sent to it (DESIGN section 6)."""
+
+    sent: dict[int, dict[TileKey, int]] = field(default_factory=dict)
+
+    def delta(self, robot: RobotMap, peer: int) -> tuple[bytes, int, dict[TileKey, int]]:
+        """(compressed delta block, tile count, versions to commit once sent)."""
+        tiles, versions = map_tiles(robot, self.sent.get(peer))
+        return encode_tiles(tiles), len(tiles), versions
+
+    def commit(self, peer: int, versions: dict[TileKey, int]) -> None:
+        self.sent[peer] = versions
+
+
+def full_map_size(robot: RobotMap) -> int:
+    """Bytes a whole compressed map would cost on the wire (for the comparison figure)."""
+    tiles, _ = map_tiles(robot, None)
+    return len(encode_tiles(tiles))

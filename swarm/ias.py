@@ -1,0 +1,105 @@
+"""IAS-SS steering (paper equations 1-2, DESIGN section 5) and the uniform strategy.
+
+Per iteration a robot samples the pheromone in S equal angle intervals over [-90, +90] deg
+of its heading, at distance R_D or at the laser hit when an obstacle is nearer; U is the
+30 % of intervals with the least pheromone, V 10 % drawn uniformly from the rest, and the
+turn A* is drawn with P(s) = (1 - tau_s) / sum over U u V of (1 - tau). The heading then
+moves by gamma * A*.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from swarm.geometry import Pose2D, wrap_angle
+from swarm.maps import PheromoneMap
+from swarm.settings import Settings
+
+
+def interval_angles(intervals: int) -> np.ndarray:
+    """Centre angle [rad] of each of S equal intervals over [-pi/2, +pi/2]."""
+    width = math.pi / intervals
+    return -math.pi / 2 + (np.arange(intervals) + 0.5) * width
+
+
+def sample_points(pose: Pose2D, ranges: np.ndarray, beam_angles: np.ndarray,
+                  settings: Settings) -> np.ndarray:
+    """Points (S, K, 2) in the map frame at which each interval's pheromone is read.
+
+    K points spread evenly over each interval's arc, at R_D or at the laser's hit distance
+    along the nearest beam when that is nearer.
+    """
+    s = settings
+    width = math.pi / s.intervals
+    k = s.arc_samples
+    offsets = ((np.arange(k) + 0.5) / k - 0.5) * width
+    ang = interval_angles(s.intervals)[:, None] + offsets[None, :]  # body frame [rad]
+    a0 = beam_angles[0]
+    da = (beam_angles[-1] - beam_angles[0]) / (len(beam_angles) - 1)
+    beam = np.clip(np.rint((ang - a0) / da).astype(np.intp), 0, len(beam_angles) - 1)
+    rng = np.clip(np.nan_to_num(np.asarray(ranges, dtype=np.float64), nan=s.laser_range),
+                  0.0, s.laser_range)
+    dist = np.minimum(rng[beam], s.sense_radius)
+    world_ang = pose.theta + ang
+    pts = np.empty(ang.shape + (2,))
+    pts[..., 0] = pose.x + dist * np.cos(world_ang)
+    pts[..., 1] = pose.y + dist * np.sin(world_ang)
+    return pts
+
+
+def sample_pheromone(pmap: PheromoneMap, t: int, pose: Pose2D, ranges: np.ndarray,
+                     beam_angles: np.ndarray, settings: Settings) -> np.ndarray:
+    """Mean tau of each of the S intervals (step 1 of DESIGN section 5)."""
+    pts = sample_points(pose, ranges, beam_angles, settings)
+    return pmap.sample(pts, t).mean(axis=1)
+
+
+@dataclass(frozen=True)
+class Turn:
+    """A steering decision: the chosen interval, its angle A* and the subsets."""
+
+    index: int
+    angle: float  # A* [rad], body frame
+    u: np.ndarray  # interval indices in U
+    v: np.ndarray  # interval indices in V
+    p: np.ndarray  # probabilities over concat(u, v)
+
+
+def subset_sizes(intervals: int, settings: Settings) -> tuple[int, int]:
+    """|U| and |V| for S intervals (at least one in U)."""
+    nu = max(1, int(round(settings.u_fraction * intervals)))
+    nv = min(intervals - nu, int(round(settings.v_fraction * intervals)))
+    return nu, nv
+
+
+def choose_turn(tau: np.ndarray, rng: np.random.Generator, settings: Settings) -> Turn:
+    """IAS-SS: draw A* from U u V with P(s) proportional to 1 - tau_s (equation 1)."""
+    tau = np.asarray(tau, dtype=np.float64)
+    n = tau.size
+    nu, nv = subset_sizes(n, settings)
+    order = np.argsort(tau, kind="stable")  # ties broken by interval index
+    u = order[:nu]
+    rest = np.sort(order[nu:])
+    v = rng.choice(rest, size=nv, replace=False) if nv else rest[:0]
+    cand = np.concatenate([u, v])
+    weight = np.clip(1.0 - tau[cand], 0.0, None)
+    total = weight.sum()
+    p = weight / total if total > 0 else np.full(cand.size, 1.0 / cand.size)
+    pick = int(cand[rng.choice(cand.size, p=p)])
+    return Turn(pick, float(interval_angles(n)[pick]), u, v, p)
+
+
+def uniform_turn(rng: np.random.Generator, settings: Settings) -> Turn:
+    """The uniform strategy: A* drawn uniformly from the S intervals."""
+    n = settings.intervals
+    pick = int(rng.integers(n))
+    empty = np.zeros(0, dtype=np.intp)
+    return Turn(pick, float(interval_angles(n)[pick]), empty, empty, np.zeros(0))
+
+
+def steer(heading: float, turn_angle: float, gamma: float) -> float:
+    """Equation 2: theta(t) = theta(t-1) + gamma A*, wrapped to [-pi, pi)."""
+    return wrap_angle(heading + gamma * turn_angle)

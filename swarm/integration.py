@@ -1,0 +1,208 @@
+"""Map integration from rendezvous measurements (paper Algorithm 1, equations 7-10).
+
+Two robots i and j within the radio radius measure each other: i senses j at range d and
+bearing b_ij in i's body frame, j senses i at bearing b_ji in j's body frame, and they swap
+poses (each in its own map frame) in their shares. From these, `frame_transform` gives
+T(M_i <- M_j); `merge_tiles` warps j's tiles into M_i and fuses them cell by cell.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from swarm.geometry import Pose2D, wrap_angle
+from swarm.grid import TileGrid
+from swarm.maps import RobotMap
+from swarm.settings import Settings
+
+
+def frame_transform(pose_i: Pose2D, pose_j: Pose2D, distance: float,
+                    bearing_ij: float, bearing_ji: float) -> Pose2D:
+    """T(M_i <- M_j) from both poses (each in its own map frame) and the rendezvous.
+
+    The pose of j in M_i is i's pose moved by d along i's observed bearing, facing back
+    along j's observed bearing: heading theta_i + b_ij + pi - b_ji. Composing it with the
+    inverse of j's pose in M_j maps any point of M_j into M_i.
+    """
+    look = pose_i.theta + bearing_ij
+    pose_j_in_i = Pose2D(
+        pose_i.x + distance * math.cos(look),
+        pose_i.y + distance * math.sin(look),
+        wrap_angle(look + math.pi - bearing_ji),
+    )
+    return pose_j_in_i * pose_j.inverse()
+
+
+@dataclass
+class IntegrationSchedule:
+    """Algorithm 1's bookkeeping: when robot i last integrated each peer j."""
+
+    itbegin_threshold: int
+    it_interval: int
+    last: dict[int, int] = field(default_factory=dict)
+
+    @classmethod
+    def from_settings(cls, s: Settings) -> IntegrationSchedule:
+        return cls(s.itbegin_threshold, s.it_interval)
+
+    def eligible(self, t: int, peer: int) -> bool:
+        """True when iteration t may integrate `peer` (t >= itbegin, gap > it_interval)."""
+        if t < self.itbegin_threshold:
+            return False
+        last = self.last.get(peer)
+        return last is None or t - last > self.it_interval
+
+    def record(self, t: int, peer: int) -> None:
+        self.last[peer] = t
+
+
+# -- warping --------------------------------------------------------------------------
+
+@dataclass
+class PeerLayer:
+    """A peer's tiles of one layer, assembled into one dense array in the peer's frame."""
+
+    data: np.ndarray  # [iy, ix]
+    known: np.ndarray  # bool, same shape
+    ix0: int  # peer cell index of data[0, 0]
+    iy0: int
+
+
+def assemble(tiles: list[tuple[int, int, np.ndarray]], tile_cells: int, fill: float,
+             dtype: np.dtype) -> PeerLayer | None:
+    """Dense peer layer from (tx, ty, values) tiles; cells of absent tiles are unknown."""
+    if not tiles:
+        return None
+    txs = [t[0] for t in tiles]
+    tys = [t[1] for t in tiles]
+    tx0, ty0 = min(txs), min(tys)
+    w = (max(txs) - tx0 + 1) * tile_cells
+    h = (max(tys) - ty0 + 1) * tile_cells
+    data = np.full((h, w), fill, dtype=dtype)
+    present = np.zeros((h, w), dtype=bool)
+    for tx, ty, vals in tiles:
+        r, c = (ty - ty0) * tile_cells, (tx - tx0) * tile_cells
+        data[r:r + tile_cells, c:c + tile_cells] = vals
+        present[r:r + tile_cells, c:c + tile_cells] = True
+    return PeerLayer(data, present, tx0 * tile_cells, ty0 * tile_cells)
+
+
+def warp(grid: TileGrid, peer: PeerLayer, transform: Pose2D
+         ) -> tuple[slice, slice, np.ndarray, np.ndarray]:
+    """Resample a peer layer into `grid`'s frame (nearest cell, inverse mapping).
+
+    Returns the tile-aligned window of `grid` that the peer layer covers, the peer's
+    values on that window and a mask of the cells where the peer had a value.
+    """
+    c = grid.cell_size
+    h, w = peer.data.shape
+    corners = np.array([[peer.ix0, peer.iy0], [peer.ix0 + w, peer.iy0],
+                        [peer.ix0, peer.iy0 + h], [peer.ix0 + w, peer.iy0 + h]],
+                       dtype=np.float64) * c
+    mine = transform.apply(corners)
+    lo = np.floor(mine.min(axis=0) / c).astype(int) - 1
+    hi = np.floor(mine.max(axis=0) / c).astype(int) + 1
+    rows, cols, wx0, wy0 = grid.window(int(lo[0]), int(lo[1]), int(hi[0]), int(hi[1]))
+    wh, ww = rows.stop - rows.start, cols.stop - cols.start
+    inv = transform.inverse()
+    ci, si = math.cos(inv.theta), math.sin(inv.theta)
+    cx = (wx0 + np.arange(ww) + 0.5) * c
+    cy = (wy0 + np.arange(wh) + 0.5) * c
+    px = inv.x + ci * cx[None, :] - si * cy[:, None]
+    py = inv.y + si * cx[None, :] + ci * cy[:, None]
+    jx = np.floor(px / c).astype(np.int64) - peer.ix0
+    jy = np.floor(py / c).astype(np.int64) - peer.iy0
+    inside = (jx >= 0) & (jy >= 0) & (jx < w) & (jy < h)
+    jx = np.where(inside, jx, 0)
+    jy = np.where(inside, jy, 0)
+    vals = peer.data[jy, jx]
+    mask = inside & peer.known[jy, jx]
+    return rows, cols, vals, mask
+
+
+# -- fusion -----------------------------------------------------------------------------
+
+def _sigmoid(x: np.ndarray) -> np.ndarray:
+    return 1.0 / (1.0 + np.exp(-x))
+
+
+def fuse_occupancy(mine: np.ndarray, theirs: np.ndarray, rule: str, l_max: float) -> np.ndarray:
+    """Fused log-odds of cells where the peer knows something.
+
+    `average`: the paper's mean of the two occupancy probabilities where both are known,
+    the known one where only one is. `max`: the more certain of the two (idempotent, so the
+    same evidence merged twice is not counted twice).
+    """
+    mine64 = mine.astype(np.float64)
+    theirs64 = theirs.astype(np.float64)
+    if rule == "max":
+        out = np.where(np.abs(theirs64) > np.abs(mine64), theirs64, mine64)
+    else:
+        p = 0.5 * (_sigmoid(mine64) + _sigmoid(theirs64))
+        p = np.clip(p, 1e-12, 1 - 1e-12)
+        both = np.log(p / (1.0 - p))
+        out = np.where(mine64 == 0, theirs64, both)
+    return np.clip(out, -l_max, l_max).astype(mine.dtype)
+
+
+@dataclass
+class MergeStats:
+    """What one merge changed: cells per layer whose value changed."""
+
+    changed: dict[str, int] = field(default_factory=dict)
+
+
+def merge_tiles(robot: RobotMap, tiles: dict[str, list[tuple[int, int, np.ndarray]]],
+                transform: Pose2D) -> MergeStats:
+    """Warp a peer's tiles (its frame) into `robot`'s frame with T(M_i <- M_j) and fuse.
+
+    Pheromone tiles must hold values at `robot.time` (the sender's map time).
+    """
+    s = robot.s
+    stats = MergeStats()
+    tc = s.tile_cells
+
+    occ = assemble(tiles.get("occupancy", []), tc, 0.0, np.dtype(np.float32))
+    if occ is not None:
+        occ.known &= occ.data != 0
+        g = robot.occupancy.grid
+        rows, cols, vals, mask = warp(g, occ, transform)
+        view = g.data[rows, cols]
+        fused = fuse_occupancy(view[mask], vals[mask], "max" if s.fusion == "max" else "average",
+                               s.l_max)
+        changed = np.zeros(mask.shape, dtype=bool)
+        changed[mask] = fused != view[mask]
+        view[mask] = fused
+        g.touch(rows, cols, changed)
+        stats.changed["occupancy"] = int(changed.sum())
+
+    ph = assemble(tiles.get("pheromone", []), tc, np.nan, np.dtype(np.float64))
+    if ph is not None:
+        ph.known &= ~np.isnan(ph.data)
+        pm = robot.pheromone
+        rows, cols, vals, mask = warp(pm.grid, ph, transform)
+        pm.stamp.match_layout(pm.grid)
+        view = pm.materialize(rows, cols, robot.time)
+        cur = view[mask]
+        theirs = vals[mask]
+        fused = np.where(np.isnan(cur), theirs, 0.5 * (cur + theirs))
+        changed = np.zeros(mask.shape, dtype=bool)
+        changed[mask] = ~(fused == cur)
+        view[mask] = fused
+        pm.grid.touch(rows, cols, changed)
+        stats.changed["pheromone"] = int(changed.sum())
+
+    tr = assemble(tiles.get("trace", []), tc, 0, np.dtype(np.uint8))
+    if tr is not None:
+        tr.known &= tr.data != 0
+        g = robot.trace.grid
+        rows, cols, vals, mask = warp(g, tr, transform)
+        view = g.data[rows, cols]
+        changed = mask & (view == 0)
+        view[changed] = 1
+        g.touch(rows, cols, changed)
+        stats.changed["trace"] = int(changed.sum())
+    return stats

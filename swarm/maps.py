@@ -1,0 +1,285 @@
+"""A robot's map layers in its own frame: occupancy, pheromone and trace (DESIGN section 4).
+
+- `OccupancyGrid`: log-odds (float32), 0 = unknown, clamped to [-l_max, l_max]; updated
+  from a laser scan with an inverse sensor model (free along each beam, occupied at the
+  hit when the beam returned before max range).
+- `PheromoneMap`: tau in [0, 1] (float64), NaN = never touched, read as tau(0). Deposit and
+  evaporation follow the paper's equations 3-6; evaporation is applied lazily per cell from
+  its last-write tick, since it is a pure power of (1 - rho).
+- `TraceLayer`: uint8, 1 where this robot (or a robot whose map it merged) has been.
+
+All updates are vectorised over a tile-aligned window around the robot.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import math
+
+import numpy as np
+
+from swarm.geometry import Pose2D
+from swarm.grid import TileGrid
+from swarm.settings import Settings
+
+
+def beam_angles(settings: Settings) -> np.ndarray:
+    """Body-frame angles [rad] of the laser beams, evenly over the field of view."""
+    half = math.radians(settings.laser_fov) / 2.0
+    return np.linspace(-half, half, settings.laser_beams)
+
+
+class OccupancyGrid:
+    """Log-odds occupancy in the robot's own frame."""
+
+    def __init__(self, settings: Settings):
+        self.s = settings
+        self.grid = TileGrid(settings.cell_size, settings.tile_cells, np.float32, 0.0)
+
+    def update_from_scan(self, pose: Pose2D, ranges: np.ndarray, angles: np.ndarray) -> None:
+        """Inverse sensor model over one scan taken at `pose` (map frame)."""
+        s, g = self.s, self.grid
+        c = g.cell_size
+        rmax = s.laser_range
+        ranges = np.clip(np.nan_to_num(np.asarray(ranges, dtype=np.float64), nan=rmax), 0.0, rmax)
+        n = int(math.ceil(rmax / c)) + 1
+        ix, iy = int(math.floor(pose.x / c)), int(math.floor(pose.y / c))
+        rows, cols, wx0, wy0 = g.window(ix - n, iy - n, ix + n, iy + n)
+        h, w = rows.stop - rows.start, cols.stop - cols.start
+        ang = pose.theta + np.asarray(angles, dtype=np.float64)
+        cos, sin = np.cos(ang), np.sin(ang)
+        # samples every cell along each beam, in cell units relative to the window; the
+        # truncating cast is a floor because the window keeps every sample non-negative
+        u = np.arange(int(math.ceil(rmax / c))) + 0.5  # [cells]
+        along = u[None, :] < (ranges / c)[:, None]
+        ox, oy = pose.x / c - wx0, pose.y / c - wy0
+        fx = (ox + np.outer(cos, u)).astype(np.intp)
+        fy = (oy + np.outer(sin, u)).astype(np.intp)
+        free = np.zeros((h, w), dtype=bool)
+        free[fy[along], fx[along]] = True
+        hit = ranges < rmax - 1e-9
+        occ = np.zeros((h, w), dtype=bool)
+        rh = ranges[hit] / c
+        occ[np.floor(oy + rh * sin[hit]).astype(np.intp),
+            np.floor(ox + rh * cos[hit]).astype(np.intp)] = True
+        free &= ~occ
+        view = g.data[rows, cols]
+        before = view.copy()
+        view[free] += np.float32(s.l_free)
+        view[occ] += np.float32(s.l_occ)
+        np.clip(view, -s.l_max, s.l_max, out=view)
+        g.touch(rows, cols, view != before)  # saturated cells do not make a tile new
+
+    def known(self) -> np.ndarray:
+        return self.grid.data != 0
+
+
+class PheromoneMap:
+    """Virtual pheromone tau, lazily evaporated, in the robot's own frame."""
+
+    def __init__(self, settings: Settings):
+        self.s = settings
+        self.grid = TileGrid(settings.cell_size, settings.tile_cells, np.float64, np.nan)
+        # tick at which each cell's stored value was exact (same layout as `grid`)
+        self.stamp = TileGrid(settings.cell_size, settings.tile_cells, np.int64, 0)
+        self.keep = 1.0 - settings.rho
+        # per tile, the largest change of any cell since the tile's last version bump (an
+        # upper bound, summed over writes); a tile gets a new version, and so goes into the
+        # next share, once this reaches `share_epsilon`. Evaporation is not a change: every
+        # copy of the map evaporates alike.
+        self.pending = TileGrid(settings.cell_size * settings.tile_cells, 1, np.float64, 0.0)
+
+    def window(self, ix0: int, iy0: int, ix1: int, iy1: int) -> tuple[slice, slice, int, int]:
+        """A tile-aligned window (see TileGrid.window) with the stamps kept aligned."""
+        out = self.grid.window(ix0, iy0, ix1, iy1)
+        self.stamp.match_layout(self.grid)
+        return out
+
+    def decay(self, lag: np.ndarray) -> np.ndarray:
+        """(1 - rho) ** lag for integer lags (a table lookup for the usual small lags).
+
+        Negative lags only occur at never-touched (NaN) cells and are read as 0.
+        """
+        lag = np.maximum(lag, 0)
+        top = int(lag.max()) if lag.size else 0
+        if top <= 4096:
+            return (self.keep ** np.arange(top + 1, dtype=np.float64))[lag]
+        return self.keep ** lag
+
+    def materialize(self, rows: slice, cols: slice, t: int) -> np.ndarray:
+        """Bring a window's stored values to tick t; returns the (view of the) values."""
+        vals = self.grid.data[rows, cols]
+        st = self.stamp.data[rows, cols]
+        lag = t - st
+        if np.any(lag):
+            vals *= self.decay(lag)
+            st[...] = t
+        return vals
+
+    def value_at(self, ix: np.ndarray, iy: np.ndarray, t: int) -> np.ndarray:
+        """tau at cells, at tick t (unknown cells read tau(0))."""
+        v = self.grid.get(ix, iy)
+        st = self.stamp.get(ix, iy)
+        return np.where(np.isnan(v), self.s.tau0, v * self.decay(t - st))
+
+    def sample(self, xy: np.ndarray, t: int) -> np.ndarray:
+        ix, iy = self.grid.cell_of(xy)
+        return self.value_at(ix, iy, t)
+
+    def deposit(self, t: int, pose: Pose2D, ranges: np.ndarray, angles: np.ndarray) -> None:
+        """Equations 3-6 over the sensed area L_t; walls at laser hits get `obstacle_tau`.
+
+        The map holds values at tick t-1 before and at tick t after: every cell of L_t
+        becomes tau(t) = tau(t-1) (1 - rho) + (1 - tau(t-1)) Gamma, Gamma = delta
+        exp(-|q - q_k|^2 / sigma^2); every other cell evaporates lazily.
+        L_t is the front half-disc of radius R_D, cut by what the laser sees.
+        """
+        s = self.s
+        c = self.grid.cell_size
+        rd = s.sense_radius
+        n = int(math.ceil(rd / c)) + 1
+        ix, iy = int(math.floor(pose.x / c)), int(math.floor(pose.y / c))
+        rows, cols, wx0, wy0 = self.window(ix - n, iy - n, ix + n, iy + n)
+        h, w = rows.stop - rows.start, cols.stop - cols.start
+        vals = self.materialize(rows, cols, t - 1)
+        # cell centres of the exact box around the robot, relative to the robot [m]
+        bx0, by0 = ix - n - wx0, iy - n - wy0
+        cx = (ix - n + np.arange(2 * n + 1) + 0.5) * c - pose.x
+        cy = (iy - n + np.arange(2 * n + 1) + 0.5) * c - pose.y
+        hc, hs = math.cos(pose.theta), math.sin(pose.theta)
+        d2 = cx[None, :] ** 2 + cy[:, None] ** 2
+        front = (cx[None, :] * hc + cy[:, None] * hs >= 0.0) & (d2 <= rd * rd)
+        qy, qx = np.nonzero(front)
+        dx, dy = cx[qx], cy[qy]
+        bearing = np.arctan2(dy * hc - dx * hs, dx * hc + dy * hs)  # body frame [rad]
+        ranges = np.clip(np.nan_to_num(np.asarray(ranges, dtype=np.float64), nan=s.laser_range),
+                         0.0, s.laser_range)
+        angles = np.asarray(angles, dtype=np.float64)
+        a0, da = angles[0], (angles[-1] - angles[0]) / (len(angles) - 1)
+        beam = np.clip(np.rint((bearing - a0) / da).astype(np.intp), 0, len(angles) - 1)
+        dq2 = d2[qy, qx]
+        seen = dq2 <= ranges[beam] ** 2
+        qy, qx, dq2 = qy[seen] + by0, qx[seen] + bx0, dq2[seen]
+        old = vals[qy, qx]
+        old = np.where(np.isnan(old), s.tau0, old)
+        gamma = s.delta * np.exp(-dq2 / (s.sigma * s.sigma))
+        vals[qy, qx] = old * self.keep + (1.0 - old) * gamma
+        # laser hits: cells that hold a wall are marked as strong pheromone (walls repel)
+        hit = ranges < s.laser_range - 1e-9
+        ang = pose.theta + angles[hit]
+        hx = np.floor((pose.x + ranges[hit] * np.cos(ang)) / c).astype(np.intp) - wx0
+        hy = np.floor((pose.y + ranges[hit] * np.sin(ang)) / c).astype(np.intp) - wy0
+        ok = (hx >= 0) & (hy >= 0) & (hx < w) & (hy < h)
+        before = vals[hy[ok], hx[ok]]
+        vals[hy[ok], hx[ok]] = s.obstacle_tau
+        self.stamp.data[rows, cols] = t
+        delta = np.zeros((h, w))
+        delta[qy, qx] = np.abs(vals[qy, qx] - old)
+        delta[hy[ok], hx[ok]] = np.abs(s.obstacle_tau - np.where(np.isnan(before), s.tau0, before))
+        self.note_change(rows, cols, delta)
+
+    def note_change(self, rows: slice, cols: slice, delta: np.ndarray) -> None:
+        """Record |change| per cell of a tile-aligned window; bump tiles past epsilon."""
+        tc = self.grid.tile_cells
+        h, w = delta.shape
+        self.pending.match_layout_of_tiles(self.grid)
+        blocks = delta.reshape(h // tc, tc, w // tc, tc).max(axis=(1, 3))
+        tr = slice(rows.start // tc, rows.stop // tc)
+        tcs = slice(cols.start // tc, cols.stop // tc)
+        pend = self.pending.data[tr, tcs]
+        pend += blocks
+        due = (pend >= self.s.share_epsilon) | ((blocks > 0) & ~self.grid.allocated[tr, tcs])
+        pend[due] = 0.0
+        self.grid.allocated[tr, tcs] |= due
+        self.grid.version[tr, tcs] += due
+
+    def evaporate_eager(self, t: int) -> None:
+        """Apply evaporation to every stored cell up to tick t, one step at a time.
+
+        Reference form of equation 5 (used by tests; the runtime evaporates lazily).
+        """
+        vals, st = self.grid.data, self.stamp.data
+        while True:
+            behind = st < t
+            if not behind.any():
+                return
+            vals[behind] *= self.keep
+            st[behind] += 1
+
+    def dense_at(self, t: int) -> tuple[np.ndarray, tuple[float, float]]:
+        """tau at tick t over the allocated box (float32, NaN unknown) and its corner [m]."""
+        arr, corner = self.grid.dense()
+        if arr.size:
+            st, _ = self.stamp.dense()
+            arr = arr * self.keep ** (t - st)
+        return arr.astype(np.float32), corner
+
+
+class TraceLayer:
+    """Cells physically occupied by this robot or by robots whose maps were merged."""
+
+    def __init__(self, settings: Settings):
+        self.s = settings
+        self.grid = TileGrid(settings.cell_size, settings.tile_cells, np.uint8, 0)
+
+    def mark(self, pose: Pose2D) -> None:
+        """Mark the cells under the robot's disc."""
+        g = self.grid
+        c = g.cell_size
+        r = self.s.robot_radius
+        n = int(math.ceil(r / c)) + 1
+        ix, iy = int(math.floor(pose.x / c)), int(math.floor(pose.y / c))
+        rows, cols, wx0, wy0 = g.window(ix - n, iy - n, ix + n, iy + n)
+        h, w = rows.stop - rows.start, cols.stop - cols.start
+        cx = (wx0 + np.arange(w) + 0.5) * c - pose.x
+        cy = (wy0 + np.arange(h) + 0.5) * c - pose.y
+        inside = cx[None, :] ** 2 + cy[:, None] ** 2 <= r * r
+        inside[iy - wy0, ix - wx0] = True  # the centre cell always counts
+        view = g.data[rows, cols]
+        changed = inside & (view == 0)
+        view[inside] = 1
+        g.touch(rows, cols, changed)
+
+
+LAYERS = ("occupancy", "pheromone", "trace")
+
+
+class RobotMap:
+    """The three layers of one robot, and the tick its layers are current at."""
+
+    def __init__(self, settings: Settings):
+        self.s = settings
+        self.occupancy = OccupancyGrid(settings)
+        self.pheromone = PheromoneMap(settings)
+        self.trace = TraceLayer(settings)
+        self.time = -1  # tick the pheromone values are exact at (-1: before the first)
+
+    def layer(self, name: str) -> TileGrid:
+        return {"occupancy": self.occupancy.grid, "pheromone": self.pheromone.grid,
+                "trace": self.trace.grid}[name]
+
+    def snapshot(self) -> dict[str, tuple[np.ndarray, tuple[float, float]]]:
+        """Dense copies of each layer at the map's time: occupancy log-odds (float32),
+        pheromone tau (float32, NaN unknown), trace (uint8), each with its corner [m]."""
+        return {
+            "occupancy": self.occupancy.grid.dense(),
+            "pheromone": self.pheromone.dense_at(self.time),
+            "trace": self.trace.grid.dense(),
+        }
+
+    def digest(self) -> str:
+        """sha256 over the layers' dense arrays and corners (equal maps, equal digests)."""
+        return layers_digest(self.snapshot())
+
+
+def layers_digest(layers: dict[str, tuple[np.ndarray, tuple[float, float]]]) -> str:
+    """sha256 of map layers given as {name: (array, corner)}; NaN-safe, layout-exact."""
+    h = hashlib.sha256()
+    for name in LAYERS:
+        arr, corner = layers[name]
+        a = np.ascontiguousarray(arr)
+        h.update(name.encode())
+        h.update(np.asarray(a.shape, dtype=np.int64).tobytes())
+        h.update(np.asarray(corner, dtype=np.float64).round(9).tobytes())
+        h.update(a.tobytes())
+    return h.hexdigest()

@@ -1,0 +1,186 @@
+"""One robot's decision step, with no I/O: (state, sense, shares) -> (state, cmd, shares).
+
+A tick has two phases (DESIGN section 7):
+1. `on_sense(sense)`: update the occupancy and trace from the scan and return the shares
+   to send to in-range neighbours that this robot's schedule says are due (Algorithm 1:
+   from iteration itbegin_threshold on, once every more than it_interval iterations per
+   peer; the first share to a peer carries every tile, later ones only changed tiles).
+2. `on_shares(shares)`: integrate the shares received this tick in ascending sender id,
+   steer (IAS-SS or uniform), deposit pheromone and evaporate, and return the `Cmd`.
+
+The process layer (`robot_agent`) only moves these messages over Zenoh.
+"""
+
+from __future__ import annotations
+
+import pickle
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from swarm import codec
+from swarm.errors import MessageError
+from swarm.geometry import Pose2D
+from swarm.ias import choose_turn, sample_pheromone, steer, uniform_turn
+from swarm.integration import IntegrationSchedule, frame_transform, merge_tiles
+from swarm.maps import RobotMap, beam_angles
+from swarm.messages import Cmd, MapSnapshot, Sense, Share
+from swarm.seeding import robot_rng
+from swarm.settings import Settings
+
+SNAPSHOT_PEER = -1  # DeltaTracker slot for the log's map snapshots
+KEYFRAME_EVERY = 10  # snapshots between keyframes
+
+
+@dataclass
+class Counters:
+    """What a robot reports on `status` and the summary reads back."""
+
+    integrations: int = 0
+    shares_sent: int = 0
+    shares_received: int = 0
+    bytes_sent: int = 0
+    bytes_received: int = 0
+    full_map_bytes: int = 0
+    rejected: dict[str, int] = field(default_factory=dict)
+
+    def reject(self, reason: str) -> None:
+        self.rejected[reason] = self.rejected.get(reason, 0) + 1
+
+    def as_dict(self) -> dict[str, int]:
+        out = {k: v for k, v in self.__dict__.items() if k != "rejected"}
+        out.update({f"rejected.{k}": v for k, v in sorted(self.rejected.items())})
+        return out
+
+
+class RobotBrain:
+    """The state of one robot and its two-phase tick."""
+
+    def __init__(self, robot: int, settings: Settings):
+        self.id = robot
+        self.s = settings
+        self.map = RobotMap(settings)
+        self.rng = robot_rng(settings.seed, robot)
+        self.angles = beam_angles(settings)
+        self.share_schedule = IntegrationSchedule.from_settings(settings)
+        self.deltas = codec.DeltaTracker()
+        self.counters = Counters()
+        self.sense: Sense | None = None
+        self.snapshots = 0
+        self.last_tick = -1  # last tick fully processed (cmd produced)
+
+    # -- phase 1 ---------------------------------------------------------------------
+    def on_sense(self, sense: Sense) -> list[Share]:
+        """Map the scan; return the shares due to in-range neighbours (ascending id)."""
+        self.sense = sense
+        pose = Pose2D(*sense.pose)
+        self.map.occupancy.update_from_scan(pose, sense.ranges, self.angles)
+        self.map.trace.mark(pose)
+        out: list[Share] = []
+        if not self.s.integration:
+            return out
+        for n in sorted(sense.neighbours, key=lambda n: n.robot):
+            if n.robot == self.id or n.range > self.s.radius:
+                continue
+            if not self.share_schedule.eligible(sense.t, n.robot):
+                continue
+            blob, count, versions = self.deltas.delta(self.map, n.robot)
+            full = codec.full_map_size(self.map)
+            out.append(Share(t=sense.t, sender=self.id, to=n.robot, pose=sense.pose,
+                             bearing=n.bearing, map_time=self.map.time, tiles=blob,
+                             tile_count=count, full_bytes=full))
+            self.deltas.commit(n.robot, versions)
+            self.share_schedule.record(sense.t, n.robot)
+            self.counters.shares_sent += 1
+            self.counters.bytes_sent += len(blob)
+            self.counters.full_map_bytes += full
+        return out
+
+    # -- phase 2 ---------------------------------------------------------------------
+    def accept_share(self, share: Share) -> str | None:
+        """Why a decoded share must be refused this tick (None: accept)."""
+        sense = self.sense
+        if sense is None:
+            return "no-sense"
+        if share.to != self.id:
+            return "wrong-recipient"
+        if share.t != sense.t:
+            return "stale" if share.t < sense.t else "future"
+        n = sense.neighbour(share.sender)
+        if n is None or n.range > self.s.radius:
+            return "out-of-range"
+        return None
+
+    def on_shares(self, shares: list[Share]) -> Cmd:
+        """Integrate this tick's shares, steer, deposit, evaporate; the tick's command."""
+        sense = self.sense
+        assert sense is not None, "on_sense must come first"
+        t = sense.t
+        pose = Pose2D(*sense.pose)
+        for share in sorted(shares, key=lambda m: m.sender):
+            why = self.accept_share(share)
+            if why is not None:
+                self.counters.reject(why)
+                continue
+            try:
+                tiles = codec.decode_tiles(share.tiles, self.s.tile_cells, self.s.max_message_bytes)
+            except MessageError as err:
+                self.counters.reject(err.reason)
+                continue
+            n = sense.neighbour(share.sender)
+            assert n is not None
+            transform = frame_transform(pose, Pose2D(*share.pose), n.range, n.bearing,
+                                        share.bearing)
+            merge_tiles(self.map, codec.group_tiles(tiles), transform)
+            self.counters.integrations += 1
+            self.counters.shares_received += 1
+            self.counters.bytes_received += len(share.tiles)
+        if self.s.strategy == "uniform":
+            turn = uniform_turn(self.rng, self.s)
+        else:
+            tau = sample_pheromone(self.map.pheromone, self.map.time, pose, sense.ranges, self.angles,
+                                   self.s)
+            turn = choose_turn(tau, self.rng, self.s)
+        heading = steer(pose.theta, turn.angle, self.s.gamma)
+        self.map.pheromone.deposit(t, pose, sense.ranges, self.angles)
+        self.map.time = t
+        self.last_tick = t
+        return Cmd(t=t, robot=self.id, heading=heading)
+
+    # -- the log ---------------------------------------------------------------------
+    def snapshot_due(self, t: int, final: bool) -> bool:
+        return final or t % self.s.log_every == 0
+
+    def snapshot(self, t: int) -> MapSnapshot:
+        """The tiles changed since the last snapshot; every KEYFRAME_EVERY-th has all."""
+        keyframe = self.snapshots % KEYFRAME_EVERY == 0
+        since = None if keyframe else self.deltas.sent.get(SNAPSHOT_PEER)
+        tiles, versions = codec.map_tiles(self.map, since)
+        self.deltas.commit(SNAPSHOT_PEER, versions)
+        self.snapshots += 1
+        pose = self.sense.pose if self.sense is not None else (0.0, 0.0, 0.0)
+        return MapSnapshot(t=t, robot=self.id, keyframe=keyframe, pose=pose,
+                           map_time=self.map.time, tiles=codec.encode_tiles(tiles),
+                           tile_count=len(tiles))
+
+    # -- checkpoints -----------------------------------------------------------------
+    def checkpoint(self) -> bytes:
+        """Everything needed to resume bit for bit (maps, bookkeeping, RNG state)."""
+        state = {k: v for k, v in self.__dict__.items() if k not in ("s", "angles")}
+        state["rng"] = self.rng.bit_generator.state
+        return pickle.dumps({"version": 1, "settings": self.s.to_dict(), "state": state},
+                            protocol=pickle.HIGHEST_PROTOCOL)
+
+    @classmethod
+    def restore(cls, blob: bytes) -> RobotBrain:
+        data = pickle.loads(blob)
+        if not isinstance(data, dict) or data.get("version") != 1:
+            raise ValueError("not a swarm-map robot checkpoint (version 1)")
+        settings = Settings.from_dict(data["settings"])
+        state = data["state"]
+        brain = cls(state["id"], settings)
+        rng_state = state.pop("rng")
+        brain.__dict__.update(state)
+        brain.rng = np.random.Generator(np.random.PCG64())
+        brain.rng.bit_generator.state = rng_state
+        return brain

@@ -1,0 +1,25 @@
+"""One root `numpy.random.SeedSequence` per run; a child stream per process.
+
+Each process builds its own child from (seed, stream, index) alone, so the world server
+and every agent, on any machine, draw the same numbers for the same seed.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+WORLD_STREAM = 0
+ROBOT_STREAM = 1
+EXPERIMENT_STREAM = 2
+
+
+def seed_sequence(seed: int, stream: int, index: int = 0) -> np.random.SeedSequence:
+    return np.random.SeedSequence(entropy=seed, spawn_key=(stream, index))
+
+
+def world_rng(seed: int) -> np.random.Generator:
+    return np.random.Generator(np.random.PCG64(seed_sequence(seed, WORLD_STREAM)))
+
+
+def robot_rng(seed: int, robot: int) -> np.random.Generator:
+    return np.random.Generator(np.random.PCG64(seed_sequence(seed, ROBOT_STREAM, robot)))

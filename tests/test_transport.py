@@ -1,0 +1,278 @@
+"""swarm.transport against real Zenoh sessions in separate OS processes on loopback.
+
+Children are started with subprocess (exec, never a bare fork after zenoh is open), each
+waited for with a timeout and killed in a `finally`.
+"""
+
+from __future__ import annotations
+
+import json
+import signal
+import subprocess
+import sys
+import time
+import uuid
+from collections.abc import Iterator
+from pathlib import Path
+
+import pytest
+
+from swarm.transport import (
+    Mailbox,
+    Presence,
+    StopFlag,
+    TransportError,
+    declare_token,
+    free_tcp_endpoint,
+    open_session,
+    put,
+    roundtrip_benchmark,
+    zenoh_config,
+)
+
+pytestmark = pytest.mark.net
+
+ROUTER = """
+import sys
+from swarm.transport import run_router
+run_router(["tcp/127.0.0.1:0"], ready_file=sys.argv[1])
+"""
+
+# argv: router endpoint, prefix, count. Sends count messages once the receiver is alive,
+# then stays until the receiver has left so that nothing is still queued when it closes.
+SENDER = """
+import sys
+from swarm.transport import Presence, open_session, publisher, zenoh_config
+router, prefix, count = sys.argv[1], sys.argv[2], int(sys.argv[3])
+with open_session(zenoh_config(mode="peer", connect=[router])) as s:
+    presence = Presence(s, prefix)
+    assert presence.wait_for("receiver", 10), "receiver never came up"
+    pub = publisher(s, prefix + "data")
+    for i in range(count):
+        pub.put(i.to_bytes(4, "big") + bytes(60))
+    assert presence.wait_gone("receiver", 10), "receiver never left"
+    presence.close()
+"""
+
+# argv: router endpoint, prefix, count. Prints the received sequence numbers as JSON.
+RECEIVER = """
+import json, sys
+from swarm.transport import Mailbox, declare_token, open_session, zenoh_config
+router, prefix, count = sys.argv[1], sys.argv[2], int(sys.argv[3])
+got = []
+with open_session(zenoh_config(mode="peer", connect=[router])) as s:
+    mailbox = Mailbox(s, prefix + "data")
+    token = declare_token(s, prefix, "receiver")
+    while len(got) < count:
+        msg = mailbox.get(5.0)
+        if msg is None:
+            break
+        assert msg[0] == prefix + "data"
+        got.append(int.from_bytes(msg[1][:4], "big"))
+    token.undeclare()
+print(json.dumps(got))
+"""
+
+# argv: router endpoint, prefix, suffix. Holds a token until SIGINT/SIGTERM, then closes.
+HOLDER = """
+import sys
+from swarm.transport import Mailbox, StopFlag, declare_token, open_session, zenoh_config
+router, prefix, suffix = sys.argv[1], sys.argv[2], sys.argv[3]
+stop = StopFlag()
+with open_session(zenoh_config(mode="peer", connect=[router])) as s:
+    mailbox = Mailbox(s, prefix + "inbox")
+    token = declare_token(s, prefix, suffix)
+    while not stop.is_set():
+        mailbox.get(0.2)
+print("closed", stop.signum)
+"""
+
+
+def spawn(code: str, *args: str) -> subprocess.Popen:
+    return subprocess.Popen(
+        [sys.executable, "-c", code, *args],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
+
+
+def kill(proc: subprocess.Popen) -> None:
+    if proc.poll() is None:
+        proc.kill()
+    proc.communicate(timeout=5)
+
+
+def finish(proc: subprocess.Popen, timeout: float) -> tuple[int, str, str]:
+    out, err = proc.communicate(timeout=timeout)
+    return proc.returncode, out, err
+
+
+@pytest.fixture(scope="module")
+def router(tmp_path_factory: pytest.TempPathFactory) -> Iterator[str]:
+    """A router process; its endpoint, read from the ready file. Must stop on SIGTERM."""
+    ready = tmp_path_factory.mktemp("router") / "ready.json"
+    proc = spawn(ROUTER, str(ready))
+    try:
+        deadline = time.monotonic() + 10
+        while not ready.exists():
+            assert proc.poll() is None, proc.communicate()[1]
+            assert time.monotonic() < deadline, "router did not write its ready file"
+            time.sleep(0.02)
+        endpoints = json.loads(ready.read_text())
+        assert len(endpoints) == 1 and not endpoints[0].endswith(":0"), endpoints
+        yield endpoints[0]
+        proc.send_signal(signal.SIGTERM)
+        rc, _, err = finish(proc, 5)
+        assert rc == 0, err
+    finally:
+        kill(proc)
+
+
+@pytest.fixture
+def prefix() -> str:
+    return f"swarm/test-{uuid.uuid4().hex[:8]}/"
+
+
+@pytest.fixture(scope="module")
+def session(router: str) -> Iterator:
+    with open_session(zenoh_config(mode="peer", connect=[router])) as s:
+        yield s
+
+
+def test_two_peers_through_router_lose_nothing_and_keep_order(router: str, prefix: str) -> None:
+    receiver = spawn(RECEIVER, router, prefix, "100")
+    sender = spawn(SENDER, router, prefix, "100")
+    try:
+        rc, out, err = finish(receiver, 15)
+        assert rc == 0, err
+        assert json.loads(out) == list(range(100))
+        rc, _, err = finish(sender, 10)
+        assert rc == 0, err
+    finally:
+        kill(receiver)
+        kill(sender)
+
+
+def test_sigkilled_process_leaves_within_2s(session, router: str, prefix: str) -> None:
+    joined, left = [], []
+    presence = Presence(session, prefix, on_join=joined.append, on_leave=left.append)
+    proc = spawn(HOLDER, router, prefix, "robot/7")
+    try:
+        assert presence.wait_for("robot/7", 10), proc.stderr
+        assert presence.alive() == {"robot/7"}
+        t0 = time.monotonic()
+        proc.kill()
+        assert presence.wait_gone("robot/7", 2.0)
+        assert time.monotonic() - t0 < 2.0
+        assert not presence.is_alive("robot/7")
+        assert joined == ["robot/7"] and left == ["robot/7"]
+    finally:
+        kill(proc)
+        presence.close()
+
+
+@pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM])
+def test_signal_closes_session_and_exits_0(session, router: str, prefix: str, sig) -> None:
+    presence = Presence(session, prefix)
+    proc = spawn(HOLDER, router, prefix, "world")
+    try:
+        assert presence.wait_for("world", 10)
+        t0 = time.monotonic()
+        proc.send_signal(sig)
+        rc, out, err = finish(proc, 5)
+        assert rc == 0, err
+        assert out.split() == ["closed", str(int(sig))]
+        assert time.monotonic() - t0 < 3.0
+        assert presence.wait_gone("world", 2.0)
+    finally:
+        kill(proc)
+        presence.close()
+
+
+def test_client_without_router_raises_transport_error() -> None:
+    missing = free_tcp_endpoint()
+    conf = zenoh_config(mode="client", connect=[missing], connect_timeout_ms=0)
+    with pytest.raises(TransportError, match="cannot reach the router at " + missing):
+        with open_session(conf):
+            pass
+
+
+def test_mailbox_timeout_drain_and_order(session, prefix: str) -> None:
+    mailbox = Mailbox(session, prefix + "robot/*/share/3")
+    try:
+        t0 = time.monotonic()
+        assert mailbox.get(0.1) is None
+        assert 0.09 <= time.monotonic() - t0 < 0.5
+        assert mailbox.get(0) is None and mailbox.drain() == []
+        for k in range(5):
+            put(session, f"{prefix}robot/{k}/share/3", bytes([k]))
+        put(session, f"{prefix}robot/9/share/4", b"not for 3")
+        first = mailbox.get(2.0)
+        assert first == (f"{prefix}robot/0/share/3", b"\x00")
+        deadline = time.monotonic() + 2
+        rest: list = []
+        while len(rest) < 4 and time.monotonic() < deadline:
+            rest += mailbox.drain()
+        assert [payload for _, payload in rest] == [bytes([k]) for k in range(1, 5)]
+        assert mailbox.drain() == []
+    finally:
+        mailbox.close()
+
+
+def test_stop_flag_set_by_signal_and_restored() -> None:
+    before = signal.getsignal(signal.SIGINT)
+    with StopFlag() as stop:
+        assert not stop.is_set() and not stop.wait(0.01)
+        signal.raise_signal(signal.SIGINT)
+        assert stop.wait(1.0) and stop.signum == signal.SIGINT
+    assert signal.getsignal(signal.SIGINT) is before
+
+
+def test_config_flags_override_file(tmp_path: Path) -> None:
+    path = tmp_path / "zenoh.json5"
+    path.write_text(
+        '{ mode: "client", connect: { endpoints: ["tcp/127.0.0.1:7000"] },'
+        " transport: { link: { tx: { lease: 5000 } } } }"
+    )
+    conf = zenoh_config(config_file=str(path), mode="peer", lease_ms=1000, shared_memory=False)
+    assert json.loads(conf.get_json("mode")) == "peer"
+    assert json.loads(conf.get_json("connect/endpoints")) == ["tcp/127.0.0.1:7000"]
+    assert json.loads(conf.get_json("listen/endpoints")) == ["tcp/127.0.0.1:0"]
+    assert json.loads(conf.get_json("transport/link/tx/lease")) == 1000
+    assert json.loads(conf.get_json("transport/shared_memory/enabled")) is False
+    assert json.loads(conf.get_json("scouting/multicast/enabled")) is False
+    client = zenoh_config(mode="client", connect=["tcp/10.0.0.1:7447"], connect_timeout_ms=-1)
+    assert json.loads(client.get_json("connect/timeout_ms")) == -1
+
+
+@pytest.mark.parametrize(
+    ("kwargs", "message"),
+    [
+        ({"mode": "robot"}, "mode: 'robot'"),
+        ({"connect": ["127.0.0.1:7447"]}, "connect/endpoints: endpoint '127.0.0.1:7447'"),
+        ({"listen": ["tcp/127.0.0.1"]}, "listen/endpoints: endpoint 'tcp/127.0.0.1'"),
+        ({"listen": "tcp/127.0.0.1:0"}, "listen/endpoints: expected a list"),
+        ({"lease_ms": 0}, "transport/link/tx/lease: expected an integer >= 1, got 0"),
+        ({"connect_timeout_ms": -2}, "connect/timeout_ms: expected an integer >= -1"),
+        ({"shared_memory": "no"}, "transport/shared_memory/enabled"),
+        ({"config_file": "/nonexistent/zenoh.json5"}, "/nonexistent/zenoh.json5"),
+    ],
+)
+def test_config_rejects_bad_values(kwargs: dict, message: str) -> None:
+    with pytest.raises(TransportError, match=message.replace("(", r"\(")):
+        zenoh_config(**kwargs)
+
+
+def test_declare_token_is_seen_locally(session, prefix: str) -> None:
+    with Presence(session, prefix) as presence:
+        token = declare_token(session, prefix, "recorder")
+        assert presence.wait_for("recorder", 2.0)
+        token.undeclare()
+        assert presence.wait_gone("recorder", 2.0)
+
+
+def test_roundtrip_benchmark_64_bytes() -> None:
+    result = roundtrip_benchmark(300)
+    print(f"\n64 B round trip peer<->peer: {result}")
+    assert 0 < result["median_us"] < 5000

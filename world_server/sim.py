@@ -1,0 +1,231 @@
+"""The world's physics and sensing: pymunk bodies, laser, odometry, rendezvous, truth.
+
+`WorldSim` is the world server's state with no I/O: `sense(k)` builds robot k's `Sense`
+for the current tick, `step(cmds)` drives every alive robot along its commanded heading
+for dt simulated seconds and advances the tick. A robot with no command this tick (dead,
+frozen or late) stands still; a dead robot stays in the space as an obstacle.
+"""
+
+from __future__ import annotations
+
+import math
+import pickle
+from dataclasses import dataclass
+
+import numpy as np
+import pymunk
+
+from swarm.geometry import Pose2D, wrap_angle
+from swarm.maps import beam_angles
+from swarm.messages import Cmd, RobotTruth, Sense, Truth
+from swarm.seeding import world_rng
+from swarm.sensing import Odometry, radio_links, rendezvous
+from swarm.settings import Settings
+from swarm.world import World, ray_cast
+
+WALL = 1
+ROBOT = 2
+SUBSTEPS = 10
+WALL_RADIUS = 0.02  # [m] half thickness of a wall segment in the physics
+
+
+class StartPoseError(RuntimeError):
+    """The start region cannot hold the requested robots."""
+
+
+def start_poses(world: World, n: int, radius: float, rng: np.random.Generator) -> list[Pose2D]:
+    """n seeded start poses inside the start region, apart from each other and the walls."""
+    x0, y0, x1, y1 = world.start
+    walls = world.all_walls
+    poses: list[Pose2D] = []
+    for _ in range(n):
+        for _attempt in range(10_000):
+            x = rng.uniform(x0 + radius, x1 - radius)
+            y = rng.uniform(y0 + radius, y1 - radius)
+            th = rng.uniform(-math.pi, math.pi)
+            if any(math.hypot(x - p.x, y - p.y) < 2 * radius + 0.1 for p in poses):
+                continue
+            if _wall_clearance(walls, x, y) < radius + 0.05:
+                continue
+            poses.append(Pose2D(x, y, th))
+            break
+        else:
+            raise StartPoseError(f"the start region {world.start} of world '{world.name}' "
+                                 f"cannot hold {n} robots of radius {radius} m")
+    return poses
+
+
+def _wall_clearance(walls: np.ndarray, x: float, y: float) -> float:
+    a, b = walls[:, :2], walls[:, 2:]
+    ab = b - a
+    t = np.clip(((x - a[:, 0]) * ab[:, 0] + (y - a[:, 1]) * ab[:, 1]) /
+                np.maximum((ab ** 2).sum(axis=1), 1e-12), 0.0, 1.0)
+    px = a[:, 0] + t * ab[:, 0] - x
+    py = a[:, 1] + t * ab[:, 1] - y
+    return float(np.sqrt(px * px + py * py).min())
+
+
+@dataclass
+class RobotBody:
+    id: int
+    body: pymunk.Body
+    shape: pymunk.Circle
+    start: Pose2D
+    odometry: Odometry
+    alive: bool = True
+    collided: bool = False
+    collisions: int = 0
+
+
+class WorldSim:
+    """Physics and sensing of one run; deterministic for a given seed and command stream."""
+
+    def __init__(self, settings: Settings, world: World):
+        self.s = settings
+        self.world = world
+        self.rng = world_rng(settings.seed)
+        self.t = 0
+        self.angles = beam_angles(settings)
+        self.space = pymunk.Space()
+        self.space.gravity = (0.0, 0.0)
+        for x0, y0, x1, y1 in world.all_walls:
+            seg = pymunk.Segment(self.space.static_body, (x0, y0), (x1, y1), WALL_RADIUS)
+            seg.collision_type = WALL
+            seg.friction = 0.0
+            self.space.add(seg)
+        self.space.on_collision(ROBOT, None, begin=self._on_contact)
+        starts = start_poses(world, settings.robots, settings.robot_radius, self.rng)
+        self.robots: dict[int, RobotBody] = {}
+        for k, p in enumerate(starts):
+            body = pymunk.Body(1.0, float("inf"))
+            body.position = (p.x, p.y)
+            body.angle = p.theta
+            shape = pymunk.Circle(body, settings.robot_radius)
+            shape.collision_type = ROBOT
+            shape.friction = 0.0
+            shape.robot_id = k  # type: ignore[attr-defined]
+            self.space.add(body, shape)
+            self.robots[k] = RobotBody(k, body, shape, p, Odometry(p))
+            self.robots[k].odometry.update(p)
+        self.walls = world.all_walls
+
+    # -- contacts ---------------------------------------------------------------------
+    def _on_contact(self, arbiter: pymunk.Arbiter, space: pymunk.Space, data: object) -> None:
+        for shape in arbiter.shapes:
+            k = getattr(shape, "robot_id", None)
+            if k is not None and not self.robots[k].collided:
+                self.robots[k].collided = True
+                self.robots[k].collisions += 1
+
+    # -- state ------------------------------------------------------------------------
+    def true_pose(self, k: int) -> Pose2D:
+        b = self.robots[k].body
+        return Pose2D(float(b.position.x), float(b.position.y), wrap_angle(float(b.angle)))
+
+    def alive(self) -> set[int]:
+        return {k for k, r in self.robots.items() if r.alive}
+
+    def set_alive(self, k: int, alive: bool) -> None:
+        """A dead robot halts where it is and stays as an obstacle."""
+        r = self.robots[k]
+        r.alive = alive
+        if not alive:
+            r.body.velocity = (0.0, 0.0)
+
+    # -- sensing ----------------------------------------------------------------------
+    def scan(self, k: int) -> np.ndarray:
+        """Laser ranges [m] (float32) of robot k, other robots included as discs."""
+        p = self.true_pose(k)
+        circles = np.array([[*self.true_pose(j)[:2], self.s.robot_radius]
+                            for j in sorted(self.robots) if j != k]).reshape(-1, 3)
+        n = self.angles.size
+        ranges = ray_cast(self.walls, np.tile([p.x, p.y], (n, 1)), p.theta + self.angles,
+                          self.s.laser_range, circles if circles.size else None)
+        if self.s.noise and self.s.range_noise > 0:
+            ranges = ranges + self.rng.normal(0.0, self.s.range_noise, n)
+        return np.clip(ranges, 0.0, self.s.laser_range).astype(np.float32)
+
+    def sense_all(self) -> dict[int, Sense]:
+        """Every alive robot's `Sense` for the current tick (noise drawn in id order)."""
+        poses = {k: self.true_pose(k) for k in self.robots}
+        alive = self.alive()
+        noisy = self.s.noise
+        nbs = rendezvous(poses, alive, self.s.radius, self.rng if noisy else None,
+                         self.s.range_noise, self.s.bearing_noise)
+        final = self.t >= self.s.iterations - 1
+        out = {}
+        for k in sorted(alive):
+            r = self.robots[k]
+            out[k] = Sense(t=self.t, robot=k, pose=tuple(r.odometry.estimate),  # type: ignore[arg-type]
+                           ranges=self.scan(k), neighbours=nbs[k], collided=r.collided,
+                           final=final)
+        return out
+
+    def truth(self) -> Truth:
+        poses = {k: self.true_pose(k) for k in self.robots}
+        alive = self.alive()
+        sectors = self.world.sector_of(np.array([[p.x, p.y] for p in poses.values()]))
+        robots = tuple(RobotTruth(k, p.x, p.y, p.theta, k in alive, int(sec),
+                                  self.robots[k].collided)
+                       for (k, p), sec in zip(poses.items(), sectors, strict=True))
+        starts = tuple((k, r.start.x, r.start.y, r.start.theta) for k, r in self.robots.items())
+        links = tuple(radio_links(poses, alive, self.s.radius))
+        return Truth(t=self.t, robots=robots, starts=starts, links=links)
+
+    # -- motion -----------------------------------------------------------------------
+    def step(self, cmds: dict[int, Cmd]) -> None:
+        """Drive each commanded robot for dt; others stand still. Then tick t+1."""
+        s = self.s
+        for r in self.robots.values():
+            r.collided = False
+        velocity: dict[int, tuple[float, float]] = {}
+        for k, r in self.robots.items():
+            cmd = cmds.get(k)
+            if cmd is None or not r.alive:
+                velocity[k] = (0.0, 0.0)
+                continue
+            # the command is a heading in the robot's own frame: turn by its difference to
+            # the odometry heading, so that odometry drift is the robot's own problem
+            turn = wrap_angle(cmd.heading - r.odometry.estimate.theta)
+            r.body.angle = wrap_angle(float(r.body.angle) + turn)
+            velocity[k] = (s.speed * math.cos(r.body.angle), s.speed * math.sin(r.body.angle))
+        h = s.dt / SUBSTEPS
+        for _ in range(SUBSTEPS):
+            for k, r in self.robots.items():
+                r.body.velocity = velocity[k]
+                r.body.angular_velocity = 0.0
+            self.space.step(h)
+        noise = s.odom_noise if s.noise else 0.0
+        for k, r in self.robots.items():
+            r.body.velocity = (0.0, 0.0)
+            r.odometry.update(self.true_pose(k), self.rng if noise > 0 else None, noise)
+        self.t += 1
+
+    # -- checkpoints ------------------------------------------------------------------
+    def checkpoint(self) -> bytes:
+        """Tick, bodies, odometry and RNG state, to resume after a restart."""
+        state = {
+            "t": self.t,
+            "rng": self.rng.bit_generator.state,
+            "robots": {k: {"pos": tuple(r.body.position), "angle": float(r.body.angle),
+                           "odometry": (r.odometry.estimate, r.odometry.last_true),
+                           "alive": r.alive, "collisions": r.collisions}
+                       for k, r in self.robots.items()},
+        }
+        return pickle.dumps({"version": 1, "state": state})
+
+    def restore(self, blob: bytes) -> None:
+        data = pickle.loads(blob)
+        if not isinstance(data, dict) or data.get("version") != 1:
+            raise ValueError("not a swarm-map world checkpoint (version 1)")
+        st = data["state"]
+        self.t = st["t"]
+        self.rng.bit_generator.state = st["rng"]
+        for k, rs in st["robots"].items():
+            r = self.robots[k]
+            r.body.position = rs["pos"]
+            r.body.angle = rs["angle"]
+            r.odometry.estimate, r.odometry.last_true = rs["odometry"]
+            r.alive = rs["alive"]
+            r.collisions = rs["collisions"]
+            self.space.reindex_shapes_for_body(r.body)
