@@ -1,10 +1,257 @@
-"""The `swarm` command line."""
+"""The `swarm` command line. Commands only parse options and call one function each."""
+
+from __future__ import annotations
+
+import json
+import logging
+import sys
+from pathlib import Path
+
 import click
 
+from swarm.settings import Settings, SettingsError, describe
 
-@click.group(context_settings={"help_option_names": ["-h", "--help"]})
-def cli() -> None:
-    """swarm-map: multi-robot exploration and map building (IAS-SS)."""
+ENDPOINT_HELP = "Zenoh endpoint of the run's router, e.g. tcp/127.0.0.1:7447."
+
+
+class SwarmError(click.ClickException):
+    """A user error: printed as 'Error: ...', exit code 2."""
+
+    exit_code = 2
+
+
+def _settings(base: Settings, overrides: tuple[str, ...], **flags: object) -> Settings:
+    try:
+        s = base.replace(**{k: v for k, v in flags.items() if v is not None})
+        return s.with_overrides(list(overrides))
+    except SettingsError as exc:
+        raise SwarmError(f"{exc}. See `swarm settings` for every setting.") from None
+
+
+def _world_check(name: str):
+    from swarm.world import WorldError, load_world
+
+    try:
+        return load_world(name)
+    except WorldError as exc:
+        raise SwarmError(str(exc)) from None
+
+
+def _zconf(mode: str, connect: str | None, zenoh_config: str | None, listen: str | None = None,
+           **kw):
+    from swarm.transport import TransportError
+    from swarm.transport import zenoh_config as make
+
+    try:
+        return make(mode=mode, connect=[connect] if connect else [],
+                    listen=[listen] if listen else None, config_file=zenoh_config, **kw)
+    except TransportError as exc:
+        raise SwarmError(str(exc)) from None
+
+
+def _logging(verbose: int) -> None:
+    logging.basicConfig(level=logging.DEBUG if verbose > 1 else
+                        logging.INFO if verbose else logging.WARNING,
+                        format="%(asctime)s %(name)s %(levelname)s %(message)s")
+
+
+@click.group(context_settings={"help_option_names": ["-h", "--help"], "max_content_width": 100})
+@click.option("-v", "--verbose", count=True, help="More log output (-vv for debug).")
+@click.version_option(package_name="swarm-map")
+def cli(verbose: int) -> None:
+    """swarm-map: multi-robot exploration and map building with IAS-SS.
+
+    Each robot is its own process talking over Zenoh; a world server simulates physics
+    and sensors; a recorder logs everything to MCAP. Start with `swarm run`.
+    """
+    _logging(verbose)
+
+
+# -- the main job ---------------------------------------------------------------------
+
+@cli.command()
+@click.option("--world", default=None, help="Built-in world (empty, rooms1, rooms2) or a TOML path.")
+@click.option("--robots", type=click.IntRange(1, 64), default=None, help="Number of robots [3].")
+@click.option("--iterations", type=click.IntRange(1), default=None, help="Ticks to run [1000].")
+@click.option("--strategy", type=click.Choice(["ias-ss", "uniform"]), default=None,
+              help="Steering strategy [ias-ss].")
+@click.option("--integration/--no-integration", default=None,
+              help="Merge maps of robots that meet [on].")
+@click.option("--radius", type=float, default=None, help="Communication radius R_C [m] [8].")
+@click.option("--seed", type=click.IntRange(0), default=None, help="Run seed [0].")
+@click.option("--out", type=click.Path(file_okay=False, path_type=Path), default=None,
+              help="Output directory [runs/<run-id>].")
+@click.option("--run-id", default=None, help="Run id (the Zenoh key prefix) [fresh].")
+@click.option("--listen", default=None, help="Router endpoint for outside tools [a free port].")
+@click.option("--zenoh-config", type=click.Path(exists=True, dir_okay=False), default=None,
+              help="Zenoh JSON5 config for every process (deploy/*.json5); flags override it.")
+@click.option("--set", "overrides", multiple=True, metavar="KEY=VALUE",
+              help="Any setting (see `swarm settings`); repeatable.")
+@click.option("--realtime", type=click.FloatRange(0), default=None,
+              help="Pace the clock at X times real time (0: as fast as possible).")
+@click.option("--timeout", type=click.FloatRange(1), default=None,
+              help="Give up after this many wall seconds.")
+@click.option("--quiet", is_flag=True, help="No progress bar and no table.")
+def run(world, robots, iterations, strategy, integration, radius, seed, out, run_id, listen,
+        zenoh_config, overrides, realtime, timeout, quiet) -> None:
+    """Run the whole system: router, recorder, world server and one agent per robot.
+
+    Writes OUT/run.mcap (open it in Foxglove), OUT/summary.json, OUT/maps.png and prints
+    a table of each robot's figures. Ctrl-C stops every process and keeps the log.
+    """
+    from swarm import launcher
+
+    s = _settings(Settings(), overrides, world=world, robots=robots, iterations=iterations,
+                  strategy=strategy, integration=integration, radius=radius, seed=seed,
+                  realtime=realtime)
+    _world_check(s.world)
+    rid = run_id or launcher.new_run_id(s)
+    try:
+        from swarm.keys import check_run_id
+        check_run_id(rid)
+    except ValueError as exc:
+        raise SwarmError(f"--run-id: {exc}") from None
+    out = out or Path("runs") / rid
+    code, _ = launcher.run(s, launcher.Launch(out=out, run_id=rid, listen=listen,
+                                              zenoh_config=zenoh_config, quiet=quiet,
+                                              progress=not quiet, timeout=timeout))
+    sys.exit(code)
+
+
+@cli.command()
+def settings() -> None:
+    """List every setting with its default, unit and meaning."""
+    rows = describe()
+    w0 = max(len(r[0]) for r in rows)
+    w1 = max(len(r[1]) for r in rows)
+    w2 = max(len(r[2]) for r in rows)
+    for name, default, unit, doc in rows:
+        click.echo(f"{name:<{w0}}  {default:<{w1}}  {unit:<{w2}}  {doc}")
+
+
+# -- the processes --------------------------------------------------------------------
+
+@cli.command()
+@click.option("--listen", default="tcp/127.0.0.1:7447", show_default=True,
+              help="Endpoint to listen on.")
+@click.option("--zenoh-config", type=click.Path(exists=True, dir_okay=False), default=None)
+@click.option("--ready-file", type=click.Path(dir_okay=False), default=None,
+              help="Write the listening endpoints here once open.")
+def router(listen, zenoh_config, ready_file) -> None:
+    """A Zenoh router (no zenohd needed): the rendezvous point of a run."""
+    from swarm.transport import TransportError, run_router
+
+    try:
+        run_router([listen], config_file=zenoh_config, ready_file=ready_file)
+    except TransportError as exc:
+        raise SwarmError(str(exc)) from None
+
+
+def _process_options(f):
+    f = click.option("--zenoh-config", type=click.Path(exists=True, dir_okay=False),
+                     default=None, help="Zenoh JSON5 config; flags override it.")(f)
+    f = click.option("--run-id", required=True, help="Run id shared by every process.")(f)
+    f = click.option("--connect", default="tcp/127.0.0.1:7447", show_default=True,
+                     help=ENDPOINT_HELP)(f)
+    f = click.option("--mode", type=click.Choice(["peer", "client"]), default="peer",
+                     show_default=True, help="Zenoh mode (the secure profile uses client).")(f)
+    return f
+
+
+@cli.command()
+@_process_options
+@click.option("--config", "config_file", type=click.Path(exists=True, dir_okay=False),
+              default=None, help="Settings as JSON (as written by `swarm run`).")
+@click.option("--world", default=None, help="World name or TOML path.")
+@click.option("--robots", type=click.IntRange(1, 64), default=None)
+@click.option("--iterations", type=click.IntRange(1), default=None)
+@click.option("--seed", type=click.IntRange(0), default=None)
+@click.option("--set", "overrides", multiple=True, metavar="KEY=VALUE")
+@click.option("--checkpoint-dir", type=click.Path(file_okay=False, path_type=Path), default=None,
+              help="Write world checkpoints here and resume from them after a restart.")
+@click.option("--join-timeout", type=float, default=60.0, show_default=True,
+              help="Seconds to wait for every robot to join.")
+def world(mode, connect, run_id, zenoh_config, config_file, world, robots, iterations, seed,
+          overrides, checkpoint_dir, join_timeout) -> None:
+    """The world server: pymunk physics, sensing and the lock-step clock."""
+    from world_server.server import serve
+
+    base = Settings()
+    if config_file:
+        try:
+            base = Settings.from_dict(json.loads(Path(config_file).read_text()))
+        except (SettingsError, json.JSONDecodeError) as exc:
+            raise SwarmError(f"{config_file}: {exc}") from None
+    s = _settings(base, overrides, world=world, robots=robots, iterations=iterations, seed=seed)
+    w = _world_check(s.world)
+    ckpt = None
+    if checkpoint_dir:
+        checkpoint_dir.mkdir(parents=True, exist_ok=True)
+        ckpt = checkpoint_dir / "world.ckpt"
+    sys.exit(serve(_zconf(mode, connect, zenoh_config), s, w, run_id, checkpoint=ckpt,
+                   join_timeout=join_timeout))
+
+
+@cli.command()
+@_process_options
+@click.option("--id", "robot", type=click.IntRange(0), required=True, help="Robot id K.")
+@click.option("--checkpoint-dir", type=click.Path(file_okay=False, path_type=Path), default=None,
+              help="Write checkpoints here; a restarted agent resumes from its latest.")
+@click.option("--join-timeout", type=float, default=60.0, show_default=True)
+def agent(mode, connect, run_id, zenoh_config, robot, checkpoint_dir, join_timeout) -> None:
+    """One robot agent: its own maps, IAS-SS steering, shares with robots in range."""
+    from robot_agent.agent import JoinError, run_agent
+
+    if checkpoint_dir:
+        checkpoint_dir.mkdir(parents=True, exist_ok=True)
+    try:
+        sys.exit(run_agent(_zconf(mode, connect, zenoh_config), robot, run_id,
+                           checkpoint_dir=checkpoint_dir, join_timeout=join_timeout))
+    except JoinError as exc:
+        raise click.ClickException(str(exc)) from None
+
+
+@cli.command()
+@_process_options
+@click.option("--out", type=click.Path(path_type=Path), required=True,
+              help="MCAP file or directory (a restarted recorder writes run.1.mcap, ...).")
+def record(mode, connect, run_id, zenoh_config, out) -> None:
+    """The recorder: every message of the run into one MCAP file."""
+    from swarm.recorder import record as rec
+
+    sys.exit(rec(_zconf(mode, connect, zenoh_config), run_id, out))
+
+
+# -- worlds ---------------------------------------------------------------------------
+
+@cli.group(invoke_without_command=True)
+@click.pass_context
+def worlds(ctx) -> None:
+    """List the built-in worlds (`swarm worlds show NAME` draws one)."""
+    if ctx.invoked_subcommand is None:
+        from swarm.world import builtin_worlds, load_world
+
+        for name in builtin_worlds():
+            w = load_world(name)
+            click.echo(f"{name:<8} {w.width:g} x {w.height:g} m, {w.sectors[0]} x {w.sectors[1]} "
+                       f"sectors, {len(w.walls)} walls")
+
+
+@worlds.command("show")
+@click.argument("name")
+@click.option("--png", type=click.Path(dir_okay=False, path_type=Path), default=None,
+              help="Write a picture instead of printing text.")
+def worlds_show(name, png) -> None:
+    """Print a world's layout as text, or write it as a PNG."""
+    from swarm.render import render_world
+    from swarm.world import world_text
+
+    w = _world_check(name)
+    if png:
+        render_world(w, png)
+        click.echo(f"wrote {png}")
+    else:
+        click.echo(world_text(w))
 
 
 def main() -> None:

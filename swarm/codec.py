@@ -156,3 +156,54 @@ def full_map_size(robot: RobotMap) -> int:
     """Bytes a whole compressed map would cost on the wire (for the comparison figure)."""
     tiles, _ = map_tiles(robot, None)
     return len(encode_tiles(tiles))
+
+
+class TileMap:
+    """A robot's map rebuilt from its snapshots (keyframe: all tiles; else: changed tiles).
+
+    This is how the recorder and the metrics see a robot's map: exactly the values it
+    published, in its own frame.
+    """
+
+    FILL = {"occupancy": 0.0, "pheromone": np.nan, "trace": 0}
+
+    def __init__(self, tile_cells: int, cell_size: float, rho: float = 0.0):
+        self.tile_cells = tile_cells
+        self.cell_size = cell_size
+        self.keep = 1.0 - rho
+        self.tiles: dict[str, dict[tuple[int, int], np.ndarray]] = {n: {} for n in LAYERS}
+        self.sent_at: dict[tuple[int, int], int] = {}  # pheromone tile -> its map time
+        self.time = -1  # map time of the latest snapshot
+
+    def apply(self, tiles: list[Tile], keyframe: bool, map_time: int) -> None:
+        if keyframe:
+            self.tiles = {n: {} for n in LAYERS}
+            self.sent_at = {}
+        for layer, tx, ty, vals in tiles:
+            self.tiles[layer][(tx, ty)] = vals
+            if layer == "pheromone":
+                self.sent_at[(tx, ty)] = map_time
+        self.time = map_time
+
+    def dense(self, layer: str) -> tuple[np.ndarray, tuple[float, float]]:
+        """[iy, ix] array over the layer's tile box and its lower-left corner [m]."""
+        tiles = self.tiles[layer]
+        dt = LAYER_DTYPES[layer]
+        tc = self.tile_cells
+        if not tiles:
+            return np.full((0, 0), self.FILL[layer], dtype=dt), (0.0, 0.0)
+        txs = [k[0] for k in tiles]
+        tys = [k[1] for k in tiles]
+        tx0, ty0 = min(txs), min(tys)
+        arr = np.full(((max(tys) - ty0 + 1) * tc, (max(txs) - tx0 + 1) * tc), self.FILL[layer],
+                      dtype=dt)
+        for (tx, ty), vals in tiles.items():
+            r, c = (ty - ty0) * tc, (tx - tx0) * tc
+            if layer == "pheromone":  # evaporate tiles not re-sent since an older snapshot
+                lag = max(self.time - self.sent_at.get((tx, ty), self.time), 0)
+                vals = (vals * self.keep ** lag).astype(dt) if lag else vals
+            arr[r:r + tc, c:c + tc] = vals
+        return arr, (tx0 * tc * self.cell_size, ty0 * tc * self.cell_size)
+
+    def layers(self) -> dict[str, tuple[np.ndarray, tuple[float, float]]]:
+        return {n: self.dense(n) for n in LAYERS}

@@ -28,6 +28,10 @@ class Keys:
         return self.prefix + "world/join"
 
     @property
+    def info(self) -> str:
+        return self.prefix + "world/info"
+
+    @property
     def truth(self) -> str:
         return self.prefix + "world/truth"
 

@@ -462,9 +462,28 @@ class Event(Message):
                 "text": _str("text", d["text"])}
 
 
+@dataclass(frozen=True)
+class RunInfo(Message):
+    """World -> anyone asking `world/info`: the run's settings and world file."""
+
+    TYPE: ClassVar[str] = "run-info"
+    run_id: str
+    settings: dict
+    world: str  # the world file's TOML text
+    tick: int
+
+    @classmethod
+    def _check(cls, d):
+        if not isinstance(d["settings"], dict):
+            raise MessageError("type", "settings must be a map")
+        return {"run_id": _str("run_id", d["run_id"], 64), "settings": d["settings"],
+                "world": _str("world", d["world"], 1 << 20), "tick": _int("tick", d["tick"], 0,
+                                                                           1 << 40)}
+
+
 MESSAGE_TYPES: dict[str, type[Message]] = {
     cls.TYPE: cls for cls in (JoinRequest, JoinReply, Sense, Sent, Inbox, Cmd, Share,
-                              MapSnapshot, Status, Truth, Event)
+                              MapSnapshot, Status, Truth, Event, RunInfo)
 }
 
 

@@ -64,3 +64,78 @@ def render_world(
     out = Path(path)
     fig.savefig(out, format="png")
     return out
+
+
+def _map_panel(ax, arr: np.ndarray, corner, cell: float, kind: str, title: str) -> None:
+    """One robot map in its own frame: occupancy (grey unknown, black free, white
+    occupied, as in the paper's Figure 5) or pheromone (blue low to red high, Figure 7)."""
+    h, w = arr.shape
+    extent = (corner[0], corner[0] + w * cell, corner[1], corner[1] + h * cell)
+    if kind == "occupancy":
+        img = np.full(arr.shape, 0.5)
+        img[arr < 0] = 0.0
+        img[arr > 0] = 1.0
+        ax.imshow(img, origin="lower", extent=extent, cmap="gray", vmin=0, vmax=1,
+                  interpolation="nearest")
+    else:
+        ax.imshow(np.ma.masked_invalid(arr), origin="lower", extent=extent, cmap="jet",
+                  vmin=0.0, vmax=1.0, interpolation="nearest")
+        ax.set_facecolor("#00007f")
+    ax.plot(0, 0, "r+", markersize=8)
+    ax.set_title(title, fontsize=9)
+    ax.set_aspect("equal")
+    ax.tick_params(labelsize=7)
+
+
+def render_run(run_path: str | Path, path: str | Path, max_robots: int = 10) -> Path:
+    """The paper's Figures 5-8 in one picture, from a run's log: the world with the true
+    trajectories, then per robot its final occupancy grid and pheromone map (own frame)."""
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.collections import LineCollection
+    from matplotlib.figure import Figure
+
+    from swarm.mcaplog import open_run
+    from swarm.summary import load
+
+    data = load(open_run(run_path), curves=False)
+    robots = sorted(data.maps)[:max_robots]
+    n = len(robots)
+    fig = Figure(figsize=(12, 4.2 + 3.4 * max(n, 1)), dpi=90)
+    FigureCanvasAgg(fig)
+    gs = fig.add_gridspec(1 + max(n, 1), 2, height_ratios=[1.4] + [1.0] * max(n, 1))
+    ax = fig.add_subplot(gs[0, :])
+    world = data.world
+    ax.add_collection(LineCollection(world.all_walls.reshape(-1, 2, 2), colors="black",
+                                     linewidths=1.8))
+    cols, rows = world.sectors
+    sw, sh = world.sector_size
+    for c in range(1, cols):
+        ax.axvline(c * sw, color="0.75", linestyle="--", linewidth=0.6)
+    for r in range(1, rows):
+        ax.axhline(r * sh, color="0.75", linestyle="--", linewidth=0.6)
+    for k, traj in sorted(data.trajectories.items()):
+        pts = np.asarray(traj).reshape(-1, 2)
+        if len(pts):
+            (line,) = ax.plot(pts[:, 0], pts[:, 1], linewidth=0.9, label=f"robot {k}")
+            ax.plot(pts[0, 0], pts[0, 1], "s", color=line.get_color(), markersize=5)
+            ax.plot(pts[-1, 0], pts[-1, 1], "o", color=line.get_color(), markersize=5)
+    ax.set_xlim(-0.5, world.width + 0.5)
+    ax.set_ylim(-0.5, world.height + 0.5)
+    ax.set_aspect("equal")
+    ax.legend(loc="upper right", fontsize=7, ncols=min(5, max(n, 1)))
+    ax.set_title(f"{world.name}: true trajectories ({data.ticks} iterations; square = start, "
+                 "dot = end)", fontsize=10)
+    cell = data.settings.cell_size
+    for row, k in enumerate(robots, start=1):
+        layers = data.maps[k].layers()
+        occ, oc = layers["occupancy"]
+        ph, pc = layers["pheromone"]
+        if occ.size:
+            _map_panel(fig.add_subplot(gs[row, 0]), occ, oc, cell, "occupancy",
+                       f"robot {k}: occupancy grid (own frame)")
+        if ph.size:
+            _map_panel(fig.add_subplot(gs[row, 1]), ph, pc, cell, "pheromone",
+                       f"robot {k}: pheromone map (own frame)")
+    fig.tight_layout()
+    fig.savefig(str(path))
+    return Path(path)

@@ -43,7 +43,7 @@ __all__ = [
 
 _REQUIRED = ("name", "width", "height", "sectors", "start")
 _OPTIONAL = ("walls",)
-_SNAP = 1e-9  # [cells] grid coordinates this close to an integer are taken as on the line
+_SNAP = 1e-9  # [cells] slack when counting the cells that cover a length
 _U_EPS = 1e-9  # [-] slack on a segment's parameter so rays through joints never leak
 _COLINEAR = 1e-12  # [m] a segment this close to a ray's line lies on it
 
@@ -280,32 +280,29 @@ def _grid_count(length: float, cell: float) -> int:
     return max(1, math.ceil(length / cell - _SNAP))
 
 
-def _snap(g: np.ndarray) -> np.ndarray:
-    r = np.round(g)
-    return np.where(np.abs(g - r) < _SNAP, r, g)
-
-
 def _segment_cells(
     seg: np.ndarray, cx: float, cy: float, ncols: int, nrows: int
 ) -> tuple[np.ndarray, np.ndarray]:
     """Indices (ix, iy) of every cell [ix*cx, (ix+1)*cx) x [iy*cy, (iy+1)*cy) the segment meets.
 
     The segment is cut where it crosses grid lines; each piece lies in one cell, so the
-    crossing points and the piece midpoints name every cell it meets. Cells are clamped to
-    the grid, so a segment on the far edge of the rectangle marks the last row or column.
+    crossing points and the piece midpoints name every cell it meets. Points are binned
+    with the same floor(x / cell) as `GroundTruth.cell_index`, so a wall and a point on it
+    agree on their cell. Cells are clamped to the grid: a segment on the far edge of the
+    rectangle marks the last row or column.
     """
-    gx0, gy0, gx1, gy1 = seg[0] / cx, seg[1] / cy, seg[2] / cx, seg[3] / cy
-    dx, dy = gx1 - gx0, gy1 - gy0
+    x0, y0, x1, y1 = (float(v) for v in seg)
     ts = [np.array([0.0, 1.0])]
-    for g0, d in ((gx0, dx), (gy0, dy)):
-        if d != 0.0:
-            lo, hi = sorted((g0, g0 + d))
+    for a, b, c in ((x0, x1, cx), (y0, y1, cy)):
+        if a != b:
+            lo, hi = sorted((a / c, b / c))
             ks = np.arange(math.floor(lo) + 1, math.ceil(hi), dtype=np.float64)
-            ts.append((ks - g0) / d)
+            ts.append((ks * c - a) / (b - a))
     t = np.unique(np.clip(np.concatenate(ts), 0.0, 1.0))
     t = np.concatenate([t, 0.5 * (t[:-1] + t[1:])])
-    ix = np.floor(_snap(gx0 + t * dx)).astype(np.int64)
-    iy = np.floor(_snap(gy0 + t * dy)).astype(np.int64)
+    # (1 - t) a + t b is exact at both ends, so the end cells are those of the end points
+    ix = np.floor(((1.0 - t) * x0 + t * x1) / cx).astype(np.int64)
+    iy = np.floor(((1.0 - t) * y0 + t * y1) / cy).astype(np.int64)
     return np.clip(ix, 0, ncols - 1), np.clip(iy, 0, nrows - 1)
 
 
@@ -406,7 +403,7 @@ def ray_cast(
         # p + t d = a + u e  =>  t = (w x e) / (d x e),  u = (w x d) / (d x e)
         den = dx * ey - dy * ex
         u_num = wx * dy - wy * dx  # also the signed offset of a from the ray's line
-        with np.errstate(divide="ignore", invalid="ignore"):
+        with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
             t = (wx * ey - wy * ex) / den
             u = u_num / den
         hit = (t >= 0.0) & (u >= -_U_EPS) & (u <= 1.0 + _U_EPS)

@@ -9,7 +9,7 @@ import textwrap
 
 import numpy as np
 import pytest
-from hypothesis import given, settings
+from hypothesis import example, given, settings
 from hypothesis import strategies as st
 from scipy import ndimage
 
@@ -109,7 +109,7 @@ def test_world_equality_and_hash():
 
 def test_syntax_error_names_the_line():
     err = refused(GOOD + "width = = 3\n", "(syntax)")
-    assert "line 11" in err.reason
+    assert "line 10" in err.reason
 
 
 @pytest.mark.parametrize("key", ["name", "width", "height", "sectors", "start"])
@@ -363,6 +363,8 @@ def _closed_cells_meeting(seg, cell, cols, rows):
 
 @settings(max_examples=30, deadline=None)
 @given(st.lists(st.floats(0.5, 3.5), min_size=4, max_size=4))
+@example([1.0, 1.0, 2.0, 1.4999999999999996])  # an end just below a grid line
+@example([0.5, 0.5, 3.5, 3.5])  # through cell corners
 def test_rasterise_marks_exactly_the_crossed_cells(c):
     if math.hypot(c[2] - c[0], c[3] - c[1]) < 1e-3:
         return
@@ -372,11 +374,14 @@ def test_rasterise_marks_exactly_the_crossed_cells(c):
     occ[[0, -1], :] = False
     occ[:, [0, -1]] = False
     marked = {(int(ix), int(iy)) for iy, ix in zip(*np.nonzero(occ), strict=True)}
-    # every point of the segment lies in a marked cell
+    # every point of the segment lies in a marked cell: the two ends exactly, and samples
+    # along it except those within rounding of a grid line
     t = np.linspace(0.0, 1.0, 4001)
-    px, py = c[0] + t * (c[2] - c[0]), c[1] + t * (c[3] - c[1])
-    ix = np.floor(px / cell).astype(int)
-    iy = np.floor(py / cell).astype(int)
+    gx = ((1 - t) * c[0] + t * c[2]) / cell
+    gy = ((1 - t) * c[1] + t * c[3]) / cell
+    clear = (np.abs(gx - np.round(gx)) > 1e-9) & (np.abs(gy - np.round(gy)) > 1e-9)
+    clear[[0, -1]] = True
+    ix, iy = np.floor(gx[clear]).astype(int), np.floor(gy[clear]).astype(int)
     assert set(zip(ix.tolist(), iy.tolist(), strict=True)) <= marked
     # and every marked cell touches the segment
     assert marked <= _closed_cells_meeting(c, cell, 16, 16)
@@ -421,9 +426,7 @@ def reachable_sectors(world: World, cell: float = 0.1) -> tuple[np.ndarray, np.n
     reach = np.isin(labels, start_labels[start_labels > 0])
     free = ~blocked
     some = np.array([(reach & (gt.sector == s)).any() for s in range(world.n_sectors)])
-    every = np.array(
-        [not (free & ~reach & (gt.sector == s)).any() for s in range(world.n_sectors)]
-    )
+    every = np.array([not (free & ~reach & (gt.sector == s)).any() for s in range(world.n_sectors)])
     return some, every
 
 
@@ -437,8 +440,14 @@ def test_builtin_world_is_connected(name):
 def test_connectivity_check_finds_a_closed_room():
     w = load_world("rooms1")
     # close the doorway B-C: room C (sectors 16, 17, 22, 23) is then shut off
-    closed = World(w.name, w.width, w.height, w.sectors, w.start,
-                   np.vstack([w.walls, [[20.0, 11.0, 20.0, 14.0]]]))  # fmt: skip
+    closed = World(
+        w.name,
+        w.width,
+        w.height,
+        w.sectors,
+        w.start,
+        np.vstack([w.walls, [[20.0, 11.0, 20.0, 14.0]]]),
+    )
     some, every = reachable_sectors(closed)
     assert set(np.flatnonzero(~some)) == {16, 17, 22, 23}
     assert not every[16]
@@ -518,8 +527,14 @@ def _reference_cast(walls, origin, angle, max_range, circles, tol):
     best = max_range
     for x0, y0, x1, y1 in walls:
         # ray frame: origin at the ray's start, x along the ray
-        ax, ay = c * (x0 - origin[0]) + s * (y0 - origin[1]), -s * (x0 - origin[0]) + c * (y0 - origin[1])
-        bx, by = c * (x1 - origin[0]) + s * (y1 - origin[1]), -s * (x1 - origin[0]) + c * (y1 - origin[1])
+        ax, ay = (
+            c * (x0 - origin[0]) + s * (y0 - origin[1]),
+            -s * (x0 - origin[0]) + c * (y0 - origin[1]),
+        )
+        bx, by = (
+            c * (x1 - origin[0]) + s * (y1 - origin[1]),
+            -s * (x1 - origin[0]) + c * (y1 - origin[1]),
+        )
         if tol >= 0:
             # part of the segment within tol of the x-axis, then its nearest x >= -tol
             if abs(by - ay) < 1e-15:
@@ -554,11 +569,17 @@ coord = st.floats(0.0, 20.0, allow_nan=False)
 @given(
     walls=st.lists(st.tuples(coord, coord, coord, coord), min_size=1, max_size=8),
     rays=st.lists(
-        st.tuples(coord, coord, st.one_of(st.floats(-math.pi, math.pi),
-                                          st.sampled_from([0.0, math.pi / 2, math.pi, -math.pi / 2]))),
+        st.tuples(
+            coord,
+            coord,
+            st.one_of(
+                st.floats(-math.pi, math.pi),
+                st.sampled_from([0.0, math.pi / 2, math.pi, -math.pi / 2]),
+            ),
+        ),
         min_size=1,
         max_size=6,
-    ),  # fmt: skip
+    ),
     discs=st.lists(st.tuples(coord, coord, st.floats(0.05, 2.0)), max_size=3),
 )
 def test_ray_cast_matches_reference(walls, rays, discs):
@@ -584,10 +605,10 @@ def test_world_text():
     assert len(pic) == 20 and all(len(ln) == 60 for ln in pic)
     assert set("".join(pic)) == {"#", ".", "S"}
     assert pic[0] == "#" * 60 and pic[-1] == "#" * 60
-    assert pic[1][1] == "S" and "S" not in "".join(pic[10:])
-    # the wall y = 10 is one row with its two doorways showing as gaps
-    row = pic[10]
-    assert row.count(".") >= 4 and row.strip("#").count("#") > 30
+    assert pic[1][1] == "S" and "S" not in "".join(pic[6:])
+    # the wall y = 10 (the 10th row from the top) shows its two doorways as gaps
+    row = pic[9]
+    assert [len(g) for g in row.split("#") if g] == [3, 3]
 
 
 def test_render_world_png(tmp_path):

@@ -1,0 +1,254 @@
+"""The recorder process: every message of a run into one MCAP file (DESIGN section 9).
+
+Raw wire messages go byte for byte to `/zenoh/<key>` (msgpack, schema `swarm.<Type>`);
+decoded ones also become Foxglove messages: `/tf`, `/robot_<k>/scan`, the three map grids
+per robot, `/scene` and `/log`. Log time is simulated time (t * dt), so a run's log is the
+same whatever the machine's speed. The file is flushed at least once a wall-clock second;
+a restarted recorder writes the next segment (`run.1.mcap`, ...).
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import time
+from pathlib import Path
+
+import msgpack
+import numpy as np
+
+from swarm import foxglove
+from swarm.codec import TileMap, decode_tiles
+from swarm.errors import MessageError
+from swarm.keys import Keys
+from swarm.maps import beam_angles
+from swarm.mcaplog import RunWriter, next_segment_path
+from swarm.messages import (
+    Event,
+    MapSnapshot,
+    Message,
+    RunInfo,
+    Sense,
+    Status,
+    Truth,
+)
+from swarm.settings import Settings
+from swarm.world import World, parse_world
+
+log = logging.getLogger("swarm.recorder")
+
+SCHEMA_OF_KIND = {
+    "sense": "swarm.Sense", "inbox": "swarm.Inbox", "cmd": "swarm.Cmd", "sent": "swarm.Sent",
+    "share": "swarm.Share", "map": "swarm.MapSnapshot", "status": "swarm.Status",
+    "truth": "swarm.Truth", "events": "swarm.Event",
+}
+DECODERS: dict[str, type[Message]] = {
+    "sense": Sense, "map": MapSnapshot, "status": Status, "truth": Truth, "events": Event,
+}
+SCENE_WALLS_EVERY = 50  # ticks between repeats of the static scene (walls, sectors)
+
+
+def key_kind(stripped: str) -> str:
+    """`robot/3/share/1` -> `share`; `world/truth` -> `truth`."""
+    parts = stripped.split("/")
+    if parts[0] == "robot" and len(parts) >= 3:
+        return parts[2]
+    return parts[-1]
+
+
+class Recorder:
+    """Turns the run's messages into MCAP records; no I/O but the writer."""
+
+    def __init__(self, writer: RunWriter, keys: Keys):
+        self.w = writer
+        self.keys = keys
+        self.settings: Settings | None = None
+        self.world: World | None = None
+        self.maps: dict[int, TileMap] = {}
+        self.dt = 0.1
+        self.last_ns = 0
+        self.ended = False
+        self.started_wall: float | None = None
+        self.ended_wall: float | None = None
+        self.messages = 0
+        self.rejected: dict[str, int] = {}
+
+    def stamp(self, t: int) -> int:
+        return int(round(t * self.dt * 1e9))
+
+    def set_info(self, info: RunInfo) -> None:
+        if self.settings is not None:
+            return
+        self.settings = Settings.from_dict(info.settings)
+        self.dt = self.settings.dt
+        try:
+            self.world = parse_world(info.world, "world.toml")
+        except ValueError:
+            self.world = None
+        meta = dict(self.settings.to_dict())
+        meta["run_id"] = info.run_id
+        self.w.start(meta)
+        self.w.attach("world.toml", info.world.encode(), "application/toml")
+
+    def handle(self, key: str, payload: bytes) -> None:
+        """Log one wire message raw, then as Foxglove messages when it decodes."""
+        stripped = self.keys.strip(key)
+        kind = key_kind(stripped)
+        self.messages += 1
+        decoder = DECODERS.get(kind)
+        msg: Message | None = None
+        if decoder is not None:
+            try:
+                msg = decoder.decode(payload)
+            except MessageError as err:
+                self.rejected[err.reason] = self.rejected.get(err.reason, 0) + 1
+        t = getattr(msg, "t", None)
+        if t is None:
+            try:  # the tick of any other message, without trusting it further
+                head = msgpack.unpackb(payload, raw=False)
+                t = head.get("t") if isinstance(head, dict) else None
+            except Exception:
+                t = None
+        ns = self.stamp(t) if isinstance(t, int) and 0 <= t < 1 << 40 else self.last_ns
+        self.last_ns = max(self.last_ns, ns)
+        self.w.write_raw("/zenoh/" + stripped, SCHEMA_OF_KIND.get(kind, "swarm.Unknown"),
+                         payload, ns)
+        if msg is None:
+            return
+        robot = self.keys.robot_of(key)
+        if isinstance(msg, Sense):
+            self._sense(msg, ns)
+        elif isinstance(msg, Truth):
+            self._truth(msg, ns)
+        elif isinstance(msg, MapSnapshot) and robot == msg.robot:
+            self._map(msg, ns)
+        elif isinstance(msg, Event):
+            level = {"rejected": "WARNING", "death": "WARNING", "late": "WARNING"}.get(msg.kind,
+                                                                                     "INFO")
+            self.w.write_proto("/log", foxglove.log(f"[{msg.kind}] {msg.text}", stamp_ns=ns,
+                                                    level=level, name=msg.source), ns)
+            if msg.source == "world" and msg.kind == "start":
+                self.started_wall = time.monotonic()
+            if msg.source == "world" and msg.kind in ("end", "stopped"):
+                self.ended = True
+                self.ended_wall = time.monotonic()
+
+    def _sense(self, msg: Sense, ns: int) -> None:
+        k = msg.robot
+        s = self.settings
+        if s is not None:
+            ang = beam_angles(s)
+            scan = foxglove.laser_scan(msg.ranges, frame_id=f"robot_{k}", stamp_ns=ns,
+                                       start_angle=float(ang[0]), end_angle=float(ang[-1]))
+            self.w.write_proto(f"/robot_{k}/scan", scan, ns)
+        x, y, th = msg.pose
+        self.w.write_proto("/tf", foxglove.frame_transforms(
+            [(f"robot_{k}/map", f"robot_{k}", x, y, th)], ns), ns)
+
+    def _truth(self, msg: Truth, ns: int) -> None:
+        tfs = [("world", f"robot_{k}/map", x, y, th) for k, x, y, th in msg.starts]
+        tfs += [("world", f"robot_{r.robot}/truth", r.x, r.y, r.theta) for r in msg.robots]
+        self.w.write_proto("/tf", foxglove.frame_transforms(tfs, ns), ns)
+        pos = {r.robot: (r.x, r.y) for r in msg.robots}
+        radius = self.settings.robot_radius if self.settings else 0.22
+        robots = [(r.robot, r.x, r.y, r.theta, radius, r.alive) for r in msg.robots]
+        links = [(*pos[i], *pos[j]) for i, j in msg.links if i in pos and j in pos]
+        static = self.world is not None and msg.t % SCENE_WALLS_EVERY == 0
+        walls = self.world.all_walls if static and self.world is not None else None
+        sectors = ([self.world.sector_bounds(i) for i in range(self.world.n_sectors)]
+                   if static and self.world is not None else ())
+        self.w.write_proto("/scene", foxglove.scene_update(stamp_ns=ns, walls=walls,
+                                                           sectors=sectors, robots=robots,
+                                                           links=links), ns)
+
+    def _map(self, msg: MapSnapshot, ns: int) -> None:
+        s = self.settings
+        if s is None:
+            return
+        k = msg.robot
+        tm = self.maps.setdefault(k, TileMap(s.tile_cells, s.cell_size, s.rho))
+        try:
+            tiles = decode_tiles(msg.tiles, s.tile_cells, s.max_message_bytes)
+        except MessageError as err:
+            self.rejected[err.reason] = self.rejected.get(err.reason, 0) + 1
+            return
+        tm.apply(tiles, msg.keyframe, msg.map_time)
+        frame = f"robot_{k}/map"
+        occ, corner = tm.dense("occupancy")
+        if occ.size:
+            self.w.write_proto(f"/robot_{k}/occupancy", foxglove.grid(
+                foxglove.occupancy_percent(occ), frame_id=frame, origin_xy=corner,
+                cell_size=s.cell_size, stamp_ns=ns, field_name="occupancy"), ns)
+        ph, corner = tm.dense("pheromone")
+        if ph.size:
+            self.w.write_proto(f"/robot_{k}/pheromone", foxglove.grid(
+                ph.astype(np.float32), frame_id=frame, origin_xy=corner, cell_size=s.cell_size,
+                stamp_ns=ns, field_name="tau"), ns)
+        tr, corner = tm.dense("trace")
+        if tr.size:
+            self.w.write_proto(f"/robot_{k}/trace", foxglove.grid(
+                tr, frame_id=frame, origin_xy=corner, cell_size=s.cell_size, stamp_ns=ns,
+                field_name="visited"), ns)
+
+
+def record(conf, run_id: str, out: Path, *, quiet_after_end: float = 1.0,
+           info_timeout: float = 120.0) -> int:
+    """Record run `run_id` into `out` (a file path or a directory) until the run ends."""
+    from swarm.transport import Mailbox, StopFlag, declare_token, open_session
+
+    stop = StopFlag()
+    keys = Keys(run_id)
+    out = Path(out)
+    if out.suffix != ".mcap":
+        out.mkdir(parents=True, exist_ok=True)
+        out = out / "run.mcap"
+    else:
+        out.parent.mkdir(parents=True, exist_ok=True)
+    path = next_segment_path(out) if out.exists() else out
+    try:
+        with open_session(conf) as z, RunWriter(path) as writer:
+            rec = Recorder(writer, keys)
+            token = declare_token(z, keys.prefix, "recorder")
+            box = Mailbox(z, keys.everything, capacity=16384, max_poll_s=5e-4)
+            started = time.monotonic()
+            last_ask = 0.0
+            end_seen_at: float | None = None
+            try:
+                while not stop.is_set():
+                    if rec.settings is None and time.monotonic() - last_ask > 0.5:
+                        last_ask = time.monotonic()
+                        for reply in z.get(keys.info, timeout=1.0):
+                            if reply.ok is not None:
+                                try:
+                                    rec.set_info(RunInfo.decode(reply.ok.payload.to_bytes()))
+                                except MessageError as err:
+                                    log.warning("bad run info: %s", err)
+                        if rec.settings is None and time.monotonic() - started > info_timeout:
+                            log.error("no world server answered %s within %.0f s", keys.info,
+                                      info_timeout)
+                    item = box.get(timeout=0.05)
+                    if item is not None:
+                        rec.handle(*item)
+                        for extra in box.drain():
+                            rec.handle(*extra)
+                        if rec.ended and end_seen_at is None:
+                            end_seen_at = time.monotonic()
+                    elif end_seen_at is not None and \
+                            time.monotonic() - end_seen_at > quiet_after_end:
+                        break
+                    writer.maybe_flush()
+                for extra in box.drain():
+                    rec.handle(*extra)
+            finally:
+                box.close()
+                token.undeclare()
+            wall = (round(rec.ended_wall - rec.started_wall, 3)
+                    if rec.started_wall is not None and rec.ended_wall is not None else None)
+            writer.add_metadata("recorder", {"messages": rec.messages, "wall_time_s": wall,
+                                             "undecodable": json.dumps(rec.rejected),
+                                             "segment": path.name,
+                                             "ended": rec.ended})
+        return 0
+    finally:
+        stop.restore()
+

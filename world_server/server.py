@@ -1,0 +1,248 @@
+"""The world server process: owns `WorldSim`, runs the lock-step clock over Zenoh.
+
+Tick t (DESIGN section 7, with the second phase that tells each agent what to await):
+1. publish `robot/<k>/sense` to every alive robot;
+2. collect `robot/<k>/sent` (the shares k published this tick) from every alive robot;
+3. publish `robot/<k>/inbox` {senders}: exactly the shares robot k must wait for;
+4. collect `robot/<k>/cmd`; publish `world/truth`; step the physics by dt.
+A robot whose liveliness token vanishes is not waited for (it halts and stays as an
+obstacle); a robot that is late past `tick_timeout` is skipped for that tick.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import threading
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import zenoh
+
+from swarm.atomic import write_atomic
+from swarm.errors import MessageError
+from swarm.keys import PROTOCOL_VERSION, Keys
+from swarm.messages import Cmd, Event, Inbox, JoinReply, JoinRequest, RunInfo, Sent
+from swarm.settings import Settings
+from swarm.transport import Mailbox, Presence, StopFlag, declare_token, open_session, put
+from swarm.world import World
+from world_server.sim import WorldSim
+
+log = logging.getLogger("swarm.world")
+
+
+@dataclass
+class Clock:
+    """Bookkeeping the summary reports: stalls and per-robot lost ticks."""
+
+    stalled_ticks: int = 0
+    lost: dict[int, int] = field(default_factory=dict)
+
+
+class WorldServer:
+    """The world server's wiring; `run()` returns when the run ends or is stopped."""
+
+    def __init__(self, session: zenoh.Session, settings: Settings, world: World, run_id: str,
+                 *, stop: StopFlag | None = None, checkpoint: Path | None = None,
+                 join_timeout: float = 60.0, progress: bool = False):
+        self.z = session
+        self.s = settings
+        self.world = world
+        self.keys = Keys(run_id)
+        self.stop = stop or StopFlag()
+        self.checkpoint_path = checkpoint
+        self.join_timeout = join_timeout
+        self.progress = progress
+        self.sim = WorldSim(settings, world)
+        self.clock = Clock()
+        self.joined: set[int] = set()
+        self._lock = threading.Lock()
+        self.rejected: dict[str, int] = {}
+        self.resumed = False
+        if checkpoint is not None and checkpoint.exists():
+            self.sim.restore(checkpoint.read_bytes())
+            self.resumed = True
+
+    # -- messages out -----------------------------------------------------------------
+    def event(self, kind: str, text: str, *, robot: int = -1, reason: str = "") -> None:
+        put(self.z, self.keys.events, Event(t=self.sim.t, kind=kind, robot=robot,
+                                            source="world", reason=reason, text=text).encode())
+
+    def reject(self, key: str, err: MessageError) -> None:
+        self.rejected[err.reason] = self.rejected.get(err.reason, 0) + 1
+        self.event("rejected", f"dropped a message on {self.keys.strip(key)}: {err.detail}",
+                   robot=self.keys.robot_of(key) if self.keys.robot_of(key) is not None else -1,
+                   reason=err.reason)
+
+    # -- queryables (zenoh callback threads) -------------------------------------------
+    def _on_join(self, query: zenoh.Query) -> None:
+        try:
+            payload = query.payload.to_bytes() if query.payload is not None else b""
+            req = JoinRequest.decode(payload)
+            if req.protocol != PROTOCOL_VERSION:
+                raise MessageError("version", f"agent speaks protocol {req.protocol}")
+            if req.robot >= self.s.robots:
+                reply = JoinReply(accepted=False, reason=f"this run has robots 0..{self.s.robots - 1}",
+                                  settings={}, tick=self.sim.t)
+            else:
+                with self._lock:
+                    rejoin = req.robot in self.joined
+                    self.joined.add(req.robot)
+                reply = JoinReply(accepted=True, reason="rejoin" if rejoin else "",
+                                  settings=self.s.to_dict(), tick=self.sim.t)
+            query.reply(query.key_expr, reply.encode())
+        except MessageError as err:
+            self.reject(str(query.key_expr), err)
+            query.reply_err(f"join refused: {err}".encode())
+        except Exception as exc:  # never raise out of a callback
+            log.exception("join handler failed: %s", exc)
+
+    def _on_info(self, query: zenoh.Query) -> None:
+        try:
+            info = RunInfo(run_id=self.keys.run_id, settings=self.s.to_dict(),
+                           world=self.world.source, tick=self.sim.t)
+            query.reply(query.key_expr, info.encode())
+        except Exception as exc:  # never raise out of a callback
+            log.exception("info handler failed: %s", exc)
+
+    # -- the clock ----------------------------------------------------------------------
+    def _alive_now(self, presence: Presence) -> set[int]:
+        """Robots that joined and whose liveliness token is present; deaths are logged."""
+        with self._lock:
+            joined = set(self.joined)
+        alive = {k for k in joined if presence.is_alive(Keys.robot_alive_suffix(k))}
+        for k in range(self.s.robots):
+            was = self.sim.robots[k].alive
+            now = k in alive
+            if was and not now:
+                self.sim.set_alive(k, False)
+                self.event("death", f"robot {k} is gone (liveliness lost); it halts in place",
+                           robot=k)
+            elif now and not was:
+                self.sim.set_alive(k, True)
+                self.event("rejoin", f"robot {k} is back", robot=k)
+        return alive
+
+    def _collect(self, box: Mailbox, kind: type, t: int, expect: set[int], presence: Presence,
+                 ) -> dict[int, object]:
+        """Messages of `kind` for tick t from every robot of `expect` that stays alive."""
+        got: dict[int, object] = {}
+        deadline = time.monotonic() + self.s.tick_timeout
+        waiting = set(expect)
+        while waiting and not self.stop.is_set():
+            item = box.get(timeout=0.05)
+            if item is None:
+                waiting = {k for k in waiting
+                           if presence.is_alive(Keys.robot_alive_suffix(k))}
+                if time.monotonic() > deadline:
+                    for k in sorted(waiting):
+                        self.clock.lost[k] = self.clock.lost.get(k, 0) + 1
+                        self.event("late", f"robot {k} sent no {kind.TYPE} for tick {t} within "
+                                   f"{self.s.tick_timeout} s; it stands still this tick", robot=k)
+                    self.clock.stalled_ticks += 1
+                    break
+                continue
+            key, payload = item
+            k = self.keys.robot_of(key)
+            try:
+                if k is None:
+                    raise MessageError("key", "not a robot key")
+                msg = kind.decode(payload, sender=k, max_bytes=self.s.max_message_bytes)
+                if msg.t != t:
+                    raise MessageError("stale" if msg.t < t else "future",
+                                       f"{kind.TYPE} for tick {msg.t} during tick {t}")
+                if k not in expect:
+                    raise MessageError("unexpected", f"robot {k} is not in this tick")
+            except MessageError as err:
+                self.reject(key, err)
+                continue
+            got[k] = msg
+            waiting.discard(k)
+        return got
+
+    def wait_for_robots(self, presence: Presence) -> bool:
+        deadline = time.monotonic() + self.join_timeout
+        while not self.stop.is_set():
+            with self._lock:
+                joined = set(self.joined)
+            if all(presence.is_alive(Keys.robot_alive_suffix(k)) for k in range(self.s.robots)) \
+                    and len(joined) == self.s.robots:
+                return True
+            if time.monotonic() > deadline:
+                missing = sorted(set(range(self.s.robots)) - joined)
+                log.error("robots %s did not join within %.0f s; start them with "
+                          "`swarm agent --id K --run-id %s --connect ...`", missing,
+                          self.join_timeout, self.keys.run_id)
+                return False
+            time.sleep(0.01)
+        return False
+
+    def run(self) -> int:
+        """Serve the run; 0 when every tick completed."""
+        k = self.keys
+        s = self.s
+        token = declare_token(self.z, k.prefix, "world")
+        join_q = self.z.declare_queryable(k.join, self._on_join)
+        info_q = self.z.declare_queryable(k.info, self._on_info)
+        sent_box = Mailbox(self.z, k.all_sent, capacity=4096, max_poll_s=2e-4)
+        cmd_box = Mailbox(self.z, k.all_cmds, capacity=4096, max_poll_s=2e-4)
+        presence = Presence(self.z, k.prefix)
+        try:
+            self.event("world-start", f"world '{self.world.name}' up for {s.robots} robots, "
+                       f"{s.iterations} iterations" + (f", resumed at tick {self.sim.t}"
+                                                       if self.resumed else ""))
+            if not self.wait_for_robots(presence):
+                return 3
+            self.event("start", f"all {s.robots} robots joined; clock starts at {self.sim.t}")
+            t_wall = time.monotonic()
+            while self.sim.t < s.iterations and not self.stop.is_set():
+                t = self.sim.t
+                alive = self._alive_now(presence)
+                senses = self.sim.sense_all()
+                for r, sense in senses.items():
+                    if r in alive:
+                        put(self.z, k.sense(r), sense.encode())
+                expect = set(alive)
+                sent = self._collect(sent_box, Sent, t, expect, presence)
+                inbox: dict[int, list[int]] = {r: [] for r in expect}
+                for r in sorted(sent):
+                    for j in sent[r].to:  # type: ignore[attr-defined]
+                        if j in inbox:
+                            inbox[j].append(r)
+                for r in sorted(expect):
+                    put(self.z, k.inbox(r), Inbox(t=t, robot=r, senders=tuple(inbox[r])).encode())
+                cmds = self._collect(cmd_box, Cmd, t, set(sent) & expect, presence)
+                put(self.z, k.truth, self.sim.truth().encode())
+                self.sim.step(cmds)  # type: ignore[arg-type]
+                if self.checkpoint_path is not None and self.sim.t % s.checkpoint_every == 0:
+                    write_atomic(self.checkpoint_path, self.sim.checkpoint())
+                if s.realtime > 0:
+                    target = t_wall + self.sim.t * s.dt / s.realtime
+                    delay = target - time.monotonic()
+                    if delay > 0:
+                        self.stop.wait(delay)
+            done = self.sim.t >= s.iterations
+            self.event("end" if done else "stopped",
+                       json.dumps({"ticks": self.sim.t, "stalled_ticks": self.clock.stalled_ticks,
+                                   "lost": self.clock.lost, "rejected": self.rejected}))
+            return 0 if done else 1
+        finally:
+            presence.close()
+            sent_box.close()
+            cmd_box.close()
+            join_q.undeclare()
+            info_q.undeclare()
+            token.undeclare()
+
+
+def serve(conf: zenoh.Config, settings: Settings, world: World, run_id: str, *,
+          checkpoint: Path | None = None, join_timeout: float = 60.0) -> int:
+    """Open a session and serve one run (the `swarm world` command)."""
+    stop = StopFlag()
+    try:
+        with open_session(conf) as session:
+            return WorldServer(session, settings, world, run_id, stop=stop,
+                               checkpoint=checkpoint, join_timeout=join_timeout).run()
+    finally:
+        stop.restore()
