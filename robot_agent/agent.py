@@ -44,6 +44,8 @@ class Agent:
         self.join_timeout = join_timeout
         self.brain: RobotBrain | None = None
         self.pending: dict[tuple[int, int], Share] = {}  # (t, sender) -> share
+        self.inboxes: dict[int, Inbox] = {}  # t -> the world's list of shares sent to us
+        self.senses: list[Sense] = []
         self.rejected: dict[str, int] = {}
 
     # -- helpers ------------------------------------------------------------------------
@@ -103,74 +105,61 @@ class Agent:
         raise JoinError("stopped before joining")
 
     # -- the tick -------------------------------------------------------------------------
-    def _next_sense(self, box: Mailbox) -> Sense | None:
+    def _receive(self, box: Mailbox, timeout: float) -> bool:
+        """Take one message (waiting at most `timeout`) and file it; False if none came."""
+        item = box.get(timeout=timeout)
+        if item is None:
+            return False
+        key, payload = item
         brain = self.brain
         assert brain is not None
-        while not self.stop.is_set():
-            item = box.get(timeout=0.1)
-            if item is None:
-                continue
-            key, payload = item
-            try:
-                sense = Sense.decode(payload, max_bytes=brain.s.max_message_bytes)
+        cap = brain.s.max_message_bytes
+        parts = self.keys.strip(key).split("/")
+        kind = parts[2] if len(parts) >= 3 else ""
+        try:
+            if kind == "sense":
+                sense = Sense.decode(payload, max_bytes=cap)
                 if sense.robot != self.id:
                     raise MessageError("sender", f"sense for robot {sense.robot}")
                 if sense.t <= brain.last_tick:
                     raise MessageError("stale", f"sense of tick {sense.t} after {brain.last_tick}")
-            except MessageError as err:
-                self.reject(key, err)
-                continue
-            return sense
-        return None
-
-    def _take_shares(self, box: Mailbox) -> None:
-        brain = self.brain
-        assert brain is not None
-        for key, payload in box.drain():
-            parts = self.keys.strip(key).split("/")
-            try:
-                sender = int(parts[1])
-                share = Share.decode(payload, sender=sender, max_bytes=brain.s.max_message_bytes)
+                self.senses.append(sense)
+            elif kind == "inbox":
+                inbox = Inbox.decode(payload, max_bytes=cap)
+                if inbox.robot != self.id:
+                    raise MessageError("sender", f"inbox for robot {inbox.robot}")
+                self.inboxes[inbox.t] = inbox
+            elif kind == "share":
+                share = Share.decode(payload, sender=int(parts[1]), max_bytes=cap)
                 if share.to != self.id:
                     raise MessageError("wrong-recipient", f"share for robot {share.to}")
-            except (MessageError, ValueError, IndexError) as err:
-                self.reject(key, err if isinstance(err, MessageError)
-                            else MessageError("key", str(err)))
-                continue
-            self.pending[(share.t, share.sender)] = share
+                self.pending[(share.t, share.sender)] = share
+            else:
+                raise MessageError("key", f"unexpected key {self.keys.strip(key)}")
+        except MessageError as err:
+            self.reject(key, err)
+        return True
 
-    def _await(self, inbox_box: Mailbox, share_box: Mailbox, presence: Presence, t: int
-               ) -> list[Share] | None:
-        """The shares the world says were sent to this robot at tick t."""
+    def _await(self, box: Mailbox, presence: Presence, t: int) -> list[Share] | None:
+        """The shares the world says were sent to this robot at tick t (None: no inbox)."""
         brain = self.brain
         assert brain is not None
-        inbox: Inbox | None = None
         deadline = time.monotonic() + brain.s.tick_timeout + brain.s.share_timeout
-        while inbox is None and not self.stop.is_set():
-            item = inbox_box.get(timeout=0.1)
-            self._take_shares(share_box)
-            if item is None:
-                if time.monotonic() > deadline or not presence.is_alive("world"):
-                    if not presence.is_alive("world"):
-                        self.event("world-lost", f"robot {self.id}: the world server is gone "
-                                   f"during tick {t}; waiting for it")
-                    return None
+        while t not in self.inboxes and not self.stop.is_set():
+            if self._receive(box, 0.1):
                 continue
-            key, payload = item
-            try:
-                msg = Inbox.decode(payload)
-                if msg.robot != self.id or msg.t != t:
-                    raise MessageError("stale", f"inbox of robot {msg.robot} tick {msg.t}")
-            except MessageError as err:
-                self.reject(key, err)
-                continue
-            inbox = msg
+            if not presence.is_alive("world"):
+                self.event("world-lost", f"robot {self.id}: the world server is gone during "
+                           f"tick {t}; waiting for it to come back")
+                return None
+            if time.monotonic() > deadline:
+                return None
+        inbox = self.inboxes.pop(t, None)
         if inbox is None:
             return None
         want = set(inbox.senders)
         deadline = time.monotonic() + brain.s.share_timeout
         while not self.stop.is_set():
-            self._take_shares(share_box)
             missing = {j for j in want if (t, j) not in self.pending
                        and presence.is_alive(Keys.robot_alive_suffix(j))}
             if not missing:
@@ -179,14 +168,16 @@ class Agent:
                 self.event("share-timeout", f"robot {self.id}: no share from {sorted(missing)} "
                            f"within {brain.s.share_timeout} s at tick {t}")
                 break
-            time.sleep(0.0002)
+            self._receive(box, 0.05)
         got = [self.pending.pop((t, j)) for j in sorted(want) if (t, j) in self.pending]
-        for (st, j) in list(self.pending):
+        for (st, j) in sorted(self.pending):
             if st <= t:
-                share = self.pending.pop((st, j))
+                self.pending.pop((st, j))
                 self.reject(self.keys.share(j, self.id),
-                            MessageError("unannounced", f"share from {j} for tick {share.t} "
-                                         "that the world did not announce"))
+                            MessageError("unannounced", f"share from {j} for tick {st} that "
+                                         "the world did not announce"))
+        for old in [x for x in self.inboxes if x <= t]:
+            del self.inboxes[old]
         return got
 
     def status(self) -> Status:
@@ -198,9 +189,8 @@ class Agent:
     def run(self) -> int:
         k = self.keys
         token = declare_token(self.z, k.prefix, Keys.robot_alive_suffix(self.id))
-        sense_box = Mailbox(self.z, k.sense(self.id), capacity=64, max_poll_s=2e-4)
-        inbox_box = Mailbox(self.z, k.inbox(self.id), capacity=64, max_poll_s=2e-4)
-        share_box = Mailbox(self.z, k.shares_to(self.id), capacity=1024, max_poll_s=2e-4)
+        box = Mailbox(self.z, [k.sense(self.id), k.inbox(self.id), k.shares_to(self.id)],
+                      capacity=4096)
         presence = Presence(self.z, k.prefix)
         try:
             self.join()
@@ -208,24 +198,37 @@ class Agent:
             assert brain is not None
             s = brain.s
             while not self.stop.is_set():
-                sense = self._next_sense(sense_box)
-                if sense is None:
+                waited = time.perf_counter()
+                while not self.senses and not self.stop.is_set():
+                    self._receive(box, 0.1)
+                if not self.senses:
                     break
+                sense = self.senses.pop(0)
+                if sense.t <= brain.last_tick:
+                    continue
+                began = time.perf_counter()
                 shares = brain.on_sense(sense)
                 for share in shares:
                     put(self.z, k.share(self.id, share.to), share.encode())
                 put(self.z, k.sent(self.id),
                     Sent(t=sense.t, robot=self.id, to=tuple(m.to for m in shares)).encode())
-                received = self._await(inbox_box, share_box, presence, sense.t)
+                mid = time.perf_counter()
+                received = self._await(box, presence, sense.t)
                 if received is None:
                     if self.stop.is_set():
                         break
                     continue  # the world is gone or restarting: wait for its next sense
+                resumed = time.perf_counter()
                 cmd = brain.on_shares(received)
                 if brain.snapshot_due(sense.t, sense.final):
                     put(self.z, k.map(self.id), brain.snapshot(sense.t).encode())
-                    put(self.z, k.status(self.id), self.status().encode())
                 put(self.z, k.cmd(self.id), cmd.encode())
+                done = time.perf_counter()
+                timing = brain.counters.timing
+                timing["work_us"] += int(1e6 * ((mid - began) + (done - resumed)))
+                timing["wait_us"] += int(1e6 * ((began - waited) + (resumed - mid)))
+                if brain.snapshot_due(sense.t, sense.final):
+                    put(self.z, k.status(self.id), self.status().encode())
                 if self.checkpoint_path is not None and sense.t % s.checkpoint_every == 0:
                     write_atomic(self.checkpoint_path, brain.checkpoint())
                 if sense.final:
@@ -233,9 +236,7 @@ class Agent:
             return 1
         finally:
             presence.close()
-            share_box.close()
-            inbox_box.close()
-            sense_box.close()
+            box.close()
             token.undeclare()
 
 

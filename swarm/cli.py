@@ -254,5 +254,43 @@ def worlds_show(name, png) -> None:
         click.echo(world_text(w))
 
 
+# -- benchmark ------------------------------------------------------------------------
+
+@cli.command()
+@click.option("--core", "core_only", is_flag=True, help="Only the core timings (in-process).")
+@click.option("--system", "system_only", is_flag=True, help="Only the system runs.")
+@click.option("--robots", default="1,3,5,10,20", show_default=True,
+              help="Robot counts of the system runs, comma-separated.")
+@click.option("--iterations", type=click.IntRange(1), default=1000, show_default=True,
+              help="Ticks per system run.")
+@click.option("--repeat", type=click.IntRange(1), default=200, show_default=True,
+              help="Repetitions per core timing.")
+@click.option("--seed", type=click.IntRange(0), default=0, show_default=True)
+@click.option("--out", type=click.Path(file_okay=False, path_type=Path), default=None,
+              help="Directory for the system runs [runs/bench-<time>].")
+@click.option("--json", "json_path", type=click.Path(dir_okay=False, path_type=Path),
+              default=None, help="Write every figure to this JSON file.")
+@click.option("--timeout", type=click.FloatRange(1), default=None,
+              help="Give up a system run after this many wall seconds.")
+def bench(core_only, system_only, robots, iterations, repeat, seed, out, json_path,
+          timeout) -> None:
+    """Time the core per robot-tick and the whole system per robot count, against targets.
+
+    Without --core or --system, both. Prints tables; --json writes every figure.
+    """
+    from swarm import bench as benchmark
+
+    try:
+        counts = tuple(int(n) for n in robots.split(",") if n.strip())
+    except ValueError:
+        raise SwarmError(f"--robots: {robots!r} is not a comma-separated list of counts") from None
+    if not counts or min(counts) < 1 or max(counts) > 64:
+        raise SwarmError(f"--robots: counts must be 1..64, got {robots!r}")
+    sys.exit(benchmark.main(core=core_only or not system_only,
+                            system=system_only or not core_only, robots=counts,
+                            iterations=iterations, repeat=repeat, seed=seed, out=out,
+                            json_path=json_path, timeout=timeout))
+
+
 def main() -> None:
     cli(auto_envvar_prefix="SWARM")

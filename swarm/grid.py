@@ -21,9 +21,10 @@ class TileGrid:
     """Sparse-by-tile 2D layer of one dtype, unknown cells holding `fill`."""
 
     __slots__ = ("cell_size", "tile_cells", "dtype", "fill", "data", "tx0", "ty0",
-                 "allocated", "version")
+                 "allocated", "version", "pending", "epsilon")
 
-    def __init__(self, cell_size: float, tile_cells: int, dtype: np.dtype | type, fill: float):
+    def __init__(self, cell_size: float, tile_cells: int, dtype: np.dtype | type, fill: float,
+                 epsilon: float = 0.0):
         self.cell_size = float(cell_size)  # [m]
         self.tile_cells = int(tile_cells)
         self.dtype = np.dtype(dtype)
@@ -33,6 +34,11 @@ class TileGrid:
         self.ty0 = 0  # tile index of data's first tile row
         self.allocated = np.zeros((0, 0), dtype=bool)  # [ty, tx]
         self.version = np.zeros((0, 0), dtype=np.int64)  # [ty, tx]
+        # dead band of the versions: per tile, the summed largest cell change since the last
+        # bump; a tile gets a new version (and so goes into the next delta) once this
+        # reaches `epsilon`, which bounds how far a copy made from the deltas can lag
+        self.epsilon = float(epsilon)
+        self.pending = np.zeros((0, 0), dtype=np.float64)  # [ty, tx]
 
     # -- extent ---------------------------------------------------------------
     @property
@@ -84,6 +90,7 @@ class TileGrid:
         data = np.full((nrows * tc, ncols * tc), self.fill, dtype=self.dtype)
         alloc = np.zeros((nrows, ncols), dtype=bool)
         ver = np.zeros((nrows, ncols), dtype=np.int64)
+        pend = np.zeros((nrows, ncols), dtype=np.float64)
         if rows and cols:
             # overlap of old and new tile ranges (the new one contains the old when growing)
             ax0, ay0 = max(self.tx0, ntx0), max(self.ty0, nty0)
@@ -95,14 +102,9 @@ class TileGrid:
                     self.data[so[0].start * tc:so[0].stop * tc, so[1].start * tc:so[1].stop * tc]
                 alloc[no] = self.allocated[so]
                 ver[no] = self.version[so]
-        self.data, self.allocated, self.version = data, alloc, ver
+                pend[no] = self.pending[so]
+        self.data, self.allocated, self.version, self.pending = data, alloc, ver, pend
         self.tx0, self.ty0 = ntx0, nty0
-
-    def match_layout_of_tiles(self, other: TileGrid) -> None:
-        """Make this one-cell-per-tile grid cover exactly `other`'s tiles (per-tile data)."""
-        shape = other.allocated.shape
-        if (self.tx0, self.ty0) != (other.tx0, other.ty0) or self.data.shape != shape:
-            self._realloc(other.tx0, other.ty0, shape[0], shape[1])
 
     def match_layout(self, other: TileGrid) -> None:
         """Give this grid exactly `other`'s storage layout (for aligned companion layers)."""
@@ -134,6 +136,23 @@ class TileGrid:
         tcs = slice(cols.start // tc, cols.stop // tc)
         self.allocated[tr, tcs] |= blocks
         self.version[tr, tcs] += blocks
+        self.pending[tr, tcs][blocks] = 0.0
+
+    def note_change(self, rows: slice, cols: slice, delta: np.ndarray) -> None:
+        """Record |change| per cell of a tile-aligned window; bump tiles past `epsilon`.
+
+        A tile touched for the first time is always bumped (it becomes allocated)."""
+        tc = self.tile_cells
+        h, w = delta.shape
+        blocks = delta.reshape(h // tc, tc, w // tc, tc).max(axis=(1, 3))
+        tr = slice(rows.start // tc, rows.stop // tc)
+        tcs = slice(cols.start // tc, cols.stop // tc)
+        pend = self.pending[tr, tcs]
+        pend += blocks
+        due = (blocks > 0) & ((pend >= self.epsilon) | ~self.allocated[tr, tcs])
+        pend[due] = 0.0
+        self.allocated[tr, tcs] |= due
+        self.version[tr, tcs] += due
 
     # -- cell access ----------------------------------------------------------
     def get(self, ix: np.ndarray, iy: np.ndarray) -> np.ndarray:
@@ -210,4 +229,6 @@ class TileGrid:
         g.tx0, g.ty0 = self.tx0, self.ty0
         g.allocated = self.allocated.copy()
         g.version = self.version.copy()
+        g.pending = self.pending.copy()
+        g.epsilon = self.epsilon
         return g

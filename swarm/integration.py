@@ -173,11 +173,11 @@ def merge_tiles(robot: RobotMap, tiles: dict[str, list[tuple[int, int, np.ndarra
         view = g.data[rows, cols]
         fused = fuse_occupancy(view[mask], vals[mask], "max" if s.fusion == "max" else "average",
                                s.l_max)
-        changed = np.zeros(mask.shape, dtype=bool)
-        changed[mask] = fused != view[mask]
+        change = np.zeros(mask.shape, dtype=np.float32)
+        change[mask] = np.abs(fused - view[mask])
         view[mask] = fused
-        g.touch(rows, cols, changed)
-        stats.changed["occupancy"] = int(changed.sum())
+        g.note_change(rows, cols, change)
+        stats.changed["occupancy"] = int(np.count_nonzero(change))
 
     ph = assemble(tiles.get("pheromone", []), tc, np.nan, np.dtype(np.float64))
     if ph is not None:
@@ -189,11 +189,11 @@ def merge_tiles(robot: RobotMap, tiles: dict[str, list[tuple[int, int, np.ndarra
         cur = view[mask]
         theirs = vals[mask]
         fused = np.where(np.isnan(cur), theirs, 0.5 * (cur + theirs))
-        changed = np.zeros(mask.shape, dtype=bool)
-        changed[mask] = ~(fused == cur)
+        change = np.zeros(mask.shape, dtype=np.float64)
+        change[mask] = np.where(np.isnan(cur), np.inf, np.abs(fused - cur))
         view[mask] = fused
-        pm.grid.touch(rows, cols, changed)
-        stats.changed["pheromone"] = int(changed.sum())
+        pm.grid.note_change(rows, cols, change)
+        stats.changed["pheromone"] = int(np.count_nonzero(change))
 
     tr = assemble(tiles.get("trace", []), tc, 0, np.dtype(np.uint8))
     if tr is not None:

@@ -34,14 +34,16 @@ class OccupancyGrid:
 
     def __init__(self, settings: Settings):
         self.s = settings
-        self.grid = TileGrid(settings.cell_size, settings.tile_cells, np.float32, 0.0)
+        self.grid = TileGrid(settings.cell_size, settings.tile_cells, np.float32, 0.0,
+                             epsilon=settings.share_epsilon_logodds)
+        self._steps = np.arange(int(math.ceil(settings.laser_range / settings.cell_size))) + 0.5
 
     def update_from_scan(self, pose: Pose2D, ranges: np.ndarray, angles: np.ndarray) -> None:
         """Inverse sensor model over one scan taken at `pose` (map frame)."""
         s, g = self.s, self.grid
         c = g.cell_size
         rmax = s.laser_range
-        ranges = np.clip(np.nan_to_num(np.asarray(ranges, dtype=np.float64), nan=rmax), 0.0, rmax)
+        ranges = np.minimum(np.asarray(ranges, dtype=np.float64), rmax)  # decoded: finite, >= 0
         n = int(math.ceil(rmax / c)) + 1
         ix, iy = int(math.floor(pose.x / c)), int(math.floor(pose.y / c))
         rows, cols, wx0, wy0 = g.window(ix - n, iy - n, ix + n, iy + n)
@@ -50,25 +52,31 @@ class OccupancyGrid:
         cos, sin = np.cos(ang), np.sin(ang)
         # samples every cell along each beam, in cell units relative to the window; the
         # truncating cast is a floor because the window keeps every sample non-negative
-        u = np.arange(int(math.ceil(rmax / c))) + 0.5  # [cells]
+        u = self._steps
         along = u[None, :] < (ranges / c)[:, None]
         ox, oy = pose.x / c - wx0, pose.y / c - wy0
-        fx = (ox + np.outer(cos, u)).astype(np.intp)
-        fy = (oy + np.outer(sin, u)).astype(np.intp)
-        free = np.zeros((h, w), dtype=bool)
-        free[fy[along], fx[along]] = True
+        flat = (oy + np.outer(sin, u)).astype(np.intp) * w + (ox + np.outer(cos, u)).astype(np.intp)
+        free = np.zeros(h * w, dtype=bool)
+        free[flat[along]] = True
         hit = ranges < rmax - 1e-9
-        occ = np.zeros((h, w), dtype=bool)
         rh = ranges[hit] / c
-        occ[np.floor(oy + rh * sin[hit]).astype(np.intp),
-            np.floor(ox + rh * cos[hit]).astype(np.intp)] = True
-        free &= ~occ
-        view = g.data[rows, cols]
-        before = view.copy()
-        view[free] += np.float32(s.l_free)
-        view[occ] += np.float32(s.l_occ)
-        np.clip(view, -s.l_max, s.l_max, out=view)
-        g.touch(rows, cols, view != before)  # saturated cells do not make a tile new
+        occ_idx = (np.floor(oy + rh * sin[hit]).astype(np.intp) * w
+                   + np.floor(ox + rh * cos[hit]).astype(np.intp))
+        free[occ_idx] = False
+        free_idx = np.flatnonzero(free)
+        win = g.data[rows, cols]
+        fr, fc = np.divmod(free_idx, w)
+        orr, occ_c = np.divmod(occ_idx, w)
+        old_free = win[fr, fc]
+        new_free = np.maximum(old_free + np.float32(s.l_free), np.float32(-s.l_max))
+        old_occ = win[orr, occ_c]
+        new_occ = np.minimum(old_occ + np.float32(s.l_occ), np.float32(s.l_max))
+        win[fr, fc] = new_free
+        win[orr, occ_c] = new_occ
+        change = np.zeros(h * w, dtype=np.float32)  # saturated cells do not make a tile new
+        change[free_idx] = np.abs(new_free - old_free)
+        change[occ_idx] = np.abs(new_occ - old_occ)
+        g.note_change(rows, cols, change.reshape(h, w))
 
     def known(self) -> np.ndarray:
         return self.grid.data != 0
@@ -79,15 +87,12 @@ class PheromoneMap:
 
     def __init__(self, settings: Settings):
         self.s = settings
-        self.grid = TileGrid(settings.cell_size, settings.tile_cells, np.float64, np.nan)
+        self.grid = TileGrid(settings.cell_size, settings.tile_cells, np.float64, np.nan,
+                             epsilon=settings.share_epsilon)
         # tick at which each cell's stored value was exact (same layout as `grid`)
         self.stamp = TileGrid(settings.cell_size, settings.tile_cells, np.int64, 0)
         self.keep = 1.0 - settings.rho
-        # per tile, the largest change of any cell since the tile's last version bump (an
-        # upper bound, summed over writes); a tile gets a new version, and so goes into the
-        # next share, once this reaches `share_epsilon`. Evaporation is not a change: every
-        # copy of the map evaporates alike.
-        self.pending = TileGrid(settings.cell_size * settings.tile_cells, 1, np.float64, 0.0)
+        self._disc_cache: tuple[np.ndarray, np.ndarray] | None = None
 
     def window(self, ix0: int, iy0: int, ix1: int, iy1: int) -> tuple[slice, slice, int, int]:
         """A tile-aligned window (see TileGrid.window) with the stamps kept aligned."""
@@ -126,12 +131,25 @@ class PheromoneMap:
         ix, iy = self.grid.cell_of(xy)
         return self.value_at(ix, iy, t)
 
+    def _disc(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """Cells (di, dj) that can lie within R_D of a robot in cell (0, 0), with the
+        offsets of their centres from that cell's corner [m]."""
+        if self._disc_cache is None:
+            c = self.grid.cell_size
+            n = int(math.ceil(self.s.sense_radius / c)) + 1
+            dj, di = np.mgrid[-n:n + 1, -n:n + 1]
+            gap = np.maximum(np.abs(di) - 1, 0) ** 2 + np.maximum(np.abs(dj) - 1, 0) ** 2
+            keep = gap <= (self.s.sense_radius / c) ** 2
+            di, dj = di[keep].astype(np.intp), dj[keep].astype(np.intp)
+            self._disc_cache = (di, dj, (di + 0.5) * c, (dj + 0.5) * c)
+        return self._disc_cache
+
     def deposit(self, t: int, pose: Pose2D, ranges: np.ndarray, angles: np.ndarray) -> None:
         """Equations 3-6 over the sensed area L_t; walls at laser hits get `obstacle_tau`.
 
         The map holds values at tick t-1 before and at tick t after: every cell of L_t
         becomes tau(t) = tau(t-1) (1 - rho) + (1 - tau(t-1)) Gamma, Gamma = delta
-        exp(-|q - q_k|^2 / sigma^2); every other cell evaporates lazily.
+        exp(-|q - q_k|^2 / sigma^2); every other cell evaporates lazily (its stamp stays).
         L_t is the front half-disc of radius R_D, cut by what the laser sees.
         """
         s = self.s
@@ -141,57 +159,50 @@ class PheromoneMap:
         ix, iy = int(math.floor(pose.x / c)), int(math.floor(pose.y / c))
         rows, cols, wx0, wy0 = self.window(ix - n, iy - n, ix + n, iy + n)
         h, w = rows.stop - rows.start, cols.stop - cols.start
-        vals = self.materialize(rows, cols, t - 1)
-        # cell centres of the exact box around the robot, relative to the robot [m]
-        bx0, by0 = ix - n - wx0, iy - n - wy0
-        cx = (ix - n + np.arange(2 * n + 1) + 0.5) * c - pose.x
-        cy = (iy - n + np.arange(2 * n + 1) + 0.5) * c - pose.y
+        vals = self.grid.data[rows, cols]
+        stamp = self.stamp.data[rows, cols]
+        # the cells of the disc around the robot, relative to the robot [m]
+        di, dj, ox, oy = self._disc()
         hc, hs = math.cos(pose.theta), math.sin(pose.theta)
-        d2 = cx[None, :] ** 2 + cy[:, None] ** 2
-        front = (cx[None, :] * hc + cy[:, None] * hs >= 0.0) & (d2 <= rd * rd)
-        qy, qx = np.nonzero(front)
-        dx, dy = cx[qx], cy[qy]
-        bearing = np.arctan2(dy * hc - dx * hs, dx * hc + dy * hs)  # body frame [rad]
-        ranges = np.clip(np.nan_to_num(np.asarray(ranges, dtype=np.float64), nan=s.laser_range),
-                         0.0, s.laser_range)
+        dx = ox + (ix * c - pose.x)
+        dy = oy + (iy * c - pose.y)
+        ahead = dx * hc + dy * hs  # [m] along the heading
+        sel = np.flatnonzero(ahead >= 0.0)
+        dx, dy, ahead = dx[sel], dy[sel], ahead[sel]
+        d2 = dx * dx + dy * dy
+        inside = np.flatnonzero(d2 <= rd * rd)
+        sel, dx, dy, d2, ahead = sel[inside], dx[inside], dy[inside], d2[inside], ahead[inside]
+        bearing = np.arctan2(dy * hc - dx * hs, ahead)  # body frame [rad]
+        ranges = np.minimum(np.asarray(ranges, dtype=np.float64), s.laser_range)
         angles = np.asarray(angles, dtype=np.float64)
         a0, da = angles[0], (angles[-1] - angles[0]) / (len(angles) - 1)
-        beam = np.clip(np.rint((bearing - a0) / da).astype(np.intp), 0, len(angles) - 1)
-        dq2 = d2[qy, qx]
-        seen = dq2 <= ranges[beam] ** 2
-        qy, qx, dq2 = qy[seen] + by0, qx[seen] + bx0, dq2[seen]
-        old = vals[qy, qx]
-        old = np.where(np.isnan(old), s.tau0, old)
-        gamma = s.delta * np.exp(-dq2 / (s.sigma * s.sigma))
-        vals[qy, qx] = old * self.keep + (1.0 - old) * gamma
+        beam = np.rint((bearing - a0) / da).astype(np.intp)
+        np.clip(beam, 0, len(angles) - 1, out=beam)
+        seen = d2 <= ranges[beam] ** 2
+        qy = dj[sel][seen] + (iy - wy0)
+        qx = di[sel][seen] + (ix - wx0)
+        d2 = d2[seen]
+        raw = vals[qy, qx]
+        old = np.where(np.isnan(raw), s.tau0, raw * self.decay((t - 1) - stamp[qy, qx]))
+        gamma = s.delta * np.exp(-d2 / (s.sigma * s.sigma))
+        new = old * self.keep + (1.0 - old) * gamma
+        vals[qy, qx] = new
+        stamp[qy, qx] = t
+        delta = np.zeros((h, w), dtype=np.float32)
+        delta[qy, qx] = np.abs(new - old)
         # laser hits: cells that hold a wall are marked as strong pheromone (walls repel)
         hit = ranges < s.laser_range - 1e-9
         ang = pose.theta + angles[hit]
         hx = np.floor((pose.x + ranges[hit] * np.cos(ang)) / c).astype(np.intp) - wx0
         hy = np.floor((pose.y + ranges[hit] * np.sin(ang)) / c).astype(np.intp) - wy0
         ok = (hx >= 0) & (hy >= 0) & (hx < w) & (hy < h)
-        before = vals[hy[ok], hx[ok]]
-        vals[hy[ok], hx[ok]] = s.obstacle_tau
-        self.stamp.data[rows, cols] = t
-        delta = np.zeros((h, w))
-        delta[qy, qx] = np.abs(vals[qy, qx] - old)
-        delta[hy[ok], hx[ok]] = np.abs(s.obstacle_tau - np.where(np.isnan(before), s.tau0, before))
-        self.note_change(rows, cols, delta)
-
-    def note_change(self, rows: slice, cols: slice, delta: np.ndarray) -> None:
-        """Record |change| per cell of a tile-aligned window; bump tiles past epsilon."""
-        tc = self.grid.tile_cells
-        h, w = delta.shape
-        self.pending.match_layout_of_tiles(self.grid)
-        blocks = delta.reshape(h // tc, tc, w // tc, tc).max(axis=(1, 3))
-        tr = slice(rows.start // tc, rows.stop // tc)
-        tcs = slice(cols.start // tc, cols.stop // tc)
-        pend = self.pending.data[tr, tcs]
-        pend += blocks
-        due = (pend >= self.s.share_epsilon) | ((blocks > 0) & ~self.grid.allocated[tr, tcs])
-        pend[due] = 0.0
-        self.grid.allocated[tr, tcs] |= due
-        self.grid.version[tr, tcs] += due
+        hx, hy = hx[ok], hy[ok]
+        raw = vals[hy, hx]
+        before = np.where(np.isnan(raw), s.tau0, raw * self.decay(t - stamp[hy, hx]))
+        vals[hy, hx] = s.obstacle_tau
+        stamp[hy, hx] = t
+        delta[hy, hx] = np.abs(s.obstacle_tau - before)
+        self.grid.note_change(rows, cols, delta)
 
     def evaporate_eager(self, t: int) -> None:
         """Apply evaporation to every stored cell up to tick t, one step at a time.

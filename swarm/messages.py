@@ -318,13 +318,21 @@ class Share(Message):
     pose: tuple[float, float, float]
     bearing: float  # [rad] bearing of j in k's body frame (b_kj)
     map_time: int
-    tiles: bytes  # codec.encode_tiles block
+    tiles: bytes  # swarm.delta block
     tile_count: int
     full_bytes: int  # what a whole compressed map would have cost
+    seq: int  # the sender's share counter to this peer
+    base: int  # seq of the copy the tiles are coded against, -1: full map
+    want_full: bool  # the sender could not decode the peer's last share
 
     @classmethod
     def _check(cls, d):
-        return {"t": _int("t", d["t"], 0, 1 << 40),
+        seq = _int("seq", d["seq"], 0, 1 << 40)
+        base = _int("base", d["base"], -1, 1 << 40)
+        if base >= seq:
+            raise MessageError("value", f"base {base} must come before seq {seq}")
+        return {"t": _int("t", d["t"], 0, 1 << 40), "seq": seq, "base": base,
+                "want_full": _bool("want_full", d["want_full"]),
                 "sender": _int("sender", d["sender"], 0, MAX_ROBOTS - 1),
                 "to": _int("to", d["to"], 0, MAX_ROBOTS - 1), "pose": _pose("pose", d["pose"]),
                 "bearing": _float("bearing", d["bearing"], -10.0, 10.0),

@@ -18,7 +18,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from swarm import codec
+from swarm import codec, delta
 from swarm.errors import MessageError
 from swarm.geometry import Pose2D
 from swarm.ias import choose_turn, sample_pheromone, steer, uniform_turn
@@ -43,13 +43,16 @@ class Counters:
     bytes_received: int = 0
     full_map_bytes: int = 0
     rejected: dict[str, int] = field(default_factory=dict)
+    # wall-clock split for `swarm bench` (not part of the deterministic figures)
+    timing: dict[str, int] = field(default_factory=lambda: {"work_us": 0, "wait_us": 0})
 
     def reject(self, reason: str) -> None:
         self.rejected[reason] = self.rejected.get(reason, 0) + 1
 
     def as_dict(self) -> dict[str, int]:
-        out = {k: v for k, v in self.__dict__.items() if k != "rejected"}
+        out = {k: v for k, v in self.__dict__.items() if k not in ("rejected", "timing")}
         out.update({f"rejected.{k}": v for k, v in sorted(self.rejected.items())})
+        out.update({f"timing.{k}": v for k, v in sorted(self.timing.items())})
         return out
 
 
@@ -63,7 +66,8 @@ class RobotBrain:
         self.rng = robot_rng(settings.seed, robot)
         self.angles = beam_angles(settings)
         self.share_schedule = IntegrationSchedule.from_settings(settings)
-        self.deltas = codec.DeltaTracker()
+        self.deltas = codec.DeltaTracker()  # the log's map snapshots
+        self.links: dict[int, delta.PeerLink] = {}  # per peer: the shares' coding state
         self.counters = Counters()
         self.sense: Sense | None = None
         self.snapshots = 0
@@ -84,16 +88,17 @@ class RobotBrain:
                 continue
             if not self.share_schedule.eligible(sense.t, n.robot):
                 continue
-            blob, count, versions = self.deltas.delta(self.map, n.robot)
-            full = codec.full_map_size(self.map)
+            link = self.links.setdefault(n.robot, delta.PeerLink())
+            want_full = link.want_full
+            enc = delta.encode_share(self.map, link, self.s)
             out.append(Share(t=sense.t, sender=self.id, to=n.robot, pose=sense.pose,
-                             bearing=n.bearing, map_time=self.map.time, tiles=blob,
-                             tile_count=count, full_bytes=full))
-            self.deltas.commit(n.robot, versions)
+                             bearing=n.bearing, map_time=self.map.time, tiles=enc.blob,
+                             tile_count=enc.tiles, full_bytes=enc.full_bytes, seq=enc.seq,
+                             base=enc.base, want_full=want_full))
             self.share_schedule.record(sense.t, n.robot)
             self.counters.shares_sent += 1
-            self.counters.bytes_sent += len(blob)
-            self.counters.full_map_bytes += full
+            self.counters.bytes_sent += len(enc.blob)
+            self.counters.full_map_bytes += enc.full_bytes
         return out
 
     # -- phase 2 ---------------------------------------------------------------------
@@ -122,8 +127,12 @@ class RobotBrain:
             if why is not None:
                 self.counters.reject(why)
                 continue
+            link = self.links.setdefault(share.sender, delta.PeerLink())
+            if share.want_full:
+                link.peer_wants_full = True
             try:
-                tiles = codec.decode_tiles(share.tiles, self.s.tile_cells, self.s.max_message_bytes)
+                tiles = delta.decode_share(share.tiles, share.base, share.seq, share.map_time,
+                                           link, self.s)
             except MessageError as err:
                 self.counters.reject(err.reason)
                 continue

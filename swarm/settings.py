@@ -57,8 +57,10 @@ class Settings:
     rho: float = _s(1e-4, "1/tick", "evaporation rate rho (1e-4)")
     tau0: float = _s(0.5, "", "pheromone of a never-touched cell, tau(0) (0.5)")
     obstacle_tau: float = _s(1.0, "", "pheromone set at laser hits so that walls repel")
-    share_epsilon: float = _s(0.02, "", "a pheromone tile is shared again once a cell changed "
-                              "by this much (dead band of the deltas)")
+    share_epsilon: float = _s(0.02, "", "a pheromone tile is shared again once its cells "
+                              "changed by this much in tau (dead band of the deltas)")
+    share_epsilon_logodds: float = _s(0.5, "logodds", "an occupancy tile is shared again "
+                                      "once its cells changed by this much in log-odds")
     arc_samples: int = _s(3, "", "points averaged along each interval's arc")
     # --- integration (Algorithm 1) ---------------------------------------------
     radius: float = _s(8.0, "m", "R_C: communication radius (8.00)")
@@ -115,6 +117,7 @@ class Settings:
             "obstacle_tau": 0 <= self.obstacle_tau <= 1,
             "arc_samples": self.arc_samples >= 1,
             "share_epsilon": 0 <= self.share_epsilon <= 1,
+            "share_epsilon_logodds": self.share_epsilon_logodds >= 0,
             "radius": self.radius >= 0,
             "itbegin_threshold": self.itbegin_threshold >= 0,
             "it_interval": self.it_interval >= 0,

@@ -431,68 +431,60 @@ def put(session: zenoh.Session, key: str, payload: bytes) -> None:
 
 
 class Mailbox:
-    """Messages on a key expression, queued in zenoh's FIFO channel until the owner reads.
+    """Messages on a key expression, queued until the owner's main loop reads them.
 
-    No Python thread is involved: the main loop calls `get(timeout)` / `drain()` when it is
-    ready, so what it sees depends only on what arrived, not on callback scheduling.
-    zenoh's channel has no timed receive, so `get` polls it, sleeping `min_poll_s` and
-    doubling up to `max_poll_s` while empty (a signal handler can run between polls).
-    Measured here: an idle wait costs ~4 % of a core at `max_poll_s` = 1 ms, and a message
-    arriving after a long wait is seen up to `max_poll_s` late. (A Python callback feeding
-    a queue would wake at once but needs the GIL on zenoh's network thread.)
-    A full FIFO blocks the senders (BLOCK): drain promptly. DELETE samples are skipped.
+    A zenoh callback appends each PUT to a bounded deque and wakes the reader through a
+    condition variable, so `get(timeout)` sleeps until a message arrives (no polling: an
+    idle process costs nothing, and a message is seen within microseconds). What the loop
+    sees depends only on what arrived, in arrival order per key. When `capacity` messages
+    are waiting, the oldest is dropped and counted in `.dropped` (a flood of garbage can
+    not exhaust memory or block honest senders). DELETE samples are skipped.
     """
 
-    def __init__(
-        self,
-        session: zenoh.Session,
-        key: str,
-        *,
-        capacity: int = 256,
-        min_poll_s: float = 5e-6,
-        max_poll_s: float = 1e-3,
-    ) -> None:
-        if not 0 < min_poll_s <= max_poll_s:
-            raise ValueError(f"need 0 < min_poll_s <= max_poll_s, got {min_poll_s}, {max_poll_s}")
-        self.key = key
-        self._min_poll = min_poll_s
-        self._max_poll = max_poll_s
-        self._sub = session.declare_subscriber(key, zenoh.handlers.FifoChannel(capacity))
+    def __init__(self, session: zenoh.Session, key: str | Sequence[str], *,
+                 capacity: int = 4096, **_ignored: Any) -> None:
+        from collections import deque
 
-    def _try(self) -> tuple[str, bytes] | None:
-        while (sample := self._sub.try_recv()) is not None:
-            if sample.kind == zenoh.SampleKind.PUT:
-                return str(sample.key_expr), sample.payload.to_bytes()
-        return None
+        keys = [key] if isinstance(key, str) else list(key)
+        self.key = keys[0] if len(keys) == 1 else ",".join(keys)
+        self.capacity = capacity
+        self.dropped = 0
+        self._queue: deque[tuple[str, bytes]] = deque()
+        self._cond = threading.Condition()
+        # one queue behind several key expressions: the reader sees one arrival order
+        self._subs = [session.declare_subscriber(k, self._on_sample) for k in keys]
+
+    def _on_sample(self, sample: zenoh.Sample) -> None:
+        try:
+            if sample.kind != zenoh.SampleKind.PUT:
+                return
+            item = (str(sample.key_expr), sample.payload.to_bytes())
+            with self._cond:
+                if len(self._queue) >= self.capacity:
+                    self._queue.popleft()
+                    self.dropped += 1
+                self._queue.append(item)
+                self._cond.notify()
+        except Exception:  # never raise into zenoh
+            log.exception("mailbox %s: callback failed", self.key)
 
     def get(self, timeout: float | None = None) -> tuple[str, bytes] | None:
         """The next (key, payload), waiting at most `timeout` [s] (None: forever)."""
-        msg = self._try()
-        if msg is not None or timeout == 0:
-            return msg
-        deadline = None if timeout is None else time.monotonic() + timeout
-        delay = self._min_poll
-        while True:
-            if deadline is not None:
-                left = deadline - time.monotonic()
-                if left <= 0:
-                    return self._try()
-                delay = min(delay, left)
-            time.sleep(delay)
-            msg = self._try()
-            if msg is not None:
-                return msg
-            delay = min(delay * 2, self._max_poll)
+        with self._cond:
+            if not self._queue and timeout != 0:
+                self._cond.wait_for(lambda: bool(self._queue), timeout)
+            return self._queue.popleft() if self._queue else None
 
     def drain(self) -> list[tuple[str, bytes]]:
         """Everything queued now, oldest first, without waiting."""
-        out = []
-        while (msg := self._try()) is not None:
-            out.append(msg)
-        return out
+        with self._cond:
+            out = list(self._queue)
+            self._queue.clear()
+            return out
 
     def close(self) -> None:
-        self._sub.undeclare()
+        for sub in self._subs:
+            sub.undeclare()
 
     def __enter__(self) -> Mailbox:
         return self

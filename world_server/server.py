@@ -38,6 +38,10 @@ class Clock:
 
     stalled_ticks: int = 0
     lost: dict[int, int] = field(default_factory=dict)
+    # wall-clock split for `swarm bench` [us]: physics+sensing, waiting for robots
+    step_us: int = 0
+    wait_us: int = 0
+    phase1_us: int = 0  # of wait_us: sense out -> every `sent` in
 
 
 class WorldServer:
@@ -199,11 +203,13 @@ class WorldServer:
             while self.sim.t < s.iterations and not self.stop.is_set():
                 t = self.sim.t
                 alive = self._alive_now(presence)
+                c0 = time.perf_counter()
                 senses = self.sim.sense_all()
                 for r, sense in senses.items():
                     if r in alive:
                         put(self.z, k.sense(r), sense.encode())
                 expect = set(alive)
+                c1 = time.perf_counter()
                 sent = self._collect(sent_box, Sent, t, expect, presence)
                 inbox: dict[int, list[int]] = {r: [] for r in expect}
                 for r in sorted(sent):
@@ -212,9 +218,15 @@ class WorldServer:
                             inbox[j].append(r)
                 for r in sorted(expect):
                     put(self.z, k.inbox(r), Inbox(t=t, robot=r, senders=tuple(inbox[r])).encode())
+                c15 = time.perf_counter()
                 cmds = self._collect(cmd_box, Cmd, t, set(sent) & expect, presence)
+                c2 = time.perf_counter()
+                self.clock.phase1_us += int(1e6 * (c15 - c1))
                 put(self.z, k.truth, self.sim.truth().encode())
                 self.sim.step(cmds)  # type: ignore[arg-type]
+                c3 = time.perf_counter()
+                self.clock.step_us += int(1e6 * ((c1 - c0) + (c3 - c2)))
+                self.clock.wait_us += int(1e6 * (c2 - c1))
                 if self.checkpoint_path is not None and self.sim.t % s.checkpoint_every == 0:
                     write_atomic(self.checkpoint_path, self.sim.checkpoint())
                 if s.realtime > 0:
@@ -225,7 +237,10 @@ class WorldServer:
             done = self.sim.t >= s.iterations
             self.event("end" if done else "stopped",
                        json.dumps({"ticks": self.sim.t, "stalled_ticks": self.clock.stalled_ticks,
-                                   "lost": self.clock.lost, "rejected": self.rejected}))
+                                   "lost": self.clock.lost, "rejected": self.rejected,
+                                   "step_us": self.clock.step_us,
+                                   "wait_us": self.clock.wait_us,
+                                   "phase1_us": self.clock.phase1_us}))
             return 0 if done else 1
         finally:
             presence.close()

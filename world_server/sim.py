@@ -25,7 +25,7 @@ from swarm.world import World, ray_cast
 
 WALL = 1
 ROBOT = 2
-SUBSTEPS = 10
+MAX_SUBSTEP = 0.025  # [m] robots move at most this far per physics substep
 WALL_RADIUS = 0.02  # [m] half thickness of a wall segment in the physics
 
 
@@ -189,8 +189,9 @@ class WorldSim:
             turn = wrap_angle(cmd.heading - r.odometry.estimate.theta)
             r.body.angle = wrap_angle(float(r.body.angle) + turn)
             velocity[k] = (s.speed * math.cos(r.body.angle), s.speed * math.sin(r.body.angle))
-        h = s.dt / SUBSTEPS
-        for _ in range(SUBSTEPS):
+        substeps = max(1, math.ceil(s.speed * s.dt / MAX_SUBSTEP))
+        h = s.dt / substeps
+        for _ in range(substeps):
             for k, r in self.robots.items():
                 r.body.velocity = velocity[k]
                 r.body.angular_velocity = 0.0

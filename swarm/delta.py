@@ -1,0 +1,184 @@
+"""Map deltas between two robots: quantised tiles, coded against what the peer already has.
+
+A share carries only the tiles whose version changed since the last share to that peer
+(DESIGN section 6), and each of those as the difference from the copy the peer holds
+(modular, on a quantised form), so a tile that changed a little costs almost nothing
+after zstd. The first share to a peer, and any share after the peer asked to resync,
+carries every tile in full.
+
+Quantised forms: occupancy log-odds -> int8 (l * 127 / l_max, 0 = unknown); pheromone
+tau -> uint8 (0 = unknown, 1 + tau * 254); trace -> uint8. Pheromone copies are
+evaporated to the share's map time on both sides before differencing (both sides compute
+the same numbers), so evaporation alone never makes a tile differ. Both sides keep the copy
+of the last exchange (`seq`); a share says which copy it is coded against (`base`), and a
+receiver whose copy is not that one drops the share and asks for a full one next time,
+so a lost share or a restart never corrupts a map silently.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import msgpack
+import numpy as np
+
+from swarm.codec import TileKey, compress, decompress_capped, map_tiles
+from swarm.errors import MessageError
+from swarm.maps import RobotMap
+from swarm.settings import Settings
+
+QDTYPES: dict[str, np.dtype] = {
+    "occupancy": np.dtype("u1"),  # int8 two's complement, stored unsigned for modular maths
+    "pheromone": np.dtype("u1"),
+    "trace": np.dtype("u1"),
+}
+RAW, DIFF = 0, 1
+PH_STEPS = 254.0
+
+
+def aged(layer: str, q: np.ndarray, since: int, now: int, settings: Settings) -> np.ndarray:
+    """A copy's quantised tile as it reads at `now` (pheromone evaporates, nothing else)."""
+    if layer != "pheromone" or now <= since:
+        return q
+    vals = dequantise(layer, q, settings.l_max).astype(np.float64)
+    return quantise(layer, vals * (1.0 - settings.rho) ** (now - since), settings.l_max)
+
+
+def quantise(layer: str, values: np.ndarray, l_max: float) -> np.ndarray:
+    """Float tile -> its quantised (unsigned) form."""
+    if layer == "occupancy":
+        q = np.rint(np.clip(values, -l_max, l_max) * (127.0 / l_max)).astype(np.int8)
+        return q.view(np.uint8)
+    if layer == "pheromone":
+        out = (1 + np.rint(np.clip(np.nan_to_num(values, nan=0.0), 0.0, 1.0) * PH_STEPS))
+        out = out.astype(np.uint8)
+        out[np.isnan(values)] = 0
+        return out
+    return np.asarray(values, dtype=np.uint8)
+
+
+def dequantise(layer: str, q: np.ndarray, l_max: float) -> np.ndarray:
+    """Quantised tile -> float values in the layer's map dtype."""
+    if layer == "occupancy":
+        return (q.view(np.int8).astype(np.float32) * np.float32(l_max / 127.0))
+    if layer == "pheromone":
+        out = (q.astype(np.float64) - 1.0) / PH_STEPS
+        out[q == 0] = np.nan
+        return out.astype(np.float32)
+    return q.astype(np.uint8)
+
+
+@dataclass
+class PeerLink:
+    """What robot i knows of its exchanges with one peer j."""
+
+    out_seq: int = 0  # seq of the next share i sends j
+    # j's copy of i's map: quantised tile and the map time it was sent at
+    ref_out: dict[TileKey, tuple[np.ndarray, int]] = field(default_factory=dict)
+    ref_out_seq: int = -1  # seq that copy is at (-1: none)
+    versions_out: dict[TileKey, int] = field(default_factory=dict)
+    ref_in: dict[TileKey, tuple[np.ndarray, int]] = field(default_factory=dict)  # i's copy of j's
+    ref_in_seq: int = -1
+    want_full: bool = False  # i could not decode j's last share: ask j for a full one
+    peer_wants_full: bool = False  # j asked i for a full share
+
+
+@dataclass(frozen=True)
+class Encoded:
+    blob: bytes
+    tiles: int
+    base: int
+    seq: int
+    full_bytes: int  # the same map sent whole, quantised and compressed
+
+
+def encode_share(robot: RobotMap, link: PeerLink, settings: Settings) -> Encoded:
+    """The delta for one peer, advancing the link as if the peer received it."""
+    full = link.ref_out_seq < 0 or link.peer_wants_full
+    floats, versions = map_tiles(robot, None if full else link.versions_out)
+    body = []
+    new_ref = {} if full else dict(link.ref_out)
+    now = robot.time
+    for layer, tx, ty, vals in floats:
+        q = quantise(layer, vals, settings.l_max)
+        key = (layer, tx, ty)
+        ref = None if full else link.ref_out.get(key)
+        new_ref[key] = (q, now)
+        if ref is None:
+            body.append([layer, tx, ty, RAW, q.tobytes()])
+        else:
+            d = q - aged(layer, ref[0], ref[1], now, settings)  # modular difference
+            if d.any():
+                body.append([layer, tx, ty, DIFF, d.tobytes()])
+    blob = compress(msgpack.packb(body, use_bin_type=True))
+    full_bytes = len(blob) if full else full_map_bytes(robot, settings)
+    base = -1 if full else link.ref_out_seq
+    seq = link.out_seq
+    link.ref_out, link.ref_out_seq, link.versions_out = new_ref, seq, versions
+    link.out_seq += 1
+    link.peer_wants_full = False
+    return Encoded(blob, len(body), base, seq, full_bytes)
+
+
+def full_map_bytes(robot: RobotMap, settings: Settings) -> int:
+    """Bytes the whole map would cost in the same quantised, compressed form."""
+    floats, _ = map_tiles(robot, None)
+    body = [[layer, tx, ty, RAW, quantise(layer, vals, settings.l_max).tobytes()]
+            for layer, tx, ty, vals in floats]
+    return len(compress(msgpack.packb(body, use_bin_type=True)))
+
+
+def decode_share(blob: bytes, base: int, seq: int, map_time: int, link: PeerLink,
+                 settings: Settings) -> list[tuple[str, int, int, np.ndarray]]:
+    """Float tiles of a peer's share, updating i's copy of the peer's map.
+
+    Raises MessageError (and sets `link.want_full`) when the share is coded against a
+    copy this robot does not have, or is malformed.
+    """
+    if base >= 0 and base != link.ref_in_seq:
+        link.want_full = True
+        raise MessageError("delta-base", f"share coded against copy {base}, this robot has "
+                           f"{link.ref_in_seq}; asking for a full share")
+    tc = settings.tile_cells
+    raw = decompress_capped(blob, settings.max_message_bytes)
+    try:
+        body = msgpack.unpackb(raw, raw=False, strict_map_key=True)
+    except Exception as exc:  # msgpack raises several unrelated types
+        raise MessageError("msgpack", f"share tiles are not msgpack: {exc}") from None
+    if not isinstance(body, list) or len(body) > 100_000:
+        raise MessageError("shape", "share tiles must be a list of at most 100000")
+    ref = {} if base < 0 else link.ref_in
+    updates: dict[TileKey, tuple[np.ndarray, int]] = {}
+    out = []
+    for i, item in enumerate(body):
+        if not (isinstance(item, list) and len(item) == 5):
+            raise MessageError("shape", f"tile {i} is not [layer, tx, ty, kind, cells]")
+        layer, tx, ty, kind, cells = item
+        if layer not in QDTYPES or kind not in (RAW, DIFF):
+            raise MessageError("value", f"tile {i}: bad layer {layer!r} or kind {kind!r}")
+        for name, v in (("tx", tx), ("ty", ty)):
+            if isinstance(v, bool) or not isinstance(v, int) or abs(v) > 1_000_000:
+                raise MessageError("value", f"tile {i}: bad {name} {v!r}")
+        dt = QDTYPES[layer]
+        if not isinstance(cells, bytes) or len(cells) != tc * tc * dt.itemsize:
+            raise MessageError("shape", f"tile {i}: cells must be {tc * tc * dt.itemsize} bytes")
+        key = (layer, tx, ty)
+        if key in updates:
+            raise MessageError("value", f"tile {i}: duplicate tile {key}")
+        q = np.frombuffer(cells, dtype=dt).reshape(tc, tc)
+        if kind == DIFF:
+            prev = ref.get(key)
+            if prev is None:
+                link.want_full = True
+                raise MessageError("delta-base", f"tile {i}: difference to a tile this robot "
+                                   "never received; asking for a full share")
+            q = aged(layer, prev[0], prev[1], map_time, settings) + q
+        if layer == "trace" and np.any(q > 1):
+            raise MessageError("value", f"tile {i}: trace values must be 0 or 1")
+        updates[key] = (q, map_time)
+        out.append((layer, tx, ty, dequantise(layer, q, settings.l_max)))
+    new_ref = dict(ref)
+    new_ref.update(updates)
+    link.ref_in, link.ref_in_seq, link.want_full = new_ref, seq, False
+    return out
+

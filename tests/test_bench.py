@@ -1,0 +1,68 @@
+"""`swarm bench` (swarm/bench.py): the core timings, one tiny system run, the targets."""
+
+from __future__ import annotations
+
+import json
+
+import pytest
+from click.testing import CliRunner
+
+from swarm import bench
+from swarm.cli import cli
+
+
+@pytest.mark.sim
+def test_core_bench_times_every_step():
+    core = bench.core_bench(repeat=2, prep_iterations=120)
+    assert len(core["items"]) == 11
+    for name, v in core["items"].items():
+        assert v["reps"] == 2, name
+        assert 0 < v["median_us"] <= v["p90_us"] + 1e-9, name
+    assert core["map"]["tiles"] > 0 and core["map"]["cells"] == core["map"]["tiles"] * 32 * 32
+    assert core["derived"]["agent_tick_us"] > 0
+    text = bench.core_table(core)
+    assert "laser update" in text and "merge_tiles" in text and "robot-ticks/s" in text
+
+
+@pytest.mark.unit
+def test_targets_judge_the_right_rows():
+    def row(n, **kw):
+        base = {"robots": n, "s_per_1000_ticks": None, "ticks_per_s": None,
+                "shares_pct": None, "agent_peak_rss_mb": None}
+        return base | kw
+
+    rows = [row(1, agent_peak_rss_mb=60.0),
+            row(5, s_per_1000_ticks=9.5, shares_pct=4.0, agent_peak_rss_mb=80.0),
+            row(20, ticks_per_s=30.0, shares_pct=12.0, agent_peak_rss_mb=99.0)]
+    verdicts = [t["verdict"] for t in bench.targets(rows)]
+    assert verdicts == ["PASS", "MISS", "MISS", "PASS"]
+    assert [t["verdict"] for t in bench.targets([row(3)])] == [None] * 4
+    assert "n/a" in bench.targets_table(bench.targets([row(3)]))
+
+
+@pytest.mark.net
+@pytest.mark.timeout(60)
+def test_system_run_measures_a_real_run(tmp_path, capsys):
+    out = tmp_path / "figures.json"
+    code = bench.main(core=False, system=True, robots=(2,), iterations=100, out=tmp_path / "runs",
+                      json_path=out, progress=False, timeout=40)
+    assert code == 0
+    result = json.loads(out.read_text())
+    (r,) = result["system"]
+    assert r["exit_code"] == 0 and r["ticks"] == 100
+    assert r["ticks_per_s"] > 0 and r["s_per_1000_ticks"] > 0
+    assert 20 < r["agent_peak_rss_mb"] < 2000 and r["world_peak_rss_mb"] > 20
+    assert r["agent_cpu_ms_per_tick"] > 0 and r["cores_busy"] > 0
+    # the time split is a number when the processes report it, else None ("n/a")
+    for key in ("world_step_ms_per_tick", "world_wait_ms_per_tick", "agent_work_ms_per_tick",
+                "agent_wait_ms_per_tick"):
+        assert r[key] is None or r[key] >= 0
+    assert len(result["targets"]) == 4
+    printed = capsys.readouterr().out
+    assert "ticks/s" in printed and "verdict" in printed
+
+
+@pytest.mark.unit
+def test_cli_refuses_bad_robot_counts():
+    res = CliRunner().invoke(cli, ["bench", "--system", "--robots", "3,x"])
+    assert res.exit_code == 2 and "--robots" in res.output

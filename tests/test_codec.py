@@ -1,0 +1,261 @@
+"""Tile deltas on the wire: round trip, refusals, bombs, deltas (swarm/codec.py)."""
+
+from __future__ import annotations
+
+import time
+import tracemalloc
+
+import msgpack
+import numpy as np
+import pytest
+import zstandard
+from hypothesis import HealthCheck, given
+from hypothesis import settings as hsettings
+from hypothesis import strategies as st
+
+from swarm import codec
+from swarm.errors import MessageError
+from swarm.geometry import Pose2D
+from swarm.maps import RobotMap, beam_angles
+from swarm.settings import Settings
+
+pytestmark = pytest.mark.unit
+
+S = Settings()
+TC = S.tile_cells
+CAP = 16 * 1024 * 1024
+
+
+def busy_map(steps: int = 6) -> RobotMap:
+    """A map with all three layers written, from a few scans along a line."""
+    m = RobotMap(S)
+    angles = beam_angles(S)
+    ranges = np.where(np.arange(angles.size) % 7 == 0, 2.5, S.laser_range)
+    for t in range(steps):
+        pose = Pose2D(0.4 * t, 0.1 * t, 0.2 * t)
+        m.occupancy.update_from_scan(pose, ranges, angles)
+        m.trace.mark(pose)
+        m.pheromone.deposit(t, pose, ranges, angles)
+        m.time = t
+    return m
+
+
+def pack(body) -> bytes:
+    return codec.compress(msgpack.packb(body, use_bin_type=True))
+
+
+def refused(blob, reason: str | None = None, cap: int = CAP) -> MessageError:
+    with pytest.raises(MessageError) as exc:
+        codec.decode_tiles(blob, TC, cap)
+    if reason is not None:
+        assert exc.value.reason == reason, exc.value
+    return exc.value
+
+
+def tiles_equal(a, b) -> bool:
+    if len(a) != len(b):
+        return False
+    for (la, xa, ya, va), (lb, xb, yb, vb) in zip(a, b, strict=True):
+        if (la, xa, ya) != (lb, xb, yb) or va.dtype != vb.dtype:
+            return False
+        if not np.array_equal(va, vb, equal_nan=True):
+            return False
+    return True
+
+
+# -- round trip -----------------------------------------------------------------------------
+
+def test_map_round_trip_is_exact_for_all_layers():
+    m = busy_map()
+    tiles, versions = codec.map_tiles(m)
+    assert {t[0] for t in tiles} == {"occupancy", "pheromone", "trace"}
+    assert len(versions) == len(tiles)
+    back = codec.decode_tiles(codec.encode_tiles(tiles), TC, CAP)
+    assert tiles_equal(tiles, back)
+    ph = [v for layer, _, _, v in back if layer == "pheromone"]
+    assert any(np.isnan(v).any() for v in ph) and any((~np.isnan(v)).any() for v in ph)
+
+
+def test_empty_block_round_trips():
+    assert codec.decode_tiles(codec.encode_tiles([]), TC, CAP) == []
+
+
+tile_values = {
+    "occupancy": st.floats(-4.0, 4.0, width=32),
+    "pheromone": st.one_of(st.just(float("nan")), st.floats(0.0, 1.0, width=32)),
+    "trace": st.integers(0, 1),
+}
+
+
+@st.composite
+def tile_lists(draw):
+    keys = draw(st.lists(st.tuples(st.sampled_from(list(tile_values)), st.integers(-50, 50),
+                                   st.integers(-50, 50)), unique=True, max_size=6))
+    out = []
+    for layer, tx, ty in keys:
+        fill = draw(tile_values[layer])
+        vals = np.full((4, 4), fill, dtype=codec.LAYER_DTYPES[layer])
+        vals[draw(st.integers(0, 3)), draw(st.integers(0, 3))] = draw(tile_values[layer])
+        out.append((layer, tx, ty, vals))
+    return out
+
+
+@hsettings(max_examples=60, deadline=None)
+@given(tile_lists())
+def test_random_tiles_round_trip(tiles):
+    back = codec.decode_tiles(codec.encode_tiles(tiles), 4, CAP)
+    assert tiles_equal(tiles, back)
+
+
+# -- refusals -------------------------------------------------------------------------------
+
+def good_tile(layer="trace", tx=0, ty=0):
+    dt = codec.LAYER_DTYPES[layer]
+    return [layer, tx, ty, np.zeros((TC, TC), dtype=dt).tobytes()]
+
+
+def test_truncated_blobs_are_refused():
+    blob = codec.encode_tiles(codec.map_tiles(busy_map(2))[0])
+    for cut in (0, 1, 4, 12, len(blob) // 2, len(blob) - 1):
+        refused(blob[:cut])
+
+
+def test_oversized_output_is_refused():
+    blob = codec.encode_tiles(codec.map_tiles(busy_map(2))[0])
+    refused(blob, "oversized", cap=1000)
+
+
+def test_decompression_bomb_is_refused_quickly_and_small():
+    """200 MB of zeros in a few kB; a 16 MB cap must stop it without inflating it all."""
+    cobj = zstandard.ZstdCompressor(level=3).compressobj()
+    chunk = bytes(1 << 20)
+    bomb = b"".join(cobj.compress(chunk) for _ in range(200)) + cobj.flush()
+    assert len(bomb) < 100_000
+    tracemalloc.start()
+    t0 = time.perf_counter()
+    try:
+        refused(bomb, "oversized", cap=CAP)
+        _, peak = tracemalloc.get_traced_memory()
+    finally:
+        tracemalloc.stop()
+    assert peak < 64 * 1024 * 1024
+    assert time.perf_counter() - t0 < 5.0
+
+
+@pytest.mark.parametrize("blob", ["text", 12, None, ["a"]])
+def test_wrong_type_block_is_refused(blob):
+    refused(blob)
+
+
+def test_not_zstd_is_refused():
+    refused(b"\x00" * 40, "zstd")
+
+
+@pytest.mark.parametrize("body, reason", [
+    ({"a": 1}, "shape"),  # not a list
+    ([["trace", 0, 0]], "shape"),  # three fields
+    ([good_tile()[:3] + [b"", 1]], "shape"),  # five fields
+    ([["walls", 0, 0, b""]], "value"),  # unknown layer
+    ([["trace", True, 0, good_tile()[3]]], "value"),  # bool index
+    ([["trace", 0, 1.5, good_tile()[3]]], "value"),  # float index
+    ([["trace", 2_000_000, 0, good_tile()[3]]], "value"),  # absurd index
+    ([["trace", 0, 0, "cells"]], "type"),  # cells not bytes
+    ([["trace", 0, 0, bytes(TC * TC - 1)]], "shape"),  # one cell short
+    ([["occupancy", 0, 0, bytes(TC * TC)]], "shape"),  # uint8 size for float32
+    ([good_tile(), good_tile()], "value"),  # duplicate tile
+    ([["occupancy", 0, 0, np.full((TC, TC), np.inf, "<f4").tobytes()]], "value"),
+    ([["pheromone", 0, 0, np.full((TC, TC), 1.5, "<f4").tobytes()]], "value"),
+    ([["trace", 0, 0, np.full((TC, TC), 2, "u1").tobytes()]], "value"),
+])
+def test_malformed_tiles_are_refused(body, reason):
+    refused(pack(body), reason)
+
+
+def test_too_many_tiles_are_refused():
+    body = [good_tile(tx=i) for i in range(5)]
+    with pytest.raises(MessageError) as exc:
+        codec.decode_tiles(pack(body), TC, CAP, max_tiles=4)
+    assert exc.value.reason == "oversized"
+
+
+def test_not_msgpack_inside_is_refused():
+    refused(codec.compress(b"\xc1\xc1\xc1"), "msgpack")
+
+
+@pytest.mark.xfail(strict=True, reason="decode_tiles: `layer not in LAYER_DTYPES` raises "
+                   "TypeError for an unhashable layer (list or map)")
+@pytest.mark.parametrize("layer", [[1], {"a": 1}])
+def test_unhashable_layer_is_refused(layer):
+    refused(pack([[layer, 0, 0, b""]]), "value")
+
+
+@hsettings(max_examples=300, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(st.binary(max_size=512))
+def test_random_bytes_only_raise_message_error(blob):
+    try:
+        codec.decode_tiles(blob, TC, CAP)
+    except MessageError:
+        pass
+
+
+hashable = st.one_of(st.none(), st.booleans(), st.integers(-2**63, 2**64 - 1),
+                     st.floats(), st.text(max_size=12), st.binary(max_size=64),
+                     st.sampled_from(list(codec.LAYER_DTYPES)))
+# unhashable values are left out here: see test_unhashable_layer_is_refused
+items = st.one_of(st.lists(hashable, min_size=4, max_size=4), hashable,
+                  st.lists(hashable, max_size=6))
+
+
+@hsettings(max_examples=150, deadline=None)
+@given(st.lists(items, max_size=5))
+def test_random_msgpack_bodies_only_raise_message_error(body):
+    try:
+        out = codec.decode_tiles(pack(body), 4, CAP)
+    except MessageError:
+        return
+    for layer, _tx, _ty, vals in out:
+        assert layer in codec.LAYER_DTYPES and vals.shape == (4, 4)
+
+
+# -- deltas ---------------------------------------------------------------------------------
+
+def test_first_share_is_full_then_only_changed_tiles():
+    m = busy_map(3)
+    tracker = codec.DeltaTracker()
+    blob, n, versions = tracker.delta(m, peer=1)
+    tracker.commit(1, versions)
+    full, _ = codec.map_tiles(m)
+    assert n == len(full) > 0
+    assert tiles_equal(codec.decode_tiles(blob, TC, CAP), full)
+    # nothing changed: an empty delta
+    blob, n, versions = tracker.delta(m, peer=1)
+    assert n == 0 and codec.decode_tiles(blob, TC, CAP) == []
+    tracker.commit(1, versions)
+    # a peer never shared with gets everything
+    assert tracker.delta(m, peer=2)[1] == len(full)
+    # one new trace cell far away: exactly that tile (new) is in the delta
+    m.trace.mark(Pose2D(20.0, 20.0, 0.0))
+    blob, n, versions = tracker.delta(m, peer=1)
+    got = codec.decode_tiles(blob, TC, CAP)
+    assert [(layer, tx, ty) for layer, tx, ty, _ in got] == [("trace", 6, 6)]
+    tracker.commit(1, versions)
+    # a scan changes occupancy tiles only (evaporation alone never makes a tile new)
+    m.occupancy.update_from_scan(Pose2D(0.0, 0.0, 0.0),
+                                 np.full(S.laser_beams, 1.0), beam_angles(S))
+    m.time += 50
+    got = codec.decode_tiles(tracker.delta(m, peer=1)[0], TC, CAP)
+    assert got and {layer for layer, *_ in got} == {"occupancy"}
+    assert len(got) < len(full)
+
+
+def test_tile_map_rebuilds_the_published_map():
+    m = busy_map(4)
+    tiles, _ = codec.map_tiles(m)
+    tm = codec.TileMap(TC, S.cell_size, S.rho)
+    tm.apply(codec.decode_tiles(codec.encode_tiles(tiles), TC, CAP), True, m.time)
+    for layer in ("occupancy", "trace"):
+        arr, corner = tm.dense(layer)
+        want, want_corner = m.layer(layer).dense()
+        assert corner == want_corner
+        np.testing.assert_array_equal(arr, want)
+    assert codec.full_map_size(m) == len(codec.encode_tiles(tiles))

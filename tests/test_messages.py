@@ -1,0 +1,271 @@
+"""Wire messages: round trips and the validating decoders (swarm/messages.py)."""
+
+from __future__ import annotations
+
+import dataclasses
+
+import msgpack
+import numpy as np
+import pytest
+from hypothesis import given
+from hypothesis import settings as hsettings
+from hypothesis import strategies as st
+
+from swarm import codec
+from swarm.errors import MessageError
+from swarm.keys import PROTOCOL_VERSION
+from swarm.messages import (
+    MESSAGE_TYPES,
+    Cmd,
+    Event,
+    Inbox,
+    JoinReply,
+    JoinRequest,
+    MapSnapshot,
+    Neighbour,
+    RobotTruth,
+    RunInfo,
+    Sense,
+    Sent,
+    Share,
+    Status,
+    Truth,
+    decode_any,
+)
+from swarm.settings import Settings
+
+pytestmark = pytest.mark.unit
+
+TILES = codec.encode_tiles([("trace", 0, 0, np.zeros((32, 32), np.uint8))])
+
+EXAMPLES = [
+    JoinRequest(robot=3, protocol=PROTOCOL_VERSION, resume_tick=-1),
+    JoinRequest(robot=0, protocol=PROTOCOL_VERSION, resume_tick=120),
+    JoinReply(accepted=True, reason="", settings=Settings().to_dict(), tick=0),
+    JoinReply(accepted=False, reason="robot 3 is taken", settings={}, tick=17),
+    Sense(t=5, robot=1, pose=(1.0, -2.5, 0.3), ranges=np.linspace(0.1, 8.0, 181, dtype=np.float32),
+          neighbours=(Neighbour(0, 3.5, -1.2), Neighbour(2, 7.9, 3.0)), collided=False,
+          final=False),
+    Sense(t=0, robot=0, pose=(0.0, 0.0, 0.0), ranges=np.full(3, 8.0, np.float32), neighbours=(),
+          collided=True, final=True),
+    Sent(t=9, robot=2, to=(0, 1)),
+    Sent(t=9, robot=2, to=()),
+    Inbox(t=9, robot=0, senders=(2,)),
+    Cmd(t=4, robot=1, heading=-3.0),
+    Share(t=100, sender=1, to=0, pose=(4.0, 5.0, -0.5), bearing=1.25, map_time=99, tiles=TILES,
+          tile_count=1, full_bytes=len(TILES)),
+    MapSnapshot(t=10, robot=2, keyframe=True, pose=(0.5, 0.5, 0.0), map_time=9, tiles=TILES,
+                tile_count=1),
+    Status(t=7, robot=0, counters={"integrations": 2, "rejected.stale": 1, "load": 0.5}),
+    Truth(t=3, robots=(RobotTruth(0, 1.0, 2.0, 0.1, True, 4, False),
+                       RobotTruth(1, 5.0, 6.0, -2.0, False, -1, True)),
+          starts=((0, 1.0, 2.0, 0.0), (1, 4.0, 6.0, 1.5)), links=((0, 1),)),
+    Event(t=0, kind="join", robot=2, source="world", reason="", text="robot 2 joined"),
+    RunInfo(run_id="abc123", settings={"robots": 3}, world='name = "w"\n', tick=42),
+]
+
+
+def test_every_type_has_an_example():
+    assert {type(m) for m in EXAMPLES} == set(MESSAGE_TYPES.values())
+
+
+@pytest.mark.parametrize("msg", EXAMPLES, ids=lambda m: type(m).__name__)
+def test_round_trip(msg):
+    data = msg.encode()
+    back = type(msg).decode(data, sender=msg.origin())
+    assert back == msg
+    assert type(decode_any(data)) is type(msg)
+    if isinstance(msg, Sense):
+        np.testing.assert_array_equal(back.ranges, msg.ranges)
+        assert back.ranges.dtype == np.float32
+    assert back.encode() == data  # canonical: encoding is stable
+
+
+def wire(msg) -> dict:
+    obj = msgpack.unpackb(msg.encode(), raw=False)
+    assert obj["v"] == PROTOCOL_VERSION and obj["type"] == msg.TYPE
+    return obj
+
+
+def pack(obj) -> bytes:
+    return msgpack.packb(obj, use_bin_type=True)
+
+
+def refused(cls, data, reason: str, **kw) -> MessageError:
+    with pytest.raises(MessageError) as exc:
+        cls.decode(data, **kw)
+    assert exc.value.reason == reason, exc.value
+    return exc.value
+
+
+CMD = Cmd(t=4, robot=1, heading=0.5)
+SHARE = EXAMPLES[10]
+SENSE = EXAMPLES[4]
+
+
+@pytest.mark.parametrize("msg", EXAMPLES, ids=lambda m: type(m).__name__)
+def test_missing_and_extra_fields(msg):
+    obj = wire(msg)
+    for name in [f.name for f in dataclasses.fields(msg)]:
+        short = {k: v for k, v in obj.items() if k != name}
+        err = refused(type(msg), pack(short), "shape")
+        assert name in err.detail
+    refused(type(msg), pack({**obj, "surprise": 1}), "shape")
+
+
+@pytest.mark.parametrize("msg", EXAMPLES, ids=lambda m: type(m).__name__)
+def test_wrong_version_and_type(msg):
+    obj = wire(msg)
+    refused(type(msg), pack({**obj, "v": PROTOCOL_VERSION + 1}), "version")
+    refused(type(msg), pack({k: v for k, v in obj.items() if k != "v"}), "version")
+    other = "cmd" if msg.TYPE != "cmd" else "sense"
+    refused(type(msg), pack({**obj, "type": other}), "wrong-type")
+
+
+@pytest.mark.parametrize("field, value, reason", [
+    ("t", "4", "type"),
+    ("t", 4.0, "type"),
+    ("t", True, "type"),  # bool is not an int
+    ("t", -1, "value"),
+    ("robot", 5000, "value"),
+    ("robot", None, "type"),
+    ("heading", float("nan"), "value"),
+    ("heading", float("inf"), "value"),
+    ("heading", -float("inf"), "value"),
+    ("heading", 11.0, "value"),
+    ("heading", False, "type"),
+    ("heading", "0.5", "type"),
+])
+def test_cmd_field_checks(field, value, reason):
+    obj = wire(CMD)
+    err = refused(Cmd, pack({**obj, field: value}), reason)
+    assert field in err.detail
+
+
+def test_an_integral_heading_is_accepted_as_a_number():
+    assert Cmd.decode(pack({**wire(CMD), "heading": 1})).heading == 1.0
+
+
+@pytest.mark.parametrize("field, value, reason", [
+    ("pose", [1.0, 2.0], "shape"),
+    ("pose", (1.0, 2.0, float("nan")), "value"),
+    ("pose", "here", "shape"),
+    ("bearing", float("inf"), "value"),
+    ("tiles", "not bytes", "type"),
+    ("tile_count", -1, "value"),
+    ("map_time", True, "type"),
+    ("sender", 1.0, "type"),
+])
+def test_share_field_checks(field, value, reason):
+    refused(Share, pack({**wire(SHARE), field: value}), reason)
+
+
+@pytest.mark.parametrize("field, value, reason", [
+    ("ranges", b"", "shape"),
+    ("ranges", b"\x00\x00\x80", "shape"),  # not a whole float32
+    ("ranges", np.array([1.0, np.nan], "<f4").tobytes(), "value"),
+    ("ranges", np.array([1.0, -0.5], "<f4").tobytes(), "value"),
+    ("ranges", [1.0, 2.0], "type"),
+    ("neighbours", [[0, 1.0]], "shape"),
+    ("neighbours", [[0, float("nan"), 0.0]], "value"),
+    ("neighbours", [[True, 1.0, 0.0]], "type"),
+    ("neighbours", {"0": 1}, "type"),
+    ("collided", 0, "type"),
+    ("final", "no", "type"),
+])
+def test_sense_field_checks(field, value, reason):
+    refused(Sense, pack({**wire(SENSE), field: value}), reason)
+
+
+@pytest.mark.parametrize("msg, field, value, reason", [
+    (EXAMPLES[6], "to", [1, 1], "value"),  # repeated id
+    (EXAMPLES[6], "to", [1, "2"], "type"),
+    (EXAMPLES[2], "settings", [1], "type"),
+    (EXAMPLES[2], "accepted", 1, "type"),
+    (EXAMPLES[12], "counters", {"a": "x"}, "type"),
+    (EXAMPLES[12], "counters", {"a": -1}, "value"),
+    (EXAMPLES[12], "counters", {"a": float("nan")}, "value"),
+    (EXAMPLES[12], "counters", [1], "shape"),
+    (EXAMPLES[13], "robots", [[0, 1.0, 2.0]], "shape"),
+    (EXAMPLES[13], "robots", [[0, 1.0, 2.0, 0.1, 1, 4, False]], "type"),
+    (EXAMPLES[13], "links", [[0]], "shape"),
+    (EXAMPLES[14], "kind", "x" * 65, "oversized"),
+    (EXAMPLES[15], "run_id", 7, "type"),
+])
+def test_other_field_checks(msg, field, value, reason):
+    refused(type(msg), pack({**wire(msg), field: value}), reason)
+
+
+def test_sender_mismatch():
+    data = SHARE.encode()
+    refused(Share, data, "sender", sender=SHARE.sender + 1)
+    assert Share.decode(data, sender=SHARE.sender) == SHARE
+    refused(Cmd, CMD.encode(), "sender", sender=0)
+    refused(JoinRequest, EXAMPLES[0].encode(), "sender", sender=1)
+
+
+def test_payload_level_refusals():
+    refused(Cmd, b"\xc1", "msgpack")
+    refused(Cmd, CMD.encode()[:-3], "msgpack")
+    refused(Cmd, pack([1, 2, 3]), "shape")
+    refused(Cmd, pack({1: 2}), "msgpack")  # non-text map keys
+    refused(Cmd, "text", "type")
+    refused(Cmd, CMD.encode(), "oversized", max_bytes=10)
+    refused(Share, SHARE.encode(), "oversized", max_bytes=len(SHARE.encode()) - 1)
+
+
+def test_decode_any_refusals():
+    for data, reason in ((b"\xc1", "msgpack"), (pack({"v": 1, "type": "nope"}), "wrong-type"),
+                         (pack([1]), "wrong-type"), (pack({"v": 1}), "wrong-type")):
+        with pytest.raises(MessageError) as exc:
+            decode_any(data)
+        assert exc.value.reason == reason
+
+
+@pytest.mark.xfail(strict=True, reason="decode_any: MESSAGE_TYPES.get(kind) raises TypeError "
+                   "when `type` is a list or map (unhashable)")
+@pytest.mark.parametrize("kind", [[1], {"a": 1}])
+def test_decode_any_unhashable_type(kind):
+    with pytest.raises(MessageError):
+        decode_any(pack({"v": 1, "type": kind}))
+
+
+# -- fuzz -----------------------------------------------------------------------------------
+
+DECODERS = list(MESSAGE_TYPES.values())
+
+
+@hsettings(max_examples=200, deadline=None)
+@given(st.sampled_from(DECODERS), st.binary(max_size=256), st.none() | st.integers(0, 5))
+def test_random_bytes_only_raise_message_error(cls, data, sender):
+    try:
+        cls.decode(data, sender=sender)
+    except MessageError:
+        pass
+
+
+scalars = st.one_of(st.none(), st.booleans(), st.integers(-2**63, 2**64 - 1), st.floats(),
+                    st.text(max_size=8), st.binary(max_size=24))
+values = st.recursive(scalars, lambda inner: st.lists(inner, max_size=7)
+                      | st.dictionaries(st.text(max_size=6), inner, max_size=4), max_leaves=12)
+
+
+@st.composite
+def near_valid(draw):
+    """A valid message with some fields replaced by random values."""
+    msg = draw(st.sampled_from(EXAMPLES))
+    obj = wire(msg)
+    names = [f.name for f in dataclasses.fields(msg)]
+    for name in draw(st.lists(st.sampled_from(names), min_size=1, max_size=3, unique=True)):
+        obj[name] = draw(values)
+    return type(msg), pack(obj)
+
+
+@hsettings(max_examples=300, deadline=None)
+@given(near_valid())
+def test_random_field_values_only_raise_message_error(case):
+    cls, data = case
+    try:
+        cls.decode(data)
+    except MessageError:
+        pass

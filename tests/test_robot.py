@@ -1,0 +1,227 @@
+"""RobotBrain's two-phase tick, checkpoints, Algorithm 1 in the brain, and run determinism
+(swarm/robot.py, world_server/inprocess.py)."""
+
+from __future__ import annotations
+
+import hashlib
+
+import numpy as np
+import pytest
+
+from swarm import codec, metrics
+from swarm.geometry import Pose2D
+from swarm.messages import Neighbour, Sense, Share
+from swarm.robot import RobotBrain
+from swarm.settings import Settings
+from swarm.world import rasterise
+from world_server.inprocess import InProcessRun
+
+pytestmark = pytest.mark.sim
+
+TICKS = 160  # past itbegin_threshold (100) and one it_interval (50) more
+SETTINGS = Settings(robots=2, iterations=TICKS, seed=1)
+
+
+def state_digest(brain: RobotBrain) -> str:
+    """sha256 of every stored array of a brain's map (values, stamps, tiles, versions)."""
+    m = brain.map
+    h = hashlib.sha256(str(m.time).encode())
+    for g in (m.occupancy.grid, m.pheromone.grid, m.pheromone.stamp, m.pheromone.pending,
+              m.trace.grid):
+        h.update(np.asarray([g.tx0, g.ty0, *g.data.shape], dtype=np.int64).tobytes())
+        for a in (g.data, g.allocated, g.version):
+            h.update(np.ascontiguousarray(a).tobytes())
+    return h.hexdigest()
+
+
+def trajectory(run: InProcessRun) -> list[tuple]:
+    return [tuple((r.robot, r.x, r.y, r.theta) for r in t.robots) for t in run.truths]
+
+
+class Recording:
+    """What each brain of a run received and produced, tick by tick."""
+
+    def __init__(self, run: InProcessRun):
+        self.senses: dict[int, list[Sense]] = {k: [] for k in run.brains}
+        self.inbox: dict[int, list[list[Share]]] = {k: [] for k in run.brains}
+        self.outbox: dict[int, list[list[Share]]] = {k: [] for k in run.brains}
+        self.cmds: dict[int, list] = {k: [] for k in run.brains}
+        for k, brain in run.brains.items():
+            self._wrap(k, brain)
+
+    def _wrap(self, k: int, brain: RobotBrain) -> None:
+        on_sense, on_shares = brain.on_sense, brain.on_shares
+
+        def sense(s):
+            self.senses[k].append(s)
+            out = on_sense(s)
+            self.outbox[k].append(list(out))
+            return out
+
+        def shares(sh):
+            self.inbox[k].append(list(sh))
+            cmd = on_shares(sh)
+            self.cmds[k].append(cmd)
+            return cmd
+
+        brain.on_sense, brain.on_shares = sense, shares  # type: ignore[method-assign]
+
+
+@pytest.fixture(scope="module")
+def recorded():
+    run = InProcessRun.create(SETTINGS)
+    rec = Recording(run)
+    run.run(TICKS)
+    return run, rec
+
+
+def replay(brain: RobotBrain, rec: Recording, k: int, ticks: range):
+    cmds, outs = [], []
+    for t in ticks:
+        outs.append([s.encode() for s in brain.on_sense(rec.senses[k][t])])
+        cmds.append(brain.on_shares(rec.inbox[k][t]))
+    return cmds, outs
+
+
+# -- the recorded run itself ------------------------------------------------------------------
+
+def test_the_run_integrates_and_its_merged_map_matches_the_world(recorded):
+    run, rec = recorded
+    assert all(b.counters.integrations >= 1 for b in run.brains.values())
+    truth = rasterise(run.world, SETTINGS.cell_size)
+    for k, brain in run.brains.items():
+        arr, corner = brain.map.occupancy.grid.dense()
+        start = run.sim.robots[k].start
+        assert metrics.map_accuracy(arr, corner, SETTINGS.cell_size, start, truth) >= 0.98
+
+
+def test_odometry_is_the_pose_in_the_own_frame(recorded):
+    run, rec = recorded
+    for k in run.brains:
+        start = run.sim.robots[k].start
+        for t in (0, 50, TICKS - 1):
+            true = run.truths[t].robots[k]
+            own = start.inverse() * Pose2D(true.x, true.y, true.theta)
+            np.testing.assert_allclose(rec.senses[k][t].pose, own, atol=1e-9)
+
+
+def test_shares_follow_algorithm_1(recorded):
+    """No share before itbegin_threshold; per pair, more than it_interval ticks apart;
+    the first share carries every tile, later ones fewer."""
+    run, rec = recorded
+    sent = 0
+    for k in run.brains:
+        by_peer: dict[int, list[Share]] = {}
+        for out in rec.outbox[k]:
+            for share in out:
+                by_peer.setdefault(share.to, []).append(share)
+        for shares in by_peer.values():
+            ticks = [s.t for s in shares]
+            sent += len(ticks)
+            assert ticks[0] >= SETTINGS.itbegin_threshold
+            assert all(b - a > SETTINGS.it_interval for a, b in zip(ticks, ticks[1:],
+                                                                    strict=False))
+    assert sent >= 2
+
+
+# -- checkpoints -------------------------------------------------------------------------------
+
+@pytest.mark.parametrize("cut", [37, 120])
+def test_checkpoint_restore_continues_bit_for_bit(recorded, cut):
+    run, rec = recorded
+    k = 0
+    whole = RobotBrain(k, SETTINGS)
+    cmds_a, outs_a = replay(whole, rec, k, range(TICKS))
+    assert cmds_a == rec.cmds[k]  # a replay is the run
+    assert state_digest(whole) == state_digest(run.brains[k])
+
+    first = RobotBrain(k, SETTINGS)
+    cmds_b, outs_b = replay(first, rec, k, range(cut))
+    blob = first.checkpoint()
+    del first
+    resumed = RobotBrain.restore(blob)
+    more_cmds, more_outs = replay(resumed, rec, k, range(cut, TICKS))
+    assert cmds_b + more_cmds == cmds_a
+    assert outs_b + more_outs == outs_a
+    assert state_digest(resumed) == state_digest(whole)
+    assert resumed.counters == whole.counters
+    assert resumed.rng.bit_generator.state == whole.rng.bit_generator.state
+
+
+def test_restore_refuses_other_blobs():
+    import pickle
+    with pytest.raises(ValueError):
+        RobotBrain.restore(pickle.dumps({"version": 99}))
+
+
+# -- Algorithm 1 in the brain ------------------------------------------------------------------
+
+def fake_sense(t: int, robot: int = 0, peer: int = 1, rng: float = 2.0) -> Sense:
+    s = SETTINGS
+    return Sense(t=t, robot=robot, pose=(0.05 * t, 0.0, 0.0),
+                 ranges=np.full(s.laser_beams, s.laser_range, np.float32),
+                 neighbours=(Neighbour(peer, rng, 0.5),), collided=False, final=False)
+
+
+def test_brain_shares_on_the_algorithm_1_schedule():
+    brain = RobotBrain(0, SETTINGS)
+    when = {}
+    for t in range(260):
+        for share in brain.on_sense(fake_sense(t)):
+            when[t] = share
+    assert sorted(when) == [100, 151, 202, 253]
+    first = when[100]
+    assert first.tile_count == len(codec.map_tiles(brain.map)[0]) or first.tile_count > 0
+    assert first.tile_count > when[151].tile_count  # later shares carry only changes
+
+
+def test_out_of_range_neighbours_get_no_share():
+    brain = RobotBrain(0, SETTINGS)
+    for t in range(120):
+        assert brain.on_sense(fake_sense(t, rng=SETTINGS.radius + 0.5)) == []
+
+
+@pytest.mark.xfail(strict=True, reason="RobotBrain.on_shares integrates every accepted share: "
+                   "the receiver does not apply Algorithm 1 (it relies on the sender's schedule)")
+def test_receiver_integrates_a_peer_only_on_the_algorithm_1_schedule():
+    """A peer that shares every tick (a restarted or misbehaving robot) is still integrated
+    only from itbegin_threshold on and more than it_interval ticks apart."""
+    s = SETTINGS.replace(itbegin_threshold=10, it_interval=5)
+    brain = RobotBrain(0, s)
+    peer = RobotBrain(1, s)
+    integrated = []
+    for t in range(30):
+        brain.on_sense(fake_sense(t))
+        peer.on_sense(fake_sense(t, robot=1, peer=0))
+        tiles, _ = codec.map_tiles(peer.map)
+        share = Share(t=t, sender=1, to=0, pose=(0.05 * t, 0.0, 0.0), bearing=0.5,
+                      map_time=peer.map.time, tiles=codec.encode_tiles(tiles),
+                      tile_count=len(tiles), full_bytes=0)
+        before = brain.counters.integrations
+        brain.on_shares([share])
+        peer.on_shares([])
+        if brain.counters.integrations > before:
+            integrated.append(t)
+    assert integrated == [10, 16, 22, 28]
+
+
+# -- determinism -------------------------------------------------------------------------------
+
+def test_same_seed_same_run_bit_for_bit(recorded):
+    run_a, rec = recorded
+    run_b = InProcessRun.create(SETTINGS).run(TICKS)
+    assert trajectory(run_a) == trajectory(run_b)
+    for k in run_a.brains:
+        assert state_digest(run_a.brains[k]) == state_digest(run_b.brains[k])
+        assert run_a.brains[k].counters == run_b.brains[k].counters
+
+
+def test_another_seed_gives_another_run(recorded):
+    run_a, _ = recorded
+    n = 20
+    run_c = InProcessRun.create(SETTINGS.replace(seed=2)).run(n)
+    assert trajectory(run_c) != trajectory(run_a)[:n]
+    assert run_c.sim.robots[0].start != run_a.sim.robots[0].start
+    # the robots' own streams differ too: same start poses, different seeds, different turns
+    a, b = RobotBrain(0, SETTINGS), RobotBrain(0, SETTINGS.replace(seed=2))
+    assert a.rng.random() != b.rng.random()
