@@ -466,7 +466,7 @@ def system_run(robots: int, iterations: int, out: Path, *, seed: int = 0,
         # every timing the processes report, per tick [ms]
         "world_timing_ms_per_tick": {k[:-3]: _per_tick_ms(v, ticks) for k, v in
                                      world_json.items() if k.endswith("_us")},
-        "agent_timing_ms_per_tick": {k: _mean([_per_tick_ms(_counter(status.get(r, {}), k),
+        "agent_timing_ms_per_tick": {k.removesuffix("_us"): _mean([_per_tick_ms(_counter(status.get(r, {}), k),
                                                             ticks) for r in range(robots)])
                                      for k in sorted({n.removeprefix("timing.")
                                                       for st in status.values() for n in st

@@ -110,6 +110,9 @@ class Launcher:
         for k in range(self.s.robots):
             self.spawn(f"robot-{k}", ["agent", *self._common(), "--id", str(k),
                                       "--checkpoint-dir", str(self.out / "checkpoints")])
+        (self.out / "processes.json").write_text(json.dumps(
+            {"launcher": os.getpid(), "endpoint": self.endpoint,
+             "children": {n: c.proc.pid for n, c in self.children.items()}}, indent=1))
 
     def signal(self, name: str, sig: int) -> None:
         child = self.children.get(name)

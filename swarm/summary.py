@@ -41,6 +41,7 @@ class RunData:
     collisions: dict[int, int] = field(default_factory=dict)
     alive: dict[int, bool] = field(default_factory=dict)
     trajectories: dict[int, list[tuple[float, float]]] = field(default_factory=dict)
+    own_sectors: dict[int, np.ndarray] = field(default_factory=dict)  # visited in person
     ticks: int = 0
     wall_time_s: float | None = None
 
@@ -96,6 +97,10 @@ def _truth(data: RunData, msg: Truth) -> None:
     for r in msg.robots:
         if r.sector >= 0 and r.alive:
             visits[r.sector] = True
+            own = data.own_sectors.get(r.robot)
+            if own is None:
+                own = data.own_sectors[r.robot] = np.zeros(data.world.n_sectors, dtype=bool)
+            own[r.sector] = True
         if r.collided:
             data.collisions[r.robot] = data.collisions.get(r.robot, 0) + 1
         data.alive[r.robot] = r.alive
@@ -137,6 +142,8 @@ def summarize_data(data: RunData) -> dict[str, Any]:
         st = data.status.get(k, {})
         fig: dict[str, Any] = {
             "explored_fraction": None, "mapped_area_fraction": None, "map_accuracy": None,
+            "visited_fraction": (float(data.own_sectors[k].mean()) if k in data.own_sectors
+                                 else 0.0),
             "integrations": int(st.get("integrations", 0)),
             "shares_sent": int(st.get("shares_sent", 0)),
             "bytes_sent": int(st.get("bytes_sent", 0)),

@@ -42,7 +42,7 @@ __all__ = [
 ]
 
 _REQUIRED = ("name", "width", "height", "sectors", "start")
-_OPTIONAL = ("walls",)
+_OPTIONAL = ("walls", "starts")
 _SNAP = 1e-9  # [cells] slack when counting the cells that cover a length
 _U_EPS = 1e-9  # [-] slack on a segment's parameter so rays through joints never leak
 _COLINEAR = 1e-12  # [m] a segment this close to a ray's line lies on it
@@ -72,6 +72,9 @@ class World:
     start: tuple[float, float, float, float]  # x0, y0, x1, y1 [m]
     walls: np.ndarray  # (n, 4) interior segments x0, y0, x1, y1 [m]
     source: str = ""  # the TOML text, logged as an attachment
+    # optional fixed start poses (x, y, theta [rad]) for robots 0, 1, ...; the others
+    # start at seeded random poses in the start region
+    starts: tuple[tuple[float, float, float], ...] = ()
 
     def __post_init__(self) -> None:
         walls = np.array(self.walls, dtype=np.float64).reshape(-1, 4)
@@ -83,7 +86,8 @@ class World:
         object.__setattr__(self, "height", float(self.height))
 
     def _key(self) -> tuple[Any, ...]:
-        return (self.name, self.width, self.height, self.sectors, self.start, self.walls.tobytes())
+        return (self.name, self.width, self.height, self.sectors, self.start, self.walls.tobytes(),
+                self.starts)
 
     def __eq__(self, other: object) -> bool:
         if not isinstance(other, World):
@@ -261,6 +265,18 @@ def parse_world(text: str, path: str = "<string>") -> World:
                 raise WorldError(path, field, f"segment end ({px}, {py}) lies outside {size}")
         walls.append((a, b, c, d))
 
+    raw_starts = doc.get("starts", [])
+    if not isinstance(raw_starts, list):
+        raise WorldError(path, "starts", f"expected a list of [x, y, theta], got "
+                         f"{_type_name(raw_starts)}")
+    starts = []
+    for i, pose in enumerate(raw_starts):
+        field = f"starts[{i}]"
+        px, py, th = _numbers(path, field, pose, 3, "[x, y, theta]")
+        if not (0.0 < px < width and 0.0 < py < height):
+            raise WorldError(path, field, f"start ({px}, {py}) lies outside {size}")
+        starts.append((px, py, th))
+
     return World(
         name=name,
         width=width,
@@ -269,6 +285,7 @@ def parse_world(text: str, path: str = "<string>") -> World:
         start=(x0, y0, x1, y1),
         walls=np.array(walls, dtype=np.float64).reshape(-1, 4),
         source=text,
+        starts=tuple(starts),
     )
 
 

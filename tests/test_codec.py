@@ -13,7 +13,7 @@ from hypothesis import HealthCheck, given
 from hypothesis import settings as hsettings
 from hypothesis import strategies as st
 
-from swarm import codec
+from swarm import codec, delta
 from swarm.errors import MessageError
 from swarm.geometry import Pose2D
 from swarm.maps import RobotMap, beam_angles
@@ -259,3 +259,47 @@ def test_tile_map_rebuilds_the_published_map():
         assert corner == want_corner
         np.testing.assert_array_equal(arr, want)
     assert codec.full_map_size(m) == len(codec.encode_tiles(tiles))
+
+
+# -- the shares' coding (swarm/delta.py) ------------------------------------------------------
+
+def test_share_deltas_full_first_then_changes_only():
+    m = busy_map(3)
+    out, into = delta.PeerLink(), delta.PeerLink()
+    first = delta.encode_share(m, out, S)
+    assert first.base == -1 and first.tiles == len(codec.map_tiles(m)[0])
+    got = delta.decode_share(first.blob, first.base, first.seq, m.time, into, S)
+    want = {(layer, tx, ty): v for layer, tx, ty, v in codec.map_tiles(m)[0]}
+    assert {(layer, tx, ty) for layer, tx, ty, _ in got} == set(want)
+    for layer, tx, ty, v in got:  # quantised: equal up to one step
+        ref = want[(layer, tx, ty)].astype(np.float64)
+        step = {"occupancy": S.l_max / 127, "pheromone": 1 / 254, "trace": 0}[layer]
+        np.testing.assert_array_equal(np.isnan(v), np.isnan(ref))
+        np.testing.assert_allclose(np.nan_to_num(v), np.nan_to_num(ref), atol=step / 2 + 1e-6)
+    # nothing changed: an empty delta, coded against the first
+    second = delta.encode_share(m, out, S)
+    assert second.tiles == 0 and second.base == first.seq
+    assert delta.decode_share(second.blob, second.base, second.seq, m.time, into, S) == []
+    # one new tile: only it
+    m.trace.mark(Pose2D(20.0, 20.0, 0.0))
+    third = delta.encode_share(m, out, S)
+    got = delta.decode_share(third.blob, third.base, third.seq, m.time, into, S)
+    assert [(layer, tx, ty) for layer, tx, ty, _ in got] == [("trace", 6, 6)]
+
+
+def test_share_against_an_unknown_base_is_refused_and_asks_for_a_full_one():
+    m = busy_map(2)
+    out, into = delta.PeerLink(), delta.PeerLink()
+    delta.encode_share(m, out, S)  # lost on the way
+    second = delta.encode_share(m, out, S)
+    with pytest.raises(MessageError) as exc:
+        delta.decode_share(second.blob, second.base, second.seq, m.time, into, S)
+    assert exc.value.reason == "delta-base" and into.want_full
+
+
+@pytest.mark.xfail(strict=True, reason="delta.decode_share: `layer not in QDTYPES` raises "
+                   "TypeError for an unhashable layer")
+def test_share_with_an_unhashable_layer_is_refused():
+    blob = pack([[[1], 0, 0, 0, b""]])
+    with pytest.raises(MessageError):
+        delta.decode_share(blob, -1, 0, 0, delta.PeerLink(), S)

@@ -98,6 +98,28 @@ def test_versions_bump_only_on_change():
     assert dict(((tx, ty), v) for tx, ty, v in g.tiles()) == {(0, 0): 2, (1, 1): 1}
 
 
+def test_note_change_bumps_on_first_touch_then_past_epsilon():
+    g = TileGrid(0.1, 4, np.float32, 0.0, epsilon=0.5)
+    rows, cols, _, _ = g.window(0, 0, 3, 3)
+
+    def versions():
+        return {(tx, ty): v for tx, ty, v in g.tiles()}
+
+    small = np.zeros((4, 4))
+    small[0, 0] = small[3, 3] = 0.2  # per tile, the largest change counts: 0.2
+    g.note_change(rows, cols, np.zeros((4, 4)))
+    assert versions() == {}  # no change, no tile
+    g.note_change(rows, cols, small)
+    assert versions() == {(0, 0): 1}  # first touch: always a new tile
+    g.note_change(rows, cols, small)
+    g.note_change(rows, cols, small)
+    assert versions() == {(0, 0): 1}  # 0.4 < epsilon: within the dead band
+    g.note_change(rows, cols, small)
+    assert versions() == {(0, 0): 2}  # 0.6 >= epsilon
+    g.note_change(rows, cols, np.zeros((4, 4)))
+    assert versions() == {(0, 0): 2}
+
+
 def test_dense_returns_fill_outside_allocated_tiles():
     g = TileGrid(0.5, 4, np.float64, np.nan)
     g.set_tile(0, 0, np.ones((4, 4)))

@@ -53,7 +53,9 @@ EXAMPLES = [
     Inbox(t=9, robot=0, senders=(2,)),
     Cmd(t=4, robot=1, heading=-3.0),
     Share(t=100, sender=1, to=0, pose=(4.0, 5.0, -0.5), bearing=1.25, map_time=99, tiles=TILES,
-          tile_count=1, full_bytes=len(TILES)),
+          tile_count=1, full_bytes=len(TILES), seq=0, base=-1, want_full=False),
+    Share(t=151, sender=0, to=1, pose=(0.0, 0.0, 3.0), bearing=-0.5, map_time=150, tiles=TILES,
+          tile_count=0, full_bytes=900, seq=3, base=2, want_full=True),
     MapSnapshot(t=10, robot=2, keyframe=True, pose=(0.5, 0.5, 0.0), map_time=9, tiles=TILES,
                 tile_count=1),
     Status(t=7, robot=0, counters={"integrations": 2, "rejected.stale": 1, "load": 0.5}),
@@ -98,9 +100,13 @@ def refused(cls, data, reason: str, **kw) -> MessageError:
     return exc.value
 
 
+def first(cls):
+    return next(m for m in EXAMPLES if type(m) is cls)
+
+
 CMD = Cmd(t=4, robot=1, heading=0.5)
-SHARE = EXAMPLES[10]
-SENSE = EXAMPLES[4]
+SHARE, SENSE, SENT, REPLY, STATUS, TRUTH, EVENT, INFO, JOIN = (
+    first(c) for c in (Share, Sense, Sent, JoinReply, Status, Truth, Event, RunInfo, JoinRequest))
 
 
 @pytest.mark.parametrize("msg", EXAMPLES, ids=lambda m: type(m).__name__)
@@ -155,6 +161,10 @@ def test_an_integral_heading_is_accepted_as_a_number():
     ("tile_count", -1, "value"),
     ("map_time", True, "type"),
     ("sender", 1.0, "type"),
+    ("seq", -1, "value"),
+    ("base", -2, "value"),
+    ("base", 0, "value"),  # base must come before seq (seq is 0 here)
+    ("want_full", 0, "type"),
 ])
 def test_share_field_checks(field, value, reason):
     refused(Share, pack({**wire(SHARE), field: value}), reason)
@@ -178,19 +188,19 @@ def test_sense_field_checks(field, value, reason):
 
 
 @pytest.mark.parametrize("msg, field, value, reason", [
-    (EXAMPLES[6], "to", [1, 1], "value"),  # repeated id
-    (EXAMPLES[6], "to", [1, "2"], "type"),
-    (EXAMPLES[2], "settings", [1], "type"),
-    (EXAMPLES[2], "accepted", 1, "type"),
-    (EXAMPLES[12], "counters", {"a": "x"}, "type"),
-    (EXAMPLES[12], "counters", {"a": -1}, "value"),
-    (EXAMPLES[12], "counters", {"a": float("nan")}, "value"),
-    (EXAMPLES[12], "counters", [1], "shape"),
-    (EXAMPLES[13], "robots", [[0, 1.0, 2.0]], "shape"),
-    (EXAMPLES[13], "robots", [[0, 1.0, 2.0, 0.1, 1, 4, False]], "type"),
-    (EXAMPLES[13], "links", [[0]], "shape"),
-    (EXAMPLES[14], "kind", "x" * 65, "oversized"),
-    (EXAMPLES[15], "run_id", 7, "type"),
+    (SENT, "to", [1, 1], "value"),  # repeated id
+    (SENT, "to", [1, "2"], "type"),
+    (REPLY, "settings", [1], "type"),
+    (REPLY, "accepted", 1, "type"),
+    (STATUS, "counters", {"a": "x"}, "type"),
+    (STATUS, "counters", {"a": -1}, "value"),
+    (STATUS, "counters", {"a": float("nan")}, "value"),
+    (STATUS, "counters", [1], "shape"),
+    (TRUTH, "robots", [[0, 1.0, 2.0]], "shape"),
+    (TRUTH, "robots", [[0, 1.0, 2.0, 0.1, 1, 4, False]], "type"),
+    (TRUTH, "links", [[0]], "shape"),
+    (EVENT, "kind", "x" * 65, "oversized"),
+    (INFO, "run_id", 7, "type"),
 ])
 def test_other_field_checks(msg, field, value, reason):
     refused(type(msg), pack({**wire(msg), field: value}), reason)
@@ -201,7 +211,7 @@ def test_sender_mismatch():
     refused(Share, data, "sender", sender=SHARE.sender + 1)
     assert Share.decode(data, sender=SHARE.sender) == SHARE
     refused(Cmd, CMD.encode(), "sender", sender=0)
-    refused(JoinRequest, EXAMPLES[0].encode(), "sender", sender=1)
+    refused(JoinRequest, JOIN.encode(), "sender", sender=JOIN.robot + 1)
 
 
 def test_payload_level_refusals():

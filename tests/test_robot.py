@@ -26,11 +26,12 @@ def state_digest(brain: RobotBrain) -> str:
     """sha256 of every stored array of a brain's map (values, stamps, tiles, versions)."""
     m = brain.map
     h = hashlib.sha256(str(m.time).encode())
-    for g in (m.occupancy.grid, m.pheromone.grid, m.pheromone.stamp, m.pheromone.pending,
-              m.trace.grid):
+    for g in (m.occupancy.grid, m.pheromone.grid, m.pheromone.stamp, m.trace.grid):
         h.update(np.asarray([g.tx0, g.ty0, *g.data.shape], dtype=np.int64).tobytes())
-        for a in (g.data, g.allocated, g.version):
-            h.update(np.ascontiguousarray(a).tobytes())
+        for name in ("data", "allocated", "version", "pending"):
+            a = getattr(g, name, None)  # `pending`: the versions' dead band, where kept
+            if a is not None:
+                h.update(np.ascontiguousarray(a).tobytes())
     return h.hexdigest()
 
 
@@ -165,14 +166,15 @@ def fake_sense(t: int, robot: int = 0, peer: int = 1, rng: float = 2.0) -> Sense
 
 def test_brain_shares_on_the_algorithm_1_schedule():
     brain = RobotBrain(0, SETTINGS)
-    when = {}
+    when, tiles_then = {}, {}
     for t in range(260):
         for share in brain.on_sense(fake_sense(t)):
             when[t] = share
+            tiles_then[t] = len(codec.map_tiles(brain.map)[0])
     assert sorted(when) == [100, 151, 202, 253]
-    first = when[100]
-    assert first.tile_count == len(codec.map_tiles(brain.map)[0]) or first.tile_count > 0
-    assert first.tile_count > when[151].tile_count  # later shares carry only changes
+    assert all(s.to == 1 and s.sender == 0 for s in when.values())
+    assert when[100].tile_count == tiles_then[100] > 0  # the first share: every tile
+    assert when[151].tile_count < tiles_then[151]  # later shares carry only changes
 
 
 def test_out_of_range_neighbours_get_no_share():
@@ -188,17 +190,14 @@ def test_receiver_integrates_a_peer_only_on_the_algorithm_1_schedule():
     only from itbegin_threshold on and more than it_interval ticks apart."""
     s = SETTINGS.replace(itbegin_threshold=10, it_interval=5)
     brain = RobotBrain(0, s)
-    peer = RobotBrain(1, s)
+    peer = RobotBrain(1, SETTINGS.replace(itbegin_threshold=0, it_interval=0))
     integrated = []
     for t in range(30):
         brain.on_sense(fake_sense(t))
-        peer.on_sense(fake_sense(t, robot=1, peer=0))
-        tiles, _ = codec.map_tiles(peer.map)
-        share = Share(t=t, sender=1, to=0, pose=(0.05 * t, 0.0, 0.0), bearing=0.5,
-                      map_time=peer.map.time, tiles=codec.encode_tiles(tiles),
-                      tile_count=len(tiles), full_bytes=0)
+        shares = peer.on_sense(fake_sense(t, robot=1, peer=0))
+        assert len(shares) == 1  # the peer shares every tick
         before = brain.counters.integrations
-        brain.on_shares([share])
+        brain.on_shares(shares)
         peer.on_shares([])
         if brain.counters.integrations > before:
             integrated.append(t)

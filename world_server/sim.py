@@ -37,8 +37,8 @@ def start_poses(world: World, n: int, radius: float, rng: np.random.Generator) -
     """n seeded start poses inside the start region, apart from each other and the walls."""
     x0, y0, x1, y1 = world.start
     walls = world.all_walls
-    poses: list[Pose2D] = []
-    for _ in range(n):
+    poses: list[Pose2D] = [Pose2D(*p) for p in world.starts[:n]]
+    for _ in range(n - len(poses)):
         for _attempt in range(10_000):
             x = rng.uniform(x0 + radius, x1 - radius)
             y = rng.uniform(y0 + radius, y1 - radius)

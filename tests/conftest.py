@@ -1,0 +1,41 @@
+"""Shared fixtures: real `swarm run` invocations (real processes over Zenoh on loopback)."""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+
+os.environ.setdefault("HYPOTHESIS_STORAGE_DIRECTORY", str(ROOT / ".hypothesis"))
+
+
+def swarm_cmd(*args: str) -> list[str]:
+    return [sys.executable, "-m", "swarm", *args]
+
+
+def run_swarm(out: Path, *args: str, timeout: float = 240) -> dict:
+    """`swarm run ... --out OUT --quiet`; returns summary.json (asserts a clean exit)."""
+    proc = subprocess.run(swarm_cmd("run", "--out", str(out), "--quiet", *args),
+                          capture_output=True, text=True, timeout=timeout, cwd=ROOT)
+    assert proc.returncode == 0, f"swarm run failed ({proc.returncode}):\n{proc.stderr[-3000:]}"
+    return json.loads((out / "summary.json").read_text())
+
+
+@pytest.fixture(scope="session")
+def swarm_run(tmp_path_factory):
+    """Run `swarm run` once per distinct argument list in this test session."""
+    cache: dict[tuple[str, ...], tuple[Path, dict]] = {}
+
+    def go(*args: str) -> tuple[Path, dict]:
+        if args not in cache:
+            out = tmp_path_factory.mktemp("run")
+            cache[args] = (out, run_swarm(out, *args))
+        return cache[args]
+
+    return go

@@ -1,0 +1,168 @@
+"""The distributed runtime: real processes over Zenoh on loopback, real MCAP files."""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import signal
+import subprocess
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+from mcap.reader import make_reader
+
+from swarm.foxglove import grid_to_array
+from swarm.mcaplog import open_run
+from swarm.messages import Share, Truth
+from swarm.summary import comparable, summarize
+from tests.conftest import ROOT, swarm_cmd
+
+pytestmark = pytest.mark.net
+
+BASE = ("--world", "rooms1", "--robots", "3", "--iterations", "260", "--seed", "3")
+
+DESIGN_TOPICS = {"/tf", "/scene", "/log"} | {
+    f"/robot_{k}/{t}" for k in range(3) for t in ("occupancy", "pheromone", "trace", "scan")
+}
+
+
+def truth_by_tick(log) -> dict[int, Truth]:
+    return {m.t: m for m in (Truth.decode(p) for _, _, p in
+                             log.iter_raw(topics=["/zenoh/world/truth"]))}
+
+
+def test_processes_are_separate_and_share_only_in_range(swarm_run):
+    out, summary = swarm_run(*BASE)
+    procs = json.loads((out / "processes.json").read_text())
+    pids = procs["children"]
+    assert set(pids) >= {"router", "recorder", "world", "robot-0", "robot-1", "robot-2"}
+    assert len(set(pids.values())) == len(pids), "every part runs in its own OS process"
+    assert procs["launcher"] not in pids.values()
+    log = open_run(out)
+    truth = truth_by_tick(log)
+    radius = summary["config"]["radius"]
+    shares = 0
+    for topic, _ns, payload in log.iter_raw():
+        if "/share/" not in topic:
+            continue
+        share = Share.decode(payload)
+        shares += 1
+        assert topic == f"/zenoh/robot/{share.sender}/share/{share.to}"
+        pos = {r.robot: (r.x, r.y) for r in truth[share.t].robots}
+        assert math.dist(pos[share.sender], pos[share.to]) <= radius + 1e-9
+        assert share.t >= summary["config"]["itbegin_threshold"]
+    assert shares > 0, "robots starting together must have shared"
+    assert sum(r["integrations"] for r in summary["robots"].values()) == shares
+
+
+def test_radius_zero_means_no_integrations(swarm_run):
+    _, summary = swarm_run(*BASE, "--radius", "0")
+    assert all(r["integrations"] == 0 and r["shares_sent"] == 0
+               for r in summary["robots"].values())
+
+
+def test_robots_out_of_range_never_share(tmp_path, swarm_run):
+    world = tmp_path / "apart.toml"
+    world.write_text(
+        'name = "apart"\nwidth = 30.0\nheight = 20.0\nsectors = [6, 4]\n'
+        "start = [0.5, 0.5, 29.5, 19.5]\n"
+        "walls = [[6.0, 0.0, 6.0, 20.0], [24.0, 0.0, 24.0, 20.0]]\n"
+        "starts = [[3.0, 10.0, 0.0], [27.0, 10.0, 3.14]]\n")
+    out, summary = swarm_run("--world", str(world), "--robots", "2", "--iterations", "220")
+    assert all(r["integrations"] == 0 for r in summary["robots"].values())
+    assert not [t for t in open_run(out).topics() if "/share/" in t]
+
+
+def test_same_seed_same_run_different_seed_different_run(swarm_run):
+    _, a = swarm_run(*BASE)
+    _, b = swarm_run(*BASE, "--run-id", "again")
+    assert comparable(a) == comparable(b)
+    assert all(r["map_digest"] for r in a["robots"].values())
+    _, c = swarm_run("--world", "rooms1", "--robots", "3", "--iterations", "260", "--seed", "4")
+    assert [r["map_digest"] for r in a["robots"].values()] != \
+        [r["map_digest"] for r in c["robots"].values()]
+
+
+def test_merged_maps_match_ground_truth_and_cover_unvisited_sectors(swarm_run):
+    _, summary = swarm_run(*BASE)
+    gained = 0
+    for r in summary["robots"].values():
+        assert r["map_accuracy"] >= 0.95
+        assert r["explored_fraction"] >= r["visited_fraction"]
+        gained += r["explored_fraction"] > r["visited_fraction"]
+    assert gained >= 1, "with integration on, a robot knows sectors it never visited"
+    _, alone = swarm_run(*BASE, "--no-integration")
+    for r in alone["robots"].values():
+        assert r["explored_fraction"] == pytest.approx(r["visited_fraction"])
+
+
+def test_mcap_has_every_topic_and_grids_decode(swarm_run):
+    out, summary = swarm_run(*BASE)
+    log = open_run(out)
+    topics = set(log.topics())
+    assert DESIGN_TOPICS <= topics
+    assert {"/zenoh/world/truth", "/zenoh/world/events", "/zenoh/robot/0/sense",
+            "/zenoh/robot/0/cmd", "/zenoh/robot/0/map"} <= topics
+    channels = log.channels()
+    assert channels["/robot_0/occupancy"][:2] == ("protobuf", "foxglove.Grid")
+    assert channels["/robot_0/scan"][:2] == ("protobuf", "foxglove.LaserScan")
+    assert channels["/tf"][:2] == ("protobuf", "foxglove.FrameTransforms")
+    assert channels["/scene"][:2] == ("protobuf", "foxglove.SceneUpdate")
+    last = log.last_message("/robot_0/occupancy")
+    assert last is not None
+    arr, corner, cell, frame = grid_to_array(last[1])
+    assert frame == "robot_0/map" and cell == pytest.approx(0.1)
+    assert arr.dtype == np.int8 and arr.min() >= -1 and arr.max() <= 100 and (arr >= 0).any()
+    meta = log.metadata()
+    assert meta["seed"] == 3 and meta["robots"] == 3
+    assert "world.toml" in log.attachments()
+    with open(out / "run.mcap", "rb") as f:
+        n = sum(1 for _ in make_reader(f).iter_messages())
+    assert n == sum(log.topics().values())
+    recomputed = summarize(out)
+    assert comparable(recomputed) == comparable(summary)
+
+
+def _alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    try:  # a zombie is gone for our purpose
+        return Path(f"/proc/{pid}/stat").read_text().split()[2] != "Z"
+    except FileNotFoundError:
+        return False
+
+
+def test_ctrl_c_leaves_no_process_and_a_readable_log(tmp_path):
+    out = tmp_path / "run"
+    proc = subprocess.Popen(swarm_cmd("run", "--robots", "3", "--iterations", "100000",
+                                      "--out", str(out), "--quiet"), cwd=ROOT,
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+    try:
+        deadline = time.monotonic() + 60
+        while time.monotonic() < deadline:
+            if (out / "processes.json").exists() and (out / "run.mcap").exists() \
+                    and (out / "run.mcap").stat().st_size > 200_000:
+                break
+            time.sleep(0.2)
+        else:
+            pytest.fail("the run did not get going")
+        pids = json.loads((out / "processes.json").read_text())["children"]
+        proc.send_signal(signal.SIGINT)
+        _, err = proc.communicate(timeout=60)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    assert proc.returncode == 130, err.decode()[-2000:]
+    time.sleep(0.5)
+    assert not [n for n, pid in pids.items() if _alive(pid)]
+    with open(out / "run.mcap", "rb") as f:
+        reader = make_reader(f)
+        assert reader.get_summary() is not None
+        assert sum(1 for _ in reader.iter_messages()) > 100
+    summary = json.loads((out / "summary.json").read_text())
+    assert 0 < summary["iterations"] < 100000
