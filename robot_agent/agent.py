@@ -5,6 +5,11 @@ robot to robot), tell the world which shares it sent (`sent`), take the world's 
 (the shares sent to it this tick), wait for exactly those (a sender whose liveliness token
 is gone is not waited for; `share_timeout` bounds the rest), run phase 2 and publish `cmd`.
 Map snapshots go to the log every `log_every` ticks, counters to `status`.
+
+Faults: a sense repeated by a restarted world gets the same answers again (the tick is
+never computed twice); a sense newer than the tick in progress (after a freeze) closes
+that tick without publishing; a world gone for longer than the join timeout ends the
+agent with a message saying how to resume.
 """
 
 from __future__ import annotations
@@ -40,13 +45,15 @@ class Agent:
         self.id = robot
         self.keys = Keys(run_id)
         self.stop = stop or StopFlag()
-        self.checkpoint_path = (checkpoint_dir / f"robot-{robot}.ckpt") if checkpoint_dir else None
+        self.checkpoint_path = (checkpoint_dir / f"{run_id}-robot-{robot}.ckpt"
+                                if checkpoint_dir else None)
         self.join_timeout = join_timeout
         self.brain: RobotBrain | None = None
         self.pending: dict[tuple[int, int], Share] = {}  # (t, sender) -> share
         self.inboxes: dict[int, Inbox] = {}  # t -> the world's list of shares sent to us
         self.senses: list[Sense] = []
         self.rejected: dict[str, int] = {}
+        self.current: Sense | None = None  # the tick in progress (phase 1 done)
 
     # -- helpers ------------------------------------------------------------------------
     def event(self, kind: str, text: str, reason: str = "") -> None:
@@ -105,12 +112,8 @@ class Agent:
         raise JoinError("stopped before joining")
 
     # -- the tick -------------------------------------------------------------------------
-    def _receive(self, box: Mailbox, timeout: float) -> bool:
-        """Take one message (waiting at most `timeout`) and file it; False if none came."""
-        item = box.get(timeout=timeout)
-        if item is None:
-            return False
-        key, payload = item
+    def _file(self, key: str, payload: bytes) -> None:
+        """Decode one message and put it where the tick logic looks for it."""
         brain = self.brain
         assert brain is not None
         cap = brain.s.max_message_bytes
@@ -121,8 +124,9 @@ class Agent:
                 sense = Sense.decode(payload, max_bytes=cap)
                 if sense.robot != self.id:
                     raise MessageError("sender", f"sense for robot {sense.robot}")
-                if sense.t <= brain.last_tick:
-                    raise MessageError("stale", f"sense of tick {sense.t} after {brain.last_tick}")
+                # only the newest sense matters: older ones queued during a freeze are moot
+                if self.senses and self.senses[-1].t < sense.t:
+                    self.senses.clear()
                 self.senses.append(sense)
             elif kind == "inbox":
                 inbox = Inbox.decode(payload, max_bytes=cap)
@@ -133,52 +137,83 @@ class Agent:
                 share = Share.decode(payload, sender=int(parts[1]), max_bytes=cap)
                 if share.to != self.id:
                     raise MessageError("wrong-recipient", f"share for robot {share.to}")
+                if share.t <= brain.last_tick:
+                    raise MessageError("stale", f"share of tick {share.t} after tick "
+                                       f"{brain.last_tick} was done")
                 self.pending[(share.t, share.sender)] = share
             else:
                 raise MessageError("key", f"unexpected key {self.keys.strip(key)}")
         except MessageError as err:
             self.reject(key, err)
-        return True
 
-    def _await(self, box: Mailbox, presence: Presence, t: int) -> list[Share] | None:
-        """The shares the world says were sent to this robot at tick t (None: no inbox)."""
+    def _publish(self, out: list[tuple[str, bytes]]) -> None:
+        for key, payload in out:
+            put(self.z, key, payload)
+
+    def _start(self, sense: Sense) -> None:
+        """Phase 1 of a tick: map the scan, send the due shares, tell the world."""
         brain = self.brain
         assert brain is not None
-        deadline = time.monotonic() + brain.s.tick_timeout + brain.s.share_timeout
-        while t not in self.inboxes and not self.stop.is_set():
-            if self._receive(box, 0.1):
-                continue
-            if not presence.is_alive("world"):
-                self.event("world-lost", f"robot {self.id}: the world server is gone during "
-                           f"tick {t}; waiting for it to come back")
-                return None
-            if time.monotonic() > deadline:
-                return None
-        inbox = self.inboxes.pop(t, None)
+        began = time.perf_counter()
+        shares = brain.on_sense(sense)
+        out = [(self.keys.share(self.id, m.to), m.encode()) for m in shares]
+        out.append((self.keys.sent(self.id),
+                    Sent(t=sense.t, robot=self.id, to=tuple(m.to for m in shares)).encode()))
+        self._publish(out)
+        self.current = sense
+        self.current_out = out
+        self.share_deadline = None
+        brain.counters.timing["work_us"] += int(1e6 * (time.perf_counter() - began))
+
+    def _ready(self, presence: Presence) -> list[Share] | None:
+        """The shares to integrate when the current tick can finish, else None."""
+        brain = self.brain
+        assert brain is not None and self.current is not None
+        t = self.current.t
+        inbox = self.inboxes.get(t)
         if inbox is None:
             return None
+        if self.share_deadline is None:
+            self.share_deadline = time.monotonic() + brain.s.share_timeout
         want = set(inbox.senders)
-        deadline = time.monotonic() + brain.s.share_timeout
-        while not self.stop.is_set():
-            missing = {j for j in want if (t, j) not in self.pending
-                       and presence.is_alive(Keys.robot_alive_suffix(j))}
-            if not missing:
-                break
-            if time.monotonic() > deadline:
-                self.event("share-timeout", f"robot {self.id}: no share from {sorted(missing)} "
-                           f"within {brain.s.share_timeout} s at tick {t}")
-                break
-            self._receive(box, 0.05)
-        got = [self.pending.pop((t, j)) for j in sorted(want) if (t, j) in self.pending]
-        for (st, j) in sorted(self.pending):
-            if st <= t:
-                self.pending.pop((st, j))
-                self.reject(self.keys.share(j, self.id),
-                            MessageError("unannounced", f"share from {j} for tick {st} that "
-                                         "the world did not announce"))
-        for old in [x for x in self.inboxes if x <= t]:
+        missing = {j for j in want if (t, j) not in self.pending
+                   and presence.is_alive(Keys.robot_alive_suffix(j))}
+        if missing and time.monotonic() < self.share_deadline:
+            return None
+        if missing:
+            self.event("share-timeout", f"robot {self.id}: no share from {sorted(missing)} "
+                       f"within {brain.s.share_timeout} s at tick {t}")
+        return [self.pending.pop((t, j)) for j in sorted(want) if (t, j) in self.pending]
+
+    def _finish(self, shares: list[Share], publish: bool = True) -> Sense:
+        """Phase 2: integrate, steer, deposit; publish snapshot, cmd, status, checkpoint."""
+        brain = self.brain
+        sense = self.current
+        assert brain is not None and sense is not None
+        began = time.perf_counter()
+        cmd = brain.on_shares(shares)
+        out: list[tuple[str, bytes]] = []
+        if brain.snapshot_due(sense.t, sense.final):
+            out.append((self.keys.map(self.id),
+                        brain.snapshot(sense.t, keyframe=sense.final).encode()))
+        out.append((self.keys.cmd(self.id), cmd.encode()))
+        if publish:
+            self._publish(out)
+        brain.counters.timing["work_us"] += int(1e6 * (time.perf_counter() - began))
+        if publish and brain.snapshot_due(sense.t, sense.final):
+            put(self.z, self.keys.status(self.id), self.status().encode())
+        if self.checkpoint_path is not None and sense.t % brain.s.checkpoint_every == 0:
+            write_atomic(self.checkpoint_path, brain.checkpoint())
+        for key in [x for x in self.pending if x[0] <= sense.t]:
+            self.pending.pop(key)
+            self.reject(self.keys.share(key[1], self.id),
+                        MessageError("unannounced", f"share from {key[1]} for tick {key[0]} "
+                                     "that the world did not announce"))
+        for old in [x for x in self.inboxes if x <= sense.t]:
             del self.inboxes[old]
-        return got
+        self.last_out = self.current_out + out
+        self.current = None
+        return sense
 
     def status(self) -> Status:
         brain = self.brain
@@ -187,52 +222,66 @@ class Agent:
         return Status(t=t, robot=self.id, counters=brain.counters.as_dict())
 
     def run(self) -> int:
+        """Serve this robot until the run's final tick (0), a stop or a lost world (1)."""
         k = self.keys
         token = declare_token(self.z, k.prefix, Keys.robot_alive_suffix(self.id))
         box = Mailbox(self.z, [k.sense(self.id), k.inbox(self.id), k.shares_to(self.id)],
                       capacity=4096)
         presence = Presence(self.z, k.prefix)
+        self.current: Sense | None = None
+        self.current_out: list[tuple[str, bytes]] = []
+        self.last_out: list[tuple[str, bytes]] = []
+        self.share_deadline: float | None = None
         try:
             self.join()
             brain = self.brain
             assert brain is not None
-            s = brain.s
+            world_gone_since: float | None = None
             while not self.stop.is_set():
                 waited = time.perf_counter()
-                while not self.senses and not self.stop.is_set():
-                    self._receive(box, 0.1)
-                if not self.senses:
-                    break
-                sense = self.senses.pop(0)
-                if sense.t <= brain.last_tick:
-                    continue
-                began = time.perf_counter()
-                shares = brain.on_sense(sense)
-                for share in shares:
-                    put(self.z, k.share(self.id, share.to), share.encode())
-                put(self.z, k.sent(self.id),
-                    Sent(t=sense.t, robot=self.id, to=tuple(m.to for m in shares)).encode())
-                mid = time.perf_counter()
-                received = self._await(box, presence, sense.t)
-                if received is None:
-                    if self.stop.is_set():
-                        break
-                    continue  # the world is gone or restarting: wait for its next sense
-                resumed = time.perf_counter()
-                cmd = brain.on_shares(received)
-                if brain.snapshot_due(sense.t, sense.final):
-                    put(self.z, k.map(self.id), brain.snapshot(sense.t).encode())
-                put(self.z, k.cmd(self.id), cmd.encode())
-                done = time.perf_counter()
-                timing = brain.counters.timing
-                timing["work_us"] += int(1e6 * ((mid - began) + (done - resumed)))
-                timing["wait_us"] += int(1e6 * ((began - waited) + (resumed - mid)))
-                if brain.snapshot_due(sense.t, sense.final):
-                    put(self.z, k.status(self.id), self.status().encode())
-                if self.checkpoint_path is not None and sense.t % s.checkpoint_every == 0:
-                    write_atomic(self.checkpoint_path, brain.checkpoint())
-                if sense.final:
-                    return 0
+                item = box.get(timeout=0.1)
+                if item is not None:
+                    self._file(*item)
+                    for extra in box.drain():
+                        self._file(*extra)
+                brain.counters.timing["wait_us"] += int(1e6 * (time.perf_counter() - waited))
+                while self.senses:
+                    sense = self.senses.pop(0)
+                    if self.current is not None:
+                        if sense.t == self.current.t:
+                            self._publish(self.current_out)  # the world restarted mid-tick
+                            continue
+                        if sense.t < self.current.t:
+                            self.reject(k.sense(self.id), MessageError(
+                                "stale", f"sense of tick {sense.t} during tick {self.current.t}"))
+                            continue
+                        # the world moved on without us (we were frozen): close the old tick
+                        self._finish([], publish=False)
+                    if sense.t == brain.last_tick:
+                        self._publish(self.last_out)  # the world restarted after our cmd
+                    elif sense.t < brain.last_tick:
+                        self.reject(k.sense(self.id), MessageError(
+                            "stale", f"sense of tick {sense.t} after tick {brain.last_tick}"))
+                    else:
+                        self._start(sense)
+                if self.current is not None:
+                    shares = self._ready(presence)
+                    if shares is not None:
+                        done = self._finish(shares)
+                        if done.final:
+                            return 0
+                if presence.is_alive("world"):
+                    world_gone_since = None
+                elif world_gone_since is None:
+                    world_gone_since = time.monotonic()
+                    self.event("world-lost", f"robot {self.id}: the world server is gone; "
+                               f"waiting up to {self.join_timeout:.0f} s for it to come back")
+                elif time.monotonic() - world_gone_since > self.join_timeout:
+                    log.error("robot %d: the world server of run %s has been gone for %.0f s; "
+                              "giving up (restart it with `swarm world --run-id %s "
+                              "--checkpoint-dir ...` to resume)", self.id, k.run_id,
+                              self.join_timeout, k.run_id)
+                    return 1
             return 1
         finally:
             presence.close()

@@ -92,8 +92,14 @@ def cli(verbose: int) -> None:
 @click.option("--timeout", type=click.FloatRange(1), default=None,
               help="Give up after this many wall seconds.")
 @click.option("--quiet", is_flag=True, help="No progress bar and no table.")
+@click.option("--kill", multiple=True, metavar="NAME@TICK",
+              help="SIGKILL a process at a tick: robot-K, world, recorder or router.")
+@click.option("--restart", multiple=True, metavar="NAME@TICK",
+              help="Restart a process with the same identity (it resumes from its checkpoint).")
+@click.option("--freeze", multiple=True, metavar="NAME@T1:T2",
+              help="SIGSTOP a process at tick T1 and SIGCONT it at T2.")
 def run(world, robots, iterations, strategy, integration, radius, seed, out, run_id, listen,
-        zenoh_config, overrides, realtime, timeout, quiet) -> None:
+        zenoh_config, overrides, realtime, timeout, quiet, kill, restart, freeze) -> None:
     """Run the whole system: router, recorder, world server and one agent per robot.
 
     Writes OUT/run.mcap (open it in Foxglove), OUT/summary.json, OUT/maps.png and prints
@@ -111,10 +117,16 @@ def run(world, robots, iterations, strategy, integration, radius, seed, out, run
         check_run_id(rid)
     except ValueError as exc:
         raise SwarmError(f"--run-id: {exc}") from None
+    try:
+        faults = launcher.parse_faults({"kill": list(kill), "restart": list(restart),
+                                        "freeze": list(freeze)}, s.robots)
+    except ValueError as exc:
+        raise SwarmError(str(exc)) from None
     out = out or Path("runs") / rid
     code, _ = launcher.run(s, launcher.Launch(out=out, run_id=rid, listen=listen,
                                               zenoh_config=zenoh_config, quiet=quiet,
-                                              progress=not quiet, timeout=timeout))
+                                              progress=not quiet, timeout=timeout,
+                                              faults=faults))
     sys.exit(code)
 
 
@@ -187,7 +199,7 @@ def world(mode, connect, run_id, zenoh_config, config_file, world, robots, itera
     ckpt = None
     if checkpoint_dir:
         checkpoint_dir.mkdir(parents=True, exist_ok=True)
-        ckpt = checkpoint_dir / "world.ckpt"
+        ckpt = checkpoint_dir / f"{run_id}-world.ckpt"
     sys.exit(serve(_zconf(mode, connect, zenoh_config), s, w, run_id, checkpoint=ckpt,
                    join_timeout=join_timeout))
 
@@ -215,11 +227,13 @@ def agent(mode, connect, run_id, zenoh_config, robot, checkpoint_dir, join_timeo
 @_process_options
 @click.option("--out", type=click.Path(path_type=Path), required=True,
               help="MCAP file or directory (a restarted recorder writes run.1.mcap, ...).")
-def record(mode, connect, run_id, zenoh_config, out) -> None:
+@click.option("--ready-file", type=click.Path(dir_okay=False, path_type=Path), default=None,
+              help="Write this file once the recorder listens.")
+def record(mode, connect, run_id, zenoh_config, out, ready_file) -> None:
     """The recorder: every message of the run into one MCAP file."""
     from swarm.recorder import record as rec
 
-    sys.exit(rec(_zconf(mode, connect, zenoh_config), run_id, out))
+    sys.exit(rec(_zconf(mode, connect, zenoh_config), run_id, out, ready_file=ready_file))
 
 
 # -- worlds ---------------------------------------------------------------------------

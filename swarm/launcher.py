@@ -28,6 +28,58 @@ def new_run_id(settings: Settings) -> str:
     return f"{name}-s{settings.seed}-{secrets.token_hex(3)}"
 
 
+FAULT_ACTIONS = ("kill", "restart", "freeze")
+
+
+@dataclass(frozen=True)
+class Fault:
+    """A planned fault: `kill robot-2@300`, `restart world@610`, `freeze robot-3@200:260`."""
+
+    action: str  # kill, restart, freeze, thaw
+    target: str  # robot-K, world, recorder, router
+    tick: int
+    order: int = 0  # tie-break among faults of one tick (the order they were given)
+
+    @property
+    def robot(self) -> int:
+        return int(self.target[6:]) if self.target.startswith("robot-") else -1
+
+    def describe(self) -> str:
+        return {"kill": "SIGKILL", "restart": "restart", "freeze": "SIGSTOP",
+                "thaw": "SIGCONT"}[self.action] + f" {self.target}"
+
+
+def parse_faults(specs: dict[str, list[str]], robots: int) -> list[Fault]:
+    """Faults from the command line; ValueError names the bad one."""
+    out: list[Fault] = []
+    n = 0
+    for action in FAULT_ACTIONS:
+        for spec in specs.get(action, []):
+            n += 1
+            target, sep, when = spec.partition("@")
+            ok_target = target in ("world", "recorder", "router") or (
+                target.startswith("robot-") and target[6:].isdigit()
+                and int(target[6:]) < robots)
+            if not sep or not ok_target:
+                raise ValueError(f"--{action} {spec!r}: expected NAME@TICK with NAME one of "
+                                 f"world, recorder, router, robot-0..robot-{robots - 1}")
+            try:
+                if action == "freeze":
+                    a, b = (int(x) for x in when.split(":"))
+                    if not 0 <= a < b:
+                        raise ValueError
+                    out += [Fault("freeze", target, a, n), Fault("thaw", target, b, n)]
+                else:
+                    tick = int(when)
+                    if tick < 0:
+                        raise ValueError
+                    out.append(Fault(action, target, tick, n))
+            except ValueError:
+                form = "T1:T2 with 0 <= T1 < T2" if action == "freeze" else "a tick >= 0"
+                raise ValueError(f"--{action} {spec!r}: expected {form} after '@'") from None
+    return out
+
+
 @dataclass
 class Child:
     name: str
@@ -48,6 +100,7 @@ class Launch:
     timeout: float | None = None  # [s] wall limit for the whole run
     env: dict[str, str] = field(default_factory=dict)
     extra_world_args: list[str] = field(default_factory=list)
+    faults: list[Fault] = field(default_factory=list)
 
 
 class Launcher:
@@ -57,6 +110,8 @@ class Launcher:
         self.s = settings
         self.o = launch
         self.children: dict[str, Child] = {}
+        self.args: dict[str, list[str]] = {}  # how each child was started (for restarts)
+        self.down_since: dict[str, float] = {}
         self.out = launch.out
         self.logs = self.out / "logs"
         self.endpoint = launch.listen
@@ -64,7 +119,8 @@ class Launcher:
     # -- processes ----------------------------------------------------------------------
     def spawn(self, name: str, args: list[str]) -> Child:
         self.logs.mkdir(parents=True, exist_ok=True)
-        log = open(self.logs / f"{name}.log", "wb")
+        self.args[name] = args
+        log = open(self.logs / f"{name}.log", "ab")
         env = dict(os.environ)
         env.update(self.o.env)
         env.setdefault("PYTHONUNBUFFERED", "1")
@@ -103,7 +159,20 @@ class Launcher:
             time.sleep(0.02)
         config = self.out / "config.json"
         config.write_text(json.dumps(self.s.to_dict(), indent=1))
-        self.spawn("recorder", ["record", *self._common(), "--out", str(self.out / "run.mcap")])
+        rec_ready = self.out / "recorder.ready"
+        rec_ready.unlink(missing_ok=True)
+        self.spawn("recorder", ["record", *self._common(), "--out", str(self.out / "run.mcap"),
+                                "--ready-file", str(rec_ready)])
+        # the clock must not start before the recorder listens, or the log lacks tick 0
+        deadline = time.monotonic() + 30
+        while not rec_ready.exists():
+            if self.children["recorder"].proc.poll() is not None:
+                raise RuntimeError(f"the recorder exited at start; see "
+                                   f"{self.logs / 'recorder.log'}")
+            if time.monotonic() > deadline:
+                raise RuntimeError(f"the recorder did not start within 30 s; see "
+                                   f"{self.logs / 'recorder.log'}")
+            time.sleep(0.02)
         self.spawn("world", ["world", *self._common(), "--config", str(config),
                              "--checkpoint-dir", str(self.out / "checkpoints"),
                              *self.o.extra_world_args])
@@ -138,6 +207,8 @@ class Launcher:
     def stop_all(self) -> None:
         """Stop everything in order; whatever does not stop in time is killed."""
         agents = [n for n in self.children if n.startswith("robot-")]
+        for n in self.children:
+            self.signal(n, signal.SIGCONT)  # a frozen process cannot handle SIGINT
         for n in ["world", *agents]:
             self.signal(n, signal.SIGINT)
         self.wait(["world", *agents], 10)
@@ -159,31 +230,63 @@ class Launcher:
 
     # -- the run ------------------------------------------------------------------------
     def progress(self, stop: Any) -> int:
-        """Follow the world's ticks on `world/truth` with a progress bar until it ends."""
+        """Follow the world's ticks on `world/truth` with a progress bar until it ends,
+        injecting the planned faults on the way."""
         from tqdm import tqdm
 
-        from swarm.messages import MessageError, Truth
-        from swarm.transport import open_session, zenoh_config
+        from swarm.messages import Event, MessageError, Truth
+        from swarm.transport import open_session, put, zenoh_config
 
         conf = zenoh_config(mode="client", connect=[self.endpoint or ""],
-                            config_file=self.o.zenoh_config)
+                            config_file=self.o.zenoh_config, connect_timeout_ms=-1)
         import zenoh
 
         bar = tqdm(total=self.s.iterations, unit="tick", disable=not self.o.progress,
                    dynamic_ncols=True, desc=f"run {self.o.run_id}", file=sys.stderr)
         started = time.monotonic()
-        world = self.children["world"].proc
+        plan = sorted(self.o.faults, key=lambda f: (f.tick, f.order))
         with open_session(conf) as z:
             sub = z.declare_subscriber(f"swarm/{self.o.run_id}/world/truth",
                                        zenoh.handlers.RingChannel(8))
             done = 0
+
+            def note(fault: Fault) -> None:
+                text = f"launcher: {fault.describe()} at tick {done}"
+                try:
+                    put(z, f"swarm/{self.o.run_id}/world/events",
+                        Event(t=done, kind="fault", robot=fault.robot, source="launcher",
+                              reason=fault.action, text=text).encode())
+                except Exception:  # the router may be the one that is down
+                    pass
+                if not self.o.quiet:
+                    tqdm.write(text, file=sys.stderr)
+
             try:
-                while world.poll() is None and not stop.is_set():
+                while not stop.is_set():
                     if self.o.timeout and time.monotonic() - started > self.o.timeout:
                         raise TimeoutError(f"run did not finish within {self.o.timeout} s")
+                    world = self.children["world"].proc
+                    if world.poll() is not None:
+                        if world.returncode == 0:
+                            break
+                        restart = next((f for f in plan if f.target == "world"
+                                        and f.action == "restart"), None)
+                        if restart is None:
+                            break  # the world died and nothing will bring it back
+                    # a dead world or router stops the clock: their restarts cannot wait
+                    # for a tick, so they fire once the process has been down a moment
+                    for fault in list(plan):
+                        down = self.down_since.get(fault.target)
+                        stalled = (fault.action == "restart" and fault.target in
+                                   ("world", "router") and down is not None
+                                   and time.monotonic() - down > 1.0)
+                        if fault.tick <= done or stalled:
+                            plan.remove(fault)
+                            self.inject(fault)
+                            note(fault)
                     sample = sub.try_recv()
                     if sample is None:
-                        time.sleep(0.05)
+                        time.sleep(0.02)
                         continue
                     try:
                         t = Truth.decode(sample.payload.to_bytes()).t + 1
@@ -192,12 +295,34 @@ class Launcher:
                     if t > done:
                         bar.update(t - done)
                         done = t
+                world = self.children["world"].proc
                 if world.returncode == 0 and done < self.s.iterations:
                     bar.update(self.s.iterations - done)
             finally:
                 sub.undeclare()
                 bar.close()
         return world.returncode if world.returncode is not None else -1
+
+    def inject(self, fault: Fault) -> None:
+        """Carry out one planned fault on a child process."""
+        child = self.children.get(fault.target)
+        if fault.action == "kill":
+            self.signal(fault.target, signal.SIGKILL)
+            if child is not None:
+                child.proc.wait()
+            self.down_since[fault.target] = time.monotonic()
+        elif fault.action == "restart":
+            if child is not None and child.proc.poll() is None:
+                self.signal(fault.target, signal.SIGKILL)
+                child.proc.wait()
+            if child is not None:
+                child.log.close()
+            self.spawn(fault.target, self.args[fault.target])
+            self.down_since.pop(fault.target, None)
+        elif fault.action == "freeze":
+            self.signal(fault.target, signal.SIGSTOP)
+        elif fault.action == "thaw":
+            self.signal(fault.target, signal.SIGCONT)
 
 
 def run(settings: Settings, launch: Launch) -> tuple[int, dict[str, Any] | None]:
@@ -226,6 +351,10 @@ def run(settings: Settings, launch: Launch) -> tuple[int, dict[str, Any] | None]
         stop.restore()
     wall = time.monotonic() - started
     mcap = launch.out / "run.mcap"
+    from swarm.recorder import repair_segments
+    for path, report in repair_segments(mcap):
+        print(f"swarm run: the recorder did not finish {path.name}; kept {report.kept} "
+              f"messages up to the break", file=sys.stderr)
     if not mcap.exists():
         print(f"swarm run: no log was written; see {launcher.logs}/", file=sys.stderr)
         return (code or 1), None

@@ -349,7 +349,7 @@ class BrokenLogError(Exception):
         )
 
 
-def _check_segment(path: Path) -> Summary | None:
+def check_segment(path: Path) -> Summary | None:
     """Check a segment is a complete MCAP file; return its summary (None if it has none)."""
     size = path.stat().st_size
     with open(path, "rb") as f:
@@ -379,7 +379,7 @@ class RunLog:
         if not paths:
             raise FileNotFoundError("no run segments given")
         self.segments = list(paths)
-        self._summaries = {p: _check_segment(p) for p in self.segments}
+        self._summaries = {p: check_segment(p) for p in self.segments}
 
     def __repr__(self) -> str:
         return f"RunLog({[str(p) for p in self.segments]})"

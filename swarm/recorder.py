@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import json
 import logging
+import os
 import time
 from pathlib import Path
 
@@ -18,11 +19,20 @@ import msgpack
 import numpy as np
 
 from swarm import foxglove
+from swarm.atomic import write_atomic
 from swarm.codec import TileMap, decode_tiles
 from swarm.errors import MessageError
 from swarm.keys import Keys
 from swarm.maps import beam_angles
-from swarm.mcaplog import RunWriter, next_segment_path
+from swarm.mcaplog import (
+    BrokenLogError,
+    RecoveryReport,
+    RunWriter,
+    check_segment,
+    next_segment_path,
+    recover,
+    segment_paths,
+)
 from swarm.messages import (
     Event,
     MapSnapshot,
@@ -191,9 +201,31 @@ class Recorder:
                 field_name="visited"), ns)
 
 
+def repair_segments(base: Path) -> list[tuple[Path, RecoveryReport]]:
+    """Recover, in place, every segment of a run whose writer was killed.
+
+    Each repaired file keeps every complete message up to its break; the original is
+    replaced atomically only once the recovered copy is finished.
+    """
+    repaired = []
+    for path in segment_paths(base):
+        try:
+            check_segment(path)
+        except BrokenLogError:
+            tmp = path.with_suffix(".recovering")
+            report = recover(path, tmp)
+            os.replace(tmp, path)
+            repaired.append((path, report))
+    return repaired
+
+
 def record(conf, run_id: str, out: Path, *, quiet_after_end: float = 1.0,
-           info_timeout: float = 120.0) -> int:
-    """Record run `run_id` into `out` (a file path or a directory) until the run ends."""
+           info_timeout: float = 120.0, ready_file: Path | None = None) -> int:
+    """Record run `run_id` into `out` (a file path or a directory) until the run ends.
+
+    `ready_file` is written once the recorder listens, so that a launcher can hold the
+    clock back until then (a run's first ticks are not lost to a slow start).
+    """
     from swarm.transport import Mailbox, StopFlag, declare_token, open_session
 
     stop = StopFlag()
@@ -204,12 +236,18 @@ def record(conf, run_id: str, out: Path, *, quiet_after_end: float = 1.0,
         out = out / "run.mcap"
     else:
         out.parent.mkdir(parents=True, exist_ok=True)
+    for path, report in repair_segments(out):
+        log.warning("repaired %s: kept %d messages, stopped at %s", path, report.kept,
+                    report.stopped_at)
     path = next_segment_path(out) if out.exists() else out
     try:
         with open_session(conf) as z, RunWriter(path) as writer:
             rec = Recorder(writer, keys)
-            token = declare_token(z, keys.prefix, "recorder")
+            # subscribe first: whoever sees the token may rely on being recorded
             box = Mailbox(z, keys.everything, capacity=16384, max_poll_s=5e-4)
+            token = declare_token(z, keys.prefix, "recorder")
+            if ready_file is not None:
+                write_atomic(Path(ready_file), path.name.encode())
             started = time.monotonic()
             last_ask = 0.0
             end_seen_at: float | None = None

@@ -160,9 +160,9 @@ class RobotBrain:
     def snapshot_due(self, t: int, final: bool) -> bool:
         return final or t % self.s.log_every == 0
 
-    def snapshot(self, t: int) -> MapSnapshot:
+    def snapshot(self, t: int, keyframe: bool = False) -> MapSnapshot:
         """The tiles changed since the last snapshot; every KEYFRAME_EVERY-th has all."""
-        keyframe = self.snapshots % KEYFRAME_EVERY == 0
+        keyframe = keyframe or self.snapshots % KEYFRAME_EVERY == 0
         since = None if keyframe else self.deltas.sent.get(SNAPSHOT_PEER)
         tiles, versions = codec.map_tiles(self.map, since)
         self.deltas.commit(SNAPSHOT_PEER, versions)

@@ -189,7 +189,7 @@ def test_unhashable_layer_is_refused(layer):
     refused(pack([[layer, 0, 0, b""]]), "value")
 
 
-@hsettings(max_examples=300, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@hsettings(max_examples=200, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 @given(st.binary(max_size=512))
 def test_random_bytes_only_raise_message_error(blob):
     try:

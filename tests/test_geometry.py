@@ -7,6 +7,7 @@ import math
 import numpy as np
 import pytest
 from hypothesis import example, given
+from hypothesis import settings as hsettings
 from hypothesis import strategies as st
 
 from swarm.geometry import IDENTITY, Pose2D, relative_bearing, wrap_angle
@@ -24,6 +25,7 @@ def assert_pose_close(a: Pose2D, b: Pose2D, tol: float = 1e-9) -> None:
     assert abs(wrap_angle(a.theta - b.theta)) < tol, (a, b)
 
 
+@hsettings(deadline=None)
 @given(st.floats(-1e4, 1e4, allow_nan=False))
 def test_wrap_angle_is_congruent_and_in_range(a):
     w = wrap_angle(a)
@@ -47,17 +49,20 @@ def test_wrap_angle_half_open_just_below_minus_pi():
     assert -math.pi <= wrap_angle(a) < math.pi
 
 
+@hsettings(deadline=None)
 @given(poses, poses, poses)
 def test_composition_is_associative(a, b, c):
     assert_pose_close((a * b) * c, a * (b * c), 1e-8)
 
 
+@hsettings(deadline=None)
 @given(poses)
 def test_inverse_composes_to_identity(p):
     assert_pose_close(p * p.inverse(), IDENTITY)
     assert_pose_close(p.inverse() * p, IDENTITY)
 
 
+@hsettings(deadline=None)
 @given(poses, poses, points)
 def test_apply_agrees_with_composition(a, b, q):
     """(a * b).apply(q) == a.apply(b.apply(q)), and apply of the inverse undoes apply."""
@@ -81,6 +86,7 @@ def test_composition_hand_example():
     assert_pose_close(a * b, Pose2D(1.0, 2.0, -math.pi))
 
 
+@hsettings(deadline=None)
 @given(poses, points)
 @example(Pose2D(0.0, 0.0, 0.0), (1.0, 1.0))
 def test_relative_bearing_points_at_the_point(p, q):

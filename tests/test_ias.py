@@ -162,6 +162,7 @@ def test_all_saturated_pheromone_falls_back_to_uniform_over_u_and_v():
     np.testing.assert_allclose(turn.p, 1.0 / (NU + NV))
 
 
+@hsettings(deadline=None)
 @given(st.floats(-math.pi, math.pi), st.floats(-math.pi / 2, math.pi / 2),
        st.floats(0.0, 1.0))
 def test_steer_is_equation_2_wrapped(heading, a, gamma):

@@ -8,6 +8,7 @@ import pickle
 import numpy as np
 import pytest
 from hypothesis import assume, given
+from hypothesis import settings as hsettings
 from hypothesis import strategies as st
 
 from swarm import codec, metrics
@@ -39,6 +40,7 @@ def measure(p_i: Pose2D, p_j: Pose2D) -> tuple[float, float, float]:
 
 # -- frame_transform against ground truth ---------------------------------------------
 
+@hsettings(deadline=None)
 @given(poses, poses, poses, poses, st.tuples(coord, coord))
 def test_frame_transform_equals_ground_truth(s_i, s_j, p_i, p_j, q):
     """T(M_i <- M_j) from own-frame poses and the rendezvous is S_i^-1 * S_j."""

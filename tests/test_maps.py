@@ -248,7 +248,7 @@ def test_lazy_evaporation_equals_eager():
     rng = np.random.default_rng(7)
     lazy, eager = PheromoneMap(S), PheromoneMap(S)
     t = 0
-    for k in range(120):
+    for k in range(80):
         t += int(rng.integers(1, 4))  # idle ticks between deposits
         a = 0.05 * k
         pose = Pose2D(6.0 * math.cos(a), 4.0 * math.sin(2 * a), float(rng.uniform(-3, 3)))

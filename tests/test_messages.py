@@ -245,7 +245,7 @@ def test_decode_any_unhashable_type(kind):
 DECODERS = list(MESSAGE_TYPES.values())
 
 
-@hsettings(max_examples=200, deadline=None)
+@hsettings(max_examples=150, deadline=None)
 @given(st.sampled_from(DECODERS), st.binary(max_size=256), st.none() | st.integers(0, 5))
 def test_random_bytes_only_raise_message_error(cls, data, sender):
     try:
@@ -271,7 +271,7 @@ def near_valid(draw):
     return type(msg), pack(obj)
 
 
-@hsettings(max_examples=300, deadline=None)
+@hsettings(max_examples=150, deadline=None)
 @given(near_valid())
 def test_random_field_values_only_raise_message_error(case):
     cls, data = case

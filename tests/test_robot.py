@@ -127,15 +127,28 @@ def test_shares_follow_algorithm_1(recorded):
 
 # -- checkpoints -------------------------------------------------------------------------------
 
+@pytest.fixture(scope="module")
+def uninterrupted(recorded):
+    """Robot 0 replayed from its recorded inputs, start to end."""
+    run, rec = recorded
+    whole = RobotBrain(0, SETTINGS)
+    cmds, outs = replay(whole, rec, 0, range(TICKS))
+    return whole, cmds, outs
+
+
+def test_a_replay_is_the_run(recorded, uninterrupted):
+    run, rec = recorded
+    whole, cmds, outs = uninterrupted
+    assert cmds == rec.cmds[0]
+    assert outs == [[s.encode() for s in out] for out in rec.outbox[0]]
+    assert state_digest(whole) == state_digest(run.brains[0])
+
+
 @pytest.mark.parametrize("cut", [37, 120])
-def test_checkpoint_restore_continues_bit_for_bit(recorded, cut):
+def test_checkpoint_restore_continues_bit_for_bit(recorded, uninterrupted, cut):
     run, rec = recorded
     k = 0
-    whole = RobotBrain(k, SETTINGS)
-    cmds_a, outs_a = replay(whole, rec, k, range(TICKS))
-    assert cmds_a == rec.cmds[k]  # a replay is the run
-    assert state_digest(whole) == state_digest(run.brains[k])
-
+    whole, cmds_a, outs_a = uninterrupted
     first = RobotBrain(k, SETTINGS)
     cmds_b, outs_b = replay(first, rec, k, range(cut))
     blob = first.checkpoint()

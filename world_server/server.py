@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import json
 import logging
+import pickle
 import threading
 import time
 from dataclasses import dataclass, field
@@ -65,7 +66,10 @@ class WorldServer:
         self.rejected: dict[str, int] = {}
         self.resumed = False
         if checkpoint is not None and checkpoint.exists():
-            self.sim.restore(checkpoint.read_bytes())
+            state = pickle.loads(checkpoint.read_bytes())
+            self.sim.restore(state["sim"])
+            self.joined = set(state["joined"])
+            self.clock = state["clock"]
             self.resumed = True
 
     # -- messages out -----------------------------------------------------------------
@@ -165,7 +169,18 @@ class WorldServer:
             waiting.discard(k)
         return got
 
+    def save_checkpoint(self) -> None:
+        """Every tick (a few kB): a restarted world resumes exactly where this one was."""
+        with self._lock:
+            joined = sorted(self.joined)
+        assert self.checkpoint_path is not None
+        write_atomic(self.checkpoint_path, pickle.dumps(
+            {"sim": self.sim.checkpoint(), "joined": joined, "clock": self.clock}), fsync=False)
+
     def wait_for_robots(self, presence: Presence) -> bool:
+        if self.resumed:  # robots keep running while the world is away: no new joins needed
+            presence.wait_for(Keys.robot_alive_suffix(min(self.joined, default=0)), 2.0)
+            return True
         deadline = time.monotonic() + self.join_timeout
         while not self.stop.is_set():
             with self._lock:
@@ -198,7 +213,9 @@ class WorldServer:
                                                        if self.resumed else ""))
             if not self.wait_for_robots(presence):
                 return 3
-            self.event("start", f"all {s.robots} robots joined; clock starts at {self.sim.t}")
+            self.event("resume" if self.resumed else "start",
+                       f"world resumed from its checkpoint at tick {self.sim.t}" if self.resumed
+                       else f"all {s.robots} robots joined; clock starts at {self.sim.t}")
             t_wall = time.monotonic()
             while self.sim.t < s.iterations and not self.stop.is_set():
                 t = self.sim.t
@@ -227,8 +244,8 @@ class WorldServer:
                 c3 = time.perf_counter()
                 self.clock.step_us += int(1e6 * ((c1 - c0) + (c3 - c2)))
                 self.clock.wait_us += int(1e6 * (c2 - c1))
-                if self.checkpoint_path is not None and self.sim.t % s.checkpoint_every == 0:
-                    write_atomic(self.checkpoint_path, self.sim.checkpoint())
+                if self.checkpoint_path is not None:
+                    self.save_checkpoint()
                 if s.realtime > 0:
                     target = t_wall + self.sim.t * s.dt / s.realtime
                     delay = target - time.monotonic()
