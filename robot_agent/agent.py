@@ -49,9 +49,9 @@ class Agent:
                                 if checkpoint_dir else None)
         self.join_timeout = join_timeout
         self.brain: RobotBrain | None = None
-        self.pending: dict[tuple[int, int], Share] = {}  # (t, sender) -> share
+        self.pending: dict[tuple[int, int], list[Share]] = {}  # (t, sender) -> candidates
         self.inboxes: dict[int, Inbox] = {}  # t -> the world's list of shares sent to us
-        self.senses: list[Sense] = []
+        self.join_tick: int | None = None  # first tick the world offered when we joined
         self.rejected: dict[str, int] = {}
         self.current: Sense | None = None  # the tick in progress (phase 1 done)
 
@@ -66,8 +66,6 @@ class Agent:
         reason = err.reason if isinstance(err, MessageError) else err
         detail = err.detail if isinstance(err, MessageError) else detail
         self.rejected[reason] = self.rejected.get(reason, 0) + 1
-        if self.brain is not None:
-            self.brain.counters.reject(reason)
         self.event("rejected", f"robot {self.id} dropped a message on "
                    f"{self.keys.strip(key)}: {detail}", reason=reason)
 
@@ -124,14 +122,19 @@ class Agent:
                 sense = Sense.decode(payload, max_bytes=cap)
                 if sense.robot != self.id:
                     raise MessageError("sender", f"sense for robot {sense.robot}")
-                # only the newest sense matters: older ones queued during a freeze are moot
-                if self.senses and self.senses[-1].t < sense.t:
-                    self.senses.clear()
-                self.senses.append(sense)
+                self._on_sense(sense)
             elif kind == "inbox":
                 inbox = Inbox.decode(payload, max_bytes=cap)
                 if inbox.robot != self.id:
                     raise MessageError("sender", f"inbox for robot {inbox.robot}")
+                # the world answers our `sent`: an inbox for any other tick, or a second
+                # one, cannot be the world's
+                if self.current is None or inbox.t != self.current.t:
+                    raise MessageError("stale" if self.current is None
+                                       or inbox.t < self.current.t else "future",
+                                       f"inbox for tick {inbox.t} out of turn")
+                if inbox.t in self.inboxes:
+                    raise MessageError("duplicate", f"second inbox for tick {inbox.t}")
                 self.inboxes[inbox.t] = inbox
             elif kind == "share":
                 share = Share.decode(payload, sender=int(parts[1]), max_bytes=cap)
@@ -140,7 +143,7 @@ class Agent:
                 if share.t <= brain.last_tick:
                     raise MessageError("stale", f"share of tick {share.t} after tick "
                                        f"{brain.last_tick} was done")
-                self.pending[(share.t, share.sender)] = share
+                self.pending.setdefault((share.t, share.sender), []).append(share)
             else:
                 raise MessageError("key", f"unexpected key {self.keys.strip(key)}")
         except MessageError as err:
@@ -163,6 +166,7 @@ class Agent:
         self.current = sense
         self.current_out = out
         self.share_deadline = None
+        self.progress_at = time.monotonic()
         brain.counters.timing["work_us"] += int(1e6 * (time.perf_counter() - began))
 
     def _ready(self, presence: Presence) -> list[Share] | None:
@@ -183,7 +187,7 @@ class Agent:
         if missing:
             self.event("share-timeout", f"robot {self.id}: no share from {sorted(missing)} "
                        f"within {brain.s.share_timeout} s at tick {t}")
-        return [self.pending.pop((t, j)) for j in sorted(want) if (t, j) in self.pending]
+        return [m for j in sorted(want) for m in self.pending.pop((t, j), [])]
 
     def _finish(self, shares: list[Share], publish: bool = True) -> Sense:
         """Phase 2: integrate, steer, deposit; publish snapshot, cmd, status, checkpoint."""
@@ -205,15 +209,67 @@ class Agent:
         if self.checkpoint_path is not None and sense.t % brain.s.checkpoint_every == 0:
             write_atomic(self.checkpoint_path, brain.checkpoint())
         for key in [x for x in self.pending if x[0] <= sense.t]:
-            self.pending.pop(key)
-            self.reject(self.keys.share(key[1], self.id),
-                        MessageError("unannounced", f"share from {key[1]} for tick {key[0]} "
-                                     "that the world did not announce"))
+            for _ in self.pending.pop(key):
+                self.reject(self.keys.share(key[1], self.id),
+                            MessageError("unannounced", f"share from {key[1]} for tick "
+                                         f"{key[0]} that the world did not announce"))
         for old in [x for x in self.inboxes if x <= sense.t]:
             del self.inboxes[old]
         self.last_out = self.current_out + out
         self.current = None
+        self.progress_at = time.monotonic()
         return sense
+
+    def _on_sense(self, sense: Sense) -> None:
+        """Start, repeat or hold a sense. Only the world sends senses, and only the next
+        tick, the same tick again (after a world restart) or, after a restart or freeze of
+        this robot, a later tick: a later sense while ticks still flow is held, and only
+        taken when nothing has moved for `share_timeout` (so a forged one changes nothing)."""
+        brain = self.brain
+        assert brain is not None
+        key = self.keys.sense(self.id)
+        if self.current is not None:
+            if sense.t == self.current.t:
+                self._publish(self.current_out)  # the world restarted mid-tick
+            elif sense.t < self.current.t:
+                self.reject(key, MessageError("stale", f"sense of tick {sense.t} during tick "
+                                              f"{self.current.t}"))
+            else:
+                self.held.append(sense)
+            return
+        if sense.t == brain.last_tick:
+            self._publish(self.last_out)  # the world restarted after our cmd
+        elif sense.t < brain.last_tick:
+            self.reject(key, MessageError("stale", f"sense of tick {sense.t} after tick "
+                                          f"{brain.last_tick}"))
+        elif sense.t == brain.last_tick + 1 or (self.join_tick is not None
+                                                and sense.t >= self.join_tick):
+            self.join_tick = None
+            self._start(sense)
+        else:
+            self.held.append(sense)
+
+    def _jump(self) -> None:
+        """Take the newest held sense once this robot has been stuck for a while."""
+        brain = self.brain
+        assert brain is not None
+        if not self.held:
+            return
+        done = self.current.t if self.current is not None else brain.last_tick
+        keep = [m for m in self.held if m.t > done]
+        for m in self.held:
+            if m.t <= done:
+                self.reject(self.keys.sense(self.id), MessageError(
+                    "future", f"sense of tick {m.t} arrived ahead of tick {done}"))
+        self.held = keep
+        if not keep or time.monotonic() - self.progress_at < brain.s.share_timeout:
+            return
+        newest = max(keep, key=lambda m: m.t)
+        self.held = []
+        if self.current is not None:
+            self._finish([], publish=False)  # the world moved on without us
+        self.event("resync", f"robot {self.id} was left behind; it skips to tick {newest.t}")
+        self._start(newest)
 
     def status(self) -> Status:
         brain = self.brain
@@ -228,10 +284,11 @@ class Agent:
         box = Mailbox(self.z, [k.sense(self.id), k.inbox(self.id), k.shares_to(self.id)],
                       capacity=4096)
         presence = Presence(self.z, k.prefix)
-        self.current: Sense | None = None
         self.current_out: list[tuple[str, bytes]] = []
         self.last_out: list[tuple[str, bytes]] = []
         self.share_deadline: float | None = None
+        self.held: list[Sense] = []
+        self.progress_at = time.monotonic()
         try:
             self.join()
             brain = self.brain
@@ -245,25 +302,7 @@ class Agent:
                     for extra in box.drain():
                         self._file(*extra)
                 brain.counters.timing["wait_us"] += int(1e6 * (time.perf_counter() - waited))
-                while self.senses:
-                    sense = self.senses.pop(0)
-                    if self.current is not None:
-                        if sense.t == self.current.t:
-                            self._publish(self.current_out)  # the world restarted mid-tick
-                            continue
-                        if sense.t < self.current.t:
-                            self.reject(k.sense(self.id), MessageError(
-                                "stale", f"sense of tick {sense.t} during tick {self.current.t}"))
-                            continue
-                        # the world moved on without us (we were frozen): close the old tick
-                        self._finish([], publish=False)
-                    if sense.t == brain.last_tick:
-                        self._publish(self.last_out)  # the world restarted after our cmd
-                    elif sense.t < brain.last_tick:
-                        self.reject(k.sense(self.id), MessageError(
-                            "stale", f"sense of tick {sense.t} after tick {brain.last_tick}"))
-                    else:
-                        self._start(sense)
+                self._jump()
                 if self.current is not None:
                     shares = self._ready(presence)
                     if shares is not None:

@@ -78,7 +78,7 @@ def decode_tiles(blob: bytes, tile_cells: int, cap: int, max_tiles: int = 100_00
         if not (isinstance(item, list) and len(item) == 4):
             raise MessageError("shape", f"tile {i} is not [layer, tx, ty, cells]")
         layer, tx, ty, cells = item
-        if layer not in LAYER_DTYPES:
+        if not isinstance(layer, str) or layer not in LAYER_DTYPES:
             raise MessageError("value", f"tile {i}: unknown layer {layer!r}")
         for name, v in (("tx", tx), ("ty", ty)):
             if isinstance(v, bool) or not isinstance(v, int) or abs(v) > 1_000_000:

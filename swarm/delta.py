@@ -79,6 +79,7 @@ class PeerLink:
     versions_out: dict[TileKey, int] = field(default_factory=dict)
     ref_in: dict[TileKey, tuple[np.ndarray, int]] = field(default_factory=dict)  # i's copy of j's
     ref_in_seq: int = -1
+    unmerged: set[TileKey] = field(default_factory=set)  # tiles of ref_in not merged yet
     want_full: bool = False  # i could not decode j's last share: ask j for a full one
     peer_wants_full: bool = False  # j asked i for a full share
 
@@ -128,15 +129,45 @@ def full_map_bytes(robot: RobotMap, settings: Settings) -> int:
     return len(compress(msgpack.packb(body, use_bin_type=True)))
 
 
-def decode_share(blob: bytes, base: int, seq: int, map_time: int, link: PeerLink,
-                 settings: Settings) -> list[tuple[str, int, int, np.ndarray]]:
-    """Float tiles of a peer's share, updating i's copy of the peer's map.
+@dataclass(frozen=True)
+class Decoded:
+    """A decoded share: its float tiles and the copy of the peer's map it leaves."""
 
-    Raises MessageError (and sets `link.want_full`) when the share is coded against a
-    copy this robot does not have, or is malformed.
+    tiles: list[tuple[str, int, int, np.ndarray]]
+    ref_in: dict[TileKey, tuple[np.ndarray, int]]
+    seq: int
+
+    def commit(self, link: PeerLink) -> None:
+        link.ref_in, link.ref_in_seq, link.want_full = self.ref_in, self.seq, False
+        link.unmerged.update((layer, tx, ty) for layer, tx, ty, _ in self.tiles)
+
+
+def take_unmerged(link: PeerLink, map_time: int, settings: Settings
+                  ) -> list[tuple[str, int, int, np.ndarray]]:
+    """Float tiles of the peer's map that changed since i last merged it (at `map_time`).
+
+    The receiver keeps an exact copy of the peer's map (`ref_in`), so shares it decodes
+    but may not merge yet (Algorithm 1's schedule) lose nothing: their tiles wait here.
+    """
+    out = []
+    for key in sorted(link.unmerged):
+        layer, tx, ty = key
+        q, since = link.ref_in[key]
+        out.append((layer, tx, ty, dequantise(layer, aged(layer, q, since, map_time, settings),
+                                              settings.l_max)))
+    link.unmerged.clear()
+    return out
+
+
+def decode_share(blob: bytes, base: int, seq: int, map_time: int, link: PeerLink,
+                 settings: Settings) -> Decoded:
+    """Float tiles of a peer's share and the new copy of its map; `link` is not changed
+    (call `Decoded.commit`), so a forged share can not disturb the real one's decoding.
+
+    Raises MessageError when the share is malformed or coded against a copy this robot
+    does not have (reason `delta-base`: the caller then asks the peer for a full share).
     """
     if base >= 0 and base != link.ref_in_seq:
-        link.want_full = True
         raise MessageError("delta-base", f"share coded against copy {base}, this robot has "
                            f"{link.ref_in_seq}; asking for a full share")
     tc = settings.tile_cells
@@ -154,7 +185,7 @@ def decode_share(blob: bytes, base: int, seq: int, map_time: int, link: PeerLink
         if not (isinstance(item, list) and len(item) == 5):
             raise MessageError("shape", f"tile {i} is not [layer, tx, ty, kind, cells]")
         layer, tx, ty, kind, cells = item
-        if layer not in QDTYPES or kind not in (RAW, DIFF):
+        if not isinstance(layer, str) or layer not in QDTYPES or kind not in (RAW, DIFF):
             raise MessageError("value", f"tile {i}: bad layer {layer!r} or kind {kind!r}")
         for name, v in (("tx", tx), ("ty", ty)):
             if isinstance(v, bool) or not isinstance(v, int) or abs(v) > 1_000_000:
@@ -169,7 +200,6 @@ def decode_share(blob: bytes, base: int, seq: int, map_time: int, link: PeerLink
         if kind == DIFF:
             prev = ref.get(key)
             if prev is None:
-                link.want_full = True
                 raise MessageError("delta-base", f"tile {i}: difference to a tile this robot "
                                    "never received; asking for a full share")
             q = aged(layer, prev[0], prev[1], map_time, settings) + q
@@ -179,6 +209,5 @@ def decode_share(blob: bytes, base: int, seq: int, map_time: int, link: PeerLink
         out.append((layer, tx, ty, dequantise(layer, q, settings.l_max)))
     new_ref = dict(ref)
     new_ref.update(updates)
-    link.ref_in, link.ref_in_seq, link.want_full = new_ref, seq, False
-    return out
+    return Decoded(out, new_ref, seq)
 

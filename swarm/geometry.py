@@ -15,7 +15,8 @@ import numpy as np
 
 def wrap_angle(a: float) -> float:
     """Angle wrapped to [-pi, pi)."""
-    return (a + math.pi) % (2.0 * math.pi) - math.pi
+    r = (a + math.pi) % (2.0 * math.pi) - math.pi
+    return -math.pi if r >= math.pi else r
 
 
 class Pose2D(NamedTuple):

@@ -15,11 +15,11 @@ from collections import Counter
 from pathlib import Path
 from typing import Any
 
-from swarm.mcaplog import RunLog, open_run
+from swarm.mcaplog import RunLog, open_run, recover
 from swarm.messages import Event
 from swarm.summary import RunData, load, summarize_data, table
 
-__all__ = ["LOG_KEY", "inspect_log", "inspect_run", "report_json", "report_text"]
+__all__ = ["LOG_KEY", "inspect_log", "inspect_run", "recover_log", "report_json", "report_text"]
 
 LOG_KEY = "log"  # the report's section that is not in summary.json
 EVENT_GROUPS = {  # event kind -> what the report calls it
@@ -156,3 +156,29 @@ def report_text(report: dict[str, Any]) -> str:
 
 def report_json(report: dict[str, Any]) -> str:
     return json.dumps(report, indent=1, sort_keys=True)
+
+
+def recover_log(broken: str | Path, fixed: str | Path) -> str:
+    """Salvage the complete messages of a killed writer's file into `fixed`; say what was kept.
+
+    Raises:
+        ValueError: `broken` is not an MCAP file at all, or `fixed` is the same file.
+    """
+    src, dst = Path(broken), Path(fixed)
+    with open(src, "rb") as f:
+        if f.read(8) != b"\x89MCAP0\r\n":
+            raise ValueError(f"{src} is not an MCAP file (no MCAP magic at the start)")
+    if dst.exists() and dst.resolve() == src.resolve():
+        raise ValueError("write the recovered log to a new file (-o), not over the broken one")
+    rep = recover(src, dst)
+    lines = [f"kept {rep.kept} messages of {src} in {dst}", f"stopped: {rep.stopped_at}"]
+    if rep.last_log_time_ns is not None:
+        where = f"last message at log time {rep.last_log_time_ns / 1e9:.2f} s"
+        try:
+            dt = float(open_run(dst).metadata().get("dt", 0.0))
+            if dt > 0:
+                where += f" (tick {round(rep.last_log_time_ns / 1e9 / dt)})"
+        except (KeyError, ValueError, TypeError):
+            pass
+        lines.append(where)
+    return "\n".join(lines)

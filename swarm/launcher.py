@@ -112,6 +112,7 @@ class Launcher:
         self.children: dict[str, Child] = {}
         self.args: dict[str, list[str]] = {}  # how each child was started (for restarts)
         self.down_since: dict[str, float] = {}
+        self.injected: list[dict[str, Any]] = []  # faults carried out (also on world/events)
         self.out = launch.out
         self.logs = self.out / "logs"
         self.endpoint = launch.listen
@@ -252,6 +253,9 @@ class Launcher:
 
             def note(fault: Fault) -> None:
                 text = f"launcher: {fault.describe()} at tick {done}"
+                self.injected.append({"tick": done, "action": fault.action,
+                                      "target": fault.target,
+                                      "wall_s": round(time.monotonic() - started, 3)})
                 try:
                     put(z, f"swarm/{self.o.run_id}/world/events",
                         Event(t=done, kind="fault", robot=fault.robot, source="launcher",
@@ -360,6 +364,7 @@ def run(settings: Settings, launch: Launch) -> tuple[int, dict[str, Any] | None]
         return (code or 1), None
     summary = summarize(launch.out)
     summary["wall_time_s"] = summary.get("wall_time_s") or round(wall, 3)
+    summary["faults"]["injected"] = launcher.injected
     (launch.out / "summary.json").write_text(json.dumps(summary, indent=1, sort_keys=True))
     try:
         from swarm.render import render_run

@@ -221,8 +221,12 @@ class PheromoneMap:
         """tau at tick t over the allocated box (float32, NaN unknown) and its corner [m]."""
         arr, corner = self.grid.dense()
         if arr.size:
-            st, _ = self.stamp.dense()
-            arr = arr * self.keep ** (t - st)
+            self.stamp.match_layout(self.grid)
+            tx0, ty0, _, _ = self.grid.bounds()  # type: ignore[misc]
+            tc = self.grid.tile_cells
+            r0, c0 = (ty0 - self.grid.ty0) * tc, (tx0 - self.grid.tx0) * tc
+            st = self.stamp.data[r0:r0 + arr.shape[0], c0:c0 + arr.shape[1]]
+            arr = arr * self.decay(t - st)
         return arr.astype(np.float32), corner
 
 

@@ -502,7 +502,7 @@ def decode_any(data: bytes, max_bytes: int = MAX_MESSAGE_BYTES) -> Message:
     except Exception:
         raise MessageError("msgpack", "not msgpack") from None
     kind = head.get("type") if isinstance(head, dict) else None
-    cls = MESSAGE_TYPES.get(kind)  # type: ignore[arg-type]
+    cls = MESSAGE_TYPES.get(kind) if isinstance(kind, str) else None
     if cls is None:
         raise MessageError("wrong-type", f"unknown message type {kind!r}")
     return cls.decode(data, max_bytes=max_bytes)

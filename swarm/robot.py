@@ -42,6 +42,7 @@ class Counters:
     bytes_sent: int = 0
     bytes_received: int = 0
     full_map_bytes: int = 0
+    merges_deferred: int = 0
     rejected: dict[str, int] = field(default_factory=dict)
     # wall-clock split for `swarm bench` (not part of the deterministic figures)
     timing: dict[str, int] = field(default_factory=lambda: {"work_us": 0, "wait_us": 0})
@@ -65,7 +66,8 @@ class RobotBrain:
         self.map = RobotMap(settings)
         self.rng = robot_rng(settings.seed, robot)
         self.angles = beam_angles(settings)
-        self.share_schedule = IntegrationSchedule.from_settings(settings)
+        self.share_schedule = IntegrationSchedule.from_settings(settings)  # when i sends
+        self.merge_schedule = IntegrationSchedule.from_settings(settings)  # when i merges
         self.deltas = codec.DeltaTracker()  # the log's map snapshots
         self.links: dict[int, delta.PeerLink] = {}  # per peer: the shares' coding state
         self.counters = Counters()
@@ -122,28 +124,54 @@ class RobotBrain:
         assert sense is not None, "on_sense must come first"
         t = sense.t
         pose = Pose2D(*sense.pose)
-        for share in sorted(shares, key=lambda m: m.sender):
+        # candidates per sender, in arrival order: the first that decodes is the share, so a
+        # forged or broken copy next to the real one changes nothing
+        by_sender: dict[int, list[Share]] = {}
+        for share in shares:
             why = self.accept_share(share)
             if why is not None:
                 self.counters.reject(why)
                 continue
-            link = self.links.setdefault(share.sender, delta.PeerLink())
+            by_sender.setdefault(share.sender, []).append(share)
+        for sender in sorted(by_sender):
+            link = self.links.setdefault(sender, delta.PeerLink())
+            chosen = None
+            base_missing = False
+            for share in by_sender[sender]:
+                if chosen is not None:
+                    self.counters.reject("duplicate")
+                    continue
+                try:
+                    decoded = delta.decode_share(share.tiles, share.base, share.seq,
+                                                 share.map_time, link, self.s)
+                except MessageError as err:
+                    self.counters.reject(err.reason)
+                    base_missing |= err.reason == "delta-base"
+                    continue
+                chosen = (share, decoded)
+            if chosen is None:
+                if base_missing:
+                    link.want_full = True  # ask for a full share next time
+                continue
+            share, decoded = chosen
+            decoded.commit(link)
+            self.counters.shares_received += 1
+            self.counters.bytes_received += len(share.tiles)
             if share.want_full:
                 link.peer_wants_full = True
-            try:
-                tiles = delta.decode_share(share.tiles, share.base, share.seq, share.map_time,
-                                           link, self.s)
-            except MessageError as err:
-                self.counters.reject(err.reason)
+            if not self.merge_schedule.eligible(t, sender):
+                # Algorithm 1 on the receiving side too: a peer whose schedule disagrees
+                # (restarted, misbehaving) is not merged early; its tiles wait in the copy
+                self.counters.merges_deferred += 1
                 continue
-            n = sense.neighbour(share.sender)
+            self.merge_schedule.record(t, sender)
+            n = sense.neighbour(sender)
             assert n is not None
             transform = frame_transform(pose, Pose2D(*share.pose), n.range, n.bearing,
                                         share.bearing)
+            tiles = delta.take_unmerged(link, share.map_time, self.s)
             merge_tiles(self.map, codec.group_tiles(tiles), transform)
             self.counters.integrations += 1
-            self.counters.shares_received += 1
-            self.counters.bytes_received += len(share.tiles)
         if self.s.strategy == "uniform":
             turn = uniform_turn(self.rng, self.s)
         else:

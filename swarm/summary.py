@@ -40,6 +40,7 @@ class RunData:
     visits: list[tuple[int, np.ndarray]] = field(default_factory=list)  # (t, sectors bool)
     collisions: dict[int, int] = field(default_factory=dict)
     alive: dict[int, bool] = field(default_factory=dict)
+    dead_ticks: dict[int, int] = field(default_factory=dict)  # ticks a robot sensed nothing
     trajectories: dict[int, list[tuple[float, float]]] = field(default_factory=dict)
     own_sectors: dict[int, np.ndarray] = field(default_factory=dict)  # visited in person
     ticks: int = 0
@@ -69,10 +70,10 @@ def load(log: RunLog, *, curves: bool = True) -> RunData:
             elif topic == "/zenoh/world/events":
                 data.events.append(Event.decode(payload))
             elif topic.endswith("/status"):
-                st = Status.decode(payload)
+                st = Status.decode(payload, sender=_robot_of(topic))
                 data.status[st.robot] = dict(st.counters)
             elif topic.endswith("/map"):
-                _snapshot(data, MapSnapshot.decode(payload), curves)
+                _snapshot(data, MapSnapshot.decode(payload, sender=_robot_of(topic)), curves)
         except MessageError:
             continue  # counted by the process that received it; the log keeps the bytes
     for ev in data.events:
@@ -90,6 +91,12 @@ def load(log: RunLog, *, curves: bool = True) -> RunData:
     return data
 
 
+def _robot_of(topic: str) -> int:
+    """k of `/zenoh/robot/<k>/...` (-1 if malformed, so that no message matches)."""
+    parts = topic.split("/")
+    return int(parts[3]) if len(parts) > 3 and parts[3].isdigit() else -1
+
+
 def _truth(data: RunData, msg: Truth) -> None:
     for k, x, y, th in msg.starts:
         data.starts.setdefault(k, Pose2D(x, y, th))
@@ -103,6 +110,8 @@ def _truth(data: RunData, msg: Truth) -> None:
             own[r.sector] = True
         if r.collided:
             data.collisions[r.robot] = data.collisions.get(r.robot, 0) + 1
+        if not r.alive:
+            data.dead_ticks[r.robot] = data.dead_ticks.get(r.robot, 0) + 1
         data.alive[r.robot] = r.alive
         data.trajectories.setdefault(r.robot, []).append((r.x, r.y))
     data.visits.append((msg.t, visits))
@@ -136,6 +145,11 @@ def summarize_data(data: RunData) -> dict[str, Any]:
             restarts[ev.robot] += 1
         elif ev.kind == "rejected":
             rejected[ev.reason] = rejected.get(ev.reason, 0) + 1
+    for st in data.status.values():  # what the robots' own logic refused (no event each)
+        for name, n in st.items():
+            if name.startswith("rejected.") and n:
+                reason = name[len("rejected."):]
+                rejected[reason] = rejected.get(reason, 0) + int(n)
     for k in range(s.robots):
         tm = data.maps.get(k)
         start = data.starts.get(k)
@@ -166,6 +180,23 @@ def summarize_data(data: RunData) -> dict[str, Any]:
             fig["map_accuracy"] = None if np.isnan(acc) else float(acc)
             fig["map_digest"] = layers_digest(layers)
         robots[str(k)] = fig
+    stalled, late = 0, {}
+    for ev in data.events:
+        if ev.source == "world" and ev.kind in ("end", "stopped"):
+            try:
+                end = json.loads(ev.text)
+                stalled = int(end.get("stalled_ticks", 0))
+                late = {int(k): int(v) for k, v in end.get("lost", {}).items()}
+            except (ValueError, TypeError, AttributeError):
+                pass
+    fault_kinds = ("fault", "death", "restart", "rejoin", "resume", "world-lost", "late")
+    faults = {
+        "events": [[ev.t, ev.kind, ev.source, ev.robot] for ev in data.events
+                   if ev.kind in fault_kinds],
+        "stalled_ticks": stalled,
+        "sensing_lost_ticks": {str(k): int(data.dead_ticks.get(k, 0) + late.get(k, 0))
+                               for k in range(s.robots)},
+    }
     visits = (np.array([v for _, v in sorted(data.visits, key=lambda p: p[0])])
               if data.visits else np.zeros((0, data.world.n_sectors), dtype=bool))
     se = metrics.exploration_time(visits) if len(visits) else None
@@ -183,6 +214,7 @@ def summarize_data(data: RunData) -> dict[str, Any]:
                                       if len(visits) else None),
         },
         "rejected_messages": {"total": sum(rejected.values()), "by_reason": rejected},
+        "faults": faults,
         "curves": {str(k): [[t, f] for t, f in v] for k, v in sorted(data.curves.items())},
     }
 
@@ -200,7 +232,9 @@ FIGURES = ("explored_fraction", "mapped_area_fraction", "map_accuracy", "integra
 def comparable(summary: dict[str, Any]) -> dict[str, Any]:
     """The parts of a summary that a same-seed run must reproduce exactly."""
     out = {k: v for k, v in summary.items() if k not in ("wall_time_s", "run_id")}
-    return json.loads(json.dumps(out, sort_keys=True))
+    out = json.loads(json.dumps(out, sort_keys=True))
+    out.get("faults", {}).pop("injected", None)  # the launcher's own record, not the log's
+    return out
 
 
 def table(summary: dict[str, Any]) -> str:

@@ -182,8 +182,6 @@ def test_not_msgpack_inside_is_refused():
     refused(codec.compress(b"\xc1\xc1\xc1"), "msgpack")
 
 
-@pytest.mark.xfail(strict=True, reason="decode_tiles: `layer not in LAYER_DTYPES` raises "
-                   "TypeError for an unhashable layer (list or map)")
 @pytest.mark.parametrize("layer", [[1], {"a": 1}])
 def test_unhashable_layer_is_refused(layer):
     refused(pack([[layer, 0, 0, b""]]), "value")
@@ -268,7 +266,10 @@ def test_share_deltas_full_first_then_changes_only():
     out, into = delta.PeerLink(), delta.PeerLink()
     first = delta.encode_share(m, out, S)
     assert first.base == -1 and first.tiles == len(codec.map_tiles(m)[0])
-    got = delta.decode_share(first.blob, first.base, first.seq, m.time, into, S)
+    dec = delta.decode_share(first.blob, first.base, first.seq, m.time, into, S)
+    assert into.ref_in_seq == -1, "decoding alone leaves the link as it was"
+    dec.commit(into)
+    got = dec.tiles
     want = {(layer, tx, ty): v for layer, tx, ty, v in codec.map_tiles(m)[0]}
     assert {(layer, tx, ty) for layer, tx, ty, _ in got} == set(want)
     for layer, tx, ty, v in got:  # quantised: equal up to one step
@@ -279,26 +280,26 @@ def test_share_deltas_full_first_then_changes_only():
     # nothing changed: an empty delta, coded against the first
     second = delta.encode_share(m, out, S)
     assert second.tiles == 0 and second.base == first.seq
-    assert delta.decode_share(second.blob, second.base, second.seq, m.time, into, S) == []
+    dec = delta.decode_share(second.blob, second.base, second.seq, m.time, into, S)
+    assert dec.tiles == []
+    dec.commit(into)
     # one new tile: only it
     m.trace.mark(Pose2D(20.0, 20.0, 0.0))
     third = delta.encode_share(m, out, S)
-    got = delta.decode_share(third.blob, third.base, third.seq, m.time, into, S)
+    got = delta.decode_share(third.blob, third.base, third.seq, m.time, into, S).tiles
     assert [(layer, tx, ty) for layer, tx, ty, _ in got] == [("trace", 6, 6)]
 
 
-def test_share_against_an_unknown_base_is_refused_and_asks_for_a_full_one():
+def test_share_against_an_unknown_base_is_refused():
     m = busy_map(2)
     out, into = delta.PeerLink(), delta.PeerLink()
     delta.encode_share(m, out, S)  # lost on the way
     second = delta.encode_share(m, out, S)
     with pytest.raises(MessageError) as exc:
         delta.decode_share(second.blob, second.base, second.seq, m.time, into, S)
-    assert exc.value.reason == "delta-base" and into.want_full
+    assert exc.value.reason == "delta-base" and into.ref_in_seq == -1
 
 
-@pytest.mark.xfail(strict=True, reason="delta.decode_share: `layer not in QDTYPES` raises "
-                   "TypeError for an unhashable layer")
 def test_share_with_an_unhashable_layer_is_refused():
     blob = pack([[[1], 0, 0, 0, b""]])
     with pytest.raises(MessageError):

@@ -42,8 +42,6 @@ def test_wrap_angle_known_values():
     assert wrap_angle(2 * math.pi + 0.25) == pytest.approx(0.25)
 
 
-@pytest.mark.xfail(strict=True, reason="wrap_angle maps the float just below -pi to +pi, "
-                   "outside the documented [-pi, pi)")
 def test_wrap_angle_half_open_just_below_minus_pi():
     a = math.nextafter(-math.pi, -math.inf)
     assert -math.pi <= wrap_angle(a) < math.pi

@@ -273,8 +273,6 @@ def test_lazy_evaporation_equals_eager():
     np.testing.assert_allclose(vals, eager.grid.data, rtol=1e-12, atol=0)
 
 
-@pytest.mark.xfail(strict=True, reason="PheromoneMap.dense_at multiplies by stamp.dense(), "
-                   "which is empty because stamp tiles are never marked allocated")
 def test_dense_at_equals_value_at():
     pm = PheromoneMap(S)
     pm.deposit(0, ORIGIN, np.full(ANGLES.size, S.laser_range), ANGLES)
@@ -317,8 +315,6 @@ def test_layers_digest_sees_every_change():
     assert layers_digest(dict(layers, pheromone=(b, (0.0, 0.0)))) != d
 
 
-@pytest.mark.xfail(strict=True, reason="RobotMap.digest/snapshot fail once the pheromone layer "
-                   "holds data (PheromoneMap.dense_at)")
 def test_robot_map_digest_after_a_deposit():
     m = RobotMap(S)
     ranges = np.full(ANGLES.size, S.laser_range)

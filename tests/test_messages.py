@@ -232,8 +232,6 @@ def test_decode_any_refusals():
         assert exc.value.reason == reason
 
 
-@pytest.mark.xfail(strict=True, reason="decode_any: MESSAGE_TYPES.get(kind) raises TypeError "
-                   "when `type` is a list or map (unhashable)")
 @pytest.mark.parametrize("kind", [[1], {"a": 1}])
 def test_decode_any_unhashable_type(kind):
     with pytest.raises(MessageError):

@@ -196,8 +196,6 @@ def test_out_of_range_neighbours_get_no_share():
         assert brain.on_sense(fake_sense(t, rng=SETTINGS.radius + 0.5)) == []
 
 
-@pytest.mark.xfail(strict=True, reason="RobotBrain.on_shares integrates every accepted share: "
-                   "the receiver does not apply Algorithm 1 (it relies on the sender's schedule)")
 def test_receiver_integrates_a_peer_only_on_the_algorithm_1_schedule():
     """A peer that shares every tick (a restarted or misbehaving robot) is still integrated
     only from itbegin_threshold on and more than it_interval ticks apart."""
