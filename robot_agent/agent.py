@@ -56,8 +56,9 @@ class Agent:
         self.current: Sense | None = None  # the tick in progress (phase 1 done)
 
     # -- helpers ------------------------------------------------------------------------
-    def event(self, kind: str, text: str, reason: str = "") -> None:
-        t = self.brain.sense.t if self.brain and self.brain.sense else 0
+    def event(self, kind: str, text: str, reason: str = "", t: int | None = None) -> None:
+        if t is None:
+            t = self.brain.sense.t if self.brain and self.brain.sense else 0
         put(self.z, self.keys.events, Event(t=t, kind=kind, robot=self.id,
                                             source=f"robot/{self.id}", reason=reason,
                                             text=text).encode())
@@ -90,13 +91,21 @@ class Agent:
                 settings = Settings.from_dict(msg.settings)
                 if blob is not None:
                     self.brain = RobotBrain.restore(blob)
+                    # keep the checkpoint it resumed from, for the record (and the tests)
+                    assert self.checkpoint_path is not None
+                    archive = self.checkpoint_path.with_name(
+                        f"{self.checkpoint_path.name}.resumed-{self.brain.last_tick}")
+                    write_atomic(archive, blob, fsync=False)
                     self.event("restart", f"robot {self.id} resumed from its checkpoint of tick "
-                               f"{self.brain.last_tick}")
+                               f"{self.brain.last_tick} (world at tick {msg.tick}); it lost "
+                               f"the sensing of {max(msg.tick - self.brain.last_tick - 1, 0)} "
+                               "ticks", t=msg.tick)
                 else:
                     self.brain = RobotBrain(self.id, settings)
                     if msg.tick > 0:
                         self.event("restart", f"robot {self.id} joined at tick {msg.tick} with "
-                                   "no checkpoint: it starts with empty maps")
+                                   "no checkpoint: it starts with empty maps", t=msg.tick)
+                self.join_tick = msg.tick
                 return settings
             if time.monotonic() > deadline:
                 raise JoinError(f"no world server answered on {self.keys.join} within "

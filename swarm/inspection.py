@@ -27,7 +27,7 @@ EVENT_GROUPS = {  # event kind -> what the report calls it
     "resume": "restarts", "restart": "restarts",
     "death": "deaths", "leave": "deaths", "world-lost": "deaths",
     "rejected": "rejected", "late": "late", "share-timeout": "late",
-    "end": "end", "stopped": "end",
+    "end": "end", "stopped": "end", "fault": "faults",
 }
 LISTED_EVENTS = 40  # events quoted in full in the text report (the rest are counted)
 

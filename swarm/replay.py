@@ -355,6 +355,9 @@ def check_agent(log: RunLog, k: int) -> CheckResult:
                     continue
                 if share.to == k:
                     received.append(share)
+        elif not published and t == ticks[-1]:
+            notes.append(f"tick {t}: the log ends before its cmd; phase 2 not compared")
+            break
         elif not published:
             notes.append(f"tick {t}: no recorded cmd; closed without shares, as an agent "
                          "does when the world moved on")
