@@ -247,7 +247,8 @@ def _role(pid: int) -> str | None:
 @dataclass
 class ProcSample:
     role: str
-    peak_rss_kb: int = 0  # VmHWM
+    peak_rss_kb: int = 0  # VmHWM (anonymous + file-backed + shared memory)
+    peak_anon_kb: int = 0  # the largest RssAnon polled: memory of this process alone
     cpu: list[tuple[float, float]] = field(default_factory=list)  # (monotonic [s], CPU [s])
 
     def cpu_at(self, t: float) -> float:
@@ -283,6 +284,8 @@ class ProcSampler:
                     for line in f:
                         if line.startswith("VmHWM:"):
                             sample.peak_rss_kb = max(sample.peak_rss_kb, int(line.split()[1]))
+                        elif line.startswith("RssAnon:"):
+                            sample.peak_anon_kb = max(sample.peak_anon_kb, int(line.split()[1]))
                 with open(f"/proc/{pid}/stat") as f:
                     rest = f.read().rsplit(")", 1)[1].split()
                 sample.cpu.append((time.monotonic(), (int(rest[11]) + int(rest[12])) / self._tick))
@@ -313,8 +316,10 @@ class TickClock:
     the recorder (which may miss the world's `start` event) nor new counters.
     """
 
-    def __init__(self, endpoint: str, run_id: str, ready: Path):
+    def __init__(self, endpoint: str, run_id: str, ready: Path,
+                 config_file: str | None = None):
         self.endpoint = endpoint
+        self.config_file = config_file
         self.run_id = run_id
         self.ready = ready
         self.first: tuple[int, float] | None = None  # (tick, monotonic [s])
@@ -344,7 +349,9 @@ class TickClock:
             if self._stop.wait(0.02):
                 return
         try:
-            with open_session(zenoh_config(mode="client", connect=[self.endpoint])) as z:
+            conf = zenoh_config(mode="client", connect=[self.endpoint],
+                                config_file=self.config_file)
+            with open_session(conf) as z:
                 sub = z.declare_subscriber(Keys(self.run_id).truth, self._on_sample)
                 self._stop.wait()
                 sub.undeclare()
@@ -381,7 +388,8 @@ def _mean(values: list[float | None]) -> float | None:
 
 
 def system_run(robots: int, iterations: int, out: Path, *, seed: int = 0,
-               timeout: float | None = None) -> dict[str, Any]:
+               timeout: float | None = None, zenoh_config: str | None = None
+               ) -> dict[str, Any]:
     """One `swarm run` with /proc sampling; its figures (None where not measured)."""
     from swarm import launcher
     from swarm.mcaplog import open_run
@@ -395,11 +403,11 @@ def system_run(robots: int, iterations: int, out: Path, *, seed: int = 0,
     ready.unlink(missing_ok=True)
     t0 = time.perf_counter()
     error = None
-    with ProcSampler() as procs, TickClock(endpoint, rid, ready) as clock:
+    with ProcSampler() as procs, TickClock(endpoint, rid, ready, zenoh_config) as clock:
         try:
             code, summary = launcher.run(s, launcher.Launch(
-                out=out, run_id=rid, listen=endpoint, quiet=True, progress=False,
-                timeout=timeout))
+                out=out, run_id=rid, listen=endpoint, zenoh_config=zenoh_config, quiet=True,
+                progress=False, timeout=timeout))
         except Exception as exc:  # one broken run must not cost the other rows
             code, summary, error = 1, None, f"{type(exc).__name__}: {exc}"
     total_s = time.perf_counter() - t0
@@ -451,6 +459,7 @@ def system_run(robots: int, iterations: int, out: Path, *, seed: int = 0,
         "agent_peak_rss_mb": max((p.peak_rss_kb * 1024 / MB for p in agents), default=None),
         "agent_peak_rss_mb_mean": (sum(p.peak_rss_kb for p in agents) * 1024 / MB / len(agents)
                                    if agents else None),
+        "agent_peak_anon_mb": max((p.peak_anon_kb * 1024 / MB for p in agents), default=None),
         "world_peak_rss_mb": max((p.peak_rss_kb * 1024 / MB for p in world), default=None),
         "agent_cpu_ms_per_tick": agent_cpu / len(agents) if agent_cpu and agents else None,
         "world_cpu_ms_per_tick": cpu_ms(world),
@@ -476,7 +485,7 @@ def system_run(robots: int, iterations: int, out: Path, *, seed: int = 0,
 
 
 def system_bench(robot_counts: Sequence[int], iterations: int, out_root: Path, *,
-                 seed: int = 0, timeout: float | None = None,
+                 seed: int = 0, timeout: float | None = None, zenoh_config: str | None = None,
                  progress: bool = True) -> list[dict[str, Any]]:
     """`system_run` for each robot count, with a progress bar over the runs."""
     from tqdm import tqdm
@@ -487,7 +496,7 @@ def system_bench(robot_counts: Sequence[int], iterations: int, out_root: Path, *
     for n in bar:
         bar.set_description(f"bench {n} robots x {iterations}")
         rows.append(system_run(n, iterations, out_root / f"robots-{n}", seed=seed,
-                               timeout=timeout))
+                               timeout=timeout, zenoh_config=zenoh_config))
         bar.set_postfix_str(f"{_fmt(rows[-1]['ticks_per_s'])} ticks/s")
         if rows[-1]["exit_code"] == 130:  # Ctrl-C: the launcher stopped that run; stop here
             break
@@ -499,16 +508,20 @@ def system_table(rows: list[dict[str, Any]]) -> str:
     main = [[str(r["robots"]), str(r["ticks"]), _fmt(r["loop_wall_s"]),
              _fmt(r["total_wall_s"]), _fmt(r["s_per_1000_ticks"]), _fmt(r["ticks_per_s"]),
              _fmt(r["shares_pct"]), _fmt(r["agent_peak_rss_mb"], ".0f"),
-             _fmt(r["world_peak_rss_mb"], ".0f"), str(r["exit_code"])] for r in rows]
+             _fmt(r["agent_peak_anon_mb"], ".0f"), _fmt(r["world_peak_rss_mb"], ".0f"),
+             str(r["exit_code"])] for r in rows]
     split = [[str(r["robots"]), *(_fmt(r[k], ".2f") for k in (
         "world_step_ms_per_tick", "world_wait_ms_per_tick", "agent_work_ms_per_tick",
         "agent_wait_ms_per_tick", "agent_cpu_ms_per_tick", "world_cpu_ms_per_tick",
         "recorder_cpu_ms_per_tick", "router_cpu_ms_per_tick", "cores_busy"))] for r in rows]
     return "\n".join([
         f"system (swarm run, {os.cpu_count()} CPUs; loop = ticks / the rate at which "
-        "world/truth arrives; total = the launcher's, incl. start-up, shutdown, summary)",
+        "world/truth arrives; total = the launcher's, incl. start-up, shutdown, summary; "
+        "RSS = peak VmHWM, which counts mapped Zenoh shared memory; anon = largest RssAnon "
+        "polled)",
         text_table(["robots", "ticks", "loop s", "total s", "s/1000 ticks", "ticks/s",
-                    "shares/full %", "agent RSS MB", "world RSS MB", "exit"], main),
+                    "shares/full %", "agent RSS MB", "agent anon MB", "world RSS MB", "exit"],
+                   main),
         "",
         "per tick [ms]: wall split from the processes' counters (world end event "
         "step_us/wait_us; agent status timing.work_us/wait_us, mean over agents) and CPU "
@@ -563,12 +576,13 @@ def targets_table(tgts: list[dict[str, Any]]) -> str:
 def main(*, core: bool = True, system: bool = True, robots: Sequence[int] = DEFAULT_ROBOTS,
          iterations: int = 1000, repeat: int = 200, seed: int = 0, out: Path | None = None,
          json_path: Path | None = None, timeout: float | None = None,
-         progress: bool = True) -> int:
+         zenoh_config: str | None = None, progress: bool = True) -> int:
     """`swarm bench`: print the tables; 0 unless a system run failed."""
     result: dict[str, Any] = {
         "machine": {"cpus": os.cpu_count(), "python": platform.python_version(),
                     "platform": platform.platform()},
         "seed": seed,
+        "zenoh_config": zenoh_config,
     }
     code = 0
     if core:
@@ -577,7 +591,7 @@ def main(*, core: bool = True, system: bool = True, robots: Sequence[int] = DEFA
     if system:
         root = out or Path("runs") / f"bench-{time.strftime('%Y%m%d-%H%M%S')}"
         rows = system_bench(robots, iterations, root, seed=seed, timeout=timeout,
-                            progress=progress)
+                            zenoh_config=zenoh_config, progress=progress)
         result["system"] = rows
         result["targets"] = targets(rows)
         if core:

@@ -286,8 +286,10 @@ def worlds_show(name, png) -> None:
               default=None, help="Write every figure to this JSON file.")
 @click.option("--timeout", type=click.FloatRange(1), default=None,
               help="Give up a system run after this many wall seconds.")
+@click.option("--zenoh-config", type=click.Path(exists=True, dir_okay=False), default=None,
+              help="Zenoh JSON5 config for every process of the system runs.")
 def bench(core_only, system_only, robots, iterations, repeat, seed, out, json_path,
-          timeout) -> None:
+          timeout, zenoh_config) -> None:
     """Time the core per robot-tick and the whole system per robot count, against targets.
 
     Without --core or --system, both. Prints tables; --json writes every figure.
@@ -303,7 +305,8 @@ def bench(core_only, system_only, robots, iterations, repeat, seed, out, json_pa
     sys.exit(benchmark.main(core=core_only or not system_only,
                             system=system_only or not core_only, robots=counts,
                             iterations=iterations, repeat=repeat, seed=seed, out=out,
-                            json_path=json_path, timeout=timeout))
+                            json_path=json_path, timeout=timeout,
+                            zenoh_config=zenoh_config))
 
 
 # -- logs: inspect, replay, recover ---------------------------------------------------

@@ -31,8 +31,8 @@ def _pack(d: dict) -> bytes:
     return msgpack.packb(d, use_bin_type=True)
 
 
-def _base(kind: str, **fields) -> dict:
-    return {"v": PROTOCOL_VERSION, "type": kind, **fields}
+def _base(msg_type: str, **fields) -> dict:
+    return {"v": PROTOCOL_VERSION, "type": msg_type, **fields}
 
 
 @dataclass(frozen=True)

@@ -18,7 +18,7 @@ from PIL import Image
 
 from swarm.cli import cli
 from swarm.inspection import LOG_KEY
-from swarm.mcaplog import RunWriter, open_run
+from swarm.mcaplog import BrokenLogError, RunWriter, open_run
 from swarm.messages import Truth
 from swarm.summary import comparable
 from tests.conftest import ROOT, run_swarm, swarm_cmd
@@ -101,7 +101,7 @@ def test_render_refuses_a_tick_outside_the_log(real_run, tmp_path):
 
 def _small_log(path: Path, n: int = 300) -> None:
     with RunWriter(path, flush_interval_s=0.0) as w:
-        w.start({"world": "rooms1", "robots": 1, "run_id": "small"})
+        w.start({"world": "rooms1", "robots": 1, "dt": 0.1, "run_id": "small"})
         for t in range(n):
             w.write_raw("/zenoh/world/truth", "swarm.Truth",
                         Truth(t=t, robots=(), starts=(), links=()).encode(), t * 100_000_000)
@@ -173,8 +173,11 @@ def test_recover_after_sigkill_keeps_everything_up_to_the_last_flush(tmp_path):
 
     out = tmp_path / "run"
     run_id = "killed-recorder"
+    # paced at 5 ticks/s (~160 kB/s of log): a 1 MiB chunk would take ~6 s to fill, so a
+    # recorder that only wrote full chunks would lose several seconds, not one
     proc = subprocess.Popen(swarm_cmd("run", "--robots", "3", "--iterations", "100000",
-                                      "--run-id", run_id, "--out", str(out), "--quiet"),
+                                      "--realtime", "0.5", "--run-id", run_id,
+                                      "--out", str(out), "--quiet"),
                             cwd=ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
     try:
         deadline = time.monotonic() + 60
@@ -206,9 +209,8 @@ def test_recover_after_sigkill_keeps_everything_up_to_the_last_flush(tmp_path):
             proc.communicate()
     rate = (seen[-1][1] - seen[0][1]) / (seen[-1][0] - seen[0][0])  # [tick/s]
     broken, fixed = tmp_path / "broken.mcap", tmp_path / "fixed.mcap"
-    with pytest.raises(Exception):  # the standard reader refuses the broken file
-        with open(broken, "rb") as f:
-            list(make_reader(f).iter_messages())
+    with pytest.raises(BrokenLogError, match="truncated"):
+        open_run(broken)
     res = invoke("log", "recover", str(broken), "-o", str(fixed))
     assert res.exit_code == 0, res.output
     complete = _complete_messages(broken)
@@ -218,5 +220,5 @@ def test_recover_after_sigkill_keeps_everything_up_to_the_last_flush(tmp_path):
     assert truth[0] == 0 and truth == sorted(truth)
     # flushed at least once a wall second: at most about a second of ticks is lost
     lost = tick_at_kill - truth[-1]
-    assert lost <= 1.5 * rate + 3, f"lost {lost} ticks at {rate:.0f} ticks/s"
+    assert lost <= 1.2 * rate + 2, f"lost {lost} ticks at {rate:.1f} ticks/s"
     assert open_run(fixed).metadata()["robots"] == 3

@@ -1,0 +1,174 @@
+"""Faults and hostile input in real multi-process runs: kill, restart, freeze, fuzz, chaos."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+from mcap.reader import make_reader
+
+from swarm.codec import TileMap, decode_tiles
+from swarm.mcaplog import open_run, segment_paths
+from swarm.messages import MapSnapshot
+from swarm.robot import RobotBrain
+from swarm.summary import comparable
+from swarm.transport import free_tcp_endpoint
+from tests.conftest import ROOT, run_swarm, swarm_cmd
+
+pytestmark = pytest.mark.net
+
+RUN = ("--world", "rooms1", "--robots", "3", "--iterations", "260", "--seed", "11")
+
+
+def readable(out: Path) -> int:
+    n = 0
+    for seg in segment_paths(out):
+        with open(seg, "rb") as f:
+            n += sum(1 for _ in make_reader(f).iter_messages())
+    return n
+
+
+def kinds(summary: dict) -> list[str]:
+    return [e[1] for e in summary["faults"]["events"]]
+
+
+def final_map(out: Path, robot: int, settings) -> TileMap:
+    tm = TileMap(settings.tile_cells, settings.cell_size, settings.rho)
+    for _topic, _ns, payload in open_run(out).iter_raw(topics=[f"/zenoh/robot/{robot}/map"]):
+        m = MapSnapshot.decode(payload)
+        tm.apply(decode_tiles(m.tiles, settings.tile_cells, 1 << 30), m.keyframe, m.map_time)
+    return tm
+
+
+def cells(arr: np.ndarray, corner, cell: float, mask: np.ndarray) -> set[tuple[int, int]]:
+    iy, ix = np.nonzero(mask)
+    ox, oy = int(round(corner[0] / cell)), int(round(corner[1] / cell))
+    return set(zip((ix + ox).tolist(), (iy + oy).tolist(), strict=True))
+
+
+def test_agent_killed_and_restarted_resumes_from_its_checkpoint(tmp_path):
+    out = tmp_path / "run"
+    summary = run_swarm(out, *RUN, "--kill", "robot-1@150", "--restart", "robot-1@190")
+    assert summary["iterations"] == 260
+    r1 = summary["robots"]["1"]
+    assert r1["deaths"] == 1 and r1["restarts"] == 1 and r1["alive"]
+    assert summary["faults"]["sensing_lost_ticks"]["1"] > 0
+    assert {"fault", "death", "restart"} <= set(kinds(summary))
+    assert readable(out) > 1000
+    # everything robot 1 had mapped and merged before the kill is in its final map
+    archived = sorted((out / "checkpoints").glob("*robot-1.ckpt.resumed-*"))
+    assert archived, "the agent resumed from a checkpoint"
+    before = RobotBrain.restore(archived[-1].read_bytes())
+    assert before.last_tick >= 140 and before.counters.integrations > 0
+    final = final_map(out, 1, before.s)
+    c = before.s.cell_size
+    for layer in ("trace", "occupancy"):
+        arr0, corner0 = before.map.layer(layer).dense()
+        arr1, corner1 = final.dense(layer)
+        known0 = cells(arr0, corner0, c, arr0 != 0)
+        known1 = cells(arr1, corner1, c, arr1 != 0)
+        assert known0 and known0 <= known1, f"{layer}: cells known before the kill were lost"
+
+
+def test_world_killed_and_restarted_resumes_the_clock(tmp_path):
+    out = tmp_path / "run"
+    summary = run_swarm(out, *RUN, "--kill", "world@120", "--restart", "world@125")
+    assert summary["iterations"] == 260
+    assert "resume" in kinds(summary)
+    assert all(r["alive"] and r["deaths"] == 0 for r in summary["robots"].values())
+    # the clock went on from where it was: one truth per tick, none missing
+    ticks = sorted({json.loads(json.dumps(t)) for t in _truth_ticks(out)})
+    assert ticks == list(range(260))
+
+
+def _truth_ticks(out: Path) -> list[int]:
+    from swarm.messages import Truth
+    return [Truth.decode(p).t for _, _, p in open_run(out).iter_raw(topics=["/zenoh/world/truth"])]
+
+
+def test_recorder_killed_and_restarted_writes_a_second_segment(tmp_path):
+    out = tmp_path / "run"
+    summary = run_swarm(out, *RUN, "--kill", "recorder@100", "--restart", "recorder@101")
+    segments = segment_paths(out / "run.mcap")
+    assert [p.name for p in segments] == ["run.mcap", "run.1.mcap"]
+    assert readable(out) > 1000  # both segments open with the plain mcap reader
+    assert summary["iterations"] == 260
+    ticks = set(_truth_ticks(out))
+    assert 0 in ticks and 259 in ticks
+    assert all(r["map_digest"] for r in summary["robots"].values())
+
+
+def test_router_killed_and_restarted_the_run_goes_on(tmp_path):
+    out = tmp_path / "run"
+    summary = run_swarm(out, *RUN, "--kill", "router@100", "--restart", "router@101",
+                        timeout=300)
+    assert summary["iterations"] == 260
+    assert all(r["alive"] for r in summary["robots"].values())
+
+
+def test_frozen_agent_is_declared_dead_then_rejoins(tmp_path):
+    out = tmp_path / "run"
+    summary = run_swarm(out, *RUN, "--freeze", "robot-2@100:130", "--set", "tick_timeout=3",
+                        timeout=300)
+    assert summary["iterations"] == 260
+    assert summary["robots"]["2"]["alive"]
+    assert summary["faults"]["sensing_lost_ticks"]["2"] > 0
+    assert "rejoin" in kinds(summary) or "late" in kinds(summary)
+
+
+def test_fuzzed_run_equals_the_clean_run(tmp_path):
+    clean = run_swarm(tmp_path / "clean", *RUN)
+    endpoint = free_tcp_endpoint()
+    run = subprocess.Popen(swarm_cmd("run", *RUN, "--out", str(tmp_path / "fuzzed"), "--quiet",
+                                     "--listen", endpoint, "--run-id", "fuzzed"),
+                           cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+    try:
+        time.sleep(3.0)  # let the router come up
+        fuzz = subprocess.run(swarm_cmd("fuzz", "--connect", endpoint, "--run-id", "fuzzed",
+                                        "--robots", "3", "--duration", "8", "--rate", "300"),
+                              cwd=ROOT, capture_output=True, text=True, timeout=120)
+        assert fuzz.returncode == 0, fuzz.stderr[-2000:]
+        _, err = run.communicate(timeout=240)
+    finally:
+        if run.poll() is None:
+            run.kill()
+    assert run.returncode == 0, err.decode()[-3000:]
+    fuzzed = json.loads((tmp_path / "fuzzed" / "summary.json").read_text())
+    a, b = comparable(clean), comparable(fuzzed)
+    rejected = b.pop("rejected_messages")
+    a.pop("rejected_messages")
+    assert a == b, "hostile messages changed the run"
+    assert rejected["total"] > 100
+    assert {"msgpack", "sender", "shape", "version"} <= set(rejected["by_reason"])
+    assert {"stale", "future"} & set(rejected["by_reason"])
+    assert {"oversized"} & set(rejected["by_reason"])
+
+
+def test_chaos_soak_the_run_completes(tmp_path):
+    endpoint = free_tcp_endpoint()
+    out = tmp_path / "soak"
+    run = subprocess.Popen(swarm_cmd("run", "--robots", "5", "--iterations", "400", "--seed", "2",
+                                     "--out", str(out), "--quiet", "--listen", endpoint,
+                                     "--run-id", "soak"),
+                           cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+    try:
+        time.sleep(4.0)
+        chaos = subprocess.run(swarm_cmd("chaos", "--connect", endpoint, "--run-id", "soak",
+                                         "--kill-rate", "0.4", "--seed", "1", "--duration", "60",
+                                         "--log-dir", str(out / "logs")),
+                               cwd=ROOT, capture_output=True, text=True, timeout=240)
+        assert chaos.returncode == 0, chaos.stderr[-2000:]
+        _, err = run.communicate(timeout=300)
+    finally:
+        if run.poll() is None:
+            run.kill()
+    assert run.returncode == 0, err.decode()[-3000:]
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["iterations"] == 400
+    deaths = sum(r["deaths"] for r in summary["robots"].values())
+    assert deaths >= 1, chaos.stdout
+    assert readable(out) > 1000
