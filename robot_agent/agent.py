@@ -216,7 +216,8 @@ class Agent:
         if publish and brain.snapshot_due(sense.t, sense.final):
             put(self.z, self.keys.status(self.id), self.status().encode())
         if self.checkpoint_path is not None and sense.t % brain.s.checkpoint_every == 0:
-            write_atomic(self.checkpoint_path, brain.checkpoint())
+            # atomic rename, no fsync: survives a killed process (the faults we handle)
+            write_atomic(self.checkpoint_path, brain.checkpoint(), fsync=False)
         for key in [x for x in self.pending if x[0] <= sense.t]:
             for _ in self.pending.pop(key):
                 self.reject(self.keys.share(key[1], self.id),

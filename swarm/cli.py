@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import logging
+import os
 import sys
 from pathlib import Path
 
@@ -502,4 +503,16 @@ def fuzz(mode, connect, run_id, zenoh_config, robots, duration, rate, seed) -> N
 
 
 def main() -> None:
+    profile_dir = os.environ.get("SWARM_PROFILE_DIR")
+    if profile_dir:  # developers: a cProfile dump per process (`python -m pstats FILE`)
+        import cProfile
+
+        name = "-".join(a.lstrip("-") for a in sys.argv[1:4]).replace("/", "_")
+        Path(profile_dir).mkdir(parents=True, exist_ok=True)
+        profiler = cProfile.Profile()
+        try:
+            profiler.runcall(cli, auto_envvar_prefix="SWARM", standalone_mode=False)
+        finally:
+            profiler.dump_stats(str(Path(profile_dir) / f"{name}-{os.getpid()}.prof"))
+        return
     cli(auto_envvar_prefix="SWARM")

@@ -158,54 +158,111 @@ class _Paths:
         return {k: pts[: bisect_right(self.ticks[k], t)] for k, pts in self.points.items()}
 
 
-def _draw_world(fig, tl: Timeline, t: int, truth: Truth | None, trajectories, known) -> None:
-    from matplotlib.collections import LineCollection
-    from matplotlib.patches import Circle, Rectangle
+class _WorldView:
+    """The world picture on one figure, its artists updated in place from frame to frame."""
 
-    world = tl.world
-    ax = fig.add_subplot(1, 1, 1)
-    cols, rows = world.sectors
-    sw, sh = world.sector_size
-    for i in range(world.n_sectors):
-        x0, y0, _, _ = world.sector_bounds(i)
-        who = [k for k in sorted(known) if known[k][i]]
-        if who:
-            rgb = np.mean([robot_color(k)[:3] for k in who], axis=0)
-            ax.add_patch(Rectangle((x0, y0), sw, sh, facecolor=rgb, alpha=0.12 + 0.08 * len(who),
-                                   edgecolor="none"))
-            ax.text(x0 + 0.15, y0 + sh - 0.15, ",".join(map(str, who)), fontsize=6, ha="left",
-                    va="top", color="0.25")
-    for c in range(1, cols):
-        ax.axvline(c * sw, color="0.75", linestyle="--", linewidth=0.6)
-    for r in range(1, rows):
-        ax.axhline(r * sh, color="0.75", linestyle="--", linewidth=0.6)
-    ax.add_collection(LineCollection(world.all_walls.reshape(-1, 2, 2), colors="black",
-                                     linewidths=1.8))
-    for k, pts in sorted(trajectories.items()):
-        if len(pts):
-            ax.plot(pts[:, 0], pts[:, 1], linewidth=0.8, color=robot_color(k)[:3], alpha=0.8)
-    radius = tl.settings.robot_radius
-    if truth is not None:
-        pos = {r.robot: r for r in truth.robots}
-        for i, j in truth.links:
-            if i in pos and j in pos:
-                ax.plot([pos[i].x, pos[j].x], [pos[i].y, pos[j].y], color="tab:purple",
-                        linestyle=":", linewidth=1.2)
-        for r in truth.robots:
-            colour = robot_color(r.robot)[:3] if r.alive else (0.35, 0.35, 0.35)
-            ax.add_patch(Circle((r.x, r.y), max(radius, 0.25), facecolor=colour,
-                                edgecolor="black", linewidth=0.6))
-            ax.plot([r.x, r.x + 0.8 * math.cos(r.theta)], [r.y, r.y + 0.8 * math.sin(r.theta)],
-                    color="black", linewidth=1.0)
-            ax.text(r.x + 0.35, r.y + 0.35, str(r.robot) + ("" if r.alive else " (dead)"),
-                    fontsize=7)
-    ax.set_xlim(-0.5, world.width + 0.5)
-    ax.set_ylim(-0.5, world.height + 0.5)
-    ax.set_aspect("equal")
-    ax.tick_params(labelsize=7)
-    team = np.any(list(known.values()), axis=0).mean() if known else 0.0
-    ax.set_title(f"{world.name}, run {tl.run_id}: tick {t} (t = {t * tl.settings.dt:.1f} s), "
-                 f"team knows {100 * team:.0f}% of sectors", fontsize=9)
+    def __init__(self, tl: Timeline, width_in: float, dpi: int, compact: bool = False):
+        """`compact` (GIF frames): no axis ticks nor sector labels, which cost most of a draw."""
+        from matplotlib.backends.backend_agg import FigureCanvasAgg
+        from matplotlib.collections import LineCollection
+        from matplotlib.figure import Figure
+        from matplotlib.patches import Circle, Rectangle
+
+        self.tl = tl
+        self.compact = compact
+        world = tl.world
+        self.fig = Figure(figsize=(width_in, width_in * world.height / world.width + 0.5),
+                          dpi=dpi)
+        self.canvas = FigureCanvasAgg(self.fig)
+        ax = self.ax = self.fig.add_subplot(1, 1, 1)
+        cols, rows = world.sectors
+        sw, sh = world.sector_size
+        self.sectors = []
+        self.labels = []
+        for i in range(world.n_sectors):
+            x0, y0, _, _ = world.sector_bounds(i)
+            self.sectors.append(ax.add_patch(Rectangle((x0, y0), sw, sh, edgecolor="none",
+                                                       facecolor="white", alpha=0.0)))
+            self.labels.append(ax.text(x0 + 0.15, y0 + sh - 0.15, "", fontsize=6, ha="left",
+                                       va="top", color="0.25"))
+        for c in range(1, cols):
+            ax.axvline(c * sw, color="0.75", linestyle="--", linewidth=0.6)
+        for r in range(1, rows):
+            ax.axhline(r * sh, color="0.75", linestyle="--", linewidth=0.6)
+        ax.add_collection(LineCollection(world.all_walls.reshape(-1, 2, 2), colors="black",
+                                         linewidths=1.8))
+        self.links = ax.add_collection(LineCollection([], colors="tab:purple",
+                                                      linestyles=":", linewidths=1.2))
+        radius = max(tl.settings.robot_radius, 0.25)
+        self.paths, self.bodies, self.headings, self.names = {}, {}, {}, {}
+        for k in tl.robots:
+            colour = robot_color(k)[:3]
+            (self.paths[k],) = ax.plot([], [], linewidth=0.8, color=colour, alpha=0.8)
+            self.bodies[k] = ax.add_patch(Circle((-10.0, -10.0), radius, facecolor=colour,
+                                                 edgecolor="black", linewidth=0.6,
+                                                 visible=False))
+            (self.headings[k],) = ax.plot([], [], color="black", linewidth=1.0)
+            self.names[k] = ax.text(0, 0, "", fontsize=7)
+        ax.set_xlim(-0.5, world.width + 0.5)
+        ax.set_ylim(-0.5, world.height + 0.5)
+        ax.set_aspect("equal")
+        if compact:
+            ax.set_xticks([])
+            ax.set_yticks([])
+        else:
+            ax.tick_params(labelsize=7)
+            ax.set_xlabel("x [m]", fontsize=7)
+            ax.set_ylabel("y [m]", fontsize=7)
+        self.title = ax.set_title(" ", fontsize=9)
+        self.fig.tight_layout()
+
+    def update(self, t: int, truth: Truth | None, trajectories: dict[int, np.ndarray],
+               known: dict[int, np.ndarray]) -> None:
+        for i, (patch, label) in enumerate(zip(self.sectors, self.labels, strict=True)):
+            who = [k for k in sorted(known) if known[k][i]]
+            if who:
+                patch.set_facecolor(np.mean([robot_color(k)[:3] for k in who], axis=0))
+                patch.set_alpha(min(0.12 + 0.08 * len(who), 0.6))
+            else:
+                patch.set_alpha(0.0)
+            label.set_text("" if self.compact else ",".join(map(str, who)))
+        for k, line in self.paths.items():
+            pts = trajectories.get(k)
+            if pts is not None and len(pts):
+                line.set_data(pts[:, 0], pts[:, 1])
+            else:
+                line.set_data([], [])
+        pos = {r.robot: r for r in truth.robots} if truth is not None else {}
+        self.links.set_segments([[(pos[i].x, pos[i].y), (pos[j].x, pos[j].y)]
+                                 for i, j in (truth.links if truth is not None else ())
+                                 if i in pos and j in pos])
+        for k in self.bodies:
+            r = pos.get(k)
+            self.bodies[k].set_visible(r is not None)
+            if r is None:
+                self.headings[k].set_data([], [])
+                self.names[k].set_text("")
+                continue
+            self.bodies[k].set_center((r.x, r.y))
+            self.bodies[k].set_facecolor(robot_color(k)[:3] if r.alive else (0.35, 0.35, 0.35))
+            self.headings[k].set_data([r.x, r.x + 0.8 * math.cos(r.theta)],
+                                      [r.y, r.y + 0.8 * math.sin(r.theta)])
+            self.names[k].set_position((r.x + 0.35, r.y + 0.35))
+            self.names[k].set_text(str(k) + ("" if r.alive else " (dead)"))
+        team = float(np.any(list(known.values()), axis=0).mean()) if known else 0.0
+        self.title.set_text(f"{self.tl.world.name}, run {self.tl.run_id}: tick {t} "
+                            f"(t = {t * self.tl.settings.dt:.1f} s), team knows "
+                            f"{100 * team:.0f}% of sectors")
+
+    def save(self, path: Path) -> None:
+        self.fig.savefig(path)
+
+    def image(self):
+        from PIL import Image
+
+        self.canvas.draw()
+        rgba = np.asarray(self.canvas.buffer_rgba())
+        return Image.fromarray(rgba[..., :3]).quantize(colors=64)
 
 
 def _draw_robot(fig, tl: Timeline, k: int, t: int, tm: TileMap, snap: MapSnapshot | None) -> None:
@@ -254,7 +311,6 @@ def render_replay(log: RunLog, out_dir: str | Path, *, at: Sequence[int] = (),
     """
     from matplotlib.backends.backend_agg import FigureCanvasAgg
     from matplotlib.figure import Figure
-    from PIL import Image
     from tqdm import tqdm
 
     tl = load_timeline(log)
@@ -272,23 +328,21 @@ def render_replay(log: RunLog, out_dir: str | Path, *, at: Sequence[int] = (),
     width = max(5, len(str(ticks[-1])))
     maps = _Maps(tl)
     paths = _Paths(tl)
-    w = tl.world
     pngs: list[Path] = []
-    frames: list[Image.Image] = []
+    frames: list = []  # PIL images
     total = len(png_ticks) * (1 + len(chosen)) + len(gif_ticks)
     bar = tqdm(total=total, unit="image", desc="replay", disable=not progress, leave=False)
+    world_png = _WorldView(tl, 10.0, 100)
+    gif_view = _WorldView(tl, 7.0, 72, compact=True)
     try:
         for t in todo:
             maps.advance(t)
             truth = _truth_at(tl, ticks, t)
             trajectories = paths.upto(t)
             if t in png_ticks:
-                fig = Figure(figsize=(10.0, 10.0 * w.height / w.width + 0.5), dpi=100)
-                FigureCanvasAgg(fig)
-                _draw_world(fig, tl, t, truth, trajectories, maps.known)
-                fig.tight_layout()
+                world_png.update(t, truth, trajectories, maps.known)
                 path = out / f"world_t{t:0{width}d}.png"
-                fig.savefig(path)
+                world_png.save(path)
                 pngs.append(path)
                 bar.update()
                 for k in chosen:
@@ -303,13 +357,8 @@ def render_replay(log: RunLog, out_dir: str | Path, *, at: Sequence[int] = (),
                     pngs.append(path)
                     bar.update()
             if t in gif_ticks:
-                fig = Figure(figsize=(7.0, 7.0 * w.height / w.width + 0.4), dpi=72)
-                canvas = FigureCanvasAgg(fig)
-                _draw_world(fig, tl, t, truth, trajectories, maps.known)
-                fig.tight_layout()
-                canvas.draw()
-                rgba = np.asarray(canvas.buffer_rgba())
-                frames.append(Image.fromarray(rgba[..., :3]).quantize(colors=64))
+                gif_view.update(t, truth, trajectories, maps.known)
+                frames.append(gif_view.image())
                 bar.update()
     finally:
         bar.close()

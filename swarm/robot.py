@@ -220,4 +220,7 @@ class RobotBrain:
         brain.__dict__.update(state)
         brain.rng = np.random.Generator(np.random.PCG64())
         brain.rng.bit_generator.state = rng_state
+        # links keep their coding state: if the peers moved on while this robot was down,
+        # the next shares are coded against copies the other side lacks, which both sides
+        # detect (`delta-base`) and answer with full shares, so nothing is lost
         return brain
