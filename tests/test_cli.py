@@ -1,0 +1,62 @@
+"""The command line: bad flags and world files give a message naming the problem, exit 2."""
+
+from __future__ import annotations
+
+import pytest
+from click.testing import CliRunner
+
+from swarm.cli import cli
+
+pytestmark = pytest.mark.unit
+
+
+def invoke(*args: str):
+    return CliRunner().invoke(cli, list(args))
+
+
+@pytest.mark.parametrize("args, needle", [
+    (("run", "--robots", "0"), "--robots"),
+    (("run", "--strategy", "random"), "--strategy"),
+    (("run", "--world", "nowhere"), "nowhere"),
+    (("run", "--set", "rho=abc"), "rho"),
+    (("run", "--set", "no_such=1"), "no_such"),
+    (("run", "--set", "delta=2"), "delta"),
+    (("run", "--set", "justtext"), "KEY=VALUE"),
+    (("run", "--kill", "robot-9@10"), "robot-9@10"),
+    (("run", "--kill", "world@soon"), "world@soon"),
+    (("run", "--freeze", "robot-0@20:10"), "robot-0@20:10"),
+    (("run", "--run-id", "bad id!"), "--run-id"),
+    (("worlds", "show", "atlantis"), "atlantis"),
+])
+def test_bad_command_lines_exit_2_naming_the_problem(args, needle):
+    res = invoke(*args)
+    assert res.exit_code == 2, res.output
+    assert needle in res.output
+
+
+def test_bad_world_file_names_file_and_field(tmp_path):
+    bad = tmp_path / "bad.toml"
+    bad.write_text('name = "bad"\nwidth = -3.0\nheight = 20.0\nsectors = [6, 4]\n'
+                   "start = [0.5, 0.5, 5.0, 5.0]\n")
+    res = invoke("run", "--world", str(bad))
+    assert res.exit_code == 2
+    assert "bad.toml" in res.output and "width" in res.output
+
+
+def test_settings_lists_every_setting_with_unit():
+    res = invoke("settings")
+    assert res.exit_code == 0
+    for name in ("sense_radius", "rho", "tau0", "gamma", "itbegin_threshold", "it_interval",
+                 "delta", "dt"):
+        assert name in res.output
+    assert "m/s" in res.output
+
+
+def test_worlds_lists_and_shows(tmp_path):
+    res = invoke("worlds")
+    assert res.exit_code == 0 and {"empty", "rooms1", "rooms2"} <= set(res.output.split())
+    res = invoke("worlds", "show", "rooms1")
+    assert res.exit_code == 0 and "#" in res.output
+    png = tmp_path / "w.png"
+    res = invoke("worlds", "show", "rooms2", "--png", str(png))
+    assert res.exit_code == 0 and png.read_bytes()[:4] == b"\x89PNG"
