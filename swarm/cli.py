@@ -86,6 +86,10 @@ def cli(verbose: int) -> None:
 @click.option("--listen", default=None, help="Router endpoint for outside tools [a free port].")
 @click.option("--zenoh-config", type=click.Path(exists=True, dir_okay=False), default=None,
               help="Zenoh JSON5 config for every process (deploy/*.json5); flags override it.")
+@click.option("--profile", type=click.Choice(["local", "lan", "secure"]), default=None,
+              help="Deploy profile: each process gets its role's config (deploy/README.md).")
+@click.option("--certs", type=click.Path(file_okay=False, path_type=Path), default=None,
+              help="Certificates of the secure profile (deploy/make-certs.sh) [deploy/certs].")
 @click.option("--set", "overrides", multiple=True, metavar="KEY=VALUE",
               help="Any setting (see `swarm settings`); repeatable.")
 @click.option("--realtime", type=click.FloatRange(0), default=None,
@@ -100,7 +104,8 @@ def cli(verbose: int) -> None:
 @click.option("--freeze", multiple=True, metavar="NAME@T1:T2",
               help="SIGSTOP a process at tick T1 and SIGCONT it at T2.")
 def run(world, robots, iterations, strategy, integration, radius, seed, out, run_id, listen,
-        zenoh_config, overrides, realtime, timeout, quiet, kill, restart, freeze) -> None:
+        zenoh_config, profile, certs, overrides, realtime, timeout, quiet, kill, restart,
+        freeze) -> None:
     """Run the whole system: router, recorder, world server and one agent per robot.
 
     Writes OUT/run.mcap (open it in Foxglove), OUT/summary.json, OUT/maps.png and prints
@@ -124,10 +129,11 @@ def run(world, robots, iterations, strategy, integration, radius, seed, out, run
     except ValueError as exc:
         raise SwarmError(str(exc)) from None
     out = out or Path("runs") / rid
+    certs = _profile_check(profile, certs, zenoh_config, s.robots)
     code, _ = launcher.run(s, launcher.Launch(out=out, run_id=rid, listen=listen,
                                               zenoh_config=zenoh_config, quiet=quiet,
                                               progress=not quiet, timeout=timeout,
-                                              faults=faults))
+                                              faults=faults, profile=profile, certs=certs))
     sys.exit(code)
 
 
@@ -500,6 +506,217 @@ def fuzz(mode, connect, run_id, zenoh_config, robots, duration, rate, seed) -> N
                     duration=duration, seed=seed, rate=rate)
     click.echo(f"fuzz: {sum(sent.values())} messages: " +
                ", ".join(f"{k} {v}" for k, v in sorted(sent.items())))
+
+
+# -- several machines -----------------------------------------------------------------
+
+def _profile_check(profile: str | None, certs: Path | None, zenoh_config: str | None,
+                   robots: int) -> Path | None:
+    """`swarm run --profile`: the options agree and the secure profile's files are there."""
+    if profile is None:
+        if certs is not None:
+            raise SwarmError("--certs goes with --profile secure")
+        return None
+    if zenoh_config:
+        raise SwarmError("give --profile or --zenoh-config, not both (a profile writes each "
+                         "process's config itself)")
+    if profile != "secure":
+        return None
+    from swarm.profiles import DeployError, check_certs, roles_of
+
+    try:
+        return check_certs(certs or Path("deploy/certs"), roles_of(robots))
+    except DeployError as exc:
+        raise SwarmError(str(exc)) from None
+
+
+def _inventory(path: Path):
+    from swarm.deploy import DeployError, load_inventory
+
+    try:
+        return load_inventory(path)
+    except DeployError as exc:
+        raise SwarmError(str(exc)) from None
+
+
+def _deployment(hosts: Path, run_id: str | None):
+    from swarm.deploy import Deployment
+
+    inv = _inventory(hosts)
+    if run_id is not None:
+        try:
+            from swarm.keys import check_run_id
+            check_run_id(run_id)
+        except ValueError as exc:
+            raise SwarmError(f"--run-id: {exc}") from None
+    return Deployment(inv, run_id=run_id, echo=click.echo)
+
+
+def _remote(what):
+    """Run a deployment step; a failed host is exit 1, a bad inventory exit 2."""
+    from swarm.deploy import DeployError, RemoteError
+
+    try:
+        return what()
+    except DeployError as exc:
+        raise SwarmError(str(exc)) from None
+    except RemoteError as exc:
+        raise click.ClickException(str(exc)) from None
+
+
+@cli.group("deploy")
+def deploy_group() -> None:
+    """Run the swarm on several machines over SSH, from an inventory (deploy/hosts.example.toml).
+
+    `up` copies each host its Zenoh configs (and certificates) and starts router, recorder,
+    world and agents; `status` shows what runs where; `down` stops them and fetches the logs
+    and the MCAP into OUT (the inventory's `out`, else runs/deploy-<run-id>).
+    """
+
+
+_HOSTS = click.argument("hosts", type=click.Path(exists=True, dir_okay=False, path_type=Path))
+_RUN_ID = click.option("--run-id", default=None,
+                       help="Run id [the inventory's, else the last `up` of it, else fresh].")
+
+
+@deploy_group.command("up")
+@_HOSTS
+@_RUN_ID
+@click.option("--wait", is_flag=True, help="Wait for the run to end, then bring it down.")
+@click.option("--timeout", type=click.FloatRange(1), default=None,
+              help="With --wait: give up waiting after this many seconds.")
+def deploy_up(hosts, run_id, wait, timeout) -> None:
+    """Start a run on the inventory's hosts."""
+    d = _deployment(hosts, run_id)
+    _remote(d.up)
+    if wait:
+        ended = _remote(lambda: d.wait(timeout))
+        summary = _remote(d.down)
+        _deploy_report(d, summary)
+        sys.exit(0 if ended and summary is not None else 1)
+
+
+@deploy_group.command("status")
+@_HOSTS
+@_RUN_ID
+def deploy_status(hosts, run_id) -> None:
+    """What runs where (exit 0 while the world runs, 1 once it is gone)."""
+    from swarm.deploy import status_table
+
+    d = _deployment(hosts, run_id)
+    st = _remote(d.statuses)
+    click.echo(f"run {d.run_id}")
+    click.echo(status_table(st, d.inv))
+    sys.exit(0 if st.get("world", ("",))[0] == "running" else 1)
+
+
+@deploy_group.command("down")
+@_HOSTS
+@_RUN_ID
+@click.option("--grace", type=click.FloatRange(0), default=20.0, show_default=True,
+              help="Seconds each process gets to stop after SIGINT before SIGKILL.")
+def deploy_down(hosts, run_id, grace) -> None:
+    """Stop the run's processes, fetch logs and the MCAP, write summary.json."""
+    d = _deployment(hosts, run_id)
+    _deploy_report(d, _remote(lambda: d.down(grace=grace)))
+
+
+def _deploy_report(d, summary) -> None:
+    from swarm.summary import table
+
+    if summary is None:
+        raise click.ClickException(f"no log came back; see {d.out / 'logs'}/")
+    click.echo(table(summary))
+    click.echo(f"\nlog: {d.out / 'run.mcap'}\nsummary: {d.out / 'summary.json'}\n"
+               f"logs: {d.out / 'logs'}/")
+
+
+@deploy_group.command("profile")
+@click.argument("profile", type=click.Choice(["local", "lan", "secure"]))
+@click.argument("role")
+@click.option("--certs", type=click.Path(file_okay=False, path_type=Path), default=None,
+              help="make-certs.sh output (secure) [deploy/certs].")
+@click.option("--out", "out_dir", type=click.Path(file_okay=False, path_type=Path),
+              default=Path("."), show_default=True, help="Directory for ROLE.json5.")
+@click.option("--robots", type=click.IntRange(1, 64), default=64, show_default=True,
+              help="Robots the router's access control has rules for.")
+@click.option("--certs-at", default=None,
+              help="The certificate directory's path on the host that will use the file.")
+def deploy_profile(profile, role, certs, out_dir, robots, certs_at) -> None:
+    """Write the Zenoh config of one ROLE (router, world, recorder, robot-K), e.g. for a
+    robot that runs its agent as a systemd service."""
+    from swarm.profiles import DeployError, render_profile
+
+    try:
+        path = render_profile(profile, role, (certs or Path("deploy/certs"))
+                              if profile == "secure" else certs, out_dir=out_dir,
+                              robots=robots, certs_at=certs_at)
+    except DeployError as exc:
+        raise SwarmError(str(exc)) from None
+    click.echo(str(path))
+
+
+# -- experiments: the paper's Tables 2-9 and Figures 5-11 ------------------------------
+
+def _number_list(name: str, text: str | None, kind=int) -> tuple | None:
+    if text is None:
+        return None
+    try:
+        values = tuple(kind(x) for x in text.split(",") if x.strip())
+    except ValueError:
+        raise SwarmError(f"{name}: {text!r} is not a comma-separated list of numbers") from None
+    if not values or min(values) <= 0:
+        raise SwarmError(f"{name}: expected positive numbers, got {text!r}")
+    return values
+
+
+@cli.command()
+@click.argument("suite", type=click.Choice(["strategy", "integration", "radius", "maps", "all"]))
+@click.option("--trials", type=click.IntRange(1), default=10, show_default=True,
+              help="Trials per condition (the maps suite runs one).")
+@click.option("--iterations", type=click.IntRange(1), default=1000, show_default=True,
+              help="Ticks per run.")
+@click.option("--jobs", type=click.IntRange(1), default=1, show_default=True,
+              help="Runs at once (each is several processes).")
+@click.option("--world", default=None, help="Use this world in every suite [the paper's].")
+@click.option("--set", "overrides", multiple=True, metavar="KEY=VALUE",
+              help="Any setting for every run (`seed` is the suite's base seed); repeatable.")
+@click.option("--out", type=click.Path(file_okay=False, path_type=Path), default=None,
+              help="Output directory; finished runs in it are reused [runs/experiment-SUITE].")
+@click.option("--timeout", type=click.FloatRange(1), default=None,
+              help="Wall seconds before one run counts as failed [scaled to its size].")
+@click.option("--quiet", is_flag=True, help="No progress bar.")
+@click.option("--robot-counts", default=None, hidden=True, help="integration suite counts")
+@click.option("--radii", default=None, hidden=True, help="radius suite radii [m]")
+@click.option("--radius-robots", type=click.IntRange(1, 64), default=None, hidden=True)
+@click.option("--map-robots", type=click.IntRange(1, 64), default=None, hidden=True)
+@click.option("--fig11-robots", type=click.IntRange(1, 64), default=None, hidden=True)
+def experiment(suite, trials, iterations, jobs, world, overrides, out, timeout, quiet,
+               robot_counts, radii, radius_robots, map_robots, fig11_robots) -> None:
+    """Run the paper's experiments and write OUT/report.md beside the paper's numbers.
+
+    SUITE: strategy (Table 2, Figures 9-10), integration (Tables 3-8), radius (Table 9),
+    maps (Figures 5, 7, 8, 11) or all. Every trial is a real `swarm run`; trial i of every
+    condition has the seed derived from (base seed, i). Writes OUT/trials.csv,
+    OUT/stats.json and PNGs; exit code 1 if a trial failed twice.
+    """
+    from swarm import experiment as exp
+
+    changes = {k: v for k, v in {
+        "trials": trials, "iterations": iterations,
+        "robot_counts": _number_list("--robot-counts", robot_counts),
+        "radii": _number_list("--radii", radii, float), "radius_robots": radius_robots,
+        "map_robots": map_robots, "fig11_robots": fig11_robots}.items() if v is not None}
+    try:
+        result = exp.run_experiment(suite, scale=exp.Scale(**changes), world=world,
+                                    overrides=list(overrides), out=out, jobs=jobs,
+                                    timeout=timeout, progress=not quiet, echo=click.echo)
+    except exp.ExperimentError as exc:
+        raise SwarmError(str(exc)) from None
+    except exp.Interrupted:
+        click.echo("interrupted; finished runs are kept: the same command resumes", err=True)
+        sys.exit(130)
+    sys.exit(1 if result.failed else 0)
 
 
 def main() -> None:

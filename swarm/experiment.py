@@ -266,6 +266,8 @@ def run_trial(trial: Trial, runs: Path, run_fn: RunFn = _default_run,
             raise Interrupted(trial.name)
         problem = _problem(trial.settings, code, summary)
         if problem is None:
+            # checkpoints only serve restarts within a run; they are most of its bytes
+            shutil.rmtree(run_dir / "checkpoints", ignore_errors=True)
             (run_dir / "experiment.json").write_text(json.dumps(
                 {"key": trial.key, "attempts": attempt, "wall_s": wall,
                  "errors": errors}, indent=1))
@@ -324,8 +326,11 @@ def execute(trials: Sequence[Trial], out: Path, *, jobs: int = 1, run_fn: RunFn 
 
     try:
         if jobs <= 1:
-            for t in todo:
-                done(run_trial(t, runs, run_fn, timeout))
+            try:
+                for t in todo:
+                    done(run_trial(t, runs, run_fn, timeout))
+            except KeyboardInterrupt:  # between runs (during one, the launcher stops it)
+                raise Interrupted("Ctrl-C") from None
         else:
             _parallel(todo, runs, jobs, run_fn, timeout, done)
     finally:
@@ -445,6 +450,21 @@ def mean_sd(values: Iterable[float]) -> dict[str, Any]:
             "sd": _num(float(v.std(ddof=1))) if len(v) > 1 else None}
 
 
+def _quiet(fn: Callable[..., Any]) -> Callable[..., Any]:
+    """Run a test without scipy's warnings about near-constant samples (the figures say it)."""
+    import functools
+    import warnings
+
+    @functools.wraps(fn)
+    def wrapped(*args: Any, **kw: Any) -> Any:
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", RuntimeWarning)
+            return fn(*args, **kw)
+
+    return wrapped
+
+
+@_quiet
 def welch(a: Sequence[float], b: Sequence[float]) -> dict[str, Any]:
     """Unpaired t-test with unequal variances (Welch), a against b: t, df, two-sided p
     and the one-sided p of 'a > b' (the paper's test: t_cal against the one-sided t table)."""
@@ -458,6 +478,7 @@ def welch(a: Sequence[float], b: Sequence[float]) -> dict[str, Any]:
             "p": _num(two.pvalue), "p_one": _num(one.pvalue), "n": [len(a), len(b)]}
 
 
+@_quiet
 def paired(a: Sequence[float], b: Sequence[float]) -> dict[str, Any]:
     """Paired t-test of a against b (same seeds): t, df, two-sided p, one-sided p of a > b."""
     from scipy import stats
@@ -472,6 +493,7 @@ def paired(a: Sequence[float], b: Sequence[float]) -> dict[str, Any]:
             "p_one": _num(one.pvalue), "n": n, "identical": False}
 
 
+@_quiet
 def trend(x: Sequence[float], y: Sequence[float]) -> dict[str, Any]:
     """Least-squares slope of y on x with the one-sided p of a positive slope."""
     from scipy import stats
@@ -670,11 +692,13 @@ def command_line(suite: str, scale: Scale, world: str | None, overrides: Sequenc
     for o in overrides:
         parts += ["--set", o]
     default = Scale()
-    hidden = (("robot_counts", "--robot-counts"), ("radii", "--radii"),
-              ("radius_robots", "--radius-robots"), ("map_robots", "--map-robots"),
-              ("fig11_robots", "--fig11-robots"))
-    for name, flag in hidden:
+    hidden = (("integration", "robot_counts", "--robot-counts"), ("radius", "radii", "--radii"),
+              ("radius", "radius_robots", "--radius-robots"),
+              ("maps", "map_robots", "--map-robots"), ("maps", "fig11_robots", "--fig11-robots"))
+    for used_by, name, flag in hidden:
         value = getattr(scale, name)
+        if used_by not in suites_of(suite):
+            continue
         if value != getattr(default, name):
             parts += [flag, ",".join(f"{v:g}" for v in value) if isinstance(value, tuple)
                       else str(value)]
@@ -729,6 +753,7 @@ def run_experiment(suite: str, *, scale: Scale = Scale(), world: str | None = No
                   for k, v in scale.__dict__.items()},
         "paper_scale": scale.trials >= 10 and scale.iterations >= 1000,
         "base_seed": base.seed, "overrides": list(overrides), "world": world, "jobs": jobs,
+        "settings": base.to_dict(),
         "trials": len(trials), "distinct_runs": distinct, "ran": len(ran),
         "reused": len(outcomes) - len(ran), "failed": failed,
         "retried": sorted(o.run_dir.name for o in outcomes.values() if o.attempts > 1),

@@ -25,7 +25,7 @@ LOG_KEY = "log"  # the report's section that is not in summary.json
 EVENT_GROUPS = {  # event kind -> what the report calls it
     "world-start": "joins", "start": "joins", "rejoin": "joins", "join": "joins",
     "resume": "restarts", "restart": "restarts",
-    "death": "deaths", "leave": "deaths", "world-lost": "deaths",
+    "death": "deaths", "leave": "deaths", "world-lost": "world-lost", "resync": "late",
     "rejected": "rejected", "late": "late", "share-timeout": "late",
     "end": "end", "stopped": "end", "fault": "faults",
 }

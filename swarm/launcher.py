@@ -101,6 +101,8 @@ class Launch:
     env: dict[str, str] = field(default_factory=dict)
     extra_world_args: list[str] = field(default_factory=list)
     faults: list[Fault] = field(default_factory=list)
+    profile: str | None = None  # deploy profile (local, lan, secure): a config per role
+    certs: Path | None = None  # deploy/make-certs.sh output, for the secure profile
 
 
 class Launcher:
@@ -116,6 +118,7 @@ class Launcher:
         self.out = launch.out
         self.logs = self.out / "logs"
         self.endpoint = launch.listen
+        self.zconf: dict[str, str] = {}  # role -> its rendered config (--profile)
 
     # -- processes ----------------------------------------------------------------------
     def spawn(self, name: str, args: list[str]) -> Child:
@@ -132,11 +135,30 @@ class Launcher:
         self.children[name] = child
         return child
 
-    def _common(self) -> list[str]:
+    def _common(self, role: str) -> list[str]:
         args = ["--connect", self.endpoint or "", "--run-id", self.o.run_id]
-        if self.o.zenoh_config:
-            args += ["--zenoh-config", self.o.zenoh_config]
-        return args
+        return args + self._zenoh_args(role)
+
+    # -- deploy profiles (`swarm run --profile NAME`) -------------------------------------
+    def _config_of(self, role: str) -> str | None:
+        """The Zenoh config file of one child: its role's rendered profile, or --zenoh-config."""
+        if not self.o.profile:
+            return self.o.zenoh_config
+        from swarm.profiles import render_profile
+
+        if role not in self.zconf:
+            self.zconf[role] = str(render_profile(self.o.profile, role, self.o.certs,
+                                                  out_dir=self.out / "zenoh",
+                                                  robots=self.s.robots))
+        return self.zconf[role]
+
+    def _zenoh_args(self, role: str) -> list[str]:
+        from swarm.profiles import profile_mode
+
+        conf = self._config_of(role)
+        args = ["--zenoh-config", conf] if conf else []
+        mode = profile_mode(self.o.profile, role) if self.o.profile else None
+        return args + (["--mode", mode] if mode else [])
 
     def start(self) -> None:
         from swarm.transport import free_tcp_endpoint
@@ -144,11 +166,12 @@ class Launcher:
         self.out.mkdir(parents=True, exist_ok=True)
         if self.endpoint is None:
             self.endpoint = free_tcp_endpoint()
+            if self.o.profile == "secure":  # the secure router listens on TLS only
+                self.endpoint = "tls/" + self.endpoint.removeprefix("tcp/")
         ready = self.out / "router.ready"
         ready.unlink(missing_ok=True)
         router_args = ["router", "--listen", self.endpoint, "--ready-file", str(ready)]
-        if self.o.zenoh_config:
-            router_args += ["--zenoh-config", self.o.zenoh_config]
+        router_args += self._zenoh_args("router")
         self.spawn("router", router_args)
         deadline = time.monotonic() + 20
         while not ready.exists():
@@ -162,8 +185,8 @@ class Launcher:
         config.write_text(json.dumps(self.s.to_dict(), indent=1))
         rec_ready = self.out / "recorder.ready"
         rec_ready.unlink(missing_ok=True)
-        self.spawn("recorder", ["record", *self._common(), "--out", str(self.out / "run.mcap"),
-                                "--ready-file", str(rec_ready)])
+        self.spawn("recorder", ["record", *self._common("recorder"), "--out",
+                                str(self.out / "run.mcap"), "--ready-file", str(rec_ready)])
         # the clock must not start before the recorder listens, or the log lacks tick 0
         deadline = time.monotonic() + 30
         while not rec_ready.exists():
@@ -174,11 +197,11 @@ class Launcher:
                 raise RuntimeError(f"the recorder did not start within 30 s; see "
                                    f"{self.logs / 'recorder.log'}")
             time.sleep(0.02)
-        self.spawn("world", ["world", *self._common(), "--config", str(config),
+        self.spawn("world", ["world", *self._common("world"), "--config", str(config),
                              "--checkpoint-dir", str(self.out / "checkpoints"),
                              *self.o.extra_world_args])
         for k in range(self.s.robots):
-            self.spawn(f"robot-{k}", ["agent", *self._common(), "--id", str(k),
+            self.spawn(f"robot-{k}", ["agent", *self._common(f"robot-{k}"), "--id", str(k),
                                       "--checkpoint-dir", str(self.out / "checkpoints")])
         (self.out / "processes.json").write_text(json.dumps(
             {"launcher": os.getpid(), "endpoint": self.endpoint,
@@ -239,7 +262,7 @@ class Launcher:
         from swarm.transport import open_session, put, zenoh_config
 
         conf = zenoh_config(mode="client", connect=[self.endpoint or ""],
-                            config_file=self.o.zenoh_config, connect_timeout_ms=-1)
+                            config_file=self._config_of("recorder"), connect_timeout_ms=-1)
         import zenoh
 
         bar = tqdm(total=self.s.iterations, unit="tick", disable=not self.o.progress,

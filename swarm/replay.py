@@ -2,16 +2,19 @@
 
 `check_agent(log, k)` feeds a fresh `RobotBrain` exactly what robot k's process fed it:
 its `sense` messages in tick order, and at each tick the shares that the world's `inbox`
-announced for k and that were logged (decoded as the agent decodes them), in ascending
-sender id. It then requires the recorded outputs bit for bit, in the order the agent
+announced for k and that were logged (every copy that decodes as the agent decodes it), in
+ascending sender id. It then requires the recorded outputs bit for bit, in the order the agent
 publishes them: its shares and `sent` (phase 1), its map snapshot and `cmd` (phase 2).
 `status` is not compared: it carries wall-clock timings.
 
-What the process layer does besides the brain is mirrored from `robot_agent.agent`:
-a tick the agent closed without publishing (the world moved on while it was frozen) is
-closed with no shares; a tick announced by the world whose share never came in time (a
-`share-timeout` event) is integrated without it; a restart resumes from the state of the
-checkpoint tick the restart event names, or from empty maps.
+What the process layer does besides the brain is read from the log, as
+`robot_agent.agent` leaves it: a tick the agent took up shows as its `sent` (or, when a
+frozen process's messages died with its link, as the tick of its `resync` event); a tick
+with no `cmd` before a later one was closed without shares and without publishing; a
+share the agent stopped waiting for (`share-timeout`) is left out; a repeated sense (a
+restarted world) is answered with the same messages, which must then be equal copies; a
+restart resumes from the state of the checkpoint tick its `restart` event names (or from
+empty maps) at the event's tick.
 """
 
 from __future__ import annotations
@@ -175,7 +178,7 @@ class _Streams:
 
     senses: dict[int, bytes] = field(default_factory=dict)
     inboxes: dict[int, bytes] = field(default_factory=dict)
-    shares_in: dict[tuple[int, int], bytes] = field(default_factory=dict)  # (t, sender)
+    shares_in: dict[tuple[int, int], list[bytes]] = field(default_factory=dict)  # (t, sender)
     outputs: dict[tuple[str, int], bytes] = field(default_factory=dict)  # (topic, t)
     duplicates: list[tuple[str, int, bytes]] = field(default_factory=list)
     events: list[Event] = field(default_factory=list)
@@ -204,7 +207,7 @@ def _read_streams(log: RunLog, k: int) -> _Streams:
         elif topic == own + "inbox":
             st.inboxes.setdefault(t, payload)
         elif (m := share_in.match(topic)) is not None:
-            st.shares_in.setdefault((t, int(m.group(1))), payload)
+            st.shares_in.setdefault((t, int(m.group(1))), []).append(payload)  # every copy
         else:  # one of k's outputs
             if (topic, t) in st.outputs:
                 st.duplicates.append((topic, t, payload))
@@ -220,25 +223,28 @@ def _settings(log: RunLog) -> Settings:
 
 
 def _restarts(st: _Streams, k: int) -> list[tuple[int, int | None]]:
-    """(first tick of the new process, checkpoint tick or None for empty maps) per restart."""
-    robot_restarts = [ev for ev in st.events if ev.kind == "restart" and ev.robot == k
-                      and ev.source == f"robot/{k}"]
-    rejoins = [ev.t for ev in st.events if ev.kind == "rejoin" and ev.robot == k
-               and ev.source == "world"]
+    """(join tick of the new process, checkpoint tick or None for empty maps) per restart.
+
+    The agent stamps its `restart` event with the world's tick at its join: its first
+    tick is at or after it.
+    """
     out = []
-    for i, ev in enumerate(robot_restarts):
-        m = _CHECKPOINT_TICK.search(ev.text)
-        resume = int(m.group(1)) if m else None
-        if i < len(rejoins):
-            first = rejoins[i]
-        elif resume is None:
-            first = ev.t  # "joined at tick T with no checkpoint": its first sense is T
+    for ev in st.events:
+        if ev.kind == "restart" and ev.robot == k and ev.source == f"robot/{k}":
+            m = _CHECKPOINT_TICK.search(ev.text)
+            out.append((ev.t, int(m.group(1)) if m else None))
+    return sorted(out)
+
+
+def _ranges(ticks: list[int]) -> str:
+    """[3, 4, 5, 9] -> '3..5, 9'."""
+    parts: list[str] = []
+    for t in sorted(ticks):
+        if parts and t == int(parts[-1].split("..")[-1]) + 1:
+            parts[-1] = f"{parts[-1].split('..')[0]}..{t}"
         else:
-            raise ReplayError(f"robot {k} restarted from its checkpoint of tick {resume}, "
-                              "but the log has no world `rejoin` event saying from which "
-                              "tick on the new process ran")
-        out.append((first, resume))
-    return out
+            parts.append(str(t))
+    return ", ".join(parts)
 
 
 def _timeouts(st: _Streams, k: int) -> dict[int, set[int]]:
@@ -297,20 +303,30 @@ def check_agent(log: RunLog, k: int) -> CheckResult:
             return Divergence(t, topic, kind, name, a, b)
         return None
 
-    def result(div: Divergence | None) -> CheckResult:
-        return CheckResult(robot=k, ticks=replayed, first_tick=ticks[0],
-                           last_tick=brain.last_tick, compared=compared, divergence=div,
-                           notes=tuple(notes))
+    started = ticks[0]
 
-    for t in ticks:
+    def result(div: Divergence | None) -> CheckResult:
+        return CheckResult(robot=k, ticks=replayed, first_tick=ticks[0], last_tick=started,
+                           compared=compared, divergence=div, notes=tuple(notes))
+
+    # A tick the agent took up shows as its `sent` (phase 1 always publishes one), or, when
+    # those messages died with a frozen process's link, as the tick of its `resync` event.
+    unsent = {ev.t for ev in st.events if ev.kind == "resync" and ev.source == f"robot/{k}"
+              and ev.t in st.senses and (own + "sent", ev.t) not in st.outputs}
+    taken = sorted(t for t in ticks if (own + "sent", t) in st.outputs or t in unsent)
+    skipped = [t for t in ticks if t not in taken]
+    if skipped:
+        notes.append(f"ticks the agent did not take up (no `sent`: dead, frozen or left "
+                     f"behind): {_ranges(skipped)}")
+    for t in taken:
         while restarts and t >= restarts[0][0]:
             first, resume = restarts.pop(0)
             if resume is None:
                 brain = RobotBrain(k, s)
-                notes.append(f"restarted with empty maps before tick {first}")
+                notes.append(f"restarted with empty maps, joined at tick {first}")
             elif resume in checkpoints:
                 brain = RobotBrain.restore(checkpoints[resume])
-                notes.append(f"restarted from its checkpoint of tick {resume} before tick "
+                notes.append(f"restarted from its checkpoint of tick {resume}, joined at tick "
                              f"{first}")
             else:
                 raise ReplayError(f"robot {k} resumed from a checkpoint of tick {resume} that "
@@ -328,13 +344,18 @@ def check_agent(log: RunLog, k: int) -> CheckResult:
         replayed += 1
         # phase 1: the scan, the shares due, the `sent` notice
         shares = brain.on_sense(sense)
-        for share in shares:
-            div = compare(f"{own}share/{share.to}", t, share)
+        started = t
+        if t in unsent:
+            notes.append(f"tick {t}: the agent was left behind mid-tick; its phase-1 messages "
+                         "never arrived, so they are not compared")
+        else:
+            for share in shares:
+                div = compare(f"{own}share/{share.to}", t, share)
+                if div:
+                    return result(div)
+            div = compare(own + "sent", t, Sent(t=t, robot=k, to=tuple(m.to for m in shares)))
             if div:
                 return result(div)
-        div = compare(own + "sent", t, Sent(t=t, robot=k, to=tuple(m.to for m in shares)))
-        if div:
-            return result(div)
         # phase 2: the shares the world announced (and that came), then steer and publish
         published = (own + "cmd", t) in st.outputs
         received: list[Share] = []
@@ -345,18 +366,17 @@ def check_agent(log: RunLog, k: int) -> CheckResult:
                 senders = sorted(set(inbox.senders) - timeouts.get(t, set()))
             except MessageError:
                 senders = []
-            for j in senders:
-                raw = st.shares_in.get((t, j))
-                if raw is None:
-                    continue
-                try:
-                    share = Share.decode(raw, sender=j, max_bytes=cap)
-                except MessageError:
-                    continue
-                if share.to == k:
-                    received.append(share)
-        elif not published and t == ticks[-1]:
-            notes.append(f"tick {t}: the log ends before its cmd; phase 2 not compared")
+            for j in senders:  # every copy that decodes, in arrival order: the brain picks
+                for raw in st.shares_in.get((t, j), []):
+                    try:
+                        share = Share.decode(raw, sender=j, max_bytes=cap)
+                    except MessageError:
+                        continue
+                    if share.to == k:
+                        received.append(share)
+        elif not published and t == taken[-1]:
+            notes.append(f"tick {t}: no cmd after its last `sent` (the agent or the log "
+                         "stopped there); phase 2 not compared")
             break
         elif not published:
             notes.append(f"tick {t}: no recorded cmd; closed without shares, as an agent "

@@ -167,3 +167,25 @@ def test_republish_is_recorded_as_the_same_wire_messages(real_run, tmp_path):
     for topic in a:
         assert a[topic] == b[topic], f"{topic}: different messages or order"
     assert comparable(summarize(tmp_path / "again")) == comparable(summarize(out))
+
+
+@pytest.mark.net
+def test_check_agent_follows_a_restart_from_a_checkpoint(tmp_path):
+    out = tmp_path / "restarted"
+    run_swarm(out, "--robots", "2", "--iterations", "200", "--restart", "robot-1@110")
+    log = open_run(out)
+    result = check_agent(log, 1)
+    assert result.ok, result.describe()
+    assert any("restarted from its checkpoint" in n for n in result.notes), result.notes
+    assert result.last_tick == 199
+    assert check_agent(log, 0).ok
+
+
+@pytest.mark.unit
+def test_log_tools_load_no_process_libraries():
+    from tests.test_imports import loaded_roots
+
+    roots = loaded_roots("swarm.replay", "swarm.inspection", "swarm.replay_render",
+                         "swarm.republish")
+    assert "swarm" in roots
+    assert not {"zenoh", "pymunk", "click", "matplotlib"} & roots
