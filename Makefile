@@ -14,7 +14,6 @@ $(BIN)/python:
 
 $(STAMP): $(BIN)/python pyproject.toml
 	$(BIN)/python -m pip install --quiet -e '.[test]'
-	$(BIN)/python -m swarm.kernels
 	touch $(STAMP)
 
 venv: $(STAMP)

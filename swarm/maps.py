@@ -37,7 +37,6 @@ class OccupancyGrid:
         self.grid = TileGrid(settings.cell_size, settings.tile_cells, np.float32, 0.0,
                              epsilon=settings.share_epsilon_logodds)
         self._steps = np.arange(int(math.ceil(settings.laser_range / settings.cell_size))) + 0.5
-        self._scratch: np.ndarray | None = None
 
     def update_from_scan(self, pose: Pose2D, ranges: np.ndarray, angles: np.ndarray) -> None:
         """Inverse sensor model over one scan taken at `pose` (map frame)."""
@@ -50,20 +49,34 @@ class OccupancyGrid:
         rows, cols, wx0, wy0 = g.window(ix - n, iy - n, ix + n, iy + n)
         h, w = rows.stop - rows.start, cols.stop - cols.start
         ang = pose.theta + np.asarray(angles, dtype=np.float64)
-        from swarm import kernels  # numba: loaded by the robots, not by every reader of maps
-
-        change = np.zeros((h, w), dtype=np.float32)  # saturated cells do not make a tile new
-        kernels.scan(g.data[rows, cols], change, self._mark(h, w), pose.x / c - wx0,
-                     pose.y / c - wy0, np.cos(ang), np.sin(ang), ranges / c,
-                     ranges < rmax - 1e-9, self._steps, np.float32(s.l_free),
-                     np.float32(s.l_occ), np.float32(s.l_max))
-        g.note_change(rows, cols, change)
-
-    def _mark(self, h: int, w: int) -> np.ndarray:
-        """Scratch for the scan kernel (all zero between scans)."""
-        if self._scratch is None or self._scratch.shape != (h, w):
-            self._scratch = np.zeros((h, w), dtype=np.int8)
-        return self._scratch
+        cos, sin = np.cos(ang), np.sin(ang)
+        # samples every cell along each beam, in cell units relative to the window; the
+        # truncating cast is a floor because the window keeps every sample non-negative
+        u = self._steps
+        along = u[None, :] < (ranges / c)[:, None]
+        ox, oy = pose.x / c - wx0, pose.y / c - wy0
+        flat = (oy + np.outer(sin, u)).astype(np.intp) * w + (ox + np.outer(cos, u)).astype(np.intp)
+        free = np.zeros(h * w, dtype=bool)
+        free[flat[along]] = True
+        hit = ranges < rmax - 1e-9
+        rh = ranges[hit] / c
+        occ_idx = (np.floor(oy + rh * sin[hit]).astype(np.intp) * w
+                   + np.floor(ox + rh * cos[hit]).astype(np.intp))
+        free[occ_idx] = False
+        free_idx = np.flatnonzero(free)
+        win = g.data[rows, cols]
+        fr, fc = np.divmod(free_idx, w)
+        orr, occ_c = np.divmod(occ_idx, w)
+        old_free = win[fr, fc]
+        new_free = np.maximum(old_free + np.float32(s.l_free), np.float32(-s.l_max))
+        old_occ = win[orr, occ_c]
+        new_occ = np.minimum(old_occ + np.float32(s.l_occ), np.float32(s.l_max))
+        win[fr, fc] = new_free
+        win[orr, occ_c] = new_occ
+        change = np.zeros(h * w, dtype=np.float32)  # saturated cells do not make a tile new
+        change[free_idx] = np.abs(new_free - old_free)
+        change[occ_idx] = np.abs(new_occ - old_occ)
+        g.note_change(rows, cols, change.reshape(h, w))
 
     def known(self) -> np.ndarray:
         return self.grid.data != 0
@@ -148,17 +161,35 @@ class PheromoneMap:
         h, w = rows.stop - rows.start, cols.stop - cols.start
         vals = self.grid.data[rows, cols]
         stamp = self.stamp.data[rows, cols]
+        # the cells of the disc around the robot, relative to the robot [m]
+        di, dj, ox, oy = self._disc()
+        hc, hs = math.cos(pose.theta), math.sin(pose.theta)
+        dx = ox + (ix * c - pose.x)
+        dy = oy + (iy * c - pose.y)
+        ahead = dx * hc + dy * hs  # [m] along the heading
+        sel = np.flatnonzero(ahead >= 0.0)
+        dx, dy, ahead = dx[sel], dy[sel], ahead[sel]
+        d2 = dx * dx + dy * dy
+        inside = np.flatnonzero(d2 <= rd * rd)
+        sel, dx, dy, d2, ahead = sel[inside], dx[inside], dy[inside], d2[inside], ahead[inside]
+        bearing = np.arctan2(dy * hc - dx * hs, ahead)  # body frame [rad]
         ranges = np.minimum(np.asarray(ranges, dtype=np.float64), s.laser_range)
         angles = np.asarray(angles, dtype=np.float64)
-        di, dj, ox, oy = self._disc()
+        a0, da = angles[0], (angles[-1] - angles[0]) / (len(angles) - 1)
+        beam = np.rint((bearing - a0) / da).astype(np.intp)
+        np.clip(beam, 0, len(angles) - 1, out=beam)
+        seen = d2 <= ranges[beam] ** 2
+        qy = dj[sel][seen] + (iy - wy0)
+        qx = di[sel][seen] + (ix - wx0)
+        d2 = d2[seen]
+        raw = vals[qy, qx]
+        old = np.where(np.isnan(raw), s.tau0, raw * self.decay((t - 1) - stamp[qy, qx]))
+        gamma = s.delta * np.exp(-d2 / (s.sigma * s.sigma))
+        new = old * self.keep + (1.0 - old) * gamma
+        vals[qy, qx] = new
+        stamp[qy, qx] = t
         delta = np.zeros((h, w), dtype=np.float32)
-        from swarm import kernels
-
-        kernels.deposit(vals, stamp, delta, di, dj, ox, oy, ix - wx0, iy - wy0,
-                        ix * c - pose.x, iy * c - pose.y, math.cos(pose.theta),
-                        math.sin(pose.theta), rd * rd, ranges, angles[0],
-                        (angles[-1] - angles[0]) / (len(angles) - 1), t, s.tau0, self.keep,
-                        s.delta, 1.0 / (s.sigma * s.sigma))
+        delta[qy, qx] = np.abs(new - old)
         # laser hits: cells that hold a wall are marked as strong pheromone (walls repel)
         hit = ranges < s.laser_range - 1e-9
         ang = pose.theta + angles[hit]
