@@ -54,6 +54,7 @@ class Agent:
         self.join_tick: int | None = None  # first tick the world offered when we joined
         self.rejected: dict[str, int] = {}
         self.current: Sense | None = None  # the tick in progress (phase 1 done)
+        self._writer = None  # the checkpoint write in flight
 
     # -- helpers ------------------------------------------------------------------------
     def event(self, kind: str, text: str, reason: str = "", t: int | None = None) -> None:
@@ -215,9 +216,8 @@ class Agent:
         brain.counters.timing["work_us"] += int(1e6 * (time.perf_counter() - began))
         if publish and brain.snapshot_due(sense.t, sense.final):
             put(self.z, self.keys.status(self.id), self.status().encode())
-        if self.checkpoint_path is not None and sense.t % brain.s.checkpoint_every == 0:
-            # atomic rename, no fsync: survives a killed process (the faults we handle)
-            write_atomic(self.checkpoint_path, brain.checkpoint(), fsync=False)
+        if self.checkpoint_path is not None and brain.checkpoint_due(sense.t):
+            self._save(brain.checkpoint())
         for key in [x for x in self.pending if x[0] <= sense.t]:
             for _ in self.pending.pop(key):
                 self.reject(self.keys.share(key[1], self.id),
@@ -234,7 +234,7 @@ class Agent:
         """Start, repeat or hold a sense. Only the world sends senses, and only the next
         tick, the same tick again (after a world restart) or, after a restart or freeze of
         this robot, a later tick: a later sense while ticks still flow is held, and only
-        taken when nothing has moved for `share_timeout` (so a forged one changes nothing)."""
+        taken when nothing has moved for `resync_after` (so a forged one changes nothing)."""
         brain = self.brain
         assert brain is not None
         key = self.keys.sense(self.id)
@@ -272,7 +272,7 @@ class Agent:
                 self.reject(self.keys.sense(self.id), MessageError(
                     "future", f"sense of tick {m.t} arrived ahead of tick {done}"))
         self.held = keep
-        if not keep or time.monotonic() - self.progress_at < brain.s.share_timeout:
+        if not keep or time.monotonic() - self.progress_at < brain.s.resync_after:
             return
         newest = max(keep, key=lambda m: m.t)
         self.held = []
@@ -280,6 +280,19 @@ class Agent:
             self._finish([], publish=False)  # the world moved on without us
         self.event("resync", f"robot {self.id} was left behind; it skips to tick {newest.t}")
         self._start(newest)
+
+    def _save(self, blob: bytes) -> None:
+        """Write a checkpoint off the tick's critical path: the file I/O runs in a thread
+        (it releases the GIL) while the agent waits for its next sense; atomic rename, no
+        fsync, so a killed process leaves the previous or this checkpoint, never half."""
+        import threading
+
+        if self._writer is not None:
+            self._writer.join()  # at most one write in flight, in order
+        assert self.checkpoint_path is not None
+        self._writer = threading.Thread(target=write_atomic, args=(self.checkpoint_path, blob),
+                                        kwargs={"fsync": False}, daemon=True)
+        self._writer.start()
 
     def status(self) -> Status:
         brain = self.brain
@@ -333,6 +346,8 @@ class Agent:
                     return 1
             return 1
         finally:
+            if self._writer is not None:
+                self._writer.join()
             presence.close()
             box.close()
             token.undeclare()

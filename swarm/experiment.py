@@ -759,6 +759,7 @@ def run_experiment(suite: str, *, scale: Scale = Scale(), world: str | None = No
         "retried": sorted(o.run_dir.name for o in outcomes.values() if o.attempts > 1),
         "run_phase_s": round(run_phase, 1), "run_wall_sum_s": round(sum(walls), 1),
         "run_wall_mean_s": round(float(np.mean(walls)), 2) if walls else None,
+        "all_runs_wall_sum_s": round(sum(o.wall_s or 0.0 for o in outcomes.values()), 1),
         "machine": f"{platform.machine()}, {os.cpu_count()} CPUs, load "
                    + " ".join(f"{x:.1f}" for x in os.getloadavg()),
     }

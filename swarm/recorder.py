@@ -244,7 +244,9 @@ def record(conf, run_id: str, out: Path, *, quiet_after_end: float = 1.0,
         with open_session(conf) as z, RunWriter(path) as writer:
             rec = Recorder(writer, keys)
             # subscribe first: whoever sees the token may rely on being recorded
-            box = Mailbox(z, keys.everything, capacity=16384, max_poll_s=5e-4)
+            # the recorder is where nothing may be lost: a deep queue (a slow disk or a
+            # burst must not drop messages); what it still had to drop is in the metadata
+            box = Mailbox(z, keys.everything, capacity=1 << 20)
             token = declare_token(z, keys.prefix, "recorder")
             if ready_file is not None:
                 write_atomic(Path(ready_file), path.name.encode())
@@ -282,7 +284,10 @@ def record(conf, run_id: str, out: Path, *, quiet_after_end: float = 1.0,
                 token.undeclare()
             wall = (round(rec.ended_wall - rec.started_wall, 3)
                     if rec.started_wall is not None and rec.ended_wall is not None else None)
+            if box.dropped:
+                log.error("the recorder fell behind and dropped %d messages", box.dropped)
             writer.add_metadata("recorder", {"messages": rec.messages, "wall_time_s": wall,
+                                             "dropped": box.dropped,
                                              "undecodable": json.dumps(rec.rejected),
                                              "segment": path.name,
                                              "ended": rec.ended})

@@ -392,7 +392,7 @@ def check_agent(log: RunLog, k: int) -> CheckResult:
             div = compare(own + "cmd", t, cmd)
             if div:
                 return result(div)
-        if t % s.checkpoint_every == 0 and restarts:
+        if brain.checkpoint_due(t) and restarts:
             checkpoints[t] = brain.checkpoint()
     for topic, t, payload in st.duplicates:
         if payload != st.outputs[(topic, t)]:

@@ -362,12 +362,12 @@ def _reach(meta: dict[str, Any]) -> str:
 
 
 def _why(gap_lower: bool, meta: dict[str, Any]) -> str:
+    """A pointer to the likeliest cause of a gap (spelt out once, under 'Why ...')."""
     if gap_lower:
-        return ("Lower coverage is what a shorter path gives: " + _reach(meta) + ". The deposit "
-                "strength delta is not given either (see `swarm settings`).")
-    return ("Higher coverage can come from our idealised world: sensor and odometry noise are "
-            "off by default (`noise`), and the maps are merged with the true relative pose at "
-            "a rendezvous.")
+        return ("The likeliest cause is the path length: " + _reach(meta).split(";")[0]
+                + " (see 'Why our figures may differ').")
+    return ("Higher figures can come from our idealised world: noise off, exact rendezvous "
+            "(see 'Why our figures may differ').")
 
 
 def _lower(pairs: Sequence[tuple[str, float | None, float | None]]) -> bool:
@@ -552,8 +552,9 @@ def write_report(out: Path, stats: dict[str, Any], rows: Sequence[dict[str, Any]
               f"same settings, {len(meta['failed'])} failed after a retry, "
               f"{len(meta['retried'])} needed a retry",
               f"- time: runs {meta['run_phase_s']:.0f} s wall with {meta['jobs']} at a time "
-              f"(sum over runs {meta['run_wall_sum_s']:.0f} s, mean "
-              f"{f2(meta['run_wall_mean_s'])} s per run); whole suite {meta['total_s']:.0f} s "
+              f"(the runs of this call: sum {meta['run_wall_sum_s']:.0f} s, mean "
+              f"{f2(meta['run_wall_mean_s'])} s per run; every run of the suite when it ran: "
+              f"sum {meta['all_runs_wall_sum_s']:.0f} s); whole call {meta['total_s']:.0f} s "
               "up to this report",
               f"- base seed {meta['base_seed']}, trial i seeded from (base seed, i); "
               f"settings changed by --set: {', '.join(meta['overrides']) or 'none'}", ""]
@@ -594,7 +595,11 @@ def write_report(out: Path, stats: dict[str, Any], rows: Sequence[dict[str, Any]
               "- The world: our own 2-D simulation (disc robots, an ideal laser of "
               "181 beams, walls drawn after the paper's Figure 4) against Player/Stage's "
               "Pioneer 2DX with a SICK LMS 200.",
-              f"- The path length: {_reach(meta)}.",
+              f"- The path length: {_reach(meta)}. Lower coverage is what a shorter path "
+              "gives.",
+              "- Idealised sensing: sensor and odometry noise are off by default (`noise`), and "
+              "a rendezvous measures the relative pose exactly; both can make our maps and "
+              "merges better than the paper's.",
               "- The paper gives neither the deposit strength delta nor the length of an "
               "iteration; both are settings here with documented defaults, not tuned per suite.",
               "- The measure: a robot's explored fraction counts the sectors holding a cell of "

@@ -186,7 +186,13 @@ class RobotBrain:
 
     # -- the log ---------------------------------------------------------------------
     def snapshot_due(self, t: int, final: bool) -> bool:
-        return final or t % self.s.log_every == 0
+        """Every `log_every` ticks, staggered by robot id so that the robots of a run do
+        not all pay for a snapshot on the same tick of the lock-step; and the last tick."""
+        return final or (t + self.id) % self.s.log_every == 0
+
+    def checkpoint_due(self, t: int) -> bool:
+        """Every `checkpoint_every` ticks, staggered like the snapshots."""
+        return (t + self.id) % self.s.checkpoint_every == 0
 
     def snapshot(self, t: int, keyframe: bool = False) -> MapSnapshot:
         """The tiles changed since the last snapshot; every KEYFRAME_EVERY-th has all."""

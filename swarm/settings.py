@@ -83,8 +83,12 @@ class Settings:
     # --- runtime -------------------------------------------------------------------
     log_every: int = _s(10, "ticks", "map snapshots to the log every this many ticks")
     checkpoint_every: int = _s(10, "ticks", "agent and world checkpoints every this many ticks")
-    share_timeout: float = _s(5.0, "s", "longest wait for an announced share")
-    tick_timeout: float = _s(10.0, "s", "longest wait of the world for a robot's cmd")
+    share_timeout: float = _s(30.0, "s", "longest wait for an announced share (a dead "
+                              "sender is not waited for: this only bounds a stuck one)")
+    tick_timeout: float = _s(30.0, "s", "longest wait of the world for a robot's cmd (a "
+                             "dead or frozen robot is dropped when its liveliness lease ends)")
+    resync_after: float = _s(5.0, "s", "a robot with no progress for this long skips to the "
+                             "newest tick the world sent it")
     max_message_bytes: int = _s(16 * 1024 * 1024, "B", "largest accepted message, decompressed")
     realtime: float = _s(0.0, "x", "pace the clock at this many times real time (0: as fast)")
 
@@ -136,6 +140,7 @@ class Settings:
             "checkpoint_every": self.checkpoint_every >= 1,
             "share_timeout": self.share_timeout > 0,
             "tick_timeout": self.tick_timeout > 0,
+            "resync_after": self.resync_after > 0,
             "max_message_bytes": self.max_message_bytes >= 1024,
             "realtime": self.realtime >= 0,
             "seed": self.seed >= 0,

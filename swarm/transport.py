@@ -117,7 +117,9 @@ def zenoh_config(
         listen: endpoints to listen on; None keeps the file's, and for a peer whose file
             does not set them, listens on `tcp/127.0.0.1:0` so that peers gossip-connect.
         config_file: a Zenoh JSON5 config read first.
-        shared_memory: False turns same-host shared memory off (to measure the network).
+        shared_memory: same-host shared memory for large payloads. None: off unless the
+            file turns it on. Measured here (10 robots, 400 ticks): with it on, each agent
+            maps the shared pool and peaks at 301 MB RSS (91 MB anonymous) instead of 98 MB.
         lease_ms: link lease [ms]; a frozen peer is declared dead after it.
         connect_timeout_ms: how long `open` waits for the connect endpoints; 0 fails at
             once, -1 waits for the router.
@@ -145,6 +147,9 @@ def zenoh_config(
     elif mode == "peer" and _get(conf, "listen/endpoints") == default_listen:
         _insert(conf, "listen/endpoints", [PEER_DEFAULT_LISTEN])
     _insert(conf, "scouting/multicast/enabled", False)
+    if shared_memory is None:
+        shared_memory = bool(_get(conf, "transport/shared_memory/enabled")) \
+            if config_file is not None and _file_sets(config_file, "shared_memory") else False
     if shared_memory is not None:
         if not isinstance(shared_memory, bool):
             raise TransportError(
@@ -156,6 +161,15 @@ def zenoh_config(
     if connect_timeout_ms is not None:
         _insert(conf, "connect/timeout_ms", _check_int("connect/timeout_ms", connect_timeout_ms, -1))
     return conf
+
+
+def _file_sets(config_file: str, word: str) -> bool:
+    """Whether a JSON5 config file mentions a key (its own choice wins over our default)."""
+    try:
+        with open(config_file, encoding="utf-8") as f:
+            return word in f.read()
+    except OSError:
+        return False
 
 
 def _endpoints_of(conf: zenoh.Config, key: str) -> list[str]:
