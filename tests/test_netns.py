@@ -1,0 +1,225 @@
+"""Several machines on one box: router, world and recorder on one host, agents on two others.
+
+The hosts are network namespaces joined by a bridge (tests/netns.py); every process is
+started by hand with `ip netns exec HOST python -m swarm ...` and the `lan` profile, with
+shared memory off so that every byte crosses the (virtual) network. Needs root.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+import threading
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import pytest
+
+from swarm.profiles import render_profile, roles_of
+from swarm.settings import Settings
+from swarm.summary import comparable, summarize
+from tests.conftest import ROOT
+from tests.netns import Lab, netns_unavailable
+
+pytestmark = pytest.mark.net
+
+BASE = ("--world", "rooms1", "--robots", "3", "--iterations", "260", "--seed", "3")
+PLACES = {"h1": [0, 1], "h2": [2]}  # robots per agent host; srv runs the rest
+NO_SHM = {"transport": {"shared_memory": {"enabled": False}}}
+
+
+@pytest.fixture(scope="module")
+def lab():
+    why = netns_unavailable()
+    if why:
+        pytest.skip(why)
+    lab = Lab(f"{os.getpid()}n")
+    try:
+        for name in ("srv", "h1", "h2"):
+            lab.add(name)
+        yield lab
+    finally:
+        lab.close()
+
+
+def figures(summary: dict) -> dict:
+    """What a same-seed run must reproduce on any topology. The per-tick exploration curves
+    are left out: a snapshot logged before that tick's truth (arrival order at the recorder)
+    starts its robot's curve one snapshot later, without changing any figure."""
+    out = comparable(summary)
+    out.pop("curves", None)
+    return out
+
+
+def wait_file(path: Path, proc: subprocess.Popen, what: str, timeout: float = 30.0) -> None:
+    deadline = time.monotonic() + timeout
+    while not path.exists():
+        assert proc.poll() is None, f"{what} exited at start ({proc.returncode})"
+        assert time.monotonic() < deadline, f"{what} not ready within {timeout} s"
+        time.sleep(0.05)
+
+
+@dataclass
+class NetRun:
+    """One run spread over the lab's hosts, started process by process."""
+
+    lab: Lab
+    out: Path
+    run_id: str
+    port: int
+    settings: Settings
+    extra: dict
+    procs: dict[str, subprocess.Popen] = field(default_factory=dict)
+
+    @property
+    def endpoint(self) -> str:
+        return f"tcp/{self.lab.hosts['srv'].address}:{self.port}"
+
+    def start(self) -> None:
+        out, lab = self.out, self.lab
+        conf = {r: str(render_profile("lan", r, out_dir=out / "zenoh", extra=self.extra))
+                for r in roles_of(self.settings.robots)}
+        logs = out / "logs"
+        logs.mkdir(parents=True, exist_ok=True)
+        (out / "config.json").write_text(json.dumps(self.settings.to_dict()))
+        common = ["--connect", self.endpoint, "--run-id", self.run_id]
+        self.procs["router"] = lab.swarm("srv", [
+            "router", "--listen", self.endpoint, "--zenoh-config", conf["router"],
+            "--ready-file", str(out / "router.ready")], logs / "router.log")
+        wait_file(out / "router.ready", self.procs["router"], "router")
+        self.procs["recorder"] = lab.swarm("srv", [
+            "record", *common, "--zenoh-config", conf["recorder"], "--out",
+            str(out / "run.mcap"), "--ready-file", str(out / "recorder.ready")],
+            logs / "recorder.log")
+        wait_file(out / "recorder.ready", self.procs["recorder"], "recorder")
+        self.procs["world"] = lab.swarm("srv", [
+            "world", *common, "--zenoh-config", conf["world"], "--config",
+            str(out / "config.json")], logs / "world.log")
+        for host, robots in PLACES.items():
+            for k in robots:
+                self.procs[f"robot-{k}"] = lab.swarm(host, [
+                    "agent", *common, "--zenoh-config", conf[f"robot-{k}"], "--id", str(k)],
+                    logs / f"robot-{k}.log")
+
+    def finish(self, timeout: float = 150.0) -> dict:
+        """Wait for the world to end the run, then for the others; the summary of the log."""
+        try:
+            code = self.procs["world"].wait(timeout)
+            assert code == 0, f"world exited {code}: {self.log('world')}"
+            for name in [n for n in self.procs if n.startswith("robot-")] + ["recorder"]:
+                self.procs[name].wait(30)
+        finally:
+            self.lab.stop(list(self.procs.values()))
+        return summarize(self.out)
+
+    def log(self, name: str) -> str:
+        path = self.out / "logs" / f"{name}.log"
+        return path.read_text()[-2000:] if path.exists() else "(no log)"
+
+
+def settings_of(args: tuple[str, ...], *overrides: str) -> Settings:
+    pairs = dict(zip(args[::2], args[1::2], strict=True))
+    s = Settings(world=pairs["--world"], robots=int(pairs["--robots"]),
+                 iterations=int(pairs["--iterations"]), seed=int(pairs["--seed"]))
+    return s.with_overrides(list(overrides))
+
+
+def established(lab: Lab, host: str) -> str:
+    return subprocess.run(lab.argv(host, ["ss", "-tnH", "state", "established"]),
+                          capture_output=True, text=True).stdout
+
+
+def test_agents_on_other_hosts_run_as_on_one_host(lab, tmp_path, swarm_run):
+    _, local = swarm_run(*BASE)
+    run = NetRun(lab, tmp_path, "netns-same", 7447, settings_of(BASE), NO_SHM)
+    began = time.monotonic()
+    run.start()
+    # shares flow robot to robot: robot 2 (h2) has a direct TCP link to h1's agents
+    h1, h2 = lab.hosts["h1"].address, lab.hosts["h2"].address
+    direct = False
+    deadline = time.monotonic() + 60
+    while not direct and time.monotonic() < deadline and run.procs["world"].poll() is None:
+        conns = established(lab, "h2")
+        direct = any(h2 in line and h1 in line for line in conns.splitlines())
+        time.sleep(0.5)
+    summary = run.finish()
+    wall = time.monotonic() - began
+    assert direct, "no direct TCP link between the agent hosts (lan peers must listen)"
+    assert summary["iterations"] == 260
+    assert sum(r["integrations"] for r in summary["robots"].values()) > 0
+    assert all(r["alive"] and r["deaths"] == 0 for r in summary["robots"].values())
+    assert [r["map_digest"] for r in summary["robots"].values()] == \
+        [r["map_digest"] for r in local["robots"].values()]
+    assert figures(summary) == figures(local)
+    print(f"\nnetns run: {wall:.1f} s wall for 260 ticks over 3 hosts")
+
+
+def _follow(proc: subprocess.Popen, lines: list[dict], cond: threading.Condition) -> None:
+    assert proc.stdout is not None
+    for raw in proc.stdout:
+        try:
+            msg = json.loads(raw)
+        except ValueError:
+            continue
+        with cond:
+            lines.append(msg)
+            cond.notify_all()
+
+
+def test_cut_cable_robot_dies_within_the_lease_and_rejoins(lab, tmp_path):
+    lease_ms = 1000
+    extra = {"transport": {"link": {"tx": {"lease": lease_ms}},
+                           "shared_memory": {"enabled": False}},
+             "connect": {"retry": {"period_init_ms": 200, "period_max_ms": 1000,
+                                   "period_increase_factor": 1.5}}}
+    settings = settings_of(("--world", "rooms1", "--robots", "3", "--iterations", "420",
+                            "--seed", "5"), "realtime=4", "share_timeout=1")
+    run = NetRun(lab, tmp_path, "netns-cut", 7448, settings, extra)
+    run.start()
+    probe_conf = render_profile("lan", "recorder", out_dir=tmp_path / "probe", extra=extra)
+    probe = lab.run("srv", [sys.executable, "-c",
+                            "import sys; from tests.netns import probe; "
+                            "probe(sys.argv[1], sys.argv[2], sys.argv[3])",
+                            run.endpoint, run.run_id, str(probe_conf)],
+                    stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, cwd=ROOT, text=True)
+    lines: list[dict] = []
+    cond = threading.Condition()
+    threading.Thread(target=_follow, args=(probe, lines, cond), daemon=True).start()
+
+    def wait_for(pred, timeout: float, what: str) -> dict:
+        with cond:
+            ok = cond.wait_for(lambda: next((m for m in lines if pred(m)), None), timeout)
+            assert ok, f"no {what} within {timeout} s; probe saw {lines[-5:]}"
+            return next(m for m in lines if pred(m))
+
+    try:
+        wait_for(lambda m: m.get("tick", -1) >= 80, 90, "tick 80")
+        cut_at = time.time()
+        lab.cut("h2")  # robot 2's host loses its cable
+        death = wait_for(lambda m: m.get("event") == "death" and m["robot"] == 2, 15,
+                         "death of robot 2")
+        time.sleep(3.0)
+        mended_at = time.time()
+        lab.mend("h2")
+        back = wait_for(lambda m: m.get("event") == "rejoin" and m["robot"] == 2, 30,
+                        "rejoin of robot 2")
+        summary = run.finish()
+    finally:
+        lab.mend("h2")
+        lab.stop([probe])
+        (tmp_path / "probe.jsonl").write_text("".join(json.dumps(m) + "\n" for m in lines))
+    detect = death["wall"] - cut_at
+    assert detect < 2.5 * lease_ms / 1000, f"the world took {detect:.2f} s to notice the cut"
+    r2 = summary["robots"]["2"]
+    assert r2["deaths"] >= 1 and r2["alive"], r2
+    assert summary["iterations"] == settings.iterations
+    kinds = [(e[1], e[3]) for e in summary["faults"]["events"]]
+    assert ("death", 2) in kinds and ("rejoin", 2) in kinds
+    assert summary["faults"]["sensing_lost_ticks"]["2"] > 0
+    assert all(summary["robots"][k]["deaths"] == 0 for k in ("0", "1"))
+    print(f"\ncut cable: death seen {detect:.2f} s after the cut (lease {lease_ms} ms), "
+          f"rejoin {back['wall'] - mended_at:.2f} s after the mend, ticks {death['t']} -> "
+          f"{back['t']}")
