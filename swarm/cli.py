@@ -614,7 +614,7 @@ def deploy_status(hosts, run_id) -> None:
 @_HOSTS
 @_RUN_ID
 @click.option("--grace", type=click.FloatRange(0), default=20.0, show_default=True,
-              help="Seconds each process gets to stop after SIGINT before SIGKILL.")
+              help="Seconds each process gets to stop after SIGTERM before SIGKILL.")
 def deploy_down(hosts, run_id, grace) -> None:
     """Stop the run's processes, fetch logs and the MCAP, write summary.json."""
     d = _deployment(hosts, run_id)

@@ -346,10 +346,14 @@ def status_script(names: Sequence[str], rundir: str) -> str:
             'elif [ -f pids/$n.pid ]; then echo "$n lost"; else echo "$n absent"; fi; done')
 
 
-def signal_script(names: Sequence[str], rundir: str, sig: str = "INT") -> str:
-    """Send `sig` to the process group of every listed process that is still running."""
+def signal_script(names: Sequence[str], rundir: str, sig: str = "TERM") -> str:
+    """Send `sig` to the process group of every listed process that is still running.
+
+    TERM, not INT, asks a process to stop: a command started in the background by a
+    non-interactive shell ignores SIGINT, and an ignored signal stays ignored across exec
+    (the swarm processes treat SIGTERM as SIGINT: they close their session and exit)."""
     return (f"cd {shlex.quote(rundir)} 2>/dev/null || exit 0; for n in {' '.join(names)}; do "
-            f'[ -f pids/$n.pid ] && [ ! -f pids/$n.rc ] && kill -{sig} -- "-$(cat pids/$n.pid)" '
+            f'[ -f pids/$n.pid ] && [ ! -f pids/$n.rc ] && kill -{sig} "-$(cat pids/$n.pid)" '
             "2>/dev/null; done; true")
 
 
@@ -547,7 +551,7 @@ class Deployment:
         by_host = {h.name: [n for n in h.processes if n in names] for h in self.inv.hosts}
         for h in self.inv.hosts:
             if by_host[h.name] and h.name in self.rundirs:
-                self.ssh(h, signal_script(by_host[h.name], self.rundirs[h.name], "INT"),
+                self.ssh(h, signal_script(by_host[h.name], self.rundirs[h.name], "TERM"),
                          check=False)
         deadline = time.monotonic() + grace
         while time.monotonic() < deadline:
@@ -561,7 +565,8 @@ class Deployment:
                          check=False)
 
     def down(self, *, grace: float = 20.0) -> dict[str, Any] | None:
-        """Stop what still runs (agents and world, then recorder, then router), fetch logs and
+        """Stop what still runs (SIGTERM to agents and world, then recorder, then router; SIGKILL
+        after `grace` [s]), fetch logs and
         the MCAP into OUT, write OUT/summary.json; returns the summary (None without a log)."""
         if not self.rundirs:
             raise DeployError(f"no deployment state in {self.state_path}; was it brought up "

@@ -60,6 +60,15 @@ def load(log: RunLog, *, curves: bool = True) -> RunData:
         data.collisions[k] = 0
         data.alive[k] = True
         data.trajectories[k] = []
+    # the start poses first: a snapshot and the truth of the same tick share a log time,
+    # and their order in the file must not change the curves
+    for _topic, _ns, payload in log.iter_raw(topics=["/zenoh/world/truth"]):
+        try:
+            for k, x, y, th in Truth.decode(payload).starts:
+                data.starts.setdefault(k, Pose2D(x, y, th))
+            break
+        except MessageError:
+            continue
     topics = [t for t in log.topics() if t.startswith("/zenoh/") and
               (t.endswith("/map") or t.endswith("/status") or t in
                ("/zenoh/world/truth", "/zenoh/world/events"))]
@@ -180,13 +189,14 @@ def summarize_data(data: RunData) -> dict[str, Any]:
             fig["map_accuracy"] = None if np.isnan(acc) else float(acc)
             fig["map_digest"] = layers_digest(layers)
         robots[str(k)] = fig
-    stalled, late = 0, {}
+    stalled, late, stalls = 0, {}, []
     for ev in data.events:
         if ev.source == "world" and ev.kind in ("end", "stopped"):
             try:
                 end = json.loads(ev.text)
                 stalled = int(end.get("stalled_ticks", 0))
                 late = {int(k): int(v) for k, v in end.get("lost", {}).items()}
+                stalls = [[int(t), float(w)] for t, w in end.get("stalls", [])]
             except (ValueError, TypeError, AttributeError):
                 pass
     fault_kinds = ("fault", "death", "restart", "rejoin", "resume", "world-lost", "late")
@@ -194,6 +204,7 @@ def summarize_data(data: RunData) -> dict[str, Any]:
         "events": [[ev.t, ev.kind, ev.source, ev.robot] for ev in data.events
                    if ev.kind in fault_kinds],
         "stalled_ticks": stalled,
+        "clock_stalls": stalls,  # [tick, wall seconds] of ticks that took over 0.5 s
         "sensing_lost_ticks": {str(k): int(data.dead_ticks.get(k, 0) + late.get(k, 0))
                                for k in range(s.robots)},
     }
@@ -234,6 +245,7 @@ def comparable(summary: dict[str, Any]) -> dict[str, Any]:
     out = {k: v for k, v in summary.items() if k not in ("wall_time_s", "run_id")}
     out = json.loads(json.dumps(out, sort_keys=True))
     out.get("faults", {}).pop("injected", None)  # the launcher's own record, not the log's
+    out.get("faults", {}).pop("clock_stalls", None)  # wall-clock durations
     return out
 
 

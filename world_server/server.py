@@ -31,6 +31,7 @@ from swarm.world import World
 from world_server.sim import WorldSim
 
 log = logging.getLogger("swarm.world")
+STALL_S = 0.5  # [s] a tick that takes longer is reported as a stall of the clock
 
 
 @dataclass
@@ -43,6 +44,7 @@ class Clock:
     step_us: int = 0
     wait_us: int = 0
     phase1_us: int = 0  # of wait_us: sense out -> every `sent` in
+    stalls: list[tuple[int, float]] = field(default_factory=list)  # (tick, wall s) > STALL_S
 
 
 class WorldServer:
@@ -244,6 +246,8 @@ class WorldServer:
                 c3 = time.perf_counter()
                 self.clock.step_us += int(1e6 * ((c1 - c0) + (c3 - c2)))
                 self.clock.wait_us += int(1e6 * (c2 - c1))
+                if c3 - c0 > STALL_S:  # a fault (or a very slow robot) held the clock
+                    self.clock.stalls.append((t, round(c3 - c0, 3)))
                 if self.checkpoint_path is not None:
                     self.save_checkpoint()
                 if s.realtime > 0:
@@ -257,7 +261,8 @@ class WorldServer:
                                    "lost": self.clock.lost, "rejected": self.rejected,
                                    "step_us": self.clock.step_us,
                                    "wait_us": self.clock.wait_us,
-                                   "phase1_us": self.clock.phase1_us}))
+                                   "phase1_us": self.clock.phase1_us,
+                                   "stalls": self.clock.stalls}))
             return 0 if done else 1
         finally:
             presence.close()
