@@ -40,6 +40,8 @@ def main() -> None:
             topics=["/zenoh/world/truth"])}
         missing = s["iterations"] - len(ticks)
         stall = max((w for _, w in f.get("clock_stalls", [])), default=0.0)
+        resumed = [i.get("clock_resumed_after_s") for i in f.get("injected", [])
+                   if i.get("clock_resumed_after_s") is not None]
         lost = {k: v for k, v in f["sensing_lost_ticks"].items() if v}
         deaths = {k: r["deaths"] for k, r in s["robots"].items() if r["deaths"]}
         survived = (f"run completed {s['iterations']}/400 ticks; all robots alive at the end: "
@@ -47,7 +49,9 @@ def main() -> None:
                     f"{all(r['map_digest'] for r in s['robots'].values())}")
         lost_txt = (f"sensing lost (ticks) {lost or 'none'}; deaths {deaths or 'none'}; "
                     f"truth ticks missing from the log {missing}")
-        rows.append((name, survived, lost_txt, f"{stall:.2f} s longest tick"))
+        rows.append((name, survived, lost_txt,
+                     f"clock moving again {max(resumed, default=0.0):.2f} s after the fault; "
+                     f"longest tick {stall:.2f} s"))
         print(name, "|", survived, "|", lost_txt, "|", stall, flush=True)
     print("\n| scenario | what survived | what was lost | recovery |\n|---|---|---|---|")
     for r in rows:

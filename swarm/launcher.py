@@ -273,6 +273,7 @@ class Launcher:
             sub = z.declare_subscriber(f"swarm/{self.o.run_id}/world/truth",
                                        zenoh.handlers.RingChannel(8))
             done = 0
+            waiting_since: list[tuple[dict[str, Any], float, int]] = []
 
             def note(fault: Fault) -> None:
                 text = f"launcher: {fault.describe()} at tick {done}"
@@ -311,6 +312,7 @@ class Launcher:
                             plan.remove(fault)
                             self.inject(fault)
                             note(fault)
+                            waiting_since.append((self.injected[-1], time.monotonic(), done))
                     sample = sub.try_recv()
                     if sample is None:
                         time.sleep(0.02)
@@ -322,6 +324,12 @@ class Launcher:
                     if t > done:
                         bar.update(t - done)
                         done = t
+                        for item in list(waiting_since):  # the clock moves again
+                            record, since, at = item
+                            if done > at + 1:
+                                record["clock_resumed_after_s"] = round(
+                                    time.monotonic() - since, 3)
+                                waiting_since.remove(item)
                 world = self.children["world"].proc
                 if world.returncode == 0 and done < self.s.iterations:
                     bar.update(self.s.iterations - done)

@@ -111,9 +111,11 @@ def role_rules(role: str) -> list[dict[str, Any]]:
     if m:
         k = int(m.group(1))
         inbound = [f"{p}robot/{k}/sense", f"{p}robot/{k}/inbox", f"{p}robot/*/share/{k}"]
+        mine = [f"{p}robot/{k}/**", p + "world/events"]
         return [
-            _rule(f"{role}/publish", ["put"], ["ingress"],
-                  [f"{p}robot/{k}/**", p + "world/events"]),
+            _rule(f"{role}/publish", ["put"], ["ingress"], mine),
+            # who listens to what it may publish (declared publishers send only then)
+            _rule(f"{role}/listeners", ["declare_subscriber"], ["egress"], mine),
             _rule(f"{role}/subscribe", ["declare_subscriber"], ["ingress"], inbound),
             _rule(f"{role}/receive", ["put"], ["egress"], inbound),
             _rule(f"{role}/join", ["query"], ["ingress"], [p + "world/join"]),
@@ -127,6 +129,7 @@ def role_rules(role: str) -> list[dict[str, Any]]:
         queries = [p + "world/join", p + "world/info"]
         return [
             _rule("world/publish", ["put"], ["ingress"], out_keys),
+            _rule("world/listeners", ["declare_subscriber"], ["egress"], out_keys),
             _rule("world/subscribe", ["declare_subscriber"], ["ingress"], in_keys),
             _rule("world/receive", ["put"], ["egress"], in_keys),
             _rule("world/serve", ["declare_queryable", "reply"], ["ingress"], queries),
@@ -140,6 +143,7 @@ def role_rules(role: str) -> list[dict[str, Any]]:
             _rule("recorder/info", ["query"], ["ingress"], [p + "world/info"]),
             _rule("recorder/info-reply", ["reply"], ["egress"], [p + "world/info"]),
             _rule("recorder/events", ["put"], ["ingress"], [p + "world/events"]),
+            _rule("recorder/listeners", ["declare_subscriber"], ["egress"], [p + "world/events"]),
             *presence("recorder", "recorder"),
         ]
     raise DeployError(f"role {role!r} has no access rules (the router has none to obey)")

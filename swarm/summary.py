@@ -199,7 +199,8 @@ def summarize_data(data: RunData) -> dict[str, Any]:
                 stalls = [[int(t), float(w)] for t, w in end.get("stalls", [])]
             except (ValueError, TypeError, AttributeError):
                 pass
-    fault_kinds = ("fault", "death", "restart", "rejoin", "resume", "world-lost", "late")
+    fault_kinds = ("fault", "death", "restart", "rejoin", "resume", "world-lost", "late",
+                   "recorder-lost", "recorder-back", "resync")
     faults = {
         "events": [[ev.t, ev.kind, ev.source, ev.robot] for ev in data.events
                    if ev.kind in fault_kinds],

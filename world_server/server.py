@@ -171,6 +171,22 @@ class WorldServer:
             waiting.discard(k)
         return got
 
+    def _hold_for_recorder(self, presence: Presence, seen: bool) -> bool:
+        """If the run's recorder is gone, hold the clock (up to `tick_timeout`) so that
+        the restarted recorder logs the ticks instead of a gap."""
+        if presence.is_alive("recorder"):
+            return True
+        if not seen:
+            return False  # a run without a recorder
+        self.event("recorder-lost", f"the recorder is gone at tick {self.sim.t}; the clock "
+                   f"waits up to {self.s.tick_timeout:.0f} s for it")
+        if presence.wait_for("recorder", self.s.tick_timeout):
+            self.event("recorder-back", f"the recorder is back at tick {self.sim.t}")
+            return True
+        self.event("recorder-lost", f"no recorder after {self.s.tick_timeout:.0f} s; the run "
+                   "goes on unlogged")
+        return False
+
     def save_checkpoint(self) -> None:
         """Every tick (a few kB): a restarted world resumes exactly where this one was."""
         with self._lock:
@@ -219,8 +235,10 @@ class WorldServer:
                        f"world resumed from its checkpoint at tick {self.sim.t}" if self.resumed
                        else f"all {s.robots} robots joined; clock starts at {self.sim.t}")
             t_wall = time.monotonic()
+            recorder_seen = presence.is_alive("recorder")
             while self.sim.t < s.iterations and not self.stop.is_set():
                 t = self.sim.t
+                recorder_seen = self._hold_for_recorder(presence, recorder_seen)
                 alive = self._alive_now(presence)
                 c0 = time.perf_counter()
                 senses = self.sim.sense_all()
