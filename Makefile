@@ -4,7 +4,7 @@ VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 
-.PHONY: all venv demo test test-fast lint bench clean
+.PHONY: all venv demo test test-fast lint bench clean deploy-deps
 
 all: test
 
@@ -24,7 +24,7 @@ demo: $(STAMP)
 lint: $(STAMP)
 	$(BIN)/ruff check swarm world_server robot_agent tests
 
-test: $(STAMP) lint
+test: $(STAMP) lint deploy-deps
 	$(BIN)/python -m pytest -q
 
 test-fast: $(STAMP)
@@ -35,3 +35,20 @@ bench: $(STAMP)
 
 clean:
 	rm -rf $(VENV) build *.egg-info .pytest_cache runs
+
+# --- deploy-deps: the system tools of the several-machines tests (tests/test_netns.py,
+# tests/test_deploy.py): ip (iproute2), openssl, ssh and sshd (openssh). Installed with
+# apt-get only when one is missing and we are root on a Debian-like system; otherwise a
+# no-op (those tests then skip, saying why).
+DEPLOY_TOOLS := ip openssl ssh ssh-keygen scp
+deploy-deps:
+	@missing=""; for t in $(DEPLOY_TOOLS); do command -v $$t >/dev/null 2>&1 || missing="$$missing $$t"; done; \
+	[ -x /usr/sbin/sshd ] || missing="$$missing sshd"; \
+	if [ -z "$$missing" ]; then exit 0; fi; \
+	if [ "$$(id -u)" = 0 ] && command -v apt-get >/dev/null 2>&1; then \
+		echo "deploy-deps: installing iproute2 openssl openssh-client openssh-server (missing:$$missing)"; \
+		apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq --no-install-recommends \
+			iproute2 openssl openssh-client openssh-server >/dev/null; \
+	else \
+		echo "deploy-deps: missing$$missing (not root or no apt-get): the deploy tests will skip"; \
+	fi

@@ -331,6 +331,10 @@ class Agent:
                     if shares is not None:
                         done = self._finish(shares)
                         if done.final:
+                            # stay until the world has taken every cmd and ended (its token
+                            # goes), so that the last snapshot and status are on the wire
+                            # before this session closes
+                            presence.wait_gone("world", 5.0)
                             return 0
                 if presence.is_alive("world"):
                     world_gone_since = None

@@ -539,7 +539,7 @@ def _inventory(path: Path):
         raise SwarmError(str(exc)) from None
 
 
-def _deployment(hosts: Path, run_id: str | None):
+def _deployment(hosts: Path, run_id: str | None, fresh: bool = False):
     from swarm.deploy import Deployment
 
     inv = _inventory(hosts)
@@ -549,7 +549,7 @@ def _deployment(hosts: Path, run_id: str | None):
             check_run_id(run_id)
         except ValueError as exc:
             raise SwarmError(f"--run-id: {exc}") from None
-    return Deployment(inv, run_id=run_id, echo=click.echo)
+    return Deployment(inv, run_id=run_id, echo=click.echo, fresh=fresh)
 
 
 def _remote(what):
@@ -587,7 +587,7 @@ _RUN_ID = click.option("--run-id", default=None,
               help="With --wait: give up waiting after this many seconds.")
 def deploy_up(hosts, run_id, wait, timeout) -> None:
     """Start a run on the inventory's hosts."""
-    d = _deployment(hosts, run_id)
+    d = _deployment(hosts, run_id, fresh=True)
     _remote(d.up)
     if wait:
         ended = _remote(lambda: d.wait(timeout))

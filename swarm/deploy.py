@@ -395,11 +395,15 @@ class Deployment:
     """`up`, `status` and `down` of one inventory; state in OUT/deploy.json."""
 
     def __init__(self, inv: Inventory, *, run_id: str | None = None, runner: Runner = _run,
-                 echo: Callable[[str], None] = print):
+                 echo: Callable[[str], None] = print, fresh: bool = False):
+        """`fresh` (for `up`): a new run id unless one is given or a deployment is up."""
         self.inv = inv
         self.runner = runner
         self.echo = echo
         state = self._find_state(run_id)
+        if fresh and state is not None and state.get("state") != "up" and \
+                run_id is None and inv.run_id is None:
+            state = None
         self.run_id: str = run_id or (state or {}).get("run_id") or inv.run_id or \
             f"deploy-s{inv.settings.seed}-{secrets.token_hex(3)}"
         self.out = inv.out_dir(self.run_id)
@@ -442,22 +446,23 @@ class Deployment:
              "profile": self.inv.profile, "endpoint": router_endpoint(self.inv),
              "rundirs": self.rundirs, "state": state, "time": time.time()}, indent=1))
 
-    def statuses(self) -> dict[str, tuple[str, str]]:
-        """{process: (state, detail)} over every host."""
+    def statuses(self, names: Sequence[str] | None = None) -> dict[str, tuple[str, str]]:
+        """{process: (state, detail)} of `names` (default: every process), one ssh per host."""
         out: dict[str, tuple[str, str]] = {}
         for h in self.inv.hosts:
-            if not h.processes:
+            mine = [n for n in h.processes if names is None or n in names]
+            if not mine:
                 continue
             rundir = self.rundirs.get(h.name)
             if rundir is None:
-                out.update({n: ("absent", "") for n in h.processes})
+                out.update({n: ("absent", "") for n in mine})
                 continue
-            proc = self.runner(ssh_argv(h, status_script(h.processes, rundir)))
+            proc = self.runner(ssh_argv(h, status_script(mine, rundir)))
             if proc.returncode != 0:
-                out.update({n: ("unreachable", proc.stderr.strip()[-80:]) for n in h.processes})
+                out.update({n: ("unreachable", proc.stderr.strip()[-80:]) for n in mine})
             else:
                 got = parse_status(proc.stdout)
-                out.update({n: got.get(n, ("absent", "")) for n in h.processes})
+                out.update({n: got.get(n, ("absent", "")) for n in mine})
         return out
 
     def _wait_file(self, host: Host, name: str, path: str, timeout: float) -> None:
@@ -486,10 +491,13 @@ class Deployment:
     # -- the commands ----------------------------------------------------------------------
     def up(self) -> None:
         """Copy configs and secrets to every host, then start router, recorder, world, agents."""
-        if self.state_path.is_file() and json.loads(self.state_path.read_text()).get(
-                "state") == "up":
-            raise DeployError(f"{self.state_path}: run {self.run_id} is already up; "
-                              "`swarm deploy down` it first")
+        if self.state_path.is_file():
+            if json.loads(self.state_path.read_text()).get("state") == "up":
+                raise DeployError(f"{self.state_path}: run {self.run_id} is already up; "
+                                  "`swarm deploy down` it first")
+            raise DeployError(f"{self.state_path}: run {self.run_id} has been run already "
+                              "(its world would resume at the end); give another run_id, or "
+                              "none for a fresh one")
         inv = self.inv
         for h in inv.hosts:
             if not h.processes:
@@ -542,32 +550,36 @@ class Deployment:
         """Until the world process ends (True) or `timeout` [s] passes (False)."""
         deadline = None if timeout is None else time.monotonic() + timeout
         while deadline is None or time.monotonic() < deadline:
-            if self.statuses().get("world", ("absent", ""))[0] != "running":
+            if self.statuses(["world"]).get("world", ("absent", ""))[0] != "running":
                 return True
             time.sleep(poll)
         return False
 
+    def _signal(self, names: Sequence[str], sig: str) -> None:
+        for h in self.inv.hosts:
+            mine = [n for n in h.processes if n in names]
+            if mine and h.name in self.rundirs:
+                self.ssh(h, signal_script(mine, self.rundirs[h.name], sig), check=False)
+
     def _stop(self, names: Sequence[str], grace: float) -> None:
-        by_host = {h.name: [n for n in h.processes if n in names] for h in self.inv.hosts}
-        for h in self.inv.hosts:
-            if by_host[h.name] and h.name in self.rundirs:
-                self.ssh(h, signal_script(by_host[h.name], self.rundirs[h.name], "TERM"),
-                         check=False)
+        """SIGTERM what of `names` still runs; SIGKILL what still runs after `grace` [s]."""
+        running = [n for n, (state, _) in self.statuses(names).items() if state == "running"]
+        if not running:
+            return
+        self._signal(running, "TERM")
         deadline = time.monotonic() + grace
-        while time.monotonic() < deadline:
-            st = self.statuses()
-            if not any(st.get(n, ("absent", ""))[0] == "running" for n in names):
-                return
-            time.sleep(0.5)
-        for h in self.inv.hosts:
-            if by_host[h.name] and h.name in self.rundirs:
-                self.ssh(h, signal_script(by_host[h.name], self.rundirs[h.name], "KILL"),
-                         check=False)
+        while running and time.monotonic() < deadline:
+            time.sleep(0.3)
+            running = [n for n, (state, _) in self.statuses(running).items()
+                       if state == "running"]
+        if running:
+            self._signal(running, "KILL")
+            self.echo(f"killed {', '.join(running)} (still running after {grace:g} s)")
 
     def down(self, *, grace: float = 20.0) -> dict[str, Any] | None:
         """Stop what still runs (SIGTERM to agents and world, then recorder, then router; SIGKILL
-        after `grace` [s]), fetch logs and
-        the MCAP into OUT, write OUT/summary.json; returns the summary (None without a log)."""
+        after `grace` [s]), fetch logs and the MCAP into OUT, write OUT/summary.json; returns
+        the summary (None without a log)."""
         if not self.rundirs:
             raise DeployError(f"no deployment state in {self.state_path}; was it brought up "
                               "with `swarm deploy up` from this directory?")
@@ -575,6 +587,7 @@ class Deployment:
         self._stop(["world", *agents], grace)
         self._stop(["recorder"], grace)
         self._stop(["router"], 5.0)
+        self.echo(f"run {self.run_id} is down; fetching logs and the log file")
         logs = self.out / "logs"
         logs.mkdir(parents=True, exist_ok=True)
         for h in self.inv.hosts:

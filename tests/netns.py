@@ -163,3 +163,15 @@ def probe(connect: str, run_id: str, config: str | None = None, every: int = 10)
                               "source": ev.source, "wall": time.time()}), flush=True)
             if ev.source == "world" and ev.kind in ("end", "stopped"):
                 break
+
+
+MAKE_CERTS = Path(__file__).resolve().parents[1] / "deploy" / "make-certs.sh"
+
+
+def make_certs(out: Path, robots: int, *addresses: str) -> Path:
+    """deploy/make-certs.sh into `out`: CA, a certificate per role, passwords."""
+    proc = subprocess.run(["sh", str(MAKE_CERTS), "-o", str(out), "-n", str(robots),
+                           *addresses], capture_output=True, text=True, timeout=120)
+    if proc.returncode != 0:
+        raise RuntimeError(f"make-certs.sh failed: {proc.stderr}")
+    return out

@@ -63,7 +63,8 @@ def test_agent_killed_and_restarted_resumes_from_its_checkpoint(tmp_path):
     archived = sorted((out / "checkpoints").glob("*robot-1.ckpt.resumed-*"))
     assert archived, "the agent resumed from a checkpoint"
     before = RobotBrain.restore(archived[-1].read_bytes())
-    assert before.last_tick >= 140 and before.counters.integrations > 0
+    # checkpoints every 10 ticks (staggered by robot id): the last one before the kill
+    assert before.last_tick >= 135 and before.counters.integrations > 0
     final = final_map(out, 1, before.s)
     c = before.s.cell_size
     for layer in ("trace", "occupancy"):

@@ -18,17 +18,23 @@ from pathlib import Path
 
 import pytest
 
-from swarm.profiles import render_profile, roles_of
+from swarm.profiles import profile_mode, render_profile, roles_of
 from swarm.settings import Settings
 from swarm.summary import comparable, summarize
 from tests.conftest import ROOT
-from tests.netns import Lab, netns_unavailable
+from tests.netns import SUBNET, Lab, make_certs, netns_unavailable
 
 pytestmark = pytest.mark.net
 
 BASE = ("--world", "rooms1", "--robots", "3", "--iterations", "260", "--seed", "3")
 PLACES = {"h1": [0, 1], "h2": [2]}  # robots per agent host; srv runs the rest
 NO_SHM = {"transport": {"shared_memory": {"enabled": False}}}
+
+
+@pytest.fixture(scope="module")
+def certs(tmp_path_factory) -> Path:
+    """Certificates for 3 robots; the router (srv) is dialled at its namespace address."""
+    return make_certs(tmp_path_factory.mktemp("certs"), 3, f"{SUBNET}.1")
 
 
 @pytest.fixture(scope="module")
@@ -46,12 +52,9 @@ def lab():
 
 
 def figures(summary: dict) -> dict:
-    """What a same-seed run must reproduce on any topology. The per-tick exploration curves
-    are left out: a snapshot logged before that tick's truth (arrival order at the recorder)
-    starts its robot's curve one snapshot later, without changing any figure."""
-    out = comparable(summary)
-    out.pop("curves", None)
-    return out
+    """What a same-seed run must reproduce on any topology: `comparable` (every figure,
+    digest and curve), less what only says where and when it ran."""
+    return comparable(summary)
 
 
 def wait_file(path: Path, proc: subprocess.Popen, what: str, timeout: float = 30.0) -> None:
@@ -72,36 +75,45 @@ class NetRun:
     port: int
     settings: Settings
     extra: dict
+    profile: str = "lan"
+    certs: Path | None = None
     procs: dict[str, subprocess.Popen] = field(default_factory=dict)
 
     @property
     def endpoint(self) -> str:
-        return f"tcp/{self.lab.hosts['srv'].address}:{self.port}"
+        proto = "tls" if self.profile == "secure" else "tcp"
+        return f"{proto}/{self.lab.hosts['srv'].address}:{self.port}"
+
+    def config(self, role: str) -> list[str]:
+        """--zenoh-config (and --mode) of one role, rendered from the run's profile."""
+        path = render_profile(self.profile, role, self.certs, out_dir=self.out / "zenoh",
+                              robots=self.settings.robots, extra=self.extra)
+        mode = profile_mode(self.profile, role)
+        return ["--zenoh-config", str(path), *(["--mode", mode] if mode else [])]
 
     def start(self) -> None:
         out, lab = self.out, self.lab
-        conf = {r: str(render_profile("lan", r, out_dir=out / "zenoh", extra=self.extra))
-                for r in roles_of(self.settings.robots)}
+        conf = {r: self.config(r) for r in roles_of(self.settings.robots)}
         logs = out / "logs"
         logs.mkdir(parents=True, exist_ok=True)
         (out / "config.json").write_text(json.dumps(self.settings.to_dict()))
         common = ["--connect", self.endpoint, "--run-id", self.run_id]
         self.procs["router"] = lab.swarm("srv", [
-            "router", "--listen", self.endpoint, "--zenoh-config", conf["router"],
+            "router", "--listen", self.endpoint, *conf["router"],
             "--ready-file", str(out / "router.ready")], logs / "router.log")
         wait_file(out / "router.ready", self.procs["router"], "router")
         self.procs["recorder"] = lab.swarm("srv", [
-            "record", *common, "--zenoh-config", conf["recorder"], "--out",
+            "record", *common, *conf["recorder"], "--out",
             str(out / "run.mcap"), "--ready-file", str(out / "recorder.ready")],
             logs / "recorder.log")
         wait_file(out / "recorder.ready", self.procs["recorder"], "recorder")
         self.procs["world"] = lab.swarm("srv", [
-            "world", *common, "--zenoh-config", conf["world"], "--config",
+            "world", *common, *conf["world"], "--config",
             str(out / "config.json")], logs / "world.log")
         for host, robots in PLACES.items():
             for k in robots:
                 self.procs[f"robot-{k}"] = lab.swarm(host, [
-                    "agent", *common, "--zenoh-config", conf[f"robot-{k}"], "--id", str(k)],
+                    "agent", *common, *conf[f"robot-{k}"], "--id", str(k)],
                     logs / f"robot-{k}.log")
 
     def finish(self, timeout: float = 150.0) -> dict:
@@ -169,7 +181,10 @@ def _follow(proc: subprocess.Popen, lines: list[dict], cond: threading.Condition
             cond.notify_all()
 
 
-def test_cut_cable_robot_dies_within_the_lease_and_rejoins(lab, tmp_path):
+def test_cut_cable_robot_dies_within_the_lease_and_rejoins(lab, certs, tmp_path):
+    """Over the secure profile (clients behind the router, TLS): the router drops the cut
+    robot after its lease and the world sees its token go. (With lan peers, zenoh 1.10 took
+    ~10 s whatever the lease in most trials: see deploy/README.md.)"""
     lease_ms = 1000
     extra = {"transport": {"link": {"tx": {"lease": lease_ms}},
                            "shared_memory": {"enabled": False}},
@@ -177,9 +192,10 @@ def test_cut_cable_robot_dies_within_the_lease_and_rejoins(lab, tmp_path):
                                    "period_increase_factor": 1.5}}}
     settings = settings_of(("--world", "rooms1", "--robots", "3", "--iterations", "420",
                             "--seed", "5"), "realtime=4", "share_timeout=1")
-    run = NetRun(lab, tmp_path, "netns-cut", 7448, settings, extra)
+    run = NetRun(lab, tmp_path, "netns-cut", 7448, settings, extra, "secure", certs)
     run.start()
-    probe_conf = render_profile("lan", "recorder", out_dir=tmp_path / "probe", extra=extra)
+    probe_conf = render_profile("secure", "recorder", certs, out_dir=tmp_path / "probe",
+                                extra=extra)
     probe = lab.run("srv", [sys.executable, "-c",
                             "import sys; from tests.netns import probe; "
                             "probe(sys.argv[1], sys.argv[2], sys.argv[3])",

@@ -1,0 +1,552 @@
+"""deploy/: profiles, certificates, the secure profile's guarantees, the inventory and the SSH
+launcher (against real sshd daemons in network namespaces when run as root)."""
+
+from __future__ import annotations
+
+import json
+import os
+import shutil
+import subprocess
+import sys
+import time
+import tomllib
+from pathlib import Path
+
+import pytest
+
+from swarm.deploy import (
+    Deployment,
+    InventoryError,
+    download_argv,
+    load_inventory,
+    parse_inventory,
+    process_argv,
+    router_endpoint,
+    signal_script,
+    ssh_argv,
+    start_script,
+    status_script,
+    upload_argv,
+)
+from swarm.profiles import (
+    DEPLOY_DIR,
+    DeployError,
+    access_control,
+    check_certs,
+    render_profile,
+    role_rules,
+)
+from swarm.summary import comparable
+from tests.conftest import ROOT, run_swarm, swarm_cmd
+from tests.netns import SUBNET, Lab, make_certs, netns_unavailable
+
+BASE = ("--world", "rooms1", "--robots", "3", "--iterations", "260", "--seed", "3")
+EXAMPLE = DEPLOY_DIR / "hosts.example.toml"
+
+
+def figures(summary: dict) -> dict:
+    """What a same-seed run must reproduce on any topology: `comparable` (every figure,
+    digest and curve), less what only says where and when it ran."""
+    return comparable(summary)
+
+
+@pytest.fixture(scope="module")
+def certs(tmp_path_factory) -> Path:
+    if shutil.which("openssl") is None:
+        pytest.skip("openssl is not installed; `make deploy-deps` installs it")
+    return make_certs(tmp_path_factory.mktemp("certs"), 10, f"{SUBNET}.1")
+
+
+def read_conf(path: Path) -> dict:
+    lines = [ln for ln in path.read_text().splitlines() if not ln.lstrip().startswith("//")]
+    return json.loads("\n".join(lines))
+
+
+# -- profiles --------------------------------------------------------------------------
+
+@pytest.mark.unit
+def test_local_and_lan_profiles_are_the_templates(tmp_path):
+    local = read_conf(render_profile("local", "robot-0", out_dir=tmp_path))
+    assert local["listen"]["endpoints"] == ["tcp/127.0.0.1:0"] and local["mode"] == "peer"
+    lan = read_conf(render_profile("lan", "world", out_dir=tmp_path,
+                                   extra={"transport": {"shared_memory": {"enabled": False}}}))
+    assert lan["listen"]["endpoints"] == ["tcp/0.0.0.0:0"]
+    assert lan["scouting"]["multicast"]["enabled"] is False
+    assert lan["transport"]["shared_memory"]["enabled"] is False
+    with pytest.raises(DeployError, match="profile 'wan'"):
+        render_profile("wan", "world", out_dir=tmp_path)
+    with pytest.raises(DeployError, match="role 'robot-x'"):
+        render_profile("lan", "robot-x", out_dir=tmp_path)
+
+
+@pytest.mark.unit
+def test_robot_k_may_publish_only_under_its_own_keys():
+    rules = role_rules("robot-7")
+    puts_in = [k for r in rules if "put" in r["messages"] and r["flows"] == ["ingress"]
+               for k in r["key_exprs"]]
+    assert sorted(puts_in) == ["swarm/*/robot/7/**", "swarm/*/world/events"]
+    received = [k for r in rules if "put" in r["messages"] and r["flows"] == ["egress"]
+                for k in r["key_exprs"]]
+    assert sorted(received) == ["swarm/*/robot/*/share/7", "swarm/*/robot/7/inbox",
+                                "swarm/*/robot/7/sense"]
+    acl = access_control(9)
+    assert acl["default_permission"] == "deny"
+    subject = next(s for s in acl["subjects"] if s["id"] == "robot-7")
+    assert subject == {"id": "robot-7", "cert_common_names": ["robot-7"],
+                       "usernames": ["robot-7"]}
+    assert {p["id"] for p in acl["policies"]} == {"world", "recorder"} | {
+        f"robot-{k}" for k in range(9)}
+    world_puts = [k for r in role_rules("world") if "put" in r["messages"]
+                  and r["flows"] == ["ingress"] for k in r["key_exprs"]]
+    assert "swarm/*/robot/*/sense" in world_puts and "swarm/*/robot/*/cmd" not in world_puts
+
+
+@pytest.mark.net
+def test_secure_profile_files_per_role(certs, tmp_path):
+    router = read_conf(render_profile("secure", "router", certs, out_dir=tmp_path, robots=9,
+                                      certs_at="/srv/certs"))
+    assert router["mode"] == "router"
+    tls = router["transport"]["link"]["tls"]
+    assert tls["listen_certificate"] == "/srv/certs/router.crt" and tls["enable_mtls"]
+    assert router["transport"]["auth"]["usrpwd"]["dictionary_file"] == "/srv/certs/users.txt"
+    assert len(router["access_control"]["policies"]) == 11
+    path = render_profile("secure", "robot-7", certs, out_dir=tmp_path)
+    assert path.stat().st_mode & 0o077 == 0, "a file with a password is private"
+    robot = read_conf(path)
+    assert robot["mode"] == "client" and robot["listen"]["endpoints"] == []
+    assert robot["transport"]["link"]["tls"]["connect_certificate"].endswith("/robot-7.crt")
+    assert robot["transport"]["auth"]["usrpwd"] == {
+        "user": "robot-7", "password": (certs / "robot-7.password").read_text().strip()}
+    with pytest.raises(DeployError, match="missing robot-10.crt"):
+        check_certs(certs, ["robot-10"])
+
+
+@pytest.mark.net
+def test_make_certs_writes_v3_certificates_per_role(certs):
+    text = subprocess.run(["openssl", "x509", "-in", str(certs / "robot-7.crt"), "-noout",
+                           "-text"], capture_output=True, text=True, check=True).stdout
+    assert "Version: 3" in text and "CN = robot-7" in text
+    assert "DNS:localhost" in text and "IP Address:127.0.0.1" in text
+    assert f"IP Address:{SUBNET}.1" in text
+    assert "CA:FALSE" in text and "TLS Web Client Authentication" in text
+    ok = subprocess.run(["openssl", "verify", "-CAfile", str(certs / "ca.crt"),
+                         str(certs / "router.crt")], capture_output=True, text=True)
+    assert ok.returncode == 0, ok.stderr
+    users = dict(ln.split(":", 1) for ln in (certs / "users.txt").read_text().split())
+    assert set(users) == {"world", "recorder"} | {f"robot-{k}" for k in range(10)}
+    before = (certs / "robot-7.crt").read_bytes()
+    subprocess.run(["sh", str(DEPLOY_DIR / "make-certs.sh"), "-o", str(certs), "-n", "10"],
+                   check=True, capture_output=True)
+    assert (certs / "robot-7.crt").read_bytes() == before, "existing certificates are kept"
+
+
+# -- the secure profile holds ---------------------------------------------------------
+
+class Secure:
+    """A secure router on loopback and clients of any role, in this process."""
+
+    def __init__(self, certs: Path, out: Path):
+        import zenoh
+
+        from swarm.transport import free_tcp_endpoint, zenoh_config
+
+        self.zenoh, self.zconf = zenoh, zenoh_config
+        self.certs, self.out = certs, out
+        self.endpoint = "tls/" + free_tcp_endpoint().removeprefix("tcp/")
+        self.sessions: list = []
+        conf = render_profile("secure", "router", certs, out_dir=out, robots=10)
+        self.router = zenoh.open(zenoh_config(mode="router", listen=[self.endpoint],
+                                              config_file=str(conf)))
+
+    def client(self, role: str, **edit) -> object:
+        """Open a client of `role`; `edit` replaces TLS or auth fields of its config."""
+        conf = read_conf(render_profile("secure", role, self.certs, out_dir=self.out))
+        for key, value in edit.items():
+            section = (conf["transport"]["auth"]["usrpwd"] if key == "password"
+                       else conf["transport"]["link"]["tls"])
+            if value is None:
+                section.pop(key, None)
+            else:
+                section[key] = value
+        path = self.out / f"{role}-edited.json5"
+        path.write_text(json.dumps(conf))
+        s = self.zenoh.open(self.zconf(mode="client", connect=[self.endpoint],
+                                       config_file=str(path), connect_timeout_ms=0))
+        self.sessions.append(s)
+        return s
+
+    def close(self) -> None:
+        for s in self.sessions:
+            s.close()
+        self.router.close()
+
+
+@pytest.fixture
+def secure(certs, tmp_path):
+    s = Secure(certs, tmp_path)
+    try:
+        yield s
+    finally:
+        s.close()
+
+
+@pytest.mark.net
+def test_secure_router_refuses_bad_certificates_and_passwords(secure, certs, tmp_path):
+    from swarm.transport import TransportError
+
+    secure.client("robot-7")  # the right certificate and password: it opens
+    other = make_certs(tmp_path / "other-ca", 8)  # same names, another CA
+    cases = {
+        "wrong password": {"password": "not-the-password"},
+        "certificate of another CA": {"connect_certificate": str(other / "robot-7.crt"),
+                                      "connect_private_key": str(other / "robot-7.key")},
+        "no client certificate": {"connect_certificate": None, "connect_private_key": None,
+                                  "enable_mtls": False},
+        "server not trusted": {"root_ca_certificate": str(other / "ca.crt")},
+    }
+    for what, edit in cases.items():
+        with pytest.raises((secure.zenoh.ZError, TransportError)):
+            secure.client("robot-7", **edit)
+            pytest.fail(f"a client with a {what} could connect")
+
+
+@pytest.mark.net
+def test_robot_7_cannot_publish_under_robot_8s_keys(secure):
+    got: list[str] = []
+    run = "swarm/acl-test/"
+    world = secure.client("world")
+    robot8 = secure.client("robot-8")
+    robot9 = secure.client("robot-9")
+    subs = [world.declare_subscriber(run + "robot/*/cmd", lambda s: got.append(str(s.key_expr))),
+            robot8.declare_subscriber(run + "robot/8/sense",
+                                      lambda s: got.append(str(s.key_expr))),
+            robot9.declare_subscriber(run + "robot/*/share/9",
+                                      lambda s: got.append(str(s.key_expr)))]
+    robot7 = secure.client("robot-7")
+    time.sleep(0.5)
+    for key in ("robot/8/cmd", "robot/8/share/9", "robot/8/sense",  # robot 8's and the world's
+                "robot/7/cmd", "robot/7/share/9"):  # its own: these arrive
+        robot7.put(run + key, b"x")
+    world.put(run + "robot/8/sense", b"x")  # the world may sense for robot 8
+    deadline = time.monotonic() + 5
+    while len(got) < 3 and time.monotonic() < deadline:
+        time.sleep(0.05)
+    time.sleep(0.3)
+    for s in subs:
+        s.undeclare()
+    assert sorted(got) == sorted(run + k for k in ("robot/7/cmd", "robot/7/share/9",
+                                                   "robot/8/sense")), got
+
+
+@pytest.mark.net
+def test_swarm_run_secure_profile_equals_the_plain_run(certs, tmp_path, swarm_run):
+    _, plain = swarm_run(*BASE)
+    summary = run_swarm(tmp_path / "run", *BASE, "--profile", "secure", "--certs", str(certs))
+    procs = json.loads((tmp_path / "run" / "processes.json").read_text())
+    assert procs["endpoint"].startswith("tls/127.0.0.1:")
+    router = read_conf(tmp_path / "run" / "zenoh" / "router.json5")
+    assert router["access_control"]["enabled"] is True
+    assert figures(summary) == figures(plain)
+
+
+@pytest.mark.unit
+def test_run_profile_options_are_checked(tmp_path):
+    proc = subprocess.run(swarm_cmd("run", "--profile", "secure", "--certs", str(tmp_path),
+                                    "--quiet"), capture_output=True, text=True, cwd=ROOT)
+    assert proc.returncode == 2 and "missing ca.crt" in proc.stderr
+    conf = tmp_path / "z.json5"
+    conf.write_text("{}")
+    proc = subprocess.run(swarm_cmd("run", "--profile", "lan", "--zenoh-config", str(conf)),
+                          capture_output=True, text=True, cwd=ROOT)
+    assert proc.returncode == 2 and "not both" in proc.stderr
+
+
+# -- the inventory ---------------------------------------------------------------------
+
+def inventory(**top) -> dict:
+    data = {"profile": "lan", "settings": {"robots": 3},
+            "hosts": {"base": {"address": "10.0.0.1", "roles": ["router", "world", "recorder"]},
+                      "pi": {"address": "10.0.0.2", "robots": [0, 1, 2]}}}
+    data.update(top)
+    return data
+
+
+@pytest.mark.unit
+def test_the_example_inventory_parses():
+    inv = parse_inventory(tomllib.loads(EXAMPLE.read_text()), EXAMPLE)
+    assert inv.profile == "secure" and inv.settings.robots == 4
+    assert [h.processes for h in inv.hosts] == [["router", "world", "recorder"],
+                                                ["robot-0", "robot-1"], ["robot-2", "robot-3"]]
+    assert inv.hosts[2].target == "pi@192.168.1.22" and inv.hosts[1].target == "swarm@192.168.1.21"
+    assert router_endpoint(inv) == "tls/192.168.1.10:7447"
+
+
+@pytest.mark.unit
+@pytest.mark.parametrize("edit, field", [
+    (lambda d: d["hosts"]["pi"].pop("address"), "hosts.pi.address"),
+    (lambda d: d["hosts"]["pi"].update(ssh_port="22"), "hosts.pi.ssh_port"),
+    (lambda d: d["hosts"]["pi"].update(ssh_port=70000), "hosts.pi.ssh_port"),
+    (lambda d: d["hosts"]["pi"].update(robots=[0, 1]), "no host runs robot(s) 2"),
+    (lambda d: d["hosts"]["pi"].update(robots=[0, 1, 2, 3]), "hosts.pi.robots: robot 3"),
+    (lambda d: d["hosts"]["pi"].update(roles=["world"]), "'world' must be on exactly one"),
+    (lambda d: d["hosts"]["pi"].update(robot=[1]), "hosts.pi.robot: unknown field"),
+    (lambda d: d["hosts"]["pi"].update(roles=["robot"]), "hosts.pi.roles"),
+    (lambda d: d.update(profile="secure"), ".certs"),
+    (lambda d: d.update(profile="wifi"), ".profile"),
+    (lambda d: d["settings"].update(iterations=0), "settings"),
+    (lambda d: d.update(run_id="a b"), ".run_id"),
+    (lambda d: d.pop("hosts"), "hosts"),
+])
+def test_inventory_errors_name_the_field(edit, field):
+    data = inventory()
+    edit(data)
+    with pytest.raises(InventoryError, match=field.replace("(", r"\(").replace(")", r"\)")):
+        parse_inventory(data, "hosts.toml")
+
+
+@pytest.mark.unit
+def test_a_bad_inventory_exits_2_naming_the_field(tmp_path):
+    bad = tmp_path / "hosts.toml"
+    bad.write_text('[settings]\nrobots = 1\n[hosts.a]\nroles = ["router", "world", '
+                   '"recorder"]\nrobots = [0]\n')
+    proc = subprocess.run(swarm_cmd("deploy", "status", str(bad)), capture_output=True,
+                          text=True, cwd=ROOT)
+    assert proc.returncode == 2
+    assert "hosts.a.address: missing" in proc.stderr
+
+
+@pytest.mark.unit
+def test_command_lines():
+    inv = parse_inventory(tomllib.loads(EXAMPLE.read_text()), EXAMPLE)
+    host = inv.host_of("robot-2")
+    argv = ssh_argv(host, "echo hi")
+    assert argv[:5] == ["ssh", "-o", "BatchMode=yes", "-o", "ConnectTimeout=10"]
+    assert argv[-2:] == ["pi@192.168.1.22", "echo hi"] and "22" in argv
+    agent = process_argv(inv, "robot-2", "r1", "/w/r1")
+    assert agent[:4] == ["/opt/swarm-map/.venv/bin/python", "-m", "swarm", "agent"]
+    for flag, value in (("--connect", "tls/192.168.1.10:7447"), ("--mode", "client"),
+                        ("--id", "2"), ("--zenoh-config", "/w/r1/zenoh/robot-2.json5")):
+        assert agent[agent.index(flag) + 1] == value
+    router = process_argv(inv, "router", "r1", "/w/r1")
+    assert router[router.index("--listen") + 1] == "tls/0.0.0.0:7447"
+    world = process_argv(inv, "world", "r1", "/w/r1")
+    assert world[world.index("--config") + 1] == "/w/r1/config.json"
+    script = start_script("robot-2", agent, "/w/r1")
+    assert script.startswith("cd /w/r1 && ") and "setsid sh -c" in script
+    assert "> logs/robot-2.log" in script and "echo $? > pids/robot-2.rc" in script
+    up = upload_argv(host, ["a.json5"], "/w/r1/zenoh")
+    assert up[0] == "scp" and up[-1] == "pi@192.168.1.22:/w/r1/zenoh/" and "-P" in up
+    down = download_argv(host, ["/w/r1/logs/*.log"], "out")
+    assert down[-2:] == ["pi@192.168.1.22:/w/r1/logs/*.log", "out"]
+
+
+@pytest.mark.unit
+def test_start_status_signal_scripts_work_in_sh(tmp_path):
+    """The remote side of the launcher, run by a local sh: detached start, status, SIGTERM."""
+    for sub in ("logs", "pids"):
+        (tmp_path / sub).mkdir()
+    d = str(tmp_path)
+
+    def sh(script: str) -> str:
+        return subprocess.run(["sh", "-c", script], capture_output=True, text=True,
+                              timeout=20).stdout
+
+    t0 = time.monotonic()
+    sh(start_script("sleeper", ["sleep", "30"], d))
+    assert time.monotonic() - t0 < 5, "start must not wait for the process"
+    deadline = time.monotonic() + 5
+    while "running" not in (st := sh(status_script(["sleeper", "ghost"], d))):
+        assert time.monotonic() < deadline, st
+        time.sleep(0.05)
+    assert "ghost absent" in st
+    sh(signal_script(["sleeper"], d))
+    deadline = time.monotonic() + 5
+    while "exited" not in (st := sh(status_script(["sleeper"], d))):
+        assert time.monotonic() < deadline, st
+        time.sleep(0.05)
+    assert st.split() == ["sleeper", "exited", "143"]  # 128 + SIGTERM
+
+
+@pytest.mark.unit
+def test_up_runs_the_commands_in_order(tmp_path):
+    """Deployment with a fake runner: what it asks each host to do, in order."""
+    data = inventory(run_id="order", out=str(tmp_path / "out"))
+    inv = parse_inventory(data, tmp_path / "hosts.toml")
+    calls: list[list[str]] = []
+
+    def runner(argv):
+        calls.append(argv)
+        out = ""
+        script = argv[-1]
+        if "&& pwd" in script:
+            out = f"/home/x/{argv[-2]}/order\n"
+        elif "echo ready" in script:
+            out = "ready\n"
+        return subprocess.CompletedProcess(argv, 0, out, "")
+
+    Deployment(inv, runner=runner, echo=lambda _: None).up()
+    started = [c[-1].split("pids/")[1].split(".")[0] for c in calls
+               if c[0] == "ssh" and "setsid" in c[-1]]
+    assert started == ["router", "recorder", "world", "robot-0"]
+    assert sum("setsid" in c[-1] for c in calls if c[-2] == "10.0.0.2") == 1  # agents at once
+    uploads = [c for c in calls if c[0] == "scp"]
+    assert any(c[-1] == "10.0.0.2:/home/x/10.0.0.2/order/zenoh/" for c in uploads)
+    state = json.loads((tmp_path / "out" / "deploy.json").read_text())
+    assert state["state"] == "up" and state["rundirs"]["pi"] == "/home/x/10.0.0.2/order"
+    with pytest.raises(DeployError, match="already up"):
+        Deployment(inv, runner=runner, echo=lambda _: None, fresh=True).up()
+
+
+@pytest.mark.unit
+@pytest.mark.parametrize("unit", ["swarm-agent@.service", "swarm-router.service",
+                                  "swarm-world.service", "swarm-recorder.service"])
+def test_systemd_units_start_real_commands(unit, tmp_path):
+    """Each unit's ExecStart, with its variables filled in, is a command line swarm accepts."""
+    import shlex
+
+    text = (DEPLOY_DIR / "systemd" / unit).read_text()
+    env = dict(ln.split("=", 1) for ln in (DEPLOY_DIR / "systemd" / "swarm.env.example")
+               .read_text().splitlines() if ln and not ln.startswith("#"))
+    env["STATE_DIRECTORY"] = str(tmp_path)
+    line = next(ln for ln in text.splitlines() if ln.startswith("ExecStart="))
+    inner = shlex.split(line.removeprefix("ExecStart=/bin/sh -c "))[0]
+    assert inner.startswith('exec "$SWARM_PYTHON" -m swarm ')
+    for name, value in sorted(env.items(), key=lambda kv: -len(kv[0])):
+        inner = inner.replace(f'"${name}"', shlex.quote(value)).replace(f"${name}", value)
+    argv = shlex.split(inner.replace("%i", "3"))[4:]  # after `exec PYTHON -m swarm`
+    conf = tmp_path / "c.json5"
+    conf.write_text("{}")
+    argv = [conf.as_posix() if a.startswith("/etc/swarm/") else a for a in argv]
+    proc = subprocess.run(swarm_cmd(*argv, "--help"), capture_output=True, text=True, cwd=ROOT)
+    assert proc.returncode == 0, f"{unit}: {argv}: {proc.stderr}"
+
+
+# -- the SSH launcher against real sshd daemons -----------------------------------------
+
+SSHD_CONFIG = """\
+ListenAddress {address}
+Port 22
+HostKey {dir}/host_key
+AuthorizedKeysFile {dir}/authorized_keys
+PidFile {dir}/sshd-{name}.pid
+PermitRootLogin prohibit-password
+PasswordAuthentication no
+KbdInteractiveAuthentication no
+UsePAM no
+StrictModes no
+Subsystem sftp internal-sftp
+LogLevel ERROR
+"""
+
+
+@pytest.fixture(scope="module")
+def ssh_lab(tmp_path_factory):
+    """Hosts srv, h1, h2 each with an sshd on its address, and an operator host `op`."""
+    why = netns_unavailable()
+    sshd = shutil.which("sshd") or "/usr/sbin/sshd"
+    if why:
+        pytest.skip(why)
+    if not os.path.exists(sshd) or shutil.which("ssh") is None:
+        pytest.skip("openssh-server is not installed; `make deploy-deps` installs it")
+    d = tmp_path_factory.mktemp("ssh")
+    subprocess.run(["ssh-keygen", "-q", "-t", "ed25519", "-N", "", "-f", str(d / "host_key")],
+                   check=True)
+    subprocess.run(["ssh-keygen", "-q", "-t", "ed25519", "-N", "", "-f", str(d / "id")],
+                   check=True)
+    shutil.copy(d / "id.pub", d / "authorized_keys")
+    os.makedirs("/run/sshd", mode=0o755, exist_ok=True)  # sshd's privilege separation dir
+    lab = Lab(f"{os.getpid()}d")
+    try:
+        for name in ("srv", "h1", "h2", "op"):
+            host = lab.add(name)
+            if name == "op":
+                continue
+            cfg = d / f"sshd-{name}.conf"
+            cfg.write_text(SSHD_CONFIG.format(address=host.address, dir=d, name=name))
+            lab.run(name, [sshd, "-D", "-e", "-f", str(cfg)], d / f"sshd-{name}.log")
+        deadline = time.monotonic() + 20
+        for name in ("srv", "h1", "h2"):
+            while True:  # sshd listens once its port is bound
+                ss = subprocess.run(lab.argv(name, ["ss", "-tlnH"]), capture_output=True,
+                                    text=True).stdout
+                if ":22 " in ss:
+                    break
+                assert time.monotonic() < deadline, (d / f"sshd-{name}.log").read_text()
+                time.sleep(0.1)
+        yield lab, d
+    finally:
+        lab.close()
+
+
+@pytest.mark.net
+def test_deploy_up_status_down_over_ssh(ssh_lab, certs, tmp_path, swarm_run):
+    """`swarm deploy` on an operator host starts a secure run over SSH on three others; the
+    logs and the MCAP come back and the run equals the same seed on one machine."""
+    lab, d = ssh_lab
+    _, local = swarm_run(*BASE)
+    hosts = {n: lab.hosts[n].address for n in ("srv", "h1", "h2")}
+    out = tmp_path / "out"
+    inv = tmp_path / "hosts.toml"
+    inv.write_text(f"""
+run_id = "deploy-test-{os.getpid()}"
+profile = "secure"
+certs = "{certs}"
+out = "{out}"
+join_timeout = 60
+[settings]
+world = "rooms1"
+robots = 3
+iterations = 260
+seed = 3
+[zenoh]
+transport = {{ shared_memory = {{ enabled = false }} }}
+[defaults]
+user = "root"
+python = "{sys.executable}"
+identity = "{d / 'id'}"
+ssh_options = ["-o", "UserKnownHostsFile={d / 'known_hosts'}",
+               "-o", "StrictHostKeyChecking=accept-new", "-o", "LogLevel=ERROR"]
+[hosts.station]
+address = "{hosts['srv']}"
+roles = ["router", "world", "recorder"]
+workdir = "{tmp_path / 'station'}"
+[hosts.pi-1]
+address = "{hosts['h1']}"
+robots = [0, 1]
+workdir = "{tmp_path / 'pi-1'}"
+[hosts.pi-2]
+address = "{hosts['h2']}"
+robots = [2]
+workdir = "{tmp_path / 'pi-2'}"
+""")
+    load_inventory(inv)
+
+    def deploy(*args: str, timeout: float = 120) -> subprocess.CompletedProcess:
+        return subprocess.run(lab.argv("op", swarm_cmd("deploy", *args, str(inv))),
+                              capture_output=True, text=True, cwd=ROOT, timeout=timeout)
+
+    began = time.monotonic()
+    up = deploy("up")
+    t_up = time.monotonic() - began
+    assert up.returncode == 0, up.stderr + up.stdout
+    st = deploy("status")
+    assert st.returncode == 0 and "robot-2" in st.stdout and "pi-2" in st.stdout, st.stdout
+    deadline = time.monotonic() + 150
+    while deploy("status").returncode == 0:  # 0 while the world runs
+        assert time.monotonic() < deadline, "the deployed run did not end"
+        time.sleep(1.0)
+    t_run = time.monotonic() - began
+    down = deploy("down")
+    wall = time.monotonic() - began
+    assert down.returncode == 0, down.stderr + down.stdout
+    assert (out / "run.mcap").exists() and (out / "summary.json").exists()
+    assert {"router.log", "world.log", "recorder.log", "robot-0.log", "robot-2.log"} <= {
+        p.name for p in (out / "logs").iterdir()}
+    # each host got only its own secrets
+    pi2 = tmp_path / "pi-2" / f"deploy-test-{os.getpid()}" / "certs"
+    assert sorted(p.name for p in pi2.iterdir()) == ["ca.crt", "robot-2.crt", "robot-2.key"]
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["iterations"] == 260
+    assert figures(summary) == figures(local)
+    print(f"\ndeploy over ssh: up {t_up:.1f} s, run ended {t_run:.1f} s, down done {wall:.1f} s "
+          "(260 ticks on 3 hosts)")
