@@ -129,6 +129,9 @@ def _sigmoid(x: np.ndarray) -> np.ndarray:
     return 1.0 / (1.0 + np.exp(-x))
 
 
+KNOWN_EPS = 1e-3  # [log-odds] the smallest evidence a merge leaves on a cell seen by both
+
+
 def fuse_occupancy(mine: np.ndarray, theirs: np.ndarray, rule: str, l_max: float) -> np.ndarray:
     """Fused log-odds of cells where the peer knows something.
 
@@ -144,6 +147,9 @@ def fuse_occupancy(mine: np.ndarray, theirs: np.ndarray, rule: str, l_max: float
         p = 0.5 * (_sigmoid(mine64) + _sigmoid(theirs64))
         p = np.clip(p, 1e-12, 1 - 1e-12)
         both = np.log(p / (1.0 - p))
+        # a cell both robots saw stays known when they disagree completely (p = 0.5 would
+        # read as never seen): the least evidence, on this robot's side
+        both = np.where(both == 0.0, np.copysign(KNOWN_EPS, mine64), both)
         out = np.where(mine64 == 0, theirs64, both)
     return np.clip(out, -l_max, l_max).astype(mine.dtype)
 
