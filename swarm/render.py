@@ -10,6 +10,16 @@ import numpy as np
 from swarm.world import World
 
 
+def draw_sector_grid(ax, world: World, *, color: str, linewidth: float) -> None:
+    """The sector boundaries as dashed lines (the world's outline is drawn as walls)."""
+    cols, rows = world.sectors
+    sw, sh = world.sector_size
+    for c in range(1, cols):
+        ax.axvline(c * sw, color=color, linestyle="--", linewidth=linewidth)
+    for r in range(1, rows):
+        ax.axhline(r * sh, color=color, linestyle="--", linewidth=linewidth)
+
+
 def render_world(
     world: World,
     path: str | Path,
@@ -34,12 +44,7 @@ def render_world(
         Rectangle((x0, y0), x1 - x0, y1 - y0, facecolor="tab:green", alpha=0.15, label="start")
     )
 
-    cols, rows = world.sectors
-    sw, sh = world.sector_size
-    for c in range(1, cols):
-        ax.axvline(c * sw, color="0.6", linestyle="--", linewidth=0.7)
-    for r in range(1, rows):
-        ax.axhline(r * sh, color="0.6", linestyle="--", linewidth=0.7)
+    draw_sector_grid(ax, world, color="0.6", linewidth=0.7)
     for i in range(world.n_sectors):
         sx0, sy0, _, _ = world.sector_bounds(i)
         ax.text(sx0 + 0.15, sy0 + 0.15, str(i), fontsize=7, color="0.45", ha="left", va="bottom")
@@ -107,12 +112,7 @@ def render_run(run_path: str | Path, path: str | Path, max_robots: int = 10) -> 
     world = data.world
     ax.add_collection(LineCollection(world.all_walls.reshape(-1, 2, 2), colors="black",
                                      linewidths=1.8))
-    cols, rows = world.sectors
-    sw, sh = world.sector_size
-    for c in range(1, cols):
-        ax.axvline(c * sw, color="0.75", linestyle="--", linewidth=0.6)
-    for r in range(1, rows):
-        ax.axhline(r * sh, color="0.75", linestyle="--", linewidth=0.6)
+    draw_sector_grid(ax, world, color="0.75", linewidth=0.6)
     for k, traj in sorted(data.trajectories.items()):
         pts = np.asarray(traj).reshape(-1, 2)
         if len(pts):

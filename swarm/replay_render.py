@@ -30,6 +30,7 @@ from swarm.foxglove import robot_color
 from swarm.geometry import Pose2D
 from swarm.mcaplog import RunLog
 from swarm.messages import MapSnapshot, Truth
+from swarm.render import draw_sector_grid
 from swarm.settings import Settings
 from swarm.world import World, load_world, parse_world
 
@@ -175,7 +176,6 @@ class _WorldView:
                           dpi=dpi)
         self.canvas = FigureCanvasAgg(self.fig)
         ax = self.ax = self.fig.add_subplot(1, 1, 1)
-        cols, rows = world.sectors
         sw, sh = world.sector_size
         self.sectors = []
         self.labels = []
@@ -185,10 +185,7 @@ class _WorldView:
                                                        facecolor="white", alpha=0.0)))
             self.labels.append(ax.text(x0 + 0.15, y0 + sh - 0.15, "", fontsize=6, ha="left",
                                        va="top", color="0.25"))
-        for c in range(1, cols):
-            ax.axvline(c * sw, color="0.75", linestyle="--", linewidth=0.6)
-        for r in range(1, rows):
-            ax.axhline(r * sh, color="0.75", linestyle="--", linewidth=0.6)
+        draw_sector_grid(ax, world, color="0.75", linewidth=0.6)
         ax.add_collection(LineCollection(world.all_walls.reshape(-1, 2, 2), colors="black",
                                          linewidths=1.8))
         self.links = ax.add_collection(LineCollection([], colors="tab:purple",
