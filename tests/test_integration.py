@@ -14,6 +14,7 @@ from hypothesis import strategies as st
 from swarm import codec, metrics
 from swarm.geometry import Pose2D, wrap_angle
 from swarm.integration import (
+    KNOWN_EPS,
     IntegrationSchedule,
     frame_transform,
     fuse_occupancy,
@@ -112,8 +113,9 @@ def test_fuse_average_is_the_mean_of_probabilities():
     p = 0.5 * (sig + sig2)
     want = np.log(p / (1 - p))
     assert out[0] == np.float32(1.0)  # only theirs known: theirs
-    np.testing.assert_allclose(out[1:], want[1:], rtol=1e-6)  # both (or theirs=0): mean
-    assert out[2] == pytest.approx(0.0, abs=1e-6)  # -1 and +1 cancel
+    np.testing.assert_allclose(out[[1, 3]], want[[1, 3]], rtol=1e-6)  # both (or theirs=0): mean
+    # -1 and +1 cancel exactly: the cell stays known, with the least evidence, on mine's side
+    assert out[2] == np.float32(-KNOWN_EPS)
     assert out.dtype == np.float32
 
 
