@@ -612,15 +612,10 @@ def team_curve(run_dir: Path) -> list[tuple[int, float]]:
     from swarm.geometry import Pose2D
     from swarm.mcaplog import open_run
     from swarm.messages import MapSnapshot, Truth
-    from swarm.world import load_world, parse_world
+    from swarm.summary import run_header
 
     log = open_run(run_dir)
-    meta = log.metadata()
-    meta.pop("run_id", None)
-    s = Settings.from_dict(meta)
-    att = log.attachments()
-    world = (parse_world(att["world.toml"].decode(), "world.toml") if "world.toml" in att
-             else load_world(s.world))
+    _, s, world = run_header(log)
     starts: dict[int, Pose2D] = {}
     maps: dict[int, TileMap] = {}
     sectors: dict[int, np.ndarray] = {}

@@ -217,9 +217,9 @@ def _read_streams(log: RunLog, k: int) -> _Streams:
 
 
 def _settings(log: RunLog) -> Settings:
-    meta = dict(log.metadata())
-    meta.pop("run_id", None)
-    return Settings.from_dict(meta)
+    from swarm.summary import run_header
+
+    return run_header(log)[1]
 
 
 def _restarts(st: _Streams, k: int) -> list[tuple[int, int | None]]:

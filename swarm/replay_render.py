@@ -32,7 +32,7 @@ from swarm.mcaplog import RunLog
 from swarm.messages import MapSnapshot, Truth
 from swarm.render import draw_sector_grid
 from swarm.settings import Settings
-from swarm.world import World, load_world, parse_world
+from swarm.world import World
 
 __all__ = ["RenderReport", "Timeline", "load_timeline", "render_replay", "select_ticks"]
 
@@ -60,12 +60,9 @@ class Timeline:
 
 
 def load_timeline(log: RunLog) -> Timeline:
-    meta = dict(log.metadata())
-    run_id = str(meta.pop("run_id", ""))
-    settings = Settings.from_dict(meta)
-    att = log.attachments()
-    world = (parse_world(att["world.toml"].decode(), "world.toml") if "world.toml" in att
-             else load_world(settings.world))
+    from swarm.summary import run_header
+
+    run_id, settings, world = run_header(log)
     tl = Timeline(settings, world, run_id)
     topics = [t for t in log.topics()
               if t == "/zenoh/world/truth" or (t.startswith("/zenoh/robot/") and t.endswith("/map"))]

@@ -47,14 +47,20 @@ class RunData:
     wall_time_s: float | None = None
 
 
-def load(log: RunLog, *, curves: bool = True) -> RunData:
-    """One pass over a run's log."""
-    meta = log.metadata()
+def run_header(log: RunLog) -> tuple[str, Settings, World]:
+    """(run id, settings, world) of a logged run: its `run` metadata and `world.toml`."""
+    meta = dict(log.metadata())
     run_id = str(meta.pop("run_id", ""))
     settings = Settings.from_dict(meta)
     att = log.attachments()
     world = (parse_world(att["world.toml"].decode(), "world.toml") if "world.toml" in att
              else load_world(settings.world))
+    return run_id, settings, world
+
+
+def load(log: RunLog, *, curves: bool = True) -> RunData:
+    """One pass over a run's log."""
+    run_id, settings, world = run_header(log)
     data = RunData(settings, world, run_id)
     for k in range(settings.robots):
         data.collisions[k] = 0
