@@ -47,8 +47,9 @@ deploy-deps:
 	if [ -z "$$missing" ]; then exit 0; fi; \
 	if [ "$$(id -u)" = 0 ] && command -v apt-get >/dev/null 2>&1; then \
 		echo "deploy-deps: installing iproute2 openssl openssh-client openssh-server (missing:$$missing)"; \
-		apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq --no-install-recommends \
-			iproute2 openssl openssh-client openssh-server >/dev/null; \
+		{ apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq --no-install-recommends \
+			iproute2 openssl openssh-client openssh-server >/dev/null; } \
+			|| echo "deploy-deps: the install failed: the deploy tests will skip, saying why"; \
 	else \
 		echo "deploy-deps: missing$$missing (not root or no apt-get): the deploy tests will skip"; \
 	fi
