@@ -17,6 +17,7 @@ so a lost share or a restart never corrupts a map silently.
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass, field
 
 import msgpack
@@ -93,8 +94,12 @@ class Encoded:
     full_bytes: int  # the same map sent whole, quantised and compressed
 
 
-def encode_share(robot: RobotMap, link: PeerLink, settings: Settings) -> Encoded:
-    """The delta for one peer, advancing the link as if the peer received it."""
+def encode_share(robot: RobotMap, link: PeerLink, settings: Settings,
+                 full_size: Callable[[], int] | None = None) -> Encoded:
+    """The delta for one peer, advancing the link as if the peer received it.
+
+    `full_size` gives the whole map's size for the comparison figure (a caller sharing
+    with several peers in one tick computes it once); by default it is computed here."""
     full = link.ref_out_seq < 0 or link.peer_wants_full
     floats, versions = map_tiles(robot, None if full else link.versions_out)
     body = []
@@ -112,7 +117,8 @@ def encode_share(robot: RobotMap, link: PeerLink, settings: Settings) -> Encoded
             if d.any():
                 body.append([layer, tx, ty, DIFF, d.tobytes()])
     blob = compress(msgpack.packb(body, use_bin_type=True))
-    full_bytes = len(blob) if full else full_map_bytes(robot, settings)
+    full_bytes = len(blob) if full else (full_size() if full_size is not None
+                                         else full_map_bytes(robot, settings))
     base = -1 if full else link.ref_out_seq
     seq = link.out_seq
     link.ref_out, link.ref_out_seq, link.versions_out = new_ref, seq, versions

@@ -13,6 +13,7 @@ The process layer (`robot_agent`) only moves these messages over Zenoh.
 
 from __future__ import annotations
 
+import functools
 import pickle
 from dataclasses import dataclass, field
 
@@ -85,6 +86,8 @@ class RobotBrain:
         out: list[Share] = []
         if not self.s.integration:
             return out
+        # the whole map's size (for `full_map_bytes`) is the same for every peer this tick
+        full_size = functools.cache(lambda: delta.full_map_bytes(self.map, self.s))
         for n in sorted(sense.neighbours, key=lambda n: n.robot):
             if n.robot == self.id or n.range > self.s.radius:
                 continue
@@ -92,7 +95,7 @@ class RobotBrain:
                 continue
             link = self.links.setdefault(n.robot, delta.PeerLink())
             want_full = link.want_full
-            enc = delta.encode_share(self.map, link, self.s)
+            enc = delta.encode_share(self.map, link, self.s, full_size)
             out.append(Share(t=sense.t, sender=self.id, to=n.robot, pose=sense.pose,
                              bearing=n.bearing, map_time=self.map.time, tiles=enc.blob,
                              tile_count=enc.tiles, full_bytes=enc.full_bytes, seq=enc.seq,
