@@ -143,9 +143,11 @@ class DeltaTracker:
 
     sent: dict[int, dict[TileKey, int]] = field(default_factory=dict)
 
-    def delta(self, robot: RobotMap, peer: int) -> tuple[bytes, int, dict[TileKey, int]]:
-        """(compressed delta block, tile count, versions to commit once sent)."""
-        tiles, versions = map_tiles(robot, self.sent.get(peer))
+    def delta(self, robot: RobotMap, peer: int, *, full: bool = False
+              ) -> tuple[bytes, int, dict[TileKey, int]]:
+        """(compressed delta block, tile count, versions to commit once sent); `full`
+        sends every tile (a keyframe)."""
+        tiles, versions = map_tiles(robot, None if full else self.sent.get(peer))
         return encode_tiles(tiles), len(tiles), versions
 
     def commit(self, peer: int, versions: dict[TileKey, int]) -> None:

@@ -200,14 +200,12 @@ class RobotBrain:
     def snapshot(self, t: int, keyframe: bool = False) -> MapSnapshot:
         """The tiles changed since the last snapshot; every KEYFRAME_EVERY-th has all."""
         keyframe = keyframe or self.snapshots % KEYFRAME_EVERY == 0
-        since = None if keyframe else self.deltas.sent.get(SNAPSHOT_PEER)
-        tiles, versions = codec.map_tiles(self.map, since)
+        blob, count, versions = self.deltas.delta(self.map, SNAPSHOT_PEER, full=keyframe)
         self.deltas.commit(SNAPSHOT_PEER, versions)
         self.snapshots += 1
         pose = self.sense.pose if self.sense is not None else (0.0, 0.0, 0.0)
         return MapSnapshot(t=t, robot=self.id, keyframe=keyframe, pose=pose,
-                           map_time=self.map.time, tiles=codec.encode_tiles(tiles),
-                           tile_count=len(tiles))
+                           map_time=self.map.time, tiles=blob, tile_count=count)
 
     # -- checkpoints -----------------------------------------------------------------
     def checkpoint(self) -> bytes:
