@@ -122,9 +122,12 @@ def test_frozen_agent_is_declared_dead_then_rejoins(tmp_path):
 
 
 def test_fuzzed_run_equals_the_clean_run(tmp_path):
-    clean = run_swarm(tmp_path / "clean", *RUN)
+    # Both paced at 3x real time (260 ticks: 8.7 s), so the fuzzer overlaps the run on any
+    # machine; pacing changes when ticks happen, never what they compute.
+    paced = (*RUN, "--realtime", "3")
+    clean = run_swarm(tmp_path / "clean", *paced)
     endpoint = free_tcp_endpoint()
-    run = subprocess.Popen(swarm_cmd("run", *RUN, "--out", str(tmp_path / "fuzzed"), "--quiet",
+    run = subprocess.Popen(swarm_cmd("run", *paced, "--out", str(tmp_path / "fuzzed"), "--quiet",
                                      "--listen", endpoint, "--run-id", "fuzzed"),
                            cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE)
     try:
@@ -152,14 +155,16 @@ def test_fuzzed_run_equals_the_clean_run(tmp_path):
 def test_chaos_soak_the_run_completes(tmp_path):
     endpoint = free_tcp_endpoint()
     out = tmp_path / "soak"
+    # Paced at 2x real time, so the 400 ticks last 20 s however fast the machine: chaos
+    # (seed 3) kills at about 0.1, 4.9 and 7.1 s of its run, all inside the run.
     run = subprocess.Popen(swarm_cmd("run", "--robots", "5", "--iterations", "400", "--seed", "2",
                                      "--out", str(out), "--quiet", "--listen", endpoint,
-                                     "--run-id", "soak"),
+                                     "--run-id", "soak", "--realtime", "2"),
                            cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE)
     try:
         time.sleep(4.0)
         chaos = subprocess.run(swarm_cmd("chaos", "--connect", endpoint, "--run-id", "soak",
-                                         "--kill-rate", "0.4", "--seed", "1", "--duration", "60",
+                                         "--kill-rate", "0.5", "--seed", "3", "--duration", "60",
                                          "--log-dir", str(out / "logs")),
                                cwd=ROOT, capture_output=True, text=True, timeout=240)
         assert chaos.returncode == 0, chaos.stderr[-2000:]
