@@ -94,6 +94,10 @@ class PheromoneMap:
         self.keep = 1.0 - settings.rho
         self._disc_cache: tuple[np.ndarray, np.ndarray] | None = None
 
+    def __getstate__(self) -> dict:
+        # the disc is derived from the settings (0.7 MB): not worth a checkpoint's bytes
+        return {**self.__dict__, "_disc_cache": None}
+
     def window(self, ix0: int, iy0: int, ix1: int, iy1: int) -> tuple[slice, slice, int, int]:
         """A tile-aligned window (see TileGrid.window) with the stamps kept aligned."""
         out = self.grid.window(ix0, iy0, ix1, iy1)

@@ -82,7 +82,7 @@ class Settings:
     bearing_noise: float = _s(0.01, "rad", "rendezvous bearing noise std")
     # --- runtime -------------------------------------------------------------------
     log_every: int = _s(10, "ticks", "map snapshots to the log every this many ticks")
-    checkpoint_every: int = _s(10, "ticks", "agent and world checkpoints every this many ticks")
+    checkpoint_every: int = _s(50, "ticks", "agent checkpoints every this many ticks (the world's: every tick)")
     share_timeout: float = _s(30.0, "s", "longest wait for an announced share (a dead "
                               "sender is not waited for: this only bounds a stuck one)")
     tick_timeout: float = _s(30.0, "s", "longest wait of the world for a robot's cmd (a "

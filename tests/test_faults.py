@@ -63,8 +63,11 @@ def test_agent_killed_and_restarted_resumes_from_its_checkpoint(tmp_path):
     archived = sorted((out / "checkpoints").glob("*robot-1.ckpt.resumed-*"))
     assert archived, "the agent resumed from a checkpoint"
     before = RobotBrain.restore(archived[-1].read_bytes())
-    # checkpoints every 10 ticks (staggered by robot id): the last one before the kill
-    assert before.last_tick >= 135 and before.counters.integrations > 0
+    # checkpoints every `checkpoint_every` ticks, staggered by robot id: the last one
+    # before the kill (tick 150) is at most that many ticks old
+    every = before.s.checkpoint_every
+    last = max(t for t in range(150) if (t + 1) % every == 0)
+    assert before.last_tick >= last - 5 and before.counters.integrations > 0
     final = final_map(out, 1, before.s)
     c = before.s.cell_size
     for layer in ("trace", "occupancy"):

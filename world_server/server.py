@@ -21,7 +21,7 @@ from pathlib import Path
 
 import zenoh
 
-from swarm.atomic import write_atomic
+from swarm.atomic import SlotFile
 from swarm.errors import MessageError
 from swarm.keys import PROTOCOL_VERSION, Keys
 from swarm.messages import Cmd, Event, Inbox, JoinReply, JoinRequest, RunInfo, Sent
@@ -67,8 +67,10 @@ class WorldServer:
         self._lock = threading.Lock()
         self.rejected: dict[str, int] = {}
         self.resumed = False
-        if checkpoint is not None and checkpoint.exists():
-            state = pickle.loads(checkpoint.read_bytes())
+        self._ckpt = SlotFile(checkpoint) if checkpoint is not None else None
+        blob = SlotFile.read(checkpoint) if checkpoint is not None else None
+        if blob is not None:
+            state = pickle.loads(blob)
             self.sim.restore(state["sim"])
             self.joined = set(state["joined"])
             self.clock = state["clock"]
@@ -188,12 +190,15 @@ class WorldServer:
         return False
 
     def save_checkpoint(self) -> None:
-        """Every tick (a few kB): a restarted world resumes exactly where this one was."""
+        """Every tick, before the next sense goes out (a few kB, written in place into a
+        two-slot file): a restarted world resumes at this tick or, if it died in the middle
+        of this write, at the one before, which every agent can still answer."""
         with self._lock:
             joined = sorted(self.joined)
-        assert self.checkpoint_path is not None
-        write_atomic(self.checkpoint_path, pickle.dumps(
-            {"sim": self.sim.checkpoint(), "joined": joined, "clock": self.clock}), fsync=False)
+        assert self._ckpt is not None
+        self._ckpt.write(pickle.dumps(
+            {"sim": self.sim.checkpoint(), "joined": joined, "clock": self.clock},
+            protocol=pickle.HIGHEST_PROTOCOL))
 
     def wait_for_robots(self, presence: Presence) -> bool:
         if self.resumed:  # robots keep running while the world is away: no new joins needed
@@ -289,6 +294,8 @@ class WorldServer:
             join_q.undeclare()
             info_q.undeclare()
             token.undeclare()
+            if self._ckpt is not None:
+                self._ckpt.close()
 
 
 def serve(conf: zenoh.Config, settings: Settings, world: World, run_id: str, *,
