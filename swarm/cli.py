@@ -5,6 +5,7 @@ from __future__ import annotations
 import json
 import logging
 import os
+import time
 import sys
 from pathlib import Path
 
@@ -236,9 +237,16 @@ def agent(mode, connect, run_id, zenoh_config, robot, checkpoint_dir, join_timeo
               help="MCAP file or directory (a restarted recorder writes run.1.mcap, ...).")
 @click.option("--ready-file", type=click.Path(dir_okay=False, path_type=Path), default=None,
               help="Write this file once the recorder listens.")
-def record(mode, connect, run_id, zenoh_config, out, ready_file) -> None:
+@click.option("--nice", "niceness", type=click.IntRange(0, 19), default=0, show_default=True,
+              help="Lower the recorder's CPU priority by this much (`swarm run` uses 10): on "
+                   "a machine it shares with the robots it then takes the idle time and "
+                   "catches up from its queue, instead of slowing the clock.")
+def record(mode, connect, run_id, zenoh_config, out, ready_file, niceness) -> None:
     """The recorder: every message of the run into one MCAP file."""
     from swarm.recorder import record as rec
+
+    if niceness:
+        os.nice(niceness)  # before Zenoh starts its threads, which inherit it
 
     sys.exit(rec(_zconf(mode, connect, zenoh_config), run_id, out, ready_file=ready_file))
 
@@ -726,7 +734,11 @@ def main() -> None:
 
         name = "-".join(a.lstrip("-") for a in sys.argv[1:4]).replace("/", "_")
         Path(profile_dir).mkdir(parents=True, exist_ok=True)
-        profiler = cProfile.Profile()
+        # SWARM_PROFILE_CLOCK=cpu: the main thread's CPU time, which on a busy machine
+        # is what a function costs (wall time there also counts waiting for a core)
+        clock = time.thread_time if os.environ.get("SWARM_PROFILE_CLOCK") == "cpu" \
+            else time.perf_counter
+        profiler = cProfile.Profile(clock)
         try:
             profiler.runcall(cli, auto_envvar_prefix="SWARM", standalone_mode=False)
         finally:

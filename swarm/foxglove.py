@@ -163,9 +163,15 @@ def grid_to_array(msg: Grid) -> tuple[np.ndarray, tuple[float, float], float, st
 
 def occupancy_percent(logodds: np.ndarray) -> np.ndarray:
     """Log-odds -> int8 occupancy percent (ROS convention): -1 unknown (l == 0), else 0..100."""
-    l_odds = np.asarray(logodds, dtype=np.float64)
-    p = 1.0 / (1.0 + np.exp(-np.clip(l_odds, -50.0, 50.0)))
-    out = np.clip(np.rint(100.0 * p), 0, 100).astype(np.int8)
+    l_odds = np.asarray(logodds, dtype=np.float32)  # what the maps hold: no float64 pass
+    p = np.clip(l_odds, -50.0, 50.0)
+    np.negative(p, out=p)
+    np.exp(p, out=p)
+    p += 1.0
+    np.divide(100.0, p, out=p)
+    np.rint(p, out=p)
+    np.clip(p, 0, 100, out=p)
+    out = p.astype(np.int8)
     out[l_odds == 0.0] = -1
     return out
 

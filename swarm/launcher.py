@@ -29,6 +29,9 @@ def new_run_id(settings: Settings) -> str:
 
 
 FAULT_ACTIONS = ("kill", "restart", "freeze")
+# The recorder is not on the lock-step's critical path: at a lower priority it uses the
+# cores' idle time and catches up from its queue (measured: see README, Speed).
+RECORDER_NICE = 10
 
 
 @dataclass(frozen=True)
@@ -186,7 +189,8 @@ class Launcher:
         rec_ready = self.out / "recorder.ready"
         rec_ready.unlink(missing_ok=True)
         self.spawn("recorder", ["record", *self._common("recorder"), "--out",
-                                str(self.out / "run.mcap"), "--ready-file", str(rec_ready)])
+                                str(self.out / "run.mcap"), "--ready-file", str(rec_ready),
+                                "--nice", str(RECORDER_NICE)])
         # the clock must not start before the recorder listens, or the log lacks tick 0
         deadline = time.monotonic() + 30
         while not rec_ready.exists():

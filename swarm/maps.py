@@ -171,20 +171,19 @@ class PheromoneMap:
         dx = ox + (ix * c - pose.x)
         dy = oy + (iy * c - pose.y)
         ahead = dx * hc + dy * hs  # [m] along the heading
-        sel = np.flatnonzero(ahead >= 0.0)
-        dx, dy, ahead = dx[sel], dy[sel], ahead[sel]
         d2 = dx * dx + dy * dy
-        inside = np.flatnonzero(d2 <= rd * rd)
-        sel, dx, dy, d2, ahead = sel[inside], dx[inside], dy[inside], d2[inside], ahead[inside]
+        sel = np.flatnonzero((ahead >= 0.0) & (d2 <= rd * rd))  # the front half-disc
+        dx, dy, d2, ahead = dx[sel], dy[sel], d2[sel], ahead[sel]
         bearing = np.arctan2(dy * hc - dx * hs, ahead)  # body frame [rad]
         ranges = np.minimum(np.asarray(ranges, dtype=np.float64), s.laser_range)
         angles = np.asarray(angles, dtype=np.float64)
         a0, da = angles[0], (angles[-1] - angles[0]) / (len(angles) - 1)
         beam = np.rint((bearing - a0) / da).astype(np.intp)
         np.clip(beam, 0, len(angles) - 1, out=beam)
-        seen = d2 <= ranges[beam] ** 2
-        qy = dj[sel][seen] + (iy - wy0)
-        qx = di[sel][seen] + (ix - wx0)
+        seen = np.flatnonzero(d2 <= ranges[beam] ** 2)
+        cells = sel[seen]
+        qy = dj[cells] + (iy - wy0)
+        qx = di[cells] + (ix - wx0)
         d2 = d2[seen]
         raw = vals[qy, qx]
         old = np.where(np.isnan(raw), s.tau0, raw * self.decay((t - 1) - stamp[qy, qx]))

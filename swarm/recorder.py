@@ -75,6 +75,7 @@ class Recorder:
         self.settings: Settings | None = None
         self.world: World | None = None
         self.maps: dict[int, TileMap] = {}
+        self.estimates: dict[int, tuple[int, float, float, float]] = {}  # k -> (t, pose)
         self.dt = 0.1
         self.last_ns = 0
         self.ended = False
@@ -151,12 +152,14 @@ class Recorder:
             scan = foxglove.laser_scan(msg.ranges, frame_id=f"robot_{k}", stamp_ns=ns,
                                        start_angle=float(ang[0]), end_angle=float(ang[-1]))
             self.w.write_proto(f"/robot_{k}/scan", scan, ns)
-        x, y, th = msg.pose
-        self.w.write_proto("/tf", foxglove.frame_transforms(
-            [(f"robot_{k}/map", f"robot_{k}", x, y, th)], ns), ns)
+        # the pose estimate goes out with the tick's truth, which the world sends after
+        # every sense of the tick: one /tf message per tick instead of one per robot more
+        self.estimates[k] = (msg.t, *msg.pose)
 
     def _truth(self, msg: Truth, ns: int) -> None:
-        tfs = [("world", f"robot_{k}/map", x, y, th) for k, x, y, th in msg.starts]
+        tfs = [(f"robot_{k}/map", f"robot_{k}", x, y, th)
+               for k, (t, x, y, th) in sorted(self.estimates.items()) if t == msg.t]
+        tfs += [("world", f"robot_{k}/map", x, y, th) for k, x, y, th in msg.starts]
         tfs += [("world", f"robot_{r.robot}/truth", r.x, r.y, r.theta) for r in msg.robots]
         self.w.write_proto("/tf", foxglove.frame_transforms(tfs, ns), ns)
         pos = {r.robot: (r.x, r.y) for r in msg.robots}

@@ -133,10 +133,16 @@ class WorldSim:
             r.body.velocity = (0.0, 0.0)
 
     # -- sensing ----------------------------------------------------------------------
-    def scan(self, k: int) -> np.ndarray:
-        """Laser ranges [m] (float32) of robot k, other robots included as discs."""
-        p = self.true_pose(k)
-        circles = np.array([[*self.true_pose(j)[:2], self.s.robot_radius]
+    def scan(self, k: int, poses: dict[int, Pose2D] | None = None) -> np.ndarray:
+        """Laser ranges [m] (float32) of robot k, other robots included as discs.
+
+        `poses`: every robot's true pose this tick, when the caller has them already
+        (reading a pymunk body's pose is slow enough to matter at 20 robots).
+        """
+        if poses is None:
+            poses = {j: self.true_pose(j) for j in self.robots}
+        p = poses[k]
+        circles = np.array([[poses[j].x, poses[j].y, self.s.robot_radius]
                             for j in sorted(self.robots) if j != k]).reshape(-1, 3)
         n = self.angles.size
         ranges = ray_cast(self.walls, np.tile([p.x, p.y], (n, 1)), p.theta + self.angles,
@@ -157,7 +163,7 @@ class WorldSim:
         for k in sorted(alive):
             r = self.robots[k]
             out[k] = Sense(t=self.t, robot=k, pose=tuple(r.odometry.estimate),  # type: ignore[arg-type]
-                           ranges=self.scan(k), neighbours=nbs[k], collided=r.collided,
+                           ranges=self.scan(k, poses), neighbours=nbs[k], collided=r.collided,
                            final=final)
         return out
 
