@@ -20,7 +20,7 @@ from pathlib import Path
 
 import zenoh
 
-from swarm.atomic import write_atomic
+from swarm.atomic import open_atomic, write_atomic
 from swarm.errors import MessageError
 from swarm.keys import PROTOCOL_VERSION, Keys
 from swarm.messages import Event, Inbox, JoinReply, JoinRequest, Sense, Sent, Share, Status
@@ -54,7 +54,6 @@ class Agent:
         self.join_tick: int | None = None  # first tick the world offered when we joined
         self.rejected: dict[str, int] = {}
         self.current: Sense | None = None  # the tick in progress (phase 1 done)
-        self._writer = None  # the checkpoint write in flight
 
     # -- helpers ------------------------------------------------------------------------
     def event(self, kind: str, text: str, reason: str = "", t: int | None = None) -> None:
@@ -217,7 +216,7 @@ class Agent:
         if publish and brain.snapshot_due(sense.t, sense.final):
             put(self.z, self.keys.status(self.id), self.status().encode())
         if self.checkpoint_path is not None and brain.checkpoint_due(sense.t):
-            self._save(brain.checkpoint())
+            self._save()
         for key in [x for x in self.pending if x[0] <= sense.t]:
             for _ in self.pending.pop(key):
                 self.reject(self.keys.share(key[1], self.id),
@@ -281,18 +280,13 @@ class Agent:
         self.event("resync", f"robot {self.id} was left behind; it skips to tick {newest.t}")
         self._start(newest)
 
-    def _save(self, blob: bytes) -> None:
-        """Write a checkpoint off the tick's critical path: the file I/O runs in a thread
-        (it releases the GIL) while the agent waits for its next sense; atomic rename, no
-        fsync, so a killed process leaves the previous or this checkpoint, never half."""
-        import threading
-
-        if self._writer is not None:
-            self._writer.join()  # at most one write in flight, in order
-        assert self.checkpoint_path is not None
-        self._writer = threading.Thread(target=write_atomic, args=(self.checkpoint_path, blob),
-                                        kwargs={"fsync": False}, daemon=True)
-        self._writer.start()
+    def _save(self) -> None:
+        """Stream a checkpoint into its file once the tick's cmd is out (the world is
+        stepping meanwhile): atomic rename, no fsync, so a killed process leaves the
+        previous or this checkpoint, never half of one."""
+        assert self.brain is not None and self.checkpoint_path is not None
+        with open_atomic(self.checkpoint_path) as f:
+            self.brain.checkpoint_into(f)
 
     def status(self) -> Status:
         brain = self.brain
@@ -350,8 +344,6 @@ class Agent:
                     return 1
             return 1
         finally:
-            if self._writer is not None:
-                self._writer.join()
             presence.close()
             box.close()
             token.undeclare()

@@ -2,10 +2,13 @@
 
 from __future__ import annotations
 
+import contextlib
 import os
 import struct
 import zlib
+from collections.abc import Iterator
 from pathlib import Path
+from typing import BinaryIO
 
 
 def write_atomic(path: Path, data: bytes, *, fsync: bool = True) -> None:
@@ -20,6 +23,22 @@ def write_atomic(path: Path, data: bytes, *, fsync: bool = True) -> None:
         f.flush()
         if fsync:
             os.fsync(f.fileno())
+    os.replace(tmp, path)
+
+
+@contextlib.contextmanager
+def open_atomic(path: Path) -> Iterator[BinaryIO]:
+    """A file to stream into that replaces `path` only when the block ends without an
+    error (no fsync: survives a killed process, not a power cut). Streaming spares the
+    whole-file bytes object that `write_atomic` needs (10 MB for an agent's checkpoint)."""
+    path = Path(path)
+    tmp = path.with_suffix(path.suffix + ".tmp")
+    try:
+        with open(tmp, "wb") as f:
+            yield f
+    except BaseException:
+        tmp.unlink(missing_ok=True)
+        raise
     os.replace(tmp, path)
 
 

@@ -5,8 +5,8 @@ from __future__ import annotations
 import json
 import logging
 import os
-import time
 import sys
+import time
 from pathlib import Path
 
 import click

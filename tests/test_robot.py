@@ -144,14 +144,22 @@ def test_a_replay_is_the_run(recorded, uninterrupted):
     assert state_digest(whole) == state_digest(run.brains[0])
 
 
-@pytest.mark.parametrize("cut", [37, 120])
-def test_checkpoint_restore_continues_bit_for_bit(recorded, uninterrupted, cut):
+@pytest.mark.parametrize("cut,streamed", [(37, False), (120, False), (120, True)])
+def test_checkpoint_restore_continues_bit_for_bit(recorded, uninterrupted, cut, streamed,
+                                                 tmp_path):
     run, rec = recorded
     k = 0
     whole, cmds_a, outs_a = uninterrupted
     first = RobotBrain(k, SETTINGS)
     cmds_b, outs_b = replay(first, rec, k, range(cut))
-    blob = first.checkpoint()
+    if streamed:  # what the agent process does: stream into a file, atomically
+        from swarm.atomic import open_atomic
+        with open_atomic(tmp_path / "r.ckpt") as f:
+            first.checkpoint_into(f)
+        blob = (tmp_path / "r.ckpt").read_bytes()
+        assert not list(tmp_path.glob("*.tmp"))
+    else:
+        blob = first.checkpoint()
     del first
     resumed = RobotBrain.restore(blob)
     more_cmds, more_outs = replay(resumed, rec, k, range(cut, TICKS))
