@@ -407,7 +407,7 @@ def system_run(robots: int, iterations: int, out: Path, *, seed: int = 0,
         try:
             code, summary = launcher.run(s, launcher.Launch(
                 out=out, run_id=rid, listen=endpoint, zenoh_config=zenoh_config, quiet=True,
-                progress=False, timeout=timeout))
+                progress=False, timeout=timeout, overwrite=True))  # bench owns its dirs
         except Exception as exc:  # one broken run must not cost the other rows
             code, summary, error = 1, None, f"{type(exc).__name__}: {exc}"
     total_s = time.perf_counter() - t0

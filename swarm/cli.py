@@ -104,9 +104,12 @@ def cli(verbose: int) -> None:
               help="Restart a process with the same identity (it resumes from its checkpoint).")
 @click.option("--freeze", multiple=True, metavar="NAME@T1:T2",
               help="SIGSTOP a process at tick T1 and SIGCONT it at T2.")
+@click.option("--overwrite", is_flag=True,
+              help="Replace an earlier run in OUT (its log, summary, checkpoints, logs); "
+                   "without it such an OUT is refused.")
 def run(world, robots, iterations, strategy, integration, radius, seed, out, run_id, listen,
         zenoh_config, profile, certs, overrides, realtime, timeout, quiet, kill, restart,
-        freeze) -> None:
+        freeze, overwrite) -> None:
     """Run the whole system: router, recorder, world server and one agent per robot.
 
     Writes OUT/run.mcap (open it in Foxglove), OUT/summary.json, OUT/maps.png and prints
@@ -134,7 +137,8 @@ def run(world, robots, iterations, strategy, integration, radius, seed, out, run
     code, _ = launcher.run(s, launcher.Launch(out=out, run_id=rid, listen=listen,
                                               zenoh_config=zenoh_config, quiet=quiet,
                                               progress=not quiet, timeout=timeout,
-                                              faults=faults, profile=profile, certs=certs))
+                                              faults=faults, profile=profile, certs=certs,
+                                              overwrite=overwrite))
     sys.exit(code)
 
 

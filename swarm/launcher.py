@@ -106,6 +106,37 @@ class Launch:
     faults: list[Fault] = field(default_factory=list)
     profile: str | None = None  # deploy profile (local, lan, secure): a config per role
     certs: Path | None = None  # deploy/make-certs.sh output, for the secure profile
+    overwrite: bool = False  # replace an earlier run found in `out`
+
+
+RUN_FILES = ("summary.json", "maps.png", "processes.json", "config.json", "router.ready",
+             "recorder.ready")
+RUN_DIRS = ("checkpoints", "logs")
+
+
+def previous_run(out: Path) -> list[Path]:
+    """What an earlier run left in `out`: its log segments, summary, checkpoints, logs.
+
+    A new run must not start on top of them: the recorder would write its log as the next
+    segment of the old one, the summary would read both, and agents started with the
+    same run id would resume from the old checkpoints."""
+    from swarm.mcaplog import segment_paths
+
+    if not out.is_dir():
+        return []
+    found = segment_paths(out / "run.mcap") + [out / n for n in RUN_FILES]
+    found += [out / n for n in RUN_DIRS]
+    return [p for p in found if p.exists()]
+
+
+def clear_previous_run(out: Path) -> None:
+    import shutil
+
+    for p in previous_run(out):
+        if p.is_dir():
+            shutil.rmtree(p)
+        else:
+            p.unlink()
 
 
 class Launcher:
@@ -370,6 +401,13 @@ def run(settings: Settings, launch: Launch) -> tuple[int, dict[str, Any] | None]
     from swarm.transport import StopFlag
 
     check_run_id(launch.run_id)
+    earlier = previous_run(launch.out)
+    if earlier and not launch.overwrite:
+        names = ", ".join(p.name for p in earlier[:4]) + (", ..." if len(earlier) > 4 else "")
+        print(f"swarm run: --out {launch.out} holds an earlier run ({names}); pass "
+              f"--overwrite to replace it, or choose another --out", file=sys.stderr)
+        return 2, None
+    clear_previous_run(launch.out)
     launcher = Launcher(settings, launch)
     stop = StopFlag()
     started = time.monotonic()

@@ -50,10 +50,11 @@ log = logging.getLogger("swarm.recorder")
 SCHEMA_OF_KIND = {
     "sense": "swarm.Sense", "inbox": "swarm.Inbox", "cmd": "swarm.Cmd", "sent": "swarm.Sent",
     "share": "swarm.Share", "map": "swarm.MapSnapshot", "status": "swarm.Status",
-    "truth": "swarm.Truth", "events": "swarm.Event",
+    "truth": "swarm.Truth", "events": "swarm.Event", "info": "swarm.RunInfo",
 }
 DECODERS: dict[str, type[Message]] = {
     "sense": Sense, "map": MapSnapshot, "status": Status, "truth": Truth, "events": Event,
+    "info": RunInfo,
 }
 SCENE_WALLS_EVERY = 50  # ticks between repeats of the static scene (walls, sectors)
 
@@ -90,7 +91,12 @@ class Recorder:
     def set_info(self, info: RunInfo) -> None:
         if self.settings is not None:
             return
-        self.settings = Settings.from_dict(info.settings)
+        try:
+            self.settings = Settings.from_dict(info.settings)
+        except ValueError as err:  # a forged or foreign info: counted, never fatal
+            self.rejected["settings"] = self.rejected.get("settings", 0) + 1
+            log.warning("run info with bad settings: %s", err)
+            return
         self.dt = self.settings.dt
         try:
             self.world = parse_world(info.world, "world.toml")
@@ -113,7 +119,12 @@ class Recorder:
                 msg = decoder.decode(payload)
             except MessageError as err:
                 self.rejected[err.reason] = self.rejected.get(err.reason, 0) + 1
-        t = getattr(msg, "t", None)
+        if isinstance(msg, RunInfo):
+            if self.settings is None and msg.run_id == self.keys.run_id:
+                self.set_info(msg)  # the world's put at start (or a late query's answer)
+            t = msg.tick
+        else:
+            t = getattr(msg, "t", None)
         if t is None:
             try:  # the tick of any other message, without trusting it further
                 head = msgpack.unpackb(payload, raw=False)

@@ -166,3 +166,23 @@ def test_ctrl_c_leaves_no_process_and_a_readable_log(tmp_path):
         assert sum(1 for _ in reader.iter_messages()) > 100
     summary = json.loads((out / "summary.json").read_text())
     assert 0 < summary["iterations"] < 100000
+
+
+def test_an_earlier_run_in_out_is_refused_unless_overwrite(tmp_path):
+    out = tmp_path / "run"
+    args = ("run", "--robots", "1", "--iterations", "20", "--out", str(out), "--quiet")
+    first = subprocess.run(swarm_cmd(*args, "--run-id", "first"), cwd=ROOT,
+                           capture_output=True, text=True, timeout=120)
+    assert first.returncode == 0, first.stderr[-2000:]
+    again = subprocess.run(swarm_cmd(*args, "--run-id", "second"), cwd=ROOT,
+                           capture_output=True, text=True, timeout=120)
+    assert again.returncode == 2
+    assert "holds an earlier run" in again.stderr and "--overwrite" in again.stderr
+    assert json.loads((out / "summary.json").read_text())["run_id"] == "first"
+    over = subprocess.run(swarm_cmd(*args, "--run-id", "second", "--overwrite"), cwd=ROOT,
+                          capture_output=True, text=True, timeout=120)
+    assert over.returncode == 0, over.stderr[-2000:]
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["run_id"] == "second" and summary["iterations"] == 20
+    assert sorted(p.name for p in out.glob("run*.mcap")) == ["run.mcap"]  # one segment
+    assert not list((out / "checkpoints").glob("first-*"))

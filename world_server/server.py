@@ -110,11 +110,13 @@ class WorldServer:
         except Exception as exc:  # never raise out of a callback
             log.exception("join handler failed: %s", exc)
 
+    def run_info(self) -> RunInfo:
+        return RunInfo(run_id=self.keys.run_id, settings=self.s.to_dict(),
+                       world=self.world.source, tick=self.sim.t)
+
     def _on_info(self, query: zenoh.Query) -> None:
         try:
-            info = RunInfo(run_id=self.keys.run_id, settings=self.s.to_dict(),
-                           world=self.world.source, tick=self.sim.t)
-            query.reply(query.key_expr, info.encode())
+            query.reply(query.key_expr, self.run_info().encode())
         except Exception as exc:  # never raise out of a callback
             log.exception("info handler failed: %s", exc)
 
@@ -231,6 +233,10 @@ class WorldServer:
         cmd_box = Mailbox(self.z, k.all_cmds, capacity=4096, max_poll_s=2e-4)
         presence = Presence(self.z, k.prefix)
         try:
+            # also put, not only served: the recorder, which subscribes to everything, then
+            # has the settings before the first tick even if it never gets to ask (a short
+            # run on a busy machine can end before the recorder's first query)
+            put(self.z, k.info, self.run_info().encode())
             self.event("world-start", f"world '{self.world.name}' up for {s.robots} robots, "
                        f"{s.iterations} iterations" + (f", resumed at tick {self.sim.t}"
                                                        if self.resumed else ""))
