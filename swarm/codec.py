@@ -9,6 +9,7 @@ so a malformed block raises `MessageError` and nothing else.
 from __future__ import annotations
 
 import io
+import threading
 from dataclasses import dataclass, field
 
 import msgpack
@@ -27,12 +28,28 @@ LAYER_DTYPES: dict[str, np.dtype] = {
 Tile = tuple[str, int, int, np.ndarray]  # layer, tx, ty, values [iy, ix]
 TileKey = tuple[str, int, int]
 
-_COMPRESSOR = zstandard.ZstdCompressor(level=3)
-_DECOMPRESSOR = zstandard.ZstdDecompressor()
+# zstandard's (de)compressor objects must not be used by two threads at once (they hold
+# one native context; concurrent use crashed `swarm experiment --jobs 2` with SIGSEGV in
+# backend_c while two trials' summaries were read): one pair per thread.
+_ZSTD = threading.local()
+
+
+def _compressor() -> zstandard.ZstdCompressor:
+    c = getattr(_ZSTD, "compressor", None)
+    if c is None:
+        c = _ZSTD.compressor = zstandard.ZstdCompressor(level=3)
+    return c
+
+
+def _decompressor() -> zstandard.ZstdDecompressor:
+    d = getattr(_ZSTD, "decompressor", None)
+    if d is None:
+        d = _ZSTD.decompressor = zstandard.ZstdDecompressor()
+    return d
 
 
 def compress(data: bytes) -> bytes:
-    return _COMPRESSOR.compress(data)
+    return _compressor().compress(data)
 
 
 def decompress_capped(blob: bytes, cap: int) -> bytes:
@@ -41,7 +58,7 @@ def decompress_capped(blob: bytes, cap: int) -> bytes:
         raise MessageError("tiles", "compressed block is not bytes")
     out = bytearray()
     try:
-        with _DECOMPRESSOR.stream_reader(io.BytesIO(bytes(blob))) as reader:
+        with _decompressor().stream_reader(io.BytesIO(bytes(blob))) as reader:
             while True:
                 chunk = reader.read(min(1 << 20, cap + 1 - len(out)))
                 if not chunk:

@@ -304,3 +304,29 @@ def test_share_with_an_unhashable_layer_is_refused():
     blob = pack([[[1], 0, 0, 0, b""]])
     with pytest.raises(MessageError):
         delta.decode_share(blob, -1, 0, 0, delta.PeerLink(), S)
+
+
+def test_compression_is_safe_from_several_threads():
+    """`swarm experiment --jobs 2` reads two trials' logs at once; one shared zstd context
+    crashed the process (SIGSEGV). Run in a child so that a crash fails this test only."""
+    import subprocess
+    import sys
+    code = """
+import threading, numpy as np
+from swarm.codec import compress, decompress_capped
+rng = np.random.default_rng(0)
+blobs = [rng.integers(0, 4, 300_000, dtype=np.uint8).tobytes() for _ in range(4)]
+bad = []
+def work(b):
+    for _ in range(60):
+        if decompress_capped(compress(b), 1 << 20) != b:
+            bad.append(1)
+ts = [threading.Thread(target=work, args=(b,)) for b in blobs]
+[t.start() for t in ts]
+[t.join() for t in ts]
+print("bad", len(bad))
+"""
+    proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                          timeout=120)
+    assert proc.returncode == 0, f"exit {proc.returncode}: {proc.stderr[-1000:]}"
+    assert proc.stdout.strip() == "bad 0"
