@@ -263,6 +263,28 @@ class Launcher:
                 return False
         return True
 
+    def wait_while_writing(self, name: str, out: Path, idle_s: float) -> bool:
+        """Wait for child `name` to exit for as long as the run's log files keep growing;
+        False once they have not grown for `idle_s` seconds."""
+        from swarm.mcaplog import segment_paths
+
+        child = self.children.get(name)
+        if child is None:
+            return True
+        size, since = -1, time.monotonic()
+        while True:
+            try:
+                child.proc.wait(0.5)
+                return True
+            except subprocess.TimeoutExpired:
+                pass
+            now_size = sum(p.stat().st_size for p in segment_paths(out / "run.mcap")
+                           if p.exists())
+            if now_size != size:
+                size, since = now_size, time.monotonic()
+            elif time.monotonic() - since > idle_s:
+                return False
+
     def stop_all(self) -> None:
         """Stop everything in order; whatever does not stop in time is killed."""
         agents = [n for n in self.children if n.startswith("robot-")]
@@ -418,7 +440,9 @@ def run(settings: Settings, launch: Launch) -> tuple[int, dict[str, Any] | None]
         if code == 0:
             agents = [n for n in launcher.children if n.startswith("robot-")]
             launcher.wait(agents, 20)
-            launcher.wait(["recorder"], 20)
+            # a recorder behind the clock (its queue is deep, and it runs at a lower
+            # priority) gets as long as it keeps writing: it flushes every second
+            launcher.wait_while_writing("recorder", launch.out, idle_s=20)
     except TimeoutError as exc:
         print(f"swarm run: {exc}; stopping", file=sys.stderr)
         code = 124

@@ -1,0 +1,57 @@
+"""The launcher's supervision helpers, with real child processes."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+import time
+
+import pytest
+
+from swarm.launcher import Child, Launch, Launcher, clear_previous_run, previous_run
+from swarm.settings import Settings
+
+pytestmark = pytest.mark.unit
+
+
+def _launcher(tmp_path, code: str) -> Launcher:
+    launcher = Launcher(Settings(), Launch(out=tmp_path, run_id="t"))
+    proc = subprocess.Popen([sys.executable, "-c", code, str(tmp_path / "run.mcap")])
+    launcher.children["recorder"] = Child("recorder", proc, open(tmp_path / "log", "wb"))
+    return launcher
+
+
+def test_a_recorder_that_keeps_writing_is_waited_for(tmp_path):
+    # writes for 3 s, each write well inside the 1.5 s idle limit
+    code = ("import sys, time\nf = open(sys.argv[1], 'ab')\n"
+            "for _ in range(6):\n    f.write(b'x' * 100); f.flush(); time.sleep(0.5)\n")
+    launcher = _launcher(tmp_path, code)
+    began = time.monotonic()
+    assert launcher.wait_while_writing("recorder", tmp_path, idle_s=1.5)
+    assert time.monotonic() - began > 2.5
+    assert launcher.children["recorder"].proc.poll() == 0
+
+
+def test_a_recorder_that_stopped_writing_is_given_up_on(tmp_path):
+    launcher = _launcher(tmp_path, "import time\ntime.sleep(30)\n")
+    began = time.monotonic()
+    try:
+        assert not launcher.wait_while_writing("recorder", tmp_path, idle_s=1.0)
+        assert time.monotonic() - began < 5
+    finally:
+        launcher.children["recorder"].proc.kill()
+        launcher.children["recorder"].proc.wait()
+
+
+def test_previous_run_lists_and_clear_removes_an_earlier_runs_files(tmp_path):
+    assert previous_run(tmp_path) == []
+    for name in ("run.mcap", "run.1.mcap", "summary.json", "maps.png"):
+        (tmp_path / name).write_bytes(b"x")
+    (tmp_path / "checkpoints").mkdir()
+    (tmp_path / "checkpoints" / "a.ckpt").write_bytes(b"x")
+    (tmp_path / "notes.txt").write_text("mine")  # not a run's file: kept
+    assert {p.name for p in previous_run(tmp_path)} == {
+        "run.mcap", "run.1.mcap", "summary.json", "maps.png", "checkpoints"}
+    clear_previous_run(tmp_path)
+    assert previous_run(tmp_path) == []
+    assert (tmp_path / "notes.txt").read_text() == "mine"
