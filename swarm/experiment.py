@@ -257,7 +257,7 @@ def run_trial(trial: Trial, runs: Path, run_fn: RunFn = _default_run,
         try:
             code, summary = run_fn(trial.settings, Launch(
                 out=run_dir, run_id=new_run_id(trial.settings), quiet=True, progress=False,
-                timeout=timeout))
+                timeout=timeout, draw_maps=False))  # `swarm replay --render` draws one
         except Exception as exc:  # a crash of one run must not end the suite
             code, summary = -1, None
             errors.append(f"attempt {attempt}: {type(exc).__name__}: {exc}")

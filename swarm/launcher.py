@@ -107,6 +107,7 @@ class Launch:
     profile: str | None = None  # deploy profile (local, lan, secure): a config per role
     certs: Path | None = None  # deploy/make-certs.sh output, for the secure profile
     overwrite: bool = False  # replace an earlier run found in `out`
+    draw_maps: bool = True  # OUT/maps.png (2.2 s of CPU at 5 robots; experiments skip it)
 
 
 RUN_FILES = ("summary.json", "maps.png", "processes.json", "config.json", "router.ready",
@@ -464,8 +465,9 @@ def run(settings: Settings, launch: Launch) -> tuple[int, dict[str, Any] | None]
     summary["faults"]["injected"] = launcher.injected
     (launch.out / "summary.json").write_text(json.dumps(summary, indent=1, sort_keys=True))
     try:
-        from swarm.render import render_run
-        render_run(launch.out, launch.out / "maps.png")
+        if launch.draw_maps:
+            from swarm.render import render_run
+            render_run(launch.out, launch.out / "maps.png")
     except Exception as exc:  # a picture must never cost the run its summary
         print(f"swarm run: could not draw maps.png: {exc}", file=sys.stderr)
     if not launch.quiet:

@@ -611,7 +611,8 @@ def write_report(out: Path, stats: dict[str, Any], rows: Sequence[dict[str, Any]
               "t column is partly damaged in the source (see the notes under Tables 5 and 8).",
               "", "## Files", "",
               "- `trials.csv`: one row per trial with its settings and figures "
-              "(`run_dir` holds its run.mcap, summary.json and maps.png)",
+              "(`run_dir` holds its run.mcap and summary.json; `swarm replay RUN_DIR --render "
+              "DIR` draws its maps)",
               "- `stats.json`: every number of this report", "- `*.png`: the plots above", ""]
     path = out / "report.md"
     path.write_text("\n".join(lines))
