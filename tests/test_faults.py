@@ -52,7 +52,10 @@ def cells(arr: np.ndarray, corner, cell: float, mask: np.ndarray) -> set[tuple[i
 
 def test_agent_killed_and_restarted_resumes_from_its_checkpoint(tmp_path):
     out = tmp_path / "run"
-    summary = run_swarm(out, *RUN, "--kill", "robot-1@150", "--restart", "robot-1@190")
+    # paced (1.5x real time): the clock does not wait for a restarting agent, and the
+    # 70 ticks after the restart must outlast the new process's start-up on any machine
+    summary = run_swarm(out, *RUN, "--kill", "robot-1@150", "--restart", "robot-1@190",
+                        "--realtime", "1.5")
     assert summary["iterations"] == 260
     r1 = summary["robots"]["1"]
     assert r1["deaths"] == 1 and r1["restarts"] == 1 and r1["alive"]

@@ -172,7 +172,9 @@ def test_republish_is_recorded_as_the_same_wire_messages(real_run, tmp_path):
 @pytest.mark.net
 def test_check_agent_follows_a_restart_from_a_checkpoint(tmp_path):
     out = tmp_path / "restarted"
-    run_swarm(out, "--robots", "2", "--iterations", "200", "--restart", "robot-1@110")
+    # paced, so that the restarted agent is back before the clock reaches the end
+    run_swarm(out, "--robots", "2", "--iterations", "200", "--restart", "robot-1@110",
+              "--realtime", "1.5")
     log = open_run(out)
     result = check_agent(log, 1)
     assert result.ok, result.describe()
