@@ -119,7 +119,9 @@ def test_router_killed_and_restarted_the_run_goes_on(tmp_path):
 
 def test_frozen_agent_is_declared_dead_then_rejoins(tmp_path):
     out = tmp_path / "run"
+    # paced (2x real time), so that the 130 ticks after the thaw outlast the rejoin
     summary = run_swarm(out, *RUN, "--freeze", "robot-2@100:130", "--set", "tick_timeout=3",
+                        "--realtime", "2",
                         timeout=300)
     assert summary["iterations"] == 260
     assert summary["robots"]["2"]["alive"]
