@@ -253,6 +253,7 @@ def comparable(summary: dict[str, Any]) -> dict[str, Any]:
     out = json.loads(json.dumps(out, sort_keys=True))
     out.get("faults", {}).pop("injected", None)  # the launcher's own record, not the log's
     out.get("faults", {}).pop("clock_stalls", None)  # wall-clock durations
+    out.get("config", {}).pop("realtime", None)  # pacing: when ticks happen, not what they do
     return out
 
 

@@ -498,6 +498,7 @@ world = "rooms1"
 robots = 3
 iterations = 260
 seed = 3
+realtime = 2  # paced: `status` must find the run still going (pacing is not a figure)
 [zenoh]
 transport = {{ shared_memory = {{ enabled = false }} }}
 [defaults]
