@@ -54,7 +54,9 @@ def test_agent_killed_and_restarted_resumes_from_its_checkpoint(tmp_path):
     out = tmp_path / "run"
     # paced (1.5x real time): the clock does not wait for a restarting agent, and the
     # 70 ticks after the restart must outlast the new process's start-up on any machine
-    summary = run_swarm(out, *RUN, "--kill", "robot-1@150", "--restart", "robot-1@190",
+    # killed at 170, 20 ticks after its checkpoint of tick 149 (a kill on the tick right
+    # after a checkpoint can land while it is being written: then the one before counts)
+    summary = run_swarm(out, *RUN, "--kill", "robot-1@170", "--restart", "robot-1@190",
                         "--realtime", "1.5")
     assert summary["iterations"] == 260
     r1 = summary["robots"]["1"]
@@ -67,10 +69,10 @@ def test_agent_killed_and_restarted_resumes_from_its_checkpoint(tmp_path):
     assert archived, "the agent resumed from a checkpoint"
     before = RobotBrain.restore(archived[-1].read_bytes())
     # checkpoints every `checkpoint_every` ticks, staggered by robot id: the last one
-    # before the kill (tick 150) is at most that many ticks old
+    # written before the kill (tick 170)
     every = before.s.checkpoint_every
-    last = max(t for t in range(150) if (t + 1) % every == 0)
-    assert before.last_tick >= last - 5 and before.counters.integrations > 0
+    last = max(t for t in range(170 - 5) if (t + 1) % every == 0)
+    assert before.last_tick >= last and before.counters.integrations > 0
     final = final_map(out, 1, before.s)
     c = before.s.cell_size
     for layer in ("trace", "occupancy"):
