@@ -16,14 +16,11 @@ def write_atomic(path: Path, data: bytes, *, fsync: bool = True) -> None:
 
     `fsync=False` still survives a killed process (the rename is atomic), not a power cut.
     """
-    path = Path(path)
-    tmp = path.with_suffix(path.suffix + ".tmp")
-    with open(tmp, "wb") as f:
+    with open_atomic(path) as f:
         f.write(data)
-        f.flush()
         if fsync:
+            f.flush()
             os.fsync(f.fileno())
-    os.replace(tmp, path)
 
 
 @contextlib.contextmanager
@@ -108,20 +105,14 @@ class SlotFile:
 
     def _relay(self, capacity: int) -> None:
         """A fresh file of two `capacity`-byte slots, holding the last intact payload."""
-        old = None
-        if self._fd is None:
-            try:
-                found = self._slots(self.path.read_bytes())
-            except FileNotFoundError:
-                found = None
-            if found:
-                self._seq, old = found
-        else:
-            os.close(self._fd)
-            self._fd = None
+        self.close()
+        try:  # on a first open this is a restarted process's file: go on after its newest
             found = self._slots(self.path.read_bytes())
-            if found:
-                old = found[1]
+        except FileNotFoundError:
+            found = None
+        old = None
+        if found:
+            self._seq, old = found
         image = bytearray(2 * capacity)
         if old is not None and self.HEAD.size + len(old) <= capacity:
             head = self.HEAD.pack(self.MAGIC, self._seq, len(old), zlib.crc32(old))
