@@ -144,7 +144,11 @@ class TileGrid:
         A tile touched for the first time is always bumped (it becomes allocated)."""
         tc = self.tile_cells
         h, w = delta.shape
-        blocks = delta.reshape(h // tc, tc, w // tc, tc).max(axis=(1, 3))
+        self.note_blocks(rows, cols, delta.reshape(h // tc, tc, w // tc, tc).max(axis=(1, 3)))
+
+    def note_blocks(self, rows: slice, cols: slice, blocks: np.ndarray) -> None:
+        """`note_change` given, per tile of the window, its largest cell change."""
+        tc = self.tile_cells
         tr = slice(rows.start // tc, rows.stop // tc)
         tcs = slice(cols.start // tc, cols.stop // tc)
         pend = self.pending[tr, tcs]

@@ -13,6 +13,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from swarm import kernels
 from swarm.geometry import Pose2D, wrap_angle
 from swarm.grid import TileGrid
 from swarm.maps import RobotMap
@@ -108,18 +109,12 @@ def warp(grid: TileGrid, peer: PeerLayer, transform: Pose2D
     rows, cols, wx0, wy0 = grid.window(int(lo[0]), int(lo[1]), int(hi[0]), int(hi[1]))
     wh, ww = rows.stop - rows.start, cols.stop - cols.start
     inv = transform.inverse()
-    ci, si = math.cos(inv.theta), math.sin(inv.theta)
-    cx = (wx0 + np.arange(ww) + 0.5) * c
-    cy = (wy0 + np.arange(wh) + 0.5) * c
-    px = inv.x + ci * cx[None, :] - si * cy[:, None]
-    py = inv.y + si * cx[None, :] + ci * cy[:, None]
-    jx = np.floor(px / c).astype(np.int64) - peer.ix0
-    jy = np.floor(py / c).astype(np.int64) - peer.iy0
-    inside = (jx >= 0) & (jy >= 0) & (jx < w) & (jy < h)
-    jx = np.where(inside, jx, 0)
-    jy = np.where(inside, jy, 0)
-    vals = peer.data[jy, jx]
-    mask = inside & peer.known[jy, jx]
+    idx = kernels.warp_index(inv.x, inv.y, math.cos(inv.theta), math.sin(inv.theta), c, wx0,
+                             wy0, wh, ww, peer.ix0, peer.iy0, w, h)
+    inside = idx >= 0
+    idx[~inside] = 0
+    vals = peer.data.reshape(-1)[idx]
+    mask = inside & peer.known.reshape(-1)[idx]
     return rows, cols, vals, mask
 
 

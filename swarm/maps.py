@@ -18,9 +18,12 @@ import math
 
 import numpy as np
 
+from swarm import kernels
 from swarm.geometry import Pose2D
 from swarm.grid import TileGrid
 from swarm.settings import Settings
+
+DECAY_TABLE = 4097  # evaporation factors tabulated for lags 0 .. 4096 ticks
 
 
 def beam_angles(settings: Settings) -> np.ndarray:
@@ -47,36 +50,16 @@ class OccupancyGrid:
         n = int(math.ceil(rmax / c)) + 1
         ix, iy = int(math.floor(pose.x / c)), int(math.floor(pose.y / c))
         rows, cols, wx0, wy0 = g.window(ix - n, iy - n, ix + n, iy + n)
-        h, w = rows.stop - rows.start, cols.stop - cols.start
         ang = pose.theta + np.asarray(angles, dtype=np.float64)
-        cos, sin = np.cos(ang), np.sin(ang)
-        # samples every cell along each beam, in cell units relative to the window; the
-        # truncating cast is a floor because the window keeps every sample non-negative
-        u = self._steps
-        along = u[None, :] < (ranges / c)[:, None]
+        # every cell along each beam, in cell units relative to the window (non-negative, so
+        # the kernel's truncation is a floor)
         ox, oy = pose.x / c - wx0, pose.y / c - wy0
-        flat = (oy + np.outer(sin, u)).astype(np.intp) * w + (ox + np.outer(cos, u)).astype(np.intp)
-        free = np.zeros(h * w, dtype=bool)
-        free[flat[along]] = True
         hit = ranges < rmax - 1e-9
-        rh = ranges[hit] / c
-        occ_idx = (np.floor(oy + rh * sin[hit]).astype(np.intp) * w
-                   + np.floor(ox + rh * cos[hit]).astype(np.intp))
-        free[occ_idx] = False
-        free_idx = np.flatnonzero(free)
-        win = g.data[rows, cols]
-        fr, fc = np.divmod(free_idx, w)
-        orr, occ_c = np.divmod(occ_idx, w)
-        old_free = win[fr, fc]
-        new_free = np.maximum(old_free + np.float32(s.l_free), np.float32(-s.l_max))
-        old_occ = win[orr, occ_c]
-        new_occ = np.minimum(old_occ + np.float32(s.l_occ), np.float32(s.l_max))
-        win[fr, fc] = new_free
-        win[orr, occ_c] = new_occ
-        change = np.zeros(h * w, dtype=np.float32)  # saturated cells do not make a tile new
-        change[free_idx] = np.abs(new_free - old_free)
-        change[occ_idx] = np.abs(new_occ - old_occ)
-        g.note_change(rows, cols, change.reshape(h, w))
+        blocks = kernels.scan_update(g.data[rows, cols], ox, oy, np.cos(ang), np.sin(ang),
+                                     self._steps, ranges / c, hit, np.float32(s.l_free),
+                                     np.float32(s.l_occ), np.float32(s.l_max), g.tile_cells)
+        # saturated cells do not make a tile new
+        g.note_blocks(rows, cols, blocks)
 
     def known(self) -> np.ndarray:
         return self.grid.data != 0
@@ -92,11 +75,16 @@ class PheromoneMap:
         # tick at which each cell's stored value was exact (same layout as `grid`)
         self.stamp = TileGrid(settings.cell_size, settings.tile_cells, np.int64, 0)
         self.keep = 1.0 - settings.rho
-        self._disc_cache: tuple[np.ndarray, np.ndarray] | None = None
+        self._disc_cache: tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray] | None = None
+        self._table: np.ndarray | None = None
 
     def __getstate__(self) -> dict:
-        # the disc is derived from the settings (0.7 MB): not worth a checkpoint's bytes
-        return {**self.__dict__, "_disc_cache": None}
+        # the disc and the table are derived from the settings (0.7 MB): not worth a
+        # checkpoint's bytes
+        return {**self.__dict__, "_disc_cache": None, "_table": None}
+
+    def __setstate__(self, state: dict) -> None:
+        self.__dict__.update({"_table": None, **state})
 
     def window(self, ix0: int, iy0: int, ix1: int, iy1: int) -> tuple[slice, slice, int, int]:
         """A tile-aligned window (see TileGrid.window) with the stamps kept aligned."""
@@ -104,16 +92,24 @@ class PheromoneMap:
         self.stamp.match_layout(self.grid)
         return out
 
+    @property
+    def table(self) -> np.ndarray:
+        """(1 - rho) ** k for k = 0 .. DECAY_TABLE - 1 (evaporation over k ticks)."""
+        if self._table is None:
+            self._table = self.keep ** np.arange(DECAY_TABLE, dtype=np.float64)
+        return self._table
+
     def decay(self, lag: np.ndarray) -> np.ndarray:
-        """(1 - rho) ** lag for integer lags (a table lookup for the usual small lags).
+        """(1 - rho) ** lag for integer lags (a table lookup for lags under DECAY_TABLE).
 
         Negative lags only occur at never-touched (NaN) cells and are read as 0.
         """
         lag = np.maximum(lag, 0)
-        top = int(lag.max()) if lag.size else 0
-        if top <= 4096:
-            return (self.keep ** np.arange(top + 1, dtype=np.float64))[lag]
-        return self.keep ** lag
+        table = self.table
+        if not lag.size or int(lag.max()) < len(table):
+            return table[lag]
+        return np.where(lag < len(table), table[np.minimum(lag, len(table) - 1)],
+                        self.keep ** lag.astype(np.float64))
 
     def materialize(self, rows: slice, cols: slice, t: int) -> np.ndarray:
         """Bring a window's stored values to tick t; returns the (view of the) values."""
@@ -127,9 +123,13 @@ class PheromoneMap:
 
     def value_at(self, ix: np.ndarray, iy: np.ndarray, t: int) -> np.ndarray:
         """tau at cells, at tick t (unknown cells read tau(0))."""
-        v = self.grid.get(ix, iy)
-        st = self.stamp.get(ix, iy)
-        return np.where(np.isnan(v), self.s.tau0, v * self.decay(t - st))
+        ix = np.asarray(ix, dtype=np.int64)
+        iy = np.asarray(iy, dtype=np.int64)
+        self.stamp.match_layout(self.grid)
+        ox, oy = self.grid.origin_cell
+        flat = kernels.pheromone_at(self.grid.data, self.stamp.data, ox, oy, ix.ravel(),
+                                    iy.ravel(), t, self.table, self.keep, self.s.tau0)
+        return flat.reshape(ix.shape)
 
     def sample(self, xy: np.ndarray, t: int) -> np.ndarray:
         ix, iy = self.grid.cell_of(xy)
@@ -144,7 +144,7 @@ class PheromoneMap:
             dj, di = np.mgrid[-n:n + 1, -n:n + 1]
             gap = np.maximum(np.abs(di) - 1, 0) ** 2 + np.maximum(np.abs(dj) - 1, 0) ** 2
             keep = gap <= (self.s.sense_radius / c) ** 2
-            di, dj = di[keep].astype(np.intp), dj[keep].astype(np.intp)
+            di, dj = di[keep].astype(np.int64), dj[keep].astype(np.int64)
             self._disc_cache = (di, dj, (di + 0.5) * c, (dj + 0.5) * c)
         return self._disc_cache
 
@@ -162,50 +162,25 @@ class PheromoneMap:
         n = int(math.ceil(rd / c)) + 1
         ix, iy = int(math.floor(pose.x / c)), int(math.floor(pose.y / c))
         rows, cols, wx0, wy0 = self.window(ix - n, iy - n, ix + n, iy + n)
-        h, w = rows.stop - rows.start, cols.stop - cols.start
-        vals = self.grid.data[rows, cols]
-        stamp = self.stamp.data[rows, cols]
-        # the cells of the disc around the robot, relative to the robot [m]
+        # the cells of the disc around the robot, relative to the robot's cell
         di, dj, ox, oy = self._disc()
-        hc, hs = math.cos(pose.theta), math.sin(pose.theta)
-        dx = ox + (ix * c - pose.x)
-        dy = oy + (iy * c - pose.y)
-        ahead = dx * hc + dy * hs  # [m] along the heading
-        d2 = dx * dx + dy * dy
-        sel = np.flatnonzero((ahead >= 0.0) & (d2 <= rd * rd))  # the front half-disc
-        dx, dy, d2, ahead = dx[sel], dy[sel], d2[sel], ahead[sel]
-        bearing = np.arctan2(dy * hc - dx * hs, ahead)  # body frame [rad]
         ranges = np.minimum(np.asarray(ranges, dtype=np.float64), s.laser_range)
         angles = np.asarray(angles, dtype=np.float64)
         a0, da = angles[0], (angles[-1] - angles[0]) / (len(angles) - 1)
-        beam = np.rint((bearing - a0) / da).astype(np.intp)
-        np.clip(beam, 0, len(angles) - 1, out=beam)
-        seen = np.flatnonzero(d2 <= ranges[beam] ** 2)
-        cells = sel[seen]
-        qy = dj[cells] + (iy - wy0)
-        qx = di[cells] + (ix - wx0)
-        d2 = d2[seen]
-        raw = vals[qy, qx]
-        old = np.where(np.isnan(raw), s.tau0, raw * self.decay((t - 1) - stamp[qy, qx]))
-        gamma = s.delta * np.exp(-d2 / (s.sigma * s.sigma))
-        new = old * self.keep + (1.0 - old) * gamma
-        vals[qy, qx] = new
-        stamp[qy, qx] = t
-        delta = np.zeros((h, w), dtype=np.float32)
-        delta[qy, qx] = np.abs(new - old)
         # laser hits: cells that hold a wall are marked as strong pheromone (walls repel)
         hit = ranges < s.laser_range - 1e-9
         ang = pose.theta + angles[hit]
-        hx = np.floor((pose.x + ranges[hit] * np.cos(ang)) / c).astype(np.intp) - wx0
-        hy = np.floor((pose.y + ranges[hit] * np.sin(ang)) / c).astype(np.intp) - wy0
-        ok = (hx >= 0) & (hy >= 0) & (hx < w) & (hy < h)
-        hx, hy = hx[ok], hy[ok]
-        raw = vals[hy, hx]
-        before = np.where(np.isnan(raw), s.tau0, raw * self.decay(t - stamp[hy, hx]))
-        vals[hy, hx] = s.obstacle_tau
-        stamp[hy, hx] = t
-        delta[hy, hx] = np.abs(s.obstacle_tau - before)
-        self.grid.note_change(rows, cols, delta)
+        hx = np.floor((pose.x + ranges[hit] * np.cos(ang)) / c).astype(np.int64) - wx0
+        hy = np.floor((pose.y + ranges[hit] * np.sin(ang)) / c).astype(np.int64) - wy0
+        sel, left, ahead, d2 = kernels.front_disc(ox, oy, ix * c - pose.x, iy * c - pose.y,
+                                                  math.cos(pose.theta), math.sin(pose.theta), rd)
+        bearing = np.arctan2(left, ahead)  # body frame [rad]; numpy's vectorised atan2
+        blocks = kernels.deposit(
+            self.grid.data[rows, cols], self.stamp.data[rows, cols], di[sel] + (ix - wx0),
+            dj[sel] + (iy - wy0), bearing, d2, ranges, a0, da, t, self.table, s.tau0,
+            self.keep, s.delta, s.sigma * s.sigma, hx, hy, s.obstacle_tau,
+            self.grid.tile_cells)
+        self.grid.note_blocks(rows, cols, blocks)
 
     def evaporate_eager(self, t: int) -> None:
         """Apply evaporation to every stored cell up to tick t, one step at a time.

@@ -29,6 +29,8 @@ from typing import Any
 
 import numpy as np
 
+from swarm import kernels
+
 __all__ = [
     "GroundTruth",
     "World",
@@ -400,54 +402,19 @@ def ray_cast(
 
     walls (m, 4) segments; origins (n, 2) and angles (n,) [rad] give one ray per row;
     circles (k, 3) discs x, y, r, of which a disc containing a ray's origin is ignored for
-    that ray (a robot's own body). A ray starting on a segment reads 0. Exact and
-    vectorised over rays x segments.
+    that ray (a robot's own body). A ray starting on a segment reads 0. Exact; a compiled
+    loop over rays x segments (`swarm.kernels.ray_cast`).
     """
     o = np.asarray(origins, dtype=np.float64).reshape(-1, 2)
     ang = np.asarray(angles, dtype=np.float64).reshape(-1)
     if len(o) != len(ang):
         raise ValueError(f"{len(o)} origins but {len(ang)} angles")
-    # arrays are laid out (segments or discs, rays): numpy reduces over axis 0 far faster
-    dx, dy = np.cos(ang), np.sin(ang)  # (n,) unit directions
-    px, py = o[:, 0], o[:, 1]
-    best = np.full(len(o), float(max_range))
-
-    seg = np.asarray(walls, dtype=np.float64).reshape(-1, 4)
-    if len(seg):
-        ax, ay = seg[:, 0:1], seg[:, 1:2]
-        ex, ey = seg[:, 2:3] - ax, seg[:, 3:4] - ay  # (m, 1) segment vectors
-        wx, wy = ax - px, ay - py  # (m, n) ray origin -> segment start
-        # p + t d = a + u e  =>  t = (w x e) / (d x e),  u = (w x d) / (d x e)
-        den = dx * ey - dy * ex
-        u_num = wx * dy - wy * dx  # also the signed offset of a from the ray's line
-        with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
-            t = (wx * ey - wy * ex) / den
-            u = u_num / den
-        hit = (t >= 0.0) & (u >= -_U_EPS) & (u <= 1.0 + _U_EPS)
-        dist = np.where(hit, t, np.inf)
-        # a ray along its segment's line (both ends within _COLINEAR of it) meets the
-        # nearest part of the segment ahead; (w + e) x d = u_num - den is the end's offset
-        near = np.abs(u_num) <= _COLINEAR
-        if near.any():
-            colinear = near & (np.abs(u_num - den) <= _COLINEAR)
-            ta = wx * dx + wy * dy
-            tb = ta + (ex * dx + ey * dy)
-            lo, hi = np.minimum(ta, tb), np.maximum(ta, tb)
-            dist = np.where(colinear & (hi >= 0.0), np.maximum(lo, 0.0), dist)
-        best = np.minimum(best, dist.min(axis=0))
-
-    if circles is not None:
-        c = np.asarray(circles, dtype=np.float64).reshape(-1, 3)
-        if len(c):
-            fx, fy = px - c[:, 0:1], py - c[:, 1:2]  # (k, n) disc centre -> ray origin
-            b = fx * dx + fy * dy
-            cc = fx * fx + fy * fy - c[:, 2:3] ** 2  # > 0: origin outside the disc
-            disc = b * b - cc
-            with np.errstate(invalid="ignore"):
-                t = -b - np.sqrt(disc)
-            hit = (cc > 0.0) & (disc >= 0.0) & (t >= 0.0)
-            best = np.minimum(best, np.where(hit, t, np.inf).min(axis=0))
-    return best
+    seg = np.ascontiguousarray(walls, dtype=np.float64).reshape(-1, 4)
+    disc = np.zeros((0, 3)) if circles is None else \
+        np.ascontiguousarray(circles, dtype=np.float64).reshape(-1, 3)
+    return kernels.ray_cast(seg, np.ascontiguousarray(o[:, 0]), np.ascontiguousarray(o[:, 1]),
+                            np.cos(ang), np.sin(ang), float(max_range), disc, _U_EPS,
+                            _COLINEAR)
 
 
 # --- text picture ---------------------------------------------------------------------

@@ -1,0 +1,122 @@
+"""The compiled kernels (`swarm.kernels`) against the numpy forms they replaced
+(`tests/reference_impl.py`): the same maps, tile versions and ranges."""
+
+from __future__ import annotations
+
+import copy
+import math
+
+import numpy as np
+import pytest
+
+from swarm.geometry import Pose2D
+from swarm.integration import assemble, warp
+from swarm.maps import RobotMap, beam_angles
+from swarm.settings import Settings
+from swarm.world import load_world, ray_cast
+from tests import reference_impl as ref
+
+pytestmark = pytest.mark.unit
+
+
+def _scans(n: int, seed: int):
+    """A robot's walk through rooms1: poses and the laser's ranges there."""
+    world = load_world("rooms1")
+    s = Settings()
+    angles = beam_angles(s)
+    rng = np.random.default_rng(seed)
+    x, y, th = 4.0, 4.0, 0.3
+    for t in range(n):
+        th += rng.normal(0.0, 0.3)
+        x = float(np.clip(x + 0.4 * math.cos(th), 1.0, world.width - 1.0))
+        y = float(np.clip(y + 0.4 * math.sin(th), 1.0, world.height - 1.0))
+        ranges = ref.ray_cast(world.all_walls, np.tile([x, y], (angles.size, 1)), th + angles,
+                              s.laser_range)
+        yield t, Pose2D(x, y, th), ranges
+
+
+def _same_grid(a, b, exact: bool = True) -> None:
+    assert (a.tx0, a.ty0) == (b.tx0, b.ty0)
+    np.testing.assert_array_equal(a.allocated, b.allocated)
+    np.testing.assert_array_equal(a.version, b.version)
+    if exact:
+        np.testing.assert_array_equal(a.data, b.data)
+    else:
+        np.testing.assert_allclose(a.data, b.data, rtol=1e-12, atol=1e-15)
+    np.testing.assert_allclose(a.pending, b.pending, rtol=1e-6, atol=1e-9)
+
+
+def test_scan_update_matches_the_numpy_form_bit_for_bit():
+    s = Settings()
+    angles = beam_angles(s)
+    fast, slow = RobotMap(s), RobotMap(s)
+    for _, pose, ranges in _scans(60, seed=1):
+        fast.occupancy.update_from_scan(pose, ranges, angles)
+        ref.update_from_scan(slow.occupancy, pose, ranges, angles)
+    _same_grid(fast.occupancy.grid, slow.occupancy.grid, exact=True)
+    assert np.count_nonzero(fast.occupancy.grid.data) > 10_000  # the walk mapped a lot
+
+
+def test_deposit_matches_the_numpy_form():
+    """Same cells, same tile versions; values to the last bits of exp and atan2."""
+    s = Settings()
+    angles = beam_angles(s)
+    fast, slow = RobotMap(s), RobotMap(s)
+    for t, pose, ranges in _scans(60, seed=2):
+        # lags past the evaporation table are computed, not looked up
+        t = t if t < 50 else t + 5000
+        fast.pheromone.deposit(t, pose, ranges, angles)
+        ref.deposit(slow.pheromone, t, pose, ranges, angles)
+    _same_grid(fast.pheromone.grid, slow.pheromone.grid, exact=False)
+    np.testing.assert_array_equal(fast.pheromone.stamp.data, slow.pheromone.stamp.data)
+    assert np.isnan(fast.pheromone.grid.data).sum() == np.isnan(slow.pheromone.grid.data).sum()
+    # walls got obstacle_tau
+    assert np.count_nonzero(fast.pheromone.grid.data == s.obstacle_tau) > 100
+
+
+def test_pheromone_reads_match_the_numpy_form():
+    s = Settings()
+    angles = beam_angles(s)
+    m = RobotMap(s)
+    for t, pose, ranges in _scans(30, seed=3):
+        m.pheromone.deposit(t, pose, ranges, angles)
+    rng = np.random.default_rng(0)
+    ix = rng.integers(-50, 400, size=(40, 3))  # some outside storage
+    iy = rng.integers(-50, 300, size=(40, 3))
+    for t in (29, 40, 10_000):
+        np.testing.assert_allclose(m.pheromone.value_at(ix, iy, t),
+                                   ref.value_at(m.pheromone, ix, iy, t), rtol=1e-13)
+    assert m.pheromone.value_at(ix, iy, 40).shape == (40, 3)
+
+
+def test_warp_matches_the_numpy_form_bit_for_bit():
+    s = Settings()
+    angles = beam_angles(s)
+    peer, mine = RobotMap(s), RobotMap(s)
+    for _, pose, ranges in _scans(20, seed=4):
+        peer.occupancy.update_from_scan(pose, ranges, angles)
+    g = peer.occupancy.grid
+    tiles = [(tx, ty, g.tile(tx, ty)) for tx, ty, _ in g.tiles()]
+    layer = assemble(tiles, s.tile_cells, 0.0, np.dtype(np.float32))
+    for tf in (Pose2D(0.0, 0.0, 0.0), Pose2D(-3.7, 2.2, 2.1), Pose2D(10.05, -4.4, -0.77)):
+        a = warp(mine.occupancy.grid, layer, tf)
+        b = ref.warp(copy.deepcopy(mine.occupancy.grid), layer, tf)
+        assert (a[0], a[1]) == (b[0], b[1])
+        np.testing.assert_array_equal(a[2], b[2])
+        np.testing.assert_array_equal(a[3], b[3])
+        assert a[3].sum() > 1000
+
+
+def test_ray_cast_matches_the_numpy_form_on_random_scenes():
+    rng = np.random.default_rng(5)
+    world = load_world("rooms2")
+    for _ in range(20):
+        walls = np.concatenate([world.all_walls, rng.uniform(0, 20, size=(10, 4))])
+        # rays from wall ends and along walls: the colinear and joint cases
+        o = np.concatenate([rng.uniform(0, 20, size=(150, 2)), walls[:20, :2]])
+        along = np.arctan2(walls[:20, 3] - walls[:20, 1], walls[:20, 2] - walls[:20, 0])
+        a = np.concatenate([rng.uniform(-math.pi, math.pi, 150), along])
+        circles = np.column_stack([rng.uniform(0, 20, (5, 2)), rng.uniform(0.1, 1, 5)])
+        for c in (None, circles):
+            np.testing.assert_array_equal(ray_cast(walls, o, a, 8.0, c),
+                                          ref.ray_cast(walls, o, a, 8.0, c))
