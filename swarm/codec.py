@@ -130,27 +130,52 @@ def group_tiles(tiles: list[Tile]) -> dict[str, list[tuple[int, int, np.ndarray]
     return out
 
 
-def map_tiles(robot: RobotMap, since: dict[TileKey, int] | None = None
-              ) -> tuple[list[Tile], dict[TileKey, int]]:
-    """Tiles whose version differs from `since` (all tiles when None), and their versions.
+def map_blocks(robot: RobotMap, since: dict[TileKey, int] | None = None
+               ) -> tuple[dict[str, tuple[list[tuple[int, int]], np.ndarray]],
+                          dict[TileKey, int]]:
+    """Per layer, the tiles whose version differs from `since` (all tiles when None) as
+    (their (tx, ty) in row-major order, their values stacked (n, tc, tc) in the layer's
+    wire dtype), and every tile's version.
 
-    Pheromone tiles are evaluated at the map's time, so the receiver needs no stamps.
+    Pheromone tiles are evaluated at the map's time, so the receiver needs no stamps. The
+    tiles are gathered in one fancy-indexing step per layer (not one copy per tile).
     """
-    tiles: list[Tile] = []
+    blocks: dict[str, tuple[list[tuple[int, int]], np.ndarray]] = {}
     versions: dict[TileKey, int] = {}
     pm = robot.pheromone
     for layer in LAYERS:
         grid = robot.layer(layer)
-        for tx, ty, ver in grid.tiles():
-            key = (layer, tx, ty)
+        tc = grid.tile_cells
+        rows, cols = np.nonzero(grid.allocated)
+        vers = grid.version[rows, cols].tolist()
+        keep_r: list[int] = []
+        keep_c: list[int] = []
+        keys: list[tuple[int, int]] = []
+        for r, c, ver in zip(rows.tolist(), cols.tolist(), vers, strict=True):
+            key = (layer, c + grid.tx0, r + grid.ty0)
             versions[key] = ver
             if since is not None and since.get(key) == ver:
                 continue
-            vals = grid.tile(tx, ty)
-            if layer == "pheromone":
-                rs, cs = grid.tile_slices(tx, ty)
-                vals = vals * pm.decay(robot.time - pm.stamp.data[rs, cs])
-            tiles.append((layer, tx, ty, vals.astype(LAYER_DTYPES[layer])))
+            keep_r.append(r)
+            keep_c.append(c)
+            keys.append((key[1], key[2]))
+        tr, tcs = grid.allocated.shape
+        vals = grid.data.reshape(tr, tc, tcs, tc)[keep_r, :, keep_c, :]
+        if layer == "pheromone" and keys:
+            pm.stamp.match_layout(grid)
+            st = pm.stamp.data.reshape(tr, tc, tcs, tc)[keep_r, :, keep_c, :]
+            vals = vals * pm.decay(robot.time - st)
+        blocks[layer] = (keys, vals.astype(LAYER_DTYPES[layer]))
+    return blocks, versions
+
+
+def map_tiles(robot: RobotMap, since: dict[TileKey, int] | None = None
+              ) -> tuple[list[Tile], dict[TileKey, int]]:
+    """Tiles whose version differs from `since` (all tiles when None), and their versions
+    (`map_blocks` as a list of (layer, tx, ty, values))."""
+    blocks, versions = map_blocks(robot, since)
+    tiles = [(layer, tx, ty, vals[i]) for layer, (keys, vals) in blocks.items()
+             for i, (tx, ty) in enumerate(keys)]
     return tiles, versions
 
 

@@ -23,7 +23,7 @@ from dataclasses import dataclass, field
 import msgpack
 import numpy as np
 
-from swarm.codec import TileKey, compress, decompress_capped, map_tiles
+from swarm.codec import TileKey, compress, decompress_capped, map_blocks
 from swarm.errors import MessageError
 from swarm.maps import RobotMap
 from swarm.settings import Settings
@@ -43,6 +43,22 @@ def aged(layer: str, q: np.ndarray, since: int, now: int, settings: Settings) ->
         return q
     vals = dequantise(layer, q, settings.l_max).astype(np.float64)
     return quantise(layer, vals * (1.0 - settings.rho) ** (now - since), settings.l_max)
+
+
+def aged_stack(layer: str, qs: np.ndarray, since: list[int], now: int,
+               settings: Settings) -> np.ndarray:
+    """`aged` for a stack of tiles (n, tc, tc), each copy made at its own `since`."""
+    if layer != "pheromone" or not len(since):
+        return qs
+    old = [i for i, t in enumerate(since) if now > t]
+    if not old:
+        return qs
+    keep = 1.0 - settings.rho
+    factor = np.array([keep ** (now - since[i]) for i in old])[:, None, None]
+    out = qs.copy()
+    vals = dequantise(layer, qs[old], settings.l_max).astype(np.float64)
+    out[old] = quantise(layer, vals * factor, settings.l_max)
+    return out
 
 
 def quantise(layer: str, values: np.ndarray, l_max: float) -> np.ndarray:
@@ -101,21 +117,34 @@ def encode_share(robot: RobotMap, link: PeerLink, settings: Settings,
     `full_size` gives the whole map's size for the comparison figure (a caller sharing
     with several peers in one tick computes it once); by default it is computed here."""
     full = link.ref_out_seq < 0 or link.peer_wants_full
-    floats, versions = map_tiles(robot, None if full else link.versions_out)
+    blocks, versions = map_blocks(robot, None if full else link.versions_out)
     body = []
     new_ref = {} if full else dict(link.ref_out)
     now = robot.time
-    for layer, tx, ty, vals in floats:
-        q = quantise(layer, vals, settings.l_max)
-        key = (layer, tx, ty)
-        ref = None if full else link.ref_out.get(key)
-        new_ref[key] = (q, now)
-        if ref is None:
-            body.append([layer, tx, ty, RAW, q.tobytes()])
+    for layer, (keys, vals) in blocks.items():
+        if not keys:
+            continue
+        q = quantise(layer, vals, settings.l_max)  # (n, tc, tc), all tiles at once
+        refs = [None if full else link.ref_out.get((layer, tx, ty)) for tx, ty in keys]
+        have = [i for i, r in enumerate(refs) if r is not None]
+        diff: dict[int, np.ndarray] = {}
+        if have:
+            ref_q = np.stack([refs[i][0] for i in have])  # type: ignore[index]
+            ref_t = [refs[i][1] for i in have]  # type: ignore[index]
+            d = q[have] - aged_stack(layer, ref_q, ref_t, now, settings)  # modular
+            changed = d.reshape(len(have), -1).any(axis=1)
+            diff = {i: d[n] for n, i in enumerate(have)}
+            unchanged = {i for n, i in enumerate(have) if not changed[n]}
         else:
-            d = q - aged(layer, ref[0], ref[1], now, settings)  # modular difference
-            if d.any():
-                body.append([layer, tx, ty, DIFF, d.tobytes()])
+            unchanged = set()
+        for i, (tx, ty) in enumerate(keys):
+            qi = q[i].copy()  # the peer's copy: not a view of this tick's stack
+            new_ref[(layer, tx, ty)] = (qi, now)
+            if i in diff:
+                if i not in unchanged:
+                    body.append([layer, tx, ty, DIFF, diff[i].tobytes()])
+            else:
+                body.append([layer, tx, ty, RAW, qi.tobytes()])
     blob = compress(msgpack.packb(body, use_bin_type=True))
     full_bytes = len(blob) if full else (full_size() if full_size is not None
                                          else full_map_bytes(robot, settings))
@@ -129,9 +158,11 @@ def encode_share(robot: RobotMap, link: PeerLink, settings: Settings,
 
 def full_map_bytes(robot: RobotMap, settings: Settings) -> int:
     """Bytes the whole map would cost in the same quantised, compressed form."""
-    floats, _ = map_tiles(robot, None)
-    body = [[layer, tx, ty, RAW, quantise(layer, vals, settings.l_max).tobytes()]
-            for layer, tx, ty, vals in floats]
+    blocks, _ = map_blocks(robot, None)
+    body = []
+    for layer, (keys, vals) in blocks.items():
+        q = quantise(layer, vals, settings.l_max)
+        body += [[layer, tx, ty, RAW, q[i].tobytes()] for i, (tx, ty) in enumerate(keys)]
     return len(compress(msgpack.packb(body, use_bin_type=True)))
 
 
@@ -148,6 +179,19 @@ class Decoded:
         link.unmerged.update((layer, tx, ty) for layer, tx, ty, _ in self.tiles)
 
 
+def _dequantised(keys: list[TileKey], qs: list[np.ndarray], settings: Settings
+                 ) -> list[tuple[str, int, int, np.ndarray]]:
+    """(layer, tx, ty, float values) of quantised tiles, dequantised layer by layer."""
+    out: list[tuple[str, int, int, np.ndarray] | None] = [None] * len(keys)
+    for layer in QDTYPES:
+        idx = [i for i, key in enumerate(keys) if key[0] == layer]
+        if idx:
+            vals = dequantise(layer, np.stack([qs[i] for i in idx]), settings.l_max)
+            for n, i in enumerate(idx):
+                out[i] = (layer, keys[i][1], keys[i][2], vals[n])
+    return out  # type: ignore[return-value]
+
+
 def take_unmerged(link: PeerLink, map_time: int, settings: Settings
                   ) -> list[tuple[str, int, int, np.ndarray]]:
     """Float tiles of the peer's map that changed since i last merged it (at `map_time`).
@@ -155,12 +199,16 @@ def take_unmerged(link: PeerLink, map_time: int, settings: Settings
     The receiver keeps an exact copy of the peer's map (`ref_in`), so shares it decodes
     but may not merge yet (Algorithm 1's schedule) lose nothing: their tiles wait here.
     """
-    out = []
-    for key in sorted(link.unmerged):
-        layer, tx, ty = key
-        q, since = link.ref_in[key]
-        out.append((layer, tx, ty, dequantise(layer, aged(layer, q, since, map_time, settings),
-                                              settings.l_max)))
+    keys = sorted(link.unmerged)
+    qs: list[np.ndarray] = [link.ref_in[key][0] for key in keys]
+    for layer in ("pheromone",):  # the one layer that ages
+        idx = [i for i, key in enumerate(keys) if key[0] == layer]
+        if idx:
+            old = aged_stack(layer, np.stack([qs[i] for i in idx]),
+                             [link.ref_in[keys[i]][1] for i in idx], map_time, settings)
+            for n, i in enumerate(idx):
+                qs[i] = old[n]
+    out = _dequantised(keys, qs, settings)
     link.unmerged.clear()
     return out
 
@@ -186,7 +234,9 @@ def decode_share(blob: bytes, base: int, seq: int, map_time: int, link: PeerLink
         raise MessageError("shape", "share tiles must be a list of at most 100000")
     ref = {} if base < 0 else link.ref_in
     updates: dict[TileKey, tuple[np.ndarray, int]] = {}
-    out = []
+    qs: list[np.ndarray] = []  # the peer's quantised tiles, in body order
+    keys: list[TileKey] = []
+    aging: list[tuple[int, np.ndarray, int]] = []  # pheromone differences: (i, copy, since)
     for i, item in enumerate(body):
         if not (isinstance(item, list) and len(item) == 5):
             raise MessageError("shape", f"tile {i} is not [layer, tx, ty, kind, cells]")
@@ -208,11 +258,22 @@ def decode_share(blob: bytes, base: int, seq: int, map_time: int, link: PeerLink
             if prev is None:
                 raise MessageError("delta-base", f"tile {i}: difference to a tile this robot "
                                    "never received; asking for a full share")
-            q = aged(layer, prev[0], prev[1], map_time, settings) + q
+            if layer == "pheromone" and map_time > prev[1]:
+                aging.append((i, prev[0], prev[1]))  # evaporated below, all at once
+            else:
+                q = prev[0] + q
         if layer == "trace" and np.any(q > 1):
             raise MessageError("value", f"tile {i}: trace values must be 0 or 1")
         updates[key] = (q, map_time)
-        out.append((layer, tx, ty, dequantise(layer, q, settings.l_max)))
+        qs.append(q)
+        keys.append(key)
+    if aging:
+        old = aged_stack("pheromone", np.stack([a[1] for a in aging]), [a[2] for a in aging],
+                         map_time, settings)
+        for n, (i, _, _) in enumerate(aging):
+            qs[i] = old[n] + qs[i]
+            updates[keys[i]] = (qs[i], map_time)
+    out = _dequantised(keys, qs, settings)
     new_ref = dict(ref)
     new_ref.update(updates)
     return Decoded(out, new_ref, seq)
