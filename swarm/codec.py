@@ -91,6 +91,8 @@ def decode_tiles(blob: bytes, tile_cells: int, cap: int, max_tiles: int = 100_00
         raise MessageError("oversized", f"{len(body)} tiles exceed {max_tiles}")
     out: list[Tile] = []
     seen: set[TileKey] = set()
+    cells_of: dict[str, list[bytes]] = {name: [] for name in LAYER_DTYPES}
+    first: dict[str, list[int]] = {name: [] for name in LAYER_DTYPES}  # body index per tile
     for i, item in enumerate(body):
         if not (isinstance(item, list) and len(item) == 4):
             raise MessageError("shape", f"tile {i} is not [layer, tx, ty, cells]")
@@ -109,16 +111,27 @@ def decode_tiles(blob: bytes, tile_cells: int, cap: int, max_tiles: int = 100_00
         if (layer, tx, ty) in seen:
             raise MessageError("value", f"tile {i}: duplicate tile {layer} ({tx}, {ty})")
         seen.add((layer, tx, ty))
-        vals = np.frombuffer(cells, dtype=dt).reshape(tile_cells, tile_cells)
-        if layer == "occupancy" and not np.all(np.isfinite(vals)):
-            raise MessageError("value", f"tile {i}: non-finite occupancy")
-        if layer == "pheromone":
-            ok = np.isnan(vals) | ((vals >= 0) & (vals <= 1))
-            if not np.all(ok):
-                raise MessageError("value", f"tile {i}: pheromone outside [0, 1]")
-        if layer == "trace" and np.any(vals > 1):
-            raise MessageError("value", f"tile {i}: trace values must be 0 or 1")
-        out.append((layer, tx, ty, vals))
+        cells_of[layer].append(cells)
+        first[layer].append(i)
+        out.append((layer, tx, ty, None))  # type: ignore[arg-type]
+    # the values, checked layer by layer in one pass each (the first bad tile is named)
+    for layer, chunks in cells_of.items():
+        if not chunks:
+            continue
+        vals = np.frombuffer(b"".join(chunks), dtype=LAYER_DTYPES[layer]).reshape(
+            len(chunks), tile_cells, tile_cells)
+        flat = vals.reshape(len(chunks), -1)
+        if layer == "occupancy":
+            bad, why = ~np.isfinite(flat).all(axis=1), "non-finite occupancy"
+        elif layer == "pheromone":
+            bad = ~(np.isnan(flat) | ((flat >= 0) & (flat <= 1))).all(axis=1)
+            why = "pheromone outside [0, 1]"
+        else:
+            bad, why = (flat > 1).any(axis=1), "trace values must be 0 or 1"
+        if bad.any():
+            raise MessageError("value", f"tile {first[layer][int(np.argmax(bad))]}: {why}")
+        for n, i in enumerate(first[layer]):
+            out[i] = (*out[i][:3], vals[n])  # type: ignore[assignment]
     return out
 
 

@@ -8,6 +8,7 @@ is the one validating decoder per type: wrong type, shape, range, size or sender
 from __future__ import annotations
 
 import dataclasses
+import functools
 import math
 from dataclasses import dataclass, field
 from typing import Any, ClassVar, TypeVar
@@ -91,6 +92,18 @@ def _ids(name: str, v: Any) -> tuple[int, ...]:
 
 # -- base -----------------------------------------------------------------------------
 
+@functools.cache
+def _field_names(cls: type) -> tuple[str, ...]:
+    """A message class's field names in declaration order, which is the order of the
+    encoded map (`dataclasses.fields` is slow on every message)."""
+    return tuple(f.name for f in dataclasses.fields(cls))
+
+
+@functools.cache
+def _field_set(cls: type) -> frozenset[str]:
+    return frozenset(_field_names(cls))
+
+
 @dataclass(frozen=True)
 class Message:
     """Base of every wire message."""
@@ -99,8 +112,8 @@ class Message:
 
     def to_wire(self) -> dict[str, Any]:
         out: dict[str, Any] = {"v": PROTOCOL_VERSION, "type": self.TYPE}
-        for f in dataclasses.fields(self):
-            out[f.name] = _plain(getattr(self, f.name))
+        for name in _field_names(type(self)):
+            out[name] = _plain(getattr(self, name))
         return out
 
     def encode(self) -> bytes:
@@ -127,7 +140,7 @@ class Message:
                                           f"expected {PROTOCOL_VERSION}")
         if obj.get("type") != cls.TYPE:
             raise MessageError("wrong-type", f"type {obj.get('type')!r}, expected {cls.TYPE!r}")
-        names = {f.name for f in dataclasses.fields(cls)}
+        names = _field_set(cls)
         extra = set(obj) - names - {"v", "type"}
         if extra:
             raise MessageError("shape", f"unexpected field {sorted(map(str, extra))[0]!r}")

@@ -233,14 +233,18 @@ def repair_segments(base: Path) -> list[tuple[Path, RecoveryReport]]:
     return repaired
 
 
-def record(conf, run_id: str, out: Path, *, quiet_after_end: float = 1.0,
+def record(conf, run_id: str, out: Path, *, quiet_after_end: float = 0.2,
+           linger_after_end: float = 3.0,
            info_timeout: float = 120.0, ready_file: Path | None = None) -> int:
     """Record run `run_id` into `out` (a file path or a directory) until the run ends.
 
     `ready_file` is written once the recorder listens, so that a launcher can hold the
-    clock back until then (a run's first ticks are not lost to a slow start).
+    clock back until then (a run's first ticks are not lost to a slow start). After the
+    world's `end`, it stops once no agent is left (each publishes its last snapshot and
+    status before it goes) and `quiet_after_end` [s] passed without a message, or after
+    `linger_after_end` [s] whatever agents remain.
     """
-    from swarm.transport import Mailbox, StopFlag, declare_token, open_session
+    from swarm.transport import Mailbox, Presence, StopFlag, declare_token, open_session
 
     stop = StopFlag()
     keys = Keys(run_id)
@@ -261,12 +265,14 @@ def record(conf, run_id: str, out: Path, *, quiet_after_end: float = 1.0,
             # the recorder is where nothing may be lost: a deep queue (a slow disk or a
             # burst must not drop messages); what it still had to drop is in the metadata
             box = Mailbox(z, keys.everything, capacity=1 << 20)
+            presence = Presence(z, keys.prefix)
             token = declare_token(z, keys.prefix, "recorder")
             if ready_file is not None:
                 write_atomic(Path(ready_file), path.name.encode())
             started = time.monotonic()
             last_ask = 0.0
             end_seen_at: float | None = None
+            last_item_at = time.monotonic()
             try:
                 while not stop.is_set():
                     if rec.settings is None and time.monotonic() - last_ask > 0.5:
@@ -287,14 +293,19 @@ def record(conf, run_id: str, out: Path, *, quiet_after_end: float = 1.0,
                             rec.handle(*extra)
                         if rec.ended and end_seen_at is None:
                             end_seen_at = time.monotonic()
-                    elif end_seen_at is not None and \
-                            time.monotonic() - end_seen_at > quiet_after_end:
-                        break
+                        last_item_at = time.monotonic()
+                    elif end_seen_at is not None:
+                        now = time.monotonic()
+                        agents = [a for a in presence.alive() if a.startswith("robot/")]
+                        if (not agents and now - last_item_at > quiet_after_end) or \
+                                now - end_seen_at > linger_after_end:
+                            break
                     writer.maybe_flush()
                 for extra in box.drain():
                     rec.handle(*extra)
             finally:
                 box.close()
+                presence.close()
                 token.undeclare()
             wall = (round(rec.ended_wall - rec.started_wall, 3)
                     if rec.started_wall is not None and rec.ended_wall is not None else None)
