@@ -330,3 +330,18 @@ print("bad", len(bad))
                           timeout=120)
     assert proc.returncode == 0, f"exit {proc.returncode}: {proc.stderr[-1000:]}"
     assert proc.stdout.strip() == "bad 0"
+
+
+def test_a_bad_tile_among_good_ones_is_named_by_its_place():
+    """Values are checked a layer at a time; the error still names the tile's index."""
+    ph_ok = np.full((TC, TC), 0.5, "<f4").tobytes()
+    ph_bad = np.full((TC, TC), 0.5, "<f4")
+    ph_bad[3, 4] = -0.1
+    body = [good_tile(tx=0), ["pheromone", 0, 0, ph_ok], good_tile(tx=1),
+            ["pheromone", 1, 0, ph_bad.tobytes()], ["pheromone", 2, 0, ph_ok]]
+    err = refused(pack(body), "value")
+    assert "tile 3" in str(err) and "pheromone" in str(err)
+    tiles = codec.decode_tiles(pack(body[:3] + body[4:]), TC, CAP)
+    assert [(t[0], t[1]) for t in tiles] == [("trace", 0), ("pheromone", 0), ("trace", 1),
+                                             ("pheromone", 2)]
+    assert tiles[1][3].shape == (TC, TC) and float(tiles[1][3][0, 0]) == 0.5
