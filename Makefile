@@ -12,7 +12,7 @@ $(BIN)/python:
 	$(PY) -m venv $(VENV)
 	$(BIN)/python -m pip install --quiet --upgrade pip
 
-$(STAMP): $(BIN)/python pyproject.toml setup.py swarm/kernels.pyx
+$(STAMP): $(BIN)/python pyproject.toml setup.py swarm/_kernels.pyx
 	$(BIN)/python -m pip install --quiet -e '.[test]'
 	touch $(STAMP)
 

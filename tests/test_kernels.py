@@ -120,3 +120,13 @@ def test_ray_cast_matches_the_numpy_form_on_random_scenes():
         for c in (None, circles):
             np.testing.assert_array_equal(ray_cast(walls, o, a, 8.0, c),
                                           ref.ray_cast(walls, o, a, 8.0, c))
+
+
+def test_an_unbuilt_checkout_says_how_to_build_the_kernels(monkeypatch):
+    import importlib
+    import sys
+
+    monkeypatch.setitem(sys.modules, "swarm._kernels", None)  # as if never compiled
+    monkeypatch.delitem(sys.modules, "swarm.kernels")
+    with pytest.raises(ImportError, match="make venv"):
+        importlib.import_module("swarm.kernels")

@@ -10,7 +10,8 @@ fast-math), so they agree with the numpy forms (kept in `tests/reference_impl.py
 cell; the one difference allowed is the last bit of `exp`, which the C library computes
 here and numpy's SIMD code there. Same build, same inputs: same bits, in every process.
 
-Built by `pip install` (Cython, see setup.py); importing it costs nothing at run time.
+Built by `pip install` (Cython, see setup.py) and imported through `swarm.kernels`;
+importing it costs nothing at run time.
 """
 
 import numpy as np
