@@ -1,9 +1,10 @@
 """The robot agent process: one `RobotBrain` wired to Zenoh. It never sees the world frame.
 
-Per tick: take `sense`, run phase 1 (map update, shares to due neighbours, published
-robot to robot), tell the world which shares it sent (`sent`), take the world's `inbox`
-(the shares sent to it this tick), wait for exactly those (a sender whose liveliness token
-is gone is not waited for; `share_timeout` bounds the rest), run phase 2 and publish `cmd`.
+Per tick: take `sense`, run phase 1 (map update, the shares the world's plan in the
+sense names, published robot to robot), wait for exactly the shares the plan says come to
+it (`await_from`; a sender whose liveliness token is gone is not waited for,
+`share_timeout` bounds the rest), run phase 2 and publish `cmd`. A robot with no share
+due goes straight from phase 1 to phase 2.
 Map snapshots go to the log every `log_every` ticks, counters to `status`.
 
 Faults: a sense repeated by a restarted world gets the same answers again (the tick is
@@ -23,12 +24,13 @@ import zenoh
 from swarm.atomic import open_atomic, write_atomic
 from swarm.errors import MessageError
 from swarm.keys import PROTOCOL_VERSION, Keys
-from swarm.messages import Event, Inbox, JoinReply, JoinRequest, Sense, Sent, Share, Status
+from swarm.messages import Event, JoinReply, JoinRequest, Sense, Share, Status
 from swarm.robot import RobotBrain
 from swarm.settings import Settings
 from swarm.transport import Mailbox, Presence, StopFlag, declare_token, open_session, put
 
 log = logging.getLogger("swarm.agent")
+MAX_PENDING = 1024  # shares held for a tick not yet reached (only a flood gets near it)
 
 
 class JoinError(RuntimeError):
@@ -50,7 +52,6 @@ class Agent:
         self.join_timeout = join_timeout
         self.brain: RobotBrain | None = None
         self.pending: dict[tuple[int, int], list[Share]] = {}  # (t, sender) -> candidates
-        self.inboxes: dict[int, Inbox] = {}  # t -> the world's list of shares sent to us
         self.join_tick: int | None = None  # first tick the world offered when we joined
         self.rejected: dict[str, int] = {}
         self.current: Sense | None = None  # the tick in progress (phase 1 done)
@@ -132,19 +133,6 @@ class Agent:
                 if sense.robot != self.id:
                     raise MessageError("sender", f"sense for robot {sense.robot}")
                 self._on_sense(sense)
-            elif kind == "inbox":
-                inbox = Inbox.decode(payload, max_bytes=cap)
-                if inbox.robot != self.id:
-                    raise MessageError("sender", f"inbox for robot {inbox.robot}")
-                # the world answers our `sent`: an inbox for any other tick, or a second
-                # one, cannot be the world's
-                if self.current is None or inbox.t != self.current.t:
-                    raise MessageError("stale" if self.current is None
-                                       or inbox.t < self.current.t else "future",
-                                       f"inbox for tick {inbox.t} out of turn")
-                if inbox.t in self.inboxes:
-                    raise MessageError("duplicate", f"second inbox for tick {inbox.t}")
-                self.inboxes[inbox.t] = inbox
             elif kind == "share":
                 share = Share.decode(payload, sender=int(parts[1]), max_bytes=cap)
                 if share.to != self.id:
@@ -152,6 +140,9 @@ class Agent:
                 if share.t <= brain.last_tick:
                     raise MessageError("stale", f"share of tick {share.t} after tick "
                                        f"{brain.last_tick} was done")
+                if len(self.pending) >= MAX_PENDING:
+                    raise MessageError("flood", f"{MAX_PENDING} shares already wait for "
+                                       "their tick")
                 self.pending.setdefault((share.t, share.sender), []).append(share)
             else:
                 raise MessageError("key", f"unexpected key {self.keys.strip(key)}")
@@ -163,14 +154,12 @@ class Agent:
             put(self.z, key, payload)
 
     def _start(self, sense: Sense) -> None:
-        """Phase 1 of a tick: map the scan, send the due shares, tell the world."""
+        """Phase 1 of a tick: map the scan, send the shares the plan names."""
         brain = self.brain
         assert brain is not None
         began = time.perf_counter()
         shares = brain.on_sense(sense)
         out = [(self.keys.share(self.id, m.to), m.encode()) for m in shares]
-        out.append((self.keys.sent(self.id),
-                    Sent(t=sense.t, robot=self.id, to=tuple(m.to for m in shares)).encode()))
         self._publish(out)
         self.current = sense
         self.current_out = out
@@ -183,12 +172,11 @@ class Agent:
         brain = self.brain
         assert brain is not None and self.current is not None
         t = self.current.t
-        inbox = self.inboxes.get(t)
-        if inbox is None:
-            return None
+        want = set(self.current.await_from)
+        if not want:
+            return []
         if self.share_deadline is None:
             self.share_deadline = time.monotonic() + brain.s.share_timeout
-        want = set(inbox.senders)
         missing = {j for j in want if (t, j) not in self.pending
                    and presence.is_alive(Keys.robot_alive_suffix(j))}
         if missing and time.monotonic() < self.share_deadline:
@@ -221,9 +209,7 @@ class Agent:
             for _ in self.pending.pop(key):
                 self.reject(self.keys.share(key[1], self.id),
                             MessageError("unannounced", f"share from {key[1]} for tick "
-                                         f"{key[0]} that the world did not announce"))
-        for old in [x for x in self.inboxes if x <= sense.t]:
-            del self.inboxes[old]
+                                         f"{key[0]} that the world's plan did not name"))
         self.last_out = self.current_out + out
         self.current = None
         self.progress_at = time.monotonic()
@@ -298,7 +284,7 @@ class Agent:
         """Serve this robot until the run's final tick (0), a stop or a lost world (1)."""
         k = self.keys
         token = declare_token(self.z, k.prefix, Keys.robot_alive_suffix(self.id))
-        box = Mailbox(self.z, [k.sense(self.id), k.inbox(self.id), k.shares_to(self.id)],
+        box = Mailbox(self.z, [k.sense(self.id), k.shares_to(self.id)],
                       capacity=4096)
         presence = Presence(self.z, k.prefix)
         self.current_out: list[tuple[str, bytes]] = []

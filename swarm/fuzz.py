@@ -38,7 +38,7 @@ def _base(msg_type: str, **fields) -> dict:
 @dataclass(frozen=True)
 class Target:
     key: str
-    kind: str  # sense, inbox, cmd, sent, share, map, status, truth, events
+    kind: str  # sense, cmd, share, map, status, truth, events
     robot: int  # the robot named by the key (-1 for world keys)
     other: int  # for shares: the receiving robot
 
@@ -47,7 +47,7 @@ def targets(keys: Keys, robots: int) -> list[Target]:
     """Every key a process of the run subscribes to."""
     out = []
     for k in range(robots):
-        for kind in ("sense", "inbox", "cmd", "sent", "map", "status"):
+        for kind in ("sense", "cmd", "map", "status"):
             out.append(Target(f"{keys.prefix}robot/{k}/{kind}", kind, k, -1))
         for j in range(robots):
             if j != k:
@@ -63,13 +63,9 @@ def _valid_shaped(t: Target, tick: int) -> dict:
     if t.kind == "sense":
         return _base("sense", t=tick, robot=k, pose=[0.0, 0.0, 0.0],
                      ranges=np.full(181, 8.0, "<f4").tobytes(), neighbours=[], collided=False,
-                     final=False)
-    if t.kind == "inbox":
-        return _base("inbox", t=tick, robot=k, senders=[])
+                     final=False, share_to=[], await_from=[])
     if t.kind == "cmd":
         return _base("cmd", t=tick, robot=k, heading=0.0)
-    if t.kind == "sent":
-        return _base("sent", t=tick, robot=k, to=[])
     if t.kind == "share":
         return _base("share", t=tick, sender=k, to=t.other, pose=[0.0, 0.0, 0.0], bearing=0.0,
                      map_time=tick - 1, tiles=bomb(), tile_count=1, full_bytes=1, seq=0,
@@ -111,7 +107,7 @@ def hostile_payloads(t: Target, tick: int, rng: np.random.Generator) -> Iterator
     if "robot" in good or "sender" in good:
         who = "sender" if "sender" in good else "robot"
         yield "sender-mismatch", _pack({**good, who: (good[who] + 1) % 64})
-    if "t" in good and t.kind in ("sense", "inbox", "cmd", "sent", "share"):
+    if "t" in good and t.kind in ("sense", "cmd", "share"):
         yield "stale-tick", _pack({**good, "t": max(tick - 50, 0)})
         yield "future-tick", _pack({**good, "t": tick + 1000})
     if t.kind in ("share", "map"):

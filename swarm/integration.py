@@ -60,6 +60,42 @@ class IntegrationSchedule:
         self.last[peer] = t
 
 
+@dataclass(frozen=True)
+class SharePlan:
+    """Who sends a share to whom at one tick: `share_to[k]` and `await_from[k]`."""
+
+    share_to: dict[int, tuple[int, ...]]
+    await_from: dict[int, tuple[int, ...]]
+
+
+def plan_shares(t: int, neighbours: dict[int, tuple], schedules: dict[int, IntegrationSchedule],
+                radius: float) -> SharePlan:
+    """Algorithm 1's share schedule for the whole swarm at tick t (the world keeps it).
+
+    Robot k sends to each neighbour j it measures within `radius` once `schedules[k]` says
+    j is due (from itbegin_threshold on, more than it_interval ticks after the last share
+    to j), ascending id; j then waits for exactly those. Recording happens here, so a call
+    is one tick. One owner of the bookkeeping means that no two robots' copies have to
+    agree: a restarted robot simply follows the plan it is sent.
+    """
+    share_to: dict[int, tuple[int, ...]] = {}
+    await_from: dict[int, list[int]] = {k: [] for k in neighbours}
+    for k in sorted(neighbours):
+        sched = schedules[k]
+        to = []
+        for n in sorted(neighbours[k], key=lambda n: n.robot):
+            if n.robot == k or n.range > radius or n.robot not in neighbours:
+                continue
+            if not sched.eligible(t, n.robot):
+                continue
+            sched.record(t, n.robot)
+            to.append(n.robot)
+        share_to[k] = tuple(to)
+        for j in to:
+            await_from[j].append(k)
+    return SharePlan(share_to, {k: tuple(sorted(v)) for k, v in await_from.items()})
+
+
 # -- warping --------------------------------------------------------------------------
 
 @dataclass

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import re
 
-PROTOCOL_VERSION = 1
+PROTOCOL_VERSION = 2  # 2: the share plan rides in `sense` (no `sent`/`inbox` round trip)
 _RUN_ID = re.compile(r"^[A-Za-z0-9_\-]{1,64}$")
 
 
@@ -43,14 +43,8 @@ class Keys:
     def sense(self, k: int) -> str:
         return f"{self.prefix}robot/{k}/sense"
 
-    def inbox(self, k: int) -> str:
-        return f"{self.prefix}robot/{k}/inbox"
-
     def cmd(self, k: int) -> str:
         return f"{self.prefix}robot/{k}/cmd"
-
-    def sent(self, k: int) -> str:
-        return f"{self.prefix}robot/{k}/sent"
 
     def share(self, k: int, j: int) -> str:
         return f"{self.prefix}robot/{k}/share/{j}"
@@ -67,10 +61,6 @@ class Keys:
     @property
     def all_cmds(self) -> str:
         return self.prefix + "robot/*/cmd"
-
-    @property
-    def all_sent(self) -> str:
-        return self.prefix + "robot/*/sent"
 
     @property
     def everything(self) -> str:

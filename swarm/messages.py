@@ -223,7 +223,9 @@ class Neighbour:
 
 @dataclass(frozen=True)
 class Sense(Message):
-    """World -> agent k at tick t: odometry pose in M_k, laser, neighbours, contact."""
+    """World -> agent k at tick t: odometry pose in M_k, laser, neighbours, contact, and
+    this tick's share plan (Algorithm 1, kept by the world for the whole swarm): the peers
+    k sends a share to (`share_to`) and the peers whose shares k waits for (`await_from`)."""
 
     TYPE: ClassVar[str] = "sense"
     t: int
@@ -233,6 +235,8 @@ class Sense(Message):
     neighbours: tuple[Neighbour, ...]
     collided: bool
     final: bool  # the last tick of the run
+    share_to: tuple[int, ...] = ()
+    await_from: tuple[int, ...] = ()
 
     def to_wire(self):
         out = super().to_wire()
@@ -258,47 +262,15 @@ class Sense(Message):
         return {"t": _int("t", d["t"], 0, 1 << 40), "robot": _int("robot", d["robot"], 0,
                                                                    MAX_ROBOTS - 1),
                 "pose": _pose("pose", d["pose"]), "ranges": ranges, "neighbours": tuple(nbs),
-                "collided": _bool("collided", d["collided"]), "final": _bool("final", d["final"])}
+                "collided": _bool("collided", d["collided"]), "final": _bool("final", d["final"]),
+                "share_to": _ids("share_to", d["share_to"]),
+                "await_from": _ids("await_from", d["await_from"])}
 
     def neighbour(self, j: int) -> Neighbour | None:
         for n in self.neighbours:
             if n.robot == j:
                 return n
         return None
-
-
-@dataclass(frozen=True)
-class Sent(Message):
-    """Agent k -> world: the shares k published at tick t (phase 1 of the tick)."""
-
-    TYPE: ClassVar[str] = "sent"
-    t: int
-    robot: int
-    to: tuple[int, ...]
-
-    @classmethod
-    def _check(cls, d):
-        return {"t": _int("t", d["t"], 0, 1 << 40),
-                "robot": _int("robot", d["robot"], 0, MAX_ROBOTS - 1), "to": _ids("to", d["to"])}
-
-    def origin(self):
-        return self.robot
-
-
-@dataclass(frozen=True)
-class Inbox(Message):
-    """World -> agent k: the shares sent to k at tick t, so k knows exactly what to await."""
-
-    TYPE: ClassVar[str] = "inbox"
-    t: int
-    robot: int
-    senders: tuple[int, ...]
-
-    @classmethod
-    def _check(cls, d):
-        return {"t": _int("t", d["t"], 0, 1 << 40),
-                "robot": _int("robot", d["robot"], 0, MAX_ROBOTS - 1),
-                "senders": _ids("senders", d["senders"])}
 
 
 @dataclass(frozen=True)
@@ -503,7 +475,7 @@ class RunInfo(Message):
 
 
 MESSAGE_TYPES: dict[str, type[Message]] = {
-    cls.TYPE: cls for cls in (JoinRequest, JoinReply, Sense, Sent, Inbox, Cmd, Share,
+    cls.TYPE: cls for cls in (JoinRequest, JoinReply, Sense, Cmd, Share,
                               MapSnapshot, Status, Truth, Event, RunInfo)
 }
 

@@ -110,7 +110,7 @@ def role_rules(role: str) -> list[dict[str, Any]]:
     m = _ROBOT_ROLE.match(role)
     if m:
         k = int(m.group(1))
-        inbound = [f"{p}robot/{k}/sense", f"{p}robot/{k}/inbox", f"{p}robot/*/share/{k}"]
+        inbound = [f"{p}robot/{k}/sense", f"{p}robot/*/share/{k}"]
         mine = [f"{p}robot/{k}/**", p + "world/events"]
         return [
             _rule(f"{role}/publish", ["put"], ["ingress"], mine),
@@ -123,9 +123,8 @@ def role_rules(role: str) -> list[dict[str, Any]]:
             *presence(role, f"robot/{k}"),
         ]
     if role == "world":
-        out_keys = [p + "robot/*/sense", p + "robot/*/inbox", p + "world/truth",
-                    p + "world/events"]
-        in_keys = [p + "robot/*/sent", p + "robot/*/cmd"]
+        out_keys = [p + "robot/*/sense", p + "world/truth", p + "world/events"]
+        in_keys = [p + "robot/*/cmd"]
         queries = [p + "world/join", p + "world/info"]
         return [
             _rule("world/publish", ["put"], ["ingress"], out_keys),

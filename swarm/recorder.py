@@ -48,7 +48,7 @@ from swarm.world import World, parse_world
 log = logging.getLogger("swarm.recorder")
 
 SCHEMA_OF_KIND = {
-    "sense": "swarm.Sense", "inbox": "swarm.Inbox", "cmd": "swarm.Cmd", "sent": "swarm.Sent",
+    "sense": "swarm.Sense", "cmd": "swarm.Cmd",
     "share": "swarm.Share", "map": "swarm.MapSnapshot", "status": "swarm.Status",
     "truth": "swarm.Truth", "events": "swarm.Event", "info": "swarm.RunInfo",
 }

@@ -1,16 +1,16 @@
 """Run one robot's agent code again on its recorded inputs and compare its outputs.
 
 `check_agent(log, k)` feeds a fresh `RobotBrain` exactly what robot k's process fed it:
-its `sense` messages in tick order, and at each tick the shares that the world's `inbox`
-announced for k and that were logged (every copy that decodes as the agent decodes it), in
-ascending sender id. It then requires the recorded outputs bit for bit, in the order the agent
-publishes them: its shares and `sent` (phase 1), its map snapshot and `cmd` (phase 2).
+its `sense` messages in tick order, and at each tick the shares that the sense's plan
+(`await_from`) announced for k and that were logged (every copy that decodes as the agent
+decodes it), in ascending sender id. It then requires the recorded outputs bit for bit, in
+the order the agent publishes them: its shares (phase 1), its map snapshot and `cmd` (phase 2).
 `status` is not compared: it carries wall-clock timings.
 
 What the process layer does besides the brain is read from the log, as
-`robot_agent.agent` leaves it: a tick the agent took up shows as its `sent` (or, when a
-frozen process's messages died with its link, as the tick of its `resync` event); a tick
-with no `cmd` before a later one was closed without shares and without publishing; a
+`robot_agent.agent` leaves it: a tick the agent took up shows as its `cmd` or its shares
+(or, when a frozen process closed it unpublished, as the tick of its `resync` event); a
+tick with no `cmd` before a later one was closed without shares and without publishing; a
 share the agent stopped waiting for (`share-timeout`) is left out; a repeated sense (a
 restarted world) is answered with the same messages, which must then be equal copies; a
 restart resumes from the state of the checkpoint tick its `restart` event names (or from
@@ -30,7 +30,7 @@ import numpy as np
 from swarm.codec import decode_tiles
 from swarm.errors import MessageError
 from swarm.mcaplog import RunLog
-from swarm.messages import Event, Inbox, Message, Sense, Sent, Share
+from swarm.messages import Event, Message, Sense, Share
 from swarm.robot import RobotBrain
 from swarm.settings import Settings
 
@@ -50,7 +50,7 @@ class Divergence:
 
     tick: int
     topic: str
-    message: str  # the message type: cmd, share, sent, map
+    message: str  # the message type: cmd, share, map
     field: str | None  # None: the message itself is missing on one side
     recorded: str
     replayed: str
@@ -85,7 +85,7 @@ class CheckResult:
         lines = [head]
         lines += [f"  note: {n}" for n in self.notes]
         if self.divergence is None:
-            lines.append("  identical: every cmd, share, sent and map snapshot matches bit for bit")
+            lines.append("  identical: every cmd, share and map snapshot matches bit for bit")
         else:
             lines.append(f"  DIVERGES at {self.divergence}")
         return "\n".join(lines)
@@ -177,7 +177,6 @@ class _Streams:
     """Robot k's recorded inputs and outputs, by tick (first copy of each kept)."""
 
     senses: dict[int, bytes] = field(default_factory=dict)
-    inboxes: dict[int, bytes] = field(default_factory=dict)
     shares_in: dict[tuple[int, int], list[bytes]] = field(default_factory=dict)  # (t, sender)
     outputs: dict[tuple[str, int], bytes] = field(default_factory=dict)  # (topic, t)
     duplicates: list[tuple[str, int, bytes]] = field(default_factory=list)
@@ -187,8 +186,8 @@ class _Streams:
 def _read_streams(log: RunLog, k: int) -> _Streams:
     own = f"/zenoh/robot/{k}/"
     share_in = re.compile(r"^/zenoh/robot/(\d+)/share/" + str(k) + "$")
-    outputs = {own + "cmd", own + "sent", own + "map"}
-    topics = [t for t in log.topics() if t == own + "sense" or t == own + "inbox"
+    outputs = {own + "cmd", own + "map"}
+    topics = [t for t in log.topics() if t == own + "sense"
               or t in outputs or t.startswith(own + "share/") or share_in.match(t)
               or t == "/zenoh/world/events"]
     st = _Streams()
@@ -204,8 +203,6 @@ def _read_streams(log: RunLog, k: int) -> _Streams:
             continue
         if topic == own + "sense":
             st.senses.setdefault(t, payload)
-        elif topic == own + "inbox":
-            st.inboxes.setdefault(t, payload)
         elif (m := share_in.match(topic)) is not None:
             st.shares_in.setdefault((t, int(m.group(1))), []).append(payload)  # every copy
         else:  # one of k's outputs
@@ -309,14 +306,16 @@ def check_agent(log: RunLog, k: int) -> CheckResult:
         return CheckResult(robot=k, ticks=replayed, first_tick=ticks[0], last_tick=started,
                            compared=compared, divergence=div, notes=tuple(notes))
 
-    # A tick the agent took up shows as its `sent` (phase 1 always publishes one), or, when
-    # those messages died with a frozen process's link, as the tick of its `resync` event.
-    unsent = {ev.t for ev in st.events if ev.kind == "resync" and ev.source == f"robot/{k}"
-              and ev.t in st.senses and (own + "sent", ev.t) not in st.outputs}
-    taken = sorted(t for t in ticks if (own + "sent", t) in st.outputs or t in unsent)
+    # A tick the agent took up shows as its `cmd` or its shares, or, when a frozen process
+    # closed it without publishing, as the tick of its `resync` event.
+    out_ticks = {t for _, t in st.outputs}
+    unpublished = {ev.t for ev in st.events if ev.kind == "resync"
+                   and ev.source == f"robot/{k}" and ev.t in st.senses
+                   and (own + "cmd", ev.t) not in st.outputs}
+    taken = sorted(t for t in ticks if t in out_ticks or t in unpublished)
     skipped = [t for t in ticks if t not in taken]
     if skipped:
-        notes.append(f"ticks the agent did not take up (no `sent`: dead, frozen or left "
+        notes.append(f"ticks the agent did not take up (no output: dead, frozen or left "
                      f"behind): {_ranges(skipped)}")
     for t in taken:
         while restarts and t >= restarts[0][0]:
@@ -342,30 +341,23 @@ def check_agent(log: RunLog, k: int) -> CheckResult:
         if sense.robot != k:
             continue
         replayed += 1
-        # phase 1: the scan, the shares due, the `sent` notice
+        # phase 1: the scan and the shares the plan names
         shares = brain.on_sense(sense)
         started = t
-        if t in unsent:
-            notes.append(f"tick {t}: the agent was left behind mid-tick; its phase-1 messages "
-                         "never arrived, so they are not compared")
-        else:
-            for share in shares:
-                div = compare(f"{own}share/{share.to}", t, share)
-                if div:
-                    return result(div)
-            div = compare(own + "sent", t, Sent(t=t, robot=k, to=tuple(m.to for m in shares)))
+        lost = [m.to for m in shares if (f"{own}share/{m.to}", t) not in st.outputs]
+        if t in unpublished and lost:
+            notes.append(f"tick {t}: the agent was left behind mid-tick; its shares to "
+                         f"{lost} never arrived, so they are not compared")
+            shares = [m for m in shares if m.to not in lost]
+        for share in shares:
+            div = compare(f"{own}share/{share.to}", t, share)
             if div:
                 return result(div)
-        # phase 2: the shares the world announced (and that came), then steer and publish
+        # phase 2: the shares the plan announced (and that came), then steer and publish
         published = (own + "cmd", t) in st.outputs
         received: list[Share] = []
-        inbox_raw = st.inboxes.get(t)
-        if published and inbox_raw is not None:
-            try:
-                inbox = Inbox.decode(inbox_raw, max_bytes=cap)
-                senders = sorted(set(inbox.senders) - timeouts.get(t, set()))
-            except MessageError:
-                senders = []
+        if published:
+            senders = sorted(set(sense.await_from) - timeouts.get(t, set()))
             for j in senders:  # every copy that decodes, in arrival order: the brain picks
                 for raw in st.shares_in.get((t, j), []):
                     try:
@@ -375,7 +367,7 @@ def check_agent(log: RunLog, k: int) -> CheckResult:
                     if share.to == k:
                         received.append(share)
         elif not published and t == taken[-1]:
-            notes.append(f"tick {t}: no cmd after its last `sent` (the agent or the log "
+            notes.append(f"tick {t}: no cmd after its shares (the agent or the log "
                          "stopped there); phase 2 not compared")
             break
         elif not published:

@@ -2,9 +2,10 @@
 
 A tick has two phases (DESIGN section 7):
 1. `on_sense(sense)`: update the occupancy and trace from the scan and return the shares
-   to send to in-range neighbours that this robot's schedule says are due (Algorithm 1:
-   from iteration itbegin_threshold on, once every more than it_interval iterations per
-   peer; the first share to a peer carries every tile, later ones only changed tiles).
+   the world's plan in the sense says are due (`share_to`: Algorithm 1's schedule, from
+   iteration itbegin_threshold on, once every more than it_interval iterations per peer,
+   kept by the world for every pair); the first share to a peer carries every tile, later
+   ones only changed tiles.
 2. `on_shares(shares)`: integrate the shares received this tick in ascending sender id,
    steer (IAS-SS or uniform), deposit pheromone and evaporate, and return the `Cmd`.
 
@@ -68,7 +69,6 @@ class RobotBrain:
         self.map = RobotMap(settings)
         self.rng = robot_rng(settings.seed, robot)
         self.angles = beam_angles(settings)
-        self.share_schedule = IntegrationSchedule.from_settings(settings)  # when i sends
         self.merge_schedule = IntegrationSchedule.from_settings(settings)  # when i merges
         self.deltas = codec.DeltaTracker()  # the log's map snapshots
         self.links: dict[int, delta.PeerLink] = {}  # per peer: the shares' coding state
@@ -79,7 +79,8 @@ class RobotBrain:
 
     # -- phase 1 ---------------------------------------------------------------------
     def on_sense(self, sense: Sense) -> list[Share]:
-        """Map the scan; return the shares due to in-range neighbours (ascending id)."""
+        """Map the scan; return the shares the plan says are due (ascending id), to
+        neighbours this robot measures in range (a plan naming any other is ignored)."""
         self.sense = sense
         pose = Pose2D(*sense.pose)
         self.map.occupancy.update_from_scan(pose, sense.ranges, self.angles)
@@ -89,10 +90,10 @@ class RobotBrain:
             return out
         # the whole map's size (for `full_map_bytes`) is the same for every peer this tick
         full_size = functools.cache(lambda: delta.full_map_bytes(self.map, self.s))
-        for n in sorted(sense.neighbours, key=lambda n: n.robot):
-            if n.robot == self.id or n.range > self.s.radius:
-                continue
-            if not self.share_schedule.eligible(sense.t, n.robot):
+        for j in sorted(sense.share_to):
+            n = sense.neighbour(j)
+            if n is None or n.robot == self.id or n.range > self.s.radius:
+                self.counters.reject("plan")
                 continue
             link = self.links.setdefault(n.robot, delta.PeerLink())
             want_full = link.want_full
@@ -101,7 +102,6 @@ class RobotBrain:
                              bearing=n.bearing, map_time=self.map.time, tiles=enc.blob,
                              tile_count=enc.tiles, full_bytes=enc.full_bytes, seq=enc.seq,
                              base=enc.base, want_full=want_full))
-            self.share_schedule.record(sense.t, n.robot)
             self.counters.shares_sent += 1
             self.counters.bytes_sent += len(enc.blob)
             self.counters.full_map_bytes += enc.full_bytes

@@ -87,8 +87,7 @@ def test_robot_k_may_publish_only_under_its_own_keys():
     assert sorted(puts_in) == ["swarm/*/robot/7/**", "swarm/*/world/events"]
     received = [k for r in rules if "put" in r["messages"] and r["flows"] == ["egress"]
                 for k in r["key_exprs"]]
-    assert sorted(received) == ["swarm/*/robot/*/share/7", "swarm/*/robot/7/inbox",
-                                "swarm/*/robot/7/sense"]
+    assert sorted(received) == ["swarm/*/robot/*/share/7", "swarm/*/robot/7/sense"]
     acl = access_control(9)
     assert acl["default_permission"] == "deny"
     subject = next(s for s in acl["subjects"] if s["id"] == "robot-7")

@@ -18,7 +18,6 @@ from swarm.messages import (
     MESSAGE_TYPES,
     Cmd,
     Event,
-    Inbox,
     JoinReply,
     JoinRequest,
     MapSnapshot,
@@ -26,7 +25,6 @@ from swarm.messages import (
     RobotTruth,
     RunInfo,
     Sense,
-    Sent,
     Share,
     Status,
     Truth,
@@ -45,12 +43,9 @@ EXAMPLES = [
     JoinReply(accepted=False, reason="robot 3 is taken", settings={}, tick=17),
     Sense(t=5, robot=1, pose=(1.0, -2.5, 0.3), ranges=np.linspace(0.1, 8.0, 181, dtype=np.float32),
           neighbours=(Neighbour(0, 3.5, -1.2), Neighbour(2, 7.9, 3.0)), collided=False,
-          final=False),
+          final=False, share_to=(0, 2), await_from=(2,)),
     Sense(t=0, robot=0, pose=(0.0, 0.0, 0.0), ranges=np.full(3, 8.0, np.float32), neighbours=(),
           collided=True, final=True),
-    Sent(t=9, robot=2, to=(0, 1)),
-    Sent(t=9, robot=2, to=()),
-    Inbox(t=9, robot=0, senders=(2,)),
     Cmd(t=4, robot=1, heading=-3.0),
     Share(t=100, sender=1, to=0, pose=(4.0, 5.0, -0.5), bearing=1.25, map_time=99, tiles=TILES,
           tile_count=1, full_bytes=len(TILES), seq=0, base=-1, want_full=False),
@@ -105,8 +100,8 @@ def first(cls):
 
 
 CMD = Cmd(t=4, robot=1, heading=0.5)
-SHARE, SENSE, SENT, REPLY, STATUS, TRUTH, EVENT, INFO, JOIN = (
-    first(c) for c in (Share, Sense, Sent, JoinReply, Status, Truth, Event, RunInfo, JoinRequest))
+SHARE, SENSE, REPLY, STATUS, TRUTH, EVENT, INFO, JOIN = (
+    first(c) for c in (Share, Sense, JoinReply, Status, Truth, Event, RunInfo, JoinRequest))
 
 
 @pytest.mark.parametrize("msg", EXAMPLES, ids=lambda m: type(m).__name__)
@@ -188,8 +183,9 @@ def test_sense_field_checks(field, value, reason):
 
 
 @pytest.mark.parametrize("msg, field, value, reason", [
-    (SENT, "to", [1, 1], "value"),  # repeated id
-    (SENT, "to", [1, "2"], "type"),
+    (SENSE, "share_to", [1, 1], "value"),  # repeated id
+    (SENSE, "await_from", [1, "2"], "type"),
+    (SENSE, "await_from", [-1], "value"),
     (REPLY, "settings", [1], "type"),
     (REPLY, "accepted", 1, "type"),
     (STATUS, "counters", {"a": "x"}, "type"),

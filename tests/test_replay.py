@@ -55,8 +55,8 @@ def test_check_agent_reproduces_every_robot_bit_for_bit(real_run):
         result = check_agent(log, k)
         assert result.ok, result.describe()
         assert (result.first_tick, result.last_tick, result.ticks) == (0, TICKS - 1, TICKS)
-        # every tick's cmd and sent, the map snapshots, and the shares
-        assert result.compared >= 2 * TICKS + TICKS // 10
+        # every tick's cmd, the map snapshots, and the shares
+        assert result.compared >= TICKS + TICKS // 10
     res = CliRunner().invoke(cli, ["replay", str(out / "run.mcap"), "--check-agent", "1"])
     assert res.exit_code == 0, res.output
     assert "identical" in res.output
@@ -88,7 +88,7 @@ def test_check_agent_finds_a_changed_sense(real_run, tmp_path):
     assert div is not None
     assert tick <= div.tick <= tick + 10  # at the latest, the next map snapshot differs
     assert div.topic.startswith(f"/zenoh/robot/{robot}/") and div.message in ("cmd", "map",
-                                                                             "share", "sent")
+                                                                             "share")
     assert div.field
     res = CliRunner().invoke(cli, ["replay", str(altered), "--check-agent", str(robot)])
     assert res.exit_code == 1, res.output

@@ -10,6 +10,7 @@ import pytest
 
 from swarm import codec, metrics
 from swarm.geometry import Pose2D
+from swarm.integration import IntegrationSchedule, plan_shares
 from swarm.messages import Neighbour, Sense, Share
 from swarm.robot import RobotBrain
 from swarm.settings import Settings
@@ -178,18 +179,31 @@ def test_restore_refuses_other_blobs():
 
 # -- Algorithm 1 in the brain ------------------------------------------------------------------
 
-def fake_sense(t: int, robot: int = 0, peer: int = 1, rng: float = 2.0) -> Sense:
+def fake_sense(t: int, robot: int = 0, peer: int = 1, rng: float = 2.0,
+               share_to: tuple[int, ...] = ()) -> Sense:
     s = SETTINGS
     return Sense(t=t, robot=robot, pose=(0.05 * t, 0.0, 0.0),
                  ranges=np.full(s.laser_beams, s.laser_range, np.float32),
-                 neighbours=(Neighbour(peer, rng, 0.5),), collided=False, final=False)
+                 neighbours=(Neighbour(peer, rng, 0.5),), collided=False, final=False,
+                 share_to=share_to)
 
 
-def test_brain_shares_on_the_algorithm_1_schedule():
+def plan_pair(t: int, schedules: dict, rng: float = 2.0, radius: float = SETTINGS.radius):
+    nbs = {0: (Neighbour(1, rng, 0.5),), 1: (Neighbour(0, rng, -0.5),)}
+    return plan_shares(t, nbs, schedules, radius)
+
+
+def test_plan_follows_algorithm_1_and_the_brain_shares_what_it_says():
+    schedules = {k: IntegrationSchedule.from_settings(SETTINGS) for k in (0, 1)}
     brain = RobotBrain(0, SETTINGS)
     when, tiles_then = {}, {}
     for t in range(260):
-        for share in brain.on_sense(fake_sense(t)):
+        plan = plan_pair(t, schedules)
+        # both directions on the same ticks, and each side waits for exactly the other
+        assert (plan.share_to[0] == (1,)) == (plan.share_to[1] == (0,))
+        assert plan.await_from[0] == ((1,) if plan.share_to[1] else ())
+        assert plan.await_from[1] == ((0,) if plan.share_to[0] else ())
+        for share in brain.on_sense(fake_sense(t, share_to=plan.share_to[0])):
             when[t] = share
             tiles_then[t] = len(codec.map_tiles(brain.map)[0])
     assert sorted(when) == [100, 151, 202, 253]
@@ -198,10 +212,24 @@ def test_brain_shares_on_the_algorithm_1_schedule():
     assert when[151].tile_count < tiles_then[151]  # later shares carry only changes
 
 
-def test_out_of_range_neighbours_get_no_share():
-    brain = RobotBrain(0, SETTINGS)
+def test_plan_pairs_only_robots_in_range_and_alive():
+    schedules = {k: IntegrationSchedule.from_settings(SETTINGS) for k in (0, 1, 2)}
     for t in range(120):
-        assert brain.on_sense(fake_sense(t, rng=SETTINGS.radius + 0.5)) == []
+        plan = plan_pair(t, schedules, rng=SETTINGS.radius + 0.5)
+        assert plan.share_to == {0: (), 1: ()} and plan.await_from == {0: (), 1: ()}
+    # robot 2 is measured but not sensed this tick (dead): nobody shares with it
+    nbs = {0: (Neighbour(1, 1.0, 0.0), Neighbour(2, 1.0, 0.0)), 1: (Neighbour(0, 1.0, 0.0),)}
+    plan = plan_shares(150, nbs, schedules, SETTINGS.radius)
+    assert plan.share_to == {0: (1,), 1: (0,)} and 2 not in plan.await_from
+
+
+def test_brain_refuses_a_plan_naming_a_peer_out_of_range():
+    brain = RobotBrain(0, SETTINGS)
+    far = fake_sense(150, rng=SETTINGS.radius + 0.5, share_to=(1,))
+    assert brain.on_sense(far) == []
+    stranger = fake_sense(150, share_to=(5,))
+    assert brain.on_sense(stranger) == []
+    assert brain.counters.rejected == {"plan": 2}
 
 
 def test_receiver_integrates_a_peer_only_on_the_algorithm_1_schedule():
@@ -213,7 +241,7 @@ def test_receiver_integrates_a_peer_only_on_the_algorithm_1_schedule():
     integrated = []
     for t in range(30):
         brain.on_sense(fake_sense(t))
-        shares = peer.on_sense(fake_sense(t, robot=1, peer=0))
+        shares = peer.on_sense(fake_sense(t, robot=1, peer=0, share_to=(0,)))
         assert len(shares) == 1  # the peer shares every tick
         before = brain.counters.integrations
         brain.on_shares(shares)

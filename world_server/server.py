@@ -1,10 +1,11 @@
 """The world server process: owns `WorldSim`, runs the lock-step clock over Zenoh.
 
-Tick t (DESIGN section 7, with the second phase that tells each agent what to await):
-1. publish `robot/<k>/sense` to every alive robot;
-2. collect `robot/<k>/sent` (the shares k published this tick) from every alive robot;
-3. publish `robot/<k>/inbox` {senders}: exactly the shares robot k must wait for;
-4. collect `robot/<k>/cmd`; publish `world/truth`; step the physics by dt.
+Tick t (DESIGN section 7):
+1. plan the tick's shares (Algorithm 1's schedule for every pair, kept here, so that no
+   two robots' bookkeeping has to agree) and publish `robot/<k>/sense` to every alive
+   robot, with the peers k shares to (`share_to`) and waits for (`await_from`);
+2. collect `robot/<k>/cmd`; publish `world/truth`; step the physics by dt.
+Agents exchange their shares directly between 1 and 2; the world does not relay them.
 A robot whose liveliness token vanishes is not waited for (it halts and stays as an
 obstacle); a robot that is late past `tick_timeout` is skipped for that tick.
 """
@@ -24,7 +25,7 @@ import zenoh
 from swarm.atomic import SlotFile
 from swarm.errors import MessageError
 from swarm.keys import PROTOCOL_VERSION, Keys
-from swarm.messages import Cmd, Event, Inbox, JoinReply, JoinRequest, RunInfo, Sent
+from swarm.messages import Cmd, Event, JoinReply, JoinRequest, RunInfo
 from swarm.settings import Settings
 from swarm.transport import Mailbox, Presence, StopFlag, declare_token, open_session, put
 from swarm.world import World
@@ -43,7 +44,6 @@ class Clock:
     # wall-clock split for `swarm bench` [us]: physics+sensing, waiting for robots
     step_us: int = 0
     wait_us: int = 0
-    phase1_us: int = 0  # of wait_us: sense out -> every `sent` in
     stalls: list[tuple[int, float]] = field(default_factory=list)  # (tick, wall s) > STALL_S
 
 
@@ -229,7 +229,6 @@ class WorldServer:
         token = declare_token(self.z, k.prefix, "world")
         join_q = self.z.declare_queryable(k.join, self._on_join)
         info_q = self.z.declare_queryable(k.info, self._on_info)
-        sent_box = Mailbox(self.z, k.all_sent, capacity=4096, max_poll_s=2e-4)
         cmd_box = Mailbox(self.z, k.all_cmds, capacity=4096, max_poll_s=2e-4)
         presence = Presence(self.z, k.prefix)
         try:
@@ -256,20 +255,9 @@ class WorldServer:
                 for r, sense in senses.items():
                     if r in alive:
                         put(self.z, k.sense(r), sense.encode())
-                expect = set(alive)
                 c1 = time.perf_counter()
-                sent = self._collect(sent_box, Sent, t, expect, presence)
-                inbox: dict[int, list[int]] = {r: [] for r in expect}
-                for r in sorted(sent):
-                    for j in sent[r].to:  # type: ignore[attr-defined]
-                        if j in inbox:
-                            inbox[j].append(r)
-                for r in sorted(expect):
-                    put(self.z, k.inbox(r), Inbox(t=t, robot=r, senders=tuple(inbox[r])).encode())
-                c15 = time.perf_counter()
-                cmds = self._collect(cmd_box, Cmd, t, set(sent) & expect, presence)
+                cmds = self._collect(cmd_box, Cmd, t, set(senses) & alive, presence)
                 c2 = time.perf_counter()
-                self.clock.phase1_us += int(1e6 * (c15 - c1))
                 put(self.z, k.truth, self.sim.truth().encode())
                 self.sim.step(cmds)  # type: ignore[arg-type]
                 c3 = time.perf_counter()
@@ -290,12 +278,10 @@ class WorldServer:
                                    "lost": self.clock.lost, "rejected": self.rejected,
                                    "step_us": self.clock.step_us,
                                    "wait_us": self.clock.wait_us,
-                                   "phase1_us": self.clock.phase1_us,
                                    "stalls": self.clock.stalls}))
             return 0 if done else 1
         finally:
             presence.close()
-            sent_box.close()
             cmd_box.close()
             join_q.undeclare()
             info_q.undeclare()

@@ -16,6 +16,7 @@ import numpy as np
 import pymunk
 
 from swarm.geometry import Pose2D, wrap_angle
+from swarm.integration import IntegrationSchedule, plan_shares
 from swarm.maps import beam_angles
 from swarm.messages import Cmd, RobotTruth, Sense, Truth
 from swarm.seeding import world_rng
@@ -108,6 +109,8 @@ class WorldSim:
             self.robots[k] = RobotBody(k, body, shape, p, Odometry(p))
             self.robots[k].odometry.update(p)
         self.walls = world.all_walls
+        # Algorithm 1's share schedule, one per robot, owned here (DESIGN section 7)
+        self.schedules = {k: IntegrationSchedule.from_settings(settings) for k in self.robots}
 
     # -- contacts ---------------------------------------------------------------------
     def _on_contact(self, arbiter: pymunk.Arbiter, space: pymunk.Space, data: object) -> None:
@@ -159,12 +162,18 @@ class WorldSim:
         nbs = rendezvous(poses, alive, self.s.radius, self.rng if noisy else None,
                          self.s.range_noise, self.s.bearing_noise)
         final = self.t >= self.s.iterations - 1
+        if self.s.integration:
+            plan = plan_shares(self.t, nbs, self.schedules, self.s.radius)
+            share_to, await_from = plan.share_to, plan.await_from
+        else:
+            share_to = await_from = {}
         out = {}
         for k in sorted(alive):
             r = self.robots[k]
             out[k] = Sense(t=self.t, robot=k, pose=tuple(r.odometry.estimate),  # type: ignore[arg-type]
                            ranges=self.scan(k, poses), neighbours=nbs[k], collided=r.collided,
-                           final=final)
+                           final=final, share_to=share_to.get(k, ()),
+                           await_from=await_from.get(k, ()))
         return out
 
     def truth(self) -> Truth:
@@ -218,6 +227,7 @@ class WorldSim:
                            "odometry": (r.odometry.estimate, r.odometry.last_true),
                            "alive": r.alive, "collisions": r.collisions}
                        for k, r in self.robots.items()},
+            "schedules": {k: dict(sc.last) for k, sc in self.schedules.items()},
         }
         return pickle.dumps({"version": 1, "state": state})
 
@@ -236,3 +246,5 @@ class WorldSim:
             r.alive = rs["alive"]
             r.collisions = rs["collisions"]
             self.space.reindex_shapes_for_body(r.body)
+        for k, last in st.get("schedules", {}).items():
+            self.schedules[k].last = dict(last)
