@@ -24,7 +24,7 @@ import zenoh
 from swarm.atomic import open_atomic, write_atomic
 from swarm.errors import MessageError
 from swarm.keys import PROTOCOL_VERSION, Keys
-from swarm.messages import Event, JoinReply, JoinRequest, Sense, Share, Status
+from swarm.messages import Cmd, Event, JoinReply, JoinRequest, Sense, Share, Status
 from swarm.robot import RobotBrain
 from swarm.settings import Settings
 from swarm.transport import Mailbox, Presence, StopFlag, declare_token, open_session, put
@@ -55,6 +55,7 @@ class Agent:
         self.join_tick: int | None = None  # first tick the world offered when we joined
         self.rejected: dict[str, int] = {}
         self.current: Sense | None = None  # the tick in progress (phase 1 done)
+        self.early_cmd: Cmd | None = None  # its cmd, when steer_first already made it
 
     # -- helpers ------------------------------------------------------------------------
     def event(self, kind: str, text: str, reason: str = "", t: int | None = None) -> None:
@@ -154,11 +155,18 @@ class Agent:
             put(self.z, key, payload)
 
     def _start(self, sense: Sense) -> None:
-        """Phase 1 of a tick: map the scan, send the shares the plan names."""
+        """Phase 1 of a tick: map the scan, send the shares the plan names. A tick with
+        no share either way steers at once instead (`RobotBrain.steer_first`), and the
+        scan is mapped after the cmd is out."""
         brain = self.brain
         assert brain is not None
         began = time.perf_counter()
-        shares = brain.on_sense(sense)
+        if sense.share_to or sense.await_from:
+            self.early_cmd = None
+            shares = brain.on_sense(sense)
+        else:
+            self.early_cmd = brain.steer_first(sense)
+            shares = []
         out = [(self.keys.share(self.id, m.to), m.encode()) for m in shares]
         self._publish(out)
         self.current = sense
@@ -187,19 +195,23 @@ class Agent:
         return [m for j in sorted(want) for m in self.pending.pop((t, j), [])]
 
     def _finish(self, shares: list[Share], publish: bool = True) -> Sense:
-        """Phase 2: integrate, steer, deposit; publish snapshot, cmd, status, checkpoint."""
+        """Phase 2: integrate and steer, publish the cmd (the world steps meanwhile), then
+        deposit and publish the snapshot; status, checkpoint."""
         brain = self.brain
         sense = self.current
         assert brain is not None and sense is not None
         began = time.perf_counter()
-        cmd = brain.on_shares(shares)
-        out: list[tuple[str, bytes]] = []
-        if brain.snapshot_due(sense.t, sense.final):
-            out.append((self.keys.map(self.id),
-                        brain.snapshot(sense.t, keyframe=sense.final).encode()))
-        out.append((self.keys.cmd(self.id), cmd.encode()))
+        cmd = self.early_cmd if self.early_cmd is not None else brain.decide(shares)
+        self.early_cmd = None
+        out: list[tuple[str, bytes]] = [(self.keys.cmd(self.id), cmd.encode())]
         if publish:
             self._publish(out)
+        brain.settle()
+        if brain.snapshot_due(sense.t, sense.final):
+            snap = (self.keys.map(self.id), brain.snapshot(sense.t, keyframe=sense.final).encode())
+            out.append(snap)
+            if publish:
+                self._publish([snap])
         brain.counters.timing["work_us"] += int(1e6 * (time.perf_counter() - began))
         if publish and brain.snapshot_due(sense.t, sense.final):
             put(self.z, self.keys.status(self.id), self.status().encode())

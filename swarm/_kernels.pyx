@@ -1,14 +1,15 @@
 # cython: language_level=3, boundscheck=False, wraparound=False, cdivision=True
 # cython: initializedcheck=False
 """Compiled inner loops of the per-tick work: the scan's inverse sensor model, the
-pheromone deposit, a peer layer's resampling, pheromone reads and the laser's ray cast.
+pheromone deposit, a peer layer's resampling and fusion (the merge of Algorithm 1),
+pheromone reads and the laser's ray cast.
 
 Each kernel is a plain loop over cells, beams or walls that does in one pass what the
 vectorised numpy form did in twenty temporaries over 26,000-cell windows. They compute the
 same expressions in the same order in IEEE double (float32 where the map is float32; no
 fast-math), so they agree with the numpy forms (kept in `tests/reference_impl.py`) cell for
-cell; the one difference allowed is the last bit of `exp`, which the C library computes
-here and numpy's SIMD code there. Same build, same inputs: same bits, in every process.
+cell; the one difference allowed is the last bit of `exp` and `log`, which the C library
+computes here and numpy's SIMD code there. Same build, same inputs: same bits, in every process.
 
 Built by `pip install` (Cython, see setup.py) and imported through `swarm.kernels`;
 importing it costs nothing at run time.
@@ -16,7 +17,7 @@ importing it costs nothing at run time.
 
 import numpy as np
 
-from libc.math cimport exp, fabs, floor, isnan, pow, rint, sqrt, INFINITY, NAN
+from libc.math cimport copysign, cos, exp, fabs, floor, isnan, log, pow, rint, sin, sqrt, INFINITY
 
 
 cdef inline double _tau(double raw, long lag, const double* table, Py_ssize_t ntab,
@@ -214,6 +215,162 @@ def warp_index(double tx, double ty, double ci, double si, double c, long wx0, l
     return out_arr
 
 
+cdef inline bint _peer_cell(double tx, double ty, double ci, double si, double c, long x,
+                            long y, long px0, long py0, long pw, long ph, long* jx,
+                            long* jy) noexcept nogil:
+    """The peer cell that the centre of this robot's cell (x, y) maps to under the inverse
+    transform (tx, ty, cos, sin); False when it is outside the peer's layer. The same
+    arithmetic as `warp_index`."""
+    cdef double cx = (x + 0.5) * c, cy = (y + 0.5) * c
+    cdef double px = tx + ci * cx - si * cy
+    cdef double py = ty + si * cx + ci * cy
+    jx[0] = <long>floor(px / c) - px0
+    jy[0] = <long>floor(py / c) - py0
+    return 0 <= jx[0] < pw and 0 <= jy[0] < ph
+
+
+def merge_occupancy(float[:, :] view, const float[:, :] peer, double tx, double ty,
+                    double ci, double si, double c, long wx0, long wy0, long px0, long py0,
+                    bint rule_max, double l_max, double known_eps, long tc):
+    """Fuse a peer's occupancy (log-odds, 0 unknown; ph x pw cells from peer cell (px0,
+    py0)) into a tile-aligned window of this robot's layer (from cell (wx0, wy0)), in place:
+    nearest cell under the inverse transform, then `fuse_occupancy`'s rule per cell.
+    Returns per tile of the window the largest |change| (float32) and the cells changed."""
+    cdef Py_ssize_t h = view.shape[0], w = view.shape[1], i, j
+    cdef long ph = peer.shape[0], pw = peer.shape[1], jx = 0, jy = 0, changed = 0
+    blocks_arr = np.zeros((h // tc, w // tc), dtype=np.float32)
+    cdef float[:, :] blocks = blocks_arr
+    cdef float theirs, mine, fused, d
+    cdef double m64, t64, p, both, out
+    with nogil:
+        for i in range(h):
+            for j in range(w):
+                if not _peer_cell(tx, ty, ci, si, c, wx0 + j, wy0 + i, px0, py0, pw, ph,
+                                  &jx, &jy):
+                    continue
+                theirs = peer[jy, jx]
+                if theirs == 0:
+                    continue
+                mine = view[i, j]
+                m64 = mine
+                t64 = theirs
+                if rule_max:
+                    out = t64 if fabs(t64) > fabs(m64) else m64
+                elif m64 == 0:
+                    out = t64
+                else:
+                    p = 0.5 * (1.0 / (1.0 + exp(-m64)) + 1.0 / (1.0 + exp(-t64)))
+                    if p < 1e-12:
+                        p = 1e-12
+                    elif p > 1 - 1e-12:
+                        p = 1 - 1e-12
+                    both = log(p / (1.0 - p))
+                    if both == 0.0:
+                        both = copysign(known_eps, m64)
+                    out = both
+                if out < -l_max:
+                    out = -l_max
+                elif out > l_max:
+                    out = l_max
+                fused = <float>out
+                d = fabs(fused - mine)
+                view[i, j] = fused
+                if d != 0:
+                    changed += 1
+                    if d > blocks[i // tc, j // tc]:
+                        blocks[i // tc, j // tc] = d
+    return blocks_arr, changed
+
+
+def merge_pheromone(double[:, :] vals, const double[:, :] peer, double tx, double ty,
+                    double ci, double si, double c, long wx0, long wy0, long px0, long py0,
+                    long tc):
+    """Fuse a peer's pheromone (tau at this robot's map time, NaN unknown) into a
+    materialised, tile-aligned window of this robot's layer, in place: the mean of the two
+    where both are known, the peer's where only it is. Returns per tile the largest
+    |change| (float64; inf where a cell became known) and the cells changed."""
+    cdef Py_ssize_t h = vals.shape[0], w = vals.shape[1], i, j
+    cdef long ph = peer.shape[0], pw = peer.shape[1], jx = 0, jy = 0, changed = 0
+    blocks_arr = np.zeros((h // tc, w // tc), dtype=np.float64)
+    cdef double[:, :] blocks = blocks_arr
+    cdef double theirs, cur, fused, d
+    with nogil:
+        for i in range(h):
+            for j in range(w):
+                if not _peer_cell(tx, ty, ci, si, c, wx0 + j, wy0 + i, px0, py0, pw, ph,
+                                  &jx, &jy):
+                    continue
+                theirs = peer[jy, jx]
+                if isnan(theirs):
+                    continue
+                cur = vals[i, j]
+                if isnan(cur):
+                    fused = theirs
+                    d = INFINITY
+                else:
+                    fused = 0.5 * (cur + theirs)
+                    d = fabs(fused - cur)
+                vals[i, j] = fused
+                if d != 0:
+                    changed += 1
+                    if d > blocks[i // tc, j // tc]:
+                        blocks[i // tc, j // tc] = d
+    return blocks_arr, changed
+
+
+def merge_trace(unsigned char[:, :] view, const unsigned char[:, :] peer, double tx,
+                double ty, double ci, double si, double c, long wx0, long wy0, long px0,
+                long py0, long tc):
+    """Mark as visited every cell of a tile-aligned window whose peer cell is visited;
+    returns per tile whether a cell changed (bool) and the cells changed."""
+    cdef Py_ssize_t h = view.shape[0], w = view.shape[1], i, j
+    cdef long ph = peer.shape[0], pw = peer.shape[1], jx = 0, jy = 0, changed = 0
+    blocks_arr = np.zeros((h // tc, w // tc), dtype=np.bool_)
+    cdef unsigned char[:, :] blocks = blocks_arr.view(np.uint8)
+    with nogil:
+        for i in range(h):
+            for j in range(w):
+                if view[i, j] != 0:
+                    continue
+                if not _peer_cell(tx, ty, ci, si, c, wx0 + j, wy0 + i, px0, py0, pw, ph,
+                                  &jx, &jy):
+                    continue
+                if peer[jy, jx] != 0:
+                    view[i, j] = 1
+                    changed += 1
+                    blocks[i // tc, j // tc] = 1
+    return blocks_arr, changed
+
+
+def materialize(double[:, :] vals, long long[:, :] stamp, long t, const double[:] table):
+    """Bring a window's stored pheromone to tick t in place (vals *= (1 - rho) ** lag,
+    stamps to t), as `PheromoneMap.materialize` does; False, with nothing changed, when
+    a lag is past the table (the caller then takes the numpy form)."""
+    cdef Py_ssize_t h = vals.shape[0], w = vals.shape[1], i, j, ntab = table.shape[0]
+    cdef long long lag
+    cdef bint any_lag = False, past = False
+    with nogil:
+        for i in range(h):
+            for j in range(w):
+                lag = t - stamp[i, j]
+                if lag >= ntab:
+                    past = True
+                    break
+                if lag != 0:
+                    any_lag = True
+            if past:
+                break
+        if any_lag and not past:
+            for i in range(h):
+                for j in range(w):
+                    lag = t - stamp[i, j]
+                    if lag < 0:
+                        lag = 0
+                    vals[i, j] = vals[i, j] * table[lag]
+                    stamp[i, j] = t
+    return not past
+
+
 def pheromone_at(const double[:, :] vals, const long long[:, :] stamp, long ox, long oy,
                  const long long[:] ix, const long long[:] iy, long t, const double[:] table,
                  double keep, double tau0):
@@ -230,6 +387,48 @@ def pheromone_at(const double[:, :] vals, const long long[:, :] stamp, long ox, 
                 out[k] = _tau(vals[cy, cx], t - stamp[cy, cx], &table[0], table.shape[0], keep, tau0)
             else:
                 out[k] = tau0
+    return out_arr
+
+
+def sample_intervals(const double[:, :] vals, const long long[:, :] stamp, long ox, long oy,
+                     double c, double x, double y, double theta, const double[:, :] ang,
+                     const long long[:, :] beam, const double[:] ranges, double laser_range,
+                     double sense_radius, long t, const double[:] table, double keep,
+                     double tau0):
+    """Mean tau of each interval (IAS-SS step 1): row s of `ang` (body-frame angles [rad])
+    holds the interval's K arc points, each read at R_D or at the laser hit along beam
+    `beam[s, k]` when that is nearer; unknown cells read tau0. The same arithmetic as
+    `ias.sample_points` + `PheromoneMap.sample` + the mean over K."""
+    cdef Py_ssize_t ns = ang.shape[0], nk = ang.shape[1], h = vals.shape[0]
+    cdef Py_ssize_t w = vals.shape[1], si, k
+    cdef long cx, cy
+    cdef double r, dist, wa, px, py, acc, tau
+    out_arr = np.empty(ns, dtype=np.float64)
+    cdef double[:] out = out_arr
+    with nogil:
+        for si in range(ns):
+            acc = 0.0
+            for k in range(nk):
+                r = ranges[beam[si, k]]
+                if isnan(r):
+                    r = laser_range
+                if r < 0.0:
+                    r = 0.0
+                elif r > laser_range:
+                    r = laser_range
+                dist = r if r < sense_radius else sense_radius
+                wa = theta + ang[si, k]
+                px = x + dist * cos(wa)
+                py = y + dist * sin(wa)
+                cx = <long>floor(px / c) - ox
+                cy = <long>floor(py / c) - oy
+                if 0 <= cx < w and 0 <= cy < h:
+                    tau = _tau(vals[cy, cx], t - stamp[cy, cx], &table[0], table.shape[0],
+                               keep, tau0)
+                else:
+                    tau = tau0
+                acc = acc + tau
+            out[si] = acc / nk
     return out_arr
 
 

@@ -131,7 +131,11 @@ class TileGrid:
         """Mark the tiles of a tile-aligned window where `changed` (bool) is set."""
         tc = self.tile_cells
         h, w = changed.shape
-        blocks = changed.reshape(h // tc, tc, w // tc, tc).any(axis=(1, 3))
+        self.touch_blocks(rows, cols, changed.reshape(h // tc, tc, w // tc, tc).any(axis=(1, 3)))
+
+    def touch_blocks(self, rows: slice, cols: slice, blocks: np.ndarray) -> None:
+        """`touch` given, per tile of the window, whether a cell changed (bool)."""
+        tc = self.tile_cells
         tr = slice(rows.start // tc, rows.stop // tc)
         tcs = slice(cols.start // tc, cols.stop // tc)
         self.allocated[tr, tcs] |= blocks

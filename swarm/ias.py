@@ -9,11 +9,13 @@ moves by gamma * A*.
 
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import dataclass
 
 import numpy as np
 
+from swarm import kernels
 from swarm.geometry import Pose2D, wrap_angle
 from swarm.maps import PheromoneMap
 from swarm.settings import Settings
@@ -50,11 +52,34 @@ def sample_points(pose: Pose2D, ranges: np.ndarray, beam_angles: np.ndarray,
     return pts
 
 
+@functools.lru_cache(maxsize=8)
+def _arcs(intervals: int, arc_samples: int, a0: float, da: float, beams: int
+          ) -> tuple[np.ndarray, np.ndarray]:
+    """The S x K body-frame angles of the arc points and the beam nearest each."""
+    width = math.pi / intervals
+    offsets = ((np.arange(arc_samples) + 0.5) / arc_samples - 0.5) * width
+    ang = interval_angles(intervals)[:, None] + offsets[None, :]
+    beam = np.clip(np.rint((ang - a0) / da).astype(np.int64), 0, beams - 1)
+    ang.setflags(write=False)
+    beam.setflags(write=False)
+    return ang, beam
+
+
 def sample_pheromone(pmap: PheromoneMap, t: int, pose: Pose2D, ranges: np.ndarray,
                      beam_angles: np.ndarray, settings: Settings) -> np.ndarray:
-    """Mean tau of each of the S intervals (step 1 of DESIGN section 5)."""
-    pts = sample_points(pose, ranges, beam_angles, settings)
-    return pmap.sample(pts, t).mean(axis=1)
+    """Mean tau of each of the S intervals (step 1 of DESIGN section 5): the points of
+    `sample_points`, read and averaged in one compiled pass."""
+    s = settings
+    a0 = float(beam_angles[0])
+    da = float((beam_angles[-1] - beam_angles[0]) / (len(beam_angles) - 1))
+    ang, beam = _arcs(s.intervals, s.arc_samples, a0, da, len(beam_angles))
+    grid = pmap.grid
+    pmap.stamp.match_layout(grid)
+    ox, oy = grid.origin_cell
+    return kernels.sample_intervals(grid.data, pmap.stamp.data, ox, oy, grid.cell_size,
+                                    pose.x, pose.y, pose.theta, ang, beam,
+                                    np.asarray(ranges, dtype=np.float64), s.laser_range,
+                                    s.sense_radius, t, pmap.table, pmap.keep, s.tau0)
 
 
 @dataclass(frozen=True)

@@ -127,13 +127,10 @@ def assemble(tiles: list[tuple[int, int, np.ndarray]], tile_cells: int, fill: fl
     return PeerLayer(data, present, tx0 * tile_cells, ty0 * tile_cells)
 
 
-def warp(grid: TileGrid, peer: PeerLayer, transform: Pose2D
-         ) -> tuple[slice, slice, np.ndarray, np.ndarray]:
-    """Resample a peer layer into `grid`'s frame (nearest cell, inverse mapping).
-
-    Returns the tile-aligned window of `grid` that the peer layer covers, the peer's
-    values on that window and a mask of the cells where the peer had a value.
-    """
+def _peer_window(grid: TileGrid, peer: PeerLayer, transform: Pose2D
+                 ) -> tuple[slice, slice, int, int, tuple[float, float, float, float]]:
+    """The tile-aligned window of `grid` that a peer layer covers under `transform` (the
+    grid grows to hold it) and the inverse transform as (x, y, cos, sin)."""
     c = grid.cell_size
     h, w = peer.data.shape
     corners = np.array([[peer.ix0, peer.iy0], [peer.ix0 + w, peer.iy0],
@@ -143,10 +140,23 @@ def warp(grid: TileGrid, peer: PeerLayer, transform: Pose2D
     lo = np.floor(mine.min(axis=0) / c).astype(int) - 1
     hi = np.floor(mine.max(axis=0) / c).astype(int) + 1
     rows, cols, wx0, wy0 = grid.window(int(lo[0]), int(lo[1]), int(hi[0]), int(hi[1]))
-    wh, ww = rows.stop - rows.start, cols.stop - cols.start
     inv = transform.inverse()
-    idx = kernels.warp_index(inv.x, inv.y, math.cos(inv.theta), math.sin(inv.theta), c, wx0,
-                             wy0, wh, ww, peer.ix0, peer.iy0, w, h)
+    return rows, cols, wx0, wy0, (inv.x, inv.y, math.cos(inv.theta), math.sin(inv.theta))
+
+
+def warp(grid: TileGrid, peer: PeerLayer, transform: Pose2D
+         ) -> tuple[slice, slice, np.ndarray, np.ndarray]:
+    """Resample a peer layer into `grid`'s frame (nearest cell, inverse mapping).
+
+    Returns the tile-aligned window of `grid` that the peer layer covers, the peer's
+    values on that window and a mask of the cells where the peer had a value. (The merge
+    does this and the fusion in one pass, `kernels.merge_*`; this form is for tools.)
+    """
+    rows, cols, wx0, wy0, (tx, ty, ci, si) = _peer_window(grid, peer, transform)
+    h, w = peer.data.shape
+    wh, ww = rows.stop - rows.start, cols.stop - cols.start
+    idx = kernels.warp_index(tx, ty, ci, si, grid.cell_size, wx0, wy0, wh, ww, peer.ix0,
+                             peer.iy0, w, h)
     inside = idx >= 0
     idx[~inside] = 0
     vals = peer.data.reshape(-1)[idx]
@@ -196,50 +206,45 @@ def merge_tiles(robot: RobotMap, tiles: dict[str, list[tuple[int, int, np.ndarra
                 transform: Pose2D) -> MergeStats:
     """Warp a peer's tiles (its frame) into `robot`'s frame with T(M_i <- M_j) and fuse.
 
-    Pheromone tiles must hold values at `robot.time` (the sender's map time).
+    Per layer one compiled pass over the window the peer's tiles cover: each cell takes
+    the peer cell its centre maps to (nearest, inverse mapping) and fuses it where the peer
+    knows something: occupancy by `fuse_occupancy`'s rule, pheromone as the mean (the
+    peer's value where this robot has none), trace as the union. Pheromone tiles must hold
+    values at `robot.time` (the sender's map time). The numpy form is in
+    `tests/reference_impl.py`.
     """
     s = robot.s
     stats = MergeStats()
     tc = s.tile_cells
+    c = s.cell_size
 
     occ = assemble(tiles.get("occupancy", []), tc, 0.0, np.dtype(np.float32))
     if occ is not None:
-        occ.known &= occ.data != 0
         g = robot.occupancy.grid
-        rows, cols, vals, mask = warp(g, occ, transform)
-        view = g.data[rows, cols]
-        fused = fuse_occupancy(view[mask], vals[mask], "max" if s.fusion == "max" else "average",
-                               s.l_max)
-        change = np.zeros(mask.shape, dtype=np.float32)
-        change[mask] = np.abs(fused - view[mask])
-        view[mask] = fused
-        g.note_change(rows, cols, change)
-        stats.changed["occupancy"] = int(np.count_nonzero(change))
+        rows, cols, wx0, wy0, (tx, ty, ci, si) = _peer_window(g, occ, transform)
+        blocks, n = kernels.merge_occupancy(g.data[rows, cols], occ.data, tx, ty, ci, si, c,
+                                            wx0, wy0, occ.ix0, occ.iy0, s.fusion == "max",
+                                            s.l_max, KNOWN_EPS, tc)
+        g.note_blocks(rows, cols, blocks)
+        stats.changed["occupancy"] = n
 
     ph = assemble(tiles.get("pheromone", []), tc, np.nan, np.dtype(np.float64))
     if ph is not None:
-        ph.known &= ~np.isnan(ph.data)
         pm = robot.pheromone
-        rows, cols, vals, mask = warp(pm.grid, ph, transform)
+        rows, cols, wx0, wy0, (tx, ty, ci, si) = _peer_window(pm.grid, ph, transform)
         pm.stamp.match_layout(pm.grid)
         view = pm.materialize(rows, cols, robot.time)
-        cur = view[mask]
-        theirs = vals[mask]
-        fused = np.where(np.isnan(cur), theirs, 0.5 * (cur + theirs))
-        change = np.zeros(mask.shape, dtype=np.float64)
-        change[mask] = np.where(np.isnan(cur), np.inf, np.abs(fused - cur))
-        view[mask] = fused
-        pm.grid.note_change(rows, cols, change)
-        stats.changed["pheromone"] = int(np.count_nonzero(change))
+        blocks, n = kernels.merge_pheromone(view, ph.data, tx, ty, ci, si, c, wx0, wy0,
+                                            ph.ix0, ph.iy0, tc)
+        pm.grid.note_blocks(rows, cols, blocks)
+        stats.changed["pheromone"] = n
 
     tr = assemble(tiles.get("trace", []), tc, 0, np.dtype(np.uint8))
     if tr is not None:
-        tr.known &= tr.data != 0
         g = robot.trace.grid
-        rows, cols, vals, mask = warp(g, tr, transform)
-        view = g.data[rows, cols]
-        changed = mask & (view == 0)
-        view[changed] = 1
-        g.touch(rows, cols, changed)
-        stats.changed["trace"] = int(changed.sum())
+        rows, cols, wx0, wy0, (tx, ty, ci, si) = _peer_window(g, tr, transform)
+        blocks, n = kernels.merge_trace(g.data[rows, cols], tr.data, tx, ty, ci, si, c, wx0,
+                                        wy0, tr.ix0, tr.iy0, tc)
+        g.touch_blocks(rows, cols, blocks)
+        stats.changed["trace"] = n
     return stats

@@ -1,6 +1,6 @@
 """The compiled inner loops of the per-tick work (`swarm/_kernels.pyx`, built by
 `pip install`): the scan's inverse sensor model, the pheromone deposit, a peer layer's
-resampling, pheromone reads and the laser's ray cast. See that file for what each does;
+resampling and fusion, pheromone reads and the laser's ray cast. See that file for what each does;
 `tests/reference_impl.py` holds the numpy forms they replaced."""
 
 from __future__ import annotations
@@ -9,8 +9,13 @@ try:
     from swarm._kernels import (
         deposit,
         front_disc,
+        materialize,
+        merge_occupancy,
+        merge_pheromone,
+        merge_trace,
         pheromone_at,
         ray_cast,
+        sample_intervals,
         scan_update,
         warp_index,
     )
@@ -20,4 +25,6 @@ except ImportError as exc:  # a source tree nobody installed, or a stale build
         "`make venv` or `pip install -e .` (it needs a C compiler and the Python headers, "
         f"e.g. `apt install gcc python3-dev`): {exc}") from exc
 
-__all__ = ["deposit", "front_disc", "pheromone_at", "ray_cast", "scan_update", "warp_index"]
+__all__ = ["deposit", "front_disc", "materialize", "merge_occupancy", "merge_pheromone",
+           "merge_trace", "pheromone_at", "ray_cast", "sample_intervals", "scan_update",
+           "warp_index"]

@@ -115,7 +115,9 @@ class PheromoneMap:
         """Bring a window's stored values to tick t; returns the (view of the) values."""
         vals = self.grid.data[rows, cols]
         st = self.stamp.data[rows, cols]
-        lag = t - st
+        if kernels.materialize(vals, st, t, self.table):
+            return vals
+        lag = t - st  # a lag past the decay table
         if np.any(lag):
             vals *= self.decay(lag)
             st[...] = t

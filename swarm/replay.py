@@ -4,7 +4,7 @@
 its `sense` messages in tick order, and at each tick the shares that the sense's plan
 (`await_from`) announced for k and that were logged (every copy that decodes as the agent
 decodes it), in ascending sender id. It then requires the recorded outputs bit for bit, in
-the order the agent publishes them: its shares (phase 1), its map snapshot and `cmd` (phase 2).
+the order the agent publishes them: its shares (phase 1), its `cmd` and map snapshot (phase 2).
 `status` is not compared: it carries wall-clock timings.
 
 What the process layer does besides the brain is read from the log, as

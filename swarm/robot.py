@@ -8,6 +8,13 @@ A tick has two phases (DESIGN section 7):
    ones only changed tiles.
 2. `on_shares(shares)`: integrate the shares received this tick in ascending sender id,
    steer (IAS-SS or uniform), deposit pheromone and evaporate, and return the `Cmd`.
+   The process layer splits it as `decide(shares)` (integrate, steer: the cmd) and
+   `settle()` (deposit), so that the cmd goes out before the deposit is done.
+
+A tick whose plan has no share for this robot either way (most ticks) may instead run as
+`steer_first(sense)` then `settle()`: steering reads only the pheromone layer and the
+scan's ranges, which mapping the scan and marking the trace do not touch, so steering
+before mapping ends in the same state, bit for bit, and the cmd leaves at once.
 
 The process layer (`robot_agent`) only moves these messages over Zenoh.
 """
@@ -76,15 +83,14 @@ class RobotBrain:
         self.sense: Sense | None = None
         self.snapshots = 0
         self.last_tick = -1  # last tick fully processed (cmd produced)
+        self.observe_pending = False  # steer_first ran: the scan is mapped in settle()
 
     # -- phase 1 ---------------------------------------------------------------------
     def on_sense(self, sense: Sense) -> list[Share]:
         """Map the scan; return the shares the plan says are due (ascending id), to
         neighbours this robot measures in range (a plan naming any other is ignored)."""
         self.sense = sense
-        pose = Pose2D(*sense.pose)
-        self.map.occupancy.update_from_scan(pose, sense.ranges, self.angles)
-        self.map.trace.mark(pose)
+        self._observe(sense)
         out: list[Share] = []
         if not self.s.integration:
             return out
@@ -107,6 +113,20 @@ class RobotBrain:
             self.counters.full_map_bytes += enc.full_bytes
         return out
 
+    def _observe(self, sense: Sense) -> None:
+        pose = Pose2D(*sense.pose)
+        self.map.occupancy.update_from_scan(pose, sense.ranges, self.angles)
+        self.map.trace.mark(pose)
+
+    def steer_first(self, sense: Sense) -> Cmd:
+        """A tick with no share to send or take: the cmd first, the scan mapped in
+        `settle()` (the same state as `on_sense` + `on_shares([])`, bit for bit)."""
+        if sense.share_to or sense.await_from:
+            raise ValueError(f"tick {sense.t} has shares in its plan; use on_sense")
+        self.sense = sense
+        self.observe_pending = True
+        return self._steer()
+
     # -- phase 2 ---------------------------------------------------------------------
     def accept_share(self, share: Share) -> str | None:
         """Why a decoded share must be refused this tick (None: accept)."""
@@ -124,6 +144,12 @@ class RobotBrain:
 
     def on_shares(self, shares: list[Share]) -> Cmd:
         """Integrate this tick's shares, steer, deposit, evaporate; the tick's command."""
+        cmd = self.decide(shares)
+        self.settle()
+        return cmd
+
+    def decide(self, shares: list[Share]) -> Cmd:
+        """Integrate this tick's shares and steer: the tick's command (`settle` follows)."""
         sense = self.sense
         assert sense is not None, "on_sense must come first"
         t = sense.t
@@ -176,6 +202,12 @@ class RobotBrain:
             tiles = delta.take_unmerged(link, share.map_time, self.s)
             merge_tiles(self.map, codec.group_tiles(tiles), transform)
             self.counters.integrations += 1
+        return self._steer()
+
+    def _steer(self) -> Cmd:
+        sense = self.sense
+        assert sense is not None
+        pose = Pose2D(*sense.pose)
         if self.s.strategy == "uniform":
             turn = uniform_turn(self.rng, self.s)
         else:
@@ -183,10 +215,19 @@ class RobotBrain:
                                    self.s)
             turn = choose_turn(tau, self.rng, self.s)
         heading = steer(pose.theta, turn.angle, self.s.gamma)
-        self.map.pheromone.deposit(t, pose, sense.ranges, self.angles)
-        self.map.time = t
-        self.last_tick = t
-        return Cmd(t=t, robot=self.id, heading=heading)
+        return Cmd(t=sense.t, robot=self.id, heading=heading)
+
+    def settle(self) -> None:
+        """The rest of the tick once its cmd is out: map the scan if `steer_first` left
+        it, deposit pheromone (equations 3-6); the tick is then done."""
+        sense = self.sense
+        assert sense is not None
+        if self.observe_pending:
+            self._observe(sense)
+            self.observe_pending = False
+        self.map.pheromone.deposit(sense.t, Pose2D(*sense.pose), sense.ranges, self.angles)
+        self.map.time = sense.t
+        self.last_tick = sense.t
 
     # -- the log ---------------------------------------------------------------------
     def snapshot_due(self, t: int, final: bool) -> bool:

@@ -11,7 +11,7 @@ import numpy as np
 
 from swarm.geometry import Pose2D
 from swarm.grid import TileGrid
-from swarm.integration import PeerLayer
+from swarm.integration import PeerLayer, assemble, fuse_occupancy
 from swarm.world import _COLINEAR, _U_EPS
 
 
@@ -225,3 +225,60 @@ def ray_cast(
     return best
 
 
+
+
+def materialize(pm, rows: slice, cols: slice, t: int) -> np.ndarray:
+    """Bring a window's stored pheromone values to tick t (numpy)."""
+    vals = pm.grid.data[rows, cols]
+    st = pm.stamp.data[rows, cols]
+    lag = t - st
+    if np.any(lag):
+        vals *= pm.decay(lag)
+        st[...] = t
+    return vals
+
+
+def merge_tiles(robot, tiles: dict, transform: Pose2D) -> dict[str, int]:
+    """Warp a peer's tiles into `robot`'s frame and fuse, layer by layer (numpy)."""
+    s = robot.s
+    changed: dict[str, int] = {}
+    tc = s.tile_cells
+    occ = assemble(tiles.get("occupancy", []), tc, 0.0, np.dtype(np.float32))
+    if occ is not None:
+        occ.known &= occ.data != 0
+        g = robot.occupancy.grid
+        rows, cols, vals, mask = warp(g, occ, transform)
+        view = g.data[rows, cols]
+        fused = fuse_occupancy(view[mask], vals[mask], "max" if s.fusion == "max" else "average",
+                               s.l_max)
+        change = np.zeros(mask.shape, dtype=np.float32)
+        change[mask] = np.abs(fused - view[mask])
+        view[mask] = fused
+        g.note_change(rows, cols, change)
+        changed["occupancy"] = int(np.count_nonzero(change))
+    ph = assemble(tiles.get("pheromone", []), tc, np.nan, np.dtype(np.float64))
+    if ph is not None:
+        ph.known &= ~np.isnan(ph.data)
+        pm = robot.pheromone
+        rows, cols, vals, mask = warp(pm.grid, ph, transform)
+        pm.stamp.match_layout(pm.grid)
+        view = materialize(pm, rows, cols, robot.time)
+        cur = view[mask]
+        theirs = vals[mask]
+        fused = np.where(np.isnan(cur), theirs, 0.5 * (cur + theirs))
+        change = np.zeros(mask.shape, dtype=np.float64)
+        change[mask] = np.where(np.isnan(cur), np.inf, np.abs(fused - cur))
+        view[mask] = fused
+        pm.grid.note_change(rows, cols, change)
+        changed["pheromone"] = int(np.count_nonzero(change))
+    tr = assemble(tiles.get("trace", []), tc, 0, np.dtype(np.uint8))
+    if tr is not None:
+        tr.known &= tr.data != 0
+        g = robot.trace.grid
+        rows, cols, vals, mask = warp(g, tr, transform)
+        view = g.data[rows, cols]
+        hit = mask & (view == 0)
+        view[hit] = 1
+        g.touch(rows, cols, hit)
+        changed["trace"] = int(hit.sum())
+    return changed

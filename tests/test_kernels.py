@@ -107,6 +107,55 @@ def test_warp_matches_the_numpy_form_bit_for_bit():
         assert a[3].sum() > 1000
 
 
+def test_interval_sampling_matches_the_numpy_form():
+    from swarm.ias import sample_pheromone, sample_points
+
+    s = Settings()
+    angles = beam_angles(s)
+    m = RobotMap(s)
+    for t, pose, ranges in _scans(40, seed=6):
+        m.pheromone.deposit(t, pose, ranges, angles)
+        for late in (0, 3, 5000):  # also past the decay table
+            fast = sample_pheromone(m.pheromone, t + late, pose, ranges, angles, s)
+            slow = m.pheromone.sample(sample_points(pose, ranges, angles, s), t + late)
+            np.testing.assert_array_equal(fast, slow.mean(axis=1))
+    far = Pose2D(500.0, -300.0, 1.0)  # off the map: every point reads tau0
+    assert np.all(sample_pheromone(m.pheromone, 41, far, ranges, angles, s) == s.tau0)
+
+
+def _grid_state(g) -> tuple:
+    return (g.data.copy(), g.origin_cell, g.allocated.copy(), g.version.copy(),
+            g.pending.copy())
+
+
+@pytest.mark.parametrize("fusion", ["average", "max"])
+def test_merge_matches_the_numpy_form(fusion):
+    """Two robots' maps of a walk through rooms1, merged under a few transforms: the
+    compiled merge leaves every layer, tile version and pending change as numpy did."""
+    from swarm import codec
+    from swarm.integration import merge_tiles
+    from world_server.inprocess import InProcessRun
+
+    s = Settings(robots=2, iterations=160, seed=3, fusion=fusion)
+    run = InProcessRun.create(s).run()
+    me, peer = run.brains[0], run.brains[1]
+    tiles = codec.group_tiles(codec.map_tiles(peer.map)[0])
+    starts = [run.sim.robots[k].start for k in (0, 1)]
+    truth = starts[0].inverse() * starts[1]
+    for tf in (truth, truth * Pose2D(0.31, -0.2, 0.05), Pose2D(-3.7, 2.2, 2.1)):
+        fast, slow = copy.deepcopy(me.map), copy.deepcopy(me.map)
+        slow.time = fast.time = fast.time + 7  # the merge also brings the window to its time
+        stats = merge_tiles(fast, tiles, tf)
+        counts = ref.merge_tiles(slow, tiles, tf)
+        assert stats.changed == counts and counts["occupancy"] > 500
+        for name in ("occupancy", "pheromone", "trace"):
+            a, b = _grid_state(fast.layer(name)), _grid_state(slow.layer(name))
+            assert a[1] == b[1]
+            for x, y in zip(a[:1] + a[2:], b[:1] + b[2:], strict=True):
+                np.testing.assert_array_equal(x, y)
+        np.testing.assert_array_equal(fast.pheromone.stamp.data, slow.pheromone.stamp.data)
+
+
 def test_ray_cast_matches_the_numpy_form_on_random_scenes():
     rng = np.random.default_rng(5)
     world = load_world("rooms2")

@@ -85,6 +85,34 @@ def replay(brain: RobotBrain, rec: Recording, k: int, ticks: range):
     return cmds, outs
 
 
+def test_steer_first_ends_each_plan_free_tick_as_the_two_phases_do(recorded):
+    """The agent's fast path (cmd first, then map the scan and deposit) gives the same
+    cmds and the same map, bit for bit, as on_sense + on_shares; ticks with shares in
+    their plan still take the two phases."""
+    run, rec = recorded
+    for k in run.brains:
+        two, fast = RobotBrain(k, SETTINGS), RobotBrain(k, SETTINGS)
+        cmds_two, _ = replay(two, rec, k, range(TICKS))
+        cmds_fast, quick = [], 0
+        for t in range(TICKS):
+            sense = rec.senses[k][t]
+            if sense.share_to or sense.await_from:
+                fast.on_sense(sense)
+                cmd = fast.decide(rec.inbox[k][t])
+            else:
+                cmd = fast.steer_first(sense)
+                quick += 1
+            fast.settle()
+            cmds_fast.append(cmd)
+        assert quick > TICKS * 0.9 and cmds_fast == cmds_two
+        assert state_digest(fast) == state_digest(two)
+        assert fast.rng.bit_generator.state == two.rng.bit_generator.state
+        assert fast.counters == two.counters
+    planned = next(s for s in rec.senses[0] if s.share_to)
+    with pytest.raises(ValueError, match="use on_sense"):
+        RobotBrain(0, SETTINGS).steer_first(planned)
+
+
 # -- the recorded run itself ------------------------------------------------------------------
 
 def test_the_run_integrates_and_its_merged_map_matches_the_world(recorded):
