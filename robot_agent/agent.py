@@ -27,7 +27,15 @@ from swarm.keys import PROTOCOL_VERSION, Keys
 from swarm.messages import Cmd, Event, JoinReply, JoinRequest, Sense, Share, Status
 from swarm.robot import RobotBrain
 from swarm.settings import Settings
-from swarm.transport import Mailbox, Presence, StopFlag, declare_token, open_session, put
+from swarm.transport import (
+    Mailbox,
+    Presence,
+    Publishers,
+    StopFlag,
+    declare_token,
+    open_session,
+    put,
+)
 
 log = logging.getLogger("swarm.agent")
 MAX_PENDING = 1024  # shares held for a tick not yet reached (only a flood gets near it)
@@ -55,6 +63,7 @@ class Agent:
         self.join_tick: int | None = None  # first tick the world offered when we joined
         self.rejected: dict[str, int] = {}
         self.current: Sense | None = None  # the tick in progress (phase 1 done)
+        self.pubs = Publishers(session)  # cmd, shares, map, status
         self.early_cmd: Cmd | None = None  # its cmd, when steer_first already made it
 
     # -- helpers ------------------------------------------------------------------------
@@ -152,7 +161,7 @@ class Agent:
 
     def _publish(self, out: list[tuple[str, bytes]]) -> None:
         for key, payload in out:
-            put(self.z, key, payload)
+            self.pubs.put(key, payload)
 
     def _start(self, sense: Sense) -> None:
         """Phase 1 of a tick: map the scan, send the shares the plan names. A tick with
@@ -214,7 +223,7 @@ class Agent:
                 self._publish([snap])
         brain.counters.timing["work_us"] += int(1e6 * (time.perf_counter() - began))
         if publish and brain.snapshot_due(sense.t, sense.final):
-            put(self.z, self.keys.status(self.id), self.status().encode())
+            self.pubs.put(self.keys.status(self.id), self.status().encode())
         if self.checkpoint_path is not None and brain.checkpoint_due(sense.t):
             self._save()
         for key in [x for x in self.pending if x[0] <= sense.t]:
@@ -344,6 +353,7 @@ class Agent:
         finally:
             presence.close()
             box.close()
+            self.pubs.close()
             token.undeclare()
 
 

@@ -90,73 +90,91 @@ def scan_update(float[:, :] win, double ox, double oy, const double[:] cos,
     return blocks_arr
 
 
-def front_disc(const double[:] offx, const double[:] offy, double sx, double sy, double hc,
-               double hs, double rd):
-    """The disc cells in the front half-disc of radius rd: their indices into the disc,
-    and per cell the body-frame (left, ahead) offsets [m] and squared distance [m^2].
-
-    (offx, offy): the disc cells' centres from the robot's cell corner, (sx, sy) that
-    corner from the robot [m], (hc, hs) the heading's cos and sin."""
-    cdef Py_ssize_t n = offx.shape[0], k, m = 0
-    sel_arr = np.empty(n, dtype=np.int64)
-    left_arr = np.empty(n, dtype=np.float64)
-    fwd_arr = np.empty(n, dtype=np.float64)
-    d2_arr = np.empty(n, dtype=np.float64)
-    cdef long long[:] sel = sel_arr
-    cdef double[:] left = left_arr, fwd = fwd_arr, dist2 = d2_arr
-    cdef double dx, dy, ahead, d2, rd2 = rd * rd
-    with nogil:
-        for k in range(n):
-            dx = offx[k] + sx
-            dy = offy[k] + sy
-            ahead = dx * hc + dy * hs
-            d2 = dx * dx + dy * dy
-            if ahead >= 0.0 and d2 <= rd2:
-                sel[m] = k
-                left[m] = dy * hc - dx * hs
-                fwd[m] = ahead
-                dist2[m] = d2
-                m += 1
-    return sel_arr[:m], left_arr[:m], fwd_arr[:m], d2_arr[:m]
+cdef double HALF_PI = 1.5707963267948966
 
 
-def deposit(double[:, :] vals, long long[:, :] stamp, const long long[:] qx,
-            const long long[:] qy, const double[:] bearing, const double[:] d2s,
-            const double[:] ranges, double a0, double da, long t, const double[:] table,
+cdef inline Py_ssize_t _nearest_beam(double left, double ahead, const double* bound_tan,
+                                     Py_ssize_t nbound, double a0, double da) noexcept nogil:
+    """The beam nearest the bearing atan2(left, ahead), ahead > 0 (see `deposit`)."""
+    cdef double z, az, guess
+    cdef Py_ssize_t k
+    z = left / ahead
+    az = fabs(z)
+    if az <= 1.0:
+        guess = 0.7853981633974483 * z - z * (az - 1.0) * (0.2447 + 0.0663 * az)
+    else:
+        z = 1.0 / z
+        az = fabs(z)
+        guess = 0.7853981633974483 * z - z * (az - 1.0) * (0.2447 + 0.0663 * az)
+        guess = (HALF_PI if left > 0.0 else -HALF_PI) - guess
+    k = <Py_ssize_t>rint((guess - a0) / da)
+    if k < 0:
+        k = 0
+    elif k > nbound:
+        k = nbound
+    while k > 0 and not left > ahead * bound_tan[k - 1]:  # bearing not above boundary k-1
+        k -= 1
+    while k < nbound and left > ahead * bound_tan[k]:
+        k += 1
+    return k
+
+
+def deposit(double[:, :] vals, long long[:, :] stamp, const long long[:] di,
+            const long long[:] dj, const double[:] offx, const double[:] offy, double sx,
+            double sy, double hc, double hs, double rd, long qx0, long qy0,
+            const double[:] ranges, const double[:] bound_tan, double a0, double da,
+            long t, const double[:] table,
             double tau0, double keep, double strength, double sigma2, const long long[:] hx,
             const long long[:] hy, double obstacle_tau, long tc):
-    """Equations 3-6 over the cells of the front half-disc that the laser sees, then
-    `obstacle_tau` at the laser hits, on a window of the pheromone layer (in place);
-    returns per tile of the window the largest |change| of a cell (float32).
+    """Equations 3-6 over the cells of the front half-disc of radius rd that the laser
+    sees, then `obstacle_tau` at the laser hits, on a window of the pheromone layer (in
+    place); returns per tile of the window the largest |change| of a cell (float32).
 
-    (qx, qy): window cells of the front half-disc, with their body-frame bearing [rad] and
-    squared distance [m^2]; a cell is seen when it is no farther than the range of the
-    beam nearest its bearing. (hx, hy): window cells of the hits (outside ones skipped)."""
+    The disc: cells (di, dj) from the robot's cell, centres (offx, offy) from that cell's
+    corner, which is (sx, sy) from the robot [m]; (hc, hs) the heading's cos and sin; the
+    robot's cell is window cell (qx0, qy0). A cell is seen when it is no farther than the
+    range of the beam nearest its bearing, rint((bearing - a0) / da) clipped to the beams
+    (a0: first beam's angle, da: the step), found without an atan2 per cell: a guess from a
+    cheap arctangent (error under 0.1 deg, below half a beam), then moved until exactly as
+    many of the angles half-way between beams lie below the bearing as its index says.
+    `bound_tan`: those angles' tangents, -inf at or below -90 deg, +inf at or above 90.
+    (hx, hy): window cells of the hits (outside ones skipped)."""
     cdef Py_ssize_t h = vals.shape[0], w = vals.shape[1]
-    cdef Py_ssize_t n, nq = qx.shape[0], nh = hx.shape[0], nt = 0, k, nbeam = ranges.shape[0]
+    cdef Py_ssize_t n, nd = di.shape[0], nh = hx.shape[0], nt = 0, k
+    cdef Py_ssize_t nbound = bound_tan.shape[0]
     change_arr = np.zeros((h, w), dtype=np.float32)
-    touched_arr = np.empty(nq + nh, dtype=np.int64)  # flat cells written
+    touched_arr = np.empty(nd + nh, dtype=np.int64)  # flat cells written
     before_arr = np.empty(nh, dtype=np.float64)
     blocks_arr = np.zeros((h // tc, w // tc), dtype=np.float32)
     cdef float[:, :] change = change_arr, blocks = blocks_arr
     cdef long long[:] touched = touched_arr
     cdef double[:] before = before_arr
     cdef Py_ssize_t beam, x, y
-    cdef double d2, r, old, new
+    cdef double dx, dy, ahead, left, d2, r, old, new, bearing, rd2 = rd * rd
     cdef float d
     with nogil:
-        for n in range(nq):
-            d2 = d2s[n]
-            beam = <Py_ssize_t>rint((bearing[n] - a0) / da)
-            if beam < 0:
-                beam = 0
-            elif beam > nbeam - 1:
-                beam = nbeam - 1
+        for n in range(nd):
+            dx = offx[n] + sx
+            dy = offy[n] + sy
+            ahead = dx * hc + dy * hs
+            d2 = dx * dx + dy * dy
+            if not (ahead >= 0.0 and d2 <= rd2):
+                continue
+            left = dy * hc - dx * hs
+            if ahead > 0.0:
+                beam = _nearest_beam(left, ahead, &bound_tan[0], nbound, a0, da)
+            else:  # on the side line: atan2 is exactly +-90 deg (0 at the robot itself)
+                bearing = 0.0 if left == 0.0 else (HALF_PI if left > 0.0 else -HALF_PI)
+                beam = <Py_ssize_t>rint((bearing - a0) / da)
+                if beam < 0:
+                    beam = 0
+                elif beam > nbound:
+                    beam = nbound
             r = ranges[beam]
             if not d2 <= r * r:
                 continue
-            y = qy[n]
-            x = qx[n]
+            y = dj[n] + qy0
+            x = di[n] + qx0
             old = _tau(vals[y, x], (t - 1) - stamp[y, x], &table[0], table.shape[0], keep, tau0)
             new = old * keep + (1.0 - old) * (strength * exp(-d2 / sigma2))
             vals[y, x] = new

@@ -8,7 +8,6 @@ from __future__ import annotations
 try:
     from swarm._kernels import (
         deposit,
-        front_disc,
         materialize,
         merge_occupancy,
         merge_pheromone,
@@ -25,6 +24,6 @@ except ImportError as exc:  # a source tree nobody installed, or a stale build
         "`make venv` or `pip install -e .` (it needs a C compiler and the Python headers, "
         f"e.g. `apt install gcc python3-dev`): {exc}") from exc
 
-__all__ = ["deposit", "front_disc", "materialize", "merge_occupancy", "merge_pheromone",
+__all__ = ["deposit", "materialize", "merge_occupancy", "merge_pheromone",
            "merge_trace", "pheromone_at", "ray_cast", "sample_intervals", "scan_update",
            "warp_index"]

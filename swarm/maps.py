@@ -13,6 +13,7 @@ All updates are vectorised over a tile-aligned window around the robot.
 
 from __future__ import annotations
 
+import functools
 import hashlib
 import math
 
@@ -63,6 +64,19 @@ class OccupancyGrid:
 
     def known(self) -> np.ndarray:
         return self.grid.data != 0
+
+
+@functools.lru_cache(maxsize=8)
+def _beam_bounds(a0: float, a1: float, beams: int) -> np.ndarray:
+    """tan of the angles half-way between neighbouring beams of a scan (beams from a0 to
+    a1 [rad]): -inf at or below -90 deg, +inf at or above 90 deg, where a bearing in the
+    front half-plane is always above, or always below, them."""
+    da = (a1 - a0) / (beams - 1)
+    mid = a0 + (np.arange(beams - 1) + 0.5) * da
+    tangents = np.where(mid <= -math.pi / 2, -np.inf,
+                        np.where(mid >= math.pi / 2, np.inf, np.tan(mid)))
+    tangents.setflags(write=False)
+    return tangents
 
 
 class PheromoneMap:
@@ -168,20 +182,18 @@ class PheromoneMap:
         di, dj, ox, oy = self._disc()
         ranges = np.minimum(np.asarray(ranges, dtype=np.float64), s.laser_range)
         angles = np.asarray(angles, dtype=np.float64)
-        a0, da = angles[0], (angles[-1] - angles[0]) / (len(angles) - 1)
         # laser hits: cells that hold a wall are marked as strong pheromone (walls repel)
         hit = ranges < s.laser_range - 1e-9
         ang = pose.theta + angles[hit]
         hx = np.floor((pose.x + ranges[hit] * np.cos(ang)) / c).astype(np.int64) - wx0
         hy = np.floor((pose.y + ranges[hit] * np.sin(ang)) / c).astype(np.int64) - wy0
-        sel, left, ahead, d2 = kernels.front_disc(ox, oy, ix * c - pose.x, iy * c - pose.y,
-                                                  math.cos(pose.theta), math.sin(pose.theta), rd)
-        bearing = np.arctan2(left, ahead)  # body frame [rad]; numpy's vectorised atan2
         blocks = kernels.deposit(
-            self.grid.data[rows, cols], self.stamp.data[rows, cols], di[sel] + (ix - wx0),
-            dj[sel] + (iy - wy0), bearing, d2, ranges, a0, da, t, self.table, s.tau0,
-            self.keep, s.delta, s.sigma * s.sigma, hx, hy, s.obstacle_tau,
-            self.grid.tile_cells)
+            self.grid.data[rows, cols], self.stamp.data[rows, cols], di, dj, ox, oy,
+            ix * c - pose.x, iy * c - pose.y, math.cos(pose.theta), math.sin(pose.theta), rd,
+            ix - wx0, iy - wy0, ranges, _beam_bounds(float(angles[0]), float(angles[-1]),
+                                                     len(angles)),
+            float(angles[0]), float((angles[-1] - angles[0]) / (len(angles) - 1)), t, self.table, s.tau0, self.keep, s.delta, s.sigma * s.sigma, hx, hy,
+            s.obstacle_tau, self.grid.tile_cells)
         self.grid.note_blocks(rows, cols, blocks)
 
     def evaporate_eager(self, t: int) -> None:

@@ -100,6 +100,12 @@ def role_rules(role: str) -> list[dict[str, Any]]:
     Keys are `swarm/*/...`, so one router config serves every run id.
     """
     p = "swarm/*/"
+    # the subscriptions that take other roles' messages with a wildcard: the recorder's
+    # `**`, the world's `robot/*/cmd`, each robot's `robot/*/share/<k>`. A role is told of
+    # these (subscription declarations only, no data) so that its declared publishers
+    # know someone listens; the router checks a declaration against a rule by inclusion.
+    wide = [p + "**", p + "robot/*/cmd", p + "robot/*/share/*"]
+
     def presence(rid: str, own: str) -> list[dict[str, Any]]:
         return [_rule(f"{rid}/alive-own", ["liveliness_token"], ["ingress"], [p + "alive/" + own]),
                 _rule(f"{rid}/alive-watch", ["declare_liveliness_subscriber",
@@ -115,7 +121,7 @@ def role_rules(role: str) -> list[dict[str, Any]]:
         return [
             _rule(f"{role}/publish", ["put"], ["ingress"], mine),
             # who listens to what it may publish (declared publishers send only then)
-            _rule(f"{role}/listeners", ["declare_subscriber"], ["egress"], mine),
+            _rule(f"{role}/listeners", ["declare_subscriber"], ["egress"], mine + wide),
             _rule(f"{role}/subscribe", ["declare_subscriber"], ["ingress"], inbound),
             _rule(f"{role}/receive", ["put"], ["egress"], inbound),
             _rule(f"{role}/join", ["query"], ["ingress"], [p + "world/join"]),
@@ -128,7 +134,7 @@ def role_rules(role: str) -> list[dict[str, Any]]:
         queries = [p + "world/join", p + "world/info"]
         return [
             _rule("world/publish", ["put"], ["ingress"], out_keys),
-            _rule("world/listeners", ["declare_subscriber"], ["egress"], out_keys),
+            _rule("world/listeners", ["declare_subscriber"], ["egress"], out_keys + wide[:1]),
             _rule("world/subscribe", ["declare_subscriber"], ["ingress"], in_keys),
             _rule("world/receive", ["put"], ["egress"], in_keys),
             _rule("world/serve", ["declare_queryable", "reply"], ["ingress"], queries),
@@ -142,7 +148,8 @@ def role_rules(role: str) -> list[dict[str, Any]]:
             _rule("recorder/info", ["query"], ["ingress"], [p + "world/info"]),
             _rule("recorder/info-reply", ["reply"], ["egress"], [p + "world/info"]),
             _rule("recorder/events", ["put"], ["ingress"], [p + "world/events"]),
-            _rule("recorder/listeners", ["declare_subscriber"], ["egress"], [p + "world/events"]),
+            _rule("recorder/listeners", ["declare_subscriber"], ["egress"],
+                  [p + "world/events", wide[0]]),
             *presence("recorder", "recorder"),
         ]
     raise DeployError(f"role {role!r} has no access rules (the router has none to obey)")

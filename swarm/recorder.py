@@ -84,6 +84,7 @@ class Recorder:
         self.ended_wall: float | None = None
         self.messages = 0
         self.rejected: dict[str, int] = {}
+        self._scan_span: tuple[Settings, float, float] | None = None  # laser's first, last angle
 
     def stamp(self, t: int) -> int:
         return int(round(t * self.dt * 1e9))
@@ -159,9 +160,12 @@ class Recorder:
         k = msg.robot
         s = self.settings
         if s is not None:
-            ang = beam_angles(s)
+            if self._scan_span is None or self._scan_span[0] is not s:
+                ang = beam_angles(s)
+                self._scan_span = (s, float(ang[0]), float(ang[-1]))
+            _, start, end = self._scan_span
             scan = foxglove.laser_scan(msg.ranges, frame_id=f"robot_{k}", stamp_ns=ns,
-                                       start_angle=float(ang[0]), end_angle=float(ang[-1]))
+                                       start_angle=start, end_angle=end)
             self.w.write_proto(f"/robot_{k}/scan", scan, ns)
         # the pose estimate goes out with the tick's truth, which the world sends after
         # every sense of the tick: one /tf message per tick instead of one per robot more

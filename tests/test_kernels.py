@@ -19,10 +19,10 @@ from tests import reference_impl as ref
 pytestmark = pytest.mark.unit
 
 
-def _scans(n: int, seed: int):
+def _scans(n: int, seed: int, s: Settings | None = None):
     """A robot's walk through rooms1: poses and the laser's ranges there."""
     world = load_world("rooms1")
-    s = Settings()
+    s = s or Settings()
     angles = beam_angles(s)
     rng = np.random.default_rng(seed)
     x, y, th = 4.0, 4.0, 0.3
@@ -57,12 +57,15 @@ def test_scan_update_matches_the_numpy_form_bit_for_bit():
     assert np.count_nonzero(fast.occupancy.grid.data) > 10_000  # the walk mapped a lot
 
 
-def test_deposit_matches_the_numpy_form():
-    """Same cells, same tile versions; values to the last bits of exp and atan2."""
-    s = Settings()
+@pytest.mark.parametrize("fov, beams", [(180.0, 181), (270.0, 271), (90.0, 46), (360.0, 360)])
+def test_deposit_matches_the_numpy_form(fov, beams):
+    """Same cells, same tile versions; values to the last bits of exp. The kernel finds
+    each cell's beam by comparing with the beams' half-way angles, numpy by atan2: also
+    for fields of view wider and narrower than the front half-disc."""
+    s = Settings(laser_fov=fov, laser_beams=beams)
     angles = beam_angles(s)
     fast, slow = RobotMap(s), RobotMap(s)
-    for t, pose, ranges in _scans(60, seed=2):
+    for t, pose, ranges in _scans(60, seed=2, s=s):
         # lags past the evaporation table are computed, not looked up
         t = t if t < 50 else t + 5000
         fast.pheromone.deposit(t, pose, ranges, angles)

@@ -27,7 +27,15 @@ from swarm.errors import MessageError
 from swarm.keys import PROTOCOL_VERSION, Keys
 from swarm.messages import Cmd, Event, JoinReply, JoinRequest, RunInfo
 from swarm.settings import Settings
-from swarm.transport import Mailbox, Presence, StopFlag, declare_token, open_session, put
+from swarm.transport import (
+    Mailbox,
+    Presence,
+    Publishers,
+    StopFlag,
+    declare_token,
+    open_session,
+    put,
+)
 from swarm.world import World
 from world_server.sim import WorldSim
 
@@ -231,6 +239,7 @@ class WorldServer:
         info_q = self.z.declare_queryable(k.info, self._on_info)
         cmd_box = Mailbox(self.z, k.all_cmds, capacity=4096, max_poll_s=2e-4)
         presence = Presence(self.z, k.prefix)
+        pubs = Publishers(self.z)  # sense and truth, every tick
         try:
             # also put, not only served: the recorder, which subscribes to everything, then
             # has the settings before the first tick even if it never gets to ask (a short
@@ -254,11 +263,11 @@ class WorldServer:
                 senses = self.sim.sense_all()
                 for r, sense in senses.items():
                     if r in alive:
-                        put(self.z, k.sense(r), sense.encode())
+                        pubs.put(k.sense(r), sense.encode())
                 c1 = time.perf_counter()
                 cmds = self._collect(cmd_box, Cmd, t, set(senses) & alive, presence)
                 c2 = time.perf_counter()
-                put(self.z, k.truth, self.sim.truth().encode())
+                pubs.put(k.truth, self.sim.truth().encode())
                 self.sim.step(cmds)  # type: ignore[arg-type]
                 c3 = time.perf_counter()
                 self.clock.step_us += int(1e6 * ((c1 - c0) + (c3 - c2)))
@@ -282,6 +291,7 @@ class WorldServer:
             return 0 if done else 1
         finally:
             presence.close()
+            pubs.close()
             cmd_box.close()
             join_q.undeclare()
             info_q.undeclare()
