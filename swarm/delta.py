@@ -127,24 +127,20 @@ def encode_share(robot: RobotMap, link: PeerLink, settings: Settings,
         q = quantise(layer, vals, settings.l_max)  # (n, tc, tc), all tiles at once
         refs = [None if full else link.ref_out.get((layer, tx, ty)) for tx, ty in keys]
         have = [i for i, r in enumerate(refs) if r is not None]
-        diff: dict[int, np.ndarray] = {}
+        diff: dict[int, np.ndarray | None] = {}  # tile index -> its diff (None: unchanged)
         if have:
             ref_q = np.stack([refs[i][0] for i in have])  # type: ignore[index]
             ref_t = [refs[i][1] for i in have]  # type: ignore[index]
             d = q[have] - aged_stack(layer, ref_q, ref_t, now, settings)  # modular
             changed = d.reshape(len(have), -1).any(axis=1)
-            diff = {i: d[n] for n, i in enumerate(have)}
-            unchanged = {i for n, i in enumerate(have) if not changed[n]}
-        else:
-            unchanged = set()
+            diff = {i: d[n] if changed[n] else None for n, i in enumerate(have)}
         for i, (tx, ty) in enumerate(keys):
             qi = q[i].copy()  # the peer's copy: not a view of this tick's stack
             new_ref[(layer, tx, ty)] = (qi, now)
-            if i in diff:
-                if i not in unchanged:
-                    body.append([layer, tx, ty, DIFF, diff[i].tobytes()])
-            else:
+            if i not in diff:
                 body.append([layer, tx, ty, RAW, qi.tobytes()])
+            elif (di := diff[i]) is not None:
+                body.append([layer, tx, ty, DIFF, di.tobytes()])
     blob = compress(msgpack.packb(body, use_bin_type=True))
     full_bytes = len(blob) if full else (full_size() if full_size is not None
                                          else full_map_bytes(robot, settings))

@@ -109,6 +109,7 @@ class WorldSim:
             self.robots[k] = RobotBody(k, body, shape, p, Odometry(p))
             self.robots[k].odometry.update(p)
         self.walls = world.all_walls
+        self._poses: tuple[int, dict[int, Pose2D]] | None = None  # (tick, poses) cache
         # Algorithm 1's share schedule, one per robot, owned here (DESIGN section 7)
         self.schedules = {k: IntegrationSchedule.from_settings(settings) for k in self.robots}
 
@@ -154,9 +155,15 @@ class WorldSim:
             ranges = ranges + self.rng.normal(0.0, self.s.range_noise, n)
         return np.clip(ranges, 0.0, self.s.laser_range).astype(np.float32)
 
+    def poses(self) -> dict[int, Pose2D]:
+        """Every robot's true pose at the current tick (read from pymunk once per tick)."""
+        if self._poses is None or self._poses[0] != self.t:
+            self._poses = (self.t, {k: self.true_pose(k) for k in self.robots})
+        return self._poses[1]
+
     def sense_all(self) -> dict[int, Sense]:
         """Every alive robot's `Sense` for the current tick (noise drawn in id order)."""
-        poses = {k: self.true_pose(k) for k in self.robots}
+        poses = self.poses()
         alive = self.alive()
         noisy = self.s.noise
         nbs = rendezvous(poses, alive, self.s.radius, self.rng if noisy else None,
@@ -177,7 +184,7 @@ class WorldSim:
         return out
 
     def truth(self) -> Truth:
-        poses = {k: self.true_pose(k) for k in self.robots}
+        poses = self.poses()
         alive = self.alive()
         sectors = self.world.sector_of(np.array([[p.x, p.y] for p in poses.values()]))
         robots = tuple(RobotTruth(k, p.x, p.y, p.theta, k in alive, int(sec),
@@ -212,10 +219,13 @@ class WorldSim:
                 r.body.angular_velocity = 0.0
             self.space.step(h)
         noise = s.odom_noise if s.noise else 0.0
+        poses = {}
         for k, r in self.robots.items():
             r.body.velocity = (0.0, 0.0)
-            r.odometry.update(self.true_pose(k), self.rng if noise > 0 else None, noise)
+            poses[k] = self.true_pose(k)
+            r.odometry.update(poses[k], self.rng if noise > 0 else None, noise)
         self.t += 1
+        self._poses = (self.t, poses)
 
     # -- checkpoints ------------------------------------------------------------------
     def checkpoint(self) -> bytes:
@@ -236,6 +246,7 @@ class WorldSim:
         if not isinstance(data, dict) or data.get("version") != 1:
             raise ValueError("not a swarm-map world checkpoint (version 1)")
         st = data["state"]
+        self._poses = None
         self.t = st["t"]
         self.rng.bit_generator.state = st["rng"]
         for k, rs in st["robots"].items():
