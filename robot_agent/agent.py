@@ -193,14 +193,18 @@ class Agent:
         if not want:
             return []
         if self.share_deadline is None:
-            self.share_deadline = time.monotonic() + brain.s.share_timeout
+            # at most half the world's patience: a robot waiting for a frozen peer's share
+            # still gets its own cmd in before the world gives up on it
+            self.share_deadline = time.monotonic() + min(brain.s.share_timeout,
+                                                         brain.s.tick_timeout / 2)
         missing = {j for j in want if (t, j) not in self.pending
                    and presence.is_alive(Keys.robot_alive_suffix(j))}
         if missing and time.monotonic() < self.share_deadline:
             return None
         if missing:
             self.event("share-timeout", f"robot {self.id}: no share from {sorted(missing)} "
-                       f"within {brain.s.share_timeout} s at tick {t}")
+                       f"within {min(brain.s.share_timeout, brain.s.tick_timeout / 2)} s at "
+                       f"tick {t}")
         return [m for j in sorted(want) for m in self.pending.pop((t, j), [])]
 
     def _finish(self, shares: list[Share], publish: bool = True) -> Sense:
@@ -266,7 +270,8 @@ class Agent:
             self.held.append(sense)
 
     def _jump(self) -> None:
-        """Take the newest held sense once this robot has been stuck for a while."""
+        """Take a held sense of the next tick once the tick in progress is done; take the
+        newest held sense once this robot has been stuck for a while."""
         brain = self.brain
         assert brain is not None
         if not self.held:
@@ -278,6 +283,11 @@ class Agent:
                 self.reject(self.keys.sense(self.id), MessageError(
                     "future", f"sense of tick {m.t} arrived ahead of tick {done}"))
         self.held = keep
+        nxt = next((m for m in keep if m.t == brain.last_tick + 1), None)
+        if self.current is None and nxt is not None:  # it came while the last tick ran
+            self.held = [m for m in keep if m is not nxt]
+            self._start(nxt)
+            return
         if not keep or time.monotonic() - self.progress_at < brain.s.resync_after:
             return
         newest = max(keep, key=lambda m: m.t)

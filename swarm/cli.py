@@ -195,8 +195,11 @@ def _process_options(f):
               help="Write world checkpoints here and resume from them after a restart.")
 @click.option("--join-timeout", type=float, default=60.0, show_default=True,
               help="Seconds to wait for every robot to join.")
+@click.option("--wait-recorder", type=click.FloatRange(0), default=0.0, show_default=True,
+              help="Seconds to wait for the run's recorder before tick 0, so that the log "
+                   "has every tick (0: start without waiting; `swarm run` waits).")
 def world(mode, connect, run_id, zenoh_config, config_file, world, robots, iterations, seed,
-          overrides, checkpoint_dir, join_timeout) -> None:
+          overrides, checkpoint_dir, join_timeout, wait_recorder) -> None:
     """The world server: pymunk physics, sensing and the lock-step clock."""
     from world_server.server import serve
 
@@ -213,7 +216,7 @@ def world(mode, connect, run_id, zenoh_config, config_file, world, robots, itera
         checkpoint_dir.mkdir(parents=True, exist_ok=True)
         ckpt = checkpoint_dir / f"{run_id}-world.ckpt"
     sys.exit(serve(_zconf(mode, connect, zenoh_config), s, w, run_id, checkpoint=ckpt,
-                   join_timeout=join_timeout))
+                   join_timeout=join_timeout, wait_recorder=wait_recorder))
 
 
 @cli.command()

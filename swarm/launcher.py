@@ -32,6 +32,7 @@ FAULT_ACTIONS = ("kill", "restart", "freeze")
 # The recorder is not on the lock-step's critical path: at a lower priority it uses the
 # cores' idle time and catches up from its queue (measured: see README, Speed).
 RECORDER_NICE = 10
+RECORDER_START_S = 30  # [s] for the recorder to listen (the world holds tick 0 until then)
 
 
 @dataclass(frozen=True)
@@ -223,22 +224,23 @@ class Launcher:
         self.spawn("recorder", ["record", *self._common("recorder"), "--out",
                                 str(self.out / "run.mcap"), "--ready-file", str(rec_ready),
                                 "--nice", str(RECORDER_NICE)])
-        # the clock must not start before the recorder listens, or the log lacks tick 0
-        deadline = time.monotonic() + 30
+        # the world and the agents start up meanwhile; the clock must not start before the
+        # recorder listens, or the log lacks tick 0: the world waits for its token
+        self.spawn("world", ["world", *self._common("world"), "--config", str(config),
+                             "--checkpoint-dir", str(self.out / "checkpoints"),
+                             "--wait-recorder", str(RECORDER_START_S), *self.o.extra_world_args])
+        for k in range(self.s.robots):
+            self.spawn(f"robot-{k}", ["agent", *self._common(f"robot-{k}"), "--id", str(k),
+                                      "--checkpoint-dir", str(self.out / "checkpoints")])
+        deadline = time.monotonic() + RECORDER_START_S
         while not rec_ready.exists():
             if self.children["recorder"].proc.poll() is not None:
                 raise RuntimeError(f"the recorder exited at start; see "
                                    f"{self.logs / 'recorder.log'}")
             if time.monotonic() > deadline:
-                raise RuntimeError(f"the recorder did not start within 30 s; see "
-                                   f"{self.logs / 'recorder.log'}")
+                raise RuntimeError(f"the recorder did not start within {RECORDER_START_S} s; "
+                                   f"see {self.logs / 'recorder.log'}")
             time.sleep(0.02)
-        self.spawn("world", ["world", *self._common("world"), "--config", str(config),
-                             "--checkpoint-dir", str(self.out / "checkpoints"),
-                             *self.o.extra_world_args])
-        for k in range(self.s.robots):
-            self.spawn(f"robot-{k}", ["agent", *self._common(f"robot-{k}"), "--id", str(k),
-                                      "--checkpoint-dir", str(self.out / "checkpoints")])
         (self.out / "processes.json").write_text(json.dumps(
             {"launcher": os.getpid(), "endpoint": self.endpoint,
              "children": {n: c.proc.pid for n, c in self.children.items()}}, indent=1))

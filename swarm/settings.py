@@ -84,7 +84,8 @@ class Settings:
     log_every: int = _s(10, "ticks", "map snapshots to the log every this many ticks")
     checkpoint_every: int = _s(50, "ticks", "agent checkpoints every this many ticks (the world's: every tick)")
     share_timeout: float = _s(30.0, "s", "longest wait for an announced share (a dead "
-                              "sender is not waited for: this only bounds a stuck one)")
+                              "sender is not waited for: this only bounds a stuck one; "
+                              "never more than tick_timeout / 2)")
     tick_timeout: float = _s(30.0, "s", "longest wait of the world for a robot's cmd (a "
                              "dead or frozen robot is dropped when its liveliness lease ends)")
     resync_after: float = _s(5.0, "s", "a robot with no progress for this long skips to the "

@@ -127,7 +127,11 @@ def test_frozen_agent_is_declared_dead_then_rejoins(tmp_path):
                         timeout=300)
     assert summary["iterations"] == 260
     assert summary["robots"]["2"]["alive"]
-    assert summary["faults"]["sensing_lost_ticks"]["2"] > 0
+    lost = summary["faults"]["sensing_lost_ticks"]
+    assert lost["2"] > 0
+    # tick 100 is the first share tick: a peer that waits for the frozen robot's share
+    # gives up in time (tick_timeout / 2) and loses no tick of its own
+    assert all(n == 0 for k, n in lost.items() if k != "2"), lost
     assert "rejoin" in kinds(summary) or "late" in kinds(summary)
 
 

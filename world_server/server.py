@@ -60,7 +60,8 @@ class WorldServer:
 
     def __init__(self, session: zenoh.Session, settings: Settings, world: World, run_id: str,
                  *, stop: StopFlag | None = None, checkpoint: Path | None = None,
-                 join_timeout: float = 60.0, progress: bool = False):
+                 join_timeout: float = 60.0, progress: bool = False,
+                 wait_recorder: float = 0.0):
         self.z = session
         self.s = settings
         self.world = world
@@ -68,6 +69,7 @@ class WorldServer:
         self.stop = stop or StopFlag()
         self.checkpoint_path = checkpoint
         self.join_timeout = join_timeout
+        self.wait_recorder = wait_recorder
         self.progress = progress
         self.sim = WorldSim(settings, world)
         self.clock = Clock()
@@ -241,6 +243,14 @@ class WorldServer:
         presence = Presence(self.z, k.prefix)
         pubs = Publishers(self.z)  # sense and truth, every tick
         try:
+            # robots join (on the queryable's thread) while this waits: the recorder
+            # subscribes before its token shows, so from then on it hears everything
+            if self.wait_recorder > 0 and not self.resumed and \
+                    not presence.wait_for("recorder", self.wait_recorder):
+                log.error("no recorder of run %s within %.0f s; start `swarm record --run-id "
+                          "%s ...` or leave out --wait-recorder", k.run_id, self.wait_recorder,
+                          k.run_id)
+                return 3
             # also put, not only served: the recorder, which subscribes to everything, then
             # has the settings before the first tick even if it never gets to ask (a short
             # run on a busy machine can end before the recorder's first query)
@@ -301,12 +311,14 @@ class WorldServer:
 
 
 def serve(conf: zenoh.Config, settings: Settings, world: World, run_id: str, *,
-          checkpoint: Path | None = None, join_timeout: float = 60.0) -> int:
+          checkpoint: Path | None = None, join_timeout: float = 60.0,
+          wait_recorder: float = 0.0) -> int:
     """Open a session and serve one run (the `swarm world` command)."""
     stop = StopFlag()
     try:
         with open_session(conf) as session:
             return WorldServer(session, settings, world, run_id, stop=stop,
-                               checkpoint=checkpoint, join_timeout=join_timeout).run()
+                               checkpoint=checkpoint, join_timeout=join_timeout,
+                               wait_recorder=wait_recorder).run()
     finally:
         stop.restore()
