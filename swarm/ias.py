@@ -27,6 +27,20 @@ def interval_angles(intervals: int) -> np.ndarray:
     return -math.pi / 2 + (np.arange(intervals) + 0.5) * width
 
 
+@functools.lru_cache(maxsize=8)
+def _centres(intervals: int) -> tuple[float, ...]:
+    return tuple(float(a) for a in interval_angles(intervals))
+
+
+def draw_index(p: np.ndarray, rng: np.random.Generator) -> int:
+    """An index drawn with probabilities `p` (non-negative, summing to 1): the same draw,
+    from the same one uniform number, as `rng.choice(p.size, p=p)`, without its checks of
+    `p` (tested), which cost more than the draw."""
+    cdf = p.cumsum()
+    cdf /= cdf[-1]
+    return int(cdf.searchsorted(rng.random(), side="right"))
+
+
 def sample_points(pose: Pose2D, ranges: np.ndarray, beam_angles: np.ndarray,
                   settings: Settings) -> np.ndarray:
     """Points (S, K, 2) in the map frame at which each interval's pheromone is read.
@@ -113,8 +127,8 @@ def choose_turn(tau: np.ndarray, rng: np.random.Generator, settings: Settings) -
     weight = np.clip(1.0 - tau[cand], 0.0, None)
     total = weight.sum()
     p = weight / total if total > 0 else np.full(cand.size, 1.0 / cand.size)
-    pick = int(cand[rng.choice(cand.size, p=p)])
-    return Turn(pick, float(interval_angles(n)[pick]), u, v, p)
+    pick = int(cand[draw_index(p, rng)])
+    return Turn(pick, _centres(n)[pick], u, v, p)
 
 
 def uniform_turn(rng: np.random.Generator, settings: Settings) -> Turn:
@@ -122,7 +136,7 @@ def uniform_turn(rng: np.random.Generator, settings: Settings) -> Turn:
     n = settings.intervals
     pick = int(rng.integers(n))
     empty = np.zeros(0, dtype=np.intp)
-    return Turn(pick, float(interval_angles(n)[pick]), empty, empty, np.zeros(0))
+    return Turn(pick, _centres(n)[pick], empty, empty, np.zeros(0))
 
 
 def steer(heading: float, turn_angle: float, gamma: float) -> float:

@@ -15,6 +15,7 @@ from scipy import stats
 from swarm.geometry import Pose2D, wrap_angle
 from swarm.ias import (
     choose_turn,
+    draw_index,
     interval_angles,
     sample_pheromone,
     sample_points,
@@ -231,3 +232,20 @@ def test_sample_pheromone_reads_tau0_on_an_empty_map_and_sees_a_trail():
     assert tau[0] == S.tau0  # -90 deg: untouched
     turn = choose_turn(tau, np.random.default_rng(0), S)
     assert turn.index not in (N // 2, N // 2 - 1, N - 1)
+
+
+def test_draw_index_is_numpys_weighted_choice():
+    """The turn's weighted draw is the same draw as Generator.choice(n, p=p), from the same
+    uniform number, so runs are the same bit for bit as with numpy's checked form."""
+    src = np.random.default_rng(7)
+    mine, theirs = np.random.default_rng(1), np.random.default_rng(1)
+    for i in range(3000):
+        n = int(src.integers(1, 400))
+        p = src.random(n)
+        if i % 5 == 0:
+            p[src.integers(0, n, size=n // 2)] = 0.0  # zero weights, as clipped 1 - tau gives
+        if p.sum() == 0:
+            continue
+        p /= p.sum()
+        assert draw_index(p, mine) == theirs.choice(n, p=p)
+    assert mine.bit_generator.state == theirs.bit_generator.state
