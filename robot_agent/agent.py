@@ -192,19 +192,18 @@ class Agent:
         want = set(self.current.await_from)
         if not want:
             return []
+        # at most half the world's patience: a robot waiting for a frozen peer's share
+        # still gets its own cmd in before the world gives up on it
+        patience = min(brain.s.share_timeout, brain.s.tick_timeout / 2)
         if self.share_deadline is None:
-            # at most half the world's patience: a robot waiting for a frozen peer's share
-            # still gets its own cmd in before the world gives up on it
-            self.share_deadline = time.monotonic() + min(brain.s.share_timeout,
-                                                         brain.s.tick_timeout / 2)
+            self.share_deadline = time.monotonic() + patience
         missing = {j for j in want if (t, j) not in self.pending
                    and presence.is_alive(Keys.robot_alive_suffix(j))}
         if missing and time.monotonic() < self.share_deadline:
             return None
         if missing:
             self.event("share-timeout", f"robot {self.id}: no share from {sorted(missing)} "
-                       f"within {min(brain.s.share_timeout, brain.s.tick_timeout / 2)} s at "
-                       f"tick {t}")
+                       f"within {patience} s at tick {t}")
         return [m for j in sorted(want) for m in self.pending.pop((t, j), [])]
 
     def _finish(self, shares: list[Share], publish: bool = True) -> Sense:

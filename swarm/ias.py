@@ -17,7 +17,7 @@ import numpy as np
 
 from swarm import kernels
 from swarm.geometry import Pose2D, wrap_angle
-from swarm.maps import PheromoneMap
+from swarm.maps import PheromoneMap, beam_step
 from swarm.settings import Settings
 
 
@@ -41,31 +41,6 @@ def draw_index(p: np.ndarray, rng: np.random.Generator) -> int:
     return int(cdf.searchsorted(rng.random(), side="right"))
 
 
-def sample_points(pose: Pose2D, ranges: np.ndarray, beam_angles: np.ndarray,
-                  settings: Settings) -> np.ndarray:
-    """Points (S, K, 2) in the map frame at which each interval's pheromone is read.
-
-    K points spread evenly over each interval's arc, at R_D or at the laser's hit distance
-    along the nearest beam when that is nearer.
-    """
-    s = settings
-    width = math.pi / s.intervals
-    k = s.arc_samples
-    offsets = ((np.arange(k) + 0.5) / k - 0.5) * width
-    ang = interval_angles(s.intervals)[:, None] + offsets[None, :]  # body frame [rad]
-    a0 = beam_angles[0]
-    da = (beam_angles[-1] - beam_angles[0]) / (len(beam_angles) - 1)
-    beam = np.clip(np.rint((ang - a0) / da).astype(np.intp), 0, len(beam_angles) - 1)
-    rng = np.clip(np.nan_to_num(np.asarray(ranges, dtype=np.float64), nan=s.laser_range),
-                  0.0, s.laser_range)
-    dist = np.minimum(rng[beam], s.sense_radius)
-    world_ang = pose.theta + ang
-    pts = np.empty(ang.shape + (2,))
-    pts[..., 0] = pose.x + dist * np.cos(world_ang)
-    pts[..., 1] = pose.y + dist * np.sin(world_ang)
-    return pts
-
-
 @functools.lru_cache(maxsize=8)
 def _arcs(intervals: int, arc_samples: int, a0: float, da: float, beams: int
           ) -> tuple[np.ndarray, np.ndarray]:
@@ -79,14 +54,31 @@ def _arcs(intervals: int, arc_samples: int, a0: float, da: float, beams: int
     return ang, beam
 
 
+def sample_points(pose: Pose2D, ranges: np.ndarray, beam_angles: np.ndarray,
+                  settings: Settings) -> np.ndarray:
+    """Points (S, K, 2) in the map frame at which each interval's pheromone is read.
+
+    K points spread evenly over each interval's arc, at R_D or at the laser's hit distance
+    along the nearest beam when that is nearer.
+    """
+    s = settings
+    ang, beam = _arcs(s.intervals, s.arc_samples, *beam_step(beam_angles), len(beam_angles))
+    rng = np.clip(np.nan_to_num(np.asarray(ranges, dtype=np.float64), nan=s.laser_range),
+                  0.0, s.laser_range)
+    dist = np.minimum(rng[beam], s.sense_radius)
+    world_ang = pose.theta + ang
+    pts = np.empty(ang.shape + (2,))
+    pts[..., 0] = pose.x + dist * np.cos(world_ang)
+    pts[..., 1] = pose.y + dist * np.sin(world_ang)
+    return pts
+
+
 def sample_pheromone(pmap: PheromoneMap, t: int, pose: Pose2D, ranges: np.ndarray,
                      beam_angles: np.ndarray, settings: Settings) -> np.ndarray:
     """Mean tau of each of the S intervals (step 1 of DESIGN section 5): the points of
     `sample_points`, read and averaged in one compiled pass."""
     s = settings
-    a0 = float(beam_angles[0])
-    da = float((beam_angles[-1] - beam_angles[0]) / (len(beam_angles) - 1))
-    ang, beam = _arcs(s.intervals, s.arc_samples, a0, da, len(beam_angles))
+    ang, beam = _arcs(s.intervals, s.arc_samples, *beam_step(beam_angles), len(beam_angles))
     grid = pmap.grid
     pmap.stamp.match_layout(grid)
     ox, oy = grid.origin_cell

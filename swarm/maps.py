@@ -33,6 +33,11 @@ def beam_angles(settings: Settings) -> np.ndarray:
     return np.linspace(-half, half, settings.laser_beams)
 
 
+def beam_step(angles: np.ndarray) -> tuple[float, float]:
+    """(first beam's angle, step between beams) [rad] of evenly spaced beam angles."""
+    return float(angles[0]), float((angles[-1] - angles[0]) / (len(angles) - 1))
+
+
 class OccupancyGrid:
     """Log-odds occupancy in the robot's own frame."""
 
@@ -67,11 +72,10 @@ class OccupancyGrid:
 
 
 @functools.lru_cache(maxsize=8)
-def _beam_bounds(a0: float, a1: float, beams: int) -> np.ndarray:
-    """tan of the angles half-way between neighbouring beams of a scan (beams from a0 to
-    a1 [rad]): -inf at or below -90 deg, +inf at or above 90 deg, where a bearing in the
-    front half-plane is always above, or always below, them."""
-    da = (a1 - a0) / (beams - 1)
+def _beam_bounds(a0: float, da: float, beams: int) -> np.ndarray:
+    """tan of the angles half-way between neighbouring beams of a scan (the first at a0,
+    da apart [rad]): -inf at or below -90 deg, +inf at or above 90 deg, where a bearing in
+    the front half-plane is always above, or always below, them."""
     mid = a0 + (np.arange(beams - 1) + 0.5) * da
     tangents = np.where(mid <= -math.pi / 2, -np.inf,
                         np.where(mid >= math.pi / 2, np.inf, np.tan(mid)))
@@ -187,12 +191,12 @@ class PheromoneMap:
         ang = pose.theta + angles[hit]
         hx = np.floor((pose.x + ranges[hit] * np.cos(ang)) / c).astype(np.int64) - wx0
         hy = np.floor((pose.y + ranges[hit] * np.sin(ang)) / c).astype(np.int64) - wy0
+        a0, da = beam_step(angles)
         blocks = kernels.deposit(
             self.grid.data[rows, cols], self.stamp.data[rows, cols], di, dj, ox, oy,
             ix * c - pose.x, iy * c - pose.y, math.cos(pose.theta), math.sin(pose.theta), rd,
-            ix - wx0, iy - wy0, ranges, _beam_bounds(float(angles[0]), float(angles[-1]),
-                                                     len(angles)),
-            float(angles[0]), float((angles[-1] - angles[0]) / (len(angles) - 1)), t, self.table, s.tau0, self.keep, s.delta, s.sigma * s.sigma, hx, hy,
+            ix - wx0, iy - wy0, ranges, _beam_bounds(a0, da, len(angles)), a0, da, t,
+            self.table, s.tau0, self.keep, s.delta, s.sigma * s.sigma, hx, hy,
             s.obstacle_tau, self.grid.tile_cells)
         self.grid.note_blocks(rows, cols, blocks)
 

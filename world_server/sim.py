@@ -144,7 +144,7 @@ class WorldSim:
         (reading a pymunk body's pose is slow enough to matter at 20 robots).
         """
         if poses is None:
-            poses = {j: self.true_pose(j) for j in self.robots}
+            poses = self.poses()
         p = poses[k]
         circles = np.array([[poses[j].x, poses[j].y, self.s.robot_radius]
                             for j in sorted(self.robots) if j != k]).reshape(-1, 3)
