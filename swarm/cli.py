@@ -107,9 +107,12 @@ def cli(verbose: int) -> None:
 @click.option("--overwrite", is_flag=True,
               help="Replace an earlier run in OUT (its log, summary, checkpoints, logs); "
                    "without it such an OUT is refused.")
+@click.option("--views/--no-views", default=True, show_default=True,
+              help="Log the Foxglove topics beside the wire channels; --no-views makes the "
+                   "recorder lighter and the file smaller (`swarm log views` adds them later).")
 def run(world, robots, iterations, strategy, integration, radius, seed, out, run_id, listen,
         zenoh_config, profile, certs, overrides, realtime, timeout, quiet, kill, restart,
-        freeze, overwrite) -> None:
+        freeze, overwrite, views) -> None:
     """Run the whole system: router, recorder, world server and one agent per robot.
 
     Writes OUT/run.mcap (open it in Foxglove), OUT/summary.json, OUT/maps.png and prints
@@ -138,7 +141,7 @@ def run(world, robots, iterations, strategy, integration, radius, seed, out, run
                                               zenoh_config=zenoh_config, quiet=quiet,
                                               progress=not quiet, timeout=timeout,
                                               faults=faults, profile=profile, certs=certs,
-                                              overwrite=overwrite))
+                                              overwrite=overwrite, views=views))
     sys.exit(code)
 
 
@@ -248,14 +251,20 @@ def agent(mode, connect, run_id, zenoh_config, robot, checkpoint_dir, join_timeo
               help="Lower the recorder's CPU priority by this much (`swarm run` uses 10): on "
                    "a machine it shares with the robots it then takes the idle time and "
                    "catches up from its queue, instead of slowing the clock.")
-def record(mode, connect, run_id, zenoh_config, out, ready_file, niceness) -> None:
+@click.option("--views/--no-views", default=True, show_default=True,
+              help="Also write the Foxglove topics (/tf, grids, scans, /scene, /log). "
+                   "--no-views keeps the wire channels only, which is all that the summary, "
+                   "replay and experiments read: about a third of the recorder's CPU and "
+                   "file; `swarm log views` adds the topics later.")
+def record(mode, connect, run_id, zenoh_config, out, ready_file, niceness, views) -> None:
     """The recorder: every message of the run into one MCAP file."""
     from swarm.recorder import record as rec
 
     if niceness:
         os.nice(niceness)  # before Zenoh starts its threads, which inherit it
 
-    sys.exit(rec(_zconf(mode, connect, zenoh_config), run_id, out, ready_file=ready_file))
+    sys.exit(rec(_zconf(mode, connect, zenoh_config), run_id, out, ready_file=ready_file,
+                 views=views))
 
 
 # -- worlds ---------------------------------------------------------------------------
@@ -458,7 +467,7 @@ def replay(run, render_dir, at, every, robots, no_gif, republish, speed, connect
 
 @cli.group("log")
 def log_group() -> None:
-    """Repair MCAP logs."""
+    """Repair MCAP logs, or add the Foxglove topics to a wire-only one."""
 
 
 @log_group.command("recover")
@@ -473,6 +482,26 @@ def log_recover(broken, output) -> None:
         click.echo(recover_log(broken, output))
     except ValueError as exc:
         raise SwarmError(str(exc)) from None
+
+
+@log_group.command("views")
+@click.argument("source", type=click.Path(exists=True, path_type=Path))
+@click.option("-o", "--output", type=click.Path(dir_okay=False, path_type=Path), required=True,
+              help="Where to write the copy with the Foxglove topics.")
+def log_views(source, output) -> None:
+    """Copy a run logged with --no-views (RUN.mcap or its directory), adding the Foxglove
+    topics (/tf, grids, scans, /scene, /log) from its wire channels, as the recorder writes
+    them live. Experiment trials are logged that way: open one in Foxglove after this."""
+    from swarm.recorder import derive_views
+
+    _run_log(source)  # a clear error for a broken or missing log
+    if output.exists():
+        raise SwarmError(f"--output: {output} exists; choose another path or remove it")
+    try:
+        n = _reading(lambda: derive_views(source, output))
+    except ValueError as exc:
+        raise SwarmError(str(exc)) from None
+    click.echo(f"{output}: {n} wire messages with their Foxglove topics")
 
 
 # -- fault injection ------------------------------------------------------------------
@@ -691,8 +720,8 @@ def _number_list(name: str, text: str | None, kind=int) -> tuple | None:
               help="Trials per condition (the maps suite runs one).")
 @click.option("--iterations", type=click.IntRange(1), default=1000, show_default=True,
               help="Ticks per run.")
-@click.option("--jobs", type=click.IntRange(1), default=1, show_default=True,
-              help="Runs at once (each is several processes).")
+@click.option("--jobs", type=click.IntRange(1), default=None,
+              help="Runs at once (each is several processes) [the CPUs this process may use].")
 @click.option("--world", default=None, help="Use this world in every suite [the paper's].")
 @click.option("--set", "overrides", multiple=True, metavar="KEY=VALUE",
               help="Any setting for every run (`seed` is the suite's base seed); repeatable.")
@@ -701,12 +730,16 @@ def _number_list(name: str, text: str | None, kind=int) -> tuple | None:
 @click.option("--timeout", type=click.FloatRange(1), default=None,
               help="Wall seconds before one run counts as failed [scaled to its size].")
 @click.option("--quiet", is_flag=True, help="No progress bar.")
+@click.option("--views/--no-views", default=False, show_default=True,
+              help="Log each trial's Foxglove topics too; without, trials keep the wire "
+                   "channels only (all the tables read, 2.5x smaller files; `swarm log views` "
+                   "adds the topics to one trial's log).")
 @click.option("--robot-counts", default=None, hidden=True, help="integration suite counts")
 @click.option("--radii", default=None, hidden=True, help="radius suite radii [m]")
 @click.option("--radius-robots", type=click.IntRange(1, 64), default=None, hidden=True)
 @click.option("--map-robots", type=click.IntRange(1, 64), default=None, hidden=True)
 @click.option("--fig11-robots", type=click.IntRange(1, 64), default=None, hidden=True)
-def experiment(suite, trials, iterations, jobs, world, overrides, out, timeout, quiet,
+def experiment(suite, trials, iterations, jobs, world, overrides, out, timeout, quiet, views,
                robot_counts, radii, radius_robots, map_robots, fig11_robots) -> None:
     """Run the paper's experiments and write OUT/report.md beside the paper's numbers.
 
@@ -722,10 +755,14 @@ def experiment(suite, trials, iterations, jobs, world, overrides, out, timeout, 
         "robot_counts": _number_list("--robot-counts", robot_counts),
         "radii": _number_list("--radii", radii, float), "radius_robots": radius_robots,
         "map_robots": map_robots, "fig11_robots": fig11_robots}.items() if v is not None}
+    if jobs is None:
+        jobs = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else \
+            (os.cpu_count() or 1)
     try:
         result = exp.run_experiment(suite, scale=exp.Scale(**changes), world=world,
                                     overrides=list(overrides), out=out, jobs=jobs,
-                                    timeout=timeout, progress=not quiet, echo=click.echo)
+                                    timeout=timeout, progress=not quiet, echo=click.echo,
+                                    views=views)
     except exp.ExperimentError as exc:
         raise SwarmError(str(exc)) from None
     except exp.Interrupted:

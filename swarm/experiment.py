@@ -709,9 +709,12 @@ def run_experiment(suite: str, *, scale: Scale = Scale(), world: str | None = No
                    overrides: Sequence[str] = (), out: Path | None = None, jobs: int = 1,
                    timeout: float | None = None, progress: bool = True,
                    echo: Callable[[str], None] = print,
-                   run_fn: RunFn = _default_run) -> ExperimentResult:
+                   run_fn: RunFn = _default_run, views: bool = False) -> ExperimentResult:
     """Plan, run (or reuse), tabulate and report a suite; writes OUT/trials.csv,
-    OUT/stats.json, OUT/report.md and OUT/*.png."""
+    OUT/stats.json, OUT/report.md and OUT/*.png.
+
+    Trials log the wire channels only unless `views` (everything the tables and figures
+    read; `swarm log views` adds the Foxglove topics to any trial's log afterwards)."""
     import datetime
     import os
     import platform
@@ -731,7 +734,8 @@ def run_experiment(suite: str, *, scale: Scale = Scale(), world: str | None = No
         return timeout or default_timeout(s)
 
     outcomes = execute(trials, out, jobs=jobs, progress=progress, echo=echo,
-                       run_fn=lambda s, launch: run_fn(s, _with_timeout(launch, limit(s))))
+                       run_fn=lambda s, launch: run_fn(s, _with_timeout(launch, limit(s),
+                                                                        views)))
     run_phase = time.monotonic() - started
     rows = [trial_row(t, outcomes[t.key], out) for t in trials]
     write_csv(rows, out / "trials.csv")
@@ -771,7 +775,7 @@ def run_experiment(suite: str, *, scale: Scale = Scale(), world: str | None = No
                             meta["reused"], failed)
 
 
-def _with_timeout(launch: Any, seconds: float) -> Any:
+def _with_timeout(launch: Any, seconds: float, views: bool = False) -> Any:
     import dataclasses
 
-    return launch if launch.timeout else dataclasses.replace(launch, timeout=seconds)
+    return dataclasses.replace(launch, timeout=launch.timeout or seconds, views=views)

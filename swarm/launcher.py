@@ -109,6 +109,7 @@ class Launch:
     certs: Path | None = None  # deploy/make-certs.sh output, for the secure profile
     overwrite: bool = False  # replace an earlier run found in `out`
     draw_maps: bool = True  # OUT/maps.png (2.2 s of CPU at 5 robots; experiments skip it)
+    views: bool = True  # the log's Foxglove topics (experiments log the wire channels only)
 
 
 RUN_FILES = ("summary.json", "maps.png", "processes.json", "config.json", "router.ready",
@@ -223,7 +224,8 @@ class Launcher:
         rec_ready.unlink(missing_ok=True)
         self.spawn("recorder", ["record", *self._common("recorder"), "--out",
                                 str(self.out / "run.mcap"), "--ready-file", str(rec_ready),
-                                "--nice", str(RECORDER_NICE)])
+                                "--nice", str(RECORDER_NICE),
+                                *([] if self.o.views else ["--no-views"])])
         # the world and the agents start up meanwhile; the clock must not start before the
         # recorder listens, or the log lacks tick 0: the world waits for its token
         self.spawn("world", ["world", *self._common("world"), "--config", str(config),

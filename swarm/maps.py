@@ -14,7 +14,6 @@ All updates are vectorised over a tile-aligned window around the robot.
 from __future__ import annotations
 
 import functools
-import hashlib
 import math
 
 import numpy as np
@@ -285,6 +284,9 @@ class RobotMap:
 
 def layers_digest(layers: dict[str, tuple[np.ndarray, tuple[float, float]]]) -> str:
     """sha256 of map layers given as {name: (array, corner)}; NaN-safe, layout-exact."""
+    import hashlib  # here, not at the top: hashlib maps OpenSSL's libcrypto (3.3 MB resident
+    # in every agent), and only the tools that read a log compute digests
+
     h = hashlib.sha256()
     for name in LAYERS:
         arr, corner = layers[name]

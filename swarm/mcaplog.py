@@ -45,6 +45,7 @@ from mcap.records import (
 from mcap.stream_reader import StreamReader
 from mcap.summary import Summary
 from mcap.well_known import MessageEncoding, SchemaEncoding
+import mcap.writer as _mcap_writer
 from mcap.writer import LIBRARY_IDENTIFIER, CompressionType
 from mcap.writer import Writer as McapWriter
 from mcap_protobuf.decoder import DecoderFactory
@@ -68,6 +69,7 @@ __all__ = [
 LIBRARY = f"swarm-map/{__version__} {LIBRARY_IDENTIFIER}"
 RUN_METADATA = "run"
 RAW_ENCODING = MessageEncoding.MessagePack  # "msgpack"
+CHUNK_ZSTD_LEVEL = 1  # zstd level of the log's chunks (see _ChunkZstd)
 PROTO_ENCODING = MessageEncoding.Protobuf  # "protobuf"
 _MAGIC = b"\x89MCAP0\r\n"
 # What a damaged file makes the mcap readers raise (CRC mismatches are ValueErrors).
@@ -112,6 +114,26 @@ def decode_metadata(values: Mapping[str, str]) -> dict[str, Any]:
 
 
 # --- writing ---------------------------------------------------------------------------
+
+
+class _ChunkZstd:
+    """`mcap.writer` compresses a chunk with `zstandard.compress(data)`, zstd's default
+    level 3, and has no option for the level; this stands in for the `zstandard` module
+    there so that chunks are compressed at `CHUNK_ZSTD_LEVEL`. On the chunks of a 5-robot
+    run (mostly float32 pheromone grids), level 1 compressed 1.75x faster than level 3 for
+    3 % more bytes; the recorder spent a fifth of its CPU in chunk compression."""
+
+    def __getattr__(self, name: str) -> Any:
+        return getattr(zstandard, name)
+
+    @staticmethod
+    def compress(data: bytes, level: int = CHUNK_ZSTD_LEVEL) -> bytes:
+        return zstandard.compress(data, level)
+
+
+if getattr(_mcap_writer, "zstandard", None) is zstandard:  # an mcap that compresses so
+    _mcap_writer.zstandard = _ChunkZstd()  # type: ignore[attr-defined]
+
 
 
 class RunWriter:

@@ -5,6 +5,11 @@ decoded ones also become Foxglove messages: `/tf`, `/robot_<k>/scan`, the three 
 per robot, `/scene` and `/log`. Log time is simulated time (t * dt), so a run's log is the
 same whatever the machine's speed. The file is flushed at least once a wall-clock second;
 a restarted recorder writes the next segment (`run.1.mcap`, ...).
+
+Without views (`views=False`, `swarm record --no-views`) only the wire channels, the
+metadata and the attachment are written: everything that the summary, replay and the
+experiments read. `derive_views` adds the Foxglove topics to such a log afterwards, exactly
+as the recorder would have written them (`swarm log views`).
 """
 
 from __future__ import annotations
@@ -56,6 +61,7 @@ DECODERS: dict[str, type[Message]] = {
     "sense": Sense, "map": MapSnapshot, "status": Status, "truth": Truth, "events": Event,
     "info": RunInfo,
 }
+RAW_PREFIX = "/zenoh/"  # wire channels: RAW_PREFIX + the key without the run's prefix
 SCENE_WALLS_EVERY = 50  # ticks between repeats of the static scene (walls, sectors)
 
 
@@ -70,9 +76,10 @@ def key_kind(stripped: str) -> str:
 class Recorder:
     """Turns the run's messages into MCAP records; no I/O but the writer."""
 
-    def __init__(self, writer: RunWriter, keys: Keys):
+    def __init__(self, writer: RunWriter, keys: Keys, views: bool = True):
         self.w = writer
         self.keys = keys
+        self.views = views  # False: the wire channels only (no Foxglove topics)
         self.settings: Settings | None = None
         self.world: World | None = None
         self.maps: dict[int, TileMap] = {}
@@ -110,10 +117,15 @@ class Recorder:
 
     def handle(self, key: str, payload: bytes) -> None:
         """Log one wire message raw, then as Foxglove messages when it decodes."""
-        stripped = self.keys.strip(key)
+        self.handle_stripped(self.keys.strip(key), payload)
+
+    def handle_stripped(self, stripped: str, payload: bytes) -> None:
+        """`handle` for a key without the run's prefix (`robot/3/cmd`)."""
         kind = key_kind(stripped)
         self.messages += 1
         decoder = DECODERS.get(kind)
+        if not self.views and kind not in ("info", "events"):
+            decoder = None  # only the run's info and its start and end matter then
         msg: Message | None = None
         if decoder is not None:
             try:
@@ -134,11 +146,19 @@ class Recorder:
                 t = None
         ns = self.stamp(t) if isinstance(t, int) and 0 <= t < 1 << 40 else self.last_ns
         self.last_ns = max(self.last_ns, ns)
-        self.w.write_raw("/zenoh/" + stripped, SCHEMA_OF_KIND.get(kind, "swarm.Unknown"),
+        self.w.write_raw(RAW_PREFIX + stripped, SCHEMA_OF_KIND.get(kind, "swarm.Unknown"),
                          payload, ns)
         if msg is None:
             return
-        robot = self.keys.robot_of(key)
+        if isinstance(msg, Event):
+            if msg.source == "world" and msg.kind == "start":
+                self.started_wall = time.monotonic()
+            if msg.source == "world" and msg.kind in ("end", "stopped"):
+                self.ended = True
+                self.ended_wall = time.monotonic()
+        if not self.views:
+            return
+        robot = self.keys.robot_of(stripped)
         if isinstance(msg, Sense):
             self._sense(msg, ns)
         elif isinstance(msg, Truth):
@@ -150,11 +170,6 @@ class Recorder:
                                                                                      "INFO")
             self.w.write_proto("/log", foxglove.log(f"[{msg.kind}] {msg.text}", stamp_ns=ns,
                                                     level=level, name=msg.source), ns)
-            if msg.source == "world" and msg.kind == "start":
-                self.started_wall = time.monotonic()
-            if msg.source == "world" and msg.kind in ("end", "stopped"):
-                self.ended = True
-                self.ended_wall = time.monotonic()
 
     def _sense(self, msg: Sense, ns: int) -> None:
         k = msg.robot
@@ -219,6 +234,31 @@ class Recorder:
                 field_name="visited"), ns)
 
 
+def derive_views(source: Path, out: Path) -> int:
+    """Write a copy of a logged run (file or directory, all its segments) with the Foxglove
+    topics, from its wire channels, as the recorder writes them live; returns the number of
+    wire messages. The copy's `recorder` metadata says where it came from."""
+    from swarm.mcaplog import open_run
+
+    run = open_run(source)
+    meta = run.metadata()
+    keys = Keys(str(meta.get("run_id", "derived")))
+    out = Path(out)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    with RunWriter(out) as writer:
+        rec = Recorder(writer, keys, views=True)
+        for topic, _ns, payload in run.iter_raw():
+            if topic.startswith(RAW_PREFIX):
+                rec.handle_stripped(topic[len(RAW_PREFIX):], payload)
+        if rec.settings is None:
+            raise ValueError(f"{source}: no world/info message, so no settings to derive "
+                             "the views from")
+        writer.add_metadata("recorder", {"messages": rec.messages, "views": True,
+                                         "derived_from": str(source),
+                                         "undecodable": json.dumps(rec.rejected)})
+    return rec.messages
+
+
 def repair_segments(base: Path) -> list[tuple[Path, RecoveryReport]]:
     """Recover, in place, every segment of a run whose writer was killed.
 
@@ -239,8 +279,11 @@ def repair_segments(base: Path) -> list[tuple[Path, RecoveryReport]]:
 
 def record(conf, run_id: str, out: Path, *, quiet_after_end: float = 0.2,
            linger_after_end: float = 3.0,
-           info_timeout: float = 120.0, ready_file: Path | None = None) -> int:
+           info_timeout: float = 120.0, ready_file: Path | None = None,
+           views: bool = True) -> int:
     """Record run `run_id` into `out` (a file path or a directory) until the run ends.
+
+    `views=False` writes the wire channels only (see the module's doc).
 
     `ready_file` is written once the recorder listens, so that a launcher can hold the
     clock back until then (a run's first ticks are not lost to a slow start). After the
@@ -264,7 +307,7 @@ def record(conf, run_id: str, out: Path, *, quiet_after_end: float = 0.2,
     path = next_segment_path(out) if out.exists() else out
     try:
         with open_session(conf) as z, RunWriter(path) as writer:
-            rec = Recorder(writer, keys)
+            rec = Recorder(writer, keys, views=views)
             # subscribe first: whoever sees the token may rely on being recorded
             # the recorder is where nothing may be lost: a deep queue (a slow disk or a
             # burst must not drop messages); what it still had to drop is in the metadata
@@ -319,7 +362,7 @@ def record(conf, run_id: str, out: Path, *, quiet_after_end: float = 0.2,
                                              "dropped": box.dropped,
                                              "undecodable": json.dumps(rec.rejected),
                                              "segment": path.name,
-                                             "ended": rec.ended})
+                                             "ended": rec.ended, "views": views})
         return 0
     finally:
         stop.restore()

@@ -344,6 +344,12 @@ def test_radius_suite(suites):
 def test_maps_suite(suites):
     result, _ = suites("maps")
     assert not result.failed
+    from swarm.mcaplog import open_run
+
+    logs = sorted((result.out / "runs").glob("*/run.mcap"))
+    assert logs, "every trial keeps its log"
+    for path in logs:  # trials log the wire channels, which is all the figures read
+        assert all(t.startswith("/zenoh/") for t in open_run(path).topics()), path
     links = images_exist(result.report)
     assert {"fig5_maps.png", "fig7_trajectories_pheromone.png", "fig8_integrated_pheromone.png",
             "fig11_map_trajectory.png"} <= set(links)

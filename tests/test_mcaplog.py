@@ -173,6 +173,26 @@ def test_round_trip_grids_raw_metadata_attachments(tmp_path: Path) -> None:
     assert list(run.iter_raw(topics=["/robot_0/trace"])) == []  # protobuf, not raw
 
 
+def test_chunks_are_zstd_at_the_log_level(tmp_path: Path) -> None:
+    """mcap's writer has no zstd level; ours makes its chunks at CHUNK_ZSTD_LEVEL."""
+    import zstandard
+    from mcap.records import Chunk
+    from mcap.stream_reader import StreamReader
+
+    from swarm.mcaplog import CHUNK_ZSTD_LEVEL
+
+    path = tmp_path / "run.mcap"
+    _write_sample(path)
+    with open(path, "rb") as f:
+        chunks = [r for r in StreamReader(f, emit_chunks=True).records if isinstance(r, Chunk)]
+    assert chunks and all(c.compression == "zstd" for c in chunks)
+    for c in chunks:
+        raw = zstandard.ZstdDecompressor().decompress(c.data, max_output_size=c.uncompressed_size)
+        assert c.data == zstandard.compress(raw, CHUNK_ZSTD_LEVEL)
+        if CHUNK_ZSTD_LEVEL != 3 and len(raw) > 100_000:
+            assert c.data != zstandard.compress(raw, 3)
+
+
 def test_writer_counts_checks_and_closes_idempotently(tmp_path: Path) -> None:
     w = RunWriter(tmp_path / "run.mcap")
     try:

@@ -126,6 +126,32 @@ def test_mcap_has_every_topic_and_grids_decode(swarm_run):
     assert comparable(recomputed) == comparable(summary)
 
 
+def test_wire_only_log_has_the_same_run_and_its_views_can_be_added(swarm_run, tmp_path):
+    out, summary = swarm_run(*BASE)
+    bare_out, bare = swarm_run(*BASE, "--no-views")
+    assert comparable(bare) == comparable(summary), "the views change nothing of the run"
+    log, bare_log = open_run(out), open_run(bare_out)
+    assert all(t.startswith("/zenoh/") for t in bare_log.topics())
+    assert bare_log.topics() == {t: n for t, n in log.topics().items() if t.startswith("/zenoh/")}
+    assert bare_log.attachments() == log.attachments()
+    assert (bare_out / "run.mcap").stat().st_size < 0.7 * (out / "run.mcap").stat().st_size
+    derived = tmp_path / "views.mcap"
+    proc = subprocess.run(swarm_cmd("log", "views", str(bare_out), "-o", str(derived)),
+                          capture_output=True, text=True, timeout=120, cwd=ROOT)
+    assert proc.returncode == 0, proc.stderr
+    again = open_run(derived)
+    assert again.topics() == log.topics()  # every Foxglove topic, as many messages
+    for topic in ("/robot_1/occupancy", "/robot_2/pheromone", "/robot_0/trace"):
+        a = grid_to_array(log.last_message(topic)[1])
+        b = grid_to_array(again.last_message(topic)[1])
+        assert a[0].tobytes() == b[0].tobytes() and a[1:] == b[1:]
+    assert again.metadata() == bare_log.metadata()
+    assert comparable(summarize(derived)) == comparable(bare)
+    refused = subprocess.run(swarm_cmd("log", "views", str(bare_out), "-o", str(derived)),
+                             capture_output=True, text=True, timeout=60, cwd=ROOT)
+    assert refused.returncode == 2 and "exists" in refused.stderr
+
+
 def _alive(pid: int) -> bool:
     try:
         os.kill(pid, 0)
