@@ -41,6 +41,23 @@ log = logging.getLogger("swarm.agent")
 MAX_PENDING = 1024  # shares held for a tick not yet reached (only a flood gets near it)
 
 
+def _heap_trimmer():
+    """glibc's `malloc_trim(0)`, or a no-op elsewhere. An agent's merges and shares free
+    megabytes of numpy temporaries that glibc keeps inside its heap (the threshold for
+    giving large blocks back grows as they are freed); trimming after such a tick returns
+    them to the system."""
+    import ctypes
+    import ctypes.util
+
+    try:
+        libc = ctypes.CDLL(ctypes.util.find_library("c") or "libc.so.6")
+        trim = libc.malloc_trim
+    except (OSError, AttributeError):
+        return lambda: None
+    trim.argtypes, trim.restype = [ctypes.c_size_t], ctypes.c_int
+    return lambda: trim(0)
+
+
 class JoinError(RuntimeError):
     """The world refused this robot or never answered."""
 
@@ -64,6 +81,7 @@ class Agent:
         self.rejected: dict[str, int] = {}
         self.current: Sense | None = None  # the tick in progress (phase 1 done)
         self.pubs = Publishers(session)  # cmd, shares, map, status
+        self.trim_heap = _heap_trimmer()
         self.early_cmd: Cmd | None = None  # its cmd, when steer_first already made it
 
     # -- helpers ------------------------------------------------------------------------
@@ -227,8 +245,11 @@ class Agent:
         brain.counters.timing["work_us"] += int(1e6 * (time.perf_counter() - began))
         if publish and brain.snapshot_due(sense.t, sense.final):
             self.pubs.put(self.keys.status(self.id), self.status().encode())
-        if self.checkpoint_path is not None and brain.checkpoint_due(sense.t):
+        saved = self.checkpoint_path is not None and brain.checkpoint_due(sense.t)
+        if saved:
             self._save()
+        if shares or self.current_out or saved:  # the ticks that free large temporaries
+            self.trim_heap()
         for key in [x for x in self.pending if x[0] <= sense.t]:
             for _ in self.pending.pop(key):
                 self.reject(self.keys.share(key[1], self.id),

@@ -119,7 +119,7 @@ cdef inline Py_ssize_t _nearest_beam(double left, double ahead, const double* bo
     return k
 
 
-def deposit(double[:, :] vals, long long[:, :] stamp, const long long[:] di,
+def deposit(double[:, :] vals, int[:, :] stamp, const long long[:] di,
             const long long[:] dj, const double[:] offx, const double[:] offy, double sx,
             double sy, double hc, double hs, double rd, long qx0, long qy0,
             const double[:] ranges, const double[:] bound_tan, double a0, double da,
@@ -360,7 +360,7 @@ def merge_trace(unsigned char[:, :] view, const unsigned char[:, :] peer, double
     return blocks_arr, changed
 
 
-def materialize(double[:, :] vals, long long[:, :] stamp, long t, const double[:] table):
+def materialize(double[:, :] vals, int[:, :] stamp, long t, const double[:] table):
     """Bring a window's stored pheromone to tick t in place (vals *= (1 - rho) ** lag,
     stamps to t), as `PheromoneMap.materialize` does; False, with nothing changed, when
     a lag is past the table (the caller then takes the numpy form)."""
@@ -389,7 +389,7 @@ def materialize(double[:, :] vals, long long[:, :] stamp, long t, const double[:
     return not past
 
 
-def pheromone_at(const double[:, :] vals, const long long[:, :] stamp, long ox, long oy,
+def pheromone_at(const double[:, :] vals, const int[:, :] stamp, long ox, long oy,
                  const long long[:] ix, const long long[:] iy, long t, const double[:] table,
                  double keep, double tau0):
     """tau at cells (ix, iy) at tick t: unknown or outside storage reads tau0."""
@@ -408,7 +408,7 @@ def pheromone_at(const double[:, :] vals, const long long[:, :] stamp, long ox, 
     return out_arr
 
 
-def sample_intervals(const double[:, :] vals, const long long[:, :] stamp, long ox, long oy,
+def sample_intervals(const double[:, :] vals, const int[:, :] stamp, long ox, long oy,
                      double c, double x, double y, double theta, const double[:, :] ang,
                      const long long[:, :] beam, const double[:] ranges, double laser_range,
                      double sense_radius, long t, const double[:] table, double keep,

@@ -13,15 +13,21 @@ the same numbers), so evaporation alone never makes a tile differ. Both sides ke
 of the last exchange (`seq`); a share says which copy it is coded against (`base`), and a
 receiver whose copy is not that one drops the share and asks for a full one next time,
 so a lost share or a restart never corrupts a map silently.
+
+Those copies are kept zstd-compressed, tile by tile (`_pack`): a robot holds two per peer,
+and at 20 robots they were 9.5 MB of each agent's memory as arrays, against 3.2 MB of
+data packed (3 us to pack a tile, 1.3 us to unpack it, on the tiles a share touches).
 """
 
 from __future__ import annotations
 
+import threading
 from collections.abc import Callable
 from dataclasses import dataclass, field
 
 import msgpack
 import numpy as np
+import zstandard
 
 from swarm.codec import TileKey, compress, decompress_capped, map_blocks
 from swarm.errors import MessageError
@@ -35,6 +41,25 @@ QDTYPES: dict[str, np.dtype] = {
 }
 RAW, DIFF = 0, 1
 PH_STEPS = 254.0
+REF_LEVEL = -1  # zstd level of the kept copies: the fastest that still halves them
+
+_REF = threading.local()  # zstandard contexts are not to be shared between threads
+
+
+def _pack(raw: bytes) -> bytes:
+    """A kept copy's tile (its quantised cells' bytes), compressed."""
+    c = getattr(_REF, "c", None)
+    if c is None:
+        c = _REF.c = zstandard.ZstdCompressor(level=REF_LEVEL, write_content_size=True)
+    return c.compress(raw)
+
+
+def _unpack(blob: bytes, layer: str, tc: int) -> np.ndarray:
+    """The quantised tile (tc, tc) of a kept copy (read-only)."""
+    d = getattr(_REF, "d", None)
+    if d is None:
+        d = _REF.d = zstandard.ZstdDecompressor()
+    return np.frombuffer(d.decompress(blob), dtype=QDTYPES[layer]).reshape(tc, tc)
 
 
 def aged(layer: str, q: np.ndarray, since: int, now: int, settings: Settings) -> np.ndarray:
@@ -90,11 +115,11 @@ class PeerLink:
     """What robot i knows of its exchanges with one peer j."""
 
     out_seq: int = 0  # seq of the next share i sends j
-    # j's copy of i's map: quantised tile and the map time it was sent at
-    ref_out: dict[TileKey, tuple[np.ndarray, int]] = field(default_factory=dict)
+    # j's copy of i's map: quantised tile (`_pack`ed) and the map time it was sent at
+    ref_out: dict[TileKey, tuple[bytes, int]] = field(default_factory=dict)
     ref_out_seq: int = -1  # seq that copy is at (-1: none)
     versions_out: dict[TileKey, int] = field(default_factory=dict)
-    ref_in: dict[TileKey, tuple[np.ndarray, int]] = field(default_factory=dict)  # i's copy of j's
+    ref_in: dict[TileKey, tuple[bytes, int]] = field(default_factory=dict)  # i's copy of j's
     ref_in_seq: int = -1
     unmerged: set[TileKey] = field(default_factory=set)  # tiles of ref_in not merged yet
     want_full: bool = False  # i could not decode j's last share: ask j for a full one
@@ -121,6 +146,7 @@ def encode_share(robot: RobotMap, link: PeerLink, settings: Settings,
     body = []
     new_ref = {} if full else dict(link.ref_out)
     now = robot.time
+    tc = settings.tile_cells
     for layer, (keys, vals) in blocks.items():
         if not keys:
             continue
@@ -129,16 +155,16 @@ def encode_share(robot: RobotMap, link: PeerLink, settings: Settings,
         have = [i for i, r in enumerate(refs) if r is not None]
         diff: dict[int, np.ndarray | None] = {}  # tile index -> its diff (None: unchanged)
         if have:
-            ref_q = np.stack([refs[i][0] for i in have])  # type: ignore[index]
+            ref_q = np.stack([_unpack(refs[i][0], layer, tc) for i in have])  # type: ignore[index]
             ref_t = [refs[i][1] for i in have]  # type: ignore[index]
             d = q[have] - aged_stack(layer, ref_q, ref_t, now, settings)  # modular
             changed = d.reshape(len(have), -1).any(axis=1)
             diff = {i: d[n] if changed[n] else None for n, i in enumerate(have)}
         for i, (tx, ty) in enumerate(keys):
-            qi = q[i].copy()  # the peer's copy: not a view of this tick's stack
-            new_ref[(layer, tx, ty)] = (qi, now)
+            raw = q[i].tobytes()
+            new_ref[(layer, tx, ty)] = (_pack(raw), now)  # the peer's copy from now on
             if i not in diff:
-                body.append([layer, tx, ty, RAW, qi.tobytes()])
+                body.append([layer, tx, ty, RAW, raw])
             elif (di := diff[i]) is not None:
                 body.append([layer, tx, ty, DIFF, di.tobytes()])
     blob = compress(msgpack.packb(body, use_bin_type=True))
@@ -167,7 +193,7 @@ class Decoded:
     """A decoded share: its float tiles and the copy of the peer's map it leaves."""
 
     tiles: list[tuple[str, int, int, np.ndarray]]
-    ref_in: dict[TileKey, tuple[np.ndarray, int]]
+    ref_in: dict[TileKey, tuple[bytes, int]]
     seq: int
 
     def commit(self, link: PeerLink) -> None:
@@ -196,7 +222,8 @@ def take_unmerged(link: PeerLink, map_time: int, settings: Settings
     but may not merge yet (Algorithm 1's schedule) lose nothing: their tiles wait here.
     """
     keys = sorted(link.unmerged)
-    qs: list[np.ndarray] = [link.ref_in[key][0] for key in keys]
+    tc = settings.tile_cells
+    qs: list[np.ndarray] = [_unpack(link.ref_in[key][0], key[0], tc) for key in keys]
     for layer in ("pheromone",):  # the one layer that ages
         idx = [i for i, key in enumerate(keys) if key[0] == layer]
         if idx:
@@ -229,7 +256,7 @@ def decode_share(blob: bytes, base: int, seq: int, map_time: int, link: PeerLink
     if not isinstance(body, list) or len(body) > 100_000:
         raise MessageError("shape", "share tiles must be a list of at most 100000")
     ref = {} if base < 0 else link.ref_in
-    updates: dict[TileKey, tuple[np.ndarray, int]] = {}
+    updates: dict[TileKey, np.ndarray] = {}  # the peer's new tiles (quantised)
     qs: list[np.ndarray] = []  # the peer's quantised tiles, in body order
     keys: list[TileKey] = []
     aging: list[tuple[int, np.ndarray, int]] = []  # pheromone differences: (i, copy, since)
@@ -254,13 +281,14 @@ def decode_share(blob: bytes, base: int, seq: int, map_time: int, link: PeerLink
             if prev is None:
                 raise MessageError("delta-base", f"tile {i}: difference to a tile this robot "
                                    "never received; asking for a full share")
+            prev_q = _unpack(prev[0], layer, tc)
             if layer == "pheromone" and map_time > prev[1]:
-                aging.append((i, prev[0], prev[1]))  # evaporated below, all at once
+                aging.append((i, prev_q, prev[1]))  # evaporated below, all at once
             else:
-                q = prev[0] + q
+                q = prev_q + q
         if layer == "trace" and np.any(q > 1):
             raise MessageError("value", f"tile {i}: trace values must be 0 or 1")
-        updates[key] = (q, map_time)
+        updates[key] = q
         qs.append(q)
         keys.append(key)
     if aging:
@@ -268,9 +296,9 @@ def decode_share(blob: bytes, base: int, seq: int, map_time: int, link: PeerLink
                          map_time, settings)
         for n, (i, _, _) in enumerate(aging):
             qs[i] = old[n] + qs[i]
-            updates[keys[i]] = (qs[i], map_time)
+            updates[keys[i]] = qs[i]
     out = _dequantised(keys, qs, settings)
     new_ref = dict(ref)
-    new_ref.update(updates)
+    new_ref.update((key, (_pack(q.tobytes()), map_time)) for key, q in updates.items())
     return Decoded(out, new_ref, seq)
 

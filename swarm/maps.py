@@ -89,8 +89,9 @@ class PheromoneMap:
         self.s = settings
         self.grid = TileGrid(settings.cell_size, settings.tile_cells, np.float64, np.nan,
                              epsilon=settings.share_epsilon)
-        # tick at which each cell's stored value was exact (same layout as `grid`)
-        self.stamp = TileGrid(settings.cell_size, settings.tile_cells, np.int64, 0)
+        # tick at which each cell's stored value was exact (same layout as `grid`); int32
+        # holds 2**31 ticks and halves the layer that is as large as the pheromone itself
+        self.stamp = TileGrid(settings.cell_size, settings.tile_cells, np.int32, 0)
         self.keep = 1.0 - settings.rho
         self._disc_cache: tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray] | None = None
         self._table: np.ndarray | None = None

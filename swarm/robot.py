@@ -38,6 +38,7 @@ from swarm.messages import Cmd, MapSnapshot, Sense, Share
 from swarm.seeding import robot_rng
 from swarm.settings import Settings
 
+CHECKPOINT_VERSION = 2  # 2: int32 pheromone stamps
 SNAPSHOT_PEER = -1  # DeltaTracker slot for the log's map snapshots
 KEYFRAME_EVERY = 10  # snapshots between keyframes
 
@@ -253,7 +254,7 @@ class RobotBrain:
     def _checkpoint_state(self) -> dict:
         state = {k: v for k, v in self.__dict__.items() if k not in ("s", "angles")}
         state["rng"] = self.rng.bit_generator.state
-        return {"version": 1, "settings": self.s.to_dict(), "state": state}
+        return {"version": CHECKPOINT_VERSION, "settings": self.s.to_dict(), "state": state}
 
     def checkpoint(self) -> bytes:
         """Everything needed to resume bit for bit (maps, bookkeeping, RNG state)."""
@@ -267,8 +268,9 @@ class RobotBrain:
     @classmethod
     def restore(cls, blob: bytes) -> RobotBrain:
         data = pickle.loads(blob)
-        if not isinstance(data, dict) or data.get("version") != 1:
-            raise ValueError("not a swarm-map robot checkpoint (version 1)")
+        if not isinstance(data, dict) or data.get("version") != CHECKPOINT_VERSION:
+            raise ValueError(f"not a swarm-map robot checkpoint of version {CHECKPOINT_VERSION} "
+                             "(one from another release of swarm-map can not be resumed)")
         settings = Settings.from_dict(data["settings"])
         state = data["state"]
         brain = cls(state["id"], settings)

@@ -290,6 +290,24 @@ def test_share_deltas_full_first_then_changes_only():
     assert [(layer, tx, ty) for layer, tx, ty, _ in got] == [("trace", 6, 6)]
 
 
+def test_kept_copies_are_packed_and_equal_on_both_sides():
+    m = busy_map(3)
+    out, into = delta.PeerLink(), delta.PeerLink()
+    first = delta.encode_share(m, out, S)
+    delta.decode_share(first.blob, first.base, first.seq, m.time, into, S).commit(into)
+    assert out.ref_out.keys() == into.ref_in.keys() and out.ref_out
+    tc = S.tile_cells
+    raw = packed = 0
+    for key, (blob, t) in out.ref_out.items():
+        assert isinstance(blob, bytes) and into.ref_in[key][1] == t == m.time
+        mine = delta._unpack(blob, key[0], tc)
+        assert mine.shape == (tc, tc) and mine.dtype == delta.QDTYPES[key[0]]
+        np.testing.assert_array_equal(mine, delta._unpack(into.ref_in[key][0], key[0], tc))
+        raw += mine.nbytes
+        packed += len(blob)
+    assert packed < raw / 2, "the copies a robot keeps per peer are stored compressed"
+
+
 def test_share_against_an_unknown_base_is_refused():
     m = busy_map(2)
     out, into = delta.PeerLink(), delta.PeerLink()
