@@ -70,6 +70,11 @@ class Keys:
     def alive(self, suffix: str) -> str:
         return self.prefix + "alive/" + suffix
 
+    # the recorder's receipt of the world's last event: the world holds its session open
+    # until this token shows (or a short timeout), since closing a session can drop the
+    # messages still on their way (seen once in 281 runs: the last truth and `end` lost)
+    RECORDER_ENDED = "recorder/end"
+
     @staticmethod
     def robot_alive_suffix(k: int) -> str:
         return f"robot/{k}"

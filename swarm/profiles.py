@@ -18,6 +18,8 @@ from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
+from swarm.keys import Keys
+
 PROFILES = ("local", "lan", "secure")
 SERVER_ROLES = ("router", "world", "recorder")
 DEPLOY_DIR = Path(__file__).resolve().parents[1] / "deploy"
@@ -106,8 +108,9 @@ def role_rules(role: str) -> list[dict[str, Any]]:
     # know someone listens; the router checks a declaration against a rule by inclusion.
     wide = [p + "**", p + "robot/*/cmd", p + "robot/*/share/*"]
 
-    def presence(rid: str, own: str) -> list[dict[str, Any]]:
-        return [_rule(f"{rid}/alive-own", ["liveliness_token"], ["ingress"], [p + "alive/" + own]),
+    def presence(rid: str, *own: str) -> list[dict[str, Any]]:
+        return [_rule(f"{rid}/alive-own", ["liveliness_token"], ["ingress"],
+                      [p + "alive/" + o for o in own]),
                 _rule(f"{rid}/alive-watch", ["declare_liveliness_subscriber",
                                               "liveliness_query"], ["ingress"], [p + "alive/**"]),
                 _rule(f"{rid}/alive-see", ["liveliness_token", "reply"], ["egress"],
@@ -150,7 +153,7 @@ def role_rules(role: str) -> list[dict[str, Any]]:
             _rule("recorder/events", ["put"], ["ingress"], [p + "world/events"]),
             _rule("recorder/listeners", ["declare_subscriber"], ["egress"],
                   [p + "world/events", wide[0]]),
-            *presence("recorder", "recorder"),
+            *presence("recorder", "recorder", Keys.RECORDER_ENDED),
         ]
     raise DeployError(f"role {role!r} has no access rules (the router has none to obey)")
 

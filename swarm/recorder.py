@@ -125,7 +125,9 @@ class Recorder:
         self.messages += 1
         decoder = DECODERS.get(kind)
         if not self.views and kind not in ("info", "events"):
-            decoder = None  # only the run's info and its start and end matter then
+            # only the run's info and its start and end matter then (so the `undecodable`
+            # figure in the metadata counts those alone; every receiver still counts its own)
+            decoder = None
         msg: Message | None = None
         if decoder is not None:
             try:
@@ -319,6 +321,7 @@ def record(conf, run_id: str, out: Path, *, quiet_after_end: float = 0.2,
             started = time.monotonic()
             last_ask = 0.0
             end_seen_at: float | None = None
+            ended_token = None
             last_item_at = time.monotonic()
             try:
                 while not stop.is_set():
@@ -340,6 +343,7 @@ def record(conf, run_id: str, out: Path, *, quiet_after_end: float = 0.2,
                             rec.handle(*extra)
                         if rec.ended and end_seen_at is None:
                             end_seen_at = time.monotonic()
+                            ended_token = declare_token(z, keys.prefix, Keys.RECORDER_ENDED)
                         last_item_at = time.monotonic()
                     elif end_seen_at is not None:
                         now = time.monotonic()
@@ -354,6 +358,8 @@ def record(conf, run_id: str, out: Path, *, quiet_after_end: float = 0.2,
                 box.close()
                 presence.close()
                 token.undeclare()
+                if ended_token is not None:
+                    ended_token.undeclare()
             wall = (round(rec.ended_wall - rec.started_wall, 3)
                     if rec.started_wall is not None and rec.ended_wall is not None else None)
             if box.dropped:

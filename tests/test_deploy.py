@@ -246,6 +246,8 @@ def test_swarm_run_secure_profile_equals_the_plain_run(certs, tmp_path, swarm_ru
     router = read_conf(tmp_path / "run" / "zenoh" / "router.json5")
     assert router["access_control"]["enabled"] is True
     assert figures(summary) == figures(plain)
+    # the ACL lets the recorder confirm the end, so the world does not wait it out
+    assert "did not confirm" not in (tmp_path / "run" / "logs" / "world.log").read_text()
 
 
 @pytest.mark.unit

@@ -124,6 +124,9 @@ def test_mcap_has_every_topic_and_grids_decode(swarm_run):
     assert n == sum(log.topics().values())
     recomputed = summarize(out)
     assert comparable(recomputed) == comparable(summary)
+    # the world held its session open until the recorder confirmed the end
+    assert log.metadata("recorder")["ended"]
+    assert "did not confirm" not in (out / "logs" / "world.log").read_text()
 
 
 def test_wire_only_log_has_the_same_run_and_its_views_can_be_added(swarm_run, tmp_path):

@@ -41,6 +41,7 @@ from world_server.sim import WorldSim
 
 log = logging.getLogger("swarm.world")
 STALL_S = 0.5  # [s] a tick that takes longer is reported as a stall of the clock
+END_RECEIPT_S = 2.0  # [s] the longest the world waits for the recorder to confirm its end
 
 
 @dataclass
@@ -298,6 +299,10 @@ class WorldServer:
                                    "step_us": self.clock.step_us,
                                    "wait_us": self.clock.wait_us,
                                    "stalls": self.clock.stalls}))
+            if presence.is_alive("recorder") and \
+                    not presence.wait_for(Keys.RECORDER_ENDED, END_RECEIPT_S):
+                log.warning("the recorder did not confirm the run's end within %.0f s; its log "
+                            "may lack the last tick", END_RECEIPT_S)
             return 0 if done else 1
         finally:
             presence.close()
