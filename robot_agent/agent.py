@@ -47,11 +47,9 @@ def _heap_trimmer():
     giving large blocks back grows as they are freed); trimming after such a tick returns
     them to the system."""
     import ctypes
-    import ctypes.util
 
-    try:
-        libc = ctypes.CDLL(ctypes.util.find_library("c") or "libc.so.6")
-        trim = libc.malloc_trim
+    try:  # the symbols already loaded (libc's among them): no library search, no ldconfig
+        trim = ctypes.CDLL(None).malloc_trim
     except (OSError, AttributeError):
         return lambda: None
     trim.argtypes, trim.restype = [ctypes.c_size_t], ctypes.c_int

@@ -8,12 +8,14 @@ the router last. Afterwards `summary.json`, `maps.png` and the table come from t
 
 from __future__ import annotations
 
+import importlib
 import json
 import os
 import secrets
 import signal
 import subprocess
 import sys
+import threading
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -424,7 +426,6 @@ class Launcher:
 
 def run(settings: Settings, launch: Launch) -> tuple[int, dict[str, Any] | None]:
     """Run one experiment end to end; returns (exit code, summary or None)."""
-    from swarm.summary import summarize, table
     from swarm.transport import StopFlag
 
     check_run_id(launch.run_id)
@@ -441,6 +442,11 @@ def run(settings: Settings, launch: Launch) -> tuple[int, dict[str, Any] | None]
     code = 1
     try:
         launcher.start()
+        # the summary's modules (scipy among them: 0.4 s) load while the run goes, not
+        # before its processes start
+        preload = threading.Thread(target=importlib.import_module, args=("swarm.summary",),
+                                   name="preload", daemon=True)
+        preload.start()
         code = launcher.progress(stop)
         if code == 0:
             agents = [n for n in launcher.children if n.startswith("robot-")]
@@ -456,6 +462,8 @@ def run(settings: Settings, launch: Launch) -> tuple[int, dict[str, Any] | None]
         launcher.stop_all()
         stop.restore()
     wall = time.monotonic() - started
+    from swarm.summary import summarize, table
+
     mcap = launch.out / "run.mcap"
     from swarm.recorder import repair_segments
     for path, report in repair_segments(mcap):
