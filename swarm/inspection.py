@@ -126,6 +126,9 @@ def report_text(report: dict[str, Any]) -> str:
         lines.append("  recorder  wrote no closing record (killed, or a recovered file)")
     elif not rec.get("ended", True):
         lines.append("  recorder  stopped before the world's end event")
+    if lg["topics"] and all(t.startswith("/zenoh/") for t in lg["topics"]):
+        lines.append("  views     none (recorded with --no-views): `swarm log views "
+                     f"{lg['segments'][0]['path']} -o views.mcap` adds the Foxglove topics")
     settings = ", ".join(f"{k}={v}" for k, v in sorted(cfg.items())
                          if k not in ("robots", "strategy", "integration", "fusion", "radius",
                                       "seed", "iterations", "dt", "world"))

@@ -138,6 +138,9 @@ def test_wire_only_log_has_the_same_run_and_its_views_can_be_added(swarm_run, tm
     assert bare_log.topics() == {t: n for t, n in log.topics().items() if t.startswith("/zenoh/")}
     assert bare_log.attachments() == log.attachments()
     assert (bare_out / "run.mcap").stat().st_size < 0.7 * (out / "run.mcap").stat().st_size
+    said = subprocess.run(swarm_cmd("inspect", str(bare_out)), capture_output=True, text=True,
+                          timeout=120, cwd=ROOT)
+    assert said.returncode == 0 and "swarm log views" in said.stdout
     derived = tmp_path / "views.mcap"
     proc = subprocess.run(swarm_cmd("log", "views", str(bare_out), "-o", str(derived)),
                           capture_output=True, text=True, timeout=120, cwd=ROOT)
