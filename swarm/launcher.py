@@ -443,7 +443,12 @@ def run(settings: Settings, launch: Launch) -> tuple[int, dict[str, Any] | None]
     try:
         launcher.start()
         # the summary's modules (scipy among them: 0.4 s) load while the run goes, not
-        # before its processes start
+        # before its processes start; what `progress` imports is loaded here first, so
+        # the two threads never wait on each other's half-imported modules
+        import tqdm  # noqa: F401
+
+        import swarm.messages  # noqa: F401
+
         preload = threading.Thread(target=importlib.import_module, args=("swarm.summary",),
                                    name="preload", daemon=True)
         preload.start()
