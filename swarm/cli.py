@@ -254,8 +254,8 @@ def agent(mode, connect, run_id, zenoh_config, robot, checkpoint_dir, join_timeo
 @click.option("--views/--no-views", default=True, show_default=True,
               help="Also write the Foxglove topics (/tf, grids, scans, /scene, /log). "
                    "--no-views keeps the wire channels only, which is all that the summary, "
-                   "replay and experiments read: about a third of the recorder's CPU and "
-                   "file; `swarm log views` adds the topics later.")
+                   "replay and experiments read (5 robots: 50 MB instead of 126 MB, and 17 % "
+                   "less CPU for the whole run); `swarm log views` adds the topics later.")
 def record(mode, connect, run_id, zenoh_config, out, ready_file, niceness, views) -> None:
     """The recorder: every message of the run into one MCAP file."""
     from swarm.recorder import record as rec
