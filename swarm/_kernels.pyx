@@ -499,3 +499,24 @@ def ray_cast(const double[:, :] walls, const double[:] px, const double[:] py,
                         b = tt
             best[i] = b
     return best_arr
+
+
+def note_blocks(double[:, :] pending, unsigned char[:, :] allocated, long long[:, :] version,
+                const double[:, :] blocks, Py_ssize_t r0, Py_ssize_t c0, double epsilon):
+    """`TileGrid.note_blocks` on tiles [r0, r0 + rows) x [c0, c0 + cols) of a layer: per
+    tile, add the window's largest cell change to `pending`; a changed tile whose pending
+    change reached `epsilon`, or that was never allocated, gets a new version (and is
+    allocated, its pending change reset). The numpy form is in tests/reference_impl.py."""
+    cdef Py_ssize_t rows = blocks.shape[0], cols = blocks.shape[1], i, j
+    cdef double p, b
+    with nogil:
+        for i in range(rows):
+            for j in range(cols):
+                b = blocks[i, j]
+                p = pending[r0 + i, c0 + j] + b
+                if b > 0 and (p >= epsilon or not allocated[r0 + i, c0 + j]):
+                    pending[r0 + i, c0 + j] = 0.0
+                    allocated[r0 + i, c0 + j] = 1
+                    version[r0 + i, c0 + j] += 1
+                else:
+                    pending[r0 + i, c0 + j] = p

@@ -16,6 +16,8 @@ from collections.abc import Iterator
 
 import numpy as np
 
+from swarm import kernels
+
 
 class TileGrid:
     """Sparse-by-tile 2D layer of one dtype, unknown cells holding `fill`."""
@@ -153,14 +155,11 @@ class TileGrid:
     def note_blocks(self, rows: slice, cols: slice, blocks: np.ndarray) -> None:
         """`note_change` given, per tile of the window, its largest cell change."""
         tc = self.tile_cells
-        tr = slice(rows.start // tc, rows.stop // tc)
-        tcs = slice(cols.start // tc, cols.stop // tc)
-        pend = self.pending[tr, tcs]
-        pend += blocks
-        due = (blocks > 0) & ((pend >= self.epsilon) | ~self.allocated[tr, tcs])
-        pend[due] = 0.0
-        self.allocated[tr, tcs] |= due
-        self.version[tr, tcs] += due
+        # one compiled pass over the window's tiles: 1.4 us, where the numpy form (ten
+        # calls on a 7 x 7 array, tests/reference_impl.py) took 7.7 us, twice a tick
+        kernels.note_blocks(self.pending, self.allocated.view(np.uint8), self.version,
+                            np.asarray(blocks, dtype=np.float64), rows.start // tc,
+                            cols.start // tc, self.epsilon)
 
     # -- cell access ----------------------------------------------------------
     def get(self, ix: np.ndarray, iy: np.ndarray) -> np.ndarray:

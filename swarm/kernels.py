@@ -12,6 +12,7 @@ try:
         merge_occupancy,
         merge_pheromone,
         merge_trace,
+        note_blocks,
         pheromone_at,
         ray_cast,
         sample_intervals,
@@ -25,5 +26,5 @@ except ImportError as exc:  # a source tree nobody installed, or a stale build
         f"e.g. `apt install gcc python3-dev`): {exc}") from exc
 
 __all__ = ["deposit", "materialize", "merge_occupancy", "merge_pheromone",
-           "merge_trace", "pheromone_at", "ray_cast", "sample_intervals", "scan_update",
+           "merge_trace", "note_blocks", "pheromone_at", "ray_cast", "sample_intervals", "scan_update",
            "warp_index"]

@@ -282,3 +282,16 @@ def merge_tiles(robot, tiles: dict, transform: Pose2D) -> dict[str, int]:
         g.touch(rows, cols, hit)
         changed["trace"] = int(hit.sum())
     return changed
+
+
+def note_blocks(grid: TileGrid, rows: slice, cols: slice, blocks: np.ndarray) -> None:
+    """`TileGrid.note_blocks` in numpy (replaced by `kernels.note_blocks`)."""
+    tc = grid.tile_cells
+    tr = slice(rows.start // tc, rows.stop // tc)
+    tcs = slice(cols.start // tc, cols.stop // tc)
+    pend = grid.pending[tr, tcs]
+    pend += blocks
+    due = (blocks > 0) & ((pend >= grid.epsilon) | ~grid.allocated[tr, tcs])
+    pend[due] = 0.0
+    grid.allocated[tr, tcs] |= due
+    grid.version[tr, tcs] += due

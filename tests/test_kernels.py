@@ -174,6 +174,26 @@ def test_ray_cast_matches_the_numpy_form_on_random_scenes():
                                           ref.ray_cast(walls, o, a, 8.0, c))
 
 
+@pytest.mark.parametrize("dtype", [np.float32, np.float64])
+def test_tile_versions_match_the_numpy_form(dtype):
+    from swarm.grid import TileGrid
+
+    rng = np.random.default_rng(5)
+    mine, theirs = (TileGrid(0.1, 8, np.float32, 0.0, epsilon=0.05) for _ in range(2))
+    for g in (mine, theirs):
+        g.ensure(-40, -40, 120, 120)  # 21 x 21 tiles
+    for _ in range(300):
+        r0, c0 = (int(v) for v in rng.integers(0, 14, 2))
+        h, w = (int(v) for v in rng.integers(1, 8, 2))
+        rows, cols = slice(r0 * 8, (r0 + h) * 8), slice(c0 * 8, (c0 + w) * 8)
+        blocks = (rng.random((h, w)) * 0.04 * (rng.random((h, w)) < 0.6)).astype(dtype)
+        mine.note_blocks(rows, cols, blocks)
+        ref.note_blocks(theirs, rows, cols, blocks)
+    assert np.array_equal(mine.version, theirs.version) and mine.version.max() > 1
+    assert np.array_equal(mine.allocated, theirs.allocated)
+    assert mine.pending.tobytes() == theirs.pending.tobytes()
+
+
 def test_an_unbuilt_checkout_says_how_to_build_the_kernels(monkeypatch):
     import importlib
     import sys
