@@ -509,6 +509,12 @@ def note_blocks(double[:, :] pending, unsigned char[:, :] allocated, long long[:
     allocated, its pending change reset). The numpy form is in tests/reference_impl.py."""
     cdef Py_ssize_t rows = blocks.shape[0], cols = blocks.shape[1], i, j
     cdef double p, b
+    # bounds are not checked inside the loop (boundscheck=False): check the window once
+    if r0 < 0 or c0 < 0 or r0 + rows > pending.shape[0] or c0 + cols > pending.shape[1] \
+            or allocated.shape[0] != pending.shape[0] or allocated.shape[1] != pending.shape[1] \
+            or version.shape[0] != pending.shape[0] or version.shape[1] != pending.shape[1]:
+        raise ValueError(f"tiles [{r0}, {r0 + rows}) x [{c0}, {c0 + cols}) are outside the "
+                         f"layer's {pending.shape[0]} x {pending.shape[1]} tiles")
     with nogil:
         for i in range(rows):
             for j in range(cols):

@@ -34,10 +34,13 @@ TileKey = tuple[str, int, int]
 _ZSTD = threading.local()
 
 
-def _compressor() -> zstandard.ZstdCompressor:
-    c = getattr(_ZSTD, "compressor", None)
+def _compressor(level: int = 3) -> zstandard.ZstdCompressor:
+    per_level = getattr(_ZSTD, "compressors", None)
+    if per_level is None:
+        per_level = _ZSTD.compressors = {}
+    c = per_level.get(level)
     if c is None:
-        c = _ZSTD.compressor = zstandard.ZstdCompressor(level=3)
+        c = per_level[level] = zstandard.ZstdCompressor(level=level)
     return c
 
 
@@ -48,8 +51,13 @@ def _decompressor() -> zstandard.ZstdDecompressor:
     return d
 
 
-def compress(data: bytes) -> bytes:
-    return _compressor().compress(data)
+def compress(data: bytes, level: int = 3) -> bytes:
+    return _compressor(level).compress(data)
+
+
+def decompress_own(blob: bytes) -> bytes:
+    """Decompress a frame this process made itself (no cap: not for received data)."""
+    return _decompressor().decompress(blob)
 
 
 def decompress_capped(blob: bytes, cap: int) -> bytes:

@@ -21,15 +21,13 @@ data packed (3 us to pack a tile, 1.3 us to unpack it, on the tiles a share touc
 
 from __future__ import annotations
 
-import threading
 from collections.abc import Callable
 from dataclasses import dataclass, field
 
 import msgpack
 import numpy as np
-import zstandard
 
-from swarm.codec import TileKey, compress, decompress_capped, map_blocks
+from swarm.codec import TileKey, compress, decompress_capped, decompress_own, map_blocks
 from swarm.errors import MessageError
 from swarm.maps import RobotMap
 from swarm.settings import Settings
@@ -43,23 +41,15 @@ RAW, DIFF = 0, 1
 PH_STEPS = 254.0
 REF_LEVEL = -1  # zstd level of the kept copies: the fastest that still halves them
 
-_REF = threading.local()  # zstandard contexts are not to be shared between threads
-
 
 def _pack(raw: bytes) -> bytes:
     """A kept copy's tile (its quantised cells' bytes), compressed."""
-    c = getattr(_REF, "c", None)
-    if c is None:
-        c = _REF.c = zstandard.ZstdCompressor(level=REF_LEVEL, write_content_size=True)
-    return c.compress(raw)
+    return compress(raw, REF_LEVEL)
 
 
 def _unpack(blob: bytes, layer: str, tc: int) -> np.ndarray:
     """The quantised tile (tc, tc) of a kept copy (read-only)."""
-    d = getattr(_REF, "d", None)
-    if d is None:
-        d = _REF.d = zstandard.ZstdDecompressor()
-    return np.frombuffer(d.decompress(blob), dtype=QDTYPES[layer]).reshape(tc, tc)
+    return np.frombuffer(decompress_own(blob), dtype=QDTYPES[layer]).reshape(tc, tc)
 
 
 def aged(layer: str, q: np.ndarray, since: int, now: int, settings: Settings) -> np.ndarray:

@@ -734,7 +734,7 @@ def run_experiment(suite: str, *, scale: Scale = Scale(), world: str | None = No
         return timeout or default_timeout(s)
 
     outcomes = execute(trials, out, jobs=jobs, progress=progress, echo=echo,
-                       run_fn=lambda s, launch: run_fn(s, _with_timeout(launch, limit(s),
+                       run_fn=lambda s, launch: run_fn(s, _trial_launch(launch, limit(s),
                                                                         views)))
     run_phase = time.monotonic() - started
     rows = [trial_row(t, outcomes[t.key], out) for t in trials]
@@ -775,7 +775,8 @@ def run_experiment(suite: str, *, scale: Scale = Scale(), world: str | None = No
                             meta["reused"], failed)
 
 
-def _with_timeout(launch: Any, seconds: float, views: bool = False) -> Any:
+def _trial_launch(launch: Any, seconds: float, views: bool = False) -> Any:
+    """A trial's launch options: its wall limit (unless one is set) and its views."""
     import dataclasses
 
     return dataclasses.replace(launch, timeout=launch.timeout or seconds, views=views)

@@ -192,6 +192,8 @@ def test_tile_versions_match_the_numpy_form(dtype):
     assert np.array_equal(mine.version, theirs.version) and mine.version.max() > 1
     assert np.array_equal(mine.allocated, theirs.allocated)
     assert mine.pending.tobytes() == theirs.pending.tobytes()
+    with pytest.raises(ValueError, match="outside"):  # never a write past the arrays
+        mine.note_blocks(slice(160, 200), slice(0, 8), np.ones((5, 1)))
 
 
 def test_an_unbuilt_checkout_says_how_to_build_the_kernels(monkeypatch):
