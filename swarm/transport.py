@@ -147,6 +147,10 @@ def zenoh_config(
     elif mode == "peer" and _get(conf, "listen/endpoints") == default_listen:
         _insert(conf, "listen/endpoints", [PEER_DEFAULT_LISTEN])
     _insert(conf, "scouting/multicast/enabled", False)
+    if mode == "router" and not (config_file is not None and _file_sets(config_file, "delay")):
+        # zenoh spends `scouting/delay` (500 ms) in `open` looking for peers; with multicast
+        # off a router has nobody to find, and every `swarm run` waited for it
+        _insert(conf, "scouting/delay", 0)
     if shared_memory is None:
         shared_memory = bool(_get(conf, "transport/shared_memory/enabled")) \
             if config_file is not None and _file_sets(config_file, "shared_memory") else False

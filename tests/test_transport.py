@@ -16,6 +16,7 @@ from collections.abc import Iterator
 from pathlib import Path
 
 import pytest
+import zenoh
 
 from swarm.transport import (
     Mailbox,
@@ -244,6 +245,20 @@ def test_config_flags_override_file(tmp_path: Path) -> None:
     assert json.loads(conf.get_json("scouting/multicast/enabled")) is False
     client = zenoh_config(mode="client", connect=["tcp/10.0.0.1:7447"], connect_timeout_ms=-1)
     assert json.loads(client.get_json("connect/timeout_ms")) == -1
+
+
+def test_router_skips_the_scouting_delay(tmp_path: Path) -> None:
+    """With multicast off a router has nobody to scout: `open` must not wait 500 ms for it,
+    unless the user's file asks for a delay."""
+    router = zenoh_config(mode="router", listen=["tcp/127.0.0.1:0"])
+    assert json.loads(router.get_json("scouting/delay")) == 0
+    peer = zenoh_config(mode="peer")
+    assert json.loads(peer.get_json("scouting/delay")) == json.loads(
+        zenoh.Config().get_json("scouting/delay"))
+    path = tmp_path / "zenoh.json5"
+    path.write_text("{ scouting: { delay: 250 } }")
+    own = zenoh_config(mode="router", config_file=str(path))
+    assert json.loads(own.get_json("scouting/delay")) == 250
 
 
 @pytest.mark.parametrize(
