@@ -94,8 +94,10 @@ cdef double HALF_PI = 1.5707963267948966
 
 
 cdef inline Py_ssize_t _nearest_beam(double left, double ahead, const double* bound_tan,
-                                     Py_ssize_t nbound, double a0, double da) noexcept nogil:
-    """The beam nearest the bearing atan2(left, ahead), ahead > 0 (see `deposit`)."""
+                                     Py_ssize_t nbound, double a0, double inv_da) noexcept nogil:
+    """The beam nearest the bearing atan2(left, ahead), ahead > 0 (see `deposit`); `inv_da`:
+    1 / the step between beams (the guess it makes needs no division: the search after it
+    makes any guess exact)."""
     cdef double z, az, guess
     cdef Py_ssize_t k
     z = left / ahead
@@ -107,11 +109,18 @@ cdef inline Py_ssize_t _nearest_beam(double left, double ahead, const double* bo
         az = fabs(z)
         guess = 0.7853981633974483 * z - z * (az - 1.0) * (0.2447 + 0.0663 * az)
         guess = (HALF_PI if left > 0.0 else -HALF_PI) - guess
-    k = <Py_ssize_t>rint((guess - a0) / da)
+    k = <Py_ssize_t>rint((guess - a0) * inv_da)
     if k < 0:
         k = 0
     elif k > nbound:
         k = nbound
+    return _search_beam(left, ahead, bound_tan, nbound, k)
+
+
+cdef inline Py_ssize_t _search_beam(double left, double ahead, const double* bound_tan,
+                                    Py_ssize_t nbound, Py_ssize_t k) noexcept nogil:
+    """From any beam k in [0, nbound], the beam nearest atan2(left, ahead), ahead > 0: the
+    one with exactly as many boundaries below the bearing as its index."""
     while k > 0 and not left > ahead * bound_tan[k - 1]:  # bearing not above boundary k-1
         k -= 1
     while k < nbound and left > ahead * bound_tan[k]:
@@ -143,26 +152,35 @@ def deposit(double[:, :] vals, int[:, :] stamp, const long long[:] di,
     cdef Py_ssize_t n, nd = di.shape[0], nh = hx.shape[0], nt = 0, k
     cdef Py_ssize_t nbound = bound_tan.shape[0]
     change_arr = np.zeros((h, w), dtype=np.float32)
-    touched_arr = np.empty(nd + nh, dtype=np.int64)  # flat cells written
+    touched_arr = np.empty((nd + nh, 2), dtype=np.intp)  # (row, column) of cells written
     before_arr = np.empty(nh, dtype=np.float64)
     blocks_arr = np.zeros((h // tc, w // tc), dtype=np.float32)
+    tile_arr = np.empty(h + w, dtype=np.intp)  # tile row of each row, then column of each column
     cdef float[:, :] change = change_arr, blocks = blocks_arr
-    cdef long long[:] touched = touched_arr
+    cdef Py_ssize_t[:, :] touched = touched_arr
+    cdef Py_ssize_t[:] tile_of = tile_arr
     cdef double[:] before = before_arr
-    cdef Py_ssize_t beam, x, y
+    cdef Py_ssize_t beam = 0, last = -2, x, y  # last: the disc cell whose beam was found last
     cdef double dx, dy, ahead, left, d2, r, old, new, bearing, rd2 = rd * rd
+    cdef double inv_da = 1.0 / da
     cdef float d
     with nogil:
         for n in range(nd):
             dx = offx[n] + sx
             dy = offy[n] + sy
             ahead = dx * hc + dy * hs
+            if not ahead >= 0.0:
+                continue
             d2 = dx * dx + dy * dy
-            if not (ahead >= 0.0 and d2 <= rd2):
+            if not d2 <= rd2:
                 continue
             left = dy * hc - dx * hs
             if ahead > 0.0:
-                beam = _nearest_beam(left, ahead, &bound_tan[0], nbound, a0, da)
+                if last == n - 1:  # the disc's next cell along a row: the bearing moved a little
+                    beam = _search_beam(left, ahead, &bound_tan[0], nbound, beam)
+                else:
+                    beam = _nearest_beam(left, ahead, &bound_tan[0], nbound, a0, inv_da)
+                last = n
             else:  # on the side line: atan2 is exactly +-90 deg (0 at the robot itself)
                 bearing = 0.0 if left == 0.0 else (HALF_PI if left > 0.0 else -HALF_PI)
                 beam = <Py_ssize_t>rint((bearing - a0) / da)
@@ -180,7 +198,8 @@ def deposit(double[:, :] vals, int[:, :] stamp, const long long[:] di,
             vals[y, x] = new
             stamp[y, x] = t
             change[y, x] = <float>fabs(new - old)
-            touched[nt] = y * w + x
+            touched[nt, 0] = y
+            touched[nt, 1] = x
             nt += 1
         # the hits read the values left by the deposit, all before any is written (a cell
         # hit by two beams changes once)
@@ -196,14 +215,20 @@ def deposit(double[:, :] vals, int[:, :] stamp, const long long[:] di,
                 vals[y, x] = obstacle_tau
                 stamp[y, x] = t
                 change[y, x] = <float>fabs(obstacle_tau - before[n])
-                touched[nt] = y * w + x
+                touched[nt, 0] = y
+                touched[nt, 1] = x
                 nt += 1
+        # each written cell's last change, the largest per tile (no division per cell)
+        for k in range(h):
+            tile_of[k] = k // tc
+        for k in range(w):
+            tile_of[h + k] = k // tc
         for k in range(nt):
-            y = touched[k] // w
-            x = touched[k] - y * w
+            y = touched[k, 0]
+            x = touched[k, 1]
             d = change[y, x]
-            if d > blocks[y // tc, x // tc]:
-                blocks[y // tc, x // tc] = d
+            if d > blocks[tile_of[y], tile_of[h + x]]:
+                blocks[tile_of[y], tile_of[h + x]] = d
     return blocks_arr
 
 
