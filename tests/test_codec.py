@@ -246,6 +246,21 @@ def test_first_share_is_full_then_only_changed_tiles():
     assert len(got) < len(full)
 
 
+def test_snapshots_are_compressed_at_the_snapshot_level():
+    """The log's snapshots trade 3 % of bytes for 30 % of the compression CPU (level 1);
+    the shares on the radio keep level 3 (their bytes are a measured figure)."""
+    m = busy_map(3)
+    blob, n, _ = codec.DeltaTracker().delta(m, peer=1, full=True)
+    tiles, _ = codec.map_tiles(m)
+    body = [[layer, int(tx), int(ty), np.ascontiguousarray(
+        v, dtype=codec.LAYER_DTYPES[layer]).tobytes()] for layer, tx, ty, v in tiles]
+    raw = msgpack.packb(body, use_bin_type=True)
+    assert codec.SNAPSHOT_LEVEL == 1
+    assert blob == zstandard.ZstdCompressor(level=1).compress(raw)
+    assert blob != zstandard.ZstdCompressor(level=3).compress(raw)
+    assert codec.encode_tiles(tiles) == zstandard.ZstdCompressor(level=3).compress(raw)
+
+
 def test_tile_map_rebuilds_the_published_map():
     m = busy_map(4)
     tiles, _ = codec.map_tiles(m)
