@@ -772,6 +772,10 @@ def experiment(suite, trials, iterations, jobs, world, overrides, out, timeout, 
 
 
 def main() -> None:
+    # numpy's OpenBLAS starts a thread per core at import: 60 ms of CPU in each of a run's
+    # processes, and a pool that would compete with them for the cores. Nothing here
+    # multiplies matrices large enough to gain from it; a value the user set wins.
+    os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
     profile_dir = os.environ.get("SWARM_PROFILE_DIR")
     if profile_dir:  # developers: a cProfile dump per process (`python -m pstats FILE`)
         import cProfile
