@@ -112,6 +112,8 @@ class PeerLink:
     ref_in: dict[TileKey, tuple[bytes, int]] = field(default_factory=dict)  # i's copy of j's
     ref_in_seq: int = -1
     unmerged: set[TileKey] = field(default_factory=set)  # tiles of ref_in not merged yet
+    # the last committed share's tiles, unpacked: ref_in's values for those keys
+    fresh: dict[TileKey, tuple[np.ndarray, int]] = field(default_factory=dict, repr=False)
     want_full: bool = False  # i could not decode j's last share: ask j for a full one
     peer_wants_full: bool = False  # j asked i for a full share
 
@@ -180,15 +182,26 @@ def full_map_bytes(robot: RobotMap, settings: Settings) -> int:
 
 @dataclass(frozen=True)
 class Decoded:
-    """A decoded share: its float tiles and the copy of the peer's map it leaves."""
+    """A decoded share: its quantised tiles (at `map_time`) and the copy of the peer's
+    map it leaves."""
 
-    tiles: list[tuple[str, int, int, np.ndarray]]
+    quantised: dict[TileKey, np.ndarray]
     ref_in: dict[TileKey, tuple[bytes, int]]
     seq: int
+    map_time: int
+    settings: Settings
+
+    @property
+    def tiles(self) -> list[tuple[str, int, int, np.ndarray]]:
+        """The share's tiles as float values, in the order they came."""
+        return _dequantised(list(self.quantised), list(self.quantised.values()), self.settings)
 
     def commit(self, link: PeerLink) -> None:
         link.ref_in, link.ref_in_seq, link.want_full = self.ref_in, self.seq, False
-        link.unmerged.update((layer, tx, ty) for layer, tx, ty, _ in self.tiles)
+        link.unmerged.update(self.quantised)
+        # the copy's new tiles unpacked, for `take_unmerged` in this tick (a merge deferred
+        # by the schedule unpacks them then): what `ref_in` holds, not a second state
+        link.fresh = {key: (q, self.map_time) for key, q in self.quantised.items()}
 
 
 def _dequantised(keys: list[TileKey], qs: list[np.ndarray], settings: Settings
@@ -213,7 +226,9 @@ def take_unmerged(link: PeerLink, map_time: int, settings: Settings
     """
     keys = sorted(link.unmerged)
     tc = settings.tile_cells
-    qs: list[np.ndarray] = [_unpack(link.ref_in[key][0], key[0], tc) for key in keys]
+    fresh = link.fresh
+    qs: list[np.ndarray] = [fresh[key][0] if key in fresh else
+                            _unpack(link.ref_in[key][0], key[0], tc) for key in keys]
     for layer in ("pheromone",):  # the one layer that ages
         idx = [i for i, key in enumerate(keys) if key[0] == layer]
         if idx:
@@ -223,6 +238,7 @@ def take_unmerged(link: PeerLink, map_time: int, settings: Settings
                 qs[i] = old[n]
     out = _dequantised(keys, qs, settings)
     link.unmerged.clear()
+    link.fresh = {}
     return out
 
 
@@ -287,8 +303,7 @@ def decode_share(blob: bytes, base: int, seq: int, map_time: int, link: PeerLink
         for n, (i, _, _) in enumerate(aging):
             qs[i] = old[n] + qs[i]
             updates[keys[i]] = qs[i]
-    out = _dequantised(keys, qs, settings)
     new_ref = dict(ref)
     new_ref.update((key, (_pack(q.tobytes()), map_time)) for key, q in updates.items())
-    return Decoded(out, new_ref, seq)
+    return Decoded(dict(zip(keys, qs, strict=True)), new_ref, seq, map_time, settings)
 

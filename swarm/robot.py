@@ -38,7 +38,7 @@ from swarm.messages import Cmd, MapSnapshot, Sense, Share
 from swarm.seeding import robot_rng
 from swarm.settings import Settings
 
-CHECKPOINT_VERSION = 2  # 2: int32 pheromone stamps
+CHECKPOINT_VERSION = 3  # 2: int32 pheromone stamps; 3: PeerLink.fresh
 SNAPSHOT_PEER = -1  # DeltaTracker slot for the log's map snapshots
 KEYFRAME_EVERY = 10  # snapshots between keyframes
 

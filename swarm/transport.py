@@ -484,7 +484,7 @@ class Mailbox:
     """
 
     def __init__(self, session: zenoh.Session, key: str | Sequence[str], *,
-                 capacity: int = 4096, **_ignored: Any) -> None:
+                 capacity: int = 4096) -> None:
         from collections import deque
 
         keys = [key] if isinstance(key, str) else list(key)

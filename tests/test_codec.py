@@ -323,6 +323,44 @@ def test_kept_copies_are_packed_and_equal_on_both_sides():
     assert packed < raw / 2, "the copies a robot keeps per peer are stored compressed"
 
 
+def test_unmerged_tiles_read_the_same_from_the_fresh_tiles_as_from_the_kept_copy():
+    """A share merged in the tick it came takes its tiles unpacked from the decode; one whose
+    merge the schedule deferred, and the tiles left from it, are read back from the packed
+    copy, aged to the merge's map time. Both give the same floats, bit for bit."""
+    m = busy_map(3)
+    out, fast, slow = delta.PeerLink(), delta.PeerLink(), delta.PeerLink()
+
+    def receive() -> None:
+        enc = delta.encode_share(m, out, S)
+        for link in (fast, slow):
+            delta.decode_share(enc.blob, enc.base, enc.seq, m.time, link, S).commit(link)
+        assert fast.fresh and set(fast.fresh) <= fast.unmerged
+        slow.fresh = {}  # as if the share had been decoded in an earlier tick
+
+    def same(map_time: int) -> None:
+        got = delta.take_unmerged(fast, map_time, S)
+        want = delta.take_unmerged(slow, map_time, S)
+        assert got and [g[:3] for g in got] == [w[:3] for w in want]
+        for g, w in zip(got, want, strict=True):
+            np.testing.assert_array_equal(g[3], w[3])
+        assert fast.fresh == {} and not fast.unmerged
+
+    receive()
+    same(m.time)
+    # deferred: two shares before a merge, the first one's tiles aged to the second's time
+    for t in (3, 4):
+        m.pheromone.deposit(t, Pose2D(2.0, 1.0, 0.4), np.full(S.laser_beams, 3.0),
+                            beam_angles(S))
+        m.time = t
+    receive()
+    first = set(fast.unmerged)
+    m.trace.mark(Pose2D(20.0, 20.0, 0.0))
+    m.time = 60
+    receive()
+    assert first - set(fast.fresh), "some tiles come from the packed copy only"
+    same(60)
+
+
 def test_share_against_an_unknown_base_is_refused():
     m = busy_map(2)
     out, into = delta.PeerLink(), delta.PeerLink()

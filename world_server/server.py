@@ -240,7 +240,7 @@ class WorldServer:
         token = declare_token(self.z, k.prefix, "world")
         join_q = self.z.declare_queryable(k.join, self._on_join)
         info_q = self.z.declare_queryable(k.info, self._on_info)
-        cmd_box = Mailbox(self.z, k.all_cmds, capacity=4096, max_poll_s=2e-4)
+        cmd_box = Mailbox(self.z, k.all_cmds, capacity=4096)
         presence = Presence(self.z, k.prefix)
         pubs = Publishers(self.z)  # sense and truth, every tick
         try:
