@@ -199,6 +199,21 @@ def test_client_without_router_raises_transport_error() -> None:
             pass
 
 
+def test_mailbox_drops_the_oldest_beyond_its_capacity(session, prefix: str) -> None:
+    mailbox = Mailbox(session, prefix + "flood", capacity=3)
+    try:
+        for k in range(10):
+            put(session, prefix + "flood", bytes([k]))
+        deadline = time.monotonic() + 2
+        while mailbox.dropped < 7 and time.monotonic() < deadline:
+            time.sleep(0.01)
+        assert mailbox.dropped == 7
+        assert [payload for _, payload in mailbox.drain()] == [b"\x07", b"\x08", b"\x09"]
+        assert mailbox.get(0) is None
+    finally:
+        mailbox.close()
+
+
 def test_mailbox_timeout_drain_and_order(session, prefix: str) -> None:
     mailbox = Mailbox(session, prefix + "robot/*/share/3")
     try:
