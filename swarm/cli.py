@@ -110,9 +110,13 @@ def cli(verbose: int) -> None:
 @click.option("--views/--no-views", default=True, show_default=True,
               help="Log the Foxglove topics beside the wire channels; --no-views makes the "
                    "recorder lighter and the file smaller (`swarm log views` adds them later).")
+@click.option("--checkpoints/--no-checkpoints", default=True, show_default=True,
+              help="Write OUT/checkpoints, from which a restarted process resumes (the "
+                   "world's every tick, each agent's every 50); --no-checkpoints saves an "
+                   "agent about 9 % of its CPU when nothing will be restarted.")
 def run(world, robots, iterations, strategy, integration, radius, seed, out, run_id, listen,
         zenoh_config, profile, certs, overrides, realtime, timeout, quiet, kill, restart,
-        freeze, overwrite, views) -> None:
+        freeze, overwrite, views, checkpoints) -> None:
     """Run the whole system: router, recorder, world server and one agent per robot.
 
     Writes OUT/run.mcap (open it in Foxglove), OUT/summary.json, OUT/maps.png and prints
@@ -135,13 +139,17 @@ def run(world, robots, iterations, strategy, integration, radius, seed, out, run
                                         "freeze": list(freeze)}, s.robots)
     except ValueError as exc:
         raise SwarmError(str(exc)) from None
+    if restart and not checkpoints:
+        raise SwarmError("--no-checkpoints: a --restart resumes its process from the "
+                         "checkpoint; drop one of the two")
     out = out or Path("runs") / rid
     certs = _profile_check(profile, certs, zenoh_config, s.robots)
     code, _ = launcher.run(s, launcher.Launch(out=out, run_id=rid, listen=listen,
                                               zenoh_config=zenoh_config, quiet=quiet,
                                               progress=not quiet, timeout=timeout,
                                               faults=faults, profile=profile, certs=certs,
-                                              overwrite=overwrite, views=views))
+                                              overwrite=overwrite, views=views,
+                                              checkpoints=checkpoints))
     sys.exit(code)
 
 

@@ -776,7 +776,9 @@ def run_experiment(suite: str, *, scale: Scale = Scale(), world: str | None = No
 
 
 def _trial_launch(launch: Any, seconds: float, views: bool = False) -> Any:
-    """A trial's launch options: its wall limit (unless one is set) and its views."""
+    """A trial's launch options: its wall limit (unless one is set), its views, and no
+    checkpoints (a trial restarts no process; a failed one is run again from the start)."""
     import dataclasses
 
-    return dataclasses.replace(launch, timeout=launch.timeout or seconds, views=views)
+    return dataclasses.replace(launch, timeout=launch.timeout or seconds, views=views,
+                               checkpoints=False)

@@ -112,6 +112,10 @@ class Launch:
     overwrite: bool = False  # replace an earlier run found in `out`
     draw_maps: bool = True  # OUT/maps.png (2.2 s of CPU at 5 robots; experiments skip it)
     views: bool = True  # the log's Foxglove topics (experiments log the wire channels only)
+    # the world's (every tick) and agents' (every 50 ticks) checkpoints, from which a
+    # restarted process resumes; a run with planned restarts always has them. Experiments
+    # go without: an agent's is 7 MB at 5 robots, 9 % of its CPU, and never read there
+    checkpoints: bool = True
 
 
 RUN_FILES = ("summary.json", "maps.png", "processes.json", "config.json", "router.ready",
@@ -158,6 +162,8 @@ class Launcher:
         self.logs = self.out / "logs"
         self.endpoint = launch.listen
         self.zconf: dict[str, str] = {}  # role -> its rendered config (--profile)
+        self.checkpoints = launch.checkpoints or any(f.action == "restart"
+                                                     for f in launch.faults)
 
     # -- processes ----------------------------------------------------------------------
     def spawn(self, name: str, args: list[str]) -> Child:
@@ -230,12 +236,12 @@ class Launcher:
                                 *([] if self.o.views else ["--no-views"])])
         # the world and the agents start up meanwhile; the clock must not start before the
         # recorder listens, or the log lacks tick 0: the world waits for its token
-        self.spawn("world", ["world", *self._common("world"), "--config", str(config),
-                             "--checkpoint-dir", str(self.out / "checkpoints"),
+        ckpt = ["--checkpoint-dir", str(self.out / "checkpoints")] if self.checkpoints else []
+        self.spawn("world", ["world", *self._common("world"), "--config", str(config), *ckpt,
                              "--wait-recorder", str(RECORDER_START_S), *self.o.extra_world_args])
         for k in range(self.s.robots):
             self.spawn(f"robot-{k}", ["agent", *self._common(f"robot-{k}"), "--id", str(k),
-                                      "--checkpoint-dir", str(self.out / "checkpoints")])
+                                      *ckpt])
         deadline = time.monotonic() + RECORDER_START_S
         while not rec_ready.exists():
             if self.children["recorder"].proc.poll() is not None:

@@ -26,6 +26,7 @@ def invoke(*args: str):
     (("run", "--kill", "world@soon"), "world@soon"),
     (("run", "--freeze", "robot-0@20:10"), "robot-0@20:10"),
     (("run", "--run-id", "bad id!"), "--run-id"),
+    (("run", "--restart", "robot-0@10", "--no-checkpoints"), "--no-checkpoints"),
     (("worlds", "show", "atlantis"), "atlantis"),
 ])
 def test_bad_command_lines_exit_2_naming_the_problem(args, needle):

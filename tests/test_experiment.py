@@ -121,10 +121,12 @@ class FakeRuns:
 
     def __init__(self, fail=lambda settings, call: False):
         self.calls: list[Settings] = []
+        self.launches: list = []
         self.fail = fail
 
     def __call__(self, settings, launch):
         self.calls.append(settings)
+        self.launches.append(launch)
         launch.out.mkdir(parents=True, exist_ok=True)
         (launch.out / "checkpoints").mkdir(exist_ok=True)
         if self.fail(settings, len([c for c in self.calls if c == settings])):
@@ -169,6 +171,16 @@ def test_failed_trial_is_retried_once_then_reported_never_dropped(tmp_path):
     assert again.reused == 5 and again.ran == 1 and not again.failed
     assert any("reusing 5 of 6 runs" in m for m in messages)
     assert "5 reused" in again.report.read_text()
+
+
+@pytest.mark.unit
+@pytest.mark.parametrize("views", [False, True])
+def test_trials_run_without_checkpoints_and_views_as_asked(tmp_path, views):
+    runs = FakeRuns()
+    ex.run_experiment("strategy", scale=ex.Scale(trials=1, iterations=20), out=tmp_path,
+                      run_fn=runs, progress=False, echo=lambda _: None, views=views)
+    assert runs.launches and all(not la.checkpoints and la.views == views and la.timeout
+                                 and not la.draw_maps for la in runs.launches)
 
 
 @pytest.mark.unit

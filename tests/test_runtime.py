@@ -130,9 +130,13 @@ def test_mcap_has_every_topic_and_grids_decode(swarm_run):
 
 
 def test_wire_only_log_has_the_same_run_and_its_views_can_be_added(swarm_run, tmp_path):
+    """--no-views (and --no-checkpoints, as the experiments run) change nothing of the run."""
     out, summary = swarm_run(*BASE)
-    bare_out, bare = swarm_run(*BASE, "--no-views")
+    bare_out, bare = swarm_run(*BASE, "--no-views", "--no-checkpoints")
     assert comparable(bare) == comparable(summary), "the views change nothing of the run"
+    assert [r["map_digest"] for r in bare["robots"].values()] == \
+        [r["map_digest"] for r in summary["robots"].values()]
+    assert any((out / "checkpoints").iterdir()) and not (bare_out / "checkpoints").exists()
     log, bare_log = open_run(out), open_run(bare_out)
     assert all(t.startswith("/zenoh/") for t in bare_log.topics())
     assert bare_log.topics() == {t: n for t, n in log.topics().items() if t.startswith("/zenoh/")}
