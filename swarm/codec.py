@@ -154,12 +154,13 @@ def group_tiles(tiles: list[Tile]) -> dict[str, list[tuple[int, int, np.ndarray]
     return out
 
 
-def map_blocks(robot: RobotMap, since: dict[TileKey, int] | None = None
+def map_blocks(robot: RobotMap, since: dict[TileKey, int] | None = None,
+               layers: tuple[str, ...] = LAYERS
                ) -> tuple[dict[str, tuple[list[tuple[int, int]], np.ndarray]],
                           dict[TileKey, int]]:
-    """Per layer, the tiles whose version differs from `since` (all tiles when None) as
-    (their (tx, ty) in row-major order, their values stacked (n, tc, tc) in the layer's
-    wire dtype), and every tile's version.
+    """Per layer of `layers`, the tiles whose version differs from `since` (all tiles when
+    None) as (their (tx, ty) in row-major order, their values stacked (n, tc, tc) in the
+    layer's wire dtype), and every tile's version (of those layers).
 
     Pheromone tiles are evaluated at the map's time, so the receiver needs no stamps. The
     tiles are gathered in one fancy-indexing step per layer (not one copy per tile).
@@ -167,7 +168,7 @@ def map_blocks(robot: RobotMap, since: dict[TileKey, int] | None = None
     blocks: dict[str, tuple[list[tuple[int, int]], np.ndarray]] = {}
     versions: dict[TileKey, int] = {}
     pm = robot.pheromone
-    for layer in LAYERS:
+    for layer in layers:
         grid = robot.layer(layer)
         tc = grid.tile_cells
         rows, cols = np.nonzero(grid.allocated)
@@ -193,11 +194,11 @@ def map_blocks(robot: RobotMap, since: dict[TileKey, int] | None = None
     return blocks, versions
 
 
-def map_tiles(robot: RobotMap, since: dict[TileKey, int] | None = None
-              ) -> tuple[list[Tile], dict[TileKey, int]]:
+def map_tiles(robot: RobotMap, since: dict[TileKey, int] | None = None,
+              layers: tuple[str, ...] = LAYERS) -> tuple[list[Tile], dict[TileKey, int]]:
     """Tiles whose version differs from `since` (all tiles when None), and their versions
     (`map_blocks` as a list of (layer, tx, ty, values))."""
-    blocks, versions = map_blocks(robot, since)
+    blocks, versions = map_blocks(robot, since, layers)
     tiles = [(layer, tx, ty, vals[i]) for layer, (keys, vals) in blocks.items()
              for i, (tx, ty) in enumerate(keys)]
     return tiles, versions
@@ -209,15 +210,23 @@ class DeltaTracker:
 
     sent: dict[int, dict[TileKey, int]] = field(default_factory=dict)
 
-    def delta(self, robot: RobotMap, peer: int, *, full: bool = False
-              ) -> tuple[bytes, int, dict[TileKey, int]]:
+    def delta(self, robot: RobotMap, peer: int, *, full: bool = False,
+              layers: tuple[str, ...] = LAYERS) -> tuple[bytes, int, dict[TileKey, int]]:
         """(compressed delta block, tile count, versions to commit once sent); `full`
-        sends every tile (a keyframe)."""
-        tiles, versions = map_tiles(robot, None if full else self.sent.get(peer))
+        sends every tile (a keyframe); `layers`: only these layers' changed tiles."""
+        tiles, versions = map_tiles(robot, None if full else self.sent.get(peer),
+                                    LAYERS if full else layers)
         return encode_tiles(tiles, SNAPSHOT_LEVEL), len(tiles), versions
 
-    def commit(self, peer: int, versions: dict[TileKey, int]) -> None:
-        self.sent[peer] = versions
+    def commit(self, peer: int, versions: dict[TileKey, int],
+               layers: tuple[str, ...] = LAYERS) -> None:
+        """The versions of a sent delta of `layers`: they replace what was known of those."""
+        if set(layers) >= set(LAYERS):
+            self.sent[peer] = versions
+            return
+        known = {key: v for key, v in self.sent.get(peer, {}).items() if key[0] not in layers}
+        known.update(versions)
+        self.sent[peer] = known
 
 
 def full_map_size(robot: RobotMap) -> int:

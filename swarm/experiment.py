@@ -721,6 +721,11 @@ def run_experiment(suite: str, *, scale: Scale = Scale(), world: str | None = No
 
     names = suites_of(suite)
     base = base_settings(scale.iterations, overrides)
+    if not views and not any(p.split("=", 1)[0].strip().replace("-", "_") == "snapshot_layers"
+                             for p in overrides):
+        # between keyframes the snapshots carry the trace only, which is what the tables
+        # and curves read (the final maps come whole): the same figures for 10 % less CPU
+        base = base.replace(snapshot_layers="trace")
     trials = plan(suite, scale, base, world)
     out = Path(out) if out is not None else Path("runs") / f"experiment-{suite}"
     out.mkdir(parents=True, exist_ok=True)

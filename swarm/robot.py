@@ -243,8 +243,10 @@ class RobotBrain:
     def snapshot(self, t: int, keyframe: bool = False) -> MapSnapshot:
         """The tiles changed since the last snapshot; every KEYFRAME_EVERY-th has all."""
         keyframe = keyframe or self.snapshots % KEYFRAME_EVERY == 0
-        blob, count, versions = self.deltas.delta(self.map, SNAPSHOT_PEER, full=keyframe)
-        self.deltas.commit(SNAPSHOT_PEER, versions)
+        layers = codec.LAYERS if keyframe or self.s.snapshot_layers == "all" else ("trace",)
+        blob, count, versions = self.deltas.delta(self.map, SNAPSHOT_PEER, full=keyframe,
+                                                  layers=layers)
+        self.deltas.commit(SNAPSHOT_PEER, versions, layers)
         self.snapshots += 1
         pose = self.sense.pose if self.sense is not None else (0.0, 0.0, 0.0)
         return MapSnapshot(t=t, robot=self.id, keyframe=keyframe, pose=pose,

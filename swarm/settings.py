@@ -82,6 +82,11 @@ class Settings:
     bearing_noise: float = _s(0.01, "rad", "rendezvous bearing noise std")
     # --- runtime -------------------------------------------------------------------
     log_every: int = _s(10, "ticks", "map snapshots to the log every this many ticks")
+    snapshot_layers: str = _s(
+        "all", "",
+        "layers of the map snapshots between keyframes: 'all', or 'trace' (what the summary's "
+        "per-tick curves read; keyframes, every 10th snapshot and the last, carry every "
+        "layer, so the final maps and figures are the same)", ("all", "trace"))
     checkpoint_every: int = _s(50, "ticks", "agent checkpoints every this many ticks (the world's: every tick)")
     share_timeout: float = _s(30.0, "s", "longest wait for an announced share (a dead "
                               "sender is not waited for: this only bounds a stuck one; "

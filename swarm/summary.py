@@ -254,6 +254,7 @@ def comparable(summary: dict[str, Any]) -> dict[str, Any]:
     out.get("faults", {}).pop("injected", None)  # the launcher's own record, not the log's
     out.get("faults", {}).pop("clock_stalls", None)  # wall-clock durations
     out.get("config", {}).pop("realtime", None)  # pacing: when ticks happen, not what they do
+    out.get("config", {}).pop("snapshot_layers", None)  # what the log keeps between keyframes
     return out
 
 

@@ -246,6 +246,25 @@ def test_first_share_is_full_then_only_changed_tiles():
     assert len(got) < len(full)
 
 
+def test_trace_only_deltas_leave_the_other_layers_to_the_next_full_one():
+    m = busy_map(3)
+    tracker = codec.DeltaTracker()
+    blob, n, versions = tracker.delta(m, peer=1, full=True)
+    tracker.commit(1, versions)
+    m.trace.mark(Pose2D(20.0, 20.0, 0.0))
+    m.occupancy.update_from_scan(Pose2D(0.0, 0.0, 0.0), np.full(S.laser_beams, 1.0),
+                                 beam_angles(S))
+    blob, n, versions = tracker.delta(m, peer=1, layers=("trace",))
+    assert {t[0] for t in codec.decode_tiles(blob, TC, CAP)} == {"trace"} and n == 1
+    tracker.commit(1, versions, ("trace",))
+    # the occupancy change is still owed to an all-layer delta; the trace one is not
+    got = codec.decode_tiles(tracker.delta(m, peer=1)[0], TC, CAP)
+    assert got and {t[0] for t in got} == {"occupancy"}
+    # a keyframe sends everything whatever the layers asked
+    assert tracker.delta(m, peer=1, full=True, layers=("trace",))[1] == \
+        len(codec.map_tiles(m)[0])
+
+
 def test_snapshots_are_compressed_at_the_snapshot_level():
     """The log's snapshots trade 3 % of bytes for 30 % of the compression CPU (level 1);
     the shares on the radio keep level 3 (their bytes are a measured figure)."""

@@ -181,6 +181,15 @@ def test_trials_run_without_checkpoints_and_views_as_asked(tmp_path, views):
                       run_fn=runs, progress=False, echo=lambda _: None, views=views)
     assert runs.launches and all(not la.checkpoints and la.views == views and la.timeout
                                  and not la.draw_maps for la in runs.launches)
+    # without views the snapshots between keyframes carry the trace only (the figures read
+    # nothing else); with views, or when --set says otherwise, every layer
+    want = "all" if views else "trace"
+    assert {s.snapshot_layers for s in runs.calls} == {want}
+    again = FakeRuns()
+    ex.run_experiment("strategy", scale=ex.Scale(trials=1, iterations=20),
+                      out=tmp_path / "set", run_fn=again, progress=False, echo=lambda _: None,
+                      views=views, overrides=["snapshot-layers=all"])
+    assert {s.snapshot_layers for s in again.calls} == {"all"}
 
 
 @pytest.mark.unit

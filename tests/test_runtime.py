@@ -14,9 +14,10 @@ import numpy as np
 import pytest
 from mcap.reader import make_reader
 
+from swarm.codec import decode_tiles
 from swarm.foxglove import grid_to_array
 from swarm.mcaplog import open_run
-from swarm.messages import Share, Truth
+from swarm.messages import MapSnapshot, Share, Truth
 from swarm.summary import comparable, summarize
 from tests.conftest import ROOT, swarm_cmd
 
@@ -130,18 +131,27 @@ def test_mcap_has_every_topic_and_grids_decode(swarm_run):
 
 
 def test_wire_only_log_has_the_same_run_and_its_views_can_be_added(swarm_run, tmp_path):
-    """--no-views (and --no-checkpoints, as the experiments run) change nothing of the run."""
+    """--no-views, --no-checkpoints and trace-only snapshots between keyframes, as the
+    experiments run, change nothing of the run nor of its figures."""
     out, summary = swarm_run(*BASE)
-    bare_out, bare = swarm_run(*BASE, "--no-views", "--no-checkpoints")
+    bare_out, bare = swarm_run(*BASE, "--no-views", "--no-checkpoints",
+                               "--set", "snapshot_layers=trace")
     assert comparable(bare) == comparable(summary), "the views change nothing of the run"
+    assert bare["config"]["snapshot_layers"] == "trace"
     assert [r["map_digest"] for r in bare["robots"].values()] == \
         [r["map_digest"] for r in summary["robots"].values()]
+    assert bare["curves"] == summary["curves"]
     assert any((out / "checkpoints").iterdir()) and not (bare_out / "checkpoints").exists()
+    layers_of = {True: set(), False: set()}  # keyframe? -> layers its snapshots carried
+    for _, _, payload in open_run(bare_out).iter_raw(topics=["/zenoh/robot/1/map"]):
+        snap = MapSnapshot.decode(payload)
+        layers_of[snap.keyframe] |= {t[0] for t in decode_tiles(snap.tiles, 32, 1 << 26)}
+    assert layers_of == {True: {"occupancy", "pheromone", "trace"}, False: {"trace"}}
     log, bare_log = open_run(out), open_run(bare_out)
     assert all(t.startswith("/zenoh/") for t in bare_log.topics())
     assert bare_log.topics() == {t: n for t, n in log.topics().items() if t.startswith("/zenoh/")}
     assert bare_log.attachments() == log.attachments()
-    assert (bare_out / "run.mcap").stat().st_size < 0.7 * (out / "run.mcap").stat().st_size
+    assert (bare_out / "run.mcap").stat().st_size < 0.5 * (out / "run.mcap").stat().st_size
     said = subprocess.run(swarm_cmd("inspect", str(bare_out)), capture_output=True, text=True,
                           timeout=120, cwd=ROOT)
     assert said.returncode == 0 and "swarm log views" in said.stdout
