@@ -14,9 +14,11 @@ of the last exchange (`seq`); a share says which copy it is coded against (`base
 receiver whose copy is not that one drops the share and asks for a full one next time,
 so a lost share or a restart never corrupts a map silently.
 
-Those copies are kept zstd-compressed, tile by tile (`_pack`): a robot holds two per peer,
-and at 20 robots they were 9.5 MB of each agent's memory as arrays, against 3.2 MB of
-data packed (3 us to pack a tile, 1.3 us to unpack it, on the tiles a share touches).
+In swarms of PACK_FROM_ROBOTS robots and more those copies are kept zstd-compressed, tile
+by tile (`_pack`): a robot holds two per peer, and at 20 robots they were 9.5 MB of each
+agent's memory as arrays, against 3.2 MB of data packed (3 us to pack a tile, 1.3 us to
+unpack it, on the tiles a share touches). In smaller swarms they are a few MB at most and
+stay raw: packing cost a 5-robot run in the `empty` world a tenth of its agents' work.
 """
 
 from __future__ import annotations
@@ -40,16 +42,23 @@ QDTYPES: dict[str, np.dtype] = {
 RAW, DIFF = 0, 1
 PH_STEPS = 254.0
 REF_LEVEL = -1  # zstd level of the kept copies: the fastest that still halves them
+PACK_FROM_ROBOTS = 8  # from this swarm size on, the kept copies are stored compressed
 
 
-def _pack(raw: bytes) -> bytes:
-    """A kept copy's tile (its quantised cells' bytes), compressed."""
-    return compress(raw, REF_LEVEL)
+def packs(settings: Settings) -> bool:
+    """Whether this run's robots keep their copies of the last exchange compressed."""
+    return settings.robots >= PACK_FROM_ROBOTS
 
 
-def _unpack(blob: bytes, layer: str, tc: int) -> np.ndarray:
+def _pack(raw: bytes, packed: bool = True) -> bytes:
+    """A kept copy's tile (its quantised cells' bytes), compressed when `packed`."""
+    return compress(raw, REF_LEVEL) if packed else raw
+
+
+def _unpack(blob: bytes, layer: str, tc: int, packed: bool = True) -> np.ndarray:
     """The quantised tile (tc, tc) of a kept copy (read-only)."""
-    return np.frombuffer(decompress_own(blob), dtype=QDTYPES[layer]).reshape(tc, tc)
+    raw = decompress_own(blob) if packed else blob
+    return np.frombuffer(raw, dtype=QDTYPES[layer]).reshape(tc, tc)
 
 
 def aged(layer: str, q: np.ndarray, since: int, now: int, settings: Settings) -> np.ndarray:
@@ -139,6 +148,7 @@ def encode_share(robot: RobotMap, link: PeerLink, settings: Settings,
     new_ref = {} if full else dict(link.ref_out)
     now = robot.time
     tc = settings.tile_cells
+    packed = packs(settings)
     for layer, (keys, vals) in blocks.items():
         if not keys:
             continue
@@ -147,14 +157,15 @@ def encode_share(robot: RobotMap, link: PeerLink, settings: Settings,
         have = [i for i, r in enumerate(refs) if r is not None]
         diff: dict[int, np.ndarray | None] = {}  # tile index -> its diff (None: unchanged)
         if have:
-            ref_q = np.stack([_unpack(refs[i][0], layer, tc) for i in have])  # type: ignore[index]
+            ref_q = np.stack([_unpack(refs[i][0], layer, tc, packed)  # type: ignore[index]
+                              for i in have])
             ref_t = [refs[i][1] for i in have]  # type: ignore[index]
             d = q[have] - aged_stack(layer, ref_q, ref_t, now, settings)  # modular
             changed = d.reshape(len(have), -1).any(axis=1)
             diff = {i: d[n] if changed[n] else None for n, i in enumerate(have)}
         for i, (tx, ty) in enumerate(keys):
             raw = q[i].tobytes()
-            new_ref[(layer, tx, ty)] = (_pack(raw), now)  # the peer's copy from now on
+            new_ref[(layer, tx, ty)] = (_pack(raw, packed), now)  # the peer's copy from now on
             if i not in diff:
                 body.append([layer, tx, ty, RAW, raw])
             elif (di := diff[i]) is not None:
@@ -227,8 +238,9 @@ def take_unmerged(link: PeerLink, map_time: int, settings: Settings
     keys = sorted(link.unmerged)
     tc = settings.tile_cells
     fresh = link.fresh
+    packed = packs(settings)
     qs: list[np.ndarray] = [fresh[key][0] if key in fresh else
-                            _unpack(link.ref_in[key][0], key[0], tc) for key in keys]
+                            _unpack(link.ref_in[key][0], key[0], tc, packed) for key in keys]
     for layer in ("pheromone",):  # the one layer that ages
         idx = [i for i, key in enumerate(keys) if key[0] == layer]
         if idx:
@@ -254,6 +266,7 @@ def decode_share(blob: bytes, base: int, seq: int, map_time: int, link: PeerLink
         raise MessageError("delta-base", f"share coded against copy {base}, this robot has "
                            f"{link.ref_in_seq}; asking for a full share")
     tc = settings.tile_cells
+    packed = packs(settings)
     raw = decompress_capped(blob, settings.max_message_bytes)
     try:
         body = msgpack.unpackb(raw, raw=False, strict_map_key=True)
@@ -287,7 +300,7 @@ def decode_share(blob: bytes, base: int, seq: int, map_time: int, link: PeerLink
             if prev is None:
                 raise MessageError("delta-base", f"tile {i}: difference to a tile this robot "
                                    "never received; asking for a full share")
-            prev_q = _unpack(prev[0], layer, tc)
+            prev_q = _unpack(prev[0], layer, tc, packed)
             if layer == "pheromone" and map_time > prev[1]:
                 aging.append((i, prev_q, prev[1]))  # evaporated below, all at once
             else:
@@ -304,6 +317,6 @@ def decode_share(blob: bytes, base: int, seq: int, map_time: int, link: PeerLink
             qs[i] = old[n] + qs[i]
             updates[keys[i]] = qs[i]
     new_ref = dict(ref)
-    new_ref.update((key, (_pack(q.tobytes()), map_time)) for key, q in updates.items())
+    new_ref.update((key, (_pack(q.tobytes(), packed), map_time)) for key, q in updates.items())
     return Decoded(dict(zip(keys, qs, strict=True)), new_ref, seq, map_time, settings)
 

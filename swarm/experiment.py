@@ -78,13 +78,18 @@ class Trial:
     settings: Settings
 
     @property
+    def run(self) -> Settings:
+        """The settings of this trial's run (`run_settings`)."""
+        return run_settings(self.settings)
+
+    @property
     def key(self) -> str:
-        return settings_key(self.settings)
+        return settings_key(self.run)
 
     @property
     def name(self) -> str:
         """Run directory name: readable settings, then the hash of all of them."""
-        s = self.settings
+        s = self.run
         return (f"{Path(s.world).stem}-n{s.robots}-{s.strategy}-"
                 f"{'int' if s.integration else 'local'}-R{s.radius:g}-s{s.seed}-{self.key}")
 
@@ -117,6 +122,13 @@ class ExperimentResult:
 
 
 # -- the plan ----------------------------------------------------------------------------
+
+def run_settings(s: Settings) -> Settings:
+    """The settings a trial's run needs. A lone robot has nobody to merge with, so it never
+    reads `integration`: with one robot, integration on and off are one run (the same
+    figures to the last digit, which sessions 2-6 measured on all 20 such pairs)."""
+    return s.replace(integration=False) if s.robots == 1 else s
+
 
 def settings_key(s: Settings) -> str:
     """12 hex digits naming a run's settings exactly (equal settings, equal key)."""
@@ -235,7 +247,7 @@ def reusable(trial: Trial, run_dir: Path) -> Outcome | None:
         summary = json.loads((run_dir / "summary.json").read_text())
     except (OSError, ValueError):
         return None
-    if record.get("key") != trial.key or _problem(trial.settings, 0, summary) is not None:
+    if record.get("key") != trial.key or _problem(trial.run, 0, summary) is not None:
         return None
     return Outcome(trial.key, run_dir, "ok", True, int(record.get("attempts", 1)),
                    record.get("wall_s"), summary)
@@ -255,8 +267,8 @@ def run_trial(trial: Trial, runs: Path, run_fn: RunFn = _default_run,
             shutil.rmtree(run_dir)  # an unfinished or stale run of these settings
         started = time.monotonic()
         try:
-            code, summary = run_fn(trial.settings, Launch(
-                out=run_dir, run_id=new_run_id(trial.settings), quiet=True, progress=False,
+            code, summary = run_fn(trial.run, Launch(
+                out=run_dir, run_id=new_run_id(trial.run), quiet=True, progress=False,
                 timeout=timeout, draw_maps=False))  # `swarm replay --render` draws one
         except Exception as exc:  # a crash of one run must not end the suite
             code, summary = -1, None
@@ -264,7 +276,7 @@ def run_trial(trial: Trial, runs: Path, run_fn: RunFn = _default_run,
         wall = round(time.monotonic() - started, 3)
         if code == 130:
             raise Interrupted(trial.name)
-        problem = _problem(trial.settings, code, summary)
+        problem = _problem(trial.run, code, summary)
         if problem is None:
             # checkpoints only serve restarts within a run; they are most of its bytes
             shutil.rmtree(run_dir / "checkpoints", ignore_errors=True)

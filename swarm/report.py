@@ -550,7 +550,9 @@ def write_report(out: Path, stats: dict[str, Any], rows: Sequence[dict[str, Any]
               f"- {meta['trials']} trials, {meta['distinct_runs']} distinct runs: "
               f"{meta['ran']} run now, {meta['reused']} reused from an earlier call with the "
               f"same settings, {len(meta['failed'])} failed after a retry, "
-              f"{len(meta['retried'])} needed a retry",
+              f"{len(meta['retried'])} needed a retry"
+              + (" (a lone robot merges nothing: with one robot, integration on and off are "
+                 "one run)" if "integration" in meta.get("suites", []) else ""),
               f"- time: runs {meta['run_phase_s']:.0f} s wall with {meta['jobs']} at a time "
               f"(the runs of this call: sum {meta['run_wall_sum_s']:.0f} s, mean "
               f"{f2(meta['run_wall_mean_s'])} s per run; every run of the suite when it ran: "

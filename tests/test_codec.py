@@ -324,22 +324,52 @@ def test_share_deltas_full_first_then_changes_only():
     assert [(layer, tx, ty) for layer, tx, ty, _ in got] == [("trace", 6, 6)]
 
 
-def test_kept_copies_are_packed_and_equal_on_both_sides():
+@pytest.mark.parametrize("robots", [3, delta.PACK_FROM_ROBOTS, 20])
+def test_kept_copies_are_packed_in_large_swarms_and_equal_on_both_sides(robots):
+    s = S.replace(robots=robots)
+    packs = robots >= delta.PACK_FROM_ROBOTS
+    assert delta.packs(s) == packs
     m = busy_map(3)
     out, into = delta.PeerLink(), delta.PeerLink()
-    first = delta.encode_share(m, out, S)
-    delta.decode_share(first.blob, first.base, first.seq, m.time, into, S).commit(into)
+    first = delta.encode_share(m, out, s)
+    delta.decode_share(first.blob, first.base, first.seq, m.time, into, s).commit(into)
     assert out.ref_out.keys() == into.ref_in.keys() and out.ref_out
-    tc = S.tile_cells
+    tc = s.tile_cells
     raw = packed = 0
     for key, (blob, t) in out.ref_out.items():
         assert isinstance(blob, bytes) and into.ref_in[key][1] == t == m.time
-        mine = delta._unpack(blob, key[0], tc)
+        mine = delta._unpack(blob, key[0], tc, packs)
         assert mine.shape == (tc, tc) and mine.dtype == delta.QDTYPES[key[0]]
-        np.testing.assert_array_equal(mine, delta._unpack(into.ref_in[key][0], key[0], tc))
+        np.testing.assert_array_equal(mine, delta._unpack(into.ref_in[key][0], key[0], tc,
+                                                          packs))
         raw += mine.nbytes
         packed += len(blob)
-    assert packed < raw / 2, "the copies a robot keeps per peer are stored compressed"
+    if packs:
+        assert packed < raw / 2, "the copies a robot keeps per peer are stored compressed"
+    else:
+        assert packed == raw, "a small swarm keeps them as they are"
+
+
+def test_packed_and_raw_copies_code_the_same_shares():
+    """Keeping the copies packed or raw is storage only: the same bytes on the wire."""
+    m = busy_map(3)
+    links = {False: (delta.PeerLink(), delta.PeerLink()),
+             True: (delta.PeerLink(), delta.PeerLink())}
+    sizes = {False: S.replace(robots=3), True: S.replace(robots=20)}
+    for step in range(4):
+        blobs = {}
+        for packs, (out, into) in links.items():
+            enc = delta.encode_share(m, out, sizes[packs])
+            dec = delta.decode_share(enc.blob, enc.base, enc.seq, m.time, into, sizes[packs])
+            dec.commit(into)
+            blobs[packs] = (enc.blob, [(k, v.tobytes()) for k, v in dec.quantised.items()],
+                            [(t[:3], t[3].tobytes()) for t in
+                             delta.take_unmerged(into, m.time, sizes[packs])])
+        assert blobs[False] == blobs[True], f"share {step}"
+        pose = Pose2D(1.0 + step, 0.5 * step, 0.3 * step)
+        m.occupancy.update_from_scan(pose, np.full(S.laser_beams, 3.0), beam_angles(S))
+        m.pheromone.deposit(m.time + 1, pose, np.full(S.laser_beams, 3.0), beam_angles(S))
+        m.time += 20
 
 
 def test_unmerged_tiles_read_the_same_from_the_fresh_tiles_as_from_the_kept_copy():

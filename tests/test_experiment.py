@@ -174,6 +174,25 @@ def test_failed_trial_is_retried_once_then_reported_never_dropped(tmp_path):
 
 
 @pytest.mark.unit
+def test_a_lone_robot_runs_once_for_both_integration_conditions(tmp_path):
+    scale = ex.Scale(trials=2, iterations=20, robot_counts=(1, 2))
+    trials = ex.plan("integration", scale, Settings())
+    ones = [t for t in trials if t.settings.robots == 1]
+    twos = [t for t in trials if t.settings.robots == 2]
+    assert {t.settings.integration for t in ones} == {True, False}
+    assert len({t.key for t in ones}) == 2 * 2  # per trial and strategy: one run
+    assert len({t.key for t in twos}) == 2 * 2 * 2
+    assert all(not t.run.integration for t in ones)
+    runs = FakeRuns()
+    result = ex.run_experiment("integration", scale=scale, out=tmp_path, run_fn=runs,
+                               progress=False, echo=lambda _: None)
+    assert len(runs.calls) == 4 + 8 and not result.failed
+    rows = ex.read_csv(tmp_path / "trials.csv")
+    assert len(rows) == len(trials) and all(r["status"] == "ok" for r in rows)
+    assert {r["integration"] for r in rows if r["robots"] == 1} == {True, False}
+
+
+@pytest.mark.unit
 @pytest.mark.parametrize("views", [False, True])
 def test_trials_run_without_checkpoints_and_views_as_asked(tmp_path, views):
     runs = FakeRuns()
