@@ -121,9 +121,11 @@ def test_router_killed_and_restarted_the_run_goes_on(tmp_path):
 
 def test_frozen_agent_is_declared_dead_then_rejoins(tmp_path):
     out = tmp_path / "run"
-    # paced (2x real time), so that the 130 ticks after the thaw outlast the rejoin
+    # paced (real time), so that the 130 ticks after the thaw (13 s) outlast the rejoin:
+    # at 2x real time (6.5 s) it was missed in 2 of 14 runs in session 6, the robot's
+    # zenoh session reconnecting too late
     summary = run_swarm(out, *RUN, "--freeze", "robot-2@100:130", "--set", "tick_timeout=3",
-                        "--realtime", "2",
+                        "--realtime", "1",
                         timeout=300)
     assert summary["iterations"] == 260
     assert summary["robots"]["2"]["alive"]
