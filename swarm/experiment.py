@@ -143,10 +143,15 @@ def trial_seed(base: int, index: int) -> int:
     return int(seed_sequence(base, EXPERIMENT_STREAM, index).generate_state(1)[0])
 
 
+def override_key(pair: str) -> str:
+    """The setting a --set KEY=VALUE names (`snapshot-layers` is `snapshot_layers`)."""
+    return pair.split("=", 1)[0].strip().replace("-", "_")
+
+
 def base_settings(iterations: int, overrides: Sequence[str] = ()) -> Settings:
     """The settings every trial starts from: defaults, then --set (never a suite's keys)."""
     for pair in overrides:
-        key = pair.split("=", 1)[0].strip().replace("-", "_")
+        key = override_key(pair)
         if key in FIXED_KEYS:
             hint = {"world": "--world", "iterations": "--iterations"}.get(key)
             raise ExperimentError(f"--set {key}: the suites set it themselves"
@@ -733,8 +738,7 @@ def run_experiment(suite: str, *, scale: Scale = Scale(), world: str | None = No
 
     names = suites_of(suite)
     base = base_settings(scale.iterations, overrides)
-    if not views and not any(p.split("=", 1)[0].strip().replace("-", "_") == "snapshot_layers"
-                             for p in overrides):
+    if not views and "snapshot_layers" not in map(override_key, overrides):
         # between keyframes the snapshots carry the trace only, which is what the tables
         # and curves read (the final maps come whole): the same figures for 10 % less CPU
         base = base.replace(snapshot_layers="trace")
