@@ -285,6 +285,10 @@ def merge_occupancy(float[:, :] view, const float[:, :] peer, double tx, double 
     cdef float[:, :] blocks = blocks_arr
     cdef float theirs, mine, fused, d
     cdef double m64, t64, p, both, out
+    # the fusion of the last pair of values (mine, theirs) fused: neighbouring cells often
+    # hold the same pair (saturated free space, walls), and the same pair gives the same
+    # bits, so the two exp and the log are taken once per run of equal pairs
+    cdef double last_m = 0.0, last_t = 0.0, last_out = 0.0
     with nogil:
         for i in range(h):
             for j in range(w):
@@ -301,6 +305,8 @@ def merge_occupancy(float[:, :] view, const float[:, :] peer, double tx, double 
                     out = t64 if fabs(t64) > fabs(m64) else m64
                 elif m64 == 0:
                     out = t64
+                elif m64 == last_m and t64 == last_t:
+                    out = last_out
                 else:
                     p = 0.5 * (1.0 / (1.0 + exp(-m64)) + 1.0 / (1.0 + exp(-t64)))
                     if p < 1e-12:
@@ -311,6 +317,7 @@ def merge_occupancy(float[:, :] view, const float[:, :] peer, double tx, double 
                     if both == 0.0:
                         both = copysign(known_eps, m64)
                     out = both
+                    last_m, last_t, last_out = m64, t64, out
                 if out < -l_max:
                     out = -l_max
                 elif out > l_max:

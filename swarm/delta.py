@@ -23,6 +23,7 @@ stay raw: packing cost a 5-robot run in the `empty` world a tenth of its agents'
 
 from __future__ import annotations
 
+import functools
 from collections.abc import Callable
 from dataclasses import dataclass, field
 
@@ -61,27 +62,34 @@ def _unpack(blob: bytes, layer: str, tc: int, packed: bool = True) -> np.ndarray
     return np.frombuffer(raw, dtype=QDTYPES[layer]).reshape(tc, tc)
 
 
-def aged(layer: str, q: np.ndarray, since: int, now: int, settings: Settings) -> np.ndarray:
-    """A copy's quantised tile as it reads at `now` (pheromone evaporates, nothing else)."""
-    if layer != "pheromone" or now <= since:
-        return q
-    vals = dequantise(layer, q, settings.l_max).astype(np.float64)
-    return quantise(layer, vals * (1.0 - settings.rho) ** (now - since), settings.l_max)
+@functools.lru_cache(maxsize=256)
+def _aging_table(lag: int, rho: float, l_max: float) -> np.ndarray:
+    """What each of the 256 quantised pheromone values reads as after `lag` ticks of
+    evaporation: the dequantise, evaporate, quantise of the cells themselves, done once on
+    the 256 values (the same IEEE operations, so the same bits as cell by cell)."""
+    q = np.arange(256, dtype=np.uint8)
+    vals = dequantise("pheromone", q, l_max).astype(np.float64)
+    table = quantise("pheromone", vals * (1.0 - rho) ** lag, l_max)
+    table.setflags(write=False)
+    return table
 
 
 def aged_stack(layer: str, qs: np.ndarray, since: list[int], now: int,
                settings: Settings) -> np.ndarray:
-    """`aged` for a stack of tiles (n, tc, tc), each copy made at its own `since`."""
+    """A stack of a copy's quantised tiles (n, tc, tc), each made at its own `since`, as
+    they read at `now` (pheromone evaporates, nothing else): a 256-entry table per lag."""
     if layer != "pheromone" or not len(since):
         return qs
-    old = [i for i, t in enumerate(since) if now > t]
-    if not old:
+    lags = [now - t for t in since]
+    if max(lags) <= 0:
         return qs
-    keep = 1.0 - settings.rho
-    factor = np.array([keep ** (now - since[i]) for i in old])[:, None, None]
     out = qs.copy()
-    vals = dequantise(layer, qs[old], settings.l_max).astype(np.float64)
-    out[old] = quantise(layer, vals * factor, settings.l_max)
+    for lag in sorted(set(lags)):
+        if lag <= 0:
+            continue
+        table = _aging_table(lag, settings.rho, settings.l_max)
+        idx = [i for i, g in enumerate(lags) if g == lag]
+        out[idx] = table[qs[idx]]
     return out
 
 

@@ -410,6 +410,26 @@ def test_unmerged_tiles_read_the_same_from_the_fresh_tiles_as_from_the_kept_copy
     same(60)
 
 
+def test_aging_a_copy_by_table_gives_the_bits_of_cell_by_cell_arithmetic():
+    """Kept pheromone copies are aged through a 256-entry table per lag; every value, at
+    lags from one tick to past the evaporation's reach, reads as the dequantise, evaporate,
+    quantise of the cell itself would give, and unknown cells stay unknown."""
+    rng = np.random.default_rng(3)
+    qs = rng.integers(0, 256, size=(6, TC, TC), dtype=np.uint8)
+    qs[0, :4] = 0  # unknown cells
+    now = 70_000
+    since = [now, now - 1, now - 51, now - 400, now - 5_000, 1]
+    got = delta.aged_stack("pheromone", qs, since, now, S)
+    for tile, t in zip(range(len(since)), since, strict=True):
+        vals = delta.dequantise("pheromone", qs[tile], S.l_max).astype(np.float64)
+        want = delta.quantise("pheromone", vals * (1.0 - S.rho) ** (now - t), S.l_max)
+        np.testing.assert_array_equal(got[tile], want)
+    assert (got[0, :4] == 0).all()
+    np.testing.assert_array_equal(got[0], qs[0])  # a copy made now does not age
+    assert not np.array_equal(got[3], qs[3])  # 400 ticks move values by steps
+    assert delta.aged_stack("occupancy", qs, since, now, S) is qs
+
+
 def test_share_against_an_unknown_base_is_refused():
     m = busy_map(2)
     out, into = delta.PeerLink(), delta.PeerLink()
