@@ -272,6 +272,39 @@ cdef inline bint _peer_cell(double tx, double ty, double ci, double si, double c
     return 0 <= jx[0] < pw and 0 <= jy[0] < ph
 
 
+cdef inline void _narrow(double a, double b, double lo, double hi, double* j0,
+                         double* j1) noexcept nogil:
+    """Narrow [j0, j1] to the j with lo <= a + b * j <= hi."""
+    if b > 1e-12:
+        j0[0] = max(j0[0], (lo - a) / b)
+        j1[0] = min(j1[0], (hi - a) / b)
+    elif b < -1e-12:
+        j0[0] = max(j0[0], (hi - a) / b)
+        j1[0] = min(j1[0], (lo - a) / b)
+    elif a < lo or a > hi:
+        j0[0] = 1.0
+        j1[0] = 0.0
+
+
+cdef inline void _row_span(double tx, double ty, double ci, double si, double c, long wx0,
+                           long y, long px0, long py0, long pw, long ph, long w,
+                           long* start, long* stop) noexcept nogil:
+    """The columns [start, stop) of a window row (cell row y, w cells from cell wx0) whose
+    centres can map into the peer's layer: the rest of the row is outside it for sure. The
+    span is padded by two cells each way, so rounding never leaves out a cell that
+    `_peer_cell` would take; every cell in it is still checked by `_peer_cell`."""
+    cdef double cy = (y + 0.5) * c, x0 = (wx0 + 0.5) * c
+    cdef double j0 = 0.0, j1 = <double>w
+    _narrow(tx + ci * x0 - si * cy, ci * c, (px0 - 2) * c, (px0 + pw + 2) * c, &j0, &j1)
+    _narrow(ty + si * x0 + ci * cy, si * c, (py0 - 2) * c, (py0 + ph + 2) * c, &j0, &j1)
+    if j1 < j0:
+        start[0] = 0
+        stop[0] = 0
+        return
+    start[0] = max(<long>floor(j0) - 2, 0)
+    stop[0] = min(<long>floor(j1) + 3, w)
+
+
 def merge_occupancy(float[:, :] view, const float[:, :] peer, double tx, double ty,
                     double ci, double si, double c, long wx0, long wy0, long px0, long py0,
                     bint rule_max, double l_max, double known_eps, long tc):
@@ -280,7 +313,7 @@ def merge_occupancy(float[:, :] view, const float[:, :] peer, double tx, double 
     nearest cell under the inverse transform, then `fuse_occupancy`'s rule per cell.
     Returns per tile of the window the largest |change| (float32) and the cells changed."""
     cdef Py_ssize_t h = view.shape[0], w = view.shape[1], i, j
-    cdef long ph = peer.shape[0], pw = peer.shape[1], jx = 0, jy = 0, changed = 0
+    cdef long ph = peer.shape[0], pw = peer.shape[1], jx = 0, jy = 0, changed = 0, j0 = 0, j1 = 0
     blocks_arr = np.zeros((h // tc, w // tc), dtype=np.float32)
     cdef float[:, :] blocks = blocks_arr
     cdef float theirs, mine, fused, d
@@ -291,7 +324,8 @@ def merge_occupancy(float[:, :] view, const float[:, :] peer, double tx, double 
     cdef double last_m = 0.0, last_t = 0.0, last_out = 0.0
     with nogil:
         for i in range(h):
-            for j in range(w):
+            _row_span(tx, ty, ci, si, c, wx0, wy0 + i, px0, py0, pw, ph, w, &j0, &j1)
+            for j in range(j0, j1):
                 if not _peer_cell(tx, ty, ci, si, c, wx0 + j, wy0 + i, px0, py0, pw, ph,
                                   &jx, &jy):
                     continue
@@ -340,13 +374,14 @@ def merge_pheromone(double[:, :] vals, const double[:, :] peer, double tx, doubl
     where both are known, the peer's where only it is. Returns per tile the largest
     |change| (float64; inf where a cell became known) and the cells changed."""
     cdef Py_ssize_t h = vals.shape[0], w = vals.shape[1], i, j
-    cdef long ph = peer.shape[0], pw = peer.shape[1], jx = 0, jy = 0, changed = 0
+    cdef long ph = peer.shape[0], pw = peer.shape[1], jx = 0, jy = 0, changed = 0, j0 = 0, j1 = 0
     blocks_arr = np.zeros((h // tc, w // tc), dtype=np.float64)
     cdef double[:, :] blocks = blocks_arr
     cdef double theirs, cur, fused, d
     with nogil:
         for i in range(h):
-            for j in range(w):
+            _row_span(tx, ty, ci, si, c, wx0, wy0 + i, px0, py0, pw, ph, w, &j0, &j1)
+            for j in range(j0, j1):
                 if not _peer_cell(tx, ty, ci, si, c, wx0 + j, wy0 + i, px0, py0, pw, ph,
                                   &jx, &jy):
                     continue
@@ -374,12 +409,13 @@ def merge_trace(unsigned char[:, :] view, const unsigned char[:, :] peer, double
     """Mark as visited every cell of a tile-aligned window whose peer cell is visited;
     returns per tile whether a cell changed (bool) and the cells changed."""
     cdef Py_ssize_t h = view.shape[0], w = view.shape[1], i, j
-    cdef long ph = peer.shape[0], pw = peer.shape[1], jx = 0, jy = 0, changed = 0
+    cdef long ph = peer.shape[0], pw = peer.shape[1], jx = 0, jy = 0, changed = 0, j0 = 0, j1 = 0
     blocks_arr = np.zeros((h // tc, w // tc), dtype=np.bool_)
     cdef unsigned char[:, :] blocks = blocks_arr.view(np.uint8)
     with nogil:
         for i in range(h):
-            for j in range(w):
+            _row_span(tx, ty, ci, si, c, wx0, wy0 + i, px0, py0, pw, ph, w, &j0, &j1)
+            for j in range(j0, j1):
                 if view[i, j] != 0:
                     continue
                 if not _peer_cell(tx, ty, ci, si, c, wx0 + j, wy0 + i, px0, py0, pw, ph,

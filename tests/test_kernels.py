@@ -145,7 +145,10 @@ def test_merge_matches_the_numpy_form(fusion):
     tiles = codec.group_tiles(codec.map_tiles(peer.map)[0])
     starts = [run.sim.robots[k].start for k in (0, 1)]
     truth = starts[0].inverse() * starts[1]
-    for tf in (truth, truth * Pose2D(0.31, -0.2, 0.05), Pose2D(-3.7, 2.2, 2.1)):
+    # axis-aligned transforms too: the merge's row spans treat a zero slope on their own
+    for tf in (truth, truth * Pose2D(0.31, -0.2, 0.05), Pose2D(-3.7, 2.2, 2.1),
+               Pose2D(1.35, -0.7, 0.0), Pose2D(0.4, 2.05, math.pi / 2),
+               Pose2D(-2.0, 0.3, -math.pi)):
         fast, slow = copy.deepcopy(me.map), copy.deepcopy(me.map)
         slow.time = fast.time = fast.time + 7  # the merge also brings the window to its time
         stats = merge_tiles(fast, tiles, tf)
