@@ -21,6 +21,7 @@ from pathlib import Path
 
 import zenoh
 
+from swarm import delta
 from swarm.atomic import open_atomic, write_atomic
 from swarm.errors import MessageError
 from swarm.keys import PROTOCOL_VERSION, Keys
@@ -246,7 +247,10 @@ class Agent:
         saved = self.checkpoint_path is not None and brain.checkpoint_due(sense.t)
         if saved:
             self._save()
-        if shares or self.current_out or saved:  # the ticks that free large temporaries
+        # the ticks that free large temporaries, in swarms large enough for memory to be
+        # tight (below that, trimming cost 4 % of an agent's CPU in page faults for the
+        # same peak: 75-78 MB VmHWM either way at 5 robots)
+        if (shares or self.current_out or saved) and delta.packs(brain.s):
             self.trim_heap()
         for key in [x for x in self.pending if x[0] <= sense.t]:
             for _ in self.pending.pop(key):
