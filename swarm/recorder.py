@@ -63,6 +63,7 @@ DECODERS: dict[str, type[Message]] = {
 }
 RAW_PREFIX = "/zenoh/"  # wire channels: RAW_PREFIX + the key without the run's prefix
 SCENE_WALLS_EVERY = 50  # ticks between repeats of the static scene (walls, sectors)
+BATCH_S = 0.01  # [s] the recorder sleeps this long after each batch it writes
 
 
 def key_kind(stripped: str) -> str:
@@ -341,6 +342,10 @@ def record(conf, run_id: str, out: Path, *, quiet_after_end: float = 0.2,
                         rec.handle(*item)
                         for extra in box.drain():
                             rec.handle(*extra)
+                        # nothing waits on the log: let messages gather for a moment, so
+                        # that the zenoh threads queue them without waking this thread
+                        # for each one (a 5-robot tick sends a dozen)
+                        time.sleep(BATCH_S)
                         if rec.ended and end_seen_at is None:
                             end_seen_at = time.monotonic()
                             ended_token = declare_token(z, keys.prefix, Keys.RECORDER_ENDED)
