@@ -149,15 +149,16 @@ def deposit(double[:, :] vals, int[:, :] stamp, const long long[:] di,
     `bound_tan`: those angles' tangents, -inf at or below -90 deg, +inf at or above 90.
     (hx, hy): window cells of the hits (outside ones skipped)."""
     cdef Py_ssize_t h = vals.shape[0], w = vals.shape[1]
-    cdef Py_ssize_t n, nd = di.shape[0], nh = hx.shape[0], nt = 0, k
+    cdef Py_ssize_t n, nd = di.shape[0], nh = hx.shape[0], k
     cdef Py_ssize_t nbound = bound_tan.shape[0]
-    change_arr = np.zeros((h, w), dtype=np.float32)
-    touched_arr = np.empty((nd + nh, 2), dtype=np.intp)  # (row, column) of cells written
+    # a tile's figure is the largest last change of its cells: a cell that a laser hit
+    # overwrites counts with the hit's change only, so the hit cells are marked first
+    hit_arr = np.zeros((h, w), dtype=np.uint8)
     before_arr = np.empty(nh, dtype=np.float64)
     blocks_arr = np.zeros((h // tc, w // tc), dtype=np.float32)
     tile_arr = np.empty(h + w, dtype=np.intp)  # tile row of each row, then column of each column
-    cdef float[:, :] change = change_arr, blocks = blocks_arr
-    cdef Py_ssize_t[:, :] touched = touched_arr
+    cdef float[:, :] blocks = blocks_arr
+    cdef unsigned char[:, :] is_hit = hit_arr
     cdef Py_ssize_t[:] tile_of = tile_arr
     cdef double[:] before = before_arr
     cdef Py_ssize_t beam = 0, last = -2, x, y  # last: the disc cell whose beam was found last
@@ -165,6 +166,15 @@ def deposit(double[:, :] vals, int[:, :] stamp, const long long[:] di,
     cdef double inv_da = 1.0 / da
     cdef float d
     with nogil:
+        for k in range(h):
+            tile_of[k] = k // tc
+        for k in range(w):
+            tile_of[h + k] = k // tc
+        for n in range(nh):
+            x = hx[n]
+            y = hy[n]
+            if 0 <= x < w and 0 <= y < h:
+                is_hit[y, x] = 1
         for n in range(nd):
             dx = offx[n] + sx
             dy = offy[n] + sy
@@ -197,10 +207,10 @@ def deposit(double[:, :] vals, int[:, :] stamp, const long long[:] di,
             new = old * keep + (1.0 - old) * (strength * exp(-d2 / sigma2))
             vals[y, x] = new
             stamp[y, x] = t
-            change[y, x] = <float>fabs(new - old)
-            touched[nt, 0] = y
-            touched[nt, 1] = x
-            nt += 1
+            if not is_hit[y, x]:
+                d = <float>fabs(new - old)
+                if d > blocks[tile_of[y], tile_of[h + x]]:
+                    blocks[tile_of[y], tile_of[h + x]] = d
         # the hits read the values left by the deposit, all before any is written (a cell
         # hit by two beams changes once)
         for n in range(nh):
@@ -214,21 +224,9 @@ def deposit(double[:, :] vals, int[:, :] stamp, const long long[:] di,
             if 0 <= x < w and 0 <= y < h:
                 vals[y, x] = obstacle_tau
                 stamp[y, x] = t
-                change[y, x] = <float>fabs(obstacle_tau - before[n])
-                touched[nt, 0] = y
-                touched[nt, 1] = x
-                nt += 1
-        # each written cell's last change, the largest per tile (no division per cell)
-        for k in range(h):
-            tile_of[k] = k // tc
-        for k in range(w):
-            tile_of[h + k] = k // tc
-        for k in range(nt):
-            y = touched[k, 0]
-            x = touched[k, 1]
-            d = change[y, x]
-            if d > blocks[tile_of[y], tile_of[h + x]]:
-                blocks[tile_of[y], tile_of[h + x]] = d
+                d = <float>fabs(obstacle_tau - before[n])
+                if d > blocks[tile_of[y], tile_of[h + x]]:
+                    blocks[tile_of[y], tile_of[h + x]] = d
     return blocks_arr
 
 
