@@ -89,6 +89,22 @@ def encode_tiles(tiles: list[Tile], level: int = 3) -> bytes:
     return compress(msgpack.packb(body, use_bin_type=True), level)
 
 
+def _check_tile(i: int, item: object, sizes: dict[str, int]) -> None:
+    """Raise the MessageError that names what is wrong with tile `i` of a block."""
+    if not (isinstance(item, list) and len(item) == 4):
+        raise MessageError("shape", f"tile {i} is not [layer, tx, ty, cells]")
+    layer, tx, ty, cells = item
+    if not isinstance(layer, str) or layer not in LAYER_DTYPES:
+        raise MessageError("value", f"tile {i}: unknown layer {layer!r}")
+    for name, v in (("tx", tx), ("ty", ty)):
+        if isinstance(v, bool) or not isinstance(v, int) or abs(v) > 1_000_000:
+            raise MessageError("value", f"tile {i}: bad {name} {v!r}")
+    if not isinstance(cells, bytes):
+        raise MessageError("type", f"tile {i}: cells are not bytes")
+    if len(cells) != sizes[layer]:
+        raise MessageError("shape", f"tile {i}: {len(cells)} bytes, expected {sizes[layer]}")
+
+
 def decode_tiles(blob: bytes, tile_cells: int, cap: int, max_tiles: int = 100_000) -> list[Tile]:
     """Inverse of `encode_tiles`; validates layer names, indices and tile sizes."""
     raw = decompress_capped(blob, cap)
@@ -104,21 +120,16 @@ def decode_tiles(blob: bytes, tile_cells: int, cap: int, max_tiles: int = 100_00
     seen: set[TileKey] = set()
     cells_of: dict[str, list[bytes]] = {name: [] for name in LAYER_DTYPES}
     first: dict[str, list[int]] = {name: [] for name in LAYER_DTYPES}  # body index per tile
+    sizes = {name: tile_cells * tile_cells * dt.itemsize for name, dt in LAYER_DTYPES.items()}
     for i, item in enumerate(body):
-        if not (isinstance(item, list) and len(item) == 4):
-            raise MessageError("shape", f"tile {i} is not [layer, tx, ty, cells]")
+        # one test for a well-formed tile (msgpack gives exact lists, ints, str and bytes);
+        # anything else goes through the checks that name what is wrong
+        if not (type(item) is list and len(item) == 4 and type(item[1]) is int
+                and type(item[2]) is int and -1_000_000 <= item[1] <= 1_000_000
+                and -1_000_000 <= item[2] <= 1_000_000 and type(item[3]) is bytes
+                and type(item[0]) is str and len(item[3]) == sizes.get(item[0], -1)):
+            _check_tile(i, item, sizes)
         layer, tx, ty, cells = item
-        if not isinstance(layer, str) or layer not in LAYER_DTYPES:
-            raise MessageError("value", f"tile {i}: unknown layer {layer!r}")
-        for name, v in (("tx", tx), ("ty", ty)):
-            if isinstance(v, bool) or not isinstance(v, int) or abs(v) > 1_000_000:
-                raise MessageError("value", f"tile {i}: bad {name} {v!r}")
-        if not isinstance(cells, bytes):
-            raise MessageError("type", f"tile {i}: cells are not bytes")
-        dt = LAYER_DTYPES[layer]
-        if len(cells) != tile_cells * tile_cells * dt.itemsize:
-            raise MessageError("shape", f"tile {i}: {len(cells)} bytes, expected "
-                               f"{tile_cells * tile_cells * dt.itemsize}")
         if (layer, tx, ty) in seen:
             raise MessageError("value", f"tile {i}: duplicate tile {layer} ({tx}, {ty})")
         seen.add((layer, tx, ty))

@@ -262,6 +262,21 @@ def take_unmerged(link: PeerLink, map_time: int, settings: Settings
     return out
 
 
+def _check_share_tile(i: int, item: object, tc: int) -> None:
+    """Raise the MessageError that names what is wrong with tile `i` of a share."""
+    if not (isinstance(item, list) and len(item) == 5):
+        raise MessageError("shape", f"tile {i} is not [layer, tx, ty, kind, cells]")
+    layer, tx, ty, kind, cells = item
+    if not isinstance(layer, str) or layer not in QDTYPES or kind not in (RAW, DIFF):
+        raise MessageError("value", f"tile {i}: bad layer {layer!r} or kind {kind!r}")
+    for name, v in (("tx", tx), ("ty", ty)):
+        if isinstance(v, bool) or not isinstance(v, int) or abs(v) > 1_000_000:
+            raise MessageError("value", f"tile {i}: bad {name} {v!r}")
+    dt = QDTYPES[layer]
+    if not isinstance(cells, bytes) or len(cells) != tc * tc * dt.itemsize:
+        raise MessageError("shape", f"tile {i}: cells must be {tc * tc * dt.itemsize} bytes")
+
+
 def decode_share(blob: bytes, base: int, seq: int, map_time: int, link: PeerLink,
                  settings: Settings) -> Decoded:
     """Float tiles of a peer's share and the new copy of its map; `link` is not changed
@@ -287,18 +302,18 @@ def decode_share(blob: bytes, base: int, seq: int, map_time: int, link: PeerLink
     qs: list[np.ndarray] = []  # the peer's quantised tiles, in body order
     keys: list[TileKey] = []
     aging: list[tuple[int, np.ndarray, int]] = []  # pheromone differences: (i, copy, since)
+    size = tc * tc  # every quantised layer is one byte a cell
     for i, item in enumerate(body):
-        if not (isinstance(item, list) and len(item) == 5):
-            raise MessageError("shape", f"tile {i} is not [layer, tx, ty, kind, cells]")
+        # one test for a well-formed tile (msgpack gives exact lists, ints, str and bytes);
+        # anything else goes through the checks that name what is wrong
+        if not (type(item) is list and len(item) == 5 and type(item[1]) is int
+                and type(item[2]) is int and -1_000_000 <= item[1] <= 1_000_000
+                and -1_000_000 <= item[2] <= 1_000_000 and type(item[4]) is bytes
+                and len(item[4]) == size and type(item[0]) is str and item[0] in QDTYPES
+                and type(item[3]) is int and item[3] in (RAW, DIFF)):
+            _check_share_tile(i, item, tc)
         layer, tx, ty, kind, cells = item
-        if not isinstance(layer, str) or layer not in QDTYPES or kind not in (RAW, DIFF):
-            raise MessageError("value", f"tile {i}: bad layer {layer!r} or kind {kind!r}")
-        for name, v in (("tx", tx), ("ty", ty)):
-            if isinstance(v, bool) or not isinstance(v, int) or abs(v) > 1_000_000:
-                raise MessageError("value", f"tile {i}: bad {name} {v!r}")
         dt = QDTYPES[layer]
-        if not isinstance(cells, bytes) or len(cells) != tc * tc * dt.itemsize:
-            raise MessageError("shape", f"tile {i}: cells must be {tc * tc * dt.itemsize} bytes")
         key = (layer, tx, ty)
         if key in updates:
             raise MessageError("value", f"tile {i}: duplicate tile {key}")
