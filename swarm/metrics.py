@@ -61,6 +61,13 @@ def cells_to_world(
         if m.shape != tuple(shape[:2]):
             raise ValueError(f"mask shape {m.shape} differs from the layer shape {shape}")
         iy, ix = np.nonzero(m)
+    return cell_centres(ix, iy, origin, cell_size, start_pose)
+
+
+def cell_centres(ix: np.ndarray, iy: np.ndarray, origin: Sequence[float], cell_size: float,
+                 start_pose: Pose2D | Sequence[float]) -> np.ndarray:
+    """Centres (n, 2) [m] in W of the cells (ix, iy) of a layer whose cell (0, 0) has its
+    corner at `origin` in the robot's frame."""
     pts = np.empty((len(ix), 2), dtype=np.float64)
     pts[:, 0] = origin[0] + (ix + 0.5) * cell_size
     pts[:, 1] = origin[1] + (iy + 0.5) * cell_size

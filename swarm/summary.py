@@ -138,9 +138,9 @@ def _truth(data: RunData, msg: Truth) -> None:
 class TraceSectors:
     """The sectors each trace tile of one robot's map touches, kept from snapshot to
     snapshot: a snapshot changes a few tiles, and recomputing the whole layer at each was
-    half of a summary's time. The points are computed as `metrics.explored_sectors` does
-    on `TileMap.dense` (cell centres counted from the layer box's corner), so the figures
-    are the same to the bit; a box whose corner moved recomputes every tile."""
+    half of a summary's time. The points come from `metrics.cell_centres`, counted from
+    the layer box's corner as `metrics.explored_sectors` does on `TileMap.dense`, so the
+    figures are the same to the bit; a box whose corner moved recomputes every tile."""
 
     corner: tuple[int, int] | None = None  # (tx0, ty0) the cached tiles were computed for
     tiles: dict[tuple[int, int], np.ndarray] = field(default_factory=dict)
@@ -150,7 +150,7 @@ class TraceSectors:
         tiles = tm.tiles["trace"]
         if not tiles:
             self.corner, self.tiles = None, {}
-            return float(np.zeros(world.n_sectors, dtype=bool).mean())
+            return 0.0
         corner = (min(k[0] for k in tiles), min(k[1] for k in tiles))
         if keyframe or corner != self.corner:
             self.corner, self.tiles, changed = corner, {}, set(tiles)
@@ -167,18 +167,14 @@ class TraceSectors:
                 ixs.append((key[0] - corner[0]) * tc + lx)
                 iys.append((key[1] - corner[1]) * tc + ly)
                 owner.append(np.full(len(lx), n))
-            ix, iy = np.concatenate(ixs), np.concatenate(iys)
-            pts = np.empty((len(ix), 2), dtype=np.float64)
-            pts[:, 0] = origin[0] + (ix + 0.5) * c
-            pts[:, 1] = origin[1] + (iy + 0.5) * c
-            sec = world.sector_of(start.apply(pts))
+            pts = metrics.cell_centres(np.concatenate(ixs), np.concatenate(iys), origin, c,
+                                       start)
+            sec = world.sector_of(pts)
             who = np.concatenate(owner)
             ok = sec >= 0
             touched = np.zeros((len(keys), world.n_sectors), dtype=bool)
             touched[who[ok], sec[ok]] = True
             self.tiles.update(zip(keys, touched, strict=True))
-        if not self.tiles:
-            return 0.0
         return float(np.logical_or.reduce(list(self.tiles.values())).mean())
 
 
