@@ -312,8 +312,8 @@ def record(conf, run_id: str, out: Path, *, quiet_after_end: float = 0.2,
         with open_session(conf) as z, RunWriter(path) as writer:
             rec = Recorder(writer, keys, views=views)
             # subscribe first: whoever sees the token may rely on being recorded
-            # the recorder is where nothing may be lost: a deep queue (a slow disk or a
-            # burst must not drop messages); what it still had to drop is in the metadata
+            # the recorder is where nothing may be lost: a deep queue for a slow disk or a
+            # burst, and beyond it zenoh is held back rather than a message dropped
             box = Mailbox(z, keys.everything, capacity=1 << 20)
             presence = Presence(z, keys.prefix)
             token = declare_token(z, keys.prefix, "recorder")
@@ -367,10 +367,7 @@ def record(conf, run_id: str, out: Path, *, quiet_after_end: float = 0.2,
                     ended_token.undeclare()
             wall = (round(rec.ended_wall - rec.started_wall, 3)
                     if rec.started_wall is not None and rec.ended_wall is not None else None)
-            if box.dropped:
-                log.error("the recorder fell behind and dropped %d messages", box.dropped)
             writer.add_metadata("recorder", {"messages": rec.messages, "wall_time_s": wall,
-                                             "dropped": box.dropped,
                                              "undecodable": json.dumps(rec.rejected),
                                              "segment": path.name,
                                              "ended": rec.ended, "views": views})

@@ -9,6 +9,7 @@ from __future__ import annotations
 import json
 import signal
 import subprocess
+import threading
 import sys
 import time
 import uuid
@@ -199,19 +200,58 @@ def test_client_without_router_raises_transport_error() -> None:
             pass
 
 
-def test_mailbox_drops_the_oldest_beyond_its_capacity(session, prefix: str) -> None:
+def test_a_full_mailbox_holds_zenoh_back_and_loses_nothing(router: str, session,
+                                                            prefix: str) -> None:
     mailbox = Mailbox(session, prefix + "flood", capacity=3)
     try:
-        for k in range(10):
-            put(session, prefix + "flood", bytes([k]))
-        deadline = time.monotonic() + 2
-        while mailbox.dropped < 7 and time.monotonic() < deadline:
-            time.sleep(0.01)
-        assert mailbox.dropped == 7
-        assert [payload for _, payload in mailbox.drain()] == [b"\x07", b"\x08", b"\x09"]
-        assert mailbox.get(0) is None
+        with open_session(zenoh_config(mode="peer", connect=[router])) as other:
+            time.sleep(0.3)  # the subscription reaches the other session
+            for k in range(10):
+                put(other, prefix + "flood", bytes([k]))
+            time.sleep(0.3)  # the 10 are sent; 3 fit in the mailbox, zenoh holds the rest
+            got: list[bytes] = []
+            deadline = time.monotonic() + 5
+            while len(got) < 10 and time.monotonic() < deadline:
+                item = mailbox.get(0.1)
+                if item is not None:
+                    got.append(item[1])
+            assert got == [bytes([k]) for k in range(10)]
+            assert mailbox.get(0) is None
     finally:
         mailbox.close()
+
+
+def test_mailbox_get_wakes_for_a_further_key_and_times_out_on_time(session,
+                                                                 prefix: str) -> None:
+    """The first key is read from zenoh's channel, the others through a callback: a
+    message on either ends a blocked get at once; with none, get returns at its timeout,
+    and a wake-up of another mailbox of the session is never a message."""
+    mailbox = Mailbox(session, [prefix + "robot/1/sense", prefix + "robot/*/share/1"])
+    other = Mailbox(session, prefix + "robot/1/sense")  # its wake-ups reach `mailbox` too
+    try:
+        for timeout in (0.05, 0.2):
+            t0 = time.monotonic()
+            assert mailbox.get(timeout) is None
+            assert timeout <= time.monotonic() - t0 < timeout + 0.3
+        assert other.get(0.1) is None  # woke itself on the sense key
+        assert mailbox.drain() == []
+
+        def later(key: str, payload: bytes) -> None:
+            time.sleep(0.2)
+            put(session, key, payload)
+
+        for key in (prefix + "robot/1/sense", prefix + "robot/4/share/1"):
+            thread = threading.Thread(target=later, args=(key, b"x"))
+            thread.start()
+            t0 = time.monotonic()
+            assert mailbox.get(5.0) == (key, b"x")
+            assert time.monotonic() - t0 < 1.5  # not the 5 s timeout
+            thread.join()
+        assert other.get(2.0) == (prefix + "robot/1/sense", b"x")
+    finally:
+        other.close()
+        mailbox.close()
+    assert mailbox.get(0.1) is None and mailbox.drain() == []  # closed: nothing, no error
 
 
 def test_mailbox_timeout_drain_and_order(session, prefix: str) -> None:
