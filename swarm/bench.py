@@ -168,6 +168,11 @@ def core_bench(repeat: int = 200, prep_iterations: int = 300, seed: int = 0) -> 
         lambda: copy.deepcopy(me.map)))
     record("full_map_size", time_us(lambda _: codec.full_map_size(me.map), repeat))
 
+    # what every message between two processes costs (a sense is about 1 kB)
+    from swarm.transport import roundtrip_benchmark
+
+    transport = roundtrip_benchmark(max(repeat, 100), size=1024)
+
     med = {k: v["median_us"] for k, v in items.items()}
     laser, steer_us, dep, trace = (med["laser update (update_from_scan)"],
                                    med["pheromone sampling + turn"], med["deposit"],
@@ -183,6 +188,7 @@ def core_bench(repeat: int = 200, prep_iterations: int = 300, seed: int = 0) -> 
                                         "peer_blob_bytes": len(blob),
                                         "full_map_bytes": codec.full_map_size(me.map)},
         "items": items,
+        "transport": transport,
         "derived": {
             "agent_tick_us": agent_tick,
             "agent_ticks_per_s_per_core": 1e6 / agent_tick if agent_tick else None,
@@ -213,6 +219,13 @@ def core_table(core: dict[str, Any]) -> str:
         f"whole in-process run (physics, sensing, messages, no Zenoh): "
         f"{p['us_per_robot_tick']:.0f} us per robot-tick",
     ]
+    tr = core.get("transport")
+    if tr:
+        lines.append(
+            f"zenoh round trip to another process ({tr['size']} B, {tr['n']} times, no "
+            f"router): median {tr['median_us']:.0f} us, p99 {tr['p99_us']:.0f} us; "
+            f"{tr['cpu_us']:.0f} us of this process's CPU per round trip (a put and a "
+            "message taken from its Mailbox)")
     return "\n".join(lines)
 
 

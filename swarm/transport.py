@@ -649,11 +649,18 @@ def _echo(connect: list[str], prefix: str, shared_memory: bool, seconds: float) 
 
 
 def roundtrip_benchmark(n: int = 1000, *, size: int = 64, shared_memory: bool = False) -> dict:
-    """Round trip [us] of `size`-byte messages to an echo peer in another process.
+    """Round trip [us] of `size`-byte messages to an echo peer in another process, and
+    this process's CPU per round trip (one put, one message taken from its Mailbox).
 
-    Both sides use this module's helpers (BLOCK publisher, polled Mailbox). The child
-    connects straight to this process's listening endpoint; no router is involved.
+    Both sides use this module's helpers (BLOCK publisher, Mailbox). The child connects
+    straight to this process's listening endpoint; no router is involved.
     """
+    import resource
+
+    def cpu_s() -> float:
+        r = resource.getrusage(resource.RUSAGE_SELF)  # every thread: zenoh's are the cost
+        return r.ru_utime + r.ru_stime
+
     listen = free_tcp_endpoint()
     prefix = f"swarm/bench-{os.getpid()}/"
     conf = zenoh_config(mode="peer", listen=[listen], shared_memory=shared_memory)
@@ -674,12 +681,14 @@ def roundtrip_benchmark(n: int = 1000, *, size: int = 64, shared_memory: bool = 
                 ping.put(payload)
                 pongs.get(2.0)
             samples = []
+            cpu0 = cpu_s()
             for _ in range(n):
                 t0 = time.perf_counter()
                 ping.put(payload)
                 if pongs.get(2.0) is None:
                     raise TransportError("benchmark echo lost a message")
                 samples.append((time.perf_counter() - t0) * 1e6)
+            cpu = cpu_s() - cpu0
             ping.put(b"quit")
             child.wait(10)
         finally:
@@ -694,4 +703,5 @@ def roundtrip_benchmark(n: int = 1000, *, size: int = 64, shared_memory: bool = 
         "median_us": statistics.median(samples),
         "p99_us": samples[min(n - 1, int(0.99 * n))],
         "max_us": samples[-1],
+        "cpu_us": 1e6 * cpu / n,
     }

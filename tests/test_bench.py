@@ -11,7 +11,7 @@ from swarm import bench
 from swarm.cli import cli
 
 
-@pytest.mark.sim
+@pytest.mark.net  # the round trip runs an echo process over zenoh
 def test_core_bench_times_every_step():
     core = bench.core_bench(repeat=2, prep_iterations=120)
     assert len(core["items"]) == 11
@@ -20,8 +20,12 @@ def test_core_bench_times_every_step():
         assert 0 < v["median_us"] <= v["p90_us"] + 1e-9, name
     assert core["map"]["tiles"] > 0 and core["map"]["cells"] == core["map"]["tiles"] * 32 * 32
     assert core["derived"]["agent_tick_us"] > 0
+    tr = core["transport"]
+    assert tr["n"] == 100 and tr["size"] == 1024
+    assert 0 < tr["median_us"] <= tr["p99_us"] <= tr["max_us"] and tr["cpu_us"] > 0
     text = bench.core_table(core)
     assert "laser update" in text and "merge_tiles" in text and "robot-ticks/s" in text
+    assert "zenoh round trip to another process (1024 B, 100 times" in text
 
 
 @pytest.mark.unit

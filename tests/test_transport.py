@@ -9,8 +9,8 @@ from __future__ import annotations
 import json
 import signal
 import subprocess
-import threading
 import sys
+import threading
 import time
 import uuid
 from collections.abc import Iterator
