@@ -551,8 +551,11 @@ class Mailbox:
         payload = sample.payload.to_bytes()
         if payload.startswith(_WAKE):
             if payload.startswith(self._token):
-                return int(payload[len(self._token) + 1:])
-            return None  # another mailbox's wake-up
+                try:
+                    return int(payload[len(self._token) + 1:])
+                except ValueError:
+                    return None
+            return None  # another mailbox's wake-up (the token is never on the network)
         return (str(sample.key_expr), payload)
 
     def get(self, timeout: float | None = None) -> tuple[str, bytes] | None:
@@ -597,7 +600,8 @@ class Mailbox:
             self._deadline = None
 
     def drain(self) -> list[tuple[str, bytes]]:
-        """Everything queued now, oldest first, without waiting."""
+        """Everything queued now, without waiting: what the further key expressions
+        brought, then the first's, each oldest first."""
         out = []
         while self._extra:
             out.append(self._extra.popleft())
