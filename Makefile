@@ -12,25 +12,35 @@ $(BIN)/python:
 	$(PY) -m venv $(VENV)
 	$(BIN)/python -m pip install --quiet --upgrade pip
 
+# Every run starts 4 to 23 Python processes. The editable install leaves the project's
+# modules uncompiled, and where PYTHONDONTWRITEBYTECODE is set (as on this project's
+# machines) each process would compile them again: about 60 ms of CPU per process start.
+# compileall writes the bytecode anyway, and rewrites only what changed.
+BYTECODE := $(BIN)/python -m compileall -q swarm world_server robot_agent
+
 $(STAMP): $(BIN)/python pyproject.toml setup.py swarm/_kernels.pyx
 	$(BIN)/python -m pip install --quiet -e '.[test]'
 	touch $(STAMP)
 
 venv: $(STAMP)
+	$(BYTECODE)
 
 demo: $(STAMP)
+	$(BYTECODE)
 	$(BIN)/swarm run
 
 lint: $(STAMP)
 	$(BIN)/ruff check swarm world_server robot_agent tests
 
 test: $(STAMP) lint deploy-deps
+	$(BYTECODE)
 	$(BIN)/python -m pytest -q
 
 test-fast: $(STAMP)
 	$(BIN)/python -m pytest -q -m unit
 
 bench: $(STAMP)
+	$(BYTECODE)
 	$(BIN)/swarm bench
 
 clean:
