@@ -317,7 +317,7 @@ def check_agent(log: RunLog, k: int) -> CheckResult:
     if skipped:
         notes.append(f"ticks the agent did not take up (no output: dead, frozen or left "
                      f"behind): {_ranges(skipped)}")
-    for t in taken:
+    for i, t in enumerate(taken):
         while restarts and t >= restarts[0][0]:
             first, resume = restarts.pop(0)
             if resume is None:
@@ -330,6 +330,9 @@ def check_agent(log: RunLog, k: int) -> CheckResult:
             else:
                 raise ReplayError(f"robot {k} resumed from a checkpoint of tick {resume} that "
                                   "the replay did not reach")
+        # the agent's process ends after this tick (killed, or the log stops): a kill
+        # between its cmd and its map snapshot leaves the cmd alone in the log
+        ends_here = i + 1 == len(taken) or bool(restarts and taken[i + 1] >= restarts[0][0])
         if t <= brain.last_tick:
             continue  # the agent answers a repeated sense with its earlier outputs
         try:
@@ -376,10 +379,13 @@ def check_agent(log: RunLog, k: int) -> CheckResult:
         cmd = brain.on_shares(received)
         if brain.snapshot_due(t, sense.final):
             snap = brain.snapshot(t, keyframe=sense.final)
-            if published or (own + "map", t) in st.outputs:
+            if (own + "map", t) in st.outputs or (published and not ends_here):
                 div = compare(own + "map", t, snap)
                 if div:
                     return result(div)
+            elif published:
+                notes.append(f"tick {t}: the cmd went out but not the map snapshot (the "
+                             "process ended in between); the snapshot is not compared")
         if published:
             div = compare(own + "cmd", t, cmd)
             if div:

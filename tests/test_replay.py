@@ -29,9 +29,9 @@ def real_run(tmp_path_factory) -> tuple[Path, dict]:
                           "--seed", "7")
 
 
-def copy_log(log: RunLog, dst: Path, change=None) -> None:
+def copy_log(log: RunLog, dst: Path, change=None, drop=None) -> None:
     """A copy of a run's raw wire channels, metadata and attachments; `change(topic, payload)`
-    may return a different payload for a message."""
+    may return a different payload for a message, and `drop(topic, payload)` leave it out."""
     channels = log.channels()
     with RunWriter(dst) as w:
         w.start(log.metadata())
@@ -41,6 +41,8 @@ def copy_log(log: RunLog, dst: Path, change=None) -> None:
         for name, data in log.attachments().items():
             w.attach(name, data)
         for topic, ns, payload in log.iter_raw():
+            if drop is not None and drop(topic, payload):
+                continue
             new = change(topic, payload) if change else None
             w.write_raw(topic, channels[topic][1], payload if new is None else new, ns)
 
@@ -94,6 +96,31 @@ def test_check_agent_finds_a_changed_sense(real_run, tmp_path):
     assert res.exit_code == 1, res.output
     assert f"DIVERGES at tick {div.tick}, {div.message} on {div.topic}" in res.output
     assert "field" in res.output
+
+
+@pytest.mark.net
+def test_check_agent_misses_a_map_snapshot_except_after_the_last_cmd(real_run, tmp_path):
+    """A map snapshot missing from the log is a divergence, unless the agent's process
+    ended right after that tick's cmd (a kill between the two, or the end of the log)."""
+    out, _ = real_run
+    log = open_run(out)
+    robot = 1
+    topic = f"/zenoh/robot/{robot}/map"
+    ticks = sorted(msgpack.unpackb(p, raw=False)["t"] for _, _, p in log.iter_raw(topic))
+    middle, last = ticks[len(ticks) // 2], ticks[-1]
+    for tick, ok in ((middle, False), (last, True)):
+        cut = tmp_path / f"cut-{tick}.mcap"
+        copy_log(log, cut, drop=lambda t, p, tick=tick: t == topic and
+                 msgpack.unpackb(p, raw=False)["t"] == tick)
+        result = check_agent(open_run(cut), robot)
+        assert result.ok == ok, result.describe()
+        if ok:
+            assert any(f"tick {tick}: the cmd went out but not the map snapshot" in n
+                       for n in result.notes)
+        else:
+            div = result.divergence
+            assert div is not None and (div.tick, div.topic, div.recorded) == (
+                middle, topic, "nothing")
 
 
 @pytest.mark.net
