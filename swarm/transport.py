@@ -477,7 +477,7 @@ _WAKE = b"\x00swarm-mailbox-wake:"  # a wake-up's payload prefix (never a msgpac
 
 def _wake_key(expr: str) -> str:
     """A key that the key expression `expr` matches, for the mailbox's own wake-ups."""
-    chunks = ["_mailbox_wake" if c in ("*", "**") or "*" in c else c for c in expr.split("/")]
+    chunks = ["_mailbox_wake" if "*" in c else c for c in expr.split("/")]
     return "/".join(chunks)
 
 
@@ -659,12 +659,6 @@ def roundtrip_benchmark(n: int = 1000, *, size: int = 64, shared_memory: bool = 
     Both sides use this module's helpers (BLOCK publisher, Mailbox). The child connects
     straight to this process's listening endpoint; no router is involved.
     """
-    import resource
-
-    def cpu_s() -> float:
-        r = resource.getrusage(resource.RUSAGE_SELF)  # every thread: zenoh's are the cost
-        return r.ru_utime + r.ru_stime
-
     listen = free_tcp_endpoint()
     prefix = f"swarm/bench-{os.getpid()}/"
     conf = zenoh_config(mode="peer", listen=[listen], shared_memory=shared_memory)
@@ -685,14 +679,14 @@ def roundtrip_benchmark(n: int = 1000, *, size: int = 64, shared_memory: bool = 
                 ping.put(payload)
                 pongs.get(2.0)
             samples = []
-            cpu0 = cpu_s()
+            cpu0 = time.process_time()  # every thread of the process: zenoh's are the cost
             for _ in range(n):
                 t0 = time.perf_counter()
                 ping.put(payload)
                 if pongs.get(2.0) is None:
                     raise TransportError("benchmark echo lost a message")
                 samples.append((time.perf_counter() - t0) * 1e6)
-            cpu = cpu_s() - cpu0
+            cpu = time.process_time() - cpu0
             ping.put(b"quit")
             child.wait(10)
         finally:
