@@ -215,7 +215,13 @@ class WorldServer:
 
     def wait_for_robots(self, presence: Presence) -> bool:
         if self.resumed:  # robots keep running while the world is away: no new joins needed
-            presence.wait_for(Keys.robot_alive_suffix(min(self.joined, default=0)), 2.0)
+            # their tokens come with the liveliness history, robot by robot: wait for every
+            # one that had joined (a robot taken for dead here is logged as a death)
+            with self._lock:
+                joined = sorted(self.joined)
+            deadline = time.monotonic() + 2.0
+            for r in joined:
+                presence.wait_for(Keys.robot_alive_suffix(r), max(0.0, deadline - time.monotonic()))
             return True
         deadline = time.monotonic() + self.join_timeout
         while not self.stop.is_set():
