@@ -68,6 +68,11 @@ def _bytes(name: str, v: Any, max_len: int = MAX_MESSAGE_BYTES) -> bytes:
 
 
 def _pose(name: str, v: Any) -> tuple[float, float, float]:
+    if type(v) is list and len(v) == 3:
+        x, y, th = v
+        if (type(x) is float and -1e6 <= x <= 1e6 and type(y) is float and -1e6 <= y <= 1e6
+                and type(th) is float and -10.0 <= th <= 10.0):
+            return (x, y, th)  # what the checks below return for it
     if not isinstance(v, list) or len(v) != 3:
         raise MessageError("shape", f"{name} must be [x, y, theta]")
     return (_float(f"{name}.x", v[0], -1e6, 1e6), _float(f"{name}.y", v[1], -1e6, 1e6),
@@ -83,6 +88,8 @@ def _list(name: str, v: Any, max_len: int) -> list:
 
 
 def _ids(name: str, v: Any) -> tuple[int, ...]:
+    if type(v) is list and not v:
+        return ()
     items = _list(name, v, MAX_ROBOTS)
     out = tuple(_int(f"{name}[{i}]", x, 0, MAX_ROBOTS - 1) for i, x in enumerate(items))
     if len(set(out)) != len(out):
@@ -102,6 +109,12 @@ def _field_names(cls: type) -> tuple[str, ...]:
 @functools.cache
 def _field_set(cls: type) -> frozenset[str]:
     return frozenset(_field_names(cls))
+
+
+@functools.cache
+def _wire_keys(cls: type) -> frozenset[str]:
+    """The keys of a well-formed encoded map: the fields, `v` and `type`."""
+    return _field_set(cls) | {"v", "type"}
 
 
 @dataclass(frozen=True)
@@ -141,11 +154,11 @@ class Message:
         if obj.get("type") != cls.TYPE:
             raise MessageError("wrong-type", f"type {obj.get('type')!r}, expected {cls.TYPE!r}")
         names = _field_set(cls)
-        extra = set(obj) - names - {"v", "type"}
-        if extra:
-            raise MessageError("shape", f"unexpected field {sorted(map(str, extra))[0]!r}")
-        missing = names - set(obj)
-        if missing:
+        if obj.keys() != _wire_keys(cls):  # else say which field is wrong
+            extra = set(obj) - names - {"v", "type"}
+            if extra:
+                raise MessageError("shape", f"unexpected field {sorted(map(str, extra))[0]!r}")
+            missing = names - set(obj)
             raise MessageError("shape", f"missing field {sorted(missing)[0]!r}")
         msg = cls(**cls._check({k: obj[k] for k in names}))
         if sender is not None and msg.origin() != sender:
@@ -221,6 +234,20 @@ class Neighbour:
     bearing: float  # [rad] in the sensing robot's body frame
 
 
+def _neighbour(i: int, n: Any) -> Neighbour:
+    """neighbours[i] of a sense: [id, range, bearing]."""
+    if type(n) is list and len(n) == 3:
+        j, rng, b = n
+        if (type(j) is int and 0 <= j < MAX_ROBOTS and type(rng) is float and 0.0 <= rng <= 1e6
+                and type(b) is float and -10.0 <= b <= 10.0):
+            return Neighbour(j, rng, b)  # what the checks below return for it
+    if not isinstance(n, list) or len(n) != 3:
+        raise MessageError("shape", f"neighbours[{i}] must be [id, range, bearing]")
+    return Neighbour(_int(f"neighbours[{i}].id", n[0], 0, MAX_ROBOTS - 1),
+                     _float(f"neighbours[{i}].range", n[1], 0.0, 1e6),
+                     _float(f"neighbours[{i}].bearing", n[2], -10.0, 10.0))
+
+
 @dataclass(frozen=True)
 class Sense(Message):
     """World -> agent k at tick t: odometry pose in M_k, laser, neighbours, contact, and
@@ -250,15 +277,10 @@ class Sense(Message):
         if len(raw) % 4 or not raw:
             raise MessageError("shape", "ranges must be float32 values")
         ranges = np.frombuffer(raw, dtype="<f4")
-        if not np.all(np.isfinite(ranges)) or np.any(ranges < 0):
+        if not (ranges.min() >= 0 and ranges.max() < np.inf):  # a NaN fails both
             raise MessageError("value", "ranges must be finite and >= 0")
-        nbs = []
-        for i, n in enumerate(_list("neighbours", d["neighbours"], MAX_ROBOTS)):
-            if not isinstance(n, list) or len(n) != 3:
-                raise MessageError("shape", f"neighbours[{i}] must be [id, range, bearing]")
-            nbs.append(Neighbour(_int(f"neighbours[{i}].id", n[0], 0, MAX_ROBOTS - 1),
-                                 _float(f"neighbours[{i}].range", n[1], 0.0, 1e6),
-                                 _float(f"neighbours[{i}].bearing", n[2], -10.0, 10.0)))
+        nbs = [_neighbour(i, n) for i, n in
+               enumerate(_list("neighbours", d["neighbours"], MAX_ROBOTS))]
         return {"t": _int("t", d["t"], 0, 1 << 40), "robot": _int("robot", d["robot"], 0,
                                                                    MAX_ROBOTS - 1),
                 "pose": _pose("pose", d["pose"]), "ranges": ranges, "neighbours": tuple(nbs),

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import dataclasses
+import math
 
 import msgpack
 import numpy as np
@@ -11,7 +12,7 @@ from hypothesis import given
 from hypothesis import settings as hsettings
 from hypothesis import strategies as st
 
-from swarm import codec
+from swarm import codec, messages
 from swarm.errors import MessageError
 from swarm.keys import PROTOCOL_VERSION
 from swarm.messages import (
@@ -273,3 +274,67 @@ def test_random_field_values_only_raise_message_error(case):
         cls.decode(data)
     except MessageError:
         pass
+
+
+# -- the decoders' quick paths agree with the field checks ---------------------------------
+# `_pose` and `_neighbour` accept the common case (floats and ints of the right types, in
+# range) without the general checks; these are those checks, as they were before.
+
+def _reference_pose(v):
+    if not isinstance(v, list) or len(v) != 3:
+        raise MessageError("shape", "pose must be [x, y, theta]")
+    return (messages._float("x", v[0], -1e6, 1e6), messages._float("y", v[1], -1e6, 1e6),
+            messages._float("theta", v[2], -10.0, 10.0))
+
+
+def _reference_neighbour(n):
+    if not isinstance(n, list) or len(n) != 3:
+        raise MessageError("shape", "neighbour must be [id, range, bearing]")
+    return Neighbour(messages._int("id", n[0], 0, messages.MAX_ROBOTS - 1),
+                     messages._float("range", n[1], 0.0, 1e6),
+                     messages._float("bearing", n[2], -10.0, 10.0))
+
+
+def _outcome(f, *args):
+    try:
+        out = f(*args)
+    except MessageError as err:
+        return ("refused", err.reason)
+    return ("ok", out, [type(x) for x in dataclasses.astuple(out)]
+            if dataclasses.is_dataclass(out) else [type(x) for x in out])
+
+
+def _edges(lo, hi):
+    """Values at, just inside and just outside [lo, hi], and of the wrong kinds."""
+    inside = [lo, hi, (lo + hi) / 2, math.nextafter(lo, hi), math.nextafter(hi, lo)]
+    outside = [math.nextafter(lo, -math.inf), math.nextafter(hi, math.inf), lo - 1e7,
+               hi * 10 + 1, math.nan, math.inf, -math.inf]
+    return inside + outside + [int(lo), int(hi), True, None, "1"]
+
+
+POS, ANG, RANGE = _edges(-1e6, 1e6), _edges(-10.0, 10.0), _edges(0.0, 1e6)
+IDS = [0, 1, 4095, 4096, -1, 2 ** 70, True, False, 3.0, None]
+ODD_ROWS = [None, 3, [], [1.0, 2.0], [1.0, 2.0, 3.0, 4.0], (1.0, 2.0, 3.0), "abc"]
+
+
+def test_quick_pose_check_agrees_with_the_field_checks():
+    for row in [[x, y, th] for x in POS for y in POS for th in ANG] + ODD_ROWS:
+        assert _outcome(messages._pose, "pose", row) == _outcome(_reference_pose, row), row
+
+
+def test_quick_neighbour_check_agrees_with_the_field_checks():
+    for row in [[j, r, b] for j in IDS for r in RANGE for b in ANG] + ODD_ROWS:
+        assert _outcome(messages._neighbour, 0, row) == _outcome(_reference_neighbour, row), row
+
+
+@hsettings(max_examples=200, deadline=None)
+@given(st.lists(st.floats(width=32, allow_nan=True, allow_infinity=True), min_size=1,
+                max_size=20))
+def test_sense_ranges_check_refuses_exactly_the_nonfinite_and_negative(values):
+    ranges = np.array(values, "<f4")
+    bad = not np.all(np.isfinite(ranges)) or np.any(ranges < 0)
+    data = pack({**wire(SENSE), "ranges": ranges.tobytes()})
+    if bad:
+        refused(Sense, data, "value")
+    else:
+        assert np.array_equal(Sense.decode(data).ranges, ranges)
