@@ -238,6 +238,10 @@ def world(mode, connect, run_id, zenoh_config, config_file, world, robots, itera
 @click.option("--join-timeout", type=float, default=60.0, show_default=True)
 def agent(mode, connect, run_id, zenoh_config, robot, checkpoint_dir, join_timeout) -> None:
     """One robot agent: its own maps, IAS-SS steering, shares with robots in range."""
+    # numpy.random imports `secrets`, so hashlib, whose OpenSSL backend maps libcrypto:
+    # 3.3 MB resident in an agent that hashes nothing (measured in /proc/PID/smaps).
+    # Without it hashlib uses CPython's built-in implementations.
+    sys.modules.setdefault("_hashlib", None)  # type: ignore[assignment]
     from robot_agent.agent import JoinError, run_agent
 
     if checkpoint_dir:

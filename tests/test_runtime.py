@@ -198,6 +198,10 @@ def test_ctrl_c_leaves_no_process_and_a_readable_log(tmp_path):
         else:
             pytest.fail("the run did not get going")
         pids = json.loads((out / "processes.json").read_text())["children"]
+        # while it runs: no agent maps OpenSSL's libcrypto (3.3 MB resident that numpy.random
+        # would bring in through hashlib; `swarm agent` keeps hashlib on its built-ins)
+        crypto = [name for name in ("robot-0", "robot-1", "robot-2")
+                  if "libcrypto" in Path(f"/proc/{pids[name]}/maps").read_text()]
         proc.send_signal(signal.SIGINT)
         _, err = proc.communicate(timeout=60)
     finally:
@@ -206,6 +210,7 @@ def test_ctrl_c_leaves_no_process_and_a_readable_log(tmp_path):
     assert proc.returncode == 130, err.decode()[-2000:]
     time.sleep(0.5)
     assert not [n for n, pid in pids.items() if _alive(pid)]
+    assert not crypto, f"{crypto} map libcrypto"
     with open(out / "run.mcap", "rb") as f:
         reader = make_reader(f)
         assert reader.get_summary() is not None
