@@ -166,7 +166,9 @@ class RobotBrain:
             by_sender.setdefault(share.sender, []).append(share)
         for sender in sorted(by_sender):
             link = self.links.setdefault(sender, delta.PeerLink())
-            chosen = None
+            # one peer's decoded map at a time: the previous one is let go before the next
+            # decode (a whole map's arrays at 20 robots, a few MB of the agent's peak)
+            chosen = decoded = tiles = None
             base_missing = False
             for share in by_sender[sender]:
                 if chosen is not None:
