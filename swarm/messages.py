@@ -414,6 +414,36 @@ class RobotTruth:
     collided: bool
 
 
+def _robot_truth(i: int, r: Any) -> RobotTruth:
+    """robots[i] of a truth: [id, x, y, theta, alive, sector, collided]."""
+    if type(r) is list and len(r) == 7:
+        k, x, y, th, alive, sector, collided = r
+        if (type(k) is int and 0 <= k < MAX_ROBOTS and type(x) is float and math.isfinite(x)
+                and type(y) is float and math.isfinite(y) and type(th) is float
+                and math.isfinite(th) and type(alive) is bool and type(sector) is int
+                and -1 <= sector <= 1 << 20 and type(collided) is bool):
+            return RobotTruth(k, x, y, th, alive, sector, collided)  # as the checks below
+    if not isinstance(r, list) or len(r) != 7:
+        raise MessageError("shape", f"robots[{i}] must have 7 fields")
+    return RobotTruth(_int("id", r[0], 0, MAX_ROBOTS - 1), _float("x", r[1]), _float("y", r[2]),
+                      _float("theta", r[3]), _bool("alive", r[4]),
+                      _int("sector", r[5], -1, 1 << 20), _bool("collided", r[6]))
+
+
+def _start(i: int, s: Any) -> tuple[int, float, float, float]:
+    """starts[i] of a truth: [id, x, y, theta] in W."""
+    if type(s) is list and len(s) == 4:
+        k, x, y, th = s
+        if (type(k) is int and 0 <= k < MAX_ROBOTS and type(x) is float and math.isfinite(x)
+                and type(y) is float and math.isfinite(y) and type(th) is float
+                and math.isfinite(th)):
+            return (k, x, y, th)  # as the checks below
+    if not isinstance(s, list) or len(s) != 4:
+        raise MessageError("shape", f"starts[{i}] must be [id, x, y, theta]")
+    return (_int("id", s[0], 0, MAX_ROBOTS - 1), _float("x", s[1]), _float("y", s[2]),
+            _float("theta", s[3]))
+
+
 @dataclass(frozen=True)
 class Truth(Message):
     """World -> recorder at tick t: ground truth of every robot and the radio links."""
@@ -433,20 +463,9 @@ class Truth(Message):
 
     @classmethod
     def _check(cls, d):
-        robots = []
-        for i, r in enumerate(_list("robots", d["robots"], MAX_ROBOTS)):
-            if not isinstance(r, list) or len(r) != 7:
-                raise MessageError("shape", f"robots[{i}] must have 7 fields")
-            robots.append(RobotTruth(_int("id", r[0], 0, MAX_ROBOTS - 1), _float("x", r[1]),
-                                     _float("y", r[2]), _float("theta", r[3]),
-                                     _bool("alive", r[4]), _int("sector", r[5], -1, 1 << 20),
-                                     _bool("collided", r[6])))
-        starts = []
-        for i, s in enumerate(_list("starts", d["starts"], MAX_ROBOTS)):
-            if not isinstance(s, list) or len(s) != 4:
-                raise MessageError("shape", f"starts[{i}] must be [id, x, y, theta]")
-            starts.append((_int("id", s[0], 0, MAX_ROBOTS - 1), _float("x", s[1]),
-                           _float("y", s[2]), _float("theta", s[3])))
+        robots = [_robot_truth(i, r) for i, r in
+                  enumerate(_list("robots", d["robots"], MAX_ROBOTS))]
+        starts = [_start(i, s) for i, s in enumerate(_list("starts", d["starts"], MAX_ROBOTS))]
         links = []
         for i, pair in enumerate(_list("links", d["links"], MAX_ROBOTS * 64)):
             if not isinstance(pair, list) or len(pair) != 2:

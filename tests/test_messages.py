@@ -317,6 +317,38 @@ IDS = [0, 1, 4095, 4096, -1, 2 ** 70, True, False, 3.0, None]
 ODD_ROWS = [None, 3, [], [1.0, 2.0], [1.0, 2.0, 3.0, 4.0], (1.0, 2.0, 3.0), "abc"]
 
 
+def _reference_robot_truth(r):
+    if not isinstance(r, list) or len(r) != 7:
+        raise MessageError("shape", "robot must have 7 fields")
+    return RobotTruth(messages._int("id", r[0], 0, messages.MAX_ROBOTS - 1),
+                      messages._float("x", r[1]), messages._float("y", r[2]),
+                      messages._float("theta", r[3]), messages._bool("alive", r[4]),
+                      messages._int("sector", r[5], -1, 1 << 20),
+                      messages._bool("collided", r[6]))
+
+
+def _reference_start(s):
+    if not isinstance(s, list) or len(s) != 4:
+        raise MessageError("shape", "start must be [id, x, y, theta]")
+    return (messages._int("id", s[0], 0, messages.MAX_ROBOTS - 1), messages._float("x", s[1]),
+            messages._float("y", s[2]), messages._float("theta", s[3]))
+
+
+def test_quick_truth_rows_agree_with_the_field_checks():
+    finite = [0.0, -0.0, 1e300, -1e300, 2.5, 3, math.nan, math.inf, -math.inf, True, None, "1"]
+    flags = [True, False, 0, 1, None]
+    sectors = [-1, 0, 1 << 20, (1 << 20) + 1, -2, 3.0, True]
+    rows = [[k, x, 2.0, th, a, sec, c] for k in IDS for x in finite for th in finite[:4]
+            for a in flags[:3] for sec in sectors for c in flags[:3:2]]
+    rows += [[0, 1.0, y, 0.5, True, 0, False] for y in finite]
+    rows += [[0, 1.0, 2.0, 0.5, a, 0, c] for a in flags for c in flags]
+    for row in rows + ODD_ROWS + [[0, 1.0, 2.0, 0.5, True, 0, False, 1]]:
+        assert _outcome(messages._robot_truth, 0, row) == _outcome(_reference_robot_truth, row), row
+    for row in [[k, x, y, th] for k in IDS for x in finite for y in finite[:4] for th in finite] \
+            + ODD_ROWS:
+        assert _outcome(messages._start, 0, row) == _outcome(_reference_start, row), row
+
+
 def test_quick_pose_check_agrees_with_the_field_checks():
     for row in [[x, y, th] for x in POS for y in POS for th in ANG] + ODD_ROWS:
         assert _outcome(messages._pose, "pose", row) == _outcome(_reference_pose, row), row
