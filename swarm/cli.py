@@ -746,13 +746,18 @@ def _number_list(name: str, text: str | None, kind=int) -> tuple | None:
               help="Log each trial's Foxglove topics too; without, trials keep the wire "
                    "channels only (all the tables read, 2.5x smaller files; `swarm log views` "
                    "adds the topics to one trial's log).")
+@click.option("--zygote/--no-zygote", default=True, show_default=True,
+              help="Fork every trial's processes from one interpreter that has loaded "
+                   "their modules, instead of starting a fresh interpreter for each: the "
+                   "same runs and figures, 0.15-0.25 s less CPU per process (`all` starts "
+                   "about 1800).")
 @click.option("--robot-counts", default=None, hidden=True, help="integration suite counts")
 @click.option("--radii", default=None, hidden=True, help="radius suite radii [m]")
 @click.option("--radius-robots", type=click.IntRange(1, 64), default=None, hidden=True)
 @click.option("--map-robots", type=click.IntRange(1, 64), default=None, hidden=True)
 @click.option("--fig11-robots", type=click.IntRange(1, 64), default=None, hidden=True)
 def experiment(suite, trials, iterations, jobs, world, overrides, out, timeout, quiet, views,
-               robot_counts, radii, radius_robots, map_robots, fig11_robots) -> None:
+               zygote, robot_counts, radii, radius_robots, map_robots, fig11_robots) -> None:
     """Run the paper's experiments and write OUT/report.md beside the paper's numbers.
 
     SUITE: strategy (Table 2, Figures 9-10), integration (Tables 3-8), radius (Table 9),
@@ -774,7 +779,7 @@ def experiment(suite, trials, iterations, jobs, world, overrides, out, timeout, 
         result = exp.run_experiment(suite, scale=exp.Scale(**changes), world=world,
                                     overrides=list(overrides), out=out, jobs=jobs,
                                     timeout=timeout, progress=not quiet, echo=click.echo,
-                                    views=views)
+                                    views=views, zygote=zygote)
     except exp.ExperimentError as exc:
         raise SwarmError(str(exc)) from None
     except exp.Interrupted:

@@ -726,12 +726,15 @@ def run_experiment(suite: str, *, scale: Scale = Scale(), world: str | None = No
                    overrides: Sequence[str] = (), out: Path | None = None, jobs: int = 1,
                    timeout: float | None = None, progress: bool = True,
                    echo: Callable[[str], None] = print,
-                   run_fn: RunFn = _default_run, views: bool = False) -> ExperimentResult:
+                   run_fn: RunFn = _default_run, views: bool = False,
+                   zygote: bool = True) -> ExperimentResult:
     """Plan, run (or reuse), tabulate and report a suite; writes OUT/trials.csv,
     OUT/stats.json, OUT/report.md and OUT/*.png.
 
     Trials log the wire channels only unless `views` (everything the tables and figures
-    read; `swarm log views` adds the Foxglove topics to any trial's log afterwards)."""
+    read; `swarm log views` adds the Foxglove topics to any trial's log afterwards).
+    With `zygote`, every trial's processes are forked from one interpreter that has loaded
+    their modules (`swarm.zygote`), instead of each starting a fresh one: the same runs."""
     import datetime
     import os
     import platform
@@ -754,9 +757,18 @@ def run_experiment(suite: str, *, scale: Scale = Scale(), world: str | None = No
     def limit(s: Settings) -> float:
         return timeout or default_timeout(s)
 
-    outcomes = execute(trials, out, jobs=jobs, progress=progress, echo=echo,
-                       run_fn=lambda s, launch: run_fn(s, _trial_launch(launch, limit(s),
-                                                                        views)))
+    from swarm.zygote import LazyZygote
+
+    spawner = LazyZygote() if zygote else None  # started by the first real launch
+    try:
+        outcomes = execute(trials, out, jobs=jobs, progress=progress, echo=echo,
+                           run_fn=lambda s, launch: run_fn(s, _trial_launch(
+                               launch, limit(s), views, spawner)))
+    finally:
+        if spawner is not None:
+            spawner.close()
+    if spawner is not None and spawner.error:
+        echo(f"{spawner.error}: every process started a fresh interpreter instead")
     run_phase = time.monotonic() - started
     rows = [trial_row(t, outcomes[t.key], out) for t in trials]
     write_csv(rows, out / "trials.csv")
@@ -773,6 +785,8 @@ def run_experiment(suite: str, *, scale: Scale = Scale(), world: str | None = No
                   for k, v in scale.__dict__.items()},
         "paper_scale": scale.trials >= 10 and scale.iterations >= 1000,
         "base_seed": base.seed, "overrides": list(overrides), "world": world, "jobs": jobs,
+        "zygote": "off" if spawner is None else (
+            spawner.error or ("used" if spawner.zygote is not None else "not needed")),
         "settings": base.to_dict(),
         "trials": len(trials), "distinct_runs": distinct, "ran": len(ran),
         "reused": len(outcomes) - len(ran), "failed": failed,
@@ -796,10 +810,11 @@ def run_experiment(suite: str, *, scale: Scale = Scale(), world: str | None = No
                             meta["reused"], failed)
 
 
-def _trial_launch(launch: Any, seconds: float, views: bool = False) -> Any:
-    """A trial's launch options: its wall limit (unless one is set), its views, and no
-    checkpoints (a trial restarts no process; a failed one is run again from the start)."""
+def _trial_launch(launch: Any, seconds: float, views: bool = False, zygote: Any = None) -> Any:
+    """A trial's launch options: its wall limit (unless one is set), its views, its
+    zygote, and no checkpoints (a trial restarts no process; a failed one is run again
+    from the start)."""
     import dataclasses
 
     return dataclasses.replace(launch, timeout=launch.timeout or seconds, views=views,
-                               checkpoints=False)
+                               checkpoints=False, zygote=zygote)

@@ -89,7 +89,7 @@ def parse_faults(specs: dict[str, list[str]], robots: int) -> list[Fault]:
 @dataclass
 class Child:
     name: str
-    proc: subprocess.Popen
+    proc: Any  # subprocess.Popen, or a swarm.zygote.ZygoteProcess
     log: IO[bytes]
 
 
@@ -116,6 +116,10 @@ class Launch:
     # restarted process resumes; a run with planned restarts always has them. Experiments
     # go without: an agent's is 7 MB at 5 robots, 9 % of its CPU, and never read there
     checkpoints: bool = True
+    # a `swarm.zygote.Zygote` to fork the children from, instead of a fresh interpreter
+    # each (`swarm experiment` shares one among its trials: 0.15-0.25 s of CPU less per
+    # process); None: `python -m swarm ...`, which `swarm bench` and `swarm chaos` expect
+    zygote: Any = None
 
 
 RUN_FILES = ("summary.json", "maps.png", "processes.json", "config.json", "router.ready",
@@ -173,9 +177,19 @@ class Launcher:
         env = dict(os.environ)
         env.update(self.o.env)
         env.setdefault("PYTHONUNBUFFERED", "1")
-        proc = subprocess.Popen([sys.executable, "-m", "swarm", *args], stdout=log,
-                                stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL, env=env,
-                                start_new_session=True)
+        proc = None
+        if self.o.zygote is not None and not self.o.zygote.lost:
+            from swarm.zygote import ZygoteError
+
+            try:
+                proc = self.o.zygote.spawn(args, log=self.logs / f"{name}.log", env=env)
+            except ZygoteError as exc:  # a dead zygote costs the run nothing but time
+                log.write(f"swarm run: {exc}; {name} starts a fresh interpreter\n".encode())
+                log.flush()
+        if proc is None:
+            proc = subprocess.Popen([sys.executable, "-m", "swarm", *args], stdout=log,
+                                    stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL,
+                                    env=env, start_new_session=True)
         child = Child(name, proc, log)
         self.children[name] = child
         return child

@@ -515,6 +515,18 @@ def _section_radius(rad: dict[str, Any], paper: dict[str, Any], meta: dict[str, 
     return lines
 
 
+def _zygote_text(state: str) -> str:
+    """How the call started its trials' processes (`swarm experiment --zygote`)."""
+    if state == "used":
+        return ("forked from one zygote that had loaded their modules (`--zygote`), each in "
+                "its own session with its own log and Zenoh session")
+    if state == "off":
+        return "each a fresh interpreter (`--no-zygote`)"
+    if state == "not needed":
+        return "none started (every run was reused)"
+    return f"each a fresh interpreter ({state})"
+
+
 def write_report(out: Path, stats: dict[str, Any], rows: Sequence[dict[str, Any]],
                  meta: dict[str, Any]) -> Path:
     """OUT/report.md and its PNGs from the statistics and the run's facts."""
@@ -558,6 +570,7 @@ def write_report(out: Path, stats: dict[str, Any], rows: Sequence[dict[str, Any]
               f"{f2(meta['run_wall_mean_s'])} s per run; every run of the suite when it ran: "
               f"sum {meta['all_runs_wall_sum_s']:.0f} s); whole call {meta['total_s']:.0f} s "
               "up to this report",
+              *([f"- processes: {_zygote_text(meta['zygote'])}"] if "zygote" in meta else []),
               f"- base seed {meta['base_seed']}, trial i seeded from (base seed, i); "
               f"settings changed by --set: {', '.join(meta['overrides']) or 'none'}", ""]
     if "strategy" in stats:

@@ -1,0 +1,170 @@
+"""The zygote (`swarm.zygote`): real forked processes, their exits, sessions, logs and
+environment, and the launcher's fallback to fresh interpreters."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import time
+from pathlib import Path
+
+import pytest
+
+from swarm import launcher as launcher_mod
+from swarm.launcher import Launch, Launcher
+from swarm.settings import Settings
+from swarm.transport import free_tcp_endpoint
+from swarm.zygote import LazyZygote, Zygote, ZygoteError
+
+pytestmark = pytest.mark.net
+
+
+@pytest.fixture(scope="module")
+def zygote():
+    z = Zygote()
+    yield z
+    z.close()
+
+
+def _env(**extra: str) -> dict[str, str]:
+    env = dict(os.environ)
+    env.update(extra)
+    return env
+
+
+def _router(zygote: Zygote, tmp_path: Path, name: str = "router"):
+    ready = tmp_path / f"{name}.ready"
+    proc = zygote.spawn(["router", "--listen", free_tcp_endpoint(), "--ready-file", str(ready)],
+                        log=tmp_path / f"{name}.log", env=_env())
+    deadline = time.monotonic() + 20
+    while not ready.exists():
+        assert proc.poll() is None, (tmp_path / f"{name}.log").read_text()
+        assert time.monotonic() < deadline, "the forked router never listened"
+        time.sleep(0.02)
+    return proc
+
+
+def test_a_child_runs_the_swarm_command_line_into_its_own_log(zygote, tmp_path):
+    log = tmp_path / "settings.log"
+    proc = zygote.spawn(["settings"], log=log, env=_env())
+    assert proc.wait(30) == 0
+    text = log.read_text()
+    assert "radius" in text and "delta" in text  # `swarm settings` lists every setting
+
+
+def test_exit_codes_are_the_commands_own(zygote, tmp_path):
+    log = tmp_path / "bad.log"
+    proc = zygote.spawn(["run", "--robots", "0"], log=log, env=_env())
+    assert proc.wait(30) == 2  # a bad flag: click's usage error
+    assert "--robots" in log.read_text()
+
+
+def test_the_environment_is_the_requests(zygote, tmp_path):
+    # SWARM_PROFILE_DIR makes `swarm` write a cProfile dump named by its arguments
+    prof = tmp_path / "prof"
+    proc = zygote.spawn(["settings"], log=tmp_path / "p.log", env=_env(SWARM_PROFILE_DIR=str(prof)))
+    assert proc.wait(30) == 0
+    assert [p.name for p in prof.iterdir()] == [f"settings-{proc.pid}.prof"]
+    proc = zygote.spawn(["settings"], log=tmp_path / "q.log",
+                        env={k: v for k, v in _env().items() if k != "SWARM_PROFILE_DIR"})
+    assert proc.wait(30) == 0 and len(list(prof.iterdir())) == 1
+
+
+def test_a_child_is_in_its_own_session_and_dies_by_signal(zygote, tmp_path):
+    proc = _router(zygote, tmp_path)
+    try:
+        assert os.getsid(proc.pid) == proc.pid  # a Ctrl-C at the terminal never reaches it
+        assert os.getsid(proc.pid) != os.getsid(0)
+        with open(f"/proc/{proc.pid}/stat") as f:
+            ppid = int(f.read().rsplit(")", 1)[1].split()[1])
+        assert ppid == zygote.proc.pid
+        with pytest.raises(subprocess.TimeoutExpired):
+            proc.wait(0.3)
+        assert proc.poll() is None
+    finally:
+        proc.kill()
+    assert proc.wait(10) == -signal.SIGKILL
+    assert proc.poll() == -signal.SIGKILL
+    proc.send_signal(signal.SIGKILL)  # no-op once it has exited (its pid may be reused)
+
+
+def test_a_router_forked_twice_serves_sigint_like_a_fresh_one(zygote, tmp_path):
+    a, b = _router(zygote, tmp_path, "a"), _router(zygote, tmp_path, "b")
+    assert a.pid != b.pid
+    for p in (a, b):
+        p.send_signal(signal.SIGINT)
+    assert a.wait(10) == 0 and b.wait(10) == 0
+
+
+def test_bad_preloads_and_threads_are_refused(tmp_path):
+    with pytest.raises(ZygoteError, match="no_such_module"):
+        Zygote(("no_such_module",))
+    # a module that starts a thread at import: a fork would copy whatever lock it holds
+    (tmp_path / "starts_a_thread.py").write_text(
+        "import threading, time\nthreading.Thread(target=time.sleep, args=(60,), "
+        "daemon=True).start()\n")
+    with pytest.raises(ZygoteError, match="2 threads"):
+        Zygote(("starts_a_thread",), env=_env(PYTHONPATH=str(tmp_path)))
+
+
+def test_children_outlive_a_closed_zygote_and_their_exit_is_still_seen(tmp_path):
+    z = Zygote()
+    proc = _router(z, tmp_path)
+    z.close()
+    assert z.proc.poll() is not None and z.lost
+    assert proc.poll() is None  # still running, now nobody's child
+    with pytest.raises(ZygoteError):
+        z.spawn(["settings"], log=tmp_path / "x.log", env=_env())
+    os.kill(proc.pid, signal.SIGKILL)
+    assert proc.wait(10) == 255  # gone; its status went to whoever reaped it
+
+
+def test_lazy_zygote_starts_on_first_spawn_and_a_failed_one_is_lost(tmp_path):
+    lazy = LazyZygote()
+    assert lazy.zygote is None and not lazy.lost
+    try:
+        assert lazy.spawn(["settings"], log=tmp_path / "s.log", env=_env()).wait(30) == 0
+        assert lazy.zygote is not None
+    finally:
+        lazy.close()
+    broken = LazyZygote(("no_such_module",))
+    with pytest.raises(ZygoteError, match="could not start"):
+        broken.spawn(["settings"], log=tmp_path / "t.log", env=_env())
+    assert broken.lost
+
+
+def test_the_launcher_falls_back_to_a_fresh_interpreter(tmp_path):
+    broken = LazyZygote(("no_such_module",))
+    with pytest.raises(ZygoteError):
+        broken.spawn(["settings"], log=tmp_path / "t.log", env=_env())
+    la = Launcher(Settings(), Launch(out=tmp_path, run_id="t", zygote=broken))
+    child = la.spawn("settings", ["settings"])
+    assert isinstance(child.proc, subprocess.Popen) and child.proc.wait(30) == 0
+    child.log.close()
+
+
+def _run(tmp_path: Path, name: str, zygote) -> dict:
+    s = Settings(robots=2, iterations=60, seed=3)
+    code, summary = launcher_mod.run(s, Launch(
+        out=tmp_path / name, run_id=f"zy-{name}-{os.getpid()}", quiet=True, progress=False,
+        draw_maps=False, views=False, checkpoints=False, zygote=zygote, timeout=120))
+    assert code == 0 and summary is not None
+    return summary
+
+
+def test_a_run_through_the_zygote_is_the_same_run(tmp_path):
+    """Same settings and seed: the same figures, tick for tick, with forked children as
+    with fresh interpreters; the children are the zygote's, each in its own session."""
+    with Zygote() as z:
+        forked = _run(tmp_path, "forked", z)
+        pids = json.loads((tmp_path / "forked" / "processes.json").read_text())["children"]
+        assert set(pids) == {"router", "recorder", "world", "robot-0", "robot-1"}
+    fresh = _run(tmp_path, "fresh", None)
+    for key in ("robots", "team", "curves", "iterations", "rejected_messages"):
+        assert forked[key] == fresh[key], key
+    assert forked["iterations"] == 60
+    for name in pids:  # every child exited cleanly (no traceback in its log)
+        text = (tmp_path / "forked" / "logs" / f"{name}.log").read_text()
+        assert "Traceback" not in text, (name, text)
