@@ -1,9 +1,11 @@
 """`swarm run`: start router, recorder, world server and one agent per robot, as processes.
 
-Every child is a fresh interpreter (`python -m swarm ...`, never a fork after Zenoh is
-open) in its own session, so a Ctrl-C reaches only the launcher, which then stops the
-children in order: agents and world first, then the recorder (which finishes the MCAP),
-the router last. Afterwards `summary.json`, `maps.png` and the table come from the MCAP.
+Every child is a fresh interpreter (`python -m swarm ...`), or with `Launch.zygote` a
+fork of a zygote that has loaded the modules but opened no Zenoh session (`swarm.zygote`,
+which `swarm experiment` uses), never a fork after Zenoh is open. Each is in its own
+session, so a Ctrl-C reaches only the launcher, which then stops the children in order:
+agents and world first, then the recorder (which finishes the MCAP), the router last.
+Afterwards `summary.json`, `maps.png` and the table come from the MCAP.
 """
 
 from __future__ import annotations

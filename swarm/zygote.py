@@ -317,6 +317,9 @@ def _serve(conn: Connection) -> dict[str, Any] | None:
                 _send(conn, ("started", n, str(exc)))
                 continue
             if pid == 0:
+                import gc
+
+                gc.enable()
                 signal.set_wakeup_fd(-1)
                 signal.signal(signal.SIGCHLD, signal.SIG_DFL)
                 signal.signal(signal.SIGINT, signal.default_int_handler)
@@ -346,7 +349,46 @@ def _become(req: dict[str, Any]) -> None:
     sys.argv = ["swarm", *req["args"]]
     from swarm.cli import main
 
-    main()
+    try:
+        main()
+        code = 0
+    except SystemExit as exc:
+        code = _exit_code(exc.code)
+    except BaseException:  # noqa: BLE001 - as the interpreter would: traceback, code 1
+        sys.excepthook(*sys.exc_info())
+        code = 1
+    _exit(code)
+
+
+def _exit_code(code: object) -> int:
+    """`sys.exit(code)`'s exit status, as the interpreter computes it."""
+    if code is None:
+        return 0
+    if isinstance(code, int):
+        return code & 0xFF
+    print(code, file=sys.stderr)
+    return 1
+
+
+def _exit(code: int) -> None:
+    """End a forked child as the interpreter's exit would, without tearing down its
+    modules: a fork's teardown writes to nearly every page it shares with the zygote
+    (reference counts), so each is copied only to be freed. What a command leaves to the
+    exit still happens: non-daemon threads are joined, atexit functions run (logging's
+    flush among them) and the standard streams are flushed."""
+    import atexit
+    import threading
+
+    for t in threading.enumerate():
+        if t is not threading.main_thread() and not t.daemon:
+            t.join()
+    atexit._run_exitfuncs()
+    for stream in (sys.stdout, sys.stderr):
+        try:
+            stream.flush()
+        except (OSError, ValueError):
+            pass
+    os._exit(code)
 
 
 def main(argv: list[str]) -> None:
@@ -354,8 +396,13 @@ def main(argv: list[str]) -> None:
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # the launcher stops us by closing conn
     # as `swarm agent` does: hashlib without OpenSSL's libcrypto (3.3 MB in each child)
     sys.modules.setdefault("_hashlib", None)  # type: ignore[assignment]
+    import gc
     import importlib
 
+    # Python's advice for a fork without exec (gc.freeze): no collection leaves holes in
+    # the shared pages while loading, and the loaded objects are moved out of the
+    # collector's reach, so a child's collections do not write to (and copy) their pages
+    gc.disable()
     try:
         for name in filter(None, argv[1].split(",") if len(argv) > 1 else ()):
             importlib.import_module(name)
@@ -365,6 +412,7 @@ def main(argv: list[str]) -> None:
     if _threads() != 1:
         conn.send(("error", f"{_threads()} threads after loading the modules"))
         return
+    gc.freeze()
     conn.send(("ready", os.getpid()))
     req = _serve(conn)
     if req is not None:
