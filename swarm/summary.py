@@ -79,10 +79,14 @@ def load(log: RunLog, *, curves: bool = True) -> RunData:
     topics = [t for t in log.topics() if t.startswith("/zenoh/") and
               (t.endswith("/map") or t.endswith("/status") or t in
                ("/zenoh/world/truth", "/zenoh/world/events"))]
+    truths: set[int] = set()  # a resumed world puts its last tick's truth again
     for topic, _ns, payload in log.iter_raw(topics=topics):
         try:
             if topic == "/zenoh/world/truth":
-                _truth(data, Truth.decode(payload))
+                truth = Truth.decode(payload)
+                if truth.t not in truths:
+                    truths.add(truth.t)
+                    _truth(data, truth)
             elif topic == "/zenoh/world/events":
                 data.events.append(Event.decode(payload))
             elif topic.endswith("/status"):

@@ -92,6 +92,20 @@ def test_world_killed_and_restarted_resumes_the_clock(tmp_path):
     # the clock went on from where it was: one truth per tick, none missing
     ticks = sorted({json.loads(json.dumps(t)) for t in _truth_ticks(out)})
     assert ticks == list(range(260))
+    # the checkpoint keeps the last tick's truth, which a resumed world puts again: the
+    # killed world's last put may never have left its queue (seen once in `make test`:
+    # tick 122 missing after a kill at 120); the summary counts each tick once
+    import pickle
+
+    from swarm.atomic import SlotFile
+    from swarm.messages import Truth
+
+    (ckpt,) = (out / "checkpoints").glob("*-world.ckpt")
+    assert Truth.decode(pickle.loads(SlotFile.read(ckpt))["truth"]).t == 259
+    resumed_at = next(e[0] for e in summary["faults"]["events"] if e[1] == "resume")
+    logged = _truth_ticks(out)
+    repeats = sorted(t for t in set(logged) if logged.count(t) > 1)
+    assert repeats in ([], [resumed_at - 1]), repeats  # only the re-put one, if any
 
 
 def _truth_ticks(out: Path) -> list[int]:

@@ -78,6 +78,10 @@ class WorldServer:
         self._lock = threading.Lock()
         self.rejected: dict[str, int] = {}
         self.resumed = False
+        # the encoded truth of the last tick done: the checkpoint keeps it, and a resumed
+        # world puts it again, since a put can still be in Zenoh's queue when the process
+        # is killed just after the checkpoint of the next tick (receivers drop repeats)
+        self.last_truth: bytes | None = None
         self._ckpt = SlotFile(checkpoint) if checkpoint is not None else None
         blob = SlotFile.read(checkpoint) if checkpoint is not None else None
         if blob is not None:
@@ -86,6 +90,7 @@ class WorldServer:
             self.joined = set(state["joined"])
             self.clock = state["clock"]
             self.resumed = True
+            self.last_truth = state.get("truth")
 
     # -- messages out -----------------------------------------------------------------
     def event(self, kind: str, text: str, *, robot: int = -1, reason: str = "") -> None:
@@ -210,7 +215,8 @@ class WorldServer:
             joined = sorted(self.joined)
         assert self._ckpt is not None
         self._ckpt.write(pickle.dumps(
-            {"sim": self.sim.checkpoint(), "joined": joined, "clock": self.clock},
+            {"sim": self.sim.checkpoint(), "joined": joined, "clock": self.clock,
+             "truth": self.last_truth},
             protocol=pickle.HIGHEST_PROTOCOL))
 
     def wait_for_robots(self, presence: Presence) -> bool:
@@ -270,6 +276,8 @@ class WorldServer:
             self.event("resume" if self.resumed else "start",
                        f"world resumed from its checkpoint at tick {self.sim.t}" if self.resumed
                        else f"all {s.robots} robots joined; clock starts at {self.sim.t}")
+            if self.resumed and self.last_truth is not None:
+                pubs.put(k.truth, self.last_truth)  # in case the killed world's was lost
             t_wall = time.monotonic()
             recorder_seen = presence.is_alive("recorder")
             while self.sim.t < s.iterations and not self.stop.is_set():
@@ -284,7 +292,8 @@ class WorldServer:
                 c1 = time.perf_counter()
                 cmds = self._collect(cmd_box, Cmd, t, set(senses) & alive, presence)
                 c2 = time.perf_counter()
-                pubs.put(k.truth, self.sim.truth().encode())
+                self.last_truth = self.sim.truth().encode()
+                pubs.put(k.truth, self.last_truth)
                 self.sim.step(cmds)  # type: ignore[arg-type]
                 c3 = time.perf_counter()
                 self.clock.step_us += int(1e6 * ((c1 - c0) + (c3 - c2)))
