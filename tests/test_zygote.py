@@ -168,3 +168,12 @@ def test_a_run_through_the_zygote_is_the_same_run(tmp_path):
     for name in pids:  # every child exited cleanly (no traceback in its log)
         text = (tmp_path / "forked" / "logs" / f"{name}.log").read_text()
         assert "Traceback" not in text, (name, text)
+
+
+@pytest.mark.unit
+def test_exit_codes_follow_the_interpreters_rules(capsys):
+    from swarm.zygote import _exit_code
+
+    assert [_exit_code(c) for c in (None, 0, 2, 130, 256 + 3)] == [0, 0, 2, 130, 3]
+    assert _exit_code("bad news") == 1
+    assert "bad news" in capsys.readouterr().err
