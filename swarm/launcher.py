@@ -184,7 +184,8 @@ class Launcher:
             from swarm.zygote import ZygoteError
 
             try:
-                proc = self.o.zygote.spawn(args, log=self.logs / f"{name}.log", env=env)
+                proc = self.o.zygote.spawn(args, log=self.logs / f"{name}.log", env=env,
+                                           name=name)
             except ZygoteError as exc:  # a dead zygote costs the run nothing but time
                 log.write(f"swarm run: {exc}; {name} starts a fresh interpreter\n".encode())
                 log.flush()

@@ -170,9 +170,11 @@ class Zygote:
             self._cond.notify_all()
 
     def spawn(self, args: list[str], *, log: Path, env: dict[str, str],
-              cwd: str | None = None) -> ZygoteProcess:
+              cwd: str | None = None, name: str | None = None) -> ZygoteProcess:
         """Fork `swarm ARGS...` with stdout and stderr appended to `log`, stdin from
-        /dev/null, environment `env` and its own session; the child is running on return."""
+        /dev/null, environment `env` and its own session; the child is running on return.
+        `name` (15 bytes at most) is its process name in `ps -o comm` and `top`, since its
+        command line in /proc stays the zygote's [swarm-ARGS[0]]."""
         with self._cond:
             if self.lost:
                 raise ZygoteError("the zygote has exited")
@@ -180,7 +182,8 @@ class Zygote:
             self._next += 1
             self._started[n] = None
             self.conn.send(("spawn", n, {"args": list(args), "log": str(log), "env": env,
-                                         "cwd": cwd or os.getcwd()}))
+                                         "cwd": cwd or os.getcwd(),
+                                         "name": name or f"swarm-{args[0]}"}))
             while self._started[n] is None:
                 if not self._cond.wait(START_TIMEOUT_S):
                     raise ZygoteError("the zygote did not answer a spawn within "
@@ -346,6 +349,7 @@ def _become(req: dict[str, Any]) -> None:
     os.environ.clear()
     os.environ.update(req["env"])
     os.chdir(req["cwd"])
+    _set_name(req.get("name") or "swarm")
     sys.argv = ["swarm", *req["args"]]
     from swarm.cli import main
 
@@ -358,6 +362,15 @@ def _become(req: dict[str, Any]) -> None:
         sys.excepthook(*sys.exc_info())
         code = 1
     _exit(code)
+
+
+def _set_name(name: str) -> None:
+    """The process's name (Linux `comm`: what `ps -o comm`, `top` and `pgrep` show)."""
+    try:
+        with open("/proc/self/comm", "w") as f:
+            f.write(name.encode()[:15].decode(errors="ignore"))
+    except OSError:
+        pass
 
 
 def _exit_code(code: object) -> int:

@@ -80,6 +80,8 @@ def test_a_child_is_in_its_own_session_and_dies_by_signal(zygote, tmp_path):
         with open(f"/proc/{proc.pid}/stat") as f:
             ppid = int(f.read().rsplit(")", 1)[1].split()[1])
         assert ppid == zygote.proc.pid
+        with open(f"/proc/{proc.pid}/comm") as f:  # its name in ps and top
+            assert f.read().strip() == "swarm-router"
         with pytest.raises(subprocess.TimeoutExpired):
             proc.wait(0.3)
         assert proc.poll() is None
