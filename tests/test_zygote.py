@@ -179,3 +179,27 @@ def test_exit_codes_follow_the_interpreters_rules(capsys):
     assert [_exit_code(c) for c in (None, 0, 2, 130, 256 + 3)] == [0, 0, 2, 130, 3]
     assert _exit_code("bad news") == 1
     assert "bad news" in capsys.readouterr().err
+
+
+def test_an_agent_killed_and_restarted_through_the_zygote_resumes(tmp_path):
+    """`swarm run --kill robot-1@170 --restart robot-1@190`, the children forked: the
+    launcher's SIGKILL, wait and respawn work on them as on fresh interpreters."""
+    from swarm.launcher import parse_faults
+
+    s = Settings(world="rooms1", robots=3, iterations=260, seed=11, realtime=1.5)
+    faults = parse_faults({"kill": ["robot-1@170"], "restart": ["robot-1@190"]}, 3)
+    with Zygote() as z:
+        code, summary = launcher_mod.run(s, Launch(
+            out=tmp_path / "run", run_id=f"zy-fault-{os.getpid()}", quiet=True,
+            progress=False, draw_maps=False, faults=faults, zygote=z, timeout=240))
+        pids = json.loads((tmp_path / "run" / "processes.json").read_text())["children"]
+    assert code == 0 and summary is not None
+    assert summary["iterations"] == 260
+    r1 = summary["robots"]["1"]
+    assert r1["deaths"] == 1 and r1["restarts"] == 1 and r1["alive"]
+    kinds = [e[1] for e in summary["faults"]["events"]]
+    assert {"fault", "death", "restart"} <= set(kinds)
+    assert sorted((tmp_path / "run" / "checkpoints").glob("*robot-1.ckpt.resumed-*"))
+    assert set(pids) >= {"router", "recorder", "world", "robot-0", "robot-1", "robot-2"}
+    # the restarted agent was forked too, not started fresh by the launcher's fallback
+    assert "fresh interpreter" not in (tmp_path / "run" / "logs" / "robot-1.log").read_text()
