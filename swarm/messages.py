@@ -414,13 +414,19 @@ class RobotTruth:
     collided: bool
 
 
+def _plain_id_pose(k: Any, x: Any, y: Any, th: Any) -> bool:
+    """A robot id in range and three finite floats: the rows the truth checks pass as
+    they are (the quick paths of `_robot_truth` and `_start`)."""
+    return (type(k) is int and 0 <= k < MAX_ROBOTS and type(x) is float and math.isfinite(x)
+            and type(y) is float and math.isfinite(y) and type(th) is float
+            and math.isfinite(th))
+
+
 def _robot_truth(i: int, r: Any) -> RobotTruth:
     """robots[i] of a truth: [id, x, y, theta, alive, sector, collided]."""
     if type(r) is list and len(r) == 7:
         k, x, y, th, alive, sector, collided = r
-        if (type(k) is int and 0 <= k < MAX_ROBOTS and type(x) is float and math.isfinite(x)
-                and type(y) is float and math.isfinite(y) and type(th) is float
-                and math.isfinite(th) and type(alive) is bool and type(sector) is int
+        if (_plain_id_pose(k, x, y, th) and type(alive) is bool and type(sector) is int
                 and -1 <= sector <= 1 << 20 and type(collided) is bool):
             return RobotTruth(k, x, y, th, alive, sector, collided)  # as the checks below
     if not isinstance(r, list) or len(r) != 7:
@@ -434,9 +440,7 @@ def _start(i: int, s: Any) -> tuple[int, float, float, float]:
     """starts[i] of a truth: [id, x, y, theta] in W."""
     if type(s) is list and len(s) == 4:
         k, x, y, th = s
-        if (type(k) is int and 0 <= k < MAX_ROBOTS and type(x) is float and math.isfinite(x)
-                and type(y) is float and math.isfinite(y) and type(th) is float
-                and math.isfinite(th)):
+        if _plain_id_pose(k, x, y, th):
             return (k, x, y, th)  # as the checks below
     if not isinstance(s, list) or len(s) != 4:
         raise MessageError("shape", f"starts[{i}] must be [id, x, y, theta]")
