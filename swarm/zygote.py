@@ -26,6 +26,7 @@ import socket
 import subprocess
 import sys
 import threading
+import time
 from multiprocessing.connection import Connection
 from pathlib import Path
 from typing import Any
@@ -60,8 +61,8 @@ class ZygoteProcess:
         return self.returncode
 
     def _check_orphan(self) -> None:
-        # the zygote is gone, so nobody reports this child's exit: it is alive while its
-        # pid is (no longer reaped by the zygote, it is nobody's zombie for long)
+        # the zygote is gone, so nobody reports this child's exit: it counts as running
+        # while its pid exists and is not a zombie (whoever reaps it now gets its status)
         try:
             with open(f"/proc/{self.pid}/stat") as f:
                 state = f.read().rsplit(")", 1)[1].split()[0]
@@ -72,16 +73,16 @@ class ZygoteProcess:
         self._exited(255)
 
     def wait(self, timeout: float | None = None) -> int:
-        deadline = None if timeout is None else _now() + timeout
+        deadline = None if timeout is None else time.monotonic() + timeout
         while True:
-            step = 0.5 if deadline is None else max(0.0, min(0.5, deadline - _now()))
+            step = 0.5 if deadline is None else max(0.0, min(0.5, deadline - time.monotonic()))
             if self._done.wait(step):
                 break
             if self.zygote.lost:
                 self._check_orphan()
                 if self.returncode is not None:
                     break
-            if deadline is not None and _now() >= deadline:
+            if deadline is not None and time.monotonic() >= deadline:
                 raise subprocess.TimeoutExpired(self.args, timeout or 0.0)
         assert self.returncode is not None
         return self.returncode
@@ -95,12 +96,6 @@ class ZygoteProcess:
 
     def kill(self) -> None:
         self.send_signal(signal.SIGKILL)
-
-
-def _now() -> float:
-    import time
-
-    return time.monotonic()
 
 
 class Zygote:
