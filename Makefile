@@ -18,7 +18,7 @@ $(BIN)/python:
 # compileall writes the bytecode anyway, and rewrites only what changed.
 BYTECODE := $(BIN)/python -m compileall -q swarm world_server robot_agent
 
-$(STAMP): $(BIN)/python pyproject.toml setup.py swarm/_kernels.pyx
+$(STAMP): $(BIN)/python pyproject.toml setup.py swarm/core/_kernels.pyx
 	$(BIN)/python -m pip install --quiet -e '.[test]'
 	touch $(STAMP)
 

@@ -12,8 +12,8 @@ import sys
 import tempfile
 from pathlib import Path
 
-from swarm.mcaplog import open_run
-from swarm.messages import Truth
+from swarm.core.messages import Truth
+from swarm.runlog.mcaplog import open_run
 
 BASE = ["--world", "rooms1", "--robots", "3", "--iterations", "400", "--seed", "5", "--quiet"]
 SCENARIOS = [

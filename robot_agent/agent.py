@@ -21,14 +21,23 @@ from pathlib import Path
 
 import zenoh
 
-from swarm import delta
-from swarm.atomic import open_atomic, write_atomic
-from swarm.errors import MessageError
-from swarm.keys import PROTOCOL_VERSION, Keys
-from swarm.messages import Cmd, Event, JoinReply, JoinRequest, Sense, Share, Status
-from swarm.robot import RobotBrain
-from swarm.settings import Settings
-from swarm.transport import (
+from swarm.core import delta
+from swarm.core.errors import MessageError
+from swarm.core.messages import (
+    PROTOCOL_VERSION,
+    Cmd,
+    Event,
+    JoinReply,
+    JoinRequest,
+    Sense,
+    Share,
+    Status,
+)
+from swarm.core.robot import RobotBrain
+from swarm.core.settings import Settings
+from swarm.runtime.atomic import open_atomic, write_atomic
+from swarm.runtime.keys import Keys
+from swarm.runtime.transport import (
     Mailbox,
     Presence,
     Publishers,

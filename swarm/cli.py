@@ -11,7 +11,7 @@ from pathlib import Path
 
 import click
 
-from swarm.settings import Settings, SettingsError, describe
+from swarm.core.settings import Settings, SettingsError, describe
 
 ENDPOINT_HELP = "Zenoh endpoint of the run's router, e.g. tcp/127.0.0.1:7447."
 
@@ -31,7 +31,7 @@ def _settings(base: Settings, overrides: tuple[str, ...], **flags: object) -> Se
 
 
 def _world_check(name: str):
-    from swarm.world import WorldError, load_world
+    from swarm.core.world import WorldError, load_world
 
     try:
         return load_world(name)
@@ -41,8 +41,8 @@ def _world_check(name: str):
 
 def _zconf(mode: str, connect: str | None, zenoh_config: str | None, listen: str | None = None,
            **kw):
-    from swarm.transport import TransportError
-    from swarm.transport import zenoh_config as make
+    from swarm.runtime.transport import TransportError
+    from swarm.runtime.transport import zenoh_config as make
 
     try:
         return make(mode=mode, connect=[connect] if connect else [],
@@ -122,7 +122,7 @@ def run(world, robots, iterations, strategy, integration, radius, seed, out, run
     Writes OUT/run.mcap (open it in Foxglove), OUT/summary.json, OUT/maps.png and prints
     a table of each robot's figures. Ctrl-C stops every process and keeps the log.
     """
-    from swarm import launcher
+    from swarm.runtime import launcher
 
     s = _settings(Settings(), overrides, world=world, robots=robots, iterations=iterations,
                   strategy=strategy, integration=integration, radius=radius, seed=seed,
@@ -130,7 +130,7 @@ def run(world, robots, iterations, strategy, integration, radius, seed, out, run
     _world_check(s.world)
     rid = run_id or launcher.new_run_id(s)
     try:
-        from swarm.keys import check_run_id
+        from swarm.runtime.keys import check_run_id
         check_run_id(rid)
     except ValueError as exc:
         raise SwarmError(f"--run-id: {exc}") from None
@@ -174,7 +174,7 @@ def settings() -> None:
               help="Write the listening endpoints here once open.")
 def router(listen, zenoh_config, ready_file) -> None:
     """A Zenoh router (no zenohd needed): the rendezvous point of a run."""
-    from swarm.transport import TransportError, run_router
+    from swarm.runtime.transport import TransportError, run_router
 
     try:
         run_router([listen], config_file=zenoh_config, ready_file=ready_file)
@@ -270,7 +270,7 @@ def agent(mode, connect, run_id, zenoh_config, robot, checkpoint_dir, join_timeo
                    "less CPU for the whole run); `swarm log views` adds the topics later.")
 def record(mode, connect, run_id, zenoh_config, out, ready_file, niceness, views) -> None:
     """The recorder: every message of the run into one MCAP file."""
-    from swarm.recorder import record as rec
+    from swarm.runtime.recorder import record as rec
 
     if niceness:
         os.nice(niceness)  # before Zenoh starts its threads, which inherit it
@@ -286,7 +286,7 @@ def record(mode, connect, run_id, zenoh_config, out, ready_file, niceness, views
 def worlds(ctx) -> None:
     """List the built-in worlds (`swarm worlds show NAME` draws one)."""
     if ctx.invoked_subcommand is None:
-        from swarm.world import builtin_worlds, load_world
+        from swarm.core.world import builtin_worlds, load_world
 
         for name in builtin_worlds():
             w = load_world(name)
@@ -300,8 +300,8 @@ def worlds(ctx) -> None:
               help="Write a picture instead of printing text.")
 def worlds_show(name, png) -> None:
     """Print a world's layout as text, or write it as a PNG."""
-    from swarm.render import render_world
-    from swarm.world import world_text
+    from swarm.core.world import world_text
+    from swarm.runlog.render import render_world
 
     w = _world_check(name)
     if png:
@@ -337,7 +337,7 @@ def bench(core_only, system_only, robots, iterations, repeat, seed, out, json_pa
 
     Without --core or --system, both. Prints tables; --json writes every figure.
     """
-    from swarm import bench as benchmark
+    from swarm.analysis import bench as benchmark
 
     try:
         counts = tuple(int(n) for n in robots.split(",") if n.strip())
@@ -359,7 +359,7 @@ class BrokenLog(SwarmError):
 
 
 def _run_log(path: Path):
-    from swarm.mcaplog import BrokenLogError, open_run
+    from swarm.runlog.mcaplog import BrokenLogError, open_run
 
     try:
         return open_run(path)
@@ -371,7 +371,7 @@ def _run_log(path: Path):
 
 def _reading(what):
     """Run `what()`, turning a log that breaks while being read into BrokenLog."""
-    from swarm.mcaplog import BrokenLogError
+    from swarm.runlog.mcaplog import BrokenLogError
 
     try:
         return what()
@@ -394,7 +394,7 @@ def _int_list(name: str, text: str | None) -> list[int] | None:
               "figures at the top level, file details under `log`).")
 def inspect(run, as_json) -> None:
     """What a logged run was: settings, world, topics, events and figures (RUN.mcap or RUNDIR)."""
-    from swarm.inspection import inspect_log, report_json, report_text
+    from swarm.runlog.inspection import inspect_log, report_json, report_text
 
     report = _reading(lambda: inspect_log(_run_log(run)))
     click.echo(report_json(report) if as_json else report_text(report))
@@ -435,7 +435,7 @@ def replay(run, render_dir, at, every, robots, no_gif, republish, speed, connect
                          + (f" (got {', '.join(modes)})" if modes else ""))
     log = _run_log(run)
     if render_dir is not None:
-        from swarm.replay_render import render_replay
+        from swarm.runlog.frames import render_replay
 
         ticks = [t for spec in at for t in (_int_list("--at", spec) or [])]
         try:
@@ -449,9 +449,9 @@ def replay(run, render_dir, at, every, robots, no_gif, republish, speed, connect
     elif republish:
         import secrets
 
-        from swarm.keys import check_run_id
-        from swarm.republish import republish_run
-        from swarm.transport import TransportError
+        from swarm.runtime.keys import check_run_id
+        from swarm.runtime.republish import republish_run
+        from swarm.runtime.transport import TransportError
 
         base = str(log.metadata().get("run_id") or "run")[:40]
         rid = run_id or f"{base}-replay-{secrets.token_hex(3)}"
@@ -467,7 +467,7 @@ def replay(run, render_dir, at, every, robots, no_gif, republish, speed, connect
                    + (" (interrupted)" if rep.stopped else ""))
         sys.exit(130 if rep.stopped else 0)
     else:
-        from swarm.replay import ReplayError, check_agent
+        from swarm.runlog.replay import ReplayError, check_agent
 
         try:
             result = _reading(lambda: check_agent(log, check))
@@ -488,7 +488,7 @@ def log_group() -> None:
               help="Where to write the repaired file.")
 def log_recover(broken, output) -> None:
     """Keep every complete message of a file whose writer was killed."""
-    from swarm.inspection import recover_log
+    from swarm.runlog.inspection import recover_log
 
     try:
         click.echo(recover_log(broken, output))
@@ -504,7 +504,7 @@ def log_views(source, output) -> None:
     """Copy a run logged with --no-views (RUN.mcap or its directory), adding the Foxglove
     topics (/tf, grids, scans, /scene, /log) from its wire channels, as the recorder writes
     them live. Experiment trials are logged that way: open one in Foxglove after this."""
-    from swarm.recorder import derive_views
+    from swarm.runtime.recorder import derive_views
 
     _run_log(source)  # a clear error for a broken or missing log
     if output.exists():
@@ -529,7 +529,7 @@ def log_views(source, output) -> None:
               help="Where the restarted agents' output goes.")
 def chaos(mode, connect, run_id, zenoh_config, kill_rate, seed, duration, log_dir) -> None:
     """Kill and restart random agents of a running deployment (local PIDs it can see)."""
-    from swarm.chaos import run_chaos
+    from swarm.runtime.chaos import run_chaos
 
     if log_dir:
         log_dir.mkdir(parents=True, exist_ok=True)
@@ -556,7 +556,7 @@ def fuzz(mode, connect, run_id, zenoh_config, robots, duration, rate, seed) -> N
     infinity, huge arrays, zstd bombs, stale and future ticks, forged senders: every
     process must drop them, count them and go on.
     """
-    from swarm.fuzz import run_fuzz
+    from swarm.runtime.fuzz import run_fuzz
 
     sent = run_fuzz(_zconf("client", connect, zenoh_config), run_id, robots,
                     duration=duration, seed=seed, rate=rate)
@@ -578,7 +578,7 @@ def _profile_check(profile: str | None, certs: Path | None, zenoh_config: str | 
                          "process's config itself)")
     if profile != "secure":
         return None
-    from swarm.profiles import DeployError, check_certs, roles_of
+    from swarm.runtime.profiles import DeployError, check_certs, roles_of
 
     try:
         return check_certs(certs or Path("deploy/certs"), roles_of(robots))
@@ -587,7 +587,7 @@ def _profile_check(profile: str | None, certs: Path | None, zenoh_config: str | 
 
 
 def _inventory(path: Path):
-    from swarm.deploy import DeployError, load_inventory
+    from swarm.runtime.deploy import DeployError, load_inventory
 
     try:
         return load_inventory(path)
@@ -596,12 +596,12 @@ def _inventory(path: Path):
 
 
 def _deployment(hosts: Path, run_id: str | None, fresh: bool = False):
-    from swarm.deploy import Deployment
+    from swarm.runtime.deploy import Deployment
 
     inv = _inventory(hosts)
     if run_id is not None:
         try:
-            from swarm.keys import check_run_id
+            from swarm.runtime.keys import check_run_id
             check_run_id(run_id)
         except ValueError as exc:
             raise SwarmError(f"--run-id: {exc}") from None
@@ -610,7 +610,7 @@ def _deployment(hosts: Path, run_id: str | None, fresh: bool = False):
 
 def _remote(what):
     """Run a deployment step; a failed host is exit 1, a bad inventory exit 2."""
-    from swarm.deploy import DeployError, RemoteError
+    from swarm.runtime.deploy import DeployError, RemoteError
 
     try:
         return what()
@@ -657,7 +657,7 @@ def deploy_up(hosts, run_id, wait, timeout) -> None:
 @_RUN_ID
 def deploy_status(hosts, run_id) -> None:
     """What runs where (exit 0 while the world runs, 1 once it is gone)."""
-    from swarm.deploy import status_table
+    from swarm.runtime.deploy import status_table
 
     d = _deployment(hosts, run_id)
     st = _remote(d.statuses)
@@ -678,7 +678,7 @@ def deploy_down(hosts, run_id, grace) -> None:
 
 
 def _deploy_report(d, summary) -> None:
-    from swarm.summary import table
+    from swarm.runlog.summary import table
 
     if summary is None:
         raise click.ClickException(f"no log came back; see {d.out / 'logs'}/")
@@ -701,7 +701,7 @@ def _deploy_report(d, summary) -> None:
 def deploy_profile(profile, role, certs, out_dir, robots, certs_at) -> None:
     """Write the Zenoh config of one ROLE (router, world, recorder, robot-K), e.g. for a
     robot that runs its agent as a systemd service."""
-    from swarm.profiles import DeployError, render_profile
+    from swarm.runtime.profiles import DeployError, render_profile
 
     try:
         path = render_profile(profile, role, (certs or Path("deploy/certs"))
@@ -765,7 +765,7 @@ def experiment(suite, trials, iterations, jobs, world, overrides, out, timeout, 
     condition has the seed derived from (base seed, i). Writes OUT/trials.csv,
     OUT/stats.json and PNGs; exit code 1 if a trial failed twice.
     """
-    from swarm import experiment as exp
+    from swarm.analysis import experiment as exp
 
     changes = {k: v for k, v in {
         "trials": trials, "iterations": iterations,

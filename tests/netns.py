@@ -138,9 +138,9 @@ def probe(connect: str, run_id: str, config: str | None = None, every: int = 10)
     the wall time (namespaces share the clock), until the world's end event or SIGINT."""
     import json
 
-    from swarm.keys import Keys
-    from swarm.messages import Event, Truth
-    from swarm.transport import Mailbox, StopFlag, open_session, zenoh_config
+    from swarm.core.messages import Event, Truth
+    from swarm.runtime.keys import Keys
+    from swarm.runtime.transport import Mailbox, StopFlag, open_session, zenoh_config
 
     keys = Keys(run_id)
     stop = StopFlag()

@@ -1,4 +1,4 @@
-"""The vectorised numpy forms of the compiled kernels (`swarm.kernels`), as they were
+"""The vectorised numpy forms of the compiled kernels (`swarm.core.kernels`), as they were
 before the kernels replaced them: the tests check that both give the same maps.
 
 Each takes the object the method belonged to as its first argument."""
@@ -9,10 +9,10 @@ import math
 
 import numpy as np
 
-from swarm.geometry import Pose2D
-from swarm.grid import TileGrid
-from swarm.integration import PeerLayer, assemble, fuse_occupancy
-from swarm.world import _COLINEAR, _U_EPS
+from swarm.core.geometry import Pose2D
+from swarm.core.grid import TileGrid
+from swarm.core.integration import PeerLayer, assemble, fuse_occupancy
+from swarm.core.world import _COLINEAR, _U_EPS
 
 
 def decay(pm, lag: np.ndarray) -> np.ndarray:

@@ -9,7 +9,7 @@ import sys
 
 import pytest
 
-from swarm.atomic import SlotFile, write_atomic
+from swarm.runtime.atomic import SlotFile, write_atomic
 
 pytestmark = pytest.mark.unit
 
@@ -67,7 +67,7 @@ def test_a_reopened_slot_file_goes_on_after_the_newest(tmp_path):
 
 def test_a_process_killed_while_writing_leaves_an_intact_checkpoint(tmp_path):
     path = tmp_path / "w.ckpt"
-    code = ("import sys, os\nfrom swarm.atomic import SlotFile\n"
+    code = ("import sys, os\nfrom swarm.runtime.atomic import SlotFile\n"
             "f = SlotFile(sys.argv[1])\ni = 0\n"
             "while True:\n    i += 1\n    f.write(str(i).encode() * 2000)\n"
             "    if i == 50: print('go', flush=True)\n")

@@ -7,7 +7,7 @@ import json
 import pytest
 from click.testing import CliRunner
 
-from swarm import bench
+from swarm.analysis import bench
 from swarm.cli import cli
 
 

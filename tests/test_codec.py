@@ -13,11 +13,11 @@ from hypothesis import HealthCheck, given
 from hypothesis import settings as hsettings
 from hypothesis import strategies as st
 
-from swarm import codec, delta
-from swarm.errors import MessageError
-from swarm.geometry import Pose2D
-from swarm.maps import RobotMap, beam_angles
-from swarm.settings import Settings
+from swarm.core import codec, delta
+from swarm.core.errors import MessageError
+from swarm.core.geometry import Pose2D
+from swarm.core.maps import RobotMap, beam_angles
+from swarm.core.settings import Settings
 
 pytestmark = pytest.mark.unit
 
@@ -453,7 +453,7 @@ def test_compression_is_safe_from_several_threads():
     import sys
     code = """
 import threading, numpy as np
-from swarm.codec import compress, decompress_capped
+from swarm.core.codec import compress, decompress_capped
 rng = np.random.default_rng(0)
 blobs = [rng.integers(0, 4, 300_000, dtype=np.uint8).tobytes() for _ in range(4)]
 bad = []

@@ -14,7 +14,8 @@ from pathlib import Path
 
 import pytest
 
-from swarm.deploy import (
+from swarm.runlog.summary import comparable
+from swarm.runtime.deploy import (
     Deployment,
     InventoryError,
     download_argv,
@@ -28,7 +29,7 @@ from swarm.deploy import (
     status_script,
     upload_argv,
 )
-from swarm.profiles import (
+from swarm.runtime.profiles import (
     DEPLOY_DIR,
     DeployError,
     access_control,
@@ -36,7 +37,6 @@ from swarm.profiles import (
     render_profile,
     role_rules,
 )
-from swarm.summary import comparable
 from tests.conftest import ROOT, run_swarm, swarm_cmd
 from tests.netns import SUBNET, Lab, make_certs, netns_unavailable
 
@@ -147,7 +147,7 @@ class Secure:
     def __init__(self, certs: Path, out: Path):
         import zenoh
 
-        from swarm.transport import free_tcp_endpoint, zenoh_config
+        from swarm.runtime.transport import free_tcp_endpoint, zenoh_config
 
         self.zenoh, self.zconf = zenoh, zenoh_config
         self.certs, self.out = certs, out
@@ -191,7 +191,7 @@ def secure(certs, tmp_path):
 
 @pytest.mark.net
 def test_secure_router_refuses_bad_certificates_and_passwords(secure, certs, tmp_path):
-    from swarm.transport import TransportError
+    from swarm.runtime.transport import TransportError
 
     secure.client("robot-7")  # the right certificate and password: it opens
     other = make_certs(tmp_path / "other-ca", 8)  # same names, another CA

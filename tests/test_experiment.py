@@ -17,9 +17,9 @@ import numpy as np
 import pytest
 from scipy import stats
 
-from swarm import experiment as ex
-from swarm.report import load_paper
-from swarm.settings import Settings
+from swarm.analysis import experiment as ex
+from swarm.analysis.report import load_paper
+from swarm.core.settings import Settings
 from tests.conftest import ROOT, swarm_cmd
 
 SMALL = ex.Scale(trials=2, iterations=60, robot_counts=(1, 2), radii=(4.0, 40.0),
@@ -384,7 +384,7 @@ def test_radius_suite(suites):
 def test_maps_suite(suites):
     result, _ = suites("maps")
     assert not result.failed
-    from swarm.mcaplog import open_run
+    from swarm.runlog.mcaplog import open_run
 
     logs = sorted((result.out / "runs").glob("*/run.mcap"))
     assert logs, "every trial keeps its log"

@@ -11,12 +11,12 @@ import numpy as np
 import pytest
 from mcap.reader import make_reader
 
-from swarm.codec import TileMap, decode_tiles
-from swarm.mcaplog import open_run, segment_paths
-from swarm.messages import MapSnapshot
-from swarm.robot import RobotBrain
-from swarm.summary import comparable
-from swarm.transport import free_tcp_endpoint
+from swarm.core.codec import TileMap, decode_tiles
+from swarm.core.messages import MapSnapshot
+from swarm.core.robot import RobotBrain
+from swarm.runlog.mcaplog import open_run, segment_paths
+from swarm.runlog.summary import comparable
+from swarm.runtime.transport import free_tcp_endpoint
 from tests.conftest import ROOT, run_swarm, swarm_cmd
 
 pytestmark = pytest.mark.net
@@ -97,8 +97,8 @@ def test_world_killed_and_restarted_resumes_the_clock(tmp_path):
     # tick 122 missing after a kill at 120); the summary counts each tick once
     import pickle
 
-    from swarm.atomic import SlotFile
-    from swarm.messages import Truth
+    from swarm.core.messages import Truth
+    from swarm.runtime.atomic import SlotFile
 
     (ckpt,) = (out / "checkpoints").glob("*-world.ckpt")
     assert Truth.decode(pickle.loads(SlotFile.read(ckpt))["truth"]).t == 259
@@ -109,7 +109,7 @@ def test_world_killed_and_restarted_resumes_the_clock(tmp_path):
 
 
 def _truth_ticks(out: Path) -> list[int]:
-    from swarm.messages import Truth
+    from swarm.core.messages import Truth
     return [Truth.decode(p).t for _, _, p in open_run(out).iter_raw(topics=["/zenoh/world/truth"])]
 
 

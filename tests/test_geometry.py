@@ -10,7 +10,7 @@ from hypothesis import example, given
 from hypothesis import settings as hsettings
 from hypothesis import strategies as st
 
-from swarm.geometry import IDENTITY, Pose2D, relative_bearing, wrap_angle
+from swarm.core.geometry import IDENTITY, Pose2D, relative_bearing, wrap_angle
 
 pytestmark = pytest.mark.unit
 

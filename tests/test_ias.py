@@ -12,8 +12,8 @@ from hypothesis import strategies as st
 from hypothesis.extra.numpy import arrays
 from scipy import stats
 
-from swarm.geometry import Pose2D, wrap_angle
-from swarm.ias import (
+from swarm.core.geometry import Pose2D, wrap_angle
+from swarm.core.ias import (
     choose_turn,
     draw_index,
     interval_angles,
@@ -23,8 +23,8 @@ from swarm.ias import (
     subset_sizes,
     uniform_turn,
 )
-from swarm.maps import PheromoneMap, beam_angles
-from swarm.settings import Settings
+from swarm.core.maps import PheromoneMap, beam_angles
+from swarm.core.settings import Settings
 
 pytestmark = pytest.mark.unit
 

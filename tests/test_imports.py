@@ -11,8 +11,8 @@ import pytest
 
 pytestmark = pytest.mark.unit
 
-CORE = ("swarm", "swarm.maps", "swarm.ias", "swarm.integration", "swarm.codec",
-        "swarm.messages", "swarm.metrics", "swarm.robot", "swarm.summary", "swarm.world")
+CORE = ("swarm", "swarm.core.maps", "swarm.core.ias", "swarm.core.integration", "swarm.core.codec",
+        "swarm.core.messages", "swarm.core.metrics", "swarm.core.robot", "swarm.runlog.summary", "swarm.core.world")
 
 PROBE = """
 import json, sys

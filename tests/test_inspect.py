@@ -17,10 +17,10 @@ from mcap.reader import NonSeekingReader, make_reader
 from PIL import Image
 
 from swarm.cli import cli
-from swarm.inspection import LOG_KEY
-from swarm.mcaplog import BrokenLogError, RunWriter, open_run
-from swarm.messages import Truth
-from swarm.summary import comparable
+from swarm.core.messages import Truth
+from swarm.runlog.inspection import LOG_KEY
+from swarm.runlog.mcaplog import BrokenLogError, RunWriter, open_run
+from swarm.runlog.summary import comparable
 from tests.conftest import ROOT, run_swarm, swarm_cmd
 
 TICKS = 250
@@ -169,7 +169,7 @@ def _complete_messages(path: Path) -> list[tuple[str, int, bytes]]:
 def test_recover_after_sigkill_keeps_everything_up_to_the_last_flush(tmp_path):
     import zenoh
 
-    from swarm.transport import open_session, zenoh_config
+    from swarm.runtime.transport import open_session, zenoh_config
 
     out = tmp_path / "run"
     run_id = "killed-recorder"

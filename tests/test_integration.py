@@ -11,19 +11,19 @@ from hypothesis import assume, given
 from hypothesis import settings as hsettings
 from hypothesis import strategies as st
 
-from swarm import codec, metrics
-from swarm.geometry import Pose2D, wrap_angle
-from swarm.integration import (
+from swarm.core import codec, metrics
+from swarm.core.geometry import Pose2D, wrap_angle
+from swarm.core.integration import (
     KNOWN_EPS,
     IntegrationSchedule,
     frame_transform,
     fuse_occupancy,
     merge_tiles,
 )
-from swarm.maps import RobotMap, beam_angles
-from swarm.sensing import rendezvous
-from swarm.settings import Settings
-from swarm.world import parse_world, rasterise, ray_cast
+from swarm.core.maps import RobotMap, beam_angles
+from swarm.core.sensing import rendezvous
+from swarm.core.settings import Settings
+from swarm.core.world import parse_world, rasterise, ray_cast
 
 pytestmark = pytest.mark.unit
 

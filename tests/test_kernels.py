@@ -1,4 +1,4 @@
-"""The compiled kernels (`swarm.kernels`) against the numpy forms they replaced
+"""The compiled kernels (`swarm.core.kernels`) against the numpy forms they replaced
 (`tests/reference_impl.py`): the same maps, tile versions and ranges."""
 
 from __future__ import annotations
@@ -9,11 +9,11 @@ import math
 import numpy as np
 import pytest
 
-from swarm.geometry import Pose2D
-from swarm.integration import assemble, warp
-from swarm.maps import RobotMap, beam_angles
-from swarm.settings import Settings
-from swarm.world import load_world, ray_cast
+from swarm.core.geometry import Pose2D
+from swarm.core.integration import assemble, warp
+from swarm.core.maps import RobotMap, beam_angles
+from swarm.core.settings import Settings
+from swarm.core.world import load_world, ray_cast
 from tests import reference_impl as ref
 
 pytestmark = pytest.mark.unit
@@ -111,7 +111,7 @@ def test_warp_matches_the_numpy_form_bit_for_bit():
 
 
 def test_interval_sampling_matches_the_numpy_form():
-    from swarm.ias import sample_pheromone, sample_points
+    from swarm.core.ias import sample_pheromone, sample_points
 
     s = Settings()
     angles = beam_angles(s)
@@ -135,8 +135,8 @@ def _grid_state(g) -> tuple:
 def test_merge_matches_the_numpy_form(fusion):
     """Two robots' maps of a walk through rooms1, merged under a few transforms: the
     compiled merge leaves every layer, tile version and pending change as numpy did."""
-    from swarm import codec
-    from swarm.integration import merge_tiles
+    from swarm.core import codec
+    from swarm.core.integration import merge_tiles
     from world_server.inprocess import InProcessRun
 
     s = Settings(robots=2, iterations=160, seed=3, fusion=fusion)
@@ -179,7 +179,7 @@ def test_ray_cast_matches_the_numpy_form_on_random_scenes():
 
 @pytest.mark.parametrize("dtype", [np.float32, np.float64])
 def test_tile_versions_match_the_numpy_form(dtype):
-    from swarm.grid import TileGrid
+    from swarm.core.grid import TileGrid
 
     rng = np.random.default_rng(5)
     mine, theirs = (TileGrid(0.1, 8, np.float32, 0.0, epsilon=0.05) for _ in range(2))
@@ -203,7 +203,7 @@ def test_an_unbuilt_checkout_says_how_to_build_the_kernels(monkeypatch):
     import importlib
     import sys
 
-    monkeypatch.setitem(sys.modules, "swarm._kernels", None)  # as if never compiled
-    monkeypatch.delitem(sys.modules, "swarm.kernels")
+    monkeypatch.setitem(sys.modules, "swarm.core._kernels", None)  # as if never compiled
+    monkeypatch.delitem(sys.modules, "swarm.core.kernels")
     with pytest.raises(ImportError, match="make venv"):
-        importlib.import_module("swarm.kernels")
+        importlib.import_module("swarm.core.kernels")

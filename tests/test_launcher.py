@@ -8,8 +8,8 @@ import time
 
 import pytest
 
-from swarm.launcher import Child, Launch, Launcher, clear_previous_run, previous_run
-from swarm.settings import Settings
+from swarm.core.settings import Settings
+from swarm.runtime.launcher import Child, Launch, Launcher, clear_previous_run, previous_run
 
 pytestmark = pytest.mark.unit
 

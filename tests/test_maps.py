@@ -11,9 +11,9 @@ from hypothesis import given
 from hypothesis import settings as hsettings
 from hypothesis import strategies as st
 
-from swarm.geometry import Pose2D
-from swarm.grid import TileGrid
-from swarm.maps import (
+from swarm.core.geometry import Pose2D
+from swarm.core.grid import TileGrid
+from swarm.core.maps import (
     OccupancyGrid,
     PheromoneMap,
     RobotMap,
@@ -21,7 +21,7 @@ from swarm.maps import (
     beam_angles,
     layers_digest,
 )
-from swarm.settings import Settings
+from swarm.core.settings import Settings
 
 pytestmark = pytest.mark.unit
 

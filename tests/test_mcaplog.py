@@ -15,8 +15,8 @@ import numpy as np
 import pytest
 from mcap.reader import make_reader
 
-from swarm import foxglove as fg
-from swarm.mcaplog import (
+from swarm.runlog import views as fg
+from swarm.runlog.mcaplog import (
     BrokenLogError,
     RunWriter,
     decode_metadata,
@@ -179,7 +179,7 @@ def test_chunks_are_zstd_at_the_log_level(tmp_path: Path) -> None:
     from mcap.records import Chunk
     from mcap.stream_reader import StreamReader
 
-    from swarm.mcaplog import CHUNK_ZSTD_LEVEL
+    from swarm.runlog.mcaplog import CHUNK_ZSTD_LEVEL
 
     path = tmp_path / "run.mcap"
     _write_sample(path)
@@ -278,8 +278,8 @@ CHILD = textwrap.dedent(
     """
     import sys, time
     import msgpack
-    from swarm import foxglove as fg
-    from swarm.mcaplog import RunWriter
+    from swarm.runlog import views as fg
+    from swarm.runlog.mcaplog import RunWriter
     w = RunWriter(sys.argv[1], flush_interval_s=0.02)
     w.start({"world": "rooms1"})
     n = 0
@@ -359,7 +359,7 @@ def test_recover_every_truncation_point(tmp_path: Path) -> None:
 
 def test_log_modules_load_no_process_libraries() -> None:
     code = (
-        "import sys, swarm.mcaplog, swarm.foxglove; "
+        "import sys, swarm.runlog.mcaplog, swarm.runlog.views; "
         "print(sorted(m for m in ('zenoh', 'pymunk', 'click') if m in sys.modules))"
     )
     out = subprocess.run(

@@ -12,11 +12,11 @@ from hypothesis import given
 from hypothesis import settings as hsettings
 from hypothesis import strategies as st
 
-from swarm import codec, messages
-from swarm.errors import MessageError
-from swarm.keys import PROTOCOL_VERSION
-from swarm.messages import (
+from swarm.core import codec, messages
+from swarm.core.errors import MessageError
+from swarm.core.messages import (
     MESSAGE_TYPES,
+    PROTOCOL_VERSION,
     Cmd,
     Event,
     JoinReply,
@@ -31,7 +31,7 @@ from swarm.messages import (
     Truth,
     decode_any,
 )
-from swarm.settings import Settings
+from swarm.core.settings import Settings
 
 pytestmark = pytest.mark.unit
 

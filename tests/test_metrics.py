@@ -7,8 +7,8 @@ import math
 import numpy as np
 import pytest
 
-from swarm.geometry import IDENTITY, Pose2D
-from swarm.metrics import (
+from swarm.core.geometry import IDENTITY, Pose2D
+from swarm.core.metrics import (
     cells_to_world,
     exploration_time,
     explored_fraction,
@@ -18,7 +18,7 @@ from swarm.metrics import (
     surveillance_interval,
     team_explored_fraction,
 )
-from swarm.world import World, load_world, rasterise
+from swarm.core.world import World, load_world, rasterise
 
 pytestmark = pytest.mark.unit
 

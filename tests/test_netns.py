@@ -18,9 +18,9 @@ from pathlib import Path
 
 import pytest
 
-from swarm.profiles import profile_mode, render_profile, roles_of
-from swarm.settings import Settings
-from swarm.summary import comparable, summarize
+from swarm.core.settings import Settings
+from swarm.runlog.summary import comparable, summarize
+from swarm.runtime.profiles import profile_mode, render_profile, roles_of
 from tests.conftest import ROOT
 from tests.netns import SUBNET, Lab, make_certs, netns_unavailable
 

@@ -11,11 +11,11 @@ import pytest
 from click.testing import CliRunner
 
 from swarm.cli import cli
-from swarm.mcaplog import RunLog, RunWriter, open_run
-from swarm.messages import Cmd
-from swarm.replay import ReplayError, check_agent, first_difference
-from swarm.summary import comparable, summarize
-from swarm.transport import free_tcp_endpoint
+from swarm.core.messages import Cmd
+from swarm.runlog.mcaplog import RunLog, RunWriter, open_run
+from swarm.runlog.replay import ReplayError, check_agent, first_difference
+from swarm.runlog.summary import comparable, summarize
+from swarm.runtime.transport import free_tcp_endpoint
 from tests.conftest import ROOT, run_swarm, swarm_cmd
 
 TICKS = 250
@@ -214,7 +214,7 @@ def test_check_agent_follows_a_restart_from_a_checkpoint(tmp_path):
 def test_log_tools_load_no_process_libraries():
     from tests.test_imports import loaded_roots
 
-    roots = loaded_roots("swarm.replay", "swarm.inspection", "swarm.replay_render",
-                         "swarm.republish")
+    roots = loaded_roots("swarm.runlog.replay", "swarm.runlog.inspection", "swarm.runlog.frames",
+                         "swarm.runtime.republish")
     assert "swarm" in roots
     assert not {"zenoh", "pymunk", "click", "matplotlib"} & roots

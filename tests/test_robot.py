@@ -8,13 +8,13 @@ import hashlib
 import numpy as np
 import pytest
 
-from swarm import codec, metrics
-from swarm.geometry import Pose2D
-from swarm.integration import IntegrationSchedule, plan_shares
-from swarm.messages import Neighbour, Sense, Share
-from swarm.robot import RobotBrain
-from swarm.settings import Settings
-from swarm.world import rasterise
+from swarm.core import codec, metrics
+from swarm.core.geometry import Pose2D
+from swarm.core.integration import IntegrationSchedule, plan_shares
+from swarm.core.messages import Neighbour, Sense, Share
+from swarm.core.robot import RobotBrain
+from swarm.core.settings import Settings
+from swarm.core.world import rasterise
 from world_server.inprocess import InProcessRun
 
 pytestmark = pytest.mark.sim
@@ -182,7 +182,7 @@ def test_checkpoint_restore_continues_bit_for_bit(recorded, uninterrupted, cut, 
     first = RobotBrain(k, SETTINGS)
     cmds_b, outs_b = replay(first, rec, k, range(cut))
     if streamed:  # what the agent process does: stream into a file, atomically
-        from swarm.atomic import open_atomic
+        from swarm.runtime.atomic import open_atomic
         with open_atomic(tmp_path / "r.ckpt") as f:
             first.checkpoint_into(f)
         blob = (tmp_path / "r.ckpt").read_bytes()

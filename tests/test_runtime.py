@@ -14,11 +14,11 @@ import numpy as np
 import pytest
 from mcap.reader import make_reader
 
-from swarm.codec import decode_tiles
-from swarm.foxglove import grid_to_array
-from swarm.mcaplog import open_run
-from swarm.messages import MapSnapshot, Share, Truth
-from swarm.summary import comparable, summarize
+from swarm.core.codec import decode_tiles
+from swarm.core.messages import MapSnapshot, Share, Truth
+from swarm.runlog.mcaplog import open_run
+from swarm.runlog.summary import comparable, summarize
+from swarm.runlog.views import grid_to_array
 from tests.conftest import ROOT, swarm_cmd
 
 pytestmark = pytest.mark.net

@@ -7,7 +7,7 @@ import json
 
 import pytest
 
-from swarm.settings import Settings, SettingsError, describe
+from swarm.core.settings import Settings, SettingsError, describe
 
 pytestmark = pytest.mark.unit
 

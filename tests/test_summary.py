@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import pytest
 
-from swarm.summary import comparable
+from swarm.runlog.summary import comparable
 
 pytestmark = pytest.mark.unit
 
@@ -27,11 +27,11 @@ def test_explored_curve_kept_tile_by_tile_equals_the_whole_layer():
     a keyframe) it gives exactly what the whole layer gives."""
     import numpy as np
 
-    from swarm import metrics
-    from swarm.codec import TileMap
-    from swarm.geometry import Pose2D
-    from swarm.summary import TraceSectors
-    from swarm.world import load_world
+    from swarm.core import metrics
+    from swarm.core.codec import TileMap
+    from swarm.core.geometry import Pose2D
+    from swarm.core.world import load_world
+    from swarm.runlog.summary import TraceSectors
 
     world = load_world("rooms1")
     tc, c = 32, 0.1

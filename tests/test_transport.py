@@ -1,4 +1,4 @@
-"""swarm.transport against real Zenoh sessions in separate OS processes on loopback.
+"""swarm.runtime.transport against real Zenoh sessions in separate OS processes on loopback.
 
 Children are started with subprocess (exec, never a bare fork after zenoh is open), each
 waited for with a timeout and killed in a `finally`.
@@ -19,7 +19,7 @@ from pathlib import Path
 import pytest
 import zenoh
 
-from swarm.transport import (
+from swarm.runtime.transport import (
     Mailbox,
     Presence,
     StopFlag,
@@ -36,7 +36,7 @@ pytestmark = pytest.mark.net
 
 ROUTER = """
 import sys
-from swarm.transport import run_router
+from swarm.runtime.transport import run_router
 run_router(["tcp/127.0.0.1:0"], ready_file=sys.argv[1])
 """
 
@@ -44,7 +44,7 @@ run_router(["tcp/127.0.0.1:0"], ready_file=sys.argv[1])
 # then stays until the receiver has left so that nothing is still queued when it closes.
 SENDER = """
 import sys
-from swarm.transport import Presence, open_session, publisher, zenoh_config
+from swarm.runtime.transport import Presence, open_session, publisher, zenoh_config
 router, prefix, count = sys.argv[1], sys.argv[2], int(sys.argv[3])
 with open_session(zenoh_config(mode="peer", connect=[router])) as s:
     presence = Presence(s, prefix)
@@ -59,7 +59,7 @@ with open_session(zenoh_config(mode="peer", connect=[router])) as s:
 # argv: router endpoint, prefix, count. Prints the received sequence numbers as JSON.
 RECEIVER = """
 import json, sys
-from swarm.transport import Mailbox, declare_token, open_session, zenoh_config
+from swarm.runtime.transport import Mailbox, declare_token, open_session, zenoh_config
 router, prefix, count = sys.argv[1], sys.argv[2], int(sys.argv[3])
 got = []
 with open_session(zenoh_config(mode="peer", connect=[router])) as s:
@@ -78,7 +78,7 @@ print(json.dumps(got))
 # argv: router endpoint, prefix, suffix. Holds a token until SIGINT/SIGTERM, then closes.
 HOLDER = """
 import sys
-from swarm.transport import Mailbox, StopFlag, declare_token, open_session, zenoh_config
+from swarm.runtime.transport import Mailbox, StopFlag, declare_token, open_session, zenoh_config
 router, prefix, suffix = sys.argv[1], sys.argv[2], sys.argv[3]
 stop = StopFlag()
 with open_session(zenoh_config(mode="peer", connect=[router])) as s:

@@ -13,7 +13,7 @@ from hypothesis import example, given, settings
 from hypothesis import strategies as st
 from scipy import ndimage
 
-from swarm.world import (
+from swarm.core.world import (
     GroundTruth,
     World,
     WorldError,
@@ -612,7 +612,7 @@ def test_world_text():
 
 
 def test_render_world_png(tmp_path):
-    from swarm.render import render_world
+    from swarm.runlog.render import render_world
 
     w = load_world("rooms2")
     traj = {0: np.array([[1.0, 15.0], [5.0, 13.0], [6.0, 9.0]]), "r1": np.zeros((0, 2))}
@@ -627,7 +627,7 @@ def test_import_boundary():
     code = textwrap.dedent(
         """
         import sys
-        import swarm.world, swarm.metrics, swarm.render
+        import swarm.core.world, swarm.core.metrics, swarm.runlog.render
         bad = [m for m in ("matplotlib", "zenoh", "pymunk", "click") if m in sys.modules]
         print(",".join(bad))
         """

@@ -1,4 +1,4 @@
-"""The zygote (`swarm.zygote`): real forked processes, their exits, sessions, logs and
+"""The zygote (`swarm.runtime.zygote`): real forked processes, their exits, sessions, logs and
 environment, and the launcher's fallback to fresh interpreters."""
 
 from __future__ import annotations
@@ -12,11 +12,11 @@ from pathlib import Path
 
 import pytest
 
-from swarm import launcher as launcher_mod
-from swarm.launcher import Launch, Launcher
-from swarm.settings import Settings
-from swarm.transport import free_tcp_endpoint
-from swarm.zygote import LazyZygote, Zygote, ZygoteError
+from swarm.core.settings import Settings
+from swarm.runtime import launcher as launcher_mod
+from swarm.runtime.launcher import Launch, Launcher
+from swarm.runtime.transport import free_tcp_endpoint
+from swarm.runtime.zygote import LazyZygote, Zygote, ZygoteError
 
 pytestmark = pytest.mark.net
 
@@ -174,7 +174,7 @@ def test_a_run_through_the_zygote_is_the_same_run(tmp_path):
 
 @pytest.mark.unit
 def test_exit_codes_follow_the_interpreters_rules(capsys):
-    from swarm.zygote import _exit_code
+    from swarm.runtime.zygote import _exit_code
 
     assert [_exit_code(c) for c in (None, 0, 2, 130, 256 + 3)] == [0, 0, 2, 130, 3]
     assert _exit_code("bad news") == 1
@@ -184,7 +184,7 @@ def test_exit_codes_follow_the_interpreters_rules(capsys):
 def test_an_agent_killed_and_restarted_through_the_zygote_resumes(tmp_path):
     """`swarm run --kill robot-1@170 --restart robot-1@190`, the children forked: the
     launcher's SIGKILL, wait and respawn work on them as on fresh interpreters."""
-    from swarm.launcher import parse_faults
+    from swarm.runtime.launcher import parse_faults
 
     s = Settings(world="rooms1", robots=3, iterations=260, seed=11, realtime=1.5)
     faults = parse_faults({"kill": ["robot-1@170"], "restart": ["robot-1@190"]}, 3)

@@ -9,10 +9,10 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 
-from swarm.messages import Cmd, Sense, Share, Truth
-from swarm.robot import RobotBrain
-from swarm.settings import Settings
-from swarm.world import World, load_world
+from swarm.core.messages import Cmd, Sense, Share, Truth
+from swarm.core.robot import RobotBrain
+from swarm.core.settings import Settings
+from swarm.core.world import World, load_world
 from world_server.sim import WorldSim
 
 

@@ -22,12 +22,13 @@ from pathlib import Path
 
 import zenoh
 
-from swarm.atomic import SlotFile
-from swarm.errors import MessageError
-from swarm.keys import PROTOCOL_VERSION, Keys
-from swarm.messages import Cmd, Event, JoinReply, JoinRequest, RunInfo
-from swarm.settings import Settings
-from swarm.transport import (
+from swarm.core.errors import MessageError
+from swarm.core.messages import PROTOCOL_VERSION, Cmd, Event, JoinReply, JoinRequest, RunInfo
+from swarm.core.settings import Settings
+from swarm.core.world import World
+from swarm.runtime.atomic import SlotFile
+from swarm.runtime.keys import Keys
+from swarm.runtime.transport import (
     Mailbox,
     Presence,
     Publishers,
@@ -36,7 +37,6 @@ from swarm.transport import (
     open_session,
     put,
 )
-from swarm.world import World
 from world_server.sim import WorldSim
 
 log = logging.getLogger("swarm.world")

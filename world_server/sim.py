@@ -15,14 +15,14 @@ from dataclasses import dataclass
 import numpy as np
 import pymunk
 
-from swarm.geometry import Pose2D, wrap_angle
-from swarm.integration import IntegrationSchedule, plan_shares
-from swarm.maps import beam_angles
-from swarm.messages import Cmd, RobotTruth, Sense, Truth
-from swarm.seeding import world_rng
-from swarm.sensing import Odometry, radio_links, rendezvous
-from swarm.settings import Settings
-from swarm.world import World, ray_cast
+from swarm.core.geometry import Pose2D, wrap_angle
+from swarm.core.integration import IntegrationSchedule, plan_shares
+from swarm.core.maps import beam_angles
+from swarm.core.messages import Cmd, RobotTruth, Sense, Truth
+from swarm.core.seeding import world_rng
+from swarm.core.sensing import Odometry, radio_links, rendezvous
+from swarm.core.settings import Settings
+from swarm.core.world import World, ray_cast
 
 WALL = 1
 ROBOT = 2

@@ -1,0 +1,626 @@
+"""`swarm bench`: what one robot-tick costs in the core, and what the whole system sustains.
+
+- Core: each piece of a robot's per-iteration work, timed in-process on realistic maps
+  (those of a short in-process run), in microseconds, median and p90 over repetitions.
+- System: `swarm run` for several robot counts, with wall time per 1000 ticks, ticks per
+  second, share bytes against full-map bytes, and each agent's peak RSS and CPU read from
+  /proc while it runs; the world's and agents' timing counters give the time split when
+  the processes report them (world `end` event: `step_us`, `wait_us`; agent status:
+  `timing.work_us`, `timing.wait_us`), else "n/a".
+
+Figures go to stdout as tables, beside the targets, and to JSON with `--json`.
+"""
+
+from __future__ import annotations
+
+import copy
+import json
+import os
+import platform
+import sys
+import threading
+import time
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from swarm.core.settings import Settings
+
+DEFAULT_ROBOTS = (1, 3, 5, 10, 20)
+MB = 1e6  # [bytes]
+
+# the targets (name, what it is measured on)
+WALL_5_ROBOTS_S = 10.0  # 5 robots x 1000 iterations, tick loop [s]
+TICKS_20_ROBOTS = 40.0  # 20 robots [ticks/s]
+SHARE_PCT = 10.0  # share bytes over full-map bytes [%]
+AGENT_RSS_MB = 100.0  # peak resident memory of one agent [MB]
+
+
+# -- tables ---------------------------------------------------------------------------
+
+def _fmt(v: Any, spec: str = ".1f") -> str:
+    if v is None:
+        return "n/a"
+    if isinstance(v, str):
+        return v
+    return format(v, spec)
+
+
+def text_table(head: Sequence[str], rows: Sequence[Sequence[str]]) -> str:
+    """Columns right-aligned except the first."""
+    all_rows = [list(head), *[list(r) for r in rows]]
+    widths = [max(len(r[i]) for r in all_rows) for i in range(len(head))]
+    lines = []
+    for n, r in enumerate(all_rows):
+        cells = [c.ljust(w) if i == 0 else c.rjust(w)
+                 for i, (c, w) in enumerate(zip(r, widths, strict=True))]
+        lines.append("  ".join(cells).rstrip())
+        if n == 0:
+            lines.append("  ".join("-" * w for w in widths))
+    return "\n".join(lines)
+
+
+# -- core -----------------------------------------------------------------------------
+
+def time_us(fn: Callable[[Any], object], repeat: int, setup: Callable[[], Any] | None = None,
+            warmup: int = 2) -> np.ndarray:
+    """Wall time [us] of `fn(setup())` per call; `setup` runs untimed before each call."""
+    out = np.empty(repeat)
+    for i in range(warmup + repeat):
+        arg = setup() if setup is not None else None
+        t0 = time.perf_counter_ns()
+        fn(arg)
+        dt = (time.perf_counter_ns() - t0) / 1e3
+        if i >= warmup:
+            out[i - warmup] = dt
+    return out
+
+
+def _stats(samples: np.ndarray) -> dict[str, float]:
+    return {"median_us": float(np.median(samples)), "p90_us": float(np.percentile(samples, 90)),
+            "reps": int(samples.size)}
+
+
+def _map_size(robot_map: Any, tile_cells: int) -> dict[str, int]:
+    tiles = {name: robot_map.layer(name).tile_count() for name in
+             ("occupancy", "pheromone", "trace")}
+    return {"tiles": tiles["occupancy"], "cells": tiles["occupancy"] * tile_cells ** 2,
+            "tiles_all_layers": sum(tiles.values())}
+
+
+def core_bench(repeat: int = 200, prep_iterations: int = 300, seed: int = 0) -> dict[str, Any]:
+    """Per robot, per iteration core work on the maps of a 2-robot in-process run."""
+    from swarm.core import codec
+    from swarm.core.geometry import Pose2D
+    from swarm.core.ias import choose_turn, sample_pheromone
+    from swarm.core.integration import merge_tiles
+    from swarm.core.world import ray_cast
+    from world_server.inprocess import InProcessRun
+
+    s = Settings(robots=2, iterations=prep_iterations, seed=seed)
+    t0 = time.perf_counter()
+    run = InProcessRun.create(s).run()
+    prep_s = time.perf_counter() - t0
+    me, peer = run.brains[0], run.brains[1]
+    sense = me.sense
+    assert sense is not None
+    pose = Pose2D(*sense.pose)
+    ranges, angles = sense.ranges, me.angles
+    tc = s.tile_cells
+    items: dict[str, dict[str, float]] = {}
+
+    def record(name: str, samples: np.ndarray) -> None:
+        items[name] = _stats(samples)
+
+    # the agent's per-tick work, on a copy so the reference map stays as it was
+    m = copy.deepcopy(me.map)
+    record("laser update (update_from_scan)", time_us(
+        lambda _: m.occupancy.update_from_scan(pose, ranges, angles), repeat))
+    record("trace mark", time_us(lambda _: m.trace.mark(pose), repeat))
+    rng = np.random.default_rng(seed)
+    record("pheromone sampling + turn", time_us(lambda _: choose_turn(
+        sample_pheromone(m.pheromone, m.time, pose, ranges, angles, s), rng, s), repeat))
+    tick = iter(range(m.time + 1, m.time + 10 ** 9))
+    record("deposit", time_us(lambda _: m.pheromone.deposit(next(tick), pose, ranges, angles),
+                              repeat))
+
+    # evaporation: lazy is free per tick; the cost is the catch-up of a whole map
+    pm = copy.deepcopy(me.map.pheromone)
+    t_now = me.map.time
+    full = (slice(None), slice(None))
+    pm.stamp.match_layout(pm.grid)
+    pm.materialize(*full, t_now)
+    data0, stamp0 = pm.grid.data.copy(), pm.stamp.data.copy()
+
+    def reset() -> None:
+        np.copyto(pm.grid.data, data0)
+        np.copyto(pm.stamp.data, stamp0)
+
+    record("materialize full map, 100 ticks late", time_us(
+        lambda _: pm.materialize(*full, t_now + 100), repeat, reset))
+    record("evaporate_eager, one tick", time_us(
+        lambda _: pm.evaporate_eager(t_now + 1), repeat, reset))
+
+    # the world's laser for one robot
+    sim = run.sim
+    p = sim.true_pose(0)
+    circles = np.array([[*sim.true_pose(j)[:2], s.robot_radius] for j in sim.robots if j != 0])
+    origins = np.tile([p.x, p.y], (sim.angles.size, 1))
+    beams = p.theta + sim.angles
+    record(f"world ray_cast ({sim.angles.size} beams, {len(sim.walls)} walls)", time_us(
+        lambda _: ray_cast(sim.walls, origins, beams, s.laser_range, circles), repeat))
+
+    # merging a full peer map: encode at the peer, decode and merge here
+    start = {k: sim.robots[k].start for k in (0, 1)}
+    transform = start[0].inverse() * start[1]  # T(M_0 <- M_1)
+    tiles, _ = codec.map_tiles(peer.map)
+    blob = codec.encode_tiles(tiles)
+    record("peer map encode (map_tiles + zstd)", time_us(
+        lambda _: codec.encode_tiles(codec.map_tiles(peer.map)[0]), repeat))
+    record("peer map decode (zstd + checks)", time_us(
+        lambda _: codec.group_tiles(codec.decode_tiles(blob, tc, s.max_message_bytes)), repeat))
+    grouped = codec.group_tiles(codec.decode_tiles(blob, tc, s.max_message_bytes))
+    record("merge_tiles (warp + fuse, 3 layers)", time_us(
+        lambda mine: merge_tiles(mine, grouped, transform), repeat,
+        lambda: copy.deepcopy(me.map)))
+    record("full_map_size", time_us(lambda _: codec.full_map_size(me.map), repeat))
+
+    # what every message between two processes costs (a sense is about 1 kB)
+    from swarm.runtime.transport import roundtrip_benchmark
+
+    transport = roundtrip_benchmark(max(repeat, 100), size=1024)
+
+    med = {k: v["median_us"] for k, v in items.items()}
+    laser, steer_us, dep, trace = (med["laser update (update_from_scan)"],
+                                   med["pheromone sampling + turn"], med["deposit"],
+                                   med["trace mark"])
+    agent_tick = laser + trace + steer_us + dep
+    merge = sum(med[k] for k in items if k.startswith(("peer map", "merge_tiles")))
+    eager, lazy = med["evaporate_eager, one tick"], med["materialize full map, 100 ticks late"]
+    return {
+        "prep": {"robots": 2, "iterations": prep_iterations, "seed": seed,
+                 "wall_s": round(prep_s, 3),
+                 "us_per_robot_tick": 1e6 * prep_s / (2 * prep_iterations)},
+        "map": _map_size(me.map, tc) | {"peer": _map_size(peer.map, tc),
+                                        "peer_blob_bytes": len(blob),
+                                        "full_map_bytes": codec.full_map_size(me.map)},
+        "items": items,
+        "transport": transport,
+        "derived": {
+            "agent_tick_us": agent_tick,
+            "agent_ticks_per_s_per_core": 1e6 / agent_tick if agent_tick else None,
+            "merge_full_map_us": merge,
+            "eager_100_ticks_over_lazy": 100 * eager / lazy if lazy else None,
+        },
+    }
+
+
+def core_table(core: dict[str, Any]) -> str:
+    m, d, p = core["map"], core["derived"], core["prep"]
+    rows = [[name, _fmt(v["median_us"]), _fmt(v["p90_us"]), str(v["reps"])]
+            for name, v in core["items"].items()]
+    lines = [
+        f"core, per robot and iteration (maps of robot 0 after a {p['robots']}-robot, "
+        f"{p['iterations']}-tick in-process run: {m['tiles']} tiles = {m['cells']:,} cells "
+        f"per layer; peer map {m['peer']['tiles']} tiles, {m['peer_blob_bytes'] / 1e3:.0f} kB "
+        "compressed)",
+        text_table(["step", "median us", "p90 us", "reps"], rows),
+        "",
+        f"agent core per tick (laser + trace + sampling/turn + deposit): "
+        f"{d['agent_tick_us']:.0f} us = {_fmt(d['agent_ticks_per_s_per_core'], '.0f')} "
+        "robot-ticks/s per core",
+        f"full peer-map merge (encode + decode + merge): {d['merge_full_map_us'] / 1e3:.1f} ms "
+        f"= {d['merge_full_map_us'] / d['agent_tick_us']:.1f} agent ticks",
+        f"evaporation: 100 eager ticks cost {_fmt(d['eager_100_ticks_over_lazy'])} x one lazy "
+        "catch-up of the whole map (lazy costs nothing outside the deposit window)",
+        f"whole in-process run (physics, sensing, messages, no Zenoh): "
+        f"{p['us_per_robot_tick']:.0f} us per robot-tick",
+    ]
+    tr = core.get("transport")
+    if tr:
+        lines.append(
+            f"zenoh round trip to another process ({tr['size']} B, {tr['n']} times, no "
+            f"router): median {tr['median_us']:.0f} us, p99 {tr['p99_us']:.0f} us; "
+            f"{tr['cpu_us']:.0f} us of this process's CPU per round trip (a put and a "
+            "message taken from its Mailbox)")
+    return "\n".join(lines)
+
+
+# -- system ---------------------------------------------------------------------------
+
+def _child_pids(parent: int) -> set[int]:
+    pids: set[int] = set()
+    try:
+        for task in os.listdir(f"/proc/{parent}/task"):
+            with open(f"/proc/{parent}/task/{task}/children") as f:
+                pids.update(int(x) for x in f.read().split())
+    except OSError:
+        pass
+    return pids
+
+
+def _role(pid: int) -> str | None:
+    """'agent-K', 'world', 'record' or 'router' for a `python -m swarm CMD ...` child."""
+    try:
+        with open(f"/proc/{pid}/cmdline", "rb") as f:
+            args = f.read().decode(errors="replace").split("\0")
+    except OSError:
+        return None
+    if "swarm" not in args[:3] or len(args) < 4:
+        return None
+    cmd = args[args.index("swarm") + 1]
+    if cmd == "agent" and "--id" in args:
+        return f"agent-{args[args.index('--id') + 1]}"
+    return cmd
+
+
+@dataclass
+class ProcSample:
+    role: str
+    peak_rss_kb: int = 0  # VmHWM (anonymous + file-backed + shared memory)
+    peak_anon_kb: int = 0  # the largest RssAnon polled: memory of this process alone
+    cpu: list[tuple[float, float]] = field(default_factory=list)  # (monotonic [s], CPU [s])
+
+    def cpu_at(self, t: float) -> float:
+        """CPU time [s] (user + system) used by wall time t, interpolated between polls."""
+        if not self.cpu:
+            return 0.0
+        ts, cs = zip(*self.cpu, strict=True)
+        return float(np.interp(t, ts, cs, left=0.0))
+
+
+@dataclass
+class ProcSampler:
+    """Polls /proc for this process's children: peak RSS (VmHWM) and CPU time of each."""
+
+    interval: float = 0.1  # [s]
+    procs: dict[int, ProcSample] = field(default_factory=dict)
+
+    def __post_init__(self) -> None:
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._loop, daemon=True, name="bench-proc")
+        self._tick = os.sysconf("SC_CLK_TCK")
+
+    def _poll(self) -> None:
+        for pid in _child_pids(os.getpid()):
+            sample = self.procs.get(pid)
+            if sample is None:
+                role = _role(pid)
+                if role is None:
+                    continue
+                sample = self.procs[pid] = ProcSample(role)
+            try:
+                with open(f"/proc/{pid}/status") as f:
+                    for line in f:
+                        if line.startswith("VmHWM:"):
+                            sample.peak_rss_kb = max(sample.peak_rss_kb, int(line.split()[1]))
+                        elif line.startswith("RssAnon:"):
+                            sample.peak_anon_kb = max(sample.peak_anon_kb, int(line.split()[1]))
+                with open(f"/proc/{pid}/stat") as f:
+                    rest = f.read().rsplit(")", 1)[1].split()
+                sample.cpu.append((time.monotonic(), (int(rest[11]) + int(rest[12])) / self._tick))
+            except (OSError, IndexError, ValueError):
+                continue  # it just exited
+
+    def _loop(self) -> None:
+        while not self._stop.is_set():
+            self._poll()
+            self._stop.wait(self.interval)
+
+    def __enter__(self) -> ProcSampler:
+        self._thread.start()
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self._stop.set()
+        self._thread.join()
+
+    def of(self, prefix: str) -> list[ProcSample]:
+        return [p for p in self.procs.values() if p.role.startswith(prefix)]
+
+
+class TickClock:
+    """Wall-clock times at which a Zenoh client sees the world's `world/truth`, one per tick.
+
+    The run's tick rate is measured here, outside the processes, so that it needs neither
+    the recorder (which may miss the world's `start` event) nor new counters.
+    """
+
+    def __init__(self, endpoint: str, run_id: str, ready: Path,
+                 config_file: str | None = None):
+        self.endpoint = endpoint
+        self.config_file = config_file
+        self.run_id = run_id
+        self.ready = ready
+        self.first: tuple[int, float] | None = None  # (tick, monotonic [s])
+        self.last: tuple[int, float] | None = None
+        self.error: str | None = None
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._loop, daemon=True, name="bench-ticks")
+
+    def _on_sample(self, sample: Any) -> None:
+        from swarm.core.messages import Truth
+
+        try:
+            t = Truth.decode(sample.payload.to_bytes()).t
+        except Exception:  # never raise into zenoh
+            return
+        now = time.monotonic()
+        if self.first is None:
+            self.first = (t, now)
+        if self.last is None or t > self.last[0]:
+            self.last = (t, now)
+
+    def _loop(self) -> None:
+        from swarm.runtime.keys import Keys
+        from swarm.runtime.transport import open_session, zenoh_config
+
+        while not self.ready.exists():  # the launcher's router is up once this exists
+            if self._stop.wait(0.02):
+                return
+        try:
+            conf = zenoh_config(mode="client", connect=[self.endpoint],
+                                config_file=self.config_file)
+            with open_session(conf) as z:
+                sub = z.declare_subscriber(Keys(self.run_id).truth, self._on_sample)
+                self._stop.wait()
+                sub.undeclare()
+        except Exception as exc:
+            self.error = f"{type(exc).__name__}: {exc}"
+
+    def rate(self) -> float | None:
+        """Ticks per second between the first and the last truth seen."""
+        if self.first is None or self.last is None or self.last[0] <= self.first[0]:
+            return None
+        return (self.last[0] - self.first[0]) / (self.last[1] - self.first[1])
+
+    def __enter__(self) -> TickClock:
+        self._thread.start()
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self._stop.set()
+        self._thread.join(10)
+
+
+def _counter(d: dict[str, Any], name: str) -> float | None:
+    v = d.get(f"timing.{name}", d.get(name))
+    return None if v is None else float(v)
+
+
+def _per_tick_ms(total_us: float | None, ticks: int) -> float | None:
+    return None if total_us is None or not ticks else total_us / 1e3 / ticks
+
+
+def _mean(values: list[float | None]) -> float | None:
+    vals = [v for v in values if v is not None]
+    return sum(vals) / len(vals) if vals and len(vals) == len(values) else None
+
+
+def system_run(robots: int, iterations: int, out: Path, *, seed: int = 0,
+               timeout: float | None = None, zenoh_config: str | None = None
+               ) -> dict[str, Any]:
+    """One `swarm run` with /proc sampling; its figures (None where not measured)."""
+    from swarm.runlog.mcaplog import open_run
+    from swarm.runlog.summary import load
+    from swarm.runtime import launcher
+    from swarm.runtime.transport import free_tcp_endpoint
+
+    s = Settings(robots=robots, iterations=iterations, seed=seed)
+    rid = launcher.new_run_id(s)
+    endpoint = free_tcp_endpoint()
+    ready = out / "router.ready"
+    ready.unlink(missing_ok=True)
+    t0 = time.perf_counter()
+    error = None
+    with ProcSampler() as procs, TickClock(endpoint, rid, ready, zenoh_config) as clock:
+        try:
+            code, summary = launcher.run(s, launcher.Launch(
+                out=out, run_id=rid, listen=endpoint, zenoh_config=zenoh_config, quiet=True,
+                progress=False, timeout=timeout, overwrite=True))  # bench owns its dirs
+        except Exception as exc:  # one broken run must not cost the other rows
+            code, summary, error = 1, None, f"{type(exc).__name__}: {exc}"
+    total_s = time.perf_counter() - t0
+    row: dict[str, Any] = {"robots": robots, "iterations": iterations, "exit_code": code,
+                           "error": error, "out": str(out), "total_wall_s": round(total_s, 3)}
+    ticks = int(summary["iterations"]) if summary else 0
+    sent = full = 0
+    world_json: dict[str, Any] = {}
+    status: dict[int, dict[str, Any]] = {}
+    rate = clock.rate()
+    loop_s = ticks / rate if rate and ticks else None
+    recorder_loop_s = None
+    if summary is not None:
+        for fig in summary["robots"].values():
+            sent += fig["bytes_sent"]
+            full += fig["full_map_bytes"]
+        data = load(open_run(out), curves=False)
+        status = data.status
+        recorder_loop_s = data.wall_time_s
+        for ev in data.events:
+            if ev.source == "world" and ev.kind in ("end", "stopped"):
+                try:
+                    world_json = json.loads(ev.text)
+                except ValueError:
+                    pass
+    agents = procs.of("agent-")
+    world = procs.of("world")
+    # CPU over the ticks the clock saw: between the first and the last `world/truth`
+    span = (clock.last[0] - clock.first[0]) if clock.first and clock.last else 0
+    t0, t1 = (clock.first[1], clock.last[1]) if span else (0.0, 0.0)
+
+    def cpu_ms(ps: list[ProcSample]) -> float | None:
+        """CPU [ms] per tick of the processes `ps`, together, over the clock's span."""
+        return 1e3 * sum(p.cpu_at(t1) - p.cpu_at(t0) for p in ps) / span if span else None
+
+    agent_cpu = cpu_ms(agents)
+    everything = cpu_ms(list(procs.procs.values()))
+    row.update({
+        "ticks": ticks,
+        "loop_wall_s": loop_s,  # ticks over the rate at which `world/truth` arrived
+        "recorder_loop_wall_s": recorder_loop_s,  # world start..end events, as recorded
+        "world_loop_wall_s": (world_json["wall_us"] / 1e6 if "wall_us" in world_json
+                              else None),
+        "tick_clock_error": clock.error,
+        "s_per_1000_ticks": 1000 * loop_s / ticks if loop_s and ticks else None,
+        "ticks_per_s": ticks / loop_s if loop_s and ticks else None,
+        "bytes_sent": sent, "full_map_bytes": full,
+        "shares_pct": 100 * sent / full if full else None,
+        "agent_peak_rss_mb": max((p.peak_rss_kb * 1024 / MB for p in agents), default=None),
+        "agent_peak_rss_mb_mean": (sum(p.peak_rss_kb for p in agents) * 1024 / MB / len(agents)
+                                   if agents else None),
+        "agent_peak_anon_mb": max((p.peak_anon_kb * 1024 / MB for p in agents), default=None),
+        "world_peak_rss_mb": max((p.peak_rss_kb * 1024 / MB for p in world), default=None),
+        "agent_cpu_ms_per_tick": agent_cpu / len(agents) if agent_cpu and agents else None,
+        "world_cpu_ms_per_tick": cpu_ms(world),
+        "recorder_cpu_ms_per_tick": cpu_ms(procs.of("record")),
+        "router_cpu_ms_per_tick": cpu_ms(procs.of("router")),
+        "cores_busy": everything * rate / 1e3 if everything is not None and rate else None,
+        "world_step_ms_per_tick": _per_tick_ms(world_json.get("step_us"), ticks),
+        "world_wait_ms_per_tick": _per_tick_ms(world_json.get("wait_us"), ticks),
+        "agent_work_ms_per_tick": _mean([_per_tick_ms(_counter(status.get(k, {}), "work_us"),
+                                                      ticks) for k in range(robots)]),
+        "agent_wait_ms_per_tick": _mean([_per_tick_ms(_counter(status.get(k, {}), "wait_us"),
+                                                      ticks) for k in range(robots)]),
+        # every timing the processes report, per tick [ms]
+        "world_timing_ms_per_tick": {k[:-3]: _per_tick_ms(v, ticks) for k, v in
+                                     world_json.items() if k.endswith("_us")},
+        "agent_timing_ms_per_tick": {k.removesuffix("_us"): _mean([_per_tick_ms(_counter(status.get(r, {}), k),
+                                                            ticks) for r in range(robots)])
+                                     for k in sorted({n.removeprefix("timing.")
+                                                      for st in status.values() for n in st
+                                                      if n.endswith("_us")})},
+    })
+    return row
+
+
+def system_bench(robot_counts: Sequence[int], iterations: int, out_root: Path, *,
+                 seed: int = 0, timeout: float | None = None, zenoh_config: str | None = None,
+                 progress: bool = True) -> list[dict[str, Any]]:
+    """`system_run` for each robot count, with a progress bar over the runs."""
+    from tqdm import tqdm
+
+    rows = []
+    bar = tqdm(list(robot_counts), unit="run", disable=not progress, file=sys.stderr,
+               dynamic_ncols=True)
+    for n in bar:
+        bar.set_description(f"bench {n} robots x {iterations}")
+        rows.append(system_run(n, iterations, out_root / f"robots-{n}", seed=seed,
+                               timeout=timeout, zenoh_config=zenoh_config))
+        bar.set_postfix_str(f"{_fmt(rows[-1]['ticks_per_s'])} ticks/s")
+        if rows[-1]["exit_code"] == 130:  # Ctrl-C: the launcher stopped that run; stop here
+            break
+    bar.close()
+    return rows
+
+
+def system_table(rows: list[dict[str, Any]]) -> str:
+    main = [[str(r["robots"]), str(r["ticks"]), _fmt(r["loop_wall_s"]),
+             _fmt(r["total_wall_s"]), _fmt(r["s_per_1000_ticks"]), _fmt(r["ticks_per_s"]),
+             _fmt(r["shares_pct"]), _fmt(r["agent_peak_rss_mb"], ".0f"),
+             _fmt(r["agent_peak_anon_mb"], ".0f"), _fmt(r["world_peak_rss_mb"], ".0f"),
+             str(r["exit_code"])] for r in rows]
+    split = [[str(r["robots"]), *(_fmt(r[k], ".2f") for k in (
+        "world_step_ms_per_tick", "world_wait_ms_per_tick", "agent_work_ms_per_tick",
+        "agent_wait_ms_per_tick", "agent_cpu_ms_per_tick", "world_cpu_ms_per_tick",
+        "recorder_cpu_ms_per_tick", "router_cpu_ms_per_tick", "cores_busy"))] for r in rows]
+    return "\n".join([
+        f"system (swarm run, {os.cpu_count()} CPUs; loop = ticks / the rate at which "
+        "world/truth arrives; total = the launcher's, incl. start-up, shutdown, summary; "
+        "RSS = peak VmHWM, which counts mapped Zenoh shared memory; anon = largest RssAnon "
+        "polled)",
+        text_table(["robots", "ticks", "loop s", "total s", "s/1000 ticks", "ticks/s",
+                    "shares/full %", "agent RSS MB", "agent anon MB", "world RSS MB", "exit"],
+                   main),
+        "",
+        "per tick [ms]: wall split from the processes' counters (world end event "
+        "step_us/wait_us; agent status timing.work_us/wait_us, mean over agents) and CPU "
+        "from /proc over the tick loop (agent: mean per agent)",
+        text_table(["robots", "world step", "world wait", "agent work", "agent wait",
+                    "CPU agent", "CPU world", "CPU recorder", "CPU router", "cores busy"],
+                   split),
+    ])
+
+
+def targets(rows: list[dict[str, Any]]) -> list[dict[str, Any]]:
+    """Each target with the figure it is judged on, and PASS / MISS (None: not measured)."""
+    by_n = {r["robots"]: r for r in rows}
+
+    def judge(value: float | None, ok: Callable[[float], bool]) -> str | None:
+        return None if value is None else ("PASS" if ok(value) else "MISS")
+
+    def worst(key: str) -> tuple[float | None, str]:
+        vals = [(r[key], r["robots"]) for r in rows if r.get(key) is not None]
+        if not vals:
+            return None, "no run"
+        v, n = max(vals)
+        return v, f"worst: {n} robots"
+
+    out = []
+    r5, r20 = by_n.get(5, {}), by_n.get(20, {})
+    v = r5.get("s_per_1000_ticks")
+    out.append({"target": f"5 robots x 1000 iterations <= {WALL_5_ROBOTS_S:g} s wall",
+                "value": v, "unit": "s", "where": "tick loop" if r5 else "not run",
+                "verdict": judge(v, lambda x: x <= WALL_5_ROBOTS_S)})
+    v = r20.get("ticks_per_s")
+    out.append({"target": f"20 robots >= {TICKS_20_ROBOTS:g} ticks/s", "value": v,
+                "unit": "ticks/s", "where": "tick loop" if r20 else "not run",
+                "verdict": judge(v, lambda x: x >= TICKS_20_ROBOTS)})
+    v, where = worst("shares_pct")
+    out.append({"target": f"shares <= {SHARE_PCT:g} % of full-map exchange", "value": v,
+                "unit": "%", "where": where, "verdict": judge(v, lambda x: x <= SHARE_PCT)})
+    v, where = worst("agent_peak_rss_mb")
+    out.append({"target": f"agent RSS < {AGENT_RSS_MB:g} MB", "value": v, "unit": "MB",
+                "where": where, "verdict": judge(v, lambda x: x < AGENT_RSS_MB)})
+    return out
+
+
+def targets_table(tgts: list[dict[str, Any]]) -> str:
+    rows = [[t["target"], f"{_fmt(t['value'])} {t['unit']}", t["where"], t["verdict"] or "n/a"]
+            for t in tgts]
+    return text_table(["target", "measured", "on", "verdict"], rows)
+
+
+# -- the command ----------------------------------------------------------------------
+
+def main(*, core: bool = True, system: bool = True, robots: Sequence[int] = DEFAULT_ROBOTS,
+         iterations: int = 1000, repeat: int = 200, seed: int = 0, out: Path | None = None,
+         json_path: Path | None = None, timeout: float | None = None,
+         zenoh_config: str | None = None, progress: bool = True) -> int:
+    """`swarm bench`: print the tables; 0 unless a system run failed."""
+    result: dict[str, Any] = {
+        "machine": {"cpus": os.cpu_count(), "python": platform.python_version(),
+                    "platform": platform.platform()},
+        "seed": seed,
+        "zenoh_config": zenoh_config,
+    }
+    code = 0
+    if core:
+        result["core"] = core_bench(repeat=repeat, seed=seed)
+        print(core_table(result["core"]), flush=True)
+    if system:
+        root = out or Path("runs") / f"bench-{time.strftime('%Y%m%d-%H%M%S')}"
+        rows = system_bench(robots, iterations, root, seed=seed, timeout=timeout,
+                            zenoh_config=zenoh_config, progress=progress)
+        result["system"] = rows
+        result["targets"] = targets(rows)
+        if core:
+            print()
+        print(system_table(rows))
+        print()
+        print(targets_table(result["targets"]))
+        print(f"\nruns: {root}")
+        for r in rows:
+            if r["exit_code"] != 0:
+                print(f"swarm bench: the run with {r['robots']} robots failed "
+                      f"(exit {r['exit_code']}{'; ' + r['error'] if r['error'] else ''}); "
+                      f"see {r['out']}/logs/", file=sys.stderr)
+                code = 1
+    if json_path is not None:
+        json_path.parent.mkdir(parents=True, exist_ok=True)
+        json_path.write_text(json.dumps(result, indent=1))
+        print(f"figures: {json_path}")
+    return code

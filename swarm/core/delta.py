@@ -1,0 +1,345 @@
+"""Map deltas between two robots: quantised tiles, coded against what the peer already has.
+
+A share carries only the tiles whose version changed since the last share to that peer
+(DESIGN section 6), and each of those as the difference from the copy the peer holds
+(modular, on a quantised form), so a tile that changed a little costs almost nothing
+after zstd. The first share to a peer, and any share after the peer asked to resync,
+carries every tile in full.
+
+Quantised forms: occupancy log-odds -> int8 (l * 127 / l_max, 0 = unknown); pheromone
+tau -> uint8 (0 = unknown, 1 + tau * 254); trace -> uint8. Pheromone copies are
+evaporated to the share's map time on both sides before differencing (both sides compute
+the same numbers), so evaporation alone never makes a tile differ. Both sides keep the copy
+of the last exchange (`seq`); a share says which copy it is coded against (`base`), and a
+receiver whose copy is not that one drops the share and asks for a full one next time,
+so a lost share or a restart never corrupts a map silently.
+
+In swarms of PACK_FROM_ROBOTS robots and more those copies are kept zstd-compressed, tile
+by tile (`_pack`): a robot holds two per peer, and at 20 robots they were 9.5 MB of each
+agent's memory as arrays, against 3.2 MB of data packed (3 us to pack a tile, 1.3 us to
+unpack it, on the tiles a share touches). In smaller swarms they are a few MB at most and
+stay raw: packing cost a 5-robot run in the `empty` world a tenth of its agents' work.
+"""
+
+from __future__ import annotations
+
+import functools
+from collections.abc import Callable
+from dataclasses import dataclass, field
+
+import msgpack
+import numpy as np
+
+from swarm.core.codec import TileKey, compress, decompress_capped, decompress_own, map_blocks
+from swarm.core.errors import MessageError
+from swarm.core.maps import RobotMap
+from swarm.core.settings import Settings
+
+QDTYPES: dict[str, np.dtype] = {
+    "occupancy": np.dtype("u1"),  # int8 two's complement, stored unsigned for modular maths
+    "pheromone": np.dtype("u1"),
+    "trace": np.dtype("u1"),
+}
+RAW, DIFF = 0, 1
+PH_STEPS = 254.0
+REF_LEVEL = -1  # zstd level of the kept copies: the fastest that still halves them
+PACK_FROM_ROBOTS = 8  # from this swarm size on, the kept copies are stored compressed
+
+
+def packs(settings: Settings) -> bool:
+    """Whether this run's robots keep their copies of the last exchange compressed."""
+    return settings.robots >= PACK_FROM_ROBOTS
+
+
+def _pack(raw: bytes, packed: bool = True) -> bytes:
+    """A kept copy's tile (its quantised cells' bytes), compressed when `packed`."""
+    return compress(raw, REF_LEVEL) if packed else raw
+
+
+def _unpack(blob: bytes, layer: str, tc: int, packed: bool = True) -> np.ndarray:
+    """The quantised tile (tc, tc) of a kept copy (read-only)."""
+    raw = decompress_own(blob) if packed else blob
+    return np.frombuffer(raw, dtype=QDTYPES[layer]).reshape(tc, tc)
+
+
+@functools.lru_cache(maxsize=256)
+def _aging_table(lag: int, rho: float, l_max: float) -> np.ndarray:
+    """What each of the 256 quantised pheromone values reads as after `lag` ticks of
+    evaporation: the dequantise, evaporate, quantise of the cells themselves, done once on
+    the 256 values (the same IEEE operations, so the same bits as cell by cell)."""
+    q = np.arange(256, dtype=np.uint8)
+    vals = dequantise("pheromone", q, l_max).astype(np.float64)
+    table = quantise("pheromone", vals * (1.0 - rho) ** lag, l_max)
+    table.setflags(write=False)
+    return table
+
+
+def aged_stack(layer: str, qs: np.ndarray, since: list[int], now: int,
+               settings: Settings) -> np.ndarray:
+    """A stack of a copy's quantised tiles (n, tc, tc), each made at its own `since`, as
+    they read at `now` (pheromone evaporates, nothing else): a 256-entry table per lag."""
+    if layer != "pheromone" or not len(since):
+        return qs
+    lags = [now - t for t in since]
+    if max(lags) <= 0:
+        return qs
+    out = qs.copy()
+    for lag in sorted(set(lags)):
+        if lag <= 0:
+            continue
+        table = _aging_table(lag, settings.rho, settings.l_max)
+        idx = [i for i, g in enumerate(lags) if g == lag]
+        out[idx] = table[qs[idx]]
+    return out
+
+
+def quantise(layer: str, values: np.ndarray, l_max: float) -> np.ndarray:
+    """Float tile -> its quantised (unsigned) form."""
+    if layer == "occupancy":
+        q = np.rint(np.clip(values, -l_max, l_max) * (127.0 / l_max)).astype(np.int8)
+        return q.view(np.uint8)
+    if layer == "pheromone":
+        out = (1 + np.rint(np.clip(np.nan_to_num(values, nan=0.0), 0.0, 1.0) * PH_STEPS))
+        out = out.astype(np.uint8)
+        out[np.isnan(values)] = 0
+        return out
+    return np.asarray(values, dtype=np.uint8)
+
+
+def dequantise(layer: str, q: np.ndarray, l_max: float) -> np.ndarray:
+    """Quantised tile -> float values in the layer's map dtype."""
+    if layer == "occupancy":
+        return (q.view(np.int8).astype(np.float32) * np.float32(l_max / 127.0))
+    if layer == "pheromone":
+        out = (q.astype(np.float64) - 1.0) / PH_STEPS
+        out[q == 0] = np.nan
+        return out.astype(np.float32)
+    return q.astype(np.uint8)
+
+
+@dataclass
+class PeerLink:
+    """What robot i knows of its exchanges with one peer j."""
+
+    out_seq: int = 0  # seq of the next share i sends j
+    # j's copy of i's map: quantised tile (`_pack`ed) and the map time it was sent at
+    ref_out: dict[TileKey, tuple[bytes, int]] = field(default_factory=dict)
+    ref_out_seq: int = -1  # seq that copy is at (-1: none)
+    versions_out: dict[TileKey, int] = field(default_factory=dict)
+    ref_in: dict[TileKey, tuple[bytes, int]] = field(default_factory=dict)  # i's copy of j's
+    ref_in_seq: int = -1
+    unmerged: set[TileKey] = field(default_factory=set)  # tiles of ref_in not merged yet
+    # the last committed share's tiles, unpacked: ref_in's values for those keys
+    fresh: dict[TileKey, tuple[np.ndarray, int]] = field(default_factory=dict, repr=False)
+    want_full: bool = False  # i could not decode j's last share: ask j for a full one
+    peer_wants_full: bool = False  # j asked i for a full share
+
+
+@dataclass(frozen=True)
+class Encoded:
+    blob: bytes
+    tiles: int
+    base: int
+    seq: int
+    full_bytes: int  # the same map sent whole, quantised and compressed
+
+
+def encode_share(robot: RobotMap, link: PeerLink, settings: Settings,
+                 full_size: Callable[[], int] | None = None) -> Encoded:
+    """The delta for one peer, advancing the link as if the peer received it.
+
+    `full_size` gives the whole map's size for the comparison figure (a caller sharing
+    with several peers in one tick computes it once); by default it is computed here."""
+    full = link.ref_out_seq < 0 or link.peer_wants_full
+    blocks, versions = map_blocks(robot, None if full else link.versions_out)
+    body = []
+    new_ref = {} if full else dict(link.ref_out)
+    now = robot.time
+    tc = settings.tile_cells
+    packed = packs(settings)
+    for layer, (keys, vals) in blocks.items():
+        if not keys:
+            continue
+        q = quantise(layer, vals, settings.l_max)  # (n, tc, tc), all tiles at once
+        refs = [None if full else link.ref_out.get((layer, tx, ty)) for tx, ty in keys]
+        have = [i for i, r in enumerate(refs) if r is not None]
+        diff: dict[int, np.ndarray | None] = {}  # tile index -> its diff (None: unchanged)
+        if have:
+            ref_q = np.stack([_unpack(refs[i][0], layer, tc, packed)  # type: ignore[index]
+                              for i in have])
+            ref_t = [refs[i][1] for i in have]  # type: ignore[index]
+            d = q[have] - aged_stack(layer, ref_q, ref_t, now, settings)  # modular
+            changed = d.reshape(len(have), -1).any(axis=1)
+            diff = {i: d[n] if changed[n] else None for n, i in enumerate(have)}
+        for i, (tx, ty) in enumerate(keys):
+            raw = q[i].tobytes()
+            new_ref[(layer, tx, ty)] = (_pack(raw, packed), now)  # the peer's copy from now on
+            if i not in diff:
+                body.append([layer, tx, ty, RAW, raw])
+            elif (di := diff[i]) is not None:
+                body.append([layer, tx, ty, DIFF, di.tobytes()])
+    blob = compress(msgpack.packb(body, use_bin_type=True))
+    full_bytes = len(blob) if full else (full_size() if full_size is not None
+                                         else full_map_bytes(robot, settings))
+    base = -1 if full else link.ref_out_seq
+    seq = link.out_seq
+    link.ref_out, link.ref_out_seq, link.versions_out = new_ref, seq, versions
+    link.out_seq += 1
+    link.peer_wants_full = False
+    return Encoded(blob, len(body), base, seq, full_bytes)
+
+
+def full_map_bytes(robot: RobotMap, settings: Settings) -> int:
+    """Bytes the whole map would cost in the same quantised, compressed form."""
+    blocks, _ = map_blocks(robot, None)
+    body = []
+    for layer, (keys, vals) in blocks.items():
+        q = quantise(layer, vals, settings.l_max)
+        body += [[layer, tx, ty, RAW, q[i].tobytes()] for i, (tx, ty) in enumerate(keys)]
+    return len(compress(msgpack.packb(body, use_bin_type=True)))
+
+
+@dataclass(frozen=True)
+class Decoded:
+    """A decoded share: its quantised tiles (at `map_time`) and the copy of the peer's
+    map it leaves."""
+
+    quantised: dict[TileKey, np.ndarray]
+    ref_in: dict[TileKey, tuple[bytes, int]]
+    seq: int
+    map_time: int
+    settings: Settings
+
+    @property
+    def tiles(self) -> list[tuple[str, int, int, np.ndarray]]:
+        """The share's tiles as float values, in the order they came."""
+        return _dequantised(list(self.quantised), list(self.quantised.values()), self.settings)
+
+    def commit(self, link: PeerLink) -> None:
+        link.ref_in, link.ref_in_seq, link.want_full = self.ref_in, self.seq, False
+        link.unmerged.update(self.quantised)
+        # the copy's new tiles unpacked, for `take_unmerged` in this tick (a merge deferred
+        # by the schedule unpacks them then): what `ref_in` holds, not a second state
+        link.fresh = {key: (q, self.map_time) for key, q in self.quantised.items()}
+
+
+def _dequantised(keys: list[TileKey], qs: list[np.ndarray], settings: Settings
+                 ) -> list[tuple[str, int, int, np.ndarray]]:
+    """(layer, tx, ty, float values) of quantised tiles, dequantised layer by layer."""
+    out: list[tuple[str, int, int, np.ndarray] | None] = [None] * len(keys)
+    for layer in QDTYPES:
+        idx = [i for i, key in enumerate(keys) if key[0] == layer]
+        if idx:
+            vals = dequantise(layer, np.stack([qs[i] for i in idx]), settings.l_max)
+            for n, i in enumerate(idx):
+                out[i] = (layer, keys[i][1], keys[i][2], vals[n])
+    return out  # type: ignore[return-value]
+
+
+def take_unmerged(link: PeerLink, map_time: int, settings: Settings
+                  ) -> list[tuple[str, int, int, np.ndarray]]:
+    """Float tiles of the peer's map that changed since i last merged it (at `map_time`).
+
+    The receiver keeps an exact copy of the peer's map (`ref_in`), so shares it decodes
+    but may not merge yet (Algorithm 1's schedule) lose nothing: their tiles wait here.
+    """
+    keys = sorted(link.unmerged)
+    tc = settings.tile_cells
+    fresh = link.fresh
+    packed = packs(settings)
+    qs: list[np.ndarray] = [fresh[key][0] if key in fresh else
+                            _unpack(link.ref_in[key][0], key[0], tc, packed) for key in keys]
+    for layer in ("pheromone",):  # the one layer that ages
+        idx = [i for i, key in enumerate(keys) if key[0] == layer]
+        if idx:
+            old = aged_stack(layer, np.stack([qs[i] for i in idx]),
+                             [link.ref_in[keys[i]][1] for i in idx], map_time, settings)
+            for n, i in enumerate(idx):
+                qs[i] = old[n]
+    out = _dequantised(keys, qs, settings)
+    link.unmerged.clear()
+    link.fresh = {}
+    return out
+
+
+def _check_share_tile(i: int, item: object, tc: int) -> None:
+    """Raise the MessageError that names what is wrong with tile `i` of a share."""
+    if not (isinstance(item, list) and len(item) == 5):
+        raise MessageError("shape", f"tile {i} is not [layer, tx, ty, kind, cells]")
+    layer, tx, ty, kind, cells = item
+    if not isinstance(layer, str) or layer not in QDTYPES or kind not in (RAW, DIFF):
+        raise MessageError("value", f"tile {i}: bad layer {layer!r} or kind {kind!r}")
+    for name, v in (("tx", tx), ("ty", ty)):
+        if isinstance(v, bool) or not isinstance(v, int) or abs(v) > 1_000_000:
+            raise MessageError("value", f"tile {i}: bad {name} {v!r}")
+    dt = QDTYPES[layer]
+    if not isinstance(cells, bytes) or len(cells) != tc * tc * dt.itemsize:
+        raise MessageError("shape", f"tile {i}: cells must be {tc * tc * dt.itemsize} bytes")
+
+
+def decode_share(blob: bytes, base: int, seq: int, map_time: int, link: PeerLink,
+                 settings: Settings) -> Decoded:
+    """Float tiles of a peer's share and the new copy of its map; `link` is not changed
+    (call `Decoded.commit`), so a forged share can not disturb the real one's decoding.
+
+    Raises MessageError when the share is malformed or coded against a copy this robot
+    does not have (reason `delta-base`: the caller then asks the peer for a full share).
+    """
+    if base >= 0 and base != link.ref_in_seq:
+        raise MessageError("delta-base", f"share coded against copy {base}, this robot has "
+                           f"{link.ref_in_seq}; asking for a full share")
+    tc = settings.tile_cells
+    packed = packs(settings)
+    raw = decompress_capped(blob, settings.max_message_bytes)
+    try:
+        body = msgpack.unpackb(raw, raw=False, strict_map_key=True)
+    except Exception as exc:  # msgpack raises several unrelated types
+        raise MessageError("msgpack", f"share tiles are not msgpack: {exc}") from None
+    if not isinstance(body, list) or len(body) > 100_000:
+        raise MessageError("shape", "share tiles must be a list of at most 100000")
+    ref = {} if base < 0 else link.ref_in
+    updates: dict[TileKey, np.ndarray] = {}  # the peer's new tiles (quantised)
+    qs: list[np.ndarray] = []  # the peer's quantised tiles, in body order
+    keys: list[TileKey] = []
+    aging: list[tuple[int, np.ndarray, int]] = []  # pheromone differences: (i, copy, since)
+    size = tc * tc  # every quantised layer is one byte a cell
+    for i, item in enumerate(body):
+        # one test for a well-formed tile (msgpack gives exact lists, ints, str and bytes);
+        # anything else goes through the checks that name what is wrong
+        if not (type(item) is list and len(item) == 5 and type(item[1]) is int
+                and type(item[2]) is int and -1_000_000 <= item[1] <= 1_000_000
+                and -1_000_000 <= item[2] <= 1_000_000 and type(item[4]) is bytes
+                and len(item[4]) == size and type(item[0]) is str and item[0] in QDTYPES
+                and type(item[3]) is int and item[3] in (RAW, DIFF)):
+            _check_share_tile(i, item, tc)
+        layer, tx, ty, kind, cells = item
+        dt = QDTYPES[layer]
+        key = (layer, tx, ty)
+        if key in updates:
+            raise MessageError("value", f"tile {i}: duplicate tile {key}")
+        q = np.frombuffer(cells, dtype=dt).reshape(tc, tc)
+        if kind == DIFF:
+            prev = ref.get(key)
+            if prev is None:
+                raise MessageError("delta-base", f"tile {i}: difference to a tile this robot "
+                                   "never received; asking for a full share")
+            prev_q = _unpack(prev[0], layer, tc, packed)
+            if layer == "pheromone" and map_time > prev[1]:
+                aging.append((i, prev_q, prev[1]))  # evaporated below, all at once
+            else:
+                q = prev_q + q
+        if layer == "trace" and np.any(q > 1):
+            raise MessageError("value", f"tile {i}: trace values must be 0 or 1")
+        updates[key] = q
+        qs.append(q)
+        keys.append(key)
+    if aging:
+        old = aged_stack("pheromone", np.stack([a[1] for a in aging]), [a[2] for a in aging],
+                         map_time, settings)
+        for n, (i, _, _) in enumerate(aging):
+            qs[i] = old[n] + qs[i]
+            updates[keys[i]] = qs[i]
+    new_ref = dict(ref)
+    new_ref.update((key, (_pack(q.tobytes(), packed), map_time)) for key, q in updates.items())
+    return Decoded(dict(zip(keys, qs, strict=True)), new_ref, seq, map_time, settings)
+

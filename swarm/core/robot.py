@@ -1,0 +1,288 @@
+"""One robot's decision step, with no I/O: (state, sense, shares) -> (state, cmd, shares).
+
+A tick has two phases (DESIGN section 7):
+1. `on_sense(sense)`: update the occupancy and trace from the scan and return the shares
+   the world's plan in the sense says are due (`share_to`: Algorithm 1's schedule, from
+   iteration itbegin_threshold on, once every more than it_interval iterations per peer,
+   kept by the world for every pair); the first share to a peer carries every tile, later
+   ones only changed tiles.
+2. `on_shares(shares)`: integrate the shares received this tick in ascending sender id,
+   steer (IAS-SS or uniform), deposit pheromone and evaporate, and return the `Cmd`.
+   The process layer splits it as `decide(shares)` (integrate, steer: the cmd) and
+   `settle()` (deposit), so that the cmd goes out before the deposit is done.
+
+A tick whose plan has no share for this robot either way (most ticks) may instead run as
+`steer_first(sense)` then `settle()`: steering reads only the pheromone layer and the
+scan's ranges, which mapping the scan and marking the trace do not touch, so steering
+before mapping ends in the same state, bit for bit, and the cmd leaves at once.
+
+The process layer (`robot_agent`) only moves these messages over Zenoh.
+"""
+
+from __future__ import annotations
+
+import functools
+import pickle
+from dataclasses import dataclass, field
+from typing import BinaryIO
+
+import numpy as np
+
+from swarm.core import codec, delta
+from swarm.core.errors import MessageError
+from swarm.core.geometry import Pose2D
+from swarm.core.ias import choose_turn, sample_pheromone, steer, uniform_turn
+from swarm.core.integration import IntegrationSchedule, frame_transform, merge_tiles
+from swarm.core.maps import RobotMap, beam_angles
+from swarm.core.messages import Cmd, MapSnapshot, Sense, Share
+from swarm.core.seeding import robot_rng
+from swarm.core.settings import Settings
+
+CHECKPOINT_VERSION = 3  # 2: int32 pheromone stamps; 3: PeerLink.fresh
+SNAPSHOT_PEER = -1  # DeltaTracker slot for the log's map snapshots
+KEYFRAME_EVERY = 10  # snapshots between keyframes
+
+
+@dataclass
+class Counters:
+    """What a robot reports on `status` and the summary reads back."""
+
+    integrations: int = 0
+    shares_sent: int = 0
+    shares_received: int = 0
+    bytes_sent: int = 0
+    bytes_received: int = 0
+    full_map_bytes: int = 0
+    merges_deferred: int = 0
+    rejected: dict[str, int] = field(default_factory=dict)
+    # wall-clock split for `swarm bench` (not part of the deterministic figures)
+    timing: dict[str, int] = field(default_factory=lambda: {"work_us": 0, "wait_us": 0})
+
+    def reject(self, reason: str) -> None:
+        self.rejected[reason] = self.rejected.get(reason, 0) + 1
+
+    def as_dict(self) -> dict[str, int]:
+        out = {k: v for k, v in self.__dict__.items() if k not in ("rejected", "timing")}
+        out.update({f"rejected.{k}": v for k, v in sorted(self.rejected.items())})
+        out.update({f"timing.{k}": v for k, v in sorted(self.timing.items())})
+        return out
+
+
+class RobotBrain:
+    """The state of one robot and its two-phase tick."""
+
+    def __init__(self, robot: int, settings: Settings):
+        self.id = robot
+        self.s = settings
+        self.map = RobotMap(settings)
+        self.rng = robot_rng(settings.seed, robot)
+        self.angles = beam_angles(settings)
+        self.merge_schedule = IntegrationSchedule.from_settings(settings)  # when i merges
+        self.deltas = codec.DeltaTracker()  # the log's map snapshots
+        self.links: dict[int, delta.PeerLink] = {}  # per peer: the shares' coding state
+        self.counters = Counters()
+        self.sense: Sense | None = None
+        self.snapshots = 0
+        self.last_tick = -1  # last tick fully processed (cmd produced)
+        self.observe_pending = False  # steer_first ran: the scan is mapped in settle()
+
+    # -- phase 1 ---------------------------------------------------------------------
+    def on_sense(self, sense: Sense) -> list[Share]:
+        """Map the scan; return the shares the plan says are due (ascending id), to
+        neighbours this robot measures in range (a plan naming any other is ignored)."""
+        self.sense = sense
+        self._observe(sense)
+        out: list[Share] = []
+        if not self.s.integration:
+            return out
+        # the whole map's size (for `full_map_bytes`) is the same for every peer this tick
+        full_size = functools.cache(lambda: delta.full_map_bytes(self.map, self.s))
+        for j in sorted(sense.share_to):
+            n = sense.neighbour(j)
+            if n is None or n.robot == self.id or n.range > self.s.radius:
+                self.counters.reject("plan")
+                continue
+            link = self.links.setdefault(n.robot, delta.PeerLink())
+            want_full = link.want_full
+            enc = delta.encode_share(self.map, link, self.s, full_size)
+            out.append(Share(t=sense.t, sender=self.id, to=n.robot, pose=sense.pose,
+                             bearing=n.bearing, map_time=self.map.time, tiles=enc.blob,
+                             tile_count=enc.tiles, full_bytes=enc.full_bytes, seq=enc.seq,
+                             base=enc.base, want_full=want_full))
+            self.counters.shares_sent += 1
+            self.counters.bytes_sent += len(enc.blob)
+            self.counters.full_map_bytes += enc.full_bytes
+        return out
+
+    def _observe(self, sense: Sense) -> None:
+        pose = Pose2D(*sense.pose)
+        self.map.occupancy.update_from_scan(pose, sense.ranges, self.angles)
+        self.map.trace.mark(pose)
+
+    def steer_first(self, sense: Sense) -> Cmd:
+        """A tick with no share to send or take: the cmd first, the scan mapped in
+        `settle()` (the same state as `on_sense` + `on_shares([])`, bit for bit)."""
+        if sense.share_to or sense.await_from:
+            raise ValueError(f"tick {sense.t} has shares in its plan; use on_sense")
+        self.sense = sense
+        self.observe_pending = True
+        return self._steer()
+
+    # -- phase 2 ---------------------------------------------------------------------
+    def accept_share(self, share: Share) -> str | None:
+        """Why a decoded share must be refused this tick (None: accept)."""
+        sense = self.sense
+        if sense is None:
+            return "no-sense"
+        if share.to != self.id:
+            return "wrong-recipient"
+        if share.t != sense.t:
+            return "stale" if share.t < sense.t else "future"
+        n = sense.neighbour(share.sender)
+        if n is None or n.range > self.s.radius:
+            return "out-of-range"
+        return None
+
+    def on_shares(self, shares: list[Share]) -> Cmd:
+        """Integrate this tick's shares, steer, deposit, evaporate; the tick's command."""
+        cmd = self.decide(shares)
+        self.settle()
+        return cmd
+
+    def decide(self, shares: list[Share]) -> Cmd:
+        """Integrate this tick's shares and steer: the tick's command (`settle` follows)."""
+        sense = self.sense
+        assert sense is not None, "on_sense must come first"
+        t = sense.t
+        pose = Pose2D(*sense.pose)
+        # candidates per sender, in arrival order: the first that decodes is the share, so a
+        # forged or broken copy next to the real one changes nothing
+        by_sender: dict[int, list[Share]] = {}
+        for share in shares:
+            why = self.accept_share(share)
+            if why is not None:
+                self.counters.reject(why)
+                continue
+            by_sender.setdefault(share.sender, []).append(share)
+        for sender in sorted(by_sender):
+            link = self.links.setdefault(sender, delta.PeerLink())
+            # one peer's decoded map at a time: the previous one is let go before the next
+            # decode (a whole map's arrays at 20 robots, a few MB of the agent's peak)
+            chosen = decoded = tiles = None
+            base_missing = False
+            for share in by_sender[sender]:
+                if chosen is not None:
+                    self.counters.reject("duplicate")
+                    continue
+                try:
+                    decoded = delta.decode_share(share.tiles, share.base, share.seq,
+                                                 share.map_time, link, self.s)
+                except MessageError as err:
+                    self.counters.reject(err.reason)
+                    base_missing |= err.reason == "delta-base"
+                    continue
+                chosen = (share, decoded)
+            if chosen is None:
+                if base_missing:
+                    link.want_full = True  # ask for a full share next time
+                continue
+            share, decoded = chosen
+            decoded.commit(link)
+            self.counters.shares_received += 1
+            self.counters.bytes_received += len(share.tiles)
+            if share.want_full:
+                link.peer_wants_full = True
+            if not self.merge_schedule.eligible(t, sender):
+                # Algorithm 1 on the receiving side too: a peer whose schedule disagrees
+                # (restarted, misbehaving) is not merged early; its tiles wait in the copy
+                self.counters.merges_deferred += 1
+                continue
+            self.merge_schedule.record(t, sender)
+            n = sense.neighbour(sender)
+            assert n is not None
+            transform = frame_transform(pose, Pose2D(*share.pose), n.range, n.bearing,
+                                        share.bearing)
+            tiles = delta.take_unmerged(link, share.map_time, self.s)
+            merge_tiles(self.map, codec.group_tiles(tiles), transform)
+            self.counters.integrations += 1
+        return self._steer()
+
+    def _steer(self) -> Cmd:
+        sense = self.sense
+        assert sense is not None
+        pose = Pose2D(*sense.pose)
+        if self.s.strategy == "uniform":
+            turn = uniform_turn(self.rng, self.s)
+        else:
+            tau = sample_pheromone(self.map.pheromone, self.map.time, pose, sense.ranges, self.angles,
+                                   self.s)
+            turn = choose_turn(tau, self.rng, self.s)
+        heading = steer(pose.theta, turn.angle, self.s.gamma)
+        return Cmd(t=sense.t, robot=self.id, heading=heading)
+
+    def settle(self) -> None:
+        """The rest of the tick once its cmd is out: map the scan if `steer_first` left
+        it, deposit pheromone (equations 3-6); the tick is then done."""
+        sense = self.sense
+        assert sense is not None
+        if self.observe_pending:
+            self._observe(sense)
+            self.observe_pending = False
+        self.map.pheromone.deposit(sense.t, Pose2D(*sense.pose), sense.ranges, self.angles)
+        self.map.time = sense.t
+        self.last_tick = sense.t
+
+    # -- the log ---------------------------------------------------------------------
+    def snapshot_due(self, t: int, final: bool) -> bool:
+        """Every `log_every` ticks, staggered by robot id so that the robots of a run do
+        not all pay for a snapshot on the same tick of the lock-step; and the last tick."""
+        return final or (t + self.id) % self.s.log_every == 0
+
+    def checkpoint_due(self, t: int) -> bool:
+        """Every `checkpoint_every` ticks, staggered like the snapshots."""
+        return (t + self.id) % self.s.checkpoint_every == 0
+
+    def snapshot(self, t: int, keyframe: bool = False) -> MapSnapshot:
+        """The tiles changed since the last snapshot; every KEYFRAME_EVERY-th has all."""
+        keyframe = keyframe or self.snapshots % KEYFRAME_EVERY == 0
+        layers = codec.LAYERS if keyframe or self.s.snapshot_layers == "all" else ("trace",)
+        blob, count, versions = self.deltas.delta(self.map, SNAPSHOT_PEER, full=keyframe,
+                                                  layers=layers)
+        self.deltas.commit(SNAPSHOT_PEER, versions, layers)
+        self.snapshots += 1
+        pose = self.sense.pose if self.sense is not None else (0.0, 0.0, 0.0)
+        return MapSnapshot(t=t, robot=self.id, keyframe=keyframe, pose=pose,
+                           map_time=self.map.time, tiles=blob, tile_count=count)
+
+    # -- checkpoints -----------------------------------------------------------------
+    def _checkpoint_state(self) -> dict:
+        state = {k: v for k, v in self.__dict__.items() if k not in ("s", "angles")}
+        state["rng"] = self.rng.bit_generator.state
+        return {"version": CHECKPOINT_VERSION, "settings": self.s.to_dict(), "state": state}
+
+    def checkpoint(self) -> bytes:
+        """Everything needed to resume bit for bit (maps, bookkeeping, RNG state)."""
+        return pickle.dumps(self._checkpoint_state(), protocol=pickle.HIGHEST_PROTOCOL)
+
+    def checkpoint_into(self, f: BinaryIO) -> None:
+        """`checkpoint()` streamed into a file, without holding all its bytes at once
+        (measured at tick 600: 6 ms with the write, against 11 ms for `checkpoint()`)."""
+        pickle.dump(self._checkpoint_state(), f, protocol=pickle.HIGHEST_PROTOCOL)
+
+    @classmethod
+    def restore(cls, blob: bytes) -> RobotBrain:
+        data = pickle.loads(blob)
+        if not isinstance(data, dict) or data.get("version") != CHECKPOINT_VERSION:
+            raise ValueError(f"not a swarm-map robot checkpoint of version {CHECKPOINT_VERSION} "
+                             "(one from another release of swarm-map can not be resumed)")
+        settings = Settings.from_dict(data["settings"])
+        state = data["state"]
+        brain = cls(state["id"], settings)
+        rng_state = state.pop("rng")
+        brain.__dict__.update(state)
+        brain.rng = np.random.Generator(np.random.PCG64())
+        brain.rng.bit_generator.state = rng_state
+        # links keep their coding state: if the peers moved on while this robot was down,
+        # the next shares are coded against copies the other side lacks, which both sides
+        # detect (`delta-base`) and answer with full shares, so nothing is lost
+        return brain

@@ -1,0 +1,332 @@
+"""A run's figures (DESIGN section 11), computed from its MCAP log alone.
+
+Everything here reads the raw wire channels (`/zenoh/...`): the world's truth, each robot's
+map snapshots (rebuilt tile by tile, exactly as published), its status counters and the
+events. `summarize` gives the `summary.json` of `swarm run`; `swarm inspect` calls the same.
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from swarm.core import metrics
+from swarm.core.codec import TileMap, decode_tiles
+from swarm.core.errors import MessageError
+from swarm.core.geometry import Pose2D
+from swarm.core.maps import layers_digest
+from swarm.core.messages import Event, MapSnapshot, Status, Truth
+from swarm.core.settings import Settings
+from swarm.core.world import World, load_world, parse_world, rasterise
+from swarm.runlog.mcaplog import RunLog, open_run
+
+
+@dataclass
+class RunData:
+    """What the summary needs, gathered in one pass over the log."""
+
+    settings: Settings
+    world: World
+    run_id: str
+    starts: dict[int, Pose2D] = field(default_factory=dict)
+    maps: dict[int, TileMap] = field(default_factory=dict)
+    curves: dict[int, list[tuple[int, float]]] = field(default_factory=dict)
+    trace_sectors: dict[int, TraceSectors] = field(default_factory=dict)  # for the curves
+    status: dict[int, dict[str, Any]] = field(default_factory=dict)
+    events: list[Event] = field(default_factory=list)
+    visits: list[tuple[int, np.ndarray]] = field(default_factory=list)  # (t, sectors bool)
+    collisions: dict[int, int] = field(default_factory=dict)
+    alive: dict[int, bool] = field(default_factory=dict)
+    dead_ticks: dict[int, int] = field(default_factory=dict)  # ticks a robot sensed nothing
+    trajectories: dict[int, list[tuple[float, float]]] = field(default_factory=dict)
+    own_sectors: dict[int, np.ndarray] = field(default_factory=dict)  # visited in person
+    ticks: int = 0
+    wall_time_s: float | None = None
+
+
+def run_header(log: RunLog) -> tuple[str, Settings, World]:
+    """(run id, settings, world) of a logged run: its `run` metadata and `world.toml`."""
+    meta = dict(log.metadata())
+    run_id = str(meta.pop("run_id", ""))
+    settings = Settings.from_dict(meta)
+    att = log.attachments()
+    world = (parse_world(att["world.toml"].decode(), "world.toml") if "world.toml" in att
+             else load_world(settings.world))
+    return run_id, settings, world
+
+
+def load(log: RunLog, *, curves: bool = True) -> RunData:
+    """One pass over a run's log."""
+    run_id, settings, world = run_header(log)
+    data = RunData(settings, world, run_id)
+    for k in range(settings.robots):
+        data.collisions[k] = 0
+        data.alive[k] = True
+        data.trajectories[k] = []
+    # the start poses first: a snapshot and the truth of the same tick share a log time,
+    # and their order in the file must not change the curves
+    for _topic, _ns, payload in log.iter_raw(topics=["/zenoh/world/truth"]):
+        try:
+            for k, x, y, th in Truth.decode(payload).starts:
+                data.starts.setdefault(k, Pose2D(x, y, th))
+            break
+        except MessageError:
+            continue
+    topics = [t for t in log.topics() if t.startswith("/zenoh/") and
+              (t.endswith("/map") or t.endswith("/status") or t in
+               ("/zenoh/world/truth", "/zenoh/world/events"))]
+    truths: set[int] = set()  # a resumed world puts its last tick's truth again
+    for topic, _ns, payload in log.iter_raw(topics=topics):
+        try:
+            if topic == "/zenoh/world/truth":
+                truth = Truth.decode(payload)
+                if truth.t not in truths:
+                    truths.add(truth.t)
+                    _truth(data, truth)
+            elif topic == "/zenoh/world/events":
+                data.events.append(Event.decode(payload))
+            elif topic.endswith("/status"):
+                st = Status.decode(payload, sender=_robot_of(topic))
+                data.status[st.robot] = dict(st.counters)
+            elif topic.endswith("/map"):
+                _snapshot(data, MapSnapshot.decode(payload, sender=_robot_of(topic)), curves)
+        except MessageError:
+            continue  # counted by the process that received it; the log keeps the bytes
+    for ev in data.events:
+        if ev.source == "world" and ev.kind in ("end", "stopped"):
+            try:
+                data.ticks = max(data.ticks, int(json.loads(ev.text)["ticks"]))
+            except (ValueError, KeyError, TypeError):
+                pass
+    try:
+        rec = log.metadata("recorder")
+        if rec.get("wall_time_s") is not None:
+            data.wall_time_s = float(rec["wall_time_s"])
+    except KeyError:
+        pass
+    return data
+
+
+def _robot_of(topic: str) -> int:
+    """k of `/zenoh/robot/<k>/...` (-1 if malformed, so that no message matches)."""
+    parts = topic.split("/")
+    return int(parts[3]) if len(parts) > 3 and parts[3].isdigit() else -1
+
+
+def _truth(data: RunData, msg: Truth) -> None:
+    for k, x, y, th in msg.starts:
+        data.starts.setdefault(k, Pose2D(x, y, th))
+    visits = np.zeros(data.world.n_sectors, dtype=bool)
+    for r in msg.robots:
+        if r.sector >= 0 and r.alive:
+            visits[r.sector] = True
+            own = data.own_sectors.get(r.robot)
+            if own is None:
+                own = data.own_sectors[r.robot] = np.zeros(data.world.n_sectors, dtype=bool)
+            own[r.sector] = True
+        if r.collided:
+            data.collisions[r.robot] = data.collisions.get(r.robot, 0) + 1
+        if not r.alive:
+            data.dead_ticks[r.robot] = data.dead_ticks.get(r.robot, 0) + 1
+        data.alive[r.robot] = r.alive
+        data.trajectories.setdefault(r.robot, []).append((r.x, r.y))
+    data.visits.append((msg.t, visits))
+    data.ticks = max(data.ticks, msg.t + 1)
+
+
+@dataclass
+class TraceSectors:
+    """The sectors each trace tile of one robot's map touches, kept from snapshot to
+    snapshot: a snapshot changes a few tiles, and recomputing the whole layer at each was
+    half of a summary's time. The points come from `metrics.cell_centres`, counted from
+    the layer box's corner as `metrics.explored_sectors` does on `TileMap.dense`, so the
+    figures are the same to the bit; a box whose corner moved recomputes every tile."""
+
+    corner: tuple[int, int] | None = None  # (tx0, ty0) the cached tiles were computed for
+    tiles: dict[tuple[int, int], np.ndarray] = field(default_factory=dict)
+
+    def explored(self, tm: TileMap, changed: set[tuple[int, int]], keyframe: bool,
+                 start: Pose2D, world: World) -> float:
+        tiles = tm.tiles["trace"]
+        if not tiles:
+            self.corner, self.tiles = None, {}
+            return 0.0
+        corner = (min(k[0] for k in tiles), min(k[1] for k in tiles))
+        if keyframe or corner != self.corner:
+            self.corner, self.tiles, changed = corner, {}, set(tiles)
+        tc, c = tm.tile_cells, tm.cell_size
+        origin = (corner[0] * tc * c, corner[1] * tc * c)
+        keys = sorted(changed)
+        for key in keys:
+            self.tiles.pop(key, None)
+        keys = [key for key in keys if key in tiles]
+        if keys:  # every changed tile's cells in one pass (numpy's cost is per call here)
+            ixs, iys, owner = [], [], []
+            for n, key in enumerate(keys):
+                ly, lx = np.nonzero(np.asarray(tiles[key]) != 0)
+                ixs.append((key[0] - corner[0]) * tc + lx)
+                iys.append((key[1] - corner[1]) * tc + ly)
+                owner.append(np.full(len(lx), n))
+            pts = metrics.cell_centres(np.concatenate(ixs), np.concatenate(iys), origin, c,
+                                       start)
+            sec = world.sector_of(pts)
+            who = np.concatenate(owner)
+            ok = sec >= 0
+            touched = np.zeros((len(keys), world.n_sectors), dtype=bool)
+            touched[who[ok], sec[ok]] = True
+            self.tiles.update(zip(keys, touched, strict=True))
+        return float(np.logical_or.reduce(list(self.tiles.values())).mean())
+
+
+def _snapshot(data: RunData, msg: MapSnapshot, curves: bool) -> None:
+    s = data.settings
+    tm = data.maps.setdefault(msg.robot, TileMap(s.tile_cells, s.cell_size, s.rho))
+    tiles = decode_tiles(msg.tiles, s.tile_cells, s.max_message_bytes)
+    tm.apply(tiles, msg.keyframe, msg.map_time)
+    if curves and msg.robot in data.starts:
+        cache = data.trace_sectors.setdefault(msg.robot, TraceSectors())
+        changed = {(tx, ty) for layer, tx, ty, _ in tiles if layer == "trace"}
+        frac = cache.explored(tm, changed, msg.keyframe, data.starts[msg.robot], data.world)
+        data.curves.setdefault(msg.robot, []).append((msg.t, frac))
+
+
+def summarize_data(data: RunData) -> dict[str, Any]:
+    s = data.settings
+    truth = rasterise(data.world, s.cell_size)
+    robots: dict[str, Any] = {}
+    explored: list[np.ndarray] = []
+    deaths = {k: 0 for k in range(s.robots)}
+    restarts = {k: 0 for k in range(s.robots)}
+    rejected: dict[str, int] = {}
+    for ev in data.events:
+        if ev.kind == "death" and ev.robot in deaths:
+            deaths[ev.robot] += 1
+        elif ev.kind == "restart" and ev.robot in restarts:
+            restarts[ev.robot] += 1
+        elif ev.kind == "rejected":
+            rejected[ev.reason] = rejected.get(ev.reason, 0) + 1
+    for st in data.status.values():  # what the robots' own logic refused (no event each)
+        for name, n in st.items():
+            if name.startswith("rejected.") and n:
+                reason = name[len("rejected."):]
+                rejected[reason] = rejected.get(reason, 0) + int(n)
+    for k in range(s.robots):
+        tm = data.maps.get(k)
+        start = data.starts.get(k)
+        st = data.status.get(k, {})
+        fig: dict[str, Any] = {
+            "explored_fraction": None, "mapped_area_fraction": None, "map_accuracy": None,
+            "visited_fraction": (float(data.own_sectors[k].mean()) if k in data.own_sectors
+                                 else 0.0),
+            "integrations": int(st.get("integrations", 0)),
+            "shares_sent": int(st.get("shares_sent", 0)),
+            "bytes_sent": int(st.get("bytes_sent", 0)),
+            "bytes_received": int(st.get("bytes_received", 0)),
+            "full_map_bytes": int(st.get("full_map_bytes", 0)),
+            "collisions": int(data.collisions.get(k, 0)),
+            "alive": bool(data.alive.get(k, False)),
+            "deaths": deaths[k], "restarts": restarts[k], "map_digest": None,
+        }
+        if tm is not None and start is not None:
+            layers = tm.layers()
+            trace, tc = layers["trace"]
+            occ, oc = layers["occupancy"]
+            sectors = metrics.explored_sectors(trace, tc, s.cell_size, start, data.world)
+            explored.append(sectors)
+            fig["explored_fraction"] = float(sectors.mean())
+            fig["mapped_area_fraction"] = float(metrics.mapped_area_fraction(
+                occ, oc, s.cell_size, start, truth))
+            acc = metrics.map_accuracy(occ, oc, s.cell_size, start, truth)
+            fig["map_accuracy"] = None if np.isnan(acc) else float(acc)
+            fig["map_digest"] = layers_digest(layers)
+        robots[str(k)] = fig
+    stalled, late, stalls = 0, {}, []
+    for ev in data.events:
+        if ev.source == "world" and ev.kind in ("end", "stopped"):
+            try:
+                end = json.loads(ev.text)
+                stalled = int(end.get("stalled_ticks", 0))
+                late = {int(k): int(v) for k, v in end.get("lost", {}).items()}
+                stalls = [[int(t), float(w)] for t, w in end.get("stalls", [])]
+            except (ValueError, TypeError, AttributeError):
+                pass
+    fault_kinds = ("fault", "death", "restart", "rejoin", "resume", "world-lost", "late",
+                   "recorder-lost", "recorder-back", "resync")
+    faults = {
+        "events": [[ev.t, ev.kind, ev.source, ev.robot] for ev in data.events
+                   if ev.kind in fault_kinds],
+        "stalled_ticks": stalled,
+        "clock_stalls": stalls,  # [tick, wall seconds] of ticks that took over 0.5 s
+        "sensing_lost_ticks": {str(k): int(data.dead_ticks.get(k, 0) + late.get(k, 0))
+                               for k in range(s.robots)},
+    }
+    visits = (np.array([v for _, v in sorted(data.visits, key=lambda p: p[0])])
+              if data.visits else np.zeros((0, data.world.n_sectors), dtype=bool))
+    se = metrics.exploration_time(visits) if len(visits) else None
+    return {
+        "run_id": data.run_id,
+        "seed": s.seed,
+        "config": s.to_dict(),
+        "iterations": int(data.ticks),
+        "wall_time_s": data.wall_time_s,
+        "robots": robots,
+        "team": {
+            "explored_fraction": (metrics.team_explored_fraction(explored) if explored else 0.0),
+            "exploration_time": None if se is None else int(se),
+            "surveillance_interval": (int(metrics.surveillance_interval(visits))
+                                      if len(visits) else None),
+        },
+        "rejected_messages": {"total": sum(rejected.values()), "by_reason": rejected},
+        "faults": faults,
+        "curves": {str(k): [[t, f] for t, f in v] for k, v in sorted(data.curves.items())},
+    }
+
+
+def summarize(path: str | Path) -> dict[str, Any]:
+    """`summary.json` figures of the run logged at `path` (file or run directory)."""
+    return summarize_data(load(open_run(path)))
+
+
+FIGURES = ("explored_fraction", "mapped_area_fraction", "map_accuracy", "integrations",
+           "shares_sent", "bytes_sent", "full_map_bytes", "collisions", "alive", "deaths",
+           "restarts")
+
+
+def comparable(summary: dict[str, Any]) -> dict[str, Any]:
+    """The parts of a summary that a same-seed run must reproduce exactly."""
+    out = {k: v for k, v in summary.items() if k not in ("wall_time_s", "run_id")}
+    out = json.loads(json.dumps(out, sort_keys=True))
+    out.get("faults", {}).pop("injected", None)  # the launcher's own record, not the log's
+    out.get("faults", {}).pop("clock_stalls", None)  # wall-clock durations
+    out.get("config", {}).pop("realtime", None)  # pacing: when ticks happen, not what they do
+    out.get("config", {}).pop("snapshot_layers", None)  # what the log keeps between keyframes
+    return out
+
+
+def table(summary: dict[str, Any]) -> str:
+    """Per-robot figures as a text table (stdout of `swarm run`)."""
+    head = ["robot", "explored", "mapped", "accuracy", "integr.", "shares", "sent kB",
+            "full kB", "collis.", "alive"]
+    rows = [head]
+    for k, r in summary["robots"].items():
+        def pct(v: float | None) -> str:
+            return "-" if v is None else f"{100 * v:.1f}%"
+        rows.append([k, pct(r["explored_fraction"]), pct(r["mapped_area_fraction"]),
+                     pct(r["map_accuracy"]), str(r["integrations"]), str(r["shares_sent"]),
+                     f"{r['bytes_sent'] / 1e3:.0f}", f"{r['full_map_bytes'] / 1e3:.0f}",
+                     str(r["collisions"]), "yes" if r["alive"] else "no"])
+    widths = [max(len(row[i]) for row in rows) for i in range(len(head))]
+    lines = ["  ".join(c.rjust(w) for c, w in zip(row, widths, strict=True)) for row in rows]
+    team = summary["team"]
+    se = team["exploration_time"]
+    lines.append("")
+    lines.append(f"team explored {100 * team['explored_fraction']:.1f}% of "
+                 f"{summary['config']['world']}'s sectors in {summary['iterations']} iterations; "
+                 f"SE = {'not reached' if se is None else se}, "
+                 f"SI = {team['surveillance_interval']}; rejected messages: "
+                 f"{summary['rejected_messages']['total']}")
+    return "\n".join(lines)

@@ -1,0 +1,90 @@
+"""Zenoh key expressions of a run (DESIGN section 8), all under `swarm/<run_id>/`."""
+
+from __future__ import annotations
+
+import re
+
+_RUN_ID = re.compile(r"^[A-Za-z0-9_\-]{1,64}$")
+
+
+def check_run_id(run_id: str) -> str:
+    """A run id is 1-64 letters, digits, '-' or '_' (it becomes a key chunk)."""
+    if not _RUN_ID.match(run_id or ""):
+        raise ValueError(f"run id {run_id!r}: use 1-64 letters, digits, '-' or '_'")
+    return run_id
+
+
+class Keys:
+    """Key expressions of one run."""
+
+    def __init__(self, run_id: str):
+        self.run_id = check_run_id(run_id)
+        self.prefix = f"swarm/{run_id}/"
+
+    # world
+    @property
+    def join(self) -> str:
+        return self.prefix + "world/join"
+
+    @property
+    def info(self) -> str:
+        return self.prefix + "world/info"
+
+    @property
+    def truth(self) -> str:
+        return self.prefix + "world/truth"
+
+    @property
+    def events(self) -> str:
+        return self.prefix + "world/events"
+
+    # robots
+    def sense(self, k: int) -> str:
+        return f"{self.prefix}robot/{k}/sense"
+
+    def cmd(self, k: int) -> str:
+        return f"{self.prefix}robot/{k}/cmd"
+
+    def share(self, k: int, j: int) -> str:
+        return f"{self.prefix}robot/{k}/share/{j}"
+
+    def shares_to(self, j: int) -> str:
+        return f"{self.prefix}robot/*/share/{j}"
+
+    def map(self, k: int) -> str:
+        return f"{self.prefix}robot/{k}/map"
+
+    def status(self, k: int) -> str:
+        return f"{self.prefix}robot/{k}/status"
+
+    @property
+    def all_cmds(self) -> str:
+        return self.prefix + "robot/*/cmd"
+
+    @property
+    def everything(self) -> str:
+        return self.prefix + "**"
+
+    # liveliness
+    def alive(self, suffix: str) -> str:
+        return self.prefix + "alive/" + suffix
+
+    # the recorder's receipt of the world's last event: the world holds its session open
+    # until this token shows (or a short timeout), since closing a session can drop the
+    # messages still on their way (seen once in 281 runs: the last truth and `end` lost)
+    RECORDER_ENDED = "recorder/end"
+
+    @staticmethod
+    def robot_alive_suffix(k: int) -> str:
+        return f"robot/{k}"
+
+    def strip(self, key: str) -> str:
+        """The key without the run prefix (the MCAP topic is `/zenoh/<that>`)."""
+        return key[len(self.prefix):] if key.startswith(self.prefix) else key
+
+    def robot_of(self, key: str) -> int | None:
+        """k of a `robot/<k>/...` key, None for other keys."""
+        parts = self.strip(key).split("/")
+        if len(parts) >= 3 and parts[0] == "robot" and parts[1].isdigit():
+            return int(parts[1])
+        return None

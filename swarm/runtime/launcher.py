@@ -1,0 +1,521 @@
+"""`swarm run`: start router, recorder, world server and one agent per robot, as processes.
+
+Every child is a fresh interpreter (`python -m swarm ...`), or with `Launch.zygote` a
+fork of a zygote that has loaded the modules but opened no Zenoh session (`swarm.runtime.zygote`,
+which `swarm experiment` uses), never a fork after Zenoh is open. Each is in its own
+session, so a Ctrl-C reaches only the launcher, which then stops the children in order:
+agents and world first, then the recorder (which finishes the MCAP), the router last.
+Afterwards `summary.json`, `maps.png` and the table come from the MCAP.
+"""
+
+from __future__ import annotations
+
+import importlib
+import json
+import os
+import secrets
+import signal
+import subprocess
+import sys
+import threading
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import IO, Any
+
+from swarm.core.settings import Settings
+from swarm.runtime.keys import check_run_id
+
+
+def new_run_id(settings: Settings) -> str:
+    name = Path(settings.world).stem.replace(".", "-")[:20]
+    return f"{name}-s{settings.seed}-{secrets.token_hex(3)}"
+
+
+FAULT_ACTIONS = ("kill", "restart", "freeze")
+# The recorder is not on the lock-step's critical path: at a lower priority it uses the
+# cores' idle time and catches up from its queue (measured: see README, Speed).
+RECORDER_NICE = 10
+RECORDER_START_S = 30  # [s] for the recorder to listen (the world holds tick 0 until then)
+
+
+@dataclass(frozen=True)
+class Fault:
+    """A planned fault: `kill robot-2@300`, `restart world@610`, `freeze robot-3@200:260`."""
+
+    action: str  # kill, restart, freeze, thaw
+    target: str  # robot-K, world, recorder, router
+    tick: int
+    order: int = 0  # tie-break among faults of one tick (the order they were given)
+
+    @property
+    def robot(self) -> int:
+        return int(self.target[6:]) if self.target.startswith("robot-") else -1
+
+    def describe(self) -> str:
+        return {"kill": "SIGKILL", "restart": "restart", "freeze": "SIGSTOP",
+                "thaw": "SIGCONT"}[self.action] + f" {self.target}"
+
+
+def parse_faults(specs: dict[str, list[str]], robots: int) -> list[Fault]:
+    """Faults from the command line; ValueError names the bad one."""
+    out: list[Fault] = []
+    n = 0
+    for action in FAULT_ACTIONS:
+        for spec in specs.get(action, []):
+            n += 1
+            target, sep, when = spec.partition("@")
+            ok_target = target in ("world", "recorder", "router") or (
+                target.startswith("robot-") and target[6:].isdigit()
+                and int(target[6:]) < robots)
+            if not sep or not ok_target:
+                raise ValueError(f"--{action} {spec!r}: expected NAME@TICK with NAME one of "
+                                 f"world, recorder, router, robot-0..robot-{robots - 1}")
+            try:
+                if action == "freeze":
+                    a, b = (int(x) for x in when.split(":"))
+                    if not 0 <= a < b:
+                        raise ValueError
+                    out += [Fault("freeze", target, a, n), Fault("thaw", target, b, n)]
+                else:
+                    tick = int(when)
+                    if tick < 0:
+                        raise ValueError
+                    out.append(Fault(action, target, tick, n))
+            except ValueError:
+                form = "T1:T2 with 0 <= T1 < T2" if action == "freeze" else "a tick >= 0"
+                raise ValueError(f"--{action} {spec!r}: expected {form} after '@'") from None
+    return out
+
+
+@dataclass
+class Child:
+    name: str
+    proc: Any  # subprocess.Popen, or a swarm.runtime.zygote.ZygoteProcess
+    log: IO[bytes]
+
+
+@dataclass
+class Launch:
+    """Options of one `swarm run` beside the settings."""
+
+    out: Path
+    run_id: str
+    listen: str | None = None
+    zenoh_config: str | None = None
+    quiet: bool = False
+    progress: bool = True
+    timeout: float | None = None  # [s] wall limit for the whole run
+    env: dict[str, str] = field(default_factory=dict)
+    extra_world_args: list[str] = field(default_factory=list)
+    faults: list[Fault] = field(default_factory=list)
+    profile: str | None = None  # deploy profile (local, lan, secure): a config per role
+    certs: Path | None = None  # deploy/make-certs.sh output, for the secure profile
+    overwrite: bool = False  # replace an earlier run found in `out`
+    draw_maps: bool = True  # OUT/maps.png (2.2 s of CPU at 5 robots; experiments skip it)
+    views: bool = True  # the log's Foxglove topics (experiments log the wire channels only)
+    # the world's (every tick) and agents' (every 50 ticks) checkpoints, from which a
+    # restarted process resumes; a run with planned restarts always has them. Experiments
+    # go without: an agent's is 7 MB at 5 robots, 9 % of its CPU, and never read there
+    checkpoints: bool = True
+    # a `swarm.runtime.zygote.Zygote` to fork the children from, instead of a fresh interpreter
+    # each (`swarm experiment` shares one among its trials: 0.15-0.25 s of CPU less per
+    # process); None: `python -m swarm ...`, which `swarm bench` and `swarm chaos` expect
+    zygote: Any = None
+
+
+RUN_FILES = ("summary.json", "maps.png", "processes.json", "config.json", "router.ready",
+             "recorder.ready")
+RUN_DIRS = ("checkpoints", "logs")
+
+
+def previous_run(out: Path) -> list[Path]:
+    """What an earlier run left in `out`: its log segments, summary, checkpoints, logs.
+
+    A new run must not start on top of them: the recorder would write its log as the next
+    segment of the old one, the summary would read both, and agents started with the
+    same run id would resume from the old checkpoints."""
+    from swarm.runlog.mcaplog import segment_paths
+
+    if not out.is_dir():
+        return []
+    found = segment_paths(out / "run.mcap") + [out / n for n in RUN_FILES]
+    found += [out / n for n in RUN_DIRS]
+    return [p for p in found if p.exists()]
+
+
+def clear_previous_run(out: Path) -> None:
+    import shutil
+
+    for p in previous_run(out):
+        if p.is_dir():
+            shutil.rmtree(p)
+        else:
+            p.unlink()
+
+
+class Launcher:
+    """Spawns and supervises the processes of one run."""
+
+    def __init__(self, settings: Settings, launch: Launch):
+        self.s = settings
+        self.o = launch
+        self.children: dict[str, Child] = {}
+        self.args: dict[str, list[str]] = {}  # how each child was started (for restarts)
+        self.down_since: dict[str, float] = {}
+        self.injected: list[dict[str, Any]] = []  # faults carried out (also on world/events)
+        self.out = launch.out
+        self.logs = self.out / "logs"
+        self.endpoint = launch.listen
+        self.zconf: dict[str, str] = {}  # role -> its rendered config (--profile)
+        self.checkpoints = launch.checkpoints or any(f.action == "restart"
+                                                     for f in launch.faults)
+
+    # -- processes ----------------------------------------------------------------------
+    def spawn(self, name: str, args: list[str]) -> Child:
+        self.logs.mkdir(parents=True, exist_ok=True)
+        self.args[name] = args
+        log = open(self.logs / f"{name}.log", "ab")
+        env = dict(os.environ)
+        env.update(self.o.env)
+        env.setdefault("PYTHONUNBUFFERED", "1")
+        proc = None
+        if self.o.zygote is not None and not self.o.zygote.lost:
+            from swarm.runtime.zygote import ZygoteError
+
+            try:
+                proc = self.o.zygote.spawn(args, log=self.logs / f"{name}.log", env=env,
+                                           name=name)
+            except ZygoteError as exc:  # a dead zygote costs the run nothing but time
+                log.write(f"swarm run: {exc}; {name} starts a fresh interpreter\n".encode())
+                log.flush()
+        if proc is None:
+            proc = subprocess.Popen([sys.executable, "-m", "swarm", *args], stdout=log,
+                                    stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL,
+                                    env=env, start_new_session=True)
+        child = Child(name, proc, log)
+        self.children[name] = child
+        return child
+
+    def _common(self, role: str) -> list[str]:
+        args = ["--connect", self.endpoint or "", "--run-id", self.o.run_id]
+        return args + self._zenoh_args(role)
+
+    # -- deploy profiles (`swarm run --profile NAME`) -------------------------------------
+    def _config_of(self, role: str) -> str | None:
+        """The Zenoh config file of one child: its role's rendered profile, or --zenoh-config."""
+        if not self.o.profile:
+            return self.o.zenoh_config
+        from swarm.runtime.profiles import render_profile
+
+        if role not in self.zconf:
+            self.zconf[role] = str(render_profile(self.o.profile, role, self.o.certs,
+                                                  out_dir=self.out / "zenoh",
+                                                  robots=self.s.robots))
+        return self.zconf[role]
+
+    def _zenoh_args(self, role: str) -> list[str]:
+        from swarm.runtime.profiles import profile_mode
+
+        conf = self._config_of(role)
+        args = ["--zenoh-config", conf] if conf else []
+        mode = profile_mode(self.o.profile, role) if self.o.profile else None
+        return args + (["--mode", mode] if mode else [])
+
+    def start(self) -> None:
+        from swarm.runtime.transport import free_tcp_endpoint
+
+        self.out.mkdir(parents=True, exist_ok=True)
+        if self.endpoint is None:
+            self.endpoint = free_tcp_endpoint()
+            if self.o.profile == "secure":  # the secure router listens on TLS only
+                self.endpoint = "tls/" + self.endpoint.removeprefix("tcp/")
+        ready = self.out / "router.ready"
+        ready.unlink(missing_ok=True)
+        router_args = ["router", "--listen", self.endpoint, "--ready-file", str(ready)]
+        router_args += self._zenoh_args("router")
+        self.spawn("router", router_args)
+        deadline = time.monotonic() + 20
+        while not ready.exists():
+            if self.children["router"].proc.poll() is not None:
+                raise RuntimeError(f"the router exited at start; see {self.logs / 'router.log'}")
+            if time.monotonic() > deadline:
+                raise RuntimeError(f"the router did not start within 20 s; see "
+                                   f"{self.logs / 'router.log'}")
+            time.sleep(0.02)
+        config = self.out / "config.json"
+        config.write_text(json.dumps(self.s.to_dict(), indent=1))
+        rec_ready = self.out / "recorder.ready"
+        rec_ready.unlink(missing_ok=True)
+        self.spawn("recorder", ["record", *self._common("recorder"), "--out",
+                                str(self.out / "run.mcap"), "--ready-file", str(rec_ready),
+                                "--nice", str(RECORDER_NICE),
+                                *([] if self.o.views else ["--no-views"])])
+        # the world and the agents start up meanwhile; the clock must not start before the
+        # recorder listens, or the log lacks tick 0: the world waits for its token
+        ckpt = ["--checkpoint-dir", str(self.out / "checkpoints")] if self.checkpoints else []
+        self.spawn("world", ["world", *self._common("world"), "--config", str(config), *ckpt,
+                             "--wait-recorder", str(RECORDER_START_S), *self.o.extra_world_args])
+        for k in range(self.s.robots):
+            self.spawn(f"robot-{k}", ["agent", *self._common(f"robot-{k}"), "--id", str(k),
+                                      *ckpt])
+        deadline = time.monotonic() + RECORDER_START_S
+        while not rec_ready.exists():
+            if self.children["recorder"].proc.poll() is not None:
+                raise RuntimeError(f"the recorder exited at start; see "
+                                   f"{self.logs / 'recorder.log'}")
+            if time.monotonic() > deadline:
+                raise RuntimeError(f"the recorder did not start within {RECORDER_START_S} s; "
+                                   f"see {self.logs / 'recorder.log'}")
+            time.sleep(0.02)
+        (self.out / "processes.json").write_text(json.dumps(
+            {"launcher": os.getpid(), "endpoint": self.endpoint,
+             "children": {n: c.proc.pid for n, c in self.children.items()}}, indent=1))
+
+    def signal(self, name: str, sig: int) -> None:
+        child = self.children.get(name)
+        if child is not None and child.proc.poll() is None:
+            try:
+                child.proc.send_signal(sig)
+            except ProcessLookupError:
+                pass
+
+    def wait(self, names: list[str], timeout: float) -> bool:
+        deadline = time.monotonic() + timeout
+        for n in names:
+            child = self.children.get(n)
+            if child is None:
+                continue
+            left = max(0.0, deadline - time.monotonic())
+            try:
+                child.proc.wait(left)
+            except subprocess.TimeoutExpired:
+                return False
+        return True
+
+    def wait_while_writing(self, name: str, out: Path, idle_s: float) -> bool:
+        """Wait for child `name` to exit for as long as the run's log files keep growing;
+        False once they have not grown for `idle_s` seconds."""
+        from swarm.runlog.mcaplog import segment_paths
+
+        child = self.children.get(name)
+        if child is None:
+            return True
+        size, since = -1, time.monotonic()
+        while True:
+            try:
+                child.proc.wait(0.5)
+                return True
+            except subprocess.TimeoutExpired:
+                pass
+            now_size = sum(p.stat().st_size for p in segment_paths(out / "run.mcap")
+                           if p.exists())
+            if now_size != size:
+                size, since = now_size, time.monotonic()
+            elif time.monotonic() - since > idle_s:
+                return False
+
+    def stop_all(self) -> None:
+        """Stop everything in order; whatever does not stop in time is killed."""
+        agents = [n for n in self.children if n.startswith("robot-")]
+        for n in self.children:
+            self.signal(n, signal.SIGCONT)  # a frozen process cannot handle SIGINT
+        for n in ["world", *agents]:
+            self.signal(n, signal.SIGINT)
+        self.wait(["world", *agents], 10)
+        for n in ["world", *agents]:
+            self.signal(n, signal.SIGKILL)
+        self.signal("recorder", signal.SIGINT)
+        if not self.wait(["recorder"], 15):
+            self.signal("recorder", signal.SIGKILL)
+        self.signal("router", signal.SIGINT)
+        if not self.wait(["router"], 5):
+            self.signal("router", signal.SIGKILL)
+        for child in self.children.values():
+            try:
+                child.proc.wait(5)
+            except subprocess.TimeoutExpired:
+                child.proc.kill()
+                child.proc.wait()
+            child.log.close()
+
+    # -- the run ------------------------------------------------------------------------
+    def progress(self, stop: Any) -> int:
+        """Follow the world's ticks on `world/truth` with a progress bar until it ends,
+        injecting the planned faults on the way."""
+        from tqdm import tqdm
+
+        from swarm.core.messages import Event, MessageError, Truth
+        from swarm.runtime.transport import open_session, put, zenoh_config
+
+        conf = zenoh_config(mode="client", connect=[self.endpoint or ""],
+                            config_file=self._config_of("recorder"), connect_timeout_ms=-1)
+        import zenoh
+
+        bar = tqdm(total=self.s.iterations, unit="tick", disable=not self.o.progress,
+                   dynamic_ncols=True, desc=f"run {self.o.run_id}", file=sys.stderr)
+        started = time.monotonic()
+        plan = sorted(self.o.faults, key=lambda f: (f.tick, f.order))
+        with open_session(conf) as z:
+            sub = z.declare_subscriber(f"swarm/{self.o.run_id}/world/truth",
+                                       zenoh.handlers.RingChannel(8))
+            done = 0
+            waiting_since: list[tuple[dict[str, Any], float, int]] = []
+
+            def note(fault: Fault) -> None:
+                text = f"launcher: {fault.describe()} at tick {done}"
+                self.injected.append({"tick": done, "action": fault.action,
+                                      "target": fault.target,
+                                      "wall_s": round(time.monotonic() - started, 3)})
+                try:
+                    put(z, f"swarm/{self.o.run_id}/world/events",
+                        Event(t=done, kind="fault", robot=fault.robot, source="launcher",
+                              reason=fault.action, text=text).encode())
+                except Exception:  # the router may be the one that is down
+                    pass
+                if not self.o.quiet:
+                    tqdm.write(text, file=sys.stderr)
+
+            try:
+                while not stop.is_set():
+                    if self.o.timeout and time.monotonic() - started > self.o.timeout:
+                        raise TimeoutError(f"run did not finish within {self.o.timeout} s")
+                    world = self.children["world"].proc
+                    if world.poll() is not None:
+                        if world.returncode == 0:
+                            break
+                        restart = next((f for f in plan if f.target == "world"
+                                        and f.action == "restart"), None)
+                        if restart is None:
+                            break  # the world died and nothing will bring it back
+                    # a dead world or router stops the clock: their restarts cannot wait
+                    # for a tick, so they fire once the process has been down a moment
+                    for fault in list(plan):
+                        down = self.down_since.get(fault.target)
+                        stalled = (fault.action == "restart" and fault.target in
+                                   ("world", "router") and down is not None
+                                   and time.monotonic() - down > 1.0)
+                        if fault.tick <= done or stalled:
+                            plan.remove(fault)
+                            self.inject(fault)
+                            note(fault)
+                            waiting_since.append((self.injected[-1], time.monotonic(), done))
+                    sample = sub.try_recv()
+                    if sample is None:
+                        time.sleep(0.02)
+                        continue
+                    try:
+                        t = Truth.decode(sample.payload.to_bytes()).t + 1
+                    except MessageError:
+                        continue
+                    if t > done:
+                        bar.update(t - done)
+                        done = t
+                        for item in list(waiting_since):  # the clock moves again
+                            record, since, at = item
+                            if done > at + 1:
+                                record["clock_resumed_after_s"] = round(
+                                    time.monotonic() - since, 3)
+                                waiting_since.remove(item)
+                world = self.children["world"].proc
+                if world.returncode == 0 and done < self.s.iterations:
+                    bar.update(self.s.iterations - done)
+            finally:
+                sub.undeclare()
+                bar.close()
+        return world.returncode if world.returncode is not None else -1
+
+    def inject(self, fault: Fault) -> None:
+        """Carry out one planned fault on a child process."""
+        child = self.children.get(fault.target)
+        if fault.action == "kill":
+            self.signal(fault.target, signal.SIGKILL)
+            if child is not None:
+                child.proc.wait()
+            self.down_since[fault.target] = time.monotonic()
+        elif fault.action == "restart":
+            if child is not None and child.proc.poll() is None:
+                self.signal(fault.target, signal.SIGKILL)
+                child.proc.wait()
+            if child is not None:
+                child.log.close()
+            self.spawn(fault.target, self.args[fault.target])
+            self.down_since.pop(fault.target, None)
+        elif fault.action == "freeze":
+            self.signal(fault.target, signal.SIGSTOP)
+        elif fault.action == "thaw":
+            self.signal(fault.target, signal.SIGCONT)
+
+
+def run(settings: Settings, launch: Launch) -> tuple[int, dict[str, Any] | None]:
+    """Run one experiment end to end; returns (exit code, summary or None)."""
+    from swarm.runtime.transport import StopFlag
+
+    check_run_id(launch.run_id)
+    earlier = previous_run(launch.out)
+    if earlier and not launch.overwrite:
+        names = ", ".join(p.name for p in earlier[:4]) + (", ..." if len(earlier) > 4 else "")
+        print(f"swarm run: --out {launch.out} holds an earlier run ({names}); pass "
+              f"--overwrite to replace it, or choose another --out", file=sys.stderr)
+        return 2, None
+    clear_previous_run(launch.out)
+    launcher = Launcher(settings, launch)
+    stop = StopFlag()
+    started = time.monotonic()
+    code = 1
+    try:
+        launcher.start()
+        # the summary's modules (scipy among them: 0.4 s) load while the run goes, not
+        # before its processes start; what `progress` imports is loaded here first, so
+        # the two threads never wait on each other's half-imported modules
+        import tqdm  # noqa: F401
+
+        import swarm.core.messages  # noqa: F401
+
+        preload = threading.Thread(target=importlib.import_module, args=("swarm.runlog.summary",),
+                                   name="preload", daemon=True)
+        preload.start()
+        code = launcher.progress(stop)
+        if code == 0:
+            agents = [n for n in launcher.children if n.startswith("robot-")]
+            launcher.wait(agents, 20)
+            # a recorder behind the clock (its queue is deep, and it runs at a lower
+            # priority) gets as long as it keeps writing: it flushes every second
+            launcher.wait_while_writing("recorder", launch.out, idle_s=20)
+    except TimeoutError as exc:
+        print(f"swarm run: {exc}; stopping", file=sys.stderr)
+        code = 124
+    finally:
+        interrupted = stop.is_set()
+        launcher.stop_all()
+        stop.restore()
+    wall = time.monotonic() - started
+    from swarm.runlog.summary import summarize, table
+
+    mcap = launch.out / "run.mcap"
+    from swarm.runtime.recorder import repair_segments
+    for path, report in repair_segments(mcap):
+        print(f"swarm run: the recorder did not finish {path.name}; kept {report.kept} "
+              f"messages up to the break", file=sys.stderr)
+    if not mcap.exists():
+        print(f"swarm run: no log was written; see {launcher.logs}/", file=sys.stderr)
+        return (code or 1), None
+    summary = summarize(launch.out)
+    summary["wall_time_s"] = summary.get("wall_time_s") or round(wall, 3)
+    summary["faults"]["injected"] = launcher.injected
+    (launch.out / "summary.json").write_text(json.dumps(summary, indent=1, sort_keys=True))
+    try:
+        if launch.draw_maps:
+            from swarm.runlog.render import render_run
+            render_run(launch.out, launch.out / "maps.png")
+    except Exception as exc:  # a picture must never cost the run its summary
+        print(f"swarm run: could not draw maps.png: {exc}", file=sys.stderr)
+    if not launch.quiet:
+        print(table(summary))
+        print(f"\nlog: {mcap}\nsummary: {launch.out / 'summary.json'}\n"
+              f"maps: {launch.out / 'maps.png'}")
+    if interrupted:
+        print(f"swarm run: interrupted at tick {summary['iterations']}; the log is complete "
+              "up to there", file=sys.stderr)
+        return 130, summary
+    return code, summary
