@@ -41,8 +41,8 @@ def _world_check(name: str):
 
 def _zconf(mode: str, connect: str | None, zenoh_config: str | None, listen: str | None = None,
            **kw):
-    from swarm.runtime.transport import TransportError
-    from swarm.runtime.transport import zenoh_config as make
+    from swarm.runtime.transport.config import TransportError
+    from swarm.runtime.transport.config import zenoh_config as make
 
     try:
         return make(mode=mode, connect=[connect] if connect else [],
@@ -174,7 +174,8 @@ def settings() -> None:
               help="Write the listening endpoints here once open.")
 def router(listen, zenoh_config, ready_file) -> None:
     """A Zenoh router (no zenohd needed): the rendezvous point of a run."""
-    from swarm.runtime.transport import TransportError, run_router
+    from swarm.runtime.router import run_router
+    from swarm.runtime.transport.config import TransportError
 
     try:
         run_router([listen], config_file=zenoh_config, ready_file=ready_file)
@@ -359,7 +360,7 @@ class BrokenLog(SwarmError):
 
 
 def _run_log(path: Path):
-    from swarm.runlog.mcaplog import BrokenLogError, open_run
+    from swarm.runlog.reader import BrokenLogError, open_run
 
     try:
         return open_run(path)
@@ -371,7 +372,7 @@ def _run_log(path: Path):
 
 def _reading(what):
     """Run `what()`, turning a log that breaks while being read into BrokenLog."""
-    from swarm.runlog.mcaplog import BrokenLogError
+    from swarm.runlog.reader import BrokenLogError
 
     try:
         return what()
@@ -451,7 +452,7 @@ def replay(run, render_dir, at, every, robots, no_gif, republish, speed, connect
 
         from swarm.runtime.keys import check_run_id
         from swarm.runtime.republish import republish_run
-        from swarm.runtime.transport import TransportError
+        from swarm.runtime.transport.config import TransportError
 
         base = str(log.metadata().get("run_id") or "run")[:40]
         rid = run_id or f"{base}-replay-{secrets.token_hex(3)}"

@@ -140,7 +140,9 @@ def probe(connect: str, run_id: str, config: str | None = None, every: int = 10)
 
     from swarm.core.messages import Event, Truth
     from swarm.runtime.keys import Keys
-    from swarm.runtime.transport import Mailbox, StopFlag, open_session, zenoh_config
+    from swarm.runtime.transport.config import zenoh_config
+    from swarm.runtime.transport.mailbox import Mailbox
+    from swarm.runtime.transport.session import StopFlag, open_session
 
     keys = Keys(run_id)
     stop = StopFlag()

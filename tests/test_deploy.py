@@ -147,7 +147,7 @@ class Secure:
     def __init__(self, certs: Path, out: Path):
         import zenoh
 
-        from swarm.runtime.transport import free_tcp_endpoint, zenoh_config
+        from swarm.runtime.transport.config import free_tcp_endpoint, zenoh_config
 
         self.zenoh, self.zconf = zenoh, zenoh_config
         self.certs, self.out = certs, out
@@ -191,7 +191,7 @@ def secure(certs, tmp_path):
 
 @pytest.mark.net
 def test_secure_router_refuses_bad_certificates_and_passwords(secure, certs, tmp_path):
-    from swarm.runtime.transport import TransportError
+    from swarm.runtime.transport.config import TransportError
 
     secure.client("robot-7")  # the right certificate and password: it opens
     other = make_certs(tmp_path / "other-ca", 8)  # same names, another CA

@@ -384,7 +384,7 @@ def test_radius_suite(suites):
 def test_maps_suite(suites):
     result, _ = suites("maps")
     assert not result.failed
-    from swarm.runlog.mcaplog import open_run
+    from swarm.runlog.reader import open_run
 
     logs = sorted((result.out / "runs").glob("*/run.mcap"))
     assert logs, "every trial keeps its log"

@@ -14,9 +14,9 @@ from mcap.reader import make_reader
 from swarm.core.codec import TileMap, decode_tiles
 from swarm.core.messages import MapSnapshot
 from swarm.core.robot import RobotBrain
-from swarm.runlog.mcaplog import open_run, segment_paths
+from swarm.runlog.reader import open_run, segment_paths
 from swarm.runlog.summary import comparable
-from swarm.runtime.transport import free_tcp_endpoint
+from swarm.runtime.transport.config import free_tcp_endpoint
 from tests.conftest import ROOT, run_swarm, swarm_cmd
 
 pytestmark = pytest.mark.net

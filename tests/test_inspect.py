@@ -19,8 +19,9 @@ from PIL import Image
 from swarm.cli import cli
 from swarm.core.messages import Truth
 from swarm.runlog.inspection import LOG_KEY
-from swarm.runlog.mcaplog import BrokenLogError, RunWriter, open_run
+from swarm.runlog.reader import BrokenLogError, open_run
 from swarm.runlog.summary import comparable
+from swarm.runlog.writer import RunWriter
 from tests.conftest import ROOT, run_swarm, swarm_cmd
 
 TICKS = 250
@@ -169,7 +170,8 @@ def _complete_messages(path: Path) -> list[tuple[str, int, bytes]]:
 def test_recover_after_sigkill_keeps_everything_up_to_the_last_flush(tmp_path):
     import zenoh
 
-    from swarm.runtime.transport import open_session, zenoh_config
+    from swarm.runtime.transport.config import zenoh_config
+    from swarm.runtime.transport.session import open_session
 
     out = tmp_path / "run"
     run_id = "killed-recorder"

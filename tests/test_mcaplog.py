@@ -16,16 +16,9 @@ import pytest
 from mcap.reader import make_reader
 
 from swarm.runlog import views as fg
-from swarm.runlog.mcaplog import (
-    BrokenLogError,
-    RunWriter,
-    decode_metadata,
-    encode_metadata,
-    next_segment_path,
-    open_run,
-    recover,
-    segment_paths,
-)
+from swarm.runlog.reader import BrokenLogError, next_segment_path, open_run, segment_paths
+from swarm.runlog.recover import recover
+from swarm.runlog.writer import RunWriter, decode_metadata, encode_metadata
 
 pytestmark = pytest.mark.unit
 
@@ -179,7 +172,7 @@ def test_chunks_are_zstd_at_the_log_level(tmp_path: Path) -> None:
     from mcap.records import Chunk
     from mcap.stream_reader import StreamReader
 
-    from swarm.runlog.mcaplog import CHUNK_ZSTD_LEVEL
+    from swarm.runlog.writer import CHUNK_ZSTD_LEVEL
 
     path = tmp_path / "run.mcap"
     _write_sample(path)
@@ -279,7 +272,7 @@ CHILD = textwrap.dedent(
     import sys, time
     import msgpack
     from swarm.runlog import views as fg
-    from swarm.runlog.mcaplog import RunWriter
+    from swarm.runlog.writer import RunWriter
     w = RunWriter(sys.argv[1], flush_interval_s=0.02)
     w.start({"world": "rooms1"})
     n = 0
@@ -359,7 +352,7 @@ def test_recover_every_truncation_point(tmp_path: Path) -> None:
 
 def test_log_modules_load_no_process_libraries() -> None:
     code = (
-        "import sys, swarm.runlog.mcaplog, swarm.runlog.views; "
+        "import sys, swarm.runlog.writer, swarm.runlog.reader, swarm.runlog.views; "
         "print(sorted(m for m in ('zenoh', 'pymunk', 'click') if m in sys.modules))"
     )
     out = subprocess.run(

@@ -12,10 +12,11 @@ from click.testing import CliRunner
 
 from swarm.cli import cli
 from swarm.core.messages import Cmd
-from swarm.runlog.mcaplog import RunLog, RunWriter, open_run
+from swarm.runlog.reader import RunLog, open_run
 from swarm.runlog.replay import ReplayError, check_agent, first_difference
 from swarm.runlog.summary import comparable, summarize
-from swarm.runtime.transport import free_tcp_endpoint
+from swarm.runlog.writer import RunWriter
+from swarm.runtime.transport.config import free_tcp_endpoint
 from tests.conftest import ROOT, run_swarm, swarm_cmd
 
 TICKS = 250

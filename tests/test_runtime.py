@@ -16,7 +16,7 @@ from mcap.reader import make_reader
 
 from swarm.core.codec import decode_tiles
 from swarm.core.messages import MapSnapshot, Share, Truth
-from swarm.runlog.mcaplog import open_run
+from swarm.runlog.reader import open_run
 from swarm.runlog.summary import comparable, summarize
 from swarm.runlog.views import grid_to_array
 from tests.conftest import ROOT, swarm_cmd

@@ -19,24 +19,17 @@ from pathlib import Path
 import pytest
 import zenoh
 
-from swarm.runtime.transport import (
-    Mailbox,
-    Presence,
-    StopFlag,
-    TransportError,
-    declare_token,
-    free_tcp_endpoint,
-    open_session,
-    put,
-    roundtrip_benchmark,
-    zenoh_config,
-)
+from swarm.analysis.roundtrip import roundtrip_benchmark
+from swarm.runtime.transport.config import TransportError, free_tcp_endpoint, zenoh_config
+from swarm.runtime.transport.mailbox import Mailbox
+from swarm.runtime.transport.presence import Presence, declare_token
+from swarm.runtime.transport.session import StopFlag, open_session, put
 
 pytestmark = pytest.mark.net
 
 ROUTER = """
 import sys
-from swarm.runtime.transport import run_router
+from swarm.runtime.router import run_router
 run_router(["tcp/127.0.0.1:0"], ready_file=sys.argv[1])
 """
 
@@ -44,7 +37,9 @@ run_router(["tcp/127.0.0.1:0"], ready_file=sys.argv[1])
 # then stays until the receiver has left so that nothing is still queued when it closes.
 SENDER = """
 import sys
-from swarm.runtime.transport import Presence, open_session, publisher, zenoh_config
+from swarm.runtime.transport.presence import Presence
+from swarm.runtime.transport.session import open_session, publisher
+from swarm.runtime.transport.config import zenoh_config
 router, prefix, count = sys.argv[1], sys.argv[2], int(sys.argv[3])
 with open_session(zenoh_config(mode="peer", connect=[router])) as s:
     presence = Presence(s, prefix)
@@ -59,7 +54,10 @@ with open_session(zenoh_config(mode="peer", connect=[router])) as s:
 # argv: router endpoint, prefix, count. Prints the received sequence numbers as JSON.
 RECEIVER = """
 import json, sys
-from swarm.runtime.transport import Mailbox, declare_token, open_session, zenoh_config
+from swarm.runtime.transport.mailbox import Mailbox
+from swarm.runtime.transport.presence import declare_token
+from swarm.runtime.transport.session import open_session
+from swarm.runtime.transport.config import zenoh_config
 router, prefix, count = sys.argv[1], sys.argv[2], int(sys.argv[3])
 got = []
 with open_session(zenoh_config(mode="peer", connect=[router])) as s:
@@ -78,7 +76,10 @@ print(json.dumps(got))
 # argv: router endpoint, prefix, suffix. Holds a token until SIGINT/SIGTERM, then closes.
 HOLDER = """
 import sys
-from swarm.runtime.transport import Mailbox, StopFlag, declare_token, open_session, zenoh_config
+from swarm.runtime.transport.mailbox import Mailbox
+from swarm.runtime.transport.session import StopFlag, open_session
+from swarm.runtime.transport.presence import declare_token
+from swarm.runtime.transport.config import zenoh_config
 router, prefix, suffix = sys.argv[1], sys.argv[2], sys.argv[3]
 stop = StopFlag()
 with open_session(zenoh_config(mode="peer", connect=[router])) as s:

@@ -15,7 +15,7 @@ import pytest
 from swarm.core.settings import Settings
 from swarm.runtime import launcher as launcher_mod
 from swarm.runtime.launcher import Launch, Launcher
-from swarm.runtime.transport import free_tcp_endpoint
+from swarm.runtime.transport.config import free_tcp_endpoint
 from swarm.runtime.zygote import LazyZygote, Zygote, ZygoteError
 
 pytestmark = pytest.mark.net

@@ -169,7 +169,7 @@ def core_bench(repeat: int = 200, prep_iterations: int = 300, seed: int = 0) -> 
     record("full_map_size", time_us(lambda _: codec.full_map_size(me.map), repeat))
 
     # what every message between two processes costs (a sense is about 1 kB)
-    from swarm.runtime.transport import roundtrip_benchmark
+    from swarm.analysis.roundtrip import roundtrip_benchmark
 
     transport = roundtrip_benchmark(max(repeat, 100), size=1024)
 
@@ -356,7 +356,8 @@ class TickClock:
 
     def _loop(self) -> None:
         from swarm.runtime.keys import Keys
-        from swarm.runtime.transport import open_session, zenoh_config
+        from swarm.runtime.transport.config import zenoh_config
+        from swarm.runtime.transport.session import open_session
 
         while not self.ready.exists():  # the launcher's router is up once this exists
             if self._stop.wait(0.02):
@@ -404,10 +405,10 @@ def system_run(robots: int, iterations: int, out: Path, *, seed: int = 0,
                timeout: float | None = None, zenoh_config: str | None = None
                ) -> dict[str, Any]:
     """One `swarm run` with /proc sampling; its figures (None where not measured)."""
-    from swarm.runlog.mcaplog import open_run
+    from swarm.runlog.reader import open_run
     from swarm.runlog.summary import load
     from swarm.runtime import launcher
-    from swarm.runtime.transport import free_tcp_endpoint
+    from swarm.runtime.transport.config import free_tcp_endpoint
 
     s = Settings(robots=robots, iterations=iterations, seed=seed)
     rid = launcher.new_run_id(s)

@@ -1,6 +1,6 @@
 """The report of `swarm experiment`: our figures beside the paper's, tests, claims, plots.
 
-`write_report` turns the statistics of `swarm.analysis.experiment.analyse` (computed from
+`write_report` turns the statistics of `swarm.analysis.experiment.stats.analyse` (computed from
 trials.csv) into OUT/report.md with the plots as PNGs beside it. Every verdict and every
 "why ours differ" sentence is generated from the numbers; the paper's numbers come from
 `swarm/data/paper_tables.json` (transcribed from its Tables 2-9).
@@ -251,7 +251,7 @@ def _trajectory_panel(ax, data, k: int, frame_of: Any = None, title: str = "") -
 
 
 def _load_run(out: Path, run_dir: str):
-    from swarm.runlog.mcaplog import open_run
+    from swarm.runlog.reader import open_run
     from swarm.runlog.summary import load
 
     return load(open_run(out / run_dir), curves=False)

@@ -30,7 +30,7 @@ from swarm.core.geometry import Pose2D
 from swarm.core.messages import MapSnapshot, Truth
 from swarm.core.settings import Settings
 from swarm.core.world import World
-from swarm.runlog.mcaplog import RunLog
+from swarm.runlog.reader import RunLog
 from swarm.runlog.render import draw_sector_grid
 from swarm.runlog.views import robot_color
 

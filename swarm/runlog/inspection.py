@@ -16,7 +16,8 @@ from pathlib import Path
 from typing import Any
 
 from swarm.core.messages import Event
-from swarm.runlog.mcaplog import RunLog, open_run, recover
+from swarm.runlog.reader import RunLog, open_run
+from swarm.runlog.recover import recover
 from swarm.runlog.summary import RunData, load, summarize_data, table
 
 __all__ = ["LOG_KEY", "inspect_log", "inspect_run", "recover_log", "report_json", "report_text"]

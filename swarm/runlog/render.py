@@ -99,7 +99,7 @@ def render_run(run_path: str | Path, path: str | Path, max_robots: int = 10) -> 
     from matplotlib.collections import LineCollection
     from matplotlib.figure import Figure
 
-    from swarm.runlog.mcaplog import open_run
+    from swarm.runlog.reader import open_run
     from swarm.runlog.summary import load
 
     data = load(open_run(run_path), curves=False)

@@ -32,7 +32,7 @@ from swarm.core.errors import MessageError
 from swarm.core.messages import Event, Message, Sense, Share
 from swarm.core.robot import RobotBrain
 from swarm.core.settings import Settings
-from swarm.runlog.mcaplog import RunLog
+from swarm.runlog.reader import RunLog
 
 __all__ = ["CheckResult", "Divergence", "ReplayError", "check_agent", "first_difference"]
 

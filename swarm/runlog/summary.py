@@ -22,7 +22,7 @@ from swarm.core.maps import layers_digest
 from swarm.core.messages import Event, MapSnapshot, Status, Truth
 from swarm.core.settings import Settings
 from swarm.core.world import World, load_world, parse_world, rasterise
-from swarm.runlog.mcaplog import RunLog, open_run
+from swarm.runlog.reader import RunLog, open_run
 
 
 @dataclass

@@ -2,7 +2,7 @@
 
 Pure builders: each returns a `foxglove_schemas_protobuf` message and does no I/O.
 The schema names these produce (`foxglove.Grid`, ...) are the ones Foxglove's panels
-recognise; `swarm.runlog.mcaplog.RunWriter.write_proto` registers them from the message type.
+recognise; `swarm.runlog.writer.RunWriter.write_proto` registers them from the message type.
 Times are nanoseconds of sim time; lengths in metres, angles in radians (CCW).
 """
 

@@ -73,7 +73,7 @@ def run_chaos(conf, run_id: str, *, kill_rate: float, seed: int, duration: float
 
     from swarm.core.messages import Event, MessageError
     from swarm.runtime.keys import Keys
-    from swarm.runtime.transport import StopFlag, open_session
+    from swarm.runtime.transport.session import StopFlag, open_session
 
     rng = np.random.Generator(np.random.PCG64(seed_sequence(seed, EXPERIMENT_STREAM, 7)))
     keys = Keys(run_id)

@@ -122,7 +122,7 @@ def run_fuzz(conf, run_id: str, robots: int, *, duration: float, seed: int = 0,
     import zenoh
 
     from swarm.core.messages import MessageError, Truth
-    from swarm.runtime.transport import StopFlag, open_session, put
+    from swarm.runtime.transport.session import StopFlag, open_session, put
 
     keys = Keys(run_id)
     rng = np.random.Generator(np.random.PCG64(np.random.SeedSequence([seed, 0xF022])))

@@ -135,7 +135,7 @@ def previous_run(out: Path) -> list[Path]:
     A new run must not start on top of them: the recorder would write its log as the next
     segment of the old one, the summary would read both, and agents started with the
     same run id would resume from the old checkpoints."""
-    from swarm.runlog.mcaplog import segment_paths
+    from swarm.runlog.reader import segment_paths
 
     if not out.is_dir():
         return []
@@ -223,7 +223,7 @@ class Launcher:
         return args + (["--mode", mode] if mode else [])
 
     def start(self) -> None:
-        from swarm.runtime.transport import free_tcp_endpoint
+        from swarm.runtime.transport.config import free_tcp_endpoint
 
         self.out.mkdir(parents=True, exist_ok=True)
         if self.endpoint is None:
@@ -296,7 +296,7 @@ class Launcher:
     def wait_while_writing(self, name: str, out: Path, idle_s: float) -> bool:
         """Wait for child `name` to exit for as long as the run's log files keep growing;
         False once they have not grown for `idle_s` seconds."""
-        from swarm.runlog.mcaplog import segment_paths
+        from swarm.runlog.reader import segment_paths
 
         child = self.children.get(name)
         if child is None:
@@ -346,7 +346,8 @@ class Launcher:
         from tqdm import tqdm
 
         from swarm.core.messages import Event, MessageError, Truth
-        from swarm.runtime.transport import open_session, put, zenoh_config
+        from swarm.runtime.transport.config import zenoh_config
+        from swarm.runtime.transport.session import open_session, put
 
         conf = zenoh_config(mode="client", connect=[self.endpoint or ""],
                             config_file=self._config_of("recorder"), connect_timeout_ms=-1)
@@ -449,7 +450,7 @@ class Launcher:
 
 def run(settings: Settings, launch: Launch) -> tuple[int, dict[str, Any] | None]:
     """Run one experiment end to end; returns (exit code, summary or None)."""
-    from swarm.runtime.transport import StopFlag
+    from swarm.runtime.transport.session import StopFlag
 
     check_run_id(launch.run_id)
     earlier = previous_run(launch.out)

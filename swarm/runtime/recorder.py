@@ -38,15 +38,9 @@ from swarm.core.messages import (
 from swarm.core.settings import Settings
 from swarm.core.world import World, parse_world
 from swarm.runlog import views as foxglove
-from swarm.runlog.mcaplog import (
-    BrokenLogError,
-    RecoveryReport,
-    RunWriter,
-    check_segment,
-    next_segment_path,
-    recover,
-    segment_paths,
-)
+from swarm.runlog.reader import BrokenLogError, check_segment, next_segment_path, segment_paths
+from swarm.runlog.recover import RecoveryReport, recover
+from swarm.runlog.writer import RunWriter
 from swarm.runtime.atomic import write_atomic
 from swarm.runtime.keys import Keys
 
@@ -241,7 +235,7 @@ def derive_views(source: Path, out: Path) -> int:
     """Write a copy of a logged run (file or directory, all its segments) with the Foxglove
     topics, from its wire channels, as the recorder writes them live; returns the number of
     wire messages. The copy's `recorder` metadata says where it came from."""
-    from swarm.runlog.mcaplog import open_run
+    from swarm.runlog.reader import open_run
 
     run = open_run(source)
     meta = run.metadata()
@@ -294,7 +288,9 @@ def record(conf, run_id: str, out: Path, *, quiet_after_end: float = 0.2,
     status before it goes) and `quiet_after_end` [s] passed without a message, or after
     `linger_after_end` [s] whatever agents remain.
     """
-    from swarm.runtime.transport import Mailbox, Presence, StopFlag, declare_token, open_session
+    from swarm.runtime.transport.mailbox import Mailbox
+    from swarm.runtime.transport.presence import Presence, declare_token
+    from swarm.runtime.transport.session import StopFlag, open_session
 
     stop = StopFlag()
     keys = Keys(run_id)

@@ -23,7 +23,7 @@ from pathlib import Path
 
 from swarm.core.messages import RunInfo
 from swarm.core.world import load_world
-from swarm.runlog.mcaplog import RunLog
+from swarm.runlog.reader import RunLog
 from swarm.runtime.keys import Keys, check_run_id
 
 log = logging.getLogger("swarm.republish")
@@ -55,7 +55,7 @@ def run_info(log_: RunLog, run_id: str, tick: int = 0) -> RunInfo:
 def start_router(listen: str | None = None, timeout: float = 20.0
                  ) -> tuple[subprocess.Popen, str]:
     """`swarm router` as a child process (a fresh interpreter, never a fork); its endpoint."""
-    from swarm.runtime.transport import free_tcp_endpoint
+    from swarm.runtime.transport.config import free_tcp_endpoint
 
     endpoint = listen or free_tcp_endpoint()
     ready = Path(tempfile.mkdtemp(prefix="swarm-replay-")) / "router.ready"
@@ -104,7 +104,8 @@ def republish(log_: RunLog, conf, run_id: str, *, speed: float = 1.0,
     """
     from tqdm import tqdm
 
-    from swarm.runtime.transport import Presence, StopFlag, declare_token, open_session, put
+    from swarm.runtime.transport.presence import Presence, declare_token
+    from swarm.runtime.transport.session import StopFlag, open_session, put
 
     check_run_id(run_id)
     keys = Keys(run_id)
@@ -173,7 +174,7 @@ def republish_run(log_: RunLog, run_id: str, *, connect: str | None = None,
                   wait_recorder: float | None = None, progress: bool = True,
                   announce: Callable[[str], None] | None = None) -> RepublishReport:
     """`republish`, connecting to `connect` or else to a router started for the purpose."""
-    from swarm.runtime.transport import zenoh_config as make_config
+    from swarm.runtime.transport.config import zenoh_config as make_config
 
     router = None
     endpoint = connect

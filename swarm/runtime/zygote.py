@@ -33,7 +33,7 @@ from typing import Any
 
 # what the run's processes import (`swarm agent`, `world`, `record` and `router`)
 PRELOAD = ("swarm.cli", "robot_agent.agent", "world_server.server", "swarm.runtime.recorder", "numpy.random",
-           "swarm.runtime.transport", "importlib.readers")
+           "swarm.runtime.router", "importlib.readers")
 START_TIMEOUT_S = 60.0  # [s] for the zygote to load its modules
 
 

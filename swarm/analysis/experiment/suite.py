@@ -1,0 +1,148 @@
+"""`swarm experiment`: plan, run (or reuse), tabulate and report a suite of the paper's experiments."""
+
+from __future__ import annotations
+
+import json
+import time
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from swarm.analysis.experiment.execute import (
+    RunFn,
+    _default_run,
+    _trial_launch,
+    default_timeout,
+    execute,
+)
+from swarm.analysis.experiment.plan import Scale, base_settings, override_key, plan, suites_of
+from swarm.analysis.experiment.stats import analyse, curve_stats
+from swarm.analysis.experiment.table import read_csv, trial_row, write_csv
+from swarm.core.settings import Settings
+
+
+@dataclass
+class ExperimentResult:
+    suite: str
+    out: Path
+    report: Path
+    rows: list[dict[str, Any]]
+    stats: dict[str, Any]
+    wall_s: float
+    ran: int
+    reused: int
+    failed: list[str] = field(default_factory=list)
+
+
+def command_line(suite: str, scale: Scale, world: str | None, overrides: Sequence[str],
+                 jobs: int, out: Path) -> str:
+    """The `swarm experiment` command that reproduces (and resumes) this suite."""
+    parts = ["swarm", "experiment", suite, "--trials", str(scale.trials), "--iterations",
+             str(scale.iterations), "--jobs", str(jobs)]
+    if world:
+        parts += ["--world", world]
+    for o in overrides:
+        parts += ["--set", o]
+    default = Scale()
+    hidden = (("integration", "robot_counts", "--robot-counts"), ("radius", "radii", "--radii"),
+              ("radius", "radius_robots", "--radius-robots"),
+              ("maps", "map_robots", "--map-robots"), ("maps", "fig11_robots", "--fig11-robots"))
+    for used_by, name, flag in hidden:
+        value = getattr(scale, name)
+        if used_by not in suites_of(suite):
+            continue
+        if value != getattr(default, name):
+            parts += [flag, ",".join(f"{v:g}" for v in value) if isinstance(value, tuple)
+                      else str(value)]
+    return " ".join([*parts, "--out", str(out)])
+
+
+def run_experiment(suite: str, *, scale: Scale = Scale(), world: str | None = None,
+                   overrides: Sequence[str] = (), out: Path | None = None, jobs: int = 1,
+                   timeout: float | None = None, progress: bool = True,
+                   echo: Callable[[str], None] = print,
+                   run_fn: RunFn = _default_run, views: bool = False,
+                   zygote: bool = True) -> ExperimentResult:
+    """Plan, run (or reuse), tabulate and report a suite; writes OUT/trials.csv,
+    OUT/stats.json, OUT/report.md and OUT/*.png.
+
+    Trials log the wire channels only unless `views` (everything the tables and figures
+    read; `swarm log views` adds the Foxglove topics to any trial's log afterwards).
+    With `zygote`, every trial's processes are forked from one interpreter that has loaded
+    their modules (`swarm.runtime.zygote`), instead of each starting a fresh one: the same runs."""
+    import datetime
+    import os
+    import platform
+
+    names = suites_of(suite)
+    base = base_settings(scale.iterations, overrides)
+    if not views and "snapshot_layers" not in map(override_key, overrides):
+        # between keyframes the snapshots carry the trace only, which is what the tables
+        # and curves read (the final maps come whole): the same figures for 10 % less CPU
+        base = base.replace(snapshot_layers="trace")
+    trials = plan(suite, scale, base, world)
+    out = Path(out) if out is not None else Path("runs") / f"experiment-{suite}"
+    out.mkdir(parents=True, exist_ok=True)
+    distinct = len({t.key for t in trials})
+    echo(f"experiment {suite}: {len(trials)} trials, {distinct} distinct runs, "
+         f"{jobs} at a time, into {out}")
+    started = time.monotonic()
+    when = datetime.datetime.now().astimezone().isoformat(timespec="seconds")
+
+    def limit(s: Settings) -> float:
+        return timeout or default_timeout(s)
+
+    from swarm.runtime.zygote import LazyZygote
+
+    spawner = LazyZygote() if zygote else None  # started by the first real launch
+    try:
+        outcomes = execute(trials, out, jobs=jobs, progress=progress, echo=echo,
+                           run_fn=lambda s, launch: run_fn(s, _trial_launch(
+                               launch, limit(s), views, spawner)))
+    finally:
+        if spawner is not None:
+            spawner.close()
+    if spawner is not None and spawner.error:
+        echo(f"{spawner.error}: every process started a fresh interpreter instead")
+    run_phase = time.monotonic() - started
+    rows = [trial_row(t, outcomes[t.key], out) for t in trials]
+    write_csv(rows, out / "trials.csv")
+    stats = analyse(read_csv(out / "trials.csv"))
+    if "strategy" in names:
+        stats["strategy"]["curves"] = curve_stats(trials, outcomes)
+    ran = [o for o in outcomes.values() if not o.reused]
+    walls = [o.wall_s for o in ran if o.wall_s is not None and o.status == "ok"]
+    failed = sorted(o.run_dir.name for o in outcomes.values() if o.status != "ok")
+    meta = {
+        "suite": suite, "suites": list(names), "started": when,
+        "command": command_line(suite, scale, world, overrides, jobs, out),
+        "scale": {k: (list(v) if isinstance(v, tuple) else v)
+                  for k, v in scale.__dict__.items()},
+        "paper_scale": scale.trials >= 10 and scale.iterations >= 1000,
+        "base_seed": base.seed, "overrides": list(overrides), "world": world, "jobs": jobs,
+        "zygote": "off" if spawner is None else (
+            spawner.error or ("used" if spawner.zygote is not None else "not needed")),
+        "settings": base.to_dict(),
+        "trials": len(trials), "distinct_runs": distinct, "ran": len(ran),
+        "reused": len(outcomes) - len(ran), "failed": failed,
+        "retried": sorted(o.run_dir.name for o in outcomes.values() if o.attempts > 1),
+        "run_phase_s": round(run_phase, 1), "run_wall_sum_s": round(sum(walls), 1),
+        "run_wall_mean_s": round(float(np.mean(walls)), 2) if walls else None,
+        "all_runs_wall_sum_s": round(sum(o.wall_s or 0.0 for o in outcomes.values()), 1),
+        "machine": f"{platform.machine()}, {os.cpu_count()} CPUs, load "
+                   + " ".join(f"{x:.1f}" for x in os.getloadavg()),
+    }
+    from swarm.analysis.report import write_report
+
+    meta["total_s"] = round(time.monotonic() - started, 1)
+    report = write_report(out, stats, rows, meta)
+    meta["total_s"] = round(time.monotonic() - started, 1)
+    (out / "stats.json").write_text(json.dumps({"meta": meta, "stats": stats}, indent=1))
+    echo(f"{len(ran)} runs done, {meta['reused']} reused, {len(failed)} failed; "
+         f"runs {run_phase:.0f} s, total {meta['total_s']:.0f} s")
+    echo(f"report: {report}\ntrials: {out / 'trials.csv'}")
+    return ExperimentResult(suite, out, report, rows, stats, meta["total_s"], len(ran),
+                            meta["reused"], failed)

@@ -1,0 +1,111 @@
+"""trials.csv: one row per trial, the figures of its summary.json, written and read back typed."""
+
+from __future__ import annotations
+
+import csv
+import json
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from swarm.analysis.experiment.execute import Outcome
+from swarm.analysis.experiment.plan import Trial
+from swarm.core.settings import Settings
+
+ROBOT_FIGURES = ("explored", "visited", "mapped", "accuracy", "integrations", "bytes_sent")
+
+
+_SUMMARY_KEYS = {"explored": "explored_fraction", "visited": "visited_fraction",
+                 "mapped": "mapped_area_fraction", "accuracy": "map_accuracy",
+                 "integrations": "integrations", "bytes_sent": "bytes_sent"}
+
+
+BASE_COLUMNS = ("suite", "condition", "trial", "seed", "world", "robots", "strategy",
+                "integration", "radius", "iterations", "status", "reused", "attempts",
+                "wall_s", "run_wall_s", "team_explored", "exploration_time",
+                "surveillance_interval", "robot_mean_explored")
+
+
+TAIL_COLUMNS = ("settings_key", "run_dir", "run_id", "overrides", "error")
+
+
+_INT = {"trial", "seed", "robots", "iterations", "attempts", "exploration_time",
+        "surveillance_interval"}
+
+
+_BOOL = {"integration", "reused"}
+
+
+_TEXT = {"suite", "condition", "world", "strategy", "status", "settings_key", "run_dir",
+         "run_id", "overrides", "error"}
+
+
+def columns(max_robots: int) -> list[str]:
+    per_robot = [f"r{k}_{f}" for k in range(max_robots) for f in ROBOT_FIGURES]
+    return [*BASE_COLUMNS, *per_robot, *TAIL_COLUMNS]
+
+
+def trial_row(trial: Trial, o: Outcome, out: Path) -> dict[str, Any]:
+    """One CSV row: the trial's settings and figures (None where a run failed)."""
+    s = trial.settings
+    defaults = Settings().to_dict()
+    named = {"seed", "world", "robots", "strategy", "integration", "radius", "iterations"}
+    row: dict[str, Any] = {
+        "suite": trial.suite, "condition": trial.condition, "trial": trial.index,
+        "seed": s.seed, "world": s.world, "robots": s.robots, "strategy": s.strategy,
+        "integration": s.integration, "radius": s.radius, "iterations": s.iterations,
+        "status": o.status, "reused": o.reused, "attempts": o.attempts, "wall_s": o.wall_s,
+        "settings_key": trial.key, "error": o.error,
+        "run_dir": str(o.run_dir.relative_to(out)) if o.run_dir.is_relative_to(out)
+        else str(o.run_dir),
+        "overrides": json.dumps({k: v for k, v in s.to_dict().items()
+                                 if k not in named and v != defaults[k]}, sort_keys=True),
+    }
+    sm = o.summary if o.status == "ok" else None
+    if sm is not None:
+        team = sm.get("team", {})
+        explored = [sm["robots"][str(k)]["explored_fraction"] for k in range(s.robots)]
+        row.update(run_id=sm.get("run_id"), run_wall_s=sm.get("wall_time_s"),
+                   team_explored=team.get("explored_fraction"),
+                   exploration_time=team.get("exploration_time"),
+                   surveillance_interval=team.get("surveillance_interval"),
+                   robot_mean_explored=float(np.mean(explored)))
+        for k in range(s.robots):
+            r = sm["robots"][str(k)]
+            for f in ROBOT_FIGURES:
+                row[f"r{k}_{f}"] = r.get(_SUMMARY_KEYS[f])
+    return row
+
+
+def write_csv(rows: Sequence[dict[str, Any]], path: Path) -> Path:
+    max_robots = max((int(r["robots"]) for r in rows), default=0)
+    cols = columns(max_robots)
+    with open(path, "w", newline="") as f:
+        w = csv.DictWriter(f, fieldnames=cols, extrasaction="ignore")
+        w.writeheader()
+        for r in rows:
+            w.writerow({c: ("" if r.get(c) is None else r[c]) for c in cols})
+    return path
+
+
+def read_csv(path: Path) -> list[dict[str, Any]]:
+    """trials.csv back as typed rows (empty cells -> None)."""
+    rows = []
+    with open(path, newline="") as f:
+        for raw in csv.DictReader(f):
+            row: dict[str, Any] = {}
+            for k, v in raw.items():
+                if v == "" and k not in _TEXT:
+                    row[k] = None
+                elif k in _TEXT:
+                    row[k] = v
+                elif k in _BOOL:
+                    row[k] = v == "True"
+                elif k in _INT or k.endswith(("_integrations", "_bytes_sent")):
+                    row[k] = int(v)
+                else:
+                    row[k] = float(v)
+            rows.append(row)
+    return rows

@@ -1,0 +1,207 @@
+"""Zenoh configs of the swarm processes: mode, endpoints, shared memory, a profile file.
+
+Multicast scouting is off and every process connects to explicit endpoints; peers listen so
+that they can gossip-connect to each other.
+"""
+
+from __future__ import annotations
+
+import json
+import socket
+from collections.abc import Iterable, Sequence
+from typing import Any
+
+import zenoh
+
+MODES = ("peer", "client", "router")
+
+
+PEER_DEFAULT_LISTEN = "tcp/127.0.0.1:0"
+
+
+_PORTED_PROTOCOLS = {"tcp": socket.SOCK_STREAM, "tls": socket.SOCK_STREAM, "ws": socket.SOCK_STREAM,
+                     "udp": socket.SOCK_DGRAM, "quic": socket.SOCK_DGRAM}
+
+
+class TransportError(RuntimeError):
+    """A Zenoh configuration or connection problem, worded for the person running the swarm."""
+
+
+def _split_endpoint(endpoint: str) -> tuple[str, str, str]:
+    """'tcp/host:port?meta#cfg' -> ('tcp', 'host:port', '?meta#cfg')."""
+    proto, _, rest = endpoint.partition("/")
+    cut = min((i for i in (rest.find("?"), rest.find("#")) if i >= 0), default=len(rest))
+    return proto, rest[:cut], rest[cut:]
+
+
+def _split_host_port(address: str) -> tuple[str, str]:
+    host, _, port = address.rpartition(":")
+    return host, port
+
+
+def _check_endpoints(key: str, endpoints: Any) -> list[str]:
+    if isinstance(endpoints, str) or not isinstance(endpoints, Iterable):
+        raise TransportError(f"{key}: expected a list of endpoints, got {endpoints!r}")
+    out = []
+    for ep in endpoints:
+        if not isinstance(ep, str):
+            raise TransportError(f"{key}: endpoint {ep!r} is not a string")
+        proto, address, _ = _split_endpoint(ep)
+        if not proto or not address:
+            raise TransportError(
+                f"{key}: endpoint {ep!r} is not of the form <protocol>/<address>, "
+                "e.g. tcp/127.0.0.1:7447"
+            )
+        if proto in _PORTED_PROTOCOLS:
+            host, port = _split_host_port(address)
+            if not host or not port.isdigit() or not 0 <= int(port) <= 65535:
+                raise TransportError(
+                    f"{key}: endpoint {ep!r} needs <host>:<port> with a port in 0..65535"
+                )
+        out.append(ep)
+    return out
+
+
+def _insert(conf: zenoh.Config, key: str, value: Any) -> None:
+    try:
+        conf.insert_json5(key, json.dumps(value))
+    except zenoh.ZError as e:
+        raise TransportError(f"zenoh config {key} = {json.dumps(value)} was refused: {e}") from e
+
+
+def _get(conf: zenoh.Config, key: str) -> Any:
+    try:
+        return json.loads(conf.get_json(key))
+    except (zenoh.ZError, ValueError):
+        return None
+
+
+def _check_int(key: str, value: Any, low: int) -> int:
+    if isinstance(value, bool) or not isinstance(value, int) or value < low:
+        raise TransportError(f"{key}: expected an integer >= {low}, got {value!r}")
+    return value
+
+
+def zenoh_config(
+    *,
+    mode: str = "peer",
+    connect: Sequence[str] = (),
+    listen: Sequence[str] | None = None,
+    config_file: str | None = None,
+    shared_memory: bool | None = None,
+    lease_ms: int | None = None,
+    connect_timeout_ms: int | None = None,
+) -> zenoh.Config:
+    """A Zenoh config: the JSON5 file when given, then these flags on top of it.
+
+    Args:
+        mode: "peer", "client" or "router".
+        connect: endpoints to connect to (the router's); empty keeps the file's.
+        listen: endpoints to listen on; None keeps the file's, and for a peer whose file
+            does not set them, listens on `tcp/127.0.0.1:0` so that peers gossip-connect.
+        config_file: a Zenoh JSON5 config read first.
+        shared_memory: same-host shared memory for large payloads. None: off unless the
+            file turns it on. Measured here (10 robots, 400 ticks): with it on, each agent
+            maps the shared pool and peaks at 301 MB RSS (91 MB anonymous) instead of 98 MB.
+        lease_ms: link lease [ms]; a frozen peer is declared dead after it.
+        connect_timeout_ms: how long `open` waits for the connect endpoints; 0 fails at
+            once, -1 waits for the router.
+
+    Raises:
+        TransportError: naming the key and the value that was wrong.
+    """
+    if mode not in MODES:
+        raise TransportError(f"mode: {mode!r} is not one of {', '.join(MODES)}")
+    if config_file is not None:
+        try:
+            conf = zenoh.Config.from_file(config_file)
+        except zenoh.ZError as e:
+            raise TransportError(f"zenoh config file {config_file}: {e}") from e
+    else:
+        conf = zenoh.Config()
+    default_listen = _get(zenoh.Config(), "listen/endpoints")
+
+    _insert(conf, "mode", mode)
+    connect = _check_endpoints("connect/endpoints", connect)
+    if connect:
+        _insert(conf, "connect/endpoints", connect)
+    if listen is not None:
+        _insert(conf, "listen/endpoints", _check_endpoints("listen/endpoints", listen))
+    elif mode == "peer" and _get(conf, "listen/endpoints") == default_listen:
+        _insert(conf, "listen/endpoints", [PEER_DEFAULT_LISTEN])
+    _insert(conf, "scouting/multicast/enabled", False)
+    if mode == "router" and not (config_file is not None and _file_sets(config_file, "delay")):
+        # zenoh spends `scouting/delay` (500 ms) in `open` looking for peers; with multicast
+        # off a router has nobody to find, and every `swarm run` waited for it
+        _insert(conf, "scouting/delay", 0)
+    if shared_memory is None:
+        shared_memory = bool(_get(conf, "transport/shared_memory/enabled")) \
+            if config_file is not None and _file_sets(config_file, "shared_memory") else False
+    if shared_memory is not None:
+        if not isinstance(shared_memory, bool):
+            raise TransportError(
+                f"transport/shared_memory/enabled: expected true/false, got {shared_memory!r}"
+            )
+        _insert(conf, "transport/shared_memory/enabled", shared_memory)
+    if lease_ms is not None:
+        _insert(conf, "transport/link/tx/lease", _check_int("transport/link/tx/lease", lease_ms, 1))
+    if connect_timeout_ms is not None:
+        _insert(conf, "connect/timeout_ms", _check_int("connect/timeout_ms", connect_timeout_ms, -1))
+    return conf
+
+
+def _file_sets(config_file: str, word: str) -> bool:
+    """Whether a JSON5 config file mentions a key (its own choice wins over our default)."""
+    try:
+        with open(config_file, encoding="utf-8") as f:
+            return word in f.read()
+    except OSError:
+        return False
+
+
+def _endpoints_of(conf: zenoh.Config, key: str) -> list[str]:
+    """Endpoints under `key`, resolving the per-mode form {"router": [...], "peer": [...]}."""
+    value = _get(conf, key)
+    if isinstance(value, dict):
+        value = value.get(_get(conf, "mode") or "peer", [])
+    return [str(v) for v in value or []]
+
+
+def _open_error(conf: zenoh.Config, err: Exception) -> TransportError:
+    text = str(err)
+    connect = _endpoints_of(conf, "connect/endpoints")
+    listen = _endpoints_of(conf, "listen/endpoints")
+    if "Unable to connect" in text and connect:
+        where = ", ".join(connect)
+        return TransportError(
+            f"cannot reach the router at {where}; start one with "
+            f"`swarm router --listen {connect[0]}` or pass --connect"
+        )
+    if "listener" in text or "socket address" in text or "in use" in text:
+        return TransportError(f"cannot listen on {', '.join(listen) or '(none)'}: {text}")
+    return TransportError(f"cannot open a zenoh session ({_get(conf, 'mode')}): {text}")
+
+
+def _free_port(host: str, kind: int = socket.SOCK_STREAM) -> int:
+    host = host.strip("[]")
+    family = socket.AF_INET6 if ":" in host else socket.AF_INET
+    with socket.socket(family, kind) as s:
+        s.bind((host, 0))
+        return s.getsockname()[1]
+
+
+def free_tcp_endpoint(host: str = "127.0.0.1") -> str:
+    """`tcp/<host>:<port>` with a port that was free a moment ago."""
+    port = _free_port(host)
+    return f"tcp/[{host.strip('[]')}]:{port}" if ":" in host else f"tcp/{host}:{port}"
+
+
+def _resolve_port_zero(endpoint: str) -> str:
+    """An endpoint with port 0 -> the same endpoint with a port that is free now."""
+    proto, address, tail = _split_endpoint(endpoint)
+    if proto not in _PORTED_PROTOCOLS:
+        return endpoint
+    host, port = _split_host_port(address)
+    if port != "0":
+        return endpoint
+    return f"{proto}/{host}:{_free_port(host, _PORTED_PROTOCOLS[proto])}{tail}"
