@@ -14,7 +14,7 @@ import pytest
 
 from swarm.core.settings import Settings
 from swarm.runtime import launcher as launcher_mod
-from swarm.runtime.launcher import Launch, Launcher
+from swarm.runtime.launcher import CHILD_MAIN, CHILD_PRELOAD, Launch, Launcher
 from swarm.runtime.transport.config import free_tcp_endpoint
 from swarm.runtime.zygote import LazyZygote, Zygote, ZygoteError
 
@@ -23,7 +23,7 @@ pytestmark = pytest.mark.net
 
 @pytest.fixture(scope="module")
 def zygote():
-    z = Zygote()
+    z = Zygote(CHILD_MAIN, CHILD_PRELOAD)
     yield z
     z.close()
 
@@ -102,17 +102,17 @@ def test_a_router_forked_twice_serves_sigint_like_a_fresh_one(zygote, tmp_path):
 
 def test_bad_preloads_and_threads_are_refused(tmp_path):
     with pytest.raises(ZygoteError, match="no_such_module"):
-        Zygote(("no_such_module",))
+        Zygote(CHILD_MAIN, ("no_such_module",))
     # a module that starts a thread at import: a fork would copy whatever lock it holds
     (tmp_path / "starts_a_thread.py").write_text(
         "import threading, time\nthreading.Thread(target=time.sleep, args=(60,), "
         "daemon=True).start()\n")
     with pytest.raises(ZygoteError, match="2 threads"):
-        Zygote(("starts_a_thread",), env=_env(PYTHONPATH=str(tmp_path)))
+        Zygote(CHILD_MAIN, ("starts_a_thread",), env=_env(PYTHONPATH=str(tmp_path)))
 
 
 def test_children_outlive_a_closed_zygote_and_their_exit_is_still_seen(tmp_path):
-    z = Zygote()
+    z = Zygote(CHILD_MAIN, CHILD_PRELOAD)
     proc = _router(z, tmp_path)
     z.close()
     assert z.proc.poll() is not None and z.lost
@@ -124,21 +124,21 @@ def test_children_outlive_a_closed_zygote_and_their_exit_is_still_seen(tmp_path)
 
 
 def test_lazy_zygote_starts_on_first_spawn_and_a_failed_one_is_lost(tmp_path):
-    lazy = LazyZygote()
+    lazy = LazyZygote(CHILD_MAIN, CHILD_PRELOAD)
     assert lazy.zygote is None and not lazy.lost
     try:
         assert lazy.spawn(["settings"], log=tmp_path / "s.log", env=_env()).wait(30) == 0
         assert lazy.zygote is not None
     finally:
         lazy.close()
-    broken = LazyZygote(("no_such_module",))
+    broken = LazyZygote(CHILD_MAIN, ("no_such_module",))
     with pytest.raises(ZygoteError, match="could not start"):
         broken.spawn(["settings"], log=tmp_path / "t.log", env=_env())
     assert broken.lost
 
 
 def test_the_launcher_falls_back_to_a_fresh_interpreter(tmp_path):
-    broken = LazyZygote(("no_such_module",))
+    broken = LazyZygote(CHILD_MAIN, ("no_such_module",))
     with pytest.raises(ZygoteError):
         broken.spawn(["settings"], log=tmp_path / "t.log", env=_env())
     la = Launcher(Settings(), Launch(out=tmp_path, run_id="t", zygote=broken))
@@ -159,7 +159,7 @@ def _run(tmp_path: Path, name: str, zygote) -> dict:
 def test_a_run_through_the_zygote_is_the_same_run(tmp_path):
     """Same settings and seed: the same figures, tick for tick, with forked children as
     with fresh interpreters; the children are the zygote's, each in its own session."""
-    with Zygote() as z:
+    with Zygote(CHILD_MAIN, CHILD_PRELOAD) as z:
         forked = _run(tmp_path, "forked", z)
         pids = json.loads((tmp_path / "forked" / "processes.json").read_text())["children"]
         assert set(pids) == {"router", "recorder", "world", "robot-0", "robot-1"}
@@ -188,7 +188,7 @@ def test_an_agent_killed_and_restarted_through_the_zygote_resumes(tmp_path):
 
     s = Settings(world="rooms1", robots=3, iterations=260, seed=11, realtime=1.5)
     faults = parse_faults({"kill": ["robot-1@170"], "restart": ["robot-1@190"]}, 3)
-    with Zygote() as z:
+    with Zygote(CHILD_MAIN, CHILD_PRELOAD) as z:
         code, summary = launcher_mod.run(s, Launch(
             out=tmp_path / "run", run_id=f"zy-fault-{os.getpid()}", quiet=True,
             progress=False, draw_maps=False, faults=faults, zygote=z, timeout=240))

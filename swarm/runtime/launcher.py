@@ -39,6 +39,11 @@ RECORDER_NICE = 10
 RECORDER_START_S = 30  # [s] for the recorder to listen (the world holds tick 0 until then)
 
 
+# what every child runs (`python -m swarm ...`), and what a zygote loads before forking them
+CHILD_MAIN = "swarm"
+CHILD_PRELOAD = ("swarm.cli", "robot_agent.agent", "world_server.server", "swarm.runtime.recorder",
+                 "swarm.runtime.router", "numpy.random", "importlib.readers")
+
 @dataclass(frozen=True)
 class Fault:
     """A planned fault: `kill robot-2@300`, `restart world@610`, `freeze robot-3@200:260`."""
@@ -190,7 +195,7 @@ class Launcher:
                 log.write(f"swarm run: {exc}; {name} starts a fresh interpreter\n".encode())
                 log.flush()
         if proc is None:
-            proc = subprocess.Popen([sys.executable, "-m", "swarm", *args], stdout=log,
+            proc = subprocess.Popen([sys.executable, "-m", CHILD_MAIN, *args], stdout=log,
                                     stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL,
                                     env=env, start_new_session=True)
         child = Child(name, proc, log)

@@ -21,6 +21,7 @@ command line in /proc, so `swarm run` keeps fresh interpreters (`swarm bench` an
 from __future__ import annotations
 
 import os
+import runpy
 import signal
 import socket
 import subprocess
@@ -31,9 +32,6 @@ from multiprocessing.connection import Connection
 from pathlib import Path
 from typing import Any
 
-# what the run's processes import (`swarm agent`, `world`, `record` and `router`)
-PRELOAD = ("swarm.cli", "robot_agent.agent", "world_server.server", "swarm.runtime.recorder", "numpy.random",
-           "swarm.runtime.router", "importlib.readers")
 START_TIMEOUT_S = 60.0  # [s] for the zygote to load its modules
 
 
@@ -103,7 +101,10 @@ class Zygote:
 
     Thread-safe: an experiment's trials, each in its own thread, share one zygote."""
 
-    def __init__(self, preload: tuple[str, ...] = PRELOAD, env: dict[str, str] | None = None):
+    def __init__(self, main_module: str, preload: tuple[str, ...] = (),
+                 env: dict[str, str] | None = None):
+        """`main_module` is what each child runs, as `python -m main_module` would;
+        `preload` the modules the zygote imports before its first fork."""
         ours, theirs = socket.socketpair()
         zenv = dict(os.environ if env is None else env)
         # what the children's interpreters would have from the launcher: unbuffered output
@@ -112,7 +113,8 @@ class Zygote:
         zenv.setdefault("PYTHONUNBUFFERED", "1")
         zenv.setdefault("OPENBLAS_NUM_THREADS", "1")
         self.proc = subprocess.Popen(
-            [sys.executable, "-m", "swarm.runtime.zygote", str(theirs.fileno()), ",".join(preload)],
+            [sys.executable, "-m", "swarm.runtime.zygote", str(theirs.fileno()), main_module,
+             ",".join(preload)],
             pass_fds=[theirs.fileno()], stdin=subprocess.DEVNULL, env=zenv,
             start_new_session=True)  # a Ctrl-C reaches the launcher only, as for children
         theirs.close()
@@ -226,7 +228,8 @@ class LazyZygote:
     starts none); thread-safe. Once it failed to start, or has exited, `lost` is true and
     `spawn` raises ZygoteError: the launcher then starts fresh interpreters instead."""
 
-    def __init__(self, preload: tuple[str, ...] = PRELOAD):
+    def __init__(self, main_module: str, preload: tuple[str, ...] = ()):
+        self.main_module = main_module
         self.preload = preload
         self.zygote: Zygote | None = None
         self.error: str | None = None
@@ -240,7 +243,7 @@ class LazyZygote:
         with self._lock:
             if self.zygote is None and self.error is None:
                 try:
-                    self.zygote = Zygote(self.preload)
+                    self.zygote = Zygote(self.main_module, self.preload)
                 except (ZygoteError, OSError) as exc:
                     self.error = f"could not start the zygote: {exc}"
             if self.zygote is None:
@@ -330,7 +333,7 @@ def _serve(conn: Connection) -> dict[str, Any] | None:
         reap()
 
 
-def _become(req: dict[str, Any]) -> None:
+def _become(req: dict[str, Any], main_module: str) -> None:
     """In a forked child: take the request's session, files, environment and arguments,
     then run the `swarm` command line."""
     os.setsid()
@@ -346,10 +349,8 @@ def _become(req: dict[str, Any]) -> None:
     os.chdir(req["cwd"])
     _set_name(req.get("name") or "swarm")
     sys.argv = ["swarm", *req["args"]]
-    from swarm.cli import main
-
     try:
-        main()
+        runpy.run_module(main_module, run_name="__main__", alter_sys=True)
         code = 0
     except SystemExit as exc:
         code = _exit_code(exc.code)
@@ -412,7 +413,7 @@ def main(argv: list[str]) -> None:
     # collector's reach, so a child's collections do not write to (and copy) their pages
     gc.disable()
     try:
-        for name in filter(None, argv[1].split(",") if len(argv) > 1 else ()):
+        for name in filter(None, argv[2].split(",") if len(argv) > 2 else ()):
             importlib.import_module(name)
     except Exception as exc:  # noqa: BLE001 - reported to the client, which raises it
         conn.send(("error", f"{type(exc).__name__}: {exc}"))
@@ -424,7 +425,7 @@ def main(argv: list[str]) -> None:
     conn.send(("ready", os.getpid()))
     req = _serve(conn)
     if req is not None:
-        _become(req)
+        _become(req, argv[1])
 
 
 if __name__ == "__main__":

@@ -95,9 +95,10 @@ def run_experiment(suite: str, *, scale: Scale = Scale(), world: str | None = No
     def limit(s: Settings) -> float:
         return timeout or default_timeout(s)
 
+    from swarm.runtime.launcher import CHILD_MAIN, CHILD_PRELOAD
     from swarm.runtime.zygote import LazyZygote
 
-    spawner = LazyZygote() if zygote else None  # started by the first real launch
+    spawner = LazyZygote(CHILD_MAIN, CHILD_PRELOAD) if zygote else None  # started by the first real launch
     try:
         outcomes = execute(trials, out, jobs=jobs, progress=progress, echo=echo,
                            run_fn=lambda s, launch: run_fn(s, _trial_launch(
