@@ -1,0 +1,96 @@
+"""The `swarm` group and what its commands share: user errors, settings and Zenoh flags."""
+
+from __future__ import annotations
+
+import logging
+
+import click
+
+from swarm.core.settings import Settings, SettingsError
+
+ENDPOINT_HELP = "Zenoh endpoint of the run's router, e.g. tcp/127.0.0.1:7447."
+
+
+class SwarmError(click.ClickException):
+    """A user error: printed as 'Error: ...', exit code 2."""
+
+    exit_code = 2
+
+
+def merged_settings(base: Settings, overrides: tuple[str, ...], **flags: object) -> Settings:
+    try:
+        s = base.replace(**{k: v for k, v in flags.items() if v is not None})
+        return s.with_overrides(list(overrides))
+    except SettingsError as exc:
+        raise SwarmError(f"{exc}. See `swarm settings` for every setting.") from None
+
+
+def world_check(name: str):
+    from swarm.core.world import WorldError, load_world
+
+    try:
+        return load_world(name)
+    except WorldError as exc:
+        raise SwarmError(str(exc)) from None
+
+
+def zenoh_conf(mode: str, connect: str | None, zenoh_config: str | None, listen: str | None = None,
+           **kw):
+    from swarm.runtime.transport.config import TransportError
+    from swarm.runtime.transport.config import zenoh_config as make
+
+    try:
+        return make(mode=mode, connect=[connect] if connect else [],
+                    listen=[listen] if listen else None, config_file=zenoh_config, **kw)
+    except TransportError as exc:
+        raise SwarmError(str(exc)) from None
+
+
+def setup_logging(verbose: int) -> None:
+    logging.basicConfig(level=logging.DEBUG if verbose > 1 else
+                        logging.INFO if verbose else logging.WARNING,
+                        format="%(asctime)s %(name)s %(levelname)s %(message)s")
+
+
+@click.group(context_settings={"help_option_names": ["-h", "--help"], "max_content_width": 100})
+@click.option("-v", "--verbose", count=True, help="More log output (-vv for debug).")
+@click.version_option(package_name="swarm-map")
+def cli(verbose: int) -> None:
+    """swarm-map: multi-robot exploration and map building with IAS-SS.
+
+    Each robot is its own process talking over Zenoh; a world server simulates physics
+    and sensors; a recorder logs everything to MCAP. Start with `swarm run`.
+    """
+    setup_logging(verbose)
+
+
+def process_options(f):
+    f = click.option("--zenoh-config", type=click.Path(exists=True, dir_okay=False),
+                     default=None, help="Zenoh JSON5 config; flags override it.")(f)
+    f = click.option("--run-id", required=True, help="Run id shared by every process.")(f)
+    f = click.option("--connect", default="tcp/127.0.0.1:7447", show_default=True,
+                     help=ENDPOINT_HELP)(f)
+    f = click.option("--mode", type=click.Choice(["peer", "client"]), default="peer",
+                     show_default=True, help="Zenoh mode (the secure profile uses client).")(f)
+    return f
+
+
+def int_list(name: str, text: str | None) -> list[int] | None:
+    if text is None:
+        return None
+    try:
+        return [int(x) for x in text.split(",") if x.strip()]
+    except ValueError:
+        raise SwarmError(f"{name}: {text!r} is not a comma-separated list of integers") from None
+
+
+def number_list(name: str, text: str | None, kind=int) -> tuple | None:
+    if text is None:
+        return None
+    try:
+        values = tuple(kind(x) for x in text.split(",") if x.strip())
+    except ValueError:
+        raise SwarmError(f"{name}: {text!r} is not a comma-separated list of numbers") from None
+    if not values or min(values) <= 0:
+        raise SwarmError(f"{name}: expected positive numbers, got {text!r}")
+    return values

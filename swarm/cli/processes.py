@@ -1,0 +1,123 @@
+"""The commands each process of a run is: `swarm router`, `world`, `agent` and `record`."""
+
+from __future__ import annotations
+
+import json
+import os
+import sys
+from pathlib import Path
+
+import click
+
+from swarm.cli.common import (
+    SwarmError,
+    cli,
+    merged_settings,
+    process_options,
+    world_check,
+    zenoh_conf,
+)
+from swarm.core.settings import Settings, SettingsError
+
+
+@cli.command()
+@click.option("--listen", default="tcp/127.0.0.1:7447", show_default=True,
+              help="Endpoint to listen on.")
+@click.option("--zenoh-config", type=click.Path(exists=True, dir_okay=False), default=None)
+@click.option("--ready-file", type=click.Path(dir_okay=False), default=None,
+              help="Write the listening endpoints here once open.")
+def router(listen, zenoh_config, ready_file) -> None:
+    """A Zenoh router (no zenohd needed): the rendezvous point of a run."""
+    from swarm.runtime.router import run_router
+    from swarm.runtime.transport.config import TransportError
+
+    try:
+        run_router([listen], config_file=zenoh_config, ready_file=ready_file)
+    except TransportError as exc:
+        raise SwarmError(str(exc)) from None
+
+
+@cli.command()
+@process_options
+@click.option("--config", "config_file", type=click.Path(exists=True, dir_okay=False),
+              default=None, help="Settings as JSON (as written by `swarm run`).")
+@click.option("--world", default=None, help="World name or TOML path.")
+@click.option("--robots", type=click.IntRange(1, 64), default=None)
+@click.option("--iterations", type=click.IntRange(1), default=None)
+@click.option("--seed", type=click.IntRange(0), default=None)
+@click.option("--set", "overrides", multiple=True, metavar="KEY=VALUE")
+@click.option("--checkpoint-dir", type=click.Path(file_okay=False, path_type=Path), default=None,
+              help="Write world checkpoints here and resume from them after a restart.")
+@click.option("--join-timeout", type=float, default=60.0, show_default=True,
+              help="Seconds to wait for every robot to join.")
+@click.option("--wait-recorder", type=click.FloatRange(0), default=0.0, show_default=True,
+              help="Seconds to wait for the run's recorder before tick 0, so that the log "
+                   "has every tick (0: start without waiting; `swarm run` waits).")
+def world(mode, connect, run_id, zenoh_config, config_file, world, robots, iterations, seed,
+          overrides, checkpoint_dir, join_timeout, wait_recorder) -> None:
+    """The world server: pymunk physics, sensing and the lock-step clock."""
+    from world_server.server import serve
+
+    base = Settings()
+    if config_file:
+        try:
+            base = Settings.from_dict(json.loads(Path(config_file).read_text()))
+        except (SettingsError, json.JSONDecodeError) as exc:
+            raise SwarmError(f"{config_file}: {exc}") from None
+    s = merged_settings(base, overrides, world=world, robots=robots, iterations=iterations, seed=seed)
+    w = world_check(s.world)
+    ckpt = None
+    if checkpoint_dir:
+        checkpoint_dir.mkdir(parents=True, exist_ok=True)
+        ckpt = checkpoint_dir / f"{run_id}-world.ckpt"
+    sys.exit(serve(zenoh_conf(mode, connect, zenoh_config), s, w, run_id, checkpoint=ckpt,
+                   join_timeout=join_timeout, wait_recorder=wait_recorder))
+
+
+@cli.command()
+@process_options
+@click.option("--id", "robot", type=click.IntRange(0), required=True, help="Robot id K.")
+@click.option("--checkpoint-dir", type=click.Path(file_okay=False, path_type=Path), default=None,
+              help="Write checkpoints here; a restarted agent resumes from its latest.")
+@click.option("--join-timeout", type=float, default=60.0, show_default=True)
+def agent(mode, connect, run_id, zenoh_config, robot, checkpoint_dir, join_timeout) -> None:
+    """One robot agent: its own maps, IAS-SS steering, shares with robots in range."""
+    # numpy.random imports `secrets`, so hashlib, whose OpenSSL backend maps libcrypto:
+    # 3.3 MB resident in an agent that hashes nothing (measured in /proc/PID/smaps).
+    # Without it hashlib uses CPython's built-in implementations.
+    sys.modules.setdefault("_hashlib", None)  # type: ignore[assignment]
+    from robot_agent.agent import JoinError, run_agent
+
+    if checkpoint_dir:
+        checkpoint_dir.mkdir(parents=True, exist_ok=True)
+    try:
+        sys.exit(run_agent(zenoh_conf(mode, connect, zenoh_config), robot, run_id,
+                           checkpoint_dir=checkpoint_dir, join_timeout=join_timeout))
+    except JoinError as exc:
+        raise click.ClickException(str(exc)) from None
+
+
+@cli.command()
+@process_options
+@click.option("--out", type=click.Path(path_type=Path), required=True,
+              help="MCAP file or directory (a restarted recorder writes run.1.mcap, ...).")
+@click.option("--ready-file", type=click.Path(dir_okay=False, path_type=Path), default=None,
+              help="Write this file once the recorder listens.")
+@click.option("--nice", "niceness", type=click.IntRange(0, 19), default=0, show_default=True,
+              help="Lower the recorder's CPU priority by this much (`swarm run` uses 10): on "
+                   "a machine it shares with the robots it then takes the idle time and "
+                   "catches up from its queue, instead of slowing the clock.")
+@click.option("--views/--no-views", default=True, show_default=True,
+              help="Also write the Foxglove topics (/tf, grids, scans, /scene, /log). "
+                   "--no-views keeps the wire channels only, which is all that the summary, "
+                   "replay and experiments read (5 robots: 50 MB instead of 126 MB, and 17 % "
+                   "less CPU for the whole run); `swarm log views` adds the topics later.")
+def record(mode, connect, run_id, zenoh_config, out, ready_file, niceness, views) -> None:
+    """The recorder: every message of the run into one MCAP file."""
+    from swarm.runtime.recorder import record as rec
+
+    if niceness:
+        os.nice(niceness)  # before Zenoh starts its threads, which inherit it
+
+    sys.exit(rec(zenoh_conf(mode, connect, zenoh_config), run_id, out, ready_file=ready_file,
+                 views=views))

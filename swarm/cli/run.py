@@ -1,0 +1,135 @@
+"""`swarm run`, `swarm settings` and `swarm worlds`: the main job and what it is made of."""
+
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+
+import click
+
+from swarm.cli.common import SwarmError, cli, merged_settings, world_check
+from swarm.cli.deploy import profile_check
+from swarm.core.settings import Settings, describe
+
+
+@cli.command()
+@click.option("--world", default=None, help="Built-in world (empty, rooms1, rooms2) or a TOML path.")
+@click.option("--robots", type=click.IntRange(1, 64), default=None, help="Number of robots [3].")
+@click.option("--iterations", type=click.IntRange(1), default=None, help="Ticks to run [1000].")
+@click.option("--strategy", type=click.Choice(["ias-ss", "uniform"]), default=None,
+              help="Steering strategy [ias-ss].")
+@click.option("--integration/--no-integration", default=None,
+              help="Merge maps of robots that meet [on].")
+@click.option("--radius", type=float, default=None, help="Communication radius R_C [m] [8].")
+@click.option("--seed", type=click.IntRange(0), default=None, help="Run seed [0].")
+@click.option("--out", type=click.Path(file_okay=False, path_type=Path), default=None,
+              help="Output directory [runs/<run-id>].")
+@click.option("--run-id", default=None, help="Run id (the Zenoh key prefix) [fresh].")
+@click.option("--listen", default=None, help="Router endpoint for outside tools [a free port].")
+@click.option("--zenoh-config", type=click.Path(exists=True, dir_okay=False), default=None,
+              help="Zenoh JSON5 config for every process (deploy/*.json5); flags override it.")
+@click.option("--profile", type=click.Choice(["local", "lan", "secure"]), default=None,
+              help="Deploy profile: each process gets its role's config (deploy/README.md).")
+@click.option("--certs", type=click.Path(file_okay=False, path_type=Path), default=None,
+              help="Certificates of the secure profile (deploy/make-certs.sh) [deploy/certs].")
+@click.option("--set", "overrides", multiple=True, metavar="KEY=VALUE",
+              help="Any setting (see `swarm settings`); repeatable.")
+@click.option("--realtime", type=click.FloatRange(0), default=None,
+              help="Pace the clock at X times real time (0: as fast as possible).")
+@click.option("--timeout", type=click.FloatRange(1), default=None,
+              help="Give up after this many wall seconds.")
+@click.option("--quiet", is_flag=True, help="No progress bar and no table.")
+@click.option("--kill", multiple=True, metavar="NAME@TICK",
+              help="SIGKILL a process at a tick: robot-K, world, recorder or router.")
+@click.option("--restart", multiple=True, metavar="NAME@TICK",
+              help="Restart a process with the same identity (it resumes from its checkpoint).")
+@click.option("--freeze", multiple=True, metavar="NAME@T1:T2",
+              help="SIGSTOP a process at tick T1 and SIGCONT it at T2.")
+@click.option("--overwrite", is_flag=True,
+              help="Replace an earlier run in OUT (its log, summary, checkpoints, logs); "
+                   "without it such an OUT is refused.")
+@click.option("--views/--no-views", default=True, show_default=True,
+              help="Log the Foxglove topics beside the wire channels; --no-views makes the "
+                   "recorder lighter and the file smaller (`swarm log views` adds them later).")
+@click.option("--checkpoints/--no-checkpoints", default=True, show_default=True,
+              help="Write OUT/checkpoints, from which a restarted process resumes (the "
+                   "world's every tick, each agent's every 50); --no-checkpoints saves an "
+                   "agent about 9 % of its CPU when nothing will be restarted.")
+def run(world, robots, iterations, strategy, integration, radius, seed, out, run_id, listen,
+        zenoh_config, profile, certs, overrides, realtime, timeout, quiet, kill, restart,
+        freeze, overwrite, views, checkpoints) -> None:
+    """Run the whole system: router, recorder, world server and one agent per robot.
+
+    Writes OUT/run.mcap (open it in Foxglove), OUT/summary.json, OUT/maps.png and prints
+    a table of each robot's figures. Ctrl-C stops every process and keeps the log.
+    """
+    from swarm.runtime import launcher
+
+    s = merged_settings(Settings(), overrides, world=world, robots=robots, iterations=iterations,
+                  strategy=strategy, integration=integration, radius=radius, seed=seed,
+                  realtime=realtime)
+    world_check(s.world)
+    rid = run_id or launcher.new_run_id(s)
+    try:
+        from swarm.runtime.keys import check_run_id
+        check_run_id(rid)
+    except ValueError as exc:
+        raise SwarmError(f"--run-id: {exc}") from None
+    try:
+        faults = launcher.parse_faults({"kill": list(kill), "restart": list(restart),
+                                        "freeze": list(freeze)}, s.robots)
+    except ValueError as exc:
+        raise SwarmError(str(exc)) from None
+    if restart and not checkpoints:
+        raise SwarmError("--no-checkpoints: a --restart resumes its process from the "
+                         "checkpoint; drop one of the two")
+    out = out or Path("runs") / rid
+    certs = profile_check(profile, certs, zenoh_config, s.robots)
+    code, _ = launcher.run(s, launcher.Launch(out=out, run_id=rid, listen=listen,
+                                              zenoh_config=zenoh_config, quiet=quiet,
+                                              progress=not quiet, timeout=timeout,
+                                              faults=faults, profile=profile, certs=certs,
+                                              overwrite=overwrite, views=views,
+                                              checkpoints=checkpoints))
+    sys.exit(code)
+
+
+@cli.command()
+def settings() -> None:
+    """List every setting with its default, unit and meaning."""
+    rows = describe()
+    w0 = max(len(r[0]) for r in rows)
+    w1 = max(len(r[1]) for r in rows)
+    w2 = max(len(r[2]) for r in rows)
+    for name, default, unit, doc in rows:
+        click.echo(f"{name:<{w0}}  {default:<{w1}}  {unit:<{w2}}  {doc}")
+
+
+@cli.group(invoke_without_command=True)
+@click.pass_context
+def worlds(ctx) -> None:
+    """List the built-in worlds (`swarm worlds show NAME` draws one)."""
+    if ctx.invoked_subcommand is None:
+        from swarm.core.world import builtin_worlds, load_world
+
+        for name in builtin_worlds():
+            w = load_world(name)
+            click.echo(f"{name:<8} {w.width:g} x {w.height:g} m, {w.sectors[0]} x {w.sectors[1]} "
+                       f"sectors, {len(w.walls)} walls")
+
+
+@worlds.command("show")
+@click.argument("name")
+@click.option("--png", type=click.Path(dir_okay=False, path_type=Path), default=None,
+              help="Write a picture instead of printing text.")
+def worlds_show(name, png) -> None:
+    """Print a world's layout as text, or write it as a PNG."""
+    from swarm.core.world import world_text
+    from swarm.runlog.render import render_world
+
+    w = world_check(name)
+    if png:
+        render_world(w, png)
+        click.echo(f"wrote {png}")
+    else:
+        click.echo(world_text(w))
