@@ -15,19 +15,21 @@ from pathlib import Path
 import pytest
 
 from swarm.runlog.summary import comparable
-from swarm.runtime.deploy import (
-    Deployment,
-    InventoryError,
+from swarm.runtime.deploy.commands import (
     download_argv,
-    load_inventory,
-    parse_inventory,
     process_argv,
-    router_endpoint,
     signal_script,
     ssh_argv,
     start_script,
     status_script,
     upload_argv,
+)
+from swarm.runtime.deploy.deployment import Deployment
+from swarm.runtime.deploy.inventory import (
+    InventoryError,
+    load_inventory,
+    parse_inventory,
+    router_endpoint,
 )
 from swarm.runtime.profiles import (
     DEPLOY_DIR,

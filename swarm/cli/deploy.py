@@ -31,7 +31,8 @@ def profile_check(profile: str | None, certs: Path | None, zenoh_config: str | N
 
 
 def _inventory(path: Path):
-    from swarm.runtime.deploy import DeployError, load_inventory
+    from swarm.runtime.deploy.inventory import load_inventory
+    from swarm.runtime.profiles import DeployError
 
     try:
         return load_inventory(path)
@@ -40,7 +41,7 @@ def _inventory(path: Path):
 
 
 def _deployment(hosts: Path, run_id: str | None, fresh: bool = False):
-    from swarm.runtime.deploy import Deployment
+    from swarm.runtime.deploy.deployment import Deployment
 
     inv = _inventory(hosts)
     if run_id is not None:
@@ -54,7 +55,8 @@ def _deployment(hosts: Path, run_id: str | None, fresh: bool = False):
 
 def _remote(what):
     """Run a deployment step; a failed host is exit 1, a bad inventory exit 2."""
-    from swarm.runtime.deploy import DeployError, RemoteError
+    from swarm.runtime.deploy.deployment import RemoteError
+    from swarm.runtime.profiles import DeployError
 
     try:
         return what()
@@ -103,7 +105,7 @@ def deploy_up(hosts, run_id, wait, timeout) -> None:
 @_RUN_ID
 def deploy_status(hosts, run_id) -> None:
     """What runs where (exit 0 while the world runs, 1 once it is gone)."""
-    from swarm.runtime.deploy import status_table
+    from swarm.runtime.deploy.deployment import status_table
 
     d = _deployment(hosts, run_id)
     st = _remote(d.statuses)

@@ -243,7 +243,7 @@ def render_profile(profile: str, role: str, certs_dir: str | Path | None = None,
         Path(certs_dir) / "zenoh" if certs_dir is not None else Path("runs") / "zenoh")
     where.mkdir(parents=True, exist_ok=True)
     path = where / f"{role}.json5"
-    text = (f"// {role} of profile '{profile}', written by swarm.runtime.deploy.render_profile from "
+    text = (f"// {role} of profile '{profile}', written by swarm.runtime.profiles.render_profile from "
             f"{profile_template(profile, role).name}; make it anew rather than edit it.\n"
             + json.dumps(conf, indent=2) + "\n")
     path.touch(mode=0o600)  # it may hold a password

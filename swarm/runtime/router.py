@@ -25,9 +25,6 @@ from swarm.runtime.transport.session import StopFlag
 log = logging.getLogger(__name__)
 
 
-log = logging.getLogger(__name__)
-
-
 def _write_json_atomic(path: str, value: Any) -> None:
     directory = os.path.dirname(os.path.abspath(path))
     fd, tmp = tempfile.mkstemp(dir=directory, prefix=".ready-")

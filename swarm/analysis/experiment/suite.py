@@ -136,7 +136,7 @@ def run_experiment(suite: str, *, scale: Scale = Scale(), world: str | None = No
         "machine": f"{platform.machine()}, {os.cpu_count()} CPUs, load "
                    + " ".join(f"{x:.1f}" for x in os.getloadavg()),
     }
-    from swarm.analysis.report import write_report
+    from swarm.analysis.report.markdown import write_report
 
     meta["total_s"] = round(time.monotonic() - started, 1)
     report = write_report(out, stats, rows, meta)

@@ -14,9 +14,6 @@ import zenoh
 log = logging.getLogger(__name__)
 
 
-log = logging.getLogger(__name__)
-
-
 _WAKE = b"\x00swarm-mailbox-wake:"  # a wake-up's payload prefix (never a msgpack message)
 
 

@@ -12,9 +12,6 @@ import zenoh
 log = logging.getLogger(__name__)
 
 
-log = logging.getLogger(__name__)
-
-
 def _prefix(prefix: str) -> str:
     return prefix if prefix.endswith("/") else prefix + "/"
 

@@ -1,22 +1,15 @@
-"""`swarm bench`: what one robot-tick costs in the core, and what the whole system sustains.
+"""What the whole system sustains: `swarm run` for several robot counts, with wall time per 1000
+ticks, ticks per second, share bytes against full-map bytes, and each process's peak RSS and
+CPU read from /proc while it runs, beside the targets.
 
-- Core: each piece of a robot's per-iteration work, timed in-process on realistic maps
-  (those of a short in-process run), in microseconds, median and p90 over repetitions.
-- System: `swarm run` for several robot counts, with wall time per 1000 ticks, ticks per
-  second, share bytes against full-map bytes, and each agent's peak RSS and CPU read from
-  /proc while it runs; the world's and agents' timing counters give the time split when
-  the processes report them (world `end` event: `step_us`, `wait_us`; agent status:
-  `timing.work_us`, `timing.wait_us`), else "n/a".
-
-Figures go to stdout as tables, beside the targets, and to JSON with `--json`.
+The world's and agents' timing counters give the time split when the processes report them
+(world `end` event: `step_us`, `wait_us`; agent status: `timing.work_us`, `timing.wait_us`).
 """
 
 from __future__ import annotations
 
-import copy
 import json
 import os
-import platform
 import sys
 import threading
 import time
@@ -27,209 +20,24 @@ from typing import Any
 
 import numpy as np
 
+from swarm.analysis.bench.tables import _fmt, text_table
 from swarm.core.settings import Settings
 
-DEFAULT_ROBOTS = (1, 3, 5, 10, 20)
 MB = 1e6  # [bytes]
+
 
 # the targets (name, what it is measured on)
 WALL_5_ROBOTS_S = 10.0  # 5 robots x 1000 iterations, tick loop [s]
+
+
 TICKS_20_ROBOTS = 40.0  # 20 robots [ticks/s]
+
+
 SHARE_PCT = 10.0  # share bytes over full-map bytes [%]
+
+
 AGENT_RSS_MB = 100.0  # peak resident memory of one agent [MB]
 
-
-# -- tables ---------------------------------------------------------------------------
-
-def _fmt(v: Any, spec: str = ".1f") -> str:
-    if v is None:
-        return "n/a"
-    if isinstance(v, str):
-        return v
-    return format(v, spec)
-
-
-def text_table(head: Sequence[str], rows: Sequence[Sequence[str]]) -> str:
-    """Columns right-aligned except the first."""
-    all_rows = [list(head), *[list(r) for r in rows]]
-    widths = [max(len(r[i]) for r in all_rows) for i in range(len(head))]
-    lines = []
-    for n, r in enumerate(all_rows):
-        cells = [c.ljust(w) if i == 0 else c.rjust(w)
-                 for i, (c, w) in enumerate(zip(r, widths, strict=True))]
-        lines.append("  ".join(cells).rstrip())
-        if n == 0:
-            lines.append("  ".join("-" * w for w in widths))
-    return "\n".join(lines)
-
-
-# -- core -----------------------------------------------------------------------------
-
-def time_us(fn: Callable[[Any], object], repeat: int, setup: Callable[[], Any] | None = None,
-            warmup: int = 2) -> np.ndarray:
-    """Wall time [us] of `fn(setup())` per call; `setup` runs untimed before each call."""
-    out = np.empty(repeat)
-    for i in range(warmup + repeat):
-        arg = setup() if setup is not None else None
-        t0 = time.perf_counter_ns()
-        fn(arg)
-        dt = (time.perf_counter_ns() - t0) / 1e3
-        if i >= warmup:
-            out[i - warmup] = dt
-    return out
-
-
-def _stats(samples: np.ndarray) -> dict[str, float]:
-    return {"median_us": float(np.median(samples)), "p90_us": float(np.percentile(samples, 90)),
-            "reps": int(samples.size)}
-
-
-def _map_size(robot_map: Any, tile_cells: int) -> dict[str, int]:
-    tiles = {name: robot_map.layer(name).tile_count() for name in
-             ("occupancy", "pheromone", "trace")}
-    return {"tiles": tiles["occupancy"], "cells": tiles["occupancy"] * tile_cells ** 2,
-            "tiles_all_layers": sum(tiles.values())}
-
-
-def core_bench(repeat: int = 200, prep_iterations: int = 300, seed: int = 0) -> dict[str, Any]:
-    """Per robot, per iteration core work on the maps of a 2-robot in-process run."""
-    from swarm.core import codec
-    from swarm.core.geometry import Pose2D
-    from swarm.core.ias import choose_turn, sample_pheromone
-    from swarm.core.integration import merge_tiles
-    from swarm.core.world import ray_cast
-    from world_server.inprocess import InProcessRun
-
-    s = Settings(robots=2, iterations=prep_iterations, seed=seed)
-    t0 = time.perf_counter()
-    run = InProcessRun.create(s).run()
-    prep_s = time.perf_counter() - t0
-    me, peer = run.brains[0], run.brains[1]
-    sense = me.sense
-    assert sense is not None
-    pose = Pose2D(*sense.pose)
-    ranges, angles = sense.ranges, me.angles
-    tc = s.tile_cells
-    items: dict[str, dict[str, float]] = {}
-
-    def record(name: str, samples: np.ndarray) -> None:
-        items[name] = _stats(samples)
-
-    # the agent's per-tick work, on a copy so the reference map stays as it was
-    m = copy.deepcopy(me.map)
-    record("laser update (update_from_scan)", time_us(
-        lambda _: m.occupancy.update_from_scan(pose, ranges, angles), repeat))
-    record("trace mark", time_us(lambda _: m.trace.mark(pose), repeat))
-    rng = np.random.default_rng(seed)
-    record("pheromone sampling + turn", time_us(lambda _: choose_turn(
-        sample_pheromone(m.pheromone, m.time, pose, ranges, angles, s), rng, s), repeat))
-    tick = iter(range(m.time + 1, m.time + 10 ** 9))
-    record("deposit", time_us(lambda _: m.pheromone.deposit(next(tick), pose, ranges, angles),
-                              repeat))
-
-    # evaporation: lazy is free per tick; the cost is the catch-up of a whole map
-    pm = copy.deepcopy(me.map.pheromone)
-    t_now = me.map.time
-    full = (slice(None), slice(None))
-    pm.stamp.match_layout(pm.grid)
-    pm.materialize(*full, t_now)
-    data0, stamp0 = pm.grid.data.copy(), pm.stamp.data.copy()
-
-    def reset() -> None:
-        np.copyto(pm.grid.data, data0)
-        np.copyto(pm.stamp.data, stamp0)
-
-    record("materialize full map, 100 ticks late", time_us(
-        lambda _: pm.materialize(*full, t_now + 100), repeat, reset))
-    record("evaporate_eager, one tick", time_us(
-        lambda _: pm.evaporate_eager(t_now + 1), repeat, reset))
-
-    # the world's laser for one robot
-    sim = run.sim
-    p = sim.true_pose(0)
-    circles = np.array([[*sim.true_pose(j)[:2], s.robot_radius] for j in sim.robots if j != 0])
-    origins = np.tile([p.x, p.y], (sim.angles.size, 1))
-    beams = p.theta + sim.angles
-    record(f"world ray_cast ({sim.angles.size} beams, {len(sim.walls)} walls)", time_us(
-        lambda _: ray_cast(sim.walls, origins, beams, s.laser_range, circles), repeat))
-
-    # merging a full peer map: encode at the peer, decode and merge here
-    start = {k: sim.robots[k].start for k in (0, 1)}
-    transform = start[0].inverse() * start[1]  # T(M_0 <- M_1)
-    tiles, _ = codec.map_tiles(peer.map)
-    blob = codec.encode_tiles(tiles)
-    record("peer map encode (map_tiles + zstd)", time_us(
-        lambda _: codec.encode_tiles(codec.map_tiles(peer.map)[0]), repeat))
-    record("peer map decode (zstd + checks)", time_us(
-        lambda _: codec.group_tiles(codec.decode_tiles(blob, tc, s.max_message_bytes)), repeat))
-    grouped = codec.group_tiles(codec.decode_tiles(blob, tc, s.max_message_bytes))
-    record("merge_tiles (warp + fuse, 3 layers)", time_us(
-        lambda mine: merge_tiles(mine, grouped, transform), repeat,
-        lambda: copy.deepcopy(me.map)))
-    record("full_map_size", time_us(lambda _: codec.full_map_size(me.map), repeat))
-
-    # what every message between two processes costs (a sense is about 1 kB)
-    from swarm.analysis.roundtrip import roundtrip_benchmark
-
-    transport = roundtrip_benchmark(max(repeat, 100), size=1024)
-
-    med = {k: v["median_us"] for k, v in items.items()}
-    laser, steer_us, dep, trace = (med["laser update (update_from_scan)"],
-                                   med["pheromone sampling + turn"], med["deposit"],
-                                   med["trace mark"])
-    agent_tick = laser + trace + steer_us + dep
-    merge = sum(med[k] for k in items if k.startswith(("peer map", "merge_tiles")))
-    eager, lazy = med["evaporate_eager, one tick"], med["materialize full map, 100 ticks late"]
-    return {
-        "prep": {"robots": 2, "iterations": prep_iterations, "seed": seed,
-                 "wall_s": round(prep_s, 3),
-                 "us_per_robot_tick": 1e6 * prep_s / (2 * prep_iterations)},
-        "map": _map_size(me.map, tc) | {"peer": _map_size(peer.map, tc),
-                                        "peer_blob_bytes": len(blob),
-                                        "full_map_bytes": codec.full_map_size(me.map)},
-        "items": items,
-        "transport": transport,
-        "derived": {
-            "agent_tick_us": agent_tick,
-            "agent_ticks_per_s_per_core": 1e6 / agent_tick if agent_tick else None,
-            "merge_full_map_us": merge,
-            "eager_100_ticks_over_lazy": 100 * eager / lazy if lazy else None,
-        },
-    }
-
-
-def core_table(core: dict[str, Any]) -> str:
-    m, d, p = core["map"], core["derived"], core["prep"]
-    rows = [[name, _fmt(v["median_us"]), _fmt(v["p90_us"]), str(v["reps"])]
-            for name, v in core["items"].items()]
-    lines = [
-        f"core, per robot and iteration (maps of robot 0 after a {p['robots']}-robot, "
-        f"{p['iterations']}-tick in-process run: {m['tiles']} tiles = {m['cells']:,} cells "
-        f"per layer; peer map {m['peer']['tiles']} tiles, {m['peer_blob_bytes'] / 1e3:.0f} kB "
-        "compressed)",
-        text_table(["step", "median us", "p90 us", "reps"], rows),
-        "",
-        f"agent core per tick (laser + trace + sampling/turn + deposit): "
-        f"{d['agent_tick_us']:.0f} us = {_fmt(d['agent_ticks_per_s_per_core'], '.0f')} "
-        "robot-ticks/s per core",
-        f"full peer-map merge (encode + decode + merge): {d['merge_full_map_us'] / 1e3:.1f} ms "
-        f"= {d['merge_full_map_us'] / d['agent_tick_us']:.1f} agent ticks",
-        f"evaporation: 100 eager ticks cost {_fmt(d['eager_100_ticks_over_lazy'])} x one lazy "
-        "catch-up of the whole map (lazy costs nothing outside the deposit window)",
-        f"whole in-process run (physics, sensing, messages, no Zenoh): "
-        f"{p['us_per_robot_tick']:.0f} us per robot-tick",
-    ]
-    tr = core.get("transport")
-    if tr:
-        lines.append(
-            f"zenoh round trip to another process ({tr['size']} B, {tr['n']} times, no "
-            f"router): median {tr['median_us']:.0f} us, p99 {tr['p99_us']:.0f} us; "
-            f"{tr['cpu_us']:.0f} us of this process's CPU per round trip (a put and a "
-            "message taken from its Mailbox)")
-    return "\n".join(lines)
-
-
-# -- system ---------------------------------------------------------------------------
 
 def _child_pids(parent: int) -> set[int]:
     pids: set[int] = set()
@@ -583,45 +391,3 @@ def targets_table(tgts: list[dict[str, Any]]) -> str:
     rows = [[t["target"], f"{_fmt(t['value'])} {t['unit']}", t["where"], t["verdict"] or "n/a"]
             for t in tgts]
     return text_table(["target", "measured", "on", "verdict"], rows)
-
-
-# -- the command ----------------------------------------------------------------------
-
-def main(*, core: bool = True, system: bool = True, robots: Sequence[int] = DEFAULT_ROBOTS,
-         iterations: int = 1000, repeat: int = 200, seed: int = 0, out: Path | None = None,
-         json_path: Path | None = None, timeout: float | None = None,
-         zenoh_config: str | None = None, progress: bool = True) -> int:
-    """`swarm bench`: print the tables; 0 unless a system run failed."""
-    result: dict[str, Any] = {
-        "machine": {"cpus": os.cpu_count(), "python": platform.python_version(),
-                    "platform": platform.platform()},
-        "seed": seed,
-        "zenoh_config": zenoh_config,
-    }
-    code = 0
-    if core:
-        result["core"] = core_bench(repeat=repeat, seed=seed)
-        print(core_table(result["core"]), flush=True)
-    if system:
-        root = out or Path("runs") / f"bench-{time.strftime('%Y%m%d-%H%M%S')}"
-        rows = system_bench(robots, iterations, root, seed=seed, timeout=timeout,
-                            zenoh_config=zenoh_config, progress=progress)
-        result["system"] = rows
-        result["targets"] = targets(rows)
-        if core:
-            print()
-        print(system_table(rows))
-        print()
-        print(targets_table(result["targets"]))
-        print(f"\nruns: {root}")
-        for r in rows:
-            if r["exit_code"] != 0:
-                print(f"swarm bench: the run with {r['robots']} robots failed "
-                      f"(exit {r['exit_code']}{'; ' + r['error'] if r['error'] else ''}); "
-                      f"see {r['out']}/logs/", file=sys.stderr)
-                code = 1
-    if json_path is not None:
-        json_path.parent.mkdir(parents=True, exist_ok=True)
-        json_path.write_text(json.dumps(result, indent=1))
-        print(f"figures: {json_path}")
-    return code

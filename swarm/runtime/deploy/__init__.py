@@ -1,0 +1,1 @@
+"""Running a swarm on several machines: the inventory, the command lines, the SSH launcher."""

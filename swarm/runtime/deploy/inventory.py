@@ -1,0 +1,242 @@
+"""The inventory of a deployment (`deploy/hosts.example.toml`): which host runs the router, the
+world, the recorder and which robots, and how to reach it by SSH. Every field is checked, by name.
+"""
+
+from __future__ import annotations
+
+import tomllib
+from collections.abc import Mapping
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from swarm.core.settings import Settings, SettingsError
+from swarm.runtime.keys import check_run_id
+from swarm.runtime.profiles import (
+    PROFILES,
+    SERVER_ROLES,
+    DeployError,
+    check_certs,
+    endpoint_protocol,
+)
+
+ROUTER_PORT = 7447
+
+
+class InventoryError(DeployError):
+    """The inventory file is wrong; the message names the file and the field."""
+
+
+@dataclass(frozen=True)
+class Host:
+    """One machine of the inventory and what runs on it."""
+
+    name: str
+    address: str
+    user: str | None = None
+    ssh_port: int = 22
+    python: str = "python3"
+    workdir: str = "swarm-deploy"
+    identity: str | None = None
+    ssh_options: tuple[str, ...] = ()
+    roles: tuple[str, ...] = ()
+    robots: tuple[int, ...] = ()
+
+    @property
+    def target(self) -> str:
+        """`user@address` as ssh takes it."""
+        return f"{self.user}@{self.address}" if self.user else self.address
+
+    @property
+    def processes(self) -> list[str]:
+        """The process names this host runs, in start order."""
+        return [r for r in SERVER_ROLES if r in self.roles] + [f"robot-{k}" for k in self.robots]
+
+
+@dataclass(frozen=True)
+class Inventory:
+    """A deployment: hosts, the run's settings, the profile and where the logs come back."""
+
+    source: Path
+    hosts: tuple[Host, ...]
+    settings: Settings
+    profile: str = "lan"
+    certs: Path | None = None
+    port: int = ROUTER_PORT
+    run_id: str | None = None
+    out: Path | None = None
+    join_timeout: float = 60.0
+    zenoh: Mapping[str, Any] = field(default_factory=dict)
+
+    def host_of(self, process: str) -> Host:
+        for h in self.hosts:
+            if process in h.processes:
+                return h
+        raise KeyError(process)
+
+    @property
+    def router(self) -> Host:
+        return self.host_of("router")
+
+    def out_dir(self, run_id: str) -> Path:
+        return self.out if self.out is not None else Path("runs") / f"deploy-{run_id}"
+
+
+_TOP = {"run_id", "profile", "certs", "port", "out", "join_timeout", "settings", "defaults",
+        "hosts", "zenoh"}
+
+
+_HOST = {"address", "user", "ssh_port", "python", "workdir", "identity", "ssh_options", "roles",
+         "robots"}
+
+
+def _get(table: Mapping[str, Any], key: str, kinds: type | tuple[type, ...], where: str,
+         default: Any = None, what: str = "") -> Any:
+    if key not in table:
+        return default
+    value = table[key]
+    if isinstance(value, bool) and bool not in (kinds if isinstance(kinds, tuple) else (kinds,)):
+        value = object()  # true/false is not a number here
+    if not isinstance(value, kinds):
+        names = what or (kinds.__name__ if isinstance(kinds, type) else
+                         " or ".join(k.__name__ for k in kinds))
+        raise InventoryError(f"{where}.{key}: expected {names}, got {table[key]!r}")
+    return value
+
+
+def _unknown(table: Mapping[str, Any], allowed: set[str], where: str) -> None:
+    for key in table:
+        if key not in allowed:
+            raise InventoryError(f"{where}.{key}: unknown field (expected one of "
+                                 f"{', '.join(sorted(allowed))})")
+
+
+def _port(table: Mapping[str, Any], key: str, where: str, default: int) -> int:
+    value = _get(table, key, int, where, default, "an integer port")
+    if not 1 <= value <= 65535:
+        raise InventoryError(f"{where}.{key}: port {value} is not in 1..65535")
+    return value
+
+
+def _str_list(table: Mapping[str, Any], key: str, where: str) -> tuple[str, ...]:
+    value = _get(table, key, list, where, [], "a list of strings")
+    if not all(isinstance(v, str) for v in value):
+        raise InventoryError(f"{where}.{key}: expected a list of strings, got {value!r}")
+    return tuple(value)
+
+
+def _host(name: str, table: Any, defaults: Mapping[str, Any], src: str) -> Host:
+    where = f"{src}: hosts.{name}"
+    if not isinstance(table, dict):
+        raise InventoryError(f"{where}: expected a table ([hosts.{name}])")
+    _unknown(table, _HOST, where)
+    merged = {**{k: v for k, v in defaults.items() if k in _HOST - {"roles", "robots"}},
+              **table}
+    address = _get(merged, "address", str, where, None, "a host name or IP address")
+    if not address:
+        raise InventoryError(f"{where}.address: missing (the name or IP address ssh dials)")
+    roles = _str_list(merged, "roles", where)
+    for r in roles:
+        if r not in SERVER_ROLES:
+            raise InventoryError(f"{where}.roles: {r!r} is not one of "
+                                 f"{', '.join(SERVER_ROLES)} (robots go in `robots`)")
+    robots = _get(merged, "robots", list, where, [], "a list of robot ids")
+    if not all(isinstance(k, int) and not isinstance(k, bool) and k >= 0 for k in robots):
+        raise InventoryError(f"{where}.robots: expected robot ids >= 0, got {robots!r}")
+    return Host(
+        name=name, address=address,
+        user=_get(merged, "user", str, where, None),
+        ssh_port=_port(merged, "ssh_port", where, 22),
+        python=_get(merged, "python", str, where, "python3", "the path of a Python with "
+                    "swarm-map installed"),
+        workdir=_get(merged, "workdir", str, where, "swarm-deploy"),
+        identity=_get(merged, "identity", str, where, None, "the path of an SSH key"),
+        ssh_options=_str_list(merged, "ssh_options", where),
+        roles=roles, robots=tuple(robots))
+
+
+def parse_inventory(data: Mapping[str, Any], source: str | Path = "hosts.toml") -> Inventory:
+    """An inventory from a decoded TOML table; InventoryError names the field that is wrong."""
+    src = str(source)
+    _unknown(data, _TOP, src)
+    profile = _get(data, "profile", str, src, "lan")
+    if profile not in PROFILES:
+        raise InventoryError(f"{src}.profile: {profile!r} is not one of {', '.join(PROFILES)}")
+    st = _get(data, "settings", dict, src, {}, "a table ([settings])")
+    try:
+        overrides = _str_list(st, "set", f"{src}: settings")
+        base = Settings().replace(**{k: v for k, v in st.items() if k != "set"})
+        settings = base.with_overrides(list(overrides))
+        Settings.from_dict(settings.to_dict())  # types checked as a log would be read
+    except SettingsError as exc:
+        raise InventoryError(f"{src}: settings: {exc}") from None
+    defaults = _get(data, "defaults", dict, src, {}, "a table ([defaults])")
+    _unknown(defaults, _HOST - {"address", "roles", "robots"}, f"{src}: defaults")
+    tables = _get(data, "hosts", dict, src, None, "tables [hosts.NAME]")
+    if not tables:
+        raise InventoryError(f"{src}: hosts: no [hosts.NAME] table; every deployment needs "
+                             "at least one host")
+    hosts = tuple(_host(name, t, defaults, src) for name, t in tables.items())
+    for role in SERVER_ROLES:
+        on = [h.name for h in hosts if role in h.roles]
+        if len(on) != 1:
+            raise InventoryError(f"{src}: hosts.*.roles: {role!r} must be on exactly one host"
+                                 f" (found {', '.join(on) if on else 'none'})")
+    seen: dict[int, str] = {}
+    for h in hosts:
+        for k in h.robots:
+            if k in seen:
+                raise InventoryError(f"{src}: hosts.{h.name}.robots: robot {k} is also on "
+                                     f"{seen[k]}")
+            if k >= settings.robots:
+                raise InventoryError(f"{src}: hosts.{h.name}.robots: robot {k}, but "
+                                     f"settings.robots = {settings.robots} (ids 0.."
+                                     f"{settings.robots - 1})")
+            seen[k] = h.name
+    missing = sorted(set(range(settings.robots)) - set(seen))
+    if missing:
+        raise InventoryError(f"{src}: hosts.*.robots: no host runs robot(s) "
+                             f"{', '.join(map(str, missing))} of settings.robots = "
+                             f"{settings.robots}")
+    run_id = _get(data, "run_id", str, src, None)
+    if run_id is not None:
+        try:
+            check_run_id(run_id)
+        except ValueError as exc:
+            raise InventoryError(f"{src}.run_id: {exc}") from None
+    certs = _get(data, "certs", str, src, None, "the path of make-certs.sh's output")
+    if profile == "secure" and certs is None:
+        raise InventoryError(f"{src}.certs: the secure profile needs the certificate "
+                             "directory (deploy/make-certs.sh -o DIR ...)")
+    join_timeout = _get(data, "join_timeout", (int, float), src, 60.0, "seconds")
+    out = _get(data, "out", str, src, None, "a local directory")
+    zenoh_extra = _get(data, "zenoh", dict, src, {}, "a table ([zenoh])")
+    return Inventory(source=Path(source), hosts=hosts, settings=settings, profile=profile,
+                     certs=Path(certs) if certs else None,
+                     port=_port(data, "port", src, ROUTER_PORT), run_id=run_id,
+                     out=Path(out) if out else None, join_timeout=float(join_timeout),
+                     zenoh=zenoh_extra)
+
+
+def load_inventory(path: str | Path) -> Inventory:
+    """Read and check an inventory file (TOML)."""
+    p = Path(path)
+    try:
+        data = tomllib.loads(p.read_text())
+    except FileNotFoundError:
+        raise InventoryError(f"{p}: no such inventory file") from None
+    except tomllib.TOMLDecodeError as exc:
+        raise InventoryError(f"{p}: not valid TOML: {exc}") from None
+    inv = parse_inventory(data, p)
+    if inv.profile == "secure":
+        roles = [r for h in inv.hosts for r in h.processes]
+        check_certs(inv.certs, roles)
+    return inv
+
+
+def router_endpoint(inv: Inventory) -> str:
+    """The endpoint every process dials: `tcp|tls/<router host address>:<port>`."""
+    return f"{endpoint_protocol(inv.profile)}/{host_spec(inv.router.address)}:{inv.port}"
+
+def host_spec(address: str) -> str:
+    return f"[{address}]" if ":" in address else address
