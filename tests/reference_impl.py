@@ -12,6 +12,7 @@ import numpy as np
 from swarm.core.geometry import Pose2D
 from swarm.core.grid import TileGrid
 from swarm.core.integration import PeerLayer, assemble, fuse_occupancy
+from swarm.core.tiles import by_layer
 from swarm.core.world import _COLINEAR, _U_EPS
 
 
@@ -238,8 +239,9 @@ def materialize(pm, rows: slice, cols: slice, t: int) -> np.ndarray:
     return vals
 
 
-def merge_tiles(robot, tiles: dict, transform: Pose2D) -> dict[str, int]:
+def merge_tiles(robot, peer_tiles: list, transform: Pose2D) -> dict[str, int]:
     """Warp a peer's tiles into `robot`'s frame and fuse, layer by layer (numpy)."""
+    tiles = by_layer(peer_tiles)
     s = robot.s
     changed: dict[str, int] = {}
     tc = s.tile_cells

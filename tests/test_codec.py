@@ -1,4 +1,4 @@
-"""Tile deltas on the wire: round trip, refusals, bombs, deltas (swarm/codec.py)."""
+"""Tiles on the wire: the tile-list decoder's refusals and bombs, snapshots, and shares."""
 
 from __future__ import annotations
 
@@ -13,11 +13,14 @@ from hypothesis import HealthCheck, given
 from hypothesis import settings as hsettings
 from hypothesis import strategies as st
 
-from swarm.core import codec, delta
+from swarm.core import share, snapshot
+from swarm.core import tiles as tiles_module
 from swarm.core.errors import MessageError
 from swarm.core.geometry import Pose2D
 from swarm.core.maps import RobotMap, beam_angles
+from swarm.core.messages import Share
 from swarm.core.settings import Settings
+from swarm.core.tiles import LAYER_DTYPES, compress
 
 pytestmark = pytest.mark.unit
 
@@ -41,15 +44,22 @@ def busy_map(steps: int = 6) -> RobotMap:
 
 
 def pack(body) -> bytes:
-    return codec.compress(msgpack.packb(body, use_bin_type=True))
+    return compress(msgpack.packb(body, use_bin_type=True))
 
 
 def refused(blob, reason: str | None = None, cap: int = CAP) -> MessageError:
     with pytest.raises(MessageError) as exc:
-        codec.decode_tiles(blob, TC, cap)
+        snapshot.decode_tiles(blob, TC, cap)
     if reason is not None:
         assert exc.value.reason == reason, exc.value
     return exc.value
+
+
+def as_share(enc: share.Encoded, map_time: int) -> Share:
+    """The wire message that carries an encoded share."""
+    return Share(t=max(map_time, 0), sender=1, to=0, pose=(0.0, 0.0, 0.0), bearing=0.0,
+                 map_time=map_time, tiles=enc.blob, tile_count=enc.tiles,
+                 full_bytes=enc.full_bytes, seq=enc.seq, base=enc.base, want_full=False)
 
 
 def tiles_equal(a, b) -> bool:
@@ -67,17 +77,17 @@ def tiles_equal(a, b) -> bool:
 
 def test_map_round_trip_is_exact_for_all_layers():
     m = busy_map()
-    tiles, versions = codec.map_tiles(m)
+    tiles, versions = snapshot.map_tiles(m)
     assert {t[0] for t in tiles} == {"occupancy", "pheromone", "trace"}
     assert len(versions) == len(tiles)
-    back = codec.decode_tiles(codec.encode_tiles(tiles), TC, CAP)
+    back = snapshot.decode_tiles(snapshot.encode_tiles(tiles), TC, CAP)
     assert tiles_equal(tiles, back)
     ph = [v for layer, _, _, v in back if layer == "pheromone"]
     assert any(np.isnan(v).any() for v in ph) and any((~np.isnan(v)).any() for v in ph)
 
 
 def test_empty_block_round_trips():
-    assert codec.decode_tiles(codec.encode_tiles([]), TC, CAP) == []
+    assert snapshot.decode_tiles(snapshot.encode_tiles([]), TC, CAP) == []
 
 
 tile_values = {
@@ -94,7 +104,7 @@ def tile_lists(draw):
     out = []
     for layer, tx, ty in keys:
         fill = draw(tile_values[layer])
-        vals = np.full((4, 4), fill, dtype=codec.LAYER_DTYPES[layer])
+        vals = np.full((4, 4), fill, dtype=LAYER_DTYPES[layer])
         vals[draw(st.integers(0, 3)), draw(st.integers(0, 3))] = draw(tile_values[layer])
         out.append((layer, tx, ty, vals))
     return out
@@ -103,25 +113,25 @@ def tile_lists(draw):
 @hsettings(max_examples=60, deadline=None)
 @given(tile_lists())
 def test_random_tiles_round_trip(tiles):
-    back = codec.decode_tiles(codec.encode_tiles(tiles), 4, CAP)
+    back = snapshot.decode_tiles(snapshot.encode_tiles(tiles), 4, CAP)
     assert tiles_equal(tiles, back)
 
 
 # -- refusals -------------------------------------------------------------------------------
 
 def good_tile(layer="trace", tx=0, ty=0):
-    dt = codec.LAYER_DTYPES[layer]
+    dt = LAYER_DTYPES[layer]
     return [layer, tx, ty, np.zeros((TC, TC), dtype=dt).tobytes()]
 
 
 def test_truncated_blobs_are_refused():
-    blob = codec.encode_tiles(codec.map_tiles(busy_map(2))[0])
+    blob = snapshot.encode_tiles(snapshot.map_tiles(busy_map(2))[0])
     for cut in (0, 1, 4, 12, len(blob) // 2, len(blob) - 1):
         refused(blob[:cut])
 
 
 def test_oversized_output_is_refused():
-    blob = codec.encode_tiles(codec.map_tiles(busy_map(2))[0])
+    blob = snapshot.encode_tiles(snapshot.map_tiles(busy_map(2))[0])
     refused(blob, "oversized", cap=1000)
 
 
@@ -171,15 +181,16 @@ def test_malformed_tiles_are_refused(body, reason):
     refused(pack(body), reason)
 
 
-def test_too_many_tiles_are_refused():
+def test_too_many_tiles_are_refused(monkeypatch):
     body = [good_tile(tx=i) for i in range(5)]
+    monkeypatch.setattr(tiles_module, "MAX_TILES", 4)
     with pytest.raises(MessageError) as exc:
-        codec.decode_tiles(pack(body), TC, CAP, max_tiles=4)
+        snapshot.decode_tiles(pack(body), TC, CAP)
     assert exc.value.reason == "oversized"
 
 
 def test_not_msgpack_inside_is_refused():
-    refused(codec.compress(b"\xc1\xc1\xc1"), "msgpack")
+    refused(compress(b"\xc1\xc1\xc1"), "msgpack")
 
 
 @pytest.mark.parametrize("layer", [[1], {"a": 1}])
@@ -191,14 +202,14 @@ def test_unhashable_layer_is_refused(layer):
 @given(st.binary(max_size=512))
 def test_random_bytes_only_raise_message_error(blob):
     try:
-        codec.decode_tiles(blob, TC, CAP)
+        snapshot.decode_tiles(blob, TC, CAP)
     except MessageError:
         pass
 
 
 hashable = st.one_of(st.none(), st.booleans(), st.integers(-2**63, 2**64 - 1),
                      st.floats(), st.text(max_size=12), st.binary(max_size=64),
-                     st.sampled_from(list(codec.LAYER_DTYPES)))
+                     st.sampled_from(list(LAYER_DTYPES)))
 # unhashable values are left out here: see test_unhashable_layer_is_refused
 items = st.one_of(st.lists(hashable, min_size=4, max_size=4), hashable,
                   st.lists(hashable, max_size=6))
@@ -208,103 +219,99 @@ items = st.one_of(st.lists(hashable, min_size=4, max_size=4), hashable,
 @given(st.lists(items, max_size=5))
 def test_random_msgpack_bodies_only_raise_message_error(body):
     try:
-        out = codec.decode_tiles(pack(body), 4, CAP)
+        out = snapshot.decode_tiles(pack(body), 4, CAP)
     except MessageError:
         return
     for layer, _tx, _ty, vals in out:
-        assert layer in codec.LAYER_DTYPES and vals.shape == (4, 4)
+        assert layer in LAYER_DTYPES and vals.shape == (4, 4)
 
 
 # -- deltas ---------------------------------------------------------------------------------
 
 def test_first_share_is_full_then_only_changed_tiles():
     m = busy_map(3)
-    tracker = codec.DeltaTracker()
-    blob, n, versions = tracker.delta(m, peer=1)
-    tracker.commit(1, versions)
-    full, _ = codec.map_tiles(m)
+    tracker = snapshot.SnapshotTracker()
+    blob, n, versions = tracker.delta(m)
+    tracker.commit(versions)
+    full, _ = snapshot.map_tiles(m)
     assert n == len(full) > 0
-    assert tiles_equal(codec.decode_tiles(blob, TC, CAP), full)
+    assert tiles_equal(snapshot.decode_tiles(blob, TC, CAP), full)
     # nothing changed: an empty delta
-    blob, n, versions = tracker.delta(m, peer=1)
-    assert n == 0 and codec.decode_tiles(blob, TC, CAP) == []
-    tracker.commit(1, versions)
-    # a peer never shared with gets everything
-    assert tracker.delta(m, peer=2)[1] == len(full)
+    blob, n, versions = tracker.delta(m)
+    assert n == 0 and snapshot.decode_tiles(blob, TC, CAP) == []
+    tracker.commit(versions)
     # one new trace cell far away: exactly that tile (new) is in the delta
     m.trace.mark(Pose2D(20.0, 20.0, 0.0))
-    blob, n, versions = tracker.delta(m, peer=1)
-    got = codec.decode_tiles(blob, TC, CAP)
+    blob, n, versions = tracker.delta(m)
+    got = snapshot.decode_tiles(blob, TC, CAP)
     assert [(layer, tx, ty) for layer, tx, ty, _ in got] == [("trace", 6, 6)]
-    tracker.commit(1, versions)
+    tracker.commit(versions)
     # a scan changes occupancy tiles only (evaporation alone never makes a tile new)
     m.occupancy.update_from_scan(Pose2D(0.0, 0.0, 0.0),
                                  np.full(S.laser_beams, 1.0), beam_angles(S))
     m.time += 50
-    got = codec.decode_tiles(tracker.delta(m, peer=1)[0], TC, CAP)
+    got = snapshot.decode_tiles(tracker.delta(m)[0], TC, CAP)
     assert got and {layer for layer, *_ in got} == {"occupancy"}
     assert len(got) < len(full)
 
 
 def test_trace_only_deltas_leave_the_other_layers_to_the_next_full_one():
     m = busy_map(3)
-    tracker = codec.DeltaTracker()
-    blob, n, versions = tracker.delta(m, peer=1, full=True)
-    tracker.commit(1, versions)
+    tracker = snapshot.SnapshotTracker()
+    blob, n, versions = tracker.delta(m, full=True)
+    tracker.commit(versions)
     m.trace.mark(Pose2D(20.0, 20.0, 0.0))
     m.occupancy.update_from_scan(Pose2D(0.0, 0.0, 0.0), np.full(S.laser_beams, 1.0),
                                  beam_angles(S))
-    blob, n, versions = tracker.delta(m, peer=1, layers=("trace",))
-    assert {t[0] for t in codec.decode_tiles(blob, TC, CAP)} == {"trace"} and n == 1
-    tracker.commit(1, versions, ("trace",))
+    blob, n, versions = tracker.delta(m, layers=("trace",))
+    assert {t[0] for t in snapshot.decode_tiles(blob, TC, CAP)} == {"trace"} and n == 1
+    tracker.commit(versions, ("trace",))
     # the occupancy change is still owed to an all-layer delta; the trace one is not
-    got = codec.decode_tiles(tracker.delta(m, peer=1)[0], TC, CAP)
+    got = snapshot.decode_tiles(tracker.delta(m)[0], TC, CAP)
     assert got and {t[0] for t in got} == {"occupancy"}
     # a keyframe sends everything whatever the layers asked
-    assert tracker.delta(m, peer=1, full=True, layers=("trace",))[1] == \
-        len(codec.map_tiles(m)[0])
+    assert tracker.delta(m, full=True, layers=("trace",))[1] == \
+        len(snapshot.map_tiles(m)[0])
 
 
 def test_snapshots_are_compressed_at_the_snapshot_level():
-    """The log's snapshots trade 3 % of bytes for 30 % of the compression CPU (level 1);
-    the shares on the radio keep level 3 (their bytes are a measured figure)."""
+    """The log's snapshots use zstd level 1; the shares on the radio keep level 3."""
     m = busy_map(3)
-    blob, n, _ = codec.DeltaTracker().delta(m, peer=1, full=True)
-    tiles, _ = codec.map_tiles(m)
+    blob, n, _ = snapshot.SnapshotTracker().delta(m, full=True)
+    tiles, _ = snapshot.map_tiles(m)
     body = [[layer, int(tx), int(ty), np.ascontiguousarray(
-        v, dtype=codec.LAYER_DTYPES[layer]).tobytes()] for layer, tx, ty, v in tiles]
+        v, dtype=LAYER_DTYPES[layer]).tobytes()] for layer, tx, ty, v in tiles]
     raw = msgpack.packb(body, use_bin_type=True)
-    assert codec.SNAPSHOT_LEVEL == 1
+    assert snapshot.SNAPSHOT_LEVEL == 1
     assert blob == zstandard.ZstdCompressor(level=1).compress(raw)
     assert blob != zstandard.ZstdCompressor(level=3).compress(raw)
-    assert codec.encode_tiles(tiles) == zstandard.ZstdCompressor(level=3).compress(raw)
+    assert snapshot.encode_tiles(tiles) == blob
 
 
 def test_tile_map_rebuilds_the_published_map():
     m = busy_map(4)
-    tiles, _ = codec.map_tiles(m)
-    tm = codec.TileMap(TC, S.cell_size, S.rho)
-    tm.apply(codec.decode_tiles(codec.encode_tiles(tiles), TC, CAP), True, m.time)
+    tiles, _ = snapshot.map_tiles(m)
+    tm = snapshot.TileMap(TC, S.cell_size, S.rho)
+    tm.apply(snapshot.decode_tiles(snapshot.encode_tiles(tiles), TC, CAP), True, m.time)
     for layer in ("occupancy", "trace"):
         arr, corner = tm.dense(layer)
         want, want_corner = m.layer(layer).dense()
         assert corner == want_corner
         np.testing.assert_array_equal(arr, want)
-    assert codec.full_map_size(m) == len(codec.encode_tiles(tiles))
 
 
-# -- the shares' coding (swarm/delta.py) ------------------------------------------------------
+# -- the shares' coding (swarm/core/share.py) ------------------------------------------------------
 
 def test_share_deltas_full_first_then_changes_only():
     m = busy_map(3)
-    out, into = delta.PeerLink(), delta.PeerLink()
-    first = delta.encode_share(m, out, S)
-    assert first.base == -1 and first.tiles == len(codec.map_tiles(m)[0])
-    dec = delta.decode_share(first.blob, first.base, first.seq, m.time, into, S)
+    out, into = share.PeerLink(), share.PeerLink()
+    first = share.encode_share(m, out, S)
+    assert first.base == -1 and first.tiles == len(snapshot.map_tiles(m)[0])
+    dec = share.decode_share(as_share(first, m.time), into, S)
     assert into.ref_in_seq == -1, "decoding alone leaves the link as it was"
     dec.commit(into)
     got = dec.tiles
-    want = {(layer, tx, ty): v for layer, tx, ty, v in codec.map_tiles(m)[0]}
+    want = {(layer, tx, ty): v for layer, tx, ty, v in snapshot.map_tiles(m)[0]}
     assert {(layer, tx, ty) for layer, tx, ty, _ in got} == set(want)
     for layer, tx, ty, v in got:  # quantised: equal up to one step
         ref = want[(layer, tx, ty)].astype(np.float64)
@@ -312,35 +319,35 @@ def test_share_deltas_full_first_then_changes_only():
         np.testing.assert_array_equal(np.isnan(v), np.isnan(ref))
         np.testing.assert_allclose(np.nan_to_num(v), np.nan_to_num(ref), atol=step / 2 + 1e-6)
     # nothing changed: an empty delta, coded against the first
-    second = delta.encode_share(m, out, S)
+    second = share.encode_share(m, out, S)
     assert second.tiles == 0 and second.base == first.seq
-    dec = delta.decode_share(second.blob, second.base, second.seq, m.time, into, S)
+    dec = share.decode_share(as_share(second, m.time), into, S)
     assert dec.tiles == []
     dec.commit(into)
     # one new tile: only it
     m.trace.mark(Pose2D(20.0, 20.0, 0.0))
-    third = delta.encode_share(m, out, S)
-    got = delta.decode_share(third.blob, third.base, third.seq, m.time, into, S).tiles
+    third = share.encode_share(m, out, S)
+    got = share.decode_share(as_share(third, m.time), into, S).tiles
     assert [(layer, tx, ty) for layer, tx, ty, _ in got] == [("trace", 6, 6)]
 
 
-@pytest.mark.parametrize("robots", [3, delta.PACK_FROM_ROBOTS, 20])
+@pytest.mark.parametrize("robots", [3, share.PACK_FROM_ROBOTS, 20])
 def test_kept_copies_are_packed_in_large_swarms_and_equal_on_both_sides(robots):
     s = S.replace(robots=robots)
-    packs = robots >= delta.PACK_FROM_ROBOTS
-    assert delta.packs(s) == packs
+    packs = robots >= share.PACK_FROM_ROBOTS
+    assert share.packs(s) == packs
     m = busy_map(3)
-    out, into = delta.PeerLink(), delta.PeerLink()
-    first = delta.encode_share(m, out, s)
-    delta.decode_share(first.blob, first.base, first.seq, m.time, into, s).commit(into)
+    out, into = share.PeerLink(), share.PeerLink()
+    first = share.encode_share(m, out, s)
+    share.decode_share(as_share(first, m.time), into, s).commit(into)
     assert out.ref_out.keys() == into.ref_in.keys() and out.ref_out
     tc = s.tile_cells
     raw = packed = 0
     for key, (blob, t) in out.ref_out.items():
         assert isinstance(blob, bytes) and into.ref_in[key][1] == t == m.time
-        mine = delta._unpack(blob, key[0], tc, packs)
-        assert mine.shape == (tc, tc) and mine.dtype == delta.QDTYPES[key[0]]
-        np.testing.assert_array_equal(mine, delta._unpack(into.ref_in[key][0], key[0], tc,
+        mine = share._unpack(blob, key[0], tc, packs)
+        assert mine.shape == (tc, tc) and mine.dtype == share.QDTYPES[key[0]]
+        np.testing.assert_array_equal(mine, share._unpack(into.ref_in[key][0], key[0], tc,
                                                           packs))
         raw += mine.nbytes
         packed += len(blob)
@@ -353,18 +360,18 @@ def test_kept_copies_are_packed_in_large_swarms_and_equal_on_both_sides(robots):
 def test_packed_and_raw_copies_code_the_same_shares():
     """Keeping the copies packed or raw is storage only: the same bytes on the wire."""
     m = busy_map(3)
-    links = {False: (delta.PeerLink(), delta.PeerLink()),
-             True: (delta.PeerLink(), delta.PeerLink())}
+    links = {False: (share.PeerLink(), share.PeerLink()),
+             True: (share.PeerLink(), share.PeerLink())}
     sizes = {False: S.replace(robots=3), True: S.replace(robots=20)}
     for step in range(4):
         blobs = {}
         for packs, (out, into) in links.items():
-            enc = delta.encode_share(m, out, sizes[packs])
-            dec = delta.decode_share(enc.blob, enc.base, enc.seq, m.time, into, sizes[packs])
+            enc = share.encode_share(m, out, sizes[packs])
+            dec = share.decode_share(as_share(enc, m.time), into, sizes[packs])
             dec.commit(into)
             blobs[packs] = (enc.blob, [(k, v.tobytes()) for k, v in dec.quantised.items()],
                             [(t[:3], t[3].tobytes()) for t in
-                             delta.take_unmerged(into, m.time, sizes[packs])])
+                             share.take_unmerged(into, m.time, sizes[packs])])
         assert blobs[False] == blobs[True], f"share {step}"
         pose = Pose2D(1.0 + step, 0.5 * step, 0.3 * step)
         m.occupancy.update_from_scan(pose, np.full(S.laser_beams, 3.0), beam_angles(S))
@@ -377,18 +384,18 @@ def test_unmerged_tiles_read_the_same_from_the_fresh_tiles_as_from_the_kept_copy
     merge the schedule deferred, and the tiles left from it, are read back from the packed
     copy, aged to the merge's map time. Both give the same floats, bit for bit."""
     m = busy_map(3)
-    out, fast, slow = delta.PeerLink(), delta.PeerLink(), delta.PeerLink()
+    out, fast, slow = share.PeerLink(), share.PeerLink(), share.PeerLink()
 
     def receive() -> None:
-        enc = delta.encode_share(m, out, S)
+        enc = share.encode_share(m, out, S)
         for link in (fast, slow):
-            delta.decode_share(enc.blob, enc.base, enc.seq, m.time, link, S).commit(link)
+            share.decode_share(as_share(enc, m.time), link, S).commit(link)
         assert fast.fresh and set(fast.fresh) <= fast.unmerged
         slow.fresh = {}  # as if the share had been decoded in an earlier tick
 
     def same(map_time: int) -> None:
-        got = delta.take_unmerged(fast, map_time, S)
-        want = delta.take_unmerged(slow, map_time, S)
+        got = share.take_unmerged(fast, map_time, S)
+        want = share.take_unmerged(slow, map_time, S)
         assert got and [g[:3] for g in got] == [w[:3] for w in want]
         for g, w in zip(got, want, strict=True):
             np.testing.assert_array_equal(g[3], w[3])
@@ -419,31 +426,31 @@ def test_aging_a_copy_by_table_gives_the_bits_of_cell_by_cell_arithmetic():
     qs[0, :4] = 0  # unknown cells
     now = 70_000
     since = [now, now - 1, now - 51, now - 400, now - 5_000, 1]
-    got = delta.aged_stack("pheromone", qs, since, now, S)
+    got = share.aged_stack("pheromone", qs, since, now, S)
     for tile, t in zip(range(len(since)), since, strict=True):
-        vals = delta.dequantise("pheromone", qs[tile], S.l_max).astype(np.float64)
-        want = delta.quantise("pheromone", vals * (1.0 - S.rho) ** (now - t), S.l_max)
+        vals = share.dequantise("pheromone", qs[tile], S.l_max).astype(np.float64)
+        want = share.quantise("pheromone", vals * (1.0 - S.rho) ** (now - t), S.l_max)
         np.testing.assert_array_equal(got[tile], want)
     assert (got[0, :4] == 0).all()
     np.testing.assert_array_equal(got[0], qs[0])  # a copy made now does not age
     assert not np.array_equal(got[3], qs[3])  # 400 ticks move values by steps
-    assert delta.aged_stack("occupancy", qs, since, now, S) is qs
+    assert share.aged_stack("occupancy", qs, since, now, S) is qs
 
 
 def test_share_against_an_unknown_base_is_refused():
     m = busy_map(2)
-    out, into = delta.PeerLink(), delta.PeerLink()
-    delta.encode_share(m, out, S)  # lost on the way
-    second = delta.encode_share(m, out, S)
+    out, into = share.PeerLink(), share.PeerLink()
+    share.encode_share(m, out, S)  # lost on the way
+    second = share.encode_share(m, out, S)
     with pytest.raises(MessageError) as exc:
-        delta.decode_share(second.blob, second.base, second.seq, m.time, into, S)
+        share.decode_share(as_share(second, m.time), into, S)
     assert exc.value.reason == "delta-base" and into.ref_in_seq == -1
 
 
 def test_share_with_an_unhashable_layer_is_refused():
     blob = pack([[[1], 0, 0, 0, b""]])
     with pytest.raises(MessageError):
-        delta.decode_share(blob, -1, 0, 0, delta.PeerLink(), S)
+        share.decode_share(as_share(share.Encoded(blob, 1, -1, 0, 0), 0), share.PeerLink(), S)
 
 
 def test_compression_is_safe_from_several_threads():
@@ -453,7 +460,7 @@ def test_compression_is_safe_from_several_threads():
     import sys
     code = """
 import threading, numpy as np
-from swarm.core.codec import compress, decompress_capped
+from swarm.core.tiles import compress, decompress_capped
 rng = np.random.default_rng(0)
 blobs = [rng.integers(0, 4, 300_000, dtype=np.uint8).tobytes() for _ in range(4)]
 bad = []
@@ -481,7 +488,7 @@ def test_a_bad_tile_among_good_ones_is_named_by_its_place():
             ["pheromone", 1, 0, ph_bad.tobytes()], ["pheromone", 2, 0, ph_ok]]
     err = refused(pack(body), "value")
     assert "tile 3" in str(err) and "pheromone" in str(err)
-    tiles = codec.decode_tiles(pack(body[:3] + body[4:]), TC, CAP)
+    tiles = snapshot.decode_tiles(pack(body[:3] + body[4:]), TC, CAP)
     assert [(t[0], t[1]) for t in tiles] == [("trace", 0), ("pheromone", 0), ("trace", 1),
                                              ("pheromone", 2)]
     assert tiles[1][3].shape == (TC, TC) and float(tiles[1][3][0, 0]) == 0.5

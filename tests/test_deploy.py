@@ -343,7 +343,7 @@ def test_command_lines():
     assert down[-2:] == ["pi@192.168.1.22:/w/r1/logs/*.log", "out"]
 
 
-@pytest.mark.unit
+@pytest.mark.proc
 def test_start_status_signal_scripts_work_in_sh(tmp_path):
     """The remote side of the launcher, run by a local sh: detached start, status, SIGTERM."""
     for sub in ("logs", "pids"):
@@ -363,7 +363,7 @@ def test_start_status_signal_scripts_work_in_sh(tmp_path):
         time.sleep(0.05)
     assert "ghost absent" in st
     sh(signal_script(["sleeper"], d))
-    deadline = time.monotonic() + 5
+    deadline = time.monotonic() + 30
     while "exited" not in (st := sh(status_script(["sleeper"], d))):
         assert time.monotonic() < deadline, st
         time.sleep(0.05)

@@ -11,9 +11,9 @@ import numpy as np
 import pytest
 from mcap.reader import make_reader
 
-from swarm.core.codec import TileMap, decode_tiles
 from swarm.core.messages import MapSnapshot
 from swarm.core.robot import RobotBrain
+from swarm.core.snapshot import TileMap, decode_tiles
 from swarm.runlog.reader import open_run, segment_paths
 from swarm.runlog.summary import comparable
 from swarm.runtime.transport.config import free_tcp_endpoint

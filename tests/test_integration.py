@@ -11,7 +11,7 @@ from hypothesis import assume, given
 from hypothesis import settings as hsettings
 from hypothesis import strategies as st
 
-from swarm.core import codec, metrics
+from swarm.core import metrics
 from swarm.core.geometry import Pose2D, wrap_angle
 from swarm.core.integration import (
     KNOWN_EPS,
@@ -23,6 +23,8 @@ from swarm.core.integration import (
 from swarm.core.maps import RobotMap, beam_angles
 from swarm.core.sensing import rendezvous
 from swarm.core.settings import Settings
+from swarm.core.snapshot import decode_tiles, encode_tiles, map_tiles
+from swarm.core.tiles import Tile
 from swarm.core.world import parse_world, rasterise, ray_cast
 
 pytestmark = pytest.mark.unit
@@ -139,7 +141,7 @@ def test_merge_with_a_quarter_turn_moves_cells_exactly():
     vals[1, 2] = 3.0  # cell ix=2, iy=1 of M_j
     vals[5, 6] = -1.0
     t = Pose2D(0.8, -0.4, math.pi / 2)  # multiples of the cell, so centres map to centres
-    merge_tiles(robot, {"occupancy": [(0, 0, vals)]}, t)
+    merge_tiles(robot, [Tile("occupancy", 0, 0, vals)], t)
     g = robot.occupancy.grid
     for (iy, ix), v in ((1, 2), 3.0), ((5, 6), -1.0):
         # centre ((ix+.5)c, (iy+.5)c) -> (0.8 - (iy+.5)c, -0.4 + (ix+.5)c)
@@ -163,7 +165,7 @@ def test_merge_pheromone_and_trace():
     theirs[0, 1] = 0.9
     trace = np.zeros((8, 8), dtype=np.uint8)
     trace[3, 3] = 1
-    merge_tiles(robot, {"pheromone": [(0, 0, theirs)], "trace": [(0, 0, trace)]},
+    merge_tiles(robot, [Tile("pheromone", 0, 0, theirs), Tile("trace", 0, 0, trace)],
                 Pose2D(0.0, 0.0, 0.0))
     v = robot.pheromone.value_at(np.array([0, 1, 2]), np.array([0, 0, 0]), 5)
     np.testing.assert_allclose(v, [0.4, 0.9, s.tau0], rtol=1e-6)  # mean, theirs, unknown
@@ -233,9 +235,9 @@ def rooms():
     (n_ij,), (n_ji,) = nbs[0], nbs[1]
     own_i, own_j = S_I.inverse() * P_I, S_J.inverse() * P_J
     t = frame_transform(own_i, own_j, n_ij.range, n_ij.bearing, n_ji.bearing)
-    tiles, _ = codec.map_tiles(m_j)
-    wire = codec.decode_tiles(codec.encode_tiles(tiles), s.tile_cells, s.max_message_bytes)
-    return s, world, truth, m_i, codec.group_tiles(wire), t
+    tiles, _ = map_tiles(m_j)
+    wire = decode_tiles(encode_tiles(tiles), s.tile_cells, s.max_message_bytes)
+    return s, world, truth, m_i, wire, t
 
 
 def accuracy(m: RobotMap, s: Settings, truth, walls_only: bool = False) -> float:

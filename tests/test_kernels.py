@@ -135,14 +135,14 @@ def _grid_state(g) -> tuple:
 def test_merge_matches_the_numpy_form(fusion):
     """Two robots' maps of a walk through rooms1, merged under a few transforms: the
     compiled merge leaves every layer, tile version and pending change as numpy did."""
-    from swarm.core import codec
     from swarm.core.integration import merge_tiles
+    from swarm.core.snapshot import map_tiles
     from world_server.inprocess import InProcessRun
 
     s = Settings(robots=2, iterations=160, seed=3, fusion=fusion)
     run = InProcessRun.create(s).run()
     me, peer = run.brains[0], run.brains[1]
-    tiles = codec.group_tiles(codec.map_tiles(peer.map)[0])
+    tiles = map_tiles(peer.map)[0]
     starts = [run.sim.robots[k].start for k in (0, 1)]
     truth = starts[0].inverse() * starts[1]
     # axis-aligned transforms too: the merge's row spans treat a zero slope on their own

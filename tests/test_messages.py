@@ -12,7 +12,7 @@ from hypothesis import given
 from hypothesis import settings as hsettings
 from hypothesis import strategies as st
 
-from swarm.core import codec, messages
+from swarm.core import messages
 from swarm.core.errors import MessageError
 from swarm.core.messages import (
     MESSAGE_TYPES,
@@ -32,10 +32,11 @@ from swarm.core.messages import (
     decode_any,
 )
 from swarm.core.settings import Settings
+from swarm.core.snapshot import encode_tiles
 
 pytestmark = pytest.mark.unit
 
-TILES = codec.encode_tiles([("trace", 0, 0, np.zeros((32, 32), np.uint8))])
+TILES = encode_tiles([("trace", 0, 0, np.zeros((32, 32), np.uint8))])
 
 EXAMPLES = [
     JoinRequest(robot=3, protocol=PROTOCOL_VERSION, resume_tick=-1),

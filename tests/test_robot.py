@@ -8,12 +8,13 @@ import hashlib
 import numpy as np
 import pytest
 
-from swarm.core import codec, metrics
+from swarm.core import metrics
 from swarm.core.geometry import Pose2D
 from swarm.core.integration import IntegrationSchedule, plan_shares
 from swarm.core.messages import Neighbour, Sense, Share
 from swarm.core.robot import RobotBrain
 from swarm.core.settings import Settings
+from swarm.core.snapshot import map_tiles
 from swarm.core.world import rasterise
 from world_server.inprocess import InProcessRun
 
@@ -233,7 +234,7 @@ def test_plan_follows_algorithm_1_and_the_brain_shares_what_it_says():
         assert plan.await_from[1] == ((0,) if plan.share_to[0] else ())
         for share in brain.on_sense(fake_sense(t, share_to=plan.share_to[0])):
             when[t] = share
-            tiles_then[t] = len(codec.map_tiles(brain.map)[0])
+            tiles_then[t] = len(map_tiles(brain.map)[0])
     assert sorted(when) == [100, 151, 202, 253]
     assert all(s.to == 1 and s.sender == 0 for s in when.values())
     assert when[100].tile_count == tiles_then[100] > 0  # the first share: every tile

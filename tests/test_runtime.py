@@ -14,8 +14,8 @@ import numpy as np
 import pytest
 from mcap.reader import make_reader
 
-from swarm.core.codec import decode_tiles
 from swarm.core.messages import MapSnapshot, Share, Truth
+from swarm.core.snapshot import decode_tiles
 from swarm.runlog.reader import open_run
 from swarm.runlog.summary import comparable, summarize
 from swarm.runlog.views import grid_to_array

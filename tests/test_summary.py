@@ -28,8 +28,8 @@ def test_explored_curve_kept_tile_by_tile_equals_the_whole_layer():
     import numpy as np
 
     from swarm.core import metrics
-    from swarm.core.codec import TileMap
     from swarm.core.geometry import Pose2D
+    from swarm.core.snapshot import TileMap
     from swarm.core.world import load_world
     from swarm.runlog.summary import TraceSectors
 

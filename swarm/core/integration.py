@@ -9,6 +9,7 @@ T(M_i <- M_j); `merge_tiles` warps j's tiles into M_i and fuses them cell by cel
 from __future__ import annotations
 
 import math
+from collections.abc import Iterable
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -18,6 +19,7 @@ from swarm.core.geometry import Pose2D, wrap_angle
 from swarm.core.grid import TileGrid
 from swarm.core.maps import RobotMap
 from swarm.core.settings import Settings
+from swarm.core.tiles import Tile, by_layer
 
 
 def frame_transform(pose_i: Pose2D, pose_j: Pose2D, distance: float,
@@ -108,19 +110,19 @@ class PeerLayer:
     iy0: int
 
 
-def assemble(tiles: list[tuple[int, int, np.ndarray]], tile_cells: int, fill: float,
-             dtype: np.dtype) -> PeerLayer | None:
-    """Dense peer layer from (tx, ty, values) tiles; cells of absent tiles are unknown."""
+def assemble(tiles: list[Tile], tile_cells: int, fill: float, dtype: np.dtype
+             ) -> PeerLayer | None:
+    """Dense peer layer from one layer's tiles; cells of absent tiles are unknown."""
     if not tiles:
         return None
-    txs = [t[0] for t in tiles]
-    tys = [t[1] for t in tiles]
+    txs = [t.tx for t in tiles]
+    tys = [t.ty for t in tiles]
     tx0, ty0 = min(txs), min(tys)
     w = (max(txs) - tx0 + 1) * tile_cells
     h = (max(tys) - ty0 + 1) * tile_cells
     data = np.full((h, w), fill, dtype=dtype)
     present = np.zeros((h, w), dtype=bool)
-    for tx, ty, vals in tiles:
+    for _, tx, ty, vals in tiles:
         r, c = (ty - ty0) * tile_cells, (tx - tx0) * tile_cells
         data[r:r + tile_cells, c:c + tile_cells] = vals
         present[r:r + tile_cells, c:c + tile_cells] = True
@@ -202,8 +204,7 @@ class MergeStats:
     changed: dict[str, int] = field(default_factory=dict)
 
 
-def merge_tiles(robot: RobotMap, tiles: dict[str, list[tuple[int, int, np.ndarray]]],
-                transform: Pose2D) -> MergeStats:
+def merge_tiles(robot: RobotMap, peer_tiles: Iterable[Tile], transform: Pose2D) -> MergeStats:
     """Warp a peer's tiles (its frame) into `robot`'s frame with T(M_i <- M_j) and fuse.
 
     Per layer one compiled pass over the window the peer's tiles cover: each cell takes
@@ -215,6 +216,7 @@ def merge_tiles(robot: RobotMap, tiles: dict[str, list[tuple[int, int, np.ndarra
     """
     s = robot.s
     stats = MergeStats()
+    tiles = by_layer(peer_tiles)
     tc = s.tile_cells
     c = s.cell_size
 

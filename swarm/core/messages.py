@@ -325,7 +325,7 @@ class Share(Message):
     pose: tuple[float, float, float]
     bearing: float  # [rad] bearing of j in k's body frame (b_kj)
     map_time: int
-    tiles: bytes  # swarm.core.delta block
+    tiles: bytes  # a tile list of `swarm.core.share`
     tile_count: int
     full_bytes: int  # what a whole compressed map would have cost
     seq: int  # the sender's share counter to this peer

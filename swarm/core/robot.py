@@ -28,18 +28,18 @@ from typing import BinaryIO
 
 import numpy as np
 
-from swarm.core import codec, delta
+from swarm.core import share as share_codec
 from swarm.core.errors import MessageError
 from swarm.core.geometry import Pose2D
 from swarm.core.ias import choose_turn, sample_pheromone, steer, uniform_turn
 from swarm.core.integration import IntegrationSchedule, frame_transform, merge_tiles
-from swarm.core.maps import RobotMap, beam_angles
+from swarm.core.maps import LAYERS, RobotMap, beam_angles
 from swarm.core.messages import Cmd, MapSnapshot, Sense, Share
 from swarm.core.seeding import robot_rng
 from swarm.core.settings import Settings
+from swarm.core.snapshot import SnapshotTracker
 
 CHECKPOINT_VERSION = 3  # 2: int32 pheromone stamps; 3: PeerLink.fresh
-SNAPSHOT_PEER = -1  # DeltaTracker slot for the log's map snapshots
 KEYFRAME_EVERY = 10  # snapshots between keyframes
 
 
@@ -78,8 +78,8 @@ class RobotBrain:
         self.rng = robot_rng(settings.seed, robot)
         self.angles = beam_angles(settings)
         self.merge_schedule = IntegrationSchedule.from_settings(settings)  # when i merges
-        self.deltas = codec.DeltaTracker()  # the log's map snapshots
-        self.links: dict[int, delta.PeerLink] = {}  # per peer: the shares' coding state
+        self.snapshot_tracker = SnapshotTracker()  # what the log's map snapshots sent
+        self.links: dict[int, share_codec.PeerLink] = {}  # per peer: the shares' coding state
         self.counters = Counters()
         self.sense: Sense | None = None
         self.snapshots = 0
@@ -96,15 +96,15 @@ class RobotBrain:
         if not self.s.integration:
             return out
         # the whole map's size (for `full_map_bytes`) is the same for every peer this tick
-        full_size = functools.cache(lambda: delta.full_map_bytes(self.map, self.s))
+        full_size = functools.cache(lambda: share_codec.full_map_bytes(self.map, self.s))
         for j in sorted(sense.share_to):
             n = sense.neighbour(j)
             if n is None or n.robot == self.id or n.range > self.s.radius:
                 self.counters.reject("plan")
                 continue
-            link = self.links.setdefault(n.robot, delta.PeerLink())
+            link = self.links.setdefault(n.robot, share_codec.PeerLink())
             want_full = link.want_full
-            enc = delta.encode_share(self.map, link, self.s, full_size)
+            enc = share_codec.encode_share(self.map, link, self.s, full_size)
             out.append(Share(t=sense.t, sender=self.id, to=n.robot, pose=sense.pose,
                              bearing=n.bearing, map_time=self.map.time, tiles=enc.blob,
                              tile_count=enc.tiles, full_bytes=enc.full_bytes, seq=enc.seq,
@@ -165,7 +165,7 @@ class RobotBrain:
                 continue
             by_sender.setdefault(share.sender, []).append(share)
         for sender in sorted(by_sender):
-            link = self.links.setdefault(sender, delta.PeerLink())
+            link = self.links.setdefault(sender, share_codec.PeerLink())
             # one peer's decoded map at a time: the previous one is let go before the next
             # decode (a whole map's arrays at 20 robots, a few MB of the agent's peak)
             chosen = decoded = tiles = None
@@ -175,8 +175,7 @@ class RobotBrain:
                     self.counters.reject("duplicate")
                     continue
                 try:
-                    decoded = delta.decode_share(share.tiles, share.base, share.seq,
-                                                 share.map_time, link, self.s)
+                    decoded = share_codec.decode_share(share, link, self.s)
                 except MessageError as err:
                     self.counters.reject(err.reason)
                     base_missing |= err.reason == "delta-base"
@@ -202,8 +201,8 @@ class RobotBrain:
             assert n is not None
             transform = frame_transform(pose, Pose2D(*share.pose), n.range, n.bearing,
                                         share.bearing)
-            tiles = delta.take_unmerged(link, share.map_time, self.s)
-            merge_tiles(self.map, codec.group_tiles(tiles), transform)
+            tiles = share_codec.take_unmerged(link, share.map_time, self.s)
+            merge_tiles(self.map, tiles, transform)
             self.counters.integrations += 1
         return self._steer()
 
@@ -245,10 +244,10 @@ class RobotBrain:
     def snapshot(self, t: int, keyframe: bool = False) -> MapSnapshot:
         """The tiles changed since the last snapshot; every KEYFRAME_EVERY-th has all."""
         keyframe = keyframe or self.snapshots % KEYFRAME_EVERY == 0
-        layers = codec.LAYERS if keyframe or self.s.snapshot_layers == "all" else ("trace",)
-        blob, count, versions = self.deltas.delta(self.map, SNAPSHOT_PEER, full=keyframe,
-                                                  layers=layers)
-        self.deltas.commit(SNAPSHOT_PEER, versions, layers)
+        layers = LAYERS if keyframe or self.s.snapshot_layers == "all" else ("trace",)
+        blob, count, versions = self.snapshot_tracker.delta(self.map, full=keyframe,
+                                                           layers=layers)
+        self.snapshot_tracker.commit(versions, layers)
         self.snapshots += 1
         pose = self.sense.pose if self.sense is not None else (0.0, 0.0, 0.0)
         return MapSnapshot(t=t, robot=self.id, keyframe=keyframe, pose=pose,

@@ -24,11 +24,11 @@ from pathlib import Path
 import numpy as np
 
 from swarm.core import metrics
-from swarm.core.codec import TileMap, decode_tiles
 from swarm.core.errors import MessageError
 from swarm.core.geometry import Pose2D
 from swarm.core.messages import MapSnapshot, Truth
 from swarm.core.settings import Settings
+from swarm.core.snapshot import TileMap, decode_tiles
 from swarm.core.world import World
 from swarm.runlog.reader import RunLog
 from swarm.runlog.render import draw_sector_grid

@@ -27,11 +27,11 @@ from typing import Any
 import msgpack
 import numpy as np
 
-from swarm.core.codec import decode_tiles
 from swarm.core.errors import MessageError
 from swarm.core.messages import Event, Message, Sense, Share
 from swarm.core.robot import RobotBrain
 from swarm.core.settings import Settings
+from swarm.core.snapshot import decode_tiles
 from swarm.runlog.reader import RunLog
 
 __all__ = ["CheckResult", "Divergence", "ReplayError", "check_agent", "first_difference"]

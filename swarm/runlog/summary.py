@@ -15,12 +15,12 @@ from typing import Any
 import numpy as np
 
 from swarm.core import metrics
-from swarm.core.codec import TileMap, decode_tiles
 from swarm.core.errors import MessageError
 from swarm.core.geometry import Pose2D
 from swarm.core.maps import layers_digest
 from swarm.core.messages import Event, MapSnapshot, Status, Truth
 from swarm.core.settings import Settings
+from swarm.core.snapshot import TileMap, decode_tiles
 from swarm.core.world import World, load_world, parse_world, rasterise
 from swarm.runlog.reader import RunLog, open_run
 

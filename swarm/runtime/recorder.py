@@ -23,7 +23,6 @@ from pathlib import Path
 import msgpack
 import numpy as np
 
-from swarm.core.codec import TileMap, decode_tiles
 from swarm.core.errors import MessageError
 from swarm.core.maps import beam_angles
 from swarm.core.messages import (
@@ -36,6 +35,7 @@ from swarm.core.messages import (
     Truth,
 )
 from swarm.core.settings import Settings
+from swarm.core.snapshot import TileMap, decode_tiles
 from swarm.core.world import World, parse_world
 from swarm.runlog import views as foxglove
 from swarm.runlog.reader import BrokenLogError, check_segment, next_segment_path, segment_paths

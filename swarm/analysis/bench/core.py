@@ -43,10 +43,11 @@ def _map_size(robot_map: Any, tile_cells: int) -> dict[str, int]:
 
 def core_bench(repeat: int = 200, prep_iterations: int = 300, seed: int = 0) -> dict[str, Any]:
     """Per robot, per iteration core work on the maps of a 2-robot in-process run."""
-    from swarm.core import codec
     from swarm.core.geometry import Pose2D
     from swarm.core.ias import choose_turn, sample_pheromone
     from swarm.core.integration import merge_tiles
+    from swarm.core.share import full_map_bytes
+    from swarm.core.snapshot import decode_tiles, encode_tiles, map_tiles
     from swarm.core.world import ray_cast
     from world_server.inprocess import InProcessRun
 
@@ -106,17 +107,17 @@ def core_bench(repeat: int = 200, prep_iterations: int = 300, seed: int = 0) -> 
     # merging a full peer map: encode at the peer, decode and merge here
     start = {k: sim.robots[k].start for k in (0, 1)}
     transform = start[0].inverse() * start[1]  # T(M_0 <- M_1)
-    tiles, _ = codec.map_tiles(peer.map)
-    blob = codec.encode_tiles(tiles)
+    tiles, _ = map_tiles(peer.map)
+    blob = encode_tiles(tiles)
     record("peer map encode (map_tiles + zstd)", time_us(
-        lambda _: codec.encode_tiles(codec.map_tiles(peer.map)[0]), repeat))
+        lambda _: encode_tiles(map_tiles(peer.map)[0]), repeat))
     record("peer map decode (zstd + checks)", time_us(
-        lambda _: codec.group_tiles(codec.decode_tiles(blob, tc, s.max_message_bytes)), repeat))
-    grouped = codec.group_tiles(codec.decode_tiles(blob, tc, s.max_message_bytes))
+        lambda _: decode_tiles(blob, tc, s.max_message_bytes), repeat))
+    decoded = decode_tiles(blob, tc, s.max_message_bytes)
     record("merge_tiles (warp + fuse, 3 layers)", time_us(
-        lambda mine: merge_tiles(mine, grouped, transform), repeat,
+        lambda mine: merge_tiles(mine, decoded, transform), repeat,
         lambda: copy.deepcopy(me.map)))
-    record("full_map_size", time_us(lambda _: codec.full_map_size(me.map), repeat))
+    record("full_map_bytes", time_us(lambda _: full_map_bytes(me.map, s), repeat))
 
     # what every message between two processes costs (a sense is about 1 kB)
     from swarm.analysis.roundtrip import roundtrip_benchmark
@@ -136,7 +137,7 @@ def core_bench(repeat: int = 200, prep_iterations: int = 300, seed: int = 0) -> 
                  "us_per_robot_tick": 1e6 * prep_s / (2 * prep_iterations)},
         "map": _map_size(me.map, tc) | {"peer": _map_size(peer.map, tc),
                                         "peer_blob_bytes": len(blob),
-                                        "full_map_bytes": codec.full_map_size(me.map)},
+                                        "full_map_bytes": full_map_bytes(me.map, s)},
         "items": items,
         "transport": transport,
         "derived": {

@@ -181,9 +181,9 @@ def team_curve(run_dir: Path) -> list[tuple[int, float]]:
     if cache.exists():
         return [(int(t), float(f)) for t, f in json.loads(cache.read_text())]
     from swarm.core import metrics
-    from swarm.core.codec import TileMap, decode_tiles
     from swarm.core.geometry import Pose2D
     from swarm.core.messages import MapSnapshot, Truth
+    from swarm.core.snapshot import TileMap, decode_tiles
     from swarm.runlog.reader import open_run
     from swarm.runlog.summary import run_header
 

@@ -1,4 +1,4 @@
-"""Map deltas between two robots: quantised tiles, coded against what the peer already has.
+"""Shares between two robots: quantised tiles, coded against what the peer already has.
 
 A share carries only the tiles whose version changed since the last share to that peer
 (DESIGN section 6), and each of those as the difference from the copy the peer holds
@@ -15,10 +15,8 @@ receiver whose copy is not that one drops the share and asks for a full one next
 so a lost share or a restart never corrupts a map silently.
 
 In swarms of PACK_FROM_ROBOTS robots and more those copies are kept zstd-compressed, tile
-by tile (`_pack`): a robot holds two per peer, and at 20 robots they were 9.5 MB of each
-agent's memory as arrays, against 3.2 MB of data packed (3 us to pack a tile, 1.3 us to
-unpack it, on the tiles a share touches). In smaller swarms they are a few MB at most and
-stay raw: packing cost a 5-robot run in the `empty` world a tenth of its agents' work.
+by tile (`_pack`): a robot holds two per peer, which in a large swarm is most of an agent's
+memory; in smaller swarms they are small and stay raw, which costs less CPU.
 """
 
 from __future__ import annotations
@@ -27,13 +25,21 @@ import functools
 from collections.abc import Callable
 from dataclasses import dataclass, field
 
-import msgpack
 import numpy as np
 
-from swarm.core.codec import TileKey, compress, decompress_capped, decompress_own, map_blocks
 from swarm.core.errors import MessageError
 from swarm.core.maps import RobotMap
+from swarm.core.messages import Share
 from swarm.core.settings import Settings
+from swarm.core.tiles import (
+    Tile,
+    TileKey,
+    changed_blocks,
+    compress,
+    decode_tile_list,
+    decompress_own,
+    encode_tile_list,
+)
 
 QDTYPES: dict[str, np.dtype] = {
     "occupancy": np.dtype("u1"),  # int8 two's complement, stored unsigned for modular maths
@@ -151,7 +157,7 @@ def encode_share(robot: RobotMap, link: PeerLink, settings: Settings,
     `full_size` gives the whole map's size for the comparison figure (a caller sharing
     with several peers in one tick computes it once); by default it is computed here."""
     full = link.ref_out_seq < 0 or link.peer_wants_full
-    blocks, versions = map_blocks(robot, None if full else link.versions_out)
+    blocks, versions = changed_blocks(robot, None if full else link.versions_out)
     body = []
     new_ref = {} if full else dict(link.ref_out)
     now = robot.time
@@ -178,7 +184,7 @@ def encode_share(robot: RobotMap, link: PeerLink, settings: Settings,
                 body.append([layer, tx, ty, RAW, raw])
             elif (di := diff[i]) is not None:
                 body.append([layer, tx, ty, DIFF, di.tobytes()])
-    blob = compress(msgpack.packb(body, use_bin_type=True))
+    blob = encode_tile_list(body)
     full_bytes = len(blob) if full else (full_size() if full_size is not None
                                          else full_map_bytes(robot, settings))
     base = -1 if full else link.ref_out_seq
@@ -191,12 +197,12 @@ def encode_share(robot: RobotMap, link: PeerLink, settings: Settings,
 
 def full_map_bytes(robot: RobotMap, settings: Settings) -> int:
     """Bytes the whole map would cost in the same quantised, compressed form."""
-    blocks, _ = map_blocks(robot, None)
+    blocks, _ = changed_blocks(robot, None)
     body = []
     for layer, (keys, vals) in blocks.items():
         q = quantise(layer, vals, settings.l_max)
         body += [[layer, tx, ty, RAW, q[i].tobytes()] for i, (tx, ty) in enumerate(keys)]
-    return len(compress(msgpack.packb(body, use_bin_type=True)))
+    return len(encode_tile_list(body))
 
 
 @dataclass(frozen=True)
@@ -211,7 +217,7 @@ class Decoded:
     settings: Settings
 
     @property
-    def tiles(self) -> list[tuple[str, int, int, np.ndarray]]:
+    def tiles(self) -> list[Tile]:
         """The share's tiles as float values, in the order they came."""
         return _dequantised(list(self.quantised), list(self.quantised.values()), self.settings)
 
@@ -223,21 +229,19 @@ class Decoded:
         link.fresh = {key: (q, self.map_time) for key, q in self.quantised.items()}
 
 
-def _dequantised(keys: list[TileKey], qs: list[np.ndarray], settings: Settings
-                 ) -> list[tuple[str, int, int, np.ndarray]]:
-    """(layer, tx, ty, float values) of quantised tiles, dequantised layer by layer."""
-    out: list[tuple[str, int, int, np.ndarray] | None] = [None] * len(keys)
+def _dequantised(keys: list[TileKey], qs: list[np.ndarray], settings: Settings) -> list[Tile]:
+    """Float tiles of quantised ones, dequantised layer by layer."""
+    out: list[Tile | None] = [None] * len(keys)
     for layer in QDTYPES:
         idx = [i for i, key in enumerate(keys) if key[0] == layer]
         if idx:
             vals = dequantise(layer, np.stack([qs[i] for i in idx]), settings.l_max)
             for n, i in enumerate(idx):
-                out[i] = (layer, keys[i][1], keys[i][2], vals[n])
+                out[i] = Tile(layer, keys[i][1], keys[i][2], vals[n])
     return out  # type: ignore[return-value]
 
 
-def take_unmerged(link: PeerLink, map_time: int, settings: Settings
-                  ) -> list[tuple[str, int, int, np.ndarray]]:
+def take_unmerged(link: PeerLink, map_time: int, settings: Settings) -> list[Tile]:
     """Float tiles of the peer's map that changed since i last merged it (at `map_time`).
 
     The receiver keeps an exact copy of the peer's map (`ref_in`), so shares it decodes
@@ -262,61 +266,30 @@ def take_unmerged(link: PeerLink, map_time: int, settings: Settings
     return out
 
 
-def _check_share_tile(i: int, item: object, tc: int) -> None:
-    """Raise the MessageError that names what is wrong with tile `i` of a share."""
-    if not (isinstance(item, list) and len(item) == 5):
-        raise MessageError("shape", f"tile {i} is not [layer, tx, ty, kind, cells]")
-    layer, tx, ty, kind, cells = item
-    if not isinstance(layer, str) or layer not in QDTYPES or kind not in (RAW, DIFF):
-        raise MessageError("value", f"tile {i}: bad layer {layer!r} or kind {kind!r}")
-    for name, v in (("tx", tx), ("ty", ty)):
-        if isinstance(v, bool) or not isinstance(v, int) or abs(v) > 1_000_000:
-            raise MessageError("value", f"tile {i}: bad {name} {v!r}")
-    dt = QDTYPES[layer]
-    if not isinstance(cells, bytes) or len(cells) != tc * tc * dt.itemsize:
-        raise MessageError("shape", f"tile {i}: cells must be {tc * tc * dt.itemsize} bytes")
-
-
-def decode_share(blob: bytes, base: int, seq: int, map_time: int, link: PeerLink,
-                 settings: Settings) -> Decoded:
+def decode_share(share: Share, link: PeerLink, settings: Settings) -> Decoded:
     """Float tiles of a peer's share and the new copy of its map; `link` is not changed
     (call `Decoded.commit`), so a forged share can not disturb the real one's decoding.
 
     Raises MessageError when the share is malformed or coded against a copy this robot
     does not have (reason `delta-base`: the caller then asks the peer for a full share).
     """
+    base, seq, map_time = share.base, share.seq, share.map_time
     if base >= 0 and base != link.ref_in_seq:
         raise MessageError("delta-base", f"share coded against copy {base}, this robot has "
                            f"{link.ref_in_seq}; asking for a full share")
     tc = settings.tile_cells
     packed = packs(settings)
-    raw = decompress_capped(blob, settings.max_message_bytes)
-    try:
-        body = msgpack.unpackb(raw, raw=False, strict_map_key=True)
-    except Exception as exc:  # msgpack raises several unrelated types
-        raise MessageError("msgpack", f"share tiles are not msgpack: {exc}") from None
-    if not isinstance(body, list) or len(body) > 100_000:
-        raise MessageError("shape", "share tiles must be a list of at most 100000")
+    size = tc * tc  # every quantised layer is one byte a cell
+    body = decode_tile_list(share.tiles, settings.max_message_bytes,
+                            {layer: size for layer in QDTYPES}, kinds=(RAW, DIFF))
     ref = {} if base < 0 else link.ref_in
     updates: dict[TileKey, np.ndarray] = {}  # the peer's new tiles (quantised)
     qs: list[np.ndarray] = []  # the peer's quantised tiles, in body order
     keys: list[TileKey] = []
     aging: list[tuple[int, np.ndarray, int]] = []  # pheromone differences: (i, copy, since)
-    size = tc * tc  # every quantised layer is one byte a cell
-    for i, item in enumerate(body):
-        # one test for a well-formed tile (msgpack gives exact lists, ints, str and bytes);
-        # anything else goes through the checks that name what is wrong
-        if not (type(item) is list and len(item) == 5 and type(item[1]) is int
-                and type(item[2]) is int and -1_000_000 <= item[1] <= 1_000_000
-                and -1_000_000 <= item[2] <= 1_000_000 and type(item[4]) is bytes
-                and len(item[4]) == size and type(item[0]) is str and item[0] in QDTYPES
-                and type(item[3]) is int and item[3] in (RAW, DIFF)):
-            _check_share_tile(i, item, tc)
-        layer, tx, ty, kind, cells = item
+    for i, (layer, tx, ty, kind, cells) in enumerate(body):
         dt = QDTYPES[layer]
         key = (layer, tx, ty)
-        if key in updates:
-            raise MessageError("value", f"tile {i}: duplicate tile {key}")
         q = np.frombuffer(cells, dtype=dt).reshape(tc, tc)
         if kind == DIFF:
             prev = ref.get(key)
