@@ -12,10 +12,8 @@ $(BIN)/python:
 	$(PY) -m venv $(VENV)
 	$(BIN)/python -m pip install --quiet --upgrade pip
 
-# Every run starts 4 to 23 Python processes. The editable install leaves the project's
-# modules uncompiled, and where PYTHONDONTWRITEBYTECODE is set (as on this project's
-# machines) each process would compile them again: about 60 ms of CPU per process start.
-# compileall writes the bytecode anyway, and rewrites only what changed.
+# A run starts many Python processes, and where PYTHONDONTWRITEBYTECODE is set each would
+# compile the editable install's modules again: compileall writes the bytecode once.
 BYTECODE := $(BIN)/python -m compileall -q swarm world_server robot_agent
 
 $(STAMP): $(BIN)/python pyproject.toml setup.py swarm/core/_kernels.pyx
@@ -31,6 +29,7 @@ demo: $(STAMP)
 
 lint: $(STAMP)
 	$(BIN)/ruff check swarm world_server robot_agent tests
+	$(BIN)/mypy
 
 test: $(STAMP) lint deploy-deps
 	$(BYTECODE)

@@ -13,7 +13,7 @@ import tempfile
 from pathlib import Path
 
 from swarm.core.messages import Truth
-from swarm.runlog.mcaplog import open_run
+from swarm.runlog.reader import open_run
 
 BASE = ["--world", "rooms1", "--robots", "3", "--iterations", "400", "--seed", "5", "--quiet"]
 SCENARIOS = [

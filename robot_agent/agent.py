@@ -21,7 +21,6 @@ from pathlib import Path
 
 import zenoh
 
-from swarm.core import delta
 from swarm.core.errors import MessageError
 from swarm.core.messages import (
     PROTOCOL_VERSION,
@@ -35,17 +34,12 @@ from swarm.core.messages import (
 )
 from swarm.core.robot import RobotBrain
 from swarm.core.settings import Settings
+from swarm.core.share import packs
 from swarm.runtime.atomic import open_atomic, write_atomic
 from swarm.runtime.keys import Keys
-from swarm.runtime.transport import (
-    Mailbox,
-    Presence,
-    Publishers,
-    StopFlag,
-    declare_token,
-    open_session,
-    put,
-)
+from swarm.runtime.transport.mailbox import Mailbox
+from swarm.runtime.transport.presence import Presence, declare_token
+from swarm.runtime.transport.session import Publishers, StopFlag, open_session, put
 
 log = logging.getLogger("swarm.agent")
 MAX_PENDING = 1024  # shares held for a tick not yet reached (only a flood gets near it)
@@ -91,6 +85,10 @@ class Agent:
         self.pubs = Publishers(session)  # cmd, shares, map, status
         self.trim_heap = _heap_trimmer()
         self.early_cmd: Cmd | None = None  # its cmd, when steer_first already made it
+        self.current_out: list[tuple[str, bytes]] = []  # what the tick in progress sent
+        self.last_out: list[tuple[str, bytes]] = []  # what the last finished tick sent
+        self.share_deadline: float | None = None  # when the tick stops waiting for shares
+        self.held: list[Sense] = []  # later senses held back (see `_on_sense`)
 
     # -- helpers ------------------------------------------------------------------------
     def event(self, kind: str, text: str, reason: str = "", t: int | None = None) -> None:
@@ -120,6 +118,7 @@ class Agent:
         while not self.stop.is_set():
             for reply in self.z.get(self.keys.join, payload=req, timeout=2.0):
                 if reply.ok is None:
+                    assert reply.err is not None  # a reply is either ok or an error
                     raise JoinError(f"the world refused robot {self.id}: "
                                     f"{reply.err.payload.to_bytes().decode(errors='replace')}")
                 msg = JoinReply.decode(reply.ok.payload.to_bytes())
@@ -256,10 +255,9 @@ class Agent:
         saved = self.checkpoint_path is not None and brain.checkpoint_due(sense.t)
         if saved:
             self._save()
-        # the ticks that free large temporaries, in swarms large enough for memory to be
-        # tight (below that, trimming cost 4 % of an agent's CPU in page faults for the
-        # same peak: 75-78 MB VmHWM either way at 5 robots)
-        if (shares or self.current_out or saved) and delta.packs(brain.s):
+        # trim after the ticks that free large temporaries, and only in swarms large enough
+        # for memory to be tight: in small ones trimming costs page faults and saves nothing
+        if (shares or self.current_out or saved) and packs(brain.s):
             self.trim_heap()
         for key in [x for x in self.pending if x[0] <= sense.t]:
             for _ in self.pending.pop(key):
@@ -349,10 +347,10 @@ class Agent:
         box = Mailbox(self.z, [k.sense(self.id), k.shares_to(self.id)],
                       capacity=4096)
         presence = Presence(self.z, k.prefix)
-        self.current_out: list[tuple[str, bytes]] = []
-        self.last_out: list[tuple[str, bytes]] = []
-        self.share_deadline: float | None = None
-        self.held: list[Sense] = []
+        self.current_out = []
+        self.last_out = []
+        self.share_deadline = None
+        self.held = []
         self.progress_at = time.monotonic()
         try:
             self.join()

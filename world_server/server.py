@@ -1,6 +1,6 @@
 """The world server process: owns `WorldSim`, runs the lock-step clock over Zenoh.
 
-Tick t (DESIGN section 7):
+Tick t (docs/design.md, the tick):
 1. plan the tick's shares (Algorithm 1's schedule for every pair, kept here, so that no
    two robots' bookkeeping has to agree) and publish `robot/<k>/sense` to every alive
    robot, with the peers k shares to (`share_to`) and waits for (`await_from`);
@@ -28,15 +28,9 @@ from swarm.core.settings import Settings
 from swarm.core.world import World
 from swarm.runtime.atomic import SlotFile
 from swarm.runtime.keys import Keys
-from swarm.runtime.transport import (
-    Mailbox,
-    Presence,
-    Publishers,
-    StopFlag,
-    declare_token,
-    open_session,
-    put,
-)
+from swarm.runtime.transport.mailbox import Mailbox
+from swarm.runtime.transport.presence import Presence, declare_token
+from swarm.runtime.transport.session import Publishers, StopFlag, open_session, put
 from world_server.sim import WorldSim
 
 log = logging.getLogger("swarm.world")
@@ -99,9 +93,9 @@ class WorldServer:
 
     def reject(self, key: str, err: MessageError) -> None:
         self.rejected[err.reason] = self.rejected.get(err.reason, 0) + 1
+        robot = self.keys.robot_of(key)
         self.event("rejected", f"dropped a message on {self.keys.strip(key)}: {err.detail}",
-                   robot=self.keys.robot_of(key) if self.keys.robot_of(key) is not None else -1,
-                   reason=err.reason)
+                   robot=robot if robot is not None else -1, reason=err.reason)
 
     # -- queryables (zenoh callback threads) -------------------------------------------
     def _on_join(self, query: zenoh.Query) -> None:
@@ -154,10 +148,10 @@ class WorldServer:
                 self.event("rejoin", f"robot {k} is back", robot=k)
         return alive
 
-    def _collect(self, box: Mailbox, kind: type, t: int, expect: set[int], presence: Presence,
-                 ) -> dict[int, object]:
+    def _collect(self, box: Mailbox, kind: type[Cmd], t: int, expect: set[int],
+                 presence: Presence) -> dict[int, Cmd]:
         """Messages of `kind` for tick t from every robot of `expect` that stays alive."""
-        got: dict[int, object] = {}
+        got: dict[int, Cmd] = {}
         deadline = time.monotonic() + self.s.tick_timeout
         waiting = set(expect)
         while waiting and not self.stop.is_set():
@@ -166,10 +160,10 @@ class WorldServer:
                 waiting = {k for k in waiting
                            if presence.is_alive(Keys.robot_alive_suffix(k))}
                 if time.monotonic() > deadline:
-                    for k in sorted(waiting):
-                        self.clock.lost[k] = self.clock.lost.get(k, 0) + 1
-                        self.event("late", f"robot {k} sent no {kind.TYPE} for tick {t} within "
-                                   f"{self.s.tick_timeout} s; it stands still this tick", robot=k)
+                    for r in sorted(waiting):
+                        self.clock.lost[r] = self.clock.lost.get(r, 0) + 1
+                        self.event("late", f"robot {r} sent no {kind.TYPE} for tick {t} within "
+                                   f"{self.s.tick_timeout} s; it stands still this tick", robot=r)
                     self.clock.stalled_ticks += 1
                     break
                 continue
@@ -224,9 +218,9 @@ class WorldServer:
             # their tokens come with the liveliness history, robot by robot: wait for every
             # one that had joined (a robot taken for dead here is logged as a death)
             with self._lock:
-                joined = sorted(self.joined)
+                had = sorted(self.joined)
             deadline = time.monotonic() + 2.0
-            for r in joined:
+            for r in had:
                 presence.wait_for(Keys.robot_alive_suffix(r), max(0.0, deadline - time.monotonic()))
             return True
         deadline = time.monotonic() + self.join_timeout
@@ -294,7 +288,7 @@ class WorldServer:
                 c2 = time.perf_counter()
                 self.last_truth = self.sim.truth().encode()
                 pubs.put(k.truth, self.last_truth)
-                self.sim.step(cmds)  # type: ignore[arg-type]
+                self.sim.step(cmds)
                 c3 = time.perf_counter()
                 self.clock.step_us += int(1e6 * ((c1 - c0) + (c3 - c2)))
                 self.clock.wait_us += int(1e6 * (c2 - c1))

@@ -104,13 +104,13 @@ class WorldSim:
             shape = pymunk.Circle(body, settings.robot_radius)
             shape.collision_type = ROBOT
             shape.friction = 0.0
-            shape.robot_id = k  # type: ignore[attr-defined]
+            shape.robot_id = k
             self.space.add(body, shape)
             self.robots[k] = RobotBody(k, body, shape, p, Odometry(p))
             self.robots[k].odometry.update(p)
         self.walls = world.all_walls
         self._poses: tuple[int, dict[int, Pose2D]] | None = None  # (tick, poses) cache
-        # Algorithm 1's share schedule, one per robot, owned here (DESIGN section 7)
+        # Algorithm 1's share schedule, one per robot, owned here (docs/design.md, the tick)
         self.schedules = {k: IntegrationSchedule.from_settings(settings) for k in self.robots}
 
     # -- contacts ---------------------------------------------------------------------
@@ -177,7 +177,8 @@ class WorldSim:
         out = {}
         for k in sorted(alive):
             r = self.robots[k]
-            out[k] = Sense(t=self.t, robot=k, pose=tuple(r.odometry.estimate),  # type: ignore[arg-type]
+            e = r.odometry.estimate
+            out[k] = Sense(t=self.t, robot=k, pose=(e.x, e.y, e.theta),
                            ranges=self.scan(k, poses), neighbours=nbs[k], collided=r.collided,
                            final=final, share_to=share_to.get(k, ()),
                            await_from=await_from.get(k, ()))

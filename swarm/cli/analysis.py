@@ -68,13 +68,12 @@ def bench(core_only, system_only, robots, iterations, repeat, seed, out, json_pa
 @click.option("--quiet", is_flag=True, help="No progress bar.")
 @click.option("--views/--no-views", default=False, show_default=True,
               help="Log each trial's Foxglove topics too; without, trials keep the wire "
-                   "channels only (all the tables read, 2.5x smaller files; `swarm log views` "
+                   "channels only (all the tables read, in smaller files; `swarm log views` "
                    "adds the topics to one trial's log).")
 @click.option("--zygote/--no-zygote", default=True, show_default=True,
               help="Fork every trial's processes from one interpreter that has loaded "
                    "their modules, instead of starting a fresh interpreter for each: the "
-                   "same runs and figures, 0.15-0.25 s less CPU per process (`all` starts "
-                   "about 1800).")
+                   "same runs and figures, for less CPU per process started.")
 @click.option("--robot-counts", default=None, hidden=True, help="integration suite counts")
 @click.option("--radii", default=None, hidden=True, help="radius suite radii [m]")
 @click.option("--radius-robots", type=click.IntRange(1, 64), default=None, hidden=True)

@@ -35,7 +35,7 @@ def world_check(name: str):
 
 
 def zenoh_conf(mode: str, connect: str | None, zenoh_config: str | None, listen: str | None = None,
-           **kw):
+               **kw):
     from swarm.runtime.transport.config import TransportError
     from swarm.runtime.transport.config import zenoh_config as make
 
@@ -44,6 +44,26 @@ def zenoh_conf(mode: str, connect: str | None, zenoh_config: str | None, listen:
                     listen=[listen] if listen else None, config_file=zenoh_config, **kw)
     except TransportError as exc:
         raise SwarmError(str(exc)) from None
+
+
+def process_zenoh_conf(mode: str, connect: str | None, zenoh_config: str | None):
+    """The config of a run's world, agent or recorder: as given, but a peer that dials a
+    router on another host with no --zenoh-config takes the `lan` profile's listen
+    endpoint (every interface), so that peers elsewhere can reach it, and says so."""
+    from swarm.runtime.transport.config import TransportError, remote_listen
+
+    listen = None
+    if mode == "peer" and connect:
+        try:
+            listen = remote_listen([connect], zenoh_config)
+        except TransportError as exc:
+            raise SwarmError(str(exc)) from None
+        if listen is not None:
+            logging.getLogger("swarm.cli").warning(
+                "--connect %s is another host and no --zenoh-config was given: using the lan "
+                "profile (listening on %s, unencrypted); pass --zenoh-config for another",
+                connect, listen)
+    return zenoh_conf(mode, connect, zenoh_config, listen)
 
 
 def setup_logging(verbose: int) -> None:

@@ -11,9 +11,8 @@ from swarm.cli.common import cli
 
 
 def main() -> None:
-    # numpy's OpenBLAS starts a thread per core at import: 60 ms of CPU in each of a run's
-    # processes, and a pool that would compete with them for the cores. Nothing here
-    # multiplies matrices large enough to gain from it; a value the user set wins.
+    # numpy's OpenBLAS starts a thread pool per process at import, which costs CPU and
+    # competes for the cores; nothing here gains from it. A value the user set wins.
     os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
     profile_dir = os.environ.get("SWARM_PROFILE_DIR")
     if profile_dir:  # developers: a cProfile dump per process (`python -m pstats FILE`)

@@ -14,8 +14,8 @@ from swarm.cli.common import (
     cli,
     merged_settings,
     process_options,
+    process_zenoh_conf,
     world_check,
-    zenoh_conf,
 )
 from swarm.core.settings import Settings, SettingsError
 
@@ -70,7 +70,7 @@ def world(mode, connect, run_id, zenoh_config, config_file, world, robots, itera
     if checkpoint_dir:
         checkpoint_dir.mkdir(parents=True, exist_ok=True)
         ckpt = checkpoint_dir / f"{run_id}-world.ckpt"
-    sys.exit(serve(zenoh_conf(mode, connect, zenoh_config), s, w, run_id, checkpoint=ckpt,
+    sys.exit(serve(process_zenoh_conf(mode, connect, zenoh_config), s, w, run_id, checkpoint=ckpt,
                    join_timeout=join_timeout, wait_recorder=wait_recorder))
 
 
@@ -82,16 +82,15 @@ def world(mode, connect, run_id, zenoh_config, config_file, world, robots, itera
 @click.option("--join-timeout", type=float, default=60.0, show_default=True)
 def agent(mode, connect, run_id, zenoh_config, robot, checkpoint_dir, join_timeout) -> None:
     """One robot agent: its own maps, IAS-SS steering, shares with robots in range."""
-    # numpy.random imports `secrets`, so hashlib, whose OpenSSL backend maps libcrypto:
-    # 3.3 MB resident in an agent that hashes nothing (measured in /proc/PID/smaps).
-    # Without it hashlib uses CPython's built-in implementations.
-    sys.modules.setdefault("_hashlib", None)  # type: ignore[assignment]
+    # numpy.random imports `secrets`, so hashlib, whose OpenSSL backend maps libcrypto
+    # into an agent that hashes nothing; without it hashlib uses CPython's own code.
+    sys.modules.setdefault("_hashlib", None)  # type: ignore[arg-type]  # typeshed omits None, which blocks the import
     from robot_agent.agent import JoinError, run_agent
 
     if checkpoint_dir:
         checkpoint_dir.mkdir(parents=True, exist_ok=True)
     try:
-        sys.exit(run_agent(zenoh_conf(mode, connect, zenoh_config), robot, run_id,
+        sys.exit(run_agent(process_zenoh_conf(mode, connect, zenoh_config), robot, run_id,
                            checkpoint_dir=checkpoint_dir, join_timeout=join_timeout))
     except JoinError as exc:
         raise click.ClickException(str(exc)) from None
@@ -110,8 +109,8 @@ def agent(mode, connect, run_id, zenoh_config, robot, checkpoint_dir, join_timeo
 @click.option("--views/--no-views", default=True, show_default=True,
               help="Also write the Foxglove topics (/tf, grids, scans, /scene, /log). "
                    "--no-views keeps the wire channels only, which is all that the summary, "
-                   "replay and experiments read (5 robots: 50 MB instead of 126 MB, and 17 % "
-                   "less CPU for the whole run); `swarm log views` adds the topics later.")
+                   "replay and experiments read, in a smaller file for less CPU; "
+                   "`swarm log views` adds the topics later.")
 def record(mode, connect, run_id, zenoh_config, out, ready_file, niceness, views) -> None:
     """The recorder: every message of the run into one MCAP file."""
     from swarm.runtime.recorder import record as rec
@@ -119,5 +118,5 @@ def record(mode, connect, run_id, zenoh_config, out, ready_file, niceness, views
     if niceness:
         os.nice(niceness)  # before Zenoh starts its threads, which inherit it
 
-    sys.exit(rec(zenoh_conf(mode, connect, zenoh_config), run_id, out, ready_file=ready_file,
+    sys.exit(rec(process_zenoh_conf(mode, connect, zenoh_config), run_id, out, ready_file=ready_file,
                  views=views))

@@ -53,8 +53,8 @@ from swarm.core.settings import Settings, describe
                    "recorder lighter and the file smaller (`swarm log views` adds them later).")
 @click.option("--checkpoints/--no-checkpoints", default=True, show_default=True,
               help="Write OUT/checkpoints, from which a restarted process resumes (the "
-                   "world's every tick, each agent's every 50); --no-checkpoints saves an "
-                   "agent about 9 % of its CPU when nothing will be restarted.")
+                   "world's every tick, each agent's every 50); --no-checkpoints saves the "
+                   "agents CPU when nothing will be restarted.")
 def run(world, robots, iterations, strategy, integration, radius, seed, out, run_id, listen,
         zenoh_config, profile, certs, overrides, realtime, timeout, quiet, kill, restart,
         freeze, overwrite, views, checkpoints) -> None:

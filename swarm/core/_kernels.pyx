@@ -5,7 +5,7 @@ pheromone deposit, a peer layer's resampling and fusion (the merge of Algorithm 
 pheromone reads and the laser's ray cast.
 
 Each kernel is a plain loop over cells, beams or walls that does in one pass what the
-vectorised numpy form did in twenty temporaries over 26,000-cell windows. They compute the
+vectorised numpy form does through many whole-window temporaries. They compute the
 same expressions in the same order in IEEE double (float32 where the map is float32; no
 fast-math), so they agree with the numpy forms (kept in `tests/reference_impl.py`) cell for
 cell; the one difference allowed is the last bit of `exp` and `log`, which the C library

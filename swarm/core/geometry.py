@@ -8,6 +8,7 @@ T(A <- C) = T(A <- B) * T(B <- C).
 from __future__ import annotations
 
 import math
+from collections.abc import Iterable
 from typing import NamedTuple
 
 import numpy as np
@@ -26,7 +27,7 @@ class Pose2D(NamedTuple):
     y: float
     theta: float
 
-    def __mul__(self, other: object) -> Pose2D:  # type: ignore[override]
+    def __mul__(self, other: object) -> Pose2D:
         if not isinstance(other, Pose2D):
             return NotImplemented
         c, s = math.cos(self.theta), math.sin(self.theta)
@@ -53,8 +54,8 @@ class Pose2D(NamedTuple):
         return [float(self.x), float(self.y), float(self.theta)]
 
     @classmethod
-    def from_seq(cls, seq: object) -> Pose2D:
-        x, y, t = seq  # type: ignore[misc]
+    def from_seq(cls, seq: Iterable[float]) -> Pose2D:
+        x, y, t = seq
         return cls(float(x), float(y), float(t))
 
 

@@ -13,6 +13,7 @@ once) and `version` (bumped on every write, for deltas).
 from __future__ import annotations
 
 from collections.abc import Iterator
+from typing import cast
 
 import numpy as np
 
@@ -133,7 +134,9 @@ class TileGrid:
         """Mark the tiles of a tile-aligned window where `changed` (bool) is set."""
         tc = self.tile_cells
         h, w = changed.shape
-        self.touch_blocks(rows, cols, changed.reshape(h // tc, tc, w // tc, tc).any(axis=(1, 3)))
+        # any() over two of four axes is an array; numpy's stub also allows a scalar
+        blocks = cast(np.ndarray, changed.reshape(h // tc, tc, w // tc, tc).any(axis=(1, 3)))
+        self.touch_blocks(rows, cols, blocks)
 
     def touch_blocks(self, rows: slice, cols: slice, blocks: np.ndarray) -> None:
         """`touch` given, per tile of the window, whether a cell changed (bool)."""
@@ -155,8 +158,8 @@ class TileGrid:
     def note_blocks(self, rows: slice, cols: slice, blocks: np.ndarray) -> None:
         """`note_change` given, per tile of the window, its largest cell change."""
         tc = self.tile_cells
-        # one compiled pass over the window's tiles: 1.4 us, where the numpy form (ten
-        # calls on a 7 x 7 array, tests/reference_impl.py) took 7.7 us, twice a tick
+        # one compiled pass over the window's tiles, since this runs twice a tick (the
+        # numpy form is in tests/reference_impl.py)
         kernels.note_blocks(self.pending, self.allocated.view(np.uint8), self.version,
                             np.asarray(blocks, dtype=np.float64), rows.start // tc,
                             cols.start // tc, self.epsilon)

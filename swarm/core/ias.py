@@ -1,4 +1,4 @@
-"""IAS-SS steering (paper equations 1-2, DESIGN section 5) and the uniform strategy.
+"""IAS-SS steering (paper equations 1-2, docs/design.md, maps) and the uniform strategy.
 
 Per iteration a robot samples the pheromone in S equal angle intervals over [-90, +90] deg
 of its heading, at distance R_D or at the laser hit when an obstacle is nearer; U is the
@@ -75,7 +75,7 @@ def sample_points(pose: Pose2D, ranges: np.ndarray, beam_angles: np.ndarray,
 
 def sample_pheromone(pmap: PheromoneMap, t: int, pose: Pose2D, ranges: np.ndarray,
                      beam_angles: np.ndarray, settings: Settings) -> np.ndarray:
-    """Mean tau of each of the S intervals (step 1 of DESIGN section 5): the points of
+    """Mean tau of each of the S intervals (step 1 of docs/design.md, maps): the points of
     `sample_points`, read and averaged in one compiled pass."""
     s = settings
     ang, beam = _arcs(s.intervals, s.arc_samples, *beam_step(beam_angles), len(beam_angles))

@@ -1,7 +1,7 @@
-"""The compiled inner loops of the per-tick work (`swarm/_kernels.pyx`, built by
+"""The compiled inner loops of the per-tick work (`swarm/core/_kernels.pyx`, built by
 `pip install`): the scan's inverse sensor model, the pheromone deposit, a peer layer's
 resampling and fusion, pheromone reads and the laser's ray cast. See that file for what each does;
-`tests/reference_impl.py` holds the numpy forms they replaced."""
+`tests/reference_impl.py` holds their numpy forms."""
 
 from __future__ import annotations
 
@@ -21,7 +21,7 @@ try:
     )
 except ImportError as exc:  # a source tree nobody installed, or a stale build
     raise ImportError(
-        "swarm's compiled kernels (swarm/_kernels.pyx) are not built in this checkout: run "
+        "swarm's compiled kernels (swarm/core/_kernels.pyx) are not built in this checkout: run "
         "`make venv` or `pip install -e .` (it needs a C compiler and the Python headers, "
         f"e.g. `apt install gcc python3-dev`): {exc}") from exc
 

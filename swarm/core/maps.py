@@ -1,4 +1,4 @@
-"""A robot's map layers in its own frame: occupancy, pheromone and trace (DESIGN section 4).
+"""A robot's map layers in its own frame: occupancy, pheromone and trace (docs/design.md, maps).
 
 - `OccupancyGrid`: log-odds (float32), 0 = unknown, clamped to [-l_max, l_max]; updated
   from a laser scan with an inverse sensor model (free along each beam, occupied at the
@@ -97,8 +97,8 @@ class PheromoneMap:
         self._table: np.ndarray | None = None
 
     def __getstate__(self) -> dict:
-        # the disc and the table are derived from the settings (0.7 MB): not worth a
-        # checkpoint's bytes
+        # the disc and the table are derived from the settings: not worth a checkpoint's
+        # bytes
         return {**self.__dict__, "_disc_cache": None, "_table": None}
 
     def __setstate__(self, state: dict) -> None:
@@ -218,7 +218,9 @@ class PheromoneMap:
         arr, corner = self.grid.dense()
         if arr.size:
             self.stamp.match_layout(self.grid)
-            tx0, ty0, _, _ = self.grid.bounds()  # type: ignore[misc]
+            box = self.grid.bounds()
+            assert box is not None  # arr has cells, so some tile is allocated
+            tx0, ty0, _, _ = box
             tc = self.grid.tile_cells
             r0, c0 = (ty0 - self.grid.ty0) * tc, (tx0 - self.grid.tx0) * tc
             st = self.stamp.data[r0:r0 + arr.shape[0], c0:c0 + arr.shape[1]]
@@ -285,8 +287,8 @@ class RobotMap:
 
 def layers_digest(layers: dict[str, tuple[np.ndarray, tuple[float, float]]]) -> str:
     """sha256 of map layers given as {name: (array, corner)}; NaN-safe, layout-exact."""
-    import hashlib  # here, not at the top: hashlib maps OpenSSL's libcrypto (3.3 MB resident
-    # in every agent), and only the tools that read a log compute digests
+    import hashlib  # here, not at the top: hashlib maps OpenSSL's libcrypto into every
+    # agent, and only the tools that read a log compute digests
 
     h = hashlib.sha256()
     for name in LAYERS:

@@ -125,7 +125,8 @@ class Message:
 
     def to_wire(self) -> dict[str, Any]:
         out: dict[str, Any] = {"v": PROTOCOL_VERSION, "type": self.TYPE}
-        for name in _field_names(type(self)):
+        cls: type = type(self)  # widened: mypy sees no class as Hashable (python/mypy#11470)
+        for name in _field_names(cls):
             out[name] = _plain(getattr(self, name))
         return out
 
@@ -153,8 +154,9 @@ class Message:
                                           f"expected {PROTOCOL_VERSION}")
         if obj.get("type") != cls.TYPE:
             raise MessageError("wrong-type", f"type {obj.get('type')!r}, expected {cls.TYPE!r}")
-        names = _field_set(cls)
-        if obj.keys() != _wire_keys(cls):  # else say which field is wrong
+        klass: type = cls  # widened: mypy sees no class as Hashable (python/mypy#11470)
+        names = _field_set(klass)
+        if obj.keys() != _wire_keys(klass):  # else say which field is wrong
             extra = set(obj) - names - {"v", "type"}
             if extra:
                 raise MessageError("shape", f"unexpected field {sorted(map(str, extra))[0]!r}")
@@ -197,12 +199,12 @@ class JoinRequest(Message):
     resume_tick: int = -1  # tick of the checkpoint the agent resumes from, -1 fresh
 
     @classmethod
-    def _check(cls, d):
+    def _check(cls, d: dict[str, Any]) -> dict[str, Any]:
         return {"robot": _int("robot", d["robot"], 0, MAX_ROBOTS - 1),
                 "protocol": _int("protocol", d["protocol"], 0, 1 << 16),
                 "resume_tick": _int("resume_tick", d["resume_tick"], -1, 1 << 40)}
 
-    def origin(self):
+    def origin(self) -> int:
         return self.robot
 
 
@@ -217,7 +219,7 @@ class JoinReply(Message):
     tick: int
 
     @classmethod
-    def _check(cls, d):
+    def _check(cls, d: dict[str, Any]) -> dict[str, Any]:
         if not isinstance(d["settings"], dict):
             raise MessageError("type", "settings must be a map")
         return {"accepted": _bool("accepted", d["accepted"]),
@@ -265,14 +267,14 @@ class Sense(Message):
     share_to: tuple[int, ...] = ()
     await_from: tuple[int, ...] = ()
 
-    def to_wire(self):
+    def to_wire(self) -> dict[str, Any]:
         out = super().to_wire()
         out["ranges"] = np.ascontiguousarray(self.ranges, dtype="<f4").tobytes()
         out["neighbours"] = [[n.robot, n.range, n.bearing] for n in self.neighbours]
         return out
 
     @classmethod
-    def _check(cls, d):
+    def _check(cls, d: dict[str, Any]) -> dict[str, Any]:
         raw = _bytes("ranges", d["ranges"], 4 * 10_000)
         if len(raw) % 4 or not raw:
             raise MessageError("shape", "ranges must be float32 values")
@@ -305,12 +307,12 @@ class Cmd(Message):
     heading: float  # [rad] in the robot's own map frame
 
     @classmethod
-    def _check(cls, d):
+    def _check(cls, d: dict[str, Any]) -> dict[str, Any]:
         return {"t": _int("t", d["t"], 0, 1 << 40),
                 "robot": _int("robot", d["robot"], 0, MAX_ROBOTS - 1),
                 "heading": _float("heading", d["heading"], -10.0, 10.0)}
 
-    def origin(self):
+    def origin(self) -> int:
         return self.robot
 
 
@@ -333,7 +335,7 @@ class Share(Message):
     want_full: bool  # the sender could not decode the peer's last share
 
     @classmethod
-    def _check(cls, d):
+    def _check(cls, d: dict[str, Any]) -> dict[str, Any]:
         seq = _int("seq", d["seq"], 0, 1 << 40)
         base = _int("base", d["base"], -1, 1 << 40)
         if base >= seq:
@@ -348,7 +350,7 @@ class Share(Message):
                 "tile_count": _int("tile_count", d["tile_count"], 0, 1 << 30),
                 "full_bytes": _int("full_bytes", d["full_bytes"], 0, 1 << 40)}
 
-    def origin(self):
+    def origin(self) -> int:
         return self.sender
 
 
@@ -366,7 +368,7 @@ class MapSnapshot(Message):
     tile_count: int
 
     @classmethod
-    def _check(cls, d):
+    def _check(cls, d: dict[str, Any]) -> dict[str, Any]:
         return {"t": _int("t", d["t"], 0, 1 << 40),
                 "robot": _int("robot", d["robot"], 0, MAX_ROBOTS - 1),
                 "keyframe": _bool("keyframe", d["keyframe"]), "pose": _pose("pose", d["pose"]),
@@ -374,7 +376,7 @@ class MapSnapshot(Message):
                 "tiles": _bytes("tiles", d["tiles"]),
                 "tile_count": _int("tile_count", d["tile_count"], 0, 1 << 30)}
 
-    def origin(self):
+    def origin(self) -> int:
         return self.robot
 
 
@@ -388,7 +390,7 @@ class Status(Message):
     counters: dict
 
     @classmethod
-    def _check(cls, d):
+    def _check(cls, d: dict[str, Any]) -> dict[str, Any]:
         c = d["counters"]
         if not isinstance(c, dict) or len(c) > 256:
             raise MessageError("shape", "counters must be a map of at most 256 entries")
@@ -399,7 +401,7 @@ class Status(Message):
         return {"t": _int("t", d["t"], 0, 1 << 40),
                 "robot": _int("robot", d["robot"], 0, MAX_ROBOTS - 1), "counters": out}
 
-    def origin(self):
+    def origin(self) -> int:
         return self.robot
 
 
@@ -458,7 +460,7 @@ class Truth(Message):
     starts: tuple[tuple[int, float, float, float], ...]  # (id, x, y, theta) in W
     links: tuple[tuple[int, int], ...]
 
-    def to_wire(self):
+    def to_wire(self) -> dict[str, Any]:
         return {"v": PROTOCOL_VERSION, "type": self.TYPE, "t": self.t,
                 "robots": [[r.robot, r.x, r.y, r.theta, r.alive, r.sector, r.collided]
                            for r in self.robots],
@@ -466,7 +468,7 @@ class Truth(Message):
                 "links": [list(link) for link in self.links]}
 
     @classmethod
-    def _check(cls, d):
+    def _check(cls, d: dict[str, Any]) -> dict[str, Any]:
         robots = [_robot_truth(i, r) for i, r in
                   enumerate(_list("robots", d["robots"], MAX_ROBOTS))]
         starts = [_start(i, s) for i, s in enumerate(_list("starts", d["starts"], MAX_ROBOTS))]
@@ -493,7 +495,7 @@ class Event(Message):
     text: str
 
     @classmethod
-    def _check(cls, d):
+    def _check(cls, d: dict[str, Any]) -> dict[str, Any]:
         return {"t": _int("t", d["t"], 0, 1 << 40), "kind": _str("kind", d["kind"], 64),
                 "robot": _int("robot", d["robot"], -1, MAX_ROBOTS - 1),
                 "source": _str("source", d["source"], 64), "reason": _str("reason", d["reason"], 128),
@@ -511,7 +513,7 @@ class RunInfo(Message):
     tick: int
 
     @classmethod
-    def _check(cls, d):
+    def _check(cls, d: dict[str, Any]) -> dict[str, Any]:
         if not isinstance(d["settings"], dict):
             raise MessageError("type", "settings must be a map")
         return {"run_id": _str("run_id", d["run_id"], 64), "settings": d["settings"],

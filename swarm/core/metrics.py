@@ -1,4 +1,4 @@
-"""Run metrics (DESIGN section 11): pure functions of map arrays, poses and ground truth.
+"""Run metrics (docs/design.md, the log): pure functions of map arrays, poses and ground truth.
 
 A robot's map layer arrives as a dense array in its own map frame M_k: `layer[iy, ix]`,
 square cells of `cell_size` [m], the lower-left corner of cell (0, 0) at `origin` (x0, y0)

@@ -1,6 +1,6 @@
 """One robot's decision step, with no I/O: (state, sense, shares) -> (state, cmd, shares).
 
-A tick has two phases (DESIGN section 7):
+A tick has two phases (docs/design.md, the tick):
 1. `on_sense(sense)`: update the occupancy and trace from the scan and return the shares
    the world's plan in the sense says are due (`share_to`: Algorithm 1's schedule, from
    iteration itbegin_threshold on, once every more than it_interval iterations per peer,
@@ -167,7 +167,7 @@ class RobotBrain:
         for sender in sorted(by_sender):
             link = self.links.setdefault(sender, share_codec.PeerLink())
             # one peer's decoded map at a time: the previous one is let go before the next
-            # decode (a whole map's arrays at 20 robots, a few MB of the agent's peak)
+            # decode (in a large swarm a whole map's arrays weigh on the agent's peak)
             chosen = decoded = tiles = None
             base_missing = False
             for share in by_sender[sender]:
@@ -264,8 +264,7 @@ class RobotBrain:
         return pickle.dumps(self._checkpoint_state(), protocol=pickle.HIGHEST_PROTOCOL)
 
     def checkpoint_into(self, f: BinaryIO) -> None:
-        """`checkpoint()` streamed into a file, without holding all its bytes at once
-        (measured at tick 600: 6 ms with the write, against 11 ms for `checkpoint()`)."""
+        """`checkpoint()` streamed into a file, without holding all its bytes at once."""
         pickle.dump(self._checkpoint_state(), f, protocol=pickle.HIGHEST_PROTOCOL)
 
     @classmethod

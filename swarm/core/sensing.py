@@ -1,6 +1,6 @@
 """Sensor models of the world server, as pure functions: rendezvous and odometry.
 
-Rendezvous (DESIGN section 3): when two alive robots are within the radio radius R_C,
+Rendezvous (docs/design.md, maps): when two alive robots are within the radio radius R_C,
 robot i gets the range d and the bearing b_ij of j in i's body frame, and j gets b_ji.
 Odometry: each robot's pose in its own map frame M_k (origin = its true start pose),
 exact with noise off, integrated from noisy increments with noise on.

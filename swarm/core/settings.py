@@ -17,7 +17,7 @@ class SettingsError(ValueError):
 
 
 def _s(default: Any, unit: str, doc: str, choices: tuple[str, ...] | None = None) -> Any:
-    meta = {"unit": unit, "doc": doc}
+    meta: dict[str, Any] = {"unit": unit, "doc": doc}
     if choices:
         meta["choices"] = choices
     return field(default=default, metadata=meta)

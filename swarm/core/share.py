@@ -1,7 +1,7 @@
 """Shares between two robots: quantised tiles, coded against what the peer already has.
 
 A share carries only the tiles whose version changed since the last share to that peer
-(DESIGN section 6), and each of those as the difference from the copy the peer holds
+(docs/design.md, map deltas), and each of those as the difference from the copy the peer holds
 (modular, on a quantised form), so a tile that changed a little costs almost nothing
 after zstd. The first share to a peer, and any share after the peer asked to resync,
 carries every tile in full.
@@ -24,6 +24,7 @@ from __future__ import annotations
 import functools
 from collections.abc import Callable
 from dataclasses import dataclass, field
+from typing import cast
 
 import numpy as np
 
@@ -168,12 +169,12 @@ def encode_share(robot: RobotMap, link: PeerLink, settings: Settings,
             continue
         q = quantise(layer, vals, settings.l_max)  # (n, tc, tc), all tiles at once
         refs = [None if full else link.ref_out.get((layer, tx, ty)) for tx, ty in keys]
-        have = [i for i, r in enumerate(refs) if r is not None]
+        known = [(i, r) for i, r in enumerate(refs) if r is not None]
+        have = [i for i, _ in known]
         diff: dict[int, np.ndarray | None] = {}  # tile index -> its diff (None: unchanged)
         if have:
-            ref_q = np.stack([_unpack(refs[i][0], layer, tc, packed)  # type: ignore[index]
-                              for i in have])
-            ref_t = [refs[i][1] for i in have]  # type: ignore[index]
+            ref_q = np.stack([_unpack(r[0], layer, tc, packed) for _, r in known])
+            ref_t = [r[1] for _, r in known]
             d = q[have] - aged_stack(layer, ref_q, ref_t, now, settings)  # modular
             changed = d.reshape(len(have), -1).any(axis=1)
             diff = {i: d[n] if changed[n] else None for n, i in enumerate(have)}
@@ -238,7 +239,7 @@ def _dequantised(keys: list[TileKey], qs: list[np.ndarray], settings: Settings) 
             vals = dequantise(layer, np.stack([qs[i] for i in idx]), settings.l_max)
             for n, i in enumerate(idx):
                 out[i] = Tile(layer, keys[i][1], keys[i][2], vals[n])
-    return out  # type: ignore[return-value]
+    return cast("list[Tile]", out)  # every index was filled: each key's layer is in QDTYPES
 
 
 def take_unmerged(link: PeerLink, map_time: int, settings: Settings) -> list[Tile]:

@@ -8,6 +8,8 @@ replay see exactly what the robot held. Every KEYFRAME_EVERY-th snapshot carries
 
 from __future__ import annotations
 
+from typing import cast
+
 import numpy as np
 
 from swarm.core.errors import MessageError
@@ -54,7 +56,7 @@ def decode_tiles(blob: bytes, tile_cells: int, cap: int) -> list[Tile]:
             raise MessageError("value", f"tile {idx[int(np.argmax(bad))]}: {why}")
         for n, i in enumerate(idx):
             out[i] = Tile(layer, body[i][1], body[i][2], vals[n])
-    return out  # type: ignore[return-value]  # every index was filled: each item has a layer
+    return cast("list[Tile]", out)  # every index was filled: each item has a layer
 
 
 def map_tiles(robot: RobotMap, since: dict[TileKey, int] | None = None,

@@ -2,7 +2,7 @@
 
 A world is a `width` x `height` rectangle in the world frame W (metres, origin at the
 lower-left corner, x right, y up) with interior wall segments, a start region and a grid
-of equal sectors (DESIGN section 10). Only the world server and the evaluator see it.
+of equal sectors (docs/design.md, maps). Only the world server and the evaluator see it.
 
 File format (every field is checked; a bad file raises `WorldError` naming the file, the
 field and the reason)::
@@ -347,7 +347,7 @@ class GroundTruth:
 
     @property
     def shape(self) -> tuple[int, int]:
-        return self.occupied.shape  # type: ignore[return-value]
+        return self.occupied.shape
 
     def cell_index(self, xy: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """(ix, iy, inside) of points (..., 2) in W; indices are 0 where not inside.

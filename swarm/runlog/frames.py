@@ -183,18 +183,20 @@ class _WorldView:
             self.labels.append(ax.text(x0 + 0.15, y0 + sh - 0.15, "", fontsize=6, ha="left",
                                        va="top", color="0.25"))
         draw_sector_grid(ax, world, color="0.75", linewidth=0.6)
-        ax.add_collection(LineCollection(world.all_walls.reshape(-1, 2, 2), colors="black",
-                                         linewidths=1.8))
-        self.links = ax.add_collection(LineCollection([], colors="tab:purple",
-                                                      linestyles=":", linewidths=1.2))
+        ax.add_collection(LineCollection(world.all_walls.reshape(-1, 2, 2),  # type: ignore[arg-type]  # matplotlib's stub wants a Sequence; an (N, 2, 2) array works
+                                         colors="black", linewidths=1.8))
+        self.links = LineCollection([], colors="tab:purple", linestyles=":", linewidths=1.2)
+        ax.add_collection(self.links)
         radius = max(tl.settings.robot_radius, 0.25)
-        self.paths, self.bodies, self.headings, self.names = {}, {}, {}, {}
+        self.paths, self.headings, self.names = {}, {}, {}
+        self.bodies: dict[int, Circle] = {}
         for k in tl.robots:
             colour = robot_color(k)[:3]
             (self.paths[k],) = ax.plot([], [], linewidth=0.8, color=colour, alpha=0.8)
-            self.bodies[k] = ax.add_patch(Circle((-10.0, -10.0), radius, facecolor=colour,
-                                                 edgecolor="black", linewidth=0.6,
-                                                 visible=False))
+            body = Circle((-10.0, -10.0), radius, facecolor=colour, edgecolor="black",
+                          linewidth=0.6, visible=False)
+            ax.add_patch(body)
+            self.bodies[k] = body
             (self.headings[k],) = ax.plot([], [], color="black", linewidth=1.0)
             self.names[k] = ax.text(0, 0, "", fontsize=7)
         ax.set_xlim(-0.5, world.width + 0.5)

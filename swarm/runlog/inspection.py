@@ -1,6 +1,6 @@
 """What a run was, read from its MCAP log alone: the `swarm inspect` report.
 
-The report has the summary's figures (DESIGN section 11, from `swarm.runlog.summary`) at its top
+The report has the summary's figures (docs/design.md, the log, from `swarm.runlog.summary`) at its top
 level, so its JSON form compares equal to the run's `summary.json` under
 `summary.comparable` once the `log` section is set aside; `log` says what the file holds:
 segments, settings, world, topics with message counts, and the run's events (joins,

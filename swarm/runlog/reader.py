@@ -43,7 +43,7 @@ _READ_ERRORS = (McapError, ValueError, EOFError, struct.error, zstandard.ZstdErr
 
 
 if getattr(_mcap_writer, "zstandard", None) is zstandard:  # an mcap that compresses so
-    _mcap_writer.zstandard = _ChunkZstd()  # type: ignore[attr-defined]
+    _mcap_writer.zstandard = _ChunkZstd()  # type: ignore[assignment]  # stands in for mcap's zstandard module
 
 
 def _base_path(path_or_dir: str | os.PathLike[str]) -> Path:

@@ -50,7 +50,7 @@ def render_world(
         ax.text(sx0 + 0.15, sy0 + 0.15, str(i), fontsize=7, color="0.45", ha="left", va="bottom")
 
     segs = world.all_walls.reshape(-1, 2, 2)
-    ax.add_collection(LineCollection(segs, colors="black", linewidths=2.0))
+    ax.add_collection(LineCollection(segs, colors="black", linewidths=2.0))  # type: ignore[arg-type]  # matplotlib's stub wants a Sequence; an (N, 2, 2) array works
 
     for robot_id, traj in (trajectories or {}).items():
         pts = np.asarray(traj, dtype=np.float64).reshape(-1, 2)
@@ -110,8 +110,8 @@ def render_run(run_path: str | Path, path: str | Path, max_robots: int = 10) -> 
     gs = fig.add_gridspec(1 + max(n, 1), 2, height_ratios=[1.4] + [1.0] * max(n, 1))
     ax = fig.add_subplot(gs[0, :])
     world = data.world
-    ax.add_collection(LineCollection(world.all_walls.reshape(-1, 2, 2), colors="black",
-                                     linewidths=1.8))
+    ax.add_collection(LineCollection(world.all_walls.reshape(-1, 2, 2),  # type: ignore[arg-type]  # matplotlib's stub wants a Sequence; an (N, 2, 2) array works
+                                     colors="black", linewidths=1.8))
     draw_sector_grid(ax, world, color="0.75", linewidth=0.6)
     for k, traj in sorted(data.trajectories.items()):
         pts = np.asarray(traj).reshape(-1, 2)

@@ -1,4 +1,4 @@
-"""A run's figures (DESIGN section 11), computed from its MCAP log alone.
+"""A run's figures (docs/design.md, the log), computed from its MCAP log alone.
 
 Everything here reads the raw wire channels (`/zenoh/...`): the world's truth, each robot's
 map snapshots (rebuilt tile by tile, exactly as published), its status counters and the
@@ -141,8 +141,8 @@ def _truth(data: RunData, msg: Truth) -> None:
 @dataclass
 class TraceSectors:
     """The sectors each trace tile of one robot's map touches, kept from snapshot to
-    snapshot: a snapshot changes a few tiles, and recomputing the whole layer at each was
-    half of a summary's time. The points come from `metrics.cell_centres`, counted from
+    snapshot: a snapshot changes a few tiles, so recomputing the whole layer at each would
+    be wasted work. The points come from `metrics.cell_centres`, counted from
     the layer box's corner as `metrics.explored_sectors` does on `TileMap.dense`, so the
     figures are the same to the bit; a box whose corner moved recomputes every tile."""
 

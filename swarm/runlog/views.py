@@ -50,7 +50,7 @@ WORLD_FRAME = "world"
 RGBA = tuple[float, float, float, float]
 
 # numpy dtype <-> PackedElementField.NumericType, for the grid layers we log.
-_NUMERIC_TYPE: dict[np.dtype, int] = {
+_NUMERIC_TYPE: dict[np.dtype, PackedElementField.NumericType.ValueType] = {
     np.dtype(np.uint8): PackedElementField.UINT8,
     np.dtype(np.int8): PackedElementField.INT8,
     np.dtype("<f4"): PackedElementField.FLOAT32,

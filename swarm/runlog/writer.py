@@ -73,9 +73,8 @@ def decode_metadata(values: Mapping[str, str]) -> dict[str, Any]:
 class _ChunkZstd:
     """`mcap.writer` compresses a chunk with `zstandard.compress(data)`, zstd's default
     level 3, and has no option for the level; this stands in for the `zstandard` module
-    there so that chunks are compressed at `CHUNK_ZSTD_LEVEL`. On the chunks of a 5-robot
-    run (mostly float32 pheromone grids), level 1 compressed 1.75x faster than level 3 for
-    3 % more bytes; the recorder spent a fifth of its CPU in chunk compression."""
+    there so that chunks are compressed at `CHUNK_ZSTD_LEVEL`: chunk compression is a
+    large part of the recorder's CPU, and a lower level costs only a few more bytes."""
 
     def __getattr__(self, name: str) -> Any:
         return getattr(zstandard, name)
@@ -89,7 +88,7 @@ class RunWriter:
     """Writes one MCAP segment of a run: chunked, zstd, flushed on a wall-clock interval.
 
     Use as a context manager or call `close()` in `finally`; a signal handler should only
-    set a flag for the loop to see, never exit mid-write (NOTES-mcap: 1 file in 5 corrupt).
+    set a flag for the loop to see, never exit mid-write (that leaves a corrupt file).
     """
 
     def __init__(
@@ -261,5 +260,6 @@ class RunWriter:
         )
         self.counts[topic] += 1
         if new_channel:
-            # Schemas and channels live inside chunks: get them on disk at once (NOTES-mcap).
+            # Schemas and channels live inside chunks: get them on disk at once, so that a
+            # killed writer's file still says how to read its messages.
             self.flush()

@@ -27,7 +27,7 @@ def write_atomic(path: Path, data: bytes, *, fsync: bool = True) -> None:
 def open_atomic(path: Path) -> Iterator[BinaryIO]:
     """A file to stream into that replaces `path` only when the block ends without an
     error (no fsync: survives a killed process, not a power cut). Streaming spares the
-    whole-file bytes object that `write_atomic` needs (10 MB for an agent's checkpoint)."""
+    whole-file bytes object that `write_atomic` needs (large for an agent's checkpoint)."""
     path = Path(path)
     tmp = path.with_suffix(path.suffix + ".tmp")
     try:
@@ -47,8 +47,7 @@ class SlotFile:
     leaves the other slot, one write older, intact, and `read` returns the newest slot
     whose checksum holds. Like `write_atomic(fsync=False)` this survives a killed process
     (the page cache keeps what was written), not a power cut; unlike it, a write costs no
-    open, rename or directory update (300 us each on this machine's ext4, several times
-    that under load, against a few us).
+    open, rename or directory update, each far dearer than the pwrite itself.
 
     A payload larger than the slots re-lays the file (atomically) with bigger ones.
     """

@@ -38,8 +38,8 @@ def find_agents(run_id: str) -> dict[int, AgentProcess]:
         if not entry.name.isdigit():
             continue
         try:
-            argv = (entry / "cmdline").read_bytes().split(b"\0")
-            argv = [a.decode() for a in argv if a]
+            raw = (entry / "cmdline").read_bytes().split(b"\0")
+            argv = [a.decode() for a in raw if a]
             if "agent" not in argv or "--run-id" not in argv:
                 continue
             if argv[argv.index("--run-id") + 1] != run_id or "--id" not in argv:

@@ -28,7 +28,7 @@ def bomb() -> bytes:
     return zstandard.ZstdCompressor(level=3).compress(bytes(200 * 1024 * 1024))
 
 
-def _pack(d: dict) -> bytes:
+def _pack(d: object) -> bytes:
     return msgpack.packb(d, use_bin_type=True)
 
 

@@ -1,4 +1,4 @@
-"""Zenoh key expressions of a run (DESIGN section 8), all under `swarm/<run_id>/`."""
+"""Zenoh key expressions of a run (docs/design.md, key expressions), all under `swarm/<run_id>/`."""
 
 from __future__ import annotations
 
@@ -71,7 +71,7 @@ class Keys:
 
     # the recorder's receipt of the world's last event: the world holds its session open
     # until this token shows (or a short timeout), since closing a session can drop the
-    # messages still on their way (seen once in 281 runs: the last truth and `end` lost)
+    # messages still on their way (the last truth and `end`)
     RECORDER_ENDED = "recorder/end"
 
     @staticmethod

@@ -34,7 +34,7 @@ def new_run_id(settings: Settings) -> str:
 
 FAULT_ACTIONS = ("kill", "restart", "freeze")
 # The recorder is not on the lock-step's critical path: at a lower priority it uses the
-# cores' idle time and catches up from its queue (measured: see README, Speed).
+# cores' idle time and catches up from its queue, instead of slowing the clock.
 RECORDER_NICE = 10
 RECORDER_START_S = 30  # [s] for the recorder to listen (the world holds tick 0 until then)
 
@@ -117,15 +117,15 @@ class Launch:
     profile: str | None = None  # deploy profile (local, lan, secure): a config per role
     certs: Path | None = None  # deploy/make-certs.sh output, for the secure profile
     overwrite: bool = False  # replace an earlier run found in `out`
-    draw_maps: bool = True  # OUT/maps.png (2.2 s of CPU at 5 robots; experiments skip it)
+    draw_maps: bool = True  # OUT/maps.png (costly to draw; experiments skip it)
     views: bool = True  # the log's Foxglove topics (experiments log the wire channels only)
     # the world's (every tick) and agents' (every 50 ticks) checkpoints, from which a
     # restarted process resumes; a run with planned restarts always has them. Experiments
-    # go without: an agent's is 7 MB at 5 robots, 9 % of its CPU, and never read there
+    # go without: they cost the agents CPU and are never read there
     checkpoints: bool = True
     # a `swarm.runtime.zygote.Zygote` to fork the children from, instead of a fresh interpreter
-    # each (`swarm experiment` shares one among its trials: 0.15-0.25 s of CPU less per
-    # process); None: `python -m swarm ...`, which `swarm bench` and `swarm chaos` expect
+    # each (`swarm experiment` shares one among its trials: less CPU per process); None:
+    # `python -m swarm ...`, which `swarm bench` and `swarm chaos` expect
     zygote: Any = None
 
 
@@ -471,7 +471,7 @@ def run(settings: Settings, launch: Launch) -> tuple[int, dict[str, Any] | None]
     code = 1
     try:
         launcher.start()
-        # the summary's modules (scipy among them: 0.4 s) load while the run goes, not
+        # the summary's modules (scipy among them) load while the run goes, not
         # before its processes start; what `progress` imports is loaded here first, so
         # the two threads never wait on each other's half-imported modules
         import tqdm  # noqa: F401

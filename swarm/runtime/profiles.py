@@ -96,7 +96,7 @@ def _rule(rid: str, messages: Sequence[str], flows: Sequence[str],
 
 
 def role_rules(role: str) -> list[dict[str, Any]]:
-    """What one role may do through the router (DESIGN section 8), in any run.
+    """What one role may do through the router (docs/design.md, key expressions), in any run.
 
     Ingress is what the role sends to the router, egress what the router forwards to it.
     Keys are `swarm/*/...`, so one router config serves every run id.

@@ -1,4 +1,4 @@
-"""The recorder process: every message of a run into one MCAP file (DESIGN section 9).
+"""The recorder process: every message of a run into one MCAP file (docs/design.md, the log).
 
 Raw wire messages go byte for byte to `/zenoh/<key>` (msgpack, schema `swarm.<Type>`);
 decoded ones also become Foxglove messages: `/tf`, `/robot_<k>/scan`, the three map grids
@@ -132,7 +132,7 @@ class Recorder:
         if isinstance(msg, RunInfo):
             if self.settings is None and msg.run_id == self.keys.run_id:
                 self.set_info(msg)  # the world's put at start (or a late query's answer)
-            t = msg.tick
+            t: int | None = msg.tick
         else:
             t = getattr(msg, "t", None)
         if t is None:

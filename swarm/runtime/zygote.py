@@ -1,15 +1,15 @@
 """A zygote: one interpreter with the run's modules loaded, forked for each child process.
 
-Starting a child as a fresh interpreter (`python -m swarm agent ...`) costs 0.15-0.25 s of
-CPU before it does anything, nearly all of it importing numpy, Zenoh's bindings, click and
-our own modules. An experiment starts about 1800 such processes. A zygote imports them
-once and forks a child for each request: the child is an ordinary OS process in its own
-session, with its own log file, environment and arguments, which then runs the same
-`swarm` command line as `python -m swarm` would.
+Starting a child as a fresh interpreter (`python -m swarm agent ...`) costs CPU before it
+does anything, nearly all of it importing numpy, Zenoh's bindings, click and our own
+modules, and an experiment starts many such processes. A zygote imports them once and
+forks a child for each request: the child is an ordinary OS process in its own session,
+with its own log file, environment and arguments, which then runs the same `swarm`
+command line as `python -m swarm` would.
 
 The zygote never opens a Zenoh session, starts no thread and forks only while it has
 exactly one thread (it checks, and refuses otherwise), so each child opens Zenoh for the
-first time, as a fresh interpreter does (DESIGN: never a fork after Zenoh is open).
+first time, as a fresh interpreter does (docs/design.md: never a fork after Zenoh is open).
 
 The zygote reaps its children and reports each exit status to its client, the launcher;
 `ZygoteProcess` gives the launcher the part of `subprocess.Popen` it uses (`pid`, `poll`,
@@ -403,8 +403,8 @@ def _exit(code: int) -> None:
 def main(argv: list[str]) -> None:
     conn = Connection(int(argv[0]))
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # the launcher stops us by closing conn
-    # as `swarm agent` does: hashlib without OpenSSL's libcrypto (3.3 MB in each child)
-    sys.modules.setdefault("_hashlib", None)  # type: ignore[assignment]
+    # as `swarm agent` does: hashlib without OpenSSL's libcrypto (resident in each child)
+    sys.modules.setdefault("_hashlib", None)  # type: ignore[arg-type]  # typeshed omits None, which blocks the import
     import gc
     import importlib
 

@@ -259,7 +259,7 @@ def system_run(robots: int, iterations: int, out: Path, *, seed: int = 0,
     world = procs.of("world")
     # CPU over the ticks the clock saw: between the first and the last `world/truth`
     span = (clock.last[0] - clock.first[0]) if clock.first and clock.last else 0
-    t0, t1 = (clock.first[1], clock.last[1]) if span else (0.0, 0.0)
+    t0, t1 = (clock.first[1], clock.last[1]) if span and clock.first and clock.last else (0.0, 0.0)
 
     def cpu_ms(ps: list[ProcSample]) -> float | None:
         """CPU [ms] per tick of the processes `ps`, together, over the clock's span."""

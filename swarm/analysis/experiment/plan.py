@@ -76,8 +76,7 @@ class Trial:
 
 def run_settings(s: Settings) -> Settings:
     """The settings a trial's run needs. A lone robot has nobody to merge with, so it never
-    reads `integration`: with one robot, integration on and off are one run (the same
-    figures to the last digit, which sessions 2-6 measured on all 20 such pairs)."""
+    reads `integration`: with one robot, integration on and off are one run."""
     return s.replace(integration=False) if s.robots == 1 else s
 
 

@@ -81,7 +81,7 @@ def run_experiment(suite: str, *, scale: Scale = Scale(), world: str | None = No
     base = base_settings(scale.iterations, overrides)
     if not views and "snapshot_layers" not in map(override_key, overrides):
         # between keyframes the snapshots carry the trace only, which is what the tables
-        # and curves read (the final maps come whole): the same figures for 10 % less CPU
+        # and curves read (the final maps come whole): the same figures for less CPU
         base = base.replace(snapshot_layers="trace")
     trials = plan(suite, scale, base, world)
     out = Path(out) if out is not None else Path("runs") / f"experiment-{suite}"
@@ -117,7 +117,7 @@ def run_experiment(suite: str, *, scale: Scale = Scale(), world: str | None = No
     ran = [o for o in outcomes.values() if not o.reused]
     walls = [o.wall_s for o in ran if o.wall_s is not None and o.status == "ok"]
     failed = sorted(o.run_dir.name for o in outcomes.values() if o.status != "ok")
-    meta = {
+    meta: dict[str, Any] = {
         "suite": suite, "suites": list(names), "started": when,
         "command": command_line(suite, scale, world, overrides, jobs, out),
         "scale": {k: (list(v) if isinstance(v, tuple) else v)

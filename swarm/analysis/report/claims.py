@@ -92,7 +92,8 @@ def claim_strategy(st: dict[str, Any]) -> tuple[bool | None, str]:
 
 
 def claim_integration(it: dict[str, Any], strategy: str) -> tuple[bool | None, str]:
-    parts, oks = [], []
+    parts: list[str] = []
+    oks: list[bool | None] = []
     for n in it["counts"]:
         if n < 2:
             continue
@@ -115,7 +116,8 @@ def claim_integration(it: dict[str, Any], strategy: str) -> tuple[bool | None, s
 
 
 def claim_growth(it: dict[str, Any]) -> tuple[bool | None, str]:
-    parts, oks = [], []
+    parts: list[str] = []
+    oks: list[bool | None] = []
     for st in ("ias-ss", "uniform"):
         tr = it["trend"][st]["yes"]
         means = tr["means"]

@@ -6,6 +6,7 @@ that they can gossip-connect to each other.
 
 from __future__ import annotations
 
+import ipaddress
 import json
 import socket
 from collections.abc import Iterable, Sequence
@@ -37,6 +38,44 @@ def _split_endpoint(endpoint: str) -> tuple[str, str, str]:
 def _split_host_port(address: str) -> tuple[str, str]:
     host, _, port = address.rpartition(":")
     return host, port
+
+
+LAN_LISTEN = "tcp/0.0.0.0:0"  # the `lan` profile's listen endpoint: every interface
+_SECURED = ("tls", "quic")  # protocols that need certificates from a config file
+
+
+def is_loopback(endpoint: str) -> bool:
+    """Whether an endpoint's host is this machine (127.0.0.0/8, ::1 or localhost)."""
+    proto, address, _ = _split_endpoint(endpoint)
+    if proto not in _PORTED_PROTOCOLS:
+        return True  # unix sockets and the like never leave the host
+    host = _split_host_port(address)[0].strip("[]").lower()
+    if host == "localhost":
+        return True
+    try:
+        return ipaddress.ip_address(host).is_loopback
+    except ValueError:
+        return False  # a host name other than localhost: another machine
+
+
+def remote_listen(connect: Sequence[str], config_file: str | None) -> str | None:
+    """The listen endpoint a peer needs when it dials a router on another host without a
+    config file: the `lan` profile's, since the default listens on loopback only and peers
+    on other hosts could not reach it. None when the default fits.
+
+    Raises:
+        TransportError: for a TLS or QUIC router with no config file (certificates needed).
+    """
+    if config_file is not None:
+        return None
+    remote = [ep for ep in connect if not is_loopback(ep)]
+    for ep in remote:
+        if _split_endpoint(ep)[0] in _SECURED:
+            raise TransportError(
+                f"--connect {ep}: a {_split_endpoint(ep)[0]} router needs certificates; pass "
+                "--zenoh-config with this role's file of the secure profile "
+                "(`swarm deploy profile secure ROLE --certs DIR`)")
+    return LAN_LISTEN if remote else None
 
 
 def _check_endpoints(key: str, endpoints: Any) -> list[str]:
@@ -101,8 +140,8 @@ def zenoh_config(
             does not set them, listens on `tcp/127.0.0.1:0` so that peers gossip-connect.
         config_file: a Zenoh JSON5 config read first.
         shared_memory: same-host shared memory for large payloads. None: off unless the
-            file turns it on. Measured here (10 robots, 400 ticks): with it on, each agent
-            maps the shared pool and peaks at 301 MB RSS (91 MB anonymous) instead of 98 MB.
+            file turns it on, since each agent then maps the whole shared pool (its RSS
+            grows several times over).
         lease_ms: link lease [ms]; a frozen peer is declared dead after it.
         connect_timeout_ms: how long `open` waits for the connect endpoints; 0 fails at
             once, -1 waits for the router.
@@ -131,8 +170,8 @@ def zenoh_config(
         _insert(conf, "listen/endpoints", [PEER_DEFAULT_LISTEN])
     _insert(conf, "scouting/multicast/enabled", False)
     if mode == "router" and not (config_file is not None and _file_sets(config_file, "delay")):
-        # zenoh spends `scouting/delay` (500 ms) in `open` looking for peers; with multicast
-        # off a router has nobody to find, and every `swarm run` waited for it
+        # zenoh spends `scouting/delay` in `open` looking for peers; with multicast off a
+        # router has nobody to find, and waiting only delays every run's start
         _insert(conf, "scouting/delay", 0)
     if shared_memory is None:
         shared_memory = bool(_get(conf, "transport/shared_memory/enabled")) \

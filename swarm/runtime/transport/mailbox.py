@@ -28,11 +28,10 @@ class Mailbox:
 
     The first key expression feeds a zenoh FIFO channel that the reader blocks on inside
     zenoh (`get`), so a message reaches the main thread without passing through another
-    Python thread: per message that is about a third less CPU than a callback thread that
-    hands it over (measured in `swarm bench`'s round trip, and on whole runs). Further key
-    expressions (the agent's shares) go through a callback that queues the message and
-    wakes the reader. What the loop sees depends only on what arrived, in arrival order
-    per key expression.
+    Python thread, which costs less CPU per message than a callback thread that hands it
+    over. Further key expressions (the agent's shares) go through a callback that queues
+    the message and wakes the reader. What the loop sees depends only on what arrived, in
+    arrival order per key expression.
 
     `get(timeout)` must return when nothing came: a waker thread, polling a few times per
     timeout, puts a wake-up on a key the expression matches, for this session only
@@ -157,7 +156,8 @@ class Mailbox:
 
     def close(self) -> None:
         self._closed = True
-        for sub in [self._sub, *self._others]:
+        subs: list[zenoh.Subscriber[Any]] = [self._sub, *self._others]
+        for sub in subs:
             try:
                 sub.undeclare()
             except Exception:  # the session may be closing

@@ -94,7 +94,7 @@ def put(session: zenoh.Session, key: str, payload: bytes) -> None:
 class Publishers:
     """Declared publishers (as `publisher`), one per key, made on first use: for the keys
     a process puts on every tick. A declared publisher's put skips resolving the key
-    each time (1 kB on loopback: 5.8 -> 2.9 us per put)."""
+    each time, a good part of a small put's cost."""
 
     def __init__(self, session: zenoh.Session) -> None:
         self.z = session
