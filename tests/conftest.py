@@ -39,3 +39,23 @@ def swarm_run(tmp_path_factory):
         return cache[args]
 
     return go
+
+
+# -- markers ------------------------------------------------------------------------------
+
+KINDS = ("unit", "sim", "proc", "net")  # pyproject.toml: what a test needs to run
+
+
+def pytest_collection_modifyitems(config, items):
+    """Every test says what it needs with exactly one of KINDS, its own or its module's
+    (`-m unit` must select only the pure tests, `-m "not net"` every test off the network):
+    a test with none, or with two (a module's `pytestmark` and a decorator of another
+    kind), stops the session, naming it."""
+    wrong = []
+    for item in items:
+        kinds = sorted({m.name for m in item.iter_markers() if m.name in KINDS})
+        if len(kinds) != 1:
+            wrong.append(f"{item.nodeid}: {', '.join(kinds) or 'no kind marker'}")
+    if wrong:
+        raise pytest.UsageError("each test needs exactly one of the markers "
+                                f"{', '.join(KINDS)}:\n  " + "\n  ".join(wrong))

@@ -1,5 +1,9 @@
-"""Import boundaries (DESIGN section 2): the pure core loads no zenoh, pymunk or click, and a
-robot agent never loads pymunk. Checked in a fresh interpreter, like click's test_imports."""
+"""Import boundaries (docs/design.md, processes), checked in a fresh interpreter each, like
+click's test_imports: the pure core (every module of `swarm.core`) loads nothing of the
+other subpackages nor zenoh, pymunk or click; the log (`swarm.runlog`) loads no zenoh,
+pymunk or click either; `import swarm` alone loads no subpackage and none of their
+dependencies; a robot agent never loads pymunk. The controls show that the probe does see
+a forbidden import when there is one."""
 
 from __future__ import annotations
 
@@ -9,35 +13,120 @@ import sys
 
 import pytest
 
-pytestmark = pytest.mark.unit
+pytestmark = pytest.mark.proc
 
-CORE = ("swarm", "swarm.core.maps", "swarm.core.ias", "swarm.core.integration", "swarm.core.codec",
-        "swarm.core.messages", "swarm.core.metrics", "swarm.core.robot", "swarm.runlog.summary", "swarm.core.world")
+# the process-side dependencies that the pure layers must never pull in
+PROCESS_LIBS = ("zenoh", "pymunk", "click")
+# every package of the project that is not the pure core
+NOT_CORE = ("swarm.runlog", "swarm.runtime", "swarm.analysis", "swarm.cli", "world_server",
+            "robot_agent")
+# what the subpackages need, which a bare `import swarm` (its version) must not cost
+HEAVY = ("numpy", "scipy", "msgpack", "zstandard", "mcap", "matplotlib", "PIL", "zenoh",
+         "pymunk", "click", "tqdm", "google.protobuf")
 
 PROBE = """
-import json, sys
-{imports}
-roots = {{name.split(".")[0] for name in sys.modules}}
-print(json.dumps(sorted(roots)))
+import importlib, json, pkgutil, sys
+walked = []
+for name in {packages!r}:  # every module of these packages, subpackages too
+    pkg = importlib.import_module(name)
+    walked.append(name)
+    for info in pkgutil.walk_packages(pkg.__path__, name + "."):
+        importlib.import_module(info.name)
+        walked.append(info.name)
+for name in {modules!r}:
+    importlib.import_module(name)
+print(json.dumps({{"walked": walked, "loaded": sorted(sys.modules)}}))
 """
 
 
-def loaded_roots(*modules: str) -> set[str]:
-    code = PROBE.format(imports="\n".join(f"import {m}" for m in modules))
+def probe(packages: tuple[str, ...] = (), modules: tuple[str, ...] = ()) -> tuple[list[str],
+                                                                                  set[str]]:
+    """(the modules walked, every module then in sys.modules) of a fresh interpreter that
+    imported every module of `packages` and the `modules`."""
+    code = PROBE.format(packages=list(packages), modules=list(modules))
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
-                         timeout=60, check=True)
-    return set(json.loads(out.stdout))
+                         timeout=120)
+    assert out.returncode == 0, out.stderr[-2000:]
+    data = json.loads(out.stdout)
+    return data["walked"], set(data["loaded"])
+
+
+def loaded_roots(*modules: str) -> set[str]:
+    """Top-level names in sys.modules after importing `modules` in a fresh interpreter."""
+    return {name.split(".")[0] for name in probe(modules=modules)[1]}
+
+
+def loaded_under(loaded: set[str], package: str) -> list[str]:
+    """The loaded modules that are `package` or inside it."""
+    return sorted(m for m in loaded if m == package or m.startswith(package + "."))
 
 
 @pytest.fixture(scope="module")
-def core_roots() -> set[str]:
-    return loaded_roots(*CORE)
+def core() -> tuple[list[str], set[str]]:
+    return probe(packages=("swarm.core",))
 
 
-@pytest.mark.parametrize("forbidden", ["zenoh", "pymunk", "click"])
-def test_core_loads_no_process_libraries(core_roots, forbidden):
-    assert "swarm" in core_roots and "numpy" in core_roots  # the probe did import the core
-    assert forbidden not in core_roots
+@pytest.fixture(scope="module")
+def runlog() -> tuple[list[str], set[str]]:
+    return probe(packages=("swarm.runlog",))
+
+
+def test_the_walk_imports_every_module_of_the_core(core):
+    walked, loaded = core
+    for name in ("swarm.core.geometry", "swarm.core.sensing", "swarm.core.robot",
+                 "swarm.core.tiles", "swarm.core.world", "swarm.core.kernels"):
+        assert name in walked and name in loaded
+    assert len(walked) >= 18, walked
+
+
+@pytest.mark.parametrize("package", NOT_CORE)
+def test_the_core_loads_no_other_subpackage(core, package):
+    _, loaded = core
+    assert loaded_under(loaded, package) == []
+
+
+@pytest.mark.parametrize("forbidden", [*PROCESS_LIBS, "matplotlib"])
+def test_the_core_loads_no_process_libraries(core, forbidden):
+    _, loaded = core
+    assert "numpy" in loaded  # the probe did import the core
+    assert loaded_under(loaded, forbidden) == []
+
+
+def test_the_walk_imports_every_module_of_the_log(runlog):
+    walked, loaded = runlog
+    for name in ("swarm.runlog.writer", "swarm.runlog.reader", "swarm.runlog.views",
+                 "swarm.runlog.replay", "swarm.runlog.inspection", "swarm.runlog.render",
+                 "swarm.runlog.frames", "swarm.runlog.summary"):
+        assert name in walked and name in loaded
+
+
+@pytest.mark.parametrize("forbidden", [*PROCESS_LIBS, "matplotlib"])
+def test_the_log_loads_no_process_libraries(runlog, forbidden):
+    """matplotlib too: `swarm.runlog.render` imports it only when it draws."""
+    _, loaded = runlog
+    assert "mcap" in loaded  # the probe did import the log
+    assert loaded_under(loaded, forbidden) == []
+
+
+@pytest.mark.parametrize("package", ["swarm.runtime", "swarm.analysis", "swarm.cli",
+                                     "world_server", "robot_agent"])
+def test_the_log_loads_no_process_layer(runlog, package):
+    _, loaded = runlog
+    assert loaded_under(loaded, package) == []
+
+
+def test_republishing_a_log_loads_no_process_libraries_until_it_runs():
+    roots = loaded_roots("swarm.runtime.republish")
+    assert "swarm" in roots and "mcap" in roots
+    assert not {*PROCESS_LIBS, "matplotlib"} & roots
+
+
+def test_import_swarm_alone_loads_no_subpackage_and_no_dependency():
+    _, loaded = probe(modules=("swarm",))
+    assert "swarm" in loaded
+    assert [m for m in loaded if m.startswith("swarm.")] == []
+    for name in HEAVY:
+        assert loaded_under(loaded, name) == [], name
 
 
 def test_robot_agent_loads_no_physics():
@@ -48,5 +137,10 @@ def test_robot_agent_loads_no_physics():
 
 
 def test_the_probe_sees_a_forbidden_import():
-    """Control: importing the world server does load pymunk."""
+    """Controls: the world server does load pymunk, the command line click; a walk of the
+    process layer reaches its subpackages' modules and sees zenoh and the log loaded."""
     assert "pymunk" in loaded_roots("world_server.sim")
+    assert "click" in loaded_roots("swarm.cli")
+    walked, loaded = probe(packages=("swarm.runtime",))
+    assert "swarm.runtime.transport.session" in walked  # a subpackage's module
+    assert loaded_under(loaded, "zenoh") and loaded_under(loaded, "swarm.runlog")

@@ -9,7 +9,7 @@ _RUN_ID = re.compile(r"^[A-Za-z0-9_\-]{1,64}$")
 
 def check_run_id(run_id: str) -> str:
     """A run id is 1-64 letters, digits, '-' or '_' (it becomes a key chunk)."""
-    if not _RUN_ID.match(run_id or ""):
+    if not _RUN_ID.fullmatch(run_id or ""):
         raise ValueError(f"run id {run_id!r}: use 1-64 letters, digits, '-' or '_'")
     return run_id
 

@@ -40,7 +40,7 @@ from swarm.core.world import World, parse_world
 from swarm.runlog import views as foxglove
 from swarm.runlog.reader import BrokenLogError, check_segment, next_segment_path, segment_paths
 from swarm.runlog.recover import RecoveryReport, recover
-from swarm.runlog.writer import RunWriter
+from swarm.runlog.writer import RUN_METADATA, RunWriter
 from swarm.runtime.atomic import write_atomic
 from swarm.runtime.keys import Keys
 
@@ -238,7 +238,9 @@ def derive_views(source: Path, out: Path) -> int:
     from swarm.runlog.reader import open_run
 
     run = open_run(source)
-    meta = run.metadata()
+    # a recorder that never heard the world writes no `run` metadata: the missing info below
+    # is then what to report
+    meta = run.metadata() if RUN_METADATA in run.metadata_names() else {}
     keys = Keys(str(meta.get("run_id", "derived")))
     out = Path(out)
     out.parent.mkdir(parents=True, exist_ok=True)

@@ -13,10 +13,9 @@ from swarm.core.geometry import Pose2D
 from swarm.core.integration import assemble, warp
 from swarm.core.maps import RobotMap, beam_angles
 from swarm.core.settings import Settings
+from swarm.core.tiles import Tile
 from swarm.core.world import load_world, ray_cast
 from tests import reference_impl as ref
-
-pytestmark = pytest.mark.unit
 
 
 def _scans(n: int, seed: int, s: Settings | None = None):
@@ -46,6 +45,7 @@ def _same_grid(a, b, exact: bool = True) -> None:
     np.testing.assert_allclose(a.pending, b.pending, rtol=1e-6, atol=1e-9)
 
 
+@pytest.mark.unit
 def test_scan_update_matches_the_numpy_form_bit_for_bit():
     s = Settings()
     angles = beam_angles(s)
@@ -57,6 +57,7 @@ def test_scan_update_matches_the_numpy_form_bit_for_bit():
     assert np.count_nonzero(fast.occupancy.grid.data) > 10_000  # the walk mapped a lot
 
 
+@pytest.mark.unit
 @pytest.mark.parametrize("fov, beams", [(180.0, 181), (270.0, 271), (90.0, 46), (360.0, 360)])
 def test_deposit_matches_the_numpy_form(fov, beams):
     """Same cells, same tile versions; values to the last bits of exp. The kernel finds
@@ -77,6 +78,7 @@ def test_deposit_matches_the_numpy_form(fov, beams):
     assert np.count_nonzero(fast.pheromone.grid.data == s.obstacle_tau) > 100
 
 
+@pytest.mark.unit
 def test_pheromone_reads_match_the_numpy_form():
     s = Settings()
     angles = beam_angles(s)
@@ -92,6 +94,7 @@ def test_pheromone_reads_match_the_numpy_form():
     assert m.pheromone.value_at(ix, iy, 40).shape == (40, 3)
 
 
+@pytest.mark.unit
 def test_warp_matches_the_numpy_form_bit_for_bit():
     s = Settings()
     angles = beam_angles(s)
@@ -99,7 +102,7 @@ def test_warp_matches_the_numpy_form_bit_for_bit():
     for _, pose, ranges in _scans(20, seed=4):
         peer.occupancy.update_from_scan(pose, ranges, angles)
     g = peer.occupancy.grid
-    tiles = [(tx, ty, g.tile(tx, ty)) for tx, ty, _ in g.tiles()]
+    tiles = [Tile("occupancy", tx, ty, g.tile(tx, ty)) for tx, ty, _ in g.tiles()]
     layer = assemble(tiles, s.tile_cells, 0.0, np.dtype(np.float32))
     for tf in (Pose2D(0.0, 0.0, 0.0), Pose2D(-3.7, 2.2, 2.1), Pose2D(10.05, -4.4, -0.77)):
         a = warp(mine.occupancy.grid, layer, tf)
@@ -110,6 +113,7 @@ def test_warp_matches_the_numpy_form_bit_for_bit():
         assert a[3].sum() > 1000
 
 
+@pytest.mark.unit
 def test_interval_sampling_matches_the_numpy_form():
     from swarm.core.ias import sample_pheromone, sample_points
 
@@ -131,6 +135,7 @@ def _grid_state(g) -> tuple:
             g.pending.copy())
 
 
+@pytest.mark.sim
 @pytest.mark.parametrize("fusion", ["average", "max"])
 def test_merge_matches_the_numpy_form(fusion):
     """Two robots' maps of a walk through rooms1, merged under a few transforms: the
@@ -162,6 +167,7 @@ def test_merge_matches_the_numpy_form(fusion):
         np.testing.assert_array_equal(fast.pheromone.stamp.data, slow.pheromone.stamp.data)
 
 
+@pytest.mark.unit
 def test_ray_cast_matches_the_numpy_form_on_random_scenes():
     rng = np.random.default_rng(5)
     world = load_world("rooms2")
@@ -177,6 +183,7 @@ def test_ray_cast_matches_the_numpy_form_on_random_scenes():
                                           ref.ray_cast(walls, o, a, 8.0, c))
 
 
+@pytest.mark.unit
 @pytest.mark.parametrize("dtype", [np.float32, np.float64])
 def test_tile_versions_match_the_numpy_form(dtype):
     from swarm.core.grid import TileGrid
@@ -199,6 +206,7 @@ def test_tile_versions_match_the_numpy_form(dtype):
         mine.note_blocks(slice(160, 200), slice(0, 8), np.ones((5, 1)))
 
 
+@pytest.mark.unit
 def test_an_unbuilt_checkout_says_how_to_build_the_kernels(monkeypatch):
     import importlib
     import sys

@@ -1,4 +1,6 @@
-"""The launcher's supervision helpers, with real child processes."""
+"""The launcher's supervision helpers, with real child processes, and its run-directory
+housekeeping. The waits' time bounds are generous limits on how long the launcher waits
+(it does wait for a writing recorder, it does not wait forever), not speed claims."""
 
 from __future__ import annotations
 
@@ -11,8 +13,6 @@ import pytest
 from swarm.core.settings import Settings
 from swarm.runtime.launcher import Child, Launch, Launcher, clear_previous_run, previous_run
 
-pytestmark = pytest.mark.unit
-
 
 def _launcher(tmp_path, code: str) -> Launcher:
     launcher = Launcher(Settings(), Launch(out=tmp_path, run_id="t"))
@@ -21,28 +21,32 @@ def _launcher(tmp_path, code: str) -> Launcher:
     return launcher
 
 
+@pytest.mark.proc
 def test_a_recorder_that_keeps_writing_is_waited_for(tmp_path):
-    # writes for 3 s, each write well inside the 1.5 s idle limit
+    # writes for 4 s, each write well inside the 3 s idle limit (a slow start included)
     code = ("import sys, time\nf = open(sys.argv[1], 'ab')\n"
-            "for _ in range(6):\n    f.write(b'x' * 100); f.flush(); time.sleep(0.5)\n")
+            "for _ in range(8):\n    f.write(b'x' * 100); f.flush(); time.sleep(0.5)\n")
     launcher = _launcher(tmp_path, code)
     began = time.monotonic()
-    assert launcher.wait_while_writing("recorder", tmp_path, idle_s=1.5)
-    assert time.monotonic() - began > 2.5
+    assert launcher.wait_while_writing("recorder", tmp_path, idle_s=3.0)
+    assert time.monotonic() - began > 3.5, "it returned before the recorder was done"
     assert launcher.children["recorder"].proc.poll() == 0
 
 
+@pytest.mark.proc
 def test_a_recorder_that_stopped_writing_is_given_up_on(tmp_path):
     launcher = _launcher(tmp_path, "import time\ntime.sleep(30)\n")
     began = time.monotonic()
     try:
         assert not launcher.wait_while_writing("recorder", tmp_path, idle_s=1.0)
-        assert time.monotonic() - began < 5
+        # gave up after the idle limit, not after the child's 30 s (a generous bound)
+        assert time.monotonic() - began < 20
     finally:
         launcher.children["recorder"].proc.kill()
         launcher.children["recorder"].proc.wait()
 
 
+@pytest.mark.unit
 def test_previous_run_lists_and_clear_removes_an_earlier_runs_files(tmp_path):
     assert previous_run(tmp_path) == []
     for name in ("run.mcap", "run.1.mcap", "summary.json", "maps.png"):

@@ -1,5 +1,6 @@
-"""deploy/: profiles, certificates, the secure profile's guarantees, the inventory and the SSH
-launcher (against real sshd daemons in network namespaces when run as root)."""
+"""deploy/: certificates, the secure profile's guarantees, the inventory and the SSH launcher
+(against real sshd daemons in network namespaces when run as root). The profile files
+themselves are tests/runtime/test_profiles.py's."""
 
 from __future__ import annotations
 
@@ -34,10 +35,7 @@ from swarm.runtime.deploy.inventory import (
 from swarm.runtime.profiles import (
     DEPLOY_DIR,
     DeployError,
-    access_control,
-    check_certs,
     render_profile,
-    role_rules,
 )
 from tests.conftest import ROOT, run_swarm, swarm_cmd
 from tests.netns import SUBNET, Lab, make_certs, netns_unavailable
@@ -64,65 +62,9 @@ def read_conf(path: Path) -> dict:
     return json.loads("\n".join(lines))
 
 
-# -- profiles --------------------------------------------------------------------------
+# -- certificates (the profiles themselves: tests/runtime/test_profiles.py) ------------
 
-@pytest.mark.unit
-def test_local_and_lan_profiles_are_the_templates(tmp_path):
-    local = read_conf(render_profile("local", "robot-0", out_dir=tmp_path))
-    assert local["listen"]["endpoints"] == ["tcp/127.0.0.1:0"] and local["mode"] == "peer"
-    lan = read_conf(render_profile("lan", "world", out_dir=tmp_path,
-                                   extra={"transport": {"shared_memory": {"enabled": False}}}))
-    assert lan["listen"]["endpoints"] == ["tcp/0.0.0.0:0"]
-    assert lan["scouting"]["multicast"]["enabled"] is False
-    assert lan["transport"]["shared_memory"]["enabled"] is False
-    with pytest.raises(DeployError, match="profile 'wan'"):
-        render_profile("wan", "world", out_dir=tmp_path)
-    with pytest.raises(DeployError, match="role 'robot-x'"):
-        render_profile("lan", "robot-x", out_dir=tmp_path)
-
-
-@pytest.mark.unit
-def test_robot_k_may_publish_only_under_its_own_keys():
-    rules = role_rules("robot-7")
-    puts_in = [k for r in rules if "put" in r["messages"] and r["flows"] == ["ingress"]
-               for k in r["key_exprs"]]
-    assert sorted(puts_in) == ["swarm/*/robot/7/**", "swarm/*/world/events"]
-    received = [k for r in rules if "put" in r["messages"] and r["flows"] == ["egress"]
-                for k in r["key_exprs"]]
-    assert sorted(received) == ["swarm/*/robot/*/share/7", "swarm/*/robot/7/sense"]
-    acl = access_control(9)
-    assert acl["default_permission"] == "deny"
-    subject = next(s for s in acl["subjects"] if s["id"] == "robot-7")
-    assert subject == {"id": "robot-7", "cert_common_names": ["robot-7"],
-                       "usernames": ["robot-7"]}
-    assert {p["id"] for p in acl["policies"]} == {"world", "recorder"} | {
-        f"robot-{k}" for k in range(9)}
-    world_puts = [k for r in role_rules("world") if "put" in r["messages"]
-                  and r["flows"] == ["ingress"] for k in r["key_exprs"]]
-    assert "swarm/*/robot/*/sense" in world_puts and "swarm/*/robot/*/cmd" not in world_puts
-
-
-@pytest.mark.net
-def test_secure_profile_files_per_role(certs, tmp_path):
-    router = read_conf(render_profile("secure", "router", certs, out_dir=tmp_path, robots=9,
-                                      certs_at="/srv/certs"))
-    assert router["mode"] == "router"
-    tls = router["transport"]["link"]["tls"]
-    assert tls["listen_certificate"] == "/srv/certs/router.crt" and tls["enable_mtls"]
-    assert router["transport"]["auth"]["usrpwd"]["dictionary_file"] == "/srv/certs/users.txt"
-    assert len(router["access_control"]["policies"]) == 11
-    path = render_profile("secure", "robot-7", certs, out_dir=tmp_path)
-    assert path.stat().st_mode & 0o077 == 0, "a file with a password is private"
-    robot = read_conf(path)
-    assert robot["mode"] == "client" and robot["listen"]["endpoints"] == []
-    assert robot["transport"]["link"]["tls"]["connect_certificate"].endswith("/robot-7.crt")
-    assert robot["transport"]["auth"]["usrpwd"] == {
-        "user": "robot-7", "password": (certs / "robot-7.password").read_text().strip()}
-    with pytest.raises(DeployError, match="missing robot-10.crt"):
-        check_certs(certs, ["robot-10"])
-
-
-@pytest.mark.net
+@pytest.mark.proc  # openssl and sh, no network
 def test_make_certs_writes_v3_certificates_per_role(certs):
     text = subprocess.run(["openssl", "x509", "-in", str(certs / "robot-7.crt"), "-noout",
                            "-text"], capture_output=True, text=True, check=True).stdout
@@ -252,7 +194,7 @@ def test_swarm_run_secure_profile_equals_the_plain_run(certs, tmp_path, swarm_ru
     assert "did not confirm" not in (tmp_path / "run" / "logs" / "world.log").read_text()
 
 
-@pytest.mark.unit
+@pytest.mark.proc
 def test_run_profile_options_are_checked(tmp_path):
     proc = subprocess.run(swarm_cmd("run", "--profile", "secure", "--certs", str(tmp_path),
                                     "--quiet"), capture_output=True, text=True, cwd=ROOT)
@@ -307,7 +249,7 @@ def test_inventory_errors_name_the_field(edit, field):
         parse_inventory(data, "hosts.toml")
 
 
-@pytest.mark.unit
+@pytest.mark.proc
 def test_a_bad_inventory_exits_2_naming_the_field(tmp_path):
     bad = tmp_path / "hosts.toml"
     bad.write_text('[settings]\nrobots = 1\n[hosts.a]\nroles = ["router", "world", '
@@ -400,7 +342,7 @@ def test_up_runs_the_commands_in_order(tmp_path):
         Deployment(inv, runner=runner, echo=lambda _: None, fresh=True).up()
 
 
-@pytest.mark.unit
+@pytest.mark.proc
 @pytest.mark.parametrize("unit", ["swarm-agent@.service", "swarm-router.service",
                                   "swarm-world.service", "swarm-recorder.service"])
 def test_systemd_units_start_real_commands(unit, tmp_path):

@@ -20,9 +20,7 @@ from swarm.runlog.reader import BrokenLogError, next_segment_path, open_run, seg
 from swarm.runlog.recover import recover
 from swarm.runlog.writer import RunWriter, decode_metadata, encode_metadata
 
-pytestmark = pytest.mark.unit
-
-REPO = Path(__file__).resolve().parents[1]
+REPO = Path(__file__).resolve().parents[2]
 
 CONFIG = {
     "world": "rooms1",
@@ -72,12 +70,14 @@ def _write_sample(path: Path) -> dict[str, np.ndarray]:
 # --- builders ----------------------------------------------------------------------------
 
 
+@pytest.mark.unit
 def test_occupancy_percent_follows_ros_convention() -> None:
     l_odds = np.array([0.0, 1e-9, -1e9, 1e9, math.log(3.0), -math.log(3.0)])
     assert fg.occupancy_percent(l_odds).tolist() == [-1, 50, 0, 100, 75, 25]
     assert fg.occupancy_percent(l_odds).dtype == np.int8
 
 
+@pytest.mark.unit
 @pytest.mark.parametrize("dtype", [np.int8, np.uint8, np.float32])
 def test_grid_message_layout(dtype: type) -> None:
     arr = np.arange(12).reshape(3, 4).astype(dtype)
@@ -97,12 +97,14 @@ def test_grid_message_layout(dtype: type) -> None:
     assert (origin, cell, frame) == ((1.5, -2.0), 0.1, "robot_2/map")
 
 
+@pytest.mark.unit
 def test_grid_refuses_other_dtypes() -> None:
     with pytest.raises(ValueError, match="dtype"):
         fg.grid(np.zeros((2, 2)), frame_id="f", origin_xy=(0, 0), cell_size=1, stamp_ns=0,
                 field_name="x")  # fmt: skip
 
 
+@pytest.mark.unit
 def test_laser_transforms_scene_log() -> None:
     scan = fg.laser_scan(np.array([1.0, 2.0, np.inf]), frame_id="robot_0", stamp_ns=5,
                          start_angle=-1.0, end_angle=1.0, pose=(0.1, 0.0, 0.0))  # fmt: skip
@@ -133,6 +135,7 @@ def test_laser_transforms_scene_log() -> None:
 # --- writing and reading -----------------------------------------------------------------
 
 
+@pytest.mark.unit
 def test_metadata_encoding_round_trips_exactly() -> None:
     encoded = encode_metadata(CONFIG)
     assert all(isinstance(v, str) for v in encoded.values())
@@ -140,6 +143,7 @@ def test_metadata_encoding_round_trips_exactly() -> None:
     assert decode_metadata(encoded) == CONFIG
 
 
+@pytest.mark.unit
 def test_round_trip_grids_raw_metadata_attachments(tmp_path: Path) -> None:
     path = tmp_path / "run.mcap"
     grids = _write_sample(path)
@@ -166,6 +170,7 @@ def test_round_trip_grids_raw_metadata_attachments(tmp_path: Path) -> None:
     assert list(run.iter_raw(topics=["/robot_0/trace"])) == []  # protobuf, not raw
 
 
+@pytest.mark.unit
 def test_chunks_are_zstd_at_the_log_level(tmp_path: Path) -> None:
     """mcap's writer has no zstd level; ours makes its chunks at CHUNK_ZSTD_LEVEL."""
     import zstandard
@@ -186,6 +191,7 @@ def test_chunks_are_zstd_at_the_log_level(tmp_path: Path) -> None:
             assert c.data != zstandard.compress(raw, 3)
 
 
+@pytest.mark.unit
 def test_writer_counts_checks_and_closes_idempotently(tmp_path: Path) -> None:
     w = RunWriter(tmp_path / "run.mcap")
     try:
@@ -204,6 +210,7 @@ def test_writer_counts_checks_and_closes_idempotently(tmp_path: Path) -> None:
     assert open_run(tmp_path / "run.mcap").topics() == {"/a": 2, "/log": 1}
 
 
+@pytest.mark.unit
 def test_foxglove_schema_names_and_encodings(tmp_path: Path) -> None:
     path = tmp_path / "run.mcap"
     messages = {
@@ -244,6 +251,7 @@ def test_foxglove_schema_names_and_encodings(tmp_path: Path) -> None:
 # --- segments ----------------------------------------------------------------------------
 
 
+@pytest.mark.unit
 def test_segments_read_as_one_ordered_stream(tmp_path: Path) -> None:
     assert next_segment_path(tmp_path) == tmp_path / "run.mcap"
     for seg, times in enumerate([range(0, 20, 2), range(1, 20, 2)]):
@@ -288,6 +296,7 @@ CHILD = textwrap.dedent(
 )
 
 
+@pytest.mark.proc
 def test_killed_writer_is_refused_then_recovered(tmp_path: Path) -> None:
     broken = tmp_path / "run.mcap"
     env = dict(os.environ, PYTHONPATH=str(REPO))
@@ -322,6 +331,7 @@ def test_killed_writer_is_refused_then_recovered(tmp_path: Path) -> None:
     assert raw == list(range(len(raw)))  # a gapless prefix
 
 
+@pytest.mark.unit
 def test_recover_every_truncation_point(tmp_path: Path) -> None:
     whole = tmp_path / "whole.mcap"
     with RunWriter(whole, chunk_size=2048) as w:
@@ -345,18 +355,3 @@ def test_recover_every_truncation_point(tmp_path: Path) -> None:
         assert report.kept >= kept_before
         kept_before = report.kept
     assert kept_before > 250
-
-
-# --- import boundary ---------------------------------------------------------------------
-
-
-def test_log_modules_load_no_process_libraries() -> None:
-    code = (
-        "import sys, swarm.runlog.writer, swarm.runlog.reader, swarm.runlog.views; "
-        "print(sorted(m for m in ('zenoh', 'pymunk', 'click') if m in sys.modules))"
-    )
-    out = subprocess.run(
-        [sys.executable, "-c", code], capture_output=True, text=True, check=True,
-        env=dict(os.environ, PYTHONPATH=str(REPO)),
-    )  # fmt: skip
-    assert out.stdout.strip() == "[]"

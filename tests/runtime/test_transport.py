@@ -1,7 +1,8 @@
 """swarm.runtime.transport against real Zenoh sessions in separate OS processes on loopback.
 
 Children are started with subprocess (exec, never a bare fork after zenoh is open), each
-waited for with a timeout and killed in a `finally`.
+waited for with a timeout and killed in a `finally`. The `unit` tests check the Zenoh
+configuration and the stop flag without opening a session.
 """
 
 from __future__ import annotations
@@ -24,8 +25,6 @@ from swarm.runtime.transport.config import TransportError, free_tcp_endpoint, ze
 from swarm.runtime.transport.mailbox import Mailbox
 from swarm.runtime.transport.presence import Presence, declare_token
 from swarm.runtime.transport.session import StopFlag, open_session, put
-
-pytestmark = pytest.mark.net
 
 ROUTER = """
 import sys
@@ -143,6 +142,7 @@ def session(router: str) -> Iterator:
         yield s
 
 
+@pytest.mark.net
 def test_two_peers_through_router_lose_nothing_and_keep_order(router: str, prefix: str) -> None:
     receiver = spawn(RECEIVER, router, prefix, "100")
     sender = spawn(SENDER, router, prefix, "100")
@@ -157,6 +157,7 @@ def test_two_peers_through_router_lose_nothing_and_keep_order(router: str, prefi
         kill(sender)
 
 
+@pytest.mark.net
 def test_sigkilled_process_leaves_within_2s(session, router: str, prefix: str) -> None:
     joined, left = [], []
     presence = Presence(session, prefix, on_join=joined.append, on_leave=left.append)
@@ -175,6 +176,7 @@ def test_sigkilled_process_leaves_within_2s(session, router: str, prefix: str) -
         presence.close()
 
 
+@pytest.mark.net
 @pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM])
 def test_signal_closes_session_and_exits_0(session, router: str, prefix: str, sig) -> None:
     presence = Presence(session, prefix)
@@ -193,6 +195,7 @@ def test_signal_closes_session_and_exits_0(session, router: str, prefix: str, si
         presence.close()
 
 
+@pytest.mark.net
 def test_client_without_router_raises_transport_error() -> None:
     missing = free_tcp_endpoint()
     conf = zenoh_config(mode="client", connect=[missing], connect_timeout_ms=0)
@@ -201,6 +204,7 @@ def test_client_without_router_raises_transport_error() -> None:
             pass
 
 
+@pytest.mark.net
 def test_a_full_mailbox_holds_zenoh_back_and_loses_nothing(router: str, session,
                                                             prefix: str) -> None:
     mailbox = Mailbox(session, prefix + "flood", capacity=3)
@@ -222,6 +226,7 @@ def test_a_full_mailbox_holds_zenoh_back_and_loses_nothing(router: str, session,
         mailbox.close()
 
 
+@pytest.mark.net
 def test_mailbox_get_wakes_for_a_further_key_and_times_out_on_time(session,
                                                                  prefix: str) -> None:
     """The first key is read from zenoh's channel, the others through a callback: a
@@ -255,6 +260,7 @@ def test_mailbox_get_wakes_for_a_further_key_and_times_out_on_time(session,
     assert mailbox.get(0.1) is None and mailbox.drain() == []  # closed: nothing, no error
 
 
+@pytest.mark.net
 def test_mailbox_timeout_drain_and_order(session, prefix: str) -> None:
     mailbox = Mailbox(session, prefix + "robot/*/share/3")
     try:
@@ -277,6 +283,7 @@ def test_mailbox_timeout_drain_and_order(session, prefix: str) -> None:
         mailbox.close()
 
 
+@pytest.mark.unit
 def test_stop_flag_set_by_signal_and_restored() -> None:
     before = signal.getsignal(signal.SIGINT)
     with StopFlag() as stop:
@@ -286,6 +293,7 @@ def test_stop_flag_set_by_signal_and_restored() -> None:
     assert signal.getsignal(signal.SIGINT) is before
 
 
+@pytest.mark.unit
 def test_config_flags_override_file(tmp_path: Path) -> None:
     path = tmp_path / "zenoh.json5"
     path.write_text(
@@ -303,6 +311,7 @@ def test_config_flags_override_file(tmp_path: Path) -> None:
     assert json.loads(client.get_json("connect/timeout_ms")) == -1
 
 
+@pytest.mark.unit
 def test_router_skips_the_scouting_delay(tmp_path: Path) -> None:
     """With multicast off a router has nobody to scout: `open` must not wait 500 ms for it,
     unless the user's file asks for a delay."""
@@ -317,6 +326,7 @@ def test_router_skips_the_scouting_delay(tmp_path: Path) -> None:
     assert json.loads(own.get_json("scouting/delay")) == 250
 
 
+@pytest.mark.unit
 @pytest.mark.parametrize(
     ("kwargs", "message"),
     [
@@ -335,6 +345,7 @@ def test_config_rejects_bad_values(kwargs: dict, message: str) -> None:
         zenoh_config(**kwargs)
 
 
+@pytest.mark.net
 def test_declare_token_is_seen_locally(session, prefix: str) -> None:
     with Presence(session, prefix) as presence:
         token = declare_token(session, prefix, "recorder")
@@ -343,6 +354,7 @@ def test_declare_token_is_seen_locally(session, prefix: str) -> None:
         assert presence.wait_gone("recorder", 2.0)
 
 
+@pytest.mark.net
 def test_roundtrip_benchmark_64_bytes() -> None:
     result = roundtrip_benchmark(300)
     print(f"\n64 B round trip peer<->peer: {result}")

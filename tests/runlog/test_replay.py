@@ -209,13 +209,3 @@ def test_check_agent_follows_a_restart_from_a_checkpoint(tmp_path):
     assert any("restarted from its checkpoint" in n for n in result.notes), result.notes
     assert result.last_tick == 199
     assert check_agent(log, 0).ok
-
-
-@pytest.mark.unit
-def test_log_tools_load_no_process_libraries():
-    from tests.test_imports import loaded_roots
-
-    roots = loaded_roots("swarm.runlog.replay", "swarm.runlog.inspection", "swarm.runlog.frames",
-                         "swarm.runtime.republish")
-    assert "swarm" in roots
-    assert not {"zenoh", "pymunk", "click", "matplotlib"} & roots

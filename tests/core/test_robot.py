@@ -1,9 +1,13 @@
 """RobotBrain's two-phase tick, checkpoints, Algorithm 1 in the brain, and run determinism
-(swarm/robot.py, world_server/inprocess.py)."""
+(swarm/core/robot.py; the in-process harness world_server/inprocess.py).
+
+The `sim` tests run the harness (pymunk); the `unit` tests drive one brain with made-up
+senses. The harness is imported where it runs, so that `-m unit` never loads pymunk."""
 
 from __future__ import annotations
 
 import hashlib
+from typing import TYPE_CHECKING
 
 import numpy as np
 import pytest
@@ -16,9 +20,9 @@ from swarm.core.robot import RobotBrain
 from swarm.core.settings import Settings
 from swarm.core.snapshot import map_tiles
 from swarm.core.world import rasterise
-from world_server.inprocess import InProcessRun
 
-pytestmark = pytest.mark.sim
+if TYPE_CHECKING:
+    from world_server.inprocess import InProcessRun
 
 TICKS = 160  # past itbegin_threshold (100) and one it_interval (50) more
 SETTINGS = Settings(robots=2, iterations=TICKS, seed=1)
@@ -72,6 +76,8 @@ class Recording:
 
 @pytest.fixture(scope="module")
 def recorded():
+    from world_server.inprocess import InProcessRun
+
     run = InProcessRun.create(SETTINGS)
     rec = Recording(run)
     run.run(TICKS)
@@ -86,6 +92,7 @@ def replay(brain: RobotBrain, rec: Recording, k: int, ticks: range):
     return cmds, outs
 
 
+@pytest.mark.sim
 def test_steer_first_ends_each_plan_free_tick_as_the_two_phases_do(recorded):
     """The agent's fast path (cmd first, then map the scan and deposit) gives the same
     cmds and the same map, bit for bit, as on_sense + on_shares; ticks with shares in
@@ -116,6 +123,7 @@ def test_steer_first_ends_each_plan_free_tick_as_the_two_phases_do(recorded):
 
 # -- the recorded run itself ------------------------------------------------------------------
 
+@pytest.mark.sim
 def test_the_run_integrates_and_its_merged_map_matches_the_world(recorded):
     run, rec = recorded
     assert all(b.counters.integrations >= 1 for b in run.brains.values())
@@ -126,6 +134,7 @@ def test_the_run_integrates_and_its_merged_map_matches_the_world(recorded):
         assert metrics.map_accuracy(arr, corner, SETTINGS.cell_size, start, truth) >= 0.98
 
 
+@pytest.mark.sim
 def test_odometry_is_the_pose_in_the_own_frame(recorded):
     run, rec = recorded
     for k in run.brains:
@@ -136,6 +145,7 @@ def test_odometry_is_the_pose_in_the_own_frame(recorded):
             np.testing.assert_allclose(rec.senses[k][t].pose, own, atol=1e-9)
 
 
+@pytest.mark.sim
 def test_shares_follow_algorithm_1(recorded):
     """No share before itbegin_threshold; per pair, more than it_interval ticks apart;
     the first share carries every tile, later ones fewer."""
@@ -166,6 +176,7 @@ def uninterrupted(recorded):
     return whole, cmds, outs
 
 
+@pytest.mark.sim
 def test_a_replay_is_the_run(recorded, uninterrupted):
     run, rec = recorded
     whole, cmds, outs = uninterrupted
@@ -174,6 +185,7 @@ def test_a_replay_is_the_run(recorded, uninterrupted):
     assert state_digest(whole) == state_digest(run.brains[0])
 
 
+@pytest.mark.sim
 @pytest.mark.parametrize("cut,streamed", [(37, False), (120, False), (120, True)])
 def test_checkpoint_restore_continues_bit_for_bit(recorded, uninterrupted, cut, streamed,
                                                  tmp_path):
@@ -200,6 +212,7 @@ def test_checkpoint_restore_continues_bit_for_bit(recorded, uninterrupted, cut, 
     assert resumed.rng.bit_generator.state == whole.rng.bit_generator.state
 
 
+@pytest.mark.unit
 def test_restore_refuses_other_blobs():
     import pickle
     with pytest.raises(ValueError):
@@ -222,6 +235,7 @@ def plan_pair(t: int, schedules: dict, rng: float = 2.0, radius: float = SETTING
     return plan_shares(t, nbs, schedules, radius)
 
 
+@pytest.mark.unit
 def test_plan_follows_algorithm_1_and_the_brain_shares_what_it_says():
     schedules = {k: IntegrationSchedule.from_settings(SETTINGS) for k in (0, 1)}
     brain = RobotBrain(0, SETTINGS)
@@ -241,6 +255,7 @@ def test_plan_follows_algorithm_1_and_the_brain_shares_what_it_says():
     assert when[151].tile_count < tiles_then[151]  # later shares carry only changes
 
 
+@pytest.mark.unit
 def test_plan_pairs_only_robots_in_range_and_alive():
     schedules = {k: IntegrationSchedule.from_settings(SETTINGS) for k in (0, 1, 2)}
     for t in range(120):
@@ -252,6 +267,7 @@ def test_plan_pairs_only_robots_in_range_and_alive():
     assert plan.share_to == {0: (1,), 1: (0,)} and 2 not in plan.await_from
 
 
+@pytest.mark.unit
 def test_brain_refuses_a_plan_naming_a_peer_out_of_range():
     brain = RobotBrain(0, SETTINGS)
     far = fake_sense(150, rng=SETTINGS.radius + 0.5, share_to=(1,))
@@ -261,6 +277,7 @@ def test_brain_refuses_a_plan_naming_a_peer_out_of_range():
     assert brain.counters.rejected == {"plan": 2}
 
 
+@pytest.mark.unit
 def test_receiver_integrates_a_peer_only_on_the_algorithm_1_schedule():
     """A peer that shares every tick (a restarted or misbehaving robot) is still integrated
     only from itbegin_threshold on and more than it_interval ticks apart."""
@@ -282,7 +299,10 @@ def test_receiver_integrates_a_peer_only_on_the_algorithm_1_schedule():
 
 # -- determinism -------------------------------------------------------------------------------
 
+@pytest.mark.sim
 def test_same_seed_same_run_bit_for_bit(recorded):
+    from world_server.inprocess import InProcessRun
+
     run_a, rec = recorded
     run_b = InProcessRun.create(SETTINGS).run(TICKS)
     assert trajectory(run_a) == trajectory(run_b)
@@ -291,7 +311,10 @@ def test_same_seed_same_run_bit_for_bit(recorded):
         assert run_a.brains[k].counters == run_b.brains[k].counters
 
 
+@pytest.mark.sim
 def test_another_seed_gives_another_run(recorded):
+    from world_server.inprocess import InProcessRun
+
     run_a, _ = recorded
     n = 20
     run_c = InProcessRun.create(SETTINGS.replace(seed=2)).run(n)

@@ -1,11 +1,9 @@
-"""World files, ground-truth raster, ray casting, pictures (swarm/world.py, swarm/render.py)."""
+"""World files, ground-truth raster, ray casting, the text picture (swarm/core/world.py).
+The PNG pictures are tests/runlog/test_render.py's; the import boundary is tests/test_imports.py's."""
 
 from __future__ import annotations
 
 import math
-import subprocess
-import sys
-import textwrap
 
 import numpy as np
 import pytest
@@ -594,7 +592,7 @@ def test_ray_cast_matches_reference(walls, rays, discs):
         assert lo - 1e-6 <= got[i] <= hi + 1e-6, (i, lo, got[i], hi)
 
 
-# --- pictures ------------------------------------------------------------------------
+# --- the text picture ---------------------------------------------------------------
 
 
 def test_world_text():
@@ -609,28 +607,3 @@ def test_world_text():
     # the wall y = 10 (the 10th row from the top) shows its two doorways as gaps
     row = pic[9]
     assert [len(g) for g in row.split("#") if g] == [3, 3]
-
-
-def test_render_world_png(tmp_path):
-    from swarm.runlog.render import render_world
-
-    w = load_world("rooms2")
-    traj = {0: np.array([[1.0, 15.0], [5.0, 13.0], [6.0, 9.0]]), "r1": np.zeros((0, 2))}
-    out = render_world(w, tmp_path / "w.png", trajectories=traj, title="t")
-    data = out.read_bytes()
-    assert data[:8] == b"\x89PNG\r\n\x1a\n" and len(data) > 10_000
-    render_world(load_world("empty"), tmp_path / "e.png")
-    assert (tmp_path / "e.png").stat().st_size > 5_000
-
-
-def test_import_boundary():
-    code = textwrap.dedent(
-        """
-        import sys
-        import swarm.core.world, swarm.core.metrics, swarm.runlog.render
-        bad = [m for m in ("matplotlib", "zenoh", "pymunk", "click") if m in sys.modules]
-        print(",".join(bad))
-        """
-    )
-    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
-    assert out.stdout.strip() == ""

@@ -11,9 +11,8 @@ import pytest
 
 from swarm.runtime.atomic import SlotFile, write_atomic
 
-pytestmark = pytest.mark.unit
 
-
+@pytest.mark.unit
 def test_slot_file_returns_the_newest_write(tmp_path):
     path = tmp_path / "w.ckpt"
     assert SlotFile.read(path) is None
@@ -23,6 +22,7 @@ def test_slot_file_returns_the_newest_write(tmp_path):
             assert SlotFile.read(path) == f"tick {i}".encode()
 
 
+@pytest.mark.unit
 def test_slot_file_grows_for_a_bigger_payload_and_keeps_the_data(tmp_path):
     path = tmp_path / "w.ckpt"
     with SlotFile(path) as f:
@@ -34,6 +34,7 @@ def test_slot_file_grows_for_a_bigger_payload_and_keeps_the_data(tmp_path):
     assert SlotFile.read(path) == b"small again"
 
 
+@pytest.mark.unit
 def test_a_torn_write_falls_back_to_the_write_before(tmp_path):
     path = tmp_path / "w.ckpt"
     with SlotFile(path) as f:
@@ -52,6 +53,7 @@ def test_a_torn_write_falls_back_to_the_write_before(tmp_path):
     assert SlotFile.read(path) is None
 
 
+@pytest.mark.unit
 def test_a_reopened_slot_file_goes_on_after_the_newest(tmp_path):
     path = tmp_path / "w.ckpt"
     with SlotFile(path) as f:
@@ -65,6 +67,7 @@ def test_a_reopened_slot_file_goes_on_after_the_newest(tmp_path):
     assert SlotFile.read(path) == b"z"
 
 
+@pytest.mark.proc
 def test_a_process_killed_while_writing_leaves_an_intact_checkpoint(tmp_path):
     path = tmp_path / "w.ckpt"
     code = ("import sys, os\nfrom swarm.runtime.atomic import SlotFile\n"
@@ -81,6 +84,7 @@ def test_a_process_killed_while_writing_leaves_an_intact_checkpoint(tmp_path):
     assert blob == n * 2000 and int(n) >= 50
 
 
+@pytest.mark.unit
 def test_write_atomic_replaces_the_whole_file(tmp_path):
     path = tmp_path / "s.json"
     write_atomic(path, b"one")

@@ -18,8 +18,6 @@ from swarm.runtime.launcher import CHILD_MAIN, CHILD_PRELOAD, Launch, Launcher
 from swarm.runtime.transport.config import free_tcp_endpoint
 from swarm.runtime.zygote import LazyZygote, Zygote, ZygoteError
 
-pytestmark = pytest.mark.net
-
 
 @pytest.fixture(scope="module")
 def zygote():
@@ -46,6 +44,7 @@ def _router(zygote: Zygote, tmp_path: Path, name: str = "router"):
     return proc
 
 
+@pytest.mark.proc
 def test_a_child_runs_the_swarm_command_line_into_its_own_log(zygote, tmp_path):
     log = tmp_path / "settings.log"
     proc = zygote.spawn(["settings"], log=log, env=_env())
@@ -54,6 +53,7 @@ def test_a_child_runs_the_swarm_command_line_into_its_own_log(zygote, tmp_path):
     assert "radius" in text and "delta" in text  # `swarm settings` lists every setting
 
 
+@pytest.mark.proc
 def test_exit_codes_are_the_commands_own(zygote, tmp_path):
     log = tmp_path / "bad.log"
     proc = zygote.spawn(["run", "--robots", "0"], log=log, env=_env())
@@ -61,6 +61,7 @@ def test_exit_codes_are_the_commands_own(zygote, tmp_path):
     assert "--robots" in log.read_text()
 
 
+@pytest.mark.proc
 def test_the_environment_is_the_requests(zygote, tmp_path):
     # SWARM_PROFILE_DIR makes `swarm` write a cProfile dump named by its arguments
     prof = tmp_path / "prof"
@@ -72,6 +73,7 @@ def test_the_environment_is_the_requests(zygote, tmp_path):
     assert proc.wait(30) == 0 and len(list(prof.iterdir())) == 1
 
 
+@pytest.mark.net
 def test_a_child_is_in_its_own_session_and_dies_by_signal(zygote, tmp_path):
     proc = _router(zygote, tmp_path)
     try:
@@ -92,6 +94,7 @@ def test_a_child_is_in_its_own_session_and_dies_by_signal(zygote, tmp_path):
     proc.send_signal(signal.SIGKILL)  # no-op once it has exited (its pid may be reused)
 
 
+@pytest.mark.net
 def test_a_router_forked_twice_serves_sigint_like_a_fresh_one(zygote, tmp_path):
     a, b = _router(zygote, tmp_path, "a"), _router(zygote, tmp_path, "b")
     assert a.pid != b.pid
@@ -100,6 +103,7 @@ def test_a_router_forked_twice_serves_sigint_like_a_fresh_one(zygote, tmp_path):
     assert a.wait(10) == 0 and b.wait(10) == 0
 
 
+@pytest.mark.proc
 def test_bad_preloads_and_threads_are_refused(tmp_path):
     with pytest.raises(ZygoteError, match="no_such_module"):
         Zygote(CHILD_MAIN, ("no_such_module",))
@@ -111,6 +115,7 @@ def test_bad_preloads_and_threads_are_refused(tmp_path):
         Zygote(CHILD_MAIN, ("starts_a_thread",), env=_env(PYTHONPATH=str(tmp_path)))
 
 
+@pytest.mark.net
 def test_children_outlive_a_closed_zygote_and_their_exit_is_still_seen(tmp_path):
     z = Zygote(CHILD_MAIN, CHILD_PRELOAD)
     proc = _router(z, tmp_path)
@@ -123,6 +128,7 @@ def test_children_outlive_a_closed_zygote_and_their_exit_is_still_seen(tmp_path)
     assert proc.wait(10) == 255  # gone; its status went to whoever reaped it
 
 
+@pytest.mark.proc
 def test_lazy_zygote_starts_on_first_spawn_and_a_failed_one_is_lost(tmp_path):
     lazy = LazyZygote(CHILD_MAIN, CHILD_PRELOAD)
     assert lazy.zygote is None and not lazy.lost
@@ -137,6 +143,7 @@ def test_lazy_zygote_starts_on_first_spawn_and_a_failed_one_is_lost(tmp_path):
     assert broken.lost
 
 
+@pytest.mark.proc
 def test_the_launcher_falls_back_to_a_fresh_interpreter(tmp_path):
     broken = LazyZygote(CHILD_MAIN, ("no_such_module",))
     with pytest.raises(ZygoteError):
@@ -156,6 +163,7 @@ def _run(tmp_path: Path, name: str, zygote) -> dict:
     return summary
 
 
+@pytest.mark.net
 def test_a_run_through_the_zygote_is_the_same_run(tmp_path):
     """Same settings and seed: the same figures, tick for tick, with forked children as
     with fresh interpreters; the children are the zygote's, each in its own session."""
@@ -181,6 +189,7 @@ def test_exit_codes_follow_the_interpreters_rules(capsys):
     assert "bad news" in capsys.readouterr().err
 
 
+@pytest.mark.net
 def test_an_agent_killed_and_restarted_through_the_zygote_resumes(tmp_path):
     """`swarm run --kill robot-1@170 --restart robot-1@190`, the children forked: the
     launcher's SIGKILL, wait and respawn work on them as on fresh interpreters."""

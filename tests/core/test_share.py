@@ -1,0 +1,173 @@
+"""Shares between two robots: full first, then coded differences (swarm/core/share.py)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from swarm.core import share, snapshot
+from swarm.core.errors import MessageError
+from swarm.core.geometry import Pose2D
+from swarm.core.maps import beam_angles
+from swarm.core.messages import Share
+from tests.core.sample_maps import TC, S, busy_map, pack
+
+pytestmark = pytest.mark.unit
+
+
+def as_share(enc: share.Encoded, map_time: int) -> Share:
+    """The wire message that carries an encoded share."""
+    return Share(t=max(map_time, 0), sender=1, to=0, pose=(0.0, 0.0, 0.0), bearing=0.0,
+                 map_time=map_time, tiles=enc.blob, tile_count=enc.tiles,
+                 full_bytes=enc.full_bytes, seq=enc.seq, base=enc.base, want_full=False)
+
+
+def test_share_deltas_full_first_then_changes_only():
+    m = busy_map(3)
+    out, into = share.PeerLink(), share.PeerLink()
+    first = share.encode_share(m, out, S)
+    assert first.base == -1 and first.tiles == len(snapshot.map_tiles(m)[0])
+    dec = share.decode_share(as_share(first, m.time), into, S)
+    assert into.ref_in_seq == -1, "decoding alone leaves the link as it was"
+    dec.commit(into)
+    got = dec.tiles
+    want = {(layer, tx, ty): v for layer, tx, ty, v in snapshot.map_tiles(m)[0]}
+    assert {(layer, tx, ty) for layer, tx, ty, _ in got} == set(want)
+    for layer, tx, ty, v in got:  # quantised: equal up to one step
+        ref = want[(layer, tx, ty)].astype(np.float64)
+        step = {"occupancy": S.l_max / 127, "pheromone": 1 / 254, "trace": 0}[layer]
+        np.testing.assert_array_equal(np.isnan(v), np.isnan(ref))
+        np.testing.assert_allclose(np.nan_to_num(v), np.nan_to_num(ref), atol=step / 2 + 1e-6)
+    # nothing changed: an empty delta, coded against the first
+    second = share.encode_share(m, out, S)
+    assert second.tiles == 0 and second.base == first.seq
+    dec = share.decode_share(as_share(second, m.time), into, S)
+    assert dec.tiles == []
+    dec.commit(into)
+    # one new tile: only it
+    m.trace.mark(Pose2D(20.0, 20.0, 0.0))
+    third = share.encode_share(m, out, S)
+    got = share.decode_share(as_share(third, m.time), into, S).tiles
+    assert [(layer, tx, ty) for layer, tx, ty, _ in got] == [("trace", 6, 6)]
+
+
+@pytest.mark.parametrize("robots", [3, share.PACK_FROM_ROBOTS, 20])
+def test_kept_copies_are_packed_in_large_swarms_and_equal_on_both_sides(robots):
+    s = S.replace(robots=robots)
+    packs = robots >= share.PACK_FROM_ROBOTS
+    assert share.packs(s) == packs
+    m = busy_map(3)
+    out, into = share.PeerLink(), share.PeerLink()
+    first = share.encode_share(m, out, s)
+    share.decode_share(as_share(first, m.time), into, s).commit(into)
+    assert out.ref_out.keys() == into.ref_in.keys() and out.ref_out
+    tc = s.tile_cells
+    raw = packed = 0
+    for key, (blob, t) in out.ref_out.items():
+        assert isinstance(blob, bytes) and into.ref_in[key][1] == t == m.time
+        mine = share._unpack(blob, key[0], tc, packs)
+        assert mine.shape == (tc, tc) and mine.dtype == share.QDTYPES[key[0]]
+        np.testing.assert_array_equal(mine, share._unpack(into.ref_in[key][0], key[0], tc,
+                                                          packs))
+        raw += mine.nbytes
+        packed += len(blob)
+    if packs:
+        assert packed < raw / 2, "the copies a robot keeps per peer are stored compressed"
+    else:
+        assert packed == raw, "a small swarm keeps them as they are"
+
+
+def test_packed_and_raw_copies_code_the_same_shares():
+    """Keeping the copies packed or raw is storage only: the same bytes on the wire."""
+    m = busy_map(3)
+    links = {False: (share.PeerLink(), share.PeerLink()),
+             True: (share.PeerLink(), share.PeerLink())}
+    sizes = {False: S.replace(robots=3), True: S.replace(robots=20)}
+    for step in range(4):
+        blobs = {}
+        for packs, (out, into) in links.items():
+            enc = share.encode_share(m, out, sizes[packs])
+            dec = share.decode_share(as_share(enc, m.time), into, sizes[packs])
+            dec.commit(into)
+            blobs[packs] = (enc.blob, [(k, v.tobytes()) for k, v in dec.quantised.items()],
+                            [(t[:3], t[3].tobytes()) for t in
+                             share.take_unmerged(into, m.time, sizes[packs])])
+        assert blobs[False] == blobs[True], f"share {step}"
+        pose = Pose2D(1.0 + step, 0.5 * step, 0.3 * step)
+        m.occupancy.update_from_scan(pose, np.full(S.laser_beams, 3.0), beam_angles(S))
+        m.pheromone.deposit(m.time + 1, pose, np.full(S.laser_beams, 3.0), beam_angles(S))
+        m.time += 20
+
+
+def test_unmerged_tiles_read_the_same_from_the_fresh_tiles_as_from_the_kept_copy():
+    """A share merged in the tick it came takes its tiles unpacked from the decode; one whose
+    merge the schedule deferred, and the tiles left from it, are read back from the packed
+    copy, aged to the merge's map time. Both give the same floats, bit for bit."""
+    m = busy_map(3)
+    out, fast, slow = share.PeerLink(), share.PeerLink(), share.PeerLink()
+
+    def receive() -> None:
+        enc = share.encode_share(m, out, S)
+        for link in (fast, slow):
+            share.decode_share(as_share(enc, m.time), link, S).commit(link)
+        assert fast.fresh and set(fast.fresh) <= fast.unmerged
+        slow.fresh = {}  # as if the share had been decoded in an earlier tick
+
+    def same(map_time: int) -> None:
+        got = share.take_unmerged(fast, map_time, S)
+        want = share.take_unmerged(slow, map_time, S)
+        assert got and [g[:3] for g in got] == [w[:3] for w in want]
+        for g, w in zip(got, want, strict=True):
+            np.testing.assert_array_equal(g[3], w[3])
+        assert fast.fresh == {} and not fast.unmerged
+
+    receive()
+    same(m.time)
+    # deferred: two shares before a merge, the first one's tiles aged to the second's time
+    for t in (3, 4):
+        m.pheromone.deposit(t, Pose2D(2.0, 1.0, 0.4), np.full(S.laser_beams, 3.0),
+                            beam_angles(S))
+        m.time = t
+    receive()
+    first = set(fast.unmerged)
+    m.trace.mark(Pose2D(20.0, 20.0, 0.0))
+    m.time = 60
+    receive()
+    assert first - set(fast.fresh), "some tiles come from the packed copy only"
+    same(60)
+
+
+def test_aging_a_copy_by_table_gives_the_bits_of_cell_by_cell_arithmetic():
+    """Kept pheromone copies are aged through a 256-entry table per lag; every value, at
+    lags from one tick to past the evaporation's reach, reads as the dequantise, evaporate,
+    quantise of the cell itself would give, and unknown cells stay unknown."""
+    rng = np.random.default_rng(3)
+    qs = rng.integers(0, 256, size=(6, TC, TC), dtype=np.uint8)
+    qs[0, :4] = 0  # unknown cells
+    now = 70_000
+    since = [now, now - 1, now - 51, now - 400, now - 5_000, 1]
+    got = share.aged_stack("pheromone", qs, since, now, S)
+    for tile, t in zip(range(len(since)), since, strict=True):
+        vals = share.dequantise("pheromone", qs[tile], S.l_max).astype(np.float64)
+        want = share.quantise("pheromone", vals * (1.0 - S.rho) ** (now - t), S.l_max)
+        np.testing.assert_array_equal(got[tile], want)
+    assert (got[0, :4] == 0).all()
+    np.testing.assert_array_equal(got[0], qs[0])  # a copy made now does not age
+    assert not np.array_equal(got[3], qs[3])  # 400 ticks move values by steps
+    assert share.aged_stack("occupancy", qs, since, now, S) is qs
+
+
+def test_share_against_an_unknown_base_is_refused():
+    m = busy_map(2)
+    out, into = share.PeerLink(), share.PeerLink()
+    share.encode_share(m, out, S)  # lost on the way
+    second = share.encode_share(m, out, S)
+    with pytest.raises(MessageError) as exc:
+        share.decode_share(as_share(second, m.time), into, S)
+    assert exc.value.reason == "delta-base" and into.ref_in_seq == -1
+
+
+def test_share_with_an_unhashable_layer_is_refused():
+    blob = pack([[[1], 0, 0, 0, b""]])
+    with pytest.raises(MessageError):
+        share.decode_share(as_share(share.Encoded(blob, 1, -1, 0, 0), 0), share.PeerLink(), S)
