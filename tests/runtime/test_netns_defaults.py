@@ -5,17 +5,16 @@ at once, naming the flag that fixes it. Network namespaces as in test_netns.py; 
 
 from __future__ import annotations
 
-import os
 import subprocess
 import sys
 import time
 
 import pytest
 
-from tests.netns import Lab, netns_unavailable
-from tests.runtime.test_netns import BASE, NetRun, figures, settings_of
+from tests.runtime.test_netns import BASE, NetRun, figures, lab, settings_of
 
 pytestmark = pytest.mark.net
+__all__ = ["lab"]  # the lab of hosts, shared with test_netns
 
 
 class NoConfigRun(NetRun):
@@ -23,20 +22,6 @@ class NoConfigRun(NetRun):
 
     def config(self, role: str) -> list[str]:
         return []
-
-
-@pytest.fixture(scope="module")
-def lab():
-    why = netns_unavailable()
-    if why:
-        pytest.skip(why)
-    lab = Lab(f"{os.getpid()}d")
-    try:
-        for name in ("srv", "h1", "h2"):
-            lab.add(name)
-        yield lab
-    finally:
-        lab.close()
 
 
 def test_a_remote_router_and_no_config_runs_as_on_one_host(lab, tmp_path, swarm_run):
