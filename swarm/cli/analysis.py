@@ -9,6 +9,7 @@ from pathlib import Path
 import click
 
 from swarm.cli.common import SwarmError, cli, number_list
+from swarm.core.settings import MAX_ROBOTS
 
 
 @cli.command()
@@ -41,8 +42,8 @@ def bench(core_only, system_only, robots, iterations, repeat, seed, out, json_pa
         counts = tuple(int(n) for n in robots.split(",") if n.strip())
     except ValueError:
         raise SwarmError(f"--robots: {robots!r} is not a comma-separated list of counts") from None
-    if not counts or min(counts) < 1 or max(counts) > 64:
-        raise SwarmError(f"--robots: counts must be 1..64, got {robots!r}")
+    if not counts or min(counts) < 1 or max(counts) > MAX_ROBOTS:
+        raise SwarmError(f"--robots: counts must be 1..{MAX_ROBOTS}, got {robots!r}")
     sys.exit(benchmark.main(core=core_only or not system_only,
                             system=system_only or not core_only, robots=counts,
                             iterations=iterations, repeat=repeat, seed=seed, out=out,
@@ -76,9 +77,9 @@ def bench(core_only, system_only, robots, iterations, repeat, seed, out, json_pa
                    "same runs and figures, for less CPU per process started.")
 @click.option("--robot-counts", default=None, hidden=True, help="integration suite counts")
 @click.option("--radii", default=None, hidden=True, help="radius suite radii [m]")
-@click.option("--radius-robots", type=click.IntRange(1, 64), default=None, hidden=True)
-@click.option("--map-robots", type=click.IntRange(1, 64), default=None, hidden=True)
-@click.option("--fig11-robots", type=click.IntRange(1, 64), default=None, hidden=True)
+@click.option("--radius-robots", type=click.IntRange(1, MAX_ROBOTS), default=None, hidden=True)
+@click.option("--map-robots", type=click.IntRange(1, MAX_ROBOTS), default=None, hidden=True)
+@click.option("--fig11-robots", type=click.IntRange(1, MAX_ROBOTS), default=None, hidden=True)
 def experiment(suite, trials, iterations, jobs, world, overrides, out, timeout, quiet, views,
                zygote, robot_counts, radii, radius_robots, map_robots, fig11_robots) -> None:
     """Run the paper's experiments and write OUT/report.md beside the paper's numbers.

@@ -3,10 +3,14 @@
 from __future__ import annotations
 
 import logging
+from typing import TYPE_CHECKING
 
 import click
 
 from swarm.core.settings import Settings, SettingsError
+
+if TYPE_CHECKING:
+    from swarm.core.world import World
 
 ENDPOINT_HELP = "Zenoh endpoint of the run's router, e.g. tcp/127.0.0.1:7447."
 
@@ -25,7 +29,19 @@ def merged_settings(base: Settings, overrides: tuple[str, ...], **flags: object)
         raise SwarmError(f"{exc}. See `swarm settings` for every setting.") from None
 
 
-def world_check(name: str):
+def start_check(s: Settings, world: World) -> None:
+    """Refuse, before any process starts, a robot count the world's start region cannot
+    hold: the same seeded placement the world server makes."""
+    from swarm.core.seeding import world_rng
+    from swarm.core.world import StartPoseError, start_poses
+
+    try:
+        start_poses(world, s.robots, s.robot_radius, world_rng(s.seed))
+    except StartPoseError as exc:
+        raise SwarmError(f"--robots {s.robots}: {exc}") from None
+
+
+def world_check(name: str) -> World:
     from swarm.core.world import WorldError, load_world
 
     try:

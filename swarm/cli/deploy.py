@@ -8,6 +8,7 @@ from pathlib import Path
 import click
 
 from swarm.cli.common import SwarmError, cli
+from swarm.core.settings import MAX_ROBOTS
 
 
 def profile_check(profile: str | None, certs: Path | None, zenoh_config: str | None,
@@ -142,7 +143,8 @@ def _deploy_report(d, summary) -> None:
               help="make-certs.sh output (secure) [deploy/certs].")
 @click.option("--out", "out_dir", type=click.Path(file_okay=False, path_type=Path),
               default=Path("."), show_default=True, help="Directory for ROLE.json5.")
-@click.option("--robots", type=click.IntRange(1, 64), default=64, show_default=True,
+@click.option("--robots", type=click.IntRange(1, MAX_ROBOTS), default=MAX_ROBOTS,
+              show_default=True,
               help="Robots the router's access control has rules for.")
 @click.option("--certs-at", default=None,
               help="The certificate directory's path on the host that will use the file.")

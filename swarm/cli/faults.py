@@ -7,6 +7,7 @@ from pathlib import Path
 import click
 
 from swarm.cli.common import cli, process_options, zenoh_conf
+from swarm.core.settings import MAX_ROBOTS
 
 
 @cli.command()
@@ -34,7 +35,7 @@ def chaos(mode, connect, run_id, zenoh_config, kill_rate, seed, duration, log_di
 
 @cli.command()
 @process_options
-@click.option("--robots", type=click.IntRange(1, 64), required=True,
+@click.option("--robots", type=click.IntRange(1, MAX_ROBOTS), required=True,
               help="Robots of the run (which keys to hit).")
 @click.option("--duration", type=click.FloatRange(0), default=20.0, show_default=True)
 @click.option("--rate", type=click.FloatRange(1), default=200.0, show_default=True,

@@ -17,7 +17,7 @@ from swarm.cli.common import (
     process_zenoh_conf,
     world_check,
 )
-from swarm.core.settings import Settings, SettingsError
+from swarm.core.settings import MAX_ROBOTS, Settings, SettingsError
 
 
 @cli.command()
@@ -42,7 +42,7 @@ def router(listen, zenoh_config, ready_file) -> None:
 @click.option("--config", "config_file", type=click.Path(exists=True, dir_okay=False),
               default=None, help="Settings as JSON (as written by `swarm run`).")
 @click.option("--world", default=None, help="World name or TOML path.")
-@click.option("--robots", type=click.IntRange(1, 64), default=None)
+@click.option("--robots", type=click.IntRange(1, MAX_ROBOTS), default=None)
 @click.option("--iterations", type=click.IntRange(1), default=None)
 @click.option("--seed", type=click.IntRange(0), default=None)
 @click.option("--set", "overrides", multiple=True, metavar="KEY=VALUE")

@@ -7,14 +7,15 @@ from pathlib import Path
 
 import click
 
-from swarm.cli.common import SwarmError, cli, merged_settings, world_check
+from swarm.cli.common import SwarmError, cli, merged_settings, start_check, world_check
 from swarm.cli.deploy import profile_check
-from swarm.core.settings import Settings, describe
+from swarm.core.settings import MAX_ROBOTS, Settings, describe
 
 
 @cli.command()
 @click.option("--world", default=None, help="Built-in world (empty, rooms1, rooms2) or a TOML path.")
-@click.option("--robots", type=click.IntRange(1, 64), default=None, help="Number of robots [3].")
+@click.option("--robots", type=click.IntRange(1, MAX_ROBOTS), default=None,
+              help=f"Number of robots, each its own process (1-{MAX_ROBOTS}) [3].")
 @click.option("--iterations", type=click.IntRange(1), default=None, help="Ticks to run [1000].")
 @click.option("--strategy", type=click.Choice(["ias-ss", "uniform"]), default=None,
               help="Steering strategy [ias-ss].")
@@ -68,7 +69,7 @@ def run(world, robots, iterations, strategy, integration, radius, seed, out, run
     s = merged_settings(Settings(), overrides, world=world, robots=robots, iterations=iterations,
                   strategy=strategy, integration=integration, radius=radius, seed=seed,
                   realtime=realtime)
-    world_check(s.world)
+    start_check(s, world_check(s.world))
     rid = run_id or launcher.new_run_id(s)
     try:
         from swarm.runtime.keys import check_run_id

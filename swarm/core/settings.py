@@ -23,6 +23,8 @@ def _s(default: Any, unit: str, doc: str, choices: tuple[str, ...] | None = None
     return field(default=default, metadata=meta)
 
 
+MAX_ROBOTS = 256  # robots of one run: each is its own process, and its own id in the keys
+
 @dataclass(frozen=True)
 class Settings:
     """All settings of a run (paper Table 1 unless said otherwise)."""
@@ -110,7 +112,7 @@ class Settings:
     def validate(self) -> None:
         """Raise SettingsError naming the first bad setting."""
         pos = {
-            "robots": self.robots >= 1,
+            "robots": 1 <= self.robots <= MAX_ROBOTS,
             "iterations": self.iterations >= 1,
             "dt": self.dt > 0,
             "speed": self.speed >= 0,

@@ -30,6 +30,7 @@ from typing import Any
 import numpy as np
 
 from swarm.core import kernels
+from swarm.core.geometry import Pose2D
 
 __all__ = [
     "GroundTruth",
@@ -446,3 +447,41 @@ def world_text(world: World, columns: int = 60) -> str:
         f"({world.n_sectors}), {len(world.walls)} walls"
     )
     return "\n".join([header, *("".join(r) for r in pic[::-1])]) + "\n"
+
+
+class StartPoseError(ValueError):
+    """The start region cannot hold the requested robots."""
+
+
+def start_poses(world: World, n: int, radius: float, rng: np.random.Generator) -> list[Pose2D]:
+    """n seeded start poses inside the start region, apart from each other and the walls."""
+    x0, y0, x1, y1 = world.start
+    walls = world.all_walls
+    poses: list[Pose2D] = [Pose2D(*p) for p in world.starts[:n]]
+    for _ in range(n - len(poses)):
+        for _attempt in range(10_000):
+            x = rng.uniform(x0 + radius, x1 - radius)
+            y = rng.uniform(y0 + radius, y1 - radius)
+            th = rng.uniform(-math.pi, math.pi)
+            if any(math.hypot(x - p.x, y - p.y) < 2 * radius + 0.1 for p in poses):
+                continue
+            if _wall_clearance(walls, x, y) < radius + 0.05:
+                continue
+            poses.append(Pose2D(x, y, th))
+            break
+        else:
+            raise StartPoseError(f"the start region {list(world.start)} of world '{world.name}' "
+                                 f"cannot hold {n} robots of radius {radius} m (robot {len(poses)} "
+                                 "found no free place): use fewer robots, or a world whose start "
+                                 "region is larger")
+    return poses
+
+
+def _wall_clearance(walls: np.ndarray, x: float, y: float) -> float:
+    a, b = walls[:, :2], walls[:, 2:]
+    ab = b - a
+    t = np.clip(((x - a[:, 0]) * ab[:, 0] + (y - a[:, 1]) * ab[:, 1]) /
+                np.maximum((ab ** 2).sum(axis=1), 1e-12), 0.0, 1.0)
+    px = a[:, 0] + t * ab[:, 0] - x
+    py = a[:, 1] + t * ab[:, 1] - y
+    return float(np.sqrt(px * px + py * py).min())

@@ -44,6 +44,12 @@ CHILD_MAIN = "swarm"
 CHILD_PRELOAD = ("swarm.cli", "robot_agent.agent", "world_server.server", "swarm.runtime.recorder",
                  "swarm.runtime.router", "numpy.random", "importlib.readers")
 
+
+def join_timeout(robots: int) -> float:
+    """[s] for every process of a run to join: the processes start one after another and
+    share the machine's cores, so a large swarm needs longer than a small one."""
+    return 60.0 + 1.0 * robots
+
 @dataclass(frozen=True)
 class Fault:
     """A planned fault: `kill robot-2@300`, `restart world@610`, `freeze robot-3@200:260`."""
@@ -259,11 +265,13 @@ class Launcher:
         # the world and the agents start up meanwhile; the clock must not start before the
         # recorder listens, or the log lacks tick 0: the world waits for its token
         ckpt = ["--checkpoint-dir", str(self.out / "checkpoints")] if self.checkpoints else []
+        join = ["--join-timeout", str(join_timeout(self.s.robots))]
         self.spawn("world", ["world", *self._common("world"), "--config", str(config), *ckpt,
-                             "--wait-recorder", str(RECORDER_START_S), *self.o.extra_world_args])
+                             *join, "--wait-recorder", str(RECORDER_START_S),
+                             *self.o.extra_world_args])
         for k in range(self.s.robots):
             self.spawn(f"robot-{k}", ["agent", *self._common(f"robot-{k}"), "--id", str(k),
-                                      *ckpt])
+                                      *ckpt, *join])
         deadline = time.monotonic() + RECORDER_START_S
         while not rec_ready.exists():
             if self.children["recorder"].proc.poll() is not None:

@@ -18,6 +18,7 @@ from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
+from swarm.core.settings import MAX_ROBOTS
 from swarm.runtime.keys import Keys
 
 PROFILES = ("local", "lan", "secure")
@@ -214,7 +215,7 @@ def check_certs(certs_dir: str | Path | None, roles: Sequence[str]) -> Path:
 
 
 def render_profile(profile: str, role: str, certs_dir: str | Path | None = None, *,
-                   out_dir: str | Path | None = None, robots: int = 64,
+                   out_dir: str | Path | None = None, robots: int = MAX_ROBOTS,
                    certs_at: str | None = None, extra: Mapping[str, Any] | None = None) -> Path:
     """Write the Zenoh config of `role` under `profile`; returns its path.
 

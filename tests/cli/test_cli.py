@@ -28,6 +28,10 @@ def invoke(*args: str):
     (("run", "--run-id", "bad id!"), "--run-id"),
     (("run", "--restart", "robot-0@10", "--no-checkpoints"), "--no-checkpoints"),
     (("worlds", "show", "atlantis"), "atlantis"),
+    (("run", "--robots", "257"), "--robots"),
+    (("run", "--set", "robots=300"), "robots"),
+    (("run", "--robots", "120"), "cannot hold 120 robots"),  # rooms1's start room
+    (("bench", "--robots", "3,300"), "--robots"),
 ])
 def test_bad_command_lines_exit_2_naming_the_problem(args, needle):
     res = invoke(*args)
@@ -61,3 +65,16 @@ def test_worlds_lists_and_shows(tmp_path):
     png = tmp_path / "w.png"
     res = invoke("worlds", "show", "rooms2", "--png", str(png))
     assert res.exit_code == 0 and png.read_bytes()[:4] == b"\x89PNG"
+
+
+def test_a_start_region_that_holds_the_robots_is_accepted_up_to_the_cap():
+    """The check runs the world server's own seeded placement: the empty world's start
+    region holds 256 robots, rooms1's start room fewer than 120."""
+    from swarm.cli.common import SwarmError, start_check
+    from swarm.core.settings import MAX_ROBOTS, Settings
+    from swarm.core.world import load_world
+
+    start_check(Settings(robots=MAX_ROBOTS, world="empty"), load_world("empty"))
+    start_check(Settings(robots=80), load_world("rooms1"))
+    with pytest.raises(SwarmError, match="rooms1"):
+        start_check(Settings(robots=120), load_world("rooms1"))
