@@ -22,48 +22,12 @@ from swarm.core.messages import Cmd, RobotTruth, Sense, Truth
 from swarm.core.seeding import world_rng
 from swarm.core.sensing import Odometry, radio_links, rendezvous
 from swarm.core.settings import Settings
-from swarm.core.world import World, ray_cast
+from swarm.core.world import World, ray_cast, start_poses
 
 WALL = 1
 ROBOT = 2
 MAX_SUBSTEP = 0.025  # [m] robots move at most this far per physics substep
 WALL_RADIUS = 0.02  # [m] half thickness of a wall segment in the physics
-
-
-class StartPoseError(RuntimeError):
-    """The start region cannot hold the requested robots."""
-
-
-def start_poses(world: World, n: int, radius: float, rng: np.random.Generator) -> list[Pose2D]:
-    """n seeded start poses inside the start region, apart from each other and the walls."""
-    x0, y0, x1, y1 = world.start
-    walls = world.all_walls
-    poses: list[Pose2D] = [Pose2D(*p) for p in world.starts[:n]]
-    for _ in range(n - len(poses)):
-        for _attempt in range(10_000):
-            x = rng.uniform(x0 + radius, x1 - radius)
-            y = rng.uniform(y0 + radius, y1 - radius)
-            th = rng.uniform(-math.pi, math.pi)
-            if any(math.hypot(x - p.x, y - p.y) < 2 * radius + 0.1 for p in poses):
-                continue
-            if _wall_clearance(walls, x, y) < radius + 0.05:
-                continue
-            poses.append(Pose2D(x, y, th))
-            break
-        else:
-            raise StartPoseError(f"the start region {world.start} of world '{world.name}' "
-                                 f"cannot hold {n} robots of radius {radius} m")
-    return poses
-
-
-def _wall_clearance(walls: np.ndarray, x: float, y: float) -> float:
-    a, b = walls[:, :2], walls[:, 2:]
-    ab = b - a
-    t = np.clip(((x - a[:, 0]) * ab[:, 0] + (y - a[:, 1]) * ab[:, 1]) /
-                np.maximum((ab ** 2).sum(axis=1), 1e-12), 0.0, 1.0)
-    px = a[:, 0] + t * ab[:, 0] - x
-    py = a[:, 1] + t * ab[:, 1] - y
-    return float(np.sqrt(px * px + py * py).min())
 
 
 @dataclass
