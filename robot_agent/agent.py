@@ -16,6 +16,7 @@ agent with a message saying how to resume.
 from __future__ import annotations
 
 import logging
+import threading
 import time
 from pathlib import Path
 
@@ -26,6 +27,7 @@ from swarm.core.messages import (
     PROTOCOL_VERSION,
     Cmd,
     Event,
+    FaultStep,
     JoinReply,
     JoinRequest,
     Sense,
@@ -89,6 +91,13 @@ class Agent:
         self.last_out: list[tuple[str, bytes]] = []  # what the last finished tick sent
         self.share_deadline: float | None = None  # when the tick stops waiting for shares
         self.held: list[Sense] = []  # later senses held back (see `_on_sense`)
+        # what a planned fault's hold waits for and answers (DESIGN section 7): the last
+        # tick fully done (cmd out, snapshot put, due checkpoint on disk), the tick of the
+        # checkpoint on disk and that of the last snapshot and status put
+        self._done = threading.Condition()
+        self.done_tick = -1
+        self.ckpt_tick = -1
+        self.logged_tick = -1
 
     # -- helpers ------------------------------------------------------------------------
     def event(self, kind: str, text: str, reason: str = "", t: int | None = None) -> None:
@@ -127,6 +136,8 @@ class Agent:
                 settings = Settings.from_dict(msg.settings)
                 if blob is not None:
                     self.brain = RobotBrain.restore(blob)
+                    with self._done:
+                        self.done_tick = self.ckpt_tick = self.brain.last_tick
                     # keep the checkpoint it resumed from, for the record (and the tests)
                     assert self.checkpoint_path is not None
                     archive = self.checkpoint_path.with_name(
@@ -250,7 +261,8 @@ class Agent:
             if publish:
                 self._publish([snap])
         brain.counters.timing["work_us"] += int(1e6 * (time.perf_counter() - began))
-        if publish and brain.snapshot_due(sense.t, sense.final):
+        logged = publish and brain.snapshot_due(sense.t, sense.final)
+        if logged:
             self.pubs.put(self.keys.status(self.id), self.status().encode())
         saved = self.checkpoint_path is not None and brain.checkpoint_due(sense.t)
         if saved:
@@ -267,7 +279,41 @@ class Agent:
         self.last_out = self.current_out + out
         self.current = None
         self.progress_at = time.monotonic()
+        with self._done:
+            if saved:
+                self.ckpt_tick = sense.t
+            if logged:
+                self.logged_tick = sense.t
+            self.done_tick = sense.t
+            self._done.notify_all()
         return sense
+
+    def _on_hold(self, query: zenoh.Query) -> None:
+        """`robot/<k>/hold` (zenoh's thread): the world holds its clock for a planned
+        fault. `hold` t: reply once tick t is done, its checkpoint (if due) on disk, so
+        that a kill lands after it; `resume` t: after a freeze, take sense t as the next
+        tick at once (no `resync_after` wait). Nothing the main loop needs is waited on."""
+        try:
+            payload = query.payload.to_bytes() if query.payload is not None else b""
+            msg = FaultStep.decode(payload)
+            if msg.robot != self.id or msg.action not in ("hold", "resume"):
+                raise MessageError("value", f"{msg.action} for robot {msg.robot}")
+            patience = self.brain.s.tick_timeout if self.brain is not None else 30.0
+            if msg.action == "resume":
+                self.join_tick = msg.t
+                ok = True
+            else:
+                with self._done:
+                    ok = self._done.wait_for(lambda: self.done_tick >= msg.t, patience)
+            with self._done:
+                done, ckpt, logged = self.done_tick, self.ckpt_tick, self.logged_tick
+            query.reply(query.key_expr, FaultStep(t=done, robot=self.id, action=msg.action,
+                                                  ok=ok, value=ckpt, logged=logged).encode())
+        except MessageError as err:
+            self.reject(str(query.key_expr), err)
+            query.reply_err(f"hold refused: {err}".encode())
+        except Exception as exc:  # never raise out of a callback
+            log.exception("hold handler failed: %s", exc)
 
     def _on_sense(self, sense: Sense) -> None:
         """Start, repeat or hold a sense. Only the world sends senses, and only the next
@@ -344,6 +390,7 @@ class Agent:
         """Serve this robot until the run's final tick (0), a stop or a lost world (1)."""
         k = self.keys
         token = declare_token(self.z, k.prefix, Keys.robot_alive_suffix(self.id))
+        hold_q = self.z.declare_queryable(k.hold(self.id), self._on_hold)
         box = Mailbox(self.z, [k.sense(self.id), k.shares_to(self.id)],
                       capacity=4096)
         presence = Presence(self.z, k.prefix)
@@ -393,6 +440,7 @@ class Agent:
             presence.close()
             box.close()
             self.pubs.close()
+            hold_q.undeclare()
             token.undeclare()
 
 

@@ -52,12 +52,9 @@ def cells(arr: np.ndarray, corner, cell: float, mask: np.ndarray) -> set[tuple[i
 
 def test_agent_killed_and_restarted_resumes_from_its_checkpoint(tmp_path):
     out = tmp_path / "run"
-    # paced (1.5x real time): the clock does not wait for a restarting agent, and the
-    # 70 ticks after the restart must outlast the new process's start-up on any machine
-    # killed at 170, 20 ticks after its checkpoint of tick 149 (a kill on the tick right
-    # after a checkpoint can land while it is being written: then the one before counts)
-    summary = run_swarm(out, *RUN, "--kill", "robot-1@170", "--restart", "robot-1@190",
-                        "--realtime", "1.5")
+    # killed at 170, 20 ticks after its checkpoint of tick 149; the clock holds tick 190
+    # until the restarted agent has joined
+    summary = run_swarm(out, *RUN, "--kill", "robot-1@170", "--restart", "robot-1@190")
     assert summary["iterations"] == 260
     r1 = summary["robots"]["1"]
     assert r1["deaths"] == 1 and r1["restarts"] == 1 and r1["alive"]
@@ -133,22 +130,19 @@ def test_router_killed_and_restarted_the_run_goes_on(tmp_path):
     assert all(r["alive"] for r in summary["robots"].values())
 
 
-def test_frozen_agent_is_declared_dead_then_rejoins(tmp_path):
+def test_frozen_agent_is_silent_from_t1_and_answers_again_from_t2(tmp_path):
     out = tmp_path / "run"
-    # paced (real time), so that the 130 ticks after the thaw (13 s) outlast the rejoin:
-    # at 2x real time (6.5 s) it was missed in 2 of 14 runs in session 6, the robot's
-    # zenoh session reconnecting too late
     summary = run_swarm(out, *RUN, "--freeze", "robot-2@100:130", "--set", "tick_timeout=3",
-                        "--realtime", "1",
                         timeout=300)
     assert summary["iterations"] == 260
     assert summary["robots"]["2"]["alive"]
     lost = summary["faults"]["sensing_lost_ticks"]
-    assert lost["2"] > 0
-    # tick 100 is the first share tick: a peer that waits for the frozen robot's share
-    # gives up in time (tick_timeout / 2) and loses no tick of its own
+    # tick 100 is the first share tick: no peer waits for the frozen robot's share
     assert all(n == 0 for k, n in lost.items() if k != "2"), lost
-    assert "rejoin" in kinds(summary) or "late" in kinds(summary)
+    # the clock freezes it at 100 and thaws it at 130 (no liveliness, no timeout)
+    assert [100, "freeze", "world", 2] in summary["faults"]["events"]
+    assert [130, "thaw", "world", 2] in summary["faults"]["events"]
+    assert lost["2"] == 30
 
 
 def test_fuzzed_run_equals_the_clean_run(tmp_path):

@@ -19,6 +19,7 @@ from swarm.core.messages import (
     PROTOCOL_VERSION,
     Cmd,
     Event,
+    FaultStep,
     JoinReply,
     JoinRequest,
     MapSnapshot,
@@ -61,6 +62,8 @@ EXAMPLES = [
           starts=((0, 1.0, 2.0, 0.0), (1, 4.0, 6.0, 1.5)), links=((0, 1),)),
     Event(t=0, kind="join", robot=2, source="world", reason="", text="robot 2 joined"),
     RunInfo(run_id="abc123", settings={"robots": 3}, world='name = "w"\n', tick=42),
+    FaultStep(t=149, robot=2, action="hold"),
+    FaultStep(t=148, robot=2, action="hold", ok=True, value=148, detail=""),
 ]
 
 

@@ -8,6 +8,11 @@ Tick t (docs/design.md, the tick):
 Agents exchange their shares directly between 1 and 2; the world does not relay them.
 A robot whose liveliness token vanishes is not waited for (it halts and stays as an
 obstacle); a robot that is late past `tick_timeout` is skipped for that tick.
+
+Planned agent faults (`fault_plan`) belong to the clock (DESIGN section 7): before the
+sense of tick T the world holds the clock, asks the agent to confirm that tick T-1 is done
+(`robot/<k>/hold`), has the launcher carry the fault out (`launcher/fault`) and registers
+its effect itself (death, rejoin, freeze, thaw at T), never from when liveliness changes.
 """
 
 from __future__ import annotations
@@ -23,7 +28,15 @@ from pathlib import Path
 import zenoh
 
 from swarm.core.errors import MessageError
-from swarm.core.messages import PROTOCOL_VERSION, Cmd, Event, JoinReply, JoinRequest, RunInfo
+from swarm.core.messages import (
+    PROTOCOL_VERSION,
+    Cmd,
+    Event,
+    FaultStep,
+    JoinReply,
+    JoinRequest,
+    RunInfo,
+)
 from swarm.core.settings import Settings
 from swarm.core.world import World
 from swarm.runtime.atomic import SlotFile
@@ -35,6 +48,7 @@ from world_server.sim import WorldSim
 
 log = logging.getLogger("swarm.world")
 STALL_S = 0.5  # [s] a tick that takes longer is reported as a stall of the clock
+RECEIPT_S = 10.0  # [s] for the recorder to confirm a planned victim's last status
 END_RECEIPT_S = 2.0  # [s] the longest the world waits for the recorder to confirm its end
 
 
@@ -48,6 +62,8 @@ class Clock:
     step_us: int = 0
     wait_us: int = 0
     stalls: list[tuple[int, float]] = field(default_factory=list)  # (tick, wall s) > STALL_S
+    # (tick, action, robot, wall s) the clock was held for each planned agent fault
+    holds: list[tuple[int, str, int, float]] = field(default_factory=list)
 
 
 class WorldServer:
@@ -56,7 +72,7 @@ class WorldServer:
     def __init__(self, session: zenoh.Session, settings: Settings, world: World, run_id: str,
                  *, stop: StopFlag | None = None, checkpoint: Path | None = None,
                  join_timeout: float = 60.0, progress: bool = False,
-                 wait_recorder: float = 0.0):
+                 wait_recorder: float = 0.0, fault_plan: list[dict] | None = None):
         self.z = session
         self.s = settings
         self.world = world
@@ -72,6 +88,11 @@ class WorldServer:
         self._lock = threading.Lock()
         self.rejected: dict[str, int] = {}
         self.resumed = False
+        # planned agent faults, in the order they land: {action, robot, tick, order}
+        self.plan = sorted(fault_plan or [], key=lambda f: (f["tick"], f["order"]))
+        self.plan_done = 0  # how many of them have been carried out
+        self.down: dict[int, str] = {}  # robot -> "killed"/"frozen": the plan's, not liveliness's
+        self.join_seq: dict[int, int] = {}  # joins per robot (a planned restart waits for one)
         # the encoded truth of the last tick done: the checkpoint keeps it, and a resumed
         # world puts it again, since a put can still be in Zenoh's queue when the process
         # is killed just after the checkpoint of the next tick (receivers drop repeats)
@@ -85,6 +106,8 @@ class WorldServer:
             self.clock = state["clock"]
             self.resumed = True
             self.last_truth = state.get("truth")
+            self.plan_done = state.get("plan_done", 0)
+            self.down = dict(state.get("down", {}))
 
     # -- messages out -----------------------------------------------------------------
     def event(self, kind: str, text: str, *, robot: int = -1, reason: str = "") -> None:
@@ -111,6 +134,7 @@ class WorldServer:
                 with self._lock:
                     rejoin = req.robot in self.joined
                     self.joined.add(req.robot)
+                    self.join_seq[req.robot] = self.join_seq.get(req.robot, 0) + 1
                 reply = JoinReply(accepted=True, reason="rejoin" if rejoin else "",
                                   settings=self.s.to_dict(), tick=self.sim.t)
             query.reply(query.key_expr, reply.encode())
@@ -135,8 +159,11 @@ class WorldServer:
         """Robots that joined and whose liveliness token is present; deaths are logged."""
         with self._lock:
             joined = set(self.joined)
-        alive = {k for k in joined if presence.is_alive(Keys.robot_alive_suffix(k))}
+        alive = {k for k in joined if k not in self.down
+                 and presence.is_alive(Keys.robot_alive_suffix(k))}
         for k in range(self.s.robots):
+            if k in self.down:  # a planned fault's: its state changes with the plan only
+                continue
             was = self.sim.robots[k].alive
             now = k in alive
             if was and not now:
@@ -201,6 +228,175 @@ class WorldServer:
                    "goes on unlogged")
         return False
 
+    # -- planned faults, bound to the clock -----------------------------------------------
+    def _ask(self, key: str, step: FaultStep, timeout: float) -> FaultStep | None:
+        """One query of a fault step; the reply, or None (no answer within `timeout`)."""
+        deadline = time.monotonic() + timeout
+        while not self.stop.is_set():
+            left = deadline - time.monotonic()
+            if left <= 0:
+                return None
+            for reply in self.z.get(key, payload=step.encode(), timeout=min(left, 5.0)):
+                if reply.ok is None:
+                    why = reply.err.payload.to_bytes() if reply.err is not None else b""
+                    log.warning("fault step %s refused: %s", step.action,
+                                why.decode(errors="replace"))
+                    return None
+                try:
+                    return FaultStep.decode(reply.ok.payload.to_bytes())
+                except MessageError as err:
+                    self.reject(key, err)
+                    return None
+            self.stop.wait(0.05)  # nobody serves the key yet (a process starting): again
+        return None
+
+    def _hold_agent(self, k: int) -> FaultStep | None:
+        """Wait for agent k to be done with tick t-1 (cmd, snapshot, due checkpoint)."""
+        t = self.sim.t
+        reply = self._ask(self.keys.hold(k), FaultStep(t=t - 1, robot=k, action="hold"),
+                          self.s.tick_timeout)
+        return reply if reply is not None and reply.ok else None
+
+    def _await_receipt(self, k: int, logged: int, presence: Presence) -> None:
+        """Wait (bounded) until the recorder has agent k's status of tick `logged`, so that
+        the kill loses nothing the agent put before it: its last snapshot and status may
+        travel by another route than its reply to the hold."""
+        if logged < 0 or not presence.is_alive("recorder"):
+            return
+        deadline = time.monotonic() + RECEIPT_S
+        step = FaultStep(t=logged, robot=k, action="receipt")
+        while not self.stop.is_set() and time.monotonic() < deadline:
+            reply = self._ask(self.keys.recorder_receipt, step, deadline - time.monotonic())
+            if reply is None:
+                break
+            if reply.ok:
+                return
+            self.stop.wait(0.005)
+        log.warning("the recorder did not confirm robot %d's status of tick %d within %.0f s; "
+                    "the log may lack it", k, logged, RECEIPT_S)
+
+    def _launcher_do(self, action: str, k: int) -> bool:
+        reply = self._ask(self.keys.launcher_fault,
+                          FaultStep(t=self.sim.t, robot=k, action=action), self.s.tick_timeout)
+        if reply is None or not reply.ok:
+            self.event("fault-failed", f"the launcher did not {action} robot {k} at tick "
+                       f"{self.sim.t}: {reply.detail if reply else 'no answer'}", robot=k,
+                       reason=action)
+            return False
+        return True
+
+    def _take_down(self, k: int, action: str, presence: Presence) -> None:
+        """Hold agent k at the end of tick t-1, then have its process killed; its token's
+        going is awaited (bounded), so a later restart's token is never confused with it."""
+        held = self._hold_agent(k) if self.sim.robots[k].alive else None
+        if held is not None:
+            self._await_receipt(k, held.logged, presence)
+        ckpt = f"; its checkpoint of tick {held.value} is on disk" if held and held.value >= 0 \
+            else ""
+        if not self._launcher_do("kill", k):
+            return
+        presence.wait_gone(Keys.robot_alive_suffix(k), self.s.tick_timeout)
+        self.down[k] = "killed"
+        was = self.sim.robots[k].alive
+        self.sim.set_alive(k, False)
+        if was:
+            self.event("death", f"robot {k} killed as planned ({action}) before its sense of "
+                       f"tick {self.sim.t}{ckpt}", robot=k, reason="planned")
+
+    def _apply_fault(self, f: dict, presence: Presence) -> int | None:
+        """Carry out one planned fault; for a restart, the robot's join count before it
+        (its join is awaited by `_await_joins`), else None."""
+        k, action, t = int(f["robot"]), f["action"], self.sim.t
+        suffix = Keys.robot_alive_suffix(k)
+        self.event("fault", f"planned {action} of robot {k} at tick {t}", robot=k,
+                   reason=action)
+        if action == "kill":
+            self._take_down(k, action, presence)
+        elif action == "restart":
+            if self.down.get(k) != "killed":
+                self._take_down(k, action, presence)
+            with self._lock:
+                seq = self.join_seq.get(k, 0)
+            if self._launcher_do("restart", k):
+                return seq
+            self.down.pop(k, None)  # unplanned from now on: it rejoins when it shows
+        elif action == "freeze":
+            if not self.sim.robots[k].alive or k in self.down:
+                return None
+            self._hold_agent(k)
+            if self._launcher_do("freeze", k):
+                self.down[k] = "frozen"
+                self.sim.set_alive(k, False)
+                self.event("freeze", f"robot {k} frozen as planned from tick {t}: silent to "
+                           "the clock", robot=k, reason="planned")
+        elif action == "thaw":
+            if self.down.get(k) != "frozen":
+                return None
+            ok = self._launcher_do("thaw", k)
+            reply = self._ask(self.keys.hold(k), FaultStep(t=t, robot=k, action="resume"),
+                              self.s.tick_timeout) if ok else None
+            ok = reply is not None and reply.ok and \
+                presence.wait_for(suffix, self.s.tick_timeout)
+            self.down.pop(k, None)
+            if ok:
+                self.sim.set_alive(k, True)
+                self.event("thaw", f"robot {k} thawed as planned: answers again from tick {t}",
+                           robot=k, reason="planned")
+            else:
+                self.event("thaw-failed", f"robot {k} did not answer within "
+                           f"{self.s.tick_timeout:.0f} s of its planned thaw at tick {t}",
+                           robot=k, reason="planned-timeout")
+        return None
+
+    def _await_joins(self, pending: dict[int, tuple[int, float]], presence: Presence) -> None:
+        """The restarted robots of `pending` (robot -> (join count before, when the fault
+        began)) join together: each is back once it has joined again and its token shows,
+        or reported failed after `tick_timeout`."""
+        t = self.sim.t
+        deadline = time.monotonic() + self.s.tick_timeout
+        waiting = set(pending)
+        while waiting and not self.stop.is_set() and time.monotonic() < deadline:
+            with self._lock:
+                joined = {k for k in waiting if self.join_seq.get(k, 0) > pending[k][0]}
+            waiting -= {k for k in joined if presence.is_alive(Keys.robot_alive_suffix(k))}
+            if waiting:
+                time.sleep(0.005)
+        for k in sorted(pending):
+            self.down.pop(k, None)
+            if k in waiting:
+                self.event("restart-failed", f"robot {k}'s planned restart at tick {t} did "
+                           f"not join within {self.s.tick_timeout:.0f} s; it is treated as an "
+                           "unplanned fault from now on and rejoins whenever it shows",
+                           robot=k, reason="planned-timeout")
+            else:
+                self.sim.set_alive(k, True)
+                self.event("rejoin", f"robot {k} restarted as planned and back at tick {t}",
+                           robot=k, reason="planned")
+            self.clock.holds.append((t, "restart", k, round(time.monotonic() - pending[k][1],
+                                                            3)))
+        pending.clear()
+
+    def apply_planned_faults(self, presence: Presence) -> None:
+        """The planned faults due at this tick, in plan order, before its senses go out.
+        The restarts of one tick are all under way before their joins are awaited."""
+        pending: dict[int, tuple[int, float]] = {}
+        while (self.plan_done < len(self.plan) and not self.stop.is_set()
+               and self.plan[self.plan_done]["tick"] <= self.sim.t):
+            f = self.plan[self.plan_done]
+            k = int(f["robot"])
+            if k in pending:  # a second fault on a robot coming back: once it is back
+                self._await_joins(pending, presence)
+            began = time.monotonic()
+            seq = self._apply_fault(f, presence)
+            if seq is not None:
+                pending[k] = (seq, began)
+            else:
+                self.clock.holds.append((self.sim.t, f["action"], k,
+                                         round(time.monotonic() - began, 3)))
+            self.plan_done += 1
+        if pending:
+            self._await_joins(pending, presence)
+
     def save_checkpoint(self) -> None:
         """Every tick, before the next sense goes out (a few kB, written in place into a
         two-slot file): a restarted world resumes at this tick or, if it died in the middle
@@ -210,7 +406,7 @@ class WorldServer:
         assert self._ckpt is not None
         self._ckpt.write(pickle.dumps(
             {"sim": self.sim.checkpoint(), "joined": joined, "clock": self.clock,
-             "truth": self.last_truth},
+             "truth": self.last_truth, "plan_done": self.plan_done, "down": self.down},
             protocol=pickle.HIGHEST_PROTOCOL))
 
     def wait_for_robots(self, presence: Presence) -> bool:
@@ -265,6 +461,10 @@ class WorldServer:
             self.event("world-start", f"world '{self.world.name}' up for {s.robots} robots, "
                        f"{s.iterations} iterations" + (f", resumed at tick {self.sim.t}"
                                                        if self.resumed else ""))
+            if self.plan and not presence.wait_for(Keys.LAUNCHER, self.join_timeout):
+                log.error("a fault plan, but no launcher serves %s within %.0f s",
+                          k.launcher_fault, self.join_timeout)
+                return 3
             if not self.wait_for_robots(presence):
                 return 3
             self.event("resume" if self.resumed else "start",
@@ -277,6 +477,7 @@ class WorldServer:
             while self.sim.t < s.iterations and not self.stop.is_set():
                 t = self.sim.t
                 recorder_seen = self._hold_for_recorder(presence, recorder_seen)
+                self.apply_planned_faults(presence)
                 alive = self._alive_now(presence)
                 c0 = time.perf_counter()
                 senses = self.sim.sense_all()
@@ -307,7 +508,8 @@ class WorldServer:
                                    "lost": self.clock.lost, "rejected": self.rejected,
                                    "step_us": self.clock.step_us,
                                    "wait_us": self.clock.wait_us,
-                                   "stalls": self.clock.stalls}))
+                                   "stalls": self.clock.stalls,
+                                   "fault_holds": self.clock.holds}))
             if presence.is_alive("recorder") and \
                     not presence.wait_for(Keys.RECORDER_ENDED, END_RECEIPT_S):
                 log.warning("the recorder did not confirm the run's end within %.0f s; its log "
@@ -326,13 +528,13 @@ class WorldServer:
 
 def serve(conf: zenoh.Config, settings: Settings, world: World, run_id: str, *,
           checkpoint: Path | None = None, join_timeout: float = 60.0,
-          wait_recorder: float = 0.0) -> int:
+          wait_recorder: float = 0.0, fault_plan: list[dict] | None = None) -> int:
     """Open a session and serve one run (the `swarm world` command)."""
     stop = StopFlag()
     try:
         with open_session(conf) as session:
             return WorldServer(session, settings, world, run_id, stop=stop,
                                checkpoint=checkpoint, join_timeout=join_timeout,
-                               wait_recorder=wait_recorder).run()
+                               wait_recorder=wait_recorder, fault_plan=fault_plan).run()
     finally:
         stop.restore()

@@ -53,8 +53,11 @@ def router(listen, zenoh_config, ready_file) -> None:
 @click.option("--wait-recorder", type=click.FloatRange(0), default=0.0, show_default=True,
               help="Seconds to wait for the run's recorder before tick 0, so that the log "
                    "has every tick (0: start without waiting; `swarm run` waits).")
+@click.option("--fault-plan", type=click.Path(exists=True, dir_okay=False, path_type=Path),
+              default=None, help="Planned agent faults (JSON, as `swarm run` writes it): the "
+                                 "clock holds each tick until its fault has taken effect.")
 def world(mode, connect, run_id, zenoh_config, config_file, world, robots, iterations, seed,
-          overrides, checkpoint_dir, join_timeout, wait_recorder) -> None:
+          overrides, checkpoint_dir, join_timeout, wait_recorder, fault_plan) -> None:
     """The world server: pymunk physics, sensing and the lock-step clock."""
     from world_server.server import serve
 
@@ -70,8 +73,32 @@ def world(mode, connect, run_id, zenoh_config, config_file, world, robots, itera
     if checkpoint_dir:
         checkpoint_dir.mkdir(parents=True, exist_ok=True)
         ckpt = checkpoint_dir / f"{run_id}-world.ckpt"
+    plan = read_fault_plan(fault_plan, s.robots) if fault_plan else None
     sys.exit(serve(process_zenoh_conf(mode, connect, zenoh_config), s, w, run_id, checkpoint=ckpt,
-                   join_timeout=join_timeout, wait_recorder=wait_recorder))
+                   join_timeout=join_timeout, wait_recorder=wait_recorder, fault_plan=plan))
+
+
+def read_fault_plan(path: Path, robots: int) -> list[dict]:
+    """`--fault-plan FILE`: [{action, robot, tick, order}, ...]; a bad entry is refused
+    with its index and field."""
+    try:
+        plan = json.loads(path.read_text())
+    except (OSError, json.JSONDecodeError) as exc:
+        raise SwarmError(f"--fault-plan {path}: not readable JSON ({exc})") from None
+    if not isinstance(plan, list):
+        raise SwarmError(f"--fault-plan {path}: expected a list of faults")
+    for i, f in enumerate(plan):
+        where = f"--fault-plan {path}: fault {i}"
+        if not isinstance(f, dict) or set(f) != {"action", "robot", "tick", "order"}:
+            raise SwarmError(f"{where}: expected the fields action, robot, tick, order")
+        if f["action"] not in ("kill", "restart", "freeze", "thaw"):
+            raise SwarmError(f"{where}: action {f['action']!r} is not kill, restart, freeze "
+                             "or thaw")
+        for name, top in (("robot", robots - 1), ("tick", 1 << 40), ("order", 1 << 40)):
+            v = f[name]
+            if type(v) is not int or not 0 <= v <= top:
+                raise SwarmError(f"{where}: {name} {v!r} is not an integer in 0..{top}")
+    return plan
 
 
 @cli.command()

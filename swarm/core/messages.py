@@ -521,9 +521,43 @@ class RunInfo(Message):
                                                                            1 << 40)}
 
 
+FAULT_STEPS = ("hold", "resume", "kill", "restart", "freeze", "thaw", "receipt")
+
+
+@dataclass(frozen=True)
+class FaultStep(Message):
+    """One step of a planned fault bound to the clock (DESIGN section 7), as a query and
+    its reply. World -> agent `robot/<k>/hold`: `hold` t, reply once tick t is done (cmd
+    out, snapshot and status put, a due checkpoint on disk), `value` = the tick of the
+    checkpoint on disk, `logged` = the tick of its last snapshot and status; `resume` t,
+    take sense t next (after a freeze). World -> launcher `launcher/fault`: kill, restart,
+    freeze or thaw robot k's process, reply once done. World -> recorder
+    `recorder/receipt`: `ok` once it has received robot k's status of tick t."""
+
+    TYPE: ClassVar[str] = "fault-step"
+    t: int
+    robot: int
+    action: str
+    ok: bool = True
+    value: int = -1
+    logged: int = -1
+    detail: str = ""
+
+    @classmethod
+    def _check(cls, d: dict[str, Any]) -> dict[str, Any]:
+        if d["action"] not in FAULT_STEPS:
+            raise MessageError("value", f"action {d['action']!r} not one of {FAULT_STEPS}")
+        return {"t": _int("t", d["t"], -1, 1 << 40),
+                "robot": _int("robot", d["robot"], 0, MAX_ROBOTS - 1),
+                "action": d["action"], "ok": _bool("ok", d["ok"]),
+                "value": _int("value", d["value"], -1, 1 << 40),
+                "logged": _int("logged", d["logged"], -1, 1 << 40),
+                "detail": _str("detail", d["detail"], 4096)}
+
+
 MESSAGE_TYPES: dict[str, type[Message]] = {
     cls.TYPE: cls for cls in (JoinRequest, JoinReply, Sense, Cmd, Share,
-                              MapSnapshot, Status, Truth, Event, RunInfo)
+                              MapSnapshot, Status, Truth, Event, RunInfo, FaultStep)
 }
 
 

@@ -83,6 +83,9 @@ class RobotBrain:
         self.counters = Counters()
         self.sense: Sense | None = None
         self.snapshots = 0
+        # after a restore the log holds tiles of ticks this map never reached: the next
+        # snapshot has every tile, so that the log's copy of the map is this one again
+        self.keyframe_next = False
         self.last_tick = -1  # last tick fully processed (cmd produced)
         self.observe_pending = False  # steer_first ran: the scan is mapped in settle()
 
@@ -243,7 +246,8 @@ class RobotBrain:
 
     def snapshot(self, t: int, keyframe: bool = False) -> MapSnapshot:
         """The tiles changed since the last snapshot; every KEYFRAME_EVERY-th has all."""
-        keyframe = keyframe or self.snapshots % KEYFRAME_EVERY == 0
+        keyframe = keyframe or self.keyframe_next or self.snapshots % KEYFRAME_EVERY == 0
+        self.keyframe_next = False
         layers = LAYERS if keyframe or self.s.snapshot_layers == "all" else ("trace",)
         blob, count, versions = self.snapshot_tracker.delta(self.map, full=keyframe,
                                                            layers=layers)
@@ -280,6 +284,7 @@ class RobotBrain:
         brain.__dict__.update(state)
         brain.rng = np.random.Generator(np.random.PCG64())
         brain.rng.bit_generator.state = rng_state
+        brain.keyframe_next = True
         # links keep their coding state: if the peers moved on while this robot was down,
         # the next shares are coded against copies the other side lacks, which both sides
         # detect (`delta-base`) and answer with full shares, so nothing is lost

@@ -244,7 +244,7 @@ def summarize_data(data: RunData) -> dict[str, Any]:
             fig["map_accuracy"] = None if np.isnan(acc) else float(acc)
             fig["map_digest"] = layers_digest(layers)
         robots[str(k)] = fig
-    stalled, late, stalls = 0, {}, []
+    stalled, late, stalls, holds = 0, {}, [], []
     for ev in data.events:
         if ev.source == "world" and ev.kind in ("end", "stopped"):
             try:
@@ -252,17 +252,27 @@ def summarize_data(data: RunData) -> dict[str, Any]:
                 stalled = int(end.get("stalled_ticks", 0))
                 late = {int(k): int(v) for k, v in end.get("lost", {}).items()}
                 stalls = [[int(t), float(w)] for t, w in end.get("stalls", [])]
+                holds = [[int(t), str(a), int(k), float(w)]
+                         for t, a, k, w in end.get("fault_holds", [])]
             except (ValueError, TypeError, AttributeError):
                 pass
     fault_kinds = ("fault", "death", "restart", "rejoin", "resume", "world-lost", "late",
-                   "recorder-lost", "recorder-back", "resync")
+                   "recorder-lost", "recorder-back", "resync", "freeze", "thaw",
+                   "restart-failed", "thaw-failed", "fault-failed")
     faults = {
-        "events": [[ev.t, ev.kind, ev.source, ev.robot] for ev in data.events
-                   if ev.kind in fault_kinds],
+        # by tick, then the world's before the others', then by source: each process's own
+        # events keep their order, but how two processes' interleave in the log is timing
+        # (two planned restarts at one tick: the world's events and each agent's `restart`)
+        "events": sorted([[ev.t, ev.kind, ev.source, ev.robot] for ev in data.events
+                          if ev.kind in fault_kinds],
+                         key=lambda e: (e[0], e[2] != "world", e[2])),
         "stalled_ticks": stalled,
         "clock_stalls": stalls,  # [tick, wall seconds] of ticks that took over 0.5 s
+        "fault_holds": holds,  # [tick, action, robot, wall s] the clock held for a fault
         "sensing_lost_ticks": {str(k): int(data.dead_ticks.get(k, 0) + late.get(k, 0))
                                for k in range(s.robots)},
+        "failed": [[ev.t, ev.kind, ev.robot] for ev in data.events
+                   if ev.kind in ("restart-failed", "thaw-failed", "fault-failed")],
     }
     visits = (np.array([v for _, v in sorted(data.visits, key=lambda p: p[0])])
               if data.visits else np.zeros((0, data.world.n_sectors), dtype=bool))
@@ -302,6 +312,7 @@ def comparable(summary: dict[str, Any]) -> dict[str, Any]:
     out = json.loads(json.dumps(out, sort_keys=True))
     out.get("faults", {}).pop("injected", None)  # the launcher's own record, not the log's
     out.get("faults", {}).pop("clock_stalls", None)  # wall-clock durations
+    out.get("faults", {}).pop("fault_holds", None)  # wall-clock durations
     out.get("config", {}).pop("realtime", None)  # pacing: when ticks happen, not what they do
     out.get("config", {}).pop("snapshot_layers", None)  # what the log keeps between keyframes
     return out

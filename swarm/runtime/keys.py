@@ -38,7 +38,21 @@ class Keys:
     def events(self) -> str:
         return self.prefix + "world/events"
 
+    @property
+    def launcher_fault(self) -> str:
+        """Queryable of `swarm run`'s launcher: carries out a planned agent fault."""
+        return self.prefix + "launcher/fault"
+
+    @property
+    def recorder_receipt(self) -> str:
+        """Queryable of the recorder: the tick of each robot's last status it received."""
+        return self.prefix + "recorder/receipt"
+
     # robots
+    def hold(self, k: int) -> str:
+        """Queryable of agent k: a planned fault's hold (tick done) or resume."""
+        return f"{self.prefix}robot/{k}/hold"
+
     def sense(self, k: int) -> str:
         return f"{self.prefix}robot/{k}/sense"
 
@@ -62,6 +76,10 @@ class Keys:
         return self.prefix + "robot/*/cmd"
 
     @property
+    def all_status(self) -> str:
+        return self.prefix + "robot/*/status"
+
+    @property
     def everything(self) -> str:
         return self.prefix + "**"
 
@@ -73,6 +91,8 @@ class Keys:
     # until this token shows (or a short timeout), since closing a session can drop the
     # messages still on their way (the last truth and `end`)
     RECORDER_ENDED = "recorder/end"
+
+    LAUNCHER = "launcher"  # liveliness suffix of a launcher that serves `launcher/fault`
 
     @staticmethod
     def robot_alive_suffix(k: int) -> str:

@@ -23,6 +23,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import IO, Any
 
+# parse_faults: what a caller builds `Launch.faults` with
+from swarm.core.faults import Fault, parse_faults  # noqa: F401
 from swarm.core.settings import Settings
 from swarm.runtime.keys import check_run_id
 
@@ -32,7 +34,6 @@ def new_run_id(settings: Settings) -> str:
     return f"{name}-s{settings.seed}-{secrets.token_hex(3)}"
 
 
-FAULT_ACTIONS = ("kill", "restart", "freeze")
 # The recorder is not on the lock-step's critical path: at a lower priority it uses the
 # cores' idle time and catches up from its queue, instead of slowing the clock.
 RECORDER_NICE = 10
@@ -43,54 +44,6 @@ RECORDER_START_S = 30  # [s] for the recorder to listen (the world holds tick 0 
 CHILD_MAIN = "swarm"
 CHILD_PRELOAD = ("swarm.cli", "robot_agent.agent", "world_server.server", "swarm.runtime.recorder",
                  "swarm.runtime.router", "numpy.random", "importlib.readers")
-
-@dataclass(frozen=True)
-class Fault:
-    """A planned fault: `kill robot-2@300`, `restart world@610`, `freeze robot-3@200:260`."""
-
-    action: str  # kill, restart, freeze, thaw
-    target: str  # robot-K, world, recorder, router
-    tick: int
-    order: int = 0  # tie-break among faults of one tick (the order they were given)
-
-    @property
-    def robot(self) -> int:
-        return int(self.target[6:]) if self.target.startswith("robot-") else -1
-
-    def describe(self) -> str:
-        return {"kill": "SIGKILL", "restart": "restart", "freeze": "SIGSTOP",
-                "thaw": "SIGCONT"}[self.action] + f" {self.target}"
-
-
-def parse_faults(specs: dict[str, list[str]], robots: int) -> list[Fault]:
-    """Faults from the command line; ValueError names the bad one."""
-    out: list[Fault] = []
-    n = 0
-    for action in FAULT_ACTIONS:
-        for spec in specs.get(action, []):
-            n += 1
-            target, sep, when = spec.partition("@")
-            ok_target = target in ("world", "recorder", "router") or (
-                target.startswith("robot-") and target[6:].isdigit()
-                and int(target[6:]) < robots)
-            if not sep or not ok_target:
-                raise ValueError(f"--{action} {spec!r}: expected NAME@TICK with NAME one of "
-                                 f"world, recorder, router, robot-0..robot-{robots - 1}")
-            try:
-                if action == "freeze":
-                    a, b = (int(x) for x in when.split(":"))
-                    if not 0 <= a < b:
-                        raise ValueError
-                    out += [Fault("freeze", target, a, n), Fault("thaw", target, b, n)]
-                else:
-                    tick = int(when)
-                    if tick < 0:
-                        raise ValueError
-                    out.append(Fault(action, target, tick, n))
-            except ValueError:
-                form = "T1:T2 with 0 <= T1 < T2" if action == "freeze" else "a tick >= 0"
-                raise ValueError(f"--{action} {spec!r}: expected {form} after '@'") from None
-    return out
 
 
 @dataclass
@@ -130,7 +83,7 @@ class Launch:
 
 
 RUN_FILES = ("summary.json", "maps.png", "processes.json", "config.json", "router.ready",
-             "recorder.ready")
+             "recorder.ready", "faults.json")
 RUN_DIRS = ("checkpoints", "logs")
 
 
@@ -175,6 +128,18 @@ class Launcher:
         self.zconf: dict[str, str] = {}  # role -> its rendered config (--profile)
         self.checkpoints = launch.checkpoints or any(f.action == "restart"
                                                      for f in launch.faults)
+        # agent faults belong to the world's clock (it asks for them on `launcher/fault`);
+        # world, recorder and router faults stay timed by the ticks the launcher sees
+        self.clock_faults = [f for f in launch.faults if f.robot >= 0]
+        self.timed_faults = [f for f in launch.faults if f.robot < 0]
+        # what the clock may ask for on `launcher/fault` (a restart of a robot still up is
+        # a kill first); any other request is refused, counted and logged
+        self.clock_steps = {(f.action, f.robot, f.tick) for f in self.clock_faults} | {
+            ("kill", f.robot, f.tick) for f in self.clock_faults if f.action == "restart"}
+        self.refused_steps = 0
+        self._events: Any = None  # the progress session, for the refusals' events
+        self._inject_lock = threading.Lock()
+        self.started = time.monotonic()
 
     # -- processes ----------------------------------------------------------------------
     def spawn(self, name: str, args: list[str]) -> Child:
@@ -259,8 +224,15 @@ class Launcher:
         # the world and the agents start up meanwhile; the clock must not start before the
         # recorder listens, or the log lacks tick 0: the world waits for its token
         ckpt = ["--checkpoint-dir", str(self.out / "checkpoints")] if self.checkpoints else []
+        plan: list[str] = []
+        if self.clock_faults:
+            (self.out / "faults.json").write_text(json.dumps(
+                [{"action": f.action, "robot": f.robot, "tick": f.tick, "order": f.order}
+                 for f in self.clock_faults], indent=1))
+            plan = ["--fault-plan", str(self.out / "faults.json")]
         self.spawn("world", ["world", *self._common("world"), "--config", str(config), *ckpt,
-                             "--wait-recorder", str(RECORDER_START_S), *self.o.extra_world_args])
+                             "--wait-recorder", str(RECORDER_START_S), *plan,
+                             *self.o.extra_world_args])
         for k in range(self.s.robots):
             self.spawn(f"robot-{k}", ["agent", *self._common(f"robot-{k}"), "--id", str(k),
                                       *ckpt])
@@ -352,19 +324,28 @@ class Launcher:
 
         from swarm.core.messages import Event, MessageError, Truth
         from swarm.runtime.transport.config import zenoh_config
+        from swarm.runtime.transport.presence import declare_token
         from swarm.runtime.transport.session import open_session, put
 
         conf = zenoh_config(mode="client", connect=[self.endpoint or ""],
                             config_file=self._config_of("recorder"), connect_timeout_ms=-1)
         import zenoh
 
+        from swarm.runtime.keys import Keys
+
         bar = tqdm(total=self.s.iterations, unit="tick", disable=not self.o.progress,
                    dynamic_ncols=True, desc=f"run {self.o.run_id}", file=sys.stderr)
         started = time.monotonic()
-        plan = sorted(self.o.faults, key=lambda f: (f.tick, f.order))
+        plan = sorted(self.timed_faults, key=lambda f: (f.tick, f.order))
+        keys = Keys(self.o.run_id)
         with open_session(conf) as z:
             sub = z.declare_subscriber(f"swarm/{self.o.run_id}/world/truth",
                                        zenoh.handlers.RingChannel(8))
+            # the world's clock asks for its planned agent faults here (it waits for the
+            # token before tick 0 when it has a plan)
+            self._events = z
+            fault_q = z.declare_queryable(keys.launcher_fault, self._on_fault)
+            fault_token = declare_token(z, keys.prefix, Keys.LAUNCHER)
             done = 0
             waiting_since: list[tuple[dict[str, Any], float, int]] = []
 
@@ -427,12 +408,59 @@ class Launcher:
                 if world.returncode == 0 and done < self.s.iterations:
                     bar.update(self.s.iterations - done)
             finally:
+                fault_token.undeclare()
+                fault_q.undeclare()
                 sub.undeclare()
                 bar.close()
         return world.returncode if world.returncode is not None else -1
 
+    def _on_fault(self, query: Any) -> None:
+        """`launcher/fault` (zenoh's thread): the world's clock has reached a planned agent
+        fault and holds it; carry the fault out on the process and reply once it has taken
+        effect (killed: reaped; restarted: spawned; frozen: stopped; thawed: continued)."""
+        from swarm.core.messages import Event, FaultStep, MessageError
+        from swarm.runtime.transport.session import put
+
+        try:
+            msg = FaultStep.decode(query.payload.to_bytes() if query.payload else b"")
+            if (msg.action, msg.robot, msg.t) not in self.clock_steps:
+                raise MessageError("unplanned", f"{msg.action} of robot {msg.robot} at tick "
+                                   f"{msg.t} is not in the run's fault plan")
+            fault = Fault(msg.action, f"robot-{msg.robot}", msg.t)
+            began = time.monotonic()
+            self.inject(fault)
+            self.injected.append({"tick": msg.t, "action": msg.action, "target": fault.target,
+                                  "wall_s": round(began - self.started, 3), "clock": True,
+                                  "took_s": round(time.monotonic() - began, 3)})
+            if not self.o.quiet:
+                print(f"launcher: {fault.describe()} at tick {msg.t} (clock held)",
+                      file=sys.stderr)
+            query.reply(query.key_expr, FaultStep(t=msg.t, robot=msg.robot, action=msg.action,
+                                                  ok=True).encode())
+        except MessageError as err:
+            self.refused_steps += 1
+            print(f"launcher: refused a request on launcher/fault: {err}", file=sys.stderr)
+            try:
+                put(self._events, f"swarm/{self.o.run_id}/world/events",
+                    Event(t=0, kind="rejected", robot=-1, source="launcher",
+                          reason=err.reason, text=f"launcher refused {err.detail}").encode())
+                query.reply_err(f"fault refused: {err}".encode())
+            except Exception:
+                pass
+        except Exception as exc:  # never raise out of a callback: the world hears it failed
+            try:
+                query.reply(query.key_expr, FaultStep(
+                    t=0, robot=0, action="kill", ok=False,
+                    detail=f"{type(exc).__name__}: {exc}"[:4000]).encode())
+            except Exception:
+                pass
+
     def inject(self, fault: Fault) -> None:
         """Carry out one planned fault on a child process."""
+        with self._inject_lock:
+            self._inject(fault)
+
+    def _inject(self, fault: Fault) -> None:
         child = self.children.get(fault.target)
         if fault.action == "kill":
             self.signal(fault.target, signal.SIGKILL)
@@ -449,8 +477,24 @@ class Launcher:
             self.down_since.pop(fault.target, None)
         elif fault.action == "freeze":
             self.signal(fault.target, signal.SIGSTOP)
+            if child is not None:
+                _wait_stopped(child.proc.pid, 5.0)
         elif fault.action == "thaw":
             self.signal(fault.target, signal.SIGCONT)
+
+
+def _wait_stopped(pid: int, timeout: float) -> bool:
+    """Wait until process `pid` is stopped (state T in /proc): a SIGSTOP has landed."""
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        try:
+            with open(f"/proc/{pid}/stat") as f:
+                if f.read().rsplit(")", 1)[1].split()[0] in ("T", "t"):
+                    return True
+        except (OSError, IndexError):
+            return False
+        time.sleep(0.002)
+    return False
 
 
 def run(settings: Settings, launch: Launch) -> tuple[int, dict[str, Any] | None]:

@@ -19,6 +19,7 @@ import logging
 import os
 import time
 from pathlib import Path
+from typing import Any
 
 import msgpack
 import numpy as np
@@ -27,6 +28,7 @@ from swarm.core.errors import MessageError
 from swarm.core.maps import beam_angles
 from swarm.core.messages import (
     Event,
+    FaultStep,
     MapSnapshot,
     Message,
     RunInfo,
@@ -231,6 +233,46 @@ class Recorder:
                 field_name="visited"), ns)
 
 
+class Receipts:
+    """The tick of each robot's last status this process received, served on
+    `recorder/receipt`: the world's clock has a planned victim killed only once the
+    snapshot and status it put last are here (an agent puts its snapshot first, on the
+    same route). Kept in zenoh's callbacks, so a recorder whose queue lags still answers."""
+
+    def __init__(self, z: Any, keys: Keys):
+        self.keys = keys
+        self.latest: dict[int, int] = {}
+        self._sub = z.declare_subscriber(keys.all_status, self._on_status)
+        self._q = z.declare_queryable(keys.recorder_receipt, self._on_query)
+
+    def _on_status(self, sample: Any) -> None:
+        k = self.keys.robot_of(str(sample.key_expr))
+        try:
+            st = Status.decode(sample.payload.to_bytes(), sender=k)
+        except MessageError:
+            return  # the main loop logs and counts it
+        if st.t > self.latest.get(st.robot, -1):
+            self.latest[st.robot] = st.t
+
+    def _on_query(self, query: Any) -> None:
+        try:
+            ask = FaultStep.decode(query.payload.to_bytes() if query.payload else b"")
+            if ask.action != "receipt":
+                raise MessageError("value", f"{ask.action} is not a receipt")
+            have = self.latest.get(ask.robot, -1)
+            query.reply(query.key_expr, FaultStep(t=have, robot=ask.robot, action="receipt",
+                                                  ok=have >= ask.t).encode())
+        except MessageError as err:
+            log.warning("dropped a query on %s: %s", self.keys.strip(str(query.key_expr)), err)
+            query.reply_err(f"receipt refused: {err}".encode())
+        except Exception as exc:  # never raise out of a callback
+            log.exception("receipt handler failed: %s", exc)
+
+    def close(self) -> None:
+        self._q.undeclare()
+        self._sub.undeclare()
+
+
 def derive_views(source: Path, out: Path) -> int:
     """Write a copy of a logged run (file or directory, all its segments) with the Foxglove
     topics, from its wire channels, as the recorder writes them live; returns the number of
@@ -311,6 +353,7 @@ def record(conf, run_id: str, out: Path, *, quiet_after_end: float = 0.2,
             # the recorder is where nothing may be lost: a deep queue for a slow disk or a
             # burst, and beyond it zenoh is held back rather than a message dropped
             box = Mailbox(z, keys.everything, capacity=1 << 20)
+            receipts = Receipts(z, keys)
             presence = Presence(z, keys.prefix)
             token = declare_token(z, keys.prefix, "recorder")
             if ready_file is not None:
@@ -357,6 +400,7 @@ def record(conf, run_id: str, out: Path, *, quiet_after_end: float = 0.2,
                     rec.handle(*extra)
             finally:
                 box.close()
+                receipts.close()
                 presence.close()
                 token.undeclare()
                 if ended_token is not None:
