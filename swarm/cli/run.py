@@ -11,8 +11,17 @@ from swarm.cli.common import SwarmError, cli, merged_settings, world_check
 from swarm.cli.deploy import profile_check
 from swarm.core.settings import Settings, describe
 
+FAULT_FORMS = """\b
+Seeded fault plans (--faults PLAN): comma-separated clauses; T is a tick or a percentage
+of --iterations; the robots are drawn from --seed (the same seed picks the same robots, a
+later clause never picks one an earlier clause picked, and kill:1 picks kill:2's first):
+  kill:K@T               K random robots die at T          kill:2@500, kill:2@50%
+  kill:K@T,restart@T2    ... and are restarted at T2       kill:1@50%,restart@70%
+  freeze:K@T1:T2         K random robots frozen T1..T2     freeze:1@30%:40%
+"""
 
-@cli.command()
+
+@cli.command(epilog=FAULT_FORMS)
 @click.option("--world", default=None, help="Built-in world (empty, rooms1, rooms2) or a TOML path.")
 @click.option("--robots", type=click.IntRange(1, 64), default=None, help="Number of robots [3].")
 @click.option("--iterations", type=click.IntRange(1), default=None, help="Ticks to run [1000].")
@@ -45,6 +54,9 @@ from swarm.core.settings import Settings, describe
               help="Restart a process with the same identity (it resumes from its checkpoint).")
 @click.option("--freeze", multiple=True, metavar="NAME@T1:T2",
               help="SIGSTOP a process at tick T1 and SIGCONT it at T2.")
+@click.option("--faults", "fault_plan", default=None, metavar="PLAN",
+              help="A seeded fault plan, e.g. kill:2@50%,restart@70% (forms below); adds to "
+                   "--kill/--restart/--freeze.")
 @click.option("--overwrite", is_flag=True,
               help="Replace an earlier run in OUT (its log, summary, checkpoints, logs); "
                    "without it such an OUT is refused.")
@@ -57,12 +69,25 @@ from swarm.core.settings import Settings, describe
                    "agents CPU when nothing will be restarted.")
 def run(world, robots, iterations, strategy, integration, radius, seed, out, run_id, listen,
         zenoh_config, profile, certs, overrides, realtime, timeout, quiet, kill, restart,
-        freeze, overwrite, views, checkpoints) -> None:
+        freeze, fault_plan, overwrite, views, checkpoints) -> None:
     """Run the whole system: router, recorder, world server and one agent per robot.
 
     Writes OUT/run.mcap (open it in Foxglove), OUT/summary.json, OUT/maps.png and prints
     a table of each robot's figures. Ctrl-C stops every process and keeps the log.
+
+    Faults on agents (--kill/--restart/--freeze robot-K@..., --faults) are events of the
+    clock: the world holds tick T until the fault has taken effect (after the agent's cmd
+    for T-1, before its sense for T), so a seed and a plan give one outcome at any load.
+    Faults on the world, recorder and router land when the launcher sees tick T.
+
+    \b
+    Examples:
+      swarm run --robots 4 --kill robot-2@150 --restart robot-2@250
+      swarm run --robots 5 --iterations 1000 --faults kill:2@50%
+      swarm run --robots 5 --seed 7 --faults kill:1@50%,restart@70%
+      swarm run --robots 5 --faults freeze:1@300:360
     """
+    from swarm.core.faults import parse_fault_plan, parse_faults
     from swarm.runtime import launcher
 
     s = merged_settings(Settings(), overrides, world=world, robots=robots, iterations=iterations,
@@ -76,13 +101,15 @@ def run(world, robots, iterations, strategy, integration, radius, seed, out, run
     except ValueError as exc:
         raise SwarmError(f"--run-id: {exc}") from None
     try:
-        faults = launcher.parse_faults({"kill": list(kill), "restart": list(restart),
-                                        "freeze": list(freeze)}, s.robots)
+        faults = parse_faults({"kill": list(kill), "restart": list(restart),
+                               "freeze": list(freeze)}, s.robots)
+        if fault_plan is not None:
+            faults += parse_fault_plan(fault_plan, s.robots, s.iterations, s.seed)
     except ValueError as exc:
         raise SwarmError(str(exc)) from None
-    if restart and not checkpoints:
-        raise SwarmError("--no-checkpoints: a --restart resumes its process from the "
-                         "checkpoint; drop one of the two")
+    if any(f.action == "restart" for f in faults) and not checkpoints:
+        raise SwarmError("--no-checkpoints: a restart resumes its process from the "
+                         "checkpoint; drop --no-checkpoints or the restart")
     out = out or Path("runs") / rid
     certs = profile_check(profile, certs, zenoh_config, s.robots)
     code, _ = launcher.run(s, launcher.Launch(out=out, run_id=rid, listen=listen,

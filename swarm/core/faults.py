@@ -1,4 +1,4 @@
-"""Planned faults of a run: `--kill/--restart/--freeze NAME@T`.
+"""Planned faults of a run: `--kill/--restart/--freeze NAME@T` and seeded `--faults` plans.
 
 A fault on an agent (`robot-K`) is an event of the lock-step clock (DESIGN section 7);
 one on the world, recorder or router is carried out when the launcher sees its tick.
@@ -8,8 +8,12 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+from swarm.core.seeding import fault_rng
+
 FAULT_ACTIONS = ("kill", "restart", "freeze")
 PROCESS_TARGETS = ("world", "recorder", "router")
+# order of the seeded plan's clauses: after every --kill/--restart/--freeze of the same tick
+PLAN_ORDER = 1000
 
 
 @dataclass(frozen=True)
@@ -58,4 +62,75 @@ def parse_faults(specs: dict[str, list[str]], robots: int) -> list[Fault]:
             except ValueError:
                 form = "T1:T2 with 0 <= T1 < T2" if action == "freeze" else "a tick >= 0"
                 raise ValueError(f"--{action} {spec!r}: expected {form} after '@'") from None
+    return out
+
+
+def plan_tick(text: str, iterations: int, clause: str) -> int:
+    """T of a `--faults` clause: a tick in 1..iterations-1 or a percentage of the run
+    (`50%` of 1000 iterations = tick 500)."""
+    try:
+        if text.endswith("%"):
+            p = float(text[:-1])
+            if not 0 < p < 100:
+                raise ValueError
+            t = int(iterations * p / 100)
+        else:
+            t = int(text)
+    except ValueError:
+        t = -1
+    if not 1 <= t < iterations:
+        raise ValueError(f"--faults {clause!r}: {text!r} is not a tick in 1..{iterations - 1} "
+                         f"or a percentage of the {iterations} iterations that lands on one")
+    return t
+
+
+def parse_fault_plan(spec: str, robots: int, iterations: int, seed: int) -> list[Fault]:
+    """A seeded plan, comma-separated clauses: `kill:K@T` (K robots drawn from the seed die
+    at T), `restart@T2` (the previous kill clause's robots come back at T2 > T),
+    `freeze:K@T1:T2`. The robots come from one permutation (`seeding.fault_rng`) taken in
+    clause order: the same seed picks the same robots, no two clauses pick the same one,
+    and `kill:1` picks the first robot of `kill:2`. ValueError names the bad clause."""
+    clauses = [c.strip() for c in spec.split(",")]
+    if not any(clauses):
+        raise ValueError("--faults: an empty plan; expected clauses like kill:2@50%")
+    order = [int(k) for k in fault_rng(seed).permutation(robots)]
+    taken = 0
+    last: list[int] = []  # the robots of the last kill clause
+    last_tick = -1
+    out: list[Fault] = []
+    for n, clause in enumerate(clauses, start=PLAN_ORDER + 1):
+        head, sep, when = clause.partition("@")
+        action, colon, count = head.partition(":")
+        if not sep or action not in FAULT_ACTIONS:
+            raise ValueError(f"--faults {clause!r}: expected kill:K@T, restart@T or "
+                             "freeze:K@T1:T2")
+        if action == "restart":
+            if colon or not last:
+                raise ValueError(f"--faults {clause!r}: restart@T restarts the robots of the "
+                                 "kill:K@T clause right before it")
+            t = plan_tick(when, iterations, clause)
+            if t <= last_tick:
+                raise ValueError(f"--faults {clause!r}: the restart must come after the kill "
+                                 f"at tick {last_tick}")
+            out += [Fault("restart", f"robot-{k}", t, n) for k in last]
+            last = []
+            continue
+        if not count.isdigit() or not 1 <= int(count) <= robots - taken:
+            raise ValueError(f"--faults {clause!r}: K must be 1..{robots - taken} (the robots "
+                             "no earlier clause picked)")
+        picked = sorted(order[taken:taken + int(count)])
+        taken += int(count)
+        if action == "kill":
+            last, last_tick = picked, plan_tick(when, iterations, clause)
+            out += [Fault("kill", f"robot-{k}", last_tick, n) for k in picked]
+        else:
+            a, bar, b = when.partition(":")
+            if not bar:
+                raise ValueError(f"--faults {clause!r}: expected freeze:K@T1:T2")
+            t1, t2 = plan_tick(a, iterations, clause), plan_tick(b, iterations, clause)
+            if not t1 < t2:
+                raise ValueError(f"--faults {clause!r}: T1 must come before T2")
+            last = []
+            out += [f for k in picked for f in (Fault("freeze", f"robot-{k}", t1, n),
+                                                Fault("thaw", f"robot-{k}", t2, n))]
     return out

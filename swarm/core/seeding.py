@@ -11,6 +11,7 @@ import numpy as np
 WORLD_STREAM = 0
 ROBOT_STREAM = 1
 EXPERIMENT_STREAM = 2
+FAULT_STREAM = 3  # which robots a seeded fault plan (`--faults kill:K@T`) picks
 
 
 def seed_sequence(seed: int, stream: int, index: int = 0) -> np.random.SeedSequence:
@@ -23,3 +24,7 @@ def world_rng(seed: int) -> np.random.Generator:
 
 def robot_rng(seed: int, robot: int) -> np.random.Generator:
     return np.random.Generator(np.random.PCG64(seed_sequence(seed, ROBOT_STREAM, robot)))
+
+
+def fault_rng(seed: int) -> np.random.Generator:
+    return np.random.Generator(np.random.PCG64(seed_sequence(seed, FAULT_STREAM)))

@@ -23,8 +23,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import IO, Any
 
-# parse_faults: what a caller builds `Launch.faults` with
-from swarm.core.faults import Fault, parse_faults  # noqa: F401
+# parse_faults and parse_fault_plan: what a caller builds `Launch.faults` with
+from swarm.core.faults import Fault, parse_fault_plan, parse_faults  # noqa: F401
 from swarm.core.settings import Settings
 from swarm.runtime.keys import check_run_id
 

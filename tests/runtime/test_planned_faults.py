@@ -66,3 +66,63 @@ def test_planned_kills_and_restarts_give_one_run_at_any_load(tmp_path):
     from swarm.core.robot import RobotBrain
 
     assert RobotBrain.restore(resumed.read_bytes()).last_tick == 198
+
+
+@pytest.mark.unit
+def test_a_seeded_plan_picks_the_same_robots_for_the_same_seed():
+    from swarm.core.faults import parse_fault_plan
+
+    a = parse_fault_plan("kill:2@50%,restart@70%", 5, 1000, seed=7)
+    assert a == parse_fault_plan("kill:2@50%,restart@70%", 5, 1000, seed=7)
+    assert [(f.action, f.tick) for f in a] == [("kill", 500)] * 2 + [("restart", 700)] * 2
+    killed = [f.robot for f in a if f.action == "kill"]
+    assert killed == [f.robot for f in a if f.action == "restart"]
+    # kill:1 picks the first robot kill:2 picks: the conditions of an experiment nest
+    (one,) = parse_fault_plan("kill:1@50%", 5, 1000, seed=7)
+    assert one.robot in killed
+    picks = {tuple(f.robot for f in parse_fault_plan("kill:2@10", 5, 100, seed=s))
+             for s in range(20)}
+    assert len(picks) > 3, picks  # another seed, other robots
+    assert {f.robot for f in parse_fault_plan("kill:2@10", 5, 100, seed=8)} != set(killed)
+    # clauses never pick a robot twice; a freeze is a freeze and a thaw
+    plan = parse_fault_plan("kill:2@10,freeze:3@20:30", 5, 100, seed=0)
+    assert len({f.robot for f in plan}) == 5
+    assert sorted({(f.action, f.tick) for f in plan}) == [("freeze", 20), ("kill", 10),
+                                                          ("thaw", 30)]
+
+
+@pytest.mark.unit
+@pytest.mark.parametrize("plan,needle", [
+    ("kill:6@10", "'kill:6@10': K must be 1..5"),
+    ("kill:2@10,kill:4@20", "'kill:4@20': K must be 1..3"),
+    ("restart@10", "'restart@10': restart@T restarts the robots of the kill"),
+    ("kill:1@50,restart@40", "'restart@40': the restart must come after the kill at tick 50"),
+    ("kill:1@100", "'kill:1@100': '100' is not a tick in 1..99"),
+    ("kill:1@120%", "'kill:1@120%'"),
+    ("kill:1", "'kill:1': expected kill:K@T"),
+    ("explode:1@5", "'explode:1@5': expected kill:K@T"),
+    ("freeze:1@30:20", "'freeze:1@30:20': T1 must come before T2"),
+    ("", "an empty plan"),
+])
+def test_a_bad_plan_exits_2_naming_the_clause(plan, needle):
+    from click.testing import CliRunner
+
+    from swarm.cli import cli
+
+    res = CliRunner().invoke(cli, ["run", "--robots", "5", "--iterations", "100",
+                                   "--faults", plan])
+    assert res.exit_code == 2, res.output
+    assert needle in res.output, res.output
+
+
+@pytest.mark.unit
+def test_run_help_lists_the_plan_forms_with_an_example_each():
+    from click.testing import CliRunner
+
+    from swarm.cli import cli
+
+    text = CliRunner().invoke(cli, ["run", "--help"]).output
+    for form, example in (("kill:K@T ", "kill:2@50%"),
+                          ("kill:K@T,restart@T2", "kill:1@50%,restart@70%"),
+                          ("freeze:K@T1:T2", "freeze:1@30%:40%")):
+        assert form in text and example in text, (form, text)
