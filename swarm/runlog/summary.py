@@ -12,13 +12,14 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+import msgpack
 import numpy as np
 
 from swarm.core import metrics
 from swarm.core.errors import MessageError
 from swarm.core.geometry import Pose2D
 from swarm.core.maps import layers_digest
-from swarm.core.messages import Event, MapSnapshot, Status, Truth
+from swarm.core.messages import Event, MapSnapshot, Sense, Status, Truth
 from swarm.core.settings import Settings
 from swarm.core.snapshot import TileMap, decode_tiles
 from swarm.core.world import World, load_world, parse_world, rasterise
@@ -44,6 +45,10 @@ class RunData:
     dead_ticks: dict[int, int] = field(default_factory=dict)  # ticks a robot sensed nothing
     trajectories: dict[int, list[tuple[float, float]]] = field(default_factory=dict)
     own_sectors: dict[int, np.ndarray] = field(default_factory=dict)  # visited in person
+    # per tick: each robot's (sector, alive) in the truth, and the robots the world's senses
+    # list (their own sense, a neighbour row, a share plan entry): the fault figures
+    track: dict[int, dict[int, tuple[int, bool]]] = field(default_factory=dict)
+    listed: dict[int, set[int]] = field(default_factory=dict)
     ticks: int = 0
     wall_time_s: float | None = None
 
@@ -77,7 +82,7 @@ def load(log: RunLog, *, curves: bool = True) -> RunData:
         except MessageError:
             continue
     topics = [t for t in log.topics() if t.startswith("/zenoh/") and
-              (t.endswith("/map") or t.endswith("/status") or t in
+              (t.endswith("/map") or t.endswith("/status") or t.endswith("/sense") or t in
                ("/zenoh/world/truth", "/zenoh/world/events"))]
     truths: set[int] = set()  # a resumed world puts its last tick's truth again
     for topic, _ns, payload in log.iter_raw(topics=topics):
@@ -89,6 +94,8 @@ def load(log: RunLog, *, curves: bool = True) -> RunData:
                     _truth(data, truth)
             elif topic == "/zenoh/world/events":
                 data.events.append(Event.decode(payload))
+            elif topic.endswith("/sense"):
+                _listed(data, payload, _robot_of(topic))
             elif topic.endswith("/status"):
                 st = Status.decode(payload, sender=_robot_of(topic))
                 data.status[st.robot] = dict(st.counters)
@@ -111,6 +118,24 @@ def load(log: RunLog, *, curves: bool = True) -> RunData:
     return data
 
 
+def _listed(data: RunData, payload: bytes, robot: int) -> None:
+    """Who a logged sense to `robot` lists (its robot, neighbour rows, share plan), read
+    without `Sense.decode`, whose validation of every laser range is not needed here; a
+    malformed one, or one whose robot is not its key's, lists nobody."""
+    try:
+        m = msgpack.unpackb(payload, raw=False)
+        if not isinstance(m, dict) or m.get("type") != Sense.TYPE or m.get("robot") != robot:
+            return
+        t = m["t"]
+        names = {robot, *(int(row[0]) for row in m["neighbours"]),
+                 *map(int, m["share_to"]), *map(int, m["await_from"])}
+        if type(t) is not int or t < 0:
+            return
+    except Exception:  # not ours to judge here: the receiver counted it
+        return
+    data.listed.setdefault(t, set()).update(names)
+
+
 def _robot_of(topic: str) -> int:
     """k of `/zenoh/robot/<k>/...` (-1 if malformed, so that no message matches)."""
     parts = topic.split("/")
@@ -121,6 +146,7 @@ def _truth(data: RunData, msg: Truth) -> None:
     for k, x, y, th in msg.starts:
         data.starts.setdefault(k, Pose2D(x, y, th))
     visits = np.zeros(data.world.n_sectors, dtype=bool)
+    data.track[msg.t] = {r.robot: (int(r.sector), bool(r.alive)) for r in msg.robots}
     for r in msg.robots:
         if r.sector >= 0 and r.alive:
             visits[r.sector] = True
@@ -194,11 +220,67 @@ def _snapshot(data: RunData, msg: MapSnapshot, curves: bool) -> None:
         data.curves.setdefault(msg.robot, []).append((msg.t, frac))
 
 
+def fault_figures(data: RunData, final: dict[int, np.ndarray]) -> tuple[dict[str, Any],
+                                                                        float | None]:
+    """Per killed robot (one with a `death` event): the tick of its fault, the first tick
+    at which the world's senses stop listing it (`dropped_at`), the sectors it visited in
+    person before (truth), `retention` (the share of those that a survivor's final trace
+    layer holds; survivors: robots that never died), the sectors no survivor has
+    (`lost_sectors`) and, if it came back, `recovered` (the share its own final map holds).
+    Second: the team's explored fraction over the survivors (None when nobody died)."""
+    n = data.world.n_sectors
+    died: dict[int, int] = {}
+    for ev in data.events:
+        if ev.kind == "death" and ev.robot >= 0:
+            died.setdefault(ev.robot, ev.t)
+    if not died:
+        return {}, None
+    survivors = [k for k in range(data.settings.robots) if k not in died]
+    union = (np.logical_or.reduce([final[k] for k in survivors if k in final])
+             if any(k in final for k in survivors) else np.zeros(n, dtype=bool))
+    ticks = sorted(data.track)
+    out: dict[str, Any] = {}
+    for k, death in sorted(died.items()):
+        fault = next((ev.t for ev in data.events if ev.kind == "fault" and ev.robot == k
+                      and ev.reason in ("kill", "restart") and ev.t <= death), None)
+        since = death if fault is None else fault
+        if data.listed:
+            dropped = next((t for t in ticks if t >= since and k not in data.listed.get(t, ())),
+                           None)
+        else:  # a log without the senses: the truth's alive flag
+            dropped = next((t for t in ticks if t >= since
+                            and not data.track[t].get(k, (-1, False))[1]), None)
+        end = dropped if dropped is not None else data.ticks
+        visited = np.zeros(n, dtype=bool)
+        for t in ticks:
+            if t >= end:
+                break
+            sec, alive = data.track[t].get(k, (-1, False))
+            if alive and sec >= 0:
+                visited[sec] = True
+        back = any(ev.kind in ("rejoin", "restart") and ev.robot == k and ev.t >= death
+                   for ev in data.events)
+        count = int(visited.sum())
+        fig: dict[str, Any] = {
+            "fault_tick": fault, "death_tick": death, "dropped_at": dropped,
+            "visited_before": count,
+            "retention": float((visited & union).sum() / count) if count else None,
+            "lost_sectors": [int(x) for x in np.flatnonzero(visited & ~union)],
+            "restarted": back, "recovered": None,
+        }
+        if back and count and k in final:
+            fig["recovered"] = float((visited & final[k]).sum() / count)
+        out[str(k)] = fig
+    team = float(union.mean()) if survivors else 0.0
+    return out, team
+
+
 def summarize_data(data: RunData) -> dict[str, Any]:
     s = data.settings
     truth = rasterise(data.world, s.cell_size)
     robots: dict[str, Any] = {}
     explored: list[np.ndarray] = []
+    final: dict[int, np.ndarray] = {}
     deaths = {k: 0 for k in range(s.robots)}
     restarts = {k: 0 for k in range(s.robots)}
     rejected: dict[str, int] = {}
@@ -237,6 +319,7 @@ def summarize_data(data: RunData) -> dict[str, Any]:
             occ, oc = layers["occupancy"]
             sectors = metrics.explored_sectors(trace, tc, s.cell_size, start, data.world)
             explored.append(sectors)
+            final[k] = sectors
             fig["explored_fraction"] = float(sectors.mean())
             fig["mapped_area_fraction"] = float(metrics.mapped_area_fraction(
                 occ, oc, s.cell_size, start, truth))
@@ -259,6 +342,7 @@ def summarize_data(data: RunData) -> dict[str, Any]:
     fault_kinds = ("fault", "death", "restart", "rejoin", "resume", "world-lost", "late",
                    "recorder-lost", "recorder-back", "resync", "freeze", "thaw",
                    "restart-failed", "thaw-failed", "fault-failed")
+    per_fault, survivors_explored = fault_figures(data, final)
     faults = {
         # by tick, then the world's before the others', then by source: each process's own
         # events keep their order, but how two processes' interleave in the log is timing
@@ -271,6 +355,7 @@ def summarize_data(data: RunData) -> dict[str, Any]:
         "fault_holds": holds,  # [tick, action, robot, wall s] the clock held for a fault
         "sensing_lost_ticks": {str(k): int(data.dead_ticks.get(k, 0) + late.get(k, 0))
                                for k in range(s.robots)},
+        "robots": per_fault,  # per killed robot: retention, recovered, dropped_at, ...
         "failed": [[ev.t, ev.kind, ev.robot] for ev in data.events
                    if ev.kind in ("restart-failed", "thaw-failed", "fault-failed")],
     }
@@ -286,6 +371,8 @@ def summarize_data(data: RunData) -> dict[str, Any]:
         "robots": robots,
         "team": {
             "explored_fraction": (metrics.team_explored_fraction(explored) if explored else 0.0),
+            # over the robots that never died (None: nobody did); the line above is the union
+            "explored_fraction_survivors": survivors_explored,
             "exploration_time": None if se is None else int(se),
             "surveillance_interval": (int(metrics.surveillance_interval(visits))
                                       if len(visits) else None),
@@ -335,6 +422,19 @@ def table(summary: dict[str, Any]) -> str:
     team = summary["team"]
     se = team["exploration_time"]
     lines.append("")
+    for k, f in summary.get("faults", {}).get("robots", {}).items():
+        def pc(v: float | None) -> str:
+            return "-" if v is None else f"{100 * v:.0f}%"
+        how = (f"killed at {f['fault_tick']}" if f["fault_tick"] is not None
+               else f"died at {f['death_tick']}")
+        lines.append(f"robot {k}: {how}, dropped by the world at "
+                     f"{f['dropped_at']}; retention {pc(f['retention'])} of the "
+                     f"{f['visited_before']} sectors it visited"
+                     + (f", recovered {pc(f['recovered'])}" if f["restarted"] else "")
+                     + (f"; no survivor has sectors {f['lost_sectors']}" if f["lost_sectors"]
+                        else ""))
+    if team.get("explored_fraction_survivors") is not None:
+        lines.append(f"survivors explored {100 * team['explored_fraction_survivors']:.1f}%")
     lines.append(f"team explored {100 * team['explored_fraction']:.1f}% of "
                  f"{summary['config']['world']}'s sectors in {summary['iterations']} iterations; "
                  f"SE = {'not reached' if se is None else se}, "

@@ -15,7 +15,7 @@ from swarm.runlog.summary import comparable
 from swarm.runtime import launcher
 from swarm.runtime.launcher import CHILD_MAIN, CHILD_PRELOAD, Launch, parse_faults
 from swarm.runtime.zygote import Zygote
-from tests.conftest import run_swarm
+from tests.conftest import run_swarm, swarm_cmd
 
 RUN = ("--world", "rooms1", "--robots", "4", "--iterations", "400", "--seed", "3")
 # robot 2's checkpoints fall on ticks 48, 98, 148, 198, ...: a kill at 199 comes right
@@ -61,6 +61,13 @@ def test_planned_kills_and_restarts_give_one_run_at_any_load(tmp_path):
         assert summary["faults"]["failed"] == []
         assert summary["robots"]["1"]["alive"] and summary["robots"]["1"]["restarts"] == 1
         assert summary["faults"]["sensing_lost_ticks"]["2"] == 250 - 199
+    f = quiet["faults"]["robots"]["2"]
+    assert (f["fault_tick"], f["death_tick"], f["dropped_at"]) == (199, 199, 199)
+    assert f["restarted"] and 0 < f["retention"] <= 1 and 0 < f["recovered"] <= 1
+    # from the log alone: `swarm inspect` has them too
+    shown = subprocess.run(swarm_cmd("inspect", str(tmp_path / "quiet")), capture_output=True,
+                           text=True, timeout=120)
+    assert "robot 2: killed at 199, dropped by the world at 199; retention" in shown.stdout
     # the kill came after the checkpoint of robot 2's last checkpoint tick, 198
     (resumed,) = (tmp_path / "loaded" / "checkpoints").glob("*robot-2.ckpt.resumed-*")
     from swarm.core.robot import RobotBrain
