@@ -433,8 +433,10 @@ class Launcher:
                                   "wall_s": round(began - self.started, 3), "clock": True,
                                   "took_s": round(time.monotonic() - began, 3)})
             if not self.o.quiet:
-                print(f"launcher: {fault.describe()} at tick {msg.t} (clock held)",
-                      file=sys.stderr)
+                from tqdm import tqdm
+
+                tqdm.write(f"launcher: {fault.describe()} at tick {msg.t} (clock held)",
+                           file=sys.stderr)
             query.reply(query.key_expr, FaultStep(t=msg.t, robot=msg.robot, action=msg.action,
                                                   ok=True).encode())
         except MessageError as err:
