@@ -225,9 +225,10 @@ def fault_figures(data: RunData, final: dict[int, np.ndarray]) -> tuple[dict[str
     """Per killed robot (one with a `death` event): the tick of its fault, the first tick
     at which the world's senses stop listing it (`dropped_at`), the sectors it visited in
     person before (truth), `retention` (the share of those that a survivor's final trace
-    layer holds; survivors: robots that never died), the sectors no survivor has
-    (`lost_sectors`) and, if it came back, `recovered` (the share its own final map holds).
-    Second: the team's explored fraction over the survivors (None when nobody died)."""
+    layer holds; survivors: robots that never died), `retention_merged` (the share that
+    survivors hold although none of them walked it: what integration saved), the sectors
+    no survivor has (`lost_sectors`) and, if it came back, `recovered` (the share its own
+    final map holds). Second: the explored fraction over the survivors (None: none died)."""
     n = data.world.n_sectors
     died: dict[int, int] = {}
     for ev in data.events:
@@ -236,8 +237,10 @@ def fault_figures(data: RunData, final: dict[int, np.ndarray]) -> tuple[dict[str
     if not died:
         return {}, None
     survivors = [k for k in range(data.settings.robots) if k not in died]
-    union = (np.logical_or.reduce([final[k] for k in survivors if k in final])
-             if any(k in final for k in survivors) else np.zeros(n, dtype=bool))
+    none = np.zeros(n, dtype=bool)
+    union = np.logical_or.reduce([none, *(final[k] for k in survivors if k in final)])
+    walked = np.logical_or.reduce([none, *(data.own_sectors[k] for k in survivors
+                                           if k in data.own_sectors)])
     ticks = sorted(data.track)
     out: dict[str, Any] = {}
     for k, death in sorted(died.items()):
@@ -265,6 +268,8 @@ def fault_figures(data: RunData, final: dict[int, np.ndarray]) -> tuple[dict[str
             "fault_tick": fault, "death_tick": death, "dropped_at": dropped,
             "visited_before": count,
             "retention": float((visited & union).sum() / count) if count else None,
+            "retention_merged": (float((visited & union & ~walked).sum() / count) if count
+                                 else None),
             "lost_sectors": [int(x) for x in np.flatnonzero(visited & ~union)],
             "restarted": back, "recovered": None,
         }
@@ -430,6 +435,8 @@ def table(summary: dict[str, Any]) -> str:
         lines.append(f"robot {k}: {how}, dropped by the world at "
                      f"{f['dropped_at']}; retention {pc(f['retention'])} of the "
                      f"{f['visited_before']} sectors it visited"
+                     + (f" ({pc(f['retention_merged'])} only by merging)"
+                        if f.get("retention_merged") else "")
                      + (f", recovered {pc(f['recovered'])}" if f["restarted"] else "")
                      + (f"; no survivor has sectors {f['lost_sectors']}" if f["lost_sectors"]
                         else ""))

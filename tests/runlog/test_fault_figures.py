@@ -56,6 +56,7 @@ def test_a_robot_that_merged_everything_before_dying_keeps_all_of_it():
     assert (f["fault_tick"], f["death_tick"], f["dropped_at"]) == (3, 3, 3)
     assert f["visited_before"] == 3  # sector 3 only after its death: not counted
     assert f["retention"] == 1.0 and f["lost_sectors"] == []
+    assert f["retention_merged"] == 1.0  # no survivor walked 0, 1 or 2: merging kept them
     assert not f["restarted"] and f["recovered"] is None
     assert survivors == pytest.approx(5 / n)  # sectors 0, 1, 2, 5 and 9 over rooms1's
 
@@ -68,6 +69,7 @@ def test_a_robot_that_met_nobody_keeps_what_the_others_visited_themselves():
     f = fault_figures(data, final)[0]["1"]
     assert f["visited_before"] == 4
     assert f["retention"] == pytest.approx(2 / 4)
+    assert f["retention_merged"] == 0.0
     assert f["lost_sectors"] == [0, 2]
 
 
@@ -103,11 +105,12 @@ def test_the_table_says_what_a_killed_robot_left_behind():
                  "exploration_time": None, "surveillance_interval": None},
         "faults": {"robots": {"1": {"fault_tick": 3, "death_tick": 3, "dropped_at": 3,
                                     "visited_before": 4, "retention": 0.5,
+                                    "retention_merged": 0.25,
                                     "lost_sectors": [0, 2], "restarted": False,
                                     "recovered": None}}},
     }
     text = table(summary)
     assert "robot 1: killed at 3, dropped by the world at 3" in text
-    assert "retention 50% of the 4 sectors it visited" in text
+    assert "retention 50% of the 4 sectors it visited (25% only by merging)" in text
     assert "no survivor has sectors [0, 2]" in text
     assert "survivors explored 25.0%" in text
