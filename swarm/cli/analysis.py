@@ -50,8 +50,22 @@ def bench(core_only, system_only, robots, iterations, repeat, seed, out, json_pa
                             zenoh_config=zenoh_config))
 
 
+def _when_list(name: str, text: str | None) -> tuple[str, ...] | None:
+    """Comma-separated ticks or percentages (`30%,50%` or `300`), checked by the suite's
+    plan against --iterations."""
+    if text is None:
+        return None
+    values = tuple(x.strip() for x in text.split(",") if x.strip())
+    bad = [v for v in values if not (v.rstrip("%").replace(".", "", 1).isdigit())]
+    if not values or bad:
+        raise SwarmError(f"{name}: {text!r} is not a comma-separated list of ticks or "
+                         "percentages like 50%")
+    return values
+
+
 @cli.command()
-@click.argument("suite", type=click.Choice(["strategy", "integration", "radius", "maps", "all"]))
+@click.argument("suite", type=click.Choice(["strategy", "integration", "radius", "maps", "all",
+                                            "faults"]))
 @click.option("--trials", type=click.IntRange(1), default=10, show_default=True,
               help="Trials per condition (the maps suite runs one).")
 @click.option("--iterations", type=click.IntRange(1), default=1000, show_default=True,
@@ -79,14 +93,35 @@ def bench(core_only, system_only, robots, iterations, repeat, seed, out, json_pa
 @click.option("--radius-robots", type=click.IntRange(1, 64), default=None, hidden=True)
 @click.option("--map-robots", type=click.IntRange(1, 64), default=None, hidden=True)
 @click.option("--fig11-robots", type=click.IntRange(1, 64), default=None, hidden=True)
+@click.option("--robots", "fault_robots", default=None, metavar="N[,N...]",
+              help="faults suite: robot counts [5].")
+@click.option("--kills", default=None, metavar="K[,K...]",
+              help="faults suite: how many robots die, beside the no-fault condition [1,2].")
+@click.option("--kill-at", default=None, metavar="T[,T...]",
+              help="faults suite: when they die, ticks or percentages of the run [50%]; "
+                   "several also plot retention against the tick of death.")
+@click.option("--restart-at", default=None, metavar="T|none",
+              help="faults suite: every kill condition again with the killed robots "
+                   "restarted at T (where T comes after the kill), or none [70%].")
 def experiment(suite, trials, iterations, jobs, world, overrides, out, timeout, quiet, views,
-               zygote, robot_counts, radii, radius_robots, map_robots, fig11_robots) -> None:
+               zygote, robot_counts, radii, radius_robots, map_robots, fig11_robots,
+               fault_robots, kills, kill_at, restart_at) -> None:
     """Run the paper's experiments and write OUT/report.md beside the paper's numbers.
 
     SUITE: strategy (Table 2, Figures 9-10), integration (Tables 3-8), radius (Table 9),
-    maps (Figures 5, 7, 8, 11) or all. Every trial is a real `swarm run`; trial i of every
-    condition has the seed derived from (base seed, i). Writes OUT/trials.csv,
+    maps (Figures 5, 7, 8, 11) or all of those; or faults, beside them: how coverage
+    degrades when robots die (rooms1, 5 robots, IAS-SS with integration; none, 1 or 2
+    robots killed at 50 % of the run, with and without a restart at 70 %; their
+    robots drawn from each trial's seed). Every trial is a real `swarm run`; trial i of
+    every condition has the seed derived from (base seed, i). Writes OUT/trials.csv,
     OUT/stats.json and PNGs; exit code 1 if a trial failed twice.
+
+    \b
+    Examples:
+      swarm experiment integration --trials 3
+      swarm experiment faults
+      swarm experiment faults --kill-at 30%,50%,70% --restart-at none
+      swarm experiment faults --world rooms2 --robots 3,5
     """
     from swarm.analysis import experiment as exp
 
@@ -94,7 +129,18 @@ def experiment(suite, trials, iterations, jobs, world, overrides, out, timeout, 
         "trials": trials, "iterations": iterations,
         "robot_counts": number_list("--robot-counts", robot_counts),
         "radii": number_list("--radii", radii, float), "radius_robots": radius_robots,
-        "map_robots": map_robots, "fig11_robots": fig11_robots}.items() if v is not None}
+        "map_robots": map_robots, "fig11_robots": fig11_robots,
+        "fault_robots": number_list("--robots", fault_robots),
+        "kills": number_list("--kills", kills),
+        "kill_at": _when_list("--kill-at", kill_at),
+        "restart_at": (None if restart_at is None else
+                       "" if restart_at.strip().lower() == "none" else
+                       (_when_list("--restart-at", restart_at) or ("",))[0])
+    }.items() if v is not None}
+    if suite != "faults" and any(x is not None for x in (fault_robots, kills, kill_at,
+                                                          restart_at)):
+        raise SwarmError("--robots, --kills, --kill-at and --restart-at are the faults "
+                         "suite's; the other suites fix their robot counts")
     if jobs is None:
         jobs = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else \
             (os.cpu_count() or 1)

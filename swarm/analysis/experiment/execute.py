@@ -81,9 +81,13 @@ def run_trial(trial: Trial, runs: Path, run_fn: RunFn = _default_run,
               timeout: float | None = None) -> Outcome:
     """Run one trial's settings, retrying once; the failed attempts' directories are kept
     beside it as <name>.failed-<attempt> for a look at their logs."""
+    from swarm.core.faults import parse_fault_plan
     from swarm.runtime.launcher import Launch, new_run_id
 
     run_dir = runs / trial.name
+    s = trial.run
+    faults = parse_fault_plan(trial.faults, s.robots, s.iterations, s.seed) if trial.faults \
+        else []
     errors: list[str] = []
     wall = None
     for attempt in (1, 2):
@@ -93,7 +97,8 @@ def run_trial(trial: Trial, runs: Path, run_fn: RunFn = _default_run,
         try:
             code, summary = run_fn(trial.run, Launch(
                 out=run_dir, run_id=new_run_id(trial.run), quiet=True, progress=False,
-                timeout=timeout, draw_maps=False))  # `swarm replay --render` draws one
+                timeout=timeout, draw_maps=False,  # `swarm replay --render` draws one
+                faults=faults))
         except Exception as exc:  # a crash of one run must not end the suite
             code, summary = -1, None
             errors.append(f"attempt {attempt}: {type(exc).__name__}: {exc}")
@@ -106,7 +111,7 @@ def run_trial(trial: Trial, runs: Path, run_fn: RunFn = _default_run,
             shutil.rmtree(run_dir / "checkpoints", ignore_errors=True)
             (run_dir / "experiment.json").write_text(json.dumps(
                 {"key": trial.key, "attempts": attempt, "wall_s": wall,
-                 "errors": errors}, indent=1))
+                 "faults": trial.faults, "errors": errors}, indent=1))
             return Outcome(trial.key, run_dir, "ok", False, attempt, wall, summary,
                            "; ".join(errors))
         if not errors or not errors[-1].startswith(f"attempt {attempt}:"):
@@ -197,9 +202,9 @@ def default_timeout(s: Settings) -> float:
 
 def _trial_launch(launch: Any, seconds: float, views: bool = False, zygote: Any = None) -> Any:
     """A trial's launch options: its wall limit (unless one is set), its views, its
-    zygote, and no checkpoints (a trial restarts no process; a failed one is run again
-    from the start)."""
+    zygote, and checkpoints only with a fault plan (its restarts resume from them; a
+    failed trial is run again from the start)."""
     import dataclasses
 
     return dataclasses.replace(launch, timeout=launch.timeout or seconds, views=views,
-                               checkpoints=False, zygote=zygote)
+                               checkpoints=bool(launch.faults), zygote=zygote)

@@ -14,7 +14,8 @@ from pathlib import Path
 
 from swarm.core.settings import Settings, SettingsError
 
-SUITES = ("strategy", "integration", "radius", "maps")
+SUITES = ("strategy", "integration", "radius", "maps")  # `all`: the paper's experiments
+EXTRA_SUITES = ("faults",)  # beside `all`, not in it: how the swarm degrades under faults
 
 
 STRATEGIES = ("ias-ss", "uniform")
@@ -46,6 +47,10 @@ class Scale:
     radius_robots: int = 5  # radius suite
     map_robots: int = 3  # Figures 5, 7, 8
     fig11_robots: int = 5  # Figure 11
+    fault_robots: tuple[int, ...] = (5,)  # faults suite: robot counts
+    kills: tuple[int, ...] = (1, 2)  # faults suite: robots killed (beside none)
+    kill_at: tuple[str, ...] = ("50%",)  # faults suite: ticks or percentages of the run
+    restart_at: str = "70%"  # faults suite: the kill conditions again with a restart ("": none)
 
 
 @dataclass(frozen=True)
@@ -56,6 +61,7 @@ class Trial:
     condition: str
     index: int
     settings: Settings
+    faults: str = ""  # a seeded fault plan (`swarm run --faults`), its robots drawn from the seed
 
     @property
     def run(self) -> Settings:
@@ -64,14 +70,23 @@ class Trial:
 
     @property
     def key(self) -> str:
-        return settings_key(self.run)
+        """What the run is: its settings and its fault plan (none: the settings alone, so a
+        no-fault trial shares its run with any suite's of the same settings)."""
+        key = settings_key(self.run)
+        if self.faults:
+            key += "-" + hashlib.sha256(self.faults.encode()).hexdigest()[:8]
+        return key
 
     @property
     def name(self) -> str:
         """Run directory name: readable settings, then the hash of all of them."""
         s = self.run
+        plan = ""
+        if self.faults:
+            plan = "-f" + "".join(c for c in self.faults.replace("%", "p").replace(",", "-")
+                                  .replace(":", "").replace("@", "at") if c.isalnum() or c == "-")
         return (f"{Path(s.world).stem}-n{s.robots}-{s.strategy}-"
-                f"{'int' if s.integration else 'local'}-R{s.radius:g}-s{s.seed}-{self.key}")
+                f"{'int' if s.integration else 'local'}-R{s.radius:g}-s{s.seed}{plan}-{self.key}")
 
 
 def run_settings(s: Settings) -> Settings:
@@ -115,8 +130,9 @@ def base_settings(iterations: int, overrides: Sequence[str] = ()) -> Settings:
 def suites_of(suite: str) -> tuple[str, ...]:
     if suite == "all":
         return SUITES
-    if suite not in SUITES:
-        raise ExperimentError(f"unknown suite {suite!r}: one of {', '.join(SUITES)}, all")
+    if suite not in SUITES + EXTRA_SUITES:
+        raise ExperimentError(f"unknown suite {suite!r}: one of "
+                              f"{', '.join(SUITES + EXTRA_SUITES)}, all")
     return (suite,)
 
 
@@ -134,17 +150,59 @@ def plan(suite: str, scale: Scale, base: Settings, world: str | None = None) -> 
             raise ExperimentError(str(exc)) from None
     trials: list[Trial] = []
     for name in suites_of(suite):
-        conditions = _conditions(name, scale, world)
+        conditions = (fault_conditions(scale, world) if name == "faults" else
+                      [(cond, changes, "") for cond, changes in _conditions(name, scale, world)])
         count = 1 if name == "maps" else scale.trials
         for i in range(count):
             seed = trial_seed(base.seed, i)
-            for cond, changes in conditions:
+            for cond, changes, faults in conditions:
                 try:
                     s = base.replace(seed=seed, **changes)
                 except SettingsError as exc:
                     raise ExperimentError(f"{name} suite, {cond}: {exc}") from None
-                trials.append(Trial(name, cond, i, s))
+                if faults:
+                    check_plan(faults, s, cond)
+                trials.append(Trial(name, cond, i, s, faults))
     return trials
+
+
+def fault_conditions(scale: Scale, world: str | None) -> list[tuple[str, dict, str]]:
+    """(label, settings it changes, fault plan) of the faults suite: per robot count, no
+    fault, then K robots killed at each kill tick, then the same with a restart (where it
+    comes after the kill). Labels: `5/none`, `5/kill2@50%`, `5/kill2@50%+r70%`."""
+    out = []
+    for n in scale.fault_robots:
+        changes = {"world": world or "rooms1", "robots": n, "strategy": "ias-ss",
+                   "integration": True}
+        out.append((f"{n}/none", changes, ""))
+        for restart in ("", scale.restart_at) if scale.restart_at else ("",):
+            for at in scale.kill_at:
+                for k in scale.kills:
+                    if restart and not _tick(restart, scale) > _tick(at, scale):
+                        continue
+                    plan = f"kill:{k}@{at}" + (f",restart@{restart}" if restart else "")
+                    label = f"{n}/kill{k}@{at}" + (f"+r{restart}" if restart else "")
+                    out.append((label, changes, plan))
+    return out
+
+
+def _tick(when: str, scale: Scale) -> int:
+    """A plan's tick or percentage as a tick of the suite's runs (ExperimentError if bad)."""
+    from swarm.core.faults import plan_tick
+
+    try:
+        return plan_tick(when, scale.iterations, when)
+    except ValueError as exc:
+        raise ExperimentError(str(exc).replace("--faults", "faults suite:")) from None
+
+
+def check_plan(faults: str, s: Settings, cond: str) -> None:
+    from swarm.core.faults import parse_fault_plan
+
+    try:
+        parse_fault_plan(faults, s.robots, s.iterations, s.seed)
+    except ValueError as exc:
+        raise ExperimentError(f"faults suite, {cond}: {exc}") from None
 
 
 def _conditions(suite: str, scale: Scale, world: str | None) -> list[tuple[str, dict]]:

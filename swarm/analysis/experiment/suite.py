@@ -49,14 +49,17 @@ def command_line(suite: str, scale: Scale, world: str | None, overrides: Sequenc
     default = Scale()
     hidden = (("integration", "robot_counts", "--robot-counts"), ("radius", "radii", "--radii"),
               ("radius", "radius_robots", "--radius-robots"),
-              ("maps", "map_robots", "--map-robots"), ("maps", "fig11_robots", "--fig11-robots"))
+              ("maps", "map_robots", "--map-robots"), ("maps", "fig11_robots", "--fig11-robots"),
+              ("faults", "fault_robots", "--robots"), ("faults", "kills", "--kills"),
+              ("faults", "kill_at", "--kill-at"), ("faults", "restart_at", "--restart-at"))
     for used_by, name, flag in hidden:
         value = getattr(scale, name)
         if used_by not in suites_of(suite):
             continue
         if value != getattr(default, name):
-            parts += [flag, ",".join(f"{v:g}" for v in value) if isinstance(value, tuple)
-                      else str(value)]
+            text = (",".join(v if isinstance(v, str) else f"{v:g}" for v in value)
+                    if isinstance(value, tuple) else str(value or "none"))
+            parts += [flag, text]
     return " ".join([*parts, "--out", str(out)])
 
 

@@ -28,23 +28,72 @@ BASE_COLUMNS = ("suite", "condition", "trial", "seed", "world", "robots", "strat
                 "surveillance_interval", "robot_mean_explored")
 
 
+# the faults suite's (from summary.faults.robots): the plan, the ticks it resolves to, the
+# killed robots, the survivors' explored fraction and the killed robots' figures averaged
+FAULT_COLUMNS = ("faults", "kills", "kill_at", "restart_at", "killed",
+                 "team_explored_survivors", "retention", "retention_min", "retention_merged",
+                 "recovered", "lost_sectors", "dropped_at", "failed_restarts")
+
+
 TAIL_COLUMNS = ("settings_key", "run_dir", "run_id", "overrides", "error")
 
 
 _INT = {"trial", "seed", "robots", "iterations", "attempts", "exploration_time",
-        "surveillance_interval"}
+        "surveillance_interval", "kills", "kill_at", "restart_at", "lost_sectors",
+        "dropped_at", "failed_restarts"}
 
 
 _BOOL = {"integration", "reused"}
 
 
 _TEXT = {"suite", "condition", "world", "strategy", "status", "settings_key", "run_dir",
-         "run_id", "overrides", "error"}
+         "run_id", "overrides", "error", "faults", "killed"}
 
 
-def columns(max_robots: int) -> list[str]:
+def columns(max_robots: int, faults: bool = False) -> list[str]:
     per_robot = [f"r{k}_{f}" for k in range(max_robots) for f in ROBOT_FIGURES]
-    return [*BASE_COLUMNS, *per_robot, *TAIL_COLUMNS]
+    return [*BASE_COLUMNS, *(FAULT_COLUMNS if faults else ()), *per_robot, *TAIL_COLUMNS]
+
+
+def _mean(values: Sequence[float | None]) -> float | None:
+    v = [x for x in values if x is not None]
+    return float(np.mean(v)) if v else None
+
+
+def fault_figures(trial: Trial, summary: dict[str, Any] | None) -> dict[str, Any]:
+    """A fault trial's columns: its plan's ticks, then what its summary says of the robots
+    it killed (None where the run failed)."""
+    from swarm.core.faults import parse_fault_plan
+
+    s = trial.run
+    plan = parse_fault_plan(trial.faults, s.robots, s.iterations, s.seed) if trial.faults \
+        else []
+    kills = sorted(f.robot for f in plan if f.action == "kill")
+    row: dict[str, Any] = {
+        "faults": trial.faults, "kills": len(kills),
+        "kill_at": min((f.tick for f in plan if f.action == "kill"), default=None),
+        "restart_at": min((f.tick for f in plan if f.action == "restart"), default=None),
+        "killed": " ".join(map(str, kills)),
+    }
+    if summary is None:
+        return row
+    figs = [f for k, f in summary.get("faults", {}).get("robots", {}).items()
+            if int(k) in kills]
+    retention = [f["retention"] for f in figs]
+    team = summary.get("team", {})
+    row.update(
+        team_explored_survivors=(team.get("explored_fraction_survivors") if kills
+                                 else team.get("explored_fraction")),
+        retention=_mean(retention),
+        retention_min=min((x for x in retention if x is not None), default=None),
+        retention_merged=_mean([f.get("retention_merged") for f in figs]),
+        recovered=_mean([f["recovered"] for f in figs if f["restarted"]]),
+        lost_sectors=sum(len(f["lost_sectors"]) for f in figs) if figs else None,
+        dropped_at=max((f["dropped_at"] for f in figs if f["dropped_at"] is not None),
+                       default=None),
+        failed_restarts=sum(1 for e in summary.get("faults", {}).get("failed", [])
+                            if e[1] == "restart-failed"))
+    return row
 
 
 def trial_row(trial: Trial, o: Outcome, out: Path) -> dict[str, Any]:
@@ -76,12 +125,14 @@ def trial_row(trial: Trial, o: Outcome, out: Path) -> dict[str, Any]:
             r = sm["robots"][str(k)]
             for f in ROBOT_FIGURES:
                 row[f"r{k}_{f}"] = r.get(_SUMMARY_KEYS[f])
+    if trial.suite == "faults":
+        row.update(fault_figures(trial, sm))
     return row
 
 
 def write_csv(rows: Sequence[dict[str, Any]], path: Path) -> Path:
     max_robots = max((int(r["robots"]) for r in rows), default=0)
-    cols = columns(max_robots)
+    cols = columns(max_robots, faults=any(r["suite"] == "faults" for r in rows))
     with open(path, "w", newline="") as f:
         w = csv.DictWriter(f, fieldnames=cols, extrasaction="ignore")
         w.writeheader()
