@@ -133,6 +133,10 @@ def analyse(rows: Sequence[dict[str, Any]]) -> dict[str, Any]:
     if "maps" in by_suite:
         out["maps"] = {r["condition"]: {"status": r["status"], "run_dir": r["run_dir"]}
                        for r in by_suite["maps"]}
+    if "faults" in by_suite:
+        from swarm.analysis.experiment.faults import fault_stats
+
+        out["faults"] = fault_stats(by_suite["faults"])
     return out
 
 

@@ -117,6 +117,10 @@ def run_experiment(suite: str, *, scale: Scale = Scale(), world: str | None = No
     stats = analyse(read_csv(out / "trials.csv"))
     if "strategy" in names:
         stats["strategy"]["curves"] = curve_stats(trials, outcomes)
+    if "faults" in names:
+        from swarm.analysis.experiment.faults import fault_curves
+
+        stats["faults"]["curves"] = fault_curves(trials, outcomes)
     ran = [o for o in outcomes.values() if not o.reused]
     walls = [o.wall_s for o in ran if o.wall_s is not None and o.status == "ok"]
     failed = sorted(o.run_dir.name for o in outcomes.values() if o.status != "ok")

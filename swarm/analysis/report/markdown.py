@@ -210,15 +210,18 @@ def write_report(out: Path, stats: dict[str, Any], rows: Sequence[dict[str, Any]
     """OUT/report.md and its PNGs from the statistics and the run's facts."""
     paper = load_paper()
     lines = [f"# swarm-map experiments: {meta['suite']}", ""]
+    paper_suites = any(k in stats for k in ("strategy", "integration", "radius", "maps"))
     if not meta["paper_scale"]:
         sc = meta["scale"]
-        lines += [f"> Not the paper's scale (10 trials of 1000 iterations): {sc['trials']} "
+        scale = "the paper's scale" if paper_suites else "the suite's default scale"
+        lines += [f"> Not {scale} (10 trials of 1000 iterations): {sc['trials']} "
                   f"trials of {sc['iterations']} iterations. Verdicts are about these numbers "
                   "only.", ""]
-    lines += ["## Claims", "",
-              f"A claim holds when our mean is higher and the one-sided p < {ALPHA} (the "
-              "paper's tests compare t_cal with the one-sided t_tabled = 1.83 at p = 0.05); "
-              "two-sided p-values are given too.", ""]
+    if paper_suites:
+        lines += ["## Claims", "",
+                  f"A claim holds when our mean is higher and the one-sided p < {ALPHA} (the "
+                  "paper's tests compare t_cal with the one-sided t_tabled = 1.83 at p = 0.05); "
+                  "two-sided p-values are given too.", ""]
     if "strategy" in stats:
         ok, text = claim_strategy(stats["strategy"])
         lines.append(f"- IAS-SS explores more than uniform (Table 2): {verdict(ok)}. {text}")
@@ -233,8 +236,14 @@ def write_report(out: Path, stats: dict[str, Any], rows: Sequence[dict[str, Any]
         ok, text = claim_integration(it, "uniform")
         lines.append(f"- Also checked: integration raises coverage under uniform (Table 5): "
                      f"{verdict(ok)}. {text}")
-    if not any(k in stats for k in ("strategy", "integration")):
+    if paper_suites and not any(k in stats for k in ("strategy", "integration")):
         lines.append("- No claim is tested by this suite.")
+    if "faults" in stats:
+        from swarm.analysis.report.faults import fault_claims
+
+        lines += [*([""] if paper_suites else []), "## Faults at a glance", "",
+                  f"Paired against no fault on the same seeds (significant below {ALPHA}):",
+                  "", *fault_claims(stats["faults"])]
     lines += ["", "## Run", "", f"- command: `{meta['command']}`",
               f"- started {meta['started']} on {meta['machine']}",
               f"- {meta['trials']} trials, {meta['distinct_runs']} distinct runs: "
@@ -273,6 +282,10 @@ def write_report(out: Path, stats: dict[str, Any], rows: Sequence[dict[str, Any]
                                                  stats["maps"].items() if v["status"] == "ok"}
         if missing:
             lines += [f"Not drawn (a run failed): {', '.join(sorted(missing))}.", ""]
+    if "faults" in stats:
+        from swarm.analysis.report.faults import section_faults
+
+        lines += section_faults(stats["faults"], meta, out)
     bad = [r for r in rows if r["status"] != "ok"]
     lines += ["## Failed and retried trials", ""]
     if bad:
@@ -284,25 +297,7 @@ def write_report(out: Path, stats: dict[str, Any], rows: Sequence[dict[str, Any]
         lines.append("None failed." + (f" Retried once and then fine: "
                                        f"{', '.join(meta['retried'])}." if meta["retried"]
                                        else ""))
-    lines += ["", "## Why our figures may differ from the paper's", "",
-              "- The world: our own 2-D simulation (disc robots, an ideal laser of "
-              "181 beams, walls drawn after the paper's Figure 4) against Player/Stage's "
-              "Pioneer 2DX with a SICK LMS 200.",
-              f"- The path length: {_reach(meta)}. Lower coverage is what a shorter path "
-              "gives.",
-              "- Idealised sensing: sensor and odometry noise are off by default (`noise`), and "
-              "a rendezvous measures the relative pose exactly; both can make our maps and "
-              "merges better than the paper's.",
-              "- The paper gives neither the deposit strength delta nor the length of an "
-              "iteration; both are settings here with documented defaults, not tuned per suite.",
-              "- The measure: a robot's explored fraction counts the sectors holding a cell of "
-              "its trace layer (cells under a robot's disc, its own or merged from others), "
-              "placed in the world with its true start pose; the paper counts sectors "
-              "'represented by the map of each robot', visited or received.",
-              "- The statistics: one value per trial (the mean of its robots); Welch's df is "
-              "not the paper's 9; the paper's Tables 5 and 8 average per-robot deviations; its "
-              "t column is partly damaged in the source (see the notes under Tables 5 and 8).",
-              "", "## Files", "",
+    lines += ["", *(_differences(meta) if paper_suites else []), "## Files", "",
               "- `trials.csv`: one row per trial with its settings and figures "
               "(`run_dir` holds its run.mcap and summary.json; `swarm replay RUN_DIR --render "
               "DIR` draws its maps)",
@@ -310,3 +305,25 @@ def write_report(out: Path, stats: dict[str, Any], rows: Sequence[dict[str, Any]
     path = out / "report.md"
     path.write_text("\n".join(lines))
     return path
+
+
+def _differences(meta: dict[str, Any]) -> list[str]:
+    return ["## Why our figures may differ from the paper's", "",
+           "- The world: our own 2-D simulation (disc robots, an ideal laser of "
+           "181 beams, walls drawn after the paper's Figure 4) against Player/Stage's "
+           "Pioneer 2DX with a SICK LMS 200.",
+           f"- The path length: {_reach(meta)}. Lower coverage is what a shorter path "
+           "gives.",
+           "- Idealised sensing: sensor and odometry noise are off by default (`noise`), and "
+           "a rendezvous measures the relative pose exactly; both can make our maps and "
+           "merges better than the paper's.",
+           "- The paper gives neither the deposit strength delta nor the length of an "
+           "iteration; both are settings here with documented defaults, not tuned per suite.",
+           "- The measure: a robot's explored fraction counts the sectors holding a cell of "
+           "its trace layer (cells under a robot's disc, its own or merged from others), "
+           "placed in the world with its true start pose; the paper counts sectors "
+           "'represented by the map of each robot', visited or received.",
+           "- The statistics: one value per trial (the mean of its robots); Welch's df is "
+           "not the paper's 9; the paper's Tables 5 and 8 average per-robot deviations; its "
+           "t column is partly damaged in the source (see the notes under Tables 5 and 8).",
+           ""]
