@@ -127,9 +127,16 @@ def fault_curve(run_dir: Path, survivors: Sequence[int]) -> list[tuple[int, floa
     return curve
 
 
+def _steps(line: dict[int, tuple[float, float]], ticks: Sequence[int], i: int) -> list[float]:
+    """Value i of a curve at each of `ticks`: that of its last point at or before it."""
+    own = sorted(line)
+    at = np.searchsorted(own, ticks, side="right") - 1
+    return [line[own[j]][i] for j in at]
+
+
 def fault_curves(trials: Sequence[Trial], outcomes: dict[str, Outcome]) -> dict[str, Any]:
     """Per condition of the faults suite: mean and sd over its trials of the team's and the
-    survivors' explored fraction at every logged tick that all its trials have."""
+    survivors' explored fraction at every logged tick."""
     out: dict[str, Any] = {}
     for cond in dict.fromkeys(t.condition for t in trials if t.suite == "faults"):
         lines: list[dict[int, tuple[float, float]]] = []
@@ -144,10 +151,14 @@ def fault_curves(trials: Sequence[Trial], outcomes: dict[str, Outcome]) -> dict[
         if not lines:
             out[cond] = {"n": 0, "ticks": []}
             continue
-        ticks = sorted(set.intersection(*(set(line) for line in lines)))
+        # every trial's curve is a step function between its snapshots, which fall on
+        # other ticks in each trial (staggered by robot id, and the killed robots differ):
+        # each is read at every tick any of them has, from the first all of them have
+        start = max(min(line) for line in lines)
+        ticks = sorted({tk for line in lines for tk in line if tk >= start})
         entry: dict[str, Any] = {"n": len(lines), "ticks": ticks}
         for i, name in enumerate(("team", "survivors")):
-            v = np.array([[line[tk][i] for tk in ticks] for line in lines])
+            v = np.array([_steps(line, ticks, i) for line in lines])
             entry[name] = {"mean": v.mean(axis=0).round(5).tolist(),
                            "sd": (v.std(axis=0, ddof=1).round(5).tolist() if len(v) > 1
                                   else [0.0] * len(ticks))}
