@@ -133,3 +133,23 @@ def test_run_help_lists_the_plan_forms_with_an_example_each():
                           ("kill:K@T,restart@T2", "kill:1@50%,restart@70%"),
                           ("freeze:K@T1:T2", "freeze:1@30%:40%")):
         assert form in text and example in text, (form, text)
+
+
+@pytest.mark.unit
+@pytest.mark.parametrize("text,needle", [
+    ("{", "not readable JSON"),
+    ('{"action": "kill"}', "expected a list of faults"),
+    ('[{"action": "kill", "robot": 1, "tick": 5}]', "fault 0: expected the fields"),
+    ('[{"action": "explode", "robot": 1, "tick": 5, "order": 1}]', "action 'explode'"),
+    ('[{"action": "kill", "robot": 9, "tick": 5, "order": 1}]', "robot 9 is not an integer"),
+    ('[{"action": "kill", "robot": 1, "tick": -5, "order": 1}]', "tick -5 is not"),
+])
+def test_the_world_refuses_a_bad_fault_plan_naming_the_field(tmp_path, text, needle):
+    from swarm.cli.common import SwarmError
+    from swarm.cli.processes import read_fault_plan
+
+    path = tmp_path / "faults.json"
+    path.write_text(text)
+    with pytest.raises(SwarmError, match=needle) as err:
+        read_fault_plan(path, robots=3)
+    assert err.value.exit_code == 2
