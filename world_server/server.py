@@ -364,6 +364,8 @@ class WorldServer:
         for k in sorted(pending):
             self.down.pop(k, None)
             if k in waiting:
+                log.warning("robot %d's planned restart at tick %d did not join within %.1f s",
+                            k, t, self.s.tick_timeout)
                 self.event("restart-failed", f"robot {k}'s planned restart at tick {t} did "
                            f"not join within {self.s.tick_timeout:.0f} s; it is treated as an "
                            "unplanned fault from now on and rejoins whenever it shows",

@@ -319,7 +319,8 @@ class Launcher:
     # -- the run ------------------------------------------------------------------------
     def progress(self, stop: Any) -> int:
         """Follow the world's ticks on `world/truth` with a progress bar until it ends,
-        injecting the planned faults on the way."""
+        injecting the world's, recorder's and router's planned faults on the way (the
+        agents' are the clock's: the world asks for them on `launcher/fault`)."""
         from tqdm import tqdm
 
         from swarm.core.messages import Event, MessageError, Truth
