@@ -49,14 +49,17 @@ def command_line(suite: str, scale: Scale, world: str | None, overrides: Sequenc
     default = Scale()
     hidden = (("integration", "robot_counts", "--robot-counts"), ("radius", "radii", "--radii"),
               ("radius", "radius_robots", "--radius-robots"),
-              ("maps", "map_robots", "--map-robots"), ("maps", "fig11_robots", "--fig11-robots"))
+              ("maps", "map_robots", "--map-robots"), ("maps", "fig11_robots", "--fig11-robots"),
+              ("faults", "fault_robots", "--robots"), ("faults", "kills", "--kills"),
+              ("faults", "kill_at", "--kill-at"), ("faults", "restart_at", "--restart-at"))
     for used_by, name, flag in hidden:
         value = getattr(scale, name)
         if used_by not in suites_of(suite):
             continue
         if value != getattr(default, name):
-            parts += [flag, ",".join(f"{v:g}" for v in value) if isinstance(value, tuple)
-                      else str(value)]
+            text = (",".join(v if isinstance(v, str) else f"{v:g}" for v in value)
+                    if isinstance(value, tuple) else str(value or "none"))
+            parts += [flag, text]
     return " ".join([*parts, "--out", str(out)])
 
 
@@ -114,6 +117,10 @@ def run_experiment(suite: str, *, scale: Scale = Scale(), world: str | None = No
     stats = analyse(read_csv(out / "trials.csv"))
     if "strategy" in names:
         stats["strategy"]["curves"] = curve_stats(trials, outcomes)
+    if "faults" in names:
+        from swarm.analysis.experiment.faults import fault_curves
+
+        stats["faults"]["curves"] = fault_curves(trials, outcomes)
     ran = [o for o in outcomes.values() if not o.reused]
     walls = [o.wall_s for o in ran if o.wall_s is not None and o.status == "ok"]
     failed = sorted(o.run_dir.name for o in outcomes.values() if o.status != "ok")
