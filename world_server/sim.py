@@ -27,6 +27,7 @@ from swarm.core.world import World, ray_cast, start_poses
 WALL = 1
 ROBOT = 2
 MAX_SUBSTEP = 0.025  # [m] robots move at most this far per physics substep
+MAX_SUBTURN = 0.05  # [rad] an arc turn (turn_profile=arc) turns at most this per substep
 WALL_RADIUS = 0.02  # [m] half thickness of a wall segment in the physics
 
 
@@ -166,6 +167,7 @@ class WorldSim:
         for r in self.robots.values():
             r.collided = False
         velocity: dict[int, tuple[float, float]] = {}
+        turns: dict[int, float] = {}
         for k, r in self.robots.items():
             cmd = cmds.get(k)
             if cmd is None or not r.alive:
@@ -174,15 +176,27 @@ class WorldSim:
             # the command is a heading in the robot's own frame: turn by its difference to
             # the odometry heading, so that odometry drift is the robot's own problem
             turn = wrap_angle(cmd.heading - r.odometry.estimate.theta)
-            r.body.angle = wrap_angle(float(r.body.angle) + turn)
+            if s.turn_profile == "arc":
+                turns[k] = turn
+            else:
+                r.body.angle = wrap_angle(float(r.body.angle) + turn)
             velocity[k] = (s.speed * math.cos(r.body.angle), s.speed * math.sin(r.body.angle))
         substeps = max(1, math.ceil(s.speed * s.dt / MAX_SUBSTEP))
+        if turns:  # spread each turn over the substeps, heading updated at each one's middle
+            substeps = max(substeps, math.ceil(max(abs(v) for v in turns.values()) / MAX_SUBTURN))
         h = s.dt / substeps
-        for _ in range(substeps):
+        for i in range(substeps):
             for k, r in self.robots.items():
+                if k in turns:
+                    a = float(r.body.angle) + turns[k] / substeps * (0.5 if i == 0 else 1.0)
+                    r.body.angle = wrap_angle(a)
+                    velocity[k] = (s.speed * math.cos(a), s.speed * math.sin(a))
                 r.body.velocity = velocity[k]
                 r.body.angular_velocity = 0.0
             self.space.step(h)
+        for k, r in self.robots.items():
+            if k in turns:  # the last half substep of the turn
+                r.body.angle = wrap_angle(float(r.body.angle) + turns[k] / substeps * 0.5)
         noise = s.odom_noise if s.noise else 0.0
         poses = {}
         for k, r in self.robots.items():

@@ -62,6 +62,7 @@ def sample_points(pose: Pose2D, ranges: np.ndarray, beam_angles: np.ndarray,
     along the nearest beam when that is nearer.
     """
     s = settings
+    ranges = read_ranges(ranges, s)
     ang, beam = _arcs(s.intervals, s.arc_samples, *beam_step(beam_angles), len(beam_angles))
     rng = np.clip(np.nan_to_num(np.asarray(ranges, dtype=np.float64), nan=s.laser_range),
                   0.0, s.laser_range)
@@ -73,11 +74,26 @@ def sample_points(pose: Pose2D, ranges: np.ndarray, beam_angles: np.ndarray,
     return pts
 
 
+def read_ranges(ranges: np.ndarray, settings: Settings) -> np.ndarray:
+    """The ranges the read points are placed by (`read_point`): the laser's own ('hit'),
+    shortened by `read_margin` where the beam hit something ('margin'), or all at the
+    laser's maximum so that every point lies at R_D ('rd')."""
+    s = settings
+    if s.read_point == "hit":
+        return ranges
+    r = np.nan_to_num(np.asarray(ranges, dtype=np.float64), nan=s.laser_range)
+    if s.read_point == "rd":
+        return np.full_like(r, s.laser_range)
+    hit = r < s.laser_range - 1e-9
+    return np.where(hit, np.maximum(r - s.read_margin, 0.0), r)
+
+
 def sample_pheromone(pmap: PheromoneMap, t: int, pose: Pose2D, ranges: np.ndarray,
                      beam_angles: np.ndarray, settings: Settings) -> np.ndarray:
     """Mean tau of each of the S intervals (step 1 of docs/design.md, maps): the points of
     `sample_points`, read and averaged in one compiled pass."""
     s = settings
+    ranges = read_ranges(ranges, s)
     ang, beam = _arcs(s.intervals, s.arc_samples, *beam_step(beam_angles), len(beam_angles))
     grid = pmap.grid
     pmap.stamp.match_layout(grid)
@@ -107,7 +123,8 @@ def subset_sizes(intervals: int, settings: Settings) -> tuple[int, int]:
 
 
 def choose_turn(tau: np.ndarray, rng: np.random.Generator, settings: Settings) -> Turn:
-    """IAS-SS: draw A* from U u V with P(s) proportional to 1 - tau_s (equation 1)."""
+    """IAS-SS: draw A* from U u V with P(s) proportional to 1 - tau_s (equation 1), or
+    take the most probable candidate (`choice`=argmax; the first on a tie)."""
     tau = np.asarray(tau, dtype=np.float64)
     n = tau.size
     nu, nv = subset_sizes(n, settings)
@@ -119,7 +136,10 @@ def choose_turn(tau: np.ndarray, rng: np.random.Generator, settings: Settings) -
     weight = np.clip(1.0 - tau[cand], 0.0, None)
     total = weight.sum()
     p = weight / total if total > 0 else np.full(cand.size, 1.0 / cand.size)
-    pick = int(cand[draw_index(p, rng)])
+    if settings.choice == "argmax":
+        pick = int(cand[int(np.argmax(p))])
+    else:
+        pick = int(cand[draw_index(p, rng)])
     return Turn(pick, _centres(n)[pick], u, v, p)
 
 
@@ -134,3 +154,28 @@ def uniform_turn(rng: np.random.Generator, settings: Settings) -> Turn:
 def steer(heading: float, turn_angle: float, gamma: float) -> float:
     """Equation 2: theta(t) = theta(t-1) + gamma A*, wrapped to [-pi, pi)."""
     return wrap_angle(heading + gamma * turn_angle)
+
+
+def turn_of(turn_angle: float, settings: Settings) -> float:
+    """The heading change [rad] of one iteration for A* (`steering`)."""
+    s = settings
+    if s.steering == "rate":
+        return s.gamma * turn_angle * s.dt
+    return s.gamma * turn_angle
+
+
+def reflex(ranges: np.ndarray, beam_angles: np.ndarray, settings: Settings) -> float | None:
+    """The wall reflex's heading change [rad] this iteration, or None when no range in the
+    front cone is below `reflex_distance`: a turn at `reflex_rate` towards the side whose
+    mean range is longer (left on a tie)."""
+    s = settings
+    if s.reflex_distance <= 0:
+        return None
+    r = np.nan_to_num(np.asarray(ranges, dtype=np.float64), nan=s.laser_range)
+    cone = np.abs(beam_angles) <= math.radians(s.reflex_cone)
+    if not (r[cone] < s.reflex_distance).any():
+        return None
+    left = float(r[beam_angles > 0].mean())
+    right = float(r[beam_angles < 0].mean())
+    sign = 1.0 if left >= right else -1.0
+    return sign * math.radians(s.reflex_rate) * s.dt

@@ -30,8 +30,8 @@ import numpy as np
 
 from swarm.core import share as share_codec
 from swarm.core.errors import MessageError
-from swarm.core.geometry import Pose2D
-from swarm.core.ias import choose_turn, sample_pheromone, steer, uniform_turn
+from swarm.core.geometry import Pose2D, wrap_angle
+from swarm.core.ias import choose_turn, reflex, sample_pheromone, turn_of, uniform_turn
 from swarm.core.integration import IntegrationSchedule, frame_transform, merge_tiles
 from swarm.core.maps import LAYERS, RobotMap, beam_angles
 from swarm.core.messages import Cmd, MapSnapshot, Sense, Share
@@ -219,7 +219,10 @@ class RobotBrain:
             tau = sample_pheromone(self.map.pheromone, self.map.time, pose, sense.ranges, self.angles,
                                    self.s)
             turn = choose_turn(tau, self.rng, self.s)
-        heading = steer(pose.theta, turn.angle, self.s.gamma)
+        dtheta = reflex(sense.ranges, self.angles, self.s)
+        if dtheta is None:
+            dtheta = turn_of(turn.angle, self.s)
+        heading = wrap_angle(pose.theta + dtheta)
         return Cmd(t=sense.t, robot=self.id, heading=heading)
 
     def settle(self) -> None:

@@ -45,7 +45,8 @@ class Settings:
     )
     # --- motion ----------------------------------------------------------------
     dt: float = _s(0.1, "s", "simulated seconds per iteration (not given by the paper; "
-                   "0.1 s is Player/Stage's default step)")
+                   "0.1 s is Player/Stage's default step, the public IAS-SS code "
+                   "iterates every 0.5 s)")
     speed: float = _s(0.5, "m/s", "forward speed (Table 1: 0.5)")
     robot_radius: float = _s(0.22, "m", "robot disc radius (Pioneer 2DX is 0.44 m x 0.38 m)")
     # --- IAS-SS (Table 1, equations 1-6) -----------------------------------------
@@ -64,6 +65,35 @@ class Settings:
     share_epsilon_logodds: float = _s(0.5, "logodds", "an occupancy tile is shared again "
                                       "once its cells changed by this much in log-odds")
     arc_samples: int = _s(3, "", "points averaged along each interval's arc")
+    # --- readings the paper leaves open; the other source is the public Player/Stage
+    # IAS-SS code of Calvo et al. 2011 ---------------------------------------------------
+    read_point: str = _s(
+        "hit", "",
+        "where an interval is read when the laser hits nearer than R_D (the paper leaves it "
+        "open): 'hit' (at the hit), 'margin' (read_margin short of the hit), 'rd' (at R_D, "
+        "through walls)", ("hit", "margin", "rd"))
+    read_margin: float = _s(0.3, "m", "read_point=margin: how far short of the hit (the "
+                            "paper leaves it open)")
+    steering: str = _s(
+        "jump", "",
+        "how A* turns the robot: 'jump' (heading += gamma A* per iteration, equation 2 as "
+        "printed) or 'rate' (gamma A* is a yaw rate [rad/s], heading += gamma A* dt, as in "
+        "the public IAS-SS code)", ("jump", "rate"))
+    turn_profile: str = _s(
+        "jump", "",
+        "how the world applies a commanded turn (the paper leaves it open): 'jump' (at the "
+        "start of the iteration) or 'arc' (spread evenly over the physics substeps)",
+        ("jump", "arc"))
+    reflex_distance: float = _s(0.0, "m", "wall reflex: a laser range in the front cone "
+                                "below this turns the robot away instead of the pheromone "
+                                "(0: off, the paper; the public IAS-SS code uses 1 m)")
+    reflex_cone: float = _s(30.0, "deg", "wall reflex: half-width of the front cone (the "
+                            "paper has no reflex)")
+    reflex_rate: float = _s(90.0, "deg/s", "wall reflex: yaw rate of the turn away (the "
+                            "paper has no reflex)")
+    choice: str = _s("draw", "", "how A* is taken from P(s): 'draw' (the paper's random "
+                     "variable) or 'argmax' (the most probable interval, as in the public "
+                     "IAS-SS code)", ("draw", "argmax"))
     # --- integration (Algorithm 1) ---------------------------------------------
     radius: float = _s(8.0, "m", "R_C: communication radius (8.00)")
     itbegin_threshold: int = _s(100, "ticks", "first iteration at which merging may start (100)")
@@ -128,6 +158,10 @@ class Settings:
             "tau0": 0 <= self.tau0 <= 1,
             "obstacle_tau": 0 <= self.obstacle_tau <= 1,
             "arc_samples": self.arc_samples >= 1,
+            "read_margin": self.read_margin >= 0,
+            "reflex_distance": self.reflex_distance >= 0,
+            "reflex_cone": 0 < self.reflex_cone <= 90,
+            "reflex_rate": self.reflex_rate >= 0,
             "share_epsilon": 0 <= self.share_epsilon <= 1,
             "share_epsilon_logodds": self.share_epsilon_logodds >= 0,
             "radius": self.radius >= 0,
