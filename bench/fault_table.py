@@ -42,6 +42,9 @@ def main() -> None:
         stall = max((w for _, w in f.get("clock_stalls", [])), default=0.0)
         resumed = [i.get("clock_resumed_after_s") for i in f.get("injected", [])
                    if i.get("clock_resumed_after_s") is not None]
+        holds = f.get("fault_holds", [])  # agent faults: the clock held for each step
+        events = [f"{e[1]}@{e[0]}" for e in f["events"] if e[2] == "world"
+                  and e[1] in ("death", "rejoin", "freeze", "thaw", "restart-failed")]
         lost = {k: v for k, v in f["sensing_lost_ticks"].items() if v}
         deaths = {k: r["deaths"] for k, r in s["robots"].items() if r["deaths"]}
         survived = (f"run completed {s['iterations']}/400 ticks; all robots alive at the end: "
@@ -49,9 +52,10 @@ def main() -> None:
                     f"{all(r['map_digest'] for r in s['robots'].values())}")
         lost_txt = (f"sensing lost (ticks) {lost or 'none'}; deaths {deaths or 'none'}; "
                     f"truth ticks missing from the log {missing}")
-        rows.append((name, survived, lost_txt,
-                     f"clock moving again {max(resumed, default=0.0):.2f} s after the fault; "
-                     f"longest tick {stall:.2f} s"))
+        recovery = (f"clock held {', '.join(f'{a} {w:.2f} s' for _, a, _, w in holds)}; "
+                    f"events {', '.join(events)}" if holds else
+                    f"clock moving again {max(resumed, default=0.0):.2f} s after the fault")
+        rows.append((name, survived, lost_txt, f"{recovery}; longest tick {stall:.2f} s"))
         print(name, "|", survived, "|", lost_txt, "|", stall, flush=True)
     print("\n| scenario | what survived | what was lost | recovery |\n|---|---|---|---|")
     for r in rows:
