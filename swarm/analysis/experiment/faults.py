@@ -104,12 +104,14 @@ def fault_curve(run_dir: Path, survivors: Sequence[int]) -> list[tuple[int, floa
     sectors: dict[int, np.ndarray] = {}
     points: dict[int, tuple[float, float]] = {}
     none = np.zeros(world.n_sectors, dtype=bool)
-    topics = ["/zenoh/world/truth", *(f"/zenoh/robot/{k}/map" for k in range(s.robots))]
+    # the start poses first: a snapshot of tick 0 may be logged before the truth of tick 0
+    for _topic, _ns, payload in log.iter_raw(topics=["/zenoh/world/truth"]):
+        for k, x, y, th in Truth.decode(payload).starts:
+            starts.setdefault(k, Pose2D(x, y, th))
+        if len(starts) == s.robots:
+            break
+    topics = [f"/zenoh/robot/{k}/map" for k in range(s.robots)]
     for topic, _ns, payload in log.iter_raw(topics=topics):
-        if topic == "/zenoh/world/truth":
-            for k, x, y, th in Truth.decode(payload).starts:
-                starts.setdefault(k, Pose2D(x, y, th))
-            continue
         msg = MapSnapshot.decode(payload, sender=int(topic.split("/")[3]))
         tm = maps.setdefault(msg.robot, TileMap(s.tile_cells, s.cell_size, s.rho))
         tm.apply(decode_tiles(msg.tiles, s.tile_cells, s.max_message_bytes), msg.keyframe,
