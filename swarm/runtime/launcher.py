@@ -444,10 +444,10 @@ class Launcher:
             self.refused_steps += 1
             print(f"launcher: refused a request on launcher/fault: {err}", file=sys.stderr)
             try:
+                query.reply_err(f"fault refused: {err}".encode())
                 put(self._events, f"swarm/{self.o.run_id}/world/events",
                     Event(t=0, kind="rejected", robot=-1, source="launcher",
                           reason=err.reason, text=f"launcher refused {err.detail}").encode())
-                query.reply_err(f"fault refused: {err}".encode())
             except Exception:
                 pass
         except Exception as exc:  # never raise out of a callback: the world hears it failed

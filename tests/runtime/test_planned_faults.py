@@ -166,3 +166,42 @@ def test_a_planned_restart_that_does_not_join_in_time_is_reported(tmp_path):
     assert [60, "restart-failed", "world", 1] in summary["faults"]["events"]
     assert [60, "rejoin", "world", 1] not in summary["faults"]["events"]
     assert "did not join" in (tmp_path / "run" / "logs" / "world.log").read_text()
+
+
+class _Query:
+    """What `Launcher._on_fault` uses of a zenoh query."""
+
+    def __init__(self, payload: bytes):
+        self.payload = type("P", (), {"to_bytes": lambda _self: payload})()
+        self.key_expr = "swarm/x/launcher/fault"
+        self.replies: list[bytes] = []
+        self.errors: list[bytes] = []
+
+    def reply(self, _key, data: bytes) -> None:
+        self.replies.append(data)
+
+    def reply_err(self, data: bytes) -> None:
+        self.errors.append(data)
+
+
+@pytest.mark.unit
+def test_the_launcher_carries_out_only_the_steps_of_its_plan(tmp_path, monkeypatch):
+    from swarm.core.messages import FaultStep
+
+    plan = parse_faults({"kill": ["robot-1@50"], "restart": ["robot-2@80"]}, 3)
+    la = launcher.Launcher(Settings(robots=3), Launch(out=tmp_path, run_id="x", faults=plan))
+    done: list[tuple[str, str, int]] = []
+    monkeypatch.setattr(la, "inject", lambda f: done.append((f.action, f.target, f.tick)))
+    asks = [FaultStep(t=50, robot=1, action="kill"),  # planned
+            FaultStep(t=80, robot=2, action="kill"),  # the kill a restart of a live robot is
+            FaultStep(t=80, robot=2, action="restart"),
+            FaultStep(t=51, robot=1, action="kill"),  # not planned: refused
+            FaultStep(t=50, robot=0, action="kill")]
+    queries = [_Query(a.encode()) for a in asks] + [_Query(b"\x93junk")]
+    for q in queries:
+        la._on_fault(q)
+    assert done == [("kill", "robot-1", 50), ("kill", "robot-2", 80), ("restart", "robot-2", 80)]
+    assert [bool(q.replies) for q in queries] == [True, True, True, False, False, False]
+    assert all(b"refused" in q.errors[0] for q in queries[3:])
+    assert la.refused_steps == 3
+    assert FaultStep.decode(queries[0].replies[0]).ok
