@@ -29,6 +29,8 @@ def concrete(keys: Keys, k: int = 3, j: int = 5) -> dict[str, str]:
         "map": keys.map(k), "status": keys.status(k),
         "alive-world": keys.alive("world"), "alive-robot": keys.alive(Keys.robot_alive_suffix(k)),
         "alive-recorder": keys.alive("recorder"), "recorder-ended": keys.alive(Keys.RECORDER_ENDED),
+        "hold": keys.hold(k), "launcher-fault": keys.launcher_fault,
+        "recorder-receipt": keys.recorder_receipt, "alive-launcher": keys.alive(Keys.LAUNCHER),
     }
 
 
@@ -71,6 +73,9 @@ def test_the_layout():
         "alive-world": "swarm/r1/alive/world", "alive-robot": "swarm/r1/alive/robot/3",
         "alive-recorder": "swarm/r1/alive/recorder",
         "recorder-ended": "swarm/r1/alive/recorder/end",
+        "hold": "swarm/r1/robot/3/hold", "launcher-fault": "swarm/r1/launcher/fault",
+        "recorder-receipt": "swarm/r1/recorder/receipt",
+        "alive-launcher": "swarm/r1/alive/launcher",
     }
     assert keys.shares_to(5) == "swarm/r1/robot/*/share/5"
     assert keys.all_cmds == "swarm/r1/robot/*/cmd"
