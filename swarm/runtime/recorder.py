@@ -37,7 +37,7 @@ from swarm.core.messages import (
 from swarm.core.settings import Settings
 from swarm.core.snapshot import TileMap, decode_tiles
 from swarm.core.world import World, parse_world
-from swarm.runlog import views as foxglove
+from swarm.runlog import views as fg
 from swarm.runlog.reader import BrokenLogError, check_segment, next_segment_path, segment_paths
 from swarm.runlog.recover import RecoveryReport, recover
 from swarm.runlog.writer import RUN_METADATA, RunWriter
@@ -165,7 +165,7 @@ class Recorder:
         elif isinstance(msg, Event):
             level = {"rejected": "WARNING", "death": "WARNING", "late": "WARNING"}.get(msg.kind,
                                                                                      "INFO")
-            self.w.write_proto("/log", foxglove.log(f"[{msg.kind}] {msg.text}", stamp_ns=ns,
+            self.w.write_proto("/log", fg.log(f"[{msg.kind}] {msg.text}", stamp_ns=ns,
                                                     level=level, name=msg.source), ns)
 
     def _sense(self, msg: Sense, ns: int) -> None:
@@ -176,7 +176,7 @@ class Recorder:
                 ang = beam_angles(s)
                 self._scan_span = (s, float(ang[0]), float(ang[-1]))
             _, start, end = self._scan_span
-            scan = foxglove.laser_scan(msg.ranges, frame_id=f"robot_{k}", stamp_ns=ns,
+            scan = fg.laser_scan(msg.ranges, frame_id=f"robot_{k}", stamp_ns=ns,
                                        start_angle=start, end_angle=end)
             self.w.write_proto(f"/robot_{k}/scan", scan, ns)
         # the pose estimate goes out with the tick's truth, which the world sends after
@@ -188,7 +188,7 @@ class Recorder:
                for k, (t, x, y, th) in sorted(self.estimates.items()) if t == msg.t]
         tfs += [("world", f"robot_{k}/map", x, y, th) for k, x, y, th in msg.starts]
         tfs += [("world", f"robot_{r.robot}/truth", r.x, r.y, r.theta) for r in msg.robots]
-        self.w.write_proto("/tf", foxglove.frame_transforms(tfs, ns), ns)
+        self.w.write_proto("/tf", fg.frame_transforms(tfs, ns), ns)
         pos = {r.robot: (r.x, r.y) for r in msg.robots}
         radius = self.settings.robot_radius if self.settings else 0.22
         robots = [(r.robot, r.x, r.y, r.theta, radius, r.alive) for r in msg.robots]
@@ -197,7 +197,7 @@ class Recorder:
         walls = self.world.all_walls if static and self.world is not None else None
         sectors = ([self.world.sector_bounds(i) for i in range(self.world.n_sectors)]
                    if static and self.world is not None else ())
-        self.w.write_proto("/scene", foxglove.scene_update(stamp_ns=ns, walls=walls,
+        self.w.write_proto("/scene", fg.scene_update(stamp_ns=ns, walls=walls,
                                                            sectors=sectors, robots=robots,
                                                            links=links), ns)
 
@@ -216,17 +216,17 @@ class Recorder:
         frame = f"robot_{k}/map"
         occ, corner = tm.dense("occupancy")
         if occ.size:
-            self.w.write_proto(f"/robot_{k}/occupancy", foxglove.grid(
-                foxglove.occupancy_percent(occ), frame_id=frame, origin_xy=corner,
+            self.w.write_proto(f"/robot_{k}/occupancy", fg.grid(
+                fg.occupancy_percent(occ), frame_id=frame, origin_xy=corner,
                 cell_size=s.cell_size, stamp_ns=ns, field_name="occupancy"), ns)
         ph, corner = tm.dense("pheromone")
         if ph.size:
-            self.w.write_proto(f"/robot_{k}/pheromone", foxglove.grid(
+            self.w.write_proto(f"/robot_{k}/pheromone", fg.grid(
                 ph.astype(np.float32), frame_id=frame, origin_xy=corner, cell_size=s.cell_size,
                 stamp_ns=ns, field_name="tau"), ns)
         tr, corner = tm.dense("trace")
         if tr.size:
-            self.w.write_proto(f"/robot_{k}/trace", foxglove.grid(
+            self.w.write_proto(f"/robot_{k}/trace", fg.grid(
                 tr, frame_id=frame, origin_xy=corner, cell_size=s.cell_size, stamp_ns=ns,
                 field_name="visited"), ns)
 
