@@ -14,7 +14,6 @@ from collections.abc import Iterable, Iterator
 from pathlib import Path
 from typing import Any
 
-import mcap.writer as _mcap_writer
 import zstandard
 from google.protobuf.message import DecodeError
 from mcap.exceptions import McapError
@@ -31,7 +30,6 @@ from swarm.runlog.writer import (
     PROTO_ENCODING,
     RAW_ENCODING,
     RUN_METADATA,
-    _ChunkZstd,
     decode_metadata,
 )
 
@@ -40,10 +38,6 @@ _MAGIC = b"\x89MCAP0\r\n"
 
 # What a damaged file makes the mcap readers raise (CRC mismatches are ValueErrors).
 _READ_ERRORS = (McapError, ValueError, EOFError, struct.error, zstandard.ZstdError, DecodeError)
-
-
-if getattr(_mcap_writer, "zstandard", None) is zstandard:  # an mcap that compresses so
-    _mcap_writer.zstandard = _ChunkZstd()  # type: ignore[assignment]  # stands in for mcap's zstandard module
 
 
 def _base_path(path_or_dir: str | os.PathLike[str]) -> Path:

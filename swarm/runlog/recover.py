@@ -5,7 +5,10 @@ from __future__ import annotations
 import os
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
+import mcap.writer as _mcap_writer
+import zstandard
 from mcap.exceptions import EndOfFile
 from mcap.records import (
     Attachment,
@@ -17,10 +20,30 @@ from mcap.records import (
     Schema,
 )
 from mcap.stream_reader import StreamReader
-from mcap.writer import CompressionType
+from mcap.writer import LIBRARY_IDENTIFIER, CompressionType
 from mcap.writer import Writer as McapWriter
 
-from swarm.runlog.writer import LIBRARY
+from swarm import __version__
+from swarm.runlog.writer import CHUNK_ZSTD_LEVEL
+
+LIBRARY = f"swarm-map/{__version__} {LIBRARY_IDENTIFIER}"
+
+
+class _ChunkZstd:
+    """`mcap.writer` compresses a chunk with `zstandard.compress(data)`, zstd's default
+    level 3, and has no option for the level; this stands in for the `zstandard` module
+    there so that a recovered file's chunks are compressed at the log's level."""
+
+    def __getattr__(self, name: str) -> Any:
+        return getattr(zstandard, name)
+
+    @staticmethod
+    def compress(data: bytes, level: int = CHUNK_ZSTD_LEVEL) -> bytes:
+        return zstandard.compress(data, level)
+
+
+if getattr(_mcap_writer, "zstandard", None) is zstandard:  # an mcap that compresses so
+    _mcap_writer.zstandard = _ChunkZstd()  # type: ignore[assignment]  # stands in for mcap's zstandard module
 
 
 @dataclass(frozen=True)

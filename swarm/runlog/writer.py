@@ -1,5 +1,10 @@
 """Writing a run's MCAP log: raw wire messages and Foxglove views, chunked, zstd, flushed often.
 
+The file is written by the Foxglove SDK's MCAP writer (Rust, `foxglove.open_mcap`) as a sink
+of a `foxglove.Context` of the writer's own: a message is logged once on its channel, and
+every sink of that context gets it, the file and, when a run is served live
+(`swarm.runtime.live`), the WebSocket server.
+
 The `run` metadata record holds the run's config (JSON-quoted values, see `encode_metadata`), and
 `world.toml` rides as an attachment, so a log alone says how its run was made.
 """
@@ -9,20 +14,15 @@ from __future__ import annotations
 import json
 import os
 import time
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
 from pathlib import Path
 from typing import Any
 
-import zstandard
-from mcap.well_known import MessageEncoding, SchemaEncoding
-from mcap.writer import LIBRARY_IDENTIFIER, CompressionType
-from mcap.writer import Writer as McapWriter
-from mcap_protobuf.schema import register_schema
-
-from swarm import __version__
-
-LIBRARY = f"swarm-map/{__version__} {LIBRARY_IDENTIFIER}"
-
+import foxglove
+from foxglove.mcap import MCAPCompression, MCAPWriteOptions
+from google.protobuf.message import Message as ProtoMessage
+from mcap.well_known import MessageEncoding
+from mcap_protobuf.schema import build_file_descriptor_set
 
 RUN_METADATA = "run"
 
@@ -30,10 +30,18 @@ RUN_METADATA = "run"
 RAW_ENCODING = MessageEncoding.MessagePack  # "msgpack"
 
 
-CHUNK_ZSTD_LEVEL = 1  # zstd level of the log's chunks (see _ChunkZstd)
-
-
 PROTO_ENCODING = MessageEncoding.Protobuf  # "protobuf"
+
+
+RAW_PREFIX = "/zenoh/"  # wire channels: RAW_PREFIX + the key without the run's prefix
+
+
+# zstd level of the log's chunks: compression is most of the writer's CPU, and level 1
+# costs about half of the default level 3 for a few per cent more bytes
+CHUNK_ZSTD_LEVEL = 1
+# zstd worker threads per chunk (0: on the logging thread); one worker takes the compression
+# off the recorder's main thread, which then goes on decoding
+CHUNK_ZSTD_THREADS = 1
 
 
 def _looks_like_json(text: str) -> bool:
@@ -70,25 +78,31 @@ def decode_metadata(values: Mapping[str, str]) -> dict[str, Any]:
     return out
 
 
-class _ChunkZstd:
-    """`mcap.writer` compresses a chunk with `zstandard.compress(data)`, zstd's default
-    level 3, and has no option for the level; this stands in for the `zstandard` module
-    there so that chunks are compressed at `CHUNK_ZSTD_LEVEL`: chunk compression is a
-    large part of the recorder's CPU, and a lower level costs only a few more bytes."""
+_DESCRIPTORS: dict[type[ProtoMessage], bytes] = {}
 
-    def __getattr__(self, name: str) -> Any:
-        return getattr(zstandard, name)
 
-    @staticmethod
-    def compress(data: bytes, level: int = CHUNK_ZSTD_LEVEL) -> bytes:
-        return zstandard.compress(data, level)
+def proto_schema(message_class: type[ProtoMessage]) -> foxglove.Schema:
+    """The schema of a protobuf class as Foxglove reads it: its FileDescriptorSet."""
+    data = _DESCRIPTORS.get(message_class)
+    if data is None:
+        data = _DESCRIPTORS[message_class] = build_file_descriptor_set(
+            message_class).SerializeToString()
+    return foxglove.Schema(name=message_class.DESCRIPTOR.full_name, encoding="protobuf",
+                           data=data)
+
+
+def _is_raw(channel: foxglove.ChannelDescriptor) -> bool:
+    return channel.topic.startswith(RAW_PREFIX)
 
 
 class RunWriter:
     """Writes one MCAP segment of a run: chunked, zstd, flushed on a wall-clock interval.
 
-    Use as a context manager or call `close()` in `finally`; a signal handler should only
-    set a flag for the loop to see, never exit mid-write (that leaves a corrupt file).
+    `views=False` keeps the Foxglove topics out of the file: only the `/zenoh/` channels,
+    the metadata and the attachments are written, while every message still reaches the
+    context's other sinks (a live server). Use as a context manager or call `close()` in
+    `finally`; a signal handler should only set a flag for the loop to see, never exit
+    mid-write (that leaves a file without its summary, which `recover` salvages).
     """
 
     def __init__(
@@ -98,22 +112,21 @@ class RunWriter:
         flush_interval_s: float = 1.0,
         profile: str = "",
         chunk_size: int = 1024 * 1024,
+        views: bool = True,
     ) -> None:
         self.path = Path(path)
         self.flush_interval_s = float(flush_interval_s)
         self.counts: dict[str, int] = {}
-        self._file = open(self.path, "wb")  # closed in close()
-        try:
-            self._writer = McapWriter(
-                self._file, chunk_size=chunk_size, compression=CompressionType.ZSTD
-            )
-            self._writer.start(profile=profile, library=LIBRARY)
-            self._file.flush()
-        except BaseException:
-            self._file.close()
-            raise
-        self._schemas: dict[tuple[str, str], int] = {}  # (encoding, name) -> schema id
-        self._channels: dict[str, tuple[int, str, str]] = {}  # topic -> (id, enc, schema)
+        self.context = foxglove.Context()
+        self._mcap = foxglove.open_mcap(
+            self.path, context=self.context, allow_overwrite=True,
+            channel_filter=None if views else _is_raw,
+            writer_options=MCAPWriteOptions(
+                compression=MCAPCompression.Zstd, compression_level=CHUNK_ZSTD_LEVEL,
+                compression_threads=CHUNK_ZSTD_THREADS, chunk_size=chunk_size,
+                profile=profile or None))
+        # topic -> (the channel's log function, message encoding, schema name)
+        self._channels: dict[str, tuple[Callable[[bytes, int], None], str, str]] = {}
         self._started = False
         self._closed = False
         self._last_flush = time.monotonic()
@@ -139,8 +152,8 @@ class RunWriter:
     def add_metadata(self, name: str, values: Mapping[str, Any]) -> None:
         """Write a further metadata record, values encoded as in `encode_metadata`."""
         self._check_open()
-        self._writer.add_metadata(name, encode_metadata(values))
-        self._file.flush()
+        self._mcap.write_metadata(name, encode_metadata(values))
+        self.flush()
 
     def attach(
         self,
@@ -152,38 +165,27 @@ class RunWriter:
     ) -> None:
         """Attach a file (e.g. `world.toml`); attachments live outside chunks."""
         self._check_open()
-        self._writer.add_attachment(
-            create_time=time.time_ns(),
-            log_time=int(log_time_ns),
-            name=name,
-            media_type=media_type,
-            data=bytes(data),
-        )
-        self._file.flush()
+        self._mcap.attach(log_time=int(log_time_ns), create_time=time.time_ns(), name=name,
+                          media_type=media_type, data=bytes(data))
+        self.flush()
 
-    def write_raw(
-        self,
-        topic: str,
-        schema_name: str,
-        payload: bytes,
-        log_time_ns: int,
-        publish_time_ns: int | None = None,
-    ) -> None:
+    def write_raw(self, topic: str, schema_name: str, payload: bytes, log_time_ns: int) -> None:
         """Write msgpack bytes as they are on a `msgpack` channel with schema `schema_name`."""
-        channel_id, new = self._channel(topic, RAW_ENCODING, schema_name, None)
-        self._add(topic, channel_id, payload, log_time_ns, publish_time_ns, new)
+        log = self._log_of(topic, RAW_ENCODING, schema_name, None)
+        log(payload, log_time_ns)
+        self._count(topic)
 
-    def write_proto(
-        self,
-        topic: str,
-        message: Any,
-        log_time_ns: int,
-        publish_time_ns: int | None = None,
-    ) -> None:
-        """Write a protobuf message; its schema is registered from its descriptor."""
-        schema_name = type(message).DESCRIPTOR.full_name
-        channel_id, new = self._channel(topic, PROTO_ENCODING, schema_name, type(message))
-        self._add(topic, channel_id, message.SerializeToString(), log_time_ns, publish_time_ns, new)
+    def write_proto(self, topic: str, message: ProtoMessage, log_time_ns: int) -> None:
+        """Write a protobuf message; its schema comes from its descriptor."""
+        self.write_encoded(topic, type(message), message.SerializeToString(), log_time_ns)
+
+    def write_encoded(self, topic: str, message_class: type[ProtoMessage], data: bytes,
+                      log_time_ns: int) -> None:
+        """Write a protobuf message of `message_class` already serialised to `data`."""
+        log = self._log_of(topic, PROTO_ENCODING, message_class.DESCRIPTOR.full_name,
+                           message_class)
+        log(data, log_time_ns)
+        self._count(topic)
 
     def maybe_flush(self) -> bool:
         """Flush if `flush_interval_s` of wall time passed since the last flush; True if so."""
@@ -195,7 +197,7 @@ class RunWriter:
     def flush(self) -> None:
         """End the open chunk and hand everything written so far to the OS."""
         self._check_open()
-        self._writer.flush()
+        self._mcap.flush()
         self._last_flush = time.monotonic()
 
     def close(self) -> None:
@@ -203,63 +205,39 @@ class RunWriter:
         if self._closed:
             return
         self._closed = True
-        try:
-            self._writer.finish()
-        finally:
-            self._file.close()
+        self._mcap.close()
 
     # internals
     def _check_open(self) -> None:
         if self._closed:
             raise ValueError(f"{self.path}: the run log is closed")
 
-    def _channel(
-        self, topic: str, encoding: str, schema_name: str, message_class: type | None
-    ) -> tuple[int, bool]:
+    def _count(self, topic: str) -> None:
+        n = self.counts[topic]
+        self.counts[topic] = n + 1
+        if not n:
+            # Schemas and channels live inside chunks: get them on disk at once, so that a
+            # killed writer's file still says how to read its messages
+            self.flush()
+
+    def _log_of(self, topic: str, encoding: str, schema_name: str,
+                message_class: type[ProtoMessage] | None) -> Callable[[bytes, int], None]:
         known = self._channels.get(topic)
         if known is not None:
-            channel_id, enc, name = known
+            if self._closed:
+                self._check_open()
+            log, enc, name = known
             if (enc, name) != (encoding, schema_name):
                 raise ValueError(
                     f"topic {topic!r} carries {enc} {name}, cannot write {encoding} {schema_name}"
                 )
-            return channel_id, False
+            return log
         self._check_open()
-        schema_id = self._schemas.get((encoding, schema_name))
-        if schema_id is None:
-            if message_class is not None:
-                schema_id = register_schema(self._writer, message_class)
-            else:
-                schema_id = self._writer.register_schema(
-                    name=schema_name, encoding=SchemaEncoding.SelfDescribing, data=b""
-                )
-            self._schemas[(encoding, schema_name)] = schema_id
-        channel_id = self._writer.register_channel(
-            topic=topic, message_encoding=encoding, schema_id=schema_id
-        )
-        self._channels[topic] = (channel_id, encoding, schema_name)
+        schema = (proto_schema(message_class) if message_class is not None
+                  else foxglove.Schema(name=schema_name, encoding="", data=b""))
+        channel = foxglove.Channel(topic, schema=schema, message_encoding=encoding,
+                                   context=self.context)
+        log = channel.base.log
+        self._channels[topic] = (log, encoding, schema_name)
         self.counts[topic] = 0
-        return channel_id, True
-
-    def _add(
-        self,
-        topic: str,
-        channel_id: int,
-        data: bytes,
-        log_time_ns: int,
-        publish_time_ns: int | None,
-        new_channel: bool,
-    ) -> None:
-        self._check_open()
-        log_time = int(log_time_ns)
-        self._writer.add_message(
-            channel_id=channel_id,
-            log_time=log_time,
-            data=data,
-            publish_time=log_time if publish_time_ns is None else int(publish_time_ns),
-        )
-        self.counts[topic] += 1
-        if new_channel:
-            # Schemas and channels live inside chunks: get them on disk at once, so that a
-            # killed writer's file still says how to read its messages.
-            self.flush()
+        return log

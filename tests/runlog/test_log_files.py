@@ -171,13 +171,13 @@ def test_round_trip_grids_raw_metadata_attachments(tmp_path: Path) -> None:
 
 
 @pytest.mark.unit
-def test_chunks_are_zstd_at_the_log_level(tmp_path: Path) -> None:
-    """mcap's writer has no zstd level; ours makes its chunks at CHUNK_ZSTD_LEVEL."""
+def test_chunks_are_zstd(tmp_path: Path) -> None:
+    """The contract (docs/design.md, the log): every chunk is zstd, whole and checked."""
+    import zlib
+
     import zstandard
     from mcap.records import Chunk
     from mcap.stream_reader import StreamReader
-
-    from swarm.runlog.writer import CHUNK_ZSTD_LEVEL
 
     path = tmp_path / "run.mcap"
     _write_sample(path)
@@ -186,9 +186,8 @@ def test_chunks_are_zstd_at_the_log_level(tmp_path: Path) -> None:
     assert chunks and all(c.compression == "zstd" for c in chunks)
     for c in chunks:
         raw = zstandard.ZstdDecompressor().decompress(c.data, max_output_size=c.uncompressed_size)
-        assert c.data == zstandard.compress(raw, CHUNK_ZSTD_LEVEL)
-        if CHUNK_ZSTD_LEVEL != 3 and len(raw) > 100_000:
-            assert c.data != zstandard.compress(raw, 3)
+        assert len(raw) == c.uncompressed_size and zlib.crc32(raw) == c.uncompressed_crc
+    assert sum(c.uncompressed_size for c in chunks) > 200 * 300 * 4  # the pheromone grid
 
 
 @pytest.mark.unit
