@@ -134,9 +134,8 @@ class Message:
         return msgpack.packb(self.to_wire(), use_bin_type=True)
 
     @classmethod
-    def decode(cls: type[T], data: bytes, *, sender: int | None = None,
-               max_bytes: int = MAX_MESSAGE_BYTES) -> T:
-        """Validate and build; `sender` is the robot id the key expression says sent it."""
+    def _unpack(cls, data: bytes, max_bytes: int) -> dict[Any, Any]:
+        """The payload's map, of this message type and protocol version."""
         if not isinstance(data, (bytes, bytearray, memoryview)):
             raise MessageError("type", "payload is not bytes")
         if len(data) > max_bytes:
@@ -154,6 +153,13 @@ class Message:
                                           f"expected {PROTOCOL_VERSION}")
         if obj.get("type") != cls.TYPE:
             raise MessageError("wrong-type", f"type {obj.get('type')!r}, expected {cls.TYPE!r}")
+        return obj
+
+    @classmethod
+    def decode(cls: type[T], data: bytes, *, sender: int | None = None,
+               max_bytes: int = MAX_MESSAGE_BYTES) -> T:
+        """Validate and build; `sender` is the robot id the key expression says sent it."""
+        obj = cls._unpack(data, max_bytes)
         klass: type = cls  # widened: mypy sees no class as Hashable (python/mypy#11470)
         names = _field_set(klass)
         if obj.keys() != _wire_keys(klass):  # else say which field is wrong
@@ -273,14 +279,32 @@ class Sense(Message):
         out["neighbours"] = [[n.robot, n.range, n.bearing] for n in self.neighbours]
         return out
 
-    @classmethod
-    def _check(cls, d: dict[str, Any]) -> dict[str, Any]:
-        raw = _bytes("ranges", d["ranges"], 4 * 10_000)
+    @staticmethod
+    def _ranges(v: Any) -> np.ndarray:
+        raw = _bytes("ranges", v, 4 * 10_000)
         if len(raw) % 4 or not raw:
             raise MessageError("shape", "ranges must be float32 values")
         ranges = np.frombuffer(raw, dtype="<f4")
         if not (ranges.min() >= 0 and ranges.max() < np.inf):  # a NaN fails both
             raise MessageError("value", "ranges must be finite and >= 0")
+        return ranges
+
+    @classmethod
+    def decode_scan(cls, data: bytes, max_bytes: int = MAX_MESSAGE_BYTES
+                    ) -> tuple[int, int, tuple[float, float, float], np.ndarray]:
+        """(t, robot, pose, ranges) of a sense, each checked as `decode` checks it, the
+        other fields left unread: what the log's views need, for a fraction of the cost of
+        the neighbours' checks at many robots."""
+        d = cls._unpack(data, max_bytes)
+        missing = [name for name in ("t", "robot", "pose", "ranges") if name not in d]
+        if missing:
+            raise MessageError("shape", f"missing field {missing[0]!r}")
+        return (_int("t", d["t"], 0, 1 << 40), _int("robot", d["robot"], 0, MAX_ROBOTS - 1),
+                _pose("pose", d["pose"]), cls._ranges(d["ranges"]))
+
+    @classmethod
+    def _check(cls, d: dict[str, Any]) -> dict[str, Any]:
+        ranges = cls._ranges(d["ranges"])
         nbs = [_neighbour(i, n) for i, n in
                enumerate(_list("neighbours", d["neighbours"], MAX_ROBOTS))]
         return {"t": _int("t", d["t"], 0, 1 << 40), "robot": _int("robot", d["robot"], 0,
@@ -474,6 +498,12 @@ class Truth(Message):
         starts = [_start(i, s) for i, s in enumerate(_list("starts", d["starts"], MAX_ROBOTS))]
         links = []
         for i, pair in enumerate(_list("links", d["links"], MAX_ROBOTS * 64)):
+            if type(pair) is list and len(pair) == 2:
+                a, b = pair
+                if type(a) is int and type(b) is int and 0 <= a < MAX_ROBOTS \
+                        and 0 <= b < MAX_ROBOTS:
+                    links.append((a, b))  # what the checks below return for it
+                    continue
             if not isinstance(pair, list) or len(pair) != 2:
                 raise MessageError("shape", f"links[{i}] must be [i, j]")
             links.append((_int("i", pair[0], 0, MAX_ROBOTS - 1),

@@ -15,10 +15,10 @@ Definitions:
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, field
 
 import numpy as np
-from scipy import ndimage
 
 from swarm.core.geometry import Pose2D
 from swarm.core.world import GroundTruth, World
@@ -32,6 +32,7 @@ __all__ = [
     "mapped_area_fraction",
     "surveillance_interval",
     "team_explored_fraction",
+    "TraceSectors",
 ]
 
 
@@ -99,6 +100,60 @@ def explored_fraction(
 ) -> float:
     """The paper's percentage of exploration of one robot, as a fraction in [0, 1]."""
     return float(explored_sectors(trace, origin, cell_size, start_pose, world).mean())
+
+
+@dataclass
+class TraceSectors:
+    """The sectors each trace tile of one robot's map touches, kept from snapshot to
+    snapshot: a snapshot changes a few tiles, so recomputing the whole layer at each would
+    be wasted work. The points come from `cell_centres`, counted from the layer box's
+    corner as `explored_sectors` does on the dense layer, so the figures are the same to
+    the bit; a box whose corner moved recomputes every tile."""
+
+    corner: tuple[int, int] | None = None  # (tx0, ty0) the cached tiles were computed for
+    tiles: dict[tuple[int, int], np.ndarray] = field(default_factory=dict)
+    counts: np.ndarray | None = None  # (n_sectors,) how many cached tiles touch each sector
+    sectors: np.ndarray | None = None  # (n_sectors,) bool: those touched, as of the last call
+
+    def explored(self, tiles: Mapping[tuple[int, int], np.ndarray], tile_cells: int,
+                 cell_size: float, changed: set[tuple[int, int]], keyframe: bool,
+                 start: Pose2D, world: World) -> float:
+        """The explored fraction of the trace layer whose tiles are `tiles` ((tx, ty) ->
+        cells) after a snapshot that changed the tiles `changed` (all: `keyframe`)."""
+        if not tiles:
+            self.corner, self.tiles = None, {}
+            self.counts = np.zeros(world.n_sectors, dtype=np.int64)
+            self.sectors = self.counts > 0
+            return 0.0
+        corner = (min(k[0] for k in tiles), min(k[1] for k in tiles))
+        if keyframe or corner != self.corner or self.counts is None:
+            self.corner, self.tiles, changed = corner, {}, set(tiles)
+            self.counts = np.zeros(world.n_sectors, dtype=np.int64)
+        tc, c = tile_cells, cell_size
+        origin = (corner[0] * tc * c, corner[1] * tc * c)
+        keys = sorted(changed)
+        for key in keys:
+            old = self.tiles.pop(key, None)
+            if old is not None:
+                self.counts -= old
+        keys = [key for key in keys if key in tiles]
+        if keys:  # every changed tile's cells in one pass (numpy's cost is per call here)
+            ixs, iys, owner = [], [], []
+            for n, key in enumerate(keys):
+                ly, lx = np.nonzero(np.asarray(tiles[key]) != 0)
+                ixs.append((key[0] - corner[0]) * tc + lx)
+                iys.append((key[1] - corner[1]) * tc + ly)
+                owner.append(np.full(len(lx), n))
+            pts = cell_centres(np.concatenate(ixs), np.concatenate(iys), origin, c, start)
+            sec = world.sector_of(pts)
+            who = np.concatenate(owner)
+            ok = sec >= 0
+            touched = np.zeros((len(keys), world.n_sectors), dtype=bool)
+            touched[who[ok], sec[ok]] = True
+            self.tiles.update(zip(keys, touched, strict=True))
+            self.counts += touched.sum(axis=0)
+        self.sectors = self.counts > 0
+        return float(self.sectors.mean())
 
 
 def team_explored_fraction(per_robot: Sequence[np.ndarray]) -> float:
@@ -176,6 +231,8 @@ def map_accuracy(
     if tolerance_cells == 0:
         occ_near, free_near = truth.occupied, truth.free
     else:
+        from scipy import ndimage  # a third of a second to import: the recorder never needs it
+
         square = np.ones((3, 3), dtype=bool)
         occ_near = ndimage.binary_dilation(truth.occupied, square, iterations=tolerance_cells)
         free_near = ndimage.binary_dilation(truth.free, square, iterations=tolerance_cells)

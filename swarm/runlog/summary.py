@@ -35,7 +35,7 @@ class RunData:
     starts: dict[int, Pose2D] = field(default_factory=dict)
     maps: dict[int, TileMap] = field(default_factory=dict)
     curves: dict[int, list[tuple[int, float]]] = field(default_factory=dict)
-    trace_sectors: dict[int, TraceSectors] = field(default_factory=dict)  # for the curves
+    trace_sectors: dict[int, metrics.TraceSectors] = field(default_factory=dict)  # for the curves
     status: dict[int, dict[str, Any]] = field(default_factory=dict)
     events: list[Event] = field(default_factory=list)
     visits: list[tuple[int, np.ndarray]] = field(default_factory=list)  # (t, sectors bool)
@@ -138,59 +138,16 @@ def _truth(data: RunData, msg: Truth) -> None:
     data.ticks = max(data.ticks, msg.t + 1)
 
 
-@dataclass
-class TraceSectors:
-    """The sectors each trace tile of one robot's map touches, kept from snapshot to
-    snapshot: a snapshot changes a few tiles, so recomputing the whole layer at each would
-    be wasted work. The points come from `metrics.cell_centres`, counted from
-    the layer box's corner as `metrics.explored_sectors` does on `TileMap.dense`, so the
-    figures are the same to the bit; a box whose corner moved recomputes every tile."""
-
-    corner: tuple[int, int] | None = None  # (tx0, ty0) the cached tiles were computed for
-    tiles: dict[tuple[int, int], np.ndarray] = field(default_factory=dict)
-
-    def explored(self, tm: TileMap, changed: set[tuple[int, int]], keyframe: bool,
-                 start: Pose2D, world: World) -> float:
-        tiles = tm.tiles["trace"]
-        if not tiles:
-            self.corner, self.tiles = None, {}
-            return 0.0
-        corner = (min(k[0] for k in tiles), min(k[1] for k in tiles))
-        if keyframe or corner != self.corner:
-            self.corner, self.tiles, changed = corner, {}, set(tiles)
-        tc, c = tm.tile_cells, tm.cell_size
-        origin = (corner[0] * tc * c, corner[1] * tc * c)
-        keys = sorted(changed)
-        for key in keys:
-            self.tiles.pop(key, None)
-        keys = [key for key in keys if key in tiles]
-        if keys:  # every changed tile's cells in one pass (numpy's cost is per call here)
-            ixs, iys, owner = [], [], []
-            for n, key in enumerate(keys):
-                ly, lx = np.nonzero(np.asarray(tiles[key]) != 0)
-                ixs.append((key[0] - corner[0]) * tc + lx)
-                iys.append((key[1] - corner[1]) * tc + ly)
-                owner.append(np.full(len(lx), n))
-            pts = metrics.cell_centres(np.concatenate(ixs), np.concatenate(iys), origin, c,
-                                       start)
-            sec = world.sector_of(pts)
-            who = np.concatenate(owner)
-            ok = sec >= 0
-            touched = np.zeros((len(keys), world.n_sectors), dtype=bool)
-            touched[who[ok], sec[ok]] = True
-            self.tiles.update(zip(keys, touched, strict=True))
-        return float(np.logical_or.reduce(list(self.tiles.values())).mean())
-
-
 def _snapshot(data: RunData, msg: MapSnapshot, curves: bool) -> None:
     s = data.settings
     tm = data.maps.setdefault(msg.robot, TileMap(s.tile_cells, s.cell_size, s.rho))
     tiles = decode_tiles(msg.tiles, s.tile_cells, s.max_message_bytes)
     tm.apply(tiles, msg.keyframe, msg.map_time)
     if curves and msg.robot in data.starts:
-        cache = data.trace_sectors.setdefault(msg.robot, TraceSectors())
+        cache = data.trace_sectors.setdefault(msg.robot, metrics.TraceSectors())
         changed = {(tx, ty) for layer, tx, ty, _ in tiles if layer == "trace"}
-        frac = cache.explored(tm, changed, msg.keyframe, data.starts[msg.robot], data.world)
+        frac = cache.explored(tm.tiles["trace"], tm.tile_cells, tm.cell_size, changed,
+                              msg.keyframe, data.starts[msg.robot], data.world)
         data.curves.setdefault(msg.robot, []).append((msg.t, frac))
 
 

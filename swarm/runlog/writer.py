@@ -33,6 +33,9 @@ RAW_ENCODING = MessageEncoding.MessagePack  # "msgpack"
 PROTO_ENCODING = MessageEncoding.Protobuf  # "protobuf"
 
 
+JSON_ENCODING = MessageEncoding.JSON  # "json"
+
+
 RAW_PREFIX = "/zenoh/"  # wire channels: RAW_PREFIX + the key without the run's prefix
 
 
@@ -187,6 +190,14 @@ class RunWriter:
         log(data, log_time_ns)
         self._count(topic)
 
+    def write_json(self, topic: str, schema: Mapping[str, Any], value: Any,
+                   log_time_ns: int) -> None:
+        """Write `value` as JSON on a `json` channel with the JSON Schema `schema` (its
+        `title` names it)."""
+        log = self._log_of(topic, JSON_ENCODING, str(schema["title"]), None, dict(schema))
+        log(json.dumps(value).encode(), log_time_ns)
+        self._count(topic)
+
     def maybe_flush(self) -> bool:
         """Flush if `flush_interval_s` of wall time passed since the last flush; True if so."""
         if time.monotonic() - self._last_flush >= self.flush_interval_s:
@@ -221,7 +232,8 @@ class RunWriter:
             self.flush()
 
     def _log_of(self, topic: str, encoding: str, schema_name: str,
-                message_class: type[ProtoMessage] | None) -> Callable[[bytes, int], None]:
+                message_class: type[ProtoMessage] | None,
+                json_schema: dict[str, Any] | None = None) -> Callable[[bytes, int], None]:
         known = self._channels.get(topic)
         if known is not None:
             if self._closed:
@@ -233,8 +245,13 @@ class RunWriter:
                 )
             return log
         self._check_open()
-        schema = (proto_schema(message_class) if message_class is not None
-                  else foxglove.Schema(name=schema_name, encoding="", data=b""))
+        schema: foxglove.Schema | dict[str, Any]
+        if json_schema is not None:
+            schema = json_schema
+        elif message_class is not None:
+            schema = proto_schema(message_class)
+        else:
+            schema = foxglove.Schema(name=schema_name, encoding="", data=b"")
         channel = foxglove.Channel(topic, schema=schema, message_encoding=encoding,
                                    context=self.context)
         log = channel.base.log

@@ -2,9 +2,16 @@
 
 Raw wire messages go byte for byte to `/zenoh/<key>` (msgpack, schema `swarm.<Type>`);
 decoded ones also become Foxglove messages: `/tf`, `/robot_<k>/scan`, the three map grids
-per robot, `/scene` and `/log`. Log time is simulated time (t * dt), so a run's log is the
-same whatever the machine's speed. The file is flushed at least once a wall-clock second;
-a restarted recorder writes the next segment (`run.1.mcap`, ...).
+per robot, `/scene` and `/log`, and the explored fraction per robot and for the team
+(`/robot_<k>/stats`, `/team/stats`, JSON). Log time is simulated time (t * dt), so a run's
+log is the same whatever the machine's speed. The file is flushed at least once a
+wall-clock second; a restarted recorder writes the next segment (`run.1.mcap`, ...).
+
+The per-message work is kept small: a key's topic is looked up once, a message the views
+do not read is not unpacked past its tick, a sense is checked only in what its scan needs,
+each robot's grids are canvases that a snapshot updates tile by tile
+(`swarm.core.snapshot.TileCanvas`), and the per-tick messages are serialised from cached
+parts (`swarm.runlog.view_bytes`).
 
 Without views (`views=False`, `swarm record --no-views`) only the wire channels, the
 metadata and the attachment are written: everything that the summary, replay and the
@@ -19,12 +26,18 @@ import logging
 import os
 import time
 from pathlib import Path
+from typing import NamedTuple
 
 import msgpack
 import numpy as np
+from foxglove_schemas_protobuf.FrameTransforms_pb2 import FrameTransforms
+from foxglove_schemas_protobuf.Grid_pb2 import Grid
+from foxglove_schemas_protobuf.LaserScan_pb2 import LaserScan
+from foxglove_schemas_protobuf.SceneUpdate_pb2 import SceneUpdate
 
 from swarm.core.errors import MessageError
-from swarm.core.maps import beam_angles
+from swarm.core.geometry import Pose2D
+from swarm.core.maps import LAYERS, beam_angles
 from swarm.core.messages import (
     Event,
     MapSnapshot,
@@ -34,13 +47,16 @@ from swarm.core.messages import (
     Status,
     Truth,
 )
+from swarm.core.metrics import TraceSectors
 from swarm.core.settings import Settings
-from swarm.core.snapshot import TileMap, decode_tiles
+from swarm.core.snapshot import TileCanvas, decode_tile_blocks
+from swarm.core.tiles import LAYER_DTYPES
 from swarm.core.world import World, parse_world
 from swarm.runlog import views as fg
 from swarm.runlog.reader import BrokenLogError, check_segment, next_segment_path, segment_paths
 from swarm.runlog.recover import RecoveryReport, recover
-from swarm.runlog.writer import RUN_METADATA, RunWriter
+from swarm.runlog.view_bytes import ViewEncoder
+from swarm.runlog.writer import RAW_PREFIX, RUN_METADATA, RunWriter
 from swarm.runtime.atomic import write_atomic
 from swarm.runtime.keys import Keys
 
@@ -55,9 +71,25 @@ DECODERS: dict[str, type[Message]] = {
     "sense": Sense, "map": MapSnapshot, "status": Status, "truth": Truth, "events": Event,
     "info": RunInfo,
 }
-RAW_PREFIX = "/zenoh/"  # wire channels: RAW_PREFIX + the key without the run's prefix
 SCENE_WALLS_EVERY = 50  # ticks between repeats of the static scene (walls, sectors)
 BATCH_S = 0.01  # [s] the recorder sleeps this long after each batch it writes
+# the grids' field names and the values a cell holds where its layer has no tile
+GRID_FIELDS = {"occupancy": "occupancy", "pheromone": "tau", "trace": "visited"}
+GRID_FILL = {"occupancy": -1, "pheromone": np.nan, "trace": 0}
+GRID_DTYPE = {"occupancy": np.dtype(np.int8), "pheromone": LAYER_DTYPES["pheromone"],
+              "trace": LAYER_DTYPES["trace"]}
+TEAM_STATS = "/team/stats"
+# `/robot_<k>/stats` and `/team/stats`: the explored fraction (docs/design.md, the log) at
+# each map snapshot, for Foxglove's plots
+STATS_SCHEMA = {
+    "title": "swarm.Stats", "type": "object",
+    "properties": {
+        "tick": {"type": "integer", "description": "the tick of the map snapshot"},
+        "explored": {"type": "number", "description": "sectors touched by the trace layer "
+                     "(the robot's, or any robot's for the team), over all sectors"},
+    },
+}
+MAX_ROUTES = 4096  # keys whose topic is remembered (a flood of made-up keys is not)
 
 
 def key_kind(stripped: str) -> str:
@@ -68,16 +100,64 @@ def key_kind(stripped: str) -> str:
     return parts[-1]
 
 
+class Route(NamedTuple):
+    """Where a key's messages go: their raw topic, message kind and schema."""
+
+    topic: str
+    kind: str
+    schema: str
+
+
+def head_tick(payload: bytes) -> int | None:
+    """The `t` of a msgpack map, read without unpacking the fields after it (a share's
+    tiles); None when there is none."""
+    try:
+        unpacker = msgpack.Unpacker(raw=False, max_buffer_size=max(len(payload), 1))
+        unpacker.feed(payload)
+        for _ in range(min(unpacker.read_map_header(), 8)):
+            if unpacker.unpack() == "t":
+                t = unpacker.unpack()
+                return t if type(t) is int else None
+            unpacker.skip()
+    except Exception:  # msgpack raises several unrelated types
+        return None
+    return None
+
+
+class RobotGrids:
+    """What the recorder keeps of one robot's map: a canvas per layer (the grids it logs)
+    and the trace tiles with their sectors (its explored fraction)."""
+
+    def __init__(self, s: Settings):
+        keep = {"pheromone": 1.0 - s.rho}
+        self.canvases = {layer: TileCanvas(s.tile_cells, s.cell_size, GRID_DTYPE[layer],
+                                           GRID_FILL[layer], keep.get(layer, 1.0))
+                         for layer in LAYERS}
+        self.trace: dict[tuple[int, int], np.ndarray] = {}
+        self.sectors = TraceSectors()
+
+    def clear(self) -> None:
+        for canvas in self.canvases.values():
+            canvas.clear()
+        self.trace = {}
+        self.sectors = TraceSectors()
+
+
 class Recorder:
-    """Turns the run's messages into MCAP records; no I/O but the writer."""
+    """Turns the run's messages into MCAP records; no I/O but the writer.
+
+    `views=False`: the wire channels only (no Foxglove topics are built).
+    """
 
     def __init__(self, writer: RunWriter, keys: Keys, views: bool = True):
         self.w = writer
         self.keys = keys
-        self.views = views  # False: the wire channels only (no Foxglove topics)
+        self.views = views
         self.settings: Settings | None = None
         self.world: World | None = None
-        self.maps: dict[int, TileMap] = {}
+        self.enc: ViewEncoder | None = None
+        self.grids: dict[int, RobotGrids] = {}
+        self.starts: dict[int, Pose2D] = {}
         self.estimates: dict[int, tuple[int, float, float, float]] = {}  # k -> (t, pose)
         self.dt = 0.1
         self.last_ns = 0
@@ -86,7 +166,8 @@ class Recorder:
         self.ended_wall: float | None = None
         self.messages = 0
         self.rejected: dict[str, int] = {}
-        self._scan_span: tuple[Settings, float, float] | None = None  # laser's first, last angle
+        self._routes: dict[str, Route] = {}
+        self._frames: dict[int, tuple[str, str, str]] = {}  # k -> map frame, body, truth
 
     def stamp(self, t: int) -> int:
         return int(round(t * self.dt * 1e9))
@@ -95,20 +176,41 @@ class Recorder:
         if self.settings is not None:
             return
         try:
-            self.settings = Settings.from_dict(info.settings)
+            settings = Settings.from_dict(info.settings)
         except ValueError as err:  # a forged or foreign info: counted, never fatal
             self.rejected["settings"] = self.rejected.get("settings", 0) + 1
             log.warning("run info with bad settings: %s", err)
             return
-        self.dt = self.settings.dt
+        self.settings = settings
+        self.dt = settings.dt
         try:
             self.world = parse_world(info.world, "world.toml")
         except ValueError:
             self.world = None
-        meta = dict(self.settings.to_dict())
+        ang = beam_angles(settings)
+        self.enc = ViewEncoder(settings.cell_size, (float(ang[0]), float(ang[-1])))
+        if self.world is not None:
+            self.enc.set_static(self.world.all_walls, [self.world.sector_bounds(i) for i in
+                                                       range(self.world.n_sectors)])
+        meta = dict(settings.to_dict())
         meta["run_id"] = info.run_id
         self.w.start(meta)
         self.w.attach("world.toml", info.world.encode(), "application/toml")
+
+    def _route(self, stripped: str) -> Route:
+        route = self._routes.get(stripped)
+        if route is None:
+            kind = key_kind(stripped)
+            route = Route(RAW_PREFIX + stripped, kind, SCHEMA_OF_KIND.get(kind, "swarm.Unknown"))
+            if len(self._routes) < MAX_ROUTES:
+                self._routes[stripped] = route
+        return route
+
+    def _frames_of(self, k: int) -> tuple[str, str, str]:
+        names = self._frames.get(k)
+        if names is None:
+            names = self._frames[k] = (f"robot_{k}/map", f"robot_{k}", f"robot_{k}/truth")
+        return names
 
     def handle(self, key: str, payload: bytes) -> None:
         """Log one wire message raw, then as Foxglove messages when it decodes."""
@@ -116,35 +218,37 @@ class Recorder:
 
     def handle_stripped(self, stripped: str, payload: bytes) -> None:
         """`handle` for a key without the run's prefix (`robot/3/cmd`)."""
-        kind = key_kind(stripped)
+        topic, kind, schema = self._route(stripped)
         self.messages += 1
-        decoder = DECODERS.get(kind)
-        if not self.views and kind not in ("info", "events"):
-            # only the run's info and its start and end matter then (so the `undecodable`
-            # figure in the metadata counts those alone; every receiver still counts its own)
-            decoder = None
         msg: Message | None = None
-        if decoder is not None:
-            try:
+        scan: tuple[int, int, tuple[float, float, float], np.ndarray] | None = None
+        # without views only the run's info and its start and end matter (so the
+        # `undecodable` figure in the metadata counts those alone; every receiver still
+        # counts its own)
+        decoder = DECODERS.get(kind) if self.views or kind in ("info", "events") else None
+        try:
+            if decoder is Sense:
+                scan = Sense.decode_scan(payload)  # the scan is all the views read of it
+            elif decoder is not None:
                 msg = decoder.decode(payload)
-            except MessageError as err:
-                self.rejected[err.reason] = self.rejected.get(err.reason, 0) + 1
+        except MessageError as err:
+            self.rejected[err.reason] = self.rejected.get(err.reason, 0) + 1
         if isinstance(msg, RunInfo):
             if self.settings is None and msg.run_id == self.keys.run_id:
                 self.set_info(msg)  # the world's put at start (or a late query's answer)
             t: int | None = msg.tick
-        else:
+        elif msg is not None:
             t = getattr(msg, "t", None)
-        if t is None:
-            try:  # the tick of any other message, without trusting it further
-                head = msgpack.unpackb(payload, raw=False)
-                t = head.get("t") if isinstance(head, dict) else None
-            except Exception:
-                t = None
+        elif scan is not None:
+            t = scan[0]
+        else:
+            t = head_tick(payload)  # the tick of any other message, without trusting it further
         ns = self.stamp(t) if isinstance(t, int) and 0 <= t < 1 << 40 else self.last_ns
-        self.last_ns = max(self.last_ns, ns)
-        self.w.write_raw(RAW_PREFIX + stripped, SCHEMA_OF_KIND.get(kind, "swarm.Unknown"),
-                         payload, ns)
+        if ns > self.last_ns:
+            self.last_ns = ns
+        self.w.write_raw(topic, schema, payload, ns)
+        if scan is not None:
+            self._sense(scan, ns)
         if msg is None:
             return
         if isinstance(msg, Event):
@@ -155,80 +259,96 @@ class Recorder:
                 self.ended_wall = time.monotonic()
         if not self.views:
             return
-        robot = self.keys.robot_of(stripped)
-        if isinstance(msg, Sense):
-            self._sense(msg, ns)
-        elif isinstance(msg, Truth):
+        if isinstance(msg, Truth):
             self._truth(msg, ns)
-        elif isinstance(msg, MapSnapshot) and robot == msg.robot:
+        elif isinstance(msg, MapSnapshot) and self.keys.robot_of(stripped) == msg.robot:
             self._map(msg, ns)
         elif isinstance(msg, Event):
             level = {"rejected": "WARNING", "death": "WARNING", "late": "WARNING"}.get(msg.kind,
                                                                                      "INFO")
             self.w.write_proto("/log", fg.log(f"[{msg.kind}] {msg.text}", stamp_ns=ns,
-                                                    level=level, name=msg.source), ns)
+                                              level=level, name=msg.source), ns)
 
-    def _sense(self, msg: Sense, ns: int) -> None:
-        k = msg.robot
-        s = self.settings
-        if s is not None:
-            if self._scan_span is None or self._scan_span[0] is not s:
-                ang = beam_angles(s)
-                self._scan_span = (s, float(ang[0]), float(ang[-1]))
-            _, start, end = self._scan_span
-            scan = fg.laser_scan(msg.ranges, frame_id=f"robot_{k}", stamp_ns=ns,
-                                       start_angle=start, end_angle=end)
-            self.w.write_proto(f"/robot_{k}/scan", scan, ns)
+    def _sense(self, scan: tuple[int, int, tuple[float, float, float], np.ndarray],
+               ns: int) -> None:
+        t, k, pose, ranges = scan
+        if self.enc is not None:
+            self.w.write_encoded(f"/robot_{k}/scan", LaserScan,
+                                 self.enc.laser_scan(k, ranges, ns), ns)
         # the pose estimate goes out with the tick's truth, which the world sends after
         # every sense of the tick: one /tf message per tick instead of one per robot more
-        self.estimates[k] = (msg.t, *msg.pose)
+        self.estimates[k] = (t, *pose)
 
     def _truth(self, msg: Truth, ns: int) -> None:
-        tfs = [(f"robot_{k}/map", f"robot_{k}", x, y, th)
+        enc = self.enc
+        for k, x, y, th in msg.starts:
+            if k not in self.starts:
+                self.starts[k] = Pose2D(x, y, th)
+        if enc is None:
+            return
+        frames = self._frames_of
+        tfs = [(frames(k)[0], frames(k)[1], x, y, th)
                for k, (t, x, y, th) in sorted(self.estimates.items()) if t == msg.t]
-        tfs += [("world", f"robot_{k}/map", x, y, th) for k, x, y, th in msg.starts]
-        tfs += [("world", f"robot_{r.robot}/truth", r.x, r.y, r.theta) for r in msg.robots]
-        self.w.write_proto("/tf", fg.frame_transforms(tfs, ns), ns)
+        tfs += [("world", frames(k)[0], x, y, th) for k, x, y, th in msg.starts]
+        tfs += [("world", frames(r.robot)[2], r.x, r.y, r.theta) for r in msg.robots]
+        self.w.write_encoded("/tf", FrameTransforms, enc.frame_transforms(tfs, ns), ns)
         pos = {r.robot: (r.x, r.y) for r in msg.robots}
         radius = self.settings.robot_radius if self.settings else 0.22
         robots = [(r.robot, r.x, r.y, r.theta, radius, r.alive) for r in msg.robots]
         links = [(*pos[i], *pos[j]) for i, j in msg.links if i in pos and j in pos]
         static = self.world is not None and msg.t % SCENE_WALLS_EVERY == 0
-        walls = self.world.all_walls if static and self.world is not None else None
-        sectors = ([self.world.sector_bounds(i) for i in range(self.world.n_sectors)]
-                   if static and self.world is not None else ())
-        self.w.write_proto("/scene", fg.scene_update(stamp_ns=ns, walls=walls,
-                                                           sectors=sectors, robots=robots,
-                                                           links=links), ns)
+        self.w.write_encoded("/scene", SceneUpdate, enc.scene_update(
+            ns, static=static, robots=robots, links=links), ns)
 
     def _map(self, msg: MapSnapshot, ns: int) -> None:
-        s = self.settings
-        if s is None:
+        s, enc = self.settings, self.enc
+        if s is None or enc is None:
             return
         k = msg.robot
-        tm = self.maps.setdefault(k, TileMap(s.tile_cells, s.cell_size, s.rho))
         try:
-            tiles = decode_tiles(msg.tiles, s.tile_cells, s.max_message_bytes)
+            blocks = decode_tile_blocks(msg.tiles, s.tile_cells, s.max_message_bytes)
         except MessageError as err:
             self.rejected[err.reason] = self.rejected.get(err.reason, 0) + 1
             return
-        tm.apply(tiles, msg.keyframe, msg.map_time)
-        frame = f"robot_{k}/map"
-        occ, corner = tm.dense("occupancy")
-        if occ.size:
-            self.w.write_proto(f"/robot_{k}/occupancy", fg.grid(
-                fg.occupancy_percent(occ), frame_id=frame, origin_xy=corner,
-                cell_size=s.cell_size, stamp_ns=ns, field_name="occupancy"), ns)
-        ph, corner = tm.dense("pheromone")
-        if ph.size:
-            self.w.write_proto(f"/robot_{k}/pheromone", fg.grid(
-                ph.astype(np.float32), frame_id=frame, origin_xy=corner, cell_size=s.cell_size,
-                stamp_ns=ns, field_name="tau"), ns)
-        tr, corner = tm.dense("trace")
-        if tr.size:
-            self.w.write_proto(f"/robot_{k}/trace", fg.grid(
-                tr, frame_id=frame, origin_xy=corner, cell_size=s.cell_size, stamp_ns=ns,
-                field_name="visited"), ns)
+        grids = self.grids.get(k)
+        if grids is None:
+            grids = self.grids[k] = RobotGrids(s)
+        if msg.keyframe:
+            grids.clear()
+        for layer, (txs, tys, vals) in blocks.items():
+            grids.canvases[layer].put(txs, tys, fg.occupancy_percent(vals)
+                                      if layer == "occupancy" else vals, msg.map_time)
+        frame = self._frames_of(k)[0]
+        for layer, canvas in grids.canvases.items():
+            arr, corner = canvas.dense(msg.map_time)
+            if arr.size:
+                self.w.write_encoded(f"/robot_{k}/{layer}", Grid, enc.grid(
+                    arr, frame_id=frame, origin_xy=corner, ns=ns,
+                    field_name=GRID_FIELDS[layer]), ns)
+        self._stats(k, grids, blocks.get("trace"), msg, ns)
+
+    def _stats(self, k: int, grids: RobotGrids,
+               trace: tuple[np.ndarray, np.ndarray, np.ndarray] | None, msg: MapSnapshot,
+               ns: int) -> None:
+        """`/robot_<k>/stats` and `/team/stats` after robot k's snapshot."""
+        s = self.settings
+        changed: set[tuple[int, int]] = set()
+        if trace is not None:
+            txs, tys, vals = trace
+            for i, key in enumerate(zip(txs.tolist(), tys.tolist(), strict=True)):
+                grids.trace[key] = vals[i]
+                changed.add(key)
+        start = self.starts.get(k)
+        if start is None or self.world is None or s is None:
+            return  # the world's truth, which says where robot k started, is not in yet
+        frac = grids.sectors.explored(grids.trace, s.tile_cells, s.cell_size, changed,
+                                      msg.keyframe, start, self.world)
+        self.w.write_json(f"/robot_{k}/stats", STATS_SCHEMA,
+                          {"tick": msg.t, "explored": frac}, ns)
+        team = [g.sectors.sectors for g in self.grids.values() if g.sectors.sectors is not None]
+        self.w.write_json(TEAM_STATS, STATS_SCHEMA,
+                          {"tick": msg.t, "explored": float(np.logical_or.reduce(team).mean())},
+                          ns)
 
 
 def derive_views(source: Path, out: Path) -> int:

@@ -371,3 +371,37 @@ def test_sense_ranges_check_refuses_exactly_the_nonfinite_and_negative(values):
         refused(Sense, data, "value")
     else:
         assert np.array_equal(Sense.decode(data).ranges, ranges)
+
+
+def test_decode_scan_checks_the_scan_fields_as_decode_does():
+    t, robot, pose, ranges = Sense.decode_scan(SENSE.encode())
+    assert (t, robot, pose) == (SENSE.t, SENSE.robot, SENSE.pose)
+    assert np.array_equal(ranges, SENSE.ranges)
+    for field, value in (("t", -1), ("robot", "0"), ("pose", [0.0, 0.0]), ("ranges", b"\x00"),
+                         ("ranges", np.array([np.nan], "<f4").tobytes())):
+        data = pack({**wire(SENSE), field: value})
+        with pytest.raises(MessageError) as scan_err:
+            Sense.decode_scan(data)
+        assert scan_err.value.reason == refused(Sense, data, scan_err.value.reason).reason
+    no_pose = wire(SENSE)
+    del no_pose["pose"]
+    with pytest.raises(MessageError, match="missing field 'pose'"):
+        Sense.decode_scan(pack(no_pose))
+    with pytest.raises(MessageError, match="type"):
+        Sense.decode_scan(CMD.encode())
+    # what the scan does not read is not checked: a sense whose neighbours are malformed
+    # still gives its scan
+    odd = pack({**wire(SENSE), "neighbours": [[0, float("nan"), 0.0]]})
+    refused(Sense, odd, "value")
+    assert Sense.decode_scan(odd)[0] == SENSE.t
+
+
+def test_truth_links_quick_path_agrees_with_the_checks():
+    for links, ok in (([[0, 1], [2, 3]], True), ([[True, 1]], False), ([[0, messages.MAX_ROBOTS]], False),
+                      ([[0, -1]], False), ([[0, 1.0]], False), ([[0, 1, 2]], False)):
+        data = pack({**wire(TRUTH), "links": links})
+        if ok:
+            assert Truth.decode(data).links == tuple(tuple(p) for p in links)
+        else:
+            with pytest.raises(MessageError):
+                Truth.decode(data)

@@ -298,3 +298,39 @@ def test_surveillance_interval_against_a_loop():
         ticks = [0, *np.flatnonzero(v[:, s]).tolist(), 299]
         expected = max(expected, max(b - a for a, b in zip(ticks, ticks[1:], strict=False)))
     assert surveillance_interval(v) == expected
+
+
+def test_explored_curve_kept_tile_by_tile_equals_the_whole_layer():
+    """The exploration curve (the summary's, the recorder's stats) keeps each trace tile's
+    sectors from snapshot to snapshot; after every snapshot (tiles changed, the layer's box
+    growing down and left, a keyframe) it gives exactly what the whole layer gives."""
+    from swarm.core import metrics
+    from swarm.core.snapshot import TileMap
+    from swarm.core.world import load_world
+
+    world = load_world("rooms1")
+    tc, c = 32, 0.1
+    rng = np.random.default_rng(7)
+    start = Pose2D(4.2, 3.1, 0.7)
+    tm, cache = TileMap(tc, c), metrics.TraceSectors()
+    seen = set()
+    for step in range(40):
+        keyframe = step == 25
+        n = 12 if keyframe else int(rng.integers(1, 4))
+        # tiles around the start, sometimes further down and left (the box's corner moves)
+        reach = 2 + step // 8
+        keys = {(int(rng.integers(-reach, 4)), int(rng.integers(-reach, 4))) for _ in range(n)}
+        tiles = []
+        for tx, ty in sorted(keys):
+            vals = (rng.random((tc, tc)) < 0.02).astype(np.uint8)
+            tiles.append(("trace", tx, ty, vals))
+        tm.apply(tiles, keyframe, step)
+        got = cache.explored(tm.tiles["trace"], tc, c, {(tx, ty) for _, tx, ty, _ in tiles},
+                             keyframe, start, world)
+        trace, corner = tm.dense("trace")
+        want = metrics.explored_fraction(trace, corner, c, start, world)
+        assert got == want, step
+        assert np.array_equal(cache.sectors, metrics.explored_sectors(trace, corner, c, start,
+                                                                      world))
+        seen.add(got)
+    assert len(seen) > 5  # the curve moved

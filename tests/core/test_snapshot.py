@@ -131,3 +131,65 @@ def test_tile_map_rebuilds_the_published_map():
         want, want_corner = m.layer(layer).dense()
         assert corner == want_corner
         np.testing.assert_array_equal(arr, want)
+
+
+def _tiles_of(rng: np.random.Generator, layer: str, keys: list[tuple[int, int]]) -> np.ndarray:
+    n = len(keys)
+    if layer == "occupancy":
+        vals = rng.normal(0, 3, (n, TC, TC)).astype(np.float32)
+        vals[rng.random((n, TC, TC)) < 0.5] = 0.0
+    elif layer == "pheromone":
+        vals = rng.random((n, TC, TC), dtype=np.float32)
+        vals[rng.random((n, TC, TC)) < 0.3] = np.nan
+    else:
+        vals = (rng.random((n, TC, TC)) < 0.2).astype(np.uint8)
+    return vals
+
+
+@given(st.integers(0, 2**32 - 1), st.lists(st.tuples(
+    st.booleans(), st.integers(1, 30),
+    st.lists(st.tuples(st.sampled_from(["occupancy", "pheromone", "trace"]),
+                       st.integers(-6, 6), st.integers(-6, 6)), max_size=12, unique=True)),
+    min_size=1, max_size=8))
+@hsettings(max_examples=80, deadline=None)
+def test_tile_canvas_is_tile_map_dense(seed, snapshots):
+    """A canvas per layer, fed the snapshots' tiles layer by layer, gives what TileMap.dense
+    gives for the same snapshots, cell for cell (NaN where it has NaN)."""
+    rng = np.random.default_rng(seed)
+    rho = 0.01
+    tm = snapshot.TileMap(TC, S.cell_size, rho)
+    fills = {"occupancy": 0.0, "pheromone": np.nan, "trace": 0}
+    canvases = {layer: snapshot.TileCanvas(TC, S.cell_size, LAYER_DTYPES[layer], fills[layer],
+                                           keep=1.0 - rho if layer == "pheromone" else 1.0)
+                for layer in fills}
+    map_time = 0
+    for keyframe, step, keys in snapshots:
+        map_time += step
+        tiles = []
+        for layer in fills:
+            ks = [(x, y) for lay, x, y in keys if lay == layer]
+            tiles += [snapshot.Tile(layer, tx, ty, v)
+                      for (tx, ty), v in zip(ks, _tiles_of(rng, layer, ks), strict=True)]
+        blob = snapshot.encode_tiles(tiles)
+        tm.apply(snapshot.decode_tiles(blob, TC, CAP), keyframe, map_time)
+        if keyframe:
+            for c in canvases.values():
+                c.clear()
+        for layer, (txs, tys, vals) in snapshot.decode_tile_blocks(blob, TC, CAP).items():
+            canvases[layer].put(txs, tys, vals, map_time)
+        for layer, canvas in canvases.items():
+            want, want_corner = tm.dense(layer)
+            got, corner = canvas.dense(map_time)
+            assert corner == want_corner and got.dtype == want.dtype
+            assert got.tobytes() == want.tobytes(), layer
+
+
+def test_tile_blocks_are_the_tiles_by_layer():
+    tiles, _ = snapshot.map_tiles(busy_map(2))
+    blob = snapshot.encode_tiles(tiles)
+    blocks = snapshot.decode_tile_blocks(blob, TC, CAP)
+    flat = [(layer, int(tx), int(ty), vals[i]) for layer, (txs, tys, vals) in blocks.items()
+            for i, (tx, ty) in enumerate(zip(txs, tys, strict=True))]
+    assert tiles_equal(sorted(flat, key=lambda t: t[:3]),
+                       sorted(snapshot.decode_tiles(blob, TC, CAP), key=lambda t: t[:3]))
+    assert snapshot.decode_tile_blocks(snapshot.encode_tiles([]), TC, CAP) == {}

@@ -16,6 +16,7 @@ import pytest
 from swarm.core.messages import (
     Cmd,
     Event,
+    MapSnapshot,
     RobotTruth,
     RunInfo,
     Sense,
@@ -173,6 +174,52 @@ def test_the_views_are_foxglove_topics_per_robot(messages, tmp_path):
     # the walls go out with the scene every SCENE_WALLS_EVERY ticks only
     sizes = {t // 100_000_000: len(m.SerializeToString()) for _, t, m in log.iter_proto("/scene")}
     assert sizes[0] > 2 * sizes[1] and sizes[SCENE_WALLS_EVERY] > 2 * sizes[1]
+
+
+def json_messages(path: Path, topic: str) -> list[tuple[int, dict]]:
+    from mcap.reader import make_reader
+
+    with open(path, "rb") as f:
+        return [(m.log_time, json.loads(m.data))
+                for _, _, m in make_reader(f).iter_messages(topics=[topic])]
+
+
+@pytest.mark.unit
+def test_the_explored_fraction_is_logged_at_each_snapshot(messages, tmp_path):
+    """`/robot_<k>/stats` and `/team/stats` carry the explored fraction that the summary
+    computes from the same snapshots, at each snapshot's time."""
+    from swarm.core import metrics
+    from swarm.core.geometry import Pose2D
+    from swarm.core.snapshot import TileMap, decode_tiles
+
+    record_to(tmp_path / "run.mcap", messages)
+    log = open_run(tmp_path / "run.mcap")
+    channels = log.channels()
+    world = load_world(S.world)
+    sectors = []
+    for k in (0, 1):
+        assert channels[f"/robot_{k}/stats"] == ("json", "swarm.Stats", "jsonschema")
+        got = json_messages(tmp_path / "run.mcap", f"/robot_{k}/stats")
+        tm = TileMap(S.tile_cells, S.cell_size, S.rho)
+        want = []
+        for key, payload in messages:
+            if key == Keys(RUN).map(k):
+                snap = MapSnapshot.decode(payload)
+                tm.apply(decode_tiles(snap.tiles, S.tile_cells, 1 << 26), snap.keyframe,
+                         snap.map_time)
+                trace, corner = tm.dense("trace")
+                frac = metrics.explored_fraction(trace, corner, S.cell_size,
+                                                 Pose2D(*STARTS[k]), world)
+                want.append((int(round(snap.t * S.dt * 1e9)), {"tick": snap.t,
+                                                               "explored": frac}))
+        # a snapshot that comes before the first truth (which says where k started) has none
+        assert got == want[len(want) - len(got):] and len(got) >= len(want) - 1
+        assert got[-1][1]["explored"] > 0
+        sectors.append(metrics.explored_sectors(trace, corner, S.cell_size,
+                                                Pose2D(*STARTS[k]), world))
+    team = json_messages(tmp_path / "run.mcap", "/team/stats")
+    assert team[-1][1]["explored"] == metrics.team_explored_fraction(sectors)
+    assert [v["tick"] for _, v in team] == sorted(v["tick"] for _, v in team)
 
 
 @pytest.mark.unit
