@@ -95,6 +95,37 @@ def process_options(f):
     return f
 
 
+def live_options(f):
+    f = click.option("--live-insecure", is_flag=True,
+                     help="Serve --live on a non-loopback host even though the Zenoh links "
+                          "use TLS (the secure profile): the stream itself is unauthenticated "
+                          "and unencrypted.")(f)
+    f = click.option("--live", default=None, metavar="[HOST:]PORT",
+                     help="Serve the run's Foxglove topics over the Foxglove WebSocket "
+                          "protocol as it goes (host 127.0.0.1 unless given; port 0: a free "
+                          "one); open the printed URL in Foxglove.")(f)
+    return f
+
+
+def live_address(text: str | None, insecure: bool, *, tls: bool):
+    """The `--live` address, checked: exit 2 naming the flag when it is bad, or non-loopback
+    beside TLS links without --live-insecure; a warning for any other non-loopback host."""
+    from swarm.runtime.live import LiveError, check_exposure, parse_address
+
+    if text is None:
+        if insecure:
+            raise SwarmError("--live-insecure: it only applies together with --live")
+        return None
+    try:
+        address = parse_address(text, "--live")
+        warning = check_exposure(address, tls=tls, insecure=insecure, flag="--live")
+    except LiveError as exc:
+        raise SwarmError(str(exc)) from None
+    if warning:
+        logging.getLogger("swarm.cli").warning("%s", warning)
+    return address
+
+
 def int_list(name: str, text: str | None) -> list[int] | None:
     if text is None:
         return None

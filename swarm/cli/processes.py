@@ -12,6 +12,8 @@ import click
 from swarm.cli.common import (
     SwarmError,
     cli,
+    live_address,
+    live_options,
     merged_settings,
     process_options,
     process_zenoh_conf,
@@ -111,12 +113,21 @@ def agent(mode, connect, run_id, zenoh_config, robot, checkpoint_dir, join_timeo
                    "--no-views keeps the wire channels only, which is all that the summary, "
                    "replay and experiments read, in a smaller file for less CPU; "
                    "`swarm log views` adds the topics later.")
-def record(mode, connect, run_id, zenoh_config, out, ready_file, niceness, views) -> None:
+@live_options
+def record(mode, connect, run_id, zenoh_config, out, ready_file, niceness, views, live,
+           live_insecure) -> None:
     """The recorder: every message of the run into one MCAP file."""
+    from swarm.runtime.live import LiveError
     from swarm.runtime.recorder import record as rec
+    from swarm.runtime.transport.config import uses_tls
 
+    conf = process_zenoh_conf(mode, connect, zenoh_config)
+    address = live_address(live, live_insecure, tls=uses_tls(conf))
     if niceness:
         os.nice(niceness)  # before Zenoh starts its threads, which inherit it
-
-    sys.exit(rec(process_zenoh_conf(mode, connect, zenoh_config), run_id, out, ready_file=ready_file,
-                 views=views))
+    try:
+        code = rec(conf, run_id, out, ready_file=ready_file, views=views, live=address,
+                   announce=lambda text: click.echo(text, err=True))
+    except LiveError as exc:
+        raise SwarmError(f"--live: {exc}") from None
+    sys.exit(code)

@@ -7,7 +7,14 @@ from pathlib import Path
 
 import click
 
-from swarm.cli.common import SwarmError, cli, merged_settings, world_check
+from swarm.cli.common import (
+    SwarmError,
+    cli,
+    live_address,
+    live_options,
+    merged_settings,
+    world_check,
+)
 from swarm.cli.deploy import profile_check
 from swarm.core.settings import Settings, describe
 
@@ -55,13 +62,15 @@ from swarm.core.settings import Settings, describe
               help="Write OUT/checkpoints, from which a restarted process resumes (the "
                    "world's every tick, each agent's every 50); --no-checkpoints saves the "
                    "agents CPU when nothing will be restarted.")
+@live_options
 def run(world, robots, iterations, strategy, integration, radius, seed, out, run_id, listen,
         zenoh_config, profile, certs, overrides, realtime, timeout, quiet, kill, restart,
-        freeze, overwrite, views, checkpoints) -> None:
+        freeze, overwrite, views, checkpoints, live, live_insecure) -> None:
     """Run the whole system: router, recorder, world server and one agent per robot.
 
     Writes OUT/run.mcap (open it in Foxglove), OUT/summary.json, OUT/maps.png and prints
-    a table of each robot's figures. Ctrl-C stops every process and keeps the log.
+    a table of each robot's figures; with --live, Foxglove can watch it as it goes.
+    Ctrl-C stops every process and keeps the log.
     """
     from swarm.runtime import launcher
 
@@ -85,13 +94,27 @@ def run(world, robots, iterations, strategy, integration, radius, seed, out, run
                          "checkpoint; drop one of the two")
     out = out or Path("runs") / rid
     certs = profile_check(profile, certs, zenoh_config, s.robots)
+    address = live_address(live, live_insecure, tls=profile == "secure" or (
+        zenoh_config is not None and _file_uses_tls(zenoh_config)))
     code, _ = launcher.run(s, launcher.Launch(out=out, run_id=rid, listen=listen,
                                               zenoh_config=zenoh_config, quiet=quiet,
                                               progress=not quiet, timeout=timeout,
                                               faults=faults, profile=profile, certs=certs,
                                               overwrite=overwrite, views=views,
-                                              checkpoints=checkpoints))
+                                              checkpoints=checkpoints,
+                                              live=None if address is None else str(address),
+                                              live_insecure=live_insecure))
     sys.exit(code)
+
+
+def _file_uses_tls(zenoh_config: str) -> bool:
+    from swarm.runtime.transport.config import TransportError, uses_tls
+    from swarm.runtime.transport.config import zenoh_config as make
+
+    try:
+        return uses_tls(make(config_file=zenoh_config))
+    except TransportError as exc:
+        raise SwarmError(f"--zenoh-config: {exc}") from None
 
 
 @cli.command()

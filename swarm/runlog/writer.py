@@ -16,7 +16,7 @@ import os
 import time
 from collections.abc import Callable, Mapping
 from pathlib import Path
-from typing import Any
+from typing import Any, Self
 
 import foxglove
 from foxglove.mcap import MCAPCompression, MCAPWriteOptions
@@ -98,44 +98,20 @@ def _is_raw(channel: foxglove.ChannelDescriptor) -> bool:
     return channel.topic.startswith(RAW_PREFIX)
 
 
-class RunWriter:
-    """Writes one MCAP segment of a run: chunked, zstd, flushed on a wall-clock interval.
+class ChannelLog:
+    """Messages logged on the channels of a `foxglove.Context` of its own, to whatever sinks
+    are attached to it (a live server); `RunWriter` adds the MCAP file. Metadata and
+    attachments have no place here and are dropped."""
 
-    `views=False` keeps the Foxglove topics out of the file: only the `/zenoh/` channels,
-    the metadata and the attachments are written, while every message still reaches the
-    context's other sinks (a live server). Use as a context manager or call `close()` in
-    `finally`; a signal handler should only set a flag for the loop to see, never exit
-    mid-write (that leaves a file without its summary, which `recover` salvages).
-    """
-
-    def __init__(
-        self,
-        path: str | os.PathLike[str],
-        *,
-        flush_interval_s: float = 1.0,
-        profile: str = "",
-        chunk_size: int = 1024 * 1024,
-        views: bool = True,
-    ) -> None:
-        self.path = Path(path)
-        self.flush_interval_s = float(flush_interval_s)
+    def __init__(self, context: foxglove.Context | None = None) -> None:
         self.counts: dict[str, int] = {}
-        self.context = foxglove.Context()
-        self._mcap = foxglove.open_mcap(
-            self.path, context=self.context, allow_overwrite=True,
-            channel_filter=None if views else _is_raw,
-            writer_options=MCAPWriteOptions(
-                compression=MCAPCompression.Zstd, compression_level=CHUNK_ZSTD_LEVEL,
-                compression_threads=CHUNK_ZSTD_THREADS, chunk_size=chunk_size,
-                profile=profile or None))
+        self.context = context if context is not None else foxglove.Context()
         # topic -> (the channel's log function, message encoding, schema name)
         self._channels: dict[str, tuple[Callable[[bytes, int], None], str, str]] = {}
         self._started = False
         self._closed = False
-        self._last_flush = time.monotonic()
 
-    # context manager
-    def __enter__(self) -> RunWriter:
+    def __enter__(self) -> Self:
         return self
 
     def __exit__(self, *exc: object) -> None:
@@ -148,29 +124,25 @@ class RunWriter:
     def start(self, metadata: Mapping[str, Any], *, name: str = RUN_METADATA) -> None:
         """Write the run's metadata record (`run`: the full configuration, JSON values)."""
         if self._started:
-            raise RuntimeError(f"{self.path}: start() was already called")
+            raise RuntimeError(f"{self}: start() was already called")
         self._started = True
         self.add_metadata(name, metadata)
 
     def add_metadata(self, name: str, values: Mapping[str, Any]) -> None:
-        """Write a further metadata record, values encoded as in `encode_metadata`."""
         self._check_open()
-        self._mcap.write_metadata(name, encode_metadata(values))
-        self.flush()
 
-    def attach(
-        self,
-        name: str,
-        data: bytes,
-        media_type: str = "application/octet-stream",
-        *,
-        log_time_ns: int = 0,
-    ) -> None:
-        """Attach a file (e.g. `world.toml`); attachments live outside chunks."""
+    def attach(self, name: str, data: bytes, media_type: str = "application/octet-stream", *,
+               log_time_ns: int = 0) -> None:
         self._check_open()
-        self._mcap.attach(log_time=int(log_time_ns), create_time=time.time_ns(), name=name,
-                          media_type=media_type, data=bytes(data))
-        self.flush()
+
+    def flush(self) -> None:
+        self._check_open()
+
+    def maybe_flush(self) -> bool:
+        return False
+
+    def close(self) -> None:
+        self._closed = True
 
     def write_raw(self, topic: str, schema_name: str, payload: bytes, log_time_ns: int) -> None:
         """Write msgpack bytes as they are on a `msgpack` channel with schema `schema_name`."""
@@ -198,38 +170,13 @@ class RunWriter:
         log(json.dumps(value).encode(), log_time_ns)
         self._count(topic)
 
-    def maybe_flush(self) -> bool:
-        """Flush if `flush_interval_s` of wall time passed since the last flush; True if so."""
-        if time.monotonic() - self._last_flush >= self.flush_interval_s:
-            self.flush()
-            return True
-        return False
-
-    def flush(self) -> None:
-        """End the open chunk and hand everything written so far to the OS."""
-        self._check_open()
-        self._mcap.flush()
-        self._last_flush = time.monotonic()
-
-    def close(self) -> None:
-        """Write the summary and footer and close the file; safe to call twice."""
-        if self._closed:
-            return
-        self._closed = True
-        self._mcap.close()
-
     # internals
     def _check_open(self) -> None:
         if self._closed:
-            raise ValueError(f"{self.path}: the run log is closed")
+            raise ValueError(f"{self}: the run log is closed")
 
     def _count(self, topic: str) -> None:
-        n = self.counts[topic]
-        self.counts[topic] = n + 1
-        if not n:
-            # Schemas and channels live inside chunks: get them on disk at once, so that a
-            # killed writer's file still says how to read its messages
-            self.flush()
+        self.counts[topic] += 1
 
     def _log_of(self, topic: str, encoding: str, schema_name: str,
                 message_class: type[ProtoMessage] | None,
@@ -258,3 +205,88 @@ class RunWriter:
         self._channels[topic] = (log, encoding, schema_name)
         self.counts[topic] = 0
         return log
+
+
+class RunWriter(ChannelLog):
+    """Writes one MCAP segment of a run: chunked, zstd, flushed on a wall-clock interval.
+
+    `views=False` keeps the Foxglove topics out of the file: only the `/zenoh/` channels,
+    the metadata and the attachments are written, while every message still reaches the
+    context's other sinks (a live server). Use as a context manager or call `close()` in
+    `finally`; a signal handler should only set a flag for the loop to see, never exit
+    mid-write (that leaves a file without its summary, which `recover` salvages).
+    """
+
+    def __init__(
+        self,
+        path: str | os.PathLike[str],
+        *,
+        flush_interval_s: float = 1.0,
+        profile: str = "",
+        chunk_size: int = 1024 * 1024,
+        views: bool = True,
+        context: foxglove.Context | None = None,
+    ) -> None:
+        super().__init__(context)
+        self.path = Path(path)
+        self.flush_interval_s = float(flush_interval_s)
+        self._mcap = foxglove.open_mcap(
+            self.path, context=self.context, allow_overwrite=True,
+            channel_filter=None if views else _is_raw,
+            writer_options=MCAPWriteOptions(
+                compression=MCAPCompression.Zstd, compression_level=CHUNK_ZSTD_LEVEL,
+                compression_threads=CHUNK_ZSTD_THREADS, chunk_size=chunk_size,
+                profile=profile or None))
+        self._last_flush = time.monotonic()
+
+    def __repr__(self) -> str:
+        return str(self.path)
+
+    def add_metadata(self, name: str, values: Mapping[str, Any]) -> None:
+        """Write a further metadata record, values encoded as in `encode_metadata`."""
+        self._check_open()
+        self._mcap.write_metadata(name, encode_metadata(values))
+        self.flush()
+
+    def attach(
+        self,
+        name: str,
+        data: bytes,
+        media_type: str = "application/octet-stream",
+        *,
+        log_time_ns: int = 0,
+    ) -> None:
+        """Attach a file (e.g. `world.toml`); attachments live outside chunks."""
+        self._check_open()
+        self._mcap.attach(log_time=int(log_time_ns), create_time=time.time_ns(), name=name,
+                          media_type=media_type, data=bytes(data))
+        self.flush()
+
+    def maybe_flush(self) -> bool:
+        """Flush if `flush_interval_s` of wall time passed since the last flush; True if so."""
+        if time.monotonic() - self._last_flush >= self.flush_interval_s:
+            self.flush()
+            return True
+        return False
+
+    def flush(self) -> None:
+        """End the open chunk and hand everything written so far to the OS."""
+        self._check_open()
+        self._mcap.flush()
+        self._last_flush = time.monotonic()
+
+    def close(self) -> None:
+        """Write the summary and footer and close the file; safe to call twice."""
+        if self._closed:
+            return
+        self._closed = True
+        self._mcap.close()
+
+    # internals
+    def _count(self, topic: str) -> None:
+        n = self.counts[topic]
+        self.counts[topic] = n + 1
+        if not n:
+            # Schemas and channels live inside chunks: get them on disk at once, so that a
+            # killed writer's file still says how to read its messages
+            self.flush()

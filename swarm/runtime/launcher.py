@@ -123,6 +123,8 @@ class Launch:
     # restarted process resumes; a run with planned restarts always has them. Experiments
     # go without: they cost the agents CPU and are never read there
     checkpoints: bool = True
+    live: str | None = None  # [HOST:]PORT the recorder serves the run on (swarm.runtime.live)
+    live_insecure: bool = False  # serve a non-loopback host beside TLS links all the same
     # a `swarm.runtime.zygote.Zygote` to fork the children from, instead of a fresh interpreter
     # each (`swarm experiment` shares one among its trials: less CPU per process); None:
     # `python -m swarm ...`, which `swarm bench` and `swarm chaos` expect
@@ -175,6 +177,7 @@ class Launcher:
         self.zconf: dict[str, str] = {}  # role -> its rendered config (--profile)
         self.checkpoints = launch.checkpoints or any(f.action == "restart"
                                                      for f in launch.faults)
+        self.live_url: str | None = None  # where the recorder serves the run (--live)
 
     # -- processes ----------------------------------------------------------------------
     def spawn(self, name: str, args: list[str]) -> Child:
@@ -255,7 +258,9 @@ class Launcher:
         self.spawn("recorder", ["record", *self._common("recorder"), "--out",
                                 str(self.out / "run.mcap"), "--ready-file", str(rec_ready),
                                 "--nice", str(RECORDER_NICE),
-                                *([] if self.o.views else ["--no-views"])])
+                                *([] if self.o.views else ["--no-views"]),
+                                *(["--live", self.o.live] if self.o.live else []),
+                                *(["--live-insecure"] if self.o.live_insecure else [])])
         # the world and the agents start up meanwhile; the clock must not start before the
         # recorder listens, or the log lacks tick 0: the world waits for its token
         ckpt = ["--checkpoint-dir", str(self.out / "checkpoints")] if self.checkpoints else []
@@ -273,6 +278,12 @@ class Launcher:
                 raise RuntimeError(f"the recorder did not start within {RECORDER_START_S} s; "
                                    f"see {self.logs / 'recorder.log'}")
             time.sleep(0.02)
+        if self.o.live:
+            ready = json.loads(rec_ready.read_text())
+            self.live_url = ready.get("live")
+            print(f"swarm run: live at {self.live_url}: in Foxglove, open connection > "
+                  f"Foxglove WebSocket, or open {ready.get('app_url')}", file=sys.stderr,
+                  flush=True)
         (self.out / "processes.json").write_text(json.dumps(
             {"launcher": os.getpid(), "endpoint": self.endpoint,
              "children": {n: c.proc.pid for n, c in self.children.items()}}, indent=1))

@@ -25,9 +25,11 @@ import json
 import logging
 import os
 import time
+from collections.abc import Callable
 from pathlib import Path
 from typing import NamedTuple
 
+import foxglove
 import msgpack
 import numpy as np
 from foxglove_schemas_protobuf.FrameTransforms_pb2 import FrameTransforms
@@ -59,6 +61,7 @@ from swarm.runlog.view_bytes import ViewEncoder
 from swarm.runlog.writer import RAW_PREFIX, RUN_METADATA, RunWriter
 from swarm.runtime.atomic import write_atomic
 from swarm.runtime.keys import Keys
+from swarm.runtime.live import LiveAddress, LiveServer
 
 log = logging.getLogger("swarm.recorder")
 
@@ -399,13 +402,17 @@ def repair_segments(base: Path) -> list[tuple[Path, RecoveryReport]]:
 def record(conf, run_id: str, out: Path, *, quiet_after_end: float = 0.2,
            linger_after_end: float = 3.0,
            info_timeout: float = 120.0, ready_file: Path | None = None,
-           views: bool = True) -> int:
+           views: bool = True, live: LiveAddress | None = None,
+           announce: Callable[[str], None] | None = None) -> int:
     """Record run `run_id` into `out` (a file path or a directory) until the run ends.
 
-    `views=False` writes the wire channels only (see the module's doc).
+    `views=False` writes the wire channels only (see the module's doc). `live` serves the
+    Foxglove topics over the Foxglove WebSocket protocol as they are written (views or
+    not: they stay out of the file then), and `announce` is told its address.
 
     `ready_file` is written once the recorder listens, so that a launcher can hold the
-    clock back until then (a run's first ticks are not lost to a slow start). After the
+    clock back until then (a run's first ticks are not lost to a slow start); it holds JSON
+    {"segment": the file's name, "live": the ws:// URL or null, "app_url": ...}. After the
     world's `end`, it stops once no agent is left (each publishes its last snapshot and
     status before it goes) and `quiet_after_end` [s] passed without a message, or after
     `linger_after_end` [s] whatever agents remain.
@@ -415,20 +422,28 @@ def record(conf, run_id: str, out: Path, *, quiet_after_end: float = 0.2,
     from swarm.runtime.transport.session import StopFlag, open_session
 
     stop = StopFlag()
-    keys = Keys(run_id)
-    out = Path(out)
-    if out.suffix != ".mcap":
-        out.mkdir(parents=True, exist_ok=True)
-        out = out / "run.mcap"
-    else:
-        out.parent.mkdir(parents=True, exist_ok=True)
-    for path, report in repair_segments(out):
-        log.warning("repaired %s: kept %d messages, stopped at %s", path, report.kept,
-                    report.stopped_at)
-    path = next_segment_path(out) if out.exists() else out
+    server: LiveServer | None = None
     try:
-        with open_session(conf) as z, RunWriter(path) as writer:
-            rec = Recorder(writer, keys, views=views)
+        keys = Keys(run_id)
+        out = Path(out)
+        if out.suffix != ".mcap":
+            out.mkdir(parents=True, exist_ok=True)
+            out = out / "run.mcap"
+        else:
+            out.parent.mkdir(parents=True, exist_ok=True)
+        for path, report in repair_segments(out):
+            log.warning("repaired %s: kept %d messages, stopped at %s", path, report.kept,
+                        report.stopped_at)
+        path = next_segment_path(out) if out.exists() else out
+        context = foxglove.Context()
+        # the server first: an address it cannot serve on stops the recorder before it
+        # opens a session or a file
+        if live is not None:
+            server = LiveServer(context, live, name=f"swarm-map {run_id}")
+            if announce is not None:
+                announce(server.describe())
+        with open_session(conf) as z, RunWriter(path, views=views, context=context) as writer:
+            rec = Recorder(writer, keys, views=views or server is not None)
             # subscribe first: whoever sees the token may rely on being recorded
             # the recorder is where nothing may be lost: a deep queue for a slow disk or a
             # burst, and beyond it zenoh is held back rather than a message dropped
@@ -436,7 +451,9 @@ def record(conf, run_id: str, out: Path, *, quiet_after_end: float = 0.2,
             presence = Presence(z, keys.prefix)
             token = declare_token(z, keys.prefix, "recorder")
             if ready_file is not None:
-                write_atomic(Path(ready_file), path.name.encode())
+                write_atomic(Path(ready_file), json.dumps({
+                    "segment": path.name, "live": server.url if server else None,
+                    "app_url": server.app_url if server else None}).encode())
             started = time.monotonic()
             last_ask = 0.0
             end_seen_at: float | None = None
@@ -491,5 +508,7 @@ def record(conf, run_id: str, out: Path, *, quiet_after_end: float = 0.2,
                                              "ended": rec.ended, "views": views})
         return 0
     finally:
+        if server is not None:
+            server.stop()
         stop.restore()
 

@@ -206,6 +206,16 @@ def _endpoints_of(conf: zenoh.Config, key: str) -> list[str]:
     return [str(v) for v in value or []]
 
 
+def uses_tls(conf: zenoh.Config) -> bool:
+    """Whether a config secures its links (the `secure` profile): TLS or QUIC endpoints, a
+    TLS-only protocol list, or TLS certificates."""
+    endpoints = _endpoints_of(conf, "connect/endpoints") + _endpoints_of(conf, "listen/endpoints")
+    protocols = _get(conf, "transport/link/protocols") or []
+    return (any(_split_endpoint(ep)[0] in _SECURED for ep in endpoints)
+            or any(p in _SECURED for p in protocols)
+            or _get(conf, "transport/link/tls/root_ca_certificate") is not None)
+
+
 def _open_error(conf: zenoh.Config, err: Exception) -> TransportError:
     text = str(err)
     connect = _endpoints_of(conf, "connect/endpoints")

@@ -1,0 +1,135 @@
+"""Serving a run live to Foxglove: the Foxglove SDK's WebSocket server on the log's channels.
+
+The server is one more sink of the `foxglove.Context` the run's log is written to
+(`swarm.runlog.writer`), so a client gets the same topics, schemas and timestamps as the
+MCAP file, encoded once for both; the raw `/zenoh/` channels are not served. The server
+runs on the SDK's own threads: logging never waits for a client, a slow client loses its
+oldest messages (`BACKLOG`), and nothing a client sends reaches the recorder's loop.
+"""
+
+from __future__ import annotations
+
+import ipaddress
+import logging
+from dataclasses import dataclass
+from typing import Any
+
+import foxglove
+
+from swarm.runlog.writer import RAW_PREFIX
+
+log = logging.getLogger("swarm.live")
+
+DEFAULT_HOST = "127.0.0.1"
+# messages held per client before its oldest are dropped: a few seconds of a 5-robot run,
+# without letting a stalled client hold hundreds of grids
+BACKLOG = 256
+
+
+class LiveError(ValueError):
+    """A live address that cannot be served (bad, taken, or refused for the profile)."""
+
+
+@dataclass(frozen=True)
+class LiveAddress:
+    """Where to serve: a host (name or address) and a TCP port (0: a free one)."""
+
+    host: str
+    port: int
+
+    @property
+    def loopback(self) -> bool:
+        if self.host.lower() == "localhost":
+            return True
+        try:
+            return ipaddress.ip_address(self.host).is_loopback
+        except ValueError:
+            return False
+
+    def __str__(self) -> str:
+        host = f"[{self.host}]" if ":" in self.host else self.host
+        return f"{host}:{self.port}"
+
+
+def parse_address(text: str, flag: str = "--live") -> LiveAddress:
+    """`PORT`, `HOST:PORT` or `[IPv6]:PORT`; the host defaults to 127.0.0.1.
+
+    Raises:
+        LiveError: naming `flag` and what is wrong.
+    """
+    raw = str(text).strip()
+    host, port_text = DEFAULT_HOST, raw
+    if raw.startswith("["):
+        end = raw.find("]")
+        if end < 0 or raw[end + 1:end + 2] != ":":
+            raise LiveError(f"{flag} {text!r}: expected [HOST:]PORT, e.g. 8765 or "
+                            "0.0.0.0:8765 or [::1]:8765")
+        host, port_text = raw[1:end], raw[end + 2:]
+    elif ":" in raw:
+        host, _, port_text = raw.rpartition(":")
+        if ":" in host:
+            raise LiveError(f"{flag} {text!r}: write an IPv6 host in brackets, e.g. [::1]:8765")
+    if not host:
+        raise LiveError(f"{flag} {text!r}: the host before ':' is empty")
+    if not port_text.isdigit():
+        raise LiveError(f"{flag} {text!r}: the port must be a number 0-65535 (0: a free "
+                        "port), as in 8765 or 0.0.0.0:8765")
+    port = int(port_text)
+    if not 0 <= port <= 65535:
+        raise LiveError(f"{flag} {text!r}: port {port} is outside 0-65535")
+    return LiveAddress(host, port)
+
+
+def check_exposure(address: LiveAddress, *, tls: bool, insecure: bool,
+                   flag: str = "--live") -> str | None:
+    """A warning to print for a non-loopback address, None for loopback.
+
+    Raises:
+        LiveError: for a non-loopback address when the process's Zenoh links use TLS (the
+            secure profile) and `insecure` is not given: the stream would leave the
+            machine unauthenticated and unencrypted, beside links that are neither.
+    """
+    if address.loopback:
+        return None
+    if tls and not insecure:
+        raise LiveError(
+            f"{flag} {address}: this process's Zenoh links use TLS (the secure profile), "
+            "but the live stream is unauthenticated and unencrypted; serve it on "
+            "127.0.0.1 (and reach it through an SSH tunnel), or pass --live-insecure")
+    return (f"{flag} {address}: the live stream is unauthenticated and unencrypted: "
+            "anyone who can reach this port can watch the run")
+
+
+def _served(channel: Any) -> bool:
+    return not channel.topic.startswith(RAW_PREFIX)
+
+
+class LiveServer:
+    """The Foxglove WebSocket server of one context, started at construction."""
+
+    def __init__(self, context: foxglove.Context, address: LiveAddress, *, name: str,
+                 **options: Any):
+        try:
+            self._server = foxglove.start_server(
+                name=name, host=address.host, port=address.port, context=context,
+                channel_filter=_served, message_backlog_size=BACKLOG, **options)
+        except RuntimeError as exc:  # the SDK's FoxgloveError: a taken port, a bad host
+            raise LiveError(f"cannot serve on {address}: {exc}") from None
+        self.address = LiveAddress(address.host, self._server.port)
+        self.app_url = self._server.app_url()
+
+    @property
+    def url(self) -> str:
+        return f"ws://{self.address}"
+
+    @property
+    def server(self) -> Any:
+        return self._server
+
+    def describe(self) -> str:
+        """What to tell the person watching: the address and how to open it."""
+        return (f"live: {self.url} (Foxglove: open connection > Foxglove WebSocket; or "
+                f"{self.app_url})")
+
+    def stop(self) -> None:
+        self._server.stop()
