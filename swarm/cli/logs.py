@@ -59,8 +59,13 @@ def inspect(run, as_json) -> None:
               help="Robots whose maps to draw [all].")
 @click.option("--no-gif", is_flag=True, help="Skip run.gif.")
 @click.option("--republish", is_flag=True, help="Publish the recorded wire messages over Zenoh.")
+@click.option("--serve", default=None, metavar="[HOST:]PORT",
+              help="Play the log to Foxglove over the Foxglove WebSocket protocol, as "
+                   "`swarm run --live` serves a run (host 127.0.0.1 unless given; port 0: a "
+                   "free one); it starts when a client subscribes.")
 @click.option("--speed", type=click.FloatRange(0), default=1.0, show_default=True,
-              help="Times the recorded pace (0: as fast as possible).")
+              help="Times the recorded pace, for --republish and --serve (0: as fast as "
+                   "possible).")
 @click.option("--connect", default=None, help="Router endpoint [start a router].")
 @click.option("--listen", default=None, help="Endpoint of the router started when no "
               "--connect is given [a free port].")
@@ -71,16 +76,33 @@ def inspect(run, as_json) -> None:
 @click.option("--check-agent", "check", type=click.IntRange(0), default=None, metavar="K",
               help="Run robot K's agent code on its recorded inputs; exit 1 on divergence.")
 @click.option("--quiet", is_flag=True, help="No progress bar.")
-def replay(run, render_dir, at, every, robots, no_gif, republish, speed, connect, listen, run_id,
-           wait_recorder, zenoh_config, check, quiet) -> None:
-    """Replay a logged run: draw it (--render), publish it again (--republish) or re-run a
-    robot's agent on its inputs and compare its outputs bit for bit (--check-agent K)."""
+def replay(run, render_dir, at, every, robots, no_gif, republish, serve, speed, connect, listen,
+           run_id, wait_recorder, zenoh_config, check, quiet) -> None:
+    """Replay a logged run: draw it (--render), publish it again (--republish), play it to
+    Foxglove (--serve) or re-run a robot's agent on its inputs and compare its outputs bit
+    for bit (--check-agent K)."""
     modes = [m for m, on in (("--render", render_dir is not None), ("--republish", republish),
+                             ("--serve", serve is not None),
                              ("--check-agent", check is not None)) if on]
     if len(modes) != 1:
-        raise SwarmError("give exactly one of --render DIR, --republish, --check-agent K"
-                         + (f" (got {', '.join(modes)})" if modes else ""))
+        raise SwarmError("give exactly one of --render DIR, --republish, --serve [HOST:]PORT, "
+                         "--check-agent K" + (f" (got {', '.join(modes)})" if modes else ""))
     log = _run_log(run)
+    if serve is not None:
+        from swarm.runtime.live import LiveError, check_exposure, parse_address, serve_log
+
+        try:
+            address = parse_address(serve, "--serve")
+            warning = check_exposure(address, tls=False, insecure=True, flag="--serve")
+            if warning:
+                click.echo(f"warning: {warning}", err=True)
+            rep = _reading(lambda: serve_log(log, address, speed=speed,
+                                             announce=lambda text: click.echo(text, err=True)))
+        except (LiveError, ValueError) as exc:
+            raise SwarmError(str(exc)) from None
+        click.echo(f"played {rep.messages} messages to {rep.url} in {rep.wall_s:.1f} s"
+                   + (" (interrupted)" if rep.stopped else ""))
+        sys.exit(130 if rep.stopped else 0)
     if render_dir is not None:
         from swarm.runlog.frames import render_replay
 

@@ -170,6 +170,20 @@ class ChannelLog:
         log(json.dumps(value).encode(), log_time_ns)
         self._count(topic)
 
+    def declare(self, topic: str, message_class: type[ProtoMessage] | None = None, *,
+                json_schema: Mapping[str, Any] | None = None) -> None:
+        """Create the channel of a protobuf or JSON topic before its first message, so that
+        a live client can subscribe to it from the start (the file gets it with its first
+        message)."""
+        if message_class is not None:
+            self._log_of(topic, PROTO_ENCODING, message_class.DESCRIPTOR.full_name,
+                         message_class)
+        elif json_schema is not None:
+            self._log_of(topic, JSON_ENCODING, str(json_schema["title"]), None,
+                         dict(json_schema))
+        else:
+            raise ValueError(f"declare {topic!r}: give a protobuf class or a JSON schema")
+
     # internals
     def _check_open(self) -> None:
         if self._closed:

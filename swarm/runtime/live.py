@@ -5,17 +5,22 @@ The server is one more sink of the `foxglove.Context` the run's log is written t
 MCAP file, encoded once for both; the raw `/zenoh/` channels are not served. The server
 runs on the SDK's own threads: logging never waits for a client, a slow client loses its
 oldest messages (`BACKLOG`), and nothing a client sends reaches the recorder's loop.
+`serve_log` plays a logged run to the same server (`swarm replay RUN --serve`).
 """
 
 from __future__ import annotations
 
 import ipaddress
 import logging
+import threading
+import time
+from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
 
 import foxglove
 
+from swarm.runlog.reader import RunLog
 from swarm.runlog.writer import RAW_PREFIX
 
 log = logging.getLogger("swarm.live")
@@ -133,3 +138,86 @@ class LiveServer:
 
     def stop(self) -> None:
         self._server.stop()
+
+
+class _FirstSubscriber:
+    """A server listener that notes the first subscription of any client."""
+
+    def __init__(self) -> None:
+        self.subscribed = threading.Event()
+
+    def on_subscribe(self, client: Any, channel: Any) -> None:
+        self.subscribed.set()
+
+
+@dataclass(frozen=True)
+class ServeReport:
+    url: str
+    messages: int  # wire messages played
+    wall_s: float
+    stopped: bool  # interrupted before the end
+
+
+def serve_log(run: RunLog, address: LiveAddress, *, speed: float = 1.0,
+              announce: Callable[[str], None] = print, wait_s: float | None = None,
+              grace_s: float = 0.5, linger_s: float = 1.0) -> ServeReport:
+    """Play a logged run to Foxglove: its wire messages, in log-time order at `speed`
+    times the recorded pace (0: as fast as possible), go through the recorder's views
+    (`swarm.runtime.recorder.Recorder`) onto a live server, so a log written with or
+    without views plays the same topics as a live run. Playing starts when a client first
+    subscribes, `grace_s` after its first subscription (an app subscribes to its panels'
+    topics one after the other), or after at most `wait_s` seconds when given; Ctrl-C
+    stops it."""
+    from swarm.runlog.writer import RUN_METADATA, ChannelLog
+    from swarm.runtime.keys import Keys
+    from swarm.runtime.recorder import Recorder
+    from swarm.runtime.transport.session import StopFlag
+
+    meta = run.metadata() if RUN_METADATA in run.metadata_names() else {}
+    channels = ChannelLog()
+    first = _FirstSubscriber()
+    try:
+        keys = Keys(str(meta.get("run_id", "replay")))
+    except ValueError:
+        keys = Keys("replay")
+    rec = Recorder(channels, keys, views=True)
+    server = LiveServer(channels.context, address, name=f"swarm-map replay {keys.run_id}",
+                        server_listener=first)
+    stop = StopFlag()
+    played, started = 0, time.monotonic()
+    try:
+        announce(server.describe())
+        announce("waiting for a client to subscribe")
+        # the channels exist before the first message, so that a client can subscribe
+        for _topic, _ns, payload in run.iter_raw(topics=[RAW_PREFIX + "world/info"]):
+            rec.handle_stripped("world/info", payload)
+            break
+        if rec.settings is None:
+            raise ValueError("the log has no world/info message of its run, so no settings "
+                             "to draw its views from")
+        deadline = None if wait_s is None else time.monotonic() + wait_s
+        while not first.subscribed.wait(0.1):
+            if stop.is_set() or (deadline is not None and time.monotonic() > deadline):
+                break
+        if first.subscribed.is_set():
+            time.sleep(grace_s)
+        started = time.monotonic()
+        t0: int | None = None
+        for topic, ns, payload in run.iter_raw():
+            if stop.is_set():
+                break
+            if not topic.startswith(RAW_PREFIX) or topic == RAW_PREFIX + "world/info":
+                continue
+            if speed > 0:
+                t0 = ns if t0 is None else t0
+                ahead = started + (ns - t0) / 1e9 / speed - time.monotonic()
+                if ahead > 0:
+                    time.sleep(ahead)
+            rec.handle_stripped(topic[len(RAW_PREFIX):], payload)
+            played += 1
+        if not stop.is_set():
+            time.sleep(linger_s)  # what the server still holds for its clients goes out
+    finally:
+        server.stop()
+        stop.restore()
+    return ServeReport(server.url, played, time.monotonic() - started, stop.is_set())

@@ -35,6 +35,7 @@ import numpy as np
 from foxglove_schemas_protobuf.FrameTransforms_pb2 import FrameTransforms
 from foxglove_schemas_protobuf.Grid_pb2 import Grid
 from foxglove_schemas_protobuf.LaserScan_pb2 import LaserScan
+from foxglove_schemas_protobuf.Log_pb2 import Log
 from foxglove_schemas_protobuf.SceneUpdate_pb2 import SceneUpdate
 
 from swarm.core.errors import MessageError
@@ -58,7 +59,7 @@ from swarm.runlog import views as fg
 from swarm.runlog.reader import BrokenLogError, check_segment, next_segment_path, segment_paths
 from swarm.runlog.recover import RecoveryReport, recover
 from swarm.runlog.view_bytes import ViewEncoder
-from swarm.runlog.writer import RAW_PREFIX, RUN_METADATA, RunWriter
+from swarm.runlog.writer import RAW_PREFIX, RUN_METADATA, ChannelLog, RunWriter
 from swarm.runtime.atomic import write_atomic
 from swarm.runtime.keys import Keys
 from swarm.runtime.live import LiveAddress, LiveServer
@@ -93,6 +94,18 @@ STATS_SCHEMA = {
     },
 }
 MAX_ROUTES = 4096  # keys whose topic is remembered (a flood of made-up keys is not)
+
+
+def view_topics(robots: int) -> dict[str, type | dict]:
+    """The Foxglove topics of a run of `robots` robots: topic -> protobuf class, or the
+    JSON schema of a JSON topic."""
+    topics: dict[str, type | dict] = {"/tf": FrameTransforms, "/scene": SceneUpdate,
+                                      "/log": Log, TEAM_STATS: STATS_SCHEMA}
+    for k in range(robots):
+        topics[f"/robot_{k}/scan"] = LaserScan
+        topics.update({f"/robot_{k}/{layer}": Grid for layer in LAYERS})
+        topics[f"/robot_{k}/stats"] = STATS_SCHEMA
+    return topics
 
 
 def key_kind(stripped: str) -> str:
@@ -152,7 +165,7 @@ class Recorder:
     `views=False`: the wire channels only (no Foxglove topics are built).
     """
 
-    def __init__(self, writer: RunWriter, keys: Keys, views: bool = True):
+    def __init__(self, writer: ChannelLog, keys: Keys, views: bool = True):
         self.w = writer
         self.keys = keys
         self.views = views
@@ -199,6 +212,12 @@ class Recorder:
         meta["run_id"] = info.run_id
         self.w.start(meta)
         self.w.attach("world.toml", info.world.encode(), "application/toml")
+        if self.views:
+            for topic, kind in view_topics(settings.robots).items():
+                if isinstance(kind, dict):
+                    self.w.declare(topic, json_schema=kind)
+                else:
+                    self.w.declare(topic, kind)
 
     def _route(self, stripped: str) -> Route:
         route = self._routes.get(stripped)

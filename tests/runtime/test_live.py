@@ -21,6 +21,7 @@ from swarm.runlog.reader import open_run
 from swarm.runlog.summary import comparable
 from swarm.runlog.views import grid_to_array
 from swarm.runtime.live import LiveAddress, LiveError, check_exposure, parse_address
+from swarm.runtime.recorder import view_topics
 from tests.conftest import ROOT, swarm_cmd
 
 SUBPROTOCOL = "foxglove.sdk.v1"
@@ -245,3 +246,47 @@ def test_bad_stalled_and_vanishing_clients_do_not_stop_the_run(tmp_path):
     assert times == sorted(times) and len(times) >= 20
     summary = json.loads((out / "summary.json").read_text())
     assert summary["iterations"] == 150
+
+
+@pytest.mark.net
+def test_serve_plays_a_logged_run_in_order(swarm_run):
+    """`swarm replay RUN --serve`: the log's views, drawn again from its wire channels, in
+    log-time order, once a client subscribes."""
+    out, _ = swarm_run(*RUN_ARGS)
+    proc = subprocess.Popen(swarm_cmd("replay", str(out), "--serve", "0", "--speed", "4"),
+                            cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        url = None
+        while url is None:
+            line = proc.stderr.readline()
+            assert line, proc.communicate()[1]
+            if line.startswith("live: "):
+                url = line.split()[1]
+
+        async def watch() -> Client:
+            client = await Client.connect(url)
+            # every topic is there before the first message: a client can subscribe to it
+            await client.read(until=lambda c: {ch["topic"] for ch in c.channels.values()}
+                              >= set(view_topics(2)), timeout=30)
+            await client.subscribe([client.topic_id("/tf"), client.topic_id("/robot_0/occupancy")])
+            await client.read()
+            return client
+
+        client = asyncio.run(watch())
+        stdout, stderr = proc.communicate(timeout=120)
+    finally:
+        proc.kill()
+    assert proc.returncode == 0, stderr
+    assert stdout.startswith("played ") and url in stdout
+    log = open_run(out)
+    want = [(t, m.SerializeToString()) for _, t, m in log.iter_proto("/tf")]
+    got = []
+    tf_class = type(log.last_message("/tf")[1])  # the class the log's reader decodes with
+    for t, data in client.got["/tf"]:
+        msg = tf_class()
+        msg.ParseFromString(data)
+        got.append((t, msg.SerializeToString()))
+    assert got == want  # every one, in order
+    grids = [t for t, _ in client.got["/robot_0/occupancy"]]
+    assert grids == [t for _, t, _ in log.iter_proto("/robot_0/occupancy")][-len(grids):]
+    assert grids[-1] == log.last_message("/robot_0/occupancy")[0]

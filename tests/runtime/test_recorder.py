@@ -346,6 +346,8 @@ def test_a_real_runs_log_has_every_channel_of_the_recorder(swarm_run):
         if topic.startswith(RAW_PREFIX):
             assert encoding == "msgpack"
             assert schema == SCHEMA_OF_KIND[key_kind(topic[len(RAW_PREFIX):])], topic
+        elif topic.endswith("/stats"):
+            assert (encoding, schema) == ("json", "swarm.Stats"), topic
         else:
             assert encoding == "protobuf" and schema.startswith("foxglove."), topic
     assert counts["/zenoh/world/truth"] == counts["/tf"] == counts["/scene"] == 60
