@@ -105,13 +105,16 @@ def explored_fraction(
 @dataclass
 class TraceSectors:
     """The sectors each trace tile of one robot's map touches, kept from snapshot to
-    snapshot: a snapshot changes a few tiles, so recomputing the whole layer at each would
-    be wasted work. The points come from `cell_centres`, counted from the layer box's
-    corner as `explored_sectors` does on the dense layer, so the figures are the same to
-    the bit; a box whose corner moved recomputes every tile."""
+    snapshot: a snapshot changes a few tiles, and a keyframe re-sends mostly tiles that did
+    not change, so recomputing the whole layer at each would be wasted work. A tile is
+    recomputed when its cells differ from the ones its sectors were computed from. The
+    points come from `cell_centres`, counted from the layer box's corner as
+    `explored_sectors` does on the dense layer, so the figures are the same to the bit; a
+    box whose corner moved recomputes every tile."""
 
     corner: tuple[int, int] | None = None  # (tx0, ty0) the cached tiles were computed for
-    tiles: dict[tuple[int, int], np.ndarray] = field(default_factory=dict)
+    tiles: dict[tuple[int, int], np.ndarray] = field(default_factory=dict)  # -> sectors
+    cells: dict[tuple[int, int], bytes] = field(default_factory=dict)  # -> what they came from
     counts: np.ndarray | None = None  # (n_sectors,) how many cached tiles touch each sector
     sectors: np.ndarray | None = None  # (n_sectors,) bool: those touched, as of the last call
 
@@ -119,34 +122,39 @@ class TraceSectors:
                  cell_size: float, changed: set[tuple[int, int]], keyframe: bool,
                  start: Pose2D, world: World) -> float:
         """The explored fraction of the trace layer whose tiles are `tiles` ((tx, ty) ->
-        cells) after a snapshot that changed the tiles `changed` (all: `keyframe`)."""
+        cells) after a snapshot that sent the tiles `changed` (all: `keyframe`)."""
         if not tiles:
-            self.corner, self.tiles = None, {}
+            self.corner, self.tiles, self.cells = None, {}, {}
             self.counts = np.zeros(world.n_sectors, dtype=np.int64)
             self.sectors = self.counts > 0
             return 0.0
         corner = (min(k[0] for k in tiles), min(k[1] for k in tiles))
-        if keyframe or corner != self.corner or self.counts is None:
-            self.corner, self.tiles, changed = corner, {}, set(tiles)
+        if corner != self.corner or self.counts is None:
+            self.corner, self.tiles, self.cells, changed = corner, {}, {}, set(tiles)
             self.counts = np.zeros(world.n_sectors, dtype=np.int64)
+        elif keyframe:  # every tile is sent again, and those not sent are gone
+            changed = set(tiles) | set(self.tiles)
         tc, c = tile_cells, cell_size
         origin = (corner[0] * tc * c, corner[1] * tc * c)
-        keys = sorted(changed)
-        for key in keys:
+        keys = []
+        for key in sorted(changed):
+            cells = np.asarray(tiles[key]).tobytes() if key in tiles else None
+            if cells is not None and self.cells.get(key) == cells:
+                continue  # sent again as it was
             old = self.tiles.pop(key, None)
             if old is not None:
                 self.counts -= old
-        keys = [key for key in keys if key in tiles]
+                del self.cells[key]
+            if cells is not None:
+                keys.append(key)
+                self.cells[key] = cells
         if keys:  # every changed tile's cells in one pass (numpy's cost is per call here)
-            ixs, iys, owner = [], [], []
-            for n, key in enumerate(keys):
-                ly, lx = np.nonzero(np.asarray(tiles[key]) != 0)
-                ixs.append((key[0] - corner[0]) * tc + lx)
-                iys.append((key[1] - corner[1]) * tc + ly)
-                owner.append(np.full(len(lx), n))
-            pts = cell_centres(np.concatenate(ixs), np.concatenate(iys), origin, c, start)
+            block = np.stack([np.asarray(tiles[key]) for key in keys])
+            who, ly, lx = np.nonzero(block)
+            offsets = np.array(keys, dtype=np.int64) - np.array(corner, dtype=np.int64)
+            pts = cell_centres(offsets[who, 0] * tc + lx, offsets[who, 1] * tc + ly, origin, c,
+                               start)
             sec = world.sector_of(pts)
-            who = np.concatenate(owner)
             ok = sec >= 0
             touched = np.zeros((len(keys), world.n_sectors), dtype=bool)
             touched[who[ok], sec[ok]] = True

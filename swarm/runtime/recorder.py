@@ -155,8 +155,7 @@ class RobotGrids:
     def clear(self) -> None:
         for canvas in self.canvases.values():
             canvas.clear()
-        self.trace = {}
-        self.sectors = TraceSectors()
+        self.trace = {}  # the sectors' cache sees the keyframe itself, and keeps what it can
 
 
 class Recorder:
