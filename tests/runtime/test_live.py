@@ -82,6 +82,39 @@ def test_bad_live_values_exit_2_naming_the_flag(tmp_path):
         taken.close()
 
 
+# -- the Foxglove layout -----------------------------------------------------------------------
+
+LAYOUT = ROOT / "docs" / "foxglove" / "layout.json"
+
+
+def layout_topics() -> set[str]:
+    """Every topic a panel of docs/foxglove/layout.json shows."""
+    config = json.loads(LAYOUT.read_text())["configById"]
+    topics = set()
+    for panel in config.values():
+        topics |= set(panel.get("topics", {}))
+        topics |= {p["value"].split(".")[0] for p in panel.get("paths", [])}
+        if "topicToRender" in panel:
+            topics.add(panel["topicToRender"])
+    return topics
+
+
+@pytest.mark.unit
+def test_the_layout_is_a_tree_of_its_panels():
+    layout = json.loads(LAYOUT.read_text())
+
+    def leaves(node):
+        return [node] if isinstance(node, str) else leaves(node["first"]) + leaves(node["second"])
+
+    panels = leaves(layout["layout"])
+    assert sorted(panels) == sorted(layout["configById"])
+    kinds = {p.split("!")[0] for p in panels}
+    assert kinds == {"3D", "Plot", "RosOut"}
+    world = layout["configById"]["3D!world"]
+    assert world["followTf"] == "world" and "/scene" in world["topics"]
+    assert {"/robot_0/occupancy", "/robot_0/pheromone", "/team/stats", "/log"} <= layout_topics()
+
+
 # -- a client -------------------------------------------------------------------------------
 
 class Client:
@@ -211,6 +244,8 @@ def test_a_live_run_serves_the_logs_topics_and_its_last_grid(tmp_path, swarm_run
 
 @pytest.mark.net
 def test_bad_stalled_and_vanishing_clients_do_not_stop_the_run(tmp_path):
+    """Garbage, a stalled and a vanished client: the run ends whole, a new client is served;
+    and the topics of docs/foxglove/layout.json (3 robots) are all served and logged."""
     out = tmp_path / "rough"
     proc, url = start_live_run(out, "--robots", "3", "--iterations", "150", "--realtime", "4")
 
@@ -246,6 +281,10 @@ def test_bad_stalled_and_vanishing_clients_do_not_stop_the_run(tmp_path):
     assert times == sorted(times) and len(times) >= 20
     summary = json.loads((out / "summary.json").read_text())
     assert summary["iterations"] == 150
+    # a 3-robot run has every topic the layout shows, live and in the file
+    served = {c["topic"] for c in fresh.channels.values()}
+    logged = set(open_run(out).channels())
+    assert layout_topics() <= served and layout_topics() <= logged, layout_topics() - served
 
 
 @pytest.mark.net
