@@ -90,40 +90,14 @@ def fault_curve(run_dir: Path, survivors: Sequence[int]) -> list[tuple[int, floa
     cache = run_dir / "fault_curve.json"
     if cache.exists():
         return [(int(t), float(a), float(b)) for t, a, b in json.loads(cache.read_text())]
-    from swarm.core import metrics
-    from swarm.core.geometry import Pose2D
-    from swarm.core.messages import MapSnapshot, Truth
-    from swarm.core.snapshot import TileMap, decode_tiles
-    from swarm.runlog.reader import open_run
-    from swarm.runlog.summary import run_header
+    from swarm.analysis.experiment.stats import explored_by_snapshot
 
-    log = open_run(run_dir)
-    _, s, world = run_header(log)
-    starts: dict[int, Pose2D] = {}
-    maps: dict[int, TileMap] = {}
-    sectors: dict[int, np.ndarray] = {}
     points: dict[int, tuple[float, float]] = {}
-    none = np.zeros(world.n_sectors, dtype=bool)
-    # the start poses first: a snapshot of tick 0 may be logged before the truth of tick 0
-    for _topic, _ns, payload in log.iter_raw(topics=["/zenoh/world/truth"]):
-        for k, x, y, th in Truth.decode(payload).starts:
-            starts.setdefault(k, Pose2D(x, y, th))
-        if len(starts) == s.robots:
-            break
-    topics = [f"/zenoh/robot/{k}/map" for k in range(s.robots)]
-    for topic, _ns, payload in log.iter_raw(topics=topics):
-        msg = MapSnapshot.decode(payload, sender=int(topic.split("/")[3]))
-        tm = maps.setdefault(msg.robot, TileMap(s.tile_cells, s.cell_size, s.rho))
-        tm.apply(decode_tiles(msg.tiles, s.tile_cells, s.max_message_bytes), msg.keyframe,
-                 msg.map_time)
-        if msg.robot in starts:
-            trace, corner = tm.dense("trace")
-            sectors[msg.robot] = metrics.explored_sectors(trace, corner, s.cell_size,
-                                                          starts[msg.robot], world)
-            team = np.logical_or.reduce([none, *sectors.values()])
-            alive = np.logical_or.reduce([none, *(v for k, v in sectors.items()
-                                                  if k in survivors)])
-            points[msg.t] = (float(team.mean()), float(alive.mean()))
+    for tick, sectors, n_sectors in explored_by_snapshot(run_dir):
+        none = np.zeros(n_sectors, dtype=bool)
+        team = np.logical_or.reduce([none, *sectors.values()])
+        alive = np.logical_or.reduce([none, *(v for k, v in sectors.items() if k in survivors)])
+        points[tick] = (float(team.mean()), float(alive.mean()))
     curve = [(t, a, b) for t, (a, b) in sorted(points.items())]
     cache.write_text(json.dumps(curve))
     return curve

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import json
 import math
-from collections.abc import Callable, Iterable, Sequence
+from collections.abc import Callable, Iterable, Iterator, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -178,12 +178,9 @@ def _integration(rs: Sequence[dict[str, Any]]) -> dict[str, Any]:
             "trend": trends}
 
 
-def team_curve(run_dir: Path) -> list[tuple[int, float]]:
-    """[(tick, team explored fraction)] from a run's log: the union of the robots' explored
-    sectors at each map snapshot (cached in the run directory as team_curve.json)."""
-    cache = run_dir / "team_curve.json"
-    if cache.exists():
-        return [(int(t), float(f)) for t, f in json.loads(cache.read_text())]
+def explored_by_snapshot(run_dir: Path) -> Iterator[tuple[int, dict[int, np.ndarray], int]]:
+    """(tick, {robot: its explored sectors}, sector count) after each map snapshot of a run's
+    log, from the snapshots and the true start poses alone."""
     from swarm.core import metrics
     from swarm.core.geometry import Pose2D
     from swarm.core.messages import MapSnapshot, Truth
@@ -196,13 +193,14 @@ def team_curve(run_dir: Path) -> list[tuple[int, float]]:
     starts: dict[int, Pose2D] = {}
     maps: dict[int, TileMap] = {}
     sectors: dict[int, np.ndarray] = {}
-    points: dict[int, float] = {}
-    topics = ["/zenoh/world/truth", *(f"/zenoh/robot/{k}/map" for k in range(s.robots))]
+    # the start poses first: a snapshot of tick 0 may be logged before the truth of tick 0
+    for _topic, _ns, payload in log.iter_raw(topics=["/zenoh/world/truth"]):
+        for k, x, y, th in Truth.decode(payload).starts:
+            starts.setdefault(k, Pose2D(x, y, th))
+        if len(starts) == s.robots:
+            break
+    topics = [f"/zenoh/robot/{k}/map" for k in range(s.robots)]
     for topic, _ns, payload in log.iter_raw(topics=topics):
-        if topic == "/zenoh/world/truth":
-            for k, x, y, th in Truth.decode(payload).starts:
-                starts.setdefault(k, Pose2D(x, y, th))
-            continue
         msg = MapSnapshot.decode(payload, sender=int(topic.split("/")[3]))
         tm = maps.setdefault(msg.robot, TileMap(s.tile_cells, s.cell_size, s.rho))
         tm.apply(decode_tiles(msg.tiles, s.tile_cells, s.max_message_bytes), msg.keyframe,
@@ -211,7 +209,18 @@ def team_curve(run_dir: Path) -> list[tuple[int, float]]:
             trace, corner = tm.dense("trace")
             sectors[msg.robot] = metrics.explored_sectors(trace, corner, s.cell_size,
                                                           starts[msg.robot], world)
-            points[msg.t] = float(np.mean(np.logical_or.reduce(list(sectors.values()))))
+            yield msg.t, sectors, world.n_sectors
+
+
+def team_curve(run_dir: Path) -> list[tuple[int, float]]:
+    """[(tick, team explored fraction)] from a run's log: the union of the robots' explored
+    sectors at each map snapshot (cached in the run directory as team_curve.json)."""
+    cache = run_dir / "team_curve.json"
+    if cache.exists():
+        return [(int(t), float(f)) for t, f in json.loads(cache.read_text())]
+    points: dict[int, float] = {}
+    for t, sectors, _ in explored_by_snapshot(run_dir):
+        points[t] = float(np.mean(np.logical_or.reduce(list(sectors.values()))))
     curve = sorted(points.items())
     cache.write_text(json.dumps(curve))
     return curve
