@@ -224,3 +224,4 @@ def test_recover_after_sigkill_keeps_everything_up_to_the_last_flush(tmp_path):
     lost = tick_at_kill - truth[-1]
     assert lost <= 1.2 * rate + 2, f"lost {lost} ticks at {rate:.1f} ticks/s"
     assert open_run(fixed).metadata()["robots"] == 3
+    assert b"walls" in open_run(fixed).attachments()["world.toml"]

@@ -4,6 +4,7 @@ themselves are tests/runtime/test_profiles.py's."""
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import os
 import shutil
@@ -240,6 +241,8 @@ def test_the_example_inventory_parses():
     (lambda d: d.update(profile="wifi"), ".profile"),
     (lambda d: d["settings"].update(iterations=0), "settings"),
     (lambda d: d.update(run_id="a b"), ".run_id"),
+    (lambda d: d.update(live="99999"), ".live '99999': port 99999"),
+    (lambda d: d.update(live=8765), ".live"),
     (lambda d: d.pop("hosts"), "hosts"),
 ])
 def test_inventory_errors_name_the_field(edit, field):
@@ -276,6 +279,11 @@ def test_command_lines():
     assert router[router.index("--listen") + 1] == "tls/0.0.0.0:7447"
     world = process_argv(inv, "world", "r1", "/w/r1")
     assert world[world.index("--config") + 1] == "/w/r1/config.json"
+    assert "--live" not in process_argv(inv, "recorder", "r1", "/w/r1")
+    live = dataclasses.replace(inv, live="127.0.0.1:8765")
+    recorder = process_argv(live, "recorder", "r1", "/w/r1")
+    assert recorder[recorder.index("--live") + 1] == "127.0.0.1:8765"
+    assert "--live-insecure" not in recorder
     script = start_script("robot-2", agent, "/w/r1")
     assert script.startswith("cd /w/r1 && ") and "setsid sh -c" in script
     assert "> logs/robot-2.log" in script and "echo $? > pids/robot-2.rc" in script

@@ -233,6 +233,22 @@ def test_without_views_only_the_wire_channels_are_written(messages, tmp_path):
 
 
 @pytest.mark.unit
+def test_views_served_without_views_in_the_file(messages, tmp_path):
+    """`--live --no-views`: the recorder builds the Foxglove topics and logs them on the
+    context (which a live server is a sink of), and the file keeps the wire channels only."""
+    with RunWriter(tmp_path / "wire.mcap", views=False) as w:
+        rec = Recorder(w, Keys(RUN), views=True)
+        for key, payload in messages:
+            rec.handle(key, payload)
+        logged = dict(w.counts)
+    log = open_run(tmp_path / "wire.mcap")
+    assert all(t.startswith(RAW_PREFIX) for t in log.topics())
+    assert sum(log.topics().values()) == len(messages)
+    assert logged["/tf"] == TICKS and logged["/robot_1/occupancy"] > 0
+    assert log.metadata()["run_id"] == RUN and "world.toml" in log.attachments()
+
+
+@pytest.mark.unit
 def test_derived_views_are_the_live_ones(messages, tmp_path):
     """`swarm log views`: a wire-only log's Foxglove topics, derived afterwards, are the
     recorder's live ones, message for message and byte for byte."""

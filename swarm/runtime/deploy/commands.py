@@ -60,8 +60,10 @@ def process_argv(inv: Inventory, name: str, run_id: str, rundir: str) -> list[st
     if mode:
         common += ["--mode", mode]
     if name == "recorder":
+        live = ["--live", inv.live] if inv.live else []
         return [*base, "record", *common, "--out", f"{rundir}/out/run.mcap",
-                "--ready-file", f"{rundir}/out/recorder.ready"]
+                "--ready-file", f"{rundir}/out/recorder.ready", *live,
+                *(["--live-insecure"] if inv.live and inv.live_insecure else [])]
     if name == "world":
         return [*base, "world", *common, "--config", f"{rundir}/config.json",
                 "--checkpoint-dir", f"{rundir}/checkpoints",

@@ -67,6 +67,8 @@ class Inventory:
     out: Path | None = None
     join_timeout: float = 60.0
     zenoh: Mapping[str, Any] = field(default_factory=dict)
+    live: str | None = None  # [HOST:]PORT the recorder serves the run on (`swarm record --live`)
+    live_insecure: bool = False
 
     def host_of(self, process: str) -> Host:
         for h in self.hosts:
@@ -83,7 +85,7 @@ class Inventory:
 
 
 _TOP = {"run_id", "profile", "certs", "port", "out", "join_timeout", "settings", "defaults",
-        "hosts", "zenoh"}
+        "hosts", "zenoh", "live", "live_insecure"}
 
 
 _HOST = {"address", "user", "ssh_port", "python", "workdir", "identity", "ssh_options", "roles",
@@ -211,11 +213,20 @@ def parse_inventory(data: Mapping[str, Any], source: str | Path = "hosts.toml") 
     join_timeout = _get(data, "join_timeout", (int, float), src, 60.0, "seconds")
     out = _get(data, "out", str, src, None, "a local directory")
     zenoh_extra = _get(data, "zenoh", dict, src, {}, "a table ([zenoh])")
+    live = _get(data, "live", str, src, None, "[HOST:]PORT, e.g. \"8765\"")
+    if live is not None:
+        from swarm.runtime.live import LiveError, parse_address
+
+        try:
+            live = str(parse_address(live, f"{src}.live"))
+        except LiveError as exc:
+            raise InventoryError(str(exc)) from None
+    live_insecure = _get(data, "live_insecure", bool, src, False, "true or false")
     return Inventory(source=Path(source), hosts=hosts, settings=settings, profile=profile,
                      certs=Path(certs) if certs else None,
                      port=_port(data, "port", src, ROUTER_PORT), run_id=run_id,
                      out=Path(out) if out else None, join_timeout=float(join_timeout),
-                     zenoh=zenoh_extra)
+                     zenoh=zenoh_extra, live=live, live_insecure=live_insecure)
 
 
 def load_inventory(path: str | Path) -> Inventory:
