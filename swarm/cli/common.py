@@ -123,10 +123,11 @@ def live_options(f):
     return f
 
 
-def live_address(text: str | None, insecure: bool, *, tls: bool):
+def live_address(text: str | None, insecure: bool, *, tls: bool, probe: bool = False):
     """The `--live` address, checked: exit 2 naming the flag when it is bad, or non-loopback
-    beside TLS links without --live-insecure; a warning for any other non-loopback host."""
-    from swarm.runtime.live import LiveError, check_exposure, parse_address
+    beside TLS links without --live-insecure, or (`probe`) cannot be bound now; a warning
+    for any other non-loopback host."""
+    from swarm.runtime.live import LiveError, check_bindable, check_exposure, parse_address
 
     if text is None:
         if insecure:
@@ -135,8 +136,11 @@ def live_address(text: str | None, insecure: bool, *, tls: bool):
     try:
         address = parse_address(text, "--live")
         warning = check_exposure(address, tls=tls, insecure=insecure, flag="--live")
+        if probe:
+            check_bindable(address)
     except LiveError as exc:
-        raise SwarmError(str(exc)) from None
+        raise SwarmError(f"--live: {exc}" if str(exc).startswith("cannot") else str(exc)) \
+            from None
     if warning:
         logging.getLogger("swarm.cli").warning("%s", warning)
     return address

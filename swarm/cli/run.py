@@ -123,7 +123,8 @@ def run(world, robots, iterations, strategy, integration, radius, seed, out, run
                          "checkpoint; drop --no-checkpoints or the restart")
     out = out or Path("runs") / rid
     certs = profile_check(profile, certs, zenoh_config, s.robots)
-    address = live_address(live, live_insecure, tls=profile == "secure" or (
+    # probed here: the recorder, a child process, would only say so in its log
+    address = live_address(live, live_insecure, probe=True, tls=profile == "secure" or (
         zenoh_config is not None and _file_uses_tls(zenoh_config)))
     code, _ = launcher.run(s, launcher.Launch(out=out, run_id=rid, listen=listen,
                                               zenoh_config=zenoh_config, quiet=quiet,

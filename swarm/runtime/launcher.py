@@ -251,8 +251,10 @@ class Launcher:
         deadline = time.monotonic() + RECORDER_START_S
         while not rec_ready.exists():
             if self.children["recorder"].proc.poll() is not None:
-                raise RuntimeError(f"the recorder exited at start; see "
-                                   f"{self.logs / 'recorder.log'}")
+                log = self.logs / "recorder.log"
+                said = [ln for ln in log.read_text(errors="replace").splitlines() if ln.strip()]
+                raise RuntimeError("the recorder exited at start"
+                                   + (f" ({said[-1].strip()})" if said else "") + f"; see {log}")
             if time.monotonic() > deadline:
                 raise RuntimeError(f"the recorder did not start within {RECORDER_START_S} s; "
                                    f"see {self.logs / 'recorder.log'}")

@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import ipaddress
 import logging
+import socket
 import threading
 import time
 from collections.abc import Callable
@@ -103,6 +104,21 @@ def check_exposure(address: LiveAddress, *, tls: bool, insecure: bool,
             "127.0.0.1 (and reach it through an SSH tunnel), or pass --live-insecure")
     return (f"{flag} {address}: the live stream is unauthenticated and unencrypted: "
             "anyone who can reach this port can watch the run")
+
+
+def check_bindable(address: LiveAddress) -> None:
+    """Fail early, as the server would: a host that does not resolve, a port that is taken.
+
+    Raises:
+        LiveError: naming the address and why.
+    """
+    try:
+        infos = socket.getaddrinfo(address.host, address.port, type=socket.SOCK_STREAM)
+        family, kind, proto, _, where = infos[0]
+        with socket.socket(family, kind, proto) as probe:
+            probe.bind(where)
+    except OSError as exc:
+        raise LiveError(f"cannot serve on {address}: {exc}") from None
 
 
 def _served(channel: Any) -> bool:

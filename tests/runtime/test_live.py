@@ -73,7 +73,10 @@ def test_bad_live_values_exit_2_naming_the_flag(tmp_path):
                   str(ROOT / "deploy/secure/client.json5"), "--live", "0.0.0.0:0"],
                  "--live-insecure"),
                 (["record", "--run-id", "x", "--out", str(tmp_path), "--live", str(port)],
-                 f"--live: cannot serve on 127.0.0.1:{port}")):
+                 f"--live: cannot serve on 127.0.0.1:{port}"),
+                (["run", "--robots", "1", "--out", str(tmp_path / "r"), "--live", str(port)],
+                 f"--live: cannot serve on 127.0.0.1:{port}"),
+                (["run", "--live", "no.such.host.invalid:0"], "--live: cannot serve on")):
             proc = subprocess.run(swarm_cmd(*args), capture_output=True, text=True, timeout=60,
                                   cwd=ROOT)
             assert proc.returncode == 2, (args, proc.stderr)
