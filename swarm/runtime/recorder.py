@@ -95,6 +95,7 @@ STATS_SCHEMA = {
     },
 }
 MAX_ROUTES = 4096  # keys whose topic is remembered (a flood of made-up keys is not)
+MAX_PENDING = 256  # snapshots whose explored fraction waits for their robot's start
 
 
 def view_topics(robots: int) -> dict[str, type | dict]:
@@ -141,6 +142,10 @@ def head_tick(payload: bytes) -> int | None:
     return None
 
 
+# robot, tick, log time, keyframe, the trace tiles it sent, the trace layer after it
+PendingStats = tuple[int, int, int, bool, set[tuple[int, int]], dict[tuple[int, int], np.ndarray]]
+
+
 class RobotGrids:
     """What the recorder keeps of one robot's map: a canvas per layer (the grids it logs)
     and the trace tiles with their sectors (its explored fraction)."""
@@ -183,6 +188,8 @@ class Recorder:
         self.messages = 0
         self.rejected: dict[str, int] = {}
         self._routes: dict[str, Route] = {}
+        # snapshots whose explored fraction waits for the robot's start (`_stats`)
+        self._pending: list[PendingStats] = []
         self._frames: dict[int, tuple[str, str, str]] = {}  # k -> map frame, body, truth
 
     def stamp(self, t: int) -> int:
@@ -306,6 +313,8 @@ class Recorder:
         for k, x, y, th in msg.starts:
             if k not in self.starts:
                 self.starts[k] = Pose2D(x, y, th)
+        if self._pending:
+            self._flush_stats()
         if enc is None:
             return
         frames = self._frames_of
@@ -353,24 +362,46 @@ class Recorder:
                trace: tuple[np.ndarray, np.ndarray, np.ndarray] | None, msg: MapSnapshot,
                ns: int) -> None:
         """`/robot_<k>/stats` and `/team/stats` after robot k's snapshot."""
-        s = self.settings
         changed: set[tuple[int, int]] = set()
         if trace is not None:
             txs, tys, vals = trace
             for i, key in enumerate(zip(txs.tolist(), tys.tolist(), strict=True)):
                 grids.trace[key] = vals[i]
                 changed.add(key)
-        start = self.starts.get(k)
-        if start is None or self.world is None or s is None:
-            return  # the world's truth, which says where robot k started, is not in yet
-        frac = grids.sectors.explored(grids.trace, s.tile_cells, s.cell_size, changed,
-                                      msg.keyframe, start, self.world)
-        self.w.write_json(f"/robot_{k}/stats", STATS_SCHEMA,
-                          {"tick": msg.t, "explored": frac}, ns)
-        team = [g.sectors.sectors for g in self.grids.values() if g.sectors.sectors is not None]
-        self.w.write_json(TEAM_STATS, STATS_SCHEMA,
-                          {"tick": msg.t, "explored": float(np.logical_or.reduce(team).mean())},
-                          ns)
+        if self.world is None:
+            return
+        # what robot k's explored fraction needs is its start, from the world's truth of the
+        # same tick, which may come after the snapshot: then the figure waits for it, so that
+        # every snapshot has one whatever the order of arrival
+        now = k in self.starts and not self._pending
+        self._pending.append((k, msg.t, ns, msg.keyframe, changed,
+                              grids.trace if now else dict(grids.trace)))
+        # a robot whose start never comes (not in the run) keeps only its latest few; its
+        # first figure is computed from its whole trace layer anyway
+        del self._pending[:-MAX_PENDING]
+        self._flush_stats()
+
+    def _flush_stats(self) -> None:
+        s, world = self.settings, self.world
+        if s is None or world is None:
+            return
+        waiting: list[PendingStats] = []
+        for k, t, ns, keyframe, changed, tiles in self._pending:
+            start = self.starts.get(k)
+            if start is None or any(w[0] == k for w in waiting):
+                waiting.append((k, t, ns, keyframe, changed, tiles))
+                continue
+            grids = self.grids[k]
+            frac = grids.sectors.explored(tiles, s.tile_cells, s.cell_size, changed, keyframe,
+                                          start, world)
+            self.w.write_json(f"/robot_{k}/stats", STATS_SCHEMA, {"tick": t, "explored": frac},
+                              ns)
+            team = [g.sectors.sectors for g in self.grids.values()
+                    if g.sectors.sectors is not None]
+            self.w.write_json(TEAM_STATS, STATS_SCHEMA,
+                              {"tick": t, "explored": float(np.logical_or.reduce(team).mean())},
+                              ns)
+        self._pending = waiting
 
 
 class Receipts:

@@ -212,8 +212,9 @@ def test_the_explored_fraction_is_logged_at_each_snapshot(messages, tmp_path):
                                                  Pose2D(*STARTS[k]), world)
                 want.append((int(round(snap.t * S.dt * 1e9)), {"tick": snap.t,
                                                                "explored": frac}))
-        # a snapshot that comes before the first truth (which says where k started) has none
-        assert got == want[len(want) - len(got):] and len(got) >= len(want) - 1
+        # one at each snapshot, also those that came before the first truth (which says
+        # where k started): they waited for it
+        assert got == want
         assert got[-1][1]["explored"] > 0
         sectors.append(metrics.explored_sectors(trace, corner, S.cell_size,
                                                 Pose2D(*STARTS[k]), world))
