@@ -66,9 +66,10 @@ def _when_list(name: str, text: str | None) -> tuple[str, ...] | None:
 
 @cli.command()
 @click.argument("suite", type=click.Choice(["strategy", "integration", "radius", "maps", "all",
-                                            "faults"]))
-@click.option("--trials", type=click.IntRange(1), default=10, show_default=True,
-              help="Trials per condition (the maps suite runs one).")
+                                            "faults", "calibrate"]))
+@click.option("--trials", type=click.IntRange(1), default=None,
+              help="Trials per condition (the maps suite runs one) [10; calibrate: 4 per "
+                   "reading in its final stage].")
 @click.option("--iterations", type=click.IntRange(1), default=1000, show_default=True,
               help="Ticks per run.")
 @click.option("--jobs", type=click.IntRange(1), default=None,
@@ -104,9 +105,15 @@ def _when_list(name: str, text: str | None) -> tuple[str, ...] | None:
 @click.option("--restart-at", default=None, metavar="T|none",
               help="faults suite: every kill condition again with the killed robots "
                    "restarted at T (where T comes after the kill), or none [70%].")
+@click.option("--readings", default=None, metavar="FILE.toml|K=V,K=V;K=V...",
+              help="calibrate: the readings to score, a TOML file of [[reading]] tables "
+                   "(name, set) or ';'-separated sets of settings [a screen of each open "
+                   "choice, then the best combinations].")
+@click.option("--screen-trials", type=click.IntRange(1), default=2, show_default=True,
+              help="calibrate: trials per reading in the first stage (one choice at a time).")
 def experiment(suite, trials, iterations, jobs, world, overrides, out, timeout, quiet, views,
                zygote, robot_counts, radii, radius_robots, map_robots, fig11_robots,
-               fault_robots, kills, kill_at, restart_at) -> None:
+               fault_robots, kills, kill_at, restart_at, readings, screen_trials) -> None:
     """Run the paper's experiments and write OUT/report.md beside the paper's numbers.
 
     SUITE: strategy (Table 2, Figures 9-10), integration (Tables 3-8), radius (Table 9),
@@ -117,14 +124,32 @@ def experiment(suite, trials, iterations, jobs, world, overrides, out, timeout, 
     every condition has the seed derived from (base seed, i). Writes OUT/trials.csv,
     OUT/stats.json and PNGs; exit code 1 if a trial failed twice.
 
+    calibrate scores readings of the paper's open choices (settings such as dt,
+    read_point, steering) by their gap to Tables 2-9 and the claims that hold, and
+    chooses one reading for every suite: OUT/report.md, OUT/gaps.png,
+    OUT/calibration.json.
+
     \b
     Examples:
       swarm experiment integration --trials 3
       swarm experiment faults
       swarm experiment faults --kill-at 30%,50%,70% --restart-at none
       swarm experiment faults --world rooms2 --robots 3,5
+      swarm experiment calibrate --readings "dt=0.15;steering=rate,turn_profile=arc"
     """
     from swarm.analysis import experiment as exp
+
+    if jobs is None:
+        jobs = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else \
+            (os.cpu_count() or 1)
+    if suite == "calibrate":
+        _calibrate(trials or 4, screen_trials, iterations, readings, overrides, world, out,
+                   jobs, quiet)
+        return
+    if readings is not None:
+        raise SwarmError("--readings is calibrate's; the suites run one reading, set with "
+                         "--set")
+    trials = trials or 10
 
     changes = {k: v for k, v in {
         "trials": trials, "iterations": iterations,
@@ -142,9 +167,6 @@ def experiment(suite, trials, iterations, jobs, world, overrides, out, timeout, 
                                                           restart_at)):
         raise SwarmError("--robots, --kills, --kill-at and --restart-at are the faults "
                          "suite's; the other suites fix their robot counts")
-    if jobs is None:
-        jobs = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else \
-            (os.cpu_count() or 1)
     try:
         result = exp.run_experiment(suite, scale=exp.Scale(**changes), world=world,
                                     overrides=list(overrides), out=out, jobs=jobs,
@@ -156,3 +178,23 @@ def experiment(suite, trials, iterations, jobs, world, overrides, out, timeout, 
         click.echo("interrupted; finished runs are kept: the same command resumes", err=True)
         sys.exit(130)
     sys.exit(1 if result.failed else 0)
+
+
+def _calibrate(trials, screen_trials, iterations, readings, overrides, world, out, jobs,
+               quiet) -> None:
+    from swarm.analysis.experiment import ExperimentError, Interrupted
+    from swarm.analysis.experiment import calibrate as cal
+
+    if overrides or world:
+        raise SwarmError("calibrate runs the paper's worlds with each reading's settings: "
+                         "give the settings to compare with --readings, not --set or --world")
+    try:
+        chosen = None if readings is None else cal.parse_readings(readings)
+        cal.calibrate(out=out or Path("runs") / "experiment-calibrate", trials=trials,
+                      screen_trials=screen_trials, iterations=iterations, readings=chosen,
+                      jobs=jobs, progress=not quiet, echo=click.echo)
+    except ExperimentError as exc:
+        raise SwarmError(str(exc)) from None
+    except Interrupted:
+        click.echo("interrupted; finished runs are kept: the same command resumes", err=True)
+        sys.exit(130)

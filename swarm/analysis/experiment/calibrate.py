@@ -1,0 +1,219 @@
+"""`swarm experiment calibrate`: the paper's open readings scored against its Tables 2-9.
+
+A reading is a set of settings (`--set` pairs) applied to every suite. Without `--readings`
+the calibration runs in two stages: each open choice alone around today's defaults, at
+`screen_trials` trials; then today's defaults, the best single choice and the greedy
+combinations of the choices that narrowed the gap, at `trials`. One reading is chosen for
+every suite (`report.calibration.choose`); none is chosen per table.
+"""
+
+from __future__ import annotations
+
+import json
+import time
+import tomllib
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+from swarm.analysis.experiment.plan import ExperimentError, Scale
+from swarm.core.settings import Settings, SettingsError
+
+SUITES = ("strategy", "integration", "radius")  # Tables 2, 3-8 and 9
+
+# one open choice at a time (docs/design.md, the readings): the first stage's grid
+SINGLE_CHOICES: tuple[tuple[str, ...], ...] = (
+    ("dt=0.15",),
+    ("dt=0.25",),
+    ("read_point=margin",),
+    ("read_point=margin", "read_margin=0.6"),
+    ("steering=rate", "turn_profile=arc"),
+    ("reflex_distance=1.0",),
+    ("choice=argmax",),
+)
+
+
+@dataclass(frozen=True)
+class Reading:
+    """A named set of `key=value` settings (empty: today's defaults)."""
+
+    name: str
+    sets: tuple[str, ...]
+
+    @property
+    def slug(self) -> str:
+        return self.name.replace("/", "_").replace(" ", "")
+
+
+BASELINE = Reading("today", ())
+
+
+def reading_of(sets: Sequence[str], name: str | None = None) -> Reading:
+    """A reading, its settings checked and in canonical form (ExperimentError if bad)."""
+    pairs = tuple(sorted(s.strip() for s in sets if s.strip()))
+    keys = [p.split("=", 1)[0].strip().replace("-", "_") for p in pairs]
+    if len(set(keys)) != len(keys):
+        raise ExperimentError(f"--readings: a setting appears twice in {', '.join(pairs)}")
+    try:
+        s = Settings().with_overrides(list(pairs))
+    except SettingsError as exc:
+        raise ExperimentError(f"--readings: {exc}") from None
+    canonical = tuple(f"{k}={_text(getattr(s, k))}" for k in keys)
+    return Reading(name or (",".join(canonical) if canonical else BASELINE.name), canonical)
+
+
+def _text(v: Any) -> str:
+    if isinstance(v, bool):
+        return "true" if v else "false"
+    return f"{v:g}" if isinstance(v, float) else str(v)
+
+
+def parse_readings(text: str) -> list[Reading]:
+    """`--readings`: a TOML file (`[[reading]]` tables with `name` and `set`, a table of
+    settings), or `;`-separated readings of `,`-separated `key=value` pairs."""
+    path = Path(text)
+    if path.suffix == ".toml" or path.is_file():
+        try:
+            data = tomllib.loads(path.read_text())
+        except (OSError, tomllib.TOMLDecodeError) as exc:
+            raise ExperimentError(f"--readings: cannot read {text}: {exc}") from None
+        entries = data.get("reading")
+        if not isinstance(entries, list) or not entries:
+            raise ExperimentError(f"--readings: {text} has no [[reading]] tables")
+        out = []
+        for i, e in enumerate(entries):
+            if not isinstance(e, dict) or not isinstance(e.get("set", {}), dict):
+                raise ExperimentError(f"--readings: {text}, reading {i + 1}: `set` must be "
+                                      "a table of settings")
+            sets = [f"{k}={_text(v)}" for k, v in e.get("set", {}).items()]
+            name = e.get("name")
+            if name is not None and not isinstance(name, str):
+                raise ExperimentError(f"--readings: {text}, reading {i + 1}: `name` must be "
+                                      "a string")
+            out.append(reading_of(sets, name))
+    else:
+        out = [reading_of(group.split(",")) for group in text.split(";") if group.strip()]
+    if not out:
+        raise ExperimentError("--readings: no reading given")
+    names = [r.name for r in out]
+    if len(set(names)) != len(names):
+        raise ExperimentError("--readings: two readings have the same name")
+    return out
+
+
+def combinations(ranked: Sequence[Reading], limit: int) -> list[Reading]:
+    """Greedy unions of single-choice readings, best first: the best, the best two, ...,
+    skipping a reading that sets a key an earlier one already set."""
+    out: list[Reading] = []
+    sets: list[str] = []
+    keys: set[str] = set()
+    for r in ranked:
+        ks = {p.split("=", 1)[0] for p in r.sets}
+        if ks & keys:
+            continue
+        keys |= ks
+        sets += r.sets
+        if len(out) < limit and len(sets) > len(r.sets):
+            out.append(reading_of(sets))
+    return out
+
+
+RunSuites = Callable[[Reading, int, Path], tuple[dict[str, Any], list[dict[str, Any]]]]
+
+
+def calibrate(*, out: Path, trials: int = 4, screen_trials: int = 2, iterations: int = 1000,
+              readings: Sequence[Reading] | None = None, combos: int = 3, jobs: int = 1,
+              progress: bool = True, echo: Callable[[str], None] = print,
+              run_suites: RunSuites | None = None) -> dict[str, Any]:
+    """Run, score and report; writes OUT/calibration.json, OUT/report.md and OUT/gaps.png."""
+    import os
+    import platform
+
+    from swarm.analysis.report.calibration import Score, choose, score
+    from swarm.analysis.report.calibration_report import write_calibration_report
+    from swarm.analysis.report.claims import load_paper
+
+    def load() -> str:
+        return " ".join(f"{x:.1f}" for x in os.getloadavg())
+
+    paper = load_paper()
+    out.mkdir(parents=True, exist_ok=True)
+    load_at_start = load()
+    started = time.monotonic()
+    run = run_suites or _suite_runner(iterations, jobs, progress, echo)
+    scores: dict[str, Score] = {}
+    stage_of: dict[str, str] = {}
+    reading_by: dict[str, Reading] = {}
+    ntrials: dict[str, int] = {}
+
+    def go(r: Reading, n: int, stage: str) -> Score:
+        echo(f"calibrate: reading {r.name} ({n} trials, {stage})")
+        stats, rows = run(r, n, out / r.slug)
+        s = score(stats, rows, paper)
+        scores[r.name], stage_of[r.name], reading_by[r.name], ntrials[r.name] = s, stage, r, n
+        return s
+
+    if readings is None:
+        singles = [reading_of(c) for c in SINGLE_CHOICES]
+        base = go(BASELINE, screen_trials, "screen")
+        for r in singles:
+            go(r, screen_trials, "screen")
+        better = sorted((r for r in singles if (scores[r.name].gap or 1.0) < (base.gap or 1.0)),
+                        key=lambda r: (scores[r.name].gap, r.name))
+        final = [BASELINE, *better[:1], *combinations(better, combos)]
+        screened = dict(scores)
+        scores.clear()
+        for r in final:
+            go(r, trials, "final")
+        screen = {n: {"sets": list(reading_by[n].sets), "trials": screen_trials,
+                      **s.to_dict()} for n, s in screened.items()}
+    else:
+        final = list(readings)
+        if BASELINE.name not in {r.name for r in final} and not any(not r.sets for r in final):
+            final.insert(0, BASELINE)
+        for r in final:
+            go(r, trials, "given")
+        screen = {}
+    baseline = next(r.name for r in final if not r.sets)
+    changes = {r.name: len(r.sets) for r in final}
+    chosen, why = choose(scores, changes, baseline)
+    result: dict[str, Any] = {
+        "iterations": iterations, "trials": trials, "screen_trials": screen_trials,
+        "jobs": jobs, "baseline": baseline, "chosen": chosen, "why": why,
+        "readings": {r.name: {"sets": list(r.sets), "stage": stage_of[r.name],
+                              "trials": ntrials[r.name], **scores[r.name].to_dict()}
+                     for r in final},
+        "screen": screen,
+        "wall_s": round(time.monotonic() - started, 1),
+        "machine": f"{platform.machine()}, {os.cpu_count()} CPUs, load average "
+                   f"{load_at_start} at the start and {load()} at the end",
+    }
+    (out / "calibration.json").write_text(json.dumps(result, indent=1))
+    report = write_calibration_report(out, result)
+    echo(f"chosen reading: {chosen} ({why})\nreport: {report}")
+    return result
+
+
+def _suite_runner(iterations: int, jobs: int, progress: bool,
+                  echo: Callable[[str], None]) -> RunSuites:
+    """Each reading's Table suites as real runs, in OUT/<reading>/<suite>/ (reused when
+    already there: a reading run again with more trials only runs the new ones)."""
+    from swarm.analysis.experiment.suite import run_experiment
+    from swarm.analysis.experiment.table import read_csv
+
+    def run(r: Reading, trials: int, where: Path) -> tuple[dict[str, Any], list[dict[str, Any]]]:
+        stats: dict[str, Any] = {}
+        rows: list[dict[str, Any]] = []
+        for suite in SUITES:
+            res = run_experiment(suite, scale=Scale(trials=trials, iterations=iterations),
+                                 overrides=list(r.sets), out=where / suite, jobs=jobs,
+                                 progress=progress, echo=echo)
+            if res.failed:
+                raise ExperimentError(f"reading {r.name}, {suite} suite: {len(res.failed)} "
+                                      f"runs failed twice (see {where / suite})")
+            stats.update(res.stats)
+            rows += read_csv(where / suite / "trials.csv")
+        return stats, rows
+
+    return run

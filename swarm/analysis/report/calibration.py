@@ -1,0 +1,202 @@
+"""How far one reading of the paper's open choices sits from the paper: every cell of
+Tables 2-9, the gap per table with its standard error, and the claims that hold.
+
+A cell is one of the paper's means beside ours (Table 2: a strategy; Tables 3, 4, 6, 7 and
+9: one robot of one setting; Tables 5 and 8: a robot count with or without integration).
+The gap of a set of cells is the mean of |ours - paper| over them. Its standard error treats
+each of our means as independent with standard error sd/sqrt(n), so that
+SE(gap) = sqrt(sum se_c^2) / cells; the paper's figures are taken as exact.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass
+from typing import Any
+
+from swarm.analysis.experiment.stats import welch
+from swarm.analysis.report.claims import (
+    ALPHA,
+    PER_ROBOT_TABLES,
+    claim_growth,
+    claim_integration,
+    claim_strategy,
+)
+
+TABLES = ("2", "3", "4", "5", "6", "7", "8", "9")
+CLAIMS = ("strategy", "integration ias-ss", "integration uniform", "growth", "radius decay")
+DECAY_PEAK_MAX = 24.0  # [m] the paper's Table 9 peaks at 16 m and decays beyond 24 m
+
+
+@dataclass(frozen=True)
+class Cell:
+    table: str
+    label: str
+    ours: float
+    se: float | None  # standard error of our mean (None below two trials)
+    paper: float
+
+    @property
+    def gap(self) -> float:
+        return abs(self.ours - self.paper)
+
+
+def _se(cell: dict[str, Any]) -> float | None:
+    sd, n = cell.get("sd"), cell.get("n") or 0
+    return None if sd is None or n < 2 else float(sd) / math.sqrt(n)
+
+
+def cells(stats: dict[str, Any], paper: dict[str, Any]) -> list[Cell]:
+    """Every cell of Tables 2-9 that both our statistics and the paper have."""
+    tables = paper["tables"]
+    out: list[Cell] = []
+    st = stats.get("strategy")
+    if st:
+        for k in ("ias-ss", "uniform"):
+            c = st["table2"][k]
+            if c["mean"] is not None:
+                out.append(Cell("2", k, c["mean"], _se(c), tables["2"]["rows"][k]["mean"]))
+    it = stats.get("integration")
+    if it:
+        for num, strategy, side in PER_ROBOT_TABLES:
+            for n in it["counts"]:
+                theirs = tables[num]["rows"].get(str(n))
+                ours = it["per_robot"][strategy][side].get(str(n))
+                if not theirs or not ours:
+                    continue
+                for i, (c, p) in enumerate(zip(ours, theirs, strict=False)):
+                    if c["mean"] is not None:
+                        out.append(Cell(num, f"{n} robots, R{i + 1}", c["mean"], _se(c), p[0]))
+        for num, strategy in (("5", "uniform"), ("8", "ias-ss")):
+            for n in it["counts"]:
+                pr = tables[num]["rows"].get(str(n))
+                if not pr:
+                    continue
+                for side in ("yes", "no"):
+                    if n == 1 and side == "no":
+                        continue  # a lone robot merges nothing: one run, one cell
+                    c = it["averages"][strategy][str(n)][side]
+                    if c["mean"] is not None:
+                        out.append(Cell(num, f"{n} robots, integration {side}", c["mean"],
+                                        _se(c), pr[side]["mean"]))
+    rad = stats.get("radius")
+    if rad:
+        for r, entry in rad.items():
+            theirs = tables["9"]["rows"].get(f"{float(r):g}")
+            if not theirs:
+                continue
+            for i, (c, p) in enumerate(zip(entry["robots"], theirs, strict=False)):
+                if c["mean"] is not None:
+                    out.append(Cell("9", f"R={r} m, R{i + 1}", c["mean"], _se(c), p[0]))
+    return out
+
+
+def gap(cs: Sequence[Cell]) -> tuple[float | None, float | None]:
+    """Mean absolute gap of some cells and its standard error (None without cells; the
+    error None when a cell has fewer than two trials)."""
+    if not cs:
+        return None, None
+    m = sum(c.gap for c in cs) / len(cs)
+    ses = [c.se for c in cs if c.se is not None]
+    if len(ses) < len(cs):
+        return m, None
+    return m, math.sqrt(sum(e * e for e in ses)) / len(cs)
+
+
+def radius_decay(rows: Sequence[dict[str, Any]]) -> tuple[bool | None, str]:
+    """Table 9's shape: the best radius is at most 24 m and the largest radius explores
+    less than the best, one-sided Welch p < ALPHA over the trials' robot means."""
+    by: dict[float, list[float]] = {}
+    for r in rows:
+        if r["suite"] == "radius" and r["status"] == "ok":
+            by.setdefault(float(r["radius"]), []).append(float(r["robot_mean_explored"]))
+    if len(by) < 2:
+        return None, "fewer than two radii were run"
+    means = {rad: sum(v) / len(v) for rad, v in by.items()}
+    best = max(sorted(means), key=lambda rad: means[rad])
+    last = max(by)
+    if best > DECAY_PEAK_MAX or best == last:
+        return False, (f"the best radius is {best:g} m ({means[best]:.2f}); the paper peaks at "
+                       f"16 m and decays beyond {DECAY_PEAK_MAX:g} m")
+    test = welch(by[best], by[last])
+    if test["p_one"] is None:
+        return None, f"peak at {best:g} m, too few trials for a test"
+    ok = test["p_one"] < ALPHA
+    return ok, (f"peak at {best:g} m ({means[best]:.2f}), {last:g} m: {means[last]:.2f}, "
+                f"one-sided p = {test['p_one']:.3g}")
+
+
+def claims(stats: dict[str, Any], rows: Sequence[dict[str, Any]]) -> dict[str, bool | None]:
+    """The report's claims and Table 9's decay: True holds, False fails, None undecided."""
+    out: dict[str, bool | None] = dict.fromkeys(CLAIMS)
+    if "strategy" in stats:
+        out["strategy"] = claim_strategy(stats["strategy"])[0]
+    if "integration" in stats:
+        it = stats["integration"]
+        out["integration ias-ss"] = claim_integration(it, "ias-ss")[0]
+        out["integration uniform"] = claim_integration(it, "uniform")[0]
+        out["growth"] = claim_growth(it)[0]
+    if "radius" in stats:
+        out["radius decay"] = radius_decay(rows)[0]
+    return out
+
+
+@dataclass(frozen=True)
+class Score:
+    """One reading against the paper."""
+
+    gap: float | None
+    se: float | None
+    per_table: dict[str, tuple[float | None, float | None]]
+    claims: dict[str, bool | None]
+    cells: int
+
+    @property
+    def held(self) -> int:
+        return sum(1 for v in self.claims.values() if v)
+
+    def to_dict(self) -> dict[str, Any]:
+        return {"gap": self.gap, "se": self.se, "cells": self.cells, "held": self.held,
+                "claims": self.claims,
+                "per_table": {t: {"gap": g, "se": s} for t, (g, s) in self.per_table.items()}}
+
+
+def score(stats: dict[str, Any], rows: Sequence[dict[str, Any]], paper: dict[str, Any]) -> Score:
+    cs = cells(stats, paper)
+    g, se = gap(cs)
+    per = {t: gap([c for c in cs if c.table == t]) for t in TABLES}
+    return Score(g, se, per, claims(stats, rows), len(cs))
+
+
+def choose(scores: dict[str, Score], changes: dict[str, int],
+           baseline: str) -> tuple[str, str]:
+    """The one reading for every suite, and why.
+
+    Eligible: every claim that holds under the baseline still holds. Among them the lowest
+    gap wins, but a reading whose gap is within two standard errors of the best's counts as
+    as good, and of those the one with the fewest changes from today's defaults is taken
+    (the baseline first), so that noise never moves a default."""
+    base = scores[baseline]
+    kept = [n for n, s in scores.items() if s.gap is not None
+            and all(s.claims[c] for c in CLAIMS if base.claims[c])]
+    if not kept:
+        return baseline, "no reading keeps every claim that holds under today's defaults"
+    best = min(kept, key=lambda n: (scores[n].gap, changes[n], n))
+    b = scores[best]
+    tie = [n for n in kept if scores[n].gap - b.gap  # type: ignore[operator]
+           <= 2 * math.hypot(scores[n].se or 0.0, b.se or 0.0)]
+    pick = min(tie, key=lambda n: (n != baseline, changes[n], scores[n].gap, n))
+    if pick == best:
+        why = (f"the lowest gap ({_pm(b)}) of the readings that keep every "
+               "claim today's defaults hold, and no reading with fewer changes comes within "
+               "two standard errors of it")
+    else:
+        p = scores[pick]
+        why = (f"within two standard errors of the lowest gap ({best}: {_pm(b)}) at "
+               f"{_pm(p)}, with fewer changes from today's defaults")
+    return pick, why
+
+
+def _pm(s: Score) -> str:
+    return f"{s.gap:.3f}" + ("" if s.se is None else f" ± {s.se:.3f}")
