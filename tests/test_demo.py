@@ -18,8 +18,8 @@ ROOT = Path(__file__).resolve().parents[1]
 SWARM = Path(sys.executable).parent / "swarm"  # the venv's console script
 ITERATIONS = 120
 # swarm/runlog/summary.py's table(): its header row
-HEADER = ["robot", "explored", "mapped", "accuracy", "integr.", "shares", "sent", "kB",
-          "full", "kB", "collis.", "alive"]
+HEADER = ["robot", "explored", "in-map", "mapped", "accuracy", "integr.", "shares", "sent",
+          "kB", "full", "kB", "collis.", "alive"]
 
 
 @pytest.mark.unit

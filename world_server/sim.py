@@ -170,7 +170,7 @@ class WorldSim:
         turns: dict[int, float] = {}
         for k, r in self.robots.items():
             cmd = cmds.get(k)
-            if cmd is None or not r.alive:
+            if cmd is None or not r.alive or cmd.still:
                 velocity[k] = (0.0, 0.0)
                 continue
             # the command is a heading in the robot's own frame: turn by its difference to

@@ -122,12 +122,20 @@ class Message:
     """Base of every wire message."""
 
     TYPE: ClassVar[str] = ""
+    # fields left off the wire at these values and read as them when absent: a field added
+    # this way leaves the bytes of every message that does not use it, and old logs, as
+    # they were
+    OPTIONAL: ClassVar[dict[str, Any]] = {}
 
     def to_wire(self) -> dict[str, Any]:
         out: dict[str, Any] = {"v": PROTOCOL_VERSION, "type": self.TYPE}
         cls: type = type(self)  # widened: mypy sees no class as Hashable (python/mypy#11470)
+        optional = self.OPTIONAL
         for name in _field_names(cls):
-            out[name] = _plain(getattr(self, name))
+            value = getattr(self, name)
+            if optional and name in optional and value == optional[name]:
+                continue
+            out[name] = _plain(value)
         return out
 
     def encode(self) -> bytes:
@@ -166,8 +174,10 @@ class Message:
             extra = set(obj) - names - {"v", "type"}
             if extra:
                 raise MessageError("shape", f"unexpected field {sorted(map(str, extra))[0]!r}")
-            missing = names - set(obj)
-            raise MessageError("shape", f"missing field {sorted(missing)[0]!r}")
+            missing = names - set(obj) - cls.OPTIONAL.keys()
+            if missing:
+                raise MessageError("shape", f"missing field {sorted(missing)[0]!r}")
+            obj = {**cls.OPTIONAL, **obj}
         msg = cls(**cls._check({k: obj[k] for k in names}))
         if sender is not None and msg.origin() != sender:
             raise MessageError("sender", f"message from robot {msg.origin()} on robot "
@@ -323,18 +333,21 @@ class Sense(Message):
 
 @dataclass(frozen=True)
 class Cmd(Message):
-    """Agent k -> world: the heading (in M_k) to drive at during tick t."""
+    """Agent k -> world: the heading (in M_k) to drive at during tick t, or stand still."""
 
     TYPE: ClassVar[str] = "cmd"
+    OPTIONAL: ClassVar[dict[str, Any]] = {"still": False}
     t: int
     robot: int
     heading: float  # [rad] in the robot's own map frame
+    still: bool = False  # stand still this tick (a merge's cost, `merge_cost_*`)
 
     @classmethod
     def _check(cls, d: dict[str, Any]) -> dict[str, Any]:
         return {"t": _int("t", d["t"], 0, 1 << 40),
                 "robot": _int("robot", d["robot"], 0, MAX_ROBOTS - 1),
-                "heading": _float("heading", d["heading"], -10.0, 10.0)}
+                "heading": _float("heading", d["heading"], -10.0, 10.0),
+                "still": _bool("still", d["still"])}
 
     def origin(self) -> int:
         return self.robot

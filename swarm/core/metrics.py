@@ -7,6 +7,8 @@ to compare the map with the world. Nothing here does I/O.
 
 Definitions:
 - explored fraction: sectors that contain the centre of some trace cell, over all sectors.
+- mapped-sector fraction (the other reading of explored): sectors at least `threshold` of
+  whose true free cells the map knows, over all sectors.
 - mapped area fraction: true free cells whose centre falls in a known map cell.
 - map accuracy: known map cells whose state agrees with ground truth within a tolerance.
 - SE (`exploration_time`) and SI (`surveillance_interval`) from a ticks x sectors matrix
@@ -30,6 +32,7 @@ __all__ = [
     "exploration_time",
     "map_accuracy",
     "mapped_area_fraction",
+    "mapped_sectors",
     "surveillance_interval",
     "team_explored_fraction",
     "TraceSectors",
@@ -185,11 +188,43 @@ def mapped_area_fraction(
     truth, leaves no aliasing holes when the map grid is rotated against W: a fully known
     map scores 1.0 at any start heading.
     """
+    hit = _free_known(occupancy_logodds, origin, cell_size, start_pose, truth)[2]
+    return float(hit.mean()) if len(hit) else float("nan")
+
+
+def mapped_sectors(
+    occupancy_logodds: np.ndarray,
+    origin: Sequence[float],
+    cell_size: float,
+    start_pose: Pose2D | Sequence[float],
+    truth: GroundTruth,
+    n_sectors: int,
+    threshold: float,
+) -> np.ndarray:
+    """Sectors (n_sectors,) bool that the map represents: at least `threshold` (in (0, 1])
+    of the sector's true free cells are known, each tested as in `mapped_area_fraction`.
+    A sector with no free cell is never represented (nor can it be visited)."""
+    if not 0 < threshold <= 1:
+        raise ValueError(f"threshold must be in (0, 1], got {threshold}")
+    iy, ix, hit = _free_known(occupancy_logodds, origin, cell_size, start_pose, truth)
+    sec = truth.sector[iy, ix]
+    ok = sec >= 0
+    total = np.bincount(sec[ok], minlength=n_sectors)[:n_sectors]
+    known = np.bincount(sec[ok][hit[ok]], minlength=n_sectors)[:n_sectors]
+    return (total > 0) & (known >= threshold * total)
+
+
+def _free_known(
+    occupancy_logodds: np.ndarray,
+    origin: Sequence[float],
+    cell_size: float,
+    start_pose: Pose2D | Sequence[float],
+    truth: GroundTruth,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(iy, ix, known) of every true free cell: its indices in the truth and whether its
+    centre, taken into M_k, falls in a known map cell."""
     known = _known(occupancy_logodds)
-    rows, cols = truth.shape
     iy, ix = np.nonzero(truth.free)
-    if len(ix) == 0:
-        return float("nan")
     c = truth.cell_size
     pts_w = np.stack([(ix + 0.5) * c, (iy + 0.5) * c], axis=-1)
     pts_m = _pose(start_pose).inverse().apply(pts_w)
@@ -199,7 +234,7 @@ def mapped_area_fraction(
     inside = (jx >= 0) & (jx < mcols) & (jy >= 0) & (jy < mrows)
     hit = np.zeros(len(ix), dtype=bool)
     hit[inside] = known[jy[inside], jx[inside]]
-    return float(hit.mean())
+    return iy, ix, hit
 
 
 def map_accuracy(

@@ -10,6 +10,9 @@ A tick has two phases (docs/design.md, the tick):
    steer (IAS-SS or uniform), deposit pheromone and evaporate, and return the `Cmd`.
    The process layer splits it as `decide(shares)` (integrate, steer: the cmd) and
    `settle()` (deposit), so that the cmd goes out before the deposit is done.
+   With `merge_cost_ticks` or `merge_cost_kbit_s`, a merge costs time: the robot's next
+   cmds, from this tick's on, stand it still (`merge_cost`); it keeps mapping and
+   depositing, and draws no turn while it stands.
 
 A tick whose plan has no share for this robot either way (most ticks) may instead run as
 `steer_first(sense)` then `settle()`: steering reads only the pheromone layer and the
@@ -22,6 +25,7 @@ The process layer (`robot_agent`) only moves these messages over Zenoh.
 from __future__ import annotations
 
 import functools
+import math
 import pickle
 from dataclasses import dataclass, field
 from typing import BinaryIO
@@ -39,7 +43,7 @@ from swarm.core.seeding import robot_rng
 from swarm.core.settings import Settings
 from swarm.core.snapshot import SnapshotTracker
 
-CHECKPOINT_VERSION = 3  # 2: int32 pheromone stamps; 3: PeerLink.fresh
+CHECKPOINT_VERSION = 4  # 2: int32 pheromone stamps; 3: PeerLink.fresh; 4: still_ticks
 KEYFRAME_EVERY = 10  # snapshots between keyframes
 
 
@@ -54,6 +58,7 @@ class Counters:
     bytes_received: int = 0
     full_map_bytes: int = 0
     merges_deferred: int = 0
+    stood_still: int = 0  # ticks stood still for merges (`merge_cost_*`)
     rejected: dict[str, int] = field(default_factory=dict)
     # wall-clock split for `swarm bench` (not part of the deterministic figures)
     timing: dict[str, int] = field(default_factory=lambda: {"work_us": 0, "wait_us": 0})
@@ -66,6 +71,16 @@ class Counters:
         out.update({f"rejected.{k}": v for k, v in sorted(self.rejected.items())})
         out.update({f"timing.{k}": v for k, v in sorted(self.timing.items())})
         return out
+
+
+def merge_cost(merges: int, received_bytes: int, s: Settings) -> int:
+    """Ticks a robot stands still for a tick's merges (`merge_cost_ticks` each) and for
+    the time its received shares take at `merge_cost_kbit_s`, rounded up to whole ticks."""
+    ticks = merges * s.merge_cost_ticks
+    if s.merge_cost_kbit_s > 0 and received_bytes > 0:
+        # less a hair, so that a transfer of exactly n ticks is not rounded to n + 1
+        ticks += math.ceil(received_bytes * 8 / (s.merge_cost_kbit_s * 1000 * s.dt) - 1e-9)
+    return ticks
 
 
 class RobotBrain:
@@ -88,6 +103,7 @@ class RobotBrain:
         self.keyframe_next = False
         self.last_tick = -1  # last tick fully processed (cmd produced)
         self.observe_pending = False  # steer_first ran: the scan is mapped in settle()
+        self.still_ticks = 0  # ticks still to stand still for merges (`merge_cost_*`)
 
     # -- phase 1 ---------------------------------------------------------------------
     def on_sense(self, sense: Sense) -> list[Share]:
@@ -167,6 +183,7 @@ class RobotBrain:
                 self.counters.reject(why)
                 continue
             by_sender.setdefault(share.sender, []).append(share)
+        received = merged = 0
         for sender in sorted(by_sender):
             link = self.links.setdefault(sender, share_codec.PeerLink())
             # one peer's decoded map at a time: the previous one is let go before the next
@@ -192,6 +209,7 @@ class RobotBrain:
             decoded.commit(link)
             self.counters.shares_received += 1
             self.counters.bytes_received += len(share.tiles)
+            received += len(share.tiles)
             if share.want_full:
                 link.peer_wants_full = True
             if not self.merge_schedule.eligible(t, sender):
@@ -207,12 +225,18 @@ class RobotBrain:
             tiles = share_codec.take_unmerged(link, share.map_time, self.s)
             merge_tiles(self.map, tiles, transform)
             self.counters.integrations += 1
+            merged += 1
+        self.still_ticks += merge_cost(merged, received, self.s)
         return self._steer()
 
     def _steer(self) -> Cmd:
         sense = self.sense
         assert sense is not None
         pose = Pose2D(*sense.pose)
+        if self.still_ticks > 0:  # no turn drawn: the robot is busy with a merge
+            self.still_ticks -= 1
+            self.counters.stood_still += 1
+            return Cmd(t=sense.t, robot=self.id, heading=wrap_angle(pose.theta), still=True)
         if self.s.strategy == "uniform":
             turn = uniform_turn(self.rng, self.s)
         else:

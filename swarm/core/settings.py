@@ -94,6 +94,20 @@ class Settings:
     choice: str = _s("draw", "", "how A* is taken from P(s): 'draw' (the paper's random "
                      "variable) or 'argmax' (the most probable interval, as in the public "
                      "IAS-SS code)", ("draw", "argmax"))
+    explored_measure: str = _s(
+        "visited", "",
+        "which explored fraction the experiment tables compare with the paper's (the paper "
+        "leaves it open; the summary and trials.csv always give both): 'visited' (sectors "
+        "the robot's trace layer covers) or 'mapped' (sectors its occupancy map represents, "
+        "see mapped_threshold)", ("visited", "mapped"))
+    mapped_threshold: float = _s(0.5, "", "explored_measure=mapped: a sector counts once "
+                                 "this share of its true free cells is known in the map")
+    merge_cost_ticks: int = _s(0, "ticks", "the time a merge costs: ticks the robot stands "
+                               "still per peer map it integrates (0: none, the paper's "
+                               "simulation; the paper explains Table 9's decay by it)")
+    merge_cost_kbit_s: float = _s(0.0, "kbit/s", "the time receiving costs: the robot stands "
+                                  "still while the shares it received arrive at this radio "
+                                  "bit rate, rounded up to whole ticks (0: off)")
     # --- integration (Algorithm 1) ---------------------------------------------
     radius: float = _s(8.0, "m", "R_C: communication radius (8.00)")
     itbegin_threshold: int = _s(100, "ticks", "first iteration at which merging may start (100)")
@@ -162,6 +176,9 @@ class Settings:
             "reflex_distance": self.reflex_distance >= 0,
             "reflex_cone": 0 < self.reflex_cone <= 90,
             "reflex_rate": self.reflex_rate >= 0,
+            "mapped_threshold": 0 < self.mapped_threshold <= 1,
+            "merge_cost_ticks": self.merge_cost_ticks >= 0,
+            "merge_cost_kbit_s": self.merge_cost_kbit_s >= 0,
             "share_epsilon": 0 <= self.share_epsilon <= 1,
             "share_epsilon_logodds": self.share_epsilon_logodds >= 0,
             "radius": self.radius >= 0,

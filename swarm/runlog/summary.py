@@ -242,6 +242,7 @@ def summarize_data(data: RunData) -> dict[str, Any]:
     truth = rasterise(data.world, s.cell_size)
     robots: dict[str, Any] = {}
     explored: list[np.ndarray] = []
+    in_map: list[np.ndarray] = []  # the mapped reading of explored (`explored_measure`)
     final: dict[int, np.ndarray] = {}
     deaths = {k: 0 for k in range(s.robots)}
     restarts = {k: 0 for k in range(s.robots)}
@@ -263,7 +264,8 @@ def summarize_data(data: RunData) -> dict[str, Any]:
         start = data.starts.get(k)
         st = data.status.get(k, {})
         fig: dict[str, Any] = {
-            "explored_fraction": None, "mapped_area_fraction": None, "map_accuracy": None,
+            "explored_fraction": None, "explored_mapped_fraction": None,
+            "mapped_area_fraction": None, "map_accuracy": None,
             "visited_fraction": (float(data.own_sectors[k].mean()) if k in data.own_sectors
                                  else 0.0),
             "integrations": int(st.get("integrations", 0)),
@@ -271,6 +273,7 @@ def summarize_data(data: RunData) -> dict[str, Any]:
             "bytes_sent": int(st.get("bytes_sent", 0)),
             "bytes_received": int(st.get("bytes_received", 0)),
             "full_map_bytes": int(st.get("full_map_bytes", 0)),
+            "stood_still": int(st.get("stood_still", 0)),
             "collisions": int(data.collisions.get(k, 0)),
             "alive": bool(data.alive.get(k, False)),
             "deaths": deaths[k], "restarts": restarts[k], "map_digest": None,
@@ -283,6 +286,10 @@ def summarize_data(data: RunData) -> dict[str, Any]:
             explored.append(sectors)
             final[k] = sectors
             fig["explored_fraction"] = float(sectors.mean())
+            mapped = metrics.mapped_sectors(occ, oc, s.cell_size, start, truth,
+                                            data.world.n_sectors, s.mapped_threshold)
+            in_map.append(mapped)
+            fig["explored_mapped_fraction"] = float(mapped.mean())
             fig["mapped_area_fraction"] = float(metrics.mapped_area_fraction(
                 occ, oc, s.cell_size, start, truth))
             acc = metrics.map_accuracy(occ, oc, s.cell_size, start, truth)
@@ -333,6 +340,8 @@ def summarize_data(data: RunData) -> dict[str, Any]:
         "robots": robots,
         "team": {
             "explored_fraction": (metrics.team_explored_fraction(explored) if explored else 0.0),
+            "explored_mapped_fraction": (metrics.team_explored_fraction(in_map) if in_map
+                                         else 0.0),
             # over the robots that never died (None: nobody did); the line above is the union
             "explored_fraction_survivors": survivors_explored,
             "exploration_time": None if se is None else int(se),
@@ -350,9 +359,9 @@ def summarize(path: str | Path) -> dict[str, Any]:
     return summarize_data(load(open_run(path)))
 
 
-FIGURES = ("explored_fraction", "mapped_area_fraction", "map_accuracy", "integrations",
-           "shares_sent", "bytes_sent", "full_map_bytes", "collisions", "alive", "deaths",
-           "restarts")
+FIGURES = ("explored_fraction", "explored_mapped_fraction", "mapped_area_fraction",
+           "map_accuracy", "integrations", "shares_sent", "bytes_sent", "full_map_bytes",
+           "stood_still", "collisions", "alive", "deaths", "restarts")
 
 
 def comparable(summary: dict[str, Any]) -> dict[str, Any]:
@@ -369,13 +378,14 @@ def comparable(summary: dict[str, Any]) -> dict[str, Any]:
 
 def table(summary: dict[str, Any]) -> str:
     """Per-robot figures as a text table (stdout of `swarm run`)."""
-    head = ["robot", "explored", "mapped", "accuracy", "integr.", "shares", "sent kB",
-            "full kB", "collis.", "alive"]
+    head = ["robot", "explored", "in-map", "mapped", "accuracy", "integr.", "shares",
+            "sent kB", "full kB", "collis.", "alive"]
     rows = [head]
     for k, r in summary["robots"].items():
         def pct(v: float | None) -> str:
             return "-" if v is None else f"{100 * v:.1f}%"
-        rows.append([k, pct(r["explored_fraction"]), pct(r["mapped_area_fraction"]),
+        rows.append([k, pct(r["explored_fraction"]), pct(r.get("explored_mapped_fraction")),
+                     pct(r["mapped_area_fraction"]),
                      pct(r["map_accuracy"]), str(r["integrations"]), str(r["shares_sent"]),
                      f"{r['bytes_sent'] / 1e3:.0f}", f"{r['full_map_bytes'] / 1e3:.0f}",
                      str(r["collisions"]), "yes" if r["alive"] else "no"])

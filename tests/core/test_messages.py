@@ -113,10 +113,24 @@ SHARE, SENSE, REPLY, STATUS, TRUTH, EVENT, INFO, JOIN = (
 def test_missing_and_extra_fields(msg):
     obj = wire(msg)
     for name in [f.name for f in dataclasses.fields(msg)]:
+        if name in msg.OPTIONAL:  # may be absent: test_optional_field_off_the_wire
+            continue
         short = {k: v for k, v in obj.items() if k != name}
         err = refused(type(msg), pack(short), "shape")
         assert name in err.detail
     refused(type(msg), pack({**obj, "surprise": 1}), "shape")
+
+
+def test_optional_field_off_the_wire():
+    """A cmd that drives leaves `still` off the wire (its bytes, and old logs, are those
+    of a cmd without the field); one that stands still carries it."""
+    drive, stand = Cmd(t=4, robot=1, heading=0.5), Cmd(t=4, robot=1, heading=0.5, still=True)
+    assert "still" not in wire(drive) and wire(stand)["still"] is True
+    assert drive.encode() == pack({"v": PROTOCOL_VERSION, "type": "cmd", "t": 4, "robot": 1,
+                                   "heading": 0.5})
+    assert Cmd.decode(drive.encode()) == drive and Cmd.decode(stand.encode()) == stand
+    assert Cmd.decode(pack({**wire(drive), "still": False})) == drive
+    refused(Cmd, pack({**wire(drive), "still": 1}), "type")
 
 
 @pytest.mark.parametrize("msg", EXAMPLES, ids=lambda m: type(m).__name__)

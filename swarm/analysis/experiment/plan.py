@@ -91,8 +91,13 @@ class Trial:
 
 def run_settings(s: Settings) -> Settings:
     """The settings a trial's run needs. A lone robot has nobody to merge with, so it never
-    reads `integration`: with one robot, integration on and off are one run."""
-    return s.replace(integration=False) if s.robots == 1 else s
+    reads `integration`: with one robot, integration on and off are one run. A run's
+    summary gives both explored measures, so `explored_measure`, which the tables read, is
+    not the run's: either measure shares one run."""
+    if s.robots == 1:
+        s = s.replace(integration=False)
+    measure = Settings.__dataclass_fields__["explored_measure"].default
+    return s if s.explored_measure == measure else s.replace(explored_measure=measure)
 
 
 def settings_key(s: Settings) -> str:

@@ -95,15 +95,39 @@ def _failed(rows: Iterable[dict[str, Any]], **match: Any) -> int:
                and all(r[k] == v for k, v in match.items()))
 
 
+PAPER_SUITES = ("strategy", "integration", "radius")  # the suites of the paper's tables
+
+
+def as_measured(row: dict[str, Any]) -> dict[str, Any]:
+    """A paper suite's row with its `explored` columns holding the measure its
+    `explored_measure` names: `mapped` reads the `explored_mapped` ones in their place."""
+    if row.get("explored_measure") != "mapped" or row["suite"] not in PAPER_SUITES:
+        return row
+    out = dict(row)
+    for name in ("team_explored", "robot_mean_explored",
+                 *(f"r{k}_explored" for k in range(int(row["robots"])))):
+        out[name] = row.get(f"{name}_mapped")
+    return out
+
+
+def measures(rows: Iterable[dict[str, Any]]) -> list[str]:
+    """The explored measures the paper suites' rows were compared with (normally one)."""
+    return sorted({r.get("explored_measure") or "visited" for r in rows
+                   if r["suite"] in PAPER_SUITES})
+
+
 def analyse(rows: Sequence[dict[str, Any]]) -> dict[str, Any]:
     """Every table's statistics from the trial rows alone (as read back from trials.csv).
 
-    The unit of a test is a trial: its robots' mean explored fraction at the end.
+    The unit of a test is a trial: its robots' mean explored fraction at the end, in the
+    measure its `explored_measure` column names (`as_measured`).
     """
     out: dict[str, Any] = {}
     by_suite: dict[str, list[dict[str, Any]]] = {}
     for r in rows:
-        by_suite.setdefault(r["suite"], []).append(r)
+        by_suite.setdefault(r["suite"], []).append(as_measured(r))
+    if any(name in by_suite for name in PAPER_SUITES):
+        out["explored_measure"] = " ".join(measures(rows))
     if "strategy" in by_suite:
         rs = by_suite["strategy"]
         t2: dict[str, Any] = {}
@@ -128,6 +152,10 @@ def analyse(rows: Sequence[dict[str, Any]]) -> dict[str, Any]:
             "team": mean_sd(r["team_explored"] for r in _ok(rs, radius=rad)),
             "integrations": mean_sd(
                 float(np.mean([r[f"r{k}_integrations"] for k in range(r["robots"])]))
+                for r in _ok(rs, radius=rad)),
+            # ticks stood still for merges (`merge_cost_*`), per robot
+            "stood_still": mean_sd(
+                float(np.mean([r.get(f"r{k}_stood_still") or 0 for k in range(r["robots"])]))
                 for r in _ok(rs, radius=rad)),
             "failed": _failed(rs, radius=rad)} for rad in radii}
     if "maps" in by_suite:

@@ -14,18 +14,23 @@ from swarm.analysis.experiment.execute import Outcome
 from swarm.analysis.experiment.plan import Trial
 from swarm.core.settings import Settings
 
-ROBOT_FIGURES = ("explored", "visited", "mapped", "accuracy", "integrations", "bytes_sent")
+# `explored` is the sectors of the trace layer, `explored_mapped` those the occupancy map
+# represents (the two readings of `explored_measure`); `mapped` is the free area known
+ROBOT_FIGURES = ("explored", "explored_mapped", "visited", "mapped", "accuracy",
+                 "integrations", "bytes_sent", "stood_still")
 
 
-_SUMMARY_KEYS = {"explored": "explored_fraction", "visited": "visited_fraction",
-                 "mapped": "mapped_area_fraction", "accuracy": "map_accuracy",
-                 "integrations": "integrations", "bytes_sent": "bytes_sent"}
+_SUMMARY_KEYS = {"explored": "explored_fraction", "explored_mapped": "explored_mapped_fraction",
+                 "visited": "visited_fraction", "mapped": "mapped_area_fraction",
+                 "accuracy": "map_accuracy", "integrations": "integrations",
+                 "bytes_sent": "bytes_sent", "stood_still": "stood_still"}
 
 
 BASE_COLUMNS = ("suite", "condition", "trial", "seed", "world", "robots", "strategy",
                 "integration", "radius", "iterations", "status", "reused", "attempts",
                 "wall_s", "run_wall_s", "team_explored", "exploration_time",
-                "surveillance_interval", "robot_mean_explored")
+                "surveillance_interval", "robot_mean_explored", "team_explored_mapped",
+                "robot_mean_explored_mapped", "explored_measure")
 
 
 # the faults suite's (from summary.faults.robots): the plan, the ticks it resolves to, the
@@ -47,7 +52,7 @@ _BOOL = {"integration", "reused"}
 
 
 _TEXT = {"suite", "condition", "world", "strategy", "status", "settings_key", "run_dir",
-         "run_id", "overrides", "error", "faults", "killed"}
+         "run_id", "overrides", "error", "faults", "killed", "explored_measure"}
 
 
 def columns(max_robots: int, faults: bool = False) -> list[str]:
@@ -106,6 +111,7 @@ def trial_row(trial: Trial, o: Outcome, out: Path) -> dict[str, Any]:
         "seed": s.seed, "world": s.world, "robots": s.robots, "strategy": s.strategy,
         "integration": s.integration, "radius": s.radius, "iterations": s.iterations,
         "status": o.status, "reused": o.reused, "attempts": o.attempts, "wall_s": o.wall_s,
+        "explored_measure": s.explored_measure,
         "settings_key": trial.key, "error": o.error,
         "run_dir": str(o.run_dir.relative_to(out)) if o.run_dir.is_relative_to(out)
         else str(o.run_dir),
@@ -116,11 +122,14 @@ def trial_row(trial: Trial, o: Outcome, out: Path) -> dict[str, Any]:
     if sm is not None:
         team = sm.get("team", {})
         explored = [sm["robots"][str(k)]["explored_fraction"] for k in range(s.robots)]
+        in_map = [sm["robots"][str(k)].get("explored_mapped_fraction") for k in range(s.robots)]
         row.update(run_id=sm.get("run_id"), run_wall_s=sm.get("wall_time_s"),
                    team_explored=team.get("explored_fraction"),
                    exploration_time=team.get("exploration_time"),
                    surveillance_interval=team.get("surveillance_interval"),
-                   robot_mean_explored=float(np.mean(explored)))
+                   robot_mean_explored=float(np.mean(explored)),
+                   team_explored_mapped=team.get("explored_mapped_fraction"),
+                   robot_mean_explored_mapped=_mean(in_map))
         for k in range(s.robots):
             r = sm["robots"][str(k)]
             for f in ROBOT_FIGURES:
@@ -154,7 +163,7 @@ def read_csv(path: Path) -> list[dict[str, Any]]:
                     row[k] = v
                 elif k in _BOOL:
                     row[k] = v == "True"
-                elif k in _INT or k.endswith(("_integrations", "_bytes_sent")):
+                elif k in _INT or k.endswith(("_integrations", "_bytes_sent", "_stood_still")):
                     row[k] = int(v)
                 else:
                     row[k] = float(v)

@@ -168,14 +168,18 @@ def _section_radius(rad: dict[str, Any], paper: dict[str, Any], meta: dict[str, 
     radii = sorted(rad, key=float)
     width = max(len(rad[r]["robots"]) for r in radii)
     rows, pairs = [], []
+    # ticks stood still for merges: a column only where merges cost time (`merge_cost_*`)
+    still = any((rad[r].get("stood_still", {}).get("mean") or 0) > 0 for r in radii)
     for r in radii:
         c = rad[r]
         rows.append([f"{r} m (ours)", *[ms(x) for x in c["robots"]], ms(c["average"]),
-                     f2(c["integrations"]["mean"]), str(c["failed"])])
+                     f2(c["integrations"]["mean"]),
+                     *([f2(c["stood_still"]["mean"])] if still else []), str(c["failed"])])
         theirs = pt["rows"].get(r)
         if theirs:
             rows.append([f"{r} m (paper)", *[ms(x) for x in theirs],
-                         f2(float(np.mean([x[0] for x in theirs]))), "", ""])
+                         f2(float(np.mean([x[0] for x in theirs]))), "",
+                         *([""] if still else []), ""])
             pairs += [(f"{r} m R{k + 1}", c["robots"][k]["mean"], theirs[k][0])
                       for k in range(min(len(theirs), len(c["robots"])))]
     plot_radius(rad, paper, out / "radius_coverage.png")
@@ -187,10 +191,24 @@ def _section_radius(rad: dict[str, Any], paper: dict[str, Any], meta: dict[str, 
     lines = ["## Table 9: communication radius", f"{pt['world']}, {width} robots, IAS-SS, "
              "integration on.", ""]
     lines += _table(["radius", *[f"R{k + 1}" for k in range(width)], "average",
-                     "integrations per robot", "failed"], rows)
+                     "integrations per robot", *(["ticks stood still per robot"] if still
+                                                 else []), "failed"], rows)
     lines += ["", "![coverage by radius](radius_coverage.png)", "",
               shape + " " + compare(pairs) + " " + _why(_lower(pairs), meta), ""]
     return lines
+
+
+def explored_text(measure: str, meta: dict[str, Any]) -> str:
+    """Which explored fraction the tables below compare with the paper's
+    (`explored_measure`); trials.csv has both."""
+    threshold = meta.get("settings", {}).get("mapped_threshold", 0.5)
+    what = {"visited": "the sectors a robot's trace layer covers (where it drove, and where "
+                       "the robots whose maps it merged drove)",
+            "mapped": f"the sectors a robot's occupancy map represents (at least "
+                      f"{threshold:g} of their true free cells known)"}
+    told = " and ".join(f"`{m}`, {what.get(m, m)}" for m in measure.split())
+    return (f"Explored, in every table compared with the paper's: {told} "
+            "(`explored_measure`; trials.csv gives both, `explored` and `explored_mapped`).")
 
 
 def _zygote_text(state: str) -> str:
@@ -217,6 +235,8 @@ def write_report(out: Path, stats: dict[str, Any], rows: Sequence[dict[str, Any]
         lines += [f"> Not {scale} (10 trials of 1000 iterations): {sc['trials']} "
                   f"trials of {sc['iterations']} iterations. Verdicts are about these numbers "
                   "only.", ""]
+    if "explored_measure" in stats:
+        lines += [explored_text(stats["explored_measure"], meta), ""]
     if paper_suites:
         lines += ["## Claims", "",
                   f"A claim holds when our mean is higher and the one-sided p < {ALPHA} (the "
