@@ -106,13 +106,14 @@ def test_paper_tables_are_complete_and_consistent():
 # -- the runner with a fake run function (unit) ---------------------------------------------
 
 def fake_summary(settings: Settings, run_id: str, value: float) -> dict:
-    robots = {str(k): {"explored_fraction": value, "visited_fraction": value / 2,
-                       "mapped_area_fraction": 0.5, "map_accuracy": 1.0, "integrations": 1,
-                       "bytes_sent": 10} for k in range(settings.robots)}
+    robots = {str(k): {"explored_fraction": value, "explored_mapped_fraction": value / 3 + k / 10,
+                       "visited_fraction": value / 2, "mapped_area_fraction": 0.5,
+                       "map_accuracy": 1.0, "integrations": 1, "bytes_sent": 10,
+                       "stood_still": 2 * k} for k in range(settings.robots)}
     return {"run_id": run_id, "config": settings.to_dict(), "iterations": settings.iterations,
             "wall_time_s": 0.1, "robots": robots,
-            "team": {"explored_fraction": value, "exploration_time": None,
-                     "surveillance_interval": 5},
+            "team": {"explored_fraction": value, "explored_mapped_fraction": value / 3,
+                     "exploration_time": None, "surveillance_interval": 5},
             "curves": {k: [[10, value / 2], [20, value]] for k in robots}}
 
 
@@ -220,6 +221,42 @@ def test_changed_settings_are_not_reused(tmp_path):
     ex.run_experiment("strategy", scale=scale, overrides=["delta=0.05"], out=tmp_path,
                       run_fn=runs, progress=False, echo=lambda _: None)
     assert len(runs.calls) == 2 and all(s.delta == 0.05 for s in runs.calls)
+
+
+@pytest.mark.unit
+def test_the_explored_measure_picks_the_tables_column_and_shares_the_runs(tmp_path):
+    """trials.csv has both measures whatever `explored_measure` says; it picks the one the
+    tables read, the report says which, and both measures share one run."""
+    scale = ex.Scale(trials=2, iterations=20)
+    visited = ex.plan("strategy", scale, ex.base_settings(20))
+    assert [t.key for t in visited] == [t.key for t in ex.plan(
+        "strategy", scale, ex.base_settings(20, ["explored_measure=mapped"]))]
+    runs = FakeRuns()
+    result = ex.run_experiment("strategy", scale=scale, overrides=["explored_measure=mapped"],
+                               out=tmp_path, run_fn=runs, progress=False, echo=lambda _: None)
+    assert {s.explored_measure for s in runs.calls} == {"visited"}  # the run's default
+    rows = ex.read_csv(tmp_path / "trials.csv")
+    for r in rows:
+        assert r["explored_measure"] == "mapped"
+        assert r["robot_mean_explored"] == pytest.approx(r["r0_explored"])  # its meaning
+        assert r["robot_mean_explored_mapped"] == pytest.approx(
+            np.mean([r[f"r{k}_explored_mapped"] for k in range(3)]))
+        assert r["team_explored_mapped"] == pytest.approx(r["team_explored"] / 3)
+        assert [r[f"r{k}_stood_still"] for k in range(3)] == [0, 2, 4]
+    assert ("Explored, in every table compared with the paper's: `mapped`, the sectors a "
+            "robot's occupancy map represents (at least 0.5 of their true free cells known)"
+            in result.report.read_text())
+    ias = [r for r in rows if r["strategy"] == "ias-ss"]
+    t2 = result.stats["strategy"]["table2"]
+    assert result.stats["explored_measure"] == "mapped"
+    assert t2["ias-ss"]["mean"] == pytest.approx(np.mean([r["robot_mean_explored_mapped"]
+                                                          for r in ias]))
+    assert t2["ias-ss"]["robots"][2]["mean"] == pytest.approx(
+        np.mean([r["r2_explored_mapped"] for r in ias]))
+    again = ex.analyse([{**r, "explored_measure": "visited"} for r in rows])
+    assert again["explored_measure"] == "visited"
+    assert again["strategy"]["table2"]["ias-ss"]["mean"] == pytest.approx(
+        np.mean([r["robot_mean_explored"] for r in ias]))
 
 
 @pytest.mark.unit
@@ -374,6 +411,16 @@ def test_radius_suite(suites):
         assert st[rad]["average"]["mean"] == pytest.approx(np.mean(vals))
     # everyone within 40 m of everyone in a 30 m x 20 m world: at least as many merges
     assert st["40"]["integrations"]["mean"] >= st["4"]["integrations"]["mean"]
+    # both explored measures, from the summary of each run
+    for r in rows:
+        summary = json.loads((result.out / r["run_dir"] / "summary.json").read_text())
+        assert r["team_explored_mapped"] == summary["team"]["explored_mapped_fraction"]
+        for k in range(r["robots"]):
+            fig = summary["robots"][str(k)]
+            assert r[f"r{k}_explored_mapped"] == fig["explored_mapped_fraction"]
+            assert r[f"r{k}_explored"] == fig["explored_fraction"]
+            assert fig["explored_mapped_fraction"] > 0 and fig["explored_fraction"] > 0
+            assert r[f"r{k}_stood_still"] == fig["stood_still"] == 0
     report = result.report.read_text()
     assert "## Table 9" in report
     assert "| 4 m (paper) | 0.92 ± 0.11 | 0.91 ± 0.11 |" in report

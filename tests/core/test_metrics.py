@@ -334,3 +334,58 @@ def test_explored_curve_kept_tile_by_tile_equals_the_whole_layer():
                                                                       world))
         seen.add(got)
     assert len(seen) > 5  # the curve moved
+
+
+# -- the mapped reading of explored ----------------------------------------------------------
+
+def test_mapped_sectors_count_a_sector_once_its_share_of_free_cells_is_known():
+    """A hand-built map on the truth's own grid (start pose = identity): sector 0 fully
+    known, sector 1 exactly half (rounded up) of its free cells, sector 2 one cell short
+    of half, nothing else; known occupied or free alike."""
+    from swarm.core.metrics import mapped_sectors
+
+    world = small_world()
+    truth = rasterise(world, CELL)
+    lo = np.zeros(truth.shape)
+    free = {i: list(zip(*np.nonzero(truth.free & (truth.sector == i)), strict=True))
+            for i in range(world.n_sectors)}
+    half = {i: math.ceil(len(cells) / 2) for i, cells in free.items()}
+    for iy, ix in free[0]:
+        lo[iy, ix] = -1.0
+    for n, (iy, ix) in enumerate(free[1][:half[1]]):
+        lo[iy, ix] = 1.5 if n % 2 else -0.4
+    for iy, ix in free[2][:half[2] - 1]:
+        lo[iy, ix] = -0.4
+    lo[truth.occupied] = 2.0  # walls known everywhere count for no sector
+    got = mapped_sectors(lo, (0.0, 0.0), CELL, IDENTITY, truth, world.n_sectors, 0.5)
+    assert got.tolist() == [True, True, False] + [False] * 6
+    assert mapped_sectors(lo, (0.0, 0.0), CELL, IDENTITY, truth, world.n_sectors,
+                          1.0).tolist() == [True] + [False] * 8
+    low = 1 / min(len(c) for c in free.values())  # one known cell is enough
+    assert mapped_sectors(lo, (0.0, 0.0), CELL, IDENTITY, truth, world.n_sectors,
+                          low).tolist() == [True, True, True] + [False] * 6
+    with pytest.raises(ValueError, match="threshold"):
+        mapped_sectors(lo, (0.0, 0.0), CELL, IDENTITY, truth, world.n_sectors, 0.0)
+
+
+@pytest.mark.parametrize("pose", POSES[:2])
+def test_mapped_sectors_of_a_perfect_map_are_every_sector_with_free_cells(pose):
+    """At any start pose a perfect map represents every sector that has free cells, and a
+    sector walled solid (no free cell) is never represented; an empty map none."""
+    from swarm.core.metrics import mapped_sectors
+
+    world = load_world("rooms1")
+    truth = rasterise(world, CELL)
+    lo, origin = map_from_truth(truth, pose)
+    got = mapped_sectors(lo, origin, CELL, pose, truth, world.n_sectors, 1.0)
+    has_free = np.bincount(truth.sector[truth.free], minlength=world.n_sectors) > 0
+    assert got.tolist() == has_free.tolist() and got.sum() == world.n_sectors
+    empty = mapped_sectors(np.zeros((3, 3)), origin, CELL, pose, truth, world.n_sectors, 0.5)
+    assert not empty.any()
+    solid = World("solid", 2.0, 1.0, (2, 1), (0.0, 0.0, 1.0, 1.0),
+                  np.array([[1.0 + x, 0.0, 1.0 + x, 1.0] for x in np.arange(0, 1.0, 0.05)]))
+    st = rasterise(solid, 0.1)
+    assert np.bincount(st.sector[st.free], minlength=2)[1] == 0
+    full = np.full(st.shape, -1.0)
+    assert mapped_sectors(full, (0.0, 0.0), 0.1, IDENTITY, st, 2, 0.01).tolist() == [True,
+                                                                                   False]

@@ -7,6 +7,7 @@ senses. The harness is imported where it runs, so that `-m unit` never loads pym
 from __future__ import annotations
 
 import hashlib
+import math
 from typing import TYPE_CHECKING
 
 import numpy as np
@@ -295,6 +296,83 @@ def test_receiver_integrates_a_peer_only_on_the_algorithm_1_schedule():
         if brain.counters.integrations > before:
             integrated.append(t)
     assert integrated == [10, 16, 22, 28]
+
+
+# -- the time a merge costs (merge_cost_ticks, merge_cost_kbit_s) ------------------------------
+
+COST = SETTINGS.replace(itbegin_threshold=10, it_interval=5)
+
+
+def peer_shares(ticks: int, every: bool = True) -> list[list[Share]]:
+    """Robot 1's shares to robot 0 at each tick: every tick, or on Algorithm 1's."""
+    peer = RobotBrain(1, COST.replace(itbegin_threshold=0, it_interval=0) if every else COST)
+    out = []
+    for t in range(ticks):
+        when = every or t in (10, 16, 22, 28)
+        out.append(peer.on_sense(fake_sense(t, robot=1, peer=0, share_to=(0,) if when else ())))
+        peer.on_shares([])
+    return out
+
+
+def drive(brain: RobotBrain, shares: list[list[Share]], ticks: range) -> list:
+    cmds = []
+    for t in ticks:
+        brain.on_sense(fake_sense(t))
+        cmds.append(brain.on_shares(shares[t]))
+    return cmds
+
+
+@pytest.mark.unit
+def test_a_merge_stands_the_robot_still_for_merge_cost_ticks():
+    """Each merge (ticks 10, 16, 22, 28 on the schedule) holds the robot for 3 ticks from
+    its own on: those cmds say `still` at the robot's heading, the others drive; no cost,
+    no still tick."""
+    shares = peer_shares(30)
+    brain = RobotBrain(0, COST.replace(merge_cost_ticks=3))
+    cmds = drive(brain, shares, range(30))
+    still = [c.t for c in cmds if c.still]
+    assert still == [10, 11, 12, 16, 17, 18, 22, 23, 24, 28, 29]
+    assert brain.counters.stood_still == 11 and brain.still_ticks == 1
+    assert all(c.heading == 0.0 for c in cmds if c.still)  # fake_sense's heading
+    assert brain.counters.as_dict()["stood_still"] == 11
+    free = RobotBrain(0, COST)
+    assert not any(c.still for c in drive(free, shares, range(30)))
+    assert free.counters.integrations == brain.counters.integrations == 4
+
+
+@pytest.mark.unit
+def test_received_bytes_stand_the_robot_still_at_the_radio_bit_rate():
+    """At merge_cost_kbit_s a share of B bytes holds the robot ceil(8 B / (rate dt)) more
+    ticks, from the tick it arrives."""
+    shares = peer_shares(30, every=False)
+    rate = 40.0  # [kbit/s]: 500 bytes per 0.1 s tick
+    brain = RobotBrain(0, COST.replace(merge_cost_kbit_s=rate))
+    cmds = drive(brain, shares, range(30))
+    want, left = [], 0
+    for t in range(30):
+        left += sum(math.ceil(len(sh.tiles) * 8 / (rate * 1000 * COST.dt)) for sh in shares[t])
+        if left:
+            want.append(t)
+            left -= 1
+    assert len(shares[10][0].tiles) > 1000  # the first share holds the robot several ticks
+    assert [c.t for c in cmds if c.still] == want and want[0] == 10
+    assert brain.counters.stood_still == len(want) < 30
+
+
+@pytest.mark.unit
+def test_checkpoint_restore_mid_stand_still_continues_bit_for_bit():
+    shares = peer_shares(40)
+    s = COST.replace(merge_cost_ticks=4)
+    whole = RobotBrain(0, s)
+    first = drive(whole, shares, range(40))
+    cut = RobotBrain(0, s)
+    head = drive(cut, shares, range(12))  # merged at 10: standing still until 13
+    assert head[-1].still and cut.still_ticks == 2
+    resumed = RobotBrain.restore(cut.checkpoint())
+    assert resumed.still_ticks == 2
+    assert head + drive(resumed, shares, range(12, 40)) == first
+    assert state_digest(resumed) == state_digest(whole)
+    assert resumed.counters.stood_still == whole.counters.stood_still > 0
 
 
 # -- determinism -------------------------------------------------------------------------------

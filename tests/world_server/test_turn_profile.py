@@ -1,4 +1,4 @@
-"""The world's side of a turn (`turn_profile`, world_server/sim.py)."""
+"""The world's side of a cmd: a turn (`turn_profile`) or standing still (world_server/sim.py)."""
 
 from __future__ import annotations
 
@@ -36,3 +36,16 @@ def test_arc_turn_profile_spreads_the_turn_over_the_iteration():
     assert wrap_angle(chord_jump - start.theta) == pytest.approx(0.8, abs=1e-6)
     assert wrap_angle(chord_arc - start.theta) == pytest.approx(0.4, abs=1e-3)
     assert math.hypot(jump.x - start.x, jump.y - start.y) == pytest.approx(step, rel=1e-6)
+
+
+def test_a_still_cmd_leaves_the_robot_where_it_is():
+    """`Cmd.still` (a merge's cost): no move and no turn, whatever the heading says."""
+    sim = WorldSim(S.replace(robots=2), load_world("empty"))
+    before = [sim.true_pose(k) for k in (0, 1)]
+    own = [sim.robots[k].odometry.estimate.theta for k in (0, 1)]
+    sim.step({0: Cmd(t=0, robot=0, heading=own[0] + 0.5, still=True),
+              1: Cmd(t=0, robot=1, heading=own[1])})
+    assert sim.true_pose(0) == before[0]
+    moved = sim.true_pose(1)
+    assert math.hypot(moved.x - before[1].x, moved.y - before[1].y) == pytest.approx(
+        S.speed * S.dt, rel=1e-6)
