@@ -103,8 +103,8 @@ class Settings:
     mapped_threshold: float = _s(0.5, "", "explored_measure=mapped: a sector counts once "
                                  "this share of its true free cells is known in the map")
     merge_cost_ticks: int = _s(0, "ticks", "the time a merge costs: ticks the robot stands "
-                               "still per peer map it integrates (0: none, the paper's "
-                               "simulation; the paper explains Table 9's decay by it)")
+                               "still per peer map it integrates (0: none; the paper puts "
+                               "Table 9's decay down to the time integrations take)")
     merge_cost_kbit_s: float = _s(0.0, "kbit/s", "the time receiving costs: the robot stands "
                                   "still while the shares it received arrive at this radio "
                                   "bit rate, rounded up to whole ticks (0: off)")

@@ -394,6 +394,10 @@ def table(summary: dict[str, Any]) -> str:
     team = summary["team"]
     se = team["exploration_time"]
     lines.append("")
+    still = {k: r.get("stood_still", 0) for k, r in summary["robots"].items()}
+    if any(still.values()):  # merges cost time (`merge_cost_*`)
+        lines.append("stood still for merges: " + ", ".join(
+            f"robot {k} {n} ticks" for k, n in still.items()))
     for k, f in summary.get("faults", {}).get("robots", {}).items():
         def pc(v: float | None) -> str:
             return "-" if v is None else f"{100 * v:.0f}%"

@@ -142,7 +142,9 @@ def test_reflex_is_quiet_beyond_its_distance_outside_its_cone_and_when_off():
     ("read_point", "behind"), ("steering", "smooth"), ("turn_profile", "curve"),
     ("choice", "max"), ("read_margin", -0.1), ("reflex_distance", -1.0),
     ("reflex_cone", 0.0), ("reflex_cone", 120.0), ("reflex_rate", -5.0),
-    ("read_margin", math.nan),
+    ("read_margin", math.nan), ("explored_measure", "seen"), ("mapped_threshold", 0.0),
+    ("mapped_threshold", 1.5), ("merge_cost_ticks", -1), ("merge_cost_kbit_s", -2.0),
+    ("merge_cost_kbit_s", math.inf),
 ])
 def test_bad_readings_are_refused_naming_the_setting(name, value):
     with pytest.raises(SettingsError, match=f"setting '{name}'"):
@@ -154,6 +156,10 @@ def test_readings_are_set_from_the_command_line():
                           "turn_profile=arc", "reflex_distance=1.0", "choice=argmax"])
     assert (s.read_point, s.read_margin, s.steering, s.turn_profile, s.reflex_distance,
             s.choice) == ("margin", 0.6, "rate", "arc", 1.0, "argmax")
+    s = S.with_overrides(["explored_measure=mapped", "mapped_threshold=0.25",
+                          "merge_cost_ticks=5", "merge_cost_kbit_s=250"])
+    assert (s.explored_measure, s.mapped_threshold, s.merge_cost_ticks,
+            s.merge_cost_kbit_s) == ("mapped", 0.25, 5, 250.0)
 
 
 # -- the defaults are the printed equations ---------------------------------------------
@@ -161,6 +167,7 @@ def test_readings_are_set_from_the_command_line():
 def test_defaults_give_the_printed_readings():
     assert (S.read_point, S.steering, S.turn_profile, S.reflex_distance, S.choice) == \
         ("hit", "jump", "jump", 0.0, "draw")
+    assert (S.explored_measure, S.merge_cost_ticks, S.merge_cost_kbit_s) == ("visited", 0, 0.0)
     ranges = wall_ahead(3.0)
     assert read_ranges(ranges, S) is ranges
     assert reflex(wall_ahead(0.3), ANGLES, S) is None
