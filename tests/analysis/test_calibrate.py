@@ -72,6 +72,18 @@ def test_radius_decay_needs_an_early_peak_and_a_significant_fall():
     assert flat is False
 
 
+def test_radius_decay_reads_the_explored_measure_of_the_rows():
+    """Rows compared as mapped sectors (`explored_measure=mapped`) decay or not by their
+    `explored_mapped` column."""
+    visited = _radius_rows({16.0: [0.6, 0.61, 0.62], 40.0: [0.7, 0.71, 0.72]})
+    mapped = {16.0: [0.97, 0.98, 0.99], 40.0: [0.8, 0.82, 0.79]}
+    rows = [{**r, "robots": 0, "explored_measure": "mapped",
+             "robot_mean_explored_mapped": mapped[r["radius"]][i % 3]}
+            for i, r in enumerate(visited)]
+    assert cb.radius_decay(visited)[0] is False
+    assert cb.radius_decay(rows)[0] is True
+
+
 def _score(gap: float, se: float, **claims: bool) -> cb.Score:
     c = dict.fromkeys(cb.CLAIMS, True) | {k.replace("_", " "): v for k, v in claims.items()}
     return cb.Score(gap, se, {t: (gap, se) for t in cb.TABLES}, c, 100)
@@ -157,3 +169,29 @@ def test_cli_refuses_bad_readings_and_set(tmp_path):
     r = CliRunner().invoke(cli, ["experiment", "strategy", "--readings", "dt=0.2",
                                  "--out", str(tmp_path)])
     assert r.exit_code == 2 and "calibrate" in r.output
+
+
+def test_the_suite_runner_shares_one_run_cache_across_readings(tmp_path, monkeypatch):
+    """Every reading's suite directories keep their runs in OUT/runs, so a reading that
+    changes only what the tables read (`explored_measure`) reruns nothing."""
+    import types
+
+    from swarm.analysis.experiment import suite as suite_mod
+    from swarm.analysis.experiment.table import write_csv
+
+    seen: list[Path] = []
+
+    def fake(suite, *, out, **_):
+        seen.append(out)
+        assert (out / "runs").is_symlink() and (out / "runs").resolve() == \
+            (tmp_path / "runs").resolve()
+        write_csv([], out / "trials.csv")
+        return types.SimpleNamespace(failed=[], stats={suite: {}})
+
+    monkeypatch.setattr(suite_mod, "run_experiment", fake)
+    run = cal._suite_runner(20, 1, False, lambda _: None)
+    for r in (cal.BASELINE, cal.reading_of(["explored_measure=mapped"])):
+        stats, rows = run(r, 1, tmp_path / r.slug)
+        assert set(stats) == set(cal.SUITES) and rows == []
+    assert len(seen) == 2 * len(cal.SUITES)
+    run(cal.BASELINE, 2, tmp_path / cal.BASELINE.slug)  # again: the links are kept

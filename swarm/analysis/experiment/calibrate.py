@@ -31,6 +31,7 @@ SINGLE_CHOICES: tuple[tuple[str, ...], ...] = (
     ("steering=rate", "turn_profile=arc"),
     ("reflex_distance=1.0",),
     ("choice=argmax",),
+    ("explored_measure=mapped",),  # the same runs as today's, read as mapped sectors
 )
 
 
@@ -197,15 +198,23 @@ def calibrate(*, out: Path, trials: int = 4, screen_trials: int = 2, iterations:
 
 def _suite_runner(iterations: int, jobs: int, progress: bool,
                   echo: Callable[[str], None]) -> RunSuites:
-    """Each reading's Table suites as real runs, in OUT/<reading>/<suite>/ (reused when
-    already there: a reading run again with more trials only runs the new ones)."""
+    """Each reading's Table suites as real runs, in OUT/<reading>/<suite>/, whose `runs`
+    all link to OUT/runs: a run is reused wherever it was made, so a reading run again with
+    more trials only runs the new ones, and readings that differ only in what the tables
+    read (`explored_measure`) share every run."""
     from swarm.analysis.experiment.suite import run_experiment
     from swarm.analysis.experiment.table import read_csv
 
     def run(r: Reading, trials: int, where: Path) -> tuple[dict[str, Any], list[dict[str, Any]]]:
         stats: dict[str, Any] = {}
         rows: list[dict[str, Any]] = []
+        cache = where.parent / "runs"
+        cache.mkdir(parents=True, exist_ok=True)
         for suite in SUITES:
+            link = where / suite / "runs"
+            if not link.exists() and not link.is_symlink():
+                link.parent.mkdir(parents=True, exist_ok=True)
+                link.symlink_to(cache.resolve(), target_is_directory=True)
             res = run_experiment(suite, scale=Scale(trials=trials, iterations=iterations),
                                  overrides=list(r.sets), out=where / suite, jobs=jobs,
                                  progress=progress, echo=echo)

@@ -15,7 +15,7 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Any
 
-from swarm.analysis.experiment.stats import welch
+from swarm.analysis.experiment.stats import as_measured, welch
 from swarm.analysis.report.claims import (
     ALPHA,
     PER_ROBOT_TABLES,
@@ -108,7 +108,7 @@ def radius_decay(rows: Sequence[dict[str, Any]]) -> tuple[bool | None, str]:
     """Table 9's shape: the best radius is at most 24 m and the largest radius explores
     less than the best, one-sided Welch p < ALPHA over the trials' robot means."""
     by: dict[float, list[float]] = {}
-    for r in rows:
+    for r in map(as_measured, rows):  # the explored measure the tables read
         if r["suite"] == "radius" and r["status"] == "ok":
             by.setdefault(float(r["radius"]), []).append(float(r["robot_mean_explored"]))
     if len(by) < 2:
