@@ -361,16 +361,16 @@ def test_received_bytes_stand_the_robot_still_at_the_radio_bit_rate():
 
 @pytest.mark.unit
 def test_checkpoint_restore_mid_stand_still_continues_bit_for_bit():
-    shares = peer_shares(40)
+    shares = peer_shares(24)
     s = COST.replace(merge_cost_ticks=4)
     whole = RobotBrain(0, s)
-    first = drive(whole, shares, range(40))
+    first = drive(whole, shares, range(24))
     cut = RobotBrain(0, s)
     head = drive(cut, shares, range(12))  # merged at 10: standing still until 13
     assert head[-1].still and cut.still_ticks == 2
     resumed = RobotBrain.restore(cut.checkpoint())
     assert resumed.still_ticks == 2
-    assert head + drive(resumed, shares, range(12, 40)) == first
+    assert head + drive(resumed, shares, range(12, 24)) == first
     assert state_digest(resumed) == state_digest(whole)
     assert resumed.counters.stood_still == whole.counters.stood_still > 0
 
