@@ -100,21 +100,34 @@ class RobotBrain:
             return out
         # the whole map's size (for `full_map_bytes`) is the same for every peer this tick
         full_size = functools.cache(lambda: share_codec.full_map_bytes(self.map, self.s))
+        links: dict[int, share_codec.PeerLink] = {}
+        bearings: dict[int, float] = {}
         for j in sorted(sense.share_to):
             n = sense.neighbour(j)
             if n is None or n.robot == self.id or n.range > self.s.radius:
                 self.counters.reject("plan")
                 continue
-            link = self.links.setdefault(n.robot, share_codec.PeerLink())
-            want_full = link.want_full
-            enc = share_codec.encode_share(self.map, link, self.s, full_size)
-            out.append(Share(t=sense.t, sender=self.id, to=n.robot, pose=sense.pose,
-                             bearing=n.bearing, map_time=self.map.time, tiles=enc.blob,
+            links[n.robot] = self.links.setdefault(n.robot, share_codec.PeerLink())
+            bearings[n.robot] = n.bearing
+        want_full = {j: link.want_full for j, link in links.items()}
+        if self.s.exchange == "radio" and links:
+            # one broadcast to every peer due: the radio carries its bytes once
+            encoded = share_codec.encode_broadcast(self.map, links, self.s, full_size)
+            first = next(iter(encoded.values()))
+            self.counters.bytes_sent += len(first.blob)
+            self.counters.full_map_bytes += first.full_bytes
+        else:
+            encoded = {j: share_codec.encode_share(self.map, link, self.s, full_size)
+                       for j, link in links.items()}
+            for enc in encoded.values():
+                self.counters.bytes_sent += len(enc.blob)
+                self.counters.full_map_bytes += enc.full_bytes
+        for j, enc in encoded.items():
+            out.append(Share(t=sense.t, sender=self.id, to=j, pose=sense.pose,
+                             bearing=bearings[j], map_time=self.map.time, tiles=enc.blob,
                              tile_count=enc.tiles, full_bytes=enc.full_bytes, seq=enc.seq,
-                             base=enc.base, want_full=want_full))
+                             base=enc.base, want_full=want_full[j]))
             self.counters.shares_sent += 1
-            self.counters.bytes_sent += len(enc.blob)
-            self.counters.full_map_bytes += enc.full_bytes
         return out
 
     def _observe(self, sense: Sense) -> None:

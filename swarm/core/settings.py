@@ -98,6 +98,11 @@ class Settings:
     radius: float = _s(8.0, "m", "R_C: communication radius (8.00)")
     itbegin_threshold: int = _s(100, "ticks", "first iteration at which merging may start (100)")
     it_interval: int = _s(50, "ticks", "merge a pair again only after more than this (50)")
+    exchange: str = _s(
+        "radio", "",
+        "how a robot's shares of one tick go out: 'radio' (one broadcast to every peer due, "
+        "a tile several of them get alike carried once) or 'paper' (one share per peer); "
+        "each peer decodes the same tiles either way", ("radio", "paper"))
     # --- maps --------------------------------------------------------------------
     cell_size: float = _s(0.1, "m", "map cell edge")
     tile_cells: int = _s(32, "cells", "tile edge in cells (maps grow tile by tile)")

@@ -14,6 +14,13 @@ of the last exchange (`seq`); a share says which copy it is coded against (`base
 receiver whose copy is not that one drops the share and asks for a full one next time,
 so a lost share or a restart never corrupts a map silently.
 
+With the `radio` exchange (the default) a robot's shares of one tick go out as one
+broadcast (`encode_broadcast`): each peer's items are coded exactly as its own share's
+would be, and an item that several peers get alike (the same tile, kind and bytes, so the
+same result whatever copy they hold) is carried once, tagged with the peers it is for. A
+receiver takes only the items tagged with its id, so it decodes the same tiles as with
+the `paper` exchange (one share per peer) and every map comes out the same.
+
 In swarms of PACK_FROM_ROBOTS robots and more those copies are kept zstd-compressed, tile
 by tile (`_pack`): a robot holds two per peer, which in a large swarm is most of an agent's
 memory; in smaller swarms they are small and stay raw, which costs less CPU.
@@ -37,8 +44,10 @@ from swarm.core.tiles import (
     TileKey,
     changed_blocks,
     compress,
+    decode_broadcast_list,
     decode_tile_list,
     decompress_own,
+    encode_broadcast_list,
     encode_tile_list,
 )
 
@@ -151,12 +160,31 @@ class Encoded:
     full_bytes: int  # the same map sent whole, quantised and compressed
 
 
+@dataclass(frozen=True)
+class Body:
+    """One peer's share before compression: its items and the copies it is coded against."""
+
+    items: list[list]
+    base: int
+    seq: int
+    full: bool
+
+
 def encode_share(robot: RobotMap, link: PeerLink, settings: Settings,
                  full_size: Callable[[], int] | None = None) -> Encoded:
     """The delta for one peer, advancing the link as if the peer received it.
 
     `full_size` gives the whole map's size for the comparison figure (a caller sharing
     with several peers in one tick computes it once); by default it is computed here."""
+    body = encode_body(robot, link, settings)
+    blob = encode_tile_list(body.items)
+    full_bytes = len(blob) if body.full else (full_size() if full_size is not None
+                                              else full_map_bytes(robot, settings))
+    return Encoded(blob, len(body.items), body.base, body.seq, full_bytes)
+
+
+def encode_body(robot: RobotMap, link: PeerLink, settings: Settings) -> Body:
+    """The items of the delta for one peer, advancing the link as if the peer received it."""
     full = link.ref_out_seq < 0 or link.peer_wants_full
     blocks, versions = changed_blocks(robot, None if full else link.versions_out)
     body = []
@@ -185,15 +213,34 @@ def encode_share(robot: RobotMap, link: PeerLink, settings: Settings,
                 body.append([layer, tx, ty, RAW, raw])
             elif (di := diff[i]) is not None:
                 body.append([layer, tx, ty, DIFF, di.tobytes()])
-    blob = encode_tile_list(body)
-    full_bytes = len(blob) if full else (full_size() if full_size is not None
-                                         else full_map_bytes(robot, settings))
     base = -1 if full else link.ref_out_seq
     seq = link.out_seq
     link.ref_out, link.ref_out_seq, link.versions_out = new_ref, seq, versions
     link.out_seq += 1
     link.peer_wants_full = False
-    return Encoded(blob, len(body), base, seq, full_bytes)
+    return Body(body, base, seq, full)
+
+
+def encode_broadcast(robot: RobotMap, links: dict[int, PeerLink], settings: Settings,
+                     full_size: Callable[[], int]) -> dict[int, Encoded]:
+    """One share for all of `links`' peers (the `radio` exchange): each peer's items are
+    those of its own `encode_body`, and an item several peers get alike goes once.
+
+    Every peer's `Encoded` has the same blob (with its own tile count, base and seq; the
+    links advance as with `encode_share`), so a receiver decodes exactly the tiles a share
+    of its own would have carried: `decode_share` picks the items tagged with its id."""
+    records: dict[tuple, list[int]] = {}  # an item -> its recipients, in first-seen order
+    heads: dict[int, tuple[int, int, int]] = {}  # peer -> (tiles, base, seq)
+    for j in sorted(links):
+        body = encode_body(robot, links[j], settings)
+        for item in body.items:
+            records.setdefault(tuple(item), []).append(j)
+        heads[j] = (len(body.items), body.base, body.seq)
+    groups: dict[tuple[int, ...], int] = {}
+    items = [[groups.setdefault(tuple(to), len(groups)), *item] for item, to in records.items()]
+    blob = encode_broadcast_list([list(g) for g in groups], items)
+    whole = full_size()
+    return {j: Encoded(blob, n, base, seq, whole) for j, (n, base, seq) in heads.items()}
 
 
 def full_map_bytes(robot: RobotMap, settings: Settings) -> int:
@@ -281,8 +328,13 @@ def decode_share(share: Share, link: PeerLink, settings: Settings) -> Decoded:
     tc = settings.tile_cells
     packed = packs(settings)
     size = tc * tc  # every quantised layer is one byte a cell
-    body = decode_tile_list(share.tiles, settings.max_message_bytes,
-                            {layer: size for layer in QDTYPES}, kinds=(RAW, DIFF))
+    sizes = {layer: size for layer in QDTYPES}
+    if settings.exchange == "radio":
+        body = decode_broadcast_list(share.tiles, settings.max_message_bytes, sizes,
+                                     (RAW, DIFF), share.to)
+    else:
+        body = decode_tile_list(share.tiles, settings.max_message_bytes, sizes,
+                                kinds=(RAW, DIFF))
     ref = {} if base < 0 else link.ref_in
     updates: dict[TileKey, np.ndarray] = {}  # the peer's new tiles (quantised)
     qs: list[np.ndarray] = []  # the peer's quantised tiles, in body order

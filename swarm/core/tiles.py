@@ -2,9 +2,11 @@
 
 A robot's layers are tiled grids (`swarm.core.grid`). Whatever carries tiles, a share to a
 peer (`swarm.core.share`) or a map snapshot for the log (`swarm.core.snapshot`), is a zstd
-frame holding a msgpack list of `[layer, tx, ty, (kind,) cells]`. `decode_tile_list` is the
-one decoder of that list: it caps the decompressed size and checks every item's shape,
-layer, indices, kind and size, so a malformed block raises `MessageError` and nothing else.
+frame holding a msgpack list of `[layer, tx, ty, (kind,) cells]`; a broadcast share (the
+`radio` exchange) holds `[recipients, items]`, each item tagged with who it is for.
+`decode_tile_list` and `decode_broadcast_list` cap the decompressed size and check every
+item's shape, layer, indices, kind and size alike, so a malformed block raises
+`MessageError` and nothing else.
 """
 
 from __future__ import annotations
@@ -124,13 +126,55 @@ def decode_tile_list(blob: bytes, cap: int, sizes: dict[str, int],
 
     Raises MessageError naming the first item that is malformed or repeats a tile.
     """
-    raw = decompress_capped(blob, cap)
-    try:
-        body = msgpack.unpackb(raw, raw=False, strict_map_key=True)
-    except Exception as exc:  # msgpack raises several unrelated types
-        raise MessageError("msgpack", f"tiles are not msgpack: {exc}") from None
+    body = _unpack_capped(blob, cap)
     if not isinstance(body, list):
         raise MessageError("shape", "tiles must be a list")
+    return _checked_items(body, sizes, kinds)
+
+
+def encode_broadcast_list(recipients: list[list[int]], body: list[list],
+                          level: int = 3) -> bytes:
+    """One tile list for several recipients: `[recipients, items]`, each item
+    `[r, layer, tx, ty, kind, cells]` meant for the robots of `recipients[r]`."""
+    return compress(msgpack.packb([recipients, body], use_bin_type=True), level)
+
+
+def decode_broadcast_list(blob: bytes, cap: int, sizes: dict[str, int],
+                          kinds: tuple[int, ...], robot: int) -> list[list]:
+    """The items of a broadcast tile list meant for `robot`, as `[layer, tx, ty, kind,
+    cells]` and each checked as `decode_tile_list` does; the others are not looked at."""
+    top = _unpack_capped(blob, cap)
+    if not (isinstance(top, list) and len(top) == 2 and isinstance(top[0], list)
+            and isinstance(top[1], list)):
+        raise MessageError("shape", "a broadcast must be [recipients, tiles]")
+    groups, items = top
+    if len(groups) > MAX_TILES or len(items) > MAX_TILES:
+        raise MessageError("oversized", f"a broadcast exceeds {MAX_TILES} tiles")
+    mine = []
+    for r, group in enumerate(groups):
+        if not (isinstance(group, list) and all(type(j) is int for j in group)):
+            raise MessageError("value", f"recipients {r} is not a list of robot ids")
+        mine.append(robot in group)
+    body = []
+    for i, item in enumerate(items):
+        if not (isinstance(item, list) and item and type(item[0]) is int
+                and 0 <= item[0] < len(groups)):
+            raise MessageError("shape", f"tile {i} is not [recipients, layer, tx, ty, kind, "
+                               "cells]")
+        if mine[item[0]]:
+            body.append(item[1:])
+    return _checked_items(body, sizes, kinds)
+
+
+def _unpack_capped(blob: bytes, cap: int) -> object:
+    raw = decompress_capped(blob, cap)
+    try:
+        return msgpack.unpackb(raw, raw=False, strict_map_key=True)
+    except Exception as exc:  # msgpack raises several unrelated types
+        raise MessageError("msgpack", f"tiles are not msgpack: {exc}") from None
+
+
+def _checked_items(body: list, sizes: dict[str, int], kinds: tuple[int, ...]) -> list[list]:
     if len(body) > MAX_TILES:
         raise MessageError("oversized", f"{len(body)} tiles exceed {MAX_TILES}")
     width = 5 if kinds else 4

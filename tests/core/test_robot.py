@@ -165,6 +165,24 @@ def test_shares_follow_algorithm_1(recorded):
     assert sent >= 2
 
 
+@pytest.mark.sim
+def test_the_radio_exchange_gives_the_paper_exchange_run_for_fewer_bytes():
+    """One broadcast per tick instead of one share per peer: every robot decodes the same
+    tiles, so the run is the same bit for bit; only the bytes sent shrink."""
+    from world_server.inprocess import InProcessRun
+
+    s = SETTINGS.replace(robots=4, iterations=36, itbegin_threshold=5, it_interval=12)
+    runs = {ex: InProcessRun.create(s.replace(exchange=ex)).run() for ex in ("paper", "radio")}
+    paper, radio = runs["paper"], runs["radio"]
+    assert trajectory(paper) == trajectory(radio)
+    for k in paper.brains:
+        assert state_digest(paper.brains[k]) == state_digest(radio.brains[k])
+        a, b = paper.brains[k].counters, radio.brains[k].counters
+        assert (a.integrations, a.shares_sent) == (b.integrations, b.shares_sent) != (0, 0)
+    sent = {ex: sum(b.counters.bytes_sent for b in r.brains.values()) for ex, r in runs.items()}
+    assert sent["radio"] < 0.6 * sent["paper"]
+
+
 # -- checkpoints -------------------------------------------------------------------------------
 
 @pytest.fixture(scope="module")

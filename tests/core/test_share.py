@@ -10,9 +10,12 @@ from swarm.core.errors import MessageError
 from swarm.core.geometry import Pose2D
 from swarm.core.maps import beam_angles
 from swarm.core.messages import Share
-from tests.core.sample_maps import TC, S, busy_map, pack
+from tests.core.sample_maps import TC, busy_map, pack
+from tests.core.sample_maps import S as DEFAULTS
 
 pytestmark = pytest.mark.unit
+
+S = DEFAULTS.replace(exchange="paper")  # one share per peer (the radio's: test_broadcast)
 
 
 def as_share(enc: share.Encoded, map_time: int) -> Share:

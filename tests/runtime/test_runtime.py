@@ -10,8 +10,10 @@ import subprocess
 import time
 from pathlib import Path
 
+import msgpack
 import numpy as np
 import pytest
+import zstandard
 from mcap.reader import make_reader
 
 from swarm.core.messages import MapSnapshot, Share, Truth
@@ -35,8 +37,12 @@ def truth_by_tick(log) -> dict[int, Truth]:
                              log.iter_raw(topics=["/zenoh/world/truth"]))}
 
 
-def test_processes_are_separate_and_share_only_in_range(swarm_run):
-    out, summary = swarm_run(*BASE)
+@pytest.mark.parametrize("exchange", ["radio", "paper"])
+def test_processes_are_separate_and_share_only_in_range(swarm_run, exchange):
+    """Shares go robot to robot on `robot/<k>/share/<j>` only within the radius; with the
+    radio exchange a tick's broadcast is the same bytes on each of those keys, names only
+    robots in range, and is counted once in the bytes sent."""
+    out, summary = swarm_run(*BASE, *(() if exchange == "radio" else ("--set", "exchange=paper")))
     procs = json.loads((out / "processes.json").read_text())
     pids = procs["children"]
     assert set(pids) >= {"router", "recorder", "world", "robot-0", "robot-1", "robot-2"}
@@ -46,6 +52,7 @@ def test_processes_are_separate_and_share_only_in_range(swarm_run):
     truth = truth_by_tick(log)
     radius = summary["config"]["radius"]
     shares = 0
+    blobs: dict[tuple[int, int], list[bytes]] = {}  # (sender, tick) -> its shares' tiles
     for topic, _ns, payload in log.iter_raw():
         if "/share/" not in topic:
             continue
@@ -55,8 +62,21 @@ def test_processes_are_separate_and_share_only_in_range(swarm_run):
         pos = {r.robot: (r.x, r.y) for r in truth[share.t].robots}
         assert math.dist(pos[share.sender], pos[share.to]) <= radius + 1e-9
         assert share.t >= summary["config"]["itbegin_threshold"]
+        blobs.setdefault((share.sender, share.t), []).append(share.tiles)
+        if exchange == "radio":
+            groups, _ = msgpack.unpackb(zstandard.ZstdDecompressor().decompress(share.tiles))
+            for j in {j for g in groups for j in g}:
+                assert j != share.sender
+                assert math.dist(pos[share.sender], pos[j]) <= radius + 1e-9
     assert shares > 0, "robots starting together must have shared"
     assert sum(r["integrations"] for r in summary["robots"].values()) == shares
+    sent = sum(r["bytes_sent"] for r in summary["robots"].values())
+    if exchange == "radio":
+        assert all(len(set(b)) == 1 for b in blobs.values()), "one broadcast a sender and tick"
+        assert sent == sum(len(b[0]) for b in blobs.values())
+        assert shares > len(blobs), "some broadcast went to two peers"
+    else:
+        assert sent == sum(len(t) for b in blobs.values() for t in b)
 
 
 def test_radius_zero_means_no_integrations(swarm_run):

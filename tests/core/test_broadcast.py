@@ -1,0 +1,108 @@
+"""The `radio` exchange: one broadcast per tick for every peer due (swarm/core/share.py)."""
+
+from __future__ import annotations
+
+import msgpack
+import numpy as np
+import pytest
+
+from swarm.core import share
+from swarm.core.errors import MessageError
+from swarm.core.geometry import Pose2D
+from swarm.core.maps import beam_angles
+from swarm.core.messages import Share
+from swarm.core.tiles import compress, decode_broadcast_list
+from tests.core.sample_maps import CAP, S, busy_map
+
+pytestmark = pytest.mark.unit
+
+PAPER, RADIO = S.replace(exchange="paper"), S.replace(exchange="radio")
+SIZES = {layer: S.tile_cells ** 2 for layer in share.QDTYPES}
+
+
+def wire(enc: share.Encoded, to: int, map_time: int) -> Share:
+    return Share(t=map_time, sender=1, to=to, pose=(0.0, 0.0, 0.0), bearing=0.0,
+                 map_time=map_time, tiles=enc.blob, tile_count=enc.tiles,
+                 full_bytes=enc.full_bytes, seq=enc.seq, base=enc.base, want_full=False)
+
+
+def received(enc: share.Encoded, to: int, link: share.PeerLink, map_time: int,
+             settings) -> tuple:
+    """What peer `to` holds after decoding and merging a share: its tiles, copy, merge."""
+    dec = share.decode_share(wire(enc, to, map_time), link, settings)
+    dec.commit(link)
+    merged = share.take_unmerged(link, map_time, settings)
+    return ({k: q.tobytes() for k, q in dec.quantised.items()},
+            {k: (share._unpack(b, k[0], S.tile_cells, False).tobytes(), t)
+             for k, (b, t) in link.ref_in.items()},
+            [(t[:3], t[3].tobytes()) for t in merged], link.ref_in_seq)
+
+
+def test_each_peer_decodes_what_its_own_share_would_carry():
+    """Peers with different histories (a first share, one coded against the last round,
+    one against an older round) take from one broadcast exactly what the paper's
+    one-share-per-peer exchange gives them, and the sender's links end up the same."""
+    m = busy_map(3)
+    angles = beam_angles(S)
+    peers = (2, 3, 4)
+    out = {ex: {j: share.PeerLink() for j in peers} for ex in ("paper", "radio")}
+    into = {ex: {j: share.PeerLink() for j in peers} for ex in ("paper", "radio")}
+    rounds = [(3, 4), (3,), (2, 3, 4), (2, 3, 4)]
+    for step, due in enumerate(rounds):
+        paper = {j: share.encode_share(m, out["paper"][j], PAPER) for j in due}
+        radio = share.encode_broadcast(m, {j: out["radio"][j] for j in due}, RADIO,
+                                       lambda: share.full_map_bytes(m, RADIO))
+        assert len({enc.blob for enc in radio.values()}) == 1, "one blob for every peer"
+        for j in due:
+            assert (radio[j].tiles, radio[j].base, radio[j].seq) == \
+                (paper[j].tiles, paper[j].base, paper[j].seq)
+            got = received(radio[j], j, into["radio"][j], m.time, RADIO)
+            want = received(paper[j], j, into["paper"][j], m.time, PAPER)
+            assert got == want, f"round {step}, peer {j}"
+            assert out["radio"][j].ref_out == out["paper"][j].ref_out
+        if step == 3:  # every peer was synced by round 2: their items coincide
+            blob = next(iter(radio.values())).blob
+            assert len(blob) < 0.5 * sum(len(e.blob) for e in paper.values())
+        pose = Pose2D(1.0 + step, 0.5 * step, 0.3 * step)
+        m.occupancy.update_from_scan(pose, np.full(S.laser_beams, 3.0), angles)
+        m.pheromone.deposit(m.time + 1, pose, np.full(S.laser_beams, 3.0), angles)
+        m.trace.mark(pose)
+        m.time += 20
+
+
+def test_a_broadcast_carries_an_item_the_peers_get_alike_once():
+    m = busy_map(3)
+    links = {j: share.PeerLink() for j in range(2, 7)}
+    enc = share.encode_broadcast(m, links, RADIO, lambda: 0)
+    one = share.encode_share(m, share.PeerLink(), PAPER)
+    blob = enc[2].blob
+    assert len(blob) < 1.05 * len(one.blob)
+    groups, items = msgpack.unpackb(share.decompress_own(blob))
+    assert groups == [[2, 3, 4, 5, 6]] and len(items) == one.tiles
+    # a robot the broadcast is not meant for finds nothing in it
+    assert decode_broadcast_list(blob, CAP, SIZES, (share.RAW, share.DIFF), 9) == []
+    assert len(decode_broadcast_list(blob, CAP, SIZES, (share.RAW, share.DIFF), 4)) == one.tiles
+
+
+@pytest.mark.parametrize(("top", "reason"), [
+    ([[1]], "shape"),
+    ({"a": 1}, "shape"),
+    ([[[0]], [[1, "trace", 0, 0, 0, b"x"]]], "shape"),  # no such recipient group
+    ([[[0]], [["0", "trace", 0, 0, 0, b"x"]]], "shape"),
+    ([[[0, "a"]], []], "value"),
+    ([[[0]], [[0, "trace", 0, 0, 0, b"x"]]], "shape"),  # the item itself: 1 byte of cells
+    ([[[0]], [[0, "nope", 0, 0, 0, b"x" * 1024]]], "value"),
+])
+def test_a_malformed_broadcast_is_refused_with_its_reason(top, reason):
+    blob = compress(msgpack.packb(top, use_bin_type=True))
+    with pytest.raises(MessageError) as err:
+        decode_broadcast_list(blob, CAP, SIZES, (share.RAW, share.DIFF), 0)
+    assert err.value.reason == reason
+
+
+def test_an_item_for_another_robot_is_not_looked_at():
+    """Robot 0 checks only its own items: a bad one for robot 5 is not its business."""
+    good = [0, "trace", 0, 0, share.RAW, bytes(1024)]
+    blob = compress(msgpack.packb([[[0], [5]], [good, [1, "trace", 0, 0, 9, b""]]],
+                                  use_bin_type=True))
+    assert decode_broadcast_list(blob, CAP, SIZES, (share.RAW, share.DIFF), 0) == [good[1:]]
