@@ -54,6 +54,7 @@ def test_with_overrides_converts_to_each_type():
     ("noise=maybe", "noise"),
     ("strategy=random", "strategy"),
     ("fusion=sum", "fusion"),
+    ("exchange=broadcast", "exchange"),
     ("gamma=2", "gamma"),
     ("delta=1", "delta"),
     ("rho=inf", "rho"),
