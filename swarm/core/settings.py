@@ -98,6 +98,11 @@ class Settings:
     radius: float = _s(8.0, "m", "R_C: communication radius (8.00)")
     itbegin_threshold: int = _s(100, "ticks", "first iteration at which merging may start (100)")
     it_interval: int = _s(50, "ticks", "merge a pair again only after more than this (50)")
+    pheromone_share_step: int = _s(
+        1, "cells",
+        "shares carry the pheromone layer in blocks of this many cells a side, each the "
+        "mean of its known cells, read back by the receiver as that value over the block "
+        "(1: cell by cell; the deposits are Gaussians of sigma = 0.4 R_D)")
     exchange: str = _s(
         "radio", "",
         "how a robot's shares of one tick go out: 'radio' (one broadcast to every peer due, "
@@ -172,6 +177,8 @@ class Settings:
             "radius": self.radius >= 0,
             "itbegin_threshold": self.itbegin_threshold >= 0,
             "it_interval": self.it_interval >= 0,
+            "pheromone_share_step": (self.pheromone_share_step >= 1 and self.tile_cells
+                                     % self.pheromone_share_step == 0),
             "cell_size": self.cell_size > 0,
             "tile_cells": self.tile_cells >= 4,
             "l_occ": self.l_occ > 0,

@@ -195,6 +195,9 @@ def encode_body(robot: RobotMap, link: PeerLink, settings: Settings) -> Body:
     for layer, (keys, vals) in blocks.items():
         if not keys:
             continue
+        step = settings.pheromone_share_step if layer == "pheromone" else 1
+        if step > 1:
+            vals = coarse(vals, step)
         q = quantise(layer, vals, settings.l_max)  # (n, tc, tc), all tiles at once
         refs = [None if full else link.ref_out.get((layer, tx, ty)) for tx, ty in keys]
         known = [(i, r) for i, r in enumerate(refs) if r is not None]
@@ -210,9 +213,9 @@ def encode_body(robot: RobotMap, link: PeerLink, settings: Settings) -> Body:
             raw = q[i].tobytes()
             new_ref[(layer, tx, ty)] = (_pack(raw, packed), now)  # the peer's copy from now on
             if i not in diff:
-                body.append([layer, tx, ty, RAW, raw])
+                body.append([layer, tx, ty, RAW, q[i, ::step, ::step].tobytes()])
             elif (di := diff[i]) is not None:
-                body.append([layer, tx, ty, DIFF, di.tobytes()])
+                body.append([layer, tx, ty, DIFF, di[::step, ::step].tobytes()])
     base = -1 if full else link.ref_out_seq
     seq = link.out_seq
     link.ref_out, link.ref_out_seq, link.versions_out = new_ref, seq, versions
@@ -241,6 +244,29 @@ def encode_broadcast(robot: RobotMap, links: dict[int, PeerLink], settings: Sett
     blob = encode_broadcast_list([list(g) for g in groups], items)
     whole = full_size()
     return {j: Encoded(blob, n, base, seq, whole) for j, (n, base, seq) in heads.items()}
+
+
+def coarse(vals: np.ndarray, step: int) -> np.ndarray:
+    """Tiles (n, tc, tc) of tau as blocks of `step` x `step` cells, each the mean of its
+    known cells (NaN when none is known), at the tiles' full resolution; the copies both
+    sides keep are these, so a share needs only one cell a block."""
+    n, tc, _ = vals.shape
+    blocks = vals.reshape(n, tc // step, step, tc // step, step).astype(np.float64)
+    known = ~np.isnan(blocks)
+    count = known.sum(axis=(2, 4))
+    total = np.where(known, blocks, 0.0).sum(axis=(2, 4))
+    mean = np.where(count > 0, total / np.maximum(count, 1), np.nan).astype(vals.dtype)
+    return np.repeat(np.repeat(mean, step, axis=1), step, axis=2)
+
+
+def _cells(layer: str, cells: bytes, tc: int, settings: Settings) -> np.ndarray:
+    """A received item's cells as a (tc, tc) tile (pheromone blocks spread over theirs)."""
+    q = np.frombuffer(cells, dtype=QDTYPES[layer])
+    step = settings.pheromone_share_step if layer == "pheromone" else 1
+    if step == 1:
+        return q.reshape(tc, tc)
+    side = tc // step
+    return np.repeat(np.repeat(q.reshape(side, side), step, axis=0), step, axis=1)
 
 
 def full_map_bytes(robot: RobotMap, settings: Settings) -> int:
@@ -329,6 +355,7 @@ def decode_share(share: Share, link: PeerLink, settings: Settings) -> Decoded:
     packed = packs(settings)
     size = tc * tc  # every quantised layer is one byte a cell
     sizes = {layer: size for layer in QDTYPES}
+    sizes["pheromone"] = (tc // settings.pheromone_share_step) ** 2
     if settings.exchange == "radio":
         body = decode_broadcast_list(share.tiles, settings.max_message_bytes, sizes,
                                      (RAW, DIFF), share.to)
@@ -341,9 +368,8 @@ def decode_share(share: Share, link: PeerLink, settings: Settings) -> Decoded:
     keys: list[TileKey] = []
     aging: list[tuple[int, np.ndarray, int]] = []  # pheromone differences: (i, copy, since)
     for i, (layer, tx, ty, kind, cells) in enumerate(body):
-        dt = QDTYPES[layer]
         key = (layer, tx, ty)
-        q = np.frombuffer(cells, dtype=dt).reshape(tc, tc)
+        q = _cells(layer, cells, tc, settings)
         if kind == DIFF:
             prev = ref.get(key)
             if prev is None:

@@ -55,6 +55,7 @@ def test_with_overrides_converts_to_each_type():
     ("strategy=random", "strategy"),
     ("fusion=sum", "fusion"),
     ("exchange=broadcast", "exchange"),
+    ("pheromone_share_step=3", "pheromone_share_step"),
     ("gamma=2", "gamma"),
     ("delta=1", "delta"),
     ("rho=inf", "rho"),
