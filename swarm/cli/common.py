@@ -41,6 +41,26 @@ def start_check(s: Settings, world: World) -> None:
         raise SwarmError(f"--robots {s.robots}: {exc}") from None
 
 
+def strategy_form(name: str | None) -> str | None:
+    """--strategy's value, refused when it is not of a strategy name's form."""
+    from swarm.core.settings import strategy_problem
+
+    why = None if name is None else strategy_problem(name)
+    if why is not None:
+        raise click.BadParameter(why, param_hint="'--strategy'")
+    return name
+
+
+def strategy_check(name: str) -> None:
+    """Refuse, before any process starts, a strategy whose class does not load here."""
+    from swarm.core.strategy import StrategyError, load_strategy
+
+    try:
+        load_strategy(name)
+    except StrategyError as exc:
+        raise SwarmError(f"--strategy {name}: {exc}") from None
+
+
 def world_check(name: str) -> World:
     from swarm.core.world import WorldError, load_world
 

@@ -14,6 +14,8 @@ from swarm.cli.common import (
     live_options,
     merged_settings,
     start_check,
+    strategy_check,
+    strategy_form,
     world_check,
 )
 from swarm.cli.deploy import profile_check
@@ -34,8 +36,9 @@ later clause never picks one an earlier clause picked, and kill:1 picks kill:2's
 @click.option("--robots", type=click.IntRange(1, MAX_ROBOTS), default=None,
               help=f"Number of robots, each its own process (1-{MAX_ROBOTS}) [3].")
 @click.option("--iterations", type=click.IntRange(1), default=None, help="Ticks to run [1000].")
-@click.option("--strategy", type=click.Choice(["ias-ss", "uniform"]), default=None,
-              help="Steering strategy [ias-ss].")
+@click.option("--strategy", default=None, callback=lambda c, p, v: strategy_form(v),
+              help="Steering strategy: ias-ss, uniform, frontier or package.module:Class "
+                   "(importable by every agent; docs/design.md, strategies) [ias-ss].")
 @click.option("--integration/--no-integration", default=None,
               help="Merge maps of robots that meet [on].")
 @click.option("--radius", type=float, default=None, help="Communication radius R_C [m] [8].")
@@ -105,6 +108,7 @@ def run(world, robots, iterations, strategy, integration, radius, seed, out, run
                   strategy=strategy, integration=integration, radius=radius, seed=seed,
                   realtime=realtime)
     start_check(s, world_check(s.world))
+    strategy_check(s.strategy)
     rid = run_id or launcher.new_run_id(s)
     try:
         from swarm.runtime.keys import check_run_id

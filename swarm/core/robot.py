@@ -7,7 +7,8 @@ A tick has two phases (docs/design.md, the tick):
    kept by the world for every pair); the first share to a peer carries every tile, later
    ones only changed tiles.
 2. `on_shares(shares)`: integrate the shares received this tick in ascending sender id,
-   steer (IAS-SS or uniform), deposit pheromone and evaporate, and return the `Cmd`.
+   steer (the `strategy`: swarm.core.strategy), deposit pheromone and evaporate, and
+   return the `Cmd`.
    The process layer splits it as `decide(shares)` (integrate, steer: the cmd) and
    `settle()` (deposit), so that the cmd goes out before the deposit is done.
    With `merge_cost_ticks` or `merge_cost_kbit_s`, a merge costs time: the robot's next
@@ -15,9 +16,10 @@ A tick has two phases (docs/design.md, the tick):
    depositing, and draws no turn while it stands.
 
 A tick whose plan has no share for this robot either way (most ticks) may instead run as
-`steer_first(sense)` then `settle()`: steering reads only the pheromone layer and the
-scan's ranges, which mapping the scan and marking the trace do not touch, so steering
-before mapping ends in the same state, bit for bit, and the cmd leaves at once.
+`steer_first(sense)` then `settle()`: IAS-SS and uniform steering read only the pheromone
+layer and the scan's ranges, which mapping the scan and marking the trace do not touch, so
+steering before mapping ends in the same state, bit for bit, and the cmd leaves at once (a
+strategy that reads the occupancy has the scan mapped first).
 
 The process layer (`robot_agent`) only moves these messages over Zenoh.
 """
@@ -35,15 +37,16 @@ import numpy as np
 from swarm.core import share as share_codec
 from swarm.core.errors import MessageError
 from swarm.core.geometry import Pose2D, wrap_angle
-from swarm.core.ias import choose_turn, reflex, sample_pheromone, turn_of, uniform_turn
+from swarm.core.ias import reflex, turn_of
 from swarm.core.integration import IntegrationSchedule, frame_transform, merge_tiles
 from swarm.core.maps import LAYERS, RobotMap, beam_angles
 from swarm.core.messages import Cmd, MapSnapshot, Sense, Share
 from swarm.core.seeding import robot_rng
 from swarm.core.settings import Settings
 from swarm.core.snapshot import SnapshotTracker
+from swarm.core.strategy import View, checked_turn, load_strategy, reads_occupancy
 
-CHECKPOINT_VERSION = 4  # 2: int32 pheromone stamps; 3: PeerLink.fresh; 4: still_ticks
+CHECKPOINT_VERSION = 5  # 2: int32 stamps; 3: PeerLink.fresh; 4: still_ticks; 5: the strategy
 KEYFRAME_EVERY = 10  # snapshots between keyframes
 
 
@@ -60,6 +63,7 @@ class Counters:
     merges_deferred: int = 0
     stood_still: int = 0  # ticks stood still for merges (`merge_cost_*`)
     rejected: dict[str, int] = field(default_factory=dict)
+    strategy: dict[str, int] = field(default_factory=dict)  # the strategy's own `stats`
     # wall-clock split for `swarm bench` (not part of the deterministic figures)
     timing: dict[str, int] = field(default_factory=lambda: {"work_us": 0, "wait_us": 0})
 
@@ -67,8 +71,10 @@ class Counters:
         self.rejected[reason] = self.rejected.get(reason, 0) + 1
 
     def as_dict(self) -> dict[str, int]:
-        out = {k: v for k, v in self.__dict__.items() if k not in ("rejected", "timing")}
+        out = {k: v for k, v in self.__dict__.items()
+               if k not in ("rejected", "timing", "strategy")}
         out.update({f"rejected.{k}": v for k, v in sorted(self.rejected.items())})
+        out.update({f"strategy.{k}": v for k, v in sorted(self.strategy.items())})
         out.update({f"timing.{k}": v for k, v in sorted(self.timing.items())})
         return out
 
@@ -92,6 +98,7 @@ class RobotBrain:
         self.map = RobotMap(settings)
         self.rng = robot_rng(settings.seed, robot)
         self.angles = beam_angles(settings)
+        self.strategy = load_strategy(settings.strategy)  # its state is the checkpoint's too
         self.merge_schedule = IntegrationSchedule.from_settings(settings)  # when i merges
         self.snapshot_tracker = SnapshotTracker()  # what the log's map snapshots sent
         self.links: dict[int, share_codec.PeerLink] = {}  # per peer: the shares' coding state
@@ -144,7 +151,10 @@ class RobotBrain:
         if sense.share_to or sense.await_from:
             raise ValueError(f"tick {sense.t} has shares in its plan; use on_sense")
         self.sense = sense
-        self.observe_pending = True
+        if reads_occupancy(self.strategy):
+            self._observe(sense)
+        else:
+            self.observe_pending = True
         return self._steer()
 
     # -- phase 2 ---------------------------------------------------------------------
@@ -237,15 +247,15 @@ class RobotBrain:
             self.still_ticks -= 1
             self.counters.stood_still += 1
             return Cmd(t=sense.t, robot=self.id, heading=wrap_angle(pose.theta), still=True)
-        if self.s.strategy == "uniform":
-            turn = uniform_turn(self.rng, self.s)
-        else:
-            tau = sample_pheromone(self.map.pheromone, self.map.time, pose, sense.ranges, self.angles,
-                                   self.s)
-            turn = choose_turn(tau, self.rng, self.s)
+        view = View(t=sense.t, robot=self.id, maps=self.map, pose=pose, ranges=sense.ranges,
+                    beam_angles=self.angles, settings=self.s)
+        turn = checked_turn(self.strategy, view, self.rng)
+        stats = getattr(self.strategy, "stats", None)
+        if stats:
+            self.counters.strategy = {str(k): int(v) for k, v in stats.items()}
         dtheta = reflex(sense.ranges, self.angles, self.s)
         if dtheta is None:
-            dtheta = turn_of(turn.angle, self.s)
+            dtheta = turn_of(turn, self.s)
         heading = wrap_angle(pose.theta + dtheta)
         return Cmd(t=sense.t, robot=self.id, heading=heading)
 

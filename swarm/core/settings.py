@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import re
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -24,6 +25,16 @@ def _s(default: Any, unit: str, doc: str, choices: tuple[str, ...] | None = None
 
 
 MAX_ROBOTS = 256  # robots of one run: each is its own process, and its own id in the keys
+STRATEGIES = ("ias-ss", "uniform", "frontier")  # built in; beside them, package.module:Class
+_PLUGIN_FORM = re.compile(r"^[A-Za-z_]\w*(\.[A-Za-z_]\w*)*:[A-Za-z_]\w*$")
+
+
+def strategy_problem(name: str) -> str | None:
+    """Why `name` names no strategy (None: built in, or of the form package.module:Class;
+    whether such a class imports is checked where the run starts)."""
+    if name in STRATEGIES or _PLUGIN_FORM.match(name):
+        return None
+    return f"{name!r} is not one of {', '.join(STRATEGIES)} nor of the form package.module:Class"
 
 @dataclass(frozen=True)
 class Settings:
@@ -34,7 +45,9 @@ class Settings:
     robots: int = _s(3, "", "number of robots N")
     iterations: int = _s(1000, "ticks", "number of iterations (Table 1: 1000)")
     seed: int = _s(0, "", "run seed: root of the numpy SeedSequence of every process")
-    strategy: str = _s("ias-ss", "", "steering strategy", ("ias-ss", "uniform"))
+    strategy: str = _s("ias-ss", "", "steering strategy: ias-ss, uniform, frontier (nearest "
+                       "reachable frontier) or package.module:Class (docs/design.md, "
+                       "strategies)")
     integration: bool = _s(True, "", "merge maps with robots met within the radio radius")
     fusion: str = _s(
         "average",
@@ -210,6 +223,9 @@ class Settings:
                 raise SettingsError(f"setting '{name}': {value!r} is not a finite number")
             if not ok:
                 raise SettingsError(f"setting '{name}': value {value!r} is out of range")
+        why = strategy_problem(self.strategy)
+        if why is not None:
+            raise SettingsError(f"setting 'strategy': {why}")
         for f in dataclasses.fields(self):
             choices = f.metadata.get("choices")
             if choices and getattr(self, f.name) not in choices:
