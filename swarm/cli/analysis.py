@@ -66,12 +66,12 @@ def _when_list(name: str, text: str | None) -> tuple[str, ...] | None:
 
 @cli.command()
 @click.argument("suite", type=click.Choice(["strategy", "integration", "radius", "maps", "all",
-                                            "faults", "calibrate"]))
+                                            "faults", "surveillance", "calibrate"]))
 @click.option("--trials", type=click.IntRange(1), default=None,
-              help="Trials per condition (the maps suite runs one) [10; calibrate: 4 per "
-                   "reading in its final stage].")
-@click.option("--iterations", type=click.IntRange(1), default=1000, show_default=True,
-              help="Ticks per run.")
+              help="Trials per condition (the maps suite runs one) [10; surveillance: 3; "
+                   "calibrate: 4 per reading in its final stage].")
+@click.option("--iterations", type=click.IntRange(1), default=None,
+              help="Ticks per run [1000; surveillance: 5000].")
 @click.option("--jobs", type=click.IntRange(1), default=None,
               help="Runs at once (each is several processes) [the CPUs this process may use].")
 @click.option("--world", default=None, help="Use this world in every suite [the paper's].")
@@ -120,7 +120,9 @@ def experiment(suite, trials, iterations, jobs, world, overrides, out, timeout, 
     maps (Figures 5, 7, 8, 11) or all of those; or faults, beside them: how coverage
     degrades when robots die (rooms1, 5 robots, IAS-SS with integration; none, 1 or 2
     robots killed at 50 % of the run, with and without a restart at 70 %; their
-    robots drawn from each trial's seed). Every trial is a real `swarm run`; trial i of
+    robots drawn from each trial's seed); or surveillance, beside them too: SE and SI of
+    IAS-SS, uniform and frontier over a long run (rooms1, 3 robots, integration on);
+    the strategy suite runs frontier too. Every trial is a real `swarm run`; trial i of
     every condition has the seed derived from (base seed, i). Writes OUT/trials.csv,
     OUT/stats.json and PNGs; exit code 1 if a trial failed twice.
 
@@ -135,10 +137,16 @@ def experiment(suite, trials, iterations, jobs, world, overrides, out, timeout, 
       swarm experiment faults
       swarm experiment faults --kill-at 30%,50%,70% --restart-at none
       swarm experiment faults --world rooms2 --robots 3,5
+      swarm experiment surveillance
       swarm experiment calibrate --readings "dt=0.15;steering=rate,turn_profile=arc"
     """
     from swarm.analysis import experiment as exp
+    from swarm.analysis.experiment.plan import SURVEILLANCE_SCALE
 
+    if suite == "surveillance":
+        trials = trials or SURVEILLANCE_SCALE[0]
+    if iterations is None:
+        iterations = SURVEILLANCE_SCALE[1] if suite == "surveillance" else 1000
     if jobs is None:
         jobs = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else \
             (os.cpu_count() or 1)

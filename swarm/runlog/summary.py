@@ -278,6 +278,10 @@ def summarize_data(data: RunData) -> dict[str, Any]:
             "alive": bool(data.alive.get(k, False)),
             "deaths": deaths[k], "restarts": restarts[k], "map_digest": None,
         }
+        own = {name[len("strategy."):]: int(n) for name, n in st.items()
+               if name.startswith("strategy.")}
+        if own:  # what a strategy counted itself (frontier: plans, IAS-SS fallback)
+            fig["strategy"] = own
         if tm is not None and start is not None:
             layers = tm.layers()
             trace, tc = layers["trace"]

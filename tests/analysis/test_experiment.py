@@ -53,7 +53,10 @@ def test_plan_of_every_suite():
     strategy = ex.plan("strategy", SMALL, base)
     assert {(t.settings.world, t.settings.robots, t.settings.integration) for t in strategy} == \
         {("rooms2", 3, True)}
-    assert {t.settings.strategy for t in strategy} == {"ias-ss", "uniform"}
+    assert {t.settings.strategy for t in strategy} == {"ias-ss", "uniform", "frontier"}
+    watch = ex.plan("surveillance", SMALL, base)
+    assert {(t.settings.world, t.settings.robots, t.settings.strategy) for t in watch} == \
+        {("rooms1", 3, st) for st in ("ias-ss", "uniform", "frontier")}
     radius = ex.plan("radius", SMALL, base)
     assert sorted({t.settings.radius for t in radius}) == [4.0, 40.0]
     assert {t.settings.world for t in radius} == {"empty"}
@@ -147,9 +150,9 @@ def test_failed_trial_is_retried_once_then_reported_never_dropped(tmp_path):
     runs = FakeRuns(fail)
     result = ex.run_experiment("strategy", scale=ex.Scale(trials=3, iterations=20),
                                out=tmp_path, run_fn=runs, progress=False, echo=lambda _: None)
-    assert len(runs.calls) == 3 + 3 * 2  # IAS-SS once each, uniform twice each
+    assert len(runs.calls) == 3 + 3 + 3 * 2  # IAS-SS, frontier once each, uniform twice
     rows = ex.read_csv(tmp_path / "trials.csv")
-    assert len(rows) == 6, "every trial has a row"
+    assert len(rows) == 9, "every trial has a row"
     bad = [r for r in rows if r["status"] != "ok"]
     assert [(r["strategy"], r["trial"]) for r in bad] == [("uniform", 1)]
     assert bad[0]["attempts"] == 2 and "exit code 1" in bad[0]["error"]
@@ -162,16 +165,48 @@ def test_failed_trial_is_retried_once_then_reported_never_dropped(tmp_path):
     kept = sorted(p.name for p in (tmp_path / "runs").iterdir() if ".failed-" in p.name)
     assert len(kept) == 4 and bad[0]["run_dir"].endswith(".failed-2"), "failed attempts kept"
     finished = [p for p in (tmp_path / "runs").iterdir() if ".failed-" not in p.name]
-    assert len(finished) == 5 and not any((p / "checkpoints").exists() for p in finished)
+    assert len(finished) == 8 and not any((p / "checkpoints").exists() for p in finished)
 
     # resume: the finished runs are reused, only the failed one is tried again
     messages: list[str] = []
     again = ex.run_experiment("strategy", scale=ex.Scale(trials=3, iterations=20),
                               out=tmp_path, run_fn=FakeRuns(), progress=False,
                               echo=messages.append)
-    assert again.reused == 5 and again.ran == 1 and not again.failed
-    assert any("reusing 5 of 6 runs" in m for m in messages)
-    assert "5 reused" in again.report.read_text()
+    assert again.reused == 8 and again.ran == 1 and not again.failed
+    assert any("reusing 8 of 9 runs" in m for m in messages)
+    assert "8 reused" in again.report.read_text()
+
+
+@pytest.mark.unit
+def test_surveillance_report_says_where_ias_ss_wins_and_loses(tmp_path):
+    class Watch(FakeRuns):
+        """IAS-SS explores 0.4 more; frontier's SI is 10 ticks shorter, its robots fall
+        back to IAS-SS at tick 12; SE is never reached."""
+
+        def __call__(self, settings, launch):
+            code, summary = super().__call__(settings, launch)
+            summary["team"]["surveillance_interval"] = 15 - 10 * (settings.strategy == "frontier")
+            if settings.strategy == "frontier":
+                for r in summary["robots"].values():
+                    r["strategy"] = {"plans": 3, "fallback_ticks": 8, "fallback_at": 12}
+            (launch.out / "summary.json").write_text(json.dumps(summary))
+            return code, summary
+
+    result = ex.run_experiment("surveillance", scale=ex.Scale(trials=3, iterations=20),
+                               out=tmp_path, run_fn=Watch(), progress=False,
+                               echo=lambda _: None)
+    assert not result.failed and len(result.rows) == 9
+    report = result.report.read_text()
+    section = report.split("## Surveillance: SE and SI")[1]
+    against = next(line for line in section.splitlines() if line.startswith("- Against frontier"))
+    assert "IAS-SS wins on team explored fraction (union) at the end" in against
+    assert "loses on SI (p = " in against and "neither is better on SE" in against
+    against = next(line for line in section.splitlines() if line.startswith("- Against uniform"))
+    assert "loses on no figure" in against and "neither is better on SE; SI" in against
+    assert "9 of 9 frontier robots ran out of frontiers, on average at tick 12" in section
+    assert "frontier's fallback: 40 %" in section
+    assert "Not the suite's default scale (3 trials of 5000 iterations)" in report
+    assert "## Claims" not in report
 
 
 @pytest.mark.unit
@@ -220,7 +255,7 @@ def test_changed_settings_are_not_reused(tmp_path):
     runs = FakeRuns()
     ex.run_experiment("strategy", scale=scale, overrides=["delta=0.05"], out=tmp_path,
                       run_fn=runs, progress=False, echo=lambda _: None)
-    assert len(runs.calls) == 2 and all(s.delta == 0.05 for s in runs.calls)
+    assert len(runs.calls) == 3 and all(s.delta == 0.05 for s in runs.calls)
 
 
 @pytest.mark.unit
@@ -313,9 +348,9 @@ def images_exist(report: Path) -> list[str]:
 @pytest.mark.filterwarnings("ignore::RuntimeWarning")  # scipy on near-equal samples
 def test_strategy_suite(suites):
     result, _ = suites("strategy")
-    assert not result.failed and result.ran == 4
+    assert not result.failed and result.ran == 6
     rows = ex.read_csv(result.out / "trials.csv")
-    assert len(rows) == 4 and all(r["status"] == "ok" and r["iterations"] == 60 for r in rows)
+    assert len(rows) == 6 and all(r["status"] == "ok" and r["iterations"] == 60 for r in rows)
     for r in rows:
         summary = json.loads((result.out / r["run_dir"] / "summary.json").read_text())
         assert summary["config"]["seed"] == r["seed"]
@@ -348,6 +383,15 @@ def test_strategy_suite(suites):
         team, r0 = curves[st]["lines"]["team"]["mean"], curves[st]["lines"]["robot 0"]["mean"]
         assert all(t >= r - 1e-9 for t, r in zip(team, r0, strict=True)), "union >= one robot"
     assert "Not the paper's scale" in report
+    # frontier on the same seeds: its row, the comparison, what its robots counted
+    assert "| frontier | " in section and "curves_frontier.png" in links
+    assert "- Against frontier on the same 2 seeds" in section
+    assert all(r["fallback_robots"] is not None and 0 <= r["half_explored"] <= 1
+               for r in rows if r["strategy"] == "frontier")
+    for r in rows:
+        if r["strategy"] == "frontier":
+            summary = json.loads((result.out / r["run_dir"] / "summary.json").read_text())
+            assert all(rob["strategy"]["plans"] >= 1 for rob in summary["robots"].values())
 
 
 @pytest.mark.net

@@ -15,10 +15,14 @@ from pathlib import Path
 from swarm.core.settings import Settings, SettingsError
 
 SUITES = ("strategy", "integration", "radius", "maps")  # `all`: the paper's experiments
-EXTRA_SUITES = ("faults",)  # beside `all`, not in it: how the swarm degrades under faults
+# beside `all`, not in it: how the swarm degrades under faults; how the strategies keep
+# watch over a long run (SE and SI)
+EXTRA_SUITES = ("faults", "surveillance")
 
 
-STRATEGIES = ("ias-ss", "uniform")
+STRATEGIES = ("ias-ss", "uniform")  # the paper's
+COMPARED = ("ias-ss", "uniform", "frontier")  # the strategy and surveillance suites'
+SURVEILLANCE_SCALE = (3, 5000)  # the surveillance suite's default trials and iterations
 
 
 # what a suite sets itself; --set must not (use --world and --iterations for those two)
@@ -51,6 +55,7 @@ class Scale:
     kills: tuple[int, ...] = (1, 2)  # faults suite: robots killed (beside none)
     kill_at: tuple[str, ...] = ("50%",)  # faults suite: ticks or percentages of the run
     restart_at: str = "70%"  # faults suite: the kill conditions again with a restart ("": none)
+    surveillance_robots: int = 3  # surveillance suite
 
 
 @dataclass(frozen=True)
@@ -214,7 +219,10 @@ def _conditions(suite: str, scale: Scale, world: str | None) -> list[tuple[str, 
     """(condition label, settings it changes) of one suite."""
     if suite == "strategy":
         return [(st, {"world": world or "rooms2", "robots": 3, "strategy": st,
-                      "integration": True}) for st in STRATEGIES]
+                      "integration": True}) for st in COMPARED]
+    if suite == "surveillance":
+        return [(st, {"world": world or "rooms1", "robots": scale.surveillance_robots,
+                      "strategy": st, "integration": True}) for st in COMPARED]
     if suite == "integration":
         return [(f"{st}/{n}/{'yes' if on else 'no'}",
                  {"world": world or "rooms1", "robots": n, "strategy": st, "integration": on})

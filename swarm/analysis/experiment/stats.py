@@ -11,14 +11,14 @@ from typing import Any
 import numpy as np
 
 from swarm.analysis.experiment.execute import Outcome
-from swarm.analysis.experiment.plan import STRATEGIES, Trial
+from swarm.analysis.experiment.plan import COMPARED, STRATEGIES, Trial
 
 
 def _num(x: float | None) -> float | None:
     return None if x is None or not math.isfinite(x) else float(x)
 
 
-def mean_sd(values: Iterable[float]) -> dict[str, Any]:
+def mean_sd(values: Iterable[float | None]) -> dict[str, Any]:
     """n, mean and sample standard deviation (ddof 1; None below two values)."""
     v = np.asarray([x for x in values if x is not None], dtype=float)
     return {"n": int(len(v)), "mean": _num(float(v.mean())) if len(v) else None,
@@ -131,7 +131,7 @@ def analyse(rows: Sequence[dict[str, Any]]) -> dict[str, Any]:
     if "strategy" in by_suite:
         rs = by_suite["strategy"]
         t2: dict[str, Any] = {}
-        for st in STRATEGIES:
+        for st in COMPARED:
             ok = _ok(rs, strategy=st)
             robots = max((r["robots"] for r in ok), default=0)
             t2[st] = {**mean_sd(r["robot_mean_explored"] for r in ok),
@@ -140,7 +140,13 @@ def analyse(rows: Sequence[dict[str, Any]]) -> dict[str, Any]:
                       "failed": _failed(rs, strategy=st)}
         t2["test"] = welch([r["robot_mean_explored"] for r in _ok(rs, strategy="ias-ss")],
                            [r["robot_mean_explored"] for r in _ok(rs, strategy="uniform")])
-        out["strategy"] = {"table2": t2}
+        from swarm.analysis.experiment.versus import EXPLORATION, versus
+
+        out["strategy"] = {"table2": t2, "versus": versus(rs, EXPLORATION)}
+    if "surveillance" in by_suite:
+        from swarm.analysis.experiment.versus import SURVEILLANCE, versus
+
+        out["surveillance"] = versus(by_suite["surveillance"], SURVEILLANCE)
     if "integration" in by_suite:
         out["integration"] = _integration(by_suite["integration"])
     if "radius" in by_suite:
@@ -259,7 +265,7 @@ def curve_stats(trials: Sequence[Trial], outcomes: dict[str, Outcome],
     """Per strategy: mean and sd over trials of each robot's and the team's explored
     fraction at every logged tick that all trials have."""
     out: dict[str, Any] = {}
-    for st in STRATEGIES:
+    for st in COMPARED:
         lines_of_trials: list[dict[str, dict[int, float]]] = []
         robots = 0
         for t in trials:

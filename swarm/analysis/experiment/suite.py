@@ -18,7 +18,14 @@ from swarm.analysis.experiment.execute import (
     default_timeout,
     execute,
 )
-from swarm.analysis.experiment.plan import Scale, base_settings, override_key, plan, suites_of
+from swarm.analysis.experiment.plan import (
+    SURVEILLANCE_SCALE,
+    Scale,
+    base_settings,
+    override_key,
+    plan,
+    suites_of,
+)
 from swarm.analysis.experiment.stats import analyse, curve_stats
 from swarm.analysis.experiment.table import read_csv, trial_row, write_csv
 from swarm.core.settings import Settings
@@ -129,7 +136,9 @@ def run_experiment(suite: str, *, scale: Scale = Scale(), world: str | None = No
         "command": command_line(suite, scale, world, overrides, jobs, out),
         "scale": {k: (list(v) if isinstance(v, tuple) else v)
                   for k, v in scale.__dict__.items()},
-        "paper_scale": scale.trials >= 10 and scale.iterations >= 1000,
+        "paper_scale": (scale.trials >= SURVEILLANCE_SCALE[0]
+                        and scale.iterations >= SURVEILLANCE_SCALE[1]) if suite == "surveillance"
+        else scale.trials >= 10 and scale.iterations >= 1000,
         "base_seed": base.seed, "overrides": list(overrides), "world": world, "jobs": jobs,
         "zygote": "off" if spawner is None else (
             spawner.error or ("used" if spawner.zygote is not None else "not needed")),

@@ -40,12 +40,18 @@ FAULT_COLUMNS = ("faults", "kills", "kill_at", "restart_at", "killed",
                  "recovered", "lost_sectors", "dropped_at", "failed_restarts")
 
 
+# the frontier strategy's (from summary.robots.K.strategy): robots that ran out of frontiers
+# and steered by IAS-SS, the mean first tick they did, the share of robot-ticks steered so;
+# for every strategy, the robots' mean explored fraction at half the run
+STRATEGY_COLUMNS = ("fallback_robots", "fallback_at", "fallback_share", "half_explored")
+
+
 TAIL_COLUMNS = ("settings_key", "run_dir", "run_id", "overrides", "error")
 
 
 _INT = {"trial", "seed", "robots", "iterations", "attempts", "exploration_time",
         "surveillance_interval", "kills", "kill_at", "restart_at", "lost_sectors",
-        "dropped_at", "failed_restarts"}
+        "dropped_at", "failed_restarts", "fallback_robots"}
 
 
 _BOOL = {"integration", "reused"}
@@ -55,9 +61,27 @@ _TEXT = {"suite", "condition", "world", "strategy", "status", "settings_key", "r
          "run_id", "overrides", "error", "faults", "killed", "explored_measure"}
 
 
-def columns(max_robots: int, faults: bool = False) -> list[str]:
+def columns(max_robots: int, faults: bool = False, strategies: bool = False) -> list[str]:
     per_robot = [f"r{k}_{f}" for k in range(max_robots) for f in ROBOT_FIGURES]
-    return [*BASE_COLUMNS, *(FAULT_COLUMNS if faults else ()), *per_robot, *TAIL_COLUMNS]
+    return [*BASE_COLUMNS, *(FAULT_COLUMNS if faults else ()),
+            *(STRATEGY_COLUMNS if strategies else ()), *per_robot, *TAIL_COLUMNS]
+
+
+def strategy_figures(s: Settings, summary: dict[str, Any]) -> dict[str, Any]:
+    """The strategy columns of a finished trial."""
+    robots = [summary["robots"][str(k)] for k in range(s.robots)]
+    half = []
+    for k in range(s.robots):
+        curve = [f for t, f in summary.get("curves", {}).get(str(k), []) if t <= s.iterations // 2]
+        half.append(curve[-1] if curve else 0.0)
+    row: dict[str, Any] = {"half_explored": float(np.mean(half))}
+    if s.strategy == "frontier":
+        own = [r.get("strategy", {}) for r in robots]
+        at = [o["fallback_at"] for o in own if "fallback_at" in o]
+        row.update(fallback_robots=len(at), fallback_at=_mean(at),
+                   fallback_share=float(np.mean([o.get("fallback_ticks", 0) for o in own]))
+                   / s.iterations)
+    return row
 
 
 def _mean(values: Sequence[float | None]) -> float | None:
@@ -136,12 +160,15 @@ def trial_row(trial: Trial, o: Outcome, out: Path) -> dict[str, Any]:
                 row[f"r{k}_{f}"] = r.get(_SUMMARY_KEYS[f])
     if trial.suite == "faults":
         row.update(fault_figures(trial, sm))
+    if sm is not None and trial.suite in ("strategy", "surveillance"):
+        row.update(strategy_figures(s, sm))
     return row
 
 
 def write_csv(rows: Sequence[dict[str, Any]], path: Path) -> Path:
     max_robots = max((int(r["robots"]) for r in rows), default=0)
-    cols = columns(max_robots, faults=any(r["suite"] == "faults" for r in rows))
+    cols = columns(max_robots, faults=any(r["suite"] == "faults" for r in rows),
+                   strategies=any(r["suite"] in ("strategy", "surveillance") for r in rows))
     with open(path, "w", newline="") as f:
         w = csv.DictWriter(f, fieldnames=cols, extrasaction="ignore")
         w.writeheader()

@@ -12,7 +12,7 @@ import numpy as np
 ALPHA = 0.05  # significance level of every claim (the paper's)
 
 
-NAMES = {"ias-ss": "IAS-SS", "uniform": "uniform"}
+NAMES = {"ias-ss": "IAS-SS", "uniform": "uniform", "frontier": "frontier"}
 
 
 PER_ROBOT_TABLES = (("3", "uniform", "yes"), ("4", "uniform", "no"), ("6", "ias-ss", "yes"),

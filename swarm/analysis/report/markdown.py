@@ -10,6 +10,7 @@ from typing import Any
 
 import numpy as np
 
+from swarm.analysis.experiment.plan import SURVEILLANCE_SCALE
 from swarm.analysis.report.claims import (
     ALPHA,
     NAMES,
@@ -61,10 +62,13 @@ def _section_strategy(st: dict[str, Any], paper: dict[str, Any], meta: dict[str,
              "over its robots of the explored fraction at the last iteration; mean and sd over "
              "trials.", ""]
     rows = []
-    for key in ("ias-ss", "uniform"):
-        c = t2[key]
+    for key in ("ias-ss", "uniform", "frontier"):
+        c = t2.get(key)
+        if c is None or (key == "frontier" and not c["n"] and not c["failed"]):
+            continue
+        paper_row = pt["rows"].get(key, {"mean": None, "sd": None})
         rows.append([NAMES[key], f2(c["mean"]), f2(c["sd"]), str(c["n"]),
-                     f2(pt["rows"][key]["mean"]), f2(pt["rows"][key]["sd"]),
+                     f2(paper_row["mean"]), f2(paper_row["sd"]),
                      " / ".join(ms(r) for r in c["robots"]), ms(c["team"]),
                      str(c["failed"])])
     lines += _table(["strategy", "ours mean", "ours sd", "trials", "paper mean", "paper sd",
@@ -80,14 +84,19 @@ def _section_strategy(st: dict[str, Any], paper: dict[str, Any], meta: dict[str,
     pairs = [(NAMES[k], t2[k]["mean"], pt["rows"][k]["mean"]) for k in ("ias-ss", "uniform")]
     lines.append(f"The claim that IAS-SS explores more than uniform {verdict(ok)} here. "
                  + compare(pairs) + " " + _why(_lower(pairs), meta))
+    if "versus" in st:
+        from swarm.analysis.report.strategies import section_versus
+
+        lines += ["", *section_versus(st["versus"])]
     curves = st.get("curves")
     if curves:
         lines += ["", "### Figures 9 and 10: exploration against iteration", ""]
-        for fig, key in (("9", "uniform"), ("10", "ias-ss")):
-            name = f"fig{fig}_{key}.png"
-            if curves[key]["n"]:
+        for fig, key in (("9", "uniform"), ("10", "ias-ss"), ("", "frontier")):
+            name = f"fig{fig}_{key}.png" if fig else f"curves_{key}.png"
+            if key in curves and curves[key]["n"]:
                 plot_curves(curves, key, out / name)
-                lines.append(f"![Figure {fig}: {NAMES[key]}]({name})")
+                lines.append(f"![{'Figure ' + fig if fig else 'Beside them'}: {NAMES[key]}]"
+                             f"({name})")
         lines += ["", "One line per robot and the team (union of the robots' maps), mean with "
                   "a band of one standard deviation over trials."]
     return lines + [""]
@@ -232,7 +241,8 @@ def write_report(out: Path, stats: dict[str, Any], rows: Sequence[dict[str, Any]
     if not meta["paper_scale"]:
         sc = meta["scale"]
         scale = "the paper's scale" if paper_suites else "the suite's default scale"
-        lines += [f"> Not {scale} (10 trials of 1000 iterations): {sc['trials']} "
+        full = SURVEILLANCE_SCALE if meta["suite"] == "surveillance" else (10, 1000)
+        lines += [f"> Not {scale} ({full[0]} trials of {full[1]} iterations): {sc['trials']} "
                   f"trials of {sc['iterations']} iterations. Verdicts are about these numbers "
                   "only.", ""]
     if "explored_measure" in stats:
@@ -306,6 +316,10 @@ def write_report(out: Path, stats: dict[str, Any], rows: Sequence[dict[str, Any]
         from swarm.analysis.report.faults import section_faults
 
         lines += section_faults(stats["faults"], meta, out)
+    if "surveillance" in stats:
+        from swarm.analysis.report.strategies import section_surveillance
+
+        lines += section_surveillance(stats["surveillance"], meta)
     bad = [r for r in rows if r["status"] != "ok"]
     lines += ["## Failed and retried trials", ""]
     if bad:
