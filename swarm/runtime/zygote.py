@@ -347,6 +347,10 @@ def _become(req: dict[str, Any], main_module: str) -> None:
     os.environ.clear()
     os.environ.update(req["env"])
     os.chdir(req["cwd"])
+    # the request's PYTHONPATH, as a fresh interpreter would read it: a strategy plugin
+    # (`--strategy package.module:Class`) is imported by module path in the child
+    paths = [p for p in os.environ.get("PYTHONPATH", "").split(os.pathsep) if p]
+    sys.path[1:1] = [p for p in paths if p not in sys.path]
     _set_name(req.get("name") or "swarm")
     sys.argv = ["swarm", *req["args"]]
     try:

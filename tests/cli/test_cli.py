@@ -17,6 +17,8 @@ def invoke(*args: str):
 @pytest.mark.parametrize("args, needle", [
     (("run", "--robots", "0"), "--robots"),
     (("run", "--strategy", "random"), "--strategy"),
+    (("run", "--strategy", "no_such_pkg_xyz.mod:Steer"), "--strategy no_such_pkg_xyz.mod:Steer"),
+    (("run", "--set", "strategy=pkg.mod"), "strategy"),
     (("run", "--world", "nowhere"), "nowhere"),
     (("run", "--set", "rho=abc"), "rho"),
     (("run", "--set", "no_such=1"), "no_such"),
