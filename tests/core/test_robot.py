@@ -390,6 +390,20 @@ def test_same_seed_same_run_bit_for_bit(recorded):
 
 
 @pytest.mark.sim
+def test_frontier_same_seed_same_run_bit_for_bit():
+    from world_server.inprocess import InProcessRun
+
+    s = SETTINGS.replace(strategy="frontier", iterations=60)
+    run_a, run_b = (InProcessRun.create(s).run(60) for _ in range(2))
+    assert trajectory(run_a) == trajectory(run_b)
+    for k, brain in run_a.brains.items():
+        other = run_b.brains[k]
+        assert state_digest(brain) == state_digest(other) and brain.counters == other.counters
+        assert brain.counters.strategy["plans"] >= 2
+        np.testing.assert_array_equal(brain.strategy.path, other.strategy.path)
+
+
+@pytest.mark.sim
 def test_another_seed_gives_another_run(recorded):
     from world_server.inprocess import InProcessRun
 
