@@ -17,7 +17,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from swarm.analysis.experiment.plan import ExperimentError, Scale
+from swarm.analysis.experiment.plan import STRATEGIES, ExperimentError, Scale
 from swarm.core.settings import Settings, SettingsError
 
 SUITES = ("strategy", "integration", "radius")  # Tables 2, 3-8 and 9
@@ -215,7 +215,9 @@ def _suite_runner(iterations: int, jobs: int, progress: bool,
             if not link.exists() and not link.is_symlink():
                 link.parent.mkdir(parents=True, exist_ok=True)
                 link.symlink_to(cache.resolve(), target_is_directory=True)
-            res = run_experiment(suite, scale=Scale(trials=trials, iterations=iterations),
+            # the paper's two strategies: Table 2 has no frontier row to score
+            res = run_experiment(suite, scale=Scale(trials=trials, iterations=iterations,
+                                                    strategies=STRATEGIES),
                                  overrides=list(r.sets), out=where / suite, jobs=jobs,
                                  progress=progress, echo=echo)
             if res.failed:

@@ -56,6 +56,7 @@ class Scale:
     kill_at: tuple[str, ...] = ("50%",)  # faults suite: ticks or percentages of the run
     restart_at: str = "70%"  # faults suite: the kill conditions again with a restart ("": none)
     surveillance_robots: int = 3  # surveillance suite
+    strategies: tuple[str, ...] = COMPARED  # strategy and surveillance suites
 
 
 @dataclass(frozen=True)
@@ -219,10 +220,10 @@ def _conditions(suite: str, scale: Scale, world: str | None) -> list[tuple[str, 
     """(condition label, settings it changes) of one suite."""
     if suite == "strategy":
         return [(st, {"world": world or "rooms2", "robots": 3, "strategy": st,
-                      "integration": True}) for st in COMPARED]
+                      "integration": True}) for st in scale.strategies]
     if suite == "surveillance":
         return [(st, {"world": world or "rooms1", "robots": scale.surveillance_robots,
-                      "strategy": st, "integration": True}) for st in COMPARED]
+                      "strategy": st, "integration": True}) for st in scale.strategies]
     if suite == "integration":
         return [(f"{st}/{n}/{'yes' if on else 'no'}",
                  {"world": world or "rooms1", "robots": n, "strategy": st, "integration": on})
