@@ -415,6 +415,11 @@ def table(summary: dict[str, Any]) -> str:
                      + (f", recovered {pc(f['recovered'])}" if f["restarted"] else "")
                      + (f"; no survivor has sectors {f['lost_sectors']}" if f["lost_sectors"]
                         else ""))
+    fell = {k: r["strategy"]["fallback_at"] for k, r in summary["robots"].items()
+            if "fallback_at" in r.get("strategy", {})}
+    if fell:  # the frontier strategy ran out of frontiers: IAS-SS steered from then on
+        lines.append("no frontier left, IAS-SS steering since: " + ", ".join(
+            f"robot {k} at tick {t}" for k, t in fell.items()))
     if team.get("explored_fraction_survivors") is not None:
         lines.append(f"survivors explored {100 * team['explored_fraction_survivors']:.1f}%")
     lines.append(f"team explored {100 * team['explored_fraction']:.1f}% of "
