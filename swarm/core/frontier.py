@@ -141,6 +141,7 @@ class FrontierStrategy:
         self.progress = 0  # index of the path cell last nearest to the robot
         self.planned_at: int | None = None  # tick of the last plan
         self.fallback = False  # no frontier at the last plan: IAS-SS steers
+        # fallback_at, while IAS-SS steers: the tick since which no frontier was found
         self.stats: dict[str, int] = {"plans": 0, "fallback_ticks": 0}
         self.ias = IasSteering()
 
@@ -189,6 +190,8 @@ class FrontierStrategy:
                 self.stats.setdefault("fallback_at", view.t)
             self.fallback = True
             return
+        if self.fallback:  # frontiers again (a merge, or a way out found): not out for good
+            del self.stats["fallback_at"]
         self.goal, self.path, self.fallback = plan.goal, plan.path, False
 
     def _follow(self, pose: Pose2D, px: float, py: float) -> float:

@@ -106,12 +106,13 @@ def test_it_heads_for_the_goal_and_falls_back_to_ias_ss_with_no_frontier_left():
     assert got == IasSteering().choose(view, np.random.default_rng(7))
     assert st.goal is None and st.fallback
     assert st.stats == {"plans": 2, "fallback_ticks": 1, "fallback_at": 10}
-    # it looks again only every RECHECK_EVERY ticks, and the first fallback tick stays
+    # it looks again only every RECHECK_EVERY ticks; frontiers found again (a merge
+    # brought them) end the fallback, and fallback_at with it
     st.choose(view_of(corridor(), pose, 20, s), np.random.default_rng(7))
     assert st.fallback and st.stats["plans"] == 2
     st.choose(view_of(corridor(), pose, 60, s), np.random.default_rng(7))
     assert not st.fallback and st.goal is not None
-    assert st.stats == {"plans": 3, "fallback_ticks": 2, "fallback_at": 10}
+    assert st.stats == {"plans": 3, "fallback_ticks": 2}
 
 
 def sense(t: int, s: Settings) -> Sense:
