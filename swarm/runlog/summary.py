@@ -335,6 +335,7 @@ def summarize_data(data: RunData) -> dict[str, Any]:
     visits = (np.array([v for _, v in sorted(data.visits, key=lambda p: p[0])])
               if data.visits else np.zeros((0, data.world.n_sectors), dtype=bool))
     se = metrics.exploration_time(visits) if len(visits) else None
+    seen = visits.any(axis=0)
     return {
         "run_id": data.run_id,
         "seed": s.seed,
@@ -351,6 +352,11 @@ def summarize_data(data: RunData) -> dict[str, Any]:
             "exploration_time": None if se is None else int(se),
             "surveillance_interval": (int(metrics.surveillance_interval(visits))
                                       if len(visits) else None),
+            # SI over the sectors some robot reached, and how many none did: a run that
+            # leaves one sector unvisited has SI = its length, whatever it did elsewhere
+            "surveillance_interval_visited": (int(metrics.surveillance_interval(
+                visits[:, seen])) if len(visits) else None),
+            "sectors_unvisited": int((~seen).sum()) if len(visits) else None,
         },
         "rejected_messages": {"total": sum(rejected.values()), "by_reason": rejected},
         "faults": faults,

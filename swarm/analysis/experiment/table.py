@@ -43,7 +43,8 @@ FAULT_COLUMNS = ("faults", "kills", "kill_at", "restart_at", "killed",
 # the frontier strategy's (from summary.robots.K.strategy): robots that ran out of frontiers
 # and steered by IAS-SS, the mean first tick they did, the share of robot-ticks steered so;
 # for every strategy, the robots' mean explored fraction at half the run
-STRATEGY_COLUMNS = ("fallback_robots", "fallback_at", "fallback_share", "half_explored")
+STRATEGY_COLUMNS = ("fallback_robots", "fallback_at", "fallback_share", "half_explored",
+                    "si_visited", "unvisited")
 
 
 TAIL_COLUMNS = ("settings_key", "run_dir", "run_id", "overrides", "error")
@@ -51,7 +52,7 @@ TAIL_COLUMNS = ("settings_key", "run_dir", "run_id", "overrides", "error")
 
 _INT = {"trial", "seed", "robots", "iterations", "attempts", "exploration_time",
         "surveillance_interval", "kills", "kill_at", "restart_at", "lost_sectors",
-        "dropped_at", "failed_restarts", "fallback_robots"}
+        "dropped_at", "failed_restarts", "fallback_robots", "si_visited", "unvisited"}
 
 
 _BOOL = {"integration", "reused"}
@@ -74,7 +75,10 @@ def strategy_figures(s: Settings, summary: dict[str, Any]) -> dict[str, Any]:
     for k in range(s.robots):
         curve = [f for t, f in summary.get("curves", {}).get(str(k), []) if t <= s.iterations // 2]
         half.append(curve[-1] if curve else 0.0)
-    row: dict[str, Any] = {"half_explored": float(np.mean(half))}
+    team = summary.get("team", {})
+    row: dict[str, Any] = {"half_explored": float(np.mean(half)),
+                           "si_visited": team.get("surveillance_interval_visited"),
+                           "unvisited": team.get("sectors_unvisited")}
     if s.strategy == "frontier":
         own = [r.get("strategy", {}) for r in robots]
         at = [o["fallback_at"] for o in own if "fallback_at" in o]
