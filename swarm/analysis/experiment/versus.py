@@ -19,7 +19,7 @@ EXPLORATION = (
 SURVEILLANCE = (
     ("exploration_time", "SE, ticks until every sector was visited", False),
     ("surveillance_interval", "SI, the longest wait of a sector between two visits", False),
-    ("si_visited", "SI of the sectors reached, the same over those some robot visited", False),
+    ("si_visited", "SI over the sectors some robot reached", False),
     ("unvisited", "sectors never visited", False),
     ("team_explored", "team explored fraction (union) at the end", True),
 )
