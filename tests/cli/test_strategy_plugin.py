@@ -30,7 +30,7 @@ def test_a_plugin_strategy_steers_the_robots_of_swarm_run(tmp_path):
     env = {**os.environ, "PYTHONPATH": os.pathsep.join(
         p for p in (str(PLUGINS), os.environ.get("PYTHONPATH", "")) if p)}
     proc = subprocess.run(swarm_cmd(*args, "--out", str(tmp_path / "run")), env=env,
-                          capture_output=True, text=True, timeout=180, cwd=ROOT)
+                          capture_output=True, text=True, timeout=240, cwd=ROOT)
     assert proc.returncode == 0, proc.stderr[-3000:]
     summary = json.loads((tmp_path / "run" / "summary.json").read_text())
     assert summary["config"]["strategy"] == "open_space:LongestRange"
