@@ -278,6 +278,10 @@ def summarize_data(data: RunData) -> dict[str, Any]:
             "alive": bool(data.alive.get(k, False)),
             "deaths": deaths[k], "restarts": restarts[k], "map_digest": None,
         }
+        own = {name[len("strategy."):]: int(n) for name, n in st.items()
+               if name.startswith("strategy.")}
+        if own:  # what a strategy counted itself (frontier: plans, IAS-SS fallback)
+            fig["strategy"] = own
         if tm is not None and start is not None:
             layers = tm.layers()
             trace, tc = layers["trace"]
@@ -331,6 +335,7 @@ def summarize_data(data: RunData) -> dict[str, Any]:
     visits = (np.array([v for _, v in sorted(data.visits, key=lambda p: p[0])])
               if data.visits else np.zeros((0, data.world.n_sectors), dtype=bool))
     se = metrics.exploration_time(visits) if len(visits) else None
+    seen = visits.any(axis=0)
     return {
         "run_id": data.run_id,
         "seed": s.seed,
@@ -347,6 +352,11 @@ def summarize_data(data: RunData) -> dict[str, Any]:
             "exploration_time": None if se is None else int(se),
             "surveillance_interval": (int(metrics.surveillance_interval(visits))
                                       if len(visits) else None),
+            # SI over the sectors some robot reached, and how many none did: a run that
+            # leaves one sector unvisited has SI = its length, whatever it did elsewhere
+            "surveillance_interval_visited": (int(metrics.surveillance_interval(
+                visits[:, seen])) if len(visits) else None),
+            "sectors_unvisited": int((~seen).sum()) if len(visits) else None,
         },
         "rejected_messages": {"total": sum(rejected.values()), "by_reason": rejected},
         "faults": faults,
@@ -411,6 +421,11 @@ def table(summary: dict[str, Any]) -> str:
                      + (f", recovered {pc(f['recovered'])}" if f["restarted"] else "")
                      + (f"; no survivor has sectors {f['lost_sectors']}" if f["lost_sectors"]
                         else ""))
+    fell = {k: r["strategy"]["fallback_at"] for k, r in summary["robots"].items()
+            if "fallback_at" in r.get("strategy", {})}
+    if fell:  # the frontier strategy ran out of frontiers: IAS-SS steered from then on
+        lines.append("no frontier left, IAS-SS steering since: " + ", ".join(
+            f"robot {k} at tick {t}" for k, t in fell.items()))
     if team.get("explored_fraction_survivors") is not None:
         lines.append(f"survivors explored {100 * team['explored_fraction_survivors']:.1f}%")
     lines.append(f"team explored {100 * team['explored_fraction']:.1f}% of "
