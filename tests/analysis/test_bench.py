@@ -44,6 +44,20 @@ def test_targets_judge_the_right_rows():
     assert "n/a" in bench.targets_table(bench.targets([row(3)]))
 
 
+@pytest.mark.unit
+def test_cpu_ratio_of_recorded_figures():
+    # a 5-robot, 1000-tick bench: CPU per tick [ms] of each process, and the harness's CPU [s]
+    r = bench.cpu_ratio(5, agent_ms=1.76, world_ms=1.81, recorder_ms=3.77, router_ms=0.14,
+                        harness_cpu_s=5.2, harness_ticks=1000)
+    assert r["system_cpu_ms_per_tick"] == pytest.approx(5 * 1.76 + 1.81 + 3.77 + 0.14)
+    assert r["harness_cpu_ms_per_tick"] == pytest.approx(5.2)
+    assert r["cpu_ratio"] == pytest.approx(14.52 / 5.2)
+    assert r["cpu_ratio_no_recorder"] == pytest.approx((14.52 - 3.77) / 5.2)
+    missing = bench.cpu_ratio(5, 1.76, 1.81, None, 0.14, 5.2, 1000)
+    assert missing["cpu_ratio"] is None and missing["harness_cpu_ms_per_tick"] == 5.2
+    assert bench.cpu_ratio(5, 1.76, 1.81, 3.77, 0.14, None, 0)["cpu_ratio"] is None
+
+
 @pytest.mark.net
 @pytest.mark.timeout(60)
 def test_system_run_measures_a_real_run(tmp_path, capsys):
@@ -57,6 +71,12 @@ def test_system_run_measures_a_real_run(tmp_path, capsys):
     assert r["ticks_per_s"] > 0 and r["s_per_1000_ticks"] > 0
     assert 20 < r["agent_peak_rss_mb"] < 2000 and r["world_peak_rss_mb"] > 20
     assert r["agent_cpu_ms_per_tick"] > 0 and r["cores_busy"] > 0
+    # the harness ran the same settings: the same shares, and a ratio of the two runs' CPU
+    h = r["harness"]
+    assert h["ticks"] == 100 and h["cpu_s"] > 0 and h["bytes_sent"] == r["bytes_sent"]
+    assert r["cpu_ratio"] == pytest.approx(r["system_cpu_ms_per_tick"]
+                                           / r["harness_cpu_ms_per_tick"])
+    assert r["cpu_ratio"] > 1
     # the time split is a number when the processes report it, else None ("n/a")
     for key in ("world_step_ms_per_tick", "world_wait_ms_per_tick", "agent_work_ms_per_tick",
                 "agent_wait_ms_per_tick"):

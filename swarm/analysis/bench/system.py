@@ -2,6 +2,10 @@
 ticks, ticks per second, share bytes against full-map bytes, and each process's peak RSS and
 CPU read from /proc while it runs, beside the targets.
 
+Beside each run the in-process harness (`world_server.inprocess`: the same brains, world and
+messages, no Zenoh, no log) runs the same settings in this process: the method's own CPU per
+tick, against which `cpu_ratio` sets the whole system's.
+
 The world's and agents' timing counters give the time split when the processes report them
 (world `end` event: `step_us`, `wait_us`; agent status: `timing.work_us`, `timing.wait_us`).
 """
@@ -209,6 +213,52 @@ def _mean(values: list[float | None]) -> float | None:
     return sum(vals) / len(vals) if vals and len(vals) == len(values) else None
 
 
+def bench_settings(robots: int, iterations: int, seed: int = 0) -> Settings:
+    """The settings of one bench run, system and harness alike."""
+    return Settings(robots=robots, iterations=iterations, seed=seed)
+
+
+def harness_run(s: Settings, *, progress: bool = False) -> dict[str, Any]:
+    """The in-process harness on `s`, in this process: CPU and wall time of its tick loop."""
+    from tqdm import tqdm
+
+    from world_server.inprocess import InProcessRun
+
+    run = InProcessRun.create(s)
+    bar = tqdm(total=s.iterations, unit="tick", disable=not progress, file=sys.stderr,
+               dynamic_ncols=True, leave=False, desc=f"harness {s.robots} robots")
+    c0, w0 = time.process_time(), time.perf_counter()
+    for t in range(s.iterations):
+        run.tick()
+        if t % 50 == 49:
+            bar.update(50)
+    cpu_s, wall_s = time.process_time() - c0, time.perf_counter() - w0
+    bar.close()
+    return {"ticks": s.iterations, "cpu_s": cpu_s, "wall_s": wall_s,
+            "cpu_ms_per_tick": 1e3 * cpu_s / s.iterations if s.iterations else None,
+            "ticks_per_s": s.iterations / wall_s if wall_s else None,
+            "bytes_sent": sum(b.counters.bytes_sent for b in run.brains.values())}
+
+
+def cpu_ratio(robots: int, agent_ms: float | None, world_ms: float | None,
+              recorder_ms: float | None, router_ms: float | None,
+              harness_cpu_s: float | None, harness_ticks: int) -> dict[str, float | None]:
+    """The system's CPU per tick (every agent, the world, the recorder, the router) over the
+    harness's (its process's CPU over its tick loop) [ms]; None where a figure is missing."""
+    harness = 1e3 * harness_cpu_s / harness_ticks if harness_cpu_s and harness_ticks else None
+    out: dict[str, float | None] = {"system_cpu_ms_per_tick": None,
+                                    "harness_cpu_ms_per_tick": harness, "cpu_ratio": None,
+                                    "cpu_ratio_no_recorder": None}
+    if agent_ms is None or world_ms is None or recorder_ms is None or router_ms is None:
+        return out
+    system = robots * agent_ms + world_ms + recorder_ms + router_ms
+    out["system_cpu_ms_per_tick"] = system
+    if harness:
+        out["cpu_ratio"] = system / harness
+        out["cpu_ratio_no_recorder"] = (system - recorder_ms) / harness
+    return out
+
+
 def system_run(robots: int, iterations: int, out: Path, *, seed: int = 0,
                timeout: float | None = None, zenoh_config: str | None = None
                ) -> dict[str, Any]:
@@ -218,7 +268,7 @@ def system_run(robots: int, iterations: int, out: Path, *, seed: int = 0,
     from swarm.runtime import launcher
     from swarm.runtime.transport.config import free_tcp_endpoint
 
-    s = Settings(robots=robots, iterations=iterations, seed=seed)
+    s = bench_settings(robots, iterations, seed)
     rid = launcher.new_run_id(s)
     endpoint = free_tcp_endpoint()
     ready = out / "router.ready"
@@ -308,20 +358,32 @@ def system_run(robots: int, iterations: int, out: Path, *, seed: int = 0,
 
 def system_bench(robot_counts: Sequence[int], iterations: int, out_root: Path, *,
                  seed: int = 0, timeout: float | None = None, zenoh_config: str | None = None,
-                 progress: bool = True) -> list[dict[str, Any]]:
-    """`system_run` for each robot count, with a progress bar over the runs."""
+                 progress: bool = True, harness: bool = True) -> list[dict[str, Any]]:
+    """`system_run` for each robot count, then the harness on the same settings, with a
+    progress bar over the runs."""
     from tqdm import tqdm
 
     rows = []
     bar = tqdm(list(robot_counts), unit="run", disable=not progress, file=sys.stderr,
                dynamic_ncols=True)
     for n in bar:
-        bar.set_description(f"bench {n} robots x {iterations}")
-        rows.append(system_run(n, iterations, out_root / f"robots-{n}", seed=seed,
-                               timeout=timeout, zenoh_config=zenoh_config))
-        bar.set_postfix_str(f"{_fmt(rows[-1]['ticks_per_s'])} ticks/s")
-        if rows[-1]["exit_code"] == 130:  # Ctrl-C: the launcher stopped that run; stop here
+        bar.set_description(f"bench {n} robots x {iterations}: swarm run")
+        row = system_run(n, iterations, out_root / f"robots-{n}", seed=seed,
+                         timeout=timeout, zenoh_config=zenoh_config)
+        rows.append(row)
+        bar.set_postfix_str(f"{_fmt(row['ticks_per_s'])} ticks/s")
+        if row["exit_code"] == 130:  # Ctrl-C: the launcher stopped that run; stop here
             break
+        h = None
+        if harness:
+            bar.set_description(f"bench {n} robots x {iterations}: harness")
+            h = harness_run(bench_settings(n, iterations, seed), progress=progress)
+        row["harness"] = h
+        row.update(cpu_ratio(n, row["agent_cpu_ms_per_tick"], row["world_cpu_ms_per_tick"],
+                             row["recorder_cpu_ms_per_tick"], row["router_cpu_ms_per_tick"],
+                             h["cpu_s"] if h else None, h["ticks"] if h else 0))
+        bar.set_postfix_str(f"{_fmt(row['ticks_per_s'])} ticks/s, "
+                            f"cpu_ratio {_fmt(row['cpu_ratio'], '.2f')}")
     bar.close()
     return rows
 
@@ -336,6 +398,9 @@ def system_table(rows: list[dict[str, Any]]) -> str:
         "world_step_ms_per_tick", "world_wait_ms_per_tick", "agent_work_ms_per_tick",
         "agent_wait_ms_per_tick", "agent_cpu_ms_per_tick", "world_cpu_ms_per_tick",
         "recorder_cpu_ms_per_tick", "router_cpu_ms_per_tick", "cores_busy"))] for r in rows]
+    ratio = [[str(r["robots"]), *(_fmt(r.get(k), ".2f") for k in (
+        "system_cpu_ms_per_tick", "harness_cpu_ms_per_tick", "cpu_ratio",
+        "cpu_ratio_no_recorder"))] for r in rows]
     return "\n".join([
         f"system (swarm run, {os.cpu_count()} CPUs; loop = ticks / the rate at which "
         "world/truth arrives; total = the launcher's, incl. start-up, shutdown, summary; "
@@ -351,6 +416,12 @@ def system_table(rows: list[dict[str, Any]]) -> str:
         text_table(["robots", "world step", "world wait", "agent work", "agent wait",
                     "CPU agent", "CPU world", "CPU recorder", "CPU router", "cores busy"],
                    split),
+        "",
+        "CPU per tick [ms]: the whole system (agents, world, recorder, router) against the "
+        "in-process harness on the same settings (no Zenoh, no log); cpu_ratio = system / "
+        "harness",
+        text_table(["robots", "CPU system", "CPU harness", "cpu_ratio", "without recorder"],
+                   ratio),
     ])
 
 
