@@ -237,6 +237,12 @@ def fault_figures(data: RunData, final: dict[int, np.ndarray]) -> tuple[dict[str
     return out, team
 
 
+def share_kbit_s(bytes_sent: float, ticks: int, dt: float) -> float | None:
+    """Share bit rate [kbit/s] in simulated time: the bits of `bytes_sent` over the run's
+    `ticks * dt` simulated seconds (what a radio would carry); None for an empty run."""
+    return 8 * bytes_sent / (ticks * dt) / 1e3 if ticks > 0 and dt > 0 else None
+
+
 def summarize_data(data: RunData) -> dict[str, Any]:
     s = data.settings
     truth = rasterise(data.world, s.cell_size)
@@ -288,6 +294,7 @@ def summarize_data(data: RunData) -> dict[str, Any]:
             acc = metrics.map_accuracy(occ, oc, s.cell_size, start, truth)
             fig["map_accuracy"] = None if np.isnan(acc) else float(acc)
             fig["map_digest"] = layers_digest(layers)
+        fig["share_kbit_s"] = share_kbit_s(fig["bytes_sent"], data.ticks, s.dt)
         robots[str(k)] = fig
     stalled, late, stalls, holds = 0, {}, [], []
     for ev in data.events:
@@ -338,6 +345,10 @@ def summarize_data(data: RunData) -> dict[str, Any]:
             "exploration_time": None if se is None else int(se),
             "surveillance_interval": (int(metrics.surveillance_interval(visits))
                                       if len(visits) else None),
+            # the mean robot's share bit rate in simulated time [kbit/s]
+            "share_kbit_s_per_robot": share_kbit_s(
+                sum(r["bytes_sent"] for r in robots.values()) / max(s.robots, 1),
+                data.ticks, s.dt),
         },
         "rejected_messages": {"total": sum(rejected.values()), "by_reason": rejected},
         "faults": faults,
@@ -370,14 +381,19 @@ def comparable(summary: dict[str, Any]) -> dict[str, Any]:
 def table(summary: dict[str, Any]) -> str:
     """Per-robot figures as a text table (stdout of `swarm run`)."""
     head = ["robot", "explored", "mapped", "accuracy", "integr.", "shares", "sent kB",
-            "full kB", "collis.", "alive"]
+            "full kB", "kbit/s", "collis.", "alive"]
     rows = [head]
+
+    def rate(v: float | None) -> str:
+        return "-" if v is None else f"{v:.1f}"
+
     for k, r in summary["robots"].items():
         def pct(v: float | None) -> str:
             return "-" if v is None else f"{100 * v:.1f}%"
         rows.append([k, pct(r["explored_fraction"]), pct(r["mapped_area_fraction"]),
                      pct(r["map_accuracy"]), str(r["integrations"]), str(r["shares_sent"]),
                      f"{r['bytes_sent'] / 1e3:.0f}", f"{r['full_map_bytes'] / 1e3:.0f}",
+                     rate(r.get("share_kbit_s")),
                      str(r["collisions"]), "yes" if r["alive"] else "no"])
     widths = [max(len(row[i]) for row in rows) for i in range(len(head))]
     lines = ["  ".join(c.rjust(w) for c, w in zip(row, widths, strict=True)) for row in rows]
@@ -404,4 +420,7 @@ def table(summary: dict[str, Any]) -> str:
                  f"SE = {'not reached' if se is None else se}, "
                  f"SI = {team['surveillance_interval']}; rejected messages: "
                  f"{summary['rejected_messages']['total']}")
+    if team.get("share_kbit_s_per_robot") is not None:
+        lines.append(f"shares: {team['share_kbit_s_per_robot']:.1f} kbit/s per robot in "
+                     f"simulated time (dt = {summary['config']['dt']:g} s)")
     return "\n".join(lines)

@@ -77,6 +77,14 @@ def test_system_run_measures_a_real_run(tmp_path, capsys):
     assert r["cpu_ratio"] == pytest.approx(r["system_cpu_ms_per_tick"]
                                            / r["harness_cpu_ms_per_tick"])
     assert r["cpu_ratio"] > 1
+    # the share bit rate per robot, in simulated time at the bench's own dt, as in the summary
+    summary = json.loads((tmp_path / "runs" / "robots-2" / "summary.json").read_text())
+    assert r["dt"] == summary["config"]["dt"] == 0.1
+    assert r["share_kbit_s_per_robot"] == pytest.approx(8 * r["bytes_sent"] / 2 / 10 / 1e3)
+    assert summary["team"]["share_kbit_s_per_robot"] == pytest.approx(
+        r["share_kbit_s_per_robot"])
+    assert sum(v["share_kbit_s"] for v in summary["robots"].values()) == pytest.approx(
+        2 * r["share_kbit_s_per_robot"])
     # the time split is a number when the processes report it, else None ("n/a")
     for key in ("world_step_ms_per_tick", "world_wait_ms_per_tick", "agent_work_ms_per_tick",
                 "agent_wait_ms_per_tick"):

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import pytest
 
-from swarm.runlog.summary import comparable
+from swarm.runlog.summary import comparable, share_kbit_s, table
 
 pytestmark = pytest.mark.unit
 
@@ -19,3 +19,20 @@ def test_comparable_ignores_where_and_when_but_not_what():
     assert comparable(a) != comparable(c)
     d = {**b, "team": {"x": 2}}
     assert comparable(a) != comparable(d)
+
+
+def test_share_bit_rate_is_per_simulated_second():
+    # 125 kB in 1000 ticks of 0.1 s: 1 Mbit over 100 simulated seconds
+    assert share_kbit_s(125_000, 1000, 0.1) == pytest.approx(10.0)
+    assert share_kbit_s(125_000, 1000, 0.5) == pytest.approx(2.0)
+    assert share_kbit_s(125_000, 0, 0.1) is None
+    robot = {"explored_fraction": 0.5, "mapped_area_fraction": 0.4, "map_accuracy": 0.9,
+             "integrations": 3, "shares_sent": 4, "bytes_sent": 125_000,
+             "full_map_bytes": 200_000, "share_kbit_s": 10.0, "collisions": 0, "alive": True}
+    summary = {"robots": {"0": robot}, "config": {"world": "rooms1", "dt": 0.1},
+               "iterations": 1000, "rejected_messages": {"total": 0},
+               "team": {"explored_fraction": 0.5, "exploration_time": None,
+                        "surveillance_interval": None, "share_kbit_s_per_robot": 10.0}}
+    text = table(summary)
+    assert "kbit/s" in text.splitlines()[0]
+    assert "shares: 10.0 kbit/s per robot in simulated time (dt = 0.1 s)" in text

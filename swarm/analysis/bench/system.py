@@ -28,6 +28,8 @@ from swarm.analysis.bench.tables import _fmt, text_table
 from swarm.core.settings import Settings
 
 MB = 1e6  # [bytes]
+BENCH_DT = 0.1  # [s] per iteration of every bench run, whatever Settings' default: the
+# share bit rate is judged per simulated second, which a longer iteration would dilute
 
 
 # the targets (name, what it is measured on)
@@ -215,7 +217,7 @@ def _mean(values: list[float | None]) -> float | None:
 
 def bench_settings(robots: int, iterations: int, seed: int = 0) -> Settings:
     """The settings of one bench run, system and harness alike."""
-    return Settings(robots=robots, iterations=iterations, seed=seed)
+    return Settings(robots=robots, iterations=iterations, seed=seed, dt=BENCH_DT)
 
 
 def harness_run(s: Settings, *, progress: bool = False) -> dict[str, Any]:
@@ -264,7 +266,7 @@ def system_run(robots: int, iterations: int, out: Path, *, seed: int = 0,
                ) -> dict[str, Any]:
     """One `swarm run` with /proc sampling; its figures (None where not measured)."""
     from swarm.runlog.reader import open_run
-    from swarm.runlog.summary import load
+    from swarm.runlog.summary import load, share_kbit_s
     from swarm.runtime import launcher
     from swarm.runtime.transport.config import free_tcp_endpoint
 
@@ -328,6 +330,9 @@ def system_run(robots: int, iterations: int, out: Path, *, seed: int = 0,
         "ticks_per_s": ticks / loop_s if loop_s and ticks else None,
         "bytes_sent": sent, "full_map_bytes": full,
         "shares_pct": 100 * sent / full if full else None,
+        "dt": s.dt,
+        # bits sent in shares per robot over the simulated seconds [kbit/s]
+        "share_kbit_s_per_robot": share_kbit_s(sent / robots, ticks, s.dt) if summary else None,
         "agent_peak_rss_mb": max((p.peak_rss_kb * 1024 / MB for p in agents), default=None),
         "agent_peak_rss_mb_mean": (sum(p.peak_rss_kb for p in agents) * 1024 / MB / len(agents)
                                    if agents else None),
@@ -391,7 +396,8 @@ def system_bench(robot_counts: Sequence[int], iterations: int, out_root: Path, *
 def system_table(rows: list[dict[str, Any]]) -> str:
     main = [[str(r["robots"]), str(r["ticks"]), _fmt(r["loop_wall_s"]),
              _fmt(r["total_wall_s"]), _fmt(r["s_per_1000_ticks"]), _fmt(r["ticks_per_s"]),
-             _fmt(r["shares_pct"]), _fmt(r["agent_peak_rss_mb"], ".0f"),
+             _fmt(r["shares_pct"]), _fmt(r.get("share_kbit_s_per_robot")),
+             _fmt(r["agent_peak_rss_mb"], ".0f"),
              _fmt(r["agent_peak_anon_mb"], ".0f"), _fmt(r["world_peak_rss_mb"], ".0f"),
              str(r["exit_code"])] for r in rows]
     split = [[str(r["robots"]), *(_fmt(r[k], ".2f") for k in (
@@ -404,10 +410,11 @@ def system_table(rows: list[dict[str, Any]]) -> str:
     return "\n".join([
         f"system (swarm run, {os.cpu_count()} CPUs; loop = ticks / the rate at which "
         "world/truth arrives; total = the launcher's, incl. start-up, shutdown, summary; "
-        "RSS = peak VmHWM, which counts mapped Zenoh shared memory; anon = largest RssAnon "
-        "polled)",
+        "share kbit/s = bits sent in shares per robot per simulated second, dt = "
+        f"{BENCH_DT:g} s; RSS = peak VmHWM, which counts mapped Zenoh shared memory; anon = "
+        "largest RssAnon polled)",
         text_table(["robots", "ticks", "loop s", "total s", "s/1000 ticks", "ticks/s",
-                    "shares/full %", "agent RSS MB", "agent anon MB", "world RSS MB", "exit"],
+                    "shares/full %", "share kbit/s", "agent RSS MB", "agent anon MB", "world RSS MB", "exit"],
                    main),
         "",
         "per tick [ms]: wall split from the processes' counters (world end event "
