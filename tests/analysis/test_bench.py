@@ -31,17 +31,25 @@ def test_core_bench_times_every_step():
 @pytest.mark.unit
 def test_targets_judge_the_right_rows():
     def row(n, **kw):
-        base = {"robots": n, "s_per_1000_ticks": None, "ticks_per_s": None,
-                "shares_pct": None, "agent_peak_rss_mb": None}
+        base = {"robots": n, "ticks_per_s": None, "cpu_ratio": None,
+                "share_kbit_s_per_robot": None, "agent_peak_rss_mb": None}
         return base | kw
 
-    rows = [row(1, agent_peak_rss_mb=60.0),
-            row(5, s_per_1000_ticks=9.5, shares_pct=4.0, agent_peak_rss_mb=80.0),
-            row(20, ticks_per_s=30.0, shares_pct=12.0, agent_peak_rss_mb=99.0)]
-    verdicts = [t["verdict"] for t in bench.targets(rows)]
-    assert verdicts == ["PASS", "MISS", "MISS", "PASS"]
+    rows = [row(1, agent_peak_rss_mb=60.0, cpu_ratio=9.0),
+            row(5, cpu_ratio=1.4, agent_peak_rss_mb=80.0, share_kbit_s_per_robot=900.0),
+            row(20, cpu_ratio=1.6, ticks_per_s=30.0, share_kbit_s_per_robot=240.0,
+                agent_peak_rss_mb=99.0)]
+    tgts = bench.targets(rows)
+    assert [t["verdict"] for t in tgts] == ["PASS", "MISS", "PASS", "PASS"]
+    assert [t["value"] for t in tgts] == [1.4, 1.6, 99.0, 240.0]
+    assert not any("40 ticks/s" in t["target"] for t in tgts)
+    # 100 robots: its tick rate is judged, and its RSS too
+    tgts = bench.targets([*rows, row(100, ticks_per_s=1.5, agent_peak_rss_mb=101.0)])
+    assert [t["verdict"] for t in tgts] == ["PASS", "MISS", "MISS", "MISS", "PASS"]
+    assert "100 robots >= 2 ticks/s" in tgts[3]["target"]
     assert [t["verdict"] for t in bench.targets([row(3)])] == [None] * 4
-    assert "n/a" in bench.targets_table(bench.targets([row(3)]))
+    text = bench.targets_table(bench.targets([row(3)]))
+    assert "n/a" in text and "not run" in text and "250 kbit/s" in text
 
 
 @pytest.mark.unit
@@ -89,7 +97,7 @@ def test_system_run_measures_a_real_run(tmp_path, capsys):
     for key in ("world_step_ms_per_tick", "world_wait_ms_per_tick", "agent_work_ms_per_tick",
                 "agent_wait_ms_per_tick"):
         assert r[key] is None or r[key] >= 0
-    assert len(result["targets"]) == 4
+    assert len(result["targets"]) == 4  # no 100-robot run: no tick rate target
     printed = capsys.readouterr().out
     assert "ticks/s" in printed and "verdict" in printed
 

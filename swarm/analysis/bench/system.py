@@ -32,17 +32,11 @@ BENCH_DT = 0.1  # [s] per iteration of every bench run, whatever Settings' defau
 # share bit rate is judged per simulated second, which a longer iteration would dilute
 
 
-# the targets (name, what it is measured on)
-WALL_5_ROBOTS_S = 10.0  # 5 robots x 1000 iterations, tick loop [s]
-
-
-TICKS_20_ROBOTS = 40.0  # 20 robots [ticks/s]
-
-
-SHARE_PCT = 10.0  # share bytes over full-map bytes [%]
-
-
-AGENT_RSS_MB = 100.0  # peak resident memory of one agent [MB]
+# the targets (docs/benchmarks.md)
+CPU_RATIO = 1.5  # the system's CPU per tick over the in-process harness's, at 5 and 20 robots
+AGENT_RSS_MB = 100.0  # peak resident memory of one agent, at every robot count [MB]
+TICKS_100_ROBOTS = 2.0  # 100 robots [ticks/s]
+SHARE_KBIT_S = 250.0  # share bit rate per robot at 20 robots, simulated time [kbit/s]
 
 
 def _child_pids(parent: int) -> set[int]:
@@ -439,33 +433,38 @@ def targets(rows: list[dict[str, Any]]) -> list[dict[str, Any]]:
     def judge(value: float | None, ok: Callable[[float], bool]) -> str | None:
         return None if value is None else ("PASS" if ok(value) else "MISS")
 
-    def worst(key: str) -> tuple[float | None, str]:
-        vals = [(r[key], r["robots"]) for r in rows if r.get(key) is not None]
+    def worst(key: str, most: int) -> tuple[float | None, str]:
+        vals = [(r[key], r["robots"]) for r in rows
+                if r.get(key) is not None and r["robots"] <= most]
         if not vals:
             return None, "no run"
         v, n = max(vals)
         return v, f"worst: {n} robots"
 
     out = []
-    r5, r20 = by_n.get(5, {}), by_n.get(20, {})
-    v = r5.get("s_per_1000_ticks")
-    out.append({"target": f"5 robots x 1000 iterations <= {WALL_5_ROBOTS_S:g} s wall",
-                "value": v, "unit": "s", "where": "tick loop" if r5 else "not run",
-                "verdict": judge(v, lambda x: x <= WALL_5_ROBOTS_S)})
-    v = r20.get("ticks_per_s")
-    out.append({"target": f"20 robots >= {TICKS_20_ROBOTS:g} ticks/s", "value": v,
-                "unit": "ticks/s", "where": "tick loop" if r20 else "not run",
-                "verdict": judge(v, lambda x: x >= TICKS_20_ROBOTS)})
-    v, where = worst("shares_pct")
-    out.append({"target": f"shares <= {SHARE_PCT:g} % of full-map exchange", "value": v,
-                "unit": "%", "where": where, "verdict": judge(v, lambda x: x <= SHARE_PCT)})
-    v, where = worst("agent_peak_rss_mb")
-    out.append({"target": f"agent RSS < {AGENT_RSS_MB:g} MB", "value": v, "unit": "MB",
+    for n in (5, 20):
+        v = by_n.get(n, {}).get("cpu_ratio")
+        out.append({"target": f"cpu_ratio <= {CPU_RATIO:g} at {n} robots (recorder counted)",
+                    "value": v, "unit": "", "where": f"{n} robots" if n in by_n else "not run",
+                    "verdict": judge(v, lambda x: x <= CPU_RATIO)})
+    v, where = worst("agent_peak_rss_mb", 100)
+    out.append({"target": f"agent RSS < {AGENT_RSS_MB:g} MB up to 100 robots", "value": v, "unit": "MB",
                 "where": where, "verdict": judge(v, lambda x: x < AGENT_RSS_MB)})
+    if 100 in by_n:
+        v = by_n[100].get("ticks_per_s")
+        out.append({"target": f"100 robots >= {TICKS_100_ROBOTS:g} ticks/s", "value": v,
+                    "unit": "ticks/s", "where": "tick loop",
+                    "verdict": judge(v, lambda x: x >= TICKS_100_ROBOTS)})
+    r20 = by_n.get(20, {})
+    v = r20.get("share_kbit_s_per_robot")
+    out.append({"target": f"shares <= {SHARE_KBIT_S:g} kbit/s per robot at 20 robots "
+                          f"(dt = {BENCH_DT:g} s)",
+                "value": v, "unit": "kbit/s", "where": "20 robots" if r20 else "not run",
+                "verdict": judge(v, lambda x: x <= SHARE_KBIT_S)})
     return out
 
 
 def targets_table(tgts: list[dict[str, Any]]) -> str:
-    rows = [[t["target"], f"{_fmt(t['value'])} {t['unit']}", t["where"], t["verdict"] or "n/a"]
-            for t in tgts]
+    rows = [[t["target"], f"{_fmt(t['value'], '.2f' if t['unit'] == '' else '.1f')} "
+             f"{t['unit']}".rstrip(), t["where"], t["verdict"] or "n/a"] for t in tgts]
     return text_table(["target", "measured", "on", "verdict"], rows)
