@@ -54,16 +54,17 @@ def test_targets_judge_the_right_rows():
 
 @pytest.mark.unit
 def test_cpu_ratio_of_recorded_figures():
-    # a 5-robot, 1000-tick bench: CPU per tick [ms] of each process, and the harness's CPU [s]
-    r = bench.cpu_ratio(5, agent_ms=1.76, world_ms=1.81, recorder_ms=3.77, router_ms=0.14,
-                        harness_cpu_s=5.2, harness_ticks=1000)
-    assert r["system_cpu_ms_per_tick"] == pytest.approx(5 * 1.76 + 1.81 + 3.77 + 0.14)
-    assert r["harness_cpu_ms_per_tick"] == pytest.approx(5.2)
-    assert r["cpu_ratio"] == pytest.approx(14.52 / 5.2)
-    assert r["cpu_ratio_no_recorder"] == pytest.approx((14.52 - 3.77) / 5.2)
-    missing = bench.cpu_ratio(5, 1.76, 1.81, None, 0.14, 5.2, 1000)
-    assert missing["cpu_ratio"] is None and missing["harness_cpu_ms_per_tick"] == 5.2
-    assert bench.cpu_ratio(5, 1.76, 1.81, 3.77, 0.14, None, 0)["cpu_ratio"] is None
+    # a 5-robot, 1000-tick `swarm bench` (docs/benchmarks.md): CPU per tick [ms] of each
+    # process of the system run, and the harness's CPU [s] over its 1000 ticks
+    r = bench.cpu_ratio(5, agent_ms=4.488787, world_ms=5.344296, recorder_ms=6.326326,
+                        router_ms=0.322217, harness_cpu_s=14.142107, harness_ticks=1000)
+    assert r["system_cpu_ms_per_tick"] == pytest.approx(34.436775, abs=1e-5)
+    assert r["harness_cpu_ms_per_tick"] == pytest.approx(14.142107)
+    assert round(r["cpu_ratio"], 3) == 2.435
+    assert round(r["cpu_ratio_no_recorder"], 3) == 1.988
+    missing = bench.cpu_ratio(5, 4.49, 5.34, None, 0.32, 14.14, 1000)
+    assert missing["cpu_ratio"] is None and missing["harness_cpu_ms_per_tick"] == 14.14
+    assert bench.cpu_ratio(5, 4.49, 5.34, 6.33, 0.32, None, 0)["cpu_ratio"] is None
 
 
 @pytest.mark.net

@@ -256,8 +256,8 @@ def cpu_ratio(robots: int, agent_ms: float | None, world_ms: float | None,
 
 
 def system_run(robots: int, iterations: int, out: Path, *, seed: int = 0,
-               timeout: float | None = None, zenoh_config: str | None = None
-               ) -> dict[str, Any]:
+               timeout: float | None = None, zenoh_config: str | None = None,
+               progress: bool = False) -> dict[str, Any]:
     """One `swarm run` with /proc sampling; its figures (None where not measured)."""
     from swarm.runlog.reader import open_run
     from swarm.runlog.summary import load, share_kbit_s
@@ -275,7 +275,7 @@ def system_run(robots: int, iterations: int, out: Path, *, seed: int = 0,
         try:
             code, summary = launcher.run(s, launcher.Launch(
                 out=out, run_id=rid, listen=endpoint, zenoh_config=zenoh_config, quiet=True,
-                progress=False, timeout=timeout, overwrite=True))  # bench owns its dirs
+                progress=progress, timeout=timeout, overwrite=True))  # bench owns its dirs
         except Exception as exc:  # one broken run must not cost the other rows
             code, summary, error = 1, None, f"{type(exc).__name__}: {exc}"
     total_s = time.perf_counter() - t0
@@ -368,7 +368,7 @@ def system_bench(robot_counts: Sequence[int], iterations: int, out_root: Path, *
     for n in bar:
         bar.set_description(f"bench {n} robots x {iterations}: swarm run")
         row = system_run(n, iterations, out_root / f"robots-{n}", seed=seed,
-                         timeout=timeout, zenoh_config=zenoh_config)
+                         timeout=timeout, zenoh_config=zenoh_config, progress=progress)
         rows.append(row)
         bar.set_postfix_str(f"{_fmt(row['ticks_per_s'])} ticks/s")
         if row["exit_code"] == 130:  # Ctrl-C: the launcher stopped that run; stop here
