@@ -255,12 +255,40 @@ def cpu_ratio(robots: int, agent_ms: float | None, world_ms: float | None,
     return out
 
 
+def log_figures(out: Path) -> tuple[dict[int, dict[str, Any]], list[Any], float | None]:
+    """Each robot's last status counters, the events and the recorder's wall time, read
+    from a run's log without rebuilding its maps (which at many robots takes minutes)."""
+    from swarm.core.errors import MessageError
+    from swarm.core.messages import Event, Status
+    from swarm.runlog.reader import open_run
+    from swarm.runlog.summary import _robot_of
+
+    log = open_run(out)
+    topics = [t for t in log.topics() if t == "/zenoh/world/events"
+              or (t.startswith("/zenoh/robot/") and t.endswith("/status"))]
+    status: dict[int, dict[str, Any]] = {}
+    events: list[Any] = []
+    for topic, _ns, payload in log.iter_raw(topics=topics):
+        try:
+            if topic == "/zenoh/world/events":
+                events.append(Event.decode(payload))
+            else:
+                st = Status.decode(payload, sender=_robot_of(topic))
+                status[st.robot] = dict(st.counters)
+        except MessageError:
+            continue
+    try:
+        wall = log.metadata("recorder").get("wall_time_s")
+    except KeyError:
+        wall = None
+    return status, events, None if wall is None else float(wall)
+
+
 def system_run(robots: int, iterations: int, out: Path, *, seed: int = 0,
                timeout: float | None = None, zenoh_config: str | None = None,
                progress: bool = False) -> dict[str, Any]:
     """One `swarm run` with /proc sampling; its figures (None where not measured)."""
-    from swarm.runlog.reader import open_run
-    from swarm.runlog.summary import load, share_kbit_s
+    from swarm.runlog.summary import share_kbit_s
     from swarm.runtime import launcher
     from swarm.runtime.transport.config import free_tcp_endpoint
 
@@ -292,10 +320,8 @@ def system_run(robots: int, iterations: int, out: Path, *, seed: int = 0,
         for fig in summary["robots"].values():
             sent += fig["bytes_sent"]
             full += fig["full_map_bytes"]
-        data = load(open_run(out), curves=False)
-        status = data.status
-        recorder_loop_s = data.wall_time_s
-        for ev in data.events:
+        status, events, recorder_loop_s = log_figures(out)
+        for ev in events:
             if ev.source == "world" and ev.kind in ("end", "stopped"):
                 try:
                     world_json = json.loads(ev.text)
