@@ -19,7 +19,7 @@ SWARM = Path(sys.executable).parent / "swarm"  # the venv's console script
 ITERATIONS = 120
 # swarm/runlog/summary.py's table(): its header row
 HEADER = ["robot", "explored", "mapped", "accuracy", "integr.", "shares", "sent", "kB",
-          "full", "kB", "collis.", "alive"]
+          "full", "kB", "kbit/s", "collis.", "alive"]
 
 
 @pytest.mark.unit
