@@ -31,17 +31,40 @@ def test_core_bench_times_every_step():
 @pytest.mark.unit
 def test_targets_judge_the_right_rows():
     def row(n, **kw):
-        base = {"robots": n, "s_per_1000_ticks": None, "ticks_per_s": None,
-                "shares_pct": None, "agent_peak_rss_mb": None}
+        base = {"robots": n, "ticks_per_s": None, "cpu_ratio": None,
+                "share_kbit_s_per_robot": None, "agent_peak_rss_mb": None}
         return base | kw
 
-    rows = [row(1, agent_peak_rss_mb=60.0),
-            row(5, s_per_1000_ticks=9.5, shares_pct=4.0, agent_peak_rss_mb=80.0),
-            row(20, ticks_per_s=30.0, shares_pct=12.0, agent_peak_rss_mb=99.0)]
-    verdicts = [t["verdict"] for t in bench.targets(rows)]
-    assert verdicts == ["PASS", "MISS", "MISS", "PASS"]
+    rows = [row(1, agent_peak_rss_mb=60.0, cpu_ratio=9.0),
+            row(5, cpu_ratio=1.4, agent_peak_rss_mb=80.0, share_kbit_s_per_robot=900.0),
+            row(20, cpu_ratio=1.6, ticks_per_s=30.0, share_kbit_s_per_robot=240.0,
+                agent_peak_rss_mb=99.0)]
+    tgts = bench.targets(rows)
+    assert [t["verdict"] for t in tgts] == ["PASS", "MISS", "PASS", "PASS"]
+    assert [t["value"] for t in tgts] == [1.4, 1.6, 99.0, 240.0]
+    assert not any("40 ticks/s" in t["target"] for t in tgts)
+    # 100 robots: its tick rate is judged, and its RSS too
+    tgts = bench.targets([*rows, row(100, ticks_per_s=1.5, agent_peak_rss_mb=101.0)])
+    assert [t["verdict"] for t in tgts] == ["PASS", "MISS", "MISS", "MISS", "PASS"]
+    assert "100 robots >= 2 ticks/s" in tgts[3]["target"]
     assert [t["verdict"] for t in bench.targets([row(3)])] == [None] * 4
-    assert "n/a" in bench.targets_table(bench.targets([row(3)]))
+    text = bench.targets_table(bench.targets([row(3)]))
+    assert "n/a" in text and "not run" in text and "250 kbit/s" in text
+
+
+@pytest.mark.unit
+def test_cpu_ratio_of_recorded_figures():
+    # a 5-robot, 1000-tick `swarm bench` (docs/benchmarks.md): CPU per tick [ms] of each
+    # process of the system run, and the harness's CPU [s] over its 1000 ticks
+    r = bench.cpu_ratio(5, agent_ms=4.488787, world_ms=5.344296, recorder_ms=6.326326,
+                        router_ms=0.322217, harness_cpu_s=14.142107, harness_ticks=1000)
+    assert r["system_cpu_ms_per_tick"] == pytest.approx(34.436775, abs=1e-5)
+    assert r["harness_cpu_ms_per_tick"] == pytest.approx(14.142107)
+    assert round(r["cpu_ratio"], 3) == 2.435
+    assert round(r["cpu_ratio_no_recorder"], 3) == 1.988
+    missing = bench.cpu_ratio(5, 4.49, 5.34, None, 0.32, 14.14, 1000)
+    assert missing["cpu_ratio"] is None and missing["harness_cpu_ms_per_tick"] == 14.14
+    assert bench.cpu_ratio(5, 4.49, 5.34, 6.33, 0.32, None, 0)["cpu_ratio"] is None
 
 
 @pytest.mark.net
@@ -57,11 +80,25 @@ def test_system_run_measures_a_real_run(tmp_path, capsys):
     assert r["ticks_per_s"] > 0 and r["s_per_1000_ticks"] > 0
     assert 20 < r["agent_peak_rss_mb"] < 2000 and r["world_peak_rss_mb"] > 20
     assert r["agent_cpu_ms_per_tick"] > 0 and r["cores_busy"] > 0
+    # the harness ran the same settings: the same shares, and a ratio of the two runs' CPU
+    h = r["harness"]
+    assert h["ticks"] == 100 and h["cpu_s"] > 0 and h["bytes_sent"] == r["bytes_sent"]
+    assert r["cpu_ratio"] == pytest.approx(r["system_cpu_ms_per_tick"]
+                                           / r["harness_cpu_ms_per_tick"])
+    assert r["cpu_ratio"] > 1
+    # the share bit rate per robot, in simulated time at the bench's own dt, as in the summary
+    summary = json.loads((tmp_path / "runs" / "robots-2" / "summary.json").read_text())
+    assert r["dt"] == summary["config"]["dt"] == 0.1
+    assert r["share_kbit_s_per_robot"] == pytest.approx(8 * r["bytes_sent"] / 2 / 10 / 1e3)
+    assert summary["team"]["share_kbit_s_per_robot"] == pytest.approx(
+        r["share_kbit_s_per_robot"])
+    assert sum(v["share_kbit_s"] for v in summary["robots"].values()) == pytest.approx(
+        2 * r["share_kbit_s_per_robot"])
     # the time split is a number when the processes report it, else None ("n/a")
     for key in ("world_step_ms_per_tick", "world_wait_ms_per_tick", "agent_work_ms_per_tick",
                 "agent_wait_ms_per_tick"):
         assert r[key] is None or r[key] >= 0
-    assert len(result["targets"]) == 4
+    assert len(result["targets"]) == 4  # no 100-robot run: no tick rate target
     printed = capsys.readouterr().out
     assert "ticks/s" in printed and "verdict" in printed
 

@@ -2,6 +2,10 @@
 ticks, ticks per second, share bytes against full-map bytes, and each process's peak RSS and
 CPU read from /proc while it runs, beside the targets.
 
+Beside each run the in-process harness (`world_server.inprocess`: the same brains, world and
+messages, no Zenoh, no log) runs the same settings in this process: the method's own CPU per
+tick, against which `cpu_ratio` sets the whole system's.
+
 The world's and agents' timing counters give the time split when the processes report them
 (world `end` event: `step_us`, `wait_us`; agent status: `timing.work_us`, `timing.wait_us`).
 """
@@ -24,19 +28,15 @@ from swarm.analysis.bench.tables import _fmt, text_table
 from swarm.core.settings import Settings
 
 MB = 1e6  # [bytes]
+BENCH_DT = 0.1  # [s] per iteration of every bench run, whatever Settings' default: the
+# share bit rate is judged per simulated second, which a longer iteration would dilute
 
 
-# the targets (name, what it is measured on)
-WALL_5_ROBOTS_S = 10.0  # 5 robots x 1000 iterations, tick loop [s]
-
-
-TICKS_20_ROBOTS = 40.0  # 20 robots [ticks/s]
-
-
-SHARE_PCT = 10.0  # share bytes over full-map bytes [%]
-
-
-AGENT_RSS_MB = 100.0  # peak resident memory of one agent [MB]
+# the targets (docs/benchmarks.md)
+CPU_RATIO = 1.5  # the system's CPU per tick over the in-process harness's, at 5 and 20 robots
+AGENT_RSS_MB = 100.0  # peak resident memory of one agent, at every robot count [MB]
+TICKS_100_ROBOTS = 2.0  # 100 robots [ticks/s]
+SHARE_KBIT_S = 250.0  # share bit rate per robot at 20 robots, simulated time [kbit/s]
 
 
 def _child_pids(parent: int) -> set[int]:
@@ -209,16 +209,90 @@ def _mean(values: list[float | None]) -> float | None:
     return sum(vals) / len(vals) if vals and len(vals) == len(values) else None
 
 
-def system_run(robots: int, iterations: int, out: Path, *, seed: int = 0,
-               timeout: float | None = None, zenoh_config: str | None = None
-               ) -> dict[str, Any]:
-    """One `swarm run` with /proc sampling; its figures (None where not measured)."""
+def bench_settings(robots: int, iterations: int, seed: int = 0) -> Settings:
+    """The settings of one bench run, system and harness alike."""
+    return Settings(robots=robots, iterations=iterations, seed=seed, dt=BENCH_DT)
+
+
+def harness_run(s: Settings, *, progress: bool = False) -> dict[str, Any]:
+    """The in-process harness on `s`, in this process: CPU and wall time of its tick loop."""
+    from tqdm import tqdm
+
+    from world_server.inprocess import InProcessRun
+
+    run = InProcessRun.create(s)
+    bar = tqdm(total=s.iterations, unit="tick", disable=not progress, file=sys.stderr,
+               dynamic_ncols=True, leave=False, desc=f"harness {s.robots} robots")
+    c0, w0 = time.process_time(), time.perf_counter()
+    for t in range(s.iterations):
+        run.tick()
+        if t % 50 == 49:
+            bar.update(50)
+    cpu_s, wall_s = time.process_time() - c0, time.perf_counter() - w0
+    bar.close()
+    return {"ticks": s.iterations, "cpu_s": cpu_s, "wall_s": wall_s,
+            "cpu_ms_per_tick": 1e3 * cpu_s / s.iterations if s.iterations else None,
+            "ticks_per_s": s.iterations / wall_s if wall_s else None,
+            "bytes_sent": sum(b.counters.bytes_sent for b in run.brains.values())}
+
+
+def cpu_ratio(robots: int, agent_ms: float | None, world_ms: float | None,
+              recorder_ms: float | None, router_ms: float | None,
+              harness_cpu_s: float | None, harness_ticks: int) -> dict[str, float | None]:
+    """The system's CPU per tick (every agent, the world, the recorder, the router) over the
+    harness's (its process's CPU over its tick loop) [ms]; None where a figure is missing."""
+    harness = 1e3 * harness_cpu_s / harness_ticks if harness_cpu_s and harness_ticks else None
+    out: dict[str, float | None] = {"system_cpu_ms_per_tick": None,
+                                    "harness_cpu_ms_per_tick": harness, "cpu_ratio": None,
+                                    "cpu_ratio_no_recorder": None}
+    if agent_ms is None or world_ms is None or recorder_ms is None or router_ms is None:
+        return out
+    system = robots * agent_ms + world_ms + recorder_ms + router_ms
+    out["system_cpu_ms_per_tick"] = system
+    if harness:
+        out["cpu_ratio"] = system / harness
+        out["cpu_ratio_no_recorder"] = (system - recorder_ms) / harness
+    return out
+
+
+def log_figures(out: Path) -> tuple[dict[int, dict[str, Any]], list[Any], float | None]:
+    """Each robot's last status counters, the events and the recorder's wall time, read
+    from a run's log without rebuilding its maps (which at many robots takes minutes)."""
+    from swarm.core.errors import MessageError
+    from swarm.core.messages import Event, Status
     from swarm.runlog.reader import open_run
-    from swarm.runlog.summary import load
+    from swarm.runlog.summary import _robot_of
+
+    log = open_run(out)
+    topics = [t for t in log.topics() if t == "/zenoh/world/events"
+              or (t.startswith("/zenoh/robot/") and t.endswith("/status"))]
+    status: dict[int, dict[str, Any]] = {}
+    events: list[Any] = []
+    for topic, _ns, payload in log.iter_raw(topics=topics):
+        try:
+            if topic == "/zenoh/world/events":
+                events.append(Event.decode(payload))
+            else:
+                st = Status.decode(payload, sender=_robot_of(topic))
+                status[st.robot] = dict(st.counters)
+        except MessageError:
+            continue
+    try:
+        wall = log.metadata("recorder").get("wall_time_s")
+    except KeyError:
+        wall = None
+    return status, events, None if wall is None else float(wall)
+
+
+def system_run(robots: int, iterations: int, out: Path, *, seed: int = 0,
+               timeout: float | None = None, zenoh_config: str | None = None,
+               progress: bool = False) -> dict[str, Any]:
+    """One `swarm run` with /proc sampling; its figures (None where not measured)."""
+    from swarm.runlog.summary import share_kbit_s
     from swarm.runtime import launcher
     from swarm.runtime.transport.config import free_tcp_endpoint
 
-    s = Settings(robots=robots, iterations=iterations, seed=seed)
+    s = bench_settings(robots, iterations, seed)
     rid = launcher.new_run_id(s)
     endpoint = free_tcp_endpoint()
     ready = out / "router.ready"
@@ -229,7 +303,7 @@ def system_run(robots: int, iterations: int, out: Path, *, seed: int = 0,
         try:
             code, summary = launcher.run(s, launcher.Launch(
                 out=out, run_id=rid, listen=endpoint, zenoh_config=zenoh_config, quiet=True,
-                progress=False, timeout=timeout, overwrite=True))  # bench owns its dirs
+                progress=progress, timeout=timeout, overwrite=True))  # bench owns its dirs
         except Exception as exc:  # one broken run must not cost the other rows
             code, summary, error = 1, None, f"{type(exc).__name__}: {exc}"
     total_s = time.perf_counter() - t0
@@ -246,10 +320,8 @@ def system_run(robots: int, iterations: int, out: Path, *, seed: int = 0,
         for fig in summary["robots"].values():
             sent += fig["bytes_sent"]
             full += fig["full_map_bytes"]
-        data = load(open_run(out), curves=False)
-        status = data.status
-        recorder_loop_s = data.wall_time_s
-        for ev in data.events:
+        status, events, recorder_loop_s = log_figures(out)
+        for ev in events:
             if ev.source == "world" and ev.kind in ("end", "stopped"):
                 try:
                     world_json = json.loads(ev.text)
@@ -278,6 +350,9 @@ def system_run(robots: int, iterations: int, out: Path, *, seed: int = 0,
         "ticks_per_s": ticks / loop_s if loop_s and ticks else None,
         "bytes_sent": sent, "full_map_bytes": full,
         "shares_pct": 100 * sent / full if full else None,
+        "dt": s.dt,
+        # bits sent in shares per robot over the simulated seconds [kbit/s]
+        "share_kbit_s_per_robot": share_kbit_s(sent / robots, ticks, s.dt) if summary else None,
         "agent_peak_rss_mb": max((p.peak_rss_kb * 1024 / MB for p in agents), default=None),
         "agent_peak_rss_mb_mean": (sum(p.peak_rss_kb for p in agents) * 1024 / MB / len(agents)
                                    if agents else None),
@@ -308,20 +383,32 @@ def system_run(robots: int, iterations: int, out: Path, *, seed: int = 0,
 
 def system_bench(robot_counts: Sequence[int], iterations: int, out_root: Path, *,
                  seed: int = 0, timeout: float | None = None, zenoh_config: str | None = None,
-                 progress: bool = True) -> list[dict[str, Any]]:
-    """`system_run` for each robot count, with a progress bar over the runs."""
+                 progress: bool = True, harness: bool = True) -> list[dict[str, Any]]:
+    """`system_run` for each robot count, then the harness on the same settings, with a
+    progress bar over the runs."""
     from tqdm import tqdm
 
     rows = []
     bar = tqdm(list(robot_counts), unit="run", disable=not progress, file=sys.stderr,
                dynamic_ncols=True)
     for n in bar:
-        bar.set_description(f"bench {n} robots x {iterations}")
-        rows.append(system_run(n, iterations, out_root / f"robots-{n}", seed=seed,
-                               timeout=timeout, zenoh_config=zenoh_config))
-        bar.set_postfix_str(f"{_fmt(rows[-1]['ticks_per_s'])} ticks/s")
-        if rows[-1]["exit_code"] == 130:  # Ctrl-C: the launcher stopped that run; stop here
+        bar.set_description(f"bench {n} robots x {iterations}: swarm run")
+        row = system_run(n, iterations, out_root / f"robots-{n}", seed=seed,
+                         timeout=timeout, zenoh_config=zenoh_config, progress=progress)
+        rows.append(row)
+        bar.set_postfix_str(f"{_fmt(row['ticks_per_s'])} ticks/s")
+        if row["exit_code"] == 130:  # Ctrl-C: the launcher stopped that run; stop here
             break
+        h = None
+        if harness:
+            bar.set_description(f"bench {n} robots x {iterations}: harness")
+            h = harness_run(bench_settings(n, iterations, seed), progress=progress)
+        row["harness"] = h
+        row.update(cpu_ratio(n, row["agent_cpu_ms_per_tick"], row["world_cpu_ms_per_tick"],
+                             row["recorder_cpu_ms_per_tick"], row["router_cpu_ms_per_tick"],
+                             h["cpu_s"] if h else None, h["ticks"] if h else 0))
+        bar.set_postfix_str(f"{_fmt(row['ticks_per_s'])} ticks/s, "
+                            f"cpu_ratio {_fmt(row['cpu_ratio'], '.2f')}")
     bar.close()
     return rows
 
@@ -329,20 +416,25 @@ def system_bench(robot_counts: Sequence[int], iterations: int, out_root: Path, *
 def system_table(rows: list[dict[str, Any]]) -> str:
     main = [[str(r["robots"]), str(r["ticks"]), _fmt(r["loop_wall_s"]),
              _fmt(r["total_wall_s"]), _fmt(r["s_per_1000_ticks"]), _fmt(r["ticks_per_s"]),
-             _fmt(r["shares_pct"]), _fmt(r["agent_peak_rss_mb"], ".0f"),
+             _fmt(r["shares_pct"]), _fmt(r.get("share_kbit_s_per_robot")),
+             _fmt(r["agent_peak_rss_mb"], ".0f"),
              _fmt(r["agent_peak_anon_mb"], ".0f"), _fmt(r["world_peak_rss_mb"], ".0f"),
              str(r["exit_code"])] for r in rows]
     split = [[str(r["robots"]), *(_fmt(r[k], ".2f") for k in (
         "world_step_ms_per_tick", "world_wait_ms_per_tick", "agent_work_ms_per_tick",
         "agent_wait_ms_per_tick", "agent_cpu_ms_per_tick", "world_cpu_ms_per_tick",
         "recorder_cpu_ms_per_tick", "router_cpu_ms_per_tick", "cores_busy"))] for r in rows]
+    ratio = [[str(r["robots"]), *(_fmt(r.get(k), ".2f") for k in (
+        "system_cpu_ms_per_tick", "harness_cpu_ms_per_tick", "cpu_ratio",
+        "cpu_ratio_no_recorder"))] for r in rows]
     return "\n".join([
         f"system (swarm run, {os.cpu_count()} CPUs; loop = ticks / the rate at which "
         "world/truth arrives; total = the launcher's, incl. start-up, shutdown, summary; "
-        "RSS = peak VmHWM, which counts mapped Zenoh shared memory; anon = largest RssAnon "
-        "polled)",
+        "share kbit/s = bits sent in shares per robot per simulated second, dt = "
+        f"{BENCH_DT:g} s; RSS = peak VmHWM, which counts mapped Zenoh shared memory; anon = "
+        "largest RssAnon polled)",
         text_table(["robots", "ticks", "loop s", "total s", "s/1000 ticks", "ticks/s",
-                    "shares/full %", "agent RSS MB", "agent anon MB", "world RSS MB", "exit"],
+                    "shares/full %", "share kbit/s", "agent RSS MB", "agent anon MB", "world RSS MB", "exit"],
                    main),
         "",
         "per tick [ms]: wall split from the processes' counters (world end event "
@@ -351,6 +443,12 @@ def system_table(rows: list[dict[str, Any]]) -> str:
         text_table(["robots", "world step", "world wait", "agent work", "agent wait",
                     "CPU agent", "CPU world", "CPU recorder", "CPU router", "cores busy"],
                    split),
+        "",
+        "CPU per tick [ms]: the whole system (agents, world, recorder, router) against the "
+        "in-process harness on the same settings (no Zenoh, no log); cpu_ratio = system / "
+        "harness",
+        text_table(["robots", "CPU system", "CPU harness", "cpu_ratio", "without recorder"],
+                   ratio),
     ])
 
 
@@ -361,33 +459,38 @@ def targets(rows: list[dict[str, Any]]) -> list[dict[str, Any]]:
     def judge(value: float | None, ok: Callable[[float], bool]) -> str | None:
         return None if value is None else ("PASS" if ok(value) else "MISS")
 
-    def worst(key: str) -> tuple[float | None, str]:
-        vals = [(r[key], r["robots"]) for r in rows if r.get(key) is not None]
+    def worst(key: str, most: int) -> tuple[float | None, str]:
+        vals = [(r[key], r["robots"]) for r in rows
+                if r.get(key) is not None and r["robots"] <= most]
         if not vals:
             return None, "no run"
         v, n = max(vals)
         return v, f"worst: {n} robots"
 
     out = []
-    r5, r20 = by_n.get(5, {}), by_n.get(20, {})
-    v = r5.get("s_per_1000_ticks")
-    out.append({"target": f"5 robots x 1000 iterations <= {WALL_5_ROBOTS_S:g} s wall",
-                "value": v, "unit": "s", "where": "tick loop" if r5 else "not run",
-                "verdict": judge(v, lambda x: x <= WALL_5_ROBOTS_S)})
-    v = r20.get("ticks_per_s")
-    out.append({"target": f"20 robots >= {TICKS_20_ROBOTS:g} ticks/s", "value": v,
-                "unit": "ticks/s", "where": "tick loop" if r20 else "not run",
-                "verdict": judge(v, lambda x: x >= TICKS_20_ROBOTS)})
-    v, where = worst("shares_pct")
-    out.append({"target": f"shares <= {SHARE_PCT:g} % of full-map exchange", "value": v,
-                "unit": "%", "where": where, "verdict": judge(v, lambda x: x <= SHARE_PCT)})
-    v, where = worst("agent_peak_rss_mb")
-    out.append({"target": f"agent RSS < {AGENT_RSS_MB:g} MB", "value": v, "unit": "MB",
+    for n in (5, 20):
+        v = by_n.get(n, {}).get("cpu_ratio")
+        out.append({"target": f"cpu_ratio <= {CPU_RATIO:g} at {n} robots (recorder counted)",
+                    "value": v, "unit": "", "where": f"{n} robots" if n in by_n else "not run",
+                    "verdict": judge(v, lambda x: x <= CPU_RATIO)})
+    v, where = worst("agent_peak_rss_mb", 100)
+    out.append({"target": f"agent RSS < {AGENT_RSS_MB:g} MB up to 100 robots", "value": v, "unit": "MB",
                 "where": where, "verdict": judge(v, lambda x: x < AGENT_RSS_MB)})
+    if 100 in by_n:
+        v = by_n[100].get("ticks_per_s")
+        out.append({"target": f"100 robots >= {TICKS_100_ROBOTS:g} ticks/s", "value": v,
+                    "unit": "ticks/s", "where": "tick loop",
+                    "verdict": judge(v, lambda x: x >= TICKS_100_ROBOTS)})
+    r20 = by_n.get(20, {})
+    v = r20.get("share_kbit_s_per_robot")
+    out.append({"target": f"shares <= {SHARE_KBIT_S:g} kbit/s per robot at 20 robots "
+                          f"(dt = {BENCH_DT:g} s)",
+                "value": v, "unit": "kbit/s", "where": "20 robots" if r20 else "not run",
+                "verdict": judge(v, lambda x: x <= SHARE_KBIT_S)})
     return out
 
 
 def targets_table(tgts: list[dict[str, Any]]) -> str:
-    rows = [[t["target"], f"{_fmt(t['value'])} {t['unit']}", t["where"], t["verdict"] or "n/a"]
-            for t in tgts]
+    rows = [[t["target"], f"{_fmt(t['value'], '.2f' if t['unit'] == '' else '.1f')} "
+             f"{t['unit']}".rstrip(), t["where"], t["verdict"] or "n/a"] for t in tgts]
     return text_table(["target", "measured", "on", "verdict"], rows)
