@@ -17,7 +17,7 @@ $(BIN)/python:
 BYTECODE := $(BIN)/python -m compileall -q swarm world_server robot_agent
 
 $(STAMP): $(BIN)/python pyproject.toml setup.py swarm/core/_kernels.pyx
-	$(BIN)/python -m pip install --quiet -e '.[test]'
+	$(BIN)/python -m pip install --quiet -e '.[test,cluster]'
 	touch $(STAMP)
 
 venv: $(STAMP)

@@ -74,6 +74,10 @@ def _when_list(name: str, text: str | None) -> tuple[str, ...] | None:
               help="Ticks per run [1000; surveillance: 5000].")
 @click.option("--jobs", type=click.IntRange(1), default=None,
               help="Runs at once (each is several processes) [the CPUs this process may use].")
+@click.option("--cluster", default=None, metavar="local|ssh:INVENTORY|tcp://HOST:PORT",
+              help="Run the trials as tasks of a Dask cluster instead of --jobs: a local one "
+                   "(a worker per core), one started over SSH on an inventory's hosts "
+                   "(docs/deploy.md), or a running scheduler's.")
 @click.option("--world", default=None, help="Use this world in every suite [the paper's].")
 @click.option("--set", "overrides", multiple=True, metavar="KEY=VALUE",
               help="Any setting for every run (`seed` is the suite's base seed); repeatable.")
@@ -111,7 +115,8 @@ def _when_list(name: str, text: str | None) -> tuple[str, ...] | None:
                    "choice, then the best combinations].")
 @click.option("--screen-trials", type=click.IntRange(1), default=2, show_default=True,
               help="calibrate: trials per reading in the first stage (one choice at a time).")
-def experiment(suite, trials, iterations, jobs, world, overrides, out, timeout, quiet, views,
+def experiment(suite, trials, iterations, jobs, cluster, world, overrides, out, timeout, quiet,
+               views,
                zygote, robot_counts, radii, radius_robots, map_robots, fig11_robots,
                fault_robots, kills, kill_at, restart_at, readings, screen_trials) -> None:
     """Run the paper's experiments and write OUT/report.md beside the paper's numbers.
@@ -147,6 +152,10 @@ def experiment(suite, trials, iterations, jobs, world, overrides, out, timeout, 
         trials = trials or SURVEILLANCE_SCALE[0]
     if iterations is None:
         iterations = SURVEILLANCE_SCALE[1] if suite == "surveillance" else 1000
+    if cluster is not None and jobs is not None:
+        raise SwarmError("--jobs and --cluster: not both (a cluster runs a trial per worker)")
+    if cluster is not None and suite == "calibrate":
+        raise SwarmError("--cluster: the suites' (calibrate runs its readings with --jobs)")
     if jobs is None:
         jobs = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else \
             (os.cpu_count() or 1)
@@ -179,7 +188,7 @@ def experiment(suite, trials, iterations, jobs, world, overrides, out, timeout, 
         result = exp.run_experiment(suite, scale=exp.Scale(**changes), world=world,
                                     overrides=list(overrides), out=out, jobs=jobs,
                                     timeout=timeout, progress=not quiet, echo=click.echo,
-                                    views=views, zygote=zygote)
+                                    views=views, zygote=zygote, cluster=cluster)
     except exp.ExperimentError as exc:
         raise SwarmError(str(exc)) from None
     except exp.Interrupted:

@@ -36,9 +36,12 @@ class Outcome:
     wall_s: float | None  # [s] our clock around the successful (or last) attempt
     summary: dict[str, Any] | None
     error: str = ""
+    worker: str = ""  # the Dask worker that ran it (`--cluster`)
 
 
 RunFn = Callable[..., tuple[int, dict[str, Any] | None]]
+# runs trials elsewhere (`cluster.Cluster.run`): (trials, OUT/runs, done with each Outcome)
+Remote = Callable[[Sequence[Trial], Path, Callable[[Outcome], None]], None]
 
 
 def _default_run(settings: Settings, launch: Any) -> tuple[int, dict[str, Any] | None]:
@@ -74,7 +77,7 @@ def reusable(trial: Trial, run_dir: Path) -> Outcome | None:
     if record.get("key") != trial.key or _problem(trial.run, 0, summary) is not None:
         return None
     return Outcome(trial.key, run_dir, "ok", True, int(record.get("attempts", 1)),
-                   record.get("wall_s"), summary)
+                   record.get("wall_s"), summary, worker=record.get("worker", ""))
 
 
 def run_trial(trial: Trial, runs: Path, run_fn: RunFn = _default_run,
@@ -127,12 +130,13 @@ def run_trial(trial: Trial, runs: Path, run_fn: RunFn = _default_run,
 
 def execute(trials: Sequence[Trial], out: Path, *, jobs: int = 1, run_fn: RunFn = _default_run,
             timeout: float | None = None, progress: bool = True,
-            echo: Callable[[str], None] = print) -> dict[str, Outcome]:
+            echo: Callable[[str], None] = print,
+            remote: Remote | None = None) -> dict[str, Outcome]:
     """Run every distinct setting of `trials` (reusing finished runs); key -> Outcome.
 
     With jobs == 1 the runs happen in this thread, so Ctrl-C reaches the launcher, which
     stops its processes cleanly; with more, Ctrl-C cancels the runs not yet started and
-    waits for the running ones.
+    waits for the running ones. With `remote`, it runs them instead (`jobs` unused).
     """
     from tqdm import tqdm
 
@@ -166,7 +170,9 @@ def execute(trials: Sequence[Trial], out: Path, *, jobs: int = 1, run_fn: RunFn 
         bar.update(1)
 
     try:
-        if jobs <= 1:
+        if remote is not None:
+            remote(todo, runs, done)
+        elif jobs <= 1:
             try:
                 for t in todo:
                     done(run_trial(t, runs, run_fn, timeout))

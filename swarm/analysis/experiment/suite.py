@@ -45,10 +45,11 @@ class ExperimentResult:
 
 
 def command_line(suite: str, scale: Scale, world: str | None, overrides: Sequence[str],
-                 jobs: int, out: Path) -> str:
+                 jobs: int, out: Path, cluster: str | None = None) -> str:
     """The `swarm experiment` command that reproduces (and resumes) this suite."""
     parts = ["swarm", "experiment", suite, "--trials", str(scale.trials), "--iterations",
-             str(scale.iterations), "--jobs", str(jobs)]
+             str(scale.iterations), *(["--cluster", cluster] if cluster else
+                                      ["--jobs", str(jobs)])]
     if world:
         parts += ["--world", world]
     for o in overrides:
@@ -75,14 +76,17 @@ def run_experiment(suite: str, *, scale: Scale = Scale(), world: str | None = No
                    timeout: float | None = None, progress: bool = True,
                    echo: Callable[[str], None] = print,
                    run_fn: RunFn = _default_run, views: bool = False,
-                   zygote: bool = True) -> ExperimentResult:
+                   zygote: bool = True, cluster: Any = None) -> ExperimentResult:
     """Plan, run (or reuse), tabulate and report a suite; writes OUT/trials.csv,
     OUT/stats.json, OUT/report.md and OUT/*.png.
 
     Trials log the wire channels only unless `views` (everything the tables and figures
     read; `swarm log views` adds the Foxglove topics to any trial's log afterwards).
     With `zygote`, every trial's processes are forked from one interpreter that has loaded
-    their modules (`swarm.runtime.zygote`), instead of each starting a fresh one: the same runs."""
+    their modules (`swarm.runtime.zygote`), instead of each starting a fresh one: the same runs.
+    With `cluster` (`local`, `ssh:INVENTORY` or a scheduler address, or an open
+    `cluster.Cluster`, left open), the trials are tasks of a Dask cluster
+    (`swarm.analysis.experiment.cluster`) instead of `jobs` threads here."""
     import datetime
     import os
     import platform
@@ -97,8 +101,16 @@ def run_experiment(suite: str, *, scale: Scale = Scale(), world: str | None = No
     out = Path(out) if out is not None else Path("runs") / f"experiment-{suite}"
     out.mkdir(parents=True, exist_ok=True)
     distinct = len({t.key for t in trials})
+    pool, owned = None, False
+    if cluster is not None:
+        from swarm.analysis.experiment.cluster import Cluster, open_cluster
+
+        owned = not isinstance(cluster, Cluster)
+        pool = open_cluster(cluster, echo) if owned else cluster
+        cluster = pool.spec
+        jobs = len(pool.workers())
     echo(f"experiment {suite}: {len(trials)} trials, {distinct} distinct runs, "
-         f"{jobs} at a time, into {out}")
+         f"{jobs} at a time{f' on --cluster {cluster}' if pool else ''}, into {out}")
     started = time.monotonic()
     when = datetime.datetime.now().astimezone().isoformat(timespec="seconds")
 
@@ -108,19 +120,28 @@ def run_experiment(suite: str, *, scale: Scale = Scale(), world: str | None = No
     from swarm.runtime.launcher import CHILD_MAIN, CHILD_PRELOAD
     from swarm.runtime.zygote import LazyZygote
 
-    spawner = LazyZygote(CHILD_MAIN, CHILD_PRELOAD) if zygote else None  # started by the first real launch
+    # started by the first real launch (on a cluster, each worker has its own)
+    spawner = LazyZygote(CHILD_MAIN, CHILD_PRELOAD) if zygote and pool is None else None
+    remote = None
+    if pool is not None:
+        from swarm.analysis.experiment.cluster import TrialJob
+
+        job = TrialJob(timeout, views, zygote)
+        remote = lambda todo, runs, done: pool.run(todo, runs, job, done)  # noqa: E731
     try:
         outcomes = execute(trials, out, jobs=jobs, progress=progress, echo=echo,
                            run_fn=lambda s, launch: run_fn(s, _trial_launch(
-                               launch, limit(s), views, spawner)))
+                               launch, limit(s), views, spawner)), remote=remote)
     finally:
         if spawner is not None:
             spawner.close()
+        if pool is not None and owned:
+            pool.close()
     if spawner is not None and spawner.error:
         echo(f"{spawner.error}: every process started a fresh interpreter instead")
     run_phase = time.monotonic() - started
     rows = [trial_row(t, outcomes[t.key], out) for t in trials]
-    write_csv(rows, out / "trials.csv")
+    write_csv(rows, out / "trials.csv", workers=pool is not None)
     stats = analyse(read_csv(out / "trials.csv"))
     if "strategy" in names:
         stats["strategy"]["curves"] = curve_stats(trials, outcomes)
@@ -133,14 +154,16 @@ def run_experiment(suite: str, *, scale: Scale = Scale(), world: str | None = No
     failed = sorted(o.run_dir.name for o in outcomes.values() if o.status != "ok")
     meta: dict[str, Any] = {
         "suite": suite, "suites": list(names), "started": when,
-        "command": command_line(suite, scale, world, overrides, jobs, out),
+        "command": command_line(suite, scale, world, overrides, jobs, out, cluster),
         "scale": {k: (list(v) if isinstance(v, tuple) else v)
                   for k, v in scale.__dict__.items()},
         "paper_scale": (scale.trials >= SURVEILLANCE_SCALE[0]
                         and scale.iterations >= SURVEILLANCE_SCALE[1]) if suite == "surveillance"
         else scale.trials >= 10 and scale.iterations >= 1000,
         "base_seed": base.seed, "overrides": list(overrides), "world": world, "jobs": jobs,
-        "zygote": "off" if spawner is None else (
+        **({"cluster": cluster} if cluster else {}),
+        "zygote": ("on the workers" if zygote else "off") if pool else
+        "off" if spawner is None else (
             spawner.error or ("used" if spawner.zygote is not None else "not needed")),
         "settings": base.to_dict(),
         "trials": len(trials), "distinct_runs": distinct, "ran": len(ran),

@@ -59,13 +59,16 @@ _BOOL = {"integration", "reused"}
 
 
 _TEXT = {"suite", "condition", "world", "strategy", "status", "settings_key", "run_dir",
-         "run_id", "overrides", "error", "faults", "killed", "explored_measure"}
+         "run_id", "overrides", "error", "faults", "killed", "explored_measure", "worker"}
 
 
-def columns(max_robots: int, faults: bool = False, strategies: bool = False) -> list[str]:
+def columns(max_robots: int, faults: bool = False, strategies: bool = False,
+            workers: bool = False) -> list[str]:
+    """trials.csv's columns; `workers`: the Dask worker of each run too (`--cluster`)."""
     per_robot = [f"r{k}_{f}" for k in range(max_robots) for f in ROBOT_FIGURES]
     return [*BASE_COLUMNS, *(FAULT_COLUMNS if faults else ()),
-            *(STRATEGY_COLUMNS if strategies else ()), *per_robot, *TAIL_COLUMNS]
+            *(STRATEGY_COLUMNS if strategies else ()), *per_robot, *TAIL_COLUMNS,
+            *(("worker",) if workers else ())]
 
 
 def strategy_figures(s: Settings, summary: dict[str, Any]) -> dict[str, Any]:
@@ -140,7 +143,7 @@ def trial_row(trial: Trial, o: Outcome, out: Path) -> dict[str, Any]:
         "integration": s.integration, "radius": s.radius, "iterations": s.iterations,
         "status": o.status, "reused": o.reused, "attempts": o.attempts, "wall_s": o.wall_s,
         "explored_measure": s.explored_measure,
-        "settings_key": trial.key, "error": o.error,
+        "settings_key": trial.key, "error": o.error, "worker": o.worker,
         "run_dir": str(o.run_dir.relative_to(out)) if o.run_dir.is_relative_to(out)
         else str(o.run_dir),
         "overrides": json.dumps({k: v for k, v in s.to_dict().items()
@@ -169,10 +172,11 @@ def trial_row(trial: Trial, o: Outcome, out: Path) -> dict[str, Any]:
     return row
 
 
-def write_csv(rows: Sequence[dict[str, Any]], path: Path) -> Path:
+def write_csv(rows: Sequence[dict[str, Any]], path: Path, workers: bool = False) -> Path:
     max_robots = max((int(r["robots"]) for r in rows), default=0)
     cols = columns(max_robots, faults=any(r["suite"] == "faults" for r in rows),
-                   strategies=any(r["suite"] in ("strategy", "surveillance") for r in rows))
+                   strategies=any(r["suite"] in ("strategy", "surveillance") for r in rows),
+                   workers=workers)
     with open(path, "w", newline="") as f:
         w = csv.DictWriter(f, fieldnames=cols, extrasaction="ignore")
         w.writeheader()

@@ -222,6 +222,9 @@ def explored_text(measure: str, meta: dict[str, Any]) -> str:
 
 def _zygote_text(state: str) -> str:
     """How the call started its trials' processes (`swarm experiment --zygote`)."""
+    if state == "on the workers":
+        return ("forked by each cluster worker from its own zygote (`--zygote`), each in its "
+                "own session with its own log and Zenoh session")
     if state == "used":
         return ("forked from one zygote that had loaded their modules (`--zygote`), each in "
                 "its own session with its own log and Zenoh session")
@@ -283,7 +286,8 @@ def write_report(out: Path, stats: dict[str, Any], rows: Sequence[dict[str, Any]
               + (" (a lone robot merges nothing: with one robot, integration on and off are "
                  "one run)" if "integration" in meta.get("suites", []) else ""),
               f"- time: runs {meta['run_phase_s']:.0f} s wall with {meta['jobs']} at a time "
-              f"(the runs of this call: sum {meta['run_wall_sum_s']:.0f} s, mean "
+              + (f"on the Dask cluster `{meta['cluster']}` " if meta.get("cluster") else "")
+              + f"(the runs of this call: sum {meta['run_wall_sum_s']:.0f} s, mean "
               f"{f2(meta['run_wall_mean_s'])} s per run; every run of the suite when it ran: "
               f"sum {meta['all_runs_wall_sum_s']:.0f} s); whole call {meta['total_s']:.0f} s "
               "up to this report",

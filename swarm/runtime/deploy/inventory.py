@@ -1,5 +1,7 @@
 """The inventory of a deployment (`deploy/hosts.example.toml`): which host runs the router, the
-world, the recorder and which robots, and how to reach it by SSH. Every field is checked, by name.
+world, the recorder and which robots, and how to reach it by SSH; for `swarm experiment
+--cluster ssh:FILE`, which host runs the Dask scheduler and how many workers each host runs.
+Every field is checked, by name.
 """
 
 from __future__ import annotations
@@ -41,6 +43,7 @@ class Host:
     ssh_options: tuple[str, ...] = ()
     roles: tuple[str, ...] = ()
     robots: tuple[int, ...] = ()
+    workers: int | None = None  # Dask workers of `--cluster ssh:` (one trial each) [its CPUs]
 
     @property
     def target(self) -> str:
@@ -69,6 +72,7 @@ class Inventory:
     zenoh: Mapping[str, Any] = field(default_factory=dict)
     live: str | None = None  # [HOST:]PORT the recorder serves the run on (`swarm record --live`)
     live_insecure: bool = False
+    scheduler: str | None = None  # the host that runs the Dask scheduler (`--cluster ssh:`)
 
     def host_of(self, process: str) -> Host:
         for h in self.hosts:
@@ -85,11 +89,11 @@ class Inventory:
 
 
 _TOP = {"run_id", "profile", "certs", "port", "out", "join_timeout", "settings", "defaults",
-        "hosts", "zenoh", "live", "live_insecure"}
+        "hosts", "zenoh", "live", "live_insecure", "scheduler"}
 
 
 _HOST = {"address", "user", "ssh_port", "python", "workdir", "identity", "ssh_options", "roles",
-         "robots"}
+         "robots", "workers"}
 
 
 def _get(table: Mapping[str, Any], key: str, kinds: type | tuple[type, ...], where: str,
@@ -145,6 +149,9 @@ def _host(name: str, table: Any, defaults: Mapping[str, Any], src: str) -> Host:
     robots = _get(merged, "robots", list, where, [], "a list of robot ids")
     if not all(isinstance(k, int) and not isinstance(k, bool) and k >= 0 for k in robots):
         raise InventoryError(f"{where}.robots: expected robot ids >= 0, got {robots!r}")
+    workers = _get(merged, "workers", int, where, None, "a number of Dask workers")
+    if workers is not None and workers < 0:
+        raise InventoryError(f"{where}.workers: expected 0 or more Dask workers, got {workers}")
     return Host(
         name=name, address=address,
         user=_get(merged, "user", str, where, None),
@@ -154,7 +161,7 @@ def _host(name: str, table: Any, defaults: Mapping[str, Any], src: str) -> Host:
         workdir=_get(merged, "workdir", str, where, "swarm-deploy"),
         identity=_get(merged, "identity", str, where, None, "the path of an SSH key"),
         ssh_options=_str_list(merged, "ssh_options", where),
-        roles=roles, robots=tuple(robots))
+        roles=roles, robots=tuple(robots), workers=workers)
 
 
 def parse_inventory(data: Mapping[str, Any], source: str | Path = "hosts.toml") -> Inventory:
@@ -222,11 +229,16 @@ def parse_inventory(data: Mapping[str, Any], source: str | Path = "hosts.toml") 
         except LiveError as exc:
             raise InventoryError(str(exc)) from None
     live_insecure = _get(data, "live_insecure", bool, src, False, "true or false")
+    scheduler = _get(data, "scheduler", str, src, None, "the name of a [hosts.NAME] table")
+    if scheduler is not None and scheduler not in tables:
+        raise InventoryError(f"{src}.scheduler: no host named {scheduler!r} (hosts: "
+                             f"{', '.join(tables)})")
     return Inventory(source=Path(source), hosts=hosts, settings=settings, profile=profile,
                      certs=Path(certs) if certs else None,
                      port=_port(data, "port", src, ROUTER_PORT), run_id=run_id,
                      out=Path(out) if out else None, join_timeout=float(join_timeout),
-                     zenoh=zenoh_extra, live=live, live_insecure=live_insecure)
+                     zenoh=zenoh_extra, live=live, live_insecure=live_insecure,
+                     scheduler=scheduler)
 
 
 def load_inventory(path: str | Path) -> Inventory:
