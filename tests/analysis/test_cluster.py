@@ -1,0 +1,223 @@
+"""`swarm experiment --cluster`: trials as Dask tasks give the runs of `--jobs`.
+
+One `--jobs 2` suite (strategy, 2 trials of 200 iterations) is the reference, run in a
+fresh interpreter that must not import Dask. The same suite on a local cluster, with a
+worker killed in the middle of a trial, and one trial of it on two network-namespace hosts
+that each run a Dask worker started over SSH, must give the same trials.csv figures.
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import os
+import signal
+import subprocess
+import sys
+import threading
+import time
+import tomllib
+from pathlib import Path
+
+import pytest
+
+from swarm.analysis.experiment import Scale, run_experiment
+from swarm.analysis.experiment.cluster import ClusterError, _ssh_options, check_spec
+from swarm.runtime.deploy.inventory import InventoryError, parse_inventory
+from tests.conftest import ROOT, swarm_cmd
+from tests.runtime.test_deploy import inventory, ssh_lab  # noqa: F401 - the SSH hosts
+
+SUITE = ("strategy", "--trials", "2", "--iterations", "200")
+# what may differ between two runs of one trial: when and where it ran
+WHERE = {"wall_s", "run_wall_s", "run_dir", "run_id", "worker"}
+DASK = ("dask", "distributed", "asyncssh")
+
+
+def rows(out: Path) -> list[dict[str, str]]:
+    with open(out / "trials.csv", newline="") as f:
+        return list(csv.DictReader(f))
+
+
+def figures(row: dict[str, str]) -> dict[str, str]:
+    return {k: v for k, v in row.items() if k not in WHERE}
+
+
+@pytest.fixture(scope="module")
+def jobs_run(tmp_path_factory) -> Path:
+    """The reference: `swarm experiment ... --jobs 2`, in an interpreter that reports the
+    Dask modules it loaded."""
+    out = tmp_path_factory.mktemp("jobs")
+    code = ("import atexit, json, sys\n"
+            f"atexit.register(lambda: print('LOADED', json.dumps(sorted(m for m in sys.modules"
+            f" if m.split('.')[0] in {DASK!r}))))\n"
+            "from swarm.cli import cli\ncli(sys.argv[1:])")
+    proc = subprocess.run([sys.executable, "-c", code, "experiment", *SUITE, "--jobs", "2",
+                           "--out", str(out), "--quiet"], capture_output=True, text=True,
+                          cwd=ROOT, timeout=240)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    loaded = json.loads(proc.stdout.split("LOADED", 1)[1])
+    assert loaded == [], f"a run without --cluster imported {loaded}"
+    return out
+
+
+# -- what is checked before anything starts -------------------------------------------------
+
+@pytest.mark.unit
+def test_cluster_values_and_inventory_fields_are_checked():
+    for good in ("local", "ssh:hosts.toml", "tcp://10.0.0.1:8786"):
+        check_spec(good)
+    for bad in ("", "ssh:", "10.0.0.1:8786", "LOCAL"):
+        with pytest.raises(ClusterError, match="expected local, ssh:INVENTORY"):
+            check_spec(bad)
+    inv = parse_inventory(inventory(scheduler="base"), "hosts.toml")
+    assert inv.scheduler == "base" and inv.hosts[0].workers is None
+    for edit, field in ((dict(scheduler="nas"), r"hosts.toml.scheduler: no host named 'nas'"),
+                        (dict(scheduler=1), "hosts.toml.scheduler: expected the name"),
+                        (dict(defaults={"workers": -1}), "hosts.base.workers: expected 0"),
+                        (dict(defaults={"workers": "2"}), "hosts.base.workers: expected a")):
+        with pytest.raises(InventoryError, match=field):
+            parse_inventory(inventory(**edit), "hosts.toml")
+    assert _ssh_options(["-o", "UserKnownHostsFile=/k h", "-oStrictHostKeyChecking=no"]) == {
+        "userknownhostsfile": "/k h", "stricthostkeychecking": "no"}
+
+
+@pytest.mark.proc
+def test_bad_cluster_flags_exit_2_naming_them(tmp_path):
+    def experiment(*args: str) -> subprocess.CompletedProcess:
+        return subprocess.run(swarm_cmd("experiment", *SUITE, "--out", str(tmp_path), *args),
+                              capture_output=True, text=True, cwd=ROOT, timeout=60)
+
+    both = experiment("--jobs", "2", "--cluster", "local")
+    assert both.returncode == 2 and "--jobs and --cluster" in both.stderr
+    hosts = tmp_path / "hosts.toml"
+    hosts.write_text('[settings]\nrobots = 1\n[hosts.a]\naddress = "10.0.0.1"\n'
+                     'roles = ["router", "world", "recorder"]\nrobots = [0]\n')
+    missing = experiment("--cluster", f"ssh:{hosts}")
+    assert missing.returncode == 2 and f"{hosts}.scheduler: missing" in missing.stderr
+
+
+# -- a local cluster, one worker killed ----------------------------------------------------
+
+def descendants(pid: int) -> list[int]:
+    """Every process below `pid` (by parent, from /proc)."""
+    parent: dict[int, int] = {}
+    for entry in os.listdir("/proc"):
+        if entry.isdigit():
+            try:
+                with open(f"/proc/{entry}/stat") as f:
+                    parent[int(entry)] = int(f.read().rsplit(")", 1)[1].split()[1])
+            except (OSError, ValueError, IndexError):
+                pass
+    found, todo = [], [pid]
+    while todo:
+        p = todo.pop()
+        children = [c for c, pp in parent.items() if pp == p]
+        found += children
+        todo += children
+    return found
+
+
+def kill_a_worker_mid_trial(pool, killed: dict) -> None:
+    """Wait until a worker's trial has its world running, then SIGKILL that worker and
+    every process below it (its trial's too), as the loss of its host would."""
+    client = pool.client
+    deadline = time.monotonic() + 120
+    while time.monotonic() < deadline and not killed:
+        for addr in list(client.processing()):
+            found = client.run(lambda dask_worker: [
+                str(p.parent.parent.name) for p in
+                Path(dask_worker.local_directory, "swarm-trials").glob("*/logs/world.log")],
+                workers=[addr]).get(addr, [])
+            if found:
+                time.sleep(1.0)  # well into the trial
+                pid = client.run(os.getpid, workers=[addr])[addr]
+                for p in [*descendants(pid), pid]:
+                    try:
+                        os.kill(p, signal.SIGKILL)
+                    except ProcessLookupError:
+                        pass
+                killed.update(worker=addr, trial=found[0])
+                return
+        time.sleep(0.2)
+
+
+@pytest.mark.proc
+def test_local_cluster_gives_the_jobs_figures_though_a_worker_dies(jobs_run, tmp_path):
+    from swarm.analysis.experiment.cluster import open_cluster
+
+    began = time.monotonic()
+    pool = open_cluster("local", local_workers=2)
+    opened = time.monotonic() - began
+    killed: dict = {}
+    killer = threading.Thread(target=kill_a_worker_mid_trial, args=(pool, killed),
+                              daemon=True)
+    try:
+        killer.start()
+        result = run_experiment("strategy", scale=Scale(trials=2, iterations=200),
+                                out=tmp_path, cluster=pool, progress=False,
+                                echo=lambda _: None)
+    finally:
+        killer.join(5)
+        pool.close()
+    assert not result.failed
+    assert killed, "no worker was killed mid-trial"
+    local, ref = rows(tmp_path), rows(jobs_run)
+    assert [figures(r) for r in local] == [figures(r) for r in ref]
+    assert set(local[0]) - set(ref[0]) == {"worker"}
+    again = next(r for r in local if r["run_dir"] == f"runs/{killed['trial']}")
+    assert again["worker"].startswith("tcp://") and again["worker"] != killed["worker"]
+    assert again["attempts"] == "1"  # the worker's death is not an attempt of the trial
+    for name in ("stats.json",):
+        ours, theirs = (json.loads((d / name).read_text())["stats"] for d in (tmp_path, jobs_run))
+        assert ours == theirs
+    for d in ("logs", "run.mcap", "summary.json"):
+        assert (tmp_path / again["run_dir"] / d).exists()
+    print(f"\nlocal cluster: opened in {opened:.1f} s, suite {time.monotonic() - began:.1f} s "
+          f"with {killed['worker']} killed during {killed['trial']}")
+
+
+# -- two hosts, a worker each, started over SSH --------------------------------------------
+
+@pytest.mark.net
+def test_trials_run_on_ssh_workers_of_two_hosts(ssh_lab, jobs_run, tmp_path):  # noqa: F811
+    lab, d = ssh_lab
+    out = tmp_path / "out"
+    hosts = tmp_path / "hosts.toml"
+    hosts.write_text(f"""
+scheduler = "station"
+[settings]
+robots = 2
+[defaults]
+user = "root"
+python = "{sys.executable}"
+identity = "{d / 'id'}"
+ssh_options = ["-o", "UserKnownHostsFile={d / 'known_hosts'}",
+               "-o", "StrictHostKeyChecking=accept-new", "-o", "LogLevel=ERROR"]
+workers = 1
+[hosts.station]
+address = "{lab.hosts['srv'].address}"
+roles = ["router", "world", "recorder"]
+workers = 0
+[hosts.pi-1]
+address = "{lab.hosts['h1'].address}"
+robots = [0]
+[hosts.pi-2]
+address = "{lab.hosts['h2'].address}"
+robots = [1]
+""")
+    tomllib.loads(hosts.read_text())
+    began = time.monotonic()
+    proc = subprocess.run(lab.argv("op", swarm_cmd(
+        "experiment", "strategy", "--trials", "1", "--iterations", "200",
+        "--cluster", f"ssh:{hosts}", "--out", str(out), "--quiet")),
+        capture_output=True, text=True, cwd=ROOT, timeout=240)
+    wall = time.monotonic() - began
+    assert proc.returncode == 0, proc.stderr[-3000:] + proc.stdout[-2000:]
+    ours = rows(out)
+    ref = [r for r in rows(jobs_run) if r["trial"] == "0"]
+    assert [figures(r) for r in ours] == [figures(r) for r in ref]
+    on = {r["worker"].removeprefix("tcp://").rsplit(":", 1)[0] for r in ours}
+    assert on == {lab.hosts["h1"].address, lab.hosts["h2"].address}
+    for r in ours:
+        assert (out / r["run_dir"] / "logs" / "world.log").exists()
+    print(f"\nssh cluster: 2 trials on 2 hosts in {wall:.1f} s")
