@@ -144,3 +144,10 @@ def test_the_probe_sees_a_forbidden_import():
     walked, loaded = probe(packages=("swarm.runtime",))
     assert "swarm.runtime.transport.session" in walked  # a subpackage's module
     assert loaded_under(loaded, "zenoh") and loaded_under(loaded, "swarm.runlog")
+
+
+def test_the_command_line_loads_no_dask_until_a_cluster_is_asked_for():
+    """Dask is imported by `open_cluster` only (`swarm experiment --cluster`)."""
+    roots = loaded_roots("swarm.cli", "swarm.analysis.experiment.cluster")
+    assert "click" in roots and "swarm" in roots
+    assert not {"dask", "distributed", "asyncssh", "tornado"} & roots

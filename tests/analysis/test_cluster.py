@@ -156,6 +156,8 @@ def test_local_cluster_gives_the_jobs_figures_though_a_worker_dies(jobs_run, tmp
         result = run_experiment("strategy", scale=Scale(trials=2, iterations=200),
                                 out=tmp_path, cluster=pool, progress=False,
                                 echo=lambda _: None)
+        with open_cluster(pool.cluster.scheduler_address) as joined:  # a running scheduler's
+            assert len(joined.workers()) == 2 and joined.cluster is None
     finally:
         killer.join(5)
         pool.close()
