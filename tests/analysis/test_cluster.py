@@ -157,7 +157,8 @@ def test_local_cluster_gives_the_jobs_figures_though_a_worker_dies(jobs_run, tmp
                                 out=tmp_path, cluster=pool, progress=False,
                                 echo=lambda _: None)
         with open_cluster(pool.cluster.scheduler_address) as joined:  # a running scheduler's
-            assert len(joined.workers()) == 2 and joined.cluster is None
+            assert joined.workers() and joined.workers().keys() == pool.workers().keys()
+            assert joined.cluster is None
     finally:
         killer.join(5)
         pool.close()
@@ -186,7 +187,7 @@ def test_trials_run_on_ssh_workers_of_two_hosts(ssh_lab, jobs_run, tmp_path):  #
     out = tmp_path / "out"
     hosts = tmp_path / "hosts.toml"
     hosts.write_text(f"""
-scheduler = "station"
+scheduler = "pi-1"
 [settings]
 robots = 2
 [defaults]

@@ -2,6 +2,7 @@
 
 - `plan`: the trials of a suite, their settings and seeds;
 - `execute`: running them as real `swarm run`s, `jobs` at a time, reusing finished runs;
+- `cluster`: or as tasks of a Dask cluster (`--cluster`), each trial on one worker;
 - `table`: trials.csv;
 - `stats`: every table's statistics from the trial rows alone;
 - `suite`: the whole of `swarm experiment` (the report is `swarm.analysis.report`).

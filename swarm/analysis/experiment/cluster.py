@@ -38,6 +38,7 @@ from swarm.core.settings import Settings
 
 RESOURCE = "trial"  # every worker offers 1: one trial at a time
 TASK_RETRIES = 2  # a task that raises (the trial's own failures are run_trial's)
+CLOSE_TIMEOUT_S = 30.0
 
 
 class ClusterError(ExperimentError):
@@ -161,9 +162,14 @@ class Cluster:
             raise Interrupted("Ctrl-C") from None
 
     def close(self) -> None:
-        self.client.close()
-        if self.cluster is not None:
-            self.cluster.close()
+        """Close the client, then the cluster it started (its workers and scheduler)."""
+        try:
+            self.client.close(timeout=CLOSE_TIMEOUT_S)
+            if self.cluster is not None:
+                self.cluster.close(timeout=CLOSE_TIMEOUT_S)
+        except (TimeoutError, OSError) as exc:  # a worker still starting can hold it up
+            print(f"--cluster {self.spec}: not closed cleanly: {type(exc).__name__}: {exc}",
+                  file=sys.stderr)
 
     def __enter__(self) -> Cluster:
         return self
