@@ -81,19 +81,23 @@ def test_cluster_values_and_inventory_fields_are_checked():
         "userknownhostsfile": "/k h", "stricthostkeychecking": "no"}
 
 
-@pytest.mark.proc
+@pytest.mark.unit
 def test_bad_cluster_flags_exit_2_naming_them(tmp_path):
-    def experiment(*args: str) -> subprocess.CompletedProcess:
-        return subprocess.run(swarm_cmd("experiment", *SUITE, "--out", str(tmp_path), *args),
-                              capture_output=True, text=True, cwd=ROOT, timeout=60)
+    from click.testing import CliRunner
+
+    from swarm.cli import cli
+
+    def experiment(*args: str):
+        return CliRunner().invoke(cli, ["experiment", *SUITE, "--out", str(tmp_path), *args])
 
     both = experiment("--jobs", "2", "--cluster", "local")
-    assert both.returncode == 2 and "--jobs and --cluster" in both.stderr
+    assert both.exit_code == 2 and "--jobs and --cluster" in both.output
+    assert "expected local, ssh:INVENTORY" in experiment("--cluster", "10.0.0.1:8786").output
     hosts = tmp_path / "hosts.toml"
     hosts.write_text('[settings]\nrobots = 1\n[hosts.a]\naddress = "10.0.0.1"\n'
                      'roles = ["router", "world", "recorder"]\nrobots = [0]\n')
     missing = experiment("--cluster", f"ssh:{hosts}")
-    assert missing.returncode == 2 and f"{hosts}.scheduler: missing" in missing.stderr
+    assert missing.exit_code == 2 and f"{hosts}.scheduler: missing" in missing.output
 
 
 # -- a local cluster, one worker killed ----------------------------------------------------
@@ -129,7 +133,7 @@ def kill_a_worker_mid_trial(pool, killed: dict) -> None:
                 Path(dask_worker.local_directory, "swarm-trials").glob("*/logs/world.log")],
                 workers=[addr]).get(addr, [])
             if found:
-                time.sleep(1.0)  # well into the trial
+                time.sleep(0.5)  # its processes are up: the trial is under way
                 pid = client.run(os.getpid, workers=[addr])[addr]
                 for p in [*descendants(pid), pid]:
                     try:

@@ -198,6 +198,20 @@ def open_cluster(spec: str, echo: Callable[[str], None] = print,
     """`local` (a LocalCluster, a worker per core), `ssh:INVENTORY` (an SSHCluster on the
     inventory's hosts) or a scheduler's address (`tcp://HOST:PORT`) to join."""
     check_spec(spec)
+    if spec.startswith("ssh:"):
+        pool = _ssh_cluster(spec, spec.removeprefix("ssh:"), echo)
+    else:
+        pool = _cluster(spec, local_workers)
+    if not pool.workers():
+        pool.close()
+        raise ClusterError(f"--cluster {spec}: no worker offers the `{RESOURCE}` resource; "
+                           f"start workers with `dask worker SCHEDULER --nthreads 1 "
+                           f"--resources {RESOURCE}=1`")
+    return pool
+
+
+def _dask() -> Any:
+    """The `distributed` module, quiet below warnings (its INFO tells every event)."""
     try:
         import distributed
     except ImportError:
@@ -205,30 +219,28 @@ def open_cluster(spec: str, echo: Callable[[str], None] = print,
                            "[distributed] and asyncssh)") from None
     import logging
 
-    logging.getLogger("distributed").setLevel(logging.WARNING)  # its INFO is every event
+    logging.getLogger("distributed").setLevel(logging.WARNING)
+    return distributed
+
+
+def _cluster(spec: str, local_workers: int | None) -> Cluster:
+    """A LocalCluster (`local`), or a client of a running scheduler (its address)."""
+    distributed = _dask()
     if spec == "local":
         local = distributed.LocalCluster(n_workers=local_workers or cores(),
                                          threads_per_worker=1, processes=True,
                                          resources={RESOURCE: 1}, dashboard_address=None)
-        pool = Cluster(spec, distributed.Client(local), local)
-    elif spec.startswith("ssh:"):
-        pool = _ssh_cluster(spec, spec.removeprefix("ssh:"), echo)
-    else:
-        try:
-            client = distributed.Client(spec, timeout=30)
-        except (OSError, TimeoutError, ValueError) as exc:
-            raise ClusterError(f"--cluster {spec}: cannot reach the scheduler: {exc}") from None
-        pool = Cluster(spec, client)
-        if not pool.workers():
-            try:
-                pool.client.wait_for_workers(1, timeout=60)
-            except TimeoutError:
-                pass
+        return Cluster(spec, distributed.Client(local), local)
+    try:
+        client = distributed.Client(spec, timeout=30)
+    except (OSError, TimeoutError, ValueError) as exc:
+        raise ClusterError(f"--cluster {spec}: cannot reach the scheduler: {exc}") from None
+    pool = Cluster(spec, client)
     if not pool.workers():
-        pool.close()
-        raise ClusterError(f"--cluster {spec}: no worker offers the `{RESOURCE}` resource; "
-                           f"start workers with `dask worker SCHEDULER --nthreads 1 "
-                           f"--resources {RESOURCE}=1`")
+        try:
+            pool.client.wait_for_workers(1, timeout=60)
+        except TimeoutError:
+            pass
     return pool
 
 
@@ -248,8 +260,6 @@ def _ssh_options(options: Sequence[str]) -> dict[str, str]:
 def _ssh_cluster(spec: str, path: str, echo: Callable[[str], None]) -> Cluster:
     """An SSHCluster on the inventory's hosts: the scheduler on its `scheduler` host, and
     `workers` workers (one trial each) on every host [its CPUs]."""
-    import distributed
-
     from swarm.runtime.deploy.commands import ssh_argv
     from swarm.runtime.deploy.inventory import load_inventory
     from swarm.runtime.profiles import DeployError
@@ -288,6 +298,7 @@ def _ssh_cluster(spec: str, path: str, echo: Callable[[str], None]) -> Cluster:
             out["known_hosts"] = os.path.expanduser(shlex.split(opts["userknownhostsfile"])[0])
         return out
 
+    distributed = _dask()
     sched = next(h for h in inv.hosts if h.name == inv.scheduler)
     placed = [sched, *(h for h in inv.hosts for _ in range(counts[h.name]))]
     echo(f"cluster: scheduler on {sched.name}, workers "
