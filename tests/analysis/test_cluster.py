@@ -121,26 +121,31 @@ def descendants(pid: int) -> list[int]:
     return found
 
 
+def running(pid: int) -> bool:
+    try:
+        with open(f"/proc/{pid}/stat") as f:
+            return f.read().rsplit(")", 1)[1].split()[0] not in ("Z", "X")
+    except (OSError, IndexError):
+        return False
+
+
 def kill_a_worker_mid_trial(pool, killed: dict) -> None:
-    """Wait until a worker's trial has its world running, then SIGKILL that worker and
-    every process below it (its trial's too), as the loss of its host would."""
+    """Wait until a worker's trial has all its processes running, then SIGKILL that
+    worker process alone."""
     client = pool.client
     deadline = time.monotonic() + 120
     while time.monotonic() < deadline and not killed:
         for addr in list(client.processing()):
             found = client.run(lambda dask_worker: [
-                str(p.parent.parent.name) for p in
-                Path(dask_worker.local_directory, "swarm-trials").glob("*/logs/world.log")],
+                str(p) for p in
+                Path(dask_worker.local_directory, "swarm-trials").glob("*/processes.json")],
                 workers=[addr]).get(addr, [])
             if found:
-                time.sleep(0.5)  # its processes are up: the trial is under way
+                time.sleep(1.0)  # the watchdog has read the pids
                 pid = client.run(os.getpid, workers=[addr])[addr]
-                for p in [*descendants(pid), pid]:
-                    try:
-                        os.kill(p, signal.SIGKILL)
-                    except ProcessLookupError:
-                        pass
-                killed.update(worker=addr, trial=found[0])
+                below = descendants(pid)
+                os.kill(pid, signal.SIGKILL)
+                killed.update(worker=addr, trial=Path(found[0]).parent.name, below=below)
                 return
         time.sleep(0.2)
 
@@ -168,6 +173,10 @@ def test_local_cluster_gives_the_jobs_figures_though_a_worker_dies(jobs_run, tmp
         pool.close()
     assert not result.failed
     assert killed, "no worker was killed mid-trial"
+    deadline = time.monotonic() + 20  # the killed worker's trial is stopped by its watchdog
+    while any(map(running, killed["below"])) and time.monotonic() < deadline:
+        time.sleep(0.2)
+    assert not [p for p in killed["below"] if running(p)], "a killed worker's trial lives on"
     local, ref = rows(tmp_path), rows(jobs_run)
     assert [figures(r) for r in local] == [figures(r) for r in ref]
     assert set(local[0]) - set(ref[0]) == {"worker"}

@@ -83,6 +83,27 @@ def _attempts(runs: Path, name: str) -> list[Path]:
             if p.exists()]
 
 
+# Beside each trial, a process that outlives a worker killed outright and then kills the
+# trial's processes, which nobody else would stop (the router would stay). It reads their
+# pids while the worker lives: the worker's next incarnation deletes its folder at once.
+WATCHDOG = """
+import json, os, signal, sys, time
+parent, listed, pids = int(sys.argv[1]), sys.argv[2], []
+while os.getppid() == parent:
+    try:
+        with open(listed) as f:
+            pids = [int(p) for p in json.load(f)["children"].values()]
+    except (OSError, ValueError, KeyError):
+        pass
+    time.sleep(0.5)
+for pid in pids:
+    try:
+        os.kill(pid, signal.SIGKILL)
+    except OSError:
+        pass
+"""
+
+
 def trial_task(trial: Trial, job: TrialJob) -> tuple[Outcome, bytes]:
     """Run `trial` on this worker; (its Outcome, run_dir relative, the tar of its folders)."""
     from distributed import get_worker
@@ -90,7 +111,15 @@ def trial_task(trial: Trial, job: TrialJob) -> tuple[Outcome, bytes]:
     worker = get_worker()
     runs = Path(worker.local_directory) / "swarm-trials"
     runs.mkdir(parents=True, exist_ok=True)
-    outcome = run_trial(trial, runs, job)
+    watchdog = subprocess.Popen(
+        [sys.executable, "-S", "-c", WATCHDOG, str(os.getpid()),
+         str(runs / trial.name / "processes.json")], stdin=subprocess.DEVNULL,
+        stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True)
+    try:
+        outcome = run_trial(trial, runs, job)
+    finally:
+        watchdog.kill()
+        watchdog.wait()
     buffer = io.BytesIO()
     with tarfile.open(fileobj=buffer, mode="w") as tar:
         for folder in _attempts(runs, trial.name):
