@@ -116,8 +116,7 @@ def _when_list(name: str, text: str | None) -> tuple[str, ...] | None:
 @click.option("--screen-trials", type=click.IntRange(1), default=2, show_default=True,
               help="calibrate: trials per reading in the first stage (one choice at a time).")
 def experiment(suite, trials, iterations, jobs, cluster, world, overrides, out, timeout, quiet,
-               views,
-               zygote, robot_counts, radii, radius_robots, map_robots, fig11_robots,
+               views, zygote, robot_counts, radii, radius_robots, map_robots, fig11_robots,
                fault_robots, kills, kill_at, restart_at, readings, screen_trials) -> None:
     """Run the paper's experiments and write OUT/report.md beside the paper's numbers.
 
