@@ -121,6 +121,7 @@ def role_rules(role: str) -> list[dict[str, Any]]:
     if m:
         k = int(m.group(1))
         inbound = [f"{p}robot/{k}/sense", f"{p}robot/*/share/{k}"]
+        hold = f"{p}robot/{k}/hold"
         mine = [f"{p}robot/{k}/**", p + "world/events"]
         return [
             _rule(f"{role}/publish", ["put"], ["ingress"], mine),
@@ -130,12 +131,17 @@ def role_rules(role: str) -> list[dict[str, Any]]:
             _rule(f"{role}/receive", ["put"], ["egress"], inbound),
             _rule(f"{role}/join", ["query"], ["ingress"], [p + "world/join"]),
             _rule(f"{role}/join-reply", ["reply"], ["egress"], [p + "world/join"]),
+            # a planned fault's hold: the world asks, robot k alone answers
+            _rule(f"{role}/hold", ["declare_queryable", "reply"], ["ingress"], [hold]),
+            _rule(f"{role}/hold-asked", ["query"], ["egress"], [hold]),
             *presence(role, f"robot/{k}"),
         ]
     if role == "world":
         out_keys = [p + "robot/*/sense", p + "world/truth", p + "world/events"]
         in_keys = [p + "robot/*/cmd"]
         queries = [p + "world/join", p + "world/info"]
+        # what the clock asks when it holds a tick for a planned fault
+        asks = [p + "robot/*/hold", p + "launcher/fault", p + "recorder/receipt"]
         return [
             _rule("world/publish", ["put"], ["ingress"], out_keys),
             _rule("world/listeners", ["declare_subscriber"], ["egress"], out_keys + wide[:1]),
@@ -143,9 +149,13 @@ def role_rules(role: str) -> list[dict[str, Any]]:
             _rule("world/receive", ["put"], ["egress"], in_keys),
             _rule("world/serve", ["declare_queryable", "reply"], ["ingress"], queries),
             _rule("world/queries", ["query"], ["egress"], queries),
+            _rule("world/ask", ["query"], ["ingress"], asks),
+            _rule("world/answers", ["reply"], ["egress"], asks),
             *presence("world", "world"),
         ]
-    if role == "recorder":  # also the launcher's and operators' read-only view
+    if role == "recorder":  # also the view of `swarm run`'s launcher and of operators
+        # the world's questions to the recorder and to `swarm run`'s launcher
+        served = [p + "recorder/receipt", p + "launcher/fault"]
         return [
             _rule("recorder/subscribe", ["declare_subscriber"], ["ingress"], [p + "**"]),
             _rule("recorder/receive", ["put"], ["egress"], [p + "**"]),
@@ -154,7 +164,9 @@ def role_rules(role: str) -> list[dict[str, Any]]:
             _rule("recorder/events", ["put"], ["ingress"], [p + "world/events"]),
             _rule("recorder/listeners", ["declare_subscriber"], ["egress"],
                   [p + "world/events", wide[0]]),
-            *presence("recorder", "recorder", Keys.RECORDER_ENDED),
+            _rule("recorder/serve", ["declare_queryable", "reply"], ["ingress"], served),
+            _rule("recorder/asked", ["query"], ["egress"], served),
+            *presence("recorder", "recorder", Keys.RECORDER_ENDED, Keys.LAUNCHER),
         ]
     raise DeployError(f"role {role!r} has no access rules (the router has none to obey)")
 

@@ -195,6 +195,32 @@ def test_swarm_run_secure_profile_equals_the_plain_run(certs, tmp_path, swarm_ru
     assert "did not confirm" not in (tmp_path / "run" / "logs" / "world.log").read_text()
 
 
+@pytest.mark.net
+def test_a_planned_fault_goes_through_the_secure_router(certs, tmp_path):
+    """The clock's hold (robot/<k>/hold), the launcher's fault (launcher/fault, alive/
+    launcher) and the recorder's receipt (recorder/receipt) pass the access control."""
+    summary = run_swarm(tmp_path / "run", "--world", "empty", "--robots", "2",
+                        "--iterations", "60", "--kill", "robot-1@30", "--profile", "secure",
+                        "--certs", str(certs))
+    assert summary["iterations"] == 60
+    assert [h[:3] for h in summary["faults"]["fault_holds"]] == [[30, "kill", 1]]
+    assert summary["robots"]["1"]["deaths"] == 1 and summary["robots"]["0"]["alive"]
+
+
+@pytest.mark.net
+def test_the_router_loads_the_access_control_of_256_robots(certs, tmp_path):
+    import zenoh
+
+    from swarm.core.settings import MAX_ROBOTS
+    from swarm.runtime.transport.config import free_tcp_endpoint, zenoh_config
+
+    conf = render_profile("secure", "router", certs, out_dir=tmp_path, robots=MAX_ROBOTS)
+    acl = read_conf(conf)["access_control"]
+    assert [p["id"] for p in acl["policies"]][-1] == f"robot-{MAX_ROBOTS - 1}"
+    endpoint = "tls/" + free_tcp_endpoint().removeprefix("tcp/")
+    zenoh.open(zenoh_config(mode="router", listen=[endpoint], config_file=str(conf))).close()
+
+
 @pytest.mark.proc
 def test_run_profile_options_are_checked(tmp_path):
     proc = subprocess.run(swarm_cmd("run", "--profile", "secure", "--certs", str(tmp_path),

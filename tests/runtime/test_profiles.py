@@ -258,6 +258,36 @@ def test_each_role_may_send_what_its_process_sends_and_no_more(run_id):
     assert not allowed("recorder", "liveliness_token", "ingress", keys.alive("world"))
 
 
+def test_planned_fault_queries_are_allowed_between_their_roles_only():
+    """The clock's questions of a planned fault (docs/design.md, keys): `robot/<k>/hold`
+    (world -> agent k), `launcher/fault` (world -> launcher, which uses the recorder's
+    config) and `recorder/receipt` (world -> recorder); the launcher's `alive/launcher`."""
+    keys = Keys("acl-test")
+    k, j = 3, 5
+    robot = f"robot-{k}"
+    assert allowed(robot, "declare_queryable", "ingress", keys.hold(k))
+    assert allowed(robot, "reply", "ingress", keys.hold(k))
+    assert allowed(robot, "query", "egress", keys.hold(k))
+    for key in (keys.hold(j), keys.launcher_fault, keys.recorder_receipt, keys.join):
+        assert not allowed(robot, "declare_queryable", "ingress", key), key
+    assert not allowed(robot, "query", "egress", keys.hold(j))
+    for key in (keys.hold(j), keys.launcher_fault, keys.recorder_receipt):
+        assert not allowed(robot, "query", "ingress", key), key
+    for key in (keys.hold(k), keys.hold(j), keys.launcher_fault, keys.recorder_receipt):
+        assert allowed("world", "query", "ingress", key), key
+        assert allowed("world", "reply", "egress", key), key
+        assert not allowed("world", "declare_queryable", "ingress", key), key
+    for key in (keys.launcher_fault, keys.recorder_receipt):
+        assert allowed("recorder", "declare_queryable", "ingress", key), key
+        assert allowed("recorder", "reply", "ingress", key), key
+        assert allowed("recorder", "query", "egress", key), key
+    assert not allowed("recorder", "declare_queryable", "ingress", keys.hold(k))
+    assert not allowed("recorder", "query", "ingress", keys.hold(k))
+    assert allowed("recorder", "liveliness_token", "ingress", keys.alive(Keys.LAUNCHER))
+    for role in (robot, "world"):
+        assert not allowed(role, "liveliness_token", "ingress", keys.alive(Keys.LAUNCHER))
+
+
 def test_the_probe_of_key_rules_can_say_no():
     """Control: a key of another run prefix, or none, matches no rule."""
     assert not allowed("robot-3", "put", "ingress", "other/run/robot/3/cmd")
