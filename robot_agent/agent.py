@@ -41,7 +41,7 @@ from swarm.runtime.atomic import open_atomic, write_atomic
 from swarm.runtime.keys import Keys
 from swarm.runtime.transport.mailbox import Mailbox
 from swarm.runtime.transport.presence import Presence, declare_token
-from swarm.runtime.transport.session import Publishers, StopFlag, open_session, put
+from swarm.runtime.transport.session import Publishers, StopFlag, open_session, put, timed_out
 
 log = logging.getLogger("swarm.agent")
 MAX_PENDING = 1024  # shares held for a tick not yet reached (only a flood gets near it)
@@ -126,6 +126,8 @@ class Agent:
         warned = False
         while not self.stop.is_set():
             for reply in self.z.get(self.keys.join, payload=req, timeout=2.0):
+                if timed_out(reply):  # a world too busy to answer in time: ask again
+                    continue
                 if reply.ok is None:
                     assert reply.err is not None  # a reply is either ok or an error
                     raise JoinError(f"the world refused robot {self.id}: "

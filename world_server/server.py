@@ -43,7 +43,7 @@ from swarm.runtime.atomic import SlotFile
 from swarm.runtime.keys import Keys
 from swarm.runtime.transport.mailbox import Mailbox
 from swarm.runtime.transport.presence import Presence, declare_token
-from swarm.runtime.transport.session import Publishers, StopFlag, open_session, put
+from swarm.runtime.transport.session import Publishers, StopFlag, open_session, put, timed_out
 from world_server.sim import WorldSim
 
 log = logging.getLogger("swarm.world")
@@ -237,6 +237,8 @@ class WorldServer:
             if left <= 0:
                 return None
             for reply in self.z.get(key, payload=step.encode(), timeout=min(left, 5.0)):
+                if timed_out(reply):  # no answer yet: again, until the deadline
+                    continue
                 if reply.ok is None:
                     why = reply.err.payload.to_bytes() if reply.err is not None else b""
                     log.warning("fault step %s refused: %s", step.action,

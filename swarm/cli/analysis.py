@@ -128,10 +128,10 @@ def experiment(suite, trials, iterations, jobs, world, overrides, out, timeout, 
 
     changes = {k: v for k, v in {
         "trials": trials, "iterations": iterations,
-        "robot_counts": number_list("--robot-counts", robot_counts),
+        "robot_counts": number_list("--robot-counts", robot_counts, top=MAX_ROBOTS),
         "radii": number_list("--radii", radii, float), "radius_robots": radius_robots,
         "map_robots": map_robots, "fig11_robots": fig11_robots,
-        "fault_robots": number_list("--robots", fault_robots),
+        "fault_robots": number_list("--robots", fault_robots, top=MAX_ROBOTS),
         "kills": number_list("--kills", kills),
         "kill_at": _when_list("--kill-at", kill_at),
         "restart_at": (None if restart_at is None else

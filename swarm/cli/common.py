@@ -155,7 +155,8 @@ def int_list(name: str, text: str | None) -> list[int] | None:
         raise SwarmError(f"{name}: {text!r} is not a comma-separated list of integers") from None
 
 
-def number_list(name: str, text: str | None, kind=int) -> tuple | None:
+def number_list(name: str, text: str | None, kind=int, top: float | None = None) -> tuple | None:
+    """A comma-separated list of positive numbers, each at most `top` when given."""
     if text is None:
         return None
     try:
@@ -164,4 +165,6 @@ def number_list(name: str, text: str | None, kind=int) -> tuple | None:
         raise SwarmError(f"{name}: {text!r} is not a comma-separated list of numbers") from None
     if not values or min(values) <= 0:
         raise SwarmError(f"{name}: expected positive numbers, got {text!r}")
+    if top is not None and max(values) > top:
+        raise SwarmError(f"{name}: at most {top:g}, got {text!r}")
     return values

@@ -46,6 +46,12 @@ CHILD_PRELOAD = ("swarm.cli", "robot_agent.agent", "world_server.server", "swarm
                  "swarm.runtime.router", "numpy.random", "importlib.readers")
 
 
+# Up to this many robots the agents are Zenoh peers in a full mesh (shares go robot to
+# robot); beyond it each is a client of the router: a mesh of N peers is N^2/2 links,
+# which at 100 robots costs every agent ~30 MB and leaves links unmade on a busy machine.
+MESH_ROBOTS = 32
+
+
 def join_timeout(robots: int) -> float:
     """[s] for every process of a run to join: the processes start one after another and
     share the machine's cores, so a large swarm needs longer than a small one."""
@@ -199,6 +205,8 @@ class Launcher:
         conf = self._config_of(role)
         args = ["--zenoh-config", conf] if conf else []
         mode = profile_mode(self.o.profile, role) if self.o.profile else None
+        if mode is None and role.startswith("robot-") and self.s.robots > MESH_ROBOTS:
+            mode = "client"
         return args + (["--mode", mode] if mode else [])
 
     def start(self) -> None:

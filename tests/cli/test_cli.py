@@ -32,6 +32,11 @@ def invoke(*args: str):
     (("run", "--set", "robots=300"), "robots"),
     (("run", "--robots", "120"), "cannot hold 120 robots"),  # rooms1's start room
     (("bench", "--robots", "3,300"), "--robots"),
+    (("world", "--robots", "257"), "--robots"),
+    (("fuzz", "--run-id", "r", "--robots", "257"), "--robots"),
+    (("deploy", "profile", "local", "router", "--robots", "257"), "--robots"),
+    (("experiment", "faults", "--robots", "3,257"), "--robots"),
+    (("experiment", "integration", "--robot-counts", "257"), "--robot-counts"),
 ])
 def test_bad_command_lines_exit_2_naming_the_problem(args, needle):
     res = invoke(*args)

@@ -34,6 +34,12 @@ def open_session(conf: zenoh.Config) -> Iterator[zenoh.Session]:
         session.close()
 
 
+def timed_out(reply: zenoh.Reply) -> bool:
+    """Whether an error reply is zenoh's own end of a query that got no final answer
+    within its timeout (a busy replier), not the replier's refusal: ask again."""
+    return reply.err is not None and reply.err.payload.to_bytes() == b"Timeout"
+
+
 class StopFlag:
     """SIGINT/SIGTERM set a flag that the main loop polls; nothing exits from the handler.
 
