@@ -4,10 +4,14 @@ from __future__ import annotations
 
 from collections.abc import Mapping
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from swarm.core.world import World
+
+if TYPE_CHECKING:
+    from swarm.runlog.summary import RunData
 
 
 def draw_sector_grid(ax, world: World, *, color: str, linewidth: float) -> None:
@@ -92,9 +96,11 @@ def _map_panel(ax, arr: np.ndarray, corner, cell: float, kind: str, title: str) 
     ax.tick_params(labelsize=7)
 
 
-def render_run(run_path: str | Path, path: str | Path, max_robots: int = 10) -> Path:
+def render_run(run_path: str | Path, path: str | Path, max_robots: int = 10,
+               data: RunData | None = None) -> Path:
     """The paper's Figures 5-8 in one picture, from a run's log: the world with the true
-    trajectories, then per robot its final occupancy grid and pheromone map (own frame)."""
+    trajectories, then per robot its final occupancy grid and pheromone map (own frame).
+    `data`: the log as `swarm.runlog.summary.load` read it, if the caller has it."""
     from matplotlib.backends.backend_agg import FigureCanvasAgg
     from matplotlib.collections import LineCollection
     from matplotlib.figure import Figure
@@ -102,7 +108,8 @@ def render_run(run_path: str | Path, path: str | Path, max_robots: int = 10) -> 
     from swarm.runlog.reader import open_run
     from swarm.runlog.summary import load
 
-    data = load(open_run(run_path), curves=False)
+    if data is None:
+        data = load(open_run(run_path), curves=False)
     robots = sorted(data.maps)[:max_robots]
     n = len(robots)
     fig = Figure(figsize=(12, 4.2 + 3.4 * max(n, 1)), dpi=90)
@@ -116,7 +123,9 @@ def render_run(run_path: str | Path, path: str | Path, max_robots: int = 10) -> 
     for k, traj in sorted(data.trajectories.items()):
         pts = np.asarray(traj).reshape(-1, 2)
         if len(pts):
-            (line,) = ax.plot(pts[:, 0], pts[:, 1], linewidth=0.9, label=f"robot {k}")
+            # a legend of the robots drawn below: a hundred entries would cover the world
+            (line,) = ax.plot(pts[:, 0], pts[:, 1], linewidth=0.9,
+                              label=f"robot {k}" if k in robots else "_robot")
             ax.plot(pts[0, 0], pts[0, 1], "s", color=line.get_color(), markersize=5)
             ax.plot(pts[-1, 0], pts[-1, 1], "o", color=line.get_color(), markersize=5)
     ax.set_xlim(-0.5, world.width + 0.5)

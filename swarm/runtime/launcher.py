@@ -571,7 +571,7 @@ def run(settings: Settings, launch: Launch) -> tuple[int, dict[str, Any] | None]
         launcher.stop_all()
         stop.restore()
     wall = time.monotonic() - started
-    from swarm.runlog.summary import summarize, table
+    from swarm.runlog.summary import table
 
     mcap = launch.out / "run.mcap"
     from swarm.runtime.recorder import repair_segments
@@ -581,14 +581,18 @@ def run(settings: Settings, launch: Launch) -> tuple[int, dict[str, Any] | None]
     if not mcap.exists():
         print(f"swarm run: no log was written; see {launcher.logs}/", file=sys.stderr)
         return (code or 1), None
-    summary = summarize(launch.out)
+    from swarm.runlog.reader import open_run
+    from swarm.runlog.summary import load, summarize_data
+
+    data = load(open_run(launch.out))  # one pass over the log for the summary and maps.png
+    summary = summarize_data(data)
     summary["wall_time_s"] = summary.get("wall_time_s") or round(wall, 3)
     summary["faults"]["injected"] = launcher.injected
     (launch.out / "summary.json").write_text(json.dumps(summary, indent=1, sort_keys=True))
     try:
         if launch.draw_maps:
             from swarm.runlog.render import render_run
-            render_run(launch.out, launch.out / "maps.png")
+            render_run(launch.out, launch.out / "maps.png", data=data)
     except Exception as exc:  # a picture must never cost the run its summary
         print(f"swarm run: could not draw maps.png: {exc}", file=sys.stderr)
     if not launch.quiet:

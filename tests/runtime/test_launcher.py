@@ -4,6 +4,7 @@ housekeeping. The waits' time bounds are generous limits on how long the launche
 
 from __future__ import annotations
 
+import json
 import subprocess
 import sys
 import time
@@ -12,6 +13,7 @@ import pytest
 
 from swarm.core.settings import Settings
 from swarm.runtime.launcher import Child, Launch, Launcher, clear_previous_run, previous_run
+from tests.conftest import run_swarm
 
 
 def _launcher(tmp_path, code: str) -> Launcher:
@@ -59,3 +61,20 @@ def test_previous_run_lists_and_clear_removes_an_earlier_runs_files(tmp_path):
     clear_previous_run(tmp_path)
     assert previous_run(tmp_path) == []
     assert (tmp_path / "notes.txt").read_text() == "mine"
+
+
+@pytest.mark.proc
+def test_a_run_of_100_robots_completes_with_every_robot(tmp_path):
+    """100 agents, each its own process (clients of the router past MESH_ROBOTS), all
+    join and the summary has every robot's figures."""
+    out = tmp_path / "run"
+    summary = run_swarm(out, "--world", "empty", "--robots", "100", "--iterations", "20",
+                        "--no-views", "--no-checkpoints", timeout=300)
+    assert summary["iterations"] == 20
+    assert sorted(int(k) for k in summary["robots"]) == list(range(100))
+    for k, fig in summary["robots"].items():
+        assert fig["alive"] and fig["deaths"] == 0, k
+        assert fig["map_digest"] and fig["explored_fraction"] > 0, k
+    children = json.loads((out / "processes.json").read_text())["children"]
+    agents = {n: pid for n, pid in children.items() if n.startswith("robot-")}
+    assert len(agents) == 100 and len(set(agents.values())) == 100
