@@ -46,6 +46,12 @@ CHILD_PRELOAD = ("swarm.cli", "robot_agent.agent", "world_server.server", "swarm
                  "swarm.runtime.router", "numpy.random", "importlib.readers")
 
 
+# Up to this many robots the agents are Zenoh peers in a full mesh (shares go robot to
+# robot); beyond it each is a client of the router: a mesh of N peers is N^2/2 links,
+# which at 100 robots costs every agent ~30 MB and leaves links unmade on a busy machine.
+MESH_ROBOTS = 32
+
+
 def join_timeout(robots: int) -> float:
     """[s] for every process of a run to join: the processes start one after another and
     share the machine's cores, so a large swarm needs longer than a small one."""
@@ -199,6 +205,8 @@ class Launcher:
         conf = self._config_of(role)
         args = ["--zenoh-config", conf] if conf else []
         mode = profile_mode(self.o.profile, role) if self.o.profile else None
+        if mode is None and role.startswith("robot-") and self.s.robots > MESH_ROBOTS:
+            mode = "client"
         return args + (["--mode", mode] if mode else [])
 
     def start(self) -> None:
@@ -563,7 +571,7 @@ def run(settings: Settings, launch: Launch) -> tuple[int, dict[str, Any] | None]
         launcher.stop_all()
         stop.restore()
     wall = time.monotonic() - started
-    from swarm.runlog.summary import summarize, table
+    from swarm.runlog.summary import table
 
     mcap = launch.out / "run.mcap"
     from swarm.runtime.recorder import repair_segments
@@ -573,14 +581,18 @@ def run(settings: Settings, launch: Launch) -> tuple[int, dict[str, Any] | None]
     if not mcap.exists():
         print(f"swarm run: no log was written; see {launcher.logs}/", file=sys.stderr)
         return (code or 1), None
-    summary = summarize(launch.out)
+    from swarm.runlog.reader import open_run
+    from swarm.runlog.summary import load, summarize_data
+
+    data = load(open_run(launch.out))  # one pass over the log for the summary and maps.png
+    summary = summarize_data(data)
     summary["wall_time_s"] = summary.get("wall_time_s") or round(wall, 3)
     summary["faults"]["injected"] = launcher.injected
     (launch.out / "summary.json").write_text(json.dumps(summary, indent=1, sort_keys=True))
     try:
         if launch.draw_maps:
             from swarm.runlog.render import render_run
-            render_run(launch.out, launch.out / "maps.png")
+            render_run(launch.out, launch.out / "maps.png", data=data)
     except Exception as exc:  # a picture must never cost the run its summary
         print(f"swarm run: could not draw maps.png: {exc}", file=sys.stderr)
     if not launch.quiet:
