@@ -86,16 +86,20 @@ def se_note(v: dict[str, Any]) -> str:
             + "; a trial that never got there counts the run's length (a lower bound).")
 
 
+def comparison(v: dict[str, Any]) -> list[str]:
+    """The table, the wins and losses of IAS-SS, the fallback and the SE note."""
+    lines = versus_table(v)
+    lines += [""] + [wins_and_losses(v, o) for o in ("frontier", "uniform")
+                     if o in v["tests"]]
+    return lines + ["", fallback_text(v), "", se_note(v), ""]
+
+
 def section_versus(v: dict[str, Any]) -> list[str]:
     """The strategy suite's comparison of IAS-SS with uniform and frontier."""
     lines = ["### IAS-SS against uniform and frontier exploration", "",
              "Frontier: nearest reachable frontier on each robot's own (merged) occupancy grid "
              "(Yamauchi 1997), IAS-SS once none is left. Mean ± sd over trials.", ""]
-    lines += versus_table(v)
-    lines += [""] + [wins_and_losses(v, o) for o in ("frontier", "uniform")
-                     if o in v["tests"]]
-    lines += ["", fallback_text(v), "", se_note(v), ""]
-    return lines
+    return lines + comparison(v)
 
 
 def section_surveillance(v: dict[str, Any], meta: dict[str, Any]) -> list[str]:
@@ -109,8 +113,4 @@ def section_surveillance(v: dict[str, Any], meta: dict[str, Any]) -> list[str]:
              "the longest interval between two consecutive visits of any sector, the start "
              "and the end of the run counting as visits (the paper's criteria, Section 5). "
              "Mean ± sd over trials.", ""]
-    lines += versus_table(v)
-    lines += [""] + [wins_and_losses(v, o) for o in ("frontier", "uniform")
-                     if o in v["tests"]]
-    lines += ["", fallback_text(v), "", se_note(v), ""]
-    return lines
+    return lines + comparison(v)
