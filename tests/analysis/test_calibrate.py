@@ -96,6 +96,40 @@ def test_choose_keeps_today_within_two_standard_errors():
     assert cb.choose(scores, {"today": 0, "a": 1}, "today")[0] == "a"
 
 
+def test_the_screen_leaves_out_the_choices_that_are_the_defaults():
+    from swarm.core.settings import Settings
+
+    names = [r.name for r in cal.single_choices()]
+    assert names == [r.name for r in map(cal.reading_of, cal.SINGLE_CHOICES)
+                     if r.sets != ("steering=jump", "turn_profile=jump")]
+    moved = Settings(steering="rate", turn_profile="arc", dt=0.15)
+    names = [r.name for r in cal.single_choices(moved)]
+    assert "steering=jump,turn_profile=jump" in names
+    assert "steering=rate,turn_profile=arc" not in names and "dt=0.15" not in names
+
+
+def test_a_claim_short_of_significance_is_kept_when_its_effect_points_the_papers_way():
+    base = _score(0.20, 0.01)
+    weak = _score(0.05, 0.01, growth=False)
+    turned = _score(0.04, 0.01, growth=False)
+    weak.directions.update(dict.fromkeys(cb.CLAIMS, True))
+    turned.directions.update(dict.fromkeys(cb.CLAIMS, True) | {"growth": False})
+    scores = {"today": base, "weak": weak, "turned": turned}
+    assert cb.choose(scores, {"today": 0, "weak": 1, "turned": 1}, "today")[0] == "weak"
+
+
+def test_directions_of_the_recorded_results(recorded):
+    stats, rows = recorded
+    d = cb.directions(stats, rows)
+    # the four claims of docs/results/all hold, so their effects point the paper's way
+    assert all(d[c] for c in ("strategy", "integration ias-ss", "integration uniform",
+                              "growth"))
+    stats = copy.deepcopy(stats)
+    it = stats["integration"]["averages"]["uniform"]["3"]
+    it["yes"]["mean"], it["no"]["mean"] = it["no"]["mean"], it["yes"]["mean"]
+    assert cb.directions(stats, rows)["integration uniform"] is False
+
+
 def test_choose_prefers_fewer_changes_among_equals_and_never_loses_a_claim():
     scores = {"today": _score(0.20, 0.01), "one": _score(0.09, 0.01),
               "three": _score(0.08, 0.01), "best": _score(0.01, 0.005, growth=False)}
@@ -146,7 +180,7 @@ def test_calibrate_screens_then_runs_the_best_and_writes_the_report(tmp_path, re
                            echo=lambda _: None)
     screen = [n for n, t in calls if t == 2]
     final = [n for n, t in calls if t == 4]
-    assert screen[0] == "today" and len(screen) == 1 + len(cal.SINGLE_CHOICES)
+    assert screen[0] == "today" and len(screen) == 1 + len(cal.single_choices())
     assert final == ["today", "dt=0.15", "choice=argmax,dt=0.15"]
     assert result["chosen"] == "choice=argmax,dt=0.15"
     saved = json.loads((tmp_path / "calibration.json").read_text())

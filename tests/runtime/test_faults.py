@@ -202,3 +202,23 @@ def test_chaos_soak_the_run_completes(tmp_path):
     deaths = sum(r["deaths"] for r in summary["robots"].values())
     assert deaths >= 1, chaos.stdout
     assert readable(out) > 1000
+
+
+def test_a_restarted_frontier_robot_resumes_its_goal_path_and_counts(tmp_path):
+    """--strategy frontier through real processes: the checkpoint the restarted agent
+    resumes from holds the goal and path, and its plan count goes on from there."""
+    out = tmp_path / "run"
+    summary = run_swarm(out, "--world", "rooms1", "--robots", "2", "--iterations", "220",
+                        "--seed", "5", "--strategy", "frontier", "--no-views",
+                        "--kill", "robot-1@190", "--restart", "robot-1@200")
+    r1 = summary["robots"]["1"]
+    assert r1["deaths"] == 1 and r1["restarts"] == 1 and r1["alive"]
+    (resumed,) = (out / "checkpoints").glob("*robot-1.ckpt.resumed-*")
+    before = RobotBrain.restore(resumed.read_bytes())
+    st = before.strategy
+    from swarm.core.frontier import FrontierStrategy
+
+    assert isinstance(st, FrontierStrategy) and before.last_tick >= 140
+    assert st.planned_at is not None and (st.fallback or st.path is not None)
+    # a strategy started afresh would count only the plans of the last 20 ticks
+    assert r1["strategy"]["plans"] > st.stats["plans"] >= 5

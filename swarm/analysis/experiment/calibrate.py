@@ -22,17 +22,19 @@ from swarm.core.settings import Settings, SettingsError
 
 SUITES = ("strategy", "integration", "radius")  # Tables 2, 3-8 and 9
 
-# one open choice at a time (docs/design.md, the readings): the first stage's grid
+# one open choice at a time (docs/design.md, the readings): the first stage's grid, less
+# the choices that are already the defaults (`single_choices`)
 SINGLE_CHOICES: tuple[tuple[str, ...], ...] = (
     ("dt=0.15",),
     ("dt=0.25",),
     ("read_point=margin",),
-    ("read_point=margin", "read_margin=0.6"),
     ("steering=rate", "turn_profile=arc"),
+    ("steering=jump", "turn_profile=jump"),
     ("reflex_distance=1.0",),
     ("choice=argmax",),
-    ("explored_measure=mapped",),  # the same runs as today's, read as mapped sectors
+    ("explored_measure=mapped",),  # the same runs as the baseline's, read as mapped sectors
 )
+COMBOS = 2  # greedy unions in the second stage: with 4 trials each, the call fits 90 min
 
 
 @dataclass(frozen=True)
@@ -120,11 +122,23 @@ def combinations(ranked: Sequence[Reading], limit: int) -> list[Reading]:
     return out
 
 
+def single_choices(defaults: Settings | None = None) -> list[Reading]:
+    """The first stage's readings: each choice of SINGLE_CHOICES that differs from the
+    defaults, so that the grid goes on screening the alternatives once a default moves."""
+    base = defaults or Settings()
+    out = []
+    for c in SINGLE_CHOICES:
+        r = reading_of(c)
+        if base.with_overrides(list(r.sets)) != base:
+            out.append(r)
+    return out
+
+
 RunSuites = Callable[[Reading, int, Path], tuple[dict[str, Any], list[dict[str, Any]]]]
 
 
 def calibrate(*, out: Path, trials: int = 4, screen_trials: int = 2, iterations: int = 1000,
-              readings: Sequence[Reading] | None = None, combos: int = 3, jobs: int = 1,
+              readings: Sequence[Reading] | None = None, combos: int = COMBOS, jobs: int = 1,
               progress: bool = True, echo: Callable[[str], None] = print,
               run_suites: RunSuites | None = None) -> dict[str, Any]:
     """Run, score and report; writes OUT/calibration.json, OUT/report.md and OUT/gaps.png."""
@@ -147,16 +161,19 @@ def calibrate(*, out: Path, trials: int = 4, screen_trials: int = 2, iterations:
     stage_of: dict[str, str] = {}
     reading_by: dict[str, Reading] = {}
     ntrials: dict[str, int] = {}
+    runs_wall: dict[str, float] = {}  # run -> its own wall seconds, whenever it ran
 
     def go(r: Reading, n: int, stage: str) -> Score:
         echo(f"calibrate: reading {r.name} ({n} trials, {stage})")
         stats, rows = run(r, n, out / r.slug)
+        for row in rows:  # a run shared by several readings counts once
+            runs_wall[str(row.get("run_dir") or id(row))] = float(row.get("run_wall_s") or 0.0)
         s = score(stats, rows, paper)
         scores[r.name], stage_of[r.name], reading_by[r.name], ntrials[r.name] = s, stage, r, n
         return s
 
     if readings is None:
-        singles = [reading_of(c) for c in SINGLE_CHOICES]
+        singles = single_choices()
         base = go(BASELINE, screen_trials, "screen")
         for r in singles:
             go(r, screen_trials, "screen")
@@ -187,6 +204,7 @@ def calibrate(*, out: Path, trials: int = 4, screen_trials: int = 2, iterations:
                      for r in final},
         "screen": screen,
         "wall_s": round(time.monotonic() - started, 1),
+        "runs": len(runs_wall), "runs_wall_s": round(sum(runs_wall.values()), 1),
         "machine": f"{platform.machine()}, {os.cpu_count()} CPUs, load average "
                    f"{load_at_start} at the start and {load()} at the end",
     }

@@ -12,7 +12,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Any
 
 from swarm.analysis.experiment.stats import as_measured, welch
@@ -104,13 +104,19 @@ def gap(cs: Sequence[Cell]) -> tuple[float | None, float | None]:
     return m, math.sqrt(sum(e * e for e in ses)) / len(cs)
 
 
+def _by_radius(rows: Sequence[dict[str, Any]]) -> dict[float, list[float]]:
+    """The radius suite's robot means per radius, in the explored measure the tables read."""
+    by: dict[float, list[float]] = {}
+    for r in map(as_measured, rows):
+        if r["suite"] == "radius" and r["status"] == "ok":
+            by.setdefault(float(r["radius"]), []).append(float(r["robot_mean_explored"]))
+    return by
+
+
 def radius_decay(rows: Sequence[dict[str, Any]]) -> tuple[bool | None, str]:
     """Table 9's shape: the best radius is at most 24 m and the largest radius explores
     less than the best, one-sided Welch p < ALPHA over the trials' robot means."""
-    by: dict[float, list[float]] = {}
-    for r in map(as_measured, rows):  # the explored measure the tables read
-        if r["suite"] == "radius" and r["status"] == "ok":
-            by.setdefault(float(r["radius"]), []).append(float(r["robot_mean_explored"]))
+    by = _by_radius(rows)
     if len(by) < 2:
         return None, "fewer than two radii were run"
     means = {rad: sum(v) / len(v) for rad, v in by.items()}
@@ -125,6 +131,32 @@ def radius_decay(rows: Sequence[dict[str, Any]]) -> tuple[bool | None, str]:
     ok = test["p_one"] < ALPHA
     return ok, (f"peak at {best:g} m ({means[best]:.2f}), {last:g} m: {means[last]:.2f}, "
                 f"one-sided p = {test['p_one']:.3g}")
+
+
+def directions(stats: dict[str, Any], rows: Sequence[dict[str, Any]]) -> dict[str, bool | None]:
+    """Whether each claim's effect points the paper's way, significant or not (None: not
+    run). At a few trials a test can miss p < ALPHA on a real effect; a reading only loses
+    a claim in `choose` when the effect itself turns."""
+    out: dict[str, bool | None] = dict.fromkeys(CLAIMS)
+    try:
+        if "strategy" in stats:
+            t2 = stats["strategy"]["table2"]
+            out["strategy"] = t2["ias-ss"]["mean"] > t2["uniform"]["mean"]
+        if "integration" in stats:
+            it = stats["integration"]
+            for st in ("ias-ss", "uniform"):
+                sides = [it["averages"][st][str(n)] for n in it["counts"] if n >= 2]
+                out[f"integration {st}"] = (all(s["yes"]["mean"] > s["no"]["mean"]
+                                                for s in sides) if sides else None)
+            slopes = [it["trend"][st]["yes"]["slope"] for st in ("ias-ss", "uniform")]
+            out["growth"] = None if None in slopes else all(s > 0 for s in slopes)
+    except (KeyError, TypeError):  # a mean missing: no direction either
+        pass
+    means = {rad: sum(v) / len(v) for rad, v in _by_radius(rows).items()}
+    if len(means) >= 2:
+        best = max(sorted(means), key=lambda rad: means[rad])
+        out["radius decay"] = best <= DECAY_PEAK_MAX and means[max(means)] < means[best]
+    return out
 
 
 def claims(stats: dict[str, Any], rows: Sequence[dict[str, Any]]) -> dict[str, bool | None]:
@@ -151,6 +183,11 @@ class Score:
     per_table: dict[str, tuple[float | None, float | None]]
     claims: dict[str, bool | None]
     cells: int
+    directions: dict[str, bool | None] = field(default_factory=dict)
+
+    def keeps(self, claim: str) -> bool:
+        """Holds, or points the paper's way without reaching p < ALPHA at these trials."""
+        return bool(self.claims.get(claim) or self.directions.get(claim))
 
     @property
     def held(self) -> int:
@@ -158,7 +195,7 @@ class Score:
 
     def to_dict(self) -> dict[str, Any]:
         return {"gap": self.gap, "se": self.se, "cells": self.cells, "held": self.held,
-                "claims": self.claims,
+                "claims": self.claims, "directions": self.directions,
                 "per_table": {t: {"gap": g, "se": s} for t, (g, s) in self.per_table.items()}}
 
 
@@ -166,22 +203,25 @@ def score(stats: dict[str, Any], rows: Sequence[dict[str, Any]], paper: dict[str
     cs = cells(stats, paper)
     g, se = gap(cs)
     per = {t: gap([c for c in cs if c.table == t]) for t in TABLES}
-    return Score(g, se, per, claims(stats, rows), len(cs))
+    return Score(g, se, per, claims(stats, rows), len(cs), directions(stats, rows))
 
 
 def choose(scores: dict[str, Score], changes: dict[str, int],
            baseline: str) -> tuple[str, str]:
     """The one reading for every suite, and why.
 
-    Eligible: every claim that holds under the baseline still holds. Among them the lowest
+    Eligible: every claim that holds under the baseline still holds, or still points the
+    paper's way where a few trials leave its test short of p < ALPHA (`experiment all` at
+    the paper's scale is the test of the reading chosen). Among them the lowest
     gap wins, but a reading whose gap is within two standard errors of the best's counts as
     as good, and of those the one with the fewest changes from today's defaults is taken
     (the baseline first), so that noise never moves a default."""
     base = scores[baseline]
     kept = [n for n, s in scores.items() if s.gap is not None
-            and all(s.claims[c] for c in CLAIMS if base.claims[c])]
+            and all(s.keeps(c) for c in CLAIMS if base.claims[c])]
     if not kept:
-        return baseline, "no reading keeps every claim that holds under today's defaults"
+        return baseline, ("no reading keeps the effect of every claim that holds under "
+                          "today's defaults")
     best = min(kept, key=lambda n: (scores[n].gap, changes[n], n))
     b = scores[best]
     tie = [n for n in kept if scores[n].gap - b.gap  # type: ignore[operator]

@@ -60,7 +60,13 @@ def _rows(readings: dict[str, Any]) -> list[list[str]]:
 
 def _claims_rows(readings: dict[str, Any]) -> list[list[str]]:
     mark = {True: "holds", False: "fails", None: "undecided"}
-    return [[n, *[mark[r["claims"][c]] for c in CLAIMS]] for n, r in readings.items()]
+
+    def cell(r: dict[str, Any], c: str) -> str:
+        if r["claims"][c] is False and (r.get("directions") or {}).get(c):
+            return "right way, p >= 0.05"
+        return mark[r["claims"][c]]
+
+    return [[n, *[cell(r, c) for c in CLAIMS]] for n, r in readings.items()]
 
 
 def _tradeoffs(readings: dict[str, Any], baseline: str) -> list[str]:
@@ -120,6 +126,10 @@ def write_calibration_report(out: Path, result: dict[str, Any]) -> Path:
     lines += ["![gap per table](gaps.png)", "", "## Readings", ""]
     lines += _table(head, _rows(readings))
     lines += ["", "## Claims per reading", ""]
+    lines += ["\"Right way, p >= 0.05\": the effect points the paper's way, but its test "
+              f"misses p < 0.05 at {result['trials']} trials. A reading does not lose a claim "
+              "for that, only when the effect turns; `swarm experiment all` at the paper's "
+              "scale tests the claims of the reading chosen.", ""]
     lines += _table(["reading", *CLAIMS], _claims_rows(readings))
     lines += ["", "## The trade-off against today's defaults", ""]
     lines += _tradeoffs(readings, result["baseline"]) or ["- only today's defaults were run."]
@@ -133,6 +143,10 @@ def write_calibration_report(out: Path, result: dict[str, Any]) -> Path:
               f"- Trials per reading in the final stage: {result['trials']}; "
               f"{result['jobs']} runs at a time; the whole call took {result['wall_s']:.0f} s "
               f"on {result.get('machine', 'this machine')}.",
+              *([f"- {result['runs']} distinct runs, whose own wall times, whether run in "
+                 f"this call or reused from an earlier one, sum to {result['runs_wall_s']:.0f} s: "
+                 f"{result['runs_wall_s'] / result['jobs'] / 60:.0f} min at {result['jobs']} "
+                 "at a time, for a call that runs them all."] if result.get("runs") else []),
               "- A standard error needs two trials: with one, none is given, and any "
               "difference counts.",
               "- Every run of a reading is kept in its folder here: the same call resumes, "
