@@ -88,15 +88,16 @@ class Settings:
     read_margin: float = _s(0.3, "m", "read_point=margin: how far short of the hit (the "
                             "paper leaves it open)")
     steering: str = _s(
-        "jump", "",
+        "rate", "",
         "how A* turns the robot: 'jump' (heading += gamma A* per iteration, equation 2 as "
         "printed) or 'rate' (gamma A* is a yaw rate [rad/s], heading += gamma A* dt, as in "
-        "the public IAS-SS code)", ("jump", "rate"))
+        "the public IAS-SS code; the default, the closest reading to the paper's tables in "
+        "docs/results/calibrate)", ("jump", "rate"))
     turn_profile: str = _s(
-        "jump", "",
+        "arc", "",
         "how the world applies a commanded turn (the paper leaves it open): 'jump' (at the "
-        "start of the iteration) or 'arc' (spread evenly over the physics substeps)",
-        ("jump", "arc"))
+        "start of the iteration) or 'arc' (spread evenly over the physics substeps, the "
+        "default with steering=rate)", ("jump", "arc"))
     reflex_distance: float = _s(0.0, "m", "wall reflex: a laser range in the front cone "
                                 "below this turns the robot away instead of the pheromone "
                                 "(0: off, the paper; the public IAS-SS code uses 1 m)")

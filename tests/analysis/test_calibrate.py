@@ -99,9 +99,11 @@ def test_choose_keeps_today_within_two_standard_errors():
 def test_the_screen_leaves_out_the_choices_that_are_the_defaults():
     from swarm.core.settings import Settings
 
-    names = [r.name for r in cal.single_choices()]
+    printed = Settings(steering="jump", turn_profile="jump")
+    names = [r.name for r in cal.single_choices(printed)]
     assert names == [r.name for r in map(cal.reading_of, cal.SINGLE_CHOICES)
                      if r.sets != ("steering=jump", "turn_profile=jump")]
+    assert len(cal.single_choices()) == len(cal.SINGLE_CHOICES) - 1
     moved = Settings(steering="rate", turn_profile="arc", dt=0.15)
     names = [r.name for r in cal.single_choices(moved)]
     assert "steering=jump,turn_profile=jump" in names

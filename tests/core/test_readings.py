@@ -24,7 +24,8 @@ from swarm.core.settings import Settings, SettingsError, describe
 
 pytestmark = pytest.mark.unit
 
-S = Settings()
+# the printed equations: the defaults but for the calibrated steering
+S = Settings(steering="jump", turn_profile="jump")
 ANGLES = beam_angles(S)
 READINGS = ("read_point", "read_margin", "steering", "turn_profile", "reflex_distance",
             "reflex_cone", "reflex_rate", "choice")
@@ -162,9 +163,10 @@ def test_readings_are_set_from_the_command_line():
             s.merge_cost_kbit_s) == ("mapped", 0.25, 5, 250.0)
 
 
-# -- the defaults are the printed equations ---------------------------------------------
+# -- the defaults: the printed equations, steering as the calibration chose ---------------
 
-def test_defaults_give_the_printed_readings():
+def test_defaults_give_the_printed_readings_but_the_calibrated_steering():
+    assert Settings() == S.replace(steering="rate", turn_profile="arc")
     assert (S.read_point, S.steering, S.turn_profile, S.reflex_distance, S.choice) == \
         ("hit", "jump", "jump", 0.0, "draw")
     assert (S.explored_measure, S.merge_cost_ticks, S.merge_cost_kbit_s) == ("visited", 0, 0.0)

@@ -228,7 +228,7 @@ def choose(scores: dict[str, Score], changes: dict[str, int],
            <= 2 * math.hypot(scores[n].se or 0.0, b.se or 0.0)]
     pick = min(tie, key=lambda n: (n != baseline, changes[n], scores[n].gap, n))
     if pick == best:
-        why = (f"the lowest gap ({_pm(b)}) of the readings that keep every "
+        why = (f"the lowest gap ({_pm(b)}) of the readings that keep the effect of every "
                "claim today's defaults hold, and no reading with fewer changes comes within "
                "two standard errors of it")
     else:

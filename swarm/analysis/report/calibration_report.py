@@ -146,7 +146,7 @@ def write_calibration_report(out: Path, result: dict[str, Any]) -> Path:
               *([f"- {result['runs']} distinct runs, whose own wall times, whether run in "
                  f"this call or reused from an earlier one, sum to {result['runs_wall_s']:.0f} s: "
                  f"{result['runs_wall_s'] / result['jobs'] / 60:.0f} min at {result['jobs']} "
-                 "at a time, for a call that runs them all."] if result.get("runs") else []),
+                 "at a time before the time between runs, for a call that runs them all."] if result.get("runs") else []),
               "- A standard error needs two trials: with one, none is given, and any "
               "difference counts.",
               "- Every run of a reading is kept in its folder here: the same call resumes, "
