@@ -190,6 +190,7 @@ def test_calibrate_screens_then_runs_the_best_and_writes_the_report(tmp_path, re
     report = (tmp_path / "report.md").read_text()
     assert "## Chosen reading: `choice=argmax,dt=0.15`" in report
     assert "closer on Tables 2" in report
+    assert "`today` is the defaults of the call: `choice=draw`, `dt=0.1`" in report
     assert (tmp_path / "gaps.png").stat().st_size > 10_000
 
 

@@ -134,6 +134,13 @@ def single_choices(defaults: Settings | None = None) -> list[Reading]:
     return out
 
 
+def open_defaults() -> dict[str, str]:
+    """The defaults of the settings the grid varies: what `today` stands for in a report."""
+    keys = sorted({p.split("=", 1)[0] for c in SINGLE_CHOICES for p in c})
+    s = Settings()
+    return {k: _text(getattr(s, k)) for k in keys}
+
+
 RunSuites = Callable[[Reading, int, Path], tuple[dict[str, Any], list[dict[str, Any]]]]
 
 
@@ -203,6 +210,7 @@ def calibrate(*, out: Path, trials: int = 4, screen_trials: int = 2, iterations:
                               "trials": ntrials[r.name], **scores[r.name].to_dict()}
                      for r in final},
         "screen": screen,
+        "defaults": open_defaults(),
         "wall_s": round(time.monotonic() - started, 1),
         "runs": len(runs_wall), "runs_wall_s": round(sum(runs_wall.values()), 1),
         "machine": f"{platform.machine()}, {os.cpu_count()} CPUs, load average "

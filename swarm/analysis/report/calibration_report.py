@@ -107,6 +107,9 @@ def write_calibration_report(out: Path, result: dict[str, Any]) -> Path:
              "exact). The explored measure of every cell is the suites' `explored` column. "
              f"The claims are the report's four and Table 9's decay (best radius at most "
              "24 m, the largest radius lower at one-sided p < 0.05).", "",
+             *([f"`{result['baseline']}` is the defaults of the call: "
+                + ", ".join(f"`{k}={v}`" for k, v in result["defaults"].items()) + ".", ""]
+               if result.get("defaults") else []),
              f"## Chosen reading: `{result['chosen']}`", "",
              f"Settings: {', '.join(f'`{s}`' for s in chosen['sets']) or 'today’s defaults'}. "
              f"Gap {_g(chosen['gap'], chosen['se'])} over {chosen['cells']} cells; "
