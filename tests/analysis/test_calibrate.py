@@ -174,9 +174,10 @@ def test_calibrate_screens_then_runs_the_best_and_writes_the_report(tmp_path, re
 
     def fake(reading, trials, where):
         calls.append((reading.name, trials))
-        # our means are below the paper's: dt=0.15 and argmax each close part of the gap
+        # every mean 0.3 below the recorded one, so below the paper's: dt=0.15 and argmax
+        # each close part of the gap
         by = 0.05 * ("dt=0.15" in reading.sets) + 0.03 * ("choice=argmax" in reading.sets)
-        return lifted(copy.deepcopy(stats), by), rows
+        return lifted(copy.deepcopy(stats), by - 0.3), rows
 
     result = cal.calibrate(out=tmp_path, trials=4, screen_trials=2, run_suites=fake,
                            echo=lambda _: None)
