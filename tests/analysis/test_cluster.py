@@ -25,7 +25,7 @@ from swarm.analysis.experiment import Scale, run_experiment
 from swarm.analysis.experiment.cluster import ClusterError, _ssh_options, check_spec
 from swarm.runtime.deploy.inventory import InventoryError, parse_inventory
 from tests.conftest import ROOT, swarm_cmd
-from tests.runtime.test_deploy import inventory, ssh_lab  # noqa: F401 - the SSH hosts
+from tests.runtime.test_deploy import inventory, ssh_defaults, ssh_lab  # noqa: F401 - the SSH hosts
 
 SUITE = ("strategy", "--trials", "2", "--iterations", "200")
 # what may differ between two runs of one trial: when and where it ran
@@ -203,12 +203,7 @@ def test_trials_run_on_ssh_workers_of_two_hosts(ssh_lab, jobs_run, tmp_path):  #
 scheduler = "pi-1"
 [settings]
 robots = 2
-[defaults]
-user = "root"
-python = "{sys.executable}"
-identity = "{d / 'id'}"
-ssh_options = ["-o", "UserKnownHostsFile={d / 'known_hosts'}",
-               "-o", "StrictHostKeyChecking=accept-new", "-o", "LogLevel=ERROR"]
+{ssh_defaults(d)}
 workers = 1
 [hosts.station]
 address = "{lab.hosts['srv'].address}"

@@ -418,6 +418,16 @@ LogLevel ERROR
 """
 
 
+def ssh_defaults(d: Path) -> str:
+    """An inventory's [defaults] for the hosts of `ssh_lab` (its key and known hosts in d)."""
+    return f"""[defaults]
+user = "root"
+python = "{sys.executable}"
+identity = "{d / 'id'}"
+ssh_options = ["-o", "UserKnownHostsFile={d / 'known_hosts'}",
+               "-o", "StrictHostKeyChecking=accept-new", "-o", "LogLevel=ERROR"]"""
+
+
 @pytest.fixture(scope="module")
 def ssh_lab(tmp_path_factory):
     """Hosts srv, h1, h2 each with an sshd on its address, and an operator host `op`."""
@@ -480,12 +490,7 @@ seed = 3
 realtime = 2  # paced: `status` must find the run still going (pacing is not a figure)
 [zenoh]
 transport = {{ shared_memory = {{ enabled = false }} }}
-[defaults]
-user = "root"
-python = "{sys.executable}"
-identity = "{d / 'id'}"
-ssh_options = ["-o", "UserKnownHostsFile={d / 'known_hosts'}",
-               "-o", "StrictHostKeyChecking=accept-new", "-o", "LogLevel=ERROR"]
+{ssh_defaults(d)}
 [hosts.station]
 address = "{hosts['srv']}"
 roles = ["router", "world", "recorder"]
