@@ -104,23 +104,25 @@ def gap(cs: Sequence[Cell]) -> tuple[float | None, float | None]:
     return m, math.sqrt(sum(e * e for e in ses)) / len(cs)
 
 
-def _by_radius(rows: Sequence[dict[str, Any]]) -> dict[float, list[float]]:
-    """The radius suite's robot means per radius, in the explored measure the tables read."""
+def _by_radius(rows: Sequence[dict[str, Any]]
+               ) -> tuple[dict[float, list[float]], dict[float, float], float | None]:
+    """The radius suite's robot means per radius (in the explored measure the tables read),
+    their mean per radius, and the best radius (None below two radii)."""
     by: dict[float, list[float]] = {}
     for r in map(as_measured, rows):
         if r["suite"] == "radius" and r["status"] == "ok":
             by.setdefault(float(r["radius"]), []).append(float(r["robot_mean_explored"]))
-    return by
+    means = {rad: sum(v) / len(v) for rad, v in by.items()}
+    best = max(sorted(means), key=lambda rad: means[rad]) if len(means) >= 2 else None
+    return by, means, best
 
 
 def radius_decay(rows: Sequence[dict[str, Any]]) -> tuple[bool | None, str]:
     """Table 9's shape: the best radius is at most 24 m and the largest radius explores
     less than the best, one-sided Welch p < ALPHA over the trials' robot means."""
-    by = _by_radius(rows)
-    if len(by) < 2:
+    by, means, best = _by_radius(rows)
+    if best is None:
         return None, "fewer than two radii were run"
-    means = {rad: sum(v) / len(v) for rad, v in by.items()}
-    best = max(sorted(means), key=lambda rad: means[rad])
     last = max(by)
     if best > DECAY_PEAK_MAX or best == last:
         return False, (f"the best radius is {best:g} m ({means[best]:.2f}); the paper peaks at "
@@ -152,9 +154,8 @@ def directions(stats: dict[str, Any], rows: Sequence[dict[str, Any]]) -> dict[st
             out["growth"] = None if None in slopes else all(s > 0 for s in slopes)
     except (KeyError, TypeError):  # a mean missing: no direction either
         pass
-    means = {rad: sum(v) / len(v) for rad, v in _by_radius(rows).items()}
-    if len(means) >= 2:
-        best = max(sorted(means), key=lambda rad: means[rad])
+    _, means, best = _by_radius(rows)
+    if best is not None:
         out["radius decay"] = best <= DECAY_PEAK_MAX and means[max(means)] < means[best]
     return out
 
