@@ -127,10 +127,11 @@ class Settings:
     itbegin_threshold: int = _s(100, "ticks", "first iteration at which merging may start (100)")
     it_interval: int = _s(50, "ticks", "merge a pair again only after more than this (50)")
     pheromone_share_step: int = _s(
-        1, "cells",
+        4, "cells",
         "shares carry the pheromone layer in blocks of this many cells a side, each the "
         "mean of its known cells, read back by the receiver as that value over the block "
-        "(1: cell by cell; the deposits are Gaussians of sigma = 0.4 R_D)")
+        "(the deposits are Gaussians of sigma = 0.4 R_D; 1: cell by cell, as the paper's "
+        "exchange)")
     exchange: str = _s(
         "radio", "",
         "how a robot's shares of one tick go out: 'radio' (one broadcast to every peer due, "
