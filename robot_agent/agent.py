@@ -25,6 +25,7 @@ import zenoh
 from swarm.core.errors import MessageError
 from swarm.core.messages import (
     PROTOCOL_VERSION,
+    Busy,
     Cmd,
     Event,
     FaultStep,
@@ -45,6 +46,7 @@ from swarm.runtime.transport.session import Publishers, StopFlag, open_session, 
 
 log = logging.getLogger("swarm.agent")
 MAX_PENDING = 1024  # shares held for a tick not yet reached (only a flood gets near it)
+BUSY_EVERY = 0.05  # of tick_timeout: how often a long tick says it is still under way
 
 
 def _heap_trimmer():
@@ -90,6 +92,7 @@ class Agent:
         self.current_out: list[tuple[str, bytes]] = []  # what the tick in progress sent
         self.last_out: list[tuple[str, bytes]] = []  # what the last finished tick sent
         self.share_deadline: float | None = None  # when the tick stops waiting for shares
+        self.busy_at = 0.0  # when this tick's work began or last said it was under way
         self.held: list[Sense] = []  # later senses held back (see `_on_sense`)
         # what a planned fault's hold waits for and answers (DESIGN section 7): the last
         # tick fully done (cmd out, snapshot put, due checkpoint on disk), the tick of the
@@ -222,6 +225,18 @@ class Agent:
         self.progress_at = time.monotonic()
         brain.counters.timing["work_us"] += int(1e6 * (time.perf_counter() - began))
 
+    def _busy(self, done: int, of: int) -> None:
+        """Between two merges of a long tick: tell the world the tick is under way, at
+        most every `BUSY_EVERY` of `tick_timeout` (it waits for a robot that says so)."""
+        brain, sense = self.brain, self.current
+        assert brain is not None and sense is not None
+        now = time.monotonic()
+        if now - self.busy_at < BUSY_EVERY * brain.s.tick_timeout:
+            return
+        self.busy_at = now
+        self.pubs.put(self.keys.busy(self.id),
+                      Busy(t=sense.t, robot=self.id, done=done, of=of).encode())
+
     def _ready(self, presence: Presence) -> list[Share] | None:
         """The shares to integrate when the current tick can finish, else None."""
         brain = self.brain
@@ -251,7 +266,9 @@ class Agent:
         sense = self.current
         assert brain is not None and sense is not None
         began = time.perf_counter()
-        cmd = self.early_cmd if self.early_cmd is not None else brain.decide(shares)
+        self.busy_at = time.monotonic()
+        cmd = (self.early_cmd if self.early_cmd is not None
+               else brain.decide(shares, progress=self._busy if len(shares) > 1 else None))
         self.early_cmd = None
         out: list[tuple[str, bytes]] = [(self.keys.cmd(self.id), cmd.encode())]
         if publish:

@@ -7,7 +7,8 @@ Tick t (docs/design.md, the tick):
 2. collect `robot/<k>/cmd`; publish `world/truth`; step the physics by dt.
 Agents exchange their shares directly between 1 and 2; the world does not relay them.
 A robot whose liveliness token vanishes is not waited for (it halts and stays as an
-obstacle); a robot that is late past `tick_timeout` is skipped for that tick.
+obstacle); a robot silent past `tick_timeout` (no cmd, and no `busy` saying that a long
+tick is under way) is skipped for that tick.
 
 Planned agent faults (`fault_plan`) belong to the clock (DESIGN section 7): before the
 sense of tick T the world holds the clock, asks the agent to confirm that tick T-1 is done
@@ -30,6 +31,7 @@ import zenoh
 from swarm.core.errors import MessageError
 from swarm.core.messages import (
     PROTOCOL_VERSION,
+    Busy,
     Cmd,
     Event,
     FaultStep,
@@ -93,6 +95,7 @@ class WorldServer:
         self.plan_done = 0  # how many of them have been carried out
         self.down: dict[int, str] = {}  # robot -> "killed"/"frozen": the plan's, not liveliness's
         self.join_seq: dict[int, int] = {}  # joins per robot (a planned restart waits for one)
+        self.busy: dict[int, tuple[int, float]] = {}  # robot -> (tick, when) of its last Busy
         # the encoded truth of the last tick done: the checkpoint keeps it, and a resumed
         # world puts it again, since a put can still be in Zenoh's queue when the process
         # is killed just after the checkpoint of the next tick (receivers drop repeats)
@@ -175,24 +178,43 @@ class WorldServer:
                 self.event("rejoin", f"robot {k} is back", robot=k)
         return alive
 
+    def _on_busy(self, sample: zenoh.Sample) -> None:
+        """`robot/<k>/busy` (zenoh's thread): robot k is still working on a tick."""
+        key = str(sample.key_expr)
+        try:
+            k = self.keys.robot_of(key)
+            if k is None:
+                raise MessageError("key", "not a robot key")
+            msg = Busy.decode(sample.payload.to_bytes(), sender=k,
+                              max_bytes=self.s.max_message_bytes)
+            self.busy[k] = (msg.t, time.monotonic())
+        except MessageError as err:
+            self.reject(key, err)
+        except Exception as exc:  # never raise out of a callback
+            log.exception("busy handler failed: %s", exc)
+
+    def _deadline(self, k: int, t: int, start: float) -> float:
+        """When robot k counts as late for tick t: `tick_timeout` after the tick began or
+        after the robot last said it was still working on t, whichever is later."""
+        bt, at = self.busy.get(k, (-1, 0.0))
+        return (max(start, at) if bt == t else start) + self.s.tick_timeout
+
     def _collect(self, box: Mailbox, kind: type[Cmd], t: int, expect: set[int],
                  presence: Presence) -> dict[int, Cmd]:
-        """Messages of `kind` for tick t from every robot of `expect` that stays alive."""
+        """Messages of `kind` for tick t from every robot of `expect` that stays alive and
+        is not silent for longer than `tick_timeout` (a `Busy` ends a silence)."""
         got: dict[int, Cmd] = {}
-        deadline = time.monotonic() + self.s.tick_timeout
+        start = time.monotonic()
         waiting = set(expect)
+        late: set[int] = set()
         while waiting and not self.stop.is_set():
             item = box.get(timeout=0.05)
             if item is None:
                 waiting = {k for k in waiting
                            if presence.is_alive(Keys.robot_alive_suffix(k))}
-                if time.monotonic() > deadline:
-                    for r in sorted(waiting):
-                        self.clock.lost[r] = self.clock.lost.get(r, 0) + 1
-                        self.event("late", f"robot {r} sent no {kind.TYPE} for tick {t} within "
-                                   f"{self.s.tick_timeout} s; it stands still this tick", robot=r)
-                    self.clock.stalled_ticks += 1
-                    break
+                now = time.monotonic()
+                late |= {k for k in waiting if now > self._deadline(k, t, start)}
+                waiting -= late
                 continue
             key, payload = item
             k = self.keys.robot_of(key)
@@ -210,6 +232,14 @@ class WorldServer:
                 continue
             got[k] = msg
             waiting.discard(k)
+            late.discard(k)
+        for r in sorted(late):
+            self.clock.lost[r] = self.clock.lost.get(r, 0) + 1
+            self.event("late", f"robot {r} sent no {kind.TYPE} for tick {t} and no word of "
+                       f"progress for {self.s.tick_timeout} s; it stands still this tick",
+                       robot=r)
+        if late:
+            self.clock.stalled_ticks += 1
         return got
 
     def _hold_for_recorder(self, presence: Presence, seen: bool) -> bool:
@@ -447,6 +477,7 @@ class WorldServer:
         join_q = self.z.declare_queryable(k.join, self._on_join)
         info_q = self.z.declare_queryable(k.info, self._on_info)
         cmd_box = Mailbox(self.z, k.all_cmds, capacity=4096)
+        busy_sub = self.z.declare_subscriber(k.all_busy, self._on_busy)
         presence = Presence(self.z, k.prefix)
         pubs = Publishers(self.z)  # sense and truth, every tick
         try:
@@ -523,6 +554,7 @@ class WorldServer:
             presence.close()
             pubs.close()
             cmd_box.close()
+            busy_sub.undeclare()
             join_q.undeclare()
             info_q.undeclare()
             token.undeclare()

@@ -443,6 +443,29 @@ class Status(Message):
 
 
 @dataclass(frozen=True)
+class Busy(Message):
+    """Agent k -> world: tick t is still being worked on, `done` of its `of` merges made.
+    The world waits for a robot that says so rather than skipping it (`tick_timeout`
+    bounds the silence between two of these, not the tick)."""
+
+    TYPE: ClassVar[str] = "busy"
+    t: int
+    robot: int
+    done: int
+    of: int
+
+    @classmethod
+    def _check(cls, d: dict[str, Any]) -> dict[str, Any]:
+        return {"t": _int("t", d["t"], 0, 1 << 40),
+                "robot": _int("robot", d["robot"], 0, MAX_ROBOTS - 1),
+                "done": _int("done", d["done"], 0, MAX_ROBOTS),
+                "of": _int("of", d["of"], 0, MAX_ROBOTS)}
+
+    def origin(self) -> int:
+        return self.robot
+
+
+@dataclass(frozen=True)
 class RobotTruth:
     robot: int
     x: float
@@ -600,7 +623,7 @@ class FaultStep(Message):
 
 MESSAGE_TYPES: dict[str, type[Message]] = {
     cls.TYPE: cls for cls in (JoinRequest, JoinReply, Sense, Cmd, Share,
-                              MapSnapshot, Status, Truth, Event, RunInfo, FaultStep)
+                              MapSnapshot, Status, Busy, Truth, Event, RunInfo, FaultStep)
 }
 
 

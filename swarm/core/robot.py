@@ -29,6 +29,7 @@ from __future__ import annotations
 import functools
 import math
 import pickle
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import BinaryIO
 
@@ -191,8 +192,11 @@ class RobotBrain:
         self.settle()
         return cmd
 
-    def decide(self, shares: list[Share]) -> Cmd:
-        """Integrate this tick's shares and steer: the tick's command (`settle` follows)."""
+    def decide(self, shares: list[Share],
+               progress: Callable[[int, int], None] | None = None) -> Cmd:
+        """Integrate this tick's shares and steer: the tick's command (`settle` follows).
+        `progress(done, of)` is called after each sender's share is dealt with (the
+        process layer tells the world that a long tick is still under way)."""
         sense = self.sense
         assert sense is not None, "on_sense must come first"
         t = sense.t
@@ -207,7 +211,9 @@ class RobotBrain:
                 continue
             by_sender.setdefault(share.sender, []).append(share)
         received = merged = 0
-        for sender in sorted(by_sender):
+        for done, sender in enumerate(sorted(by_sender)):
+            if progress is not None and done:
+                progress(done, len(by_sender))
             link = self.links.setdefault(sender, share_codec.PeerLink())
             # one peer's decoded map at a time: the previous one is let go before the next
             # decode (in a large swarm a whole map's arrays weigh on the agent's peak)

@@ -71,9 +71,17 @@ class Keys:
     def status(self, k: int) -> str:
         return f"{self.prefix}robot/{k}/status"
 
+    def busy(self, k: int) -> str:
+        """Agent k to the world: a long tick still under way (`Busy`)."""
+        return f"{self.prefix}robot/{k}/busy"
+
     @property
     def all_cmds(self) -> str:
         return self.prefix + "robot/*/cmd"
+
+    @property
+    def all_busy(self) -> str:
+        return self.prefix + "robot/*/busy"
 
     @property
     def all_status(self) -> str:

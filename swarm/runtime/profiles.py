@@ -104,10 +104,11 @@ def role_rules(role: str) -> list[dict[str, Any]]:
     """
     p = "swarm/*/"
     # the subscriptions that take other roles' messages with a wildcard: the recorder's
-    # `**`, the world's `robot/*/cmd`, each robot's `robot/*/share/<k>`. A role is told of
-    # these (subscription declarations only, no data) so that its declared publishers
-    # know someone listens; the router checks a declaration against a rule by inclusion.
-    wide = [p + "**", p + "robot/*/cmd", p + "robot/*/share/*"]
+    # `**`, the world's `robot/*/cmd` and `robot/*/busy`, each robot's `robot/*/share/<k>`.
+    # A role is told of these (subscription declarations only, no data) so that its
+    # declared publishers know someone listens; the router checks a declaration against a
+    # rule by inclusion.
+    wide = [p + "**", p + "robot/*/cmd", p + "robot/*/share/*", p + "robot/*/busy"]
 
     def presence(rid: str, *own: str) -> list[dict[str, Any]]:
         return [_rule(f"{rid}/alive-own", ["liveliness_token"], ["ingress"],
@@ -138,7 +139,7 @@ def role_rules(role: str) -> list[dict[str, Any]]:
         ]
     if role == "world":
         out_keys = [p + "robot/*/sense", p + "world/truth", p + "world/events"]
-        in_keys = [p + "robot/*/cmd"]
+        in_keys = [p + "robot/*/cmd", p + "robot/*/busy"]
         queries = [p + "world/join", p + "world/info"]
         # what the clock asks when it holds a tick for a planned fault
         asks = [p + "robot/*/hold", p + "launcher/fault", p + "recorder/receipt"]

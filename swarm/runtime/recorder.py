@@ -70,6 +70,7 @@ log = logging.getLogger("swarm.recorder")
 SCHEMA_OF_KIND = {
     "sense": "swarm.Sense", "cmd": "swarm.Cmd",
     "share": "swarm.Share", "map": "swarm.MapSnapshot", "status": "swarm.Status",
+    "busy": "swarm.Busy",
     "truth": "swarm.Truth", "events": "swarm.Event", "info": "swarm.RunInfo",
 }
 DECODERS: dict[str, type[Message]] = {

@@ -17,6 +17,7 @@ from swarm.core.errors import MessageError
 from swarm.core.messages import (
     MESSAGE_TYPES,
     PROTOCOL_VERSION,
+    Busy,
     Cmd,
     Event,
     FaultStep,
@@ -57,6 +58,7 @@ EXAMPLES = [
     MapSnapshot(t=10, robot=2, keyframe=True, pose=(0.5, 0.5, 0.0), map_time=9, tiles=TILES,
                 tile_count=1),
     Status(t=7, robot=0, counters={"integrations": 2, "rejected.stale": 1, "load": 0.5}),
+    Busy(t=151, robot=4, done=17, of=99),
     Truth(t=3, robots=(RobotTruth(0, 1.0, 2.0, 0.1, True, 4, False),
                        RobotTruth(1, 5.0, 6.0, -2.0, False, -1, True)),
           starts=((0, 1.0, 2.0, 0.0), (1, 4.0, 6.0, 1.5)), links=((0, 1),)),

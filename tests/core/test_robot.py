@@ -316,6 +316,36 @@ def test_receiver_integrates_a_peer_only_on_the_algorithm_1_schedule():
     assert integrated == [10, 16, 22, 28]
 
 
+@pytest.mark.unit
+def test_a_tick_of_several_merges_reports_its_progress_and_ends_the_same():
+    """`decide(progress=...)` is told after each sender but the first (the process layer
+    tells the world the tick is under way); the tick ends in the same state without it."""
+    s = SETTINGS.replace(itbegin_threshold=0, it_interval=0)
+    peers = (1, 2, 3)
+
+    def sense(t: int, robot: int, others: tuple[int, ...], share_to=()) -> Sense:
+        return Sense(t=t, robot=robot, pose=(0.3 * robot + 0.05 * t, 0.2 * t, 0.0),
+                     ranges=np.full(s.laser_beams, s.laser_range, np.float32),
+                     neighbours=tuple(Neighbour(j, 2.0, 0.5 * j) for j in others),
+                     collided=False, final=False, share_to=share_to)
+
+    shares = []
+    for j in peers:
+        peer = RobotBrain(j, s)
+        shares += peer.on_sense(sense(0, j, (0,), share_to=(0,)))
+    calls: list[tuple[int, int]] = []
+    digests = []
+    for progress in (None, lambda done, of: calls.append((done, of))):
+        brain = RobotBrain(0, s)
+        brain.on_sense(sense(0, 0, peers))
+        brain.decide(shares, progress=progress)
+        brain.settle()
+        assert brain.counters.integrations == 3
+        digests.append(state_digest(brain))
+    assert calls == [(1, 3), (2, 3)]
+    assert digests[0] == digests[1]
+
+
 # -- the time a merge costs (merge_cost_ticks, merge_cost_kbit_s) ------------------------------
 
 COST = SETTINGS.replace(itbegin_threshold=10, it_interval=5)

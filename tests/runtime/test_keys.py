@@ -26,7 +26,7 @@ def concrete(keys: Keys, k: int = 3, j: int = 5) -> dict[str, str]:
     return {
         "join": keys.join, "info": keys.info, "truth": keys.truth, "events": keys.events,
         "sense": keys.sense(k), "cmd": keys.cmd(k), "share": keys.share(k, j),
-        "map": keys.map(k), "status": keys.status(k),
+        "map": keys.map(k), "status": keys.status(k), "busy": keys.busy(k),
         "alive-world": keys.alive("world"), "alive-robot": keys.alive(Keys.robot_alive_suffix(k)),
         "alive-recorder": keys.alive("recorder"), "recorder-ended": keys.alive(Keys.RECORDER_ENDED),
         "hold": keys.hold(k), "launcher-fault": keys.launcher_fault,
@@ -69,7 +69,7 @@ def test_the_layout():
         "truth": "swarm/r1/world/truth", "events": "swarm/r1/world/events",
         "sense": "swarm/r1/robot/3/sense", "cmd": "swarm/r1/robot/3/cmd",
         "share": "swarm/r1/robot/3/share/5", "map": "swarm/r1/robot/3/map",
-        "status": "swarm/r1/robot/3/status",
+        "status": "swarm/r1/robot/3/status", "busy": "swarm/r1/robot/3/busy",
         "alive-world": "swarm/r1/alive/world", "alive-robot": "swarm/r1/alive/robot/3",
         "alive-recorder": "swarm/r1/alive/recorder",
         "recorder-ended": "swarm/r1/alive/recorder/end",
@@ -79,6 +79,7 @@ def test_the_layout():
     }
     assert keys.shares_to(5) == "swarm/r1/robot/*/share/5"
     assert keys.all_cmds == "swarm/r1/robot/*/cmd"
+    assert keys.all_busy == "swarm/r1/robot/*/busy"
     assert keys.everything == "swarm/r1/**"
 
 

@@ -215,16 +215,17 @@ def test_each_role_may_send_what_its_process_sends_and_no_more(run_id):
     k, j, m = 3, 5, 6
     robot = f"robot-{k}"
     # robot k's own traffic (robot_agent): cmd, shares to any peer, snapshots, status
-    for key in (keys.cmd(k), keys.share(k, j), keys.map(k), keys.status(k), keys.events):
+    for key in (keys.cmd(k), keys.share(k, j), keys.map(k), keys.status(k), keys.busy(k),
+                keys.events):
         assert allowed(robot, "put", "ingress", key), key
     # ...and not another robot's, nor the world's
-    for key in (keys.cmd(j), keys.share(j, k), keys.map(j), keys.status(j), keys.sense(j),
-                keys.truth, keys.info):
+    for key in (keys.cmd(j), keys.share(j, k), keys.map(j), keys.status(j), keys.busy(j),
+                keys.sense(j), keys.truth, keys.info):
         assert not allowed(robot, "put", "ingress", key), key
     # what reaches robot k: its sense and the shares addressed to it, nothing else
     for key in (keys.sense(k), keys.share(j, k)):
         assert allowed(robot, "put", "egress", key), key
-    for key in (keys.sense(j), keys.share(j, m), keys.cmd(j), keys.truth):
+    for key in (keys.sense(j), keys.share(j, m), keys.cmd(j), keys.busy(j), keys.truth):
         assert not allowed(robot, "put", "egress", key), key
     assert allowed(robot, "declare_subscriber", "ingress", keys.shares_to(k))
     assert not allowed(robot, "declare_subscriber", "ingress", keys.shares_to(j))
@@ -240,8 +241,11 @@ def test_each_role_may_send_what_its_process_sends_and_no_more(run_id):
         assert allowed("world", "put", "ingress", key), key
     for key in (keys.cmd(k), keys.share(k, j), keys.map(k)):
         assert not allowed("world", "put", "ingress", key), key
-    assert allowed("world", "declare_subscriber", "ingress", keys.all_cmds)
+    for key in (keys.all_cmds, keys.all_busy):
+        assert allowed("world", "declare_subscriber", "ingress", key), key
     assert allowed("world", "put", "egress", keys.cmd(j))
+    assert allowed("world", "put", "egress", keys.busy(j))
+    assert not allowed("world", "put", "ingress", keys.busy(j))
     for key in (keys.join, keys.info):
         assert allowed("world", "declare_queryable", "ingress", key), key
     assert allowed("world", "liveliness_token", "ingress", keys.alive("world"))
