@@ -209,10 +209,9 @@ class Settings:
             "radius": self.radius >= 0,
             "itbegin_threshold": self.itbegin_threshold >= 0,
             "it_interval": self.it_interval >= 0,
-            "pheromone_share_step": (self.pheromone_share_step >= 1 and self.tile_cells
-                                     % self.pheromone_share_step == 0),
             "cell_size": self.cell_size > 0,
             "tile_cells": self.tile_cells >= 4,
+            "pheromone_share_step": self.pheromone_share_step >= 1,
             "l_occ": self.l_occ > 0,
             "l_free": self.l_free < 0,
             "l_max": self.l_max > 0,
@@ -237,6 +236,10 @@ class Settings:
                 raise SettingsError(f"setting '{name}': {value!r} is not a finite number")
             if not ok:
                 raise SettingsError(f"setting '{name}': value {value!r} is out of range")
+        if self.tile_cells % self.pheromone_share_step:
+            raise SettingsError(f"setting 'pheromone_share_step': {self.pheromone_share_step} "
+                                f"does not divide tile_cells ({self.tile_cells}); set both so "
+                                "that it does (1 always does)")
         why = strategy_problem(self.strategy)
         if why is not None:
             raise SettingsError(f"setting 'strategy': {why}")

@@ -340,6 +340,15 @@ def take_unmerged(link: PeerLink, map_time: int, settings: Settings) -> list[Til
     return out
 
 
+def item_sizes(settings: Settings) -> dict[str, int]:
+    """Bytes of one share item's cells per layer: a byte a cell, one per block of the
+    pheromone layer (`pheromone_share_step`)."""
+    tc = settings.tile_cells
+    sizes = {layer: tc * tc for layer in QDTYPES}
+    sizes["pheromone"] = (tc // settings.pheromone_share_step) ** 2
+    return sizes
+
+
 def decode_share(share: Share, link: PeerLink, settings: Settings) -> Decoded:
     """Float tiles of a peer's share and the new copy of its map; `link` is not changed
     (call `Decoded.commit`), so a forged share can not disturb the real one's decoding.
@@ -353,9 +362,7 @@ def decode_share(share: Share, link: PeerLink, settings: Settings) -> Decoded:
                            f"{link.ref_in_seq}; asking for a full share")
     tc = settings.tile_cells
     packed = packs(settings)
-    size = tc * tc  # every quantised layer is one byte a cell
-    sizes = {layer: size for layer in QDTYPES}
-    sizes["pheromone"] = (tc // settings.pheromone_share_step) ** 2
+    sizes = item_sizes(settings)
     if settings.exchange == "radio":
         body = decode_broadcast_list(share.tiles, settings.max_message_bytes, sizes,
                                      (RAW, DIFF), share.to)

@@ -17,7 +17,7 @@ from tests.core.sample_maps import CAP, S, busy_map
 pytestmark = pytest.mark.unit
 
 PAPER, RADIO = S.replace(exchange="paper"), S.replace(exchange="radio")
-SIZES = {layer: S.tile_cells ** 2 for layer in share.QDTYPES}
+SIZES = share.item_sizes(S)
 
 
 def wire(enc: share.Encoded, to: int, map_time: int) -> Share:

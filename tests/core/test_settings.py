@@ -62,6 +62,7 @@ def test_with_overrides_converts_to_each_type():
     ("u_fraction=0.95", "v_fraction"),  # U + V would exceed all intervals
     ("nosuch=1", "nosuch"),
     ("tile_cells=2", "tile_cells"),
+    ("tile_cells=6", "pheromone_share_step"),  # 4 does not divide it
 ])
 def test_bad_overrides_name_the_setting(pair, name):
     with pytest.raises(SettingsError) as exc:

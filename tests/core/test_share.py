@@ -27,11 +27,13 @@ def as_share(enc: share.Encoded, map_time: int) -> Share:
 
 
 def test_share_deltas_full_first_then_changes_only():
+    """Cell by cell (`pheromone_share_step = 1`): each cell comes back within one quantum."""
+    s = S.replace(pheromone_share_step=1)
     m = busy_map(3)
     out, into = share.PeerLink(), share.PeerLink()
-    first = share.encode_share(m, out, S)
+    first = share.encode_share(m, out, s)
     assert first.base == -1 and first.tiles == len(snapshot.map_tiles(m)[0])
-    dec = share.decode_share(as_share(first, m.time), into, S)
+    dec = share.decode_share(as_share(first, m.time), into, s)
     assert into.ref_in_seq == -1, "decoding alone leaves the link as it was"
     dec.commit(into)
     got = dec.tiles
@@ -43,15 +45,15 @@ def test_share_deltas_full_first_then_changes_only():
         np.testing.assert_array_equal(np.isnan(v), np.isnan(ref))
         np.testing.assert_allclose(np.nan_to_num(v), np.nan_to_num(ref), atol=step / 2 + 1e-6)
     # nothing changed: an empty delta, coded against the first
-    second = share.encode_share(m, out, S)
+    second = share.encode_share(m, out, s)
     assert second.tiles == 0 and second.base == first.seq
-    dec = share.decode_share(as_share(second, m.time), into, S)
+    dec = share.decode_share(as_share(second, m.time), into, s)
     assert dec.tiles == []
     dec.commit(into)
     # one new tile: only it
     m.trace.mark(Pose2D(20.0, 20.0, 0.0))
-    third = share.encode_share(m, out, S)
-    got = share.decode_share(as_share(third, m.time), into, S).tiles
+    third = share.encode_share(m, out, s)
+    got = share.decode_share(as_share(third, m.time), into, s).tiles
     assert [(layer, tx, ty) for layer, tx, ty, _ in got] == [("trace", 6, 6)]
 
 

@@ -107,16 +107,16 @@ def test_key_kind_names_the_message_of_a_key():
     keys = Keys(RUN)
     kinds = {keys.strip(key): key_kind(keys.strip(key)) for key in (
         keys.sense(3), keys.cmd(3), keys.share(3, 1), keys.map(3), keys.status(3),
-        keys.truth, keys.events, keys.info, keys.join)}
+        keys.busy(3), keys.truth, keys.events, keys.info, keys.join)}
     assert kinds == {"robot/3/sense": "sense", "robot/3/cmd": "cmd", "robot/3/share/1": "share",
-                     "robot/3/map": "map", "robot/3/status": "status",
+                     "robot/3/map": "map", "robot/3/status": "status", "robot/3/busy": "busy",
                      "world/truth": "truth", "world/events": "events", "world/info": "info",
                      "world/join": "join"}
     assert set(kinds.values()) - {"join"} == set(SCHEMA_OF_KIND)
     assert SCHEMA_OF_KIND == {  # the schema names the message's class
         "sense": "swarm.Sense", "cmd": "swarm.Cmd", "share": "swarm.Share",
-        "map": "swarm.MapSnapshot", "status": "swarm.Status", "truth": "swarm.Truth",
-        "events": "swarm.Event", "info": "swarm.RunInfo"}
+        "map": "swarm.MapSnapshot", "status": "swarm.Status", "busy": "swarm.Busy",
+        "truth": "swarm.Truth", "events": "swarm.Event", "info": "swarm.RunInfo"}
 
 
 # -- a run recorded in this process ---------------------------------------------------------
