@@ -206,16 +206,20 @@ def encode_body(robot: RobotMap, link: PeerLink, settings: Settings) -> Body:
         if have:
             ref_q = np.stack([_unpack(r[0], layer, tc, packed) for _, r in known])
             ref_t = [r[1] for _, r in known]
-            d = q[have] - aged_stack(layer, ref_q, ref_t, now, settings)  # modular
+            aged = aged_stack(layer, ref_q, ref_t, now, settings)
+            d = q[have] - aged  # modular
             changed = d.reshape(len(have), -1).any(axis=1)
+            if step > 1:  # a block's difference, beside the cells known now
+                d = block_codes(q[have], step) - block_codes(aged, step)
             diff = {i: d[n] if changed[n] else None for n, i in enumerate(have)}
         for i, (tx, ty) in enumerate(keys):
             raw = q[i].tobytes()
             new_ref[(layer, tx, ty)] = (_pack(raw, packed), now)  # the peer's copy from now on
             if i not in diff:
-                body.append([layer, tx, ty, RAW, q[i, ::step, ::step].tobytes()])
+                cells = (block_codes(q[i], step) if step > 1 else q[i]).tobytes()
+                body.append([layer, tx, ty, RAW, cells + _known_bits(q[i], step)])
             elif (di := diff[i]) is not None:
-                body.append([layer, tx, ty, DIFF, di[::step, ::step].tobytes()])
+                body.append([layer, tx, ty, DIFF, di.tobytes() + _known_bits(q[i], step)])
     base = -1 if full else link.ref_out_seq
     seq = link.out_seq
     link.ref_out, link.ref_out_seq, link.versions_out = new_ref, seq, versions
@@ -247,26 +251,55 @@ def encode_broadcast(robot: RobotMap, links: dict[int, PeerLink], settings: Sett
 
 
 def coarse(vals: np.ndarray, step: int) -> np.ndarray:
-    """Tiles (n, tc, tc) of tau as blocks of `step` x `step` cells, each the mean of its
-    known cells (NaN when none is known), at the tiles' full resolution; the copies both
-    sides keep are these, so a share needs only one cell a block."""
+    """Tiles (n, tc, tc) of tau as blocks of `step` x `step` cells, each known cell the
+    mean of its block's known cells (unknown cells stay NaN, so that pheromone never
+    spreads past where it was laid, however often maps are merged on); the copies both
+    sides keep are these, so a share needs one value a block and which cells are known."""
     n, tc, _ = vals.shape
     blocks = vals.reshape(n, tc // step, step, tc // step, step).astype(np.float64)
     known = ~np.isnan(blocks)
     count = known.sum(axis=(2, 4))
     total = np.where(known, blocks, 0.0).sum(axis=(2, 4))
     mean = np.where(count > 0, total / np.maximum(count, 1), np.nan).astype(vals.dtype)
-    return np.repeat(np.repeat(mean, step, axis=1), step, axis=2)
+    out = np.repeat(np.repeat(mean, step, axis=1), step, axis=2)
+    out[np.isnan(vals)] = np.nan
+    return out
 
 
-def _cells(layer: str, cells: bytes, tc: int, settings: Settings) -> np.ndarray:
-    """A received item's cells as a (tc, tc) tile (pheromone blocks spread over theirs)."""
-    q = np.frombuffer(cells, dtype=QDTYPES[layer])
+def block_codes(q: np.ndarray, step: int) -> np.ndarray:
+    """The one code of each `step` x `step` block of quantised coarse tiles (..., tc, tc):
+    its known cells all hold it, unknown ones 0, so it is the block's largest."""
+    tc = q.shape[-1]
+    side = tc // step
+    return q.reshape(*q.shape[:-2], side, step, side, step).max(axis=(-3, -1))
+
+
+def _known_bits(q: np.ndarray, step: int) -> bytes:
+    """The known cells of a quantised coarse tile as a bitmap (nothing at step 1)."""
+    return np.packbits(q != 0).tobytes() if step > 1 else b""
+
+
+def _spread(codes: np.ndarray, bits: bytes, tc: int) -> np.ndarray:
+    """A coarse tile from its block codes and its known-cell bitmap."""
+    step = tc // codes.shape[0]
+    known = np.unpackbits(np.frombuffer(bits, dtype=np.uint8), count=tc * tc).reshape(tc, tc)
+    full = np.repeat(np.repeat(codes, step, axis=0), step, axis=1)
+    return np.where(known.astype(bool), full, np.uint8(0))
+
+
+def _cells(layer: str, cells: bytes, tc: int, settings: Settings,
+           base: np.ndarray | None = None) -> np.ndarray:
+    """A received item's cells as a (tc, tc) tile: a difference is added to `base`, the
+    copy's tile as it reads now (pheromone blocks are spread over their known cells)."""
     step = settings.pheromone_share_step if layer == "pheromone" else 1
     if step == 1:
-        return q.reshape(tc, tc)
+        q = np.frombuffer(cells, dtype=QDTYPES[layer]).reshape(tc, tc)
+        return q if base is None else base + q
     side = tc // step
-    return np.repeat(np.repeat(q.reshape(side, side), step, axis=0), step, axis=1)
+    codes = np.frombuffer(cells[:side * side], dtype=np.uint8).reshape(side, side)
+    if base is not None:
+        codes = block_codes(base, step) + codes  # modular, as the sender took it
+    return _spread(codes, cells[side * side:], tc)
 
 
 def full_map_bytes(robot: RobotMap, settings: Settings) -> int:
@@ -341,11 +374,13 @@ def take_unmerged(link: PeerLink, map_time: int, settings: Settings) -> list[Til
 
 
 def item_sizes(settings: Settings) -> dict[str, int]:
-    """Bytes of one share item's cells per layer: a byte a cell, one per block of the
-    pheromone layer (`pheromone_share_step`)."""
+    """Bytes of one share item's cells per layer: a byte a cell; for the pheromone layer in
+    blocks (`pheromone_share_step`), a byte a block and a bit a cell."""
     tc = settings.tile_cells
     sizes = {layer: tc * tc for layer in QDTYPES}
-    sizes["pheromone"] = (tc // settings.pheromone_share_step) ** 2
+    step = settings.pheromone_share_step
+    if step > 1:  # a code a block, and a bit a cell for the cells known
+        sizes["pheromone"] = (tc // step) ** 2 + (tc * tc + 7) // 8
     return sizes
 
 
@@ -374,9 +409,9 @@ def decode_share(share: Share, link: PeerLink, settings: Settings) -> Decoded:
     qs: list[np.ndarray] = []  # the peer's quantised tiles, in body order
     keys: list[TileKey] = []
     aging: list[tuple[int, np.ndarray, int]] = []  # pheromone differences: (i, copy, since)
+    cells_of: dict[int, bytes] = {}  # the pheromone differences' cells, added after aging
     for i, (layer, tx, ty, kind, cells) in enumerate(body):
         key = (layer, tx, ty)
-        q = _cells(layer, cells, tc, settings)
         if kind == DIFF:
             prev = ref.get(key)
             if prev is None:
@@ -385,8 +420,12 @@ def decode_share(share: Share, link: PeerLink, settings: Settings) -> Decoded:
             prev_q = _unpack(prev[0], layer, tc, packed)
             if layer == "pheromone" and map_time > prev[1]:
                 aging.append((i, prev_q, prev[1]))  # evaporated below, all at once
+                cells_of[i] = cells
+                q = prev_q  # a placeholder until then
             else:
-                q = prev_q + q
+                q = _cells(layer, cells, tc, settings, prev_q)
+        else:
+            q = _cells(layer, cells, tc, settings)
         if layer == "trace" and np.any(q > 1):
             raise MessageError("value", f"tile {i}: trace values must be 0 or 1")
         updates[key] = q
@@ -396,7 +435,7 @@ def decode_share(share: Share, link: PeerLink, settings: Settings) -> Decoded:
         old = aged_stack("pheromone", np.stack([a[1] for a in aging]), [a[2] for a in aging],
                          map_time, settings)
         for n, (i, _, _) in enumerate(aging):
-            qs[i] = old[n] + qs[i]
+            qs[i] = _cells("pheromone", cells_of[i], tc, settings, old[n])
             updates[keys[i]] = qs[i]
     new_ref = dict(ref)
     new_ref.update((key, (_pack(q.tobytes(), packed), map_time)) for key, q in updates.items())

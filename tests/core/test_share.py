@@ -180,18 +180,19 @@ def test_share_with_an_unhashable_layer_is_refused():
 
 
 def test_coarse_pheromone_blocks_round_trip_and_both_sides_keep_the_same_copy():
-    """With pheromone_share_step = 4 a share carries one pheromone cell per 4 x 4 block (the
-    mean of its known cells); the receiver spreads it over the block, and its copy is the
-    sender's bit for bit, through deltas and evaporation."""
+    """With pheromone_share_step = 4 a share carries one pheromone value per 4 x 4 block (the
+    mean of its known cells) and a bit per cell for which cells are known; the receiver
+    sets the known cells to it, and its copy is the sender's bit for bit, through deltas
+    and evaporation."""
     s = S.replace(pheromone_share_step=4)
     vals = np.full((1, TC, TC), np.nan, dtype=np.float32)
     vals[0, :4, :4] = [[0.2, 0.4, np.nan, 0.6]] * 4  # known cells' mean: 0.4
     vals[0, 4:8, :4] = 0.9
     got = share.coarse(vals, 4)
     assert got.shape == vals.shape
-    np.testing.assert_allclose(got[0, :4, :4], 0.4, rtol=1e-6)
+    np.testing.assert_array_equal(np.isnan(got), np.isnan(vals))  # no cell becomes known
+    np.testing.assert_allclose(got[0, :4, [0, 1, 3]], 0.4, rtol=1e-6)
     np.testing.assert_array_equal(got[0, 4:8, :4], np.float32(0.9))
-    assert np.isnan(got[0, 8:, :]).all() and np.isnan(got[0, :4, 4:]).all()
     np.testing.assert_array_equal(share.coarse(got, 4), got)  # blocks are kept as they are
     m = busy_map(3)
     out, into = share.PeerLink(), share.PeerLink()
@@ -199,15 +200,17 @@ def test_coarse_pheromone_blocks_round_trip_and_both_sides_keep_the_same_copy():
     for step in range(3):
         enc = share.encode_share(m, out, s)
         body = msgpack.unpackb(share.decompress_own(enc.blob))
-        assert {len(item[4]) for item in body if item[0] == "pheromone"} <= {(TC // 4) ** 2}
+        assert {len(item[4]) for item in body if item[0] == "pheromone"} <= \
+            {(TC // 4) ** 2 + TC * TC // 8}
         assert any(item[0] == "pheromone" for item in body)
         share.decode_share(as_share(enc, m.time), into, s).commit(into)
         assert out.ref_out.keys() == into.ref_in.keys()
         for key, (blob, t) in out.ref_out.items():
             assert (blob, t) == into.ref_in[key], f"share {step}, tile {key}"
-            if key[0] == "pheromone":
+            if key[0] == "pheromone":  # a block's known cells hold one code
                 q = share._unpack(blob, key[0], TC, False)
-                np.testing.assert_array_equal(q, np.repeat(np.repeat(q[::4, ::4], 4, 0), 4, 1))
+                full = np.repeat(np.repeat(share.block_codes(q, 4), 4, 0), 4, 1)
+                np.testing.assert_array_equal(q, np.where(q != 0, full, 0))
         pose = Pose2D(1.0 + step, 0.5 * step, 0.3 * step)
         m.pheromone.deposit(m.time + 1, pose, np.full(S.laser_beams, 3.0), angles)
         m.time += 20
