@@ -214,3 +214,25 @@ def test_coarse_pheromone_blocks_round_trip_and_both_sides_keep_the_same_copy():
         pose = Pose2D(1.0 + step, 0.5 * step, 0.3 * step)
         m.pheromone.deposit(m.time + 1, pose, np.full(S.laser_beams, 3.0), angles)
         m.time += 20
+
+
+def test_coarse_pheromone_merged_on_and_on_stays_where_it_was_laid():
+    """Robot A's map merged into B, B's into C (same frame): with 4 x 4 blocks each keeps
+    exactly A's known pheromone cells, where a block spread over all its cells would grow
+    them at every hop."""
+    from swarm.core.integration import merge_tiles
+    from swarm.core.maps import RobotMap
+
+    s = S.replace(pheromone_share_step=4, robots=3)
+    src = busy_map(3)
+    known = [int(np.isfinite(src.pheromone.grid.data).sum())]
+    for _ in range(2):
+        link, into = share.PeerLink(), share.PeerLink()
+        share.decode_share(as_share(share.encode_share(src, link, s), src.time), into,
+                           s).commit(into)
+        dst = RobotMap(s)
+        dst.time = src.time
+        merge_tiles(dst, share.take_unmerged(into, src.time, s), Pose2D(0.0, 0.0, 0.0))
+        known.append(int(np.isfinite(dst.pheromone.grid.data).sum()))
+        src = dst
+    assert known[0] > 1000 and known == [known[0]] * 3, known
