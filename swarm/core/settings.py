@@ -162,8 +162,10 @@ class Settings:
     share_timeout: float = _s(30.0, "s", "longest wait for an announced share (a dead "
                               "sender is not waited for: this only bounds a stuck one; "
                               "never more than tick_timeout / 2)")
-    tick_timeout: float = _s(30.0, "s", "longest wait of the world for a robot's cmd (a "
-                             "dead or frozen robot is dropped when its liveliness lease ends)")
+    tick_timeout: float = _s(30.0, "s", "longest silence of a robot the world waits out: "
+                             "no cmd, and no word that a tick of many merges is under way, "
+                             "for this long and it stands still that tick (a dead or frozen "
+                             "robot is dropped when its liveliness lease ends)")
     resync_after: float = _s(5.0, "s", "a robot with no progress for this long skips to the "
                              "newest tick the world sent it")
     max_message_bytes: int = _s(16 * 1024 * 1024, "B", "largest accepted message, decompressed")
