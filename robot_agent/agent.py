@@ -91,7 +91,8 @@ class Agent:
         self.early_cmd: Cmd | None = None  # its cmd, when steer_first already made it
         self.current_out: list[tuple[str, bytes]] = []  # what the tick in progress sent
         self.last_out: list[tuple[str, bytes]] = []  # what the last finished tick sent
-        self.share_deadline: float | None = None  # when the tick stops waiting for shares
+        self.share_wait: float | None = None  # when the tick began waiting for shares
+        self.share_arrived = 0.0  # when the last share came in
         self.busy_at = 0.0  # when this tick's work began or last said it was under way
         self.held: list[Sense] = []  # later senses held back (see `_on_sense`)
         # what a planned fault's hold waits for and answers (DESIGN section 7): the last
@@ -195,6 +196,7 @@ class Agent:
                     raise MessageError("flood", f"{MAX_PENDING} shares already wait for "
                                        "their tick")
                 self.pending.setdefault((share.t, share.sender), []).append(share)
+                self.share_arrived = time.monotonic()
             else:
                 raise MessageError("key", f"unexpected key {self.keys.strip(key)}")
         except MessageError as err:
@@ -221,13 +223,14 @@ class Agent:
         self._publish(out)
         self.current = sense
         self.current_out = out
-        self.share_deadline = None
-        self.progress_at = time.monotonic()
+        self.share_wait = None
+        self.progress_at = self.busy_at = time.monotonic()
         brain.counters.timing["work_us"] += int(1e6 * (time.perf_counter() - began))
 
     def _busy(self, done: int, of: int) -> None:
-        """Between two merges of a long tick: tell the world the tick is under way, at
-        most every `BUSY_EVERY` of `tick_timeout` (it waits for a robot that says so)."""
+        """A long tick makes progress (shares come in, merges are done): tell the world it
+        is under way, at most every `BUSY_EVERY` of `tick_timeout` (the world waits for a
+        robot that says so)."""
         brain, sense = self.brain, self.current
         assert brain is not None and sense is not None
         now = time.monotonic()
@@ -246,17 +249,22 @@ class Agent:
         if not want:
             return []
         # at most half the world's patience: a robot waiting for a frozen peer's share
-        # still gets its own cmd in before the world gives up on it
+        # still gets its own cmd in before the world gives up on it. The patience is with
+        # silence: while shares keep coming in (peers slow to code theirs), it waits on
+        # and tells the world so
         patience = min(brain.s.share_timeout, brain.s.tick_timeout / 2)
-        if self.share_deadline is None:
-            self.share_deadline = time.monotonic() + patience
+        now = time.monotonic()
+        if self.share_wait is None:
+            self.share_wait = now
         missing = {j for j in want if (t, j) not in self.pending
                    and presence.is_alive(Keys.robot_alive_suffix(j))}
-        if missing and time.monotonic() < self.share_deadline:
+        if missing and now < max(self.share_wait, self.share_arrived) + patience:
+            if self.share_arrived > self.busy_at:
+                self._busy(len(want) - len(missing), len(want))
             return None
         if missing:
             self.event("share-timeout", f"robot {self.id}: no share from {sorted(missing)} "
-                       f"within {patience} s at tick {t}")
+                       f"at tick {t}, and none from anyone for {patience} s")
         return [m for j in sorted(want) for m in self.pending.pop((t, j), [])]
 
     def _finish(self, shares: list[Share], publish: bool = True) -> Sense:
@@ -415,7 +423,7 @@ class Agent:
         presence = Presence(self.z, k.prefix)
         self.current_out = []
         self.last_out = []
-        self.share_deadline = None
+        self.share_wait = None
         self.held = []
         self.progress_at = time.monotonic()
         try:
