@@ -185,6 +185,24 @@ def encode_share(robot: RobotMap, link: PeerLink, settings: Settings,
 
 def encode_body(robot: RobotMap, link: PeerLink, settings: Settings) -> Body:
     """The items of the delta for one peer, advancing the link as if the peer received it."""
+    return _advance(link, *_body_items(robot, link, settings))
+
+
+def _advance(link: PeerLink, items: list[list], new_ref: dict[TileKey, tuple[bytes, int]],
+             versions: dict[TileKey, int], full: bool) -> Body:
+    """The link after a share of `items` that leaves the peer's copy at `new_ref`."""
+    base = -1 if full else link.ref_out_seq
+    seq = link.out_seq
+    link.ref_out, link.ref_out_seq, link.versions_out = new_ref, seq, versions
+    link.out_seq += 1
+    link.peer_wants_full = False
+    return Body(items, base, seq, full)
+
+
+def _body_items(robot: RobotMap, link: PeerLink, settings: Settings
+                ) -> tuple[list[list], dict[TileKey, tuple[bytes, int]], dict[TileKey, int], bool]:
+    """A delta's items for one peer, the copy of the map they leave the peer, the tile
+    versions that copy is at, and whether the delta is a whole map; `link` is not changed."""
     full = link.ref_out_seq < 0 or link.peer_wants_full
     blocks, versions = changed_blocks(robot, None if full else link.versions_out)
     body = []
@@ -220,12 +238,7 @@ def encode_body(robot: RobotMap, link: PeerLink, settings: Settings) -> Body:
                 body.append([layer, tx, ty, RAW, cells + _known_bits(q[i], step)])
             elif (di := diff[i]) is not None:
                 body.append([layer, tx, ty, DIFF, di.tobytes() + _known_bits(q[i], step)])
-    base = -1 if full else link.ref_out_seq
-    seq = link.out_seq
-    link.ref_out, link.ref_out_seq, link.versions_out = new_ref, seq, versions
-    link.out_seq += 1
-    link.peer_wants_full = False
-    return Body(body, base, seq, full)
+    return body, new_ref, versions, full
 
 
 def encode_broadcast(robot: RobotMap, links: dict[int, PeerLink], settings: Settings,
@@ -238,8 +251,19 @@ def encode_broadcast(robot: RobotMap, links: dict[int, PeerLink], settings: Sett
     of its own would have carried: `decode_share` picks the items tagged with its id."""
     records: dict[tuple, list[int]] = {}  # an item -> its recipients, in first-seen order
     heads: dict[int, tuple[int, int, int]] = {}  # peer -> (tiles, base, seq)
+    # peers whose copies of this map are one object (they got the same shares) get the
+    # same items: coded once, and the copy they are left with stays one object
+    coded: dict[tuple[int, int] | None, tuple] = {}
+    versions = None  # every tile's version now: the same for every peer
     for j in sorted(links):
-        body = encode_body(robot, links[j], settings)
+        link = links[j]
+        full = link.ref_out_seq < 0 or link.peer_wants_full
+        same = None if full else (id(link.ref_out), id(link.versions_out))
+        if same not in coded:
+            items, new_ref, vers, _ = _body_items(robot, link, settings)
+            versions = vers if versions is None else versions
+            coded[same] = (items, new_ref, versions, full)
+        body = _advance(link, *coded[same])
         for item in body.items:
             records.setdefault(tuple(item), []).append(j)
         heads[j] = (len(body.items), body.base, body.seq)

@@ -60,6 +60,10 @@ def test_each_peer_decodes_what_its_own_share_would_carry():
             want = received(paper[j], j, into["paper"][j], m.time, PAPER)
             assert got == want, f"round {step}, peer {j}"
             assert out["radio"][j].ref_out == out["paper"][j].ref_out
+        # peers coded alike share one copy of this map (round 0: both got the whole map),
+        # and every peer of a broadcast one table of tile versions
+        assert (out["radio"][3].ref_out is out["radio"][4].ref_out) == (step == 0)
+        assert len({id(out["radio"][j].versions_out) for j in due}) == 1
         if step == 3:  # every peer was synced by round 2: their items coincide
             blob = next(iter(radio.values())).blob
             assert len(blob) < 0.5 * sum(len(e.blob) for e in paper.values())
