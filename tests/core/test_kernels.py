@@ -144,7 +144,7 @@ def test_merge_matches_the_numpy_form(fusion):
     from swarm.core.snapshot import map_tiles
     from world_server.inprocess import InProcessRun
 
-    s = Settings(robots=2, iterations=200, seed=3, fusion=fusion)
+    s = Settings(robots=2, iterations=200, seed=3, fusion=fusion, pheromone_share_step=1)
     run = InProcessRun.create(s).run()
     me, peer = run.brains[0], run.brains[1]
     tiles = map_tiles(peer.map)[0]

@@ -157,13 +157,13 @@ def test_the_world_refuses_a_bad_fault_plan_naming_the_field(tmp_path, text, nee
 
 @pytest.mark.net
 def test_a_planned_restart_that_does_not_join_in_time_is_reported(tmp_path):
-    # a fresh agent takes longer than 0.2 s to start and join: the clock gives up on it,
-    # says so in the log and the summary, and treats it as unplanned from then on (the run
-    # is long enough for it to join before the end: an agent still joining holds up the
-    # launcher's shutdown)
+    # a fresh agent takes longer than 0.05 s to start and join (about 0.2 s on an idle
+    # machine): the clock gives up on it, says so in the log and the summary, and treats
+    # it as unplanned from then on (the run is long enough for it to join before the end:
+    # an agent still joining holds up the launcher's shutdown)
     summary = run_swarm(tmp_path / "run", "--robots", "2", "--iterations", "600", "--seed",
                         "1", "--kill", "robot-1@50", "--restart", "robot-1@60",
-                        "--set", "tick_timeout=0.2")
+                        "--set", "tick_timeout=0.05")
     assert [60, "restart-failed", 1] in summary["faults"]["failed"]
     assert [60, "restart-failed", "world", 1] in summary["faults"]["events"]
     assert [60, "rejoin", "world", 1] not in summary["faults"]["events"]
