@@ -444,7 +444,8 @@ class Status(Message):
 
 @dataclass(frozen=True)
 class Busy(Message):
-    """Agent k -> world: tick t is still being worked on, `done` of its `of` merges made.
+    """Agent k -> world: tick t is still being worked on, `done` of its `of` steps made
+    (the shares due that came in, or the merges of them).
     The world waits for a robot that says so rather than skipping it (`tick_timeout`
     bounds the silence between two of these, not the tick)."""
 

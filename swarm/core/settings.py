@@ -129,8 +129,8 @@ class Settings:
     pheromone_share_step: int = _s(
         4, "cells",
         "shares carry the pheromone layer in blocks of this many cells a side, each the "
-        "mean of its known cells, read back by the receiver as that value over the block "
-        "(the deposits are Gaussians of sigma = 0.4 R_D; 1: cell by cell, as the paper's "
+        "mean of its known cells, read back by the receiver as that value on the block's "
+        "known cells (the deposits are Gaussians of sigma = 0.4 R_D; 1: cell by cell, as the paper's "
         "exchange)")
     exchange: str = _s(
         "radio", "",

@@ -150,6 +150,11 @@ class PeerLink:
     want_full: bool = False  # i could not decode j's last share: ask j for a full one
     peer_wants_full: bool = False  # j asked i for a full share
 
+    @property
+    def sends_whole(self) -> bool:
+        """i's next share to j is its whole map: j holds no copy, or asked for one."""
+        return self.ref_out_seq < 0 or self.peer_wants_full
+
 
 @dataclass(frozen=True)
 class Encoded:
@@ -203,7 +208,7 @@ def _body_items(robot: RobotMap, link: PeerLink, settings: Settings
                 ) -> tuple[list[list], dict[TileKey, tuple[bytes, int]], dict[TileKey, int], bool]:
     """A delta's items for one peer, the copy of the map they leave the peer, the tile
     versions that copy is at, and whether the delta is a whole map; `link` is not changed."""
-    full = link.ref_out_seq < 0 or link.peer_wants_full
+    full = link.sends_whole
     blocks, versions = changed_blocks(robot, None if full else link.versions_out)
     body = []
     new_ref = {} if full else dict(link.ref_out)
@@ -257,7 +262,7 @@ def encode_broadcast(robot: RobotMap, links: dict[int, PeerLink], settings: Sett
     versions = None  # every tile's version now: the same for every peer
     for j in sorted(links):
         link = links[j]
-        full = link.ref_out_seq < 0 or link.peer_wants_full
+        full = link.sends_whole
         same = None if full else (id(link.ref_out), id(link.versions_out))
         if same not in coded:
             items, new_ref, vers, _ = _body_items(robot, link, settings)
