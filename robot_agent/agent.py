@@ -23,6 +23,7 @@ from pathlib import Path
 import zenoh
 
 from swarm.core.errors import MessageError
+from swarm.core.keys import Keys
 from swarm.core.messages import (
     PROTOCOL_VERSION,
     Busy,
@@ -39,7 +40,6 @@ from swarm.core.robot import RobotBrain
 from swarm.core.settings import Settings
 from swarm.core.share import packs
 from swarm.runtime.atomic import open_atomic, write_atomic
-from swarm.runtime.keys import Keys
 from swarm.runtime.transport.mailbox import Mailbox
 from swarm.runtime.transport.presence import Presence, declare_token
 from swarm.runtime.transport.session import Publishers, StopFlag, open_session, put, timed_out

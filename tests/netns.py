@@ -138,8 +138,8 @@ def probe(connect: str, run_id: str, config: str | None = None, every: int = 10)
     the wall time (namespaces share the clock), until the world's end event or SIGINT."""
     import json
 
+    from swarm.core.keys import Keys
     from swarm.core.messages import Event, Truth
-    from swarm.runtime.keys import Keys
     from swarm.runtime.transport.config import zenoh_config
     from swarm.runtime.transport.mailbox import Mailbox
     from swarm.runtime.transport.session import StopFlag, open_session

@@ -29,6 +29,7 @@ from pathlib import Path
 import zenoh
 
 from swarm.core.errors import MessageError
+from swarm.core.keys import Keys
 from swarm.core.messages import (
     PROTOCOL_VERSION,
     Busy,
@@ -42,7 +43,6 @@ from swarm.core.messages import (
 from swarm.core.settings import Settings
 from swarm.core.world import World
 from swarm.runtime.atomic import SlotFile
-from swarm.runtime.keys import Keys
 from swarm.runtime.transport.mailbox import Mailbox
 from swarm.runtime.transport.presence import Presence, declare_token
 from swarm.runtime.transport.session import Publishers, StopFlag, open_session, put, timed_out

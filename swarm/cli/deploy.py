@@ -47,7 +47,7 @@ def _deployment(hosts: Path, run_id: str | None, fresh: bool = False):
     inv = _inventory(hosts)
     if run_id is not None:
         try:
-            from swarm.runtime.keys import check_run_id
+            from swarm.core.keys import check_run_id
             check_run_id(run_id)
         except ValueError as exc:
             raise SwarmError(f"--run-id: {exc}") from None

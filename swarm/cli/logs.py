@@ -118,7 +118,7 @@ def replay(run, render_dir, at, every, robots, no_gif, republish, serve, speed, 
     elif republish:
         import secrets
 
-        from swarm.runtime.keys import check_run_id
+        from swarm.core.keys import check_run_id
         from swarm.runtime.republish import republish_run
         from swarm.runtime.transport.config import TransportError
 

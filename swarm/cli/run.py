@@ -111,7 +111,7 @@ def run(world, robots, iterations, strategy, integration, radius, seed, out, run
     strategy_check(s.strategy)
     rid = run_id or launcher.new_run_id(s)
     try:
-        from swarm.runtime.keys import check_run_id
+        from swarm.core.keys import check_run_id
         check_run_id(rid)
     except ValueError as exc:
         raise SwarmError(f"--run-id: {exc}") from None

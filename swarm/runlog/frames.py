@@ -26,6 +26,7 @@ import numpy as np
 from swarm.core import metrics
 from swarm.core.errors import MessageError
 from swarm.core.geometry import Pose2D
+from swarm.core.keys import Topics
 from swarm.core.messages import MapSnapshot, Truth
 from swarm.core.settings import Settings
 from swarm.core.snapshot import TileMap, decode_tiles
@@ -65,17 +66,17 @@ def load_timeline(log: RunLog) -> Timeline:
     run_id, settings, world = run_header(log)
     tl = Timeline(settings, world, run_id)
     topics = [t for t in log.topics()
-              if t == "/zenoh/world/truth" or (t.startswith("/zenoh/robot/") and t.endswith("/map"))]
+              if t == Topics.WORLD_TRUTH or Topics.is_robot_channel(t, "map")]
     for topic, _ns, payload in log.iter_raw(topics=topics):
         try:
-            if topic == "/zenoh/world/truth":
+            if topic == Topics.WORLD_TRUTH:
                 msg = Truth.decode(payload)
                 tl.truth.setdefault(msg.t, msg)
                 for k, x, y, th in msg.starts:
                     tl.starts.setdefault(k, Pose2D(x, y, th))
             else:
                 snap = MapSnapshot.decode(payload)
-                if topic == f"/zenoh/robot/{snap.robot}/map":
+                if topic == Topics.robot_map(snap.robot):
                     tl.snapshots.setdefault(snap.robot, []).append(snap)
         except MessageError:
             continue

@@ -15,6 +15,7 @@ from collections import Counter
 from pathlib import Path
 from typing import Any
 
+from swarm.core.keys import Topics
 from swarm.core.messages import Event
 from swarm.runlog.reader import RunLog, open_run
 from swarm.runlog.recover import recover
@@ -127,7 +128,7 @@ def report_text(report: dict[str, Any]) -> str:
         lines.append("  recorder  wrote no closing record (killed, or a recovered file)")
     elif not rec.get("ended", True):
         lines.append("  recorder  stopped before the world's end event")
-    if lg["topics"] and all(t.startswith("/zenoh/") for t in lg["topics"]):
+    if lg["topics"] and all(Topics.is_raw(t) for t in lg["topics"]):
         lines.append("  views     none (recorded with --no-views): `swarm log views "
                      f"{lg['segments'][0]['path']} -o views.mcap` adds the Foxglove topics")
     settings = ", ".join(f"{k}={v}" for k, v in sorted(cfg.items())

@@ -28,6 +28,7 @@ import msgpack
 import numpy as np
 
 from swarm.core.errors import MessageError
+from swarm.core.keys import Topics
 from swarm.core.messages import Event, Message, Sense, Share
 from swarm.core.robot import RobotBrain
 from swarm.core.settings import Settings
@@ -184,15 +185,15 @@ class _Streams:
 
 
 def _read_streams(log: RunLog, k: int) -> _Streams:
-    own = f"/zenoh/robot/{k}/"
+    own = Topics.robot_prefix(k)
     share_in = re.compile(r"^/zenoh/robot/(\d+)/share/" + str(k) + "$")
     outputs = {own + "cmd", own + "map"}
     topics = [t for t in log.topics() if t == own + "sense"
               or t in outputs or t.startswith(own + "share/") or share_in.match(t)
-              or t == "/zenoh/world/events"]
+              or t == Topics.WORLD_EVENTS]
     st = _Streams()
     for topic, _ns, payload in log.iter_raw(topics=topics):
-        if topic == "/zenoh/world/events":
+        if topic == Topics.WORLD_EVENTS:
             try:
                 st.events.append(Event.decode(payload))
             except MessageError:
@@ -276,7 +277,7 @@ def check_agent(log: RunLog, k: int) -> CheckResult:
         raise ReplayError(f"the log lacks robot {k}'s inputs before tick {ticks[0]} but holds "
                           f"its outputs from tick {first_out} (the recorder started late?)")
     cap = s.max_message_bytes
-    own = f"/zenoh/robot/{k}/"
+    own = Topics.robot_prefix(k)
     restarts = _restarts(st, k)
     timeouts = _timeouts(st, k)
     notes: list[str] = []

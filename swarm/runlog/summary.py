@@ -18,6 +18,7 @@ import numpy as np
 from swarm.core import metrics
 from swarm.core.errors import MessageError
 from swarm.core.geometry import Pose2D
+from swarm.core.keys import Topics
 from swarm.core.maps import layers_digest
 from swarm.core.messages import Event, MapSnapshot, Sense, Status, Truth
 from swarm.core.settings import Settings
@@ -74,25 +75,25 @@ def load(log: RunLog, *, curves: bool = True) -> RunData:
         data.trajectories[k] = []
     # the start poses first: a snapshot and the truth of the same tick share a log time,
     # and their order in the file must not change the curves
-    for _topic, _ns, payload in log.iter_raw(topics=["/zenoh/world/truth"]):
+    for _topic, _ns, payload in log.iter_raw(topics=[Topics.WORLD_TRUTH]):
         try:
             for k, x, y, th in Truth.decode(payload).starts:
                 data.starts.setdefault(k, Pose2D(x, y, th))
             break
         except MessageError:
             continue
-    topics = [t for t in log.topics() if t.startswith("/zenoh/") and
+    topics = [t for t in log.topics() if Topics.is_raw(t) and
               (t.endswith("/map") or t.endswith("/status") or t.endswith("/sense") or t in
-               ("/zenoh/world/truth", "/zenoh/world/events"))]
+               (Topics.WORLD_TRUTH, Topics.WORLD_EVENTS))]
     truths: set[int] = set()  # a resumed world puts its last tick's truth again
     for topic, _ns, payload in log.iter_raw(topics=topics):
         try:
-            if topic == "/zenoh/world/truth":
+            if topic == Topics.WORLD_TRUTH:
                 truth = Truth.decode(payload)
                 if truth.t not in truths:
                     truths.add(truth.t)
                     _truth(data, truth)
-            elif topic == "/zenoh/world/events":
+            elif topic == Topics.WORLD_EVENTS:
                 data.events.append(Event.decode(payload))
             elif topic.endswith("/sense"):
                 _listed(data, payload, _robot_of(topic))

@@ -24,6 +24,8 @@ from google.protobuf.message import Message as ProtoMessage
 from mcap.well_known import MessageEncoding
 from mcap_protobuf.schema import build_file_descriptor_set
 
+from swarm.core.keys import Topics
+
 RUN_METADATA = "run"
 
 
@@ -36,7 +38,6 @@ PROTO_ENCODING = MessageEncoding.Protobuf  # "protobuf"
 JSON_ENCODING = MessageEncoding.JSON  # "json"
 
 
-RAW_PREFIX = "/zenoh/"  # wire channels: RAW_PREFIX + the key without the run's prefix
 
 
 # zstd level of the log's chunks: compression is most of the writer's CPU, and level 1
@@ -95,7 +96,7 @@ def proto_schema(message_class: type[ProtoMessage]) -> foxglove.Schema:
 
 
 def _is_raw(channel: foxglove.ChannelDescriptor) -> bool:
-    return channel.topic.startswith(RAW_PREFIX)
+    return Topics.is_raw(channel.topic)
 
 
 class ChannelLog:

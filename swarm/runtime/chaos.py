@@ -71,8 +71,8 @@ def run_chaos(conf, run_id: str, *, kill_rate: float, seed: int, duration: float
     """Kill and restart agents of run `run_id` until `duration` [s] or the run's end."""
     import zenoh
 
+    from swarm.core.keys import Keys
     from swarm.core.messages import Event, MessageError
-    from swarm.runtime.keys import Keys
     from swarm.runtime.transport.session import StopFlag, open_session
 
     rng = np.random.Generator(np.random.PCG64(seed_sequence(seed, EXPERIMENT_STREAM, 7)))

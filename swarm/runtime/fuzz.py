@@ -18,8 +18,8 @@ import msgpack
 import numpy as np
 import zstandard
 
+from swarm.core.keys import Keys
 from swarm.core.messages import PROTOCOL_VERSION
-from swarm.runtime.keys import Keys
 
 
 @functools.cache

@@ -25,8 +25,8 @@ from typing import IO, Any
 
 # parse_faults and parse_fault_plan: what a caller builds `Launch.faults` with
 from swarm.core.faults import Fault, parse_fault_plan, parse_faults  # noqa: F401
+from swarm.core.keys import check_run_id
 from swarm.core.settings import Settings
-from swarm.runtime.keys import check_run_id
 
 
 def new_run_id(settings: Settings) -> str:
@@ -360,7 +360,7 @@ class Launcher:
                             config_file=self._config_of("recorder"), connect_timeout_ms=-1)
         import zenoh
 
-        from swarm.runtime.keys import Keys
+        from swarm.core.keys import Keys
 
         bar = tqdm(total=self.s.iterations, unit="tick", disable=not self.o.progress,
                    dynamic_ncols=True, desc=f"run {self.o.run_id}", file=sys.stderr)

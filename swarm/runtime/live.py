@@ -21,8 +21,8 @@ from typing import Any
 
 import foxglove
 
+from swarm.core.keys import Topics
 from swarm.runlog.reader import RunLog
-from swarm.runlog.writer import RAW_PREFIX
 
 log = logging.getLogger("swarm.live")
 
@@ -122,7 +122,7 @@ def check_bindable(address: LiveAddress) -> None:
 
 
 def _served(channel: Any) -> bool:
-    return not channel.topic.startswith(RAW_PREFIX)
+    return not Topics.is_raw(channel.topic)
 
 
 class LiveServer:
@@ -184,8 +184,8 @@ def serve_log(run: RunLog, address: LiveAddress, *, speed: float = 1.0,
     subscribes, `grace_s` after its first subscription (an app subscribes to its panels'
     topics one after the other), or after at most `wait_s` seconds when given; Ctrl-C
     stops it."""
+    from swarm.core.keys import Keys
     from swarm.runlog.writer import RUN_METADATA, ChannelLog
-    from swarm.runtime.keys import Keys
     from swarm.runtime.recorder import Recorder
     from swarm.runtime.transport.session import StopFlag
 
@@ -205,7 +205,7 @@ def serve_log(run: RunLog, address: LiveAddress, *, speed: float = 1.0,
         announce(server.describe())
         announce("waiting for a client to subscribe")
         # the channels exist before the first message, so that a client can subscribe
-        for _topic, _ns, payload in run.iter_raw(topics=[RAW_PREFIX + "world/info"]):
+        for _topic, _ns, payload in run.iter_raw(topics=[Topics.WORLD_INFO]):
             rec.handle_stripped("world/info", payload)
             break
         if rec.settings is None:
@@ -222,14 +222,14 @@ def serve_log(run: RunLog, address: LiveAddress, *, speed: float = 1.0,
         for topic, ns, payload in run.iter_raw():
             if stop.is_set():
                 break
-            if not topic.startswith(RAW_PREFIX) or topic == RAW_PREFIX + "world/info":
+            if not Topics.is_raw(topic) or topic == Topics.WORLD_INFO:
                 continue
             if speed > 0:
                 t0 = ns if t0 is None else t0
                 ahead = started + (ns - t0) / 1e9 / speed - time.monotonic()
                 if ahead > 0:
                     time.sleep(ahead)
-            rec.handle_stripped(topic[len(RAW_PREFIX):], payload)
+            rec.handle_stripped(Topics.stripped_key(topic), payload)
             played += 1
         if not stop.is_set():
             time.sleep(linger_s)  # what the server still holds for its clients goes out

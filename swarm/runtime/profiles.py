@@ -18,8 +18,8 @@ from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
+from swarm.core.keys import Keys
 from swarm.core.settings import MAX_ROBOTS
-from swarm.runtime.keys import Keys
 
 PROFILES = ("local", "lan", "secure")
 SERVER_ROLES = ("router", "world", "recorder")

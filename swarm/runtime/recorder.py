@@ -40,6 +40,7 @@ from foxglove_schemas_protobuf.SceneUpdate_pb2 import SceneUpdate
 
 from swarm.core.errors import MessageError
 from swarm.core.geometry import Pose2D
+from swarm.core.keys import Keys, Topics
 from swarm.core.maps import LAYERS, beam_angles
 from swarm.core.messages import (
     Event,
@@ -60,9 +61,8 @@ from swarm.runlog import views as fg
 from swarm.runlog.reader import BrokenLogError, check_segment, next_segment_path, segment_paths
 from swarm.runlog.recover import RecoveryReport, recover
 from swarm.runlog.view_bytes import ViewEncoder
-from swarm.runlog.writer import RAW_PREFIX, RUN_METADATA, ChannelLog, RunWriter
+from swarm.runlog.writer import RUN_METADATA, ChannelLog, RunWriter
 from swarm.runtime.atomic import write_atomic
-from swarm.runtime.keys import Keys
 from swarm.runtime.live import LiveAddress, LiveServer
 
 log = logging.getLogger("swarm.recorder")
@@ -231,7 +231,7 @@ class Recorder:
         route = self._routes.get(stripped)
         if route is None:
             kind = key_kind(stripped)
-            route = Route(RAW_PREFIX + stripped, kind, SCHEMA_OF_KIND.get(kind, "swarm.Unknown"))
+            route = Route(Topics.raw(stripped), kind, SCHEMA_OF_KIND.get(kind, "swarm.Unknown"))
             if len(self._routes) < MAX_ROUTES:
                 self._routes[stripped] = route
         return route
@@ -461,8 +461,8 @@ def derive_views(source: Path, out: Path) -> int:
     with RunWriter(out) as writer:
         rec = Recorder(writer, keys, views=True)
         for topic, _ns, payload in run.iter_raw():
-            if topic.startswith(RAW_PREFIX):
-                rec.handle_stripped(topic[len(RAW_PREFIX):], payload)
+            if Topics.is_raw(topic):
+                rec.handle_stripped(Topics.stripped_key(topic), payload)
         if rec.settings is None:
             raise ValueError(f"{source}: no world/info message, so no settings to derive "
                              "the views from")

@@ -21,16 +21,15 @@ from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 
+from swarm.core.keys import Keys, Topics, check_run_id
 from swarm.core.messages import RunInfo
 from swarm.core.world import load_world
 from swarm.runlog.reader import RunLog
-from swarm.runtime.keys import Keys, check_run_id
 
 log = logging.getLogger("swarm.republish")
 
 __all__ = ["RepublishReport", "republish", "republish_run", "run_info", "start_router", "stop_router"]
 
-RAW_PREFIX = "/zenoh/"
 
 
 @dataclass(frozen=True)
@@ -111,8 +110,8 @@ def republish(log_: RunLog, conf, run_id: str, *, speed: float = 1.0,
     keys = Keys(run_id)
     info = run_info(log_, run_id)
     state = {"tick": 0}
-    topics = sorted(t for t in log_.topics() if t.startswith(RAW_PREFIX))
-    total = sum(n for t, n in log_.topics().items() if t.startswith(RAW_PREFIX))
+    topics = sorted(t for t in log_.topics() if Topics.is_raw(t))
+    total = sum(n for t, n in log_.topics().items() if Topics.is_raw(t))
     stop = StopFlag()
     sent = 0
     started = time.monotonic()
@@ -154,7 +153,7 @@ def republish(log_: RunLog, conf, run_id: str, *, speed: float = 1.0,
                                 break
                         state["tick"] = int(round(ns / 1e9 / float(info.settings.get("dt",
                                                                                        0.1))))
-                        put(z, keys.prefix + topic[len(RAW_PREFIX):], payload)
+                        put(z, keys.prefix + Topics.stripped_key(topic), payload)
                         sent += 1
                         bar.update()
                 wall = time.monotonic() - started

@@ -12,8 +12,8 @@ from pathlib import Path
 
 import pytest
 
+from swarm.core.keys import Keys
 from swarm.core.messages import PROTOCOL_VERSION, Busy, Cmd, Event, JoinReply, JoinRequest, Sense
-from swarm.runtime.keys import Keys
 from swarm.runtime.transport.config import free_tcp_endpoint, zenoh_config
 from swarm.runtime.transport.mailbox import Mailbox
 from swarm.runtime.transport.presence import declare_token

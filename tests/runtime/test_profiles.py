@@ -1,6 +1,6 @@
 """Zenoh configuration profiles (swarm/runtime/profiles.py): the file of each role under
 local, lan and secure, the router's access control for a run of N robots, and the rules
-checked against the keys a run really uses (swarm/runtime/keys.py). No session is opened:
+checked against the keys a run really uses (swarm/core/keys.py). No session is opened:
 a certificate directory here holds placeholder files (the secure profile only names them;
 real certificates and a secure router are tests/runtime/test_deploy.py's)."""
 
@@ -12,7 +12,7 @@ from pathlib import Path
 import pytest
 import zenoh
 
-from swarm.runtime.keys import Keys
+from swarm.core.keys import Keys
 from swarm.runtime.profiles import (
     PROFILES,
     DeployError,

@@ -13,6 +13,7 @@ import msgpack
 import numpy as np
 import pytest
 
+from swarm.core.keys import Keys, Topics
 from swarm.core.messages import (
     Cmd,
     Event,
@@ -29,9 +30,7 @@ from swarm.core.settings import Settings
 from swarm.core.world import load_world
 from swarm.runlog.reader import BrokenLogError, open_run
 from swarm.runlog.writer import RunWriter
-from swarm.runtime.keys import Keys
 from swarm.runtime.recorder import (
-    RAW_PREFIX,
     SCENE_WALLS_EVERY,
     SCHEMA_OF_KIND,
     Recorder,
@@ -129,7 +128,7 @@ def test_every_wire_message_is_logged_raw_at_its_simulated_time(messages, tmp_pa
     raw = list(log.iter_raw())
     keys = Keys(RUN)
     # byte for byte, each on /zenoh/<key without the run prefix>; log time = t * dt
-    want = sorted((RAW_PREFIX + keys.strip(k), tick_of(p) if "info" not in k else 0, p)
+    want = sorted((Topics.raw(keys.strip(k)), tick_of(p) if "info" not in k else 0, p)
                   for k, p in messages)
     got = sorted((topic, int(round(ns / (S.dt * 1e9))), p) for topic, ns, p in raw)
     assert got == want
@@ -137,9 +136,9 @@ def test_every_wire_message_is_logged_raw_at_its_simulated_time(messages, tmp_pa
                if not t.endswith("/info"))
     channels = log.channels()
     for topic, (encoding, schema, _) in channels.items():
-        if topic.startswith(RAW_PREFIX):
+        if Topics.is_raw(topic):
             assert encoding == "msgpack"
-            assert schema == SCHEMA_OF_KIND[key_kind(topic[len(RAW_PREFIX):])], topic
+            assert schema == SCHEMA_OF_KIND[key_kind(Topics.stripped_key(topic))], topic
     # the run's info became the log's metadata and its world file an attachment
     meta = log.metadata()
     assert meta["run_id"] == RUN and meta["robots"] == 2 and meta["seed"] == 1
@@ -228,7 +227,7 @@ def test_without_views_only_the_wire_channels_are_written(messages, tmp_path):
     rec = record_to(tmp_path / "wire.mcap", messages, views=False)
     assert rec.ended and rec.messages == len(messages)
     log = open_run(tmp_path / "wire.mcap")
-    assert all(t.startswith(RAW_PREFIX) for t in log.topics())
+    assert all(Topics.is_raw(t) for t in log.topics())
     assert sum(log.topics().values()) == len(messages)
     assert log.metadata()["run_id"] == RUN
 
@@ -243,7 +242,7 @@ def test_views_served_without_views_in_the_file(messages, tmp_path):
             rec.handle(key, payload)
         logged = dict(w.counts)
     log = open_run(tmp_path / "wire.mcap")
-    assert all(t.startswith(RAW_PREFIX) for t in log.topics())
+    assert all(Topics.is_raw(t) for t in log.topics())
     assert sum(log.topics().values()) == len(messages)
     assert logged["/tf"] == TICKS and logged["/robot_1/occupancy"] > 0
     assert log.metadata()["run_id"] == RUN and "world.toml" in log.attachments()
@@ -269,7 +268,7 @@ def test_derived_views_are_the_live_ones(messages, tmp_path):
     with RunWriter(tmp_path / "no-info.mcap") as w:
         w.start(open_run(tmp_path / "wire.mcap").metadata())
         for key, payload in messages[1:]:
-            w.write_raw(RAW_PREFIX + Keys(RUN).strip(key), "swarm.X", payload, 0)
+            w.write_raw(Topics.RAW_PREFIX + Keys(RUN).strip(key), "swarm.X", payload, 0)
     with pytest.raises(ValueError, match="no world/info message"):
         derive_views(tmp_path / "no-info.mcap", tmp_path / "x.mcap")
 
@@ -304,13 +303,13 @@ def test_bad_and_foreign_messages_are_logged_raw_and_counted(messages, tmp_path)
     log = open_run(tmp_path / "run.mcap")
     assert log.metadata()["run_id"] == RUN
     raw = {(t, p) for t, _, p in log.iter_raw()}
-    assert {(RAW_PREFIX + keys.strip(k), p) for k, p in forged} == raw
+    assert {(Topics.raw(keys.strip(k)), p) for k, p in forged} == raw
     topics = log.topics()
     assert "/robot_1/occupancy" not in topics and "/robot_0/scan" not in topics
-    assert topics[RAW_PREFIX + "robot/0/share/1"] == 1
-    assert log.channels()[RAW_PREFIX + "robot/0/share/1"][1] == "swarm.Share"
+    assert topics[Topics.RAW_PREFIX + "robot/0/share/1"] == 1
+    assert log.channels()[Topics.RAW_PREFIX + "robot/0/share/1"][1] == "swarm.Share"
     # an undecodable message is stamped at the latest time seen so far, never at zero
-    cmd_ns = next(ns for t, ns, _ in log.iter_raw(RAW_PREFIX + "robot/0/cmd"))
+    cmd_ns = next(ns for t, ns, _ in log.iter_raw(Topics.RAW_PREFIX + "robot/0/cmd"))
     assert cmd_ns == int(round(4 * S.dt * 1e9))
 
 
@@ -353,28 +352,28 @@ def test_a_real_runs_log_has_every_channel_of_the_recorder(swarm_run):
     out, summary = swarm_run("--robots", "2", "--iterations", "60", "--seed", "4")
     log = open_run(out)
     channels, counts = log.channels(), log.topics()
-    want = {"/zenoh/world/info", "/zenoh/world/truth", "/zenoh/world/events", "/tf", "/scene",
+    want = {"/zenoh/world/info", Topics.WORLD_TRUTH, Topics.WORLD_EVENTS, "/tf", "/scene",
             "/log"}
     for k in (0, 1):
         want |= {f"/zenoh/robot/{k}/{kind}" for kind in ("sense", "cmd", "map", "status")}
         want |= {f"/robot_{k}/{v}" for v in ("scan", "occupancy", "pheromone", "trace")}
     assert want <= set(channels), want - set(channels)
     for topic, (encoding, schema, _) in channels.items():
-        if topic.startswith(RAW_PREFIX):
+        if Topics.is_raw(topic):
             assert encoding == "msgpack"
-            assert schema == SCHEMA_OF_KIND[key_kind(topic[len(RAW_PREFIX):])], topic
+            assert schema == SCHEMA_OF_KIND[key_kind(Topics.stripped_key(topic))], topic
         elif topic.endswith("/stats"):
             assert (encoding, schema) == ("json", "swarm.Stats"), topic
         else:
             assert encoding == "protobuf" and schema.startswith("foxglove."), topic
-    assert counts["/zenoh/world/truth"] == counts["/tf"] == counts["/scene"] == 60
+    assert counts[Topics.WORLD_TRUTH] == counts["/tf"] == counts["/scene"] == 60
     assert counts["/zenoh/robot/0/sense"] == counts["/robot_0/scan"] == 60
     # log time is simulated time: truth t at t * dt
-    truths = [(ns, tick_of(p)) for _, ns, p in log.iter_raw("/zenoh/world/truth")]
+    truths = [(ns, tick_of(p)) for _, ns, p in log.iter_raw(Topics.WORLD_TRUTH)]
     assert [t for _, t in truths] == list(range(60))
     assert all(ns == int(round(t * 0.1 * 1e9)) for ns, t in truths)
     meta = log.metadata("recorder")
-    wire = sum(n for t, n in counts.items() if t.startswith(RAW_PREFIX))
+    wire = sum(n for t, n in counts.items() if Topics.is_raw(t))
     assert meta["messages"] == wire and meta["ended"] and meta["views"] is True
     assert meta["segment"] == "run.mcap" and json.loads(meta["undecodable"]) == {}
     assert summary["iterations"] == 60

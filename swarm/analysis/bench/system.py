@@ -25,6 +25,7 @@ from typing import Any
 import numpy as np
 
 from swarm.analysis.bench.tables import _fmt, text_table
+from swarm.core.keys import Topics
 from swarm.core.settings import Settings
 
 MB = 1e6  # [bytes]
@@ -163,7 +164,7 @@ class TickClock:
             self.last = (t, now)
 
     def _loop(self) -> None:
-        from swarm.runtime.keys import Keys
+        from swarm.core.keys import Keys
         from swarm.runtime.transport.config import zenoh_config
         from swarm.runtime.transport.session import open_session
 
@@ -264,13 +265,13 @@ def log_figures(out: Path) -> tuple[dict[int, dict[str, Any]], list[Any], float 
     from swarm.runlog.summary import _robot_of
 
     log = open_run(out)
-    topics = [t for t in log.topics() if t == "/zenoh/world/events"
-              or (t.startswith("/zenoh/robot/") and t.endswith("/status"))]
+    topics = [t for t in log.topics() if t == Topics.WORLD_EVENTS
+              or Topics.is_robot_channel(t, "status")]
     status: dict[int, dict[str, Any]] = {}
     events: list[Any] = []
     for topic, _ns, payload in log.iter_raw(topics=topics):
         try:
-            if topic == "/zenoh/world/events":
+            if topic == Topics.WORLD_EVENTS:
                 events.append(Event.decode(payload))
             else:
                 st = Status.decode(payload, sender=_robot_of(topic))

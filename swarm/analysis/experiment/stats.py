@@ -12,6 +12,7 @@ import numpy as np
 
 from swarm.analysis.experiment.execute import Outcome
 from swarm.analysis.experiment.plan import COMPARED, STRATEGIES, Trial
+from swarm.core.keys import Topics
 
 
 def _num(x: float | None) -> float | None:
@@ -228,12 +229,12 @@ def explored_by_snapshot(run_dir: Path) -> Iterator[tuple[int, dict[int, np.ndar
     maps: dict[int, TileMap] = {}
     sectors: dict[int, np.ndarray] = {}
     # the start poses first: a snapshot of tick 0 may be logged before the truth of tick 0
-    for _topic, _ns, payload in log.iter_raw(topics=["/zenoh/world/truth"]):
+    for _topic, _ns, payload in log.iter_raw(topics=[Topics.WORLD_TRUTH]):
         for k, x, y, th in Truth.decode(payload).starts:
             starts.setdefault(k, Pose2D(x, y, th))
         if len(starts) == s.robots:
             break
-    topics = [f"/zenoh/robot/{k}/map" for k in range(s.robots)]
+    topics = [Topics.robot_map(k) for k in range(s.robots)]
     for topic, _ns, payload in log.iter_raw(topics=topics):
         msg = MapSnapshot.decode(payload, sender=int(topic.split("/")[3]))
         tm = maps.setdefault(msg.robot, TileMap(s.tile_cells, s.cell_size, s.rho))

@@ -12,8 +12,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from swarm.core.keys import check_run_id
 from swarm.core.settings import Settings, SettingsError
-from swarm.runtime.keys import check_run_id
 from swarm.runtime.profiles import (
     PROFILES,
     SERVER_ROLES,

@@ -1,4 +1,4 @@
-"""The key expressions of a run (swarm/runtime/keys.py): run ids, the layout under
+"""The key expressions of a run (swarm/core/keys.py): run ids, the layout under
 `swarm/<run_id>/` as docs/design.md lists it, the wildcard keys and what they take in, and
 the helpers that read a key back (strip, robot_of)."""
 
@@ -10,7 +10,7 @@ from pathlib import Path
 import pytest
 import zenoh
 
-from swarm.runtime.keys import Keys, check_run_id
+from swarm.core.keys import Keys, check_run_id
 
 pytestmark = pytest.mark.unit
 

@@ -116,3 +116,55 @@ class Keys:
         if len(parts) >= 3 and parts[0] == "robot" and parts[1].isdigit():
             return int(parts[1])
         return None
+
+
+class Topics:
+    """MCAP topics of a run's log.
+
+    A wire channel is `/zenoh/` + its key without the run prefix, so that a log of one run
+    id replays under another; the Foxglove views are derived topics beside them.
+    """
+
+    RAW_PREFIX = "/zenoh/"
+    WORLD_INFO = RAW_PREFIX + "world/info"
+    WORLD_TRUTH = RAW_PREFIX + "world/truth"
+    WORLD_EVENTS = RAW_PREFIX + "world/events"
+
+    # views (derived data, rebuilt by `swarm log views`)
+    TF = "/tf"
+    SCENE = "/scene"
+    LOG = "/log"
+    TEAM_STATS = "/team/stats"
+
+    @classmethod
+    def raw(cls, stripped_key: str) -> str:
+        """The wire channel of a key already stripped of its run prefix."""
+        return cls.RAW_PREFIX + stripped_key
+
+    @classmethod
+    def is_raw(cls, topic: str) -> bool:
+        return topic.startswith(cls.RAW_PREFIX)
+
+    @classmethod
+    def stripped_key(cls, topic: str) -> str:
+        """The key (without run prefix) a wire channel carries."""
+        return topic[len(cls.RAW_PREFIX):]
+
+    @classmethod
+    def robot_prefix(cls, k: int) -> str:
+        """Prefix of every wire channel of robot k."""
+        return f"{cls.RAW_PREFIX}robot/{k}/"
+
+    @classmethod
+    def robot_map(cls, k: int) -> str:
+        return f"{cls.RAW_PREFIX}robot/{k}/map"
+
+    @classmethod
+    def is_robot_channel(cls, topic: str, leaf: str) -> bool:
+        """True for `/zenoh/robot/<k>/<leaf>` of any k."""
+        return topic.startswith(cls.RAW_PREFIX + "robot/") and topic.endswith("/" + leaf)
+
+    @staticmethod
+    def robot_view(k: int, layer: str) -> str:
+        """A Foxglove view topic of robot k (`scan`, a grid layer, `stats`)."""
+        return f"/robot_{k}/{layer}"
