@@ -21,6 +21,14 @@ class Keys:
         self.run_id = check_run_id(run_id)
         self.prefix = f"swarm/{run_id}/"
 
+    @classmethod
+    def every_run(cls) -> Keys:
+        """The keys of all runs at once (`swarm/*/...`): for a router's access rules, which
+        serve any run id. Never a run's own keys: nothing may serve or publish on them."""
+        keys = cls.__new__(cls)
+        keys.run_id, keys.prefix = "*", "swarm/*/"
+        return keys
+
     # world
     @property
     def join(self) -> str:
@@ -74,6 +82,22 @@ class Keys:
     def busy(self, k: int) -> str:
         """Agent k to the world: a long tick still under way (`Busy`)."""
         return f"{self.prefix}robot/{k}/busy"
+
+    def robot_keys(self, k: int) -> str:
+        """Every key of robot k (`robot/<k>/**`)."""
+        return f"{self.prefix}robot/{k}/**"
+
+    @property
+    def all_sense(self) -> str:
+        return self.prefix + "robot/*/sense"
+
+    @property
+    def all_holds(self) -> str:
+        return self.prefix + "robot/*/hold"
+
+    @property
+    def all_shares(self) -> str:
+        return self.prefix + "robot/*/share/*"
 
     @property
     def all_cmds(self) -> str:

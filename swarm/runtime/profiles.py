@@ -102,47 +102,48 @@ def role_rules(role: str) -> list[dict[str, Any]]:
     Ingress is what the role sends to the router, egress what the router forwards to it.
     Keys are `swarm/*/...`, so one router config serves every run id.
     """
-    p = "swarm/*/"
+    keys = Keys.every_run()
     # the subscriptions that take other roles' messages with a wildcard: the recorder's
     # `**`, the world's `robot/*/cmd` and `robot/*/busy`, each robot's `robot/*/share/<k>`.
     # A role is told of these (subscription declarations only, no data) so that its
     # declared publishers know someone listens; the router checks a declaration against a
     # rule by inclusion.
-    wide = [p + "**", p + "robot/*/cmd", p + "robot/*/share/*", p + "robot/*/busy"]
+    wide = [keys.everything, keys.all_cmds, keys.all_shares, keys.all_busy]
 
     def presence(rid: str, *own: str) -> list[dict[str, Any]]:
         return [_rule(f"{rid}/alive-own", ["liveliness_token"], ["ingress"],
-                      [p + "alive/" + o for o in own]),
+                      [keys.alive(o) for o in own]),
                 _rule(f"{rid}/alive-watch", ["declare_liveliness_subscriber",
-                                              "liveliness_query"], ["ingress"], [p + "alive/**"]),
+                                              "liveliness_query"], ["ingress"],
+                      [keys.alive("**")]),
                 _rule(f"{rid}/alive-see", ["liveliness_token", "reply"], ["egress"],
-                      [p + "alive/**"])]
+                      [keys.alive("**")])]
 
     m = _ROBOT_ROLE.match(role)
     if m:
         k = int(m.group(1))
-        inbound = [f"{p}robot/{k}/sense", f"{p}robot/*/share/{k}"]
-        hold = f"{p}robot/{k}/hold"
-        mine = [f"{p}robot/{k}/**", p + "world/events"]
+        inbound = [keys.sense(k), keys.shares_to(k)]
+        hold = keys.hold(k)
+        mine = [keys.robot_keys(k), keys.events]
         return [
             _rule(f"{role}/publish", ["put"], ["ingress"], mine),
             # who listens to what it may publish (declared publishers send only then)
             _rule(f"{role}/listeners", ["declare_subscriber"], ["egress"], mine + wide),
             _rule(f"{role}/subscribe", ["declare_subscriber"], ["ingress"], inbound),
             _rule(f"{role}/receive", ["put"], ["egress"], inbound),
-            _rule(f"{role}/join", ["query"], ["ingress"], [p + "world/join"]),
-            _rule(f"{role}/join-reply", ["reply"], ["egress"], [p + "world/join"]),
+            _rule(f"{role}/join", ["query"], ["ingress"], [keys.join]),
+            _rule(f"{role}/join-reply", ["reply"], ["egress"], [keys.join]),
             # a planned fault's hold: the world asks, robot k alone answers
             _rule(f"{role}/hold", ["declare_queryable", "reply"], ["ingress"], [hold]),
             _rule(f"{role}/hold-asked", ["query"], ["egress"], [hold]),
-            *presence(role, f"robot/{k}"),
+            *presence(role, Keys.robot_alive_suffix(k)),
         ]
     if role == "world":
-        out_keys = [p + "robot/*/sense", p + "world/truth", p + "world/events"]
-        in_keys = [p + "robot/*/cmd", p + "robot/*/busy"]
-        queries = [p + "world/join", p + "world/info"]
+        out_keys = [keys.all_sense, keys.truth, keys.events]
+        in_keys = [keys.all_cmds, keys.all_busy]
+        queries = [keys.join, keys.info]
         # what the clock asks when it holds a tick for a planned fault
-        asks = [p + "robot/*/hold", p + "launcher/fault", p + "recorder/receipt"]
+        asks = [keys.all_holds, keys.launcher_fault, keys.recorder_receipt]
         return [
             _rule("world/publish", ["put"], ["ingress"], out_keys),
             _rule("world/listeners", ["declare_subscriber"], ["egress"], out_keys + wide[:1]),
@@ -156,15 +157,15 @@ def role_rules(role: str) -> list[dict[str, Any]]:
         ]
     if role == "recorder":  # also the view of `swarm run`'s launcher and of operators
         # the world's questions to the recorder and to `swarm run`'s launcher
-        served = [p + "recorder/receipt", p + "launcher/fault"]
+        served = [keys.recorder_receipt, keys.launcher_fault]
         return [
-            _rule("recorder/subscribe", ["declare_subscriber"], ["ingress"], [p + "**"]),
-            _rule("recorder/receive", ["put"], ["egress"], [p + "**"]),
-            _rule("recorder/info", ["query"], ["ingress"], [p + "world/info"]),
-            _rule("recorder/info-reply", ["reply"], ["egress"], [p + "world/info"]),
-            _rule("recorder/events", ["put"], ["ingress"], [p + "world/events"]),
+            _rule("recorder/subscribe", ["declare_subscriber"], ["ingress"], [keys.everything]),
+            _rule("recorder/receive", ["put"], ["egress"], [keys.everything]),
+            _rule("recorder/info", ["query"], ["ingress"], [keys.info]),
+            _rule("recorder/info-reply", ["reply"], ["egress"], [keys.info]),
+            _rule("recorder/events", ["put"], ["ingress"], [keys.events]),
             _rule("recorder/listeners", ["declare_subscriber"], ["egress"],
-                  [p + "world/events", wide[0]]),
+                  [keys.events, wide[0]]),
             _rule("recorder/serve", ["declare_queryable", "reply"], ["ingress"], served),
             _rule("recorder/asked", ["query"], ["egress"], served),
             *presence("recorder", "recorder", Keys.RECORDER_ENDED, Keys.LAUNCHER),
