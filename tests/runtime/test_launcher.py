@@ -1,6 +1,7 @@
-"""The launcher's supervision helpers, with real child processes, and its run-directory
-housekeeping. The waits' time bounds are generous limits on how long the launcher waits
-(it does wait for a writing recorder, it does not wait forever), not speed claims."""
+"""The launcher's children (`swarm.runtime.children`), with real child processes, and its
+run-directory housekeeping (`swarm.runtime.run_dir`). The waits' time bounds are generous
+limits on how long the launcher waits (it does wait for a writing recorder, it does not wait
+forever), not speed claims."""
 
 from __future__ import annotations
 
@@ -11,16 +12,16 @@ import time
 
 import pytest
 
-from swarm.core.settings import Settings
-from swarm.runtime.launcher import Child, Launch, Launcher, clear_previous_run, previous_run
+from swarm.runtime.children import Child, Children
+from swarm.runtime.run_dir import clear_previous_run, previous_run
 from tests.conftest import run_swarm
 
 
-def _launcher(tmp_path, code: str) -> Launcher:
-    launcher = Launcher(Settings(), Launch(out=tmp_path, run_id="t"))
+def _children(tmp_path, code: str) -> Children:
+    children = Children(tmp_path / "logs")
     proc = subprocess.Popen([sys.executable, "-c", code, str(tmp_path / "run.mcap")])
-    launcher.children["recorder"] = Child("recorder", proc, open(tmp_path / "log", "wb"))
-    return launcher
+    children.by_name["recorder"] = Child("recorder", proc, open(tmp_path / "log", "wb"))
+    return children
 
 
 @pytest.mark.proc
@@ -28,24 +29,24 @@ def test_a_recorder_that_keeps_writing_is_waited_for(tmp_path):
     # writes for 4 s, each write well inside the 3 s idle limit (a slow start included)
     code = ("import sys, time\nf = open(sys.argv[1], 'ab')\n"
             "for _ in range(8):\n    f.write(b'x' * 100); f.flush(); time.sleep(0.5)\n")
-    launcher = _launcher(tmp_path, code)
+    children = _children(tmp_path, code)
     began = time.monotonic()
-    assert launcher.wait_while_writing("recorder", tmp_path, idle_s=3.0)
+    assert children.wait_while_writing("recorder", tmp_path, idle_s=3.0)
     assert time.monotonic() - began > 3.5, "it returned before the recorder was done"
-    assert launcher.children["recorder"].proc.poll() == 0
+    assert children["recorder"].proc.poll() == 0
 
 
 @pytest.mark.proc
 def test_a_recorder_that_stopped_writing_is_given_up_on(tmp_path):
-    launcher = _launcher(tmp_path, "import time\ntime.sleep(30)\n")
+    children = _children(tmp_path, "import time\ntime.sleep(30)\n")
     began = time.monotonic()
     try:
-        assert not launcher.wait_while_writing("recorder", tmp_path, idle_s=1.0)
+        assert not children.wait_while_writing("recorder", tmp_path, idle_s=1.0)
         # gave up after the idle limit, not after the child's 30 s (a generous bound)
         assert time.monotonic() - began < 20
     finally:
-        launcher.children["recorder"].proc.kill()
-        launcher.children["recorder"].proc.wait()
+        children["recorder"].proc.kill()
+        children["recorder"].proc.wait()
 
 
 @pytest.mark.unit

@@ -6,14 +6,21 @@ import contextlib
 import os
 import subprocess
 import sys
+import time
 from collections.abc import Iterator
 
 import pytest
 
+from swarm.core.keys import Keys
+from swarm.core.messages import FaultStep
 from swarm.core.settings import Settings
 from swarm.runlog.summary import comparable
 from swarm.runtime import launcher
-from swarm.runtime.launcher import CHILD_MAIN, CHILD_PRELOAD, Launch, parse_faults
+from swarm.runtime.children import CHILD_MAIN, CHILD_PRELOAD, Children
+from swarm.runtime.fault_runner import FaultRunner, step_done, step_refused
+from swarm.runtime.launcher import Launch, parse_faults
+from swarm.runtime.transport.config import free_tcp_endpoint, zenoh_config
+from swarm.runtime.transport.session import open_session
 from swarm.runtime.zygote import Zygote
 from tests.conftest import run_swarm, swarm_cmd
 
@@ -171,7 +178,7 @@ def test_a_planned_restart_that_does_not_join_in_time_is_reported(tmp_path):
 
 
 class _Query:
-    """What `Launcher._on_fault` uses of a zenoh query."""
+    """What `FaultRunner.on_fault` uses of a zenoh query."""
 
     def __init__(self, payload: bytes):
         self.payload = type("P", (), {"to_bytes": lambda _self: payload})()
@@ -186,24 +193,91 @@ class _Query:
         self.errors.append(data)
 
 
+def _runner(tmp_path, plan) -> FaultRunner:
+    return FaultRunner(Children(tmp_path / "logs"), plan, "x", quiet=True)
+
+
 @pytest.mark.unit
 def test_the_launcher_carries_out_only_the_steps_of_its_plan(tmp_path, monkeypatch):
-    from swarm.core.messages import FaultStep
-
     plan = parse_faults({"kill": ["robot-1@50"], "restart": ["robot-2@80"]}, 3)
-    la = launcher.Launcher(Settings(robots=3), Launch(out=tmp_path, run_id="x", faults=plan))
+    runner = _runner(tmp_path, plan)
     done: list[tuple[str, str, int]] = []
-    monkeypatch.setattr(la, "inject", lambda f: done.append((f.action, f.target, f.tick)))
+    monkeypatch.setattr(runner, "inject", lambda f: done.append((f.action, f.target, f.tick)))
     asks = [FaultStep(t=50, robot=1, action="kill"),  # planned
             FaultStep(t=80, robot=2, action="kill"),  # the kill a restart of a live robot is
             FaultStep(t=80, robot=2, action="restart"),
             FaultStep(t=51, robot=1, action="kill"),  # not planned: refused
-            FaultStep(t=50, robot=0, action="kill")]
+            FaultStep(t=50, robot=0, action="freeze")]
     queries = [_Query(a.encode()) for a in asks] + [_Query(b"\x93junk")]
     for q in queries:
-        la._on_fault(q)
+        runner.on_fault(q)
     assert done == [("kill", "robot-1", 50), ("kill", "robot-2", 80), ("restart", "robot-2", 80)]
-    assert [bool(q.replies) for q in queries] == [True, True, True, False, False, False]
-    assert all(b"refused" in q.errors[0] for q in queries[3:])
-    assert la.refused_steps == 3
-    assert FaultStep.decode(queries[0].replies[0]).ok
+    answers = [FaultStep.decode(q.replies[0]) for q in queries[:5]]
+    assert [a.ok for a in answers] == [True, True, True, False, False]
+    # every answer is the step asked for, refused ones too
+    assert [(a.t, a.robot, a.action) for a in answers] == [(a.t, a.robot, a.action) for a in asks]
+    assert all("not in the run's fault plan" in a.detail for a in answers[3:])
+    # a request that is not a fault step has no step to answer with: an error reply
+    assert not queries[5].replies and b"refused" in queries[5].errors[0]
+    assert runner.refused_steps == 3
+
+
+@pytest.mark.unit
+def test_a_step_not_carried_out_is_answered_with_the_step_asked():
+    for action in ("kill", "restart", "freeze", "thaw"):
+        asked = FaultStep(t=12, robot=3, action=action)
+        no = step_refused(asked, "why" * 2000)
+        assert (no.t, no.robot, no.action, no.ok) == (12, 3, action, False)
+        assert no.detail.startswith("whywhy") and len(no.detail) == 4000
+        assert FaultStep.decode(no.encode()) == no  # within the wire's limits
+        yes = step_done(asked)
+        assert (yes.t, yes.robot, yes.action, yes.ok) == (12, 3, action, True)
+
+
+def _ask(session, key: str, step: FaultStep) -> FaultStep:
+    """Query `key` until its queryable answers (it may not be known to this session yet)."""
+    deadline = time.monotonic() + 30  # ends a hung test only
+    while time.monotonic() < deadline:
+        for reply in session.get(key, payload=step.encode(), timeout=5.0):
+            if reply.ok is not None:
+                return FaultStep.decode(reply.ok.payload.to_bytes())
+            assert reply.err is not None and reply.err.payload.to_bytes() == b"Timeout", \
+                reply.err.payload.to_bytes()
+        time.sleep(0.05)
+    raise AssertionError(f"nobody answered on {key}")
+
+
+@pytest.mark.net
+def test_the_launchers_queryable_answers_each_step_with_the_action_asked(tmp_path,
+                                                                         monkeypatch):
+    """Real Zenoh: a session serves `launcher/fault` as the launcher does, another asks as
+    the world's clock does; a refused or failed step comes back as the step asked for."""
+    plan = parse_faults({"kill": ["robot-1@50"], "freeze": ["robot-0@20:30"]}, 2)
+    runner = _runner(tmp_path, plan)
+
+    def broken_freeze(name: str) -> None:
+        raise OSError(f"cannot stop {name}")
+
+    monkeypatch.setattr(runner.children, "freeze", broken_freeze)
+    run_id = f"fq-{os.getpid()}"
+    keys = Keys(run_id)
+    runner.keys = keys
+    endpoint = free_tcp_endpoint()
+    with open_session(zenoh_config(mode="peer", listen=[endpoint])) as served, \
+            open_session(zenoh_config(mode="client", connect=[endpoint])) as world:
+        runner.follow(served)
+        queryable = served.declare_queryable(keys.launcher_fault, runner.on_fault)
+        try:
+            refused = _ask(world, keys.launcher_fault, FaultStep(t=33, robot=1, action="thaw"))
+            failed = _ask(world, keys.launcher_fault, FaultStep(t=20, robot=0, action="freeze"))
+            done = _ask(world, keys.launcher_fault, FaultStep(t=50, robot=1, action="kill"))
+        finally:
+            queryable.undeclare()
+    assert (refused.t, refused.robot, refused.action, refused.ok) == (33, 1, "thaw", False)
+    assert "not in the run's fault plan" in refused.detail
+    assert (failed.t, failed.robot, failed.action, failed.ok) == (20, 0, "freeze", False)
+    assert "OSError: cannot stop robot-0" in failed.detail
+    assert (done.t, done.robot, done.action, done.ok) == (50, 1, "kill", True)
+    assert runner.refused_steps == 1
+    assert [(r["action"], r["target"], r["tick"]) for r in runner.injected] == [
+        ("kill", "robot-1", 50)]

@@ -14,7 +14,8 @@ import pytest
 
 from swarm.core.settings import Settings
 from swarm.runtime import launcher as launcher_mod
-from swarm.runtime.launcher import CHILD_MAIN, CHILD_PRELOAD, Launch, Launcher
+from swarm.runtime.children import CHILD_MAIN, CHILD_PRELOAD, Children
+from swarm.runtime.launcher import Launch
 from swarm.runtime.transport.config import free_tcp_endpoint
 from swarm.runtime.zygote import LazyZygote, Zygote, ZygoteError
 
@@ -148,8 +149,8 @@ def test_the_launcher_falls_back_to_a_fresh_interpreter(tmp_path):
     broken = LazyZygote(CHILD_MAIN, ("no_such_module",))
     with pytest.raises(ZygoteError):
         broken.spawn(["settings"], log=tmp_path / "t.log", env=_env())
-    la = Launcher(Settings(), Launch(out=tmp_path, run_id="t", zygote=broken))
-    child = la.spawn("settings", ["settings"])
+    children = Children(tmp_path / "logs", zygote=broken)
+    child = children.spawn("settings", ["settings"])
     assert isinstance(child.proc, subprocess.Popen) and child.proc.wait(30) == 0
     child.log.close()
 

@@ -1,0 +1,179 @@
+"""The launcher's side of a run's planned faults: each carried out on a child process.
+
+Agent faults belong to the world's clock: the world holds the tick and asks for each on
+`launcher/fault` (`FaultRunner.on_fault`), and gets a reply once it has taken effect.
+World, recorder and router faults stay timed by the ticks the launcher sees on
+`world/truth` (`FaultRunner.fire_due`): a dead world or router stops the clock, so their
+restarts fire once the process has been down a moment instead.
+"""
+
+from __future__ import annotations
+
+import sys
+import threading
+import time
+from typing import Any
+
+from swarm.core.faults import Fault
+from swarm.core.keys import Keys
+from swarm.core.messages import Event, FaultStep, MessageError
+from swarm.runtime.children import Children
+
+STALLED_RESTART_S = 1.0  # [s] a dead world or router is down before its restart fires
+
+
+def clock_steps(faults: list[Fault]) -> set[tuple[str, int, int]]:
+    """(action, robot, tick) the clock may ask for on `launcher/fault`: the plan's agent
+    faults, and the kill that a restart of a robot still up begins with."""
+    agent = [f for f in faults if f.robot >= 0]
+    return {(f.action, f.robot, f.tick) for f in agent} | {
+        ("kill", f.robot, f.tick) for f in agent if f.action == "restart"}
+
+
+def step_done(asked: FaultStep) -> FaultStep:
+    """The reply to a fault step carried out."""
+    return FaultStep(t=asked.t, robot=asked.robot, action=asked.action, ok=True)
+
+
+def step_refused(asked: FaultStep, why: str) -> FaultStep:
+    """The reply to a fault step not carried out: the step asked for, not ok, and why."""
+    return FaultStep(t=asked.t, robot=asked.robot, action=asked.action, ok=False,
+                     detail=why[:4000])
+
+
+class FaultRunner:
+    """Carries out a run's planned faults on `children`, and keeps the record of them
+    (`injected`, which the summary reports) and of the clock's requests it refused."""
+
+    def __init__(self, children: Children, faults: list[Fault], run_id: str, *,
+                 quiet: bool = False):
+        self.children = children
+        self.keys = Keys(run_id)
+        self.quiet = quiet
+        # agent faults belong to the world's clock (it asks for them on `launcher/fault`);
+        # world, recorder and router faults stay timed by the ticks the launcher sees
+        self.clock_faults = [f for f in faults if f.robot >= 0]
+        self.timed = sorted((f for f in faults if f.robot < 0), key=lambda f: (f.tick, f.order))
+        # what the clock may ask for; any other request is refused, counted and logged
+        self.clock_steps = clock_steps(faults)
+        self.refused_steps = 0
+        self.injected: list[dict[str, Any]] = []  # faults carried out (also on world/events)
+        self.down_since: dict[str, float] = {}
+        self.session: Any = None  # the launcher's Zenoh session, for the faults' events
+        self.started = time.monotonic()
+        self.followed_since = self.started  # when the launcher began to follow the clock
+        self._resumes: list[tuple[dict[str, Any], float, int]] = []  # (record, since, tick)
+        self._lock = threading.Lock()
+
+    def fault_plan(self) -> list[dict[str, Any]]:
+        """The clock's faults as the world reads them (`swarm world --fault-plan`)."""
+        return [{"action": f.action, "robot": f.robot, "tick": f.tick, "order": f.order}
+                for f in self.clock_faults]
+
+    def follow(self, session: Any) -> None:
+        """From now on the clock is followed on `session`; the faults' events go there."""
+        self.session = session
+        self.followed_since = time.monotonic()
+
+    def inject(self, fault: Fault) -> None:
+        """Carry out one planned fault on a child process."""
+        with self._lock:
+            name = fault.target
+            if fault.action == "kill":
+                self.children.kill(name)
+                self.down_since[name] = time.monotonic()
+            elif fault.action == "restart":
+                self.children.restart(name)
+                self.down_since.pop(name, None)
+            elif fault.action == "freeze":
+                self.children.freeze(name)
+            elif fault.action == "thaw":
+                self.children.thaw(name)
+
+    # -- world, recorder and router: timed by the ticks seen ----------------------------
+    def world_restart_planned(self) -> bool:
+        return any(f.target == "world" and f.action == "restart" for f in self.timed)
+
+    def fire_due(self, done: int) -> None:
+        """Carry out the timed faults due once `done` ticks are done, in plan order."""
+        for fault in list(self.timed):
+            down = self.down_since.get(fault.target)
+            stalled = (fault.action == "restart" and fault.target in ("world", "router")
+                       and down is not None and time.monotonic() - down > STALLED_RESTART_S)
+            if fault.tick <= done or stalled:
+                self.timed.remove(fault)
+                self.inject(fault)
+                self._note(fault, done)
+                self._resumes.append((self.injected[-1], time.monotonic(), done))
+
+    def clock_moved(self, done: int) -> None:
+        """`done` ticks are done: a timed fault's record gets how long the clock stood."""
+        for item in list(self._resumes):
+            record, since, at = item
+            if done > at + 1:
+                record["clock_resumed_after_s"] = round(time.monotonic() - since, 3)
+                self._resumes.remove(item)
+
+    def _note(self, fault: Fault, done: int) -> None:
+        text = f"launcher: {fault.describe()} at tick {done}"
+        self.injected.append({"tick": done, "action": fault.action, "target": fault.target,
+                              "wall_s": round(time.monotonic() - self.followed_since, 3)})
+        self._put_event(Event(t=done, kind="fault", robot=fault.robot, source="launcher",
+                              reason=fault.action, text=text))
+        self._say(text)
+
+    # -- agents: the clock's requests on `launcher/fault` -------------------------------
+    def on_fault(self, query: Any) -> None:
+        """`launcher/fault` (zenoh's thread): the world's clock has reached a planned agent
+        fault and holds it; carry the fault out on the process and reply once it has taken
+        effect (killed: reaped; restarted: spawned; frozen: stopped; thawed: continued).
+        A step not carried out is answered with that step, not ok, and why."""
+        asked: FaultStep | None = None
+        try:
+            asked = FaultStep.decode(query.payload.to_bytes() if query.payload else b"")
+            if (asked.action, asked.robot, asked.t) not in self.clock_steps:
+                raise MessageError("unplanned", f"{asked.action} of robot {asked.robot} at "
+                                   f"tick {asked.t} is not in the run's fault plan")
+            fault = Fault(asked.action, f"robot-{asked.robot}", asked.t)
+            began = time.monotonic()
+            self.inject(fault)
+            self.injected.append({"tick": asked.t, "action": asked.action,
+                                  "target": fault.target,
+                                  "wall_s": round(began - self.started, 3), "clock": True,
+                                  "took_s": round(time.monotonic() - began, 3)})
+            self._say(f"launcher: {fault.describe()} at tick {asked.t} (clock held)")
+            query.reply(query.key_expr, step_done(asked).encode())
+        except MessageError as err:
+            self.refused_steps += 1
+            print(f"launcher: refused a request on launcher/fault: {err}", file=sys.stderr)
+            self._answer_refused(query, asked, f"fault refused: {err}")
+            self._put_event(Event(t=0, kind="rejected", robot=-1, source="launcher",
+                                  reason=err.reason, text=f"launcher refused {err.detail}"))
+        except Exception as exc:  # never raise out of a callback: the world hears it failed
+            self._answer_refused(query, asked, f"{type(exc).__name__}: {exc}")
+
+    @staticmethod
+    def _answer_refused(query: Any, asked: FaultStep | None, why: str) -> None:
+        """A request that decoded gets its own step back, not ok; one that did not, an
+        error reply (there is no step to answer with)."""
+        try:
+            if asked is None:
+                query.reply_err(why.encode())
+            else:
+                query.reply(query.key_expr, step_refused(asked, why).encode())
+        except Exception:
+            pass
+
+    def _put_event(self, event: Event) -> None:
+        from swarm.runtime.transport.session import put
+
+        try:
+            put(self.session, self.keys.events, event.encode())
+        except Exception:  # the router may be the one that is down
+            pass
+
+    def _say(self, text: str) -> None:
+        if not self.quiet:
+            from tqdm import tqdm
+
+            tqdm.write(text, file=sys.stderr)
