@@ -13,11 +13,11 @@ import zenoh
 
 from swarm.runtime.transport.config import (
     TransportError,
-    _check_endpoints,
-    _open_error,
-    _resolve_port_zero,
-    _split_endpoint,
-    _split_host_port,
+    check_endpoints,
+    open_error,
+    resolve_port_zero,
+    split_endpoint,
+    split_host_port,
     zenoh_config,
 )
 from swarm.runtime.transport.session import StopFlag
@@ -48,7 +48,7 @@ def run_router(
     `ready_file`, when given, receives the JSON list of the endpoints listened on, written
     atomically once the router is open.
     """
-    listen = _check_endpoints("listen/endpoints", listen)
+    listen = check_endpoints("listen/endpoints", listen)
     if not listen:
         raise TransportError("listen/endpoints: a router needs at least one endpoint")
     own_stop = stop is None
@@ -69,14 +69,14 @@ def run_router(
 
 
 def _open_router(listen: list[str], config_file: str | None) -> tuple[zenoh.Session, list[str]]:
-    picks_port = any(_split_host_port(_split_endpoint(ep)[1])[1] == "0" for ep in listen)
+    picks_port = any(split_host_port(split_endpoint(ep)[1])[1] == "0" for ep in listen)
     for attempt in range(5):
-        endpoints = [_resolve_port_zero(ep) for ep in listen]
+        endpoints = [resolve_port_zero(ep) for ep in listen]
         conf = zenoh_config(mode="router", listen=endpoints, config_file=config_file)
         try:
             return zenoh.open(conf), endpoints
         except zenoh.ZError as e:
             if picks_port and "in use" in str(e) and attempt < 4:
                 continue
-            raise _open_error(conf, e) from e
+            raise open_error(conf, e) from e
     raise AssertionError("unreachable")

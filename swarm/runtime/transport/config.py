@@ -28,14 +28,15 @@ class TransportError(RuntimeError):
     """A Zenoh configuration or connection problem, worded for the person running the swarm."""
 
 
-def _split_endpoint(endpoint: str) -> tuple[str, str, str]:
+def split_endpoint(endpoint: str) -> tuple[str, str, str]:
     """'tcp/host:port?meta#cfg' -> ('tcp', 'host:port', '?meta#cfg')."""
     proto, _, rest = endpoint.partition("/")
     cut = min((i for i in (rest.find("?"), rest.find("#")) if i >= 0), default=len(rest))
     return proto, rest[:cut], rest[cut:]
 
 
-def _split_host_port(address: str) -> tuple[str, str]:
+def split_host_port(address: str) -> tuple[str, str]:
+    """'host:port' -> ('host', 'port'); an IPv6 host keeps its brackets."""
     host, _, port = address.rpartition(":")
     return host, port
 
@@ -46,10 +47,10 @@ _SECURED = ("tls", "quic")  # protocols that need certificates from a config fil
 
 def is_loopback(endpoint: str) -> bool:
     """Whether an endpoint's host is this machine (127.0.0.0/8, ::1 or localhost)."""
-    proto, address, _ = _split_endpoint(endpoint)
+    proto, address, _ = split_endpoint(endpoint)
     if proto not in _PORTED_PROTOCOLS:
         return True  # unix sockets and the like never leave the host
-    host = _split_host_port(address)[0].strip("[]").lower()
+    host = split_host_port(address)[0].strip("[]").lower()
     if host == "localhost":
         return True
     try:
@@ -70,29 +71,30 @@ def remote_listen(connect: Sequence[str], config_file: str | None) -> str | None
         return None
     remote = [ep for ep in connect if not is_loopback(ep)]
     for ep in remote:
-        if _split_endpoint(ep)[0] in _SECURED:
+        if split_endpoint(ep)[0] in _SECURED:
             raise TransportError(
-                f"--connect {ep}: a {_split_endpoint(ep)[0]} router needs certificates; pass "
+                f"--connect {ep}: a {split_endpoint(ep)[0]} router needs certificates; pass "
                 "--zenoh-config with this role's file of the secure profile "
                 "(`swarm deploy profile secure ROLE --certs DIR`)")
     return LAN_LISTEN if remote else None
 
 
-def _check_endpoints(key: str, endpoints: Any) -> list[str]:
+def check_endpoints(key: str, endpoints: Any) -> list[str]:
+    """`endpoints` as a list of endpoint strings, or TransportError naming `key`."""
     if isinstance(endpoints, str) or not isinstance(endpoints, Iterable):
         raise TransportError(f"{key}: expected a list of endpoints, got {endpoints!r}")
     out = []
     for ep in endpoints:
         if not isinstance(ep, str):
             raise TransportError(f"{key}: endpoint {ep!r} is not a string")
-        proto, address, _ = _split_endpoint(ep)
+        proto, address, _ = split_endpoint(ep)
         if not proto or not address:
             raise TransportError(
                 f"{key}: endpoint {ep!r} is not of the form <protocol>/<address>, "
                 "e.g. tcp/127.0.0.1:7447"
             )
         if proto in _PORTED_PROTOCOLS:
-            host, port = _split_host_port(address)
+            host, port = split_host_port(address)
             if not host or not port.isdigit() or not 0 <= int(port) <= 65535:
                 raise TransportError(
                     f"{key}: endpoint {ep!r} needs <host>:<port> with a port in 0..65535"
@@ -161,11 +163,11 @@ def zenoh_config(
     default_listen = _get(zenoh.Config(), "listen/endpoints")
 
     _insert(conf, "mode", mode)
-    connect = _check_endpoints("connect/endpoints", connect)
+    connect = check_endpoints("connect/endpoints", connect)
     if connect:
         _insert(conf, "connect/endpoints", connect)
     if listen is not None:
-        _insert(conf, "listen/endpoints", _check_endpoints("listen/endpoints", listen))
+        _insert(conf, "listen/endpoints", check_endpoints("listen/endpoints", listen))
     elif mode == "peer" and _get(conf, "listen/endpoints") == default_listen:
         _insert(conf, "listen/endpoints", [PEER_DEFAULT_LISTEN])
     _insert(conf, "scouting/multicast/enabled", False)
@@ -211,12 +213,13 @@ def uses_tls(conf: zenoh.Config) -> bool:
     TLS-only protocol list, or TLS certificates."""
     endpoints = _endpoints_of(conf, "connect/endpoints") + _endpoints_of(conf, "listen/endpoints")
     protocols = _get(conf, "transport/link/protocols") or []
-    return (any(_split_endpoint(ep)[0] in _SECURED for ep in endpoints)
+    return (any(split_endpoint(ep)[0] in _SECURED for ep in endpoints)
             or any(p in _SECURED for p in protocols)
             or _get(conf, "transport/link/tls/root_ca_certificate") is not None)
 
 
-def _open_error(conf: zenoh.Config, err: Exception) -> TransportError:
+def open_error(conf: zenoh.Config, err: Exception) -> TransportError:
+    """Zenoh's failure to open a session with `conf`, said as what to do about it."""
     text = str(err)
     connect = _endpoints_of(conf, "connect/endpoints")
     listen = _endpoints_of(conf, "listen/endpoints")
@@ -245,12 +248,12 @@ def free_tcp_endpoint(host: str = "127.0.0.1") -> str:
     return f"tcp/[{host.strip('[]')}]:{port}" if ":" in host else f"tcp/{host}:{port}"
 
 
-def _resolve_port_zero(endpoint: str) -> str:
+def resolve_port_zero(endpoint: str) -> str:
     """An endpoint with port 0 -> the same endpoint with a port that is free now."""
-    proto, address, tail = _split_endpoint(endpoint)
+    proto, address, tail = split_endpoint(endpoint)
     if proto not in _PORTED_PROTOCOLS:
         return endpoint
-    host, port = _split_host_port(address)
+    host, port = split_host_port(address)
     if port != "0":
         return endpoint
     return f"{proto}/{host}:{_free_port(host, _PORTED_PROTOCOLS[proto])}{tail}"

@@ -14,7 +14,7 @@ from typing import Any
 
 import zenoh
 
-from swarm.runtime.transport.config import _open_error
+from swarm.runtime.transport.config import open_error
 
 
 @contextmanager
@@ -27,7 +27,7 @@ def open_session(conf: zenoh.Config) -> Iterator[zenoh.Session]:
     try:
         session = zenoh.open(conf)
     except zenoh.ZError as e:
-        raise _open_error(conf, e) from e
+        raise open_error(conf, e) from e
     try:
         yield session
     finally:
