@@ -47,7 +47,7 @@ class WorldSim:
     """Physics and sensing of one run; deterministic for a given seed and command stream."""
 
     def __init__(self, settings: Settings, world: World):
-        self.s = settings
+        self.settings = settings
         self.world = world
         self.rng = world_rng(settings.seed)
         self.t = 0
@@ -111,14 +111,14 @@ class WorldSim:
         if poses is None:
             poses = self.poses()
         p = poses[k]
-        circles = np.array([[poses[j].x, poses[j].y, self.s.robot_radius]
+        circles = np.array([[poses[j].x, poses[j].y, self.settings.robot_radius]
                             for j in sorted(self.robots) if j != k]).reshape(-1, 3)
         n = self.angles.size
         ranges = ray_cast(self.walls, np.tile([p.x, p.y], (n, 1)), p.theta + self.angles,
-                          self.s.laser_range, circles if circles.size else None)
-        if self.s.noise and self.s.range_noise > 0:
-            ranges = ranges + self.rng.normal(0.0, self.s.range_noise, n)
-        return np.clip(ranges, 0.0, self.s.laser_range).astype(np.float32)
+                          self.settings.laser_range, circles if circles.size else None)
+        if self.settings.noise and self.settings.range_noise > 0:
+            ranges = ranges + self.rng.normal(0.0, self.settings.range_noise, n)
+        return np.clip(ranges, 0.0, self.settings.laser_range).astype(np.float32)
 
     def poses(self) -> dict[int, Pose2D]:
         """Every robot's true pose at the current tick (read from pymunk once per tick)."""
@@ -130,12 +130,12 @@ class WorldSim:
         """Every alive robot's `Sense` for the current tick (noise drawn in id order)."""
         poses = self.poses()
         alive = self.alive()
-        noisy = self.s.noise
-        nbs = rendezvous(poses, alive, self.s.radius, self.rng if noisy else None,
-                         self.s.range_noise, self.s.bearing_noise)
-        final = self.t >= self.s.iterations - 1
-        if self.s.integration:
-            plan = plan_shares(self.t, nbs, self.schedules, self.s.radius)
+        noisy = self.settings.noise
+        nbs = rendezvous(poses, alive, self.settings.radius, self.rng if noisy else None,
+                         self.settings.range_noise, self.settings.bearing_noise)
+        final = self.t >= self.settings.iterations - 1
+        if self.settings.integration:
+            plan = plan_shares(self.t, nbs, self.schedules, self.settings.radius)
             share_to, await_from = plan.share_to, plan.await_from
         else:
             share_to = await_from = {}
@@ -157,13 +157,13 @@ class WorldSim:
                                   self.robots[k].collided)
                        for (k, p), sec in zip(poses.items(), sectors, strict=True))
         starts = tuple((k, r.start.x, r.start.y, r.start.theta) for k, r in self.robots.items())
-        links = tuple(radio_links(poses, alive, self.s.radius))
+        links = tuple(radio_links(poses, alive, self.settings.radius))
         return Truth(t=self.t, robots=robots, starts=starts, links=links)
 
     # -- motion -----------------------------------------------------------------------
     def step(self, cmds: dict[int, Cmd]) -> None:
         """Drive each commanded robot for dt; others stand still. Then tick t+1."""
-        s = self.s
+        s = self.settings
         for r in self.robots.values():
             r.collided = False
         velocity: dict[int, tuple[float, float]] = {}
