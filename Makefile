@@ -45,8 +45,8 @@ bench: $(STAMP)
 clean:
 	rm -rf $(VENV) build *.egg-info .pytest_cache runs
 
-# --- deploy-deps: the system tools of the several-machines tests (tests/test_netns.py,
-# tests/test_deploy.py): ip (iproute2), openssl, ssh and sshd (openssh). Installed with
+# --- deploy-deps: the system tools of the several-machines tests (tests/runtime/test_netns.py,
+# tests/runtime/test_deploy.py): ip (iproute2), openssl, ssh and sshd (openssh). Installed with
 # apt-get only when one is missing and we are root on a Debian-like system; otherwise a
 # no-op (those tests then skip, saying why).
 DEPLOY_TOOLS := ip openssl ssh ssh-keygen scp

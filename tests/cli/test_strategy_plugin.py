@@ -13,17 +13,17 @@ import pytest
 
 from tests.conftest import ROOT, swarm_cmd
 
-pytestmark = pytest.mark.proc
-
 PLUGINS = ROOT / "tests" / "plugins"
 
 
+@pytest.mark.unit
 def test_the_docs_show_the_example_plugin_as_it_is():
     doc = (ROOT / "docs" / "design.md").read_text()
     blocks = re.findall(r"```python\n(.*?)```", doc, flags=re.S)
     assert (PLUGINS / "open_space.py").read_text() in blocks
 
 
+@pytest.mark.net  # `swarm run`: Zenoh sessions between real processes
 def test_a_plugin_strategy_steers_the_robots_of_swarm_run(tmp_path):
     args = ["run", "--robots", "2", "--iterations", "100", "--strategy",
             "open_space:LongestRange", "--no-views", "--no-checkpoints", "--quiet"]

@@ -20,7 +20,7 @@ from swarm.runtime.transport.presence import declare_token
 from swarm.runtime.transport.session import open_session, put
 from tests.conftest import ROOT, swarm_cmd
 
-pytestmark = pytest.mark.proc
+pytestmark = pytest.mark.net
 
 TICK_TIMEOUT = 1.0  # [s] the world's patience with a silent robot
 WORK = 3.0  # [s] each scripted tick's work: three times the patience

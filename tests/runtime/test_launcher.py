@@ -64,7 +64,7 @@ def test_previous_run_lists_and_clear_removes_an_earlier_runs_files(tmp_path):
     assert (tmp_path / "notes.txt").read_text() == "mine"
 
 
-@pytest.mark.proc
+@pytest.mark.net
 def test_a_run_of_100_robots_completes_with_every_robot(tmp_path):
     """100 agents, each its own process (clients of the router past MESH_ROBOTS), all
     join and the summary has every robot's figures."""
