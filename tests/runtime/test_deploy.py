@@ -16,6 +16,7 @@ from pathlib import Path
 
 import pytest
 
+from swarm.core.keys import Keys
 from swarm.runlog.summary import comparable
 from swarm.runtime.deploy.commands import (
     download_argv,
@@ -157,29 +158,26 @@ def test_secure_router_refuses_bad_certificates_and_passwords(secure, certs, tmp
 @pytest.mark.net
 def test_robot_7_cannot_publish_under_robot_8s_keys(secure):
     got: list[str] = []
-    run = "swarm/acl-test/"
+    keys = Keys("acl-test")
     world = secure.client("world")
     robot8 = secure.client("robot-8")
     robot9 = secure.client("robot-9")
-    subs = [world.declare_subscriber(run + "robot/*/cmd", lambda s: got.append(str(s.key_expr))),
-            robot8.declare_subscriber(run + "robot/8/sense",
-                                      lambda s: got.append(str(s.key_expr))),
-            robot9.declare_subscriber(run + "robot/*/share/9",
-                                      lambda s: got.append(str(s.key_expr)))]
+    subs = [world.declare_subscriber(keys.all_cmds, lambda s: got.append(str(s.key_expr))),
+            robot8.declare_subscriber(keys.sense(8), lambda s: got.append(str(s.key_expr))),
+            robot9.declare_subscriber(keys.shares_to(9), lambda s: got.append(str(s.key_expr)))]
     robot7 = secure.client("robot-7")
     time.sleep(0.5)
-    for key in ("robot/8/cmd", "robot/8/share/9", "robot/8/sense",  # robot 8's and the world's
-                "robot/7/cmd", "robot/7/share/9"):  # its own: these arrive
-        robot7.put(run + key, b"x")
-    world.put(run + "robot/8/sense", b"x")  # the world may sense for robot 8
+    for key in (keys.cmd(8), keys.share(8, 9), keys.sense(8),  # robot 8's and the world's
+                keys.cmd(7), keys.share(7, 9)):  # its own: these arrive
+        robot7.put(key, b"x")
+    world.put(keys.sense(8), b"x")  # the world may sense for robot 8
     deadline = time.monotonic() + 5
     while len(got) < 3 and time.monotonic() < deadline:
         time.sleep(0.05)
     time.sleep(0.3)
     for s in subs:
         s.undeclare()
-    assert sorted(got) == sorted(run + k for k in ("robot/7/cmd", "robot/7/share/9",
-                                                   "robot/8/sense")), got
+    assert sorted(got) == sorted([keys.cmd(7), keys.share(7, 9), keys.sense(8)]), got
 
 
 @pytest.mark.net

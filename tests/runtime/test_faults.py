@@ -11,6 +11,7 @@ import numpy as np
 import pytest
 from mcap.reader import make_reader
 
+from swarm.core.keys import Topics
 from swarm.core.messages import MapSnapshot
 from swarm.core.robot import RobotBrain
 from swarm.core.snapshot import TileMap, decode_tiles
@@ -38,7 +39,7 @@ def kinds(summary: dict) -> list[str]:
 
 def final_map(out: Path, robot: int, settings) -> TileMap:
     tm = TileMap(settings.tile_cells, settings.cell_size, settings.rho)
-    for _topic, _ns, payload in open_run(out).iter_raw(topics=[f"/zenoh/robot/{robot}/map"]):
+    for _topic, _ns, payload in open_run(out).iter_raw(topics=[Topics.robot_map(robot)]):
         m = MapSnapshot.decode(payload)
         tm.apply(decode_tiles(m.tiles, settings.tile_cells, 1 << 30), m.keyframe, m.map_time)
     return tm
@@ -107,7 +108,7 @@ def test_world_killed_and_restarted_resumes_the_clock(tmp_path):
 
 def _truth_ticks(out: Path) -> list[int]:
     from swarm.core.messages import Truth
-    return [Truth.decode(p).t for _, _, p in open_run(out).iter_raw(topics=["/zenoh/world/truth"])]
+    return [Truth.decode(p).t for _, _, p in open_run(out).iter_raw(topics=[Topics.WORLD_TRUTH])]
 
 
 def test_recorder_killed_and_restarted_writes_a_second_segment(tmp_path):

@@ -182,7 +182,7 @@ class _Query:
 
     def __init__(self, payload: bytes):
         self.payload = type("P", (), {"to_bytes": lambda _self: payload})()
-        self.key_expr = "swarm/x/launcher/fault"
+        self.key_expr = Keys("x").launcher_fault
         self.replies: list[bytes] = []
         self.errors: list[bytes] = []
 

@@ -21,6 +21,7 @@ import pytest
 import zenoh
 
 from swarm.analysis.roundtrip import roundtrip_benchmark
+from swarm.core.keys import Keys
 from swarm.runtime.transport.config import TransportError, free_tcp_endpoint, zenoh_config
 from swarm.runtime.transport.mailbox import Mailbox
 from swarm.runtime.transport.presence import Presence, declare_token
@@ -132,8 +133,13 @@ def router(tmp_path_factory: pytest.TempPathFactory) -> Iterator[str]:
 
 
 @pytest.fixture
-def prefix() -> str:
-    return f"swarm/test-{uuid.uuid4().hex[:8]}/"
+def keys() -> Keys:
+    return Keys(f"test-{uuid.uuid4().hex[:8]}")
+
+
+@pytest.fixture
+def prefix(keys: Keys) -> str:
+    return keys.prefix
 
 
 @pytest.fixture(scope="module")
@@ -228,12 +234,12 @@ def test_a_full_mailbox_holds_zenoh_back_and_loses_nothing(router: str, session,
 
 @pytest.mark.net
 def test_mailbox_get_wakes_for_a_further_key_and_times_out_on_time(session,
-                                                                 prefix: str) -> None:
+                                                                 keys: Keys) -> None:
     """The first key is read from zenoh's channel, the others through a callback: a
     message on either ends a blocked get at once; with none, get returns at its timeout,
     and a wake-up of another mailbox of the session is never a message."""
-    mailbox = Mailbox(session, [prefix + "robot/1/sense", prefix + "robot/*/share/1"])
-    other = Mailbox(session, prefix + "robot/1/sense")  # its wake-ups reach `mailbox` too
+    mailbox = Mailbox(session, [keys.sense(1), keys.shares_to(1)])
+    other = Mailbox(session, keys.sense(1))  # its wake-ups reach `mailbox` too
     try:
         for timeout in (0.05, 0.2):
             t0 = time.monotonic()
@@ -246,14 +252,14 @@ def test_mailbox_get_wakes_for_a_further_key_and_times_out_on_time(session,
             time.sleep(0.2)
             put(session, key, payload)
 
-        for key in (prefix + "robot/1/sense", prefix + "robot/4/share/1"):
+        for key in (keys.sense(1), keys.share(4, 1)):
             thread = threading.Thread(target=later, args=(key, b"x"))
             thread.start()
             t0 = time.monotonic()
             assert mailbox.get(5.0) == (key, b"x")
             assert time.monotonic() - t0 < 1.5  # not the 5 s timeout
             thread.join()
-        assert other.get(2.0) == (prefix + "robot/1/sense", b"x")
+        assert other.get(2.0) == (keys.sense(1), b"x")
     finally:
         other.close()
         mailbox.close()
@@ -261,18 +267,18 @@ def test_mailbox_get_wakes_for_a_further_key_and_times_out_on_time(session,
 
 
 @pytest.mark.net
-def test_mailbox_timeout_drain_and_order(session, prefix: str) -> None:
-    mailbox = Mailbox(session, prefix + "robot/*/share/3")
+def test_mailbox_timeout_drain_and_order(session, keys: Keys) -> None:
+    mailbox = Mailbox(session, keys.shares_to(3))
     try:
         t0 = time.monotonic()
         assert mailbox.get(0.1) is None
         assert 0.09 <= time.monotonic() - t0 < 0.5
         assert mailbox.get(0) is None and mailbox.drain() == []
         for k in range(5):
-            put(session, f"{prefix}robot/{k}/share/3", bytes([k]))
-        put(session, f"{prefix}robot/9/share/4", b"not for 3")
+            put(session, keys.share(k, 3), bytes([k]))
+        put(session, keys.share(9, 4), b"not for 3")
         first = mailbox.get(2.0)
-        assert first == (f"{prefix}robot/0/share/3", b"\x00")
+        assert first == (keys.share(0, 3), b"\x00")
         deadline = time.monotonic() + 2
         rest: list = []
         while len(rest) < 4 and time.monotonic() < deadline:
