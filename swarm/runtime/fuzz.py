@@ -47,9 +47,10 @@ class Target:
 def targets(keys: Keys, robots: int) -> list[Target]:
     """Every key a process of the run subscribes to."""
     out = []
+    per_robot = {"sense": keys.sense, "cmd": keys.cmd, "map": keys.map, "status": keys.status}
     for k in range(robots):
-        for kind in ("sense", "cmd", "map", "status"):
-            out.append(Target(f"{keys.prefix}robot/{k}/{kind}", kind, k, -1))
+        for kind, key_of in per_robot.items():
+            out.append(Target(key_of(k), kind, k, -1))
         for j in range(robots):
             if j != k:
                 out.append(Target(keys.share(k, j), "share", k, j))
