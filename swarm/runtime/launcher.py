@@ -87,7 +87,6 @@ class Launch:
     zygote: Any = None
 
 
-
 class Launcher:
     """Starts the processes of one run in order and follows its clock until it ends."""
 
@@ -283,8 +282,6 @@ def run(settings: Settings, launch: Launch) -> tuple[int, dict[str, Any] | None]
         # before its processes start; what `supervise` imports is loaded here first, so
         # the two threads never wait on each other's half-imported modules
         import tqdm  # noqa: F401
-
-        import swarm.core.messages  # noqa: F401
 
         preload = threading.Thread(target=importlib.import_module, args=("swarm.runlog.summary",),
                                    name="preload", daemon=True)
