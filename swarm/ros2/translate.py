@@ -29,6 +29,8 @@ from swarm.core.tiles import LAYER_DTYPES
 from swarm.ros2 import msgs
 from swarm.ros2.rmw import TRANSIENT_LOCAL, QoS, check_name
 
+ROBOT_NODE = "agent"  # robot k's node: /robot_k/agent
+RUN_NODE = "swarm_bridge"  # the clock's and the transforms' node
 LATCHED = QoS(durability=TRANSIENT_LOCAL, depth=1)  # a map or tf_static: the last one counts
 STREAM = QoS(depth=10)
 TF_QOS = QoS(depth=100)  # tf2's broadcaster depth
@@ -36,12 +38,13 @@ TF_QOS = QoS(depth=100)  # tf2's broadcaster depth
 
 @dataclass(frozen=True)
 class Topic:
-    """One ROS 2 topic the run is published on, and the node (namespace) that owns it."""
+    """One ROS 2 topic the run is published on, and the node that owns it."""
 
     name: str
     msgtype: str
     qos: QoS
     node_namespace: str
+    node_name: str
 
 
 @dataclass(frozen=True)
@@ -72,15 +75,16 @@ def robot_namespace(prefix: str, k: int) -> str:
 def run_topics(robots: int, prefix: str = "") -> list[Topic]:
     """Every topic of a run of `robots` robots: the run's own, then each robot's."""
     ns = run_namespace(prefix)
-    out = [Topic(_join(ns, "clock"), msgs.CLOCK, STREAM, ns),
-           Topic(_join(ns, "tf"), msgs.TF_MESSAGE, TF_QOS, ns),
-           Topic(_join(ns, "tf_static"), msgs.TF_MESSAGE, LATCHED, ns)]
+    out = [Topic(_join(ns, name), msgtype, qos, ns, RUN_NODE)
+           for name, msgtype, qos in (("clock", msgs.CLOCK, STREAM), ("tf", msgs.TF_MESSAGE, TF_QOS),
+                                      ("tf_static", msgs.TF_MESSAGE, LATCHED))]
     for k in range(robots):
         rns = robot_namespace(prefix, k)
-        out += [Topic(_join(rns, "scan"), msgs.LASER_SCAN, STREAM, rns),
-                Topic(_join(rns, "odom"), msgs.ODOMETRY, STREAM, rns),
-                Topic(_join(rns, "map"), msgs.OCCUPANCY_GRID, LATCHED, rns),
-                Topic(_join(rns, "pheromone"), msgs.OCCUPANCY_GRID, LATCHED, rns)]
+        out += [Topic(_join(rns, name), msgtype, qos, rns, ROBOT_NODE)
+                for name, msgtype, qos in (("scan", msgs.LASER_SCAN, STREAM),
+                                           ("odom", msgs.ODOMETRY, STREAM),
+                                           ("map", msgs.OCCUPANCY_GRID, LATCHED),
+                                           ("pheromone", msgs.OCCUPANCY_GRID, LATCHED))]
     return out
 
 
