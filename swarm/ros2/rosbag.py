@@ -95,7 +95,7 @@ def _write(writer, log: RunLog, topics: list[str], tr: Translator, connections: 
                     conn = connections[item.topic] = writer.add_connection(
                         item.topic, item.msgtype, typestore=msgs.typestore(),
                         offered_qos_profiles=[_qos(spec)])
-                writer.write(conn, item.stamp_ns, item.data)  # type: ignore[arg-type]  # a Connection
+                writer.write(conn, item.stamp_ns, item.data)
                 counts[item.topic] = counts.get(item.topic, 0) + 1
         if tr.settings is None:
             raise ValueError("the log holds no world/info message: no settings to read its "
