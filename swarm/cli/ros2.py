@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import functools
 import sys
 from pathlib import Path
 
@@ -84,3 +85,35 @@ def log_export(run, ros2, out, truth, namespace) -> None:
     click.echo(f"wrote {rep.messages} messages on {len(rep.counts)} topics to {rep.path}"
                + (f" (dropped {sum(rep.rejected.values())} malformed wire messages)"
                   if rep.rejected else ""))
+
+
+def bridge_args(domain: int | None, truth: bool, namespace: str, distro: str) -> list[str] | None:
+    """The `swarm ros2 bridge` flags of `--ros2[=DOMAIN]` and its companions (None: off)."""
+    from swarm.ros2.translate import run_namespace
+
+    if domain is None:
+        if truth or namespace or distro != DEFAULT_DISTRO:
+            raise SwarmError("--ros2-truth, --ros2-namespace and --ros2-distro need --ros2")
+        return None
+    try:
+        run_namespace(namespace)
+    except ValueError as exc:
+        raise SwarmError(str(exc)) from None
+    return (["--domain", str(domain), "--ros2-distro", distro]
+            + (["--ros2-namespace", namespace] if namespace else [])
+            + (["--ros2-truth"] if truth else []))
+
+
+def run_ros2_options(f):
+    """`--ros2[=DOMAIN]` and the other bridge flags of a command that starts a bridge: the
+    command receives them as one `ros2` argument, the bridge's flags or None."""
+    @functools.wraps(f)
+    def wrapper(*args, ros2_domain, truth, namespace, distro, **kw):
+        return f(*args, ros2=bridge_args(ros2_domain, truth, namespace, distro), **kw)
+
+    wrapper = ros2_options(wrapper)
+    return click.option("--ros2", "ros2_domain", type=click.IntRange(0, 232), default=None,
+                        is_flag=False, flag_value=0, metavar="[DOMAIN]",
+                        help="Also publish the run as ROS 2 topics over rmw_zenoh on this "
+                             "ROS_DOMAIN_ID (0 when not given): `swarm ros2 bridge` as one "
+                             "more process (docs/ros2.md).")(wrapper)

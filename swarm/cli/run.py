@@ -19,6 +19,7 @@ from swarm.cli.common import (
     world_check,
 )
 from swarm.cli.deploy import profile_check
+from swarm.cli.ros2 import run_ros2_options
 from swarm.core.settings import MAX_ROBOTS, Settings, describe
 
 FAULT_FORMS = """\b
@@ -80,9 +81,10 @@ later clause never picks one an earlier clause picked, and kill:1 picks kill:2's
                    "world's every tick, each agent's every 50); --no-checkpoints saves the "
                    "agents CPU when nothing will be restarted.")
 @live_options
+@run_ros2_options
 def run(world, robots, iterations, strategy, integration, radius, seed, out, run_id, listen,
         zenoh_config, profile, certs, overrides, realtime, timeout, quiet, kill, restart,
-        freeze, fault_plan, overwrite, views, checkpoints, live, live_insecure) -> None:
+        freeze, fault_plan, overwrite, views, checkpoints, live, live_insecure, ros2) -> None:
     """Run the whole system: router, recorder, world server and one agent per robot.
 
     Writes OUT/run.mcap (open it in Foxglove), OUT/summary.json, OUT/maps.png and prints
@@ -137,7 +139,7 @@ def run(world, robots, iterations, strategy, integration, radius, seed, out, run
                                               overwrite=overwrite, views=views,
                                               checkpoints=checkpoints,
                                               live=None if address is None else str(address),
-                                              live_insecure=live_insecure))
+                                              live_insecure=live_insecure, ros2=ros2))
     sys.exit(code)
 
 

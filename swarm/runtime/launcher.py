@@ -90,6 +90,7 @@ class Launch:
     checkpoints: bool = True
     live: str | None = None  # [HOST:]PORT the recorder serves the run on (swarm.runtime.live)
     live_insecure: bool = False  # serve a non-loopback host beside TLS links all the same
+    ros2: list[str] | None = None  # `swarm ros2 bridge`'s flags, to start one (swarm.ros2)
     # a `swarm.runtime.zygote.Zygote` to fork the children from, instead of a fresh interpreter
     # each (`swarm experiment` shares one among its trials: less CPU per process); None:
     # `python -m swarm ...`, which `swarm bench` and `swarm chaos` expect
@@ -240,6 +241,8 @@ class Launcher:
                                 *([] if self.o.views else ["--no-views"]),
                                 *(["--live", self.o.live] if self.o.live else []),
                                 *(["--live-insecure"] if self.o.live_insecure else [])])
+        if self.o.ros2 is not None:  # it only listens to the run, as the recorder does
+            self.spawn("ros2-bridge", ["ros2", "bridge", *self._common("recorder"), *self.o.ros2])
         # the world and the agents start up meanwhile; the clock must not start before the
         # recorder listens, or the log lacks tick 0: the world waits for its token
         ckpt = ["--checkpoint-dir", str(self.out / "checkpoints")] if self.checkpoints else []
@@ -333,6 +336,9 @@ class Launcher:
         self.signal("recorder", signal.SIGINT)
         if not self.wait(["recorder"], 15):
             self.signal("recorder", signal.SIGKILL)
+        self.signal("ros2-bridge", signal.SIGINT)
+        if not self.wait(["ros2-bridge"], 5):
+            self.signal("ros2-bridge", signal.SIGKILL)
         self.signal("router", signal.SIGINT)
         if not self.wait(["router"], 5):
             self.signal("router", signal.SIGKILL)
