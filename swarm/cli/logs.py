@@ -8,6 +8,7 @@ from pathlib import Path
 import click
 
 from swarm.cli.common import SwarmError, cli, int_list
+from swarm.cli.ros2_options import run_ros2_options
 
 
 class BrokenLog(SwarmError):
@@ -76,11 +77,13 @@ def inspect(run, as_json) -> None:
 @click.option("--check-agent", "check", type=click.IntRange(0), default=None, metavar="K",
               help="Run robot K's agent code on its recorded inputs; exit 1 on divergence.")
 @click.option("--quiet", is_flag=True, help="No progress bar.")
+@run_ros2_options
 def replay(run, render_dir, at, every, robots, no_gif, republish, serve, speed, connect, listen,
-           run_id, wait_recorder, zenoh_config, check, quiet) -> None:
+           run_id, wait_recorder, zenoh_config, check, quiet, ros2) -> None:
     """Replay a logged run: draw it (--render), publish it again (--republish), play it to
     Foxglove (--serve) or re-run a robot's agent on its inputs and compare its outputs bit
     for bit (--check-agent K)."""
+    republish = republish or ros2 is not None  # --ros2: republished, a bridge beside it
     modes = [m for m, on in (("--render", render_dir is not None), ("--republish", republish),
                              ("--serve", serve is not None),
                              ("--check-agent", check is not None)) if on]
@@ -119,6 +122,7 @@ def replay(run, render_dir, at, every, robots, no_gif, republish, serve, speed, 
         import secrets
 
         from swarm.core.keys import check_run_id
+        from swarm.ros2.replay import replay_to_ros2
         from swarm.runtime.republish import republish_run
         from swarm.runtime.transport.config import TransportError
 
@@ -129,7 +133,9 @@ def replay(run, render_dir, at, every, robots, no_gif, republish, serve, speed, 
             rep = _reading(lambda: republish_run(
                 log, rid, connect=connect, listen=listen, zenoh_config=zenoh_config,
                 speed=speed, wait_recorder=wait_recorder, progress=not quiet,
-                announce=lambda text: click.echo(text)))
+                announce=lambda text: click.echo(text)) if ros2 is None else replay_to_ros2(
+                log, rid, ros2, connect=connect, listen=listen, zenoh_config=zenoh_config,
+                speed=speed, progress=not quiet, announce=lambda text: click.echo(text)))
         except (ValueError, TransportError, TimeoutError, RuntimeError) as exc:
             raise SwarmError(str(exc)) from None
         click.echo(f"published {rep.messages} messages as run {rep.run_id} in {rep.wall_s:.1f} s"

@@ -19,7 +19,7 @@ from swarm.cli.common import (
     world_check,
 )
 from swarm.cli.deploy import profile_check
-from swarm.cli.ros2 import run_ros2_options
+from swarm.cli.ros2_options import run_ros2_options
 from swarm.core.settings import MAX_ROBOTS, Settings, describe
 
 FAULT_FORMS = """\b

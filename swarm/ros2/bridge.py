@@ -32,6 +32,7 @@ from swarm.ros2.translate import Out, Topic, Translator
 
 log = logging.getLogger(__name__)
 
+ALIVE = "ros2-bridge"  # its liveliness suffix under the run's `alive/`: it is subscribed
 HEARTBEAT_S = 0.5  # rmw_zenoh's sample-miss heartbeat of a reliable transient-local publisher
 
 
@@ -119,6 +120,7 @@ def bridge(conf: zenoh.Config, run_id: str, *, domain: int = 0,
     """
     from swarm.runtime.atomic import write_atomic
     from swarm.runtime.transport.mailbox import Mailbox
+    from swarm.runtime.transport.presence import declare_token
     from swarm.runtime.transport.session import StopFlag, open_session
 
     rmw.check_domain(domain)
@@ -130,6 +132,7 @@ def bridge(conf: zenoh.Config, run_id: str, *, domain: int = 0,
         with open_session(conf) as z:
             box = Mailbox(z, [keys.prefix + "robot/*/sense", keys.prefix + "robot/*/map",
                               keys.prefix + "world/**"], capacity=1 << 16)
+            alive = declare_token(z, keys.prefix, ALIVE)
             graph: Graph | None = None
             started = last_ask = time.monotonic()
             last_ask -= 1.0
@@ -163,6 +166,7 @@ def bridge(conf: zenoh.Config, run_id: str, *, domain: int = 0,
                                 graph.publish(out)
                         item = box.get(timeout=0) if not stop.is_set() else None
             finally:
+                alive.undeclare()
                 box.close()
                 if graph is not None:
                     graph.close()

@@ -112,3 +112,30 @@ def test_run_with_ros2_is_seen_by_an_outside_client_and_changes_nothing(tmp_path
     digests = {k: r["map_digest"] for k, r in with_bridge["robots"].items()}
     assert all(digests.values())
     assert digests == {k: r["map_digest"] for k, r in without["robots"].items()}
+
+
+def test_replay_with_ros2_publishes_the_logged_run(swarm_run) -> None:
+    run, _ = swarm_run("--robots", "2", "--iterations", "60", "--seed", "3")
+    endpoint = free_tcp_endpoint()
+    proc = subprocess.Popen(swarm_cmd("replay", str(run), "--ros2", "--speed", "1", "--listen",
+                                      endpoint, "--run-id", "replayed", "--quiet"),
+                            cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        conf = zenoh_config(mode="client", connect=[endpoint], connect_timeout_ms=-1)
+        with open_session(conf) as z:
+            client = Client(z)
+            topics = wait_for(lambda: (t := client.topics()) and "/robot_0/map" in t and t, proc,
+                              60, "no /robot_0/map in the ROS 2 graph")
+            client.listen(topics)
+            wait_for(lambda: len(client.scans) >= 5 and client.maps, proc, 60, "no scans or map")
+            for sub in client.subs:
+                sub.undeclare()
+        out, err = proc.communicate(timeout=120)
+        assert proc.returncode == 0, err[-3000:]
+        assert "as run replayed" in out
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.communicate()
+    scan = msgs.deserialize(client.scans[-1], msgs.LASER_SCAN)
+    assert scan.header.frame_id == "robot_0/base_link"
