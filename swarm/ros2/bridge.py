@@ -134,9 +134,21 @@ def bridge(conf: zenoh.Config, run_id: str, *, domain: int = 0,
                               keys.prefix + "world/**"], capacity=1 << 16)
             alive = declare_token(z, keys.prefix, ALIVE)
             graph: Graph | None = None
-            started = last_ask = time.monotonic()
-            last_ask -= 1.0
+            started, last_ask = time.monotonic(), 0.0
             ended_at: float | None = None
+
+            def publish(outs: list[Out]) -> None:
+                nonlocal graph
+                if graph is None and tr.settings is not None:  # the run's size is known
+                    graph = Graph(z, tr.topics(), domain=domain, distro=distro)
+                    if ready_file is not None:
+                        write_atomic(Path(ready_file), json.dumps({
+                            "domain": domain, "zid": graph.zid,
+                            "topics": sorted(graph.publishers)}).encode(), fsync=False)
+                for out in outs:
+                    if graph is not None:
+                        graph.publish(out)
+
             try:
                 while not stop.is_set():
                     now = time.monotonic()
@@ -147,12 +159,7 @@ def bridge(conf: zenoh.Config, run_id: str, *, domain: int = 0,
                             log.error("no world answered %s within %.0f s", keys.info,
                                       info_timeout)
                             return 1
-                    if graph is None and tr.settings is not None:
-                        graph = Graph(z, tr.topics(), domain=domain, distro=distro)
-                        if ready_file is not None:
-                            write_atomic(Path(ready_file), json.dumps({
-                                "domain": domain, "zid": graph.zid,
-                                "topics": sorted(graph.publishers)}).encode(), fsync=False)
+                    publish([])
                     if ended_at is not None and linger is not None and now - ended_at > linger:
                         break
                     item = box.get(timeout=0.1)
@@ -161,9 +168,7 @@ def bridge(conf: zenoh.Config, run_id: str, *, domain: int = 0,
                         stripped = keys.strip(key)
                         if stripped == "world/events" and _is_end(payload):
                             ended_at = ended_at or time.monotonic()
-                        for out in tr.handle(stripped, payload):
-                            if graph is not None:
-                                graph.publish(out)
+                        publish(tr.handle(stripped, payload))
                         item = box.get(timeout=0) if not stop.is_set() else None
             finally:
                 alive.undeclare()
