@@ -8,11 +8,9 @@ subscribed (its liveliness token), so it sees the run's info and first tick.
 
 from __future__ import annotations
 
-import signal
 import subprocess
 import sys
 from collections.abc import Callable
-from pathlib import Path
 
 from swarm.core.keys import Keys
 from swarm.ros2.bridge import ALIVE
@@ -24,10 +22,9 @@ BRIDGE_START_S = 60.0
 def replay_to_ros2(log_: RunLog, run_id: str, bridge_flags: list[str], *,
                    connect: str | None = None, listen: str | None = None,
                    zenoh_config: str | None = None, speed: float = 1.0,
-                   progress: bool = True, log_dir: Path | None = None,
-                   announce: Callable[[str], None] | None = None):
+                   progress: bool = True, announce: Callable[[str], None] | None = None):
     """Republish `log_` as run `run_id` with a bridge given `bridge_flags`; the
-    `RepublishReport`. The bridge's output goes to `log_dir`/ros2-bridge.log if given."""
+    `RepublishReport`. The bridge's warnings go to this process's stderr."""
     from swarm.runtime.republish import republish_run, start_router, stop_router
     from swarm.runtime.transport.config import zenoh_config as make_config
     from swarm.runtime.transport.presence import Presence
@@ -39,13 +36,12 @@ def replay_to_ros2(log_: RunLog, run_id: str, bridge_flags: list[str], *,
         router, endpoint = start_router(listen)
         if announce is not None:
             announce(f"router: {endpoint} (connect rmw_zenoh's router or RViz's session here)")
-    out = subprocess.DEVNULL if log_dir is None else \
-        (Path(log_dir) / "ros2-bridge.log").open("ab")
     cmd = [sys.executable, "-m", "swarm", "ros2", "bridge", "--run-id", run_id, "--connect",
            endpoint, *(["--zenoh-config", zenoh_config] if zenoh_config else []), *bridge_flags]
-    bridge = subprocess.Popen(cmd, stdin=subprocess.DEVNULL, stdout=out, stderr=subprocess.STDOUT,
-                              start_new_session=True)
+    bridge = None
     try:
+        bridge = subprocess.Popen(cmd, stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL,
+                                  start_new_session=True)
         conf = make_config(mode="peer", connect=[endpoint], config_file=zenoh_config)
         with open_session(conf) as z, Presence(z, Keys(run_id).prefix) as presence:
             if not presence.wait_for(ALIVE, BRIDGE_START_S):
@@ -53,14 +49,7 @@ def replay_to_ros2(log_: RunLog, run_id: str, bridge_flags: list[str], *,
         return republish_run(log_, run_id, connect=endpoint, zenoh_config=zenoh_config,
                              speed=speed, progress=progress, announce=announce)
     finally:
-        if bridge.poll() is None:
-            bridge.send_signal(signal.SIGINT)
-            try:
-                bridge.wait(10)
-            except subprocess.TimeoutExpired:
-                bridge.kill()
-                bridge.wait()
-        if out is not subprocess.DEVNULL:
-            out.close()  # type: ignore[union-attr]  # the log file opened above
+        if bridge is not None:
+            stop_router(bridge)  # SIGINT, then SIGKILL after 5 s: any child of ours
         if router is not None:
             stop_router(router)
