@@ -48,7 +48,12 @@ def run_ros2_options(f):
     command receives them as one `ros2` argument, the bridge's flags or None."""
     @functools.wraps(f)
     def wrapper(*args, ros2_domain, truth, namespace, distro, **kw):
-        return f(*args, ros2=bridge_args(ros2_domain, truth, namespace, distro), **kw)
+        ros2 = bridge_args(ros2_domain, truth, namespace, distro)
+        if ros2 is not None and kw.get("profile") == "secure":
+            # its router denies by default and allows each role only the run's own keys
+            raise SwarmError("--ros2: the secure profile's access control has no rules for "
+                             "the ROS 2 keys; use the local or lan profile")
+        return f(*args, ros2=ros2, **kw)
 
     wrapper = ros2_options(wrapper)
     return click.option("--ros2", "ros2_domain", type=click.IntRange(0, 232), default=None,
