@@ -47,7 +47,11 @@ def run_ros2_options(f):
     """`--ros2[=DOMAIN]` and the other bridge flags of a command that starts a bridge: the
     command receives them as one `ros2` argument, the bridge's flags or None."""
     @functools.wraps(f)
-    def wrapper(*args, ros2_domain, truth, namespace, distro, **kw):
+    def wrapper(*args, ros2_domain, domain, truth, namespace, distro, **kw):
+        if domain is not None:
+            if ros2_domain not in (None, 0, domain):  # --ros2 alone is --ros2=0
+                raise SwarmError(f"--ros2={ros2_domain} and --ros2-domain {domain} differ")
+            ros2_domain = domain
         ros2 = bridge_args(ros2_domain, truth, namespace, distro)
         if ros2 is not None and kw.get("profile") == "secure":
             # its router denies by default and allows each role only the run's own keys
@@ -56,6 +60,8 @@ def run_ros2_options(f):
         return f(*args, ros2=ros2, **kw)
 
     wrapper = ros2_options(wrapper)
+    wrapper = click.option("--ros2-domain", "domain", type=click.IntRange(0, 232), default=None,
+                           metavar="N", help="The same as --ros2=N.")(wrapper)
     return click.option("--ros2", "ros2_domain", type=click.IntRange(0, 232), default=None,
                         is_flag=False, flag_value=0, metavar="[DOMAIN]",
                         help="Also publish the run as ROS 2 topics over rmw_zenoh on this "

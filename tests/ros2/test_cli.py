@@ -17,6 +17,8 @@ pytestmark = pytest.mark.unit
     (["run", "--ros2", "300"], "--ros2"),
     (["run", "--ros2", "--ros2-distro", "foxy"], "--ros2-distro"),
     (["run", "--ros2", "--profile", "secure"], "secure profile"),
+    (["run", "--ros2=3", "--ros2-domain", "4"], "differ"),
+    (["run", "--ros2-domain", "4", "--profile", "secure"], "secure profile"),
     (["replay", "nowhere.mcap", "--ros2"], "nowhere.mcap"),
     (["ros2", "bridge", "--run-id", "bad id"], "run id"),
     (["ros2", "bridge", "--run-id", "r", "--ros2-namespace", "/a//b"], "--ros2-namespace"),
