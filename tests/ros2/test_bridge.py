@@ -167,12 +167,15 @@ def test_every_node_and_publisher_has_its_liveliness_token(run) -> None:
 
 def test_a_late_subscriber_gets_the_latest_map(run) -> None:
     world, z = run
-    world.snapshot(-5.0)
-    world.snapshot(5.0)  # the latest: every cell occupied
-    time.sleep(0.5)
-    got: list[bytes] = []
     import zenoh.ext as zx
 
+    maps: list[bytes] = []
+    watch = z.declare_subscriber(MAP_KEY, lambda s: maps.append(s.payload.to_bytes()))
+    world.snapshot(-5.0)
+    world.snapshot(5.0)  # the latest: every cell occupied
+    wait_for(lambda: len(maps) >= 2, 30, "the bridge published no two maps")
+    watch.undeclare()
+    got: list[bytes] = []
     sub = zx.declare_advanced_subscriber(
         z, MAP_KEY, lambda s: got.append(s.payload.to_bytes()),
         history=zx.HistoryConfig(detect_late_publishers=True, max_samples=1),
@@ -181,7 +184,8 @@ def test_a_late_subscriber_gets_the_latest_map(run) -> None:
         wait_for(lambda: got, 30, "a late subscriber got no /robot_0/map")
     finally:
         sub.undeclare()
-    grid = msgs.deserialize(got[-1], msgs.OCCUPANCY_GRID)
+    assert len(got) == 1  # the cache holds the last map only
+    grid = msgs.deserialize(got[0], msgs.OCCUPANCY_GRID)
     assert (grid.info.width, grid.info.height) == (S.tile_cells, S.tile_cells)
     assert set(grid.data.tolist()) == {99}
 
