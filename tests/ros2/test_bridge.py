@@ -151,18 +151,25 @@ def test_scans_carry_the_attachment_and_a_sequence_rising_by_one(run) -> None:
 
 def test_every_node_and_publisher_has_its_liveliness_token(run) -> None:
     _, z = run
-    tokens = [rmw.parse_token(str(r.ok.key_expr))
-              for r in z.liveliness().get("@ros2_lv/0/**", timeout=5.0) if r.ok is not None]
-    nodes = {(t.namespace, t.node_name) for t in tokens if t.kind == rmw.NODE}
-    assert nodes == {("/", "swarm_bridge"), ("/robot_0", "agent"), ("/robot_1", "agent")}
-    pubs = {t.topic: t for t in tokens if t.kind == rmw.PUBLISHER}
-    assert set(pubs) == {"/clock", "/tf", "/tf_static"} | {
+    want = {"/clock", "/tf", "/tf_static"} | {
         f"/robot_{k}/{leaf}" for k in range(2) for leaf in ("scan", "odom", "map", "pheromone")}
+
+    def tokens() -> list[rmw.Token]:
+        return [rmw.parse_token(str(r.ok.key_expr))
+                for r in z.liveliness().get("@ros2_lv/0/**", timeout=5.0) if r.ok is not None]
+
+    # the tokens reach the router after the bridge declares them: ask until all are there
+    got = wait_for(lambda: (ts := tokens()) and len(ts) >= len(want) + 3 and ts, 30,
+                   "the bridge's tokens did not all show")
+    nodes = {(t.namespace, t.node_name) for t in got if t.kind == rmw.NODE}
+    assert nodes == {("/", "swarm_bridge"), ("/robot_0", "agent"), ("/robot_1", "agent")}
+    pubs = {t.topic: t for t in got if t.kind == rmw.PUBLISHER}
+    assert set(pubs) == want
     scan = pubs["/robot_0/scan"]
     assert (scan.dds_type, scan.type_hash) == ("sensor_msgs::msg::dds_::LaserScan_",
                                                rmw.type_hash(msgs.LASER_SCAN))
     assert pubs["/robot_0/map"].qos == rmw.QoS(durability=rmw.TRANSIENT_LOCAL, depth=1)
-    assert len({t.zid for t in tokens}) == 1
+    assert len({t.zid for t in got}) == 1
 
 
 def test_a_late_subscriber_gets_the_latest_map(run) -> None:
@@ -176,10 +183,11 @@ def test_a_late_subscriber_gets_the_latest_map(run) -> None:
     wait_for(lambda: len(maps) >= 2, 30, "the bridge published no two maps")
     watch.undeclare()
     got: list[bytes] = []
+    # as rmw_zenoh subscribes a reliable transient-local topic of depth 1
     sub = zx.declare_advanced_subscriber(
         z, MAP_KEY, lambda s: got.append(s.payload.to_bytes()),
         history=zx.HistoryConfig(detect_late_publishers=True, max_samples=1),
-        subscriber_detection=True)
+        recovery=zx.RecoveryConfig(heartbeat=True), subscriber_detection=True)
     try:
         wait_for(lambda: got, 30, "a late subscriber got no /robot_0/map")
     finally:
@@ -204,7 +212,8 @@ sub = z.declare_subscriber(scan_key, lambda s: seqs.append(
     struct.unpack_from("<q", s.attachment.to_bytes())[0] if s.attachment is not None
     and len(s.attachment.to_bytes()) == 33 else -1))
 late = zx.declare_advanced_subscriber(z, map_key, lambda s: maps.append(len(s.payload.to_bytes())),
-    history=zx.HistoryConfig(detect_late_publishers=True, max_samples=1))
+    history=zx.HistoryConfig(detect_late_publishers=True, max_samples=1),
+    recovery=zx.RecoveryConfig(heartbeat=True), subscriber_detection=True)
 tokens = [str(r.ok.key_expr) for r in z.liveliness().get("@ros2_lv/0/**", timeout=5.0)
           if r.ok is not None]
 print(json.dumps({"version": zenoh.__version__ if hasattr(zenoh, "__version__") else "",

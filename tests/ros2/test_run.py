@@ -58,7 +58,8 @@ class Client:
         self.subs.append(self.z.declare_subscriber(key("/robot_0/scan"), keep(self.scans)))
         self.subs.append(zx.declare_advanced_subscriber(
             self.z, key("/robot_0/map"), keep(self.maps),
-            history=zx.HistoryConfig(detect_late_publishers=True, max_samples=1)))
+            history=zx.HistoryConfig(detect_late_publishers=True, max_samples=1),
+            recovery=zx.RecoveryConfig(heartbeat=True), subscriber_detection=True))
 
 
 def wait_for(what, proc: subprocess.Popen, timeout: float, why: str):
