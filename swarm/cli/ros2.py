@@ -47,7 +47,8 @@ def bridge(mode, connect, run_id, zenoh_config, domain, namespace, truth, distro
 @log_group.command("export")
 @click.argument("run", type=click.Path(exists=True, path_type=Path))
 @click.option("--ros2", "ros2", is_flag=True, required=True,
-              help="As a rosbag2 folder (MCAP storage, CDR, ros2msg schemas).")
+              help="As a rosbag2 folder (MCAP storage, CDR, ros2msg schemas): the one "
+                   "export there is, named for what it is.")
 @click.option("-o", "--out", type=click.Path(path_type=Path), required=True,
               help="The rosbag2 folder to write (must not exist).")
 @click.option("--ros2-truth", "truth", is_flag=True,
@@ -59,8 +60,6 @@ def log_export(run, ros2, out, truth, namespace) -> None:
     from swarm.ros2.rosbag import export_rosbag
     from swarm.ros2.translate import run_namespace
 
-    if not ros2:
-        raise SwarmError("--ros2: the only export there is")
     try:
         run_namespace(namespace)
         rep = _reading(lambda: export_rosbag(_run_log(run), out, truth=truth, prefix=namespace))
