@@ -10,6 +10,7 @@ from swarm.cli import (  # noqa: F401 - registers them
     fuzz,
     logs,
     processes,
+    ros2,
     run,
 )
 from swarm.cli.common import cli

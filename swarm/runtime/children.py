@@ -172,6 +172,9 @@ class Children:
         self.signal("recorder", signal.SIGINT)
         if not self.wait(["recorder"], 15):
             self.signal("recorder", signal.SIGKILL)
+        self.signal("ros2-bridge", signal.SIGINT)  # a listener like the recorder, if started
+        if not self.wait(["ros2-bridge"], 5):
+            self.signal("ros2-bridge", signal.SIGKILL)
         self.signal("router", signal.SIGINT)
         if not self.wait(["router"], 5):
             self.signal("router", signal.SIGKILL)

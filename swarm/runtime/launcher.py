@@ -81,6 +81,7 @@ class Launch:
     checkpoints: bool = True
     live: str | None = None  # [HOST:]PORT the recorder serves the run on (swarm.runtime.live)
     live_insecure: bool = False  # serve a non-loopback host beside TLS links all the same
+    ros2: list[str] | None = None  # `swarm ros2 bridge`'s flags, to start one (swarm.ros2)
     # a `swarm.runtime.zygote.Zygote` to fork the children from, instead of a fresh interpreter
     # each (`swarm experiment` shares one among its trials: less CPU per process); None:
     # `python -m swarm ...`, which `swarm bench` and `swarm chaos` expect
@@ -163,6 +164,9 @@ class Launcher:
             *([] if opts.views else ["--no-views"]),
             *(["--live", opts.live] if opts.live else []),
             *(["--live-insecure"] if opts.live_insecure else [])])
+        if opts.ros2 is not None:  # it only listens to the run, as the recorder does
+            self.children.spawn("ros2-bridge",
+                                ["ros2", "bridge", *self._common("recorder"), *opts.ros2])
         # the world and the agents start up meanwhile; the clock must not start before the
         # recorder listens, or the log lacks tick 0: the world waits for its token
         ckpt = ["--checkpoint-dir", str(self.out / "checkpoints")] if self.checkpoints else []
