@@ -3,7 +3,7 @@
 Commands only parse options and call one function each.
 """
 
-from swarm.cli import analysis, deploy, faults, logs, processes, run  # noqa: F401 - registers them
+from swarm.cli import analysis, deploy, faults, logs, maps, processes, run  # noqa: F401 - registers them
 from swarm.cli.common import cli
 from swarm.cli.main import main
 

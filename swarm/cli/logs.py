@@ -76,18 +76,29 @@ def inspect(run, as_json) -> None:
 @click.option("--check-agent", "check", type=click.IntRange(0), default=None, metavar="K",
               help="Run robot K's agent code on its recorded inputs; exit 1 on divergence.")
 @click.option("--quiet", is_flag=True, help="No progress bar.")
+@click.option("--export-maps", "maps_dir", type=click.Path(file_okay=False, path_type=Path),
+              default=None, help="Write each robot's final map and the world's true map as "
+                                 "map_server files (robot_k.yaml + .pgm, truth.yaml + .pgm).")
 def replay(run, render_dir, at, every, robots, no_gif, republish, serve, speed, connect, listen,
-           run_id, wait_recorder, zenoh_config, check, quiet) -> None:
+           run_id, wait_recorder, zenoh_config, check, quiet, maps_dir) -> None:
     """Replay a logged run: draw it (--render), publish it again (--republish), play it to
     Foxglove (--serve) or re-run a robot's agent on its inputs and compare its outputs bit
     for bit (--check-agent K)."""
     modes = [m for m, on in (("--render", render_dir is not None), ("--republish", republish),
                              ("--serve", serve is not None),
-                             ("--check-agent", check is not None)) if on]
+                             ("--check-agent", check is not None),
+                             ("--export-maps", maps_dir is not None)) if on]
     if len(modes) != 1:
         raise SwarmError("give exactly one of --render DIR, --republish, --serve [HOST:]PORT, "
-                         "--check-agent K" + (f" (got {', '.join(modes)})" if modes else ""))
+                         "--check-agent K, --export-maps DIR" + (f" (got {', '.join(modes)})" if modes else ""))
     log = _run_log(run)
+    if maps_dir is not None:
+        from swarm.runlog.mapfiles import export_maps
+
+        rep = _reading(lambda: export_maps(log, maps_dir))
+        click.echo(f"wrote {len(rep.written)} maps to {maps_dir}" + (
+            f"; robots {rep.no_map} logged no map" if rep.no_map else ""))
+        return
     if serve is not None:
         from swarm.runtime.live import LiveError, check_exposure, parse_address, serve_log
 

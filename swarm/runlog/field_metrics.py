@@ -1,0 +1,127 @@
+"""The field's exploration metrics (Explore-Bench's), from a run's log alone.
+
+- `time_to_90`, `time_to_99` [ticks]: the first tick by which the team's lasers have seen
+  90 % (99 %) of the explorable free area; a time never reached is the run's length.
+- `coverage` per robot: the share of that area the robot's own laser has seen, from its
+  logged senses and true poses (`swarm/core/coverage.py`), not from its merged map, at the
+  tick the team reaches 99 % (the run's end if it never does): Explore-Bench's moment.
+- `coverage_spread`: the standard deviation of those shares over the robots;
+  `overlap_rate`: their sum minus 1 (Explore-Bench's definitions).
+- `path_length` per robot [m]: the length of its true track, tick to tick.
+- `bytes_sent` per robot: its shares' bytes (its status counter), which no public
+  benchmark reports; `bytes_sent_per_robot` is their mean.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Any
+
+import numpy as np
+
+from swarm.core.coverage import Coverage, explorable, first_reached
+from swarm.core.errors import MessageError
+from swarm.core.keys import Topics
+from swarm.core.maps import beam_angles
+from swarm.core.messages import Sense, Status, Truth
+from swarm.core.world import rasterise
+from swarm.runlog.reader import RunLog
+
+__all__ = ["field_metrics", "figures"]
+
+
+def _robot_of(topic: str) -> int:
+    parts = topic.split("/")
+    return int(parts[3]) if len(parts) > 3 and parts[3].isdigit() else -1
+
+
+def figures(cov: Coverage, ticks: int, tracks: dict[int, list[tuple[float, float]]],
+            bytes_sent: dict[int, int], dt: float) -> dict[str, Any]:
+    """The metrics of a marked coverage over a run of `ticks` ticks (see the module)."""
+    robots = len(cov.first)
+    total = cov.free_cells
+    counts = cov.team_counts(ticks)
+    t90, t99 = first_reached(counts, total, 0.90), first_reached(counts, total, 0.99)
+    at = ticks - 1 if t99 is None else t99
+    own = cov.seen_by(at)
+    lengths = {}
+    for k in range(robots):
+        xy = np.asarray(tracks.get(k, []), dtype=np.float64).reshape(-1, 2)
+        lengths[str(k)] = float(np.hypot(*np.diff(xy, axis=0).T).sum()) if len(xy) > 1 else 0.0
+    sent = {str(k): int(bytes_sent.get(k, 0)) for k in range(robots)}
+    return {
+        "explorable_area_m2": total * cov.cell ** 2,
+        "time_to_90": ticks if t90 is None else t90,
+        "time_to_99": ticks if t99 is None else t99,
+        "reached_90": t90 is not None, "reached_99": t99 is not None,
+        "time_to_90_s": (ticks if t90 is None else t90) * dt,
+        "time_to_99_s": (ticks if t99 is None else t99) * dt,
+        "team_coverage": float(counts.sum() / total) if total else 0.0,
+        "coverage_at": at,
+        "coverage": {str(k): float(v) for k, v in enumerate(own)},
+        "coverage_spread": float(np.std(own)) if robots else 0.0,
+        "overlap_rate": float(own.sum() - 1.0) if robots else 0.0,
+        "path_length": lengths,
+        "bytes_sent": sent,
+        "bytes_sent_per_robot": (sum(sent.values()) / robots) if robots else 0.0,
+    }
+
+
+def field_metrics(log: RunLog) -> dict[str, Any]:
+    """Explore-Bench's metrics of a logged run (module docstring), from one pass over its
+    senses, truths and status counters."""
+    from swarm.runlog.summary import run_header
+
+    _run_id, s, world = run_header(log)
+    truth = rasterise(world, s.cell_size)
+    cov = Coverage(truth, explorable(world, truth), beam_angles(s), s.laser_range, s.robots)
+    poses: dict[int, dict[int, tuple[float, float, float]]] = {}
+    waiting: dict[int, dict[int, np.ndarray]] = {}  # senses whose truth is yet to come
+    seen: set[tuple[int, int]] = set()
+    tracks: dict[int, list[tuple[float, float]]] = {}
+    sent: dict[int, int] = {}
+    ticks = 0
+    topics = [t for t in log.topics() if Topics.is_raw(t) and
+              (t.endswith("/sense") or t.endswith("/status") or t == Topics.WORLD_TRUTH)]
+    for topic, _ns, payload in log.iter_raw(topics=topics):
+        try:
+            if topic == Topics.WORLD_TRUTH:
+                msg = Truth.decode(payload)
+                if msg.t in poses:
+                    continue  # a resumed world puts its last tick's truth again
+                poses[msg.t] = {r.robot: (r.x, r.y, r.theta) for r in msg.robots}
+                ticks = max(ticks, msg.t + 1)
+                for r in msg.robots:
+                    tracks.setdefault(r.robot, []).append((r.x, r.y))
+                for k, ranges in waiting.pop(msg.t, {}).items():
+                    if k in poses[msg.t]:
+                        cov.add(k, msg.t, poses[msg.t][k], ranges)
+            elif topic.endswith("/sense"):
+                t, k, _pose, ranges = Sense.decode_scan(payload)
+                if k != _robot_of(topic) or (t, k) in seen or k >= s.robots:
+                    continue
+                seen.add((t, k))
+                if t in poses:
+                    if k in poses[t]:
+                        cov.add(k, t, poses[t][k], ranges)
+                else:
+                    waiting.setdefault(t, {})[k] = ranges
+            else:
+                st = Status.decode(payload, sender=_robot_of(topic))
+                sent[st.robot] = int(dict(st.counters).get("bytes_sent", 0))
+        except MessageError:
+            continue  # counted by the process that received it
+    return figures(cov, ticks, tracks, sent, s.dt)
+
+
+def describe(fig: dict[str, Any]) -> str:
+    """One line of the figures, for `swarm inspect`."""
+    def when(key: str) -> str:
+        reached = fig[f"reached_{key}"]
+        return f"{fig[f'time_to_{key}']}" + ("" if reached else " (not reached)")
+
+    paths = [v for v in fig["path_length"].values() if math.isfinite(v)]
+    return (f"field metrics: T90 {when('90')}, T99 {when('99')} ticks; coverage spread "
+            f"{fig['coverage_spread']:.3f}, overlap {fig['overlap_rate']:.3f}; path "
+            f"{np.mean(paths) if paths else 0.0:.1f} m and "
+            f"{fig['bytes_sent_per_robot'] / 1e3:.0f} kB sent per robot")
