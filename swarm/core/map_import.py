@@ -47,7 +47,7 @@ def default_start(free: np.ndarray, resolution: float) -> tuple[float, float, fl
     if not free.any():
         raise ImportError_("start", "the map has no free cell")
     r, c = np.unravel_index(int(np.argmax(reach)), reach.shape)
-    half = min(int(reach[r, c]) - 1, int(START_SIDE / resolution / 2))
+    half = min(int(reach[r, c]) - 1, int((START_SIDE / resolution - 1) / 2 + 1e-9))
     side = (2 * half + 1) * resolution
     if side < MIN_START_SIDE - 1e-9:
         raise ImportError_("start", f"the map's largest free square is {side:g} m wide; a "
