@@ -64,6 +64,9 @@ def strategy_check(name: str) -> None:
 def world_check(name: str) -> World:
     from swarm.core.world import WorldError, load_world
 
+    if name.endswith((".yaml", ".yml")):  # a map_server map, imported on the fly (docs/maps.md)
+        from swarm.cli.maps import checked_map_world
+        return checked_map_world(name)[1]
     try:
         return load_world(name)
     except WorldError as exc:

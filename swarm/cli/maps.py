@@ -3,11 +3,15 @@
 from __future__ import annotations
 
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import click
 
 from swarm.cli.common import SwarmError
 from swarm.cli.run import worlds
+
+if TYPE_CHECKING:
+    from swarm.core.world import World
 
 
 def _pair(flag: str, text: str | None, sep: str, n: int, kind=float) -> tuple | None:
@@ -21,6 +25,26 @@ def _pair(flag: str, text: str | None, sep: str, n: int, kind=float) -> tuple | 
         shape = sep.join(["N"] * n)
         raise SwarmError(f"{flag}: expected {shape}, got {text!r}")
     return values
+
+
+def checked_map_world(path: str | Path, **options) -> tuple[str, World]:
+    """`map_world` with its errors as exit 2: a map file's naming the file and field, an
+    option's naming the flag."""
+    from swarm.core.map_import import ImportError_
+    from swarm.core.mapfile import MapFileError
+    from swarm.runlog.mapfiles import map_world
+
+    try:
+        return map_world(path, **options)
+    except MapFileError as exc:
+        raise SwarmError(str(exc)) from None
+    except ImportError_ as exc:
+        if exc.field == "start" and options.get("start") is None:
+            raise SwarmError(f"{path}: no free start region ({exc.reason}); give "
+                             "--start X0,Y0,X1,Y1 to `swarm worlds import`") from None
+        if exc.field in ("start", "sectors", "tolerance"):
+            raise SwarmError(f"--{exc.field}: {exc.reason}") from None
+        raise SwarmError(f"{path}: field '{exc.field}': {exc.reason}") from None
 
 
 @worlds.command("import")
@@ -42,33 +66,11 @@ def worlds_import(map_yaml, output, sectors, start, tolerance, name, force) -> N
     """Turn a map_server map (MAP.yaml and its PGM/PNG image) into a world file: the
     occupied and unknown cells' outlines become walls, the sectors a grid over the map.
     Run it with `swarm run --world world.toml`."""
-    from swarm.core.map_import import ImportError_, world_from_grid
-    from swarm.core.mapfile import MapFileError
-    from swarm.runlog.mapfiles import read_map
-
     if output.exists() and not force:
         raise SwarmError(f"--output: {output} exists; choose another path or pass --force")
-    try:
-        meta, grid = read_map(map_yaml)
-    except MapFileError as exc:
-        raise SwarmError(str(exc)) from None
-    cols_rows = _pair("--sectors", sectors, "x", 2, int)
-    region = _pair("--start", start, ",", 4)
-    note = (f"Imported from {map_yaml.name} by `swarm worlds import`; the world's origin is "
-            f"the image's lower-left corner,\nwhich is ({meta.origin[0]:g}, "
-            f"{meta.origin[1]:g}) m in the map's frame (yaw {meta.origin[2]:g} rad).")
-    try:
-        text, world = world_from_grid(grid, meta.resolution, name or map_yaml.stem,
-                                      sectors=cols_rows, start=region, tolerance=tolerance,
-                                      note=note)
-    except ImportError_ as exc:
-        flag = {"start": "--start", "sectors": "--sectors", "tolerance": "--tolerance"}
-        if exc.field == "start" and region is None:
-            raise SwarmError(f"{map_yaml}: no free start region ({exc.reason}); give "
-                             "--start X0,Y0,X1,Y1") from None
-        if exc.field in flag:
-            raise SwarmError(f"{flag[exc.field]}: {exc.reason}") from None
-        raise SwarmError(f"{map_yaml}: field '{exc.field}': {exc.reason}") from None
+    text, world = checked_map_world(map_yaml, sectors=_pair("--sectors", sectors, "x", 2, int),
+                                    start=_pair("--start", start, ",", 4), tolerance=tolerance,
+                                    name=name)
     output.parent.mkdir(parents=True, exist_ok=True)
     output.write_text(text, encoding="utf-8")
     click.echo(f"wrote {output}: {world.width:g} x {world.height:g} m, {len(world.walls)} walls, "

@@ -1,8 +1,8 @@
 """What each robot's own laser has seen of the true free area, tick by tick.
 
 A scan taken at a robot's true pose marks the cells at (k + 1/2) cells along each beam,
-short of its range: the cells the robot's own inverse sensor model marks free, but on
-the true raster and at the true pose. The area counted is the true free cells connected
+short of its range: the cells the robot's own inverse sensor model marks free (the same
+compiled kernel), but on the true raster and at the true pose. The area counted is the true free cells connected
 (4-neighbours) to the start region; a marked cell outside it is ignored. For each robot
 and each cell the first tick it was seen is kept, from which every figure of the field's
 exploration metrics (`swarm/runlog/field_metrics.py`) follows.
@@ -11,17 +11,16 @@ exploration metrics (`swarm/runlog/field_metrics.py`) follows.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
 
 import numpy as np
 from scipy import ndimage
 
+from swarm.core import kernels
 from swarm.core.world import GroundTruth, World
 
 __all__ = ["Coverage", "explorable", "first_reached"]
 
-NEVER = np.iinfo(np.int64).max  # first-seen tick of a cell never seen
-_BATCH = 64  # scans marked together: one vectorised pass of about a million points
+NEVER = np.iinfo(np.int32).max  # first-seen tick of a cell never seen
 
 
 def explorable(world: World, truth: GroundTruth) -> np.ndarray:
@@ -44,14 +43,6 @@ def first_reached(counts: np.ndarray, total: int, fraction: float) -> int | None
     return int(done[0]) if len(done) else None
 
 
-@dataclass
-class _Pending:
-    robot: int
-    t: int
-    pose: tuple[float, float, float]
-    ranges: np.ndarray
-
-
 class Coverage:
     """First tick at which each robot's laser saw each explorable cell."""
 
@@ -59,12 +50,14 @@ class Coverage:
                  max_range: float, robots: int) -> None:
         self.cell = truth.cell_size
         self.shape = truth.shape
-        self.area = np.asarray(area, dtype=bool).reshape(-1)
+        self.area = np.asarray(area, dtype=bool).reshape(self.shape)
         self.angles = np.asarray(angles, dtype=np.float64)
         self.max_range = float(max_range)
-        self.steps = (np.arange(math.ceil(max_range / self.cell)) + 0.5) * self.cell
-        self.first = np.full((robots, self.area.size), NEVER, dtype=np.int64)
-        self._pending: list[_Pending] = []
+        # the robot's own scan update's steps [cells], and a window that holds every one
+        self.steps = np.arange(math.ceil(max_range / self.cell)) + 0.5
+        self.reach = math.ceil(max_range / self.cell) + 1
+        self.no_hits = np.zeros(len(self.angles), dtype=bool)
+        self.first = np.full((robots, *self.shape), NEVER, dtype=np.int32)
 
     @property
     def free_cells(self) -> int:
@@ -78,42 +71,33 @@ class Coverage:
         r = np.asarray(ranges, dtype=np.float64)
         if r.shape != self.angles.shape:
             raise ValueError(f"a scan has {r.size} ranges, the laser {self.angles.size} beams")
-        self._pending.append(_Pending(robot, int(t), pose, r))
-        if len(self._pending) >= _BATCH:
-            self.flush()
-
-    def flush(self) -> None:
-        """Mark every scan added so far."""
-        if not self._pending:
-            return
-        batch, self._pending = self._pending, []
-        poses = np.array([p.pose for p in batch], dtype=np.float64)  # (S, 3)
-        ranges = np.minimum(np.stack([p.ranges for p in batch]), self.max_range)  # (S, B)
-        ang = poses[:, 2:3] + self.angles[None, :]  # (S, B)
-        steps = self.steps[None, None, :]
-        # every beam's sample points, (S, B, K), as cell indices
-        ix = np.floor((poses[:, 0, None, None] + np.cos(ang)[:, :, None] * steps)
-                      / self.cell).astype(np.int64)
-        iy = np.floor((poses[:, 1, None, None] + np.sin(ang)[:, :, None] * steps)
-                      / self.cell).astype(np.int64)
+        x, y, theta = (float(v) for v in pose)
+        c, n = self.cell, self.reach
+        ix, iy = math.floor(x / c), math.floor(y / c)
+        size = 2 * n + 1
+        win = np.zeros((size, size), dtype=np.float32)
+        ang = theta + self.angles
+        # the robot's own inverse sensor model, marking free cells -1 and no hits
+        kernels.scan_update(win, x / c - (ix - n), y / c - (iy - n), np.cos(ang), np.sin(ang),
+                            self.steps, np.minimum(r, self.max_range) / c, self.no_hits,
+                            np.float32(-1.0), np.float32(0.0), np.float32(1.0), size)
         rows, cols = self.shape
-        ok = (steps < ranges[:, :, None]) & (ix >= 0) & (ix < cols) & (iy >= 0) & (iy < rows)
-        flat = np.where(ok, iy * cols + ix, 0)
-        ok &= self.area[flat]
-        s_i = np.broadcast_to(np.arange(len(batch))[:, None, None], ok.shape)[ok]
-        who = np.array([p.robot for p in batch], dtype=np.int64)[s_i]
-        when = np.array([p.t for p in batch], dtype=np.int64)[s_i]
-        np.minimum.at(self.first, (who, flat[ok]), when)
+        r0, c0 = iy - n, ix - n
+        rs, re, cs, ce = max(r0, 0), min(r0 + size, rows), max(c0, 0), min(c0 + size, cols)
+        if rs >= re or cs >= ce:
+            return
+        seen = (win[rs - r0:re - r0, cs - c0:ce - c0] < 0) & self.area[rs:re, cs:ce]
+        view = self.first[robot, rs:re, cs:ce]
+        view[seen] = np.minimum(view[seen], int(t))
 
     def seen_by(self, t: int) -> np.ndarray:
         """(robots,) fraction of the explorable area each robot had seen by tick t."""
-        self.flush()
         n = self.free_cells
-        return (self.first <= t).sum(axis=1) / n if n else np.zeros(len(self.first))
+        seen = (self.first <= t).reshape(len(self.first), -1).sum(axis=1)
+        return seen / n if n else np.zeros(len(self.first))
 
     def team_counts(self, ticks: int) -> np.ndarray:
         """(ticks,) cells first seen by the team (any robot) at each tick."""
-        self.flush()
-        team = self.first.min(axis=0)
+        team = self.first.min(axis=0).reshape(-1)
         team = team[team < ticks]
         return np.bincount(team, minlength=ticks)[:ticks]

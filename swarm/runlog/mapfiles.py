@@ -16,6 +16,7 @@ from pathlib import Path
 import numpy as np
 import yaml
 
+from swarm.core.map_import import world_from_grid
 from swarm.core.mapfile import (
     MapFileError,
     MapMeta,
@@ -27,11 +28,11 @@ from swarm.core.mapfile import (
     shades_of,
     trinary_pixels,
 )
-from swarm.core.world import rasterise
+from swarm.core.world import World, rasterise
 from swarm.runlog.reader import RunLog
 from swarm.runlog.views import occupancy_percent
 
-__all__ = ["Export", "export_maps", "read_map", "write_map"]
+__all__ = ["Export", "export_maps", "map_world", "read_map", "write_map"]
 
 
 def write_map(folder: Path, stem: str, grid: np.ndarray, resolution: float,
@@ -88,6 +89,20 @@ def read_map(path: str | Path) -> tuple[MapMeta, np.ndarray]:
             from None
     shade, alpha = _image_shades(blob, meta, f"{where} (image {image.name})")
     return meta, grid_from_shades(shade, meta, alpha)
+
+
+def map_world(path: str | Path, *, sectors: tuple[int, int] | None = None,
+              start: tuple[float, float, float, float] | None = None,
+              tolerance: float | None = None, name: str | None = None) -> tuple[str, World]:
+    """(world file text, world) of a map_server map (`swarm/core/map_import.py`); a bad
+    map raises `MapFileError`, an option that does not fit it `map_import.ImportError_`."""
+    p = Path(path)
+    meta, grid = read_map(p)
+    note = (f"Imported from {p.name} by `swarm worlds import`; the world's origin is the "
+            f"image's lower-left corner,\nwhich is ({meta.origin[0]:g}, {meta.origin[1]:g}) m "
+            f"in the map's frame (yaw {meta.origin[2]:g} rad).")
+    return world_from_grid(grid, meta.resolution, name or p.stem, sectors=sectors, start=start,
+                           tolerance=tolerance, note=note)
 
 
 @dataclass
