@@ -27,7 +27,11 @@ from swarm.core.messages import Sense, Status, Truth
 from swarm.core.world import rasterise
 from swarm.runlog.reader import RunLog
 
-__all__ = ["field_metrics", "figures"]
+__all__ = ["CSV_COLUMNS", "csv_figures", "describe", "field_metrics", "figures"]
+
+# trials.csv's columns of these figures (swarm/analysis/experiment/table.py)
+CSV_COLUMNS = ("time_to_90", "time_to_99", "coverage_spread", "overlap_rate",
+               "path_length_mean", "bytes_sent_per_robot")
 
 
 def _robot_of(topic: str) -> int:
@@ -125,3 +129,15 @@ def describe(fig: dict[str, Any]) -> str:
             f"{fig['coverage_spread']:.3f}, overlap {fig['overlap_rate']:.3f}; path "
             f"{np.mean(paths) if paths else 0.0:.1f} m and "
             f"{fig['bytes_sent_per_robot'] / 1e3:.0f} kB sent per robot")
+
+
+def csv_figures(summary: dict[str, Any]) -> dict[str, Any]:
+    """A summary's field metrics as trials.csv's columns (none for a summary without them)."""
+    fig = summary.get("field")
+    if not fig:
+        return {}
+    paths = list(fig["path_length"].values())
+    return {"time_to_90": fig["time_to_90"], "time_to_99": fig["time_to_99"],
+            "coverage_spread": fig["coverage_spread"], "overlap_rate": fig["overlap_rate"],
+            "path_length_mean": float(np.mean(paths)) if paths else None,
+            "bytes_sent_per_robot": fig["bytes_sent_per_robot"]}

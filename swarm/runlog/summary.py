@@ -24,6 +24,7 @@ from swarm.core.messages import Event, MapSnapshot, Sense, Status, Truth
 from swarm.core.settings import Settings
 from swarm.core.snapshot import TileMap, decode_tiles
 from swarm.core.world import World, load_world, parse_world, rasterise
+from swarm.runlog.field_metrics import describe, field_metrics
 from swarm.runlog.reader import RunLog, open_run
 
 
@@ -52,6 +53,7 @@ class RunData:
     listed: dict[int, set[int]] = field(default_factory=dict)
     ticks: int = 0
     wall_time_s: float | None = None
+    field: dict[str, Any] | None = None  # Explore-Bench's metrics (runlog/field_metrics.py)
 
 
 def run_header(log: RunLog) -> tuple[str, Settings, World]:
@@ -65,8 +67,8 @@ def run_header(log: RunLog) -> tuple[str, Settings, World]:
     return run_id, settings, world
 
 
-def load(log: RunLog, *, curves: bool = True) -> RunData:
-    """One pass over a run's log."""
+def load(log: RunLog, *, curves: bool = True, field: bool = True) -> RunData:
+    """One pass over a run's log (and one more for the field's metrics, if `field`)."""
     run_id, settings, world = run_header(log)
     data = RunData(settings, world, run_id)
     for k in range(settings.robots):
@@ -116,6 +118,7 @@ def load(log: RunLog, *, curves: bool = True) -> RunData:
             data.wall_time_s = float(rec["wall_time_s"])
     except KeyError:
         pass
+    data.field = field_metrics(log) if field else None
     return data
 
 
@@ -372,6 +375,7 @@ def summarize_data(data: RunData) -> dict[str, Any]:
         },
         "rejected_messages": {"total": sum(rejected.values()), "by_reason": rejected},
         "faults": faults,
+        "field": data.field,
         "curves": {str(k): [[t, f] for t, f in v] for k, v in sorted(data.curves.items())},
     }
 
@@ -450,6 +454,8 @@ def table(summary: dict[str, Any]) -> str:
                  f"SE = {'not reached' if se is None else se}, "
                  f"SI = {team['surveillance_interval']}; rejected messages: "
                  f"{summary['rejected_messages']['total']}")
+    if summary.get("field"):
+        lines.append(describe(summary["field"]))
     if team.get("share_kbit_s_per_robot") is not None:
         lines.append(f"shares: {team['share_kbit_s_per_robot']:.1f} kbit/s per robot in "
                      f"simulated time (dt = {summary['config']['dt']:g} s)")

@@ -3,6 +3,7 @@ run's log, `swarm replay --export-maps` and the field metrics."""
 
 from __future__ import annotations
 
+import json
 import subprocess
 from pathlib import Path
 
@@ -153,3 +154,23 @@ def test_field_metrics_of_a_real_run(short_run):
         a = np.array(pts)
         assert fig["path_length"][str(k)] == pytest.approx(np.hypot(*np.diff(a, axis=0).T).sum())
         assert fig["path_length"][str(k)] > 1.0
+
+
+@pytest.mark.net
+def test_field_metrics_in_the_summary_inspect_and_trials_csv(short_run, tmp_path):
+    from swarm.analysis.experiment.table import columns, read_csv, write_csv
+    from swarm.runlog.field_metrics import CSV_COLUMNS, csv_figures
+
+    written = json.loads((short_run / "summary.json").read_text())
+    assert written["field"] == field_metrics(open_run(short_run))
+    res = CliRunner().invoke(cli, ["inspect", str(short_run)])
+    assert res.exit_code == 0 and "field metrics: T90 150 (not reached)" in res.output
+    res = CliRunner().invoke(cli, ["inspect", str(short_run), "--json"])
+    assert json.loads(res.output)["field"]["path_length"] == written["field"]["path_length"]
+    row = {"suite": "s", "robots": 2, **csv_figures(written)}
+    assert set(CSV_COLUMNS) <= set(columns(2)) and set(row) >= set(CSV_COLUMNS)
+    back = read_csv(write_csv([row], tmp_path / "trials.csv"))[0]
+    assert back["time_to_90"] == 150 and isinstance(back["time_to_90"], int)
+    assert back["overlap_rate"] == pytest.approx(written["field"]["overlap_rate"])
+    assert back["path_length_mean"] == pytest.approx(
+        sum(written["field"]["path_length"].values()) / 2)

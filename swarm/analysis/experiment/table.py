@@ -13,6 +13,7 @@ import numpy as np
 from swarm.analysis.experiment.execute import Outcome
 from swarm.analysis.experiment.plan import Trial
 from swarm.core.settings import Settings
+from swarm.runlog.field_metrics import CSV_COLUMNS, csv_figures
 
 # `explored` is the sectors of the trace layer, `explored_mapped` those the occupancy map
 # represents (the two readings of `explored_measure`); `mapped` is the free area known
@@ -30,7 +31,7 @@ BASE_COLUMNS = ("suite", "condition", "trial", "seed", "world", "robots", "strat
                 "integration", "radius", "iterations", "status", "reused", "attempts",
                 "wall_s", "run_wall_s", "team_explored", "exploration_time",
                 "surveillance_interval", "robot_mean_explored", "team_explored_mapped",
-                "robot_mean_explored_mapped", "explored_measure")
+                "robot_mean_explored_mapped", "explored_measure", *CSV_COLUMNS)
 
 
 # the faults suite's (from summary.faults.robots): the plan, the ticks it resolves to, the
@@ -51,6 +52,7 @@ TAIL_COLUMNS = ("settings_key", "run_dir", "run_id", "overrides", "error")
 
 
 _INT = {"trial", "seed", "robots", "iterations", "attempts", "exploration_time",
+        "time_to_90", "time_to_99",
         "surveillance_interval", "kills", "kill_at", "restart_at", "lost_sectors",
         "dropped_at", "failed_restarts", "fallback_robots", "si_visited", "unvisited"}
 
@@ -160,7 +162,7 @@ def trial_row(trial: Trial, o: Outcome, out: Path) -> dict[str, Any]:
                    surveillance_interval=team.get("surveillance_interval"),
                    robot_mean_explored=float(np.mean(explored)),
                    team_explored_mapped=team.get("explored_mapped_fraction"),
-                   robot_mean_explored_mapped=_mean(in_map))
+                   robot_mean_explored_mapped=_mean(in_map), **csv_figures(sm))
         for k in range(s.robots):
             r = sm["robots"][str(k)]
             for f in ROBOT_FIGURES:
