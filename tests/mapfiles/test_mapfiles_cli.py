@@ -15,7 +15,7 @@ from PIL import Image
 from swarm.cli import cli
 from swarm.core.mapfile import FREE_PIXEL, OCCUPIED_PIXEL, UNKNOWN_PIXEL
 from swarm.core.messages import Truth
-from swarm.core.world import load_world, rasterise
+from swarm.core.world import load_world, parse_world, rasterise
 from swarm.runlog.field_metrics import field_metrics
 from swarm.runlog.mapfiles import read_map
 from swarm.runlog.reader import open_run
@@ -174,3 +174,21 @@ def test_field_metrics_in_the_summary_inspect_and_trials_csv(short_run, tmp_path
     assert back["overlap_rate"] == pytest.approx(written["field"]["overlap_rate"])
     assert back["path_length_mean"] == pytest.approx(
         sum(written["field"]["path_length"].values()) / 2)
+
+
+@pytest.mark.net
+def test_run_on_a_map_yaml_imports_it_on_the_fly(short_run, tmp_path):
+    maps = tmp_path / "maps"
+    assert CliRunner().invoke(cli, ["replay", str(short_run), "--export-maps",
+                                    str(maps)]).exit_code == 0
+    out = tmp_path / "run"
+    summary = run_swarm(out, "--world", str(maps / "truth.yaml"), "--robots", "2",
+                        "--iterations", "40")
+    assert summary["iterations"] == 40 and summary["config"]["world"].endswith("truth.yaml")
+    attached = open_run(out).attachments()["world.toml"].decode()
+    assert attached.startswith("# Imported from truth.yaml")
+    world = parse_world(attached)
+    assert (world.width, world.height, world.sectors) == (30.0, 20.0, (6, 4))
+    # the world the run used has rooms1's outline: its explorable area is rooms1's, less
+    # the cells the doubled walls take
+    assert 560 < summary["field"]["explorable_area_m2"] < 583
