@@ -14,11 +14,13 @@ YAML fields: `image` (a path, relative to the YAML's folder), `resolution` [m/ce
 
 from __future__ import annotations
 
-import math
 import re
 from dataclasses import dataclass
 
 import numpy as np
+
+from swarm.core.world import WorldError
+from swarm.core.world import _number as world_number
 
 __all__ = [
     "FREE_PIXEL",
@@ -46,14 +48,17 @@ SAVE_OCCUPIED_THRESH = 0.65
 SAVE_FREE_THRESH = 0.196
 
 
-class MapFileError(ValueError):
-    """A map file is unusable; the message names the file, the field and the reason."""
+class MapFileError(WorldError):
+    """A map file is unusable; the message names the file, the field and the reason (as a
+    world file's `WorldError`, of which a map file is the other source)."""
 
-    def __init__(self, path: str, field: str, reason: str) -> None:
-        self.path = path
-        self.field = field
-        self.reason = reason
-        super().__init__(f"{path}: field '{field}': {reason}")
+
+def _number(path: str, field: str, v: object) -> float:
+    """A finite number (bool is not one), as world files' fields are checked."""
+    try:
+        return world_number(path, field, v)
+    except WorldError as exc:
+        raise MapFileError(path, field, exc.reason) from None
 
 
 @dataclass(frozen=True)
@@ -67,15 +72,6 @@ class MapMeta:
     occupied_thresh: float = SAVE_OCCUPIED_THRESH
     free_thresh: float = SAVE_FREE_THRESH
     mode: str = "trinary"
-
-
-def _number(path: str, field: str, v: object) -> float:
-    if isinstance(v, bool) or not isinstance(v, int | float):
-        raise MapFileError(path, field, f"expected a number, got {type(v).__name__} {v!r}")
-    f = float(v)
-    if not math.isfinite(f):
-        raise MapFileError(path, field, f"expected a finite number, got {v!r}")
-    return f
 
 
 def parse_meta(doc: object, path: str = "<map.yaml>") -> MapMeta:
