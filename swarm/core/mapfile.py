@@ -32,6 +32,7 @@ __all__ = [
     "decode_pgm",
     "encode_pgm",
     "grid_from_shades",
+    "grid_of_logodds",
     "meta_text",
     "parse_meta",
     "shades_of",
@@ -123,6 +124,14 @@ def meta_text(meta: MapMeta, comments: tuple[str, ...] = ()) -> str:
 
 
 # --- grid <-> pixels ------------------------------------------------------------------
+
+
+def grid_of_logodds(logodds: np.ndarray) -> np.ndarray:
+    """A robot's occupancy as an occupancy grid the way its figures read it (map accuracy,
+    mapped area): log-odds > 0 occupied (100), < 0 free (0), 0 unknown (-1). Its percentages
+    thresholded instead would leave a cell seen free fewer than four times unknown."""
+    lo = np.asarray(logodds)
+    return np.where(lo > 0, 100, np.where(lo < 0, 0, -1)).astype(np.int8)
 
 
 def trinary_pixels(grid: np.ndarray, free_thresh: float = SAVE_FREE_THRESH,

@@ -23,6 +23,7 @@ from swarm.core.mapfile import (
     decode_pgm,
     encode_pgm,
     grid_from_shades,
+    grid_of_logodds,
     meta_text,
     parse_meta,
     shades_of,
@@ -30,7 +31,6 @@ from swarm.core.mapfile import (
 )
 from swarm.core.world import World, rasterise
 from swarm.runlog.reader import RunLog
-from swarm.runlog.views import occupancy_percent
 
 __all__ = ["Export", "export_maps", "map_world", "read_map", "write_map"]
 
@@ -133,7 +133,7 @@ def export_maps(log: RunLog, folder: Path) -> Export:
             continue
         logodds, (x0, y0) = tm.dense("occupancy")
         out.written.append(write_map(
-            folder, f"robot_{k}", occupancy_percent(logodds), s.cell_size, (x0, y0, 0.0),
+            folder, f"robot_{k}", grid_of_logodds(logodds), s.cell_size, (x0, y0, 0.0),
             (f"robot {k}'s final occupancy grid in its own map frame robot_{k}/map, whose "
              "origin is the robot's start pose;",
              f"that start is (x, y, theta) = ({start.x:.6g}, {start.y:.6g}, "

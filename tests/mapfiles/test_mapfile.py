@@ -12,6 +12,7 @@ from swarm.core.mapfile import (
     decode_pgm,
     encode_pgm,
     grid_from_shades,
+    grid_of_logodds,
     meta_text,
     parse_meta,
     trinary_pixels,
@@ -155,3 +156,9 @@ def test_image_that_does_not_match_its_yaml(tmp_path):
     y.write_text("image: [unclosed\n")
     with pytest.raises(MapFileError, match="field '\\(syntax\\)'"):
         read_map(y)
+
+
+def test_a_robots_logodds_as_its_figures_read_them():
+    lo = np.array([[0.0, -0.4, 0.85], [-4.0, 4.0, 1e-6]], dtype=np.float32)
+    assert grid_of_logodds(lo).tolist() == [[-1, 0, 100], [0, 100, 100]]
+    assert trinary_pixels(grid_of_logodds(lo)).tolist() == [[254, 0, 0], [205, 254, 0]]

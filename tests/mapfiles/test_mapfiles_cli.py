@@ -4,6 +4,7 @@ run's log, `swarm replay --export-maps` and the field metrics."""
 from __future__ import annotations
 
 import json
+import re
 import subprocess
 from pathlib import Path
 
@@ -11,6 +12,7 @@ import numpy as np
 import pytest
 from click.testing import CliRunner
 from PIL import Image
+from scipy import ndimage
 
 from swarm.cli import cli
 from swarm.core.mapfile import FREE_PIXEL, OCCUPIED_PIXEL, UNKNOWN_PIXEL
@@ -123,6 +125,15 @@ def test_export_maps_of_a_real_run(short_run, tmp_path):
     ix = int(np.floor(-meta0.origin[0] / meta0.resolution))
     iy = int(np.floor(-meta0.origin[1] / meta0.resolution))
     assert (grid0[iy - 10:iy + 11, ix - 10:ix + 11] == 0).sum() > 50
+    # the start pose the comment gives places the robot's walls on the true walls
+    x, y, th = map(float, re.search(r"= \(([^)]*)\) in the world frame", text)[1].split(","))
+    iy0, ix0 = np.nonzero(grid0 == 100)
+    px = meta0.origin[0] + (ix0 + 0.5) * meta0.resolution
+    py = meta0.origin[1] + (iy0 + 0.5) * meta0.resolution
+    wx, wy = x + np.cos(th) * px - np.sin(th) * py, y + np.sin(th) * px + np.cos(th) * py
+    near = ndimage.binary_dilation(world.occupied, np.ones((3, 3), bool), iterations=1)
+    on_wall = near[np.clip((wy / 0.1).astype(int), 0, 199), np.clip((wx / 0.1).astype(int), 0, 299)]
+    assert len(on_wall) > 50 and on_wall.mean() > 0.95
     # and a wall-only import of the truth gives back rooms1's size and sectors
     res = CliRunner().invoke(cli, ["worlds", "import", str(out / "truth.yaml"), "-o",
                                    str(tmp_path / "r.toml"), "--start", "0.5,14.5,9.5,19.5"])
