@@ -32,7 +32,8 @@ later clause never picks one an earlier clause picked, and kill:1 picks kill:2's
 
 
 @cli.command(epilog=FAULT_FORMS)
-@click.option("--world", default=None, help="Built-in world (empty, rooms1, rooms2) or a TOML path.")
+@click.option("--world", default=None, help="Built-in world (empty, rooms1, rooms2), a TOML "
+              "path or a map_server MAP.yaml (imported: docs/maps.md).")
 @click.option("--robots", type=click.IntRange(1, MAX_ROBOTS), default=None,
               help=f"Number of robots, each its own process (1-{MAX_ROBOTS}) [3].")
 @click.option("--iterations", type=click.IntRange(1), default=None, help="Ticks to run [1000].")
