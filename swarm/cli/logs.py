@@ -90,7 +90,8 @@ def replay(run, render_dir, at, every, robots, no_gif, republish, serve, speed, 
                              ("--export-maps", maps_dir is not None)) if on]
     if len(modes) != 1:
         raise SwarmError("give exactly one of --render DIR, --republish, --serve [HOST:]PORT, "
-                         "--check-agent K, --export-maps DIR" + (f" (got {', '.join(modes)})" if modes else ""))
+                         "--check-agent K, --export-maps DIR"
+                         + (f" (got {', '.join(modes)})" if modes else ""))
     log = _run_log(run)
     if maps_dir is not None:
         from swarm.runlog.mapfiles import export_maps

@@ -117,7 +117,7 @@ def export_maps(log: RunLog, folder: Path) -> Export:
     """Write the world's true map and each robot's final occupancy grid as map_server pairs."""
     from swarm.runlog.summary import load
 
-    data = load(log, curves=False, field=False)
+    data = load(log, curves=False, field_figures=False)
     s, world = data.settings, data.world
     out = Export()
     truth = rasterise(world, s.cell_size)

@@ -53,7 +53,7 @@ class RunData:
     listed: dict[int, set[int]] = field(default_factory=dict)
     ticks: int = 0
     wall_time_s: float | None = None
-    field: dict[str, Any] | None = None  # Explore-Bench's metrics (runlog/field_metrics.py)
+    field_figures: dict[str, Any] | None = None  # Explore-Bench's (runlog/field_metrics.py)
 
 
 def run_header(log: RunLog) -> tuple[str, Settings, World]:
@@ -67,8 +67,8 @@ def run_header(log: RunLog) -> tuple[str, Settings, World]:
     return run_id, settings, world
 
 
-def load(log: RunLog, *, curves: bool = True, field: bool = True) -> RunData:
-    """One pass over a run's log (and one more for the field's metrics, if `field`)."""
+def load(log: RunLog, *, curves: bool = True, field_figures: bool = True) -> RunData:
+    """One pass over a run's log (and one more for the field's metrics, if `field_figures`)."""
     run_id, settings, world = run_header(log)
     data = RunData(settings, world, run_id)
     for k in range(settings.robots):
@@ -118,7 +118,7 @@ def load(log: RunLog, *, curves: bool = True, field: bool = True) -> RunData:
             data.wall_time_s = float(rec["wall_time_s"])
     except KeyError:
         pass
-    data.field = field_metrics(log) if field else None
+    data.field_figures = field_metrics(log) if field_figures else None
     return data
 
 
@@ -375,7 +375,7 @@ def summarize_data(data: RunData) -> dict[str, Any]:
         },
         "rejected_messages": {"total": sum(rejected.values()), "by_reason": rejected},
         "faults": faults,
-        "field": data.field,
+        "field": data.field_figures,
         "curves": {str(k): [[t, f] for t, f in v] for k, v in sorted(data.curves.items())},
     }
 
