@@ -9,6 +9,7 @@ from swarm.cli import (  # noqa: F401 - registers them
     deploy,
     fuzz,
     logs,
+    maps,
     processes,
     ros2,
     run,
