@@ -53,7 +53,7 @@ def strategy_form(name: str | None) -> str | None:
 
 def strategy_check(name: str) -> None:
     """Refuse, before any process starts, a strategy whose class does not load here."""
-    from swarm.core.strategy import StrategyError, load_strategy
+    from swarm.core.strategy_registry import StrategyError, load_strategy
 
     try:
         load_strategy(name)

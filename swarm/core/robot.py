@@ -45,7 +45,8 @@ from swarm.core.messages import Cmd, MapSnapshot, Sense, Share
 from swarm.core.seeding import robot_rng
 from swarm.core.settings import Settings
 from swarm.core.snapshot import SnapshotTracker
-from swarm.core.strategy import View, checked_turn, load_strategy, reads_occupancy
+from swarm.core.strategy import View, checked_turn, reads_occupancy
+from swarm.core.strategy_registry import load_strategy
 
 CHECKPOINT_VERSION = 5  # 2: int32 stamps; 3: PeerLink.fresh; 4: still_ticks; 5: the strategy
 KEYFRAME_EVERY = 10  # snapshots between keyframes

@@ -3,9 +3,10 @@
 A strategy is an object with `choose(view, rng) -> float`: from the robot's maps, its pose,
 its scan and its random stream it picks the turn A* [rad, body frame, counter-clockwise];
 the brain then applies the wall reflex and the `steering` setting (jump or rate) to it, as
-it does for IAS-SS. Built in: `ias-ss` (equations 1-2), `uniform` and `frontier`
-(`swarm.core.frontier`); `--strategy package.module:Class` loads a researcher's own class,
-built with no arguments in every agent process.
+it does for IAS-SS. This module is the interface and the two strategies of the paper
+(`ias-ss`, equations 1-2, and `uniform`); `swarm.core.strategy_registry` resolves a name to
+a strategy object: those two, `frontier` (`swarm.core.frontier`) or a researcher's own
+`package.module:Class`, built with no arguments in every agent process.
 
 A strategy's attributes are part of the robot's checkpoint (pickled with the brain), so
 whatever it plans survives a restart; a class whose attributes do not pickle provides
@@ -16,7 +17,6 @@ occupancy grid, so the brain may steer before the tick's scan is mapped (`steer_
 
 from __future__ import annotations
 
-import importlib
 import math
 from dataclasses import dataclass
 from typing import Protocol, runtime_checkable
@@ -26,7 +26,7 @@ import numpy as np
 from swarm.core.geometry import Pose2D
 from swarm.core.ias import choose_turn, sample_pheromone, uniform_turn
 from swarm.core.maps import RobotMap
-from swarm.core.settings import Settings, strategy_problem
+from swarm.core.settings import Settings
 
 
 class StrategyError(ValueError):
@@ -72,39 +72,6 @@ class UniformSteering:
 
     def choose(self, view: View, rng: np.random.Generator) -> float:
         return uniform_turn(rng, view.settings).angle
-
-
-def load_strategy(name: str) -> Strategy:
-    """A fresh strategy object for the name (StrategyError: not built in, not importable,
-    or not a class whose instances have `choose`)."""
-    if name == "ias-ss":
-        return IasSteering()
-    if name == "uniform":
-        return UniformSteering()
-    if name == "frontier":
-        from swarm.core.frontier import FrontierStrategy
-
-        return FrontierStrategy()
-    why = strategy_problem(name)
-    if why is not None:
-        raise StrategyError(why)
-    module_name, _, attr = name.partition(":")
-    try:
-        module = importlib.import_module(module_name)
-    except Exception as exc:  # an ImportError, or whatever the module's own code raised
-        raise StrategyError(f"cannot import module {module_name!r} ({type(exc).__name__}: "
-                            f"{exc}); put it on PYTHONPATH or pip-install it, for every "
-                            "agent's host") from None
-    cls = getattr(module, attr, None)
-    if not isinstance(cls, type):
-        raise StrategyError(f"module {module_name!r} has no class {attr!r}")
-    try:
-        obj = cls()
-    except Exception as exc:
-        raise StrategyError(f"{name}() failed: {type(exc).__name__}: {exc}") from None
-    if not callable(getattr(obj, "choose", None)):
-        raise StrategyError(f"{name} has no method choose(view, rng)")
-    return obj
 
 
 def reads_occupancy(strategy: Strategy) -> bool:

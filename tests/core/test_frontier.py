@@ -1,7 +1,8 @@
-"""Nearest-frontier exploration (swarm/core/frontier.py) and the strategy interface
-(swarm/core/strategy.py): the planner's goal is the nearest *reachable* frontier, the
-strategy falls back to IAS-SS with no frontier left, and its goal and path are part of
-the robot's checkpoint."""
+"""Nearest-frontier exploration (swarm/core/frontier.py), the strategy interface
+(swarm/core/strategy.py) and its registry (swarm/core/strategy_registry.py): the planner's
+goal is the nearest *reachable* frontier, the strategy falls back to IAS-SS with no
+frontier left, its goal and path are part of the robot's checkpoint, and every name the
+settings accept resolves to a strategy."""
 
 from __future__ import annotations
 
@@ -15,8 +16,9 @@ from swarm.core.geometry import Pose2D
 from swarm.core.maps import RobotMap, beam_angles
 from swarm.core.messages import Sense
 from swarm.core.robot import RobotBrain
-from swarm.core.settings import Settings, SettingsError
-from swarm.core.strategy import IasSteering, StrategyError, View, load_strategy
+from swarm.core.settings import STRATEGIES, Settings, SettingsError
+from swarm.core.strategy import IasSteering, StrategyError, View
+from swarm.core.strategy_registry import BUILT_IN, load_strategy
 
 pytestmark = pytest.mark.unit
 
@@ -164,6 +166,13 @@ def test_strategy_names_of_another_form_are_refused_naming_the_setting(name):
         Settings(strategy=name)
     with pytest.raises(SettingsError, match="strategy"):
         Settings().with_overrides([f"strategy={name}"])
+
+
+def test_the_registry_builds_every_name_the_settings_accept():
+    assert tuple(BUILT_IN) == STRATEGIES
+    for name in STRATEGIES:
+        assert callable(load_strategy(name).choose)
+    assert load_strategy("ias-ss") is not load_strategy("ias-ss")  # a fresh object each
 
 
 def test_loading_a_plugin_that_does_not_import_says_why():
