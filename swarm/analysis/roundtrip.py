@@ -14,7 +14,7 @@ from swarm.runtime.transport.presence import Presence, declare_token
 from swarm.runtime.transport.session import StopFlag, open_session, publisher
 
 
-def _echo(connect: list[str], prefix: str, shared_memory: bool, seconds: float) -> None:
+def echo_peer(connect: list[str], prefix: str, shared_memory: bool, seconds: float) -> None:
     """Child side of `roundtrip_benchmark`: echo `<prefix>ping` to `<prefix>pong`."""
     stop = StopFlag()
     conf = zenoh_config(mode="peer", connect=connect, shared_memory=shared_memory)
@@ -44,8 +44,8 @@ def roundtrip_benchmark(n: int = 1000, *, size: int = 64, shared_memory: bool = 
     prefix = f"swarm/bench-{os.getpid()}/"
     conf = zenoh_config(mode="peer", listen=[listen], shared_memory=shared_memory)
     code = (
-        "from swarm.analysis.roundtrip import _echo; "
-        f"_echo({[listen]!r}, {prefix!r}, {shared_memory!r}, 120.0)"
+        "from swarm.analysis.roundtrip import echo_peer; "
+        f"echo_peer({[listen]!r}, {prefix!r}, {shared_memory!r}, 120.0)"
     )
     with open_session(conf) as session:
         presence = Presence(session, prefix)

@@ -12,8 +12,8 @@ from click.testing import CliRunner
 from swarm.analysis.experiment import analyse, read_csv
 from swarm.analysis.experiment import calibrate as cal
 from swarm.analysis.experiment.plan import ExperimentError
+from swarm.analysis.paper import load_paper
 from swarm.analysis.report import calibration as cb
-from swarm.analysis.report.claims import load_paper
 
 pytestmark = pytest.mark.unit
 
@@ -214,7 +214,6 @@ def test_the_suite_runner_shares_one_run_cache_across_readings(tmp_path, monkeyp
     changes only what the tables read (`explored_measure`) reruns nothing."""
     import types
 
-    from swarm.analysis.experiment import suite as suite_mod
     from swarm.analysis.experiment.table import write_csv
 
     seen: list[Path] = []
@@ -226,7 +225,7 @@ def test_the_suite_runner_shares_one_run_cache_across_readings(tmp_path, monkeyp
         write_csv([], out / "trials.csv")
         return types.SimpleNamespace(failed=[], stats={suite: {}})
 
-    monkeypatch.setattr(suite_mod, "run_experiment", fake)
+    monkeypatch.setattr(cal, "run_experiment", fake)
     run = cal._suite_runner(20, 1, False, lambda _: None)
     for r in (cal.BASELINE, cal.reading_of(["explored_measure=mapped"])):
         stats, rows = run(r, 1, tmp_path / r.slug)

@@ -22,7 +22,7 @@ from pathlib import Path
 import pytest
 
 from swarm.analysis.experiment import Scale, run_experiment
-from swarm.analysis.experiment.cluster import ClusterError, _ssh_options, check_spec
+from swarm.analysis.experiment.cluster import ClusterError, check_spec, ssh_options
 from swarm.runtime.deploy.inventory import InventoryError, parse_inventory
 from tests.conftest import ROOT, swarm_cmd
 from tests.runtime.test_deploy import inventory, ssh_defaults, ssh_lab  # noqa: F401 - the SSH hosts
@@ -77,7 +77,7 @@ def test_cluster_values_and_inventory_fields_are_checked():
                         (dict(defaults={"workers": "2"}), "hosts.base.workers: expected a")):
         with pytest.raises(InventoryError, match=field):
             parse_inventory(inventory(**edit), "hosts.toml")
-    assert _ssh_options(["-o", "UserKnownHostsFile=/k h", "-oStrictHostKeyChecking=no"]) == {
+    assert ssh_options(["-o", "UserKnownHostsFile=/k h", "-oStrictHostKeyChecking=no"]) == {
         "userknownhostsfile": "/k h", "stricthostkeychecking": "no"}
 
 

@@ -18,7 +18,7 @@ import pytest
 from scipy import stats
 
 from swarm.analysis import experiment as ex
-from swarm.analysis.report.claims import load_paper
+from swarm.analysis.paper import load_paper
 from swarm.core.settings import Settings
 from tests.conftest import ROOT, swarm_cmd
 

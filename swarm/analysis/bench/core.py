@@ -11,7 +11,7 @@ from typing import Any
 
 import numpy as np
 
-from swarm.analysis.bench.tables import _fmt, text_table
+from swarm.analysis.bench.tables import figure_text, text_table
 from swarm.core.settings import Settings
 
 
@@ -151,7 +151,7 @@ def core_bench(repeat: int = 200, prep_iterations: int = 300, seed: int = 0) -> 
 
 def core_table(core: dict[str, Any]) -> str:
     m, d, p = core["map"], core["derived"], core["prep"]
-    rows = [[name, _fmt(v["median_us"]), _fmt(v["p90_us"]), str(v["reps"])]
+    rows = [[name, figure_text(v["median_us"]), figure_text(v["p90_us"]), str(v["reps"])]
             for name, v in core["items"].items()]
     lines = [
         f"core, per robot and iteration (maps of robot 0 after a {p['robots']}-robot, "
@@ -161,11 +161,11 @@ def core_table(core: dict[str, Any]) -> str:
         text_table(["step", "median us", "p90 us", "reps"], rows),
         "",
         f"agent core per tick (laser + trace + sampling/turn + deposit): "
-        f"{d['agent_tick_us']:.0f} us = {_fmt(d['agent_ticks_per_s_per_core'], '.0f')} "
+        f"{d['agent_tick_us']:.0f} us = {figure_text(d['agent_ticks_per_s_per_core'], '.0f')} "
         "robot-ticks/s per core",
         f"full peer-map merge (encode + decode + merge): {d['merge_full_map_us'] / 1e3:.1f} ms "
         f"= {d['merge_full_map_us'] / d['agent_tick_us']:.1f} agent ticks",
-        f"evaporation: 100 eager ticks cost {_fmt(d['eager_100_ticks_over_lazy'])} x one lazy "
+        f"evaporation: 100 eager ticks cost {figure_text(d['eager_100_ticks_over_lazy'])} x one lazy "
         "catch-up of the whole map (lazy costs nothing outside the deposit window)",
         f"whole in-process run (physics, sensing, messages, no Zenoh): "
         f"{p['us_per_robot_tick']:.0f} us per robot-tick",

@@ -24,7 +24,7 @@ from typing import Any
 
 import numpy as np
 
-from swarm.analysis.bench.tables import _fmt, text_table
+from swarm.analysis.bench.tables import figure_text, text_table
 from swarm.core.keys import Topics
 from swarm.core.settings import Settings
 
@@ -397,7 +397,7 @@ def system_bench(robot_counts: Sequence[int], iterations: int, out_root: Path, *
         row = system_run(n, iterations, out_root / f"robots-{n}", seed=seed,
                          timeout=timeout, zenoh_config=zenoh_config, progress=progress)
         rows.append(row)
-        bar.set_postfix_str(f"{_fmt(row['ticks_per_s'])} ticks/s")
+        bar.set_postfix_str(f"{figure_text(row['ticks_per_s'])} ticks/s")
         if row["exit_code"] == 130:  # Ctrl-C: the launcher stopped that run; stop here
             break
         h = None
@@ -408,24 +408,24 @@ def system_bench(robot_counts: Sequence[int], iterations: int, out_root: Path, *
         row.update(cpu_ratio(n, row["agent_cpu_ms_per_tick"], row["world_cpu_ms_per_tick"],
                              row["recorder_cpu_ms_per_tick"], row["router_cpu_ms_per_tick"],
                              h["cpu_s"] if h else None, h["ticks"] if h else 0))
-        bar.set_postfix_str(f"{_fmt(row['ticks_per_s'])} ticks/s, "
-                            f"cpu_ratio {_fmt(row['cpu_ratio'], '.2f')}")
+        bar.set_postfix_str(f"{figure_text(row['ticks_per_s'])} ticks/s, "
+                            f"cpu_ratio {figure_text(row['cpu_ratio'], '.2f')}")
     bar.close()
     return rows
 
 
 def system_table(rows: list[dict[str, Any]]) -> str:
-    main = [[str(r["robots"]), str(r["ticks"]), _fmt(r["loop_wall_s"]),
-             _fmt(r["total_wall_s"]), _fmt(r["s_per_1000_ticks"]), _fmt(r["ticks_per_s"]),
-             _fmt(r["shares_pct"]), _fmt(r.get("share_kbit_s_per_robot")),
-             _fmt(r["agent_peak_rss_mb"], ".0f"),
-             _fmt(r["agent_peak_anon_mb"], ".0f"), _fmt(r["world_peak_rss_mb"], ".0f"),
+    main = [[str(r["robots"]), str(r["ticks"]), figure_text(r["loop_wall_s"]),
+             figure_text(r["total_wall_s"]), figure_text(r["s_per_1000_ticks"]), figure_text(r["ticks_per_s"]),
+             figure_text(r["shares_pct"]), figure_text(r.get("share_kbit_s_per_robot")),
+             figure_text(r["agent_peak_rss_mb"], ".0f"),
+             figure_text(r["agent_peak_anon_mb"], ".0f"), figure_text(r["world_peak_rss_mb"], ".0f"),
              str(r["exit_code"])] for r in rows]
-    split = [[str(r["robots"]), *(_fmt(r[k], ".2f") for k in (
+    split = [[str(r["robots"]), *(figure_text(r[k], ".2f") for k in (
         "world_step_ms_per_tick", "world_wait_ms_per_tick", "agent_work_ms_per_tick",
         "agent_wait_ms_per_tick", "agent_cpu_ms_per_tick", "world_cpu_ms_per_tick",
         "recorder_cpu_ms_per_tick", "router_cpu_ms_per_tick", "cores_busy"))] for r in rows]
-    ratio = [[str(r["robots"]), *(_fmt(r.get(k), ".2f") for k in (
+    ratio = [[str(r["robots"]), *(figure_text(r.get(k), ".2f") for k in (
         "system_cpu_ms_per_tick", "harness_cpu_ms_per_tick", "cpu_ratio",
         "cpu_ratio_no_recorder"))] for r in rows]
     return "\n".join([
@@ -492,6 +492,6 @@ def targets(rows: list[dict[str, Any]]) -> list[dict[str, Any]]:
 
 
 def targets_table(tgts: list[dict[str, Any]]) -> str:
-    rows = [[t["target"], f"{_fmt(t['value'], '.2f' if t['unit'] == '' else '.1f')} "
+    rows = [[t["target"], f"{figure_text(t['value'], '.2f' if t['unit'] == '' else '.1f')} "
              f"{t['unit']}".rstrip(), t["where"], t["verdict"] or "n/a"] for t in tgts]
     return text_table(["target", "measured", "on", "verdict"], rows)

@@ -6,7 +6,8 @@ from collections.abc import Sequence
 from typing import Any
 
 
-def _fmt(v: Any, spec: str = ".1f") -> str:
+def figure_text(v: Any, spec: str = ".1f") -> str:
+    """A figure of a table: `spec`-formatted, a text as it is, `n/a` when missing."""
     if v is None:
         return "n/a"
     if isinstance(v, str):

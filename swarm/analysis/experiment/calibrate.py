@@ -10,6 +10,8 @@ every suite (`report.calibration.choose`); none is chosen per table.
 from __future__ import annotations
 
 import json
+import os
+import platform
 import time
 import tomllib
 from collections.abc import Callable, Sequence
@@ -18,6 +20,11 @@ from pathlib import Path
 from typing import Any
 
 from swarm.analysis.experiment.plan import STRATEGIES, ExperimentError, Scale
+from swarm.analysis.experiment.suite import run_experiment
+from swarm.analysis.experiment.table import read_csv
+from swarm.analysis.paper import load_paper
+from swarm.analysis.report.calibration import Score, choose, score
+from swarm.analysis.report.calibration_report import write_calibration_report
 from swarm.core.settings import Settings, SettingsError
 
 SUITES = ("strategy", "integration", "radius")  # Tables 2, 3-8 and 9
@@ -149,13 +156,6 @@ def calibrate(*, out: Path, trials: int = 4, screen_trials: int = 2, iterations:
               progress: bool = True, echo: Callable[[str], None] = print,
               run_suites: RunSuites | None = None) -> dict[str, Any]:
     """Run, score and report; writes OUT/calibration.json, OUT/report.md and OUT/gaps.png."""
-    import os
-    import platform
-
-    from swarm.analysis.report.calibration import Score, choose, score
-    from swarm.analysis.report.calibration_report import write_calibration_report
-    from swarm.analysis.report.claims import load_paper
-
     def load() -> str:
         return " ".join(f"{x:.1f}" for x in os.getloadavg())
 
@@ -228,9 +228,6 @@ def _suite_runner(iterations: int, jobs: int, progress: bool,
     all link to OUT/runs: a run is reused wherever it was made, so a reading run again with
     more trials only runs the new ones, and readings that differ only in what the tables
     read (`explored_measure`) share every run."""
-    from swarm.analysis.experiment.suite import run_experiment
-    from swarm.analysis.experiment.table import read_csv
-
     def run(r: Reading, trials: int, where: Path) -> tuple[dict[str, Any], list[dict[str, Any]]]:
         stats: dict[str, Any] = {}
         rows: list[dict[str, Any]] = []

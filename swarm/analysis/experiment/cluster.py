@@ -28,10 +28,10 @@ from typing import Any
 from swarm.analysis.experiment.execute import (
     Interrupted,
     Outcome,
-    _default_run,
-    _trial_launch,
+    default_run,
     default_timeout,
     run_trial,
+    trial_launch,
 )
 from swarm.analysis.experiment.plan import ExperimentError, Trial
 from swarm.core.settings import Settings
@@ -73,7 +73,7 @@ class TrialJob:
 
     def __call__(self, s: Settings, launch: Any) -> tuple[int, dict[str, Any] | None]:
         spawner = _worker_spawner() if self.zygote else None
-        return _default_run(s, _trial_launch(launch, self.timeout or default_timeout(s),
+        return default_run(s, trial_launch(launch, self.timeout or default_timeout(s),
                                              self.views, spawner))
 
 
@@ -273,7 +273,7 @@ def _cluster(spec: str, local_workers: int | None) -> Cluster:
     return pool
 
 
-def _ssh_options(options: Sequence[str]) -> dict[str, str]:
+def ssh_options(options: Sequence[str]) -> dict[str, str]:
     """The `-o Key=Value` pairs of an inventory host's ssh_options (keys lower case)."""
     pairs: dict[str, str] = {}
     items = list(options)
@@ -317,7 +317,7 @@ def _ssh_cluster(spec: str, path: str, echo: Callable[[str], None]) -> Cluster:
         raise ClusterError(f"{inv.source}: hosts.*.workers: no host runs a worker")
 
     def connect(h: Any) -> dict[str, Any]:
-        opts = _ssh_options(h.ssh_options)
+        opts = ssh_options(h.ssh_options)
         out: dict[str, Any] = {"port": h.ssh_port}
         if h.user:
             out["username"] = h.user

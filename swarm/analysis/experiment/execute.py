@@ -44,7 +44,8 @@ RunFn = Callable[..., tuple[int, dict[str, Any] | None]]
 Remote = Callable[[Sequence[Trial], Path, Callable[[Outcome], None]], None]
 
 
-def _default_run(settings: Settings, launch: Any) -> tuple[int, dict[str, Any] | None]:
+def default_run(settings: Settings, launch: Any) -> tuple[int, dict[str, Any] | None]:
+    """One trial as a real run of the launcher: its exit code and summary."""
     from swarm.runtime import launcher
 
     return launcher.run(settings, launch)
@@ -80,7 +81,7 @@ def reusable(trial: Trial, run_dir: Path) -> Outcome | None:
                    record.get("wall_s"), summary, worker=record.get("worker", ""))
 
 
-def run_trial(trial: Trial, runs: Path, run_fn: RunFn = _default_run,
+def run_trial(trial: Trial, runs: Path, run_fn: RunFn = default_run,
               timeout: float | None = None) -> Outcome:
     """Run one trial's settings, retrying once; the failed attempts' directories are kept
     beside it as <name>.failed-<attempt> for a look at their logs."""
@@ -128,7 +129,7 @@ def run_trial(trial: Trial, runs: Path, run_fn: RunFn = _default_run,
                    "; ".join(errors))
 
 
-def execute(trials: Sequence[Trial], out: Path, *, jobs: int = 1, run_fn: RunFn = _default_run,
+def execute(trials: Sequence[Trial], out: Path, *, jobs: int = 1, run_fn: RunFn = default_run,
             timeout: float | None = None, progress: bool = True,
             echo: Callable[[str], None] = print,
             remote: Remote | None = None) -> dict[str, Outcome]:
@@ -206,7 +207,7 @@ def default_timeout(s: Settings) -> float:
     return 120.0 + 0.5 * s.iterations * s.robots
 
 
-def _trial_launch(launch: Any, seconds: float, views: bool = False, zygote: Any = None) -> Any:
+def trial_launch(launch: Any, seconds: float, views: bool = False, zygote: Any = None) -> Any:
     """A trial's launch options: its wall limit (unless one is set), its views, its
     zygote, and checkpoints only with a fault plan (its restarts resume from them; a
     failed trial is run again from the start)."""

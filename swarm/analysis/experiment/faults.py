@@ -1,22 +1,15 @@
 """The faults suite's statistics: coverage and retention per condition, paired against the
-no-fault trials of the same seeds, and the coverage curves with the fault ticks.
-
-Everything but the curves comes from the trial rows alone (trials.csv); the curves are read
-from the trials' logs.
-"""
+no-fault trials of the same seeds, from the trial rows alone (trials.csv); the coverage
+curves, read from the trials' logs, are `swarm.analysis.experiment.curves`'."""
 
 from __future__ import annotations
 
-import json
 from collections.abc import Sequence
-from pathlib import Path
 from typing import Any
 
 import numpy as np
 
-from swarm.analysis.experiment.execute import Outcome
-from swarm.analysis.experiment.plan import Trial
-from swarm.analysis.experiment.stats import mean_sd, paired
+from swarm.analysis.statistics import mean_sd, paired
 
 FIGURES = ("team_explored", "team_explored_survivors", "retention", "retention_min",
            "retention_merged", "recovered", "lost_sectors")
@@ -81,62 +74,3 @@ def fault_stats(rows: Sequence[dict[str, Any]]) -> dict[str, Any]:
                     f: _pairs(value[cond][f], value[kill_only][f])
                     for f in ("team_explored", "team_explored_survivors")}}
     return {"order": order, "conditions": conditions}
-
-
-def fault_curve(run_dir: Path, survivors: Sequence[int]) -> list[tuple[int, float, float]]:
-    """[(tick, team explored fraction, survivors' explored fraction)] at each map snapshot
-    of a run's log: the union of every robot's explored sectors (a dead robot's last map
-    counts) and that of the robots never killed (cached as fault_curve.json)."""
-    cache = run_dir / "fault_curve.json"
-    if cache.exists():
-        return [(int(t), float(a), float(b)) for t, a, b in json.loads(cache.read_text())]
-    from swarm.analysis.experiment.stats import explored_by_snapshot
-
-    points: dict[int, tuple[float, float]] = {}
-    for tick, sectors, n_sectors in explored_by_snapshot(run_dir):
-        none = np.zeros(n_sectors, dtype=bool)
-        team = np.logical_or.reduce([none, *sectors.values()])
-        alive = np.logical_or.reduce([none, *(v for k, v in sectors.items() if k in survivors)])
-        points[tick] = (float(team.mean()), float(alive.mean()))
-    curve = [(t, a, b) for t, (a, b) in sorted(points.items())]
-    cache.write_text(json.dumps(curve))
-    return curve
-
-
-def _steps(line: dict[int, tuple[float, float]], ticks: Sequence[int], i: int) -> list[float]:
-    """Value i of a curve at each of `ticks`: that of its last point at or before it."""
-    own = sorted(line)
-    at = np.searchsorted(own, ticks, side="right") - 1
-    return [line[own[j]][i] for j in at]
-
-
-def fault_curves(trials: Sequence[Trial], outcomes: dict[str, Outcome]) -> dict[str, Any]:
-    """Per condition of the faults suite: mean and sd over its trials of the team's and the
-    survivors' explored fraction at every logged tick."""
-    out: dict[str, Any] = {}
-    for cond in dict.fromkeys(t.condition for t in trials if t.suite == "faults"):
-        lines: list[dict[int, tuple[float, float]]] = []
-        for t in trials:
-            o = outcomes[t.key]
-            if t.suite != "faults" or t.condition != cond or o.status != "ok":
-                continue
-            assert o.summary is not None
-            killed = {int(k) for k in o.summary.get("faults", {}).get("robots", {})}
-            survivors = [k for k in range(t.settings.robots) if k not in killed]
-            lines.append({tk: (a, b) for tk, a, b in fault_curve(o.run_dir, survivors)})
-        if not lines:
-            out[cond] = {"n": 0, "ticks": []}
-            continue
-        # every trial's curve is a step function between its snapshots, which fall on
-        # other ticks in each trial (staggered by robot id, and the killed robots differ):
-        # each is read at every tick any of them has, from the first all of them have
-        start = max(min(line) for line in lines)
-        ticks = sorted({tk for line in lines for tk in line if tk >= start})
-        entry: dict[str, Any] = {"n": len(lines), "ticks": ticks}
-        for i, name in enumerate(("team", "survivors")):
-            v = np.array([_steps(line, ticks, i) for line in lines])
-            entry[name] = {"mean": v.mean(axis=0).round(5).tolist(),
-                           "sd": (v.std(axis=0, ddof=1).round(5).tolist() if len(v) > 1
-                                  else [0.0] * len(ticks))}
-        out[cond] = entry
-    return out

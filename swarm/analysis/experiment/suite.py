@@ -11,12 +11,13 @@ from typing import Any
 
 import numpy as np
 
+from swarm.analysis.experiment.curves import curve_stats, fault_curves
 from swarm.analysis.experiment.execute import (
     RunFn,
-    _default_run,
-    _trial_launch,
+    default_run,
     default_timeout,
     execute,
+    trial_launch,
 )
 from swarm.analysis.experiment.plan import (
     SURVEILLANCE_SCALE,
@@ -26,8 +27,10 @@ from swarm.analysis.experiment.plan import (
     plan,
     suites_of,
 )
-from swarm.analysis.experiment.stats import analyse, curve_stats
+from swarm.analysis.experiment.stats import analyse
 from swarm.analysis.experiment.table import read_csv, trial_row, write_csv
+from swarm.analysis.paper import paper_scale
+from swarm.analysis.report.markdown import write_report
 from swarm.core.settings import Settings
 
 
@@ -75,7 +78,7 @@ def run_experiment(suite: str, *, scale: Scale = Scale(), world: str | None = No
                    overrides: Sequence[str] = (), out: Path | None = None, jobs: int = 1,
                    timeout: float | None = None, progress: bool = True,
                    echo: Callable[[str], None] = print,
-                   run_fn: RunFn = _default_run, views: bool = False,
+                   run_fn: RunFn = default_run, views: bool = False,
                    zygote: bool = True, cluster: Any = None) -> ExperimentResult:
     """Plan, run (or reuse), tabulate and report a suite; writes OUT/trials.csv,
     OUT/stats.json, OUT/report.md and OUT/*.png.
@@ -130,7 +133,7 @@ def run_experiment(suite: str, *, scale: Scale = Scale(), world: str | None = No
         remote = lambda todo, runs, done: pool.run(todo, runs, job, done)  # noqa: E731
     try:
         outcomes = execute(trials, out, jobs=jobs, progress=progress, echo=echo,
-                           run_fn=lambda s, launch: run_fn(s, _trial_launch(
+                           run_fn=lambda s, launch: run_fn(s, trial_launch(
                                launch, limit(s), views, spawner)), remote=remote)
     finally:
         if spawner is not None:
@@ -146,20 +149,19 @@ def run_experiment(suite: str, *, scale: Scale = Scale(), world: str | None = No
     if "strategy" in names:
         stats["strategy"]["curves"] = curve_stats(trials, outcomes)
     if "faults" in names:
-        from swarm.analysis.experiment.faults import fault_curves
-
         stats["faults"]["curves"] = fault_curves(trials, outcomes)
     ran = [o for o in outcomes.values() if not o.reused]
     walls = [o.wall_s for o in ran if o.wall_s is not None and o.status == "ok"]
     failed = sorted(o.run_dir.name for o in outcomes.values() if o.status != "ok")
+    # the paper's scale, or the surveillance suite's own default (the paper has no such table)
+    full = SURVEILLANCE_SCALE if suite == "surveillance" else paper_scale()
     meta: dict[str, Any] = {
         "suite": suite, "suites": list(names), "started": when,
         "command": command_line(suite, scale, world, overrides, jobs, out, cluster),
         "scale": {k: (list(v) if isinstance(v, tuple) else v)
                   for k, v in scale.__dict__.items()},
-        "paper_scale": (scale.trials >= SURVEILLANCE_SCALE[0]
-                        and scale.iterations >= SURVEILLANCE_SCALE[1]) if suite == "surveillance"
-        else scale.trials >= 10 and scale.iterations >= 1000,
+        "full_scale": list(full), "paper_scale": scale.trials >= full[0]
+        and scale.iterations >= full[1],
         "base_seed": base.seed, "overrides": list(overrides), "world": world, "jobs": jobs,
         **({"cluster": cluster} if cluster else {}),
         "zygote": ("on the workers" if zygote else "off") if pool else
@@ -175,8 +177,6 @@ def run_experiment(suite: str, *, scale: Scale = Scale(), world: str | None = No
         "machine": f"{platform.machine()}, {os.cpu_count()} CPUs, load "
                    + " ".join(f"{x:.1f}" for x in os.getloadavg()),
     }
-    from swarm.analysis.report.markdown import write_report
-
     meta["total_s"] = round(time.monotonic() - started, 1)
     report = write_report(out, stats, rows, meta)
     meta["total_s"] = round(time.monotonic() - started, 1)

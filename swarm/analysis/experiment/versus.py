@@ -7,7 +7,7 @@ from collections.abc import Sequence
 from typing import Any
 
 from swarm.analysis.experiment.plan import COMPARED
-from swarm.analysis.experiment.stats import _failed, _ok, mean_sd, paired
+from swarm.analysis.statistics import ALPHA, failed_count, mean_sd, ok_rows, paired
 
 # (column, what it measures, whether higher is better)
 EXPLORATION = (
@@ -38,14 +38,12 @@ def versus(rows: Sequence[dict[str, Any]], figures: Sequence[tuple[str, str, boo
     """Per strategy: each figure's mean and sd; per other strategy: per figure, the paired
     test of `base` against it over the trials both finished, and who is better (`base`,
     the other, or None when p >= 0.05 two-sided)."""
-    from swarm.analysis.report.claims import ALPHA
-
     present = [st for st in COMPARED if any(r["strategy"] == st for r in rows)]
     out: dict[str, Any] = {"strategies": present, "figures": [list(f) for f in figures],
                            "cells": {}, "tests": {}}
     for st in present:
-        ok = _ok(rows, strategy=st)
-        cells: dict[str, Any] = {"failed": _failed(rows, strategy=st), "n": len(ok)}
+        ok = ok_rows(rows, strategy=st)
+        cells: dict[str, Any] = {"failed": failed_count(rows, strategy=st), "n": len(ok)}
         for col, _, _ in figures:
             cells[col] = mean_sd(_value(r, col) for r in ok)
         cells["se_reached"] = sum(1 for r in ok if r.get("exploration_time") is not None)
@@ -56,11 +54,11 @@ def versus(rows: Sequence[dict[str, Any]], figures: Sequence[tuple[str, str, boo
                 "at": mean_sd(r.get("fallback_at") for r in ok),
                 "share": mean_sd(r.get("fallback_share") for r in ok)}
         out["cells"][st] = cells
-    mine = {r["trial"]: r for r in _ok(rows, strategy=base)}
+    mine = {r["trial"]: r for r in ok_rows(rows, strategy=base)}
     for other in present:
         if other == base:
             continue
-        theirs = {r["trial"]: r for r in _ok(rows, strategy=other)}
+        theirs = {r["trial"]: r for r in ok_rows(rows, strategy=other)}
         tests: dict[str, Any] = {}
         for col, _, higher in figures:
             both = [i for i in sorted(set(mine) & set(theirs))

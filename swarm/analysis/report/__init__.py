@@ -1,7 +1,6 @@
 """The report of `swarm experiment`: our figures beside the paper's (`claims`), the figures
 (`plots`) and `report.md` (`markdown`)."""
 
-from swarm.analysis.report.claims import load_paper
 from swarm.analysis.report.markdown import write_report
 
-__all__ = ["load_paper", "write_report"]
+__all__ = ["write_report"]

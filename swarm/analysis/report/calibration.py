@@ -15,18 +15,20 @@ from collections.abc import Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
-from swarm.analysis.experiment.stats import as_measured, welch
+from swarm.analysis.paper import radius_averages
 from swarm.analysis.report.claims import (
-    ALPHA,
     PER_ROBOT_TABLES,
     claim_growth,
     claim_integration,
     claim_strategy,
 )
+from swarm.analysis.statistics import ALPHA, as_measured, welch
 
 TABLES = ("2", "3", "4", "5", "6", "7", "8", "9")
 CLAIMS = ("strategy", "integration ias-ss", "integration uniform", "growth", "radius decay")
-DECAY_PEAK_MAX = 24.0  # [m] the paper's Table 9 peaks at 16 m and decays beyond 24 m
+# [m] the farthest peak that still counts as the paper's shape: its Table 9 peaks at 16 m,
+# nearly as high at 24 m, and decays beyond
+DECAY_PEAK_MAX = 24.0
 
 
 @dataclass(frozen=True)
@@ -125,8 +127,10 @@ def radius_decay(rows: Sequence[dict[str, Any]]) -> tuple[bool | None, str]:
         return None, "fewer than two radii were run"
     last = max(by)
     if best > DECAY_PEAK_MAX or best == last:
+        paper = radius_averages()
         return False, (f"the best radius is {best:g} m ({means[best]:.2f}); the paper peaks at "
-                       f"16 m and decays beyond {DECAY_PEAK_MAX:g} m")
+                       f"{max(paper, key=lambda r: paper[r]):g} m and decays beyond "
+                       f"{DECAY_PEAK_MAX:g} m")
     test = welch(by[best], by[last])
     if test["p_one"] is None:
         return None, f"peak at {best:g} m, too few trials for a test"

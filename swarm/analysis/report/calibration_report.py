@@ -8,7 +8,7 @@ from typing import Any
 import numpy as np
 
 from swarm.analysis.report.calibration import CLAIMS, TABLES
-from swarm.analysis.report.claims import _table
+from swarm.analysis.report.claims import markdown_table
 
 GAP_TARGET = 0.05  # mean absolute gap to the paper over every cell that counts as a match
 
@@ -21,11 +21,11 @@ def _g(g: float | None, se: float | None = None) -> str:
 
 def plot_gaps(readings: dict[str, Any], path: Path) -> Path:
     """Grouped bars: per table (and over every cell) the gap of each reading, ± 1 SE."""
-    from swarm.analysis.report.plots import _figure
+    from swarm.analysis.report.plots import new_figure
 
     names = list(readings)
     groups = [*TABLES, "all"]
-    fig = _figure(max(8.0, 1.1 * len(groups) + 0.25 * len(names) * len(groups) / 2), 4.8)
+    fig = new_figure(max(8.0, 1.1 * len(groups) + 0.25 * len(names) * len(groups) / 2), 4.8)
     ax = fig.add_subplot(1, 1, 1)
     width = 0.8 / max(1, len(names))
     x = np.arange(len(groups))
@@ -127,13 +127,13 @@ def write_calibration_report(out: Path, result: dict[str, Any]) -> Path:
                   f"largest table gap is Table {worst} "
                   f"({_g(readings[best]['per_table'][worst]['gap'])}).", ""]
     lines += ["![gap per table](gaps.png)", "", "## Readings", ""]
-    lines += _table(head, _rows(readings))
+    lines += markdown_table(head, _rows(readings))
     lines += ["", "## Claims per reading", ""]
     lines += ["\"Right way, p >= 0.05\": the effect points the paper's way, but its test "
               f"misses p < 0.05 at {result['trials']} trials. A reading does not lose a claim "
               "for that, only when the effect turns; `swarm experiment all` at the paper's "
               "scale tests the claims of the reading chosen.", ""]
-    lines += _table(["reading", *CLAIMS], _claims_rows(readings))
+    lines += markdown_table(["reading", *CLAIMS], _claims_rows(readings))
     lines += ["", "## The trade-off against today's defaults", ""]
     lines += _tradeoffs(readings, result["baseline"]) or ["- only today's defaults were run."]
     if result["screen"]:
@@ -141,7 +141,7 @@ def write_calibration_report(out: Path, result: dict[str, Any]) -> Path:
                   "trials)", "",
                   "The second stage above runs today's defaults, the best single choice and "
                   "the greedy unions of the choices that narrowed the gap here.", ""]
-        lines += _table(head, _rows(result["screen"]))
+        lines += markdown_table(head, _rows(result["screen"]))
     lines += ["", "## Run", "",
               f"- Trials per reading in the final stage: {result['trials']}; "
               f"{result['jobs']} runs at a time; the whole call took {result['wall_s']:.0f} s "

@@ -1,16 +1,15 @@
-"""The paper's numbers, our figures beside them, and the claims tested at the paper's significance level."""
+"""Our figures beside the paper's (`swarm.analysis.paper`), the claims tested at the
+paper's significance level, and the formatting every section of the report shares."""
 
 from __future__ import annotations
 
-import json
 from collections.abc import Sequence
-from importlib import resources
 from typing import Any
 
 import numpy as np
 
-ALPHA = 0.05  # significance level of every claim (the paper's)
-
+from swarm.analysis.paper import load_paper
+from swarm.analysis.statistics import ALPHA
 
 NAMES = {"ias-ss": "IAS-SS", "uniform": "uniform", "frontier": "frontier"}
 
@@ -19,23 +18,19 @@ PER_ROBOT_TABLES = (("3", "uniform", "yes"), ("4", "uniform", "no"), ("6", "ias-
                     ("7", "ias-ss", "no"))
 
 
-def load_paper() -> dict[str, Any]:
-    """The paper's Tables 2-9 (`tables` keyed by table number)."""
-    return json.loads(resources.files("swarm").joinpath("data/paper_tables.json").read_text())
-
-
-def f2(x: float | None) -> str:
+def fmt_num(x: float | None) -> str:
+    """A number with two decimals (means, deviations, slopes), `-` when missing."""
     return "-" if x is None else f"{x:.2f}"
 
 
-def fp(p: float | None) -> str:
+def fmt_p(p: float | None) -> str:
     """A p-value: three significant digits, `<1e-6` below that."""
     if p is None:
         return "-"
     return "<1e-6" if p < 1e-6 else f"{p:.3g}"
 
 
-def ft(t: float | None) -> str:
+def fmt_t(t: float | None) -> str:
     """A t statistic: two decimals, or three significant digits when huge."""
     if t is None:
         return "-"
@@ -43,23 +38,26 @@ def ft(t: float | None) -> str:
 
 
 def robots_label(n: int | str) -> str:
+    """`1 robot`, `3 robots`."""
     return f"{n} robot" + ("" if int(n) == 1 else "s")
 
 
-def ms(cell: dict[str, Any] | Sequence[float] | None) -> str:
+def fmt_mean_sd(cell: dict[str, Any] | Sequence[float] | None) -> str:
     """`mean ± sd` of a stats cell or a paper pair."""
     if cell is None:
         return "-"
     m, s = (cell["mean"], cell["sd"]) if isinstance(cell, dict) else cell
-    return "-" if m is None else f"{m:.2f} ± {f2(s)}"
+    return "-" if m is None else f"{m:.2f} ± {fmt_num(s)}"
 
 
-def _table(head: Sequence[str], rows: Sequence[Sequence[str]]) -> list[str]:
+def markdown_table(head: Sequence[str], rows: Sequence[Sequence[str]]) -> list[str]:
+    """The lines of a Markdown table with these column heads and rows."""
     lines = ["| " + " | ".join(head) + " |", "|" + "|".join("---" for _ in head) + "|"]
     return lines + ["| " + " | ".join(r) + " |" for r in rows]
 
 
 def verdict(ok: bool | None) -> str:
+    """A claim's verdict in bold: it holds, does not, or too few trials to say."""
     return {True: "**HOLDS**", False: "**DOES NOT HOLD**", None: "**UNDECIDED**"}[ok]
 
 
@@ -79,16 +77,20 @@ def compare(pairs: Sequence[tuple[str, float | None, float | None]]) -> str:
 
 
 def claim_strategy(st: dict[str, Any]) -> tuple[bool | None, str]:
+    """Table 2's claim, IAS-SS explores more than uniform: the verdict and its figures."""
     t2 = st["table2"]
     test = t2["test"]
     a, b = t2["ias-ss"], t2["uniform"]
     if test["p_one"] is None:
         return None, (f"too few trials for a test (IAS-SS n = {a['n']}, uniform n = {b['n']})")
     ok = a["mean"] > b["mean"] and test["p_one"] < ALPHA
-    return ok, (f"IAS-SS {ms(a)} against uniform {ms(b)} (n = {a['n']}, {b['n']}); Welch "
-                f"t = {ft(test['t'])}, df = {test['df']:.1f}, one-sided p = {fp(test['p_one'])} "
-                f"(two-sided {fp(test['p'])}). Paper: 0.96 ± 0.05 against 0.66 ± 0.19, "
-                f"t = 4.58.")
+    pt = load_paper()["tables"]["2"]
+    rows = pt["rows"]
+    return ok, (f"IAS-SS {fmt_mean_sd(a)} against uniform {fmt_mean_sd(b)} "
+                f"(n = {a['n']}, {b['n']}); Welch t = {fmt_t(test['t'])}, "
+                f"df = {test['df']:.1f}, one-sided p = {fmt_p(test['p_one'])} "
+                f"(two-sided {fmt_p(test['p'])}). Paper: {fmt_mean_sd(rows['ias-ss'])} against "
+                f"{fmt_mean_sd(rows['uniform'])}, t = {pt['test']['t']}.")
 
 
 def claim_integration(it: dict[str, Any], strategy: str) -> tuple[bool | None, str]:
@@ -101,13 +103,13 @@ def claim_integration(it: dict[str, Any], strategy: str) -> tuple[bool | None, s
         test = side["test"]
         if test["p_one"] is None:
             oks.append(None)
-            parts.append(f"{robots_label(n)}: {f2(side['yes']['mean'])} with, "
-                         f"{f2(side['no']['mean'])} without (no test: n = {test['n']})")
+            parts.append(f"{robots_label(n)}: {fmt_num(side['yes']['mean'])} with, "
+                         f"{fmt_num(side['no']['mean'])} without (no test: n = {test['n']})")
             continue
         ok = side["yes"]["mean"] > side["no"]["mean"] and test["p_one"] < ALPHA
         oks.append(ok)
-        parts.append(f"{robots_label(n)}: {f2(side['yes']['mean'])} with, {f2(side['no']['mean'])} "
-                     f"without, paired t = {ft(test['t'])}, one-sided p = {fp(test['p_one'])}"
+        parts.append(f"{robots_label(n)}: {fmt_num(side['yes']['mean'])} with, {fmt_num(side['no']['mean'])} "
+                     f"without, paired t = {fmt_t(test['t'])}, one-sided p = {fmt_p(test['p_one'])}"
                      + ("" if ok else " (fails)"))
     if not oks:
         return None, "no robot count >= 2 was run"
@@ -121,7 +123,7 @@ def claim_growth(it: dict[str, Any]) -> tuple[bool | None, str]:
     for st in ("ias-ss", "uniform"):
         tr = it["trend"][st]["yes"]
         means = tr["means"]
-        seq = ", ".join(f"{n}: {f2(m)}" for n, m in means.items())
+        seq = ", ".join(f"{n}: {fmt_num(m)}" for n, m in means.items())
         falls = [f"{a} -> {b}" for a, b in zip(list(means), list(means)[1:], strict=False)
                  if means[a] is not None and means[b] is not None and means[b] < means[a]]
         if tr["p_one"] is None:
@@ -131,7 +133,7 @@ def claim_growth(it: dict[str, Any]) -> tuple[bool | None, str]:
         ok = tr["slope"] > 0 and tr["p_one"] < ALPHA
         oks.append(ok)
         parts.append(f"{NAMES[st]}: means by robot count {seq}; slope {tr['slope']:+.3f} per "
-                     f"robot, one-sided p = {fp(tr['p_one'])}"
+                     f"robot, one-sided p = {fmt_p(tr['p_one'])}"
                      + (f"; falls at {', '.join(falls)}" if falls else "; rises at every step"))
     result = False if False in oks else None if None in oks else True
     return result, "; ".join(parts) + "."

@@ -8,8 +8,8 @@ from typing import Any
 
 import numpy as np
 
-from swarm.analysis.report.claims import ALPHA, _table, f2, fp, ft, ms
-from swarm.analysis.report.plots import _figure
+from swarm.analysis.report.claims import ALPHA, fmt_mean_sd, fmt_num, fmt_p, fmt_t, markdown_table
+from swarm.analysis.report.plots import new_figure
 
 
 def _test(cell: dict[str, Any] | None) -> list[str]:
@@ -19,8 +19,8 @@ def _test(cell: dict[str, Any] | None) -> list[str]:
         return ["0.000", "-", "- (identical)"]
     if cell.get("constant"):
         return [f"{cell['diff']:+.3f}", "-", "- (the same in every pair)"]
-    return [f"{cell['diff']:+.3f}" if cell.get("diff") is not None else "-", ft(cell["t"]),
-            fp(cell["p"])]
+    return [f"{cell['diff']:+.3f}" if cell.get("diff") is not None else "-", fmt_t(cell["t"]),
+            fmt_p(cell["p"])]
 
 
 def _when(c: dict[str, Any]) -> str:
@@ -54,11 +54,11 @@ def section_faults(st: dict[str, Any], meta: dict[str, Any], out: Path) -> list[
     rows = []
     for cond in order:
         c = conds[cond]
-        rows.append([cond, _when(c), str(c["n"]), ms(c["team_explored"]),
-                     ms(c["team_explored_survivors"]), ms(c["retention"]),
-                     ms(c["retention_merged"]), ms(c["recovered"]), ms(c["lost_sectors"]),
+        rows.append([cond, _when(c), str(c["n"]), fmt_mean_sd(c["team_explored"]),
+                     fmt_mean_sd(c["team_explored_survivors"]), fmt_mean_sd(c["retention"]),
+                     fmt_mean_sd(c["retention_merged"]), fmt_mean_sd(c["recovered"]), fmt_mean_sd(c["lost_sectors"]),
                      str(c["failed_restarts"]), str(c["failed"])])
-    lines += _table(["condition", "faults", "n", "team coverage", "survivors' coverage",
+    lines += markdown_table(["condition", "faults", "n", "team coverage", "survivors' coverage",
                      "retention", "only by merging", "recovered", "sectors lost",
                      "restarts failed", "trials failed"], rows)
     lines += ["", f"Paired t-tests over the same seeds (difference = condition minus the "
@@ -74,18 +74,18 @@ def section_faults(st: dict[str, Any], meta: dict[str, Any], out: Path) -> list[
             rows.append([cond, c["vs_kill"]["condition"],
                          *_test(c["vs_kill"]["team_explored"]),
                          *_test(c["vs_kill"]["team_explored_survivors"])])
-    lines += _table(["condition", "against", "team: diff", "t", "p", "survivors: diff", "t",
+    lines += markdown_table(["condition", "against", "team: diff", "t", "p", "survivors: diff", "t",
                      "p"], rows) if rows else ["No faulty condition has a no-fault pair."]
     lines += ["", "### Where integration saves a dead robot's work", ""]
     for cond in order:
         c = conds[cond]
         if not c["faults"] or c["retention"]["mean"] is None:
             continue
-        lines.append(f"- {cond}: survivors hold {ms(c['retention'])} of the sectors a killed "
-                     f"robot had walked, {ms(c['retention_merged'])} of them only because "
-                     f"they had merged its map; {ms(c['lost_sectors'])} sectors per trial "
+        lines.append(f"- {cond}: survivors hold {fmt_mean_sd(c['retention'])} of the sectors a killed "
+                     f"robot had walked, {fmt_mean_sd(c['retention_merged'])} of them only because "
+                     f"they had merged its map; {fmt_mean_sd(c['lost_sectors'])} sectors per trial "
                      "only the dead robots had."
-                     + (f" The restarted robots got back {ms(c['recovered'])} of theirs."
+                     + (f" The restarted robots got back {fmt_mean_sd(c['recovered'])} of theirs."
                         if c["recovered"]["mean"] is not None else ""))
     lines.append("")
     try:
@@ -110,7 +110,7 @@ def plot_fault_curves(st: dict[str, Any], path: Path) -> Path:
     counts = sorted({c["robots"] for c in conds.values()})
     from matplotlib import colormaps
 
-    fig = _figure(12, 4.2 * len(counts))
+    fig = new_figure(12, 4.2 * len(counts))
     palette = colormaps["tab10" if len(conds) <= 10 else "tab20"]
     for row, n in enumerate(counts):
         names = [cond for cond in st["order"] if conds[cond]["robots"] == n]
@@ -152,7 +152,7 @@ def plot_retention(st: dict[str, Any], path: Path) -> Path:
         if c["faults"]:
             key = (c["robots"], c["kills"], c["restart_at"] is not None)
             groups.setdefault(key, []).append((c["kill_at"], c["retention"]))
-    fig = _figure(7, 4.4)
+    fig = new_figure(7, 4.4)
     ax = fig.add_subplot(1, 1, 1)
     for (n, k, restart), points in sorted(groups.items()):
         points.sort(key=lambda p: p[0])
@@ -190,7 +190,7 @@ def fault_claims(st: dict[str, Any]) -> list[str]:
             word = "not testable"
         else:
             word = (f"{'lower' if d < 0 else 'higher'} by {abs(d):.3f} "
-                    f"({'significant' if p < ALPHA else 'not significant'}, p = {fp(p)})")
+                    f"({'significant' if p < ALPHA else 'not significant'}, p = {fmt_p(p)})")
         out.append(f"- {cond}: team coverage against no fault: {word}; retention "
-                   f"{f2(c['retention']['mean'])}.")
+                   f"{fmt_num(c['retention']['mean'])}.")
     return out

@@ -10,34 +10,36 @@ from typing import Any
 
 import numpy as np
 
-from swarm.analysis.experiment.plan import SURVEILLANCE_SCALE
+from swarm.analysis.paper import load_paper, radius_averages
 from swarm.analysis.report.claims import (
-    ALPHA,
     NAMES,
     PER_ROBOT_TABLES,
-    _table,
     claim_growth,
     claim_integration,
     claim_strategy,
     compare,
-    f2,
-    fp,
-    ft,
-    load_paper,
-    ms,
+    fmt_mean_sd,
+    fmt_num,
+    fmt_p,
+    fmt_t,
+    markdown_table,
     robots_label,
     verdict,
 )
 from swarm.analysis.report.plots import plot_curves, plot_integration, plot_maps, plot_radius
+from swarm.analysis.statistics import ALPHA
 
 
 def _reach(meta: dict[str, Any]) -> str:
+    """How far our robots drive in a run, against the paper's speed (its only figure)."""
     s = meta.get("settings", {})
     step = s.get("speed", 0.5) * s.get("dt", 0.1)
+    setup = load_paper()["setup"]
     return (f"a robot here drives {step:.2f} m per iteration (speed {s.get('speed', 0.5):g} "
             f"m/s x dt {s.get('dt', 0.1):g} s), at most {step * meta['scale']['iterations']:.0f} m "
-            f"in {meta['scale']['iterations']} iterations; the paper gives 0.5 m/s but not the "
-            "length of an iteration, so how far its robots got is unknown")
+            f"in {meta['scale']['iterations']} iterations; the paper gives "
+            f"{setup['speed']:g} {setup['speed_unit']} but not the length of an iteration, so "
+            "how far its robots got is unknown")
 
 
 def _why(gap_lower: bool, meta: dict[str, Any]) -> str:
@@ -67,17 +69,17 @@ def _section_strategy(st: dict[str, Any], paper: dict[str, Any], meta: dict[str,
         if c is None or (key == "frontier" and not c["n"] and not c["failed"]):
             continue
         paper_row = pt["rows"].get(key, {"mean": None, "sd": None})
-        rows.append([NAMES[key], f2(c["mean"]), f2(c["sd"]), str(c["n"]),
-                     f2(paper_row["mean"]), f2(paper_row["sd"]),
-                     " / ".join(ms(r) for r in c["robots"]), ms(c["team"]),
+        rows.append([NAMES[key], fmt_num(c["mean"]), fmt_num(c["sd"]), str(c["n"]),
+                     fmt_num(paper_row["mean"]), fmt_num(paper_row["sd"]),
+                     " / ".join(fmt_mean_sd(r) for r in c["robots"]), fmt_mean_sd(c["team"]),
                      str(c["failed"])])
-    lines += _table(["strategy", "ours mean", "ours sd", "trials", "paper mean", "paper sd",
+    lines += markdown_table(["strategy", "ours mean", "ours sd", "trials", "paper mean", "paper sd",
                      "ours per robot", "ours team (union)", "failed"], rows)
     test = t2["test"]
     p = pt["test"]
     lines += ["", f"Unpaired t-test with unequal variances (Welch, `scipy.stats.ttest_ind("
-              f"equal_var=False)`): t = {ft(test['t'])}, df = {f2(test['df'])}, two-sided "
-              f"p = {fp(test['p'])}, one-sided p (IAS-SS > uniform) = {fp(test['p_one'])}. "
+              f"equal_var=False)`): t = {fmt_t(test['t'])}, df = {fmt_num(test['df'])}, two-sided "
+              f"p = {fmt_p(test['p'])}, one-sided p (IAS-SS > uniform) = {fmt_p(test['p_one'])}. "
               f"Paper: t = {p['t']}, df = {p['df']}, t_tabled = {p['t_tabled']} (one-sided, "
               f"p = {p['alpha']}).", ""]
     ok, _ = claim_strategy(st)
@@ -116,12 +118,12 @@ def _section_integration(it: dict[str, Any], paper: dict[str, Any], meta: dict[s
         for n in counts:
             ours = it["per_robot"][st][side][str(n)]
             theirs = pt["rows"].get(str(n))
-            rows.append([f"{n} (ours)", *[ms(c) for c in ours], *["-"] * (width - n)])
+            rows.append([f"{n} (ours)", *[fmt_mean_sd(c) for c in ours], *["-"] * (width - n)])
             if theirs:
-                rows.append([f"{n} (paper)", *[ms(c) for c in theirs], *["-"] * (width - n)])
+                rows.append([f"{n} (paper)", *[fmt_mean_sd(c) for c in theirs], *["-"] * (width - n)])
                 pairs += [(f"{robots_label(n)}, R{k + 1}", ours[k]["mean"], theirs[k][0])
                           for k in range(n)]
-        lines += _table(["robots", *[f"R{k + 1}" for k in range(width)]], rows)
+        lines += markdown_table(["robots", *[f"R{k + 1}" for k in range(width)]], rows)
         lines += ["", compare(pairs) + " " + _why(_lower(pairs), meta), ""]
     lines += ["## Tables 5 and 8: with against without integration", "",
               "Average: mean over trials of the robots' mean; sd (robots): the mean of the "
@@ -139,19 +141,19 @@ def _section_integration(it: dict[str, Any], paper: dict[str, Any], meta: dict[s
             for label in ("yes", "no"):
                 c = side[label]
                 first = label == "yes"
-                rows.append([str(n) if first else "", label, f2(c["mean"]), f2(c["sd_robots"]),
-                             f2(c["sd"]), str(c["n"]),
-                             f2(pr[label]["mean"]) if pr else "-",
-                             f2(pr[label]["sd"]) if pr else "-",
-                             (("identical runs" if test.get("identical") else ft(test["t"]))
+                rows.append([str(n) if first else "", label, fmt_num(c["mean"]), fmt_num(c["sd_robots"]),
+                             fmt_num(c["sd"]), str(c["n"]),
+                             fmt_num(pr[label]["mean"]) if pr else "-",
+                             fmt_num(pr[label]["sd"]) if pr else "-",
+                             (("identical runs" if test.get("identical") else fmt_t(test["t"]))
                               if first else ""),
                              str(test["df"]) if first and test["df"] is not None else "",
-                             fp(test["p"]) if first else "", fp(test["p_one"]) if first else "",
-                             (f2(pr["t"]) if pr else "-") if first else ""])
+                             fmt_p(test["p"]) if first else "", fmt_p(test["p_one"]) if first else "",
+                             (fmt_num(pr["t"]) if pr else "-") if first else ""])
                 if pr:
                     pairs.append((f"{robots_label(n)}, integration {label}", c["mean"],
                                   pr[label]["mean"]))
-        lines += _table(["robots", "integration", "ours mean", "ours sd (robots)",
+        lines += markdown_table(["robots", "integration", "ours mean", "ours sd (robots)",
                          "ours sd (trials)", "trials", "paper mean", "paper sd", "ours t",
                          "df", "p two-sided", "p one-sided", "paper t"], rows)
         ok, text = claim_integration(it, st)
@@ -162,7 +164,7 @@ def _section_integration(it: dict[str, Any], paper: dict[str, Any], meta: dict[s
     plot_integration(it, paper, out / "integration_coverage.png")
     ok, text = claim_growth(it)
     no = {st: it["trend"][st]["no"] for st in ("ias-ss", "uniform")}
-    flat = "; ".join(f"{NAMES[st]} slope {f2(t['slope'])} per robot, two-sided p = {fp(t['p'])}"
+    flat = "; ".join(f"{NAMES[st]} slope {fmt_num(t['slope'])} per robot, two-sided p = {fmt_p(t['p'])}"
                      for st, t in no.items() if t["slope"] is not None)
     lines += ["![coverage by robot count](integration_coverage.png)", "",
               f"Coverage grows with the number of robots with integration on: {verdict(ok)}. "
@@ -181,30 +183,39 @@ def _section_radius(rad: dict[str, Any], paper: dict[str, Any], meta: dict[str, 
     still = any((rad[r].get("stood_still", {}).get("mean") or 0) > 0 for r in radii)
     for r in radii:
         c = rad[r]
-        rows.append([f"{r} m (ours)", *[ms(x) for x in c["robots"]], ms(c["average"]),
-                     f2(c["integrations"]["mean"]),
-                     *([f2(c["stood_still"]["mean"])] if still else []), str(c["failed"])])
+        rows.append([f"{r} m (ours)", *[fmt_mean_sd(x) for x in c["robots"]], fmt_mean_sd(c["average"]),
+                     fmt_num(c["integrations"]["mean"]),
+                     *([fmt_num(c["stood_still"]["mean"])] if still else []), str(c["failed"])])
         theirs = pt["rows"].get(r)
         if theirs:
-            rows.append([f"{r} m (paper)", *[ms(x) for x in theirs],
-                         f2(float(np.mean([x[0] for x in theirs]))), "",
+            rows.append([f"{r} m (paper)", *[fmt_mean_sd(x) for x in theirs],
+                         fmt_num(float(np.mean([x[0] for x in theirs]))), "",
                          *([""] if still else []), ""])
             pairs += [(f"{r} m R{k + 1}", c["robots"][k]["mean"], theirs[k][0])
                       for k in range(min(len(theirs), len(c["robots"])))]
     plot_radius(rad, paper, out / "radius_coverage.png")
     means = {r: rad[r]["average"]["mean"] for r in radii if rad[r]["average"]["mean"] is not None}
     best = max(means, key=lambda r: means[r]) if means else None
-    shape = (f"Our best radius is {best} m ({f2(means[best])}); the paper peaks at 16 m (0.99) "
-             "and decays slowly beyond 24 m, which it puts down to more integrations slowing "
-             "exploration." if best else "")
+    shape = (f"Our best radius is {best} m ({fmt_num(means[best])}); " + _paper_radius_shape()
+             if best else "")
     lines = ["## Table 9: communication radius", f"{pt['world']}, {width} robots, IAS-SS, "
              "integration on.", ""]
-    lines += _table(["radius", *[f"R{k + 1}" for k in range(width)], "average",
+    lines += markdown_table(["radius", *[f"R{k + 1}" for k in range(width)], "average",
                      "integrations per robot", *(["ticks stood still per robot"] if still
                                                  else []), "failed"], rows)
     lines += ["", "![coverage by radius](radius_coverage.png)", "",
               shape + " " + compare(pairs) + " " + _why(_lower(pairs), meta), ""]
     return lines
+
+
+def _paper_radius_shape() -> str:
+    """Where Table 9's average peaks and how it falls beyond its peak."""
+    avg = radius_averages()
+    peak = max(avg, key=lambda r: avg[r])
+    last = max(avg)
+    return (f"the paper peaks at {peak:g} m ({avg[peak]:.2f}) and falls slowly beyond it, to "
+            f"{avg[last]:.2f} at {last:g} m, which it puts down to more integrations slowing "
+            "exploration.")
 
 
 def explored_text(measure: str, meta: dict[str, Any]) -> str:
@@ -244,17 +255,19 @@ def write_report(out: Path, stats: dict[str, Any], rows: Sequence[dict[str, Any]
     if not meta["paper_scale"]:
         sc = meta["scale"]
         scale = "the paper's scale" if paper_suites else "the suite's default scale"
-        full = SURVEILLANCE_SCALE if meta["suite"] == "surveillance" else (10, 1000)
+        full = meta["full_scale"]
         lines += [f"> Not {scale} ({full[0]} trials of {full[1]} iterations): {sc['trials']} "
                   f"trials of {sc['iterations']} iterations. Verdicts are about these numbers "
                   "only.", ""]
     if "explored_measure" in stats:
         lines += [explored_text(stats["explored_measure"], meta), ""]
     if paper_suites:
+        t2 = paper["tables"]["2"]["test"]
         lines += ["## Claims", "",
                   f"A claim holds when our mean is higher and the one-sided p < {ALPHA} (the "
-                  "paper's tests compare t_cal with the one-sided t_tabled = 1.83 at p = 0.05); "
-                  "two-sided p-values are given too.", ""]
+                  "paper's tests compare t_cal with the one-sided t_tabled = "
+                  f"{t2['t_tabled']} at p = {t2['alpha']}); two-sided p-values are given too.",
+                  ""]
     if "strategy" in stats:
         ok, text = claim_strategy(stats["strategy"])
         lines.append(f"- IAS-SS explores more than uniform (Table 2): {verdict(ok)}. {text}")
@@ -288,7 +301,7 @@ def write_report(out: Path, stats: dict[str, Any], rows: Sequence[dict[str, Any]
               f"- time: runs {meta['run_phase_s']:.0f} s wall with {meta['jobs']} at a time "
               + (f"on the Dask cluster `{meta['cluster']}` " if meta.get("cluster") else "")
               + f"(the runs of this call: sum {meta['run_wall_sum_s']:.0f} s, mean "
-              f"{f2(meta['run_wall_mean_s'])} s per run; every run of the suite when it ran: "
+              f"{fmt_num(meta['run_wall_mean_s'])} s per run; every run of the suite when it ran: "
               f"sum {meta['all_runs_wall_sum_s']:.0f} s); whole call {meta['total_s']:.0f} s "
               "up to this report",
               *([f"- processes: {_zygote_text(meta['zygote'])}"] if "zygote" in meta else []),
@@ -335,7 +348,7 @@ def write_report(out: Path, stats: dict[str, Any], rows: Sequence[dict[str, Any]
         lines.append("None failed." + (f" Retried once and then fine: "
                                        f"{', '.join(meta['retried'])}." if meta["retried"]
                                        else ""))
-    lines += ["", *(_differences(meta) if paper_suites else []), "## Files", "",
+    lines += ["", *(_differences(meta, paper) if paper_suites else []), "## Files", "",
               "- `trials.csv`: one row per trial with its settings and figures "
               "(`run_dir` holds its run.mcap and summary.json; `swarm replay RUN_DIR --render "
               "DIR` draws its maps)",
@@ -345,7 +358,7 @@ def write_report(out: Path, stats: dict[str, Any], rows: Sequence[dict[str, Any]
     return path
 
 
-def _differences(meta: dict[str, Any]) -> list[str]:
+def _differences(meta: dict[str, Any], paper: dict[str, Any]) -> list[str]:
     return ["## Why our figures may differ from the paper's", "",
            "- The world: our own 2-D simulation (disc robots, an ideal laser of "
            "181 beams, walls drawn after the paper's Figure 4) against Player/Stage's "
@@ -362,6 +375,6 @@ def _differences(meta: dict[str, Any]) -> list[str]:
            "placed in the world with its true start pose; the paper counts sectors "
            "'represented by the map of each robot', visited or received.",
            "- The statistics: one value per trial (the mean of its robots); Welch's df is "
-           "not the paper's 9; the paper's Tables 5 and 8 average per-robot deviations; its "
+           f"not the paper's {paper['tables']['2']['test']['df']}; the paper's Tables 5 and 8 average per-robot deviations; its "
            "t column is partly damaged in the source (see the notes under Tables 5 and 8).",
            ""]

@@ -10,7 +10,7 @@ import numpy as np
 from swarm.analysis.report.claims import NAMES
 
 
-def _figure(w: float, h: float):
+def new_figure(w: float, h: float):
     from matplotlib.backends.backend_agg import FigureCanvasAgg
     from matplotlib.figure import Figure
 
@@ -22,7 +22,7 @@ def _figure(w: float, h: float):
 def plot_curves(curves: dict[str, Any], strategy: str, path: Path) -> Path:
     """Figures 9-10: explored fraction against iteration, mean and a band of one sd."""
     c = curves[strategy]
-    fig = _figure(8, 4.8)
+    fig = new_figure(8, 4.8)
     ax = fig.add_subplot(1, 1, 1)
     t = np.asarray(c["ticks"])
     for name, line in c["lines"].items():
@@ -44,7 +44,7 @@ def plot_curves(curves: dict[str, Any], strategy: str, path: Path) -> Path:
 
 def plot_integration(it: dict[str, Any], paper: dict[str, Any], path: Path) -> Path:
     """Tables 5 and 8 as a picture: robot-average coverage against the number of robots."""
-    fig = _figure(11, 4.4)
+    fig = new_figure(11, 4.4)
     counts = it["counts"]
     for i, (st, table) in enumerate((("uniform", "5"), ("ias-ss", "8"))):
         ax = fig.add_subplot(1, 2, i + 1)
@@ -72,7 +72,7 @@ def plot_integration(it: dict[str, Any], paper: dict[str, Any], path: Path) -> P
 
 def plot_radius(rad: dict[str, Any], paper: dict[str, Any], path: Path) -> Path:
     """Table 9 as a picture: robot-average coverage against the communication radius."""
-    fig = _figure(7, 4.4)
+    fig = new_figure(7, 4.4)
     ax = fig.add_subplot(1, 1, 1)
     radii = sorted(rad, key=float)
     x = [float(r) for r in radii]
@@ -139,7 +139,7 @@ def plot_maps(out: Path, maps: dict[str, Any]) -> list[tuple[str, str]]:
     if pair:
         local, integ = pair
         robots = sorted(integ.maps)
-        fig = _figure(10, 3.6 * len(robots))
+        fig = new_figure(10, 3.6 * len(robots))
         cell = integ.settings.cell_size
         for i, k in enumerate(robots):
             for j, (d, what) in enumerate(((local, "local"), (integ, "integrated"))):
@@ -156,7 +156,7 @@ def plot_maps(out: Path, maps: dict[str, Any]) -> list[tuple[str, str]]:
         local, integ = pair
         robots = sorted(local.maps)
         cell = local.settings.cell_size
-        fig = _figure(10, 3.6 * len(robots))
+        fig = new_figure(10, 3.6 * len(robots))
         for i, k in enumerate(robots):
             _trajectory_panel(fig.add_subplot(len(robots), 2, 2 * i + 1), local, k,
                               title=f"robot {k}: trajectory (W)")
@@ -169,7 +169,7 @@ def plot_maps(out: Path, maps: dict[str, Any]) -> list[tuple[str, str]]:
                      f"{local.ticks} iterations, run without integration): per robot, its "
                      "trajectory beside its local pheromone map (red high, blue none)"))
         robots = sorted(integ.maps)
-        fig = _figure(4.2 * len(robots), 4.2)
+        fig = new_figure(4.2 * len(robots), 4.2)
         for i, k in enumerate(robots):
             ph, corner = integ.maps[k].layers()["pheromone"]
             _map_panel(fig.add_subplot(1, len(robots), i + 1), ph, corner, cell, "pheromone",
@@ -184,7 +184,7 @@ def plot_maps(out: Path, maps: dict[str, Any]) -> list[tuple[str, str]]:
         gain = {k: _gain(integ, k) for k in integ.maps}
         k = max(sorted(gain), key=lambda r: gain[r])
         cell = integ.settings.cell_size
-        fig = _figure(15, 4.6)
+        fig = new_figure(15, 4.6)
         occ, corner = local.maps[k].layers()["occupancy"]
         _map_panel(fig.add_subplot(1, 3, 1), occ, corner, cell, "occupancy",
                    f"robot {k}: local map")

@@ -6,7 +6,7 @@ from __future__ import annotations
 
 from typing import Any
 
-from swarm.analysis.report.claims import ALPHA, _table, fp, ms
+from swarm.analysis.report.claims import ALPHA, fmt_mean_sd, fmt_p, markdown_table
 
 NAMES = {"ias-ss": "IAS-SS", "uniform": "uniform", "frontier": "frontier"}
 
@@ -17,7 +17,7 @@ def _cell(c: dict[str, Any]) -> str:
         return "-"
     if abs(c["mean"]) > 2:
         return f"{c['mean']:.0f} ± {'-' if c['sd'] is None else format(c['sd'], '.0f')}"
-    return ms(c)
+    return fmt_mean_sd(c)
 
 
 def versus_table(v: dict[str, Any]) -> list[str]:
@@ -35,9 +35,9 @@ def versus_table(v: dict[str, Any]) -> list[str]:
                 t = v["tests"][o][col]
                 d = t["diff"]
                 row.append("-" if d is None else
-                           (f"{d:+.0f}" if abs(d) > 2 else f"{d:+.3f}") + f" ({fp(t['p'])})")
+                           (f"{d:+.0f}" if abs(d) > 2 else f"{d:+.3f}") + f" ({fmt_p(t['p'])})")
         rows.append(row)
-    return _table(head, rows)
+    return markdown_table(head, rows)
 
 
 def wins_and_losses(v: dict[str, Any], other: str) -> str:
@@ -48,7 +48,7 @@ def wins_and_losses(v: dict[str, Any], other: str) -> str:
     for col, label, _ in v["figures"]:
         t = v["tests"][other][col]
         text = label.split(",")[0]
-        why = f"p = {fp(t['p'])}" if t["p"] is not None else "the same gap in every trial"
+        why = f"p = {fmt_p(t['p'])}" if t["p"] is not None else "the same gap in every trial"
         if t["better"] == "ias-ss":
             wins.append(f"{text} ({why})")
         elif t["better"] == other:
