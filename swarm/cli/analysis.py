@@ -15,38 +15,70 @@ from swarm.core.settings import MAX_ROBOTS
 @cli.command()
 @click.option("--core", "core_only", is_flag=True, help="Only the core timings (in-process).")
 @click.option("--system", "system_only", is_flag=True, help="Only the system runs.")
-@click.option("--robots", default="1,3,5,10,20", show_default=True,
-              help="Robot counts of the system runs, comma-separated.")
-@click.option("--iterations", type=click.IntRange(1), default=1000, show_default=True,
-              help="Ticks per system run.")
+@click.option("--faults", "faults_only", is_flag=True,
+              help="Only the fault table: one `swarm run` per fault scenario (a kill and "
+                   "restart of an agent, the world, the recorder, the router; a freeze).")
+@click.option("--write", "write_path", type=click.Path(exists=True, dir_okay=False,
+                                                       path_type=Path), default=None,
+              help="With --faults: put the table in this file (docs/design.md) between "
+                   "its marker lines.")
+@click.option("--robots", default=None,
+              help="Robot counts of the system runs, comma-separated [1,3,5,10,20]; "
+                   "--faults: one count, at least 2 [3].")
+@click.option("--iterations", type=click.IntRange(1), default=None,
+              help="Ticks per system run [1000; --faults: 400].")
 @click.option("--repeat", type=click.IntRange(1), default=200, show_default=True,
               help="Repetitions per core timing.")
 @click.option("--seed", type=click.IntRange(0), default=0, show_default=True)
 @click.option("--out", type=click.Path(file_okay=False, path_type=Path), default=None,
-              help="Directory for the system runs [runs/bench-<time>].")
+              help="Directory for the system or fault runs [runs/bench-<time>].")
 @click.option("--json", "json_path", type=click.Path(dir_okay=False, path_type=Path),
               default=None, help="Write every figure to this JSON file.")
 @click.option("--timeout", type=click.FloatRange(1), default=None,
               help="Give up a system run after this many wall seconds.")
 @click.option("--zenoh-config", type=click.Path(exists=True, dir_okay=False), default=None,
               help="Zenoh JSON5 config for every process of the system runs.")
-def bench(core_only, system_only, robots, iterations, repeat, seed, out, json_path,
-          timeout, zenoh_config) -> None:
-    """Time the core per robot-tick and the whole system per robot count, against targets.
+def bench(core_only, system_only, faults_only, write_path, robots, iterations, repeat, seed,
+          out, json_path, timeout, zenoh_config) -> None:
+    """Time the core per robot-tick and the whole system per robot count, against targets;
+    or, with --faults, measure the fault table of docs/design.md.
 
-    Without --core or --system, both. Prints tables; --json writes every figure.
+    Without --core, --system or --faults, the first two. Prints tables; --json writes
+    every figure.
+
+    \b
+    Examples:
+      swarm bench --core
+      swarm bench --faults --write docs/design.md
     """
     from swarm.analysis import bench as benchmark
 
+    if write_path is not None and not faults_only:
+        raise click.UsageError("--write goes with --faults (it rewrites the fault table)")
+    if faults_only and (core_only or system_only):
+        raise click.UsageError("--faults runs alone, without --core or --system")
     try:
-        counts = tuple(int(n) for n in robots.split(",") if n.strip())
+        counts = tuple(int(n) for n in robots.split(",") if n.strip()) if robots else (
+            (benchmark.FAULT_ROBOTS,) if faults_only else benchmark.DEFAULT_ROBOTS)
     except ValueError:
         raise SwarmError(f"--robots: {robots!r} is not a comma-separated list of counts") from None
     if not counts or min(counts) < 1 or max(counts) > MAX_ROBOTS:
         raise SwarmError(f"--robots: counts must be 1..{MAX_ROBOTS}, got {robots!r}")
+    if faults_only and (len(counts) != 1 or counts[0] < 2):
+        raise SwarmError(f"--robots: --faults takes one count of at least 2, got {robots!r}")
+    if write_path is not None:
+        try:
+            benchmark.table_span(write_path.read_text(), write_path)
+        except benchmark.FaultTableError as exc:
+            raise SwarmError(f"--write: {exc}") from None
+    if faults_only:
+        sys.exit(benchmark.faults_main(robots=counts[0], iterations=iterations
+                                       or benchmark.FAULT_ITERATIONS, seed=seed, out=out,
+                                       write=write_path, json_path=json_path,
+                                       timeout=timeout))
     sys.exit(benchmark.main(core=core_only or not system_only,
                             system=system_only or not core_only, robots=counts,
-                            iterations=iterations, repeat=repeat, seed=seed, out=out,
+                            iterations=iterations or 1000, repeat=repeat, seed=seed, out=out,
                             json_path=json_path, timeout=timeout,
                             zenoh_config=zenoh_config))
 

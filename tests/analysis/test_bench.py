@@ -1,4 +1,4 @@
-"""`swarm bench` (swarm/bench.py): the core timings, one tiny system run, the targets."""
+"""`swarm bench` (swarm/analysis/bench/): the core timings, one tiny system run, the targets."""
 
 from __future__ import annotations
 

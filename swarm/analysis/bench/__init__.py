@@ -1,8 +1,19 @@
-"""`swarm bench`: what one robot-tick costs in the core (`core`), and what the whole system
-sustains (`system`); `command` is the command itself."""
+"""`swarm bench`: what one robot-tick costs in the core (`core`), what the whole system
+sustains (`system`), and how a run survives the fault of each process (`faults`, the fault
+table of docs/design.md); `command` is the command itself."""
 
 from swarm.analysis.bench.command import DEFAULT_ROBOTS, main
 from swarm.analysis.bench.core import core_bench, core_table
+from swarm.analysis.bench.faults import ITERATIONS as FAULT_ITERATIONS
+from swarm.analysis.bench.faults import ROBOTS as FAULT_ROBOTS
+from swarm.analysis.bench.faults import (
+    FaultTableError,
+    fault_bench,
+    fault_table,
+    faults_main,
+    table_span,
+    write_fault_table,
+)
 from swarm.analysis.bench.system import (
     cpu_ratio,
     harness_run,
@@ -12,5 +23,7 @@ from swarm.analysis.bench.system import (
     targets_table,
 )
 
-__all__ = ["DEFAULT_ROBOTS", "core_bench", "core_table", "cpu_ratio", "harness_run", "main",
-           "system_bench", "system_run", "targets", "targets_table"]
+__all__ = ["DEFAULT_ROBOTS", "FAULT_ITERATIONS", "FAULT_ROBOTS", "FaultTableError",
+           "core_bench", "core_table", "cpu_ratio", "fault_bench", "fault_table", "faults_main",
+           "harness_run", "main", "system_bench", "system_run", "table_span", "targets",
+           "targets_table", "write_fault_table"]
