@@ -3,17 +3,29 @@ click's test_imports: the pure core (every module of `swarm.core`) loads nothing
 other subpackages nor zenoh, pymunk or click; the log (`swarm.runlog`) loads no zenoh,
 pymunk or click either; `import swarm` alone loads no subpackage and none of their
 dependencies; a robot agent never loads pymunk. The controls show that the probe does see
-a forbidden import when there is one."""
+a forbidden import when there is one.
+
+The import contracts of `make lint` (pyproject.toml, `lint-imports`) hold the layers and
+forbid any import circle; their controls here plant a circle or an upward import in the
+code's own import graph (grimp's, the graph import-linter checks) and see the contract
+break where it was planted."""
 
 from __future__ import annotations
 
 import json
 import subprocess
 import sys
+from typing import Any
 
+import grimp
 import pytest
+from importlinter import api
+from importlinter.contracts.acyclic_siblings import AcyclicSiblingsContract
+from importlinter.contracts.layers import LayersContract
 
-pytestmark = pytest.mark.proc
+from tests.conftest import ROOT
+
+proc = pytest.mark.proc  # the probes start a fresh interpreter
 
 # the process-side dependencies that the pure layers must never pull in
 PROCESS_LIBS = ("zenoh", "pymunk", "click")
@@ -71,6 +83,7 @@ def runlog() -> tuple[list[str], set[str]]:
     return probe(packages=("swarm.runlog",))
 
 
+@proc
 def test_the_walk_imports_every_module_of_the_core(core):
     walked, loaded = core
     for name in ("swarm.core.geometry", "swarm.core.sensing", "swarm.core.robot",
@@ -79,12 +92,14 @@ def test_the_walk_imports_every_module_of_the_core(core):
     assert len(walked) >= 18, walked
 
 
+@proc
 @pytest.mark.parametrize("package", NOT_CORE)
 def test_the_core_loads_no_other_subpackage(core, package):
     _, loaded = core
     assert loaded_under(loaded, package) == []
 
 
+@proc
 @pytest.mark.parametrize("forbidden", [*PROCESS_LIBS, "matplotlib"])
 def test_the_core_loads_no_process_libraries(core, forbidden):
     _, loaded = core
@@ -92,6 +107,7 @@ def test_the_core_loads_no_process_libraries(core, forbidden):
     assert loaded_under(loaded, forbidden) == []
 
 
+@proc
 def test_the_walk_imports_every_module_of_the_log(runlog):
     walked, loaded = runlog
     for name in ("swarm.runlog.writer", "swarm.runlog.reader", "swarm.runlog.views",
@@ -100,6 +116,7 @@ def test_the_walk_imports_every_module_of_the_log(runlog):
         assert name in walked and name in loaded
 
 
+@proc
 @pytest.mark.parametrize("forbidden", [*PROCESS_LIBS, "matplotlib"])
 def test_the_log_loads_no_process_libraries(runlog, forbidden):
     """matplotlib too: `swarm.runlog.render` imports it only when it draws."""
@@ -108,6 +125,7 @@ def test_the_log_loads_no_process_libraries(runlog, forbidden):
     assert loaded_under(loaded, forbidden) == []
 
 
+@proc
 @pytest.mark.parametrize("package", ["swarm.runtime", "swarm.analysis", "swarm.cli",
                                      "world_server", "robot_agent"])
 def test_the_log_loads_no_process_layer(runlog, package):
@@ -115,12 +133,14 @@ def test_the_log_loads_no_process_layer(runlog, package):
     assert loaded_under(loaded, package) == []
 
 
+@proc
 def test_republishing_a_log_loads_no_process_libraries_until_it_runs():
     roots = loaded_roots("swarm.runtime.republish")
     assert "swarm" in roots and "mcap" in roots
     assert not {*PROCESS_LIBS, "matplotlib"} & roots
 
 
+@proc
 def test_import_swarm_alone_loads_no_subpackage_and_no_dependency():
     _, loaded = probe(modules=("swarm",))
     assert "swarm" in loaded
@@ -129,6 +149,7 @@ def test_import_swarm_alone_loads_no_subpackage_and_no_dependency():
         assert loaded_under(loaded, name) == [], name
 
 
+@proc
 def test_robot_agent_loads_no_physics():
     roots = loaded_roots("robot_agent.agent")
     assert "zenoh" in roots  # the probe reached the process layer
@@ -136,6 +157,7 @@ def test_robot_agent_loads_no_physics():
     assert "world_server" not in roots
 
 
+@proc
 def test_the_probe_sees_a_forbidden_import():
     """Controls: the world server does load pymunk, the command line click; a walk of the
     process layer reaches its subpackages' modules and sees zenoh and the log loaded."""
@@ -146,8 +168,73 @@ def test_the_probe_sees_a_forbidden_import():
     assert loaded_under(loaded, "zenoh") and loaded_under(loaded, "swarm.runlog")
 
 
+@proc
 def test_the_command_line_loads_no_dask_until_a_cluster_is_asked_for():
     """Dask is imported by `open_cluster` only (`swarm experiment --cluster`)."""
     roots = loaded_roots("swarm.cli", "swarm.analysis.experiment.cluster")
     assert "click" in roots and "swarm" in roots
     assert not {"dask", "distributed", "asyncssh", "tornado"} & roots
+
+
+CONTRACT_TYPES = {"layers": LayersContract, "acyclic_siblings": AcyclicSiblingsContract}
+
+
+def contract_checks(graph: grimp.ImportGraph) -> dict[str, Any]:
+    """Each contract of pyproject.toml (by type) checked on `graph`."""
+    config = api.read_configuration(str(ROOT / "pyproject.toml"))
+    out = {}
+    for c in config["contracts_options"]:
+        options = {k: v for k, v in c.items() if k not in ("name", "type")}
+        contract = CONTRACT_TYPES[c["type"]](c["name"], config["session_options"], options)
+        out[c["type"]] = contract.check(graph, verbose=False)
+    return out
+
+
+@pytest.fixture
+def graph() -> grimp.ImportGraph:
+    """The import graph of the project's packages, imports inside functions included."""
+    config = api.read_configuration(str(ROOT / "pyproject.toml"))
+    return grimp.build_graph(*config["session_options"]["root_packages"], cache_dir=None)
+
+
+def circles(graph: grimp.ImportGraph) -> dict[str, set[tuple[str, str]]]:
+    """The no-circle contract's verdict: per package, the imports that would break its
+    circles (empty when it holds)."""
+    check = contract_checks(graph)["acyclic_siblings"]
+    return check.metadata["cycle_breakers_by_package"]
+
+
+@pytest.mark.unit
+def test_the_contracts_are_the_layers_and_no_circle(graph):
+    checks = contract_checks(graph)
+    assert set(checks) == {"layers", "acyclic_siblings"}
+    assert checks["layers"].kept
+    config = api.read_configuration(str(ROOT / "pyproject.toml"))
+    (layers,) = [c for c in config["contracts_options"] if c["type"] == "layers"]
+    assert layers["layers"][-1] == "swarm.core" and layers["layers"][0] == "swarm.cli"
+
+
+@pytest.mark.unit
+@pytest.mark.parametrize("importer, imported, package", [
+    ("swarm.core.geometry", "swarm.core.robot", "swarm.core"),  # two modules of a package
+    ("swarm.analysis.paper", "swarm.analysis.report.claims", "swarm.analysis"),  # across two
+    ("swarm.analysis.experiment.plan", "swarm.analysis.experiment.suite",
+     "swarm.analysis.experiment"),
+])
+def test_the_circle_contract_breaks_on_a_planted_circle(graph, importer, imported, package):
+    assert graph.find_shortest_chain(importer=imported, imported=importer) is not None
+    assert package not in circles(graph)
+    graph.add_import(importer=importer, imported=imported)
+    assert package in circles(graph)
+
+
+@pytest.mark.unit
+@pytest.mark.parametrize("importer, imported", [
+    ("swarm.core.grid", "swarm.runlog.reader"),  # the core reaching up
+    ("swarm.runlog.reader", "swarm.runtime.launcher"),
+    ("robot_agent.agent", "world_server.sim"),  # the two processes are independent
+    ("swarm.analysis.paper", "swarm.cli"),
+])
+def test_the_layers_contract_breaks_on_a_planted_upward_import(graph, importer, imported):
+    graph.add_import(importer=importer, imported=imported)
+    assert not contract_checks(graph)["layers"].kept
