@@ -176,7 +176,7 @@ class Agent:
         """Decode one message and put it where the tick logic looks for it."""
         brain = self.brain
         assert brain is not None
-        cap = brain.s.max_message_bytes
+        cap = brain.settings.max_message_bytes
         parts = self.keys.strip(key).split("/")
         kind = parts[2] if len(parts) >= 3 else ""
         try:
@@ -234,7 +234,7 @@ class Agent:
         brain, sense = self.brain, self.current
         assert brain is not None and sense is not None
         now = time.monotonic()
-        if now - self.busy_at < BUSY_EVERY * brain.s.tick_timeout:
+        if now - self.busy_at < BUSY_EVERY * brain.settings.tick_timeout:
             return
         self.busy_at = now
         self.pubs.put(self.keys.busy(self.id),
@@ -252,7 +252,7 @@ class Agent:
         # still gets its own cmd in before the world gives up on it. The patience is with
         # silence: while shares keep coming in (peers slow to code theirs), it waits on
         # and tells the world so
-        patience = min(brain.s.share_timeout, brain.s.tick_timeout / 2)
+        patience = min(brain.settings.share_timeout, brain.settings.tick_timeout / 2)
         now = time.monotonic()
         if self.share_wait is None:
             self.share_wait = now
@@ -296,7 +296,7 @@ class Agent:
             self._save()
         # trim after the ticks that free large temporaries, and only in swarms large enough
         # for memory to be tight: in small ones trimming costs page faults and saves nothing
-        if (shares or self.current_out or saved) and packs(brain.s):
+        if (shares or self.current_out or saved) and packs(brain.settings):
             self.trim_heap()
         for key in [x for x in self.pending if x[0] <= sense.t]:
             for _ in self.pending.pop(key):
@@ -325,7 +325,7 @@ class Agent:
             msg = FaultStep.decode(payload)
             if msg.robot != self.id or msg.action not in ("hold", "resume"):
                 raise MessageError("value", f"{msg.action} for robot {msg.robot}")
-            patience = self.brain.s.tick_timeout if self.brain is not None else 30.0
+            patience = self.brain.settings.tick_timeout if self.brain is not None else 30.0
             if msg.action == "resume":
                 self.join_tick = msg.t
                 ok = True
@@ -390,7 +390,7 @@ class Agent:
             self.held = [m for m in keep if m is not nxt]
             self._start(nxt)
             return
-        if not keep or time.monotonic() - self.progress_at < brain.s.resync_after:
+        if not keep or time.monotonic() - self.progress_at < brain.settings.resync_after:
             return
         newest = max(keep, key=lambda m: m.t)
         self.held = []

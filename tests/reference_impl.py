@@ -26,7 +26,7 @@ def decay(pm, lag: np.ndarray) -> np.ndarray:
 
 def update_from_scan(self, pose: Pose2D, ranges: np.ndarray, angles: np.ndarray) -> None:
     """Inverse sensor model over one scan taken at `pose` (map frame)."""
-    s, g = self.s, self.grid
+    s, g = self.settings, self.grid
     c = g.cell_size
     rmax = s.laser_range
     ranges = np.minimum(np.asarray(ranges, dtype=np.float64), rmax)  # decoded: finite, >= 0
@@ -73,7 +73,7 @@ def deposit(self, t: int, pose: Pose2D, ranges: np.ndarray, angles: np.ndarray) 
     exp(-|q - q_k|^2 / sigma^2); every other cell evaporates lazily (its stamp stays).
     L_t is the front half-disc of radius R_D, cut by what the laser sees.
     """
-    s = self.s
+    s = self.settings
     c = self.grid.cell_size
     rd = s.sense_radius
     n = int(math.ceil(rd / c)) + 1
@@ -128,7 +128,7 @@ def deposit(self, t: int, pose: Pose2D, ranges: np.ndarray, angles: np.ndarray) 
 def value_at(pm, ix: np.ndarray, iy: np.ndarray, t: int) -> np.ndarray:
     v = pm.grid.get(ix, iy)
     st = pm.stamp.get(ix, iy)
-    return np.where(np.isnan(v), pm.s.tau0, v * decay(pm, t - st))
+    return np.where(np.isnan(v), pm.settings.tau0, v * decay(pm, t - st))
 
 
 def warp(grid: TileGrid, peer: PeerLayer, transform: Pose2D
@@ -242,7 +242,7 @@ def materialize(pm, rows: slice, cols: slice, t: int) -> np.ndarray:
 def merge_tiles(robot, peer_tiles: list, transform: Pose2D) -> dict[str, int]:
     """Warp a peer's tiles into `robot`'s frame and fuse, layer by layer (numpy)."""
     tiles = by_layer(peer_tiles)
-    s = robot.s
+    s = robot.settings
     changed: dict[str, int] = {}
     tc = s.tile_cells
     occ = assemble(tiles.get("occupancy", []), tc, 0.0, np.dtype(np.float32))

@@ -27,9 +27,11 @@ class Fault:
 
     @property
     def robot(self) -> int:
+        """The robot id of a `robot-K` target; -1 for the world, recorder or router."""
         return int(self.target[6:]) if self.target.startswith("robot-") else -1
 
     def describe(self) -> str:
+        """The step as the launcher carries it out, e.g. `SIGKILL robot-2`."""
         return {"kill": "SIGKILL", "restart": "restart", "freeze": "SIGSTOP",
                 "thaw": "SIGCONT"}[self.action] + f" {self.target}"
 

@@ -146,6 +146,8 @@ class FrontierStrategy:
         self.ias = IasSteering()
 
     def choose(self, view: View, rng: np.random.Generator) -> float:
+        """The turn A* towards the planned path (planning again when due), or IAS-SS's
+        turn while no frontier is left."""
         grid = view.maps.occupancy.grid
         c = grid.cell_size
         px, py = view.pose.x / c, view.pose.y / c  # [cells]

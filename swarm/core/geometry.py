@@ -38,6 +38,7 @@ class Pose2D(NamedTuple):
         )
 
     def inverse(self) -> Pose2D:
+        """The pose that undoes this one: `p * p.inverse()` is the identity."""
         c, s = math.cos(self.theta), math.sin(self.theta)
         return Pose2D(-c * self.x - s * self.y, s * self.x - c * self.y, wrap_angle(-self.theta))
 
@@ -51,10 +52,12 @@ class Pose2D(NamedTuple):
         return out
 
     def to_list(self) -> list[float]:
+        """[x, y, theta] as plain floats, for JSON and msgpack."""
         return [float(self.x), float(self.y), float(self.theta)]
 
     @classmethod
     def from_seq(cls, seq: Iterable[float]) -> Pose2D:
+        """The pose of an (x, y, theta) sequence, as `to_list` writes it."""
         x, y, t = seq
         return cls(float(x), float(y), float(t))
 

@@ -46,6 +46,7 @@ class TileGrid:
     # -- extent ---------------------------------------------------------------
     @property
     def tiles_shape(self) -> tuple[int, int]:
+        """(rows, cols) of the allocated tile box."""
         return self.allocated.shape  # (rows, cols) of tiles
 
     @property
@@ -178,6 +179,7 @@ class TileGrid:
         return out
 
     def tile_slices(self, tx: int, ty: int) -> tuple[slice, slice]:
+        """The (rows, cols) slices of `data` that hold tile (tx, ty)."""
         tc = self.tile_cells
         r = (ty - self.ty0) * tc
         c = (tx - self.tx0) * tc
@@ -189,6 +191,8 @@ class TileGrid:
         return self.data[rs, cs].copy()
 
     def set_tile(self, tx: int, ty: int, values: np.ndarray) -> None:
+        """Overwrite tile (tx, ty) with `values`, growing the grid to hold it; the tile
+        counts as allocated and changed."""
         tc = self.tile_cells
         self.ensure(tx * tc, ty * tc, tx * tc + tc - 1, ty * tc + tc - 1)
         rs, cs = self.tile_slices(tx, ty)
@@ -203,6 +207,7 @@ class TileGrid:
             yield c + self.tx0, r + self.ty0, int(self.version[r, c])
 
     def tile_count(self) -> int:
+        """How many tiles are allocated."""
         return int(self.allocated.sum())
 
     # -- whole-layer views ----------------------------------------------------
@@ -234,6 +239,7 @@ class TileGrid:
         return arr, (tx0 * tc * self.cell_size, ty0 * tc * self.cell_size)
 
     def copy(self) -> TileGrid:
+        """An independent copy: data, tile box, versions and pending changes."""
         g = TileGrid(self.cell_size, self.tile_cells, self.dtype, self.fill)
         g.data = self.data.copy()
         g.tx0, g.ty0 = self.tx0, self.ty0

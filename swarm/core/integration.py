@@ -49,6 +49,7 @@ class IntegrationSchedule:
 
     @classmethod
     def from_settings(cls, s: Settings) -> IntegrationSchedule:
+        """The schedule of the settings' `itbegin_threshold` and `it_interval`."""
         return cls(s.itbegin_threshold, s.it_interval)
 
     def eligible(self, t: int, peer: int) -> bool:
@@ -59,6 +60,7 @@ class IntegrationSchedule:
         return last is None or t - last > self.it_interval
 
     def record(self, t: int, peer: int) -> None:
+        """Note that iteration t integrated `peer`, which starts its interval again."""
         self.last[peer] = t
 
 
@@ -214,7 +216,7 @@ def merge_tiles(robot: RobotMap, peer_tiles: Iterable[Tile], transform: Pose2D) 
     values at `robot.time` (the sender's map time). The numpy form is in
     `tests/reference_impl.py`.
     """
-    s = robot.s
+    s = robot.settings
     stats = MergeStats()
     tiles = by_layer(peer_tiles)
     tc = s.tile_cells

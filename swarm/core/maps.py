@@ -41,14 +41,14 @@ class OccupancyGrid:
     """Log-odds occupancy in the robot's own frame."""
 
     def __init__(self, settings: Settings):
-        self.s = settings
+        self.settings = settings
         self.grid = TileGrid(settings.cell_size, settings.tile_cells, np.float32, 0.0,
                              epsilon=settings.share_epsilon_logodds)
         self._steps = np.arange(int(math.ceil(settings.laser_range / settings.cell_size))) + 0.5
 
     def update_from_scan(self, pose: Pose2D, ranges: np.ndarray, angles: np.ndarray) -> None:
         """Inverse sensor model over one scan taken at `pose` (map frame)."""
-        s, g = self.s, self.grid
+        s, g = self.settings, self.grid
         c = g.cell_size
         rmax = s.laser_range
         ranges = np.minimum(np.asarray(ranges, dtype=np.float64), rmax)  # decoded: finite, >= 0
@@ -67,6 +67,7 @@ class OccupancyGrid:
         g.note_blocks(rows, cols, blocks)
 
     def known(self) -> np.ndarray:
+        """Where the grid holds evidence (log-odds not 0), as a boolean array."""
         return self.grid.data != 0
 
 
@@ -86,7 +87,7 @@ class PheromoneMap:
     """Virtual pheromone tau, lazily evaporated, in the robot's own frame."""
 
     def __init__(self, settings: Settings):
-        self.s = settings
+        self.settings = settings
         self.grid = TileGrid(settings.cell_size, settings.tile_cells, np.float64, np.nan,
                              epsilon=settings.share_epsilon)
         # tick at which each cell's stored value was exact (same layout as `grid`); int32
@@ -148,10 +149,12 @@ class PheromoneMap:
         self.stamp.match_layout(self.grid)
         ox, oy = self.grid.origin_cell
         flat = kernels.pheromone_at(self.grid.data, self.stamp.data, ox, oy, ix.ravel(),
-                                    iy.ravel(), t, self.table, self.keep, self.s.tau0)
+                                    iy.ravel(), t, self.table, self.keep, self.settings.tau0)
         return flat.reshape(ix.shape)
 
     def sample(self, xy: np.ndarray, t: int) -> np.ndarray:
+        """The evaporated pheromone at the points `xy` [m] at iteration t (NaN: never
+        deposited)."""
         ix, iy = self.grid.cell_of(xy)
         return self.value_at(ix, iy, t)
 
@@ -160,10 +163,10 @@ class PheromoneMap:
         offsets of their centres from that cell's corner [m]."""
         if self._disc_cache is None:
             c = self.grid.cell_size
-            n = int(math.ceil(self.s.sense_radius / c)) + 1
+            n = int(math.ceil(self.settings.sense_radius / c)) + 1
             dj, di = np.mgrid[-n:n + 1, -n:n + 1]
             gap = np.maximum(np.abs(di) - 1, 0) ** 2 + np.maximum(np.abs(dj) - 1, 0) ** 2
-            keep = gap <= (self.s.sense_radius / c) ** 2
+            keep = gap <= (self.settings.sense_radius / c) ** 2
             di, dj = di[keep].astype(np.int64), dj[keep].astype(np.int64)
             self._disc_cache = (di, dj, (di + 0.5) * c, (dj + 0.5) * c)
         return self._disc_cache
@@ -176,7 +179,7 @@ class PheromoneMap:
         exp(-|q - q_k|^2 / sigma^2); every other cell evaporates lazily (its stamp stays).
         L_t is the front half-disc of radius R_D, cut by what the laser sees.
         """
-        s = self.s
+        s = self.settings
         c = self.grid.cell_size
         rd = s.sense_radius
         n = int(math.ceil(rd / c)) + 1
@@ -232,14 +235,14 @@ class TraceLayer:
     """Cells physically occupied by this robot or by robots whose maps were merged."""
 
     def __init__(self, settings: Settings):
-        self.s = settings
+        self.settings = settings
         self.grid = TileGrid(settings.cell_size, settings.tile_cells, np.uint8, 0)
 
     def mark(self, pose: Pose2D) -> None:
         """Mark the cells under the robot's disc."""
         g = self.grid
         c = g.cell_size
-        r = self.s.robot_radius
+        r = self.settings.robot_radius
         n = int(math.ceil(r / c)) + 1
         ix, iy = int(math.floor(pose.x / c)), int(math.floor(pose.y / c))
         rows, cols, wx0, wy0 = g.window(ix - n, iy - n, ix + n, iy + n)
@@ -261,13 +264,14 @@ class RobotMap:
     """The three layers of one robot, and the tick its layers are current at."""
 
     def __init__(self, settings: Settings):
-        self.s = settings
+        self.settings = settings
         self.occupancy = OccupancyGrid(settings)
         self.pheromone = PheromoneMap(settings)
         self.trace = TraceLayer(settings)
         self.time = -1  # tick the pheromone values are exact at (-1: before the first)
 
     def layer(self, name: str) -> TileGrid:
+        """The grid of a layer by name: `occupancy`, `pheromone` or `trace`."""
         return {"occupancy": self.occupancy.grid, "pheromone": self.pheromone.grid,
                 "trace": self.trace.grid}[name]
 

@@ -48,7 +48,8 @@ from swarm.core.snapshot import SnapshotTracker
 from swarm.core.strategy import View, checked_turn, reads_occupancy
 from swarm.core.strategy_registry import load_strategy
 
-CHECKPOINT_VERSION = 5  # 2: int32 stamps; 3: PeerLink.fresh; 4: still_ticks; 5: the strategy
+CHECKPOINT_VERSION = 6  # 2: int32 stamps; 3: PeerLink.fresh; 4: still_ticks; 5: the strategy;
+# 6: the maps' settings attribute named `settings`
 KEYFRAME_EVERY = 10  # snapshots between keyframes
 
 
@@ -70,9 +71,12 @@ class Counters:
     timing: dict[str, int] = field(default_factory=lambda: {"work_us": 0, "wait_us": 0})
 
     def reject(self, reason: str) -> None:
+        """Count one rejected message under its reason."""
         self.rejected[reason] = self.rejected.get(reason, 0) + 1
 
     def as_dict(self) -> dict[str, int]:
+        """Every counter as a flat name -> int dict, with `rejected.`, `strategy.` and
+        `timing.` prefixes for the nested ones (the status message's form)."""
         out = {k: v for k, v in self.__dict__.items()
                if k not in ("rejected", "timing", "strategy")}
         out.update({f"rejected.{k}": v for k, v in sorted(self.rejected.items())})
@@ -96,7 +100,7 @@ class RobotBrain:
 
     def __init__(self, robot: int, settings: Settings):
         self.id = robot
-        self.s = settings
+        self.settings = settings
         self.map = RobotMap(settings)
         self.rng = robot_rng(settings.seed, robot)
         self.angles = beam_angles(settings)
@@ -121,28 +125,28 @@ class RobotBrain:
         self.sense = sense
         self._observe(sense)
         out: list[Share] = []
-        if not self.s.integration:
+        if not self.settings.integration:
             return out
         # the whole map's size (for `full_map_bytes`) is the same for every peer this tick
-        full_size = functools.cache(lambda: share_codec.full_map_bytes(self.map, self.s))
+        full_size = functools.cache(lambda: share_codec.full_map_bytes(self.map, self.settings))
         links: dict[int, share_codec.PeerLink] = {}
         bearings: dict[int, float] = {}
         for j in sorted(sense.share_to):
             n = sense.neighbour(j)
-            if n is None or n.robot == self.id or n.range > self.s.radius:
+            if n is None or n.robot == self.id or n.range > self.settings.radius:
                 self.counters.reject("plan")
                 continue
             links[n.robot] = self.links.setdefault(n.robot, share_codec.PeerLink())
             bearings[n.robot] = n.bearing
         want_full = {j: link.want_full for j, link in links.items()}
-        if self.s.exchange == "radio" and links:
+        if self.settings.exchange == "radio" and links:
             # one broadcast to every peer due: the radio carries its bytes once
-            encoded = share_codec.encode_broadcast(self.map, links, self.s, full_size)
+            encoded = share_codec.encode_broadcast(self.map, links, self.settings, full_size)
             first = next(iter(encoded.values()))
             self.counters.bytes_sent += len(first.blob)
             self.counters.full_map_bytes += first.full_bytes
         else:
-            encoded = {j: share_codec.encode_share(self.map, link, self.s, full_size)
+            encoded = {j: share_codec.encode_share(self.map, link, self.settings, full_size)
                        for j, link in links.items()}
             for enc in encoded.values():
                 self.counters.bytes_sent += len(enc.blob)
@@ -183,7 +187,7 @@ class RobotBrain:
         if share.t != sense.t:
             return "stale" if share.t < sense.t else "future"
         n = sense.neighbour(share.sender)
-        if n is None or n.range > self.s.radius:
+        if n is None or n.range > self.settings.radius:
             return "out-of-range"
         return None
 
@@ -225,7 +229,7 @@ class RobotBrain:
                     self.counters.reject("duplicate")
                     continue
                 try:
-                    decoded = share_codec.decode_share(share, link, self.s)
+                    decoded = share_codec.decode_share(share, link, self.settings)
                 except MessageError as err:
                     self.counters.reject(err.reason)
                     base_missing |= err.reason == "delta-base"
@@ -252,11 +256,11 @@ class RobotBrain:
             assert n is not None
             transform = frame_transform(pose, Pose2D(*share.pose), n.range, n.bearing,
                                         share.bearing)
-            tiles = share_codec.take_unmerged(link, share.map_time, self.s)
+            tiles = share_codec.take_unmerged(link, share.map_time, self.settings)
             merge_tiles(self.map, tiles, transform)
             self.counters.integrations += 1
             merged += 1
-        self.still_ticks += merge_cost(merged, received, self.s)
+        self.still_ticks += merge_cost(merged, received, self.settings)
         return self._steer()
 
     def _steer(self) -> Cmd:
@@ -268,14 +272,14 @@ class RobotBrain:
             self.counters.stood_still += 1
             return Cmd(t=sense.t, robot=self.id, heading=wrap_angle(pose.theta), still=True)
         view = View(t=sense.t, robot=self.id, maps=self.map, pose=pose, ranges=sense.ranges,
-                    beam_angles=self.angles, settings=self.s)
+                    beam_angles=self.angles, settings=self.settings)
         turn = checked_turn(self.strategy, view, self.rng)
         stats = getattr(self.strategy, "stats", None)
         if stats:
             self.counters.strategy = {str(k): int(v) for k, v in stats.items()}
-        dtheta = reflex(sense.ranges, self.angles, self.s)
+        dtheta = reflex(sense.ranges, self.angles, self.settings)
         if dtheta is None:
-            dtheta = turn_of(turn, self.s)
+            dtheta = turn_of(turn, self.settings)
         heading = wrap_angle(pose.theta + dtheta)
         return Cmd(t=sense.t, robot=self.id, heading=heading)
 
@@ -295,17 +299,17 @@ class RobotBrain:
     def snapshot_due(self, t: int, final: bool) -> bool:
         """Every `log_every` ticks, staggered by robot id so that the robots of a run do
         not all pay for a snapshot on the same tick of the lock-step; and the last tick."""
-        return final or (t + self.id) % self.s.log_every == 0
+        return final or (t + self.id) % self.settings.log_every == 0
 
     def checkpoint_due(self, t: int) -> bool:
         """Every `checkpoint_every` ticks, staggered like the snapshots."""
-        return (t + self.id) % self.s.checkpoint_every == 0
+        return (t + self.id) % self.settings.checkpoint_every == 0
 
     def snapshot(self, t: int, keyframe: bool = False) -> MapSnapshot:
         """The tiles changed since the last snapshot; every KEYFRAME_EVERY-th has all."""
         keyframe = keyframe or self.keyframe_next or self.snapshots % KEYFRAME_EVERY == 0
         self.keyframe_next = False
-        layers = LAYERS if keyframe or self.s.snapshot_layers == "all" else ("trace",)
+        layers = LAYERS if keyframe or self.settings.snapshot_layers == "all" else ("trace",)
         blob, count, versions = self.snapshot_tracker.delta(self.map, full=keyframe,
                                                            layers=layers)
         self.snapshot_tracker.commit(versions, layers)
@@ -316,9 +320,9 @@ class RobotBrain:
 
     # -- checkpoints -----------------------------------------------------------------
     def _checkpoint_state(self) -> dict:
-        state = {k: v for k, v in self.__dict__.items() if k not in ("s", "angles")}
+        state = {k: v for k, v in self.__dict__.items() if k not in ("settings", "angles")}
         state["rng"] = self.rng.bit_generator.state
-        return {"version": CHECKPOINT_VERSION, "settings": self.s.to_dict(), "state": state}
+        return {"version": CHECKPOINT_VERSION, "settings": self.settings.to_dict(), "state": state}
 
     def checkpoint(self) -> bytes:
         """Everything needed to resume bit for bit (maps, bookkeeping, RNG state)."""
@@ -330,6 +334,8 @@ class RobotBrain:
 
     @classmethod
     def restore(cls, blob: bytes) -> RobotBrain:
+        """The brain saved by `checkpoint`, ready to go on bit for bit (ValueError: not a
+        checkpoint of this version)."""
         data = pickle.loads(blob)
         if not isinstance(data, dict) or data.get("version") != CHECKPOINT_VERSION:
             raise ValueError(f"not a swarm-map robot checkpoint of version {CHECKPOINT_VERSION} "

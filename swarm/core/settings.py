@@ -275,6 +275,7 @@ class Settings:
         return self.replace(**changes)
 
     def to_dict(self) -> dict[str, Any]:
+        """Every setting by name, as JSON and a checkpoint store them."""
         return dataclasses.asdict(self)
 
     @classmethod

@@ -158,6 +158,9 @@ class PeerLink:
 
 @dataclass(frozen=True)
 class Encoded:
+    """One encoded share: its bytes, how many tiles it carries, the copy it is coded
+    against (`base`, `seq`) and what the same map would cost sent whole."""
+
     blob: bytes
     tiles: int
     base: int
@@ -358,6 +361,8 @@ class Decoded:
         return _dequantised(list(self.quantised), list(self.quantised.values()), self.settings)
 
     def commit(self, link: PeerLink) -> None:
+        """Make this share the link's copy of the peer's map, its tiles waiting to be
+        merged (once the share is accepted, not before)."""
         link.ref_in, link.ref_in_seq, link.want_full = self.ref_in, self.seq, False
         link.unmerged.update(self.quantised)
         # the copy's new tiles unpacked, for `take_unmerged` in this tick (a merge deferred

@@ -134,6 +134,7 @@ class TileMap:
         self.time = -1  # map time of the latest snapshot
 
     def apply(self, tiles: list[Tile], keyframe: bool, map_time: int) -> None:
+        """Take in one snapshot's tiles (a keyframe replaces every tile) at `map_time`."""
         if keyframe:
             self.tiles = {n: {} for n in LAYERS}
             self.sent_at = {}
@@ -164,6 +165,7 @@ class TileMap:
         return arr, (tx0 * tc * self.cell_size, ty0 * tc * self.cell_size)
 
     def layers(self) -> dict[str, tuple[np.ndarray, tuple[float, float]]]:
+        """Every layer as `dense` gives it, by name."""
         return {n: self.dense(n) for n in LAYERS}
 
 

@@ -50,7 +50,9 @@ class View:
 class Strategy(Protocol):
     """The interface: the turn A* [rad, body frame] for this tick."""
 
-    def choose(self, view: View, rng: np.random.Generator) -> float: ...
+    def choose(self, view: View, rng: np.random.Generator) -> float:
+        """The turn A* [rad, body frame, counter-clockwise] for this tick, from the view
+        and the robot's own random stream."""
 
 
 class IasSteering:
@@ -59,6 +61,7 @@ class IasSteering:
     reads_occupancy = False
 
     def choose(self, view: View, rng: np.random.Generator) -> float:
+        """A* from the least-pheromone intervals of the beams (equations 1-2)."""
         pmap = view.maps.pheromone
         tau = sample_pheromone(pmap, view.maps.time, view.pose, view.ranges, view.beam_angles,
                                view.settings)
@@ -71,6 +74,7 @@ class UniformSteering:
     reads_occupancy = False
 
     def choose(self, view: View, rng: np.random.Generator) -> float:
+        """A* drawn uniformly from the S intervals."""
         return uniform_turn(rng, view.settings).angle
 
 

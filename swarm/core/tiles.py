@@ -66,6 +66,7 @@ def _decompressor() -> zstandard.ZstdDecompressor:
 
 
 def compress(data: bytes, level: int = 3) -> bytes:
+    """zstd-compress `data` at `level`, with this thread's compressor."""
     return _compressor(level).compress(data)
 
 

@@ -123,6 +123,7 @@ class World:
 
     @property
     def n_sectors(self) -> int:
+        """How many sectors the world is cut into (the explored fraction's denominator)."""
         return self.sectors[0] * self.sectors[1]
 
     @property
@@ -348,6 +349,7 @@ class GroundTruth:
 
     @property
     def shape(self) -> tuple[int, int]:
+        """(rows, cols) of the truth grids."""
         return self.occupied.shape
 
     def cell_index(self, xy: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:

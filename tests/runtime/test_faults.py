@@ -68,11 +68,11 @@ def test_agent_killed_and_restarted_resumes_from_its_checkpoint(tmp_path):
     before = RobotBrain.restore(archived[-1].read_bytes())
     # checkpoints every `checkpoint_every` ticks, staggered by robot id: the last one
     # written before the kill (tick 170)
-    every = before.s.checkpoint_every
+    every = before.settings.checkpoint_every
     last = max(t for t in range(170 - 5) if (t + 1) % every == 0)
     assert before.last_tick >= last and before.counters.integrations > 0
-    final = final_map(out, 1, before.s)
-    c = before.s.cell_size
+    final = final_map(out, 1, before.settings)
+    c = before.settings.cell_size
     for layer in ("trace", "occupancy"):
         arr0, corner0 = before.map.layer(layer).dense()
         arr1, corner1 = final.dense(layer)
