@@ -416,10 +416,11 @@ def system_bench(robot_counts: Sequence[int], iterations: int, out_root: Path, *
 
 def system_table(rows: list[dict[str, Any]]) -> str:
     main = [[str(r["robots"]), str(r["ticks"]), figure_text(r["loop_wall_s"]),
-             figure_text(r["total_wall_s"]), figure_text(r["s_per_1000_ticks"]), figure_text(r["ticks_per_s"]),
-             figure_text(r["shares_pct"]), figure_text(r.get("share_kbit_s_per_robot")),
-             figure_text(r["agent_peak_rss_mb"], ".0f"),
-             figure_text(r["agent_peak_anon_mb"], ".0f"), figure_text(r["world_peak_rss_mb"], ".0f"),
+             figure_text(r["total_wall_s"]), figure_text(r["s_per_1000_ticks"]),
+             figure_text(r["ticks_per_s"]), figure_text(r["shares_pct"]),
+             figure_text(r.get("share_kbit_s_per_robot")),
+             *(figure_text(r[k], ".0f") for k in ("agent_peak_rss_mb", "agent_peak_anon_mb",
+                                                  "world_peak_rss_mb")),
              str(r["exit_code"])] for r in rows]
     split = [[str(r["robots"]), *(figure_text(r[k], ".2f") for k in (
         "world_step_ms_per_tick", "world_wait_ms_per_tick", "agent_work_ms_per_tick",

@@ -4,7 +4,11 @@
 - `execute`: running them as real `swarm run`s, `jobs` at a time, reusing finished runs;
 - `cluster`: or as tasks of a Dask cluster (`--cluster`), each trial on one worker;
 - `table`: trials.csv;
-- `stats`: every table's statistics from the trial rows alone;
+- `stats`: every table's statistics from the trial rows alone (with `versus`, IAS-SS
+  against the other strategies, and `faults`, the faults suite's), on the primitives of
+  `swarm.analysis.statistics`;
+- `curves`: coverage against time, read from the trials' logs;
+- `calibrate`: the paper's open readings scored against its tables;
 - `suite`: the whole of `swarm experiment` (the report is `swarm.analysis.report`).
 """
 

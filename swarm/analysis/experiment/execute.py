@@ -17,6 +17,7 @@ from pathlib import Path
 from typing import Any
 
 from swarm.analysis.experiment.plan import Trial
+from swarm.core.faults import parse_fault_plan
 from swarm.core.settings import Settings
 
 
@@ -85,7 +86,6 @@ def run_trial(trial: Trial, runs: Path, run_fn: RunFn = default_run,
               timeout: float | None = None) -> Outcome:
     """Run one trial's settings, retrying once; the failed attempts' directories are kept
     beside it as <name>.failed-<attempt> for a look at their logs."""
-    from swarm.core.faults import parse_fault_plan
     from swarm.runtime.launcher import Launch, new_run_id
 
     run_dir = runs / trial.name

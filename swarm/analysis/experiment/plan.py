@@ -12,7 +12,10 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
+from swarm.core.faults import parse_fault_plan, plan_tick
+from swarm.core.seeding import EXPERIMENT_STREAM, seed_sequence
 from swarm.core.settings import Settings, SettingsError
+from swarm.core.world import WorldError, load_world
 
 SUITES = ("strategy", "integration", "radius", "maps")  # `all`: the paper's experiments
 # beside `all`, not in it: how the swarm degrades under faults; how the strategies keep
@@ -114,8 +117,6 @@ def settings_key(s: Settings) -> str:
 
 def trial_seed(base: int, index: int) -> int:
     """Seed of trial `index` of a suite: a child of the base seed's experiment stream."""
-    from swarm.core.seeding import EXPERIMENT_STREAM, seed_sequence
-
     return int(seed_sequence(base, EXPERIMENT_STREAM, index).generate_state(1)[0])
 
 
@@ -150,8 +151,6 @@ def suites_of(suite: str) -> tuple[str, ...]:
 def plan(suite: str, scale: Scale, base: Settings, world: str | None = None) -> list[Trial]:
     """Every trial of a suite (`all`: of every suite), trial-major so that a partial suite
     stays balanced across conditions."""
-    from swarm.core.world import WorldError, load_world
-
     if scale.trials < 1 or scale.iterations < 1:
         raise ExperimentError("trials and iterations must be at least 1")
     if world is not None:
@@ -199,8 +198,6 @@ def fault_conditions(scale: Scale, world: str | None) -> list[tuple[str, dict, s
 
 def _tick(when: str, scale: Scale) -> int:
     """A plan's tick or percentage as a tick of the suite's runs (ExperimentError if bad)."""
-    from swarm.core.faults import plan_tick
-
     try:
         return plan_tick(when, scale.iterations, when)
     except ValueError as exc:
@@ -208,8 +205,6 @@ def _tick(when: str, scale: Scale) -> int:
 
 
 def check_plan(faults: str, s: Settings, cond: str) -> None:
-    from swarm.core.faults import parse_fault_plan
-
     try:
         parse_fault_plan(faults, s.robots, s.iterations, s.seed)
     except ValueError as exc:

@@ -11,6 +11,7 @@ from typing import Any
 
 import numpy as np
 
+from swarm.analysis.experiment.cluster import Cluster, TrialJob, open_cluster
 from swarm.analysis.experiment.curves import curve_stats, fault_curves
 from swarm.analysis.experiment.execute import (
     RunFn,
@@ -106,8 +107,6 @@ def run_experiment(suite: str, *, scale: Scale = Scale(), world: str | None = No
     distinct = len({t.key for t in trials})
     pool, owned = None, False
     if cluster is not None:
-        from swarm.analysis.experiment.cluster import Cluster, open_cluster
-
         owned = not isinstance(cluster, Cluster)
         pool = open_cluster(cluster, echo) if owned else cluster
         cluster = pool.spec
@@ -127,8 +126,6 @@ def run_experiment(suite: str, *, scale: Scale = Scale(), world: str | None = No
     spawner = LazyZygote(CHILD_MAIN, CHILD_PRELOAD) if zygote and pool is None else None
     remote = None
     if pool is not None:
-        from swarm.analysis.experiment.cluster import TrialJob
-
         job = TrialJob(timeout, views, zygote)
         remote = lambda todo, runs, done: pool.run(todo, runs, job, done)  # noqa: E731
     try:

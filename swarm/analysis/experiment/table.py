@@ -12,6 +12,7 @@ import numpy as np
 
 from swarm.analysis.experiment.execute import Outcome
 from swarm.analysis.experiment.plan import Trial
+from swarm.core.faults import parse_fault_plan
 from swarm.core.settings import Settings
 
 # `explored` is the sectors of the trace layer, `explored_mapped` those the occupancy map
@@ -99,7 +100,6 @@ def _mean(values: Sequence[float | None]) -> float | None:
 def fault_figures(trial: Trial, summary: dict[str, Any] | None) -> dict[str, Any]:
     """A fault trial's columns: its plan's ticks, then what its summary says of the robots
     it killed (None where the run failed)."""
-    from swarm.core.faults import parse_fault_plan
 
     s = trial.run
     plan = parse_fault_plan(trial.faults, s.robots, s.iterations, s.seed) if trial.faults \

@@ -9,6 +9,7 @@ import numpy as np
 
 from swarm.analysis.report.calibration import CLAIMS, TABLES
 from swarm.analysis.report.claims import markdown_table
+from swarm.analysis.report.plots import new_figure
 
 GAP_TARGET = 0.05  # mean absolute gap to the paper over every cell that counts as a match
 
@@ -21,8 +22,6 @@ def _g(g: float | None, se: float | None = None) -> str:
 
 def plot_gaps(readings: dict[str, Any], path: Path) -> Path:
     """Grouped bars: per table (and over every cell) the gap of each reading, ± 1 SE."""
-    from swarm.analysis.report.plots import new_figure
-
     names = list(readings)
     groups = [*TABLES, "all"]
     fig = new_figure(max(8.0, 1.1 * len(groups) + 0.25 * len(names) * len(groups) / 2), 4.8)

@@ -108,8 +108,9 @@ def claim_integration(it: dict[str, Any], strategy: str) -> tuple[bool | None, s
             continue
         ok = side["yes"]["mean"] > side["no"]["mean"] and test["p_one"] < ALPHA
         oks.append(ok)
-        parts.append(f"{robots_label(n)}: {fmt_num(side['yes']['mean'])} with, {fmt_num(side['no']['mean'])} "
-                     f"without, paired t = {fmt_t(test['t'])}, one-sided p = {fmt_p(test['p_one'])}"
+        parts.append(f"{robots_label(n)}: {fmt_num(side['yes']['mean'])} with, "
+                     f"{fmt_num(side['no']['mean'])} without, paired t = {fmt_t(test['t'])}, "
+                     f"one-sided p = {fmt_p(test['p_one'])}"
                      + ("" if ok else " (fails)"))
     if not oks:
         return None, "no robot count >= 2 was run"

@@ -8,8 +8,9 @@ from typing import Any
 
 import numpy as np
 
-from swarm.analysis.report.claims import ALPHA, fmt_mean_sd, fmt_num, fmt_p, fmt_t, markdown_table
+from swarm.analysis.report.claims import fmt_mean_sd, fmt_num, fmt_p, fmt_t, markdown_table
 from swarm.analysis.report.plots import new_figure
+from swarm.analysis.statistics import ALPHA
 
 
 def _test(cell: dict[str, Any] | None) -> list[str]:
@@ -56,7 +57,8 @@ def section_faults(st: dict[str, Any], meta: dict[str, Any], out: Path) -> list[
         c = conds[cond]
         rows.append([cond, _when(c), str(c["n"]), fmt_mean_sd(c["team_explored"]),
                      fmt_mean_sd(c["team_explored_survivors"]), fmt_mean_sd(c["retention"]),
-                     fmt_mean_sd(c["retention_merged"]), fmt_mean_sd(c["recovered"]), fmt_mean_sd(c["lost_sectors"]),
+                     *(fmt_mean_sd(c[k]) for k in ("retention_merged", "recovered",
+                                                   "lost_sectors")),
                      str(c["failed_restarts"]), str(c["failed"])])
     lines += markdown_table(["condition", "faults", "n", "team coverage", "survivors' coverage",
                      "retention", "only by merging", "recovered", "sectors lost",
@@ -81,10 +83,10 @@ def section_faults(st: dict[str, Any], meta: dict[str, Any], out: Path) -> list[
         c = conds[cond]
         if not c["faults"] or c["retention"]["mean"] is None:
             continue
-        lines.append(f"- {cond}: survivors hold {fmt_mean_sd(c['retention'])} of the sectors a killed "
-                     f"robot had walked, {fmt_mean_sd(c['retention_merged'])} of them only because "
-                     f"they had merged its map; {fmt_mean_sd(c['lost_sectors'])} sectors per trial "
-                     "only the dead robots had."
+        lines.append(f"- {cond}: survivors hold {fmt_mean_sd(c['retention'])} of the sectors "
+                     f"a killed robot had walked, {fmt_mean_sd(c['retention_merged'])} of them "
+                     f"only because they had merged its map; {fmt_mean_sd(c['lost_sectors'])} "
+                     "sectors per trial only the dead robots had."
                      + (f" The restarted robots got back {fmt_mean_sd(c['recovered'])} of theirs."
                         if c["recovered"]["mean"] is not None else ""))
     lines.append("")

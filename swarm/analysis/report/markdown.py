@@ -26,7 +26,9 @@ from swarm.analysis.report.claims import (
     robots_label,
     verdict,
 )
+from swarm.analysis.report.faults import fault_claims, section_faults
 from swarm.analysis.report.plots import plot_curves, plot_integration, plot_maps, plot_radius
+from swarm.analysis.report.strategies import section_surveillance, section_versus
 from swarm.analysis.statistics import ALPHA
 
 
@@ -87,8 +89,6 @@ def _section_strategy(st: dict[str, Any], paper: dict[str, Any], meta: dict[str,
     lines.append(f"The claim that IAS-SS explores more than uniform {verdict(ok)} here. "
                  + compare(pairs) + " " + _why(_lower(pairs), meta))
     if "versus" in st:
-        from swarm.analysis.report.strategies import section_versus
-
         lines += ["", *section_versus(st["versus"])]
     curves = st.get("curves")
     if curves:
@@ -120,7 +120,8 @@ def _section_integration(it: dict[str, Any], paper: dict[str, Any], meta: dict[s
             theirs = pt["rows"].get(str(n))
             rows.append([f"{n} (ours)", *[fmt_mean_sd(c) for c in ours], *["-"] * (width - n)])
             if theirs:
-                rows.append([f"{n} (paper)", *[fmt_mean_sd(c) for c in theirs], *["-"] * (width - n)])
+                rows.append([f"{n} (paper)", *[fmt_mean_sd(c) for c in theirs],
+                             *["-"] * (width - n)])
                 pairs += [(f"{robots_label(n)}, R{k + 1}", ours[k]["mean"], theirs[k][0])
                           for k in range(n)]
         lines += markdown_table(["robots", *[f"R{k + 1}" for k in range(width)]], rows)
@@ -141,14 +142,15 @@ def _section_integration(it: dict[str, Any], paper: dict[str, Any], meta: dict[s
             for label in ("yes", "no"):
                 c = side[label]
                 first = label == "yes"
-                rows.append([str(n) if first else "", label, fmt_num(c["mean"]), fmt_num(c["sd_robots"]),
-                             fmt_num(c["sd"]), str(c["n"]),
+                rows.append([str(n) if first else "", label, fmt_num(c["mean"]),
+                             fmt_num(c["sd_robots"]), fmt_num(c["sd"]), str(c["n"]),
                              fmt_num(pr[label]["mean"]) if pr else "-",
                              fmt_num(pr[label]["sd"]) if pr else "-",
                              (("identical runs" if test.get("identical") else fmt_t(test["t"]))
                               if first else ""),
                              str(test["df"]) if first and test["df"] is not None else "",
-                             fmt_p(test["p"]) if first else "", fmt_p(test["p_one"]) if first else "",
+                             fmt_p(test["p"]) if first else "",
+                             fmt_p(test["p_one"]) if first else "",
                              (fmt_num(pr["t"]) if pr else "-") if first else ""])
                 if pr:
                     pairs.append((f"{robots_label(n)}, integration {label}", c["mean"],
@@ -164,8 +166,8 @@ def _section_integration(it: dict[str, Any], paper: dict[str, Any], meta: dict[s
     plot_integration(it, paper, out / "integration_coverage.png")
     ok, text = claim_growth(it)
     no = {st: it["trend"][st]["no"] for st in ("ias-ss", "uniform")}
-    flat = "; ".join(f"{NAMES[st]} slope {fmt_num(t['slope'])} per robot, two-sided p = {fmt_p(t['p'])}"
-                     for st, t in no.items() if t["slope"] is not None)
+    flat = "; ".join(f"{NAMES[st]} slope {fmt_num(t['slope'])} per robot, two-sided "
+                     f"p = {fmt_p(t['p'])}" for st, t in no.items() if t["slope"] is not None)
     lines += ["![coverage by robot count](integration_coverage.png)", "",
               f"Coverage grows with the number of robots with integration on: {verdict(ok)}. "
               f"{text} Without integration (the paper: coverage does not depend on the count): "
@@ -183,8 +185,8 @@ def _section_radius(rad: dict[str, Any], paper: dict[str, Any], meta: dict[str, 
     still = any((rad[r].get("stood_still", {}).get("mean") or 0) > 0 for r in radii)
     for r in radii:
         c = rad[r]
-        rows.append([f"{r} m (ours)", *[fmt_mean_sd(x) for x in c["robots"]], fmt_mean_sd(c["average"]),
-                     fmt_num(c["integrations"]["mean"]),
+        rows.append([f"{r} m (ours)", *[fmt_mean_sd(x) for x in c["robots"]],
+                     fmt_mean_sd(c["average"]), fmt_num(c["integrations"]["mean"]),
                      *([fmt_num(c["stood_still"]["mean"])] if still else []), str(c["failed"])])
         theirs = pt["rows"].get(r)
         if theirs:
@@ -285,8 +287,6 @@ def write_report(out: Path, stats: dict[str, Any], rows: Sequence[dict[str, Any]
     if paper_suites and not any(k in stats for k in ("strategy", "integration")):
         lines.append("- No claim is tested by this suite.")
     if "faults" in stats:
-        from swarm.analysis.report.faults import fault_claims
-
         lines += [*([""] if paper_suites else []), "## Faults at a glance", "",
                   f"Paired against no fault on the same seeds (significant below {ALPHA}):",
                   "", *fault_claims(stats["faults"])]
@@ -330,12 +330,8 @@ def write_report(out: Path, stats: dict[str, Any], rows: Sequence[dict[str, Any]
         if missing:
             lines += [f"Not drawn (a run failed): {', '.join(sorted(missing))}.", ""]
     if "faults" in stats:
-        from swarm.analysis.report.faults import section_faults
-
         lines += section_faults(stats["faults"], meta, out)
     if "surveillance" in stats:
-        from swarm.analysis.report.strategies import section_surveillance
-
         lines += section_surveillance(stats["surveillance"], meta)
     bad = [r for r in rows if r["status"] != "ok"]
     lines += ["## Failed and retried trials", ""]
@@ -375,6 +371,7 @@ def _differences(meta: dict[str, Any], paper: dict[str, Any]) -> list[str]:
            "placed in the world with its true start pose; the paper counts sectors "
            "'represented by the map of each robot', visited or received.",
            "- The statistics: one value per trial (the mean of its robots); Welch's df is "
-           f"not the paper's {paper['tables']['2']['test']['df']}; the paper's Tables 5 and 8 average per-robot deviations; its "
-           "t column is partly damaged in the source (see the notes under Tables 5 and 8).",
+           f"not the paper's {paper['tables']['2']['test']['df']}; the paper's Tables 5 and 8 "
+           "average per-robot deviations; its t column is partly damaged in the source (see the "
+           "notes under Tables 5 and 8).",
            ""]

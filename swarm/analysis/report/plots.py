@@ -8,6 +8,10 @@ from typing import Any
 import numpy as np
 
 from swarm.analysis.report.claims import NAMES
+from swarm.core import metrics
+from swarm.runlog.reader import open_run
+from swarm.runlog.render import _map_panel
+from swarm.runlog.summary import load
 
 
 def new_figure(w: float, h: float):
@@ -117,16 +121,11 @@ def _trajectory_panel(ax, data, k: int, frame_of: Any = None, title: str = "") -
 
 
 def _load_run(out: Path, run_dir: str):
-    from swarm.runlog.reader import open_run
-    from swarm.runlog.summary import load
-
     return load(open_run(out / run_dir), curves=False)
 
 
 def plot_maps(out: Path, maps: dict[str, Any]) -> list[tuple[str, str]]:
     """Figures 5, 7, 8 and 11 from the maps suite's runs; [(file, caption)]."""
-    from swarm.runlog.render import _map_panel
-
     made: list[tuple[str, str]] = []
 
     def runs(fig: str):
@@ -205,8 +204,6 @@ def plot_maps(out: Path, maps: dict[str, Any]) -> list[tuple[str, str]]:
 
 def _gain(data, k: int) -> int:
     """Sectors in robot k's map that it never visited itself."""
-    from swarm.core import metrics
-
     trace, corner = data.maps[k].layers()["trace"]
     start = data.starts.get(k)
     if start is None:

@@ -6,9 +6,8 @@ from __future__ import annotations
 
 from typing import Any
 
-from swarm.analysis.report.claims import ALPHA, fmt_mean_sd, fmt_p, markdown_table
-
-NAMES = {"ias-ss": "IAS-SS", "uniform": "uniform", "frontier": "frontier"}
+from swarm.analysis.report.claims import NAMES, fmt_mean_sd, fmt_p, markdown_table
+from swarm.analysis.statistics import ALPHA
 
 
 def _cell(c: dict[str, Any]) -> str:
