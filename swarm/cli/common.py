@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import logging
+from pathlib import Path
 from typing import TYPE_CHECKING
 
 import click
@@ -61,11 +62,30 @@ def strategy_check(name: str) -> None:
         raise SwarmError(f"--strategy {name}: {exc}") from None
 
 
+def checked_map_world(path: str | Path, **options) -> tuple[str, World]:
+    """`map_world` with its errors as exit 2: a map file's naming the file and field, an
+    option's naming the flag."""
+    from swarm.core.map_import import ImportError_
+    from swarm.core.mapfile import MapFileError
+    from swarm.runlog.mapfiles import map_world
+
+    try:
+        return map_world(path, **options)
+    except MapFileError as exc:
+        raise SwarmError(str(exc)) from None
+    except ImportError_ as exc:
+        if exc.field == "start" and options.get("start") is None:
+            raise SwarmError(f"{path}: no free start region ({exc.reason}); give "
+                             "--start X0,Y0,X1,Y1 to `swarm worlds import`") from None
+        if exc.field in ("start", "sectors", "tolerance"):
+            raise SwarmError(f"--{exc.field}: {exc.reason}") from None
+        raise SwarmError(f"{path}: field '{exc.field}': {exc.reason}") from None
+
+
 def world_check(name: str) -> World:
     from swarm.core.world import WorldError, load_world
 
     if name.endswith((".yaml", ".yml")):  # a map_server map, imported on the fly (docs/maps.md)
-        from swarm.cli.maps import checked_map_world
         return checked_map_world(name)[1]
     try:
         return load_world(name)

@@ -7,11 +7,11 @@ from typing import TYPE_CHECKING
 
 import click
 
-from swarm.cli.common import SwarmError
+from swarm.cli.common import SwarmError, checked_map_world
 from swarm.cli.run import worlds
 
 if TYPE_CHECKING:
-    from swarm.core.world import World
+    pass
 
 
 def _pair(flag: str, text: str | None, sep: str, n: int, kind=float) -> tuple | None:
@@ -25,26 +25,6 @@ def _pair(flag: str, text: str | None, sep: str, n: int, kind=float) -> tuple | 
         shape = sep.join(["N"] * n)
         raise SwarmError(f"{flag}: expected {shape}, got {text!r}")
     return values
-
-
-def checked_map_world(path: str | Path, **options) -> tuple[str, World]:
-    """`map_world` with its errors as exit 2: a map file's naming the file and field, an
-    option's naming the flag."""
-    from swarm.core.map_import import ImportError_
-    from swarm.core.mapfile import MapFileError
-    from swarm.runlog.mapfiles import map_world
-
-    try:
-        return map_world(path, **options)
-    except MapFileError as exc:
-        raise SwarmError(str(exc)) from None
-    except ImportError_ as exc:
-        if exc.field == "start" and options.get("start") is None:
-            raise SwarmError(f"{path}: no free start region ({exc.reason}); give "
-                             "--start X0,Y0,X1,Y1 to `swarm worlds import`") from None
-        if exc.field in ("start", "sectors", "tolerance"):
-            raise SwarmError(f"--{exc.field}: {exc.reason}") from None
-        raise SwarmError(f"{path}: field '{exc.field}': {exc.reason}") from None
 
 
 @worlds.command("import")

@@ -24,7 +24,8 @@ from swarm.core.errors import MessageError
 from swarm.core.keys import Topics
 from swarm.core.maps import beam_angles
 from swarm.core.messages import Sense, Status, Truth
-from swarm.core.world import rasterise
+from swarm.core.settings import Settings
+from swarm.core.world import World, rasterise
 from swarm.runlog.reader import RunLog
 
 __all__ = ["CSV_COLUMNS", "csv_figures", "describe", "field_metrics", "figures"]
@@ -71,12 +72,10 @@ def figures(cov: Coverage, ticks: int, tracks: dict[int, list[tuple[float, float
     }
 
 
-def field_metrics(log: RunLog) -> dict[str, Any]:
-    """Explore-Bench's metrics of a logged run (module docstring), from one pass over its
-    senses, truths and status counters."""
-    from swarm.runlog.summary import run_header
-
-    _run_id, s, world = run_header(log)
+def field_metrics(log: RunLog, s: Settings, world: World) -> dict[str, Any]:
+    """Explore-Bench's metrics of a logged run of settings `s` in `world` (its header,
+    `summary.run_header`; module docstring), from one pass over its senses, truths and
+    status counters."""
     truth = rasterise(world, s.cell_size)
     cov = Coverage(truth, explorable(world, truth), beam_angles(s), s.laser_range, s.robots)
     poses: dict[int, dict[int, tuple[float, float, float]]] = {}

@@ -118,7 +118,7 @@ def load(log: RunLog, *, curves: bool = True, field_figures: bool = True) -> Run
             data.wall_time_s = float(rec["wall_time_s"])
     except KeyError:
         pass
-    data.field_figures = field_metrics(log) if field_figures else None
+    data.field_figures = field_metrics(log, settings, world) if field_figures else None
     return data
 
 

@@ -21,7 +21,7 @@ from swarm.core.world import load_world, parse_world, rasterise
 from swarm.runlog.field_metrics import field_metrics
 from swarm.runlog.mapfiles import read_map
 from swarm.runlog.reader import open_run
-from swarm.runlog.summary import summarize
+from swarm.runlog.summary import run_header, summarize
 from tests.conftest import ROOT, run_swarm, swarm_cmd
 
 YAML = ("image: {image}\nresolution: 0.1\norigin: [-2.0, 1.0, 0.0]\nnegate: 0\n"
@@ -144,7 +144,7 @@ def test_export_maps_of_a_real_run(short_run, tmp_path):
 @pytest.mark.net
 def test_field_metrics_of_a_real_run(short_run):
     log = open_run(short_run)
-    fig = field_metrics(log)
+    fig = field_metrics(log, *run_header(log)[1:])
     summary = summarize(short_run)
     assert summary["iterations"] == 150
     # without noise and merging, a robot's own map holds what its laser saw: the share of
@@ -173,7 +173,7 @@ def test_field_metrics_in_the_summary_inspect_and_trials_csv(short_run, tmp_path
     from swarm.runlog.field_metrics import CSV_COLUMNS, csv_figures
 
     written = json.loads((short_run / "summary.json").read_text())
-    assert written["field"] == field_metrics(open_run(short_run))
+    assert written["field"] == field_metrics(open_run(short_run), *run_header(open_run(short_run))[1:])
     res = CliRunner().invoke(cli, ["inspect", str(short_run)])
     assert res.exit_code == 0 and "field metrics: T90 150 (not reached)" in res.output
     res = CliRunner().invoke(cli, ["inspect", str(short_run), "--json"])
