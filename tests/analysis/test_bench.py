@@ -14,7 +14,7 @@ from swarm.cli import cli
 @pytest.mark.net  # the round trip runs an echo process over zenoh
 def test_core_bench_times_every_step():
     core = bench.core_bench(repeat=2, prep_iterations=120)
-    assert len(core["items"]) == 11
+    assert len(core["items"]) == 17  # 11 steps, and encode and decode of 3 messages
     for name, v in core["items"].items():
         assert v["reps"] == 2, name
         assert 0 < v["median_us"] <= v["p90_us"] + 1e-9, name
