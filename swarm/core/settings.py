@@ -24,7 +24,7 @@ def _s(default: Any, unit: str, doc: str, choices: tuple[str, ...] | None = None
     return field(default=default, metadata=meta)
 
 
-MAX_ROBOTS = 256  # robots of one run: each is its own process, and its own id in the keys
+MAX_ROBOTS = 256  # robots of one run: each its own process, its own id in the keys and on the wire
 STRATEGIES = ("ias-ss", "uniform", "frontier")  # built in; beside them, package.module:Class
 _PLUGIN_FORM = re.compile(r"^[A-Za-z_]\w*(\.[A-Za-z_]\w*)*:[A-Za-z_]\w*$")
 

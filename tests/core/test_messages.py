@@ -1,18 +1,18 @@
-"""Wire messages: round trips and the validating decoders (swarm/messages.py)."""
+"""Wire messages: round trips and the validating decoders (swarm/core/messages.py)."""
 
 from __future__ import annotations
 
-import dataclasses
 import math
 
 import msgpack
+import msgspec
 import numpy as np
 import pytest
 from hypothesis import given
 from hypothesis import settings as hsettings
 from hypothesis import strategies as st
 
-from swarm.core import messages
+from swarm.core import messages, settings
 from swarm.core.errors import MessageError
 from swarm.core.messages import (
     MESSAGE_TYPES,
@@ -102,6 +102,18 @@ def refused(cls, data, reason: str, **kw) -> MessageError:
     return exc.value
 
 
+def names(msg) -> list[str]:
+    """The fields of a message as the wire has them (`type` is checked apart)."""
+    return [f.name for f in msgspec.structs.fields(msg) if f.name != "type"]
+
+
+def optional(msg) -> set[str]:
+    """The fields the message's class leaves off the wire at their defaults."""
+    if not msg.__struct_config__.omit_defaults:
+        return set()
+    return {f.name for f in msgspec.structs.fields(msg) if not f.required and f.name != "type"}
+
+
 def first(cls):
     return next(m for m in EXAMPLES if type(m) is cls)
 
@@ -114,8 +126,8 @@ SHARE, SENSE, REPLY, STATUS, TRUTH, EVENT, INFO, JOIN = (
 @pytest.mark.parametrize("msg", EXAMPLES, ids=lambda m: type(m).__name__)
 def test_missing_and_extra_fields(msg):
     obj = wire(msg)
-    for name in [f.name for f in dataclasses.fields(msg)]:
-        if name in msg.OPTIONAL:  # may be absent: test_optional_field_off_the_wire
+    for name in names(msg):
+        if name in optional(msg):  # may be absent: test_optional_field_off_the_wire
             continue
         short = {k: v for k, v in obj.items() if k != name}
         err = refused(type(msg), pack(short), "shape")
@@ -280,8 +292,8 @@ def near_valid(draw):
     """A valid message with some fields replaced by random values."""
     msg = draw(st.sampled_from(EXAMPLES))
     obj = wire(msg)
-    names = [f.name for f in dataclasses.fields(msg)]
-    for name in draw(st.lists(st.sampled_from(names), min_size=1, max_size=3, unique=True)):
+    for name in draw(st.lists(st.sampled_from(names(msg)), min_size=1, max_size=3,
+                              unique=True)):
         obj[name] = draw(values)
     return type(msg), pack(obj)
 
@@ -296,32 +308,72 @@ def test_random_field_values_only_raise_message_error(case):
         pass
 
 
-# -- the decoders' quick paths agree with the field checks ---------------------------------
-# `_pose` and `_neighbour` accept the common case (floats and ints of the right types, in
-# range) without the general checks; these are those checks, as they were before.
+# -- the declared bounds agree with the field checks, at and around every edge ------------
+# These are the checks the decoders made field by field before the fields were declared
+# with msgspec: the rows of a sense, a share and a truth must be refused for the same
+# reason, or accepted with the same values, as they were.
+
+def _int(v, lo, hi):
+    if isinstance(v, bool) or not isinstance(v, int):
+        raise MessageError("type", "not an integer")
+    if v < lo or v > hi:
+        raise MessageError("value", "out of bounds")
+    return v
+
+
+def _float(v, lo=-math.inf, hi=math.inf):
+    if isinstance(v, bool) or not isinstance(v, (int, float)):
+        raise MessageError("type", "not a number")
+    v = float(v)
+    if not math.isfinite(v) or v < lo or v > hi:
+        raise MessageError("value", "not finite or out of bounds")
+    return v
+
+
+def _bool(v):
+    if not isinstance(v, bool):
+        raise MessageError("type", "not true/false")
+    return v
+
+
+def _row(r, n):
+    if not isinstance(r, list) or len(r) != n:
+        raise MessageError("shape", f"not a row of {n}")
+    return r
+
 
 def _reference_pose(v):
-    if not isinstance(v, list) or len(v) != 3:
-        raise MessageError("shape", "pose must be [x, y, theta]")
-    return (messages._float("x", v[0], -1e6, 1e6), messages._float("y", v[1], -1e6, 1e6),
-            messages._float("theta", v[2], -10.0, 10.0))
+    x, y, th = _row(v, 3)
+    return (_float(x, -1e6, 1e6), _float(y, -1e6, 1e6), _float(th, -10.0, 10.0))
 
 
 def _reference_neighbour(n):
-    if not isinstance(n, list) or len(n) != 3:
-        raise MessageError("shape", "neighbour must be [id, range, bearing]")
-    return Neighbour(messages._int("id", n[0], 0, messages.MAX_ROBOTS - 1),
-                     messages._float("range", n[1], 0.0, 1e6),
-                     messages._float("bearing", n[2], -10.0, 10.0))
+    j, rng, b = _row(n, 3)
+    return (_int(j, 0, messages.MAX_ROBOTS - 1), _float(rng, 0.0, 1e6), _float(b, -10.0, 10.0))
+
+
+def _reference_robot_truth(r):
+    k, x, y, th, alive, sector, collided = _row(r, 7)
+    return (_int(k, 0, messages.MAX_ROBOTS - 1), _float(x), _float(y), _float(th), _bool(alive),
+            _int(sector, -1, 1 << 20), _bool(collided))
+
+
+def _reference_start(s):
+    k, x, y, th = _row(s, 4)
+    return (_int(k, 0, messages.MAX_ROBOTS - 1), _float(x), _float(y), _float(th))
 
 
 def _outcome(f, *args):
     try:
-        out = f(*args)
+        out = tuple(f(*args))
     except MessageError as err:
         return ("refused", err.reason)
-    return ("ok", out, [type(x) for x in dataclasses.astuple(out)]
-            if dataclasses.is_dataclass(out) else [type(x) for x in out])
+    return ("ok", out, [type(x) for x in out])
+
+
+def _decoded(cls, msg, field, value, pick):
+    """`pick` of the message `msg` with `field` set to `value`, as decoded from the wire."""
+    return pick(cls.decode(pack({**wire(msg), field: value})))
 
 
 def _edges(lo, hi):
@@ -333,28 +385,12 @@ def _edges(lo, hi):
 
 
 POS, ANG, RANGE = _edges(-1e6, 1e6), _edges(-10.0, 10.0), _edges(0.0, 1e6)
-IDS = [0, 1, 4095, 4096, -1, 2 ** 70, True, False, 3.0, None]
-ODD_ROWS = [None, 3, [], [1.0, 2.0], [1.0, 2.0, 3.0, 4.0], (1.0, 2.0, 3.0), "abc"]
+IDS = [0, 1, messages.MAX_ROBOTS - 1, messages.MAX_ROBOTS, -1, 2 ** 64 - 1, -2 ** 63, True,
+       False, 3.0, None]
+ODD_ROWS = [None, 3, [], [1.0, 2.0], [1.0, 2.0, 3.0, 4.0], "abc", {"x": 1.0}]
 
 
-def _reference_robot_truth(r):
-    if not isinstance(r, list) or len(r) != 7:
-        raise MessageError("shape", "robot must have 7 fields")
-    return RobotTruth(messages._int("id", r[0], 0, messages.MAX_ROBOTS - 1),
-                      messages._float("x", r[1]), messages._float("y", r[2]),
-                      messages._float("theta", r[3]), messages._bool("alive", r[4]),
-                      messages._int("sector", r[5], -1, 1 << 20),
-                      messages._bool("collided", r[6]))
-
-
-def _reference_start(s):
-    if not isinstance(s, list) or len(s) != 4:
-        raise MessageError("shape", "start must be [id, x, y, theta]")
-    return (messages._int("id", s[0], 0, messages.MAX_ROBOTS - 1), messages._float("x", s[1]),
-            messages._float("y", s[2]), messages._float("theta", s[3]))
-
-
-def test_quick_truth_rows_agree_with_the_field_checks():
+def test_truth_rows_agree_with_the_field_checks():
     finite = [0.0, -0.0, 1e300, -1e300, 2.5, 3, math.nan, math.inf, -math.inf, True, None, "1"]
     flags = [True, False, 0, 1, None]
     sectors = [-1, 0, 1 << 20, (1 << 20) + 1, -2, 3.0, True]
@@ -362,21 +398,66 @@ def test_quick_truth_rows_agree_with_the_field_checks():
             for a in flags[:3] for sec in sectors for c in flags[:3:2]]
     rows += [[0, 1.0, y, 0.5, True, 0, False] for y in finite]
     rows += [[0, 1.0, 2.0, 0.5, a, 0, c] for a in flags for c in flags]
+    robot = lambda m: msgspec.structs.astuple(m.robots[0])  # noqa: E731
     for row in rows + ODD_ROWS + [[0, 1.0, 2.0, 0.5, True, 0, False, 1]]:
-        assert _outcome(messages._robot_truth, 0, row) == _outcome(_reference_robot_truth, row), row
+        assert (_outcome(_decoded, Truth, TRUTH, "robots", [row], robot)
+                == _outcome(_reference_robot_truth, row)), row
     for row in [[k, x, y, th] for k in IDS for x in finite for y in finite[:4] for th in finite] \
             + ODD_ROWS:
-        assert _outcome(messages._start, 0, row) == _outcome(_reference_start, row), row
+        assert (_outcome(_decoded, Truth, TRUTH, "starts", [row], lambda m: m.starts[0])
+                == _outcome(_reference_start, row)), row
 
 
-def test_quick_pose_check_agrees_with_the_field_checks():
+def test_pose_bounds_agree_with_the_field_checks():
     for row in [[x, y, th] for x in POS for y in POS for th in ANG] + ODD_ROWS:
-        assert _outcome(messages._pose, "pose", row) == _outcome(_reference_pose, row), row
+        assert (_outcome(_decoded, Share, SHARE, "pose", row, lambda m: m.pose)
+                == _outcome(_reference_pose, row)), row
 
 
-def test_quick_neighbour_check_agrees_with_the_field_checks():
+def test_neighbour_bounds_agree_with_the_field_checks():
+    neighbour = lambda m: msgspec.structs.astuple(m.neighbours[0])  # noqa: E731
     for row in [[j, r, b] for j in IDS for r in RANGE for b in ANG] + ODD_ROWS:
-        assert _outcome(messages._neighbour, 0, row) == _outcome(_reference_neighbour, row), row
+        assert (_outcome(_decoded, Sense, SENSE, "neighbours", [row], neighbour)
+                == _outcome(_reference_neighbour, row)), row
+
+
+def test_one_robot_bound_for_the_run_and_the_wire():
+    assert messages.MAX_ROBOTS is settings.MAX_ROBOTS
+    top = messages.MAX_ROBOTS - 1
+    assert Cmd.decode(pack({**wire(CMD), "robot": top})).robot == top
+    refused(Cmd, pack({**wire(CMD), "robot": top + 1}), "value")
+    every_pair = [[i, j] for i in range(top + 1) for j in range(i + 1, top + 1)]
+    assert len(Truth.decode(pack({**wire(TRUTH), "links": every_pair})).links) == len(every_pair)
+    refused(Truth, pack({**wire(TRUTH), "links": every_pair + [[0, 1]]}), "oversized")
+
+
+def test_a_map_in_another_key_order_reads_the_same():
+    """The decoders read any msgpack map; `encode` puts `v` and `type` first."""
+    for msg in EXAMPLES:
+        obj = wire(msg)
+        assert type(msg).decode(pack(dict(reversed(obj.items())))) == msg
+        refused(type(msg), pack({**dict(reversed(obj.items())), "v": 1}), "version")
+
+
+def test_every_type_field_is_the_class_type():
+    for msg in EXAMPLES:
+        assert msg.type == msg.TYPE and msg.encode()[1:4] == b"\xa1v\x02"
+
+
+def test_a_field_with_a_default_is_still_required_on_the_wire():
+    for msg, name in ((JOIN, "resume_tick"), (SENSE, "share_to"), (first(FaultStep), "detail")):
+        obj = wire(msg)
+        del obj[name]
+        assert f"missing field {name!r}" in refused(type(msg), pack(obj), "shape").detail
+        # the entry count is right, the field still missing
+        refused(type(msg), pack({**obj, "surprise": 1}), "shape")
+
+
+def test_cross_field_checks_hold_for_built_messages_too():
+    with pytest.raises(MessageError, match="value: base 3 must come before seq 3"):
+        Share(**{**msgspec.structs.asdict(SHARE), "seq": 3, "base": 3})
+    with pytest.raises(MessageError, match="repeats"):
+        Sense(**{**msgspec.structs.asdict(SENSE), "share_to": (1, 1)})
 
 
 @hsettings(max_examples=200, deadline=None)

@@ -32,10 +32,10 @@ def run_data(paths: dict[int, list[int]], death: dict[int, int], *, senses: bool
         if senses:
             data.listed[t] = {k for k in paths if alive(k, t)}
     for k, t in death.items():
-        data.events += [Event(t, "fault", k, "world", "kill", ""),
-                        Event(t, "death", k, "world", "planned", "")]
+        data.events += [Event(t=t, kind="fault", robot=k, source="world", reason="kill", text=""),
+                        Event(t=t, kind="death", robot=k, source="world", reason="planned", text="")]
     for k, t in back.items():
-        data.events.append(Event(t, "rejoin", k, "world", "planned", ""))
+        data.events.append(Event(t=t, kind="rejoin", robot=k, source="world", reason="planned", text=""))
     return data
 
 

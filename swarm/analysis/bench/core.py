@@ -121,17 +121,20 @@ def core_bench(repeat: int = 200, prep_iterations: int = 300, seed: int = 0) -> 
 
     # the wire: encode and decode (with every check) of this tick's sense, and of a share
     # and a keyframe snapshot carrying the whole peer map
-    from swarm.core.messages import MapSnapshot, Share
+    from swarm.core.messages import MapSnapshot, Message, Share
 
     share = Share(t=sense.t, sender=1, to=0, pose=sense.pose, bearing=0.5,
                   map_time=peer.map.time, tiles=blob, tile_count=len(tiles),
                   full_bytes=len(blob), seq=3, base=2, want_full=False)
     snapshot = MapSnapshot(t=sense.t, robot=1, keyframe=True, pose=sense.pose,
                            map_time=peer.map.time, tiles=blob, tile_count=len(tiles))
-    for what, msg in (("sense", sense), ("share", share), ("snapshot", snapshot)):
+    def wire_costs(what: str, msg: Message) -> None:
         data = msg.encode()
-        record(f"{what} encode ({len(data):,} B)", time_us(lambda _, m=msg: m.encode(), repeat))
-        record(f"{what} decode", time_us(lambda _, m=msg, d=data: type(m).decode(d), repeat))
+        record(f"{what} encode ({len(data):,} B)", time_us(lambda _: msg.encode(), repeat))
+        record(f"{what} decode", time_us(lambda _: type(msg).decode(data), repeat))
+
+    for what, msg in (("sense", sense), ("share", share), ("snapshot", snapshot)):
+        wire_costs(what, msg)
 
     # what every message between two processes costs (a sense is about 1 kB)
     from swarm.analysis.roundtrip import roundtrip_benchmark
