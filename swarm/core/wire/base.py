@@ -18,8 +18,9 @@ from swarm.core.errors import MessageError
 from swarm.core.wire.fields import MAX_MESSAGE_BYTES, PROTOCOL_VERSION
 from swarm.core.wire.refusals import refusal, row_fields
 
-T = TypeVar("T", bound="Message")
-MAX_RANGES = 10_000  # laser beams of one scan
+_M = TypeVar("_M", bound="Message")
+MAX_RANGES = 10_000
+"""The most laser beams a scan may have (a `Sense`'s ranges)."""
 
 
 class Message(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fields=True,
@@ -38,10 +39,10 @@ class Message(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fields=T
         return _ENCODER.encode(self)
 
     @classmethod
-    def decode(cls: type[T], data: bytes, *, sender: int | None = None,
-               max_bytes: int = MAX_MESSAGE_BYTES) -> T:
+    def decode(cls: type[_M], data: bytes, *, sender: int | None = None,
+               max_bytes: int = MAX_MESSAGE_BYTES) -> _M:
         """Validate and build; `sender` is the robot id the key expression says sent it."""
-        msg: T = read(cls, _decoder(cls), data, max_bytes)
+        msg: _M = read(cls, _decoder(cls), data, max_bytes)
         if sender is not None and msg.origin() != sender:
             raise MessageError("sender", f"message from robot {msg.origin()} on robot "
                                          f"{sender}'s key")

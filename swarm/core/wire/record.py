@@ -46,7 +46,9 @@ class MapSnapshot(Message, frozen=True, kw_only=True):
 
 
 CounterName = Annotated[str, Meta(max_length=128)]
-Counter = Annotated[int, Meta(ge=0, le=1 << 62)] | Finite  # a count, or a measured figure
+"""The name of a status counter (`rejected.shape`, `integrations`...)."""
+Counter = Annotated[int, Meta(ge=0, le=1 << 62)] | Finite
+"""A status counter's value: a count, or a measured figure (any finite number)."""
 
 
 class Status(Message, frozen=True, kw_only=True):
@@ -79,8 +81,10 @@ class RobotTruth(msgspec.Struct, frozen=True, array_like=True,
     collided: bool
 
 
-Start = tuple[Id, Finite, Finite, Finite]  # (id, x, y, theta) in W
-Link = tuple[Id, Id]  # two robots in radio range
+Start = tuple[Id, Finite, Finite, Finite]
+"""Where a robot started: (id, x, y, theta) in W, the origin of its map M_k."""
+Link = tuple[Id, Id]
+"""Two robots in radio range of each other."""
 
 
 class Truth(Message, frozen=True, kw_only=True):
