@@ -71,6 +71,10 @@ def read(cls: type[Message], decoder: msgspec.msgpack.Decoder, data: Any,
     try:
         return decoder.decode(data)
     except msgspec.ValidationError as err:
+        malformed = _malformed(data)  # msgspec checks a value before it reads the rest
+        if malformed:
+            raise malformed from None
+        check_keys(cls, data)
         raise refusal(cls, err, data) from None
     except msgspec.DecodeError as err:
         raise MessageError("msgpack", f"not msgpack: {err}") from None
@@ -104,19 +108,28 @@ def check_head(cls: type[Message], data: Any) -> None:
 
 
 def check_keys(cls: type[Message], data: Any) -> None:
-    """Refuse a payload that lacks one of `cls`'s fields (a field with a default included:
-    the wire carries every field, but those `omit_defaults` leaves off)."""
+    """Refuse a payload with a field `cls` does not have, or without one it has (a field
+    with a default included: the wire carries every field, but those `omit_defaults`
+    leaves off at their defaults). The keys come first: a payload of the wrong shape is
+    refused as such, whatever its values."""
     try:
         keys = _KEYS.decode(data).keys()
     except (msgspec.DecodeError, msgspec.ValidationError):
         return  # the decoder names what is wrong
-    names = set(cls.__struct_fields__)
-    extra = keys - names - {"v"}
+    extra = keys - set(cls.__struct_fields__) - {"v"}
     if extra:
         raise MessageError("shape", f"unexpected field {sorted(extra)[0]!r}")
-    missing = names - keys
+    missing = _on_the_wire(cls) - keys
     if missing:
         raise MessageError("shape", f"missing field {sorted(missing)[0]!r}")
+
+
+@functools.cache
+def _on_the_wire(cls: type[Message]) -> frozenset[str]:
+    """The fields every payload of `cls` carries."""
+    omitted = cls.__struct_config__.omit_defaults
+    return frozenset(f.name for f in msgspec.structs.fields(cls)
+                     if f.required or not omitted)
 
 
 _KEYS = msgspec.msgpack.Decoder(dict[str, msgspec.Raw])
@@ -141,9 +154,19 @@ def _read_head(data: Any, not_a_map: str) -> _Head:
     except msgspec.ValidationError as err:  # (a DecodeError too)
         if "`key`" in str(err):  # msgpack allows keys of any type, the wire only text
             raise MessageError("msgpack", f"not msgpack: {err}") from None
-        raise MessageError(not_a_map, "payload is not a map") from None
+        raise (_malformed(data) or MessageError(not_a_map, "payload is not a map")) from None
     except (msgspec.DecodeError, TypeError) as err:
         raise MessageError("msgpack", f"not msgpack: {err}") from None
+
+
+def _malformed(data: Any) -> MessageError | None:
+    """The refusal of a payload that is not one whole msgpack object (truncated, or bytes
+    after it), which outranks what is wrong inside it; None if it is one."""
+    try:
+        msgspec.msgpack.decode(data)
+    except msgspec.DecodeError as err:
+        return MessageError("msgpack", f"not msgpack: {err}")
+    return None
 
 
 @functools.cache
