@@ -16,7 +16,7 @@ import numpy as np
 
 from swarm.core.errors import MessageError
 from swarm.core.wire.fields import MAX_MESSAGE_BYTES, PROTOCOL_VERSION
-from swarm.core.wire.refusals import refusal, row_fields
+from swarm.core.wire.refusals import refusal
 
 _M = TypeVar("_M", bound="Message")
 MAX_RANGES = 10_000
@@ -177,7 +177,6 @@ def _head(cls: type[Message]) -> bytes:
 
 @functools.cache
 def _decoder(cls: type[Message]) -> msgspec.msgpack.Decoder:
-    row_fields(cls)  # computed once, before the first refusal needs it
     return msgspec.msgpack.Decoder(cls, dec_hook=dec_hook)
 
 
