@@ -63,7 +63,7 @@ class World:
     def __init__(self, z: zenoh.Session, run_id: str):
         self.z = z
         self.keys = Keys(run_id)
-        info = RunInfo(run_id, S.to_dict(), "", 0).encode()
+        info = RunInfo(run_id=run_id, settings=S.to_dict(), world="", tick=0).encode()
         self.q = z.declare_queryable(self.keys.info,
                                      lambda query: query.reply(self.keys.info, info))
         self.t = 0
@@ -71,15 +71,17 @@ class World:
     def sense(self) -> None:
         ranges = np.linspace(1.0, 3.0, S.laser_beams).astype(np.float32)
         for k in range(S.robots):
-            self.z.put(self.keys.sense(k), Sense(self.t, k, (0.01 * self.t, 0.0, 0.0), ranges,
-                                                 (), False, False).encode())
+            self.z.put(self.keys.sense(k), Sense(t=self.t, robot=k, pose=(0.01 * self.t, 0.0, 0.0),
+                                                 ranges=ranges, neighbours=(), collided=False,
+                                                 final=False).encode())
         self.t += 1
 
     def snapshot(self, value: float) -> None:
         occ = np.full((S.tile_cells, S.tile_cells), value, dtype=np.float32)
         tiles = [Tile("occupancy", 0, 0, occ)]
-        self.z.put(self.keys.map(0), MapSnapshot(self.t, 0, True, (0.0, 0.0, 0.0), self.t,
-                                                 encode_tiles(tiles), 1).encode())
+        self.z.put(self.keys.map(0), MapSnapshot(t=self.t, robot=0, keyframe=True,
+                                                 pose=(0.0, 0.0, 0.0), map_time=self.t,
+                                                 tiles=encode_tiles(tiles), tile_count=1).encode())
 
 
 @pytest.fixture(scope="module")

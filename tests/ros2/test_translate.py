@@ -28,13 +28,14 @@ def decode(out):
 
 def translator(**kw) -> Translator:
     tr = Translator(**kw)
-    tr.handle("world/info", RunInfo("r1", S.to_dict(), "", 0).encode())
+    tr.handle("world/info", RunInfo(run_id="r1", settings=S.to_dict(), world="", tick=0).encode())
     assert tr.settings == S
     return tr
 
 
 def sense(t: int, k: int, pose=(1.0, 2.0, 0.5), ranges=(1.0, 2.5, 8.0, 3.0, 8.0)) -> bytes:
-    return Sense(t, k, pose, np.asarray(ranges, dtype=np.float32), (), False, False).encode()
+    return Sense(t=t, robot=k, pose=pose, ranges=np.asarray(ranges, dtype=np.float32),
+                 neighbours=(), collided=False, final=False).encode()
 
 
 def by_topic(outs) -> dict:
@@ -92,7 +93,8 @@ def test_a_map_snapshot_gives_occupancy_and_pheromone_grids() -> None:
     tau[2, 2], tau[3, 3] = 0.25, 1.0
     tiles = [Tile("occupancy", -1, 2, occ), Tile("occupancy", 0, 2, np.zeros_like(occ)),
              Tile("pheromone", -1, 2, tau)]
-    snap = MapSnapshot(40, 1, True, (0.0, 0.0, 0.0), 40, encode_tiles(tiles), len(tiles))
+    snap = MapSnapshot(t=40, robot=1, keyframe=True, pose=(0.0, 0.0, 0.0), map_time=40,
+                       tiles=encode_tiles(tiles), tile_count=len(tiles))
     outs = by_topic(tr.handle("robot/1/map", snap.encode()))
     assert set(outs) == {"/robot_1/map", "/robot_1/pheromone"}
     grid = decode(outs["/robot_1/map"])
@@ -111,8 +113,8 @@ def test_a_map_snapshot_gives_occupancy_and_pheromone_grids() -> None:
 
 
 def test_truth_adds_the_true_starts_to_tf_static_only_when_asked() -> None:
-    truth = Truth(5, (RobotTruth(0, 3.0, 4.0, 0.1, True, 0, False),),
-                  ((0, 2.0, 1.0, math.pi / 2), (1, 5.0, 1.0, 0.0)), ()).encode()
+    truth = Truth(t=5, robots=(RobotTruth(0, 3.0, 4.0, 0.1, True, 0, False),),
+                  starts=((0, 2.0, 1.0, math.pi / 2), (1, 5.0, 1.0, 0.0)), links=()).encode()
     assert translator().handle("world/truth", truth) == []
     tr = translator(truth=True)
     (out,) = tr.handle("world/truth", truth)
