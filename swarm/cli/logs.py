@@ -191,7 +191,7 @@ def log_views(source, output) -> None:
     """Copy a run logged with --no-views (RUN.mcap or its directory), adding the Foxglove
     topics (/tf, grids, scans, /scene, /log) from its wire channels, as the recorder writes
     them live. Experiment trials are logged that way: open one in Foxglove after this."""
-    from swarm.runtime.recorder import derive_views
+    from swarm.runlog.recording import derive_views
 
     _run_log(source)  # a clear error for a broken or missing log
     if output.exists():

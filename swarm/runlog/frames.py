@@ -33,7 +33,7 @@ from swarm.core.snapshot import TileMap, decode_tiles
 from swarm.core.world import World
 from swarm.runlog.reader import RunLog
 from swarm.runlog.render import draw_sector_grid
-from swarm.runlog.views import robot_color
+from swarm.runlog.view_bytes import robot_color
 
 __all__ = ["RenderReport", "Timeline", "load_timeline", "render_replay", "select_ticks"]
 

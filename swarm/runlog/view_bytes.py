@@ -1,11 +1,14 @@
-"""The recorder's per-tick Foxglove messages, serialised straight to protobuf bytes.
+"""The Foxglove messages of a run's views, serialised straight to protobuf bytes.
 
-`views.py` builds each message as protobuf objects; at 20 robots that is thousands of
-small objects a tick. A protobuf message is the concatenation of its fields, so
-`ViewEncoder` serialises each constant part once, with the builders of `views.py`, and
-per message joins them with the parts that change (timestamps, poses, ranges, points,
-grid data), packed with `struct`. Every method returns what the matching builder's
-message serialises to, up to field order: decoded, the two are equal (tests check each).
+This is the one encoder of the log's Foxglove topics (the recorder, `swarm log views`,
+`swarm replay --serve`). A protobuf message is the concatenation of its fields, so
+`ViewEncoder` serialises each constant part of a run's messages once (frame names, colours,
+primitive sizes) and per message joins it with the parts that change (timestamps, poses,
+ranges, points, grid data), packed with `struct`. The field numbers are those of Foxglove's
+schemas, whose descriptors the channels declare (`SCHEMAS`, from the Foxglove SDK), so a
+reader decodes these bytes with the schema in the file. Decoded, each message equals the
+one `foxglove_schemas_protobuf` builds from the same values (tests check each).
+Times are nanoseconds of sim time; lengths in metres, angles in radians (CCW).
 """
 
 from __future__ import annotations
@@ -14,13 +17,44 @@ import math
 import struct
 from collections.abc import Sequence
 
+import foxglove
 import numpy as np
-from foxglove_schemas_protobuf.Grid_pb2 import Grid
-from foxglove_schemas_protobuf.PackedElementField_pb2 import PackedElementField
-from foxglove_schemas_protobuf.Vector2_pb2 import Vector2
+from foxglove import messages as fm
 
-from swarm.runlog import views as fg
+__all__ = ["LOG_LEVELS", "SCHEMAS", "WORLD_FRAME", "ViewEncoder", "robot_color"]
 
+WORLD_FRAME = "world"
+
+# the schema of each message type the views write: (name, encoding "protobuf", descriptors)
+SCHEMAS: dict[str, foxglove.Schema] = {
+    name: getattr(fm, name).get_schema()
+    for name in ("FrameTransforms", "Grid", "LaserScan", "Log", "SceneUpdate")}
+
+LOG_LEVELS = {"DEBUG": 1, "INFO": 2, "WARNING": 3, "ERROR": 4, "FATAL": 5}  # foxglove.Log.Level
+
+RGBA = tuple[float, float, float, float]
+
+# robot colours (matplotlib tab10), so that robot k looks the same in every panel
+PALETTE: tuple[RGBA, ...] = (
+    (0.12, 0.47, 0.71, 1.0), (1.00, 0.50, 0.05, 1.0), (0.17, 0.63, 0.17, 1.0),
+    (0.84, 0.15, 0.16, 1.0), (0.58, 0.40, 0.74, 1.0), (0.55, 0.34, 0.29, 1.0),
+    (0.89, 0.47, 0.76, 1.0), (0.50, 0.50, 0.50, 1.0), (0.74, 0.74, 0.13, 1.0),
+    (0.09, 0.75, 0.81, 1.0),
+)
+DEAD: RGBA = (0.3, 0.3, 0.3, 0.6)
+WHITE: RGBA = (1.0, 1.0, 1.0, 1.0)
+WALL: RGBA = (0.9, 0.9, 0.9, 1.0)
+SECTOR_EDGE: RGBA = (0.6, 0.6, 0.6, 0.5)
+LINK: RGBA = (0.2, 0.9, 0.3, 0.9)
+LINE_LIST = 2  # foxglove.LinePrimitive.Type
+
+
+def robot_color(robot_id: int) -> RGBA:
+    """Robot k's display colour (also usable by plots)."""
+    return PALETTE[robot_id % len(PALETTE)]
+
+
+# -- protobuf fields ----------------------------------------------------------------------
 
 def _encode_varint(n: int) -> bytes:
     out = bytearray()
@@ -43,6 +77,33 @@ def _len_field(number: int, data: bytes) -> bytes:
     return _varint(number << 3 | 2) + _varint(len(data)) + data
 
 
+def _text(number: int, text: str) -> bytes:
+    """A string field, left out when empty (proto3's default)."""
+    return _len_field(number, text.encode()) if text else b""
+
+
+def _double(number: int, value: float) -> bytes:
+    """A double field, left out when it is +0.0 (proto3's default)."""
+    value = float(value)
+    if value == 0.0 and math.copysign(1.0, value) > 0:
+        return b""
+    return _varint(number << 3 | 1) + struct.pack("<d", value)
+
+
+def _flag(number: int, value: bool) -> bytes:
+    return bytes((number << 3, 1)) if value else b""
+
+
+def _color(number: int, rgba: Sequence[float]) -> bytes:
+    """foxglove.Color r, g, b, a = 1..4."""
+    return _len_field(number, b"".join(_double(i + 1, c) for i, c in enumerate(rgba)))
+
+
+def _size(number: int, x: float, y: float, z: float) -> bytes:
+    """A foxglove.Vector3 of sizes (constant parts: defaults left out)."""
+    return _len_field(number, _double(1, x) + _double(2, y) + _double(3, z))
+
+
 def _stamp(ns: int) -> bytes:
     """Field 1 of every timestamped message: google.protobuf.Timestamp."""
     seconds, nanos = divmod(ns, 1_000_000_000)
@@ -53,6 +114,9 @@ def _stamp(ns: int) -> bytes:
 
 _VEC3 = struct.Struct("<BdBdBd")  # foxglove.Vector3 / Point3: x = 1, y = 2, z = 3 (doubles)
 _QUAT = struct.Struct("<BdBdBdBd")  # foxglove.Quaternion: x, y, z, w = 1..4 (doubles)
+_FIXED32 = struct.Struct("<BI")
+# the identity pose as protobuf writes it: an empty position and w = 1
+_ORIGIN = b"\x0a\x00\x12\x09\x21" + struct.pack("<d", 1.0)
 
 
 def _vec3(x: float, y: float, z: float) -> bytes:
@@ -60,6 +124,7 @@ def _vec3(x: float, y: float, z: float) -> bytes:
 
 
 def _yaw(theta: float) -> bytes:
+    """A rotation by theta [rad] about +z."""
     return _QUAT.pack(0x09, 0.0, 0x11, 0.0, 0x19, math.sin(theta / 2.0), 0x21,
                       math.cos(theta / 2.0))
 
@@ -73,16 +138,31 @@ def _pose_field(number: int, x: float, y: float, theta: float, z: float = 0.0) -
     return bytes((number << 3 | 2, 0x43)) + _pose(x, y, theta, z)
 
 
-# numpy dtype -> (PackedElementField type, item size), the layers `views.grid` logs
-_GRID_TYPES = {np.dtype(np.int8): PackedElementField.INT8,
-               np.dtype(np.uint8): PackedElementField.UINT8,
-               np.dtype("<f4"): PackedElementField.FLOAT32}
-_FIXED32 = struct.Struct("<BI")
+def _line_list(thickness: float, rgba: RGBA, points: bytes) -> bytes:
+    """A foxglove.LinePrimitive of type LINE_LIST in the frame's origin."""
+    return (bytes((0x08, LINE_LIST)) + _len_field(2, _ORIGIN) + _double(3, thickness)
+            + points + _color(6, rgba))
+
+
+def _points(segments: Sequence[Sequence[float]]) -> bytes:
+    """The points (field 5) of a line list: both ends of each segment, at z = 0."""
+    return b"".join(b"\x2a\x1b" + _vec3(float(px), float(py), 0.0)
+                    for x0, y0, x1, y1 in segments for px, py in ((x0, y0), (x1, y1)))
+
+
+def _entity(entity_id: str) -> bytes:
+    """A foxglove.SceneEntity's frame and id (its timestamp goes first, per message)."""
+    return _text(2, WORLD_FRAME) + _text(3, entity_id)
+
+
+# numpy dtype -> foxglove.PackedElementField.NumericType, the layers the grids log
+GRID_TYPES: dict[np.dtype, int] = {np.dtype(np.uint8): 1, np.dtype(np.int8): 2,
+                                   np.dtype("<f4"): 7}
 
 
 class ViewEncoder:
-    """Byte encoders of the recorder's views for one run (its cell size, its robots' frames),
-    each constant part serialised once and kept."""
+    """Byte encoders of the views of one run (its cell size, its laser's span), each
+    constant part serialised once and kept."""
 
     def __init__(self, cell_size: float, scan_span: tuple[float, float]):
         self.cell_size = float(cell_size)
@@ -92,69 +172,81 @@ class ViewEncoder:
         self._robot: dict[tuple[int, bool, float], tuple[bytes, bytes, bytes, bytes]] = {}
         self._grid: dict[tuple[str, str, np.dtype], bytes] = {}
         self._static: list[bytes] = []
-        links = fg.scene_update(stamp_ns=0).entities[-1]
-        links.ClearField("timestamp")
-        self._links = links.SerializeToString()
-        line = fg._line_list([], fg._LINK, thickness=0.04)
-        self._link_line = line.SerializeToString()
+        self._links = _entity("links")
+        self._link_head = bytes((0x08, LINE_LIST)) + _len_field(2, _ORIGIN) + _double(3, 0.04)
+        self._link_color = _color(6, LINK)
 
     # -- /robot_k/scan ---------------------------------------------------------------------
     def laser_scan(self, robot: int, ranges: np.ndarray, ns: int) -> bytes:
-        """`views.laser_scan` of robot k's laser, in frame `robot_<k>`."""
+        """A foxglove.LaserScan of robot k's laser, in frame `robot_<k>`: `ranges` [m] at
+        equal angles over the run's span."""
         const = self._scan.get(robot)
         if const is None:
-            msg = fg.laser_scan(np.zeros(0), frame_id=f"robot_{robot}", stamp_ns=0,
-                                start_angle=self.scan_span[0], end_angle=self.scan_span[1])
-            const = self._scan[robot] = msg.SerializeToString()
+            const = self._scan[robot] = (_text(2, f"robot_{robot}") + _len_field(3, _ORIGIN)
+                                         + _double(4, self.scan_span[0])
+                                         + _double(5, self.scan_span[1]))
         packed = np.asarray(ranges, dtype="<f8").tobytes()
-        return _stamp(ns) + const + _len_field(6, packed)
+        return _stamp(ns) + const + (_len_field(6, packed) if packed else b"")
 
     # -- /tf -------------------------------------------------------------------------------
     def frame_transforms(self, transforms: Sequence[tuple[str, str, float, float, float]],
                          ns: int) -> bytes:
-        """`views.frame_transforms`: (parent, child, x, y, theta) each."""
+        """A foxglove.FrameTransforms of (parent, child, x, y, theta): child's pose in
+        parent."""
         stamp = _stamp(ns)
         parts = []
         for parent, child, x, y, theta in transforms:
             names = self._tf.get((parent, child))
             if names is None:
-                names = self._tf[(parent, child)] = (_len_field(2, parent.encode())
-                                                     + _len_field(3, child.encode()))
+                names = self._tf[(parent, child)] = _text(2, parent) + _text(3, child)
             body = (stamp + names + b"\x22\x1b" + _vec3(x, y, 0.0) + b"\x2a\x24"
                     + _yaw(theta))
             parts.append(_len_field(1, body))
         return b"".join(parts)
 
     # -- /scene ----------------------------------------------------------------------------
-    def set_static(self, walls: np.ndarray | None, sectors: Sequence[tuple]) -> None:
-        """The entities `scene_update` sends with `walls` and `sectors` (without their
-        timestamp, which each message adds)."""
-        msg = fg.scene_update(stamp_ns=0, walls=walls, sectors=sectors)
+    def set_static(self, walls: np.ndarray | None, sectors: Sequence[Sequence[float]]) -> None:
+        """The run's static entities: `walls` (n, 4) segments -> entity `walls`, sectors'
+        bounds (x0, y0, x1, y1) -> entity `sectors` (their outlines); without their
+        timestamp, which each message adds."""
         self._static = []
-        for entity in msg.entities[:-1]:  # the last one is `links`
-            entity.ClearField("timestamp")
-            self._static.append(entity.SerializeToString())
+        if walls is not None:
+            segments = np.asarray(walls, dtype=np.float64).reshape(-1, 4).tolist()
+            self._static.append(_entity("walls") + _len_field(
+                11, _line_list(0.05, WALL, _points(segments))))
+        if sectors:
+            edges: list[tuple[float, float, float, float]] = []
+            for sector in sectors:
+                x0, y0, x1, y1 = (float(v) for v in sector[:4])
+                edges += [(x0, y0, x1, y0), (x1, y0, x1, y1), (x1, y1, x0, y1),
+                          (x0, y1, x0, y0)]
+            self._static.append(_entity("sectors") + _len_field(
+                11, _line_list(0.02, SECTOR_EDGE, _points(edges))))
 
     def _robot_parts(self, robot: int, alive: bool, radius: float
                      ) -> tuple[bytes, bytes, bytes, bytes]:
+        """Robot k's entity head and its cylinder, arrow and label without their poses."""
         key = (robot, alive, radius)
         parts = self._robot.get(key)
         if parts is None:
-            entity = fg.scene_update(stamp_ns=0, robots=[(robot, 0.0, 0.0, 0.0, radius,
-                                                          alive)]).entities[0]
-            prims = (entity.cylinders[0], entity.arrows[0], entity.texts[0])
-            for prim in prims:
-                prim.ClearField("pose")
-            cyl, arrow, text = (p.SerializeToString() for p in prims)
-            for name in ("timestamp", "cylinders", "arrows", "texts"):
-                entity.ClearField(name)
-            parts = self._robot[key] = (entity.SerializeToString(), cyl, arrow, text)
+            rgba = robot_color(robot) if alive else DEAD
+            d = 2.0 * radius
+            cylinder = (_size(2, d, d, 0.2) + _double(3, 1.0) + _double(4, 1.0)
+                        + _color(5, rgba))
+            arrow = (_double(2, radius) + _double(3, 0.2 * radius) + _double(4, 0.6 * radius)
+                     + _double(5, 0.5 * radius) + _color(6, WHITE))
+            label = (_flag(2, True) + _double(3, 14.0) + _flag(4, True) + _color(5, rgba)
+                     + _text(6, str(robot)))
+            parts = self._robot[key] = (_entity(f"robot_{robot}"), cylinder, arrow, label)
         return parts
 
     def scene_update(self, ns: int, *, static: bool,
                      robots: Sequence[tuple[int, float, float, float, float, bool]],
                      links: Sequence[tuple[float, float, float, float]]) -> bytes:
-        """`views.scene_update`, with the walls and sectors of `set_static` when `static`."""
+        """A foxglove.SceneUpdate in frame "world" with stable entity ids: the entities of
+        `set_static` when `static`; robots (id, x, y, theta, radius, alive) -> `robot_<id>`
+        (cylinder, heading arrow, label); `links` segments -> `links` (always sent, so that
+        an empty list clears the old links)."""
         stamp = _stamp(ns)
         out = [_len_field(2, stamp + e) for e in self._static] if static else []
         for robot, x, y, theta, radius, alive in robots:
@@ -166,30 +258,40 @@ class ViewEncoder:
             out.append(_len_field(2, body))
         body = stamp + self._links
         if links:
-            points = b"".join(b"\x2a\x1b" + _vec3(px, py, 0.0) for x0, y0, x1, y1 in links
-                              for px, py in ((x0, y0), (x1, y1)))
-            body += _len_field(11, self._link_line + points)
+            body += _len_field(11, self._link_head + _points(links) + self._link_color)
         out.append(_len_field(2, body))
         return b"".join(out)
 
     # -- /robot_k/<layer> ------------------------------------------------------------------
     def grid(self, array: np.ndarray, *, frame_id: str, origin_xy: tuple[float, float],
              ns: int, field_name: str) -> bytes:
-        """`views.grid` of a 2-D int8, uint8 or float32 array [iy, ix] at the run's cell size."""
+        """A foxglove.Grid of one layer at the run's cell size: `array[iy, ix]` (int8,
+        uint8 or float32) with row 0 at the lowest y, its lower-left corner at `origin_xy`
+        [m] in `frame_id`."""
         arr = np.ascontiguousarray(array)
-        if arr.ndim != 2 or arr.dtype not in _GRID_TYPES:
+        if arr.ndim != 2 or arr.dtype not in GRID_TYPES:
             raise ValueError(f"grid needs a 2-D int8, uint8 or float32 array, got "
                              f"{arr.dtype} {arr.shape}")
         key = (frame_id, field_name, arr.dtype)
         const = self._grid.get(key)
         if const is None:
-            const = self._grid[key] = Grid(
-                frame_id=frame_id, cell_size=Vector2(x=self.cell_size, y=self.cell_size),
-                cell_stride=arr.dtype.itemsize,
-                fields=[PackedElementField(name=field_name, offset=0,
-                                           type=_GRID_TYPES[arr.dtype])]).SerializeToString()
+            field = _text(1, field_name) + bytes((0x18, GRID_TYPES[arr.dtype]))
+            const = self._grid[key] = (
+                _text(2, frame_id)
+                + _len_field(5, _double(1, self.cell_size) + _double(2, self.cell_size))
+                + _FIXED32.pack(0x3D, arr.dtype.itemsize) + _len_field(8, field))
         width = arr.shape[1]
         head = (_stamp(ns) + const + _pose_field(3, origin_xy[0], origin_xy[1], 0.0)
                 + _FIXED32.pack(0x25, width) + _FIXED32.pack(0x35, width * arr.dtype.itemsize)
                 + b"\x4a" + _varint(arr.nbytes))
         return b"".join((head, arr.data))
+
+    # -- /log ------------------------------------------------------------------------------
+    @staticmethod
+    def log(text: str, ns: int, *, level: str = "INFO", name: str = "swarm") -> bytes:
+        """A foxglove.Log line; `level` is DEBUG, INFO, WARNING, ERROR or FATAL."""
+        number = LOG_LEVELS.get(level.upper())
+        if number is None:
+            raise ValueError(f"unknown log level {level!r}; use "
+                             f"{', '.join(LOG_LEVELS)}")
+        return _stamp(ns) + bytes((0x10, number)) + _text(3, text) + _text(4, name)

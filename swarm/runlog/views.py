@@ -1,164 +1,64 @@
-"""numpy -> Foxglove protobuf messages: grids, laser scans, transforms, the 3D scene, logs.
+"""A run's Foxglove views, derived from its decoded wire messages (docs/design.md, the log).
 
-Pure builders: each returns a `foxglove_schemas_protobuf` message and does no I/O.
-The schema names these produce (`foxglove.Grid`, ...) are the ones Foxglove's panels
-recognise; `swarm.runlog.writer.RunWriter.write_proto` registers them from the message type.
-Times are nanoseconds of sim time; lengths in metres, angles in radians (CCW).
+`Views` writes `/tf`, `/robot_<k>/scan`, the three map grids per robot, `/scene` and
+`/log`, and the explored fraction per robot and for the team (`/robot_<k>/stats`,
+`/team/stats`, JSON) on a `ChannelLog`. It is pure but for that log: the recorder process,
+`swarm log views` and `swarm replay --serve` all derive their views here, through
+`swarm.runlog.recording.Recorder`. Each robot's grids are canvases that a snapshot updates
+tile by tile (`swarm.core.snapshot.TileCanvas`), and every message is serialised by
+`swarm.runlog.view_bytes.ViewEncoder`.
 """
 
 from __future__ import annotations
 
-import math
-from collections.abc import Iterable, Sequence
+from typing import Any, NamedTuple
 
+import foxglove
 import numpy as np
-from foxglove_schemas_protobuf.ArrowPrimitive_pb2 import ArrowPrimitive
-from foxglove_schemas_protobuf.Color_pb2 import Color
-from foxglove_schemas_protobuf.CubePrimitive_pb2 import CubePrimitive
-from foxglove_schemas_protobuf.CylinderPrimitive_pb2 import CylinderPrimitive
-from foxglove_schemas_protobuf.FrameTransform_pb2 import FrameTransform
-from foxglove_schemas_protobuf.FrameTransforms_pb2 import FrameTransforms
-from foxglove_schemas_protobuf.Grid_pb2 import Grid
-from foxglove_schemas_protobuf.LaserScan_pb2 import LaserScan
-from foxglove_schemas_protobuf.LinePrimitive_pb2 import LinePrimitive
-from foxglove_schemas_protobuf.Log_pb2 import Log
-from foxglove_schemas_protobuf.PackedElementField_pb2 import PackedElementField
-from foxglove_schemas_protobuf.Point3_pb2 import Point3
-from foxglove_schemas_protobuf.Pose_pb2 import Pose
-from foxglove_schemas_protobuf.Quaternion_pb2 import Quaternion
-from foxglove_schemas_protobuf.SceneEntity_pb2 import SceneEntity
-from foxglove_schemas_protobuf.SceneUpdate_pb2 import SceneUpdate
-from foxglove_schemas_protobuf.TextPrimitive_pb2 import TextPrimitive
-from foxglove_schemas_protobuf.Vector2_pb2 import Vector2
-from foxglove_schemas_protobuf.Vector3_pb2 import Vector3
-from google.protobuf.timestamp_pb2 import Timestamp
 
-__all__ = [
-    "WORLD_FRAME",
-    "frame_transforms",
-    "grid",
-    "grid_to_array",
-    "laser_scan",
-    "log",
-    "occupancy_percent",
-    "robot_color",
-    "scene_update",
-]
+from swarm.core.geometry import Pose2D
+from swarm.core.keys import Topics
+from swarm.core.maps import LAYERS, beam_angles
+from swarm.core.messages import Event, MapSnapshot, Truth
+from swarm.core.metrics import TraceSectors
+from swarm.core.settings import Settings
+from swarm.core.snapshot import TileCanvas, decode_tile_blocks
+from swarm.core.tiles import LAYER_DTYPES
+from swarm.core.world import World
+from swarm.runlog.view_bytes import GRID_TYPES, SCHEMAS, ViewEncoder
+from swarm.runlog.writer import ChannelLog
 
-WORLD_FRAME = "world"
-
-RGBA = tuple[float, float, float, float]
-
-# numpy dtype <-> PackedElementField.NumericType, for the grid layers we log.
-_NUMERIC_TYPE: dict[np.dtype, PackedElementField.NumericType.ValueType] = {
-    np.dtype(np.uint8): PackedElementField.UINT8,
-    np.dtype(np.int8): PackedElementField.INT8,
-    np.dtype("<f4"): PackedElementField.FLOAT32,
+SCENE_WALLS_EVERY = 50  # ticks between repeats of the static scene (walls, sectors)
+# the grids' field names and the values a cell holds where its layer has no tile
+GRID_FIELDS = {"occupancy": "occupancy", "pheromone": "tau", "trace": "visited"}
+GRID_FILL = {"occupancy": -1, "pheromone": np.nan, "trace": 0}
+GRID_DTYPE = {"occupancy": np.dtype(np.int8), "pheromone": LAYER_DTYPES["pheromone"],
+              "trace": LAYER_DTYPES["trace"]}
+# `/robot_<k>/stats` and `/team/stats`: the explored fraction (docs/design.md, the log) at
+# each map snapshot, for Foxglove's plots
+STATS_SCHEMA = {
+    "title": "swarm.Stats", "type": "object",
+    "properties": {
+        "tick": {"type": "integer", "description": "the tick of the map snapshot"},
+        "explored": {"type": "number", "description": "sectors touched by the trace layer "
+                     "(the robot's, or any robot's for the team), over all sectors"},
+    },
 }
-_DTYPE_OF: dict[int, np.dtype] = {v: k for k, v in _NUMERIC_TYPE.items()}
-
-# Robot colours (matplotlib tab10), so robot k looks the same in every panel.
-_PALETTE: tuple[RGBA, ...] = (
-    (0.12, 0.47, 0.71, 1.0),
-    (1.00, 0.50, 0.05, 1.0),
-    (0.17, 0.63, 0.17, 1.0),
-    (0.84, 0.15, 0.16, 1.0),
-    (0.58, 0.40, 0.74, 1.0),
-    (0.55, 0.34, 0.29, 1.0),
-    (0.89, 0.47, 0.76, 1.0),
-    (0.50, 0.50, 0.50, 1.0),
-    (0.74, 0.74, 0.13, 1.0),
-    (0.09, 0.75, 0.81, 1.0),
-)
-_DEAD: RGBA = (0.3, 0.3, 0.3, 0.6)
-_WALL: RGBA = (0.9, 0.9, 0.9, 1.0)
-_SECTOR_EDGE: RGBA = (0.6, 0.6, 0.6, 0.5)
-_LINK: RGBA = (0.2, 0.9, 0.3, 0.9)
+MAX_PENDING = 256  # snapshots whose explored fraction waits for their robot's start
+EVENT_LEVELS = {"rejected": "WARNING", "death": "WARNING", "late": "WARNING"}  # else INFO
 
 
-def _stamp(stamp_ns: int) -> Timestamp:
-    seconds, nanos = divmod(int(stamp_ns), 1_000_000_000)
-    return Timestamp(seconds=seconds, nanos=nanos)
-
-
-def _color(rgba: Sequence[float]) -> Color:
-    r, g, b, a = (float(c) for c in rgba)
-    return Color(r=r, g=g, b=b, a=a)
-
-
-def _yaw(theta: float) -> Quaternion:
-    """Rotation by theta [rad] about +z."""
-    return Quaternion(x=0.0, y=0.0, z=math.sin(theta / 2.0), w=math.cos(theta / 2.0))
-
-
-def _pose(x: float = 0.0, y: float = 0.0, theta: float = 0.0, z: float = 0.0) -> Pose:
-    return Pose(position=Vector3(x=float(x), y=float(y), z=float(z)), orientation=_yaw(theta))
-
-
-# --- grids -----------------------------------------------------------------------------
-
-
-def grid(
-    array: np.ndarray,
-    *,
-    frame_id: str,
-    origin_xy: tuple[float, float],
-    cell_size: float,
-    stamp_ns: int,
-    field_name: str,
-) -> Grid:
-    """A `foxglove.Grid` of one layer; `array[iy, ix]` with row 0 at the lowest y.
-
-    `origin_xy` [m] is the grid's lower-left corner in `frame_id`; dtype int8 (occupancy
-    percent, -1 unknown), uint8 (trace) or float32 (pheromone tau).
-    """
-    arr = np.asarray(array)
-    if arr.ndim != 2:
-        raise ValueError(f"grid needs a 2-D array [iy, ix], got shape {arr.shape}")
-    dtype = arr.dtype.newbyteorder("<") if arr.dtype.kind == "f" else arr.dtype
-    if dtype not in _NUMERIC_TYPE:
-        raise ValueError(f"grid dtype must be int8, uint8 or float32, got {arr.dtype}")
-    arr = np.ascontiguousarray(arr, dtype=dtype)
-    height, width = arr.shape
-    cell = float(cell_size)
-    return Grid(
-        timestamp=_stamp(stamp_ns),
-        frame_id=frame_id,
-        pose=_pose(origin_xy[0], origin_xy[1]),
-        column_count=width,
-        cell_size=Vector2(x=cell, y=cell),
-        row_stride=width * dtype.itemsize,
-        cell_stride=dtype.itemsize,
-        fields=[PackedElementField(name=field_name, offset=0, type=_NUMERIC_TYPE[dtype])],
-        data=arr.tobytes(),
-    )
-
-
-def grid_to_array(msg: Grid) -> tuple[np.ndarray, tuple[float, float], float, str]:
-    """The inverse of `grid`: (array[iy, ix], origin_xy, cell_size, frame_id), exactly."""
-    if len(msg.fields) != 1 or msg.fields[0].offset != 0:
-        raise ValueError("grid_to_array reads single-field grids (one layer at offset 0)")
-    dtype = _DTYPE_OF.get(msg.fields[0].type)
-    if dtype is None:
-        name = PackedElementField.NumericType.Name(msg.fields[0].type)
-        raise ValueError(f"grid field type {name} is not one we log (UINT8, INT8, FLOAT32)")
-    width = msg.column_count
-    if msg.cell_stride != dtype.itemsize or msg.row_stride != width * dtype.itemsize:
-        raise ValueError(
-            f"grid is not packed: cell_stride {msg.cell_stride}, row_stride {msg.row_stride}"
-            f" for {width} columns of {dtype.itemsize} bytes"
-        )
-    q = msg.pose.orientation
-    if (q.x, q.y, q.z) != (0.0, 0.0, 0.0):
-        raise ValueError("grid_to_array reads axis-aligned grids only (pose has a rotation)")
-    if msg.cell_size.x != msg.cell_size.y:
-        raise ValueError(f"grid cells are not square: {msg.cell_size.x} x {msg.cell_size.y}")
-    if width == 0 or len(msg.data) % msg.row_stride:
-        raise ValueError(f"grid data of {len(msg.data)} bytes is not whole rows of {width}")
-    rows = len(msg.data) // msg.row_stride
-    arr = np.frombuffer(msg.data, dtype=dtype).reshape(rows, width).copy()
-    origin = (msg.pose.position.x, msg.pose.position.y)
-    return arr, origin, msg.cell_size.x, msg.frame_id
+def view_topics(robots: int) -> dict[str, foxglove.Schema | dict[str, Any]]:
+    """The Foxglove topics of a run of `robots` robots: topic -> protobuf schema, or the
+    JSON schema of a JSON topic."""
+    topics: dict[str, foxglove.Schema | dict[str, Any]] = {
+        Topics.TF: SCHEMAS["FrameTransforms"], Topics.SCENE: SCHEMAS["SceneUpdate"],
+        Topics.LOG: SCHEMAS["Log"], Topics.TEAM_STATS: STATS_SCHEMA}
+    for k in range(robots):
+        topics[Topics.robot_view(k, "scan")] = SCHEMAS["LaserScan"]
+        topics.update({Topics.robot_view(k, layer): SCHEMAS["Grid"] for layer in LAYERS})
+        topics[Topics.robot_view(k, "stats")] = STATS_SCHEMA
+    return topics
 
 
 def occupancy_percent(logodds: np.ndarray) -> np.ndarray:
@@ -176,166 +76,209 @@ def occupancy_percent(logodds: np.ndarray) -> np.ndarray:
     return out
 
 
-# --- sensing and frames ----------------------------------------------------------------
+_DTYPE_OF: dict[int, np.dtype] = {number: dtype for dtype, number in GRID_TYPES.items()}
 
 
-def laser_scan(
-    ranges: np.ndarray,
-    *,
-    frame_id: str,
-    stamp_ns: int,
-    start_angle: float,
-    end_angle: float,
-    pose: tuple[float, float, float] = (0.0, 0.0, 0.0),
-) -> LaserScan:
-    """A `foxglove.LaserScan`: ranges [m] at equal angles from start_angle to end_angle [rad]."""
-    return LaserScan(
-        timestamp=_stamp(stamp_ns),
-        frame_id=frame_id,
-        pose=_pose(*pose),
-        start_angle=float(start_angle),
-        end_angle=float(end_angle),
-        ranges=np.asarray(ranges, dtype=np.float64).ravel().tolist(),
-    )
-
-
-def frame_transforms(
-    transforms: Iterable[tuple[str, str, float, float, float]], stamp_ns: int
-) -> FrameTransforms:
-    """A `foxglove.FrameTransforms` from (parent, child, x, y, theta): child's pose in parent."""
-    ts = _stamp(stamp_ns)
-    return FrameTransforms(
-        transforms=[
-            FrameTransform(
-                timestamp=ts,
-                parent_frame_id=parent,
-                child_frame_id=child,
-                translation=Vector3(x=float(x), y=float(y), z=0.0),
-                rotation=_yaw(float(theta)),
-            )
-            for parent, child, x, y, theta in transforms
-        ]
-    )
-
-
-# --- the 3D scene ----------------------------------------------------------------------
-
-
-def robot_color(robot_id: int) -> RGBA:
-    """Robot k's display colour (also usable by plots)."""
-    return _PALETTE[robot_id % len(_PALETTE)]
-
-
-def _line_list(segments: Iterable[Sequence[float]], rgba: RGBA, thickness: float) -> LinePrimitive:
-    points: list[Point3] = []
-    for x0, y0, x1, y1 in segments:
-        points.append(Point3(x=float(x0), y=float(y0), z=0.0))
-        points.append(Point3(x=float(x1), y=float(y1), z=0.0))
-    return LinePrimitive(
-        type=LinePrimitive.LINE_LIST,
-        pose=_pose(),
-        thickness=thickness,
-        scale_invariant=False,
-        points=points,
-        color=_color(rgba),
-    )
-
-
-def _entity(entity_id: str, ts: Timestamp) -> SceneEntity:
-    return SceneEntity(timestamp=ts, frame_id=WORLD_FRAME, id=entity_id, frame_locked=False)
-
-
-def scene_update(
-    *,
-    stamp_ns: int,
-    walls: np.ndarray | None = None,
-    sectors: Sequence[tuple] = (),
-    robots: Sequence[tuple[int, float, float, float, float, bool]] = (),
-    links: Sequence[tuple[float, float, float, float]] = (),
-) -> SceneUpdate:
-    """A `foxglove.SceneUpdate` in frame "world" with stable entity ids.
-
-    `walls` (n, 4) segments -> entity `walls` (omitted if None); `sectors` (x0, y0, x1, y1)
-    or (x0, y0, x1, y1, rgba) -> entity `sectors` (outlines, plus a translucent tile where
-    a colour is given); `robots` (id, x, y, theta, radius, alive) -> entity `robot_<id>`
-    (cylinder, heading arrow, label); `links` segments -> entity `links` (always sent, so
-    an empty list clears the old links).
-    """
-    ts = _stamp(stamp_ns)
-    entities: list[SceneEntity] = []
-
-    if walls is not None:
-        wall_arr = np.asarray(walls, dtype=np.float64).reshape(-1, 4)
-        e = _entity("walls", ts)
-        e.lines.append(_line_list(wall_arr.tolist(), _WALL, thickness=0.05))
-        entities.append(e)
-
-    if sectors:
-        e = _entity("sectors", ts)
-        edges: list[tuple[float, float, float, float]] = []
-        for sector in sectors:
-            x0, y0, x1, y1 = (float(v) for v in sector[:4])
-            edges += [(x0, y0, x1, y0), (x1, y0, x1, y1), (x1, y1, x0, y1), (x0, y1, x0, y0)]
-            if len(sector) > 4 and sector[4] is not None:
-                e.cubes.append(
-                    CubePrimitive(
-                        pose=_pose((x0 + x1) / 2.0, (y0 + y1) / 2.0, z=-0.01),
-                        size=Vector3(x=abs(x1 - x0), y=abs(y1 - y0), z=0.005),
-                        color=_color(sector[4]),
-                    )
-                )
-        e.lines.append(_line_list(edges, _SECTOR_EDGE, thickness=0.02))
-        entities.append(e)
-
-    for robot_id, x, y, theta, radius, alive in robots:
-        rgba = robot_color(int(robot_id)) if alive else _DEAD
-        e = _entity(f"robot_{int(robot_id)}", ts)
-        d = 2.0 * float(radius)
-        e.cylinders.append(
-            CylinderPrimitive(
-                pose=_pose(x, y, theta, z=0.1),
-                size=Vector3(x=d, y=d, z=0.2),
-                bottom_scale=1.0,
-                top_scale=1.0,
-                color=_color(rgba),
-            )
-        )
-        e.arrows.append(
-            ArrowPrimitive(
-                pose=_pose(x, y, theta, z=0.21),
-                shaft_length=float(radius),
-                shaft_diameter=0.2 * float(radius),
-                head_length=0.6 * float(radius),
-                head_diameter=0.5 * float(radius),
-                color=_color((1.0, 1.0, 1.0, 1.0)),
-            )
-        )
-        e.texts.append(
-            TextPrimitive(
-                pose=_pose(x, y, z=0.4),
-                billboard=True,
-                font_size=14.0,
-                scale_invariant=True,
-                color=_color(rgba),
-                text=str(int(robot_id)),
-            )
-        )
-        entities.append(e)
-
-    e = _entity("links", ts)
-    if links:
-        e.lines.append(_line_list(links, _LINK, thickness=0.04))
-    entities.append(e)
-
-    return SceneUpdate(entities=entities)
-
-
-def log(text: str, *, stamp_ns: int, level: str = "INFO", name: str = "swarm") -> Log:
-    """A `foxglove.Log` line; level is DEBUG, INFO, WARNING, ERROR or FATAL."""
-    try:
-        lvl = Log.Level.Value(level.upper())
-    except ValueError:
+def grid_to_array(msg: Any) -> tuple[np.ndarray, tuple[float, float], float, str]:
+    """A decoded foxglove.Grid of one layer, as the views write it, back to (array[iy, ix],
+    origin_xy, cell_size, frame_id), exactly."""
+    if len(msg.fields) != 1 or msg.fields[0].offset != 0:
+        raise ValueError("grid_to_array reads single-field grids (one layer at offset 0)")
+    dtype = _DTYPE_OF.get(msg.fields[0].type)
+    if dtype is None:
+        raise ValueError(f"grid field type {msg.fields[0].type} is not one the views log "
+                         "(UINT8, INT8, FLOAT32)")
+    width = msg.column_count
+    if msg.cell_stride != dtype.itemsize or msg.row_stride != width * dtype.itemsize:
         raise ValueError(
-            f"unknown log level {level!r}; use DEBUG, INFO, WARNING, ERROR, FATAL"
-        ) from None
-    return Log(timestamp=_stamp(stamp_ns), level=lvl, message=text, name=name)
+            f"grid is not packed: cell_stride {msg.cell_stride}, row_stride {msg.row_stride}"
+            f" for {width} columns of {dtype.itemsize} bytes")
+    q = msg.pose.orientation
+    if (q.x, q.y, q.z) != (0.0, 0.0, 0.0):
+        raise ValueError("grid_to_array reads axis-aligned grids only (pose has a rotation)")
+    if msg.cell_size.x != msg.cell_size.y:
+        raise ValueError(f"grid cells are not square: {msg.cell_size.x} x {msg.cell_size.y}")
+    if width == 0 or len(msg.data) % msg.row_stride:
+        raise ValueError(f"grid data of {len(msg.data)} bytes is not whole rows of {width}")
+    rows = len(msg.data) // msg.row_stride
+    arr = np.frombuffer(msg.data, dtype=dtype).reshape(rows, width).copy()
+    return arr, (msg.pose.position.x, msg.pose.position.y), msg.cell_size.x, msg.frame_id
+
+
+class RobotNames(NamedTuple):
+    """Robot k's view topics and frames, built once."""
+
+    scan: str
+    grids: dict[str, str]  # layer -> topic
+    stats: str
+    map_frame: str
+    body_frame: str
+    truth_frame: str
+
+    @classmethod
+    def of(cls, k: int) -> RobotNames:
+        return cls(Topics.robot_view(k, "scan"),
+                   {layer: Topics.robot_view(k, layer) for layer in LAYERS},
+                   Topics.robot_view(k, "stats"), f"robot_{k}/map", f"robot_{k}",
+                   f"robot_{k}/truth")
+
+
+class RobotGrids:
+    """What the views keep of one robot's map: a canvas per layer (the grids they log)
+    and the trace tiles with their sectors (its explored fraction)."""
+
+    def __init__(self, s: Settings):
+        keep = {"pheromone": 1.0 - s.rho}
+        self.canvases = {layer: TileCanvas(s.tile_cells, s.cell_size, GRID_DTYPE[layer],
+                                           GRID_FILL[layer], keep.get(layer, 1.0))
+                         for layer in LAYERS}
+        self.trace: dict[tuple[int, int], np.ndarray] = {}
+        self.sectors = TraceSectors()
+
+    def clear(self) -> None:
+        for canvas in self.canvases.values():
+            canvas.clear()
+        self.trace = {}  # the sectors' cache sees the keyframe itself, and keeps what it can
+
+
+# robot, tick, log time, keyframe, the trace tiles it sent, the trace layer after it
+PendingStats = tuple[int, int, int, bool, set[tuple[int, int]], dict[tuple[int, int], np.ndarray]]
+Scan = tuple[int, int, tuple[float, float, float], np.ndarray]  # `Sense.decode_scan`
+
+
+class Views:
+    """The Foxglove views of one run (its settings and world, None if its world did not
+    parse), written on `log` as its messages come."""
+
+    def __init__(self, log: ChannelLog, settings: Settings, world: World | None):
+        self.w = log
+        self.settings = settings
+        self.world = world
+        ang = beam_angles(settings)
+        self.enc = ViewEncoder(settings.cell_size, (float(ang[0]), float(ang[-1])))
+        if world is not None:
+            self.enc.set_static(world.all_walls, [world.sector_bounds(i)
+                                                  for i in range(world.n_sectors)])
+        self.grids: dict[int, RobotGrids] = {}
+        self.starts: dict[int, Pose2D] = {}
+        self.estimates: dict[int, tuple[int, float, float, float]] = {}  # k -> (t, pose)
+        self._names: dict[int, RobotNames] = {}
+        # snapshots whose explored fraction waits for the robot's start (`_stats`)
+        self._pending: list[PendingStats] = []
+
+    def declare(self) -> None:
+        """Create every view channel of the run, so that a live client can subscribe from
+        the start."""
+        for topic, schema in view_topics(self.settings.robots).items():
+            self.w.declare(topic, schema)
+
+    def names(self, k: int) -> RobotNames:
+        names = self._names.get(k)
+        if names is None:
+            names = self._names[k] = RobotNames.of(k)
+        return names
+
+    def sense(self, scan: Scan, ns: int) -> None:
+        t, k, pose, ranges = scan
+        self.w.write_proto(self.names(k).scan, SCHEMAS["LaserScan"],
+                           self.enc.laser_scan(k, ranges, ns), ns)
+        # the pose estimate goes out with the tick's truth, which the world sends after
+        # every sense of the tick: one /tf message per tick instead of one per robot more
+        self.estimates[k] = (t, *pose)
+
+    def event(self, msg: Event, ns: int) -> None:
+        self.w.write_proto(Topics.LOG, SCHEMAS["Log"], self.enc.log(
+            f"[{msg.kind}] {msg.text}", ns, level=EVENT_LEVELS.get(msg.kind, "INFO"),
+            name=msg.source), ns)
+
+    def truth(self, msg: Truth, ns: int) -> None:
+        for k, x, y, th in msg.starts:
+            if k not in self.starts:
+                self.starts[k] = Pose2D(x, y, th)
+        if self._pending:
+            self._flush_stats()
+        names = self.names
+        tfs = [(names(k).map_frame, names(k).body_frame, x, y, th)
+               for k, (t, x, y, th) in sorted(self.estimates.items()) if t == msg.t]
+        tfs += [("world", names(k).map_frame, x, y, th) for k, x, y, th in msg.starts]
+        tfs += [("world", names(r.robot).truth_frame, r.x, r.y, r.theta) for r in msg.robots]
+        self.w.write_proto(Topics.TF, SCHEMAS["FrameTransforms"],
+                           self.enc.frame_transforms(tfs, ns), ns)
+        pos = {r.robot: (r.x, r.y) for r in msg.robots}
+        radius = self.settings.robot_radius
+        robots = [(r.robot, r.x, r.y, r.theta, radius, r.alive) for r in msg.robots]
+        links = [(*pos[i], *pos[j]) for i, j in msg.links if i in pos and j in pos]
+        static = self.world is not None and msg.t % SCENE_WALLS_EVERY == 0
+        self.w.write_proto(Topics.SCENE, SCHEMAS["SceneUpdate"], self.enc.scene_update(
+            ns, static=static, robots=robots, links=links), ns)
+
+    def map(self, msg: MapSnapshot, ns: int) -> None:
+        """Robot k's grids and explored fraction after its snapshot.
+
+        Raises:
+            MessageError: for tiles that do not decode (nothing is written then).
+        """
+        s = self.settings
+        k = msg.robot
+        blocks = decode_tile_blocks(msg.tiles, s.tile_cells, s.max_message_bytes)
+        grids = self.grids.get(k)
+        if grids is None:
+            grids = self.grids[k] = RobotGrids(s)
+        if msg.keyframe:
+            grids.clear()
+        for layer, (txs, tys, vals) in blocks.items():
+            grids.canvases[layer].put(txs, tys, occupancy_percent(vals)
+                                      if layer == "occupancy" else vals, msg.map_time)
+        names = self.names(k)
+        for layer, canvas in grids.canvases.items():
+            arr, corner = canvas.dense(msg.map_time)
+            if arr.size:
+                self.w.write_proto(names.grids[layer], SCHEMAS["Grid"], self.enc.grid(
+                    arr, frame_id=names.map_frame, origin_xy=corner, ns=ns,
+                    field_name=GRID_FIELDS[layer]), ns)
+        self._stats(k, grids, blocks.get("trace"), msg, ns)
+
+    def _stats(self, k: int, grids: RobotGrids,
+               trace: tuple[np.ndarray, np.ndarray, np.ndarray] | None, msg: MapSnapshot,
+               ns: int) -> None:
+        """`/robot_<k>/stats` and `/team/stats` after robot k's snapshot."""
+        changed: set[tuple[int, int]] = set()
+        if trace is not None:
+            txs, tys, vals = trace
+            for i, key in enumerate(zip(txs.tolist(), tys.tolist(), strict=True)):
+                grids.trace[key] = vals[i]
+                changed.add(key)
+        if self.world is None:
+            return
+        # what robot k's explored fraction needs is its start, from the world's truth of the
+        # same tick, which may come after the snapshot: then the figure waits for it, so that
+        # every snapshot has one whatever the order of arrival
+        now = k in self.starts and not self._pending
+        self._pending.append((k, msg.t, ns, msg.keyframe, changed,
+                              grids.trace if now else dict(grids.trace)))
+        # a robot whose start never comes (not in the run) keeps only its latest few; its
+        # first figure is computed from its whole trace layer anyway
+        del self._pending[:-MAX_PENDING]
+        self._flush_stats()
+
+    def _flush_stats(self) -> None:
+        s, world = self.settings, self.world
+        if world is None:
+            return
+        waiting: list[PendingStats] = []
+        for k, t, ns, keyframe, changed, tiles in self._pending:
+            start = self.starts.get(k)
+            if start is None or any(w[0] == k for w in waiting):
+                waiting.append((k, t, ns, keyframe, changed, tiles))
+                continue
+            grids = self.grids[k]
+            frac = grids.sectors.explored(tiles, s.tile_cells, s.cell_size, changed, keyframe,
+                                          start, world)
+            self.w.write_json(self.names(k).stats, STATS_SCHEMA, {"tick": t, "explored": frac},
+                              ns)
+            team = [g.sectors.sectors for g in self.grids.values()
+                    if g.sectors.sectors is not None]
+            self.w.write_json(Topics.TEAM_STATS, STATS_SCHEMA,
+                              {"tick": t, "explored": float(np.logical_or.reduce(team).mean())},
+                              ns)
+        self._pending = waiting

@@ -20,25 +20,14 @@ from typing import Any, Self
 
 import foxglove
 from foxglove.mcap import MCAPCompression, MCAPWriteOptions
-from google.protobuf.message import Message as ProtoMessage
 from mcap.well_known import MessageEncoding
-from mcap_protobuf.schema import build_file_descriptor_set
 
 from swarm.core.keys import Topics
 
 RUN_METADATA = "run"
-
-
 RAW_ENCODING = MessageEncoding.MessagePack  # "msgpack"
-
-
 PROTO_ENCODING = MessageEncoding.Protobuf  # "protobuf"
-
-
 JSON_ENCODING = MessageEncoding.JSON  # "json"
-
-
-
 
 # zstd level of the log's chunks: compression is most of the writer's CPU, and level 1
 # costs about half of the default level 3 for a few per cent more bytes
@@ -80,19 +69,6 @@ def decode_metadata(values: Mapping[str, str]) -> dict[str, Any]:
         except ValueError:
             out[key] = text
     return out
-
-
-_DESCRIPTORS: dict[type[ProtoMessage], bytes] = {}
-
-
-def proto_schema(message_class: type[ProtoMessage]) -> foxglove.Schema:
-    """The schema of a protobuf class as Foxglove reads it: its FileDescriptorSet."""
-    data = _DESCRIPTORS.get(message_class)
-    if data is None:
-        data = _DESCRIPTORS[message_class] = build_file_descriptor_set(
-            message_class).SerializeToString()
-    return foxglove.Schema(name=message_class.DESCRIPTOR.full_name, encoding="protobuf",
-                           data=data)
 
 
 def _is_raw(channel: foxglove.ChannelDescriptor) -> bool:
@@ -147,19 +123,15 @@ class ChannelLog:
 
     def write_raw(self, topic: str, schema_name: str, payload: bytes, log_time_ns: int) -> None:
         """Write msgpack bytes as they are on a `msgpack` channel with schema `schema_name`."""
-        log = self._log_of(topic, RAW_ENCODING, schema_name, None)
+        log = self._log_of(topic, RAW_ENCODING, schema_name)
         log(payload, log_time_ns)
         self._count(topic)
 
-    def write_proto(self, topic: str, message: ProtoMessage, log_time_ns: int) -> None:
-        """Write a protobuf message; its schema comes from its descriptor."""
-        self.write_encoded(topic, type(message), message.SerializeToString(), log_time_ns)
-
-    def write_encoded(self, topic: str, message_class: type[ProtoMessage], data: bytes,
-                      log_time_ns: int) -> None:
-        """Write a protobuf message of `message_class` already serialised to `data`."""
-        log = self._log_of(topic, PROTO_ENCODING, message_class.DESCRIPTOR.full_name,
-                           message_class)
+    def write_proto(self, topic: str, schema: foxglove.Schema, data: bytes,
+                    log_time_ns: int) -> None:
+        """Write a protobuf message of `schema` (its name and descriptors), already
+        serialised to `data`."""
+        log = self._log_of(topic, PROTO_ENCODING, schema.name, schema)
         log(data, log_time_ns)
         self._count(topic)
 
@@ -167,23 +139,18 @@ class ChannelLog:
                    log_time_ns: int) -> None:
         """Write `value` as JSON on a `json` channel with the JSON Schema `schema` (its
         `title` names it)."""
-        log = self._log_of(topic, JSON_ENCODING, str(schema["title"]), None, dict(schema))
+        log = self._log_of(topic, JSON_ENCODING, str(schema["title"]), dict(schema))
         log(json.dumps(value).encode(), log_time_ns)
         self._count(topic)
 
-    def declare(self, topic: str, message_class: type[ProtoMessage] | None = None, *,
-                json_schema: Mapping[str, Any] | None = None) -> None:
-        """Create the channel of a protobuf or JSON topic before its first message, so that
-        a live client can subscribe to it from the start (the file gets it with its first
-        message)."""
-        if message_class is not None:
-            self._log_of(topic, PROTO_ENCODING, message_class.DESCRIPTOR.full_name,
-                         message_class)
-        elif json_schema is not None:
-            self._log_of(topic, JSON_ENCODING, str(json_schema["title"]), None,
-                         dict(json_schema))
+    def declare(self, topic: str, schema: foxglove.Schema | Mapping[str, Any]) -> None:
+        """Create the channel of a protobuf topic (`schema` a protobuf `foxglove.Schema`) or
+        a JSON one (a JSON Schema) before its first message, so that a live client can
+        subscribe to it from the start (the file gets it with its first message)."""
+        if isinstance(schema, foxglove.Schema):
+            self._log_of(topic, PROTO_ENCODING, schema.name, schema)
         else:
-            raise ValueError(f"declare {topic!r}: give a protobuf class or a JSON schema")
+            self._log_of(topic, JSON_ENCODING, str(schema["title"]), dict(schema))
 
     # internals
     def _check_open(self) -> None:
@@ -194,8 +161,10 @@ class ChannelLog:
         self.counts[topic] += 1
 
     def _log_of(self, topic: str, encoding: str, schema_name: str,
-                message_class: type[ProtoMessage] | None,
-                json_schema: dict[str, Any] | None = None) -> Callable[[bytes, int], None]:
+                schema: foxglove.Schema | dict[str, Any] | None = None
+                ) -> Callable[[bytes, int], None]:
+        """The log function of `topic`'s channel, created on first use with `schema` (a
+        raw channel's schema is its name alone)."""
         known = self._channels.get(topic)
         if known is not None:
             if self._closed:
@@ -207,12 +176,7 @@ class ChannelLog:
                 )
             return log
         self._check_open()
-        schema: foxglove.Schema | dict[str, Any]
-        if json_schema is not None:
-            schema = json_schema
-        elif message_class is not None:
-            schema = proto_schema(message_class)
-        else:
+        if schema is None:
             schema = foxglove.Schema(name=schema_name, encoding="", data=b"")
         channel = foxglove.Channel(topic, schema=schema, message_encoding=encoding,
                                    context=self.context)

@@ -21,8 +21,11 @@ from typing import Any
 
 import foxglove
 
-from swarm.core.keys import Topics
+from swarm.core.keys import Keys, Topics
 from swarm.runlog.reader import RunLog
+from swarm.runlog.recording import Recorder
+from swarm.runlog.writer import RUN_METADATA, ChannelLog
+from swarm.runtime.transport.session import StopFlag
 
 log = logging.getLogger("swarm.live")
 
@@ -156,8 +159,9 @@ class LiveServer:
         self._server.stop()
 
 
-class _FirstSubscriber:
-    """A server listener that notes the first subscription of any client."""
+class FirstSubscriber(foxglove.ServerListener):
+    """A server listener that notes the first subscription of any client; the SDK's base
+    class answers every other callback (a client leaving, its parameters) with nothing."""
 
     def __init__(self) -> None:
         self.subscribed = threading.Event()
@@ -179,19 +183,14 @@ def serve_log(run: RunLog, address: LiveAddress, *, speed: float = 1.0,
               grace_s: float = 0.5, linger_s: float = 1.0) -> ServeReport:
     """Play a logged run to Foxglove: its wire messages, in log-time order at `speed`
     times the recorded pace (0: as fast as possible), go through the recorder's views
-    (`swarm.runtime.recorder.Recorder`) onto a live server, so a log written with or
+    (`swarm.runlog.recording.Recorder`) onto a live server, so a log written with or
     without views plays the same topics as a live run. Playing starts when a client first
     subscribes, `grace_s` after its first subscription (an app subscribes to its panels'
     topics one after the other), or after at most `wait_s` seconds when given; Ctrl-C
     stops it."""
-    from swarm.core.keys import Keys
-    from swarm.runlog.writer import RUN_METADATA, ChannelLog
-    from swarm.runtime.recorder import Recorder
-    from swarm.runtime.transport.session import StopFlag
-
     meta = run.metadata() if RUN_METADATA in run.metadata_names() else {}
     channels = ChannelLog()
-    first = _FirstSubscriber()
+    first = FirstSubscriber()
     try:
         keys = Keys(str(meta.get("run_id", "replay")))
     except ValueError:
@@ -206,7 +205,7 @@ def serve_log(run: RunLog, address: LiveAddress, *, speed: float = 1.0,
         announce("waiting for a client to subscribe")
         # the channels exist before the first message, so that a client can subscribe
         for _topic, _ns, payload in run.iter_raw(topics=[Topics.WORLD_INFO]):
-            rec.handle_stripped("world/info", payload)
+            rec.handle_stripped(Topics.stripped_key(Topics.WORLD_INFO), payload)
             break
         if rec.settings is None:
             raise ValueError("the log has no world/info message of its run, so no settings "

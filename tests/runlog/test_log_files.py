@@ -13,14 +13,30 @@ from pathlib import Path
 import msgpack
 import numpy as np
 import pytest
+from foxglove_schemas_protobuf.Grid_pb2 import Grid
+from foxglove_schemas_protobuf.LaserScan_pb2 import LaserScan
+from foxglove_schemas_protobuf.Log_pb2 import Log
+from foxglove_schemas_protobuf.SceneUpdate_pb2 import SceneUpdate
 from mcap.reader import make_reader
 
-from swarm.runlog import views as fg
 from swarm.runlog.reader import BrokenLogError, next_segment_path, open_run, segment_paths
 from swarm.runlog.recover import recover
+from swarm.runlog.view_bytes import SCHEMAS, ViewEncoder
+from swarm.runlog.views import grid_to_array, occupancy_percent
 from swarm.runlog.writer import RunWriter, decode_metadata, encode_metadata
 
 REPO = Path(__file__).resolve().parents[2]
+ENC = ViewEncoder(0.1, (-1.0, 1.0))
+
+
+def parsed(cls, data: bytes):
+    msg = cls()
+    msg.ParseFromString(data)
+    return msg
+
+
+def write_log(w: RunWriter, text: str, ns: int) -> None:
+    w.write_proto("/log", SCHEMAS["Log"], ENC.log(text, ns), ns)
 
 CONFIG = {
     "world": "rooms1",
@@ -41,7 +57,7 @@ def _grids() -> dict[str, np.ndarray]:
     logodds = rng.normal(0.0, 3.0, size=(20, 30))
     logodds[rng.random((20, 30)) < 0.3] = 0.0
     return {
-        "occupancy": fg.occupancy_percent(logodds),
+        "occupancy": occupancy_percent(logodds),
         "trace": (rng.random((11, 13)) < 0.4).astype(np.uint8),
         "pheromone": rng.random((200, 300), dtype=np.float32),
     }
@@ -55,36 +71,29 @@ def _write_sample(path: Path) -> dict[str, np.ndarray]:
         for k in range(3):
             w.write_raw("/zenoh/cmd/0", "swarm.Cmd", msgpack.packb({"tick": k}), 10 + k)
         for i, (layer, arr) in enumerate(grids.items()):
-            msg = fg.grid(
-                arr,
-                frame_id="robot_0/map",
-                origin_xy=(-1.25 * i, 0.75),
-                cell_size=0.1,
-                stamp_ns=100 + i,
-                field_name=layer,
-            )
-            w.write_proto(f"/robot_0/{layer}", msg, 100 + i)
+            data = ENC.grid(arr, frame_id="robot_0/map", origin_xy=(-1.25 * i, 0.75),
+                            ns=100 + i, field_name=layer)
+            w.write_proto(f"/robot_0/{layer}", SCHEMAS["Grid"], data, 100 + i)
     return grids
 
 
-# --- builders ----------------------------------------------------------------------------
+# --- the views' messages -----------------------------------------------------------------
 
 
 @pytest.mark.unit
 def test_occupancy_percent_follows_ros_convention() -> None:
     l_odds = np.array([0.0, 1e-9, -1e9, 1e9, math.log(3.0), -math.log(3.0)])
-    assert fg.occupancy_percent(l_odds).tolist() == [-1, 50, 0, 100, 75, 25]
-    assert fg.occupancy_percent(l_odds).dtype == np.int8
+    assert occupancy_percent(l_odds).tolist() == [-1, 50, 0, 100, 75, 25]
+    assert occupancy_percent(l_odds).dtype == np.int8
 
 
 @pytest.mark.unit
 @pytest.mark.parametrize("dtype", [np.int8, np.uint8, np.float32])
 def test_grid_message_layout(dtype: type) -> None:
     arr = np.arange(12).reshape(3, 4).astype(dtype)
-    msg = fg.grid(
-        arr, frame_id="robot_2/map", origin_xy=(1.5, -2.0), cell_size=0.1, stamp_ns=3_000_000_007,
-        field_name="layer",
-    )  # fmt: skip
+    msg = parsed(Grid, ViewEncoder(0.1, (0.0, 1.0)).grid(
+        arr, frame_id="robot_2/map", origin_xy=(1.5, -2.0), ns=3_000_000_007,
+        field_name="layer"))
     size = np.dtype(dtype).itemsize
     assert (msg.column_count, msg.row_stride, msg.cell_stride) == (4, 4 * size, size)
     assert (msg.cell_size.x, msg.cell_size.y) == (0.1, 0.1)
@@ -92,44 +101,39 @@ def test_grid_message_layout(dtype: type) -> None:
     assert (msg.timestamp.seconds, msg.timestamp.nanos) == (3, 7)
     assert msg.fields[0].name == "layer" and msg.fields[0].offset == 0
     assert msg.data[:size] == arr[0, 0].tobytes()  # row 0 (lowest y) first
-    back, origin, cell, frame = fg.grid_to_array(msg)
+    back, origin, cell, frame = grid_to_array(msg)
     assert back.dtype == arr.dtype and np.array_equal(back, arr)
     assert (origin, cell, frame) == ((1.5, -2.0), 0.1, "robot_2/map")
 
 
 @pytest.mark.unit
 def test_grid_refuses_other_dtypes() -> None:
-    with pytest.raises(ValueError, match="dtype"):
-        fg.grid(np.zeros((2, 2)), frame_id="f", origin_xy=(0, 0), cell_size=1, stamp_ns=0,
-                field_name="x")  # fmt: skip
+    with pytest.raises(ValueError, match="int8, uint8 or float32"):
+        ENC.grid(np.zeros((2, 2)), frame_id="f", origin_xy=(0, 0), ns=0, field_name="x")
 
 
 @pytest.mark.unit
-def test_laser_transforms_scene_log() -> None:
-    scan = fg.laser_scan(np.array([1.0, 2.0, np.inf]), frame_id="robot_0", stamp_ns=5,
-                         start_angle=-1.0, end_angle=1.0, pose=(0.1, 0.0, 0.0))  # fmt: skip
-    assert list(scan.ranges)[:2] == [1.0, 2.0] and scan.pose.position.x == 0.1
-    tf = fg.frame_transforms([("world", "robot_0/map", 1.0, 2.0, math.pi / 2)], 7)
-    (t,) = tf.transforms
-    assert (t.parent_frame_id, t.child_frame_id, t.translation.x) == ("world", "robot_0/map", 1.0)
-    assert t.rotation.z == pytest.approx(math.sqrt(0.5)) and t.timestamp.nanos == 7
-    scene = fg.scene_update(
-        stamp_ns=9,
-        walls=np.array([[0.0, 0.0, 5.0, 0.0]]),
-        sectors=[(0, 0, 5, 5), (5, 0, 10, 5, (1.0, 0.0, 0.0, 0.3))],
-        robots=[(0, 1.0, 1.0, 0.0, 0.2, True), (3, 2.0, 1.0, 1.0, 0.2, False)],
-        links=[(1.0, 1.0, 2.0, 1.0)],
-    )
+def test_laser_scene_log() -> None:
+    scan = parsed(LaserScan, ENC.laser_scan(0, np.array([1.0, 2.0, np.inf]), 5))
+    assert list(scan.ranges)[:2] == [1.0, 2.0] and scan.frame_id == "robot_0"
+    assert (scan.start_angle, scan.end_angle) == (-1.0, 1.0)
+    enc = ViewEncoder(0.1, (-1.0, 1.0))
+    enc.set_static(np.array([[0.0, 0.0, 5.0, 0.0]]), [(0, 0, 5, 5), (5, 0, 10, 5)])
+    scene = parsed(SceneUpdate, enc.scene_update(
+        9, static=True, robots=[(0, 1.0, 1.0, 0.0, 0.2, True), (3, 2.0, 1.0, 1.0, 0.2, False)],
+        links=[(1.0, 1.0, 2.0, 1.0)]))
     ids = [e.id for e in scene.entities]
     assert ids == ["walls", "sectors", "robot_0", "robot_3", "links"]
     assert all(e.frame_id == "world" for e in scene.entities)
-    assert len(scene.entities[1].cubes) == 1 and len(scene.entities[1].lines[0].points) == 16
+    assert len(scene.entities[1].lines[0].points) == 16
     assert len(scene.entities[4].lines[0].points) == 2
-    assert [e.id for e in fg.scene_update(stamp_ns=0).entities] == ["links"]  # clears links
-    entry = fg.log("robot 1 met robot 2", stamp_ns=11, level="warning")
+    assert scene.entities[3].cylinders[0].color.a == pytest.approx(0.6)  # a dead robot
+    cleared = parsed(SceneUpdate, enc.scene_update(0, static=False, robots=[], links=[]))
+    assert [(e.id, len(e.lines)) for e in cleared.entities] == [("links", 0)]
+    entry = parsed(Log, ENC.log("robot 1 met robot 2", 11, level="warning"))
     assert entry.level == entry.WARNING and entry.name == "swarm"
     with pytest.raises(ValueError, match="level"):
-        fg.log("x", stamp_ns=0, level="loud")
+        ENC.log("x", 0, level="loud")
 
 
 # --- writing and reading -----------------------------------------------------------------
@@ -155,7 +159,7 @@ def test_round_trip_grids_raw_metadata_attachments(tmp_path: Path) -> None:
     ]
     got = {topic: msg for topic, _, msg in run.iter_proto()}
     for i, (layer, arr) in enumerate(grids.items()):
-        back, origin, cell, frame = fg.grid_to_array(got[f"/robot_0/{layer}"])
+        back, origin, cell, frame = grid_to_array(got[f"/robot_0/{layer}"])
         assert back.dtype == arr.dtype and back.tobytes() == arr.tobytes()
         assert (origin, cell, frame) == ((-1.25 * i, 0.75), 0.1, "robot_0/map")
     assert run.topics() == {
@@ -164,7 +168,7 @@ def test_round_trip_grids_raw_metadata_attachments(tmp_path: Path) -> None:
     assert run.time_span() == (10, 102)
     assert run.last_message("/zenoh/cmd/0") == (12, msgpack.packb({"tick": 2}))
     t, last = run.last_message("/robot_0/trace")
-    assert t == 101 and np.array_equal(fg.grid_to_array(last)[0], grids["trace"])
+    assert t == 101 and np.array_equal(grid_to_array(last)[0], grids["trace"])
     assert run.last_message("/nope") is None
     assert [t for _, t, _ in run.iter_raw("/zenoh/cmd/0", start_ns=11, end_ns=12)] == [11]
     assert list(run.iter_raw(topics=["/robot_0/trace"])) == []  # protobuf, not raw
@@ -196,7 +200,7 @@ def test_writer_counts_checks_and_closes_idempotently(tmp_path: Path) -> None:
     try:
         w.write_raw("/a", "swarm.A", b"\x01", 1)
         w.write_raw("/a", "swarm.A", b"\x02", 2)
-        w.write_proto("/log", fg.log("hi", stamp_ns=3), 3)
+        write_log(w, "hi", 3)
         with pytest.raises(ValueError, match="carries"):
             w.write_raw("/a", "swarm.B", b"\x03", 4)
         assert w.counts == {"/a": 2, "/log": 1}
@@ -213,18 +217,18 @@ def test_writer_counts_checks_and_closes_idempotently(tmp_path: Path) -> None:
 def test_foxglove_schema_names_and_encodings(tmp_path: Path) -> None:
     path = tmp_path / "run.mcap"
     messages = {
-        "/robot_0/occupancy": fg.grid(np.zeros((2, 2), np.int8), frame_id="robot_0/map",
-                                      origin_xy=(0, 0), cell_size=0.1, stamp_ns=1,
-                                      field_name="occupancy"),
-        "/robot_0/scan": fg.laser_scan(np.ones(5), frame_id="robot_0", stamp_ns=1,
-                                       start_angle=-1, end_angle=1),
-        "/tf": fg.frame_transforms([("world", "robot_0", 0, 0, 0)], 1),
-        "/scene": fg.scene_update(stamp_ns=1, robots=[(0, 0, 0, 0, 0.2, True)]),
-        "/log": fg.log("start", stamp_ns=1),
+        "/robot_0/occupancy": ("Grid", ENC.grid(np.zeros((2, 2), np.int8),
+                                                frame_id="robot_0/map", origin_xy=(0, 0),
+                                                ns=1, field_name="occupancy")),
+        "/robot_0/scan": ("LaserScan", ENC.laser_scan(0, np.ones(5), 1)),
+        "/tf": ("FrameTransforms", ENC.frame_transforms([("world", "robot_0", 0, 0, 0)], 1)),
+        "/scene": ("SceneUpdate", ENC.scene_update(1, static=False,
+                                                   robots=[(0, 0, 0, 0, 0.2, True)], links=[])),
+        "/log": ("Log", ENC.log("start", 1)),
     }  # fmt: skip
     with RunWriter(path) as w:
-        for topic, msg in messages.items():
-            w.write_proto(topic, msg, 1)
+        for topic, (kind, data) in messages.items():
+            w.write_proto(topic, SCHEMAS[kind], data, 1)
         w.write_raw("/zenoh/sense/0", "swarm.Sense", b"\x80", 1)
     with open(path, "rb") as f:
         summary = make_reader(f).get_summary()
@@ -244,7 +248,11 @@ def test_foxglove_schema_names_and_encodings(tmp_path: Path) -> None:
     }
     decoded = {topic: msg for topic, _, msg in open_run(path).iter_proto()}
     assert decoded.keys() == messages.keys()
-    assert all(decoded[t].SerializeToString() == m.SerializeToString() for t, m in messages.items())
+    classes = {"Grid": Grid, "LaserScan": LaserScan, "Log": Log, "SceneUpdate": SceneUpdate}
+    for topic, (kind, data) in messages.items():  # the reader decodes with the file's schemas
+        if kind in classes:
+            assert decoded[topic].SerializeToString() == parsed(
+                classes[kind], data).SerializeToString(), topic
 
 
 # --- segments ----------------------------------------------------------------------------
@@ -260,7 +268,7 @@ def test_segments_read_as_one_ordered_stream(tmp_path: Path) -> None:
             w.start({"segment": seg})
             for t in times:
                 w.write_raw("/zenoh/tick", "swarm.Tick", msgpack.packb(t), t)
-                w.write_proto("/log", fg.log(f"t={t}", stamp_ns=t), t)
+                write_log(w, f"t={t}", t)
     assert next_segment_path(tmp_path / "run.mcap").name == "run.2.mcap"
     assert [p.name for p in segment_paths(tmp_path)] == ["run.mcap", "run.1.mcap"]
     run = open_run(tmp_path / "run.mcap")
@@ -278,7 +286,7 @@ CHILD = textwrap.dedent(
     """
     import sys, time
     import msgpack
-    from swarm.runlog import views as fg
+    from swarm.runlog.view_bytes import SCHEMAS, ViewEncoder
     from swarm.runlog.writer import RunWriter
     w = RunWriter(sys.argv[1], flush_interval_s=0.02)
     w.start({"world": "rooms1"})
@@ -286,7 +294,7 @@ CHILD = textwrap.dedent(
     while True:
         w.write_raw("/zenoh/cmd/%d" % (n % 3), "swarm.Cmd", msgpack.packb({"n": n}), n)
         if n % 10 == 0:
-            w.write_proto("/log", fg.log("n=%d" % n, stamp_ns=n), n)
+            w.write_proto("/log", SCHEMAS["Log"], ViewEncoder.log("n=%d" % n, n), n)
         n += 1
         if w.maybe_flush():
             print(sum(w.counts.values()), flush=True)  # messages on disk

@@ -1,5 +1,6 @@
-"""The recorder's byte encoders (swarm/runlog/view_bytes.py) against the builders of
-swarm/runlog/views.py: decoded, every message equals the builder's, field by field."""
+"""The views' byte encoder (swarm/runlog/view_bytes.py) against the reference builders of
+tests/runlog/reference_views.py (Google's protobuf with Foxglove's classes): decoded, every
+message equals the reference's, field by field."""
 
 from __future__ import annotations
 
@@ -10,13 +11,15 @@ import pytest
 from foxglove_schemas_protobuf.FrameTransforms_pb2 import FrameTransforms
 from foxglove_schemas_protobuf.Grid_pb2 import Grid
 from foxglove_schemas_protobuf.LaserScan_pb2 import LaserScan
+from foxglove_schemas_protobuf.Log_pb2 import Log
 from foxglove_schemas_protobuf.SceneUpdate_pb2 import SceneUpdate
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from swarm.core.world import load_world
-from swarm.runlog import views as fg
-from swarm.runlog.view_bytes import ViewEncoder
+from swarm.runlog.view_bytes import SCHEMAS, ViewEncoder
+from swarm.runlog.views import grid_to_array
+from tests.runlog import reference_views as fg
 
 pytestmark = pytest.mark.unit
 
@@ -85,7 +88,35 @@ def test_grid(dtype):
         got = parsed(Grid, enc.grid(arr, frame_id="robot_2/map", origin_xy=origin, ns=ns,
                                     field_name="layer"))
         assert got == want
-        back, o, cell, frame = fg.grid_to_array(got)
+        back, o, cell, frame = grid_to_array(got)
         assert np.array_equal(back, arr) and (o, cell, frame) == (origin, 0.1, "robot_2/map")
     with pytest.raises(ValueError, match="grid needs"):
         enc.grid(np.zeros((2, 2)), frame_id="f", origin_xy=(0, 0), ns=0, field_name="x")
+
+
+@given(stamps, st.text(max_size=40), st.sampled_from(["DEBUG", "INFO", "WARNING", "ERROR",
+                                                      "fatal"]), st.sampled_from(["world", ""]))
+@settings(max_examples=60, deadline=None)
+def test_log(ns, text, level, name):
+    want = fg.log(text, stamp_ns=ns, level=level, name=name)
+    assert parsed(Log, ViewEncoder.log(text, ns, level=level, name=name)) == want
+
+
+def test_an_unknown_log_level_is_refused():
+    with pytest.raises(ValueError, match="unknown log level 'LOUD'"):
+        ViewEncoder.log("x", 0, level="LOUD")
+
+
+@pytest.mark.parametrize("cls", [FrameTransforms, Grid, LaserScan, Log, SceneUpdate])
+def test_the_schemas_are_foxgloves(cls):
+    """The channels' schemas (the SDK's) name the same messages, with the same fields, as
+    the classes the reference builds: a reader decodes the encoder's bytes with either."""
+    from google.protobuf.descriptor_pb2 import FileDescriptorSet
+
+    schema = SCHEMAS[cls.__name__]
+    assert (schema.name, schema.encoding) == (cls.DESCRIPTOR.full_name, "protobuf")
+    files = {f.name: f for f in FileDescriptorSet.FromString(schema.data).file}
+    declared = files[cls.DESCRIPTOR.file.name].message_type
+    fields = {(f.name, f.number, f.type) for m in declared if m.name == cls.__name__
+              for f in m.field}
+    assert fields == {(f.name, f.number, f.type) for f in cls.DESCRIPTOR.fields}

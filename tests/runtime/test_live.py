@@ -19,9 +19,8 @@ from foxglove_schemas_protobuf.Grid_pb2 import Grid
 
 from swarm.runlog.reader import open_run
 from swarm.runlog.summary import comparable
-from swarm.runlog.views import grid_to_array
+from swarm.runlog.views import grid_to_array, view_topics
 from swarm.runtime.live import LiveAddress, LiveError, check_exposure, parse_address
-from swarm.runtime.recorder import view_topics
 from tests.conftest import ROOT, swarm_cmd
 
 SUBPROTOCOL = "foxglove.sdk.v1"

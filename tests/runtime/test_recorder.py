@@ -1,7 +1,7 @@
-"""The recorder (swarm/runtime/recorder.py): its Recorder, fed a run's wire messages in this
+"""The recorder: its Recorder (swarm/runlog/recording.py), fed a run's wire messages in this
 process, writes each one raw to `/zenoh/<key>` at its simulated time and the Foxglove views
-beside them; a wire-only log's views derived afterwards are the ones written live; a
-killed writer's segments are repaired in place. One `net` test records a real short run.
+beside them; a wire-only log's views derived afterwards are the ones written live; the
+process (swarm/runtime/recorder.py) repairs a killed writer's segments in place. One `net` test records a real short run.
 """
 
 from __future__ import annotations
@@ -29,15 +29,10 @@ from swarm.core.robot import RobotBrain
 from swarm.core.settings import Settings
 from swarm.core.world import load_world
 from swarm.runlog.reader import BrokenLogError, open_run
+from swarm.runlog.recording import SCHEMA_OF_KIND, Recorder, derive_views, key_kind
+from swarm.runlog.views import SCENE_WALLS_EVERY
 from swarm.runlog.writer import RunWriter
-from swarm.runtime.recorder import (
-    SCENE_WALLS_EVERY,
-    SCHEMA_OF_KIND,
-    Recorder,
-    derive_views,
-    key_kind,
-    repair_segments,
-)
+from swarm.runtime.recorder import repair_segments
 
 RUN = "rec-test"
 S = Settings(robots=2, iterations=60, seed=1, log_every=5)
