@@ -1,14 +1,16 @@
-"""Recovering a log cut off by a crash: every complete record copied into a valid file."""
+"""Recovering a log cut off by a crash: every complete record copied into a valid file.
+
+The copy is written by `mcap.writer`, whose chunks are zstd at its default level (3): a
+little more CPU than the recorder's level (`swarm.runlog.writer.CHUNK_ZSTD_LEVEL`) and a
+slightly smaller file, once per crash.
+"""
 
 from __future__ import annotations
 
 import os
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
 
-import mcap.writer as _mcap_writer
-import zstandard
 from mcap.exceptions import EndOfFile
 from mcap.records import (
     Attachment,
@@ -24,26 +26,8 @@ from mcap.writer import LIBRARY_IDENTIFIER, CompressionType
 from mcap.writer import Writer as McapWriter
 
 from swarm import __version__
-from swarm.runlog.writer import CHUNK_ZSTD_LEVEL
 
 LIBRARY = f"swarm-map/{__version__} {LIBRARY_IDENTIFIER}"
-
-
-class _ChunkZstd:
-    """`mcap.writer` compresses a chunk with `zstandard.compress(data)`, zstd's default
-    level 3, and has no option for the level; this stands in for the `zstandard` module
-    there so that a recovered file's chunks are compressed at the log's level."""
-
-    def __getattr__(self, name: str) -> Any:
-        return getattr(zstandard, name)
-
-    @staticmethod
-    def compress(data: bytes, level: int = CHUNK_ZSTD_LEVEL) -> bytes:
-        return zstandard.compress(data, level)
-
-
-if getattr(_mcap_writer, "zstandard", None) is zstandard:  # an mcap that compresses so
-    _mcap_writer.zstandard = _ChunkZstd()  # type: ignore[assignment]  # stands in for mcap's zstandard module
 
 
 @dataclass(frozen=True)

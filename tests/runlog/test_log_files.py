@@ -362,3 +362,13 @@ def test_recover_every_truncation_point(tmp_path: Path) -> None:
         assert report.kept >= kept_before
         kept_before = report.kept
     assert kept_before > 250
+
+
+@pytest.mark.unit
+def test_recover_leaves_the_mcap_library_as_it_is() -> None:
+    import mcap.writer
+    import zstandard
+
+    import swarm.runlog.recover  # noqa: F401  (importing it must change nothing)
+
+    assert mcap.writer.zstandard is zstandard
