@@ -10,7 +10,8 @@ latest snapshot at or before T. Per tick:
   the robot's true start pose, as the explored-fraction metric counts it);
 - `robotK_tNNNNN.png`: robot K's occupancy grid and pheromone map in its own frame.
 
-`run.gif` animates the world picture over the whole run.
+`run.gif` animates the world picture over the whole run. matplotlib, PIL and tqdm are
+imported only when drawing, so that reading a log does not load them.
 """
 
 from __future__ import annotations
@@ -32,7 +33,8 @@ from swarm.core.settings import Settings
 from swarm.core.snapshot import TileMap, decode_tiles
 from swarm.core.world import World
 from swarm.runlog.reader import RunLog
-from swarm.runlog.render import draw_sector_grid
+from swarm.runlog.render import draw_sector_grid, map_panel
+from swarm.runlog.summary import run_header
 from swarm.runlog.view_bytes import robot_color
 
 __all__ = ["RenderReport", "Timeline", "load_timeline", "render_replay", "select_ticks"]
@@ -61,8 +63,6 @@ class Timeline:
 
 
 def load_timeline(log: RunLog) -> Timeline:
-    from swarm.runlog.summary import run_header
-
     run_id, settings, world = run_header(log)
     tl = Timeline(settings, world, run_id)
     topics = [t for t in log.topics()
@@ -263,8 +263,6 @@ class _WorldView:
 
 
 def _draw_robot(fig, tl: Timeline, k: int, t: int, tm: TileMap, snap: MapSnapshot | None) -> None:
-    from swarm.runlog.render import _map_panel
-
     cell = tl.settings.cell_size
     layers = tm.layers()
     for col, (layer, kind) in enumerate((("occupancy", "occupancy"), ("pheromone", "pheromone"))):
@@ -272,7 +270,7 @@ def _draw_robot(fig, tl: Timeline, k: int, t: int, tm: TileMap, snap: MapSnapsho
         arr, corner = layers[layer]
         when = "no snapshot yet" if snap is None else f"snapshot of tick {snap.t}"
         if arr.size:
-            _map_panel(ax, arr, corner, cell, kind, f"robot {k} {layer} at tick {t} ({when})")
+            map_panel(ax, arr, corner, cell, kind, f"robot {k} {layer} at tick {t} ({when})")
             if snap is not None:
                 x, y, th = snap.pose
                 ax.plot([x], [y], "o", color=robot_color(k)[:3], markersize=5)

@@ -4,14 +4,12 @@ from __future__ import annotations
 
 from collections.abc import Mapping
 from pathlib import Path
-from typing import TYPE_CHECKING
 
 import numpy as np
 
 from swarm.core.world import World
-
-if TYPE_CHECKING:
-    from swarm.runlog.summary import RunData
+from swarm.runlog.reader import open_run
+from swarm.runlog.summary import RunData, load
 
 
 def draw_sector_grid(ax, world: World, *, color: str, linewidth: float) -> None:
@@ -75,7 +73,7 @@ def render_world(
     return out
 
 
-def _map_panel(ax, arr: np.ndarray, corner, cell: float, kind: str, title: str) -> None:
+def map_panel(ax, arr: np.ndarray, corner, cell: float, kind: str, title: str) -> None:
     """One robot map in its own frame: occupancy (grey unknown, black free, white
     occupied, as in the paper's Figure 5) or pheromone (blue low to red high, Figure 7)."""
     h, w = arr.shape
@@ -104,9 +102,6 @@ def render_run(run_path: str | Path, path: str | Path, max_robots: int = 10,
     from matplotlib.backends.backend_agg import FigureCanvasAgg
     from matplotlib.collections import LineCollection
     from matplotlib.figure import Figure
-
-    from swarm.runlog.reader import open_run
-    from swarm.runlog.summary import load
 
     if data is None:
         data = load(open_run(run_path), curves=False)
@@ -140,10 +135,10 @@ def render_run(run_path: str | Path, path: str | Path, max_robots: int = 10,
         occ, oc = layers["occupancy"]
         ph, pc = layers["pheromone"]
         if occ.size:
-            _map_panel(fig.add_subplot(gs[row, 0]), occ, oc, cell, "occupancy",
+            map_panel(fig.add_subplot(gs[row, 0]), occ, oc, cell, "occupancy",
                        f"robot {k}: occupancy grid (own frame)")
         if ph.size:
-            _map_panel(fig.add_subplot(gs[row, 1]), ph, pc, cell, "pheromone",
+            map_panel(fig.add_subplot(gs[row, 1]), ph, pc, cell, "pheromone",
                        f"robot {k}: pheromone map (own frame)")
     fig.tight_layout()
     fig.savefig(str(path))

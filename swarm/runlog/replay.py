@@ -34,6 +34,7 @@ from swarm.core.robot import RobotBrain
 from swarm.core.settings import Settings
 from swarm.core.snapshot import decode_tiles
 from swarm.runlog.reader import RunLog
+from swarm.runlog.summary import run_header
 
 __all__ = ["CheckResult", "Divergence", "ReplayError", "check_agent", "first_difference"]
 
@@ -215,8 +216,6 @@ def _read_streams(log: RunLog, k: int) -> _Streams:
 
 
 def _settings(log: RunLog) -> Settings:
-    from swarm.runlog.summary import run_header
-
     return run_header(log)[1]
 
 

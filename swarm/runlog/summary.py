@@ -98,12 +98,12 @@ def load(log: RunLog, *, curves: bool = True, field_figures: bool = True) -> Run
             elif topic == Topics.WORLD_EVENTS:
                 data.events.append(Event.decode(payload))
             elif topic.endswith("/sense"):
-                _listed(data, payload, _robot_of(topic))
+                _listed(data, payload, robot_of(topic))
             elif topic.endswith("/status"):
-                st = Status.decode(payload, sender=_robot_of(topic))
+                st = Status.decode(payload, sender=robot_of(topic))
                 data.status[st.robot] = dict(st.counters)
             elif topic.endswith("/map"):
-                _snapshot(data, MapSnapshot.decode(payload, sender=_robot_of(topic)), curves)
+                _snapshot(data, MapSnapshot.decode(payload, sender=robot_of(topic)), curves)
         except MessageError:
             continue  # counted by the process that received it; the log keeps the bytes
     for ev in data.events:
@@ -140,7 +140,7 @@ def _listed(data: RunData, payload: bytes, robot: int) -> None:
     data.listed.setdefault(t, set()).update(names)
 
 
-def _robot_of(topic: str) -> int:
+def robot_of(topic: str) -> int:
     """k of `/zenoh/robot/<k>/...` (-1 if malformed, so that no message matches)."""
     parts = topic.split("/")
     return int(parts[3]) if len(parts) > 3 and parts[3].isdigit() else -1

@@ -125,7 +125,7 @@ def _load_run(out: Path, run_dir: str):
 
 def plot_maps(out: Path, maps: dict[str, Any]) -> list[tuple[str, str]]:
     """Figures 5, 7, 8 and 11 from the maps suite's runs; [(file, caption)]."""
-    from swarm.runlog.render import _map_panel
+    from swarm.runlog.render import map_panel
 
     made: list[tuple[str, str]] = []
 
@@ -144,7 +144,7 @@ def plot_maps(out: Path, maps: dict[str, Any]) -> list[tuple[str, str]]:
         for i, k in enumerate(robots):
             for j, (d, what) in enumerate(((local, "local"), (integ, "integrated"))):
                 occ, corner = d.maps[k].layers()["occupancy"]
-                _map_panel(fig.add_subplot(len(robots), 2, 2 * i + j + 1), occ, corner, cell,
+                map_panel(fig.add_subplot(len(robots), 2, 2 * i + j + 1), occ, corner, cell,
                            "occupancy", f"robot {k}: {what} map")
         fig.tight_layout()
         fig.savefig(out / "fig5_maps.png")
@@ -161,7 +161,7 @@ def plot_maps(out: Path, maps: dict[str, Any]) -> list[tuple[str, str]]:
             _trajectory_panel(fig.add_subplot(len(robots), 2, 2 * i + 1), local, k,
                               title=f"robot {k}: trajectory (W)")
             ph, corner = local.maps[k].layers()["pheromone"]
-            _map_panel(fig.add_subplot(len(robots), 2, 2 * i + 2), ph, corner, cell,
+            map_panel(fig.add_subplot(len(robots), 2, 2 * i + 2), ph, corner, cell,
                        "pheromone", f"robot {k}: local pheromone map")
         fig.tight_layout()
         fig.savefig(out / "fig7_trajectories_pheromone.png")
@@ -172,7 +172,7 @@ def plot_maps(out: Path, maps: dict[str, Any]) -> list[tuple[str, str]]:
         fig = _figure(4.2 * len(robots), 4.2)
         for i, k in enumerate(robots):
             ph, corner = integ.maps[k].layers()["pheromone"]
-            _map_panel(fig.add_subplot(1, len(robots), i + 1), ph, corner, cell, "pheromone",
+            map_panel(fig.add_subplot(1, len(robots), i + 1), ph, corner, cell, "pheromone",
                        f"robot {k}: integrated pheromone map")
         fig.tight_layout()
         fig.savefig(out / "fig8_integrated_pheromone.png")
@@ -186,11 +186,11 @@ def plot_maps(out: Path, maps: dict[str, Any]) -> list[tuple[str, str]]:
         cell = integ.settings.cell_size
         fig = _figure(15, 4.6)
         occ, corner = local.maps[k].layers()["occupancy"]
-        _map_panel(fig.add_subplot(1, 3, 1), occ, corner, cell, "occupancy",
+        map_panel(fig.add_subplot(1, 3, 1), occ, corner, cell, "occupancy",
                    f"robot {k}: local map")
         ax = fig.add_subplot(1, 3, 2)
         occ, corner = integ.maps[k].layers()["occupancy"]
-        _map_panel(ax, occ, corner, cell, "occupancy", f"robot {k}: integrated map, own path")
+        map_panel(ax, occ, corner, cell, "occupancy", f"robot {k}: integrated map, own path")
         _trajectory_panel(ax, integ, k, frame_of=integ.starts.get(k))
         _trajectory_panel(fig.add_subplot(1, 3, 3), integ, k, title=f"robot {k}: trajectory (W)")
         fig.tight_layout()
