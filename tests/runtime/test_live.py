@@ -331,3 +331,42 @@ def test_serve_plays_a_logged_run_in_order(swarm_run):
     grids = [t for t, _ in client.got["/robot_0/occupancy"]]
     assert grids == [t for _, t, _ in log.iter_proto("/robot_0/occupancy")][-len(grids):]
     assert grids[-1] == log.last_message("/robot_0/occupancy")[0]
+
+
+@pytest.mark.net
+def test_a_client_that_leaves_a_replay_makes_no_error(swarm_run):
+    """`swarm replay RUN --serve`: a client that subscribes, reads a little and leaves (its
+    subscriptions end with it) costs the server nothing: the SDK calls back its listener,
+    which answers, and no callback fails; the next client is served to the end."""
+    out, _ = swarm_run(*RUN_ARGS)
+    proc = subprocess.Popen(swarm_cmd("replay", str(out), "--serve", "0", "--speed", "2"),
+                            cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        url = None
+        while url is None:
+            line = proc.stderr.readline()
+            assert line, proc.communicate()[1]
+            if line.startswith("live: "):
+                url = line.split()[1]
+
+        async def visit() -> tuple[Client, Client]:
+            brief = await Client.connect(url)
+            await brief.read(until=lambda c: c.topic_id("/tf") is not None, timeout=30)
+            await brief.subscribe([brief.topic_id("/tf")])
+            await brief.read(until=lambda c: len(c.got.get("/tf", [])) >= 3, timeout=30)
+            await brief.ws.send(json.dumps({"op": "unsubscribe", "subscriptionIds": [1]}))
+            await brief.ws.close()  # and leaves while the replay goes on
+            stays = await Client.connect(url)
+            await stays.read(until=lambda c: c.topic_id("/tf") is not None, timeout=30)
+            await stays.subscribe([stays.topic_id("/tf")])
+            await stays.read()
+            return brief, stays
+
+        brief, stays = asyncio.run(visit())
+        stdout, stderr = proc.communicate(timeout=120)
+    finally:
+        proc.kill()
+    assert proc.returncode == 0, stderr
+    assert len(brief.got["/tf"]) >= 3 and stays.got["/tf"], "both clients were served"
+    assert stays.got["/tf"][-1][0] == open_run(out).last_message("/tf")[0]
+    assert "Callback failed" not in stderr and " ERROR " not in stderr, stderr
