@@ -184,6 +184,19 @@ class Topics:
         return f"{cls.RAW_PREFIX}robot/{k}/map"
 
     @classmethod
+    def robot_of(cls, topic: str) -> int | None:
+        """k of a `/zenoh/robot/<k>/...` wire channel, None for other topics."""
+        parts = topic[len(cls.RAW_PREFIX):].split("/") if cls.is_raw(topic) else []
+        if len(parts) >= 3 and parts[0] == "robot" and parts[1].isdigit():
+            return int(parts[1])
+        return None
+
+    @classmethod
+    def shares_to(cls, j: int) -> re.Pattern[str]:
+        """The wire channels of every robot's shares to robot j; group 1 is the sender."""
+        return re.compile("^" + re.escape(cls.RAW_PREFIX) + r"robot/(\d+)/share/" + str(j) + "$")
+
+    @classmethod
     def is_robot_channel(cls, topic: str, leaf: str) -> bool:
         """True for `/zenoh/robot/<k>/<leaf>` of any k."""
         return topic.startswith(cls.RAW_PREFIX + "robot/") and topic.endswith("/" + leaf)

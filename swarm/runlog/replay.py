@@ -34,6 +34,7 @@ from swarm.core.robot import RobotBrain
 from swarm.core.settings import Settings
 from swarm.core.snapshot import decode_tiles
 from swarm.runlog.reader import RunLog
+from swarm.runlog.recording import key_kind
 from swarm.runlog.summary import run_header
 
 __all__ = ["CheckResult", "Divergence", "ReplayError", "check_agent", "first_difference"]
@@ -187,7 +188,7 @@ class _Streams:
 
 def _read_streams(log: RunLog, k: int) -> _Streams:
     own = Topics.robot_prefix(k)
-    share_in = re.compile(r"^/zenoh/robot/(\d+)/share/" + str(k) + "$")
+    share_in = Topics.shares_to(k)
     outputs = {own + "cmd", own + "map"}
     topics = [t for t in log.topics() if t == own + "sense"
               or t in outputs or t.startswith(own + "share/") or share_in.match(t)
@@ -394,12 +395,12 @@ def check_agent(log: RunLog, k: int) -> CheckResult:
             checkpoints[t] = brain.checkpoint()
     for topic, t, payload in st.duplicates:
         if payload != st.outputs[(topic, t)]:
-            kind = topic.rsplit("/", 2)[-2] if "/share/" in topic else topic.rsplit("/", 1)[-1]
+            kind = key_kind(Topics.stripped_key(topic))
             name, a, b = first_difference(st.outputs[(topic, t)], payload, s)
             return result(Divergence(t, topic, kind, name, a, f"{b} (a repeated copy)"))
     extra = sorted((t, topic) for topic, t in set(st.outputs) - produced)
     if extra:
         t, topic = extra[0]
-        kind = "share" if "/share/" in topic else topic.rsplit("/", 1)[-1]
+        kind = key_kind(Topics.stripped_key(topic))
         return result(Divergence(t, topic, kind, None, f"a {kind} message", "nothing"))
     return result(None)

@@ -84,9 +84,8 @@ def load(log: RunLog, *, curves: bool = True, field_figures: bool = True) -> Run
             break
         except MessageError:
             continue
-    topics = [t for t in log.topics() if Topics.is_raw(t) and
-              (t.endswith("/map") or t.endswith("/status") or t.endswith("/sense") or t in
-               (Topics.WORLD_TRUTH, Topics.WORLD_EVENTS))]
+    topics = [t for t in log.topics() if t in (Topics.WORLD_TRUTH, Topics.WORLD_EVENTS)
+              or any(Topics.is_robot_channel(t, leaf) for leaf in ("map", "status", "sense"))]
     truths: set[int] = set()  # a resumed world puts its last tick's truth again
     for topic, _ns, payload in log.iter_raw(topics=topics):
         try:
@@ -97,12 +96,12 @@ def load(log: RunLog, *, curves: bool = True, field_figures: bool = True) -> Run
                     _truth(data, truth)
             elif topic == Topics.WORLD_EVENTS:
                 data.events.append(Event.decode(payload))
-            elif topic.endswith("/sense"):
+            elif Topics.is_robot_channel(topic, "sense"):
                 _listed(data, payload, robot_of(topic))
-            elif topic.endswith("/status"):
+            elif Topics.is_robot_channel(topic, "status"):
                 st = Status.decode(payload, sender=robot_of(topic))
                 data.status[st.robot] = dict(st.counters)
-            elif topic.endswith("/map"):
+            elif Topics.is_robot_channel(topic, "map"):
                 _snapshot(data, MapSnapshot.decode(payload, sender=robot_of(topic)), curves)
         except MessageError:
             continue  # counted by the process that received it; the log keeps the bytes
@@ -142,8 +141,8 @@ def _listed(data: RunData, payload: bytes, robot: int) -> None:
 
 def robot_of(topic: str) -> int:
     """k of `/zenoh/robot/<k>/...` (-1 if malformed, so that no message matches)."""
-    parts = topic.split("/")
-    return int(parts[3]) if len(parts) > 3 and parts[3].isdigit() else -1
+    k = Topics.robot_of(topic)
+    return -1 if k is None else k
 
 
 def _truth(data: RunData, msg: Truth) -> None:

@@ -4,7 +4,8 @@ from __future__ import annotations
 
 import pytest
 
-from swarm.runlog.summary import comparable, share_kbit_s, table
+from swarm.core.keys import Topics
+from swarm.runlog.summary import comparable, robot_of, share_kbit_s, table
 
 pytestmark = pytest.mark.unit
 
@@ -36,3 +37,18 @@ def test_share_bit_rate_is_per_simulated_second():
     text = table(summary)
     assert "kbit/s" in text.splitlines()[0]
     assert "shares: 10.0 kbit/s per robot in simulated time (dt = 0.1 s)" in text
+
+
+def test_the_robot_of_a_wire_channel():
+    assert robot_of("/zenoh/robot/12/map") == 12 == Topics.robot_of("/zenoh/robot/12/share/3")
+    for other in ("/zenoh/world/truth", "/robot_1/occupancy", "/zenoh/robot/x/map", "/zenoh/r"):
+        assert robot_of(other) == -1 and Topics.robot_of(other) is None
+
+
+def test_the_shares_to_a_robot():
+    to_2 = Topics.shares_to(2)
+    assert [m.group(1) for t in ("/zenoh/robot/0/share/2", "/zenoh/robot/13/share/2")
+            if (m := to_2.match(t))] == ["0", "13"]
+    for other in ("/zenoh/robot/0/share/12", "/zenoh/robot/x/share/2", "/zenoh/robot/0/share/2/x",
+                  "/robot/0/share/2"):
+        assert to_2.match(other) is None
