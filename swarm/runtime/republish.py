@@ -7,12 +7,15 @@ queryable answers with a `RunInfo` built from the log's metadata and `world.toml
 attachment, so a recorder (`swarm record --run-id NEW`) writes a complete log of the
 replay; the world's `end` event is among the messages, so that recorder stops by itself.
 Without an endpoint to connect to, a router is started (`swarm router`, a child process).
+Zenoh, the transport and tqdm are imported only when a run is republished, so that reading
+a log through this module (`run_info`) loads no process library.
 """
 
 from __future__ import annotations
 
 import logging
 import os
+import signal
 import subprocess
 import sys
 import tempfile
@@ -28,9 +31,8 @@ from swarm.runlog.reader import RunLog
 
 log = logging.getLogger("swarm.republish")
 
-__all__ = ["RepublishReport", "republish", "republish_run", "run_info", "start_router", "stop_router"]
-
-
+__all__ = ["RepublishReport", "republish", "republish_run", "run_info", "start_router",
+           "stop_router"]
 
 @dataclass(frozen=True)
 class RepublishReport:
@@ -78,8 +80,6 @@ def start_router(listen: str | None = None, timeout: float = 20.0
 
 
 def stop_router(proc: subprocess.Popen) -> None:
-    import signal
-
     if proc.poll() is None:
         proc.send_signal(signal.SIGINT)
         try:
