@@ -349,15 +349,18 @@ def test_a_client_that_leaves_a_replay_makes_no_error(swarm_run):
             if line.startswith("live: "):
                 url = line.split()[1]
 
+        def advertised(c: Client) -> bool:  # every view topic: the server takes subscriptions
+            return {ch["topic"] for ch in c.channels.values()} >= set(view_topics(2))
+
         async def visit() -> tuple[Client, Client]:
             brief = await Client.connect(url)
-            await brief.read(until=lambda c: c.topic_id("/tf") is not None, timeout=30)
+            await brief.read(until=advertised, timeout=30)
             await brief.subscribe([brief.topic_id("/tf")])
             await brief.read(until=lambda c: len(c.got.get("/tf", [])) >= 3, timeout=30)
             await brief.ws.send(json.dumps({"op": "unsubscribe", "subscriptionIds": [1]}))
             await brief.ws.close()  # and leaves while the replay goes on
             stays = await Client.connect(url)
-            await stays.read(until=lambda c: c.topic_id("/tf") is not None, timeout=30)
+            await stays.read(until=advertised, timeout=30)
             await stays.subscribe([stays.topic_id("/tf")])
             await stays.read()
             return brief, stays
