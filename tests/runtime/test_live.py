@@ -201,6 +201,18 @@ def finish(proc: subprocess.Popen) -> tuple[str, str]:
     return out, err
 
 
+def start_replay(out: Path, *args: str) -> tuple[subprocess.Popen, str]:
+    """`swarm replay OUT --serve 0 ...` in the background; its process and the URL it
+    announces."""
+    proc = subprocess.Popen(swarm_cmd("replay", str(out), "--serve", "0", *args), cwd=ROOT,
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    while True:
+        line = proc.stderr.readline()
+        assert line, proc.communicate()[1]
+        if line.startswith("live: "):
+            return proc, line.split()[1]
+
+
 # -- live runs -------------------------------------------------------------------------------
 
 @pytest.mark.net
@@ -294,16 +306,8 @@ def test_serve_plays_a_logged_run_in_order(swarm_run):
     """`swarm replay RUN --serve`: the log's views, drawn again from its wire channels, in
     log-time order, once a client subscribes."""
     out, _ = swarm_run(*RUN_ARGS)
-    proc = subprocess.Popen(swarm_cmd("replay", str(out), "--serve", "0", "--speed", "4"),
-                            cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    proc, url = start_replay(out, "--speed", "4")
     try:
-        url = None
-        while url is None:
-            line = proc.stderr.readline()
-            assert line, proc.communicate()[1]
-            if line.startswith("live: "):
-                url = line.split()[1]
-
         async def watch() -> Client:
             client = await Client.connect(url)
             # every topic is there before the first message: a client can subscribe to it
@@ -339,15 +343,8 @@ def test_a_client_that_leaves_a_replay_makes_no_error(swarm_run):
     subscriptions end with it) costs the server nothing: the SDK calls back its listener,
     which answers, and no callback fails; the next client is served to the end."""
     out, _ = swarm_run(*RUN_ARGS)
-    proc = subprocess.Popen(swarm_cmd("replay", str(out), "--serve", "0", "--speed", "2"),
-                            cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    proc, url = start_replay(out, "--speed", "2")
     try:
-        url = None
-        while url is None:
-            line = proc.stderr.readline()
-            assert line, proc.communicate()[1]
-            if line.startswith("live: "):
-                url = line.split()[1]
 
         def advertised(c: Client) -> bool:  # every view topic: the server takes subscriptions
             return {ch["topic"] for ch in c.channels.values()} >= set(view_topics(2))
