@@ -192,6 +192,13 @@ class Topics:
         return None
 
     @classmethod
+    def sender_of(cls, topic: str) -> int:
+        """`robot_of`, or -1 for other topics: the `sender` to decode a channel's messages
+        with, which no message's robot matches unless the channel is a robot's."""
+        k = cls.robot_of(topic)
+        return -1 if k is None else k
+
+    @classmethod
     def shares_to(cls, j: int) -> re.Pattern[str]:
         """The wire channels of every robot's shares to robot j; group 1 is the sender."""
         return re.compile("^" + re.escape(cls.RAW_PREFIX) + r"robot/(\d+)/share/" + str(j) + "$")

@@ -34,11 +34,6 @@ CSV_COLUMNS = ("time_to_90", "time_to_99", "coverage_spread", "overlap_rate",
                "path_length_mean", "bytes_sent_per_robot")
 
 
-def _robot_of(topic: str) -> int:
-    parts = topic.split("/")
-    return int(parts[3]) if len(parts) > 3 and parts[3].isdigit() else -1
-
-
 def figures(cov: Coverage, ticks: int, tracks: dict[int, list[tuple[float, float]]],
             bytes_sent: dict[int, int], dt: float) -> dict[str, Any]:
     """The metrics of a marked coverage over a run of `ticks` ticks (see the module)."""
@@ -102,7 +97,7 @@ def field_metrics(log: RunLog) -> dict[str, Any]:
                         cov.add(k, msg.t, poses[msg.t][k], ranges)
             elif topic.endswith("/sense"):
                 t, k, _pose, ranges = Sense.decode_scan(payload)
-                if k != _robot_of(topic) or (t, k) in seen or k >= s.robots:
+                if k != Topics.sender_of(topic) or (t, k) in seen or k >= s.robots:
                     continue
                 seen.add((t, k))
                 if t in poses:
@@ -111,7 +106,7 @@ def field_metrics(log: RunLog) -> dict[str, Any]:
                 else:
                     waiting.setdefault(t, {})[k] = ranges
             else:
-                st = Status.decode(payload, sender=_robot_of(topic))
+                st = Status.decode(payload, sender=Topics.sender_of(topic))
                 sent[st.robot] = int(dict(st.counters).get("bytes_sent", 0))
         except MessageError:
             continue  # counted by the process that received it

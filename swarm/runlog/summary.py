@@ -97,12 +97,12 @@ def load(log: RunLog, *, curves: bool = True, field_figures: bool = True) -> Run
             elif topic == Topics.WORLD_EVENTS:
                 data.events.append(Event.decode(payload))
             elif Topics.is_robot_channel(topic, "sense"):
-                _listed(data, payload, robot_of(topic))
+                _listed(data, payload, Topics.sender_of(topic))
             elif Topics.is_robot_channel(topic, "status"):
-                st = Status.decode(payload, sender=robot_of(topic))
+                st = Status.decode(payload, sender=Topics.sender_of(topic))
                 data.status[st.robot] = dict(st.counters)
             elif Topics.is_robot_channel(topic, "map"):
-                _snapshot(data, MapSnapshot.decode(payload, sender=robot_of(topic)), curves)
+                _snapshot(data, MapSnapshot.decode(payload, sender=Topics.sender_of(topic)), curves)
         except MessageError:
             continue  # counted by the process that received it; the log keeps the bytes
     for ev in data.events:
@@ -137,12 +137,6 @@ def _listed(data: RunData, payload: bytes, robot: int) -> None:
     except Exception:  # not ours to judge here: the receiver counted it
         return
     data.listed.setdefault(t, set()).update(names)
-
-
-def robot_of(topic: str) -> int:
-    """k of `/zenoh/robot/<k>/...` (-1 if malformed, so that no message matches)."""
-    k = Topics.robot_of(topic)
-    return -1 if k is None else k
 
 
 def _truth(data: RunData, msg: Truth) -> None:

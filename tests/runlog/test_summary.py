@@ -5,7 +5,7 @@ from __future__ import annotations
 import pytest
 
 from swarm.core.keys import Topics
-from swarm.runlog.summary import comparable, robot_of, share_kbit_s, table
+from swarm.runlog.summary import comparable, share_kbit_s, table
 
 pytestmark = pytest.mark.unit
 
@@ -40,9 +40,9 @@ def test_share_bit_rate_is_per_simulated_second():
 
 
 def test_the_robot_of_a_wire_channel():
-    assert robot_of("/zenoh/robot/12/map") == 12 == Topics.robot_of("/zenoh/robot/12/share/3")
+    assert Topics.sender_of("/zenoh/robot/12/map") == 12 == Topics.robot_of("/zenoh/robot/12/s")
     for other in ("/zenoh/world/truth", "/robot_1/occupancy", "/zenoh/robot/x/map", "/zenoh/r"):
-        assert robot_of(other) == -1 and Topics.robot_of(other) is None
+        assert Topics.sender_of(other) == -1 and Topics.robot_of(other) is None
 
 
 def test_the_shares_to_a_robot():

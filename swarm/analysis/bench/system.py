@@ -262,7 +262,6 @@ def log_figures(out: Path) -> tuple[dict[int, dict[str, Any]], list[Any], float 
     from swarm.core.errors import MessageError
     from swarm.core.messages import Event, Status
     from swarm.runlog.reader import open_run
-    from swarm.runlog.summary import robot_of
 
     log = open_run(out)
     topics = [t for t in log.topics() if t == Topics.WORLD_EVENTS
@@ -274,7 +273,7 @@ def log_figures(out: Path) -> tuple[dict[int, dict[str, Any]], list[Any], float 
             if topic == Topics.WORLD_EVENTS:
                 events.append(Event.decode(payload))
             else:
-                st = Status.decode(payload, sender=robot_of(topic))
+                st = Status.decode(payload, sender=Topics.sender_of(topic))
                 status[st.robot] = dict(st.counters)
         except MessageError:
             continue
