@@ -31,6 +31,7 @@ from swarm.core.mapfile import (
 )
 from swarm.core.world import World, rasterise
 from swarm.runlog.reader import RunLog
+from swarm.runlog.summary import load
 
 __all__ = ["Export", "export_maps", "map_world", "read_map", "write_map"]
 
@@ -115,8 +116,6 @@ class Export:
 
 def export_maps(log: RunLog, folder: Path) -> Export:
     """Write the world's true map and each robot's final occupancy grid as map_server pairs."""
-    from swarm.runlog.summary import load
-
     data = load(log, curves=False, field_figures=False)
     s, world = data.settings, data.world
     out = Export()
