@@ -127,7 +127,7 @@ def deploy_down(hosts, run_id, grace) -> None:
 
 
 def _deploy_report(d, summary) -> None:
-    from swarm.runlog.summary import table
+    from swarm.runlog.run_table import table
 
     if summary is None:
         raise click.ClickException(f"no log came back; see {d.out / 'logs'}/")

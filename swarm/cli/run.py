@@ -20,6 +20,7 @@ from swarm.cli.common import (
 )
 from swarm.cli.deploy import profile_check
 from swarm.core.settings import MAX_ROBOTS, Settings, describe
+from swarm.runlog.run_table import legend
 
 FAULT_FORMS = """\b
 Seeded fault plans (--faults PLAN): comma-separated clauses; T is a tick or a percentage
@@ -31,7 +32,7 @@ later clause never picks one an earlier clause picked, and kill:1 picks kill:2's
 """
 
 
-@cli.command(epilog=FAULT_FORMS)
+@cli.command(epilog=FAULT_FORMS + "\n\b\n" + legend())
 @click.option("--world", default=None, help="Built-in world (empty, rooms1, rooms2) or a TOML path.")
 @click.option("--robots", type=click.IntRange(1, MAX_ROBOTS), default=None,
               help=f"Number of robots, each its own process (1-{MAX_ROBOTS}) [3].")
@@ -59,11 +60,14 @@ later clause never picks one an earlier clause picked, and kill:1 picks kill:2's
               help="Pace the clock at X times real time (0: as fast as possible).")
 @click.option("--timeout", type=click.FloatRange(1), default=None,
               help="Give up after this many wall seconds.")
-@click.option("--quiet", is_flag=True, help="No progress bar and no table.")
+@click.option("--quiet", is_flag=True,
+              help="No progress bar and no table: one line saying where the run went.")
 @click.option("--kill", multiple=True, metavar="NAME@TICK",
               help="SIGKILL a process at a tick: robot-K, world, recorder or router.")
 @click.option("--restart", multiple=True, metavar="NAME@TICK",
-              help="Restart a process with the same identity (it resumes from its checkpoint).")
+              help="Restart a process with the same identity (it resumes from its checkpoint): "
+                   "after its --kill, or while it runs when none is planned. The clock stands "
+                   "while the world or router is down: their restart lands at the kill's tick.")
 @click.option("--freeze", multiple=True, metavar="NAME@T1:T2",
               help="SIGSTOP a process at tick T1 and SIGCONT it at T2.")
 @click.option("--faults", "fault_plan", default=None, metavar="PLAN",
@@ -101,7 +105,7 @@ def run(world, robots, iterations, strategy, integration, radius, seed, out, run
       swarm run --robots 5 --seed 7 --faults kill:1@50%,restart@70%
       swarm run --robots 5 --faults freeze:1@300:360
     """
-    from swarm.core.faults import parse_fault_plan, parse_faults
+    from swarm.core.faults import check_faults, parse_fault_plan, parse_faults
     from swarm.runtime import launcher
 
     s = merged_settings(Settings(), overrides, world=world, robots=robots, iterations=iterations,
@@ -120,6 +124,7 @@ def run(world, robots, iterations, strategy, integration, radius, seed, out, run
                                "freeze": list(freeze)}, s.robots)
         if fault_plan is not None:
             faults += parse_fault_plan(fault_plan, s.robots, s.iterations, s.seed)
+        check_faults(faults, s.iterations)
     except ValueError as exc:
         raise SwarmError(str(exc)) from None
     if any(f.action == "restart" for f in faults) and not checkpoints:
@@ -138,6 +143,8 @@ def run(world, robots, iterations, strategy, integration, radius, seed, out, run
                                               checkpoints=checkpoints,
                                               live=None if address is None else str(address),
                                               live_insecure=live_insecure))
+    if quiet and code != 2 and (out / "summary.json").exists():  # a quiet run's one line
+        click.echo(f"swarm run: wrote {out}: run.mcap, summary.json, maps.png")
     sys.exit(code)
 
 

@@ -134,3 +134,46 @@ def parse_fault_plan(spec: str, robots: int, iterations: int, seed: int) -> list
             out += [f for k in picked for f in (Fault("freeze", f"robot-{k}", t1, n),
                                                 Fault("thaw", f"robot-{k}", t2, n))]
     return out
+
+
+def flag_of(fault: Fault, faults: list[Fault]) -> str:
+    """How the user wrote `fault`: `--kill robot-1@500`, `--freeze robot-0@20:30`, or the
+    `--faults` plan that drew it."""
+    if fault.order > PLAN_ORDER:
+        return "--faults"
+    if fault.action in ("freeze", "thaw"):
+        a, b = (f.tick for f in faults if f.order == fault.order
+                and f.action in ("freeze", "thaw"))
+        return f"--freeze {fault.target}@{a}:{b}"
+    return f"--{fault.action} {fault.target}@{fault.tick}"
+
+
+def check_faults(faults: list[Fault], iterations: int) -> None:
+    """Refuse a plan that cannot happen as written; ValueError names the flag.
+
+    Every tick lies in the run (1..iterations-1); per process, a kill finds it running
+    and a restart comes after its kill. A restart of a process the plan never kills is a
+    restart while it runs (SIGKILL and start again at once), and is kept."""
+    for f in faults:
+        if not 1 <= f.tick < iterations:
+            raise ValueError(f"{flag_of(f, faults)}: tick {f.tick} is outside the run; "
+                             f"--iterations {iterations} runs ticks 0..{iterations - 1}, "
+                             f"so a fault takes a tick in 1..{iterations - 1}")
+    for target in sorted({f.target for f in faults}):
+        mine = sorted((f for f in faults if f.target == target and f.action in
+                       ("kill", "restart")), key=lambda f: (f.tick, f.action != "kill"))
+        if not any(f.action == "kill" for f in mine):
+            continue
+        killed: Fault | None = None
+        for f in mine:
+            if f.action == "kill" and killed is not None:
+                raise ValueError(f"{flag_of(f, faults)}: {target} is already killed at tick "
+                                 f"{killed.tick} with no restart between")
+            if f.action == "restart" and killed is None:
+                raise ValueError(f"{flag_of(f, faults)}: {target} is not down at tick "
+                                 f"{f.tick}; a restart comes after its kill (a --kill "
+                                 f"{target} at an earlier tick)")
+            if f.action == "restart" and killed is not None and f.tick == killed.tick:
+                raise ValueError(f"{flag_of(f, faults)}: the restart must come after the kill "
+                                 f"at tick {killed.tick}")
+            killed = f if f.action == "kill" else None

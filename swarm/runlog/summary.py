@@ -25,6 +25,7 @@ from swarm.core.settings import Settings
 from swarm.core.snapshot import TileMap, decode_tiles
 from swarm.core.world import World, load_world, parse_world, rasterise
 from swarm.runlog.reader import RunLog, open_run
+from swarm.runlog.run_table import table  # noqa: F401 - where its callers import it from
 
 
 @dataclass
@@ -396,61 +397,3 @@ def comparable(summary: dict[str, Any]) -> dict[str, Any]:
     out.get("config", {}).pop("realtime", None)  # pacing: when ticks happen, not what they do
     out.get("config", {}).pop("snapshot_layers", None)  # what the log keeps between keyframes
     return out
-
-
-def table(summary: dict[str, Any]) -> str:
-    """Per-robot figures as a text table (stdout of `swarm run`)."""
-    head = ["robot", "explored", "in-map", "mapped", "accuracy", "integr.", "shares",
-            "sent kB", "full kB", "kbit/s", "collis.", "alive"]
-    rows = [head]
-
-    def rate(v: float | None) -> str:
-        return "-" if v is None else f"{v:.1f}"
-
-    for k, r in summary["robots"].items():
-        def pct(v: float | None) -> str:
-            return "-" if v is None else f"{100 * v:.1f}%"
-        rows.append([k, pct(r["explored_fraction"]), pct(r.get("explored_mapped_fraction")),
-                     pct(r["mapped_area_fraction"]),
-                     pct(r["map_accuracy"]), str(r["integrations"]), str(r["shares_sent"]),
-                     f"{r['bytes_sent'] / 1e3:.0f}", f"{r['full_map_bytes'] / 1e3:.0f}",
-                     rate(r.get("share_kbit_s")),
-                     str(r["collisions"]), "yes" if r["alive"] else "no"])
-    widths = [max(len(row[i]) for row in rows) for i in range(len(head))]
-    lines = ["  ".join(c.rjust(w) for c, w in zip(row, widths, strict=True)) for row in rows]
-    team = summary["team"]
-    se = team["exploration_time"]
-    lines.append("")
-    still = {k: r.get("stood_still", 0) for k, r in summary["robots"].items()}
-    if any(still.values()):  # merges cost time (`merge_cost_*`)
-        lines.append("stood still for merges: " + ", ".join(
-            f"robot {k} {n} ticks" for k, n in still.items()))
-    for k, f in summary.get("faults", {}).get("robots", {}).items():
-        def pc(v: float | None) -> str:
-            return "-" if v is None else f"{100 * v:.0f}%"
-        how = (f"killed at {f['fault_tick']}" if f["fault_tick"] is not None
-               else f"died at {f['death_tick']}")
-        lines.append(f"robot {k}: {how}, dropped by the world at "
-                     f"{f['dropped_at']}; retention {pc(f['retention'])} of the "
-                     f"{f['visited_before']} sectors it visited"
-                     + (f" ({pc(f['retention_merged'])} only by merging)"
-                        if f.get("retention_merged") else "")
-                     + (f", recovered {pc(f['recovered'])}" if f["restarted"] else "")
-                     + (f"; no survivor has sectors {f['lost_sectors']}" if f["lost_sectors"]
-                        else ""))
-    fell = {k: r["strategy"]["fallback_at"] for k, r in summary["robots"].items()
-            if "fallback_at" in r.get("strategy", {})}
-    if fell:  # the frontier strategy ran out of frontiers: IAS-SS steered from then on
-        lines.append("no frontier left, IAS-SS steering since: " + ", ".join(
-            f"robot {k} at tick {t}" for k, t in fell.items()))
-    if team.get("explored_fraction_survivors") is not None:
-        lines.append(f"survivors explored {100 * team['explored_fraction_survivors']:.1f}%")
-    lines.append(f"team explored {100 * team['explored_fraction']:.1f}% of "
-                 f"{summary['config']['world']}'s sectors in {summary['iterations']} iterations; "
-                 f"SE = {'not reached' if se is None else se}, "
-                 f"SI = {team['surveillance_interval']}; rejected messages: "
-                 f"{summary['rejected_messages']['total']}")
-    if team.get("share_kbit_s_per_robot") is not None:
-        lines.append(f"shares: {team['share_kbit_s_per_robot']:.1f} kbit/s per robot in "
-                     f"simulated time (dt = {summary['config']['dt']:g} s)")
-    return "\n".join(lines)

@@ -129,6 +129,14 @@ class Children:
             elif time.monotonic() - since > idle_s:
                 return False
 
+    def note(self, name: str, text: str) -> None:
+        """Append the launcher's line about child `name` to its log: what a SIGKILL leaves
+        the child no chance to write there itself."""
+        child = self.by_name.get(name)
+        if child is not None and not child.log.closed:
+            child.log.write(f"swarm run: {text}\n".encode())
+            child.log.flush()
+
     # -- what a planned fault does to a child -------------------------------------------
     def kill(self, name: str) -> None:
         """SIGKILL child `name` and reap it."""

@@ -116,8 +116,17 @@ class FaultRunner:
 
     def _note(self, fault: Fault, done: int) -> None:
         text = f"launcher: {fault.describe()} at tick {done}"
-        self.injected.append({"tick": done, "action": fault.action, "target": fault.target,
-                              "wall_s": round(time.monotonic() - self.followed_since, 3)})
+        record = {"tick": done, "action": fault.action, "target": fault.target,
+                  "wall_s": round(time.monotonic() - self.followed_since, 3)}
+        if fault.tick != done:
+            record["asked_tick"] = fault.tick
+            text += (f" (asked for {fault.tick}: the clock stands while the {fault.target} "
+                     f"is down, so its restart comes once it has been down "
+                     f"{STALLED_RESTART_S:g} s)" if fault.tick > done
+                     else f" (asked for {fault.tick}, the first tick seen after it)")
+        self.injected.append(record)
+        self.children.note(fault.target, f"{fault.describe()} at tick {done} (planned for "
+                                         f"tick {fault.tick})")
         self._put_event(Event(t=done, kind="fault", robot=fault.robot, source="launcher",
                               reason=fault.action, text=text))
         self._say(text)
@@ -142,6 +151,7 @@ class FaultRunner:
                                   "wall_s": round(began - self.started, 3), "clock": True,
                                   "took_s": round(time.monotonic() - began, 3)})
             self._say(f"launcher: {fault.describe()} at tick {asked.t} (clock held)")
+            self.children.note(fault.target, f"{fault.describe()} at tick {asked.t} (planned)")
             query.reply(query.key_expr, step_done(asked).encode())
         except MessageError as err:
             self.refused_steps += 1

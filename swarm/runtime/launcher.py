@@ -30,7 +30,10 @@ from swarm.core.settings import Settings
 # CHILD_MAIN and CHILD_PRELOAD: what a caller that makes its own zygote for runs loads
 from swarm.runtime.children import CHILD_MAIN, CHILD_PRELOAD, Children  # noqa: F401
 from swarm.runtime.fault_runner import FaultRunner
-from swarm.runtime.run_dir import clear_previous_run, previous_run, write_results
+from swarm.runtime.run_dir import clear_previous_run, clear_ready, previous_run, write_results
+
+# `swarm run`'s exit code when the world server dies and no restart of it is planned
+WORLD_DIED_EXIT = 3
 
 
 def new_run_id(settings: Settings) -> str:
@@ -103,6 +106,7 @@ class Launcher:
         self.checkpoints = launch.checkpoints or any(f.action == "restart"
                                                      for f in launch.faults)
         self.live_url: str | None = None  # where the recorder serves the run (--live)
+        self.world_died: int | None = None  # ticks done when the world died for good
 
     def _common(self, role: str) -> list[str]:
         args = ["--connect", self.endpoint or "", "--run-id", self.launch.run_id]
@@ -234,8 +238,11 @@ class Launcher:
                         raise TimeoutError(f"run did not finish within {opts.timeout} s")
                     world = self.children["world"].proc
                     if world.poll() is not None:
-                        if world.returncode == 0 or not self.faults.world_restart_planned():
-                            break  # done, or the world died and nothing will bring it back
+                        if world.returncode == 0:
+                            break
+                        if not self.faults.world_restart_planned():
+                            self.world_died = done  # and nothing will bring it back
+                            break
                     self.faults.fire_due(done)
                     sample = sub.try_recv()
                     if sample is None:
@@ -297,8 +304,40 @@ def run(settings: Settings, launch: Launch) -> tuple[int, dict[str, Any] | None]
         code = 124
     finally:
         interrupted = stop.is_set()
+        died = None if interrupted or launcher.world_died is None else world_death(launcher)
+        if died:
+            launcher.children.note("world", died)
         launcher.children.stop_all()
         stop.restore()
-    return write_results(launch.out, injected=launcher.faults.injected,
-                         wall=time.monotonic() - started, code=code, interrupted=interrupted,
-                         logs=launcher.logs, draw_maps=launch.draw_maps, quiet=launch.quiet)
+        clear_ready(launch.out)
+    code, summary = write_results(launch.out, injected=launcher.faults.injected,
+                                  wall=time.monotonic() - started, code=code,
+                                  interrupted=interrupted, logs=launcher.logs,
+                                  draw_maps=launch.draw_maps, quiet=launch.quiet)
+    if died:
+        held = "" if summary is None else f" (ticks 0..{summary['iterations'] - 1})"
+        print(f"swarm run: {died} there.\n  Its log: {launcher.logs / 'world.log'}; the "
+              f"run's log and summary hold what came before{held}.\n  A run cannot be "
+              f"continued: run it again, with --restart world@T after the kill to bring the "
+              f"world back from its checkpoint.", file=sys.stderr)
+        return WORLD_DIED_EXIT, summary
+    return code, summary
+
+
+def world_death(launcher: Launcher) -> str:
+    """What ended the world server, in words: a planned kill, a signal or an exit code."""
+    import signal
+
+    code = launcher.children["world"].proc.returncode
+    tick = launcher.world_died
+    last = next((r for r in reversed(launcher.faults.injected) if r["target"] == "world"),
+                None)
+    kill = last if last is not None and last["action"] == "kill" else None
+    if kill is not None:
+        how = f"was killed by SIGKILL at tick {kill['tick']} (--kill world@" \
+              f"{kill.get('asked_tick', kill['tick'])})"
+    elif code is not None and code < 0:
+        how = f"was killed by {signal.Signals(-code).name} at tick {tick}"
+    else:
+        how = f"exited with code {code} at tick {tick}"
+    return f"the world server {how} and no restart of it is planned, so the run stopped"

@@ -37,6 +37,12 @@ def clear_previous_run(out: Path) -> None:
             p.unlink()
 
 
+def clear_ready(out: Path) -> None:
+    """Remove the processes' ready files: they mean something only while the run goes."""
+    for name in ("router.ready", "recorder.ready"):
+        (out / name).unlink(missing_ok=True)
+
+
 def write_results(out: Path, *, injected: list[dict[str, Any]], wall: float, code: int,
                   interrupted: bool, logs: Path, draw_maps: bool = True,
                   quiet: bool = False) -> tuple[int, dict[str, Any] | None]:
@@ -44,7 +50,7 @@ def write_results(out: Path, *, injected: list[dict[str, Any]], wall: float, cod
     finish, write the summary (with the faults the launcher carried out, `injected`) and
     maps.png, print the table. Returns the run's exit code and its summary (None: no log
     was written)."""
-    from swarm.runlog.summary import table
+    from swarm.runlog.run_table import POINTER, table
     from swarm.runtime.recorder import repair_segments
 
     mcap = out / "run.mcap"
@@ -70,6 +76,7 @@ def write_results(out: Path, *, injected: list[dict[str, Any]], wall: float, cod
         print(f"swarm run: could not draw maps.png: {exc}", file=sys.stderr)
     if not quiet:
         print(table(summary))
+        print(POINTER)
         print(f"\nlog: {mcap}\nsummary: {out / 'summary.json'}\n"
               f"maps: {out / 'maps.png'}")
     if interrupted:
