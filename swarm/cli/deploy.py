@@ -101,6 +101,25 @@ def deploy_up(hosts, run_id, wait, timeout) -> None:
         sys.exit(0 if ended and summary is not None else 1)
 
 
+@deploy_group.command("check")
+@_HOSTS
+def deploy_check(hosts) -> None:
+    """Check an inventory without starting anything: every host resolves, answers SSH
+    (BatchMode) and has swarm-map, the router's port is free, the certificates are valid
+    (exit 0 when all pass, 1 when one fails, 2 for a bad inventory)."""
+    from swarm.runtime.deploy.check import check_inventory
+
+    inv = _inventory(hosts)
+    click.echo(f"{hosts}: profile {inv.profile}, {len(inv.hosts)} hosts, "
+               f"{inv.settings.robots} robots; nothing is started")
+    found = check_inventory(inv)
+    for f in found:
+        click.echo(f.line())
+    failed = sum(not f.ok for f in found)
+    click.echo(f"{failed} of {len(found)} checks failed" if failed else "every check passed")
+    sys.exit(1 if failed else 0)
+
+
 @deploy_group.command("status")
 @_HOSTS
 @_RUN_ID
@@ -110,7 +129,13 @@ def deploy_status(hosts, run_id) -> None:
 
     d = _deployment(hosts, run_id)
     st = _remote(d.statuses)
-    click.echo(f"run {d.run_id}")
+    if d.recorded:
+        click.echo(f"run {d.run_id}")
+    else:
+        where = d.state_path if d.inv.out is not None or d.inv.run_id else \
+            "runs/deploy-*/deploy.json"
+        click.echo(f"no `swarm deploy up` of {hosts} is recorded here ({where}); each host "
+                   "as SSH finds it:")
     click.echo(status_table(st, d.inv))
     sys.exit(0 if st.get("world", ("",))[0] == "running" else 1)
 

@@ -533,3 +533,137 @@ workdir = "{tmp_path / 'pi-2'}"
     assert figures(summary) == figures(local)
     print(f"\ndeploy over ssh: up {t_up:.1f} s, run ended {t_run:.1f} s, down done {wall:.1f} s "
           "(260 ticks on 3 hosts)")
+
+
+# -- `swarm deploy check`, ssh_address, and status of an unreachable host ----------------
+
+@pytest.mark.unit
+def test_ssh_address_is_what_ssh_dials_and_address_what_the_robots_dial():
+    data = inventory()
+    data["hosts"]["base"]["ssh_address"] = "station.example"
+    inv = parse_inventory(data, "hosts.toml")
+    base = inv.router
+    assert ssh_argv(base, "true")[-2:] == ["station.example", "true"]
+    assert upload_argv(base, ["a"], "/w")[-1] == "station.example:/w/"
+    assert router_endpoint(inv) == "tcp/10.0.0.1:7447"
+    agent = process_argv(inv, "robot-0", "r1", "/w/r1")
+    assert agent[agent.index("--connect") + 1] == "tcp/10.0.0.1:7447"
+    assert inv.host_of("robot-0").target == "10.0.0.2"  # without it, ssh dials address
+    data["hosts"]["base"]["ssh_address"] = 7
+    with pytest.raises(InventoryError, match="hosts.base.ssh_address"):
+        parse_inventory(data, "hosts.toml")
+
+
+def closed_port() -> int:
+    import socket
+
+    with socket.socket() as s:  # bound, never listening, then released: nothing answers
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+@pytest.mark.proc
+def test_deploy_check_and_status_name_an_unreachable_host_and_start_nothing(tmp_path):
+    port = closed_port()
+    inv = tmp_path / "hosts.toml"
+    inv.write_text(f"""profile = "lan"
+[settings]
+robots = 2
+[hosts.base]
+address = "127.0.0.1"
+ssh_port = {port}
+roles = ["router", "world", "recorder"]
+robots = [0]
+[hosts.gone]
+address = "no-such-host.invalid"
+robots = [1]
+""")
+    check = subprocess.run(swarm_cmd("deploy", "check", str(inv)), capture_output=True,
+                           text=True, cwd=tmp_path, timeout=60)
+    assert check.returncode == 1, check.stdout + check.stderr
+    assert f"FAIL  base         ssh port {port} does not answer (127.0.0.1:{port}: " \
+           "Connection refused)" in check.stdout
+    assert "FAIL  gone         no-such-host.invalid does not resolve" in check.stdout
+    assert "2 of 3 checks failed" in check.stdout
+    status = subprocess.run(swarm_cmd("deploy", "status", str(inv)), capture_output=True,
+                            text=True, cwd=tmp_path, timeout=60)
+    assert status.returncode == 1
+    assert "no `swarm deploy up` of" in status.stdout
+    line = next(ln for ln in status.stdout.splitlines() if ln.startswith("router"))
+    assert f"unreachable: ssh: connect to host 127.0.0.1 port {port}: Connection refused" \
+        in line, status.stdout
+    assert not (tmp_path / "runs").exists()  # nothing was started, nothing written
+
+
+@pytest.mark.unit
+def test_deploy_check_reads_what_the_host_answered(tmp_path):
+    import socket
+
+    from swarm.runtime.deploy.check import check_host
+
+    with socket.socket() as listener:  # a port that answers, so that ssh is tried
+        listener.bind(("127.0.0.1", 0))
+        listener.listen()
+        data = inventory()
+        data["hosts"]["base"].update(address="127.0.0.1", ssh_port=listener.getsockname()[1])
+        inv = parse_inventory(data, "hosts.toml")
+        asked: list[list[str]] = []
+
+        def answers(stdout: str, stderr: str = "", rc: int = 0):
+            def runner(argv):
+                asked.append(argv)
+                return subprocess.CompletedProcess(argv, rc, stdout, stderr)
+            return runner
+
+        ok = check_host(inv, inv.router, answers("ssh-ok\npython-ok 0.1.0\nport-free\n"))
+        assert [f.ok for f in ok] == [True] * 4, ok
+        assert "BatchMode=yes" in asked[0] and "python-ok" in asked[0][-1]
+        busy = check_host(inv, inv.router, answers(
+            "ssh-ok\nModuleNotFoundError: No module named 'swarm'\nport-busy [Errno 98] "
+            "Address already in use\n"))
+        assert [f.ok for f in busy] == [True, True, False, False]
+        assert "python3 cannot import swarm: ModuleNotFoundError" in busy[2].what
+        assert "router port 7447 cannot be bound: port-busy [Errno 98]" in busy[3].what
+        denied = check_host(inv, inv.router, answers("", "root@127.0.0.1: Permission denied "
+                                                     "(publickey).", 255))
+        assert not denied[-1].ok and "Permission denied (publickey)" in denied[-1].what
+
+
+@pytest.mark.proc  # openssl
+def test_deploy_check_verifies_the_certificates(certs, tmp_path):
+    from swarm.runtime.deploy.check import check_certs_valid
+
+    data = inventory(profile="secure", certs=str(certs))
+    data["hosts"]["base"]["address"] = f"{SUBNET}.1"  # make_certs named it
+    found = check_certs_valid(parse_inventory(data, "hosts.toml"))
+    assert found and all(f.ok for f in found), [f.line() for f in found]
+    data["hosts"]["base"]["address"] = "10.9.9.9"
+    last = check_certs_valid(parse_inventory(data, "hosts.toml"))[-1]
+    assert not last.ok and "router.crt does not name 10.9.9.9" in last.what
+    other = tmp_path / "other"
+    shutil.copytree(certs, other)
+    shutil.copy(make_certs(tmp_path / "ca2", 1, "127.0.0.1") / "robot-0.crt", other)
+    data["certs"] = str(other)
+    bad = [f for f in check_certs_valid(parse_inventory(data, "hosts.toml")) if not f.ok]
+    assert any("robot-0.crt: not valid" in f.what for f in bad), bad
+
+
+@pytest.mark.net
+def test_deploy_check_over_ssh_passes_on_reachable_hosts(ssh_lab, tmp_path):
+    lab, d = ssh_lab
+    inv = tmp_path / "hosts.toml"
+    inv.write_text(f"""profile = "lan"
+[settings]
+robots = 1
+{ssh_defaults(d)}
+[hosts.station]
+address = "{lab.hosts['srv'].address}"
+roles = ["router", "world", "recorder"]
+[hosts.pi-1]
+address = "{lab.hosts['h1'].address}"
+robots = [0]
+""")
+    proc = subprocess.run(lab.argv("op", swarm_cmd("deploy", "check", str(inv))),
+                          capture_output=True, text=True, cwd=ROOT, timeout=120)
+    assert proc.returncode == 0, proc.stdout + proc.stderr
+    assert "every check passed" in proc.stdout and "router port 7447 is free" in proc.stdout

@@ -33,7 +33,7 @@ def _scp_base(host: Host) -> list[str]:
 
 def _remote(host: Host, path: str) -> str:
     user = f"{host.user}@" if host.user else ""
-    return f"{user}{host_spec(host.address)}:{path}"
+    return f"{user}{host_spec(host.ssh_host)}:{path}"
 
 
 def upload_argv(host: Host, files: Sequence[str | Path], remote_dir: str) -> list[str]:

@@ -62,6 +62,7 @@ class Deployment:
         self.out = inv.out_dir(self.run_id)
         self.state_path = self.out / "deploy.json"
         self.rundirs: dict[str, str] = dict((state or {}).get("rundirs", {}))
+        self.recorded = state is not None  # an `up` of this inventory was found
 
     def _find_state(self, run_id: str | None) -> dict[str, Any] | None:
         rid = run_id or self.inv.run_id
@@ -107,12 +108,17 @@ class Deployment:
             if not mine:
                 continue
             rundir = self.rundirs.get(h.name)
-            if rundir is None:
+            # no run here: the host is still tried, so that an unreachable one says why
+            proc = self.runner(ssh_argv(h, "true" if rundir is None
+                                        else status_script(mine, rundir)))
+            if proc.returncode == 3 and rundir is not None:  # status_script: no such rundir
                 out.update({n: ("absent", "") for n in mine})
-                continue
-            proc = self.runner(ssh_argv(h, status_script(mine, rundir)))
-            if proc.returncode != 0:
-                out.update({n: ("unreachable", proc.stderr.strip()[-80:]) for n in mine})
+            elif proc.returncode != 0:
+                said = (proc.stderr or proc.stdout).strip().splitlines()
+                out.update({n: ("unreachable", said[-1][-200:] if said else
+                                f"ssh exited {proc.returncode}") for n in mine})
+            elif rundir is None:
+                out.update({n: ("absent", "") for n in mine})
             else:
                 got = parse_status(proc.stdout)
                 out.update({n: got.get(n, ("absent", "")) for n in mine})
@@ -268,7 +274,7 @@ def status_table(statuses: Mapping[str, tuple[str, str]], inv: Inventory) -> str
     for h in inv.hosts:
         for n in h.processes:
             state, detail = statuses.get(n, ("absent", ""))
-            label = {"running": f"running (pid {detail})", "exited": f"exited ({detail})"}.get(
-                state, state)
+            label = {"running": f"running (pid {detail})", "exited": f"exited ({detail})",
+                     "unreachable": f"unreachable: {detail}"}.get(state, state)
             lines.append(f"{n:<10} {h.name:<12} {h.target:<24} {label}")
     return "\n".join(lines)

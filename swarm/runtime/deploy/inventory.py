@@ -34,7 +34,7 @@ class Host:
     """One machine of the inventory and what runs on it."""
 
     name: str
-    address: str
+    address: str  # what the other hosts' processes dial (the router's host: every one)
     user: str | None = None
     ssh_port: int = 22
     python: str = "python3"
@@ -44,11 +44,17 @@ class Host:
     roles: tuple[str, ...] = ()
     robots: tuple[int, ...] = ()
     workers: int | None = None  # Dask workers of `--cluster ssh:` (one trial each) [its CPUs]
+    ssh_address: str | None = None  # what the operator's ssh dials, when not `address`
+
+    @property
+    def ssh_host(self) -> str:
+        """The name or address ssh and scp dial."""
+        return self.ssh_address or self.address
 
     @property
     def target(self) -> str:
-        """`user@address` as ssh takes it."""
-        return f"{self.user}@{self.address}" if self.user else self.address
+        """`user@host` as ssh takes it."""
+        return f"{self.user}@{self.ssh_host}" if self.user else self.ssh_host
 
     @property
     def processes(self) -> list[str]:
@@ -92,8 +98,8 @@ _TOP = {"run_id", "profile", "certs", "port", "out", "join_timeout", "settings",
         "hosts", "zenoh", "live", "live_insecure", "scheduler"}
 
 
-_HOST = {"address", "user", "ssh_port", "python", "workdir", "identity", "ssh_options", "roles",
-         "robots", "workers"}
+_HOST = {"address", "ssh_address", "user", "ssh_port", "python", "workdir", "identity",
+         "ssh_options", "roles", "robots", "workers"}
 
 
 def _get(table: Mapping[str, Any], key: str, kinds: type | tuple[type, ...], where: str,
@@ -140,7 +146,12 @@ def _host(name: str, table: Any, defaults: Mapping[str, Any], src: str) -> Host:
               **table}
     address = _get(merged, "address", str, where, None, "a host name or IP address")
     if not address:
-        raise InventoryError(f"{where}.address: missing (the name or IP address ssh dials)")
+        raise InventoryError(f"{where}.address: missing (the name or IP address the other "
+                             "hosts dial, and ssh too unless ssh_address is given)")
+    ssh_address = _get(merged, "ssh_address", str, where, None,
+                       "the host name or IP address ssh dials")
+    if ssh_address == "":
+        raise InventoryError(f"{where}.ssh_address: empty (leave it out to ssh to address)")
     roles = _str_list(merged, "roles", where)
     for r in roles:
         if r not in SERVER_ROLES:
@@ -161,7 +172,7 @@ def _host(name: str, table: Any, defaults: Mapping[str, Any], src: str) -> Host:
         workdir=_get(merged, "workdir", str, where, "swarm-deploy"),
         identity=_get(merged, "identity", str, where, None, "the path of an SSH key"),
         ssh_options=_str_list(merged, "ssh_options", where),
-        roles=roles, robots=tuple(robots), workers=workers)
+        roles=roles, robots=tuple(robots), workers=workers, ssh_address=ssh_address)
 
 
 def parse_inventory(data: Mapping[str, Any], source: str | Path = "hosts.toml") -> Inventory:
@@ -180,7 +191,7 @@ def parse_inventory(data: Mapping[str, Any], source: str | Path = "hosts.toml") 
     except SettingsError as exc:
         raise InventoryError(f"{src}: settings: {exc}") from None
     defaults = _get(data, "defaults", dict, src, {}, "a table ([defaults])")
-    _unknown(defaults, _HOST - {"address", "roles", "robots"}, f"{src}: defaults")
+    _unknown(defaults, _HOST - {"address", "ssh_address", "roles", "robots"}, f"{src}: defaults")
     tables = _get(data, "hosts", dict, src, None, "tables [hosts.NAME]")
     if not tables:
         raise InventoryError(f"{src}: hosts: no [hosts.NAME] table; every deployment needs "
