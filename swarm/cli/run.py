@@ -51,7 +51,7 @@ later clause never picks one an earlier clause picked, and kill:1 picks kill:2's
 @click.option("--zenoh-config", type=click.Path(exists=True, dir_okay=False), default=None,
               help="Zenoh JSON5 config for every process (deploy/*.json5); flags override it.")
 @click.option("--profile", type=click.Choice(["local", "lan", "secure"]), default=None,
-              help="Deploy profile: each process gets its role's config (deploy/README.md).")
+              help="Deploy profile: each process gets its role's config (docs/deploy.md).")
 @click.option("--certs", type=click.Path(file_okay=False, path_type=Path), default=None,
               help="Certificates of the secure profile (deploy/make-certs.sh) [deploy/certs].")
 @click.option("--set", "overrides", multiple=True, metavar="KEY=VALUE",

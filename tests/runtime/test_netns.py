@@ -184,7 +184,7 @@ def _follow(proc: subprocess.Popen, lines: list[dict], cond: threading.Condition
 def test_cut_cable_robot_dies_within_the_lease_and_rejoins(lab, certs, tmp_path):
     """Over the secure profile (clients behind the router, TLS): the router drops the cut
     robot after its lease and the world sees its token go. (With lan peers, zenoh 1.10 took
-    ~10 s whatever the lease in most trials: see deploy/README.md.)"""
+    ~10 s whatever the lease in most trials: see docs/deploy.md.)"""
     lease_ms = 1000
     extra = {"transport": {"link": {"tx": {"lease": lease_ms}},
                            "shared_memory": {"enabled": False}},
