@@ -111,7 +111,7 @@ def run(world, robots, iterations, strategy, integration, radius, seed, out, run
     s = merged_settings(Settings(), overrides, world=world, robots=robots, iterations=iterations,
                   strategy=strategy, integration=integration, radius=radius, seed=seed,
                   realtime=realtime)
-    start_check(s, world_check(s.world))
+    start_check(s, world_check(s.world, "--world"))
     strategy_check(s.strategy)
     rid = run_id or launcher.new_run_id(s)
     try:
@@ -159,9 +159,21 @@ def _file_uses_tls(zenoh_config: str) -> bool:
 
 
 @cli.command()
-def settings() -> None:
-    """List every setting with its default, unit and meaning."""
+@click.argument("pattern", required=False)
+def settings(pattern) -> None:
+    """List every setting with its default, unit and meaning; PATTERN keeps those whose
+    name or meaning contains it (case-insensitive), or whose name matches it as a glob
+    (`swarm settings 'merge_*'`)."""
     rows = describe()
+    if pattern:
+        import fnmatch
+
+        p = pattern.lower()
+        glob = any(c in p for c in "*?[")
+        rows = [r for r in rows if (fnmatch.fnmatchcase(r[0], p) if glob
+                                    else p in r[0].lower() or p in r[3].lower())]
+        if not rows:
+            raise SwarmError(f"no setting matches {pattern!r}; `swarm settings` lists them all")
     w0 = max(len(r[0]) for r in rows)
     w1 = max(len(r[1]) for r in rows)
     w2 = max(len(r[2]) for r in rows)

@@ -183,61 +183,62 @@ class Settings:
     def validate(self) -> None:
         """Raise SettingsError naming the first bad setting."""
         pos = {
-            "robots": 1 <= self.robots <= MAX_ROBOTS,
-            "iterations": self.iterations >= 1,
-            "dt": self.dt > 0,
-            "speed": self.speed >= 0,
-            "robot_radius": self.robot_radius > 0,
-            "sense_radius": self.sense_radius > 0,
-            "intervals": self.intervals >= 2,
-            "u_fraction": 0 < self.u_fraction <= 1,
-            "v_fraction": 0 <= self.v_fraction < 1 and self.u_fraction + self.v_fraction <= 1,
-            "gamma": 0 <= self.gamma <= 1,
-            "sigma_factor": self.sigma_factor > 0,
-            "delta": 0 < self.delta < 1,
-            "rho": 0 <= self.rho < 1,
-            "tau0": 0 <= self.tau0 <= 1,
-            "obstacle_tau": 0 <= self.obstacle_tau <= 1,
-            "arc_samples": self.arc_samples >= 1,
-            "read_margin": self.read_margin >= 0,
-            "reflex_distance": self.reflex_distance >= 0,
-            "reflex_cone": 0 < self.reflex_cone <= 90,
-            "reflex_rate": self.reflex_rate >= 0,
-            "mapped_threshold": 0 < self.mapped_threshold <= 1,
-            "merge_cost_ticks": self.merge_cost_ticks >= 0,
-            "merge_cost_kbit_s": self.merge_cost_kbit_s >= 0,
-            "share_epsilon": 0 <= self.share_epsilon <= 1,
-            "share_epsilon_logodds": self.share_epsilon_logodds >= 0,
-            "radius": self.radius >= 0,
-            "itbegin_threshold": self.itbegin_threshold >= 0,
-            "it_interval": self.it_interval >= 0,
-            "cell_size": self.cell_size > 0,
-            "tile_cells": self.tile_cells >= 4,
-            "pheromone_share_step": self.pheromone_share_step >= 1,
-            "l_occ": self.l_occ > 0,
-            "l_free": self.l_free < 0,
-            "l_max": self.l_max > 0,
-            "laser_beams": self.laser_beams >= 2,
-            "laser_fov": 0 < self.laser_fov <= 360,
-            "laser_range": self.laser_range > 0,
-            "odom_noise": self.odom_noise >= 0,
-            "range_noise": self.range_noise >= 0,
-            "bearing_noise": self.bearing_noise >= 0,
-            "log_every": self.log_every >= 1,
-            "checkpoint_every": self.checkpoint_every >= 1,
-            "share_timeout": self.share_timeout > 0,
-            "tick_timeout": self.tick_timeout > 0,
-            "resync_after": self.resync_after > 0,
-            "max_message_bytes": self.max_message_bytes >= 1024,
-            "realtime": self.realtime >= 0,
-            "seed": self.seed >= 0,
+            "robots": (1 <= self.robots <= MAX_ROBOTS, f"1 <= robots <= {MAX_ROBOTS}"),
+            "iterations": (self.iterations >= 1, "iterations >= 1"),
+            "dt": (self.dt > 0, "dt > 0"),
+            "speed": (self.speed >= 0, "speed >= 0"),
+            "robot_radius": (self.robot_radius > 0, "robot_radius > 0"),
+            "sense_radius": (self.sense_radius > 0, "sense_radius > 0"),
+            "intervals": (self.intervals >= 2, "intervals >= 2"),
+            "u_fraction": (0 < self.u_fraction <= 1, "0 < u_fraction <= 1"),
+            "v_fraction": (0 <= self.v_fraction < 1 and self.u_fraction + self.v_fraction <= 1, "0 <= v_fraction < 1 and u_fraction + v_fraction <= 1"),
+            "gamma": (0 <= self.gamma <= 1, "0 <= gamma <= 1"),
+            "sigma_factor": (self.sigma_factor > 0, "sigma_factor > 0"),
+            "delta": (0 < self.delta < 1, "0 < delta < 1"),
+            "rho": (0 <= self.rho < 1, "0 <= rho < 1"),
+            "tau0": (0 <= self.tau0 <= 1, "0 <= tau0 <= 1"),
+            "obstacle_tau": (0 <= self.obstacle_tau <= 1, "0 <= obstacle_tau <= 1"),
+            "arc_samples": (self.arc_samples >= 1, "arc_samples >= 1"),
+            "read_margin": (self.read_margin >= 0, "read_margin >= 0"),
+            "reflex_distance": (self.reflex_distance >= 0, "reflex_distance >= 0"),
+            "reflex_cone": (0 < self.reflex_cone <= 90, "0 < reflex_cone <= 90"),
+            "reflex_rate": (self.reflex_rate >= 0, "reflex_rate >= 0"),
+            "mapped_threshold": (0 < self.mapped_threshold <= 1, "0 < mapped_threshold <= 1"),
+            "merge_cost_ticks": (self.merge_cost_ticks >= 0, "merge_cost_ticks >= 0"),
+            "merge_cost_kbit_s": (self.merge_cost_kbit_s >= 0, "merge_cost_kbit_s >= 0"),
+            "share_epsilon": (0 <= self.share_epsilon <= 1, "0 <= share_epsilon <= 1"),
+            "share_epsilon_logodds": (self.share_epsilon_logodds >= 0, "share_epsilon_logodds >= 0"),
+            "radius": (self.radius >= 0, "radius >= 0"),
+            "itbegin_threshold": (self.itbegin_threshold >= 0, "itbegin_threshold >= 0"),
+            "it_interval": (self.it_interval >= 0, "it_interval >= 0"),
+            "cell_size": (self.cell_size > 0, "cell_size > 0"),
+            "tile_cells": (self.tile_cells >= 4, "tile_cells >= 4"),
+            "pheromone_share_step": (self.pheromone_share_step >= 1, "pheromone_share_step >= 1"),
+            "l_occ": (self.l_occ > 0, "l_occ > 0"),
+            "l_free": (self.l_free < 0, "l_free < 0"),
+            "l_max": (self.l_max > 0, "l_max > 0"),
+            "laser_beams": (self.laser_beams >= 2, "laser_beams >= 2"),
+            "laser_fov": (0 < self.laser_fov <= 360, "0 < laser_fov <= 360"),
+            "laser_range": (self.laser_range > 0, "laser_range > 0"),
+            "odom_noise": (self.odom_noise >= 0, "odom_noise >= 0"),
+            "range_noise": (self.range_noise >= 0, "range_noise >= 0"),
+            "bearing_noise": (self.bearing_noise >= 0, "bearing_noise >= 0"),
+            "log_every": (self.log_every >= 1, "log_every >= 1"),
+            "checkpoint_every": (self.checkpoint_every >= 1, "checkpoint_every >= 1"),
+            "share_timeout": (self.share_timeout > 0, "share_timeout > 0"),
+            "tick_timeout": (self.tick_timeout > 0, "tick_timeout > 0"),
+            "resync_after": (self.resync_after > 0, "resync_after > 0"),
+            "max_message_bytes": (self.max_message_bytes >= 1024, "max_message_bytes >= 1024"),
+            "realtime": (self.realtime >= 0, "realtime >= 0"),
+            "seed": (self.seed >= 0, "seed >= 0"),
         }
-        for name, ok in pos.items():
+        for name, (ok, bounds) in pos.items():
             value = getattr(self, name)
             if isinstance(value, float) and not math.isfinite(value):
                 raise SettingsError(f"setting '{name}': {value!r} is not a finite number")
             if not ok:
-                raise SettingsError(f"setting '{name}': value {value!r} is out of range")
+                raise SettingsError(f"setting '{name}': value {value!r} is out of range; "
+                                    f"it needs {bounds}")
         if self.tile_cells % self.pheromone_share_step:
             raise SettingsError(f"setting 'pheromone_share_step': {self.pheromone_share_step} "
                                 f"does not divide tile_cells ({self.tile_cells}); set both so "
@@ -257,7 +258,7 @@ class Settings:
         """A copy with some settings changed (validated)."""
         unknown = set(changes) - {f.name for f in dataclasses.fields(self)}
         if unknown:
-            raise SettingsError(f"unknown setting '{sorted(unknown)[0]}' (see `swarm settings`)")
+            raise SettingsError(unknown_setting(sorted(unknown)[0]))
         return dataclasses.replace(self, **changes)
 
     def with_overrides(self, pairs: list[str] | tuple[str, ...]) -> Settings:
@@ -270,7 +271,7 @@ class Settings:
             key, raw = pair.split("=", 1)
             key = key.strip().replace("-", "_")
             if key not in types:
-                raise SettingsError(f"unknown setting '{key}' (see `swarm settings`)")
+                raise SettingsError(unknown_setting(key))
             changes[key] = parse_value(key, types[key], raw.strip())
         return self.replace(**changes)
 
@@ -286,9 +287,18 @@ class Settings:
         out: dict[str, Any] = {}
         for key, value in data.items():
             if key not in names:
-                raise SettingsError(f"unknown setting '{key}'")
+                raise SettingsError(unknown_setting(key))
             out[key] = coerce_value(key, type(names[key].default), value)
         return cls(**out)
+
+
+def unknown_setting(key: str) -> str:
+    """The message for a setting that does not exist, with the nearest names."""
+    import difflib
+
+    near = difflib.get_close_matches(key, [f.name for f in dataclasses.fields(Settings)], n=2)
+    return f"unknown setting '{key}'" + (
+        f" (did you mean {' or '.join(repr(n) for n in near)}?)" if near else "")
 
 
 def coerce_value(key: str, kind: type, value: Any) -> Any:
