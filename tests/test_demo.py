@@ -18,7 +18,7 @@ ROOT = Path(__file__).resolve().parents[1]
 SWARM = Path(sys.executable).parent / "swarm"  # the venv's console script
 ITERATIONS = 120
 # swarm/runlog/summary.py's table(): its header row
-HEADER = ["robot", "explored", "in-map", "mapped", "accuracy", "integr.", "shares", "sent",
+HEADER = ["robot", "visited", "explored", "in-map", "mapped", "accuracy", "integr.", "shares", "sent",
           "kB", "full", "kB", "kbit/s", "collis.", "alive"]
 
 
@@ -73,8 +73,9 @@ def test_the_demo_writes_a_run_directory_and_prints_the_table(demo):
     rows = [ln.split() for ln in lines[head + 1:head + 4]]
     assert [r[0] for r in rows] == ["0", "1", "2"]
     for row in rows:  # the table shows the summary's figures
-        explored = summary["robots"][row[0]]["explored_fraction"]
-        assert row[1] == f"{100 * explored:.1f}%" and row[-1] == "yes"
+        fig = summary["robots"][row[0]]
+        assert row[1] == f"{100 * fig['visited_fraction']:.1f}%" and row[-1] == "yes"
+        assert row[2] == f"{100 * fig['explored_fraction']:.1f}%"
     assert re.search(rf"team explored [\d.]+% of rooms1's sectors in {ITERATIONS} iterations",
                      proc.stdout)
     assert f"log: runs/{out.name}/run.mcap" in proc.stdout

@@ -69,7 +69,7 @@ later clause never picks one an earlier clause picked, and kill:1 picks kill:2's
                    "after its --kill, or while it runs when none is planned. The clock stands "
                    "while the world or router is down: their restart lands at the kill's tick.")
 @click.option("--freeze", multiple=True, metavar="NAME@T1:T2",
-              help="SIGSTOP a process at tick T1 and SIGCONT it at T2.")
+              help="SIGSTOP a process (robot-K or recorder) at tick T1 and SIGCONT it at T2.")
 @click.option("--faults", "fault_plan", default=None, metavar="PLAN",
               help="A seeded fault plan, e.g. kill:2@50%,restart@70% (forms below); adds to "
                    "--kill/--restart/--freeze.")

@@ -151,14 +151,22 @@ def flag_of(fault: Fault, faults: list[Fault]) -> str:
 def check_faults(faults: list[Fault], iterations: int) -> None:
     """Refuse a plan that cannot happen as written; ValueError names the flag.
 
-    Every tick lies in the run (1..iterations-1); per process, a kill finds it running
-    and a restart comes after its kill. A restart of a process the plan never kills is a
+    Every tick lies in the run (1..iterations-1); the world and the router are never
+    frozen (their thaw would never come); per process, a kill finds it running and a
+    restart comes after its kill. A restart of a process the plan never kills is a
     restart while it runs (SIGKILL and start again at once), and is kept."""
     for f in faults:
         if not 1 <= f.tick < iterations:
             raise ValueError(f"{flag_of(f, faults)}: tick {f.tick} is outside the run; "
                              f"--iterations {iterations} runs ticks 0..{iterations - 1}, "
                              f"so a fault takes a tick in 1..{iterations - 1}")
+    for f in faults:
+        if f.action == "freeze" and f.target in ("world", "router"):
+            raise ValueError(f"{flag_of(f, faults)}: while the {f.target} is frozen the "
+                             "launcher sees no ticks (the world's clock stands, or its ticks "
+                             "do not reach the launcher), so the thaw would never come; "
+                             "freeze a robot-K or the recorder, or --kill and --restart "
+                             f"the {f.target}")
     for target in sorted({f.target for f in faults}):
         mine = sorted((f for f in faults if f.target == target and f.action in
                        ("kill", "restart")), key=lambda f: (f.tick, f.action != "kill"))

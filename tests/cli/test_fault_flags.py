@@ -26,6 +26,8 @@ pytestmark = pytest.mark.unit
      "--kill robot-1@120: robot-1 is already killed at tick 100"),
     (("--kill", "robot-1@100", "--restart", "robot-1@150", "--restart", "robot-1@180"),
      "--restart robot-1@180: robot-1 is not down"),
+    (("--freeze", "world@50:60"), "--freeze world@50:60: while the world is frozen"),
+    (("--freeze", "router@50:60"), "--freeze router@50:60: while the router is frozen"),
 ])
 def test_a_plan_that_cannot_happen_exits_2_naming_the_flag(args, needle):
     res = CliRunner().invoke(cli, ["run", "--out", "unused", *args])
