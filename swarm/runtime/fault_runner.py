@@ -91,8 +91,11 @@ class FaultRunner:
                 self.children.thaw(name)
 
     # -- world, recorder and router: timed by the ticks seen ----------------------------
-    def world_restart_planned(self) -> bool:
-        return any(f.target == "world" and f.action == "restart" for f in self.timed)
+    def world_comes_back(self) -> bool:
+        """The world is down from a planned kill and a restart of it is still to come (a
+        world that died by itself is not what the plan restarts)."""
+        return "world" in self.down_since and any(
+            f.target == "world" and f.action == "restart" for f in self.timed)
 
     def fire_due(self, done: int) -> None:
         """Carry out the timed faults due once `done` ticks are done, in plan order."""

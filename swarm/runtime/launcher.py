@@ -240,7 +240,7 @@ class Launcher:
                     if world.poll() is not None:
                         if world.returncode == 0:
                             break
-                        if not self.faults.world_restart_planned():
+                        if not self.faults.world_comes_back():
                             self.world_died = done  # and nothing will bring it back
                             break
                     self.faults.fire_due(done)

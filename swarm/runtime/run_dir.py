@@ -81,6 +81,7 @@ def write_results(out: Path, *, injected: list[dict[str, Any]], wall: float, cod
               f"maps: {out / 'maps.png'}")
     if interrupted:
         print(f"swarm run: interrupted at tick {summary['iterations']}; the log is complete "
-              "up to there", file=sys.stderr)
+              "up to there (a run cannot be continued: run it again to redo it)",
+              file=sys.stderr)
         return 130, summary
     return code, summary
