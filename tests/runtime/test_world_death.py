@@ -48,21 +48,31 @@ def test_a_world_killed_with_no_restart_stops_the_run_and_says_why(tmp_path):
     assert not list(out.glob("*.ready"))
 
 
-def test_a_world_restart_says_where_it_landed_and_quiet_says_where_the_run_went(tmp_path):
+def test_a_world_restart_says_where_it_landed_and_what_was_asked(tmp_path):
     out = tmp_path / "run"
-    proc = swarm_run(out, "--quiet", "--kill", "world@60", "--restart", "world@70",
-                     "--restart", "robot-1@40")
+    proc = swarm_run(out, "--kill", "world@60", "--restart", "world@70")
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    summary = json.loads((out / "summary.json").read_text())
+    restart = next(r for r in summary["faults"]["injected"]
+                   if r["target"] == "world" and r["action"] == "restart")
+    # the clock stands while the world is down: the restart lands before the tick asked
+    assert restart["asked_tick"] == 70 and restart["tick"] < 70
+    assert f"launcher: restart world at tick {restart['tick']} (asked for 70: the clock " \
+           "stands while the world is down" in proc.stderr.replace("\r", "\n")
+    assert f"restart world at tick {restart['tick']} (planned for tick 70)" in \
+        (out / "logs" / "world.log").read_text()
+    assert summary["iterations"] == 150
+
+
+def test_a_quiet_run_says_where_it_went_and_a_live_restart_reads_right(tmp_path):
+    out = tmp_path / "run"
+    # robot 1 restarted while it runs: killed and started again within the held tick
+    proc = swarm_run(out, "--quiet", "--restart", "robot-1@40")
     assert proc.returncode == 0, proc.stderr[-3000:]
     assert proc.stdout.strip().splitlines() == [f"swarm run: wrote {out}: run.mcap, "
                                                 "summary.json, maps.png"]
     summary = json.loads((out / "summary.json").read_text())
-    restart = next(r for r in summary["faults"]["injected"]
-                   if r["target"] == "world" and r["action"] == "restart")
-    # the clock stands while the world is down: the restart lands at the kill's tick
-    assert restart["asked_tick"] == 70 and restart["tick"] < 70
-    assert f"restart world at tick {restart['tick']} (planned for tick 70)" in \
-        (out / "logs" / "world.log").read_text()
-    # robot 1 was restarted while it ran: killed and started again within the held tick
-    assert "None" not in table(summary)
+    text = table(summary)
+    assert "None" not in text and "robot 1: killed at 40" in text, text
     assert summary["iterations"] == 150
     assert not list(out.glob("*.ready"))
