@@ -30,9 +30,10 @@ later clause never picks one an earlier clause picked, and kill:1 picks kill:2's
   kill:K@T,restart@T2    ... and are restarted at T2       kill:1@50%,restart@70%
   freeze:K@T1:T2         K random robots frozen T1..T2     freeze:1@30%:40%
 """
+FAULT_FORMS += "\n\b\n" + legend()  # and what the run table's columns mean
 
 
-@cli.command(epilog=FAULT_FORMS + "\n\b\n" + legend())
+@cli.command(epilog=FAULT_FORMS)
 @click.option("--world", default=None, help="Built-in world (empty, rooms1, rooms2) or a TOML path.")
 @click.option("--robots", type=click.IntRange(1, MAX_ROBOTS), default=None,
               help=f"Number of robots, each its own process (1-{MAX_ROBOTS}) [3].")
@@ -61,7 +62,7 @@ later clause never picks one an earlier clause picked, and kill:1 picks kill:2's
 @click.option("--timeout", type=click.FloatRange(1), default=None,
               help="Give up after this many wall seconds.")
 @click.option("--quiet", is_flag=True,
-              help="No progress bar and no table: one line saying where the run went.")
+              help="No progress bar and no table: one line saying where the run goes.")
 @click.option("--kill", multiple=True, metavar="NAME@TICK",
               help="SIGKILL a process at a tick: robot-K, world, recorder or router.")
 @click.option("--restart", multiple=True, metavar="NAME@TICK",
@@ -131,6 +132,8 @@ def run(world, robots, iterations, strategy, integration, radius, seed, out, run
         raise SwarmError("--no-checkpoints: a restart resumes its process from the "
                          "checkpoint; drop --no-checkpoints or the restart")
     out = out or Path("runs") / rid
+    if quiet:  # the one line a quiet run prints: where to look
+        click.echo(f"swarm run: writing {out}/: run.mcap, summary.json, maps.png, logs/")
     certs = profile_check(profile, certs, zenoh_config, s.robots)
     # probed here: the recorder, a child process, would only say so in its log
     address = live_address(live, live_insecure, probe=True, tls=profile == "secure" or (
@@ -143,8 +146,6 @@ def run(world, robots, iterations, strategy, integration, radius, seed, out, run
                                               checkpoints=checkpoints,
                                               live=None if address is None else str(address),
                                               live_insecure=live_insecure))
-    if quiet and code != 2 and (out / "summary.json").exists():  # a quiet run's one line
-        click.echo(f"swarm run: wrote {out}: run.mcap, summary.json, maps.png")
     sys.exit(code)
 
 

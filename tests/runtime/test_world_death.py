@@ -69,8 +69,8 @@ def test_a_quiet_run_says_where_it_went_and_a_live_restart_reads_right(tmp_path)
     # robot 1 restarted while it runs: killed and started again within the held tick
     proc = swarm_run(out, "--quiet", "--restart", "robot-1@40")
     assert proc.returncode == 0, proc.stderr[-3000:]
-    assert proc.stdout.strip().splitlines() == [f"swarm run: wrote {out}: run.mcap, "
-                                                "summary.json, maps.png"]
+    assert proc.stdout.strip().splitlines() == [f"swarm run: writing {out}/: run.mcap, "
+                                                "summary.json, maps.png, logs/"]
     summary = json.loads((out / "summary.json").read_text())
     text = table(summary)
     assert "None" not in text and "robot 1: killed at 40" in text, text
