@@ -61,17 +61,12 @@ def strategy_check(name: str) -> None:
         raise SwarmError(f"--strategy {name}: {exc}") from None
 
 
-def world_check(name: str, flag: str | None = None) -> World:
-    """The world `name` names, or exit 2: a name that is neither a built-in nor a file
-    names `flag` when given; a file with a bad field names the file and the field."""
+def world_check(name: str) -> World:
     from swarm.core.world import WorldError, load_world
 
     try:
         return load_world(name)
     except WorldError as exc:
-        if flag is not None and exc.field == "(world)":  # no such built-in or file
-            raise SwarmError(f"{flag} {name}: {exc.reason}; `swarm worlds` lists the "
-                             "built-in ones") from None
         raise SwarmError(str(exc)) from None
 
 

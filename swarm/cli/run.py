@@ -112,7 +112,8 @@ def run(world, robots, iterations, strategy, integration, radius, seed, out, run
     s = merged_settings(Settings(), overrides, world=world, robots=robots, iterations=iterations,
                   strategy=strategy, integration=integration, radius=radius, seed=seed,
                   realtime=realtime)
-    start_check(s, world_check(s.world, "--world"))
+    world_named(s.world)
+    start_check(s, world_check(s.world))
     strategy_check(s.strategy)
     rid = run_id or launcher.new_run_id(s)
     try:
@@ -147,6 +148,17 @@ def run(world, robots, iterations, strategy, integration, radius, seed, out, run
                                               live=None if address is None else str(address),
                                               live_insecure=live_insecure))
     sys.exit(code)
+
+
+def world_named(name: str) -> None:
+    """Refuse `--world NAME` that is neither a built-in world nor a file, naming --world."""
+    from swarm.core.world import builtin_worlds
+
+    if name in builtin_worlds() or Path(name).is_file():
+        return
+    what = "no such file" if "/" in name or "." in name else "no built-in world of that name"
+    raise SwarmError(f"--world {name}: {what} (built-in: {', '.join(builtin_worlds())}; "
+                     "`swarm worlds` lists them)")
 
 
 def _file_uses_tls(zenoh_config: str) -> bool:
