@@ -660,10 +660,12 @@ robots = 1
 address = "{lab.hosts['srv'].address}"
 roles = ["router", "world", "recorder"]
 [hosts.pi-1]
-address = "{lab.hosts['h1'].address}"
+address = "192.0.2.21"  # what the robots would dial; ssh goes to ssh_address
+ssh_address = "{lab.hosts['h1'].address}"
 robots = [0]
 """)
     proc = subprocess.run(lab.argv("op", swarm_cmd("deploy", "check", str(inv))),
                           capture_output=True, text=True, cwd=ROOT, timeout=120)
     assert proc.returncode == 0, proc.stdout + proc.stderr
     assert "every check passed" in proc.stdout and "router port 7447 is free" in proc.stdout
+    assert f"ok    pi-1         ssh root@{lab.hosts['h1'].address} logs in" in proc.stdout
