@@ -21,6 +21,7 @@ from swarm.cli.common import (
 from swarm.cli.deploy import profile_check
 from swarm.cli.ros2_options import run_ros2_options
 from swarm.core.settings import MAX_ROBOTS, Settings, describe
+from swarm.runlog.run_table import legend
 
 FAULT_FORMS = """\b
 Seeded fault plans (--faults PLAN): comma-separated clauses; T is a tick or a percentage
@@ -30,6 +31,7 @@ later clause never picks one an earlier clause picked, and kill:1 picks kill:2's
   kill:K@T,restart@T2    ... and are restarted at T2       kill:1@50%,restart@70%
   freeze:K@T1:T2         K random robots frozen T1..T2     freeze:1@30%:40%
 """
+FAULT_FORMS += "\n\b\n" + legend()  # and what the run table's columns mean
 
 
 @cli.command(epilog=FAULT_FORMS)
@@ -52,7 +54,7 @@ later clause never picks one an earlier clause picked, and kill:1 picks kill:2's
 @click.option("--zenoh-config", type=click.Path(exists=True, dir_okay=False), default=None,
               help="Zenoh JSON5 config for every process (deploy/*.json5); flags override it.")
 @click.option("--profile", type=click.Choice(["local", "lan", "secure"]), default=None,
-              help="Deploy profile: each process gets its role's config (deploy/README.md).")
+              help="Deploy profile: each process gets its role's config (docs/deploy.md).")
 @click.option("--certs", type=click.Path(file_okay=False, path_type=Path), default=None,
               help="Certificates of the secure profile (deploy/make-certs.sh) [deploy/certs].")
 @click.option("--set", "overrides", multiple=True, metavar="KEY=VALUE",
@@ -61,13 +63,16 @@ later clause never picks one an earlier clause picked, and kill:1 picks kill:2's
               help="Pace the clock at X times real time (0: as fast as possible).")
 @click.option("--timeout", type=click.FloatRange(1), default=None,
               help="Give up after this many wall seconds.")
-@click.option("--quiet", is_flag=True, help="No progress bar and no table.")
+@click.option("--quiet", is_flag=True,
+              help="No progress bar and no table: one line saying where the run goes.")
 @click.option("--kill", multiple=True, metavar="NAME@TICK",
               help="SIGKILL a process at a tick: robot-K, world, recorder or router.")
 @click.option("--restart", multiple=True, metavar="NAME@TICK",
-              help="Restart a process with the same identity (it resumes from its checkpoint).")
+              help="Restart a process with the same identity (it resumes from its checkpoint): "
+                   "after its --kill, or while it runs when none is planned. The clock stands "
+                   "while the world or router is down: their restart lands at the kill's tick.")
 @click.option("--freeze", multiple=True, metavar="NAME@T1:T2",
-              help="SIGSTOP a process at tick T1 and SIGCONT it at T2.")
+              help="SIGSTOP a process (robot-K or recorder) at tick T1 and SIGCONT it at T2.")
 @click.option("--faults", "fault_plan", default=None, metavar="PLAN",
               help="A seeded fault plan, e.g. kill:2@50%,restart@70% (forms below); adds to "
                    "--kill/--restart/--freeze.")
@@ -104,12 +109,13 @@ def run(world, robots, iterations, strategy, integration, radius, seed, out, run
       swarm run --robots 5 --seed 7 --faults kill:1@50%,restart@70%
       swarm run --robots 5 --faults freeze:1@300:360
     """
-    from swarm.core.faults import parse_fault_plan, parse_faults
+    from swarm.core.faults import check_faults, parse_fault_plan, parse_faults
     from swarm.runtime import launcher
 
     s = merged_settings(Settings(), overrides, world=world, robots=robots, iterations=iterations,
                   strategy=strategy, integration=integration, radius=radius, seed=seed,
                   realtime=realtime)
+    world_named(s.world)
     start_check(s, world_check(s.world))
     strategy_check(s.strategy)
     rid = run_id or launcher.new_run_id(s)
@@ -123,12 +129,15 @@ def run(world, robots, iterations, strategy, integration, radius, seed, out, run
                                "freeze": list(freeze)}, s.robots)
         if fault_plan is not None:
             faults += parse_fault_plan(fault_plan, s.robots, s.iterations, s.seed)
+        check_faults(faults, s.iterations)
     except ValueError as exc:
         raise SwarmError(str(exc)) from None
     if any(f.action == "restart" for f in faults) and not checkpoints:
         raise SwarmError("--no-checkpoints: a restart resumes its process from the "
                          "checkpoint; drop --no-checkpoints or the restart")
     out = out or Path("runs") / rid
+    if quiet:  # the one line a quiet run prints: where to look
+        click.echo(f"swarm run: writing {out}/: run.mcap, summary.json, maps.png, logs/")
     certs = profile_check(profile, certs, zenoh_config, s.robots)
     # probed here: the recorder, a child process, would only say so in its log
     address = live_address(live, live_insecure, probe=True, tls=profile == "secure" or (
@@ -144,6 +153,17 @@ def run(world, robots, iterations, strategy, integration, radius, seed, out, run
     sys.exit(code)
 
 
+def world_named(name: str) -> None:
+    """Refuse `--world NAME` that is neither a built-in world nor a file, naming --world."""
+    from swarm.core.world import builtin_worlds
+
+    if name in builtin_worlds() or Path(name).is_file():
+        return
+    what = "no such file" if "/" in name or "." in name else "no built-in world of that name"
+    raise SwarmError(f"--world {name}: {what} (built-in: {', '.join(builtin_worlds())}; "
+                     "`swarm worlds` lists them)")
+
+
 def _file_uses_tls(zenoh_config: str) -> bool:
     from swarm.runtime.transport.config import TransportError, uses_tls
     from swarm.runtime.transport.config import zenoh_config as make
@@ -155,9 +175,21 @@ def _file_uses_tls(zenoh_config: str) -> bool:
 
 
 @cli.command()
-def settings() -> None:
-    """List every setting with its default, unit and meaning."""
+@click.argument("pattern", required=False)
+def settings(pattern) -> None:
+    """List every setting with its default, unit and meaning; PATTERN keeps those whose
+    name or meaning contains it (case-insensitive), or whose name matches it as a glob
+    (`swarm settings 'merge_*'`)."""
     rows = describe()
+    if pattern:
+        import fnmatch
+
+        p = pattern.lower()
+        glob = any(c in p for c in "*?[")
+        rows = [r for r in rows if (fnmatch.fnmatchcase(r[0], p) if glob
+                                    else p in r[0].lower() or p in r[3].lower())]
+        if not rows:
+            raise SwarmError(f"no setting matches {pattern!r}; `swarm settings` lists them all")
     w0 = max(len(r[0]) for r in rows)
     w1 = max(len(r[1]) for r in rows)
     w2 = max(len(r[2]) for r in rows)
