@@ -147,9 +147,16 @@ def _when_list(name: str, text: str | None) -> tuple[str, ...] | None:
                    "choice, then the best combinations].")
 @click.option("--screen-trials", type=click.IntRange(1), default=2, show_default=True,
               help="calibrate: trials per reading in the first stage (one choice at a time).")
+@click.option("--plan", "plan_file", type=click.Path(dir_okay=False, path_type=Path),
+              default=None, help="calibrate: a TOML plan committed before the run (readings, "
+              "worlds, trials, score, claims, choice rule; docs/results/calibrate/plan.toml).")
+@click.option("--report-only", is_flag=True,
+              help="Rebuild OUT/report.md from OUT/trials.csv (calibrate: calibration.json) "
+                   "without running anything.")
 def experiment(suite, trials, iterations, jobs, cluster, world, overrides, out, timeout, quiet,
                views, zygote, robot_counts, radii, radius_robots, map_robots, fig11_robots,
-               fault_robots, kills, kill_at, restart_at, readings, screen_trials) -> None:
+               fault_robots, kills, kill_at, restart_at, readings, screen_trials, plan_file,
+               report_only) -> None:
     """Run the paper's experiments and write OUT/report.md beside the paper's numbers.
 
     SUITE: strategy (Table 2, Figures 9-10), integration (Tables 3-8), radius (Table 9),
@@ -179,6 +186,9 @@ def experiment(suite, trials, iterations, jobs, cluster, world, overrides, out, 
     from swarm.analysis import experiment as exp
     from swarm.analysis.experiment.plan import SURVEILLANCE_SCALE
 
+    if report_only:
+        _report_only(suite, out or Path("runs") / f"experiment-{suite}")
+        return
     if suite == "surveillance":
         trials = trials or SURVEILLANCE_SCALE[0]
     if iterations is None:
@@ -192,8 +202,10 @@ def experiment(suite, trials, iterations, jobs, cluster, world, overrides, out, 
             (os.cpu_count() or 1)
     if suite == "calibrate":
         _calibrate(trials or 4, screen_trials, iterations, readings, overrides, world, out,
-                   jobs, quiet)
+                   jobs, quiet, plan_file)
         return
+    if plan_file is not None:
+        raise SwarmError("--plan is calibrate's")
     if readings is not None:
         raise SwarmError("--readings is calibrate's; the suites run one reading, set with "
                          "--set")
@@ -228,8 +240,18 @@ def experiment(suite, trials, iterations, jobs, cluster, world, overrides, out, 
     sys.exit(1 if result.failed else 0)
 
 
+def _report_only(suite, out) -> None:
+    from swarm.analysis.experiment import ExperimentError, calibrate, suite as whole
+
+    try:
+        (calibrate.rebuild_report if suite == "calibrate" else
+         lambda o, echo: whole.rebuild_report(suite, o, echo))(out, echo=click.echo)
+    except ExperimentError as exc:
+        raise SwarmError(str(exc)) from None
+
+
 def _calibrate(trials, screen_trials, iterations, readings, overrides, world, out, jobs,
-               quiet) -> None:
+               quiet, plan_file=None) -> None:
     from swarm.analysis.experiment import ExperimentError, Interrupted
     from swarm.analysis.experiment import calibrate as cal
 

@@ -180,7 +180,7 @@ def test_local_cluster_gives_the_jobs_figures_though_a_worker_dies(jobs_run, tmp
     local, ref = rows(tmp_path), rows(jobs_run)
     assert [figures(r) for r in local] == [figures(r) for r in ref]
     assert set(local[0]) - set(ref[0]) == {"worker"}
-    again = next(r for r in local if r["run_dir"] == f"runs/{killed['trial']}")
+    again = next(r for r in local if Path(r["run_dir"]).name == killed["trial"])
     assert again["worker"].startswith("tcp://") and again["worker"] != killed["worker"]
     assert again["attempts"] == "1"  # the worker's death is not an attempt of the trial
     for name in ("stats.json",):

@@ -161,7 +161,7 @@ def test_failed_trial_is_retried_once_then_reported_never_dropped(tmp_path):
     assert result.stats["strategy"]["table2"]["uniform"]["n"] == 2
     assert result.stats["strategy"]["table2"]["uniform"]["failed"] == 1
     report = result.report.read_text()
-    assert "1 trials failed twice" in report and "uniform trial 1" in report
+    assert "1 trial failed twice" in report and "uniform trial 1" in report
     kept = sorted(p.name for p in (tmp_path / "runs").iterdir() if ".failed-" in p.name)
     assert len(kept) == 4 and bad[0]["run_dir"].endswith(".failed-2"), "failed attempts kept"
     finished = [p for p in (tmp_path / "runs").iterdir() if ".failed-" not in p.name]

@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import json
+import os
+import re
 import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
@@ -22,6 +24,7 @@ from swarm.analysis.experiment.execute import (
 )
 from swarm.analysis.experiment.plan import (
     SURVEILLANCE_SCALE,
+    ExperimentError,
     Scale,
     base_settings,
     override_key,
@@ -72,7 +75,13 @@ def command_line(suite: str, scale: Scale, world: str | None, overrides: Sequenc
             text = (",".join(v if isinstance(v, str) else f"{v:g}" for v in value)
                     if isinstance(value, tuple) else str(value or "none"))
             parts += [flag, text]
-    return " ".join([*parts, "--out", str(out)])
+    return " ".join([*parts, "--out", out_text(out)])
+
+
+def out_text(out: Path) -> str:
+    """--out as a report records it: relative to the working directory, never a path of
+    the machine it ran on."""
+    return os.path.relpath(Path(out).resolve())
 
 
 def run_experiment(suite: str, *, scale: Scale = Scale(), world: str | None = None,
@@ -153,7 +162,7 @@ def run_experiment(suite: str, *, scale: Scale = Scale(), world: str | None = No
     # the paper's scale, or the surveillance suite's own default (the paper has no such table)
     full = SURVEILLANCE_SCALE if suite == "surveillance" else paper_scale()
     meta: dict[str, Any] = {
-        "suite": suite, "suites": list(names), "started": when,
+        "suite": suite, "suites": list(names), "started": when, "run_dir_from": "cwd",
         "command": command_line(suite, scale, world, overrides, jobs, out, cluster),
         "scale": {k: (list(v) if isinstance(v, tuple) else v)
                   for k, v in scale.__dict__.items()},
@@ -183,3 +192,43 @@ def run_experiment(suite: str, *, scale: Scale = Scale(), world: str | None = No
     echo(f"report: {report}\ntrials: {out / 'trials.csv'}")
     return ExperimentResult(suite, out, report, rows, stats, meta["total_s"], len(ran),
                             meta["reused"], failed)
+
+
+def rebuild_report(suite: str, out: Path, echo: Callable[[str], None] = print) -> Path:
+    """OUT/report.md and OUT/stats.json again from OUT/trials.csv, without a run: every
+    statistic recomputed, the run's facts (command, machine, times) and the curves and map
+    figures, which need the runs' logs, taken from the OUT/stats.json of the call that ran."""
+    out = Path(out)
+    try:
+        old = json.loads((out / "stats.json").read_text())
+        rows = read_csv(out / "trials.csv")
+    except (OSError, ValueError) as exc:
+        raise ExperimentError(f"--report-only: {out} needs the trials.csv and stats.json of "
+                              f"an earlier call ({exc})") from None
+    meta, before = dict(old["meta"]), old["stats"]
+    if meta.get("suite") != suite:
+        raise ExperimentError(f"--report-only: {out} holds the {meta.get('suite')} suite, "
+                              f"not {suite}")
+    stats = analyse(rows)
+    for name in ("strategy", "faults"):
+        if name in stats and "curves" in before.get(name, {}):
+            stats[name]["curves"] = before[name]["curves"]
+    full = SURVEILLANCE_SCALE if suite == "surveillance" else paper_scale()
+    meta.setdefault("full_scale", list(full))
+    # the command as it ran, its --out as the directory the trials are in now
+    meta["command"] = re.sub(r"--out \S+", f"--out {out_text(out)}", meta["command"])
+    meta["rebuilt"] = f"swarm experiment {suite} --report-only --out {out_text(out)}"
+    if "maps" in stats and "map_figures" not in meta:
+        meta["map_figures"] = _figures_in(out / "report.md")
+    report = write_report(out, stats, rows, meta)
+    (out / "stats.json").write_text(json.dumps({"meta": meta, "stats": stats}, indent=1))
+    echo(f"report: {report} (rebuilt from {out / 'trials.csv'})")
+    return report
+
+
+def _figures_in(report: Path) -> list[list[str]]:
+    """The map figures an earlier report.md shows, as (file, caption), where its stats.json
+    predates recording them."""
+    text = report.read_text() if report.exists() else ""
+    return [[f, c] for c, f in re.findall(r"^!\[(Figure (?:5|7|8|11) [^\]]*)\]\((\S+\.png)\)",
+                                         text, re.M)]

@@ -134,6 +134,14 @@ def fault_figures(trial: Trial, summary: dict[str, Any] | None) -> dict[str, Any
     return row
 
 
+def run_dir_text(run_dir: Path) -> str:
+    """A run's folder as trials.csv records it: relative to the working directory, so that
+    `swarm replay RUN_DIR` works from where the command ran; absolute when outside it."""
+    here = Path.cwd().resolve()
+    where = run_dir.resolve()
+    return str(where.relative_to(here)) if where.is_relative_to(here) else str(where)
+
+
 def trial_row(trial: Trial, o: Outcome, out: Path) -> dict[str, Any]:
     """One CSV row: the trial's settings and figures (None where a run failed)."""
     s = trial.settings
@@ -146,8 +154,7 @@ def trial_row(trial: Trial, o: Outcome, out: Path) -> dict[str, Any]:
         "status": o.status, "reused": o.reused, "attempts": o.attempts, "wall_s": o.wall_s,
         "explored_measure": s.explored_measure,
         "settings_key": trial.key, "error": o.error, "worker": o.worker,
-        "run_dir": str(o.run_dir.relative_to(out)) if o.run_dir.is_relative_to(out)
-        else str(o.run_dir),
+        "run_dir": run_dir_text(o.run_dir),
         "overrides": json.dumps({k: v for k, v in s.to_dict().items()
                                  if k not in named and v != defaults[k]}, sort_keys=True),
     }

@@ -8,7 +8,7 @@ from typing import Any
 import numpy as np
 
 from swarm.analysis.report.calibration import CLAIMS, TABLES
-from swarm.analysis.report.claims import markdown_table
+from swarm.analysis.report.claims import markdown_table, plural
 from swarm.analysis.report.plots import new_figure
 
 GAP_TARGET = 0.05  # mean absolute gap to the paper over every cell that counts as a match
@@ -129,15 +129,14 @@ def write_calibration_report(out: Path, result: dict[str, Any]) -> Path:
     lines += markdown_table(head, _rows(readings))
     lines += ["", "## Claims per reading", ""]
     lines += ["\"Right way, p >= 0.05\": the effect points the paper's way, but its test "
-              f"misses p < 0.05 at {result['trials']} trials. A reading does not lose a claim "
+              f"misses p < 0.05 at {plural(result['trials'], 'trial')}. A reading does not lose a claim "
               "for that, only when the effect turns; `swarm experiment all` at the paper's "
               "scale tests the claims of the reading chosen.", ""]
     lines += markdown_table(["reading", *CLAIMS], _claims_rows(readings))
     lines += ["", "## The trade-off against today's defaults", ""]
     lines += _tradeoffs(readings, result["baseline"]) or ["- only today's defaults were run."]
     if result["screen"]:
-        lines += ["", f"## First stage: one choice at a time ({result['screen_trials']} "
-                  "trials)", "",
+        lines += ["", f"## First stage: one choice at a time ({plural(result['screen_trials'], 'trial')})", "",
                   "The second stage above runs today's defaults, the best single choice and "
                   "the greedy unions of the choices that narrowed the gap here.", ""]
         lines += markdown_table(head, _rows(result["screen"]))

@@ -37,9 +37,14 @@ def fmt_t(t: float | None) -> str:
     return f"{t:.3g}" if abs(t) >= 1000 else f"{t:.2f}"
 
 
+def plural(n: int | str, word: str) -> str:
+    """`1 trial`, `3 trials`."""
+    return f"{n} {word}" + ("" if int(n) == 1 else "s")
+
+
 def robots_label(n: int | str) -> str:
     """`1 robot`, `3 robots`."""
-    return f"{n} robot" + ("" if int(n) == 1 else "s")
+    return plural(n, "robot")
 
 
 def fmt_mean_sd(cell: dict[str, Any] | Sequence[float] | None) -> str:
@@ -56,9 +61,14 @@ def markdown_table(head: Sequence[str], rows: Sequence[Sequence[str]]) -> list[s
     return lines + ["| " + " | ".join(r) + " |" for r in rows]
 
 
+UNDECIDED_TEXT = ("UNDECIDED: too few finished trials for the claim's test (it needs two per "
+                  "side), so the claim is neither held nor refuted by these runs.")
+
+
 def verdict(ok: bool | None) -> str:
     """A claim's verdict in bold: it holds, does not, or too few trials to say."""
-    return {True: "**HOLDS**", False: "**DOES NOT HOLD**", None: "**UNDECIDED**"}[ok]
+    return {True: "**HOLDS**", False: "**DOES NOT HOLD**",
+            None: "**UNDECIDED** (too few trials for its test)"}[ok]
 
 
 def compare(pairs: Sequence[tuple[str, float | None, float | None]]) -> str:

@@ -8,7 +8,7 @@ from typing import Any
 
 import numpy as np
 
-from swarm.analysis.report.claims import fmt_mean_sd, fmt_num, fmt_p, fmt_t, markdown_table
+from swarm.analysis.report.claims import fmt_mean_sd, fmt_num, fmt_p, fmt_t, markdown_table, plural
 from swarm.analysis.report.plots import new_figure
 from swarm.analysis.statistics import ALPHA
 
@@ -39,7 +39,7 @@ def section_faults(st: dict[str, Any], meta: dict[str, Any], out: Path) -> list[
     world = meta.get("world") or "rooms1"
     lines = ["## Faults: how coverage degrades when robots die", "",
              f"{world}, IAS-SS with integration, {sc['iterations']} iterations, "
-             f"{sc['trials']} trials per condition with the same seeds in every condition. "
+             f"{plural(sc['trials'], 'trial')} per condition with the same seeds in every condition. "
              "The killed robots are drawn from each trial's seed (`swarm run --faults`), so "
              "one killed robot is one of the two that a two-robot kill takes. Faults are "
              "events of the clock: a robot dies after its cmd for the tick before, its last "

@@ -14,6 +14,7 @@ from swarm.analysis.paper import load_paper, radius_averages
 from swarm.analysis.report.claims import (
     NAMES,
     PER_ROBOT_TABLES,
+    UNDECIDED_TEXT,
     claim_growth,
     claim_integration,
     claim_strategy,
@@ -23,11 +24,13 @@ from swarm.analysis.report.claims import (
     fmt_p,
     fmt_t,
     markdown_table,
+    plural,
     robots_label,
     verdict,
 )
 from swarm.analysis.report.faults import fault_claims, section_faults
 from swarm.analysis.report.plots import plot_curves, plot_integration, plot_maps, plot_radius
+from swarm.analysis.report.record import saturation_lines, section_record
 from swarm.analysis.report.strategies import section_surveillance, section_versus
 from swarm.analysis.statistics import ALPHA
 
@@ -40,8 +43,9 @@ def _reach(meta: dict[str, Any]) -> str:
     return (f"a robot here drives {step:.2f} m per iteration (speed {s.get('speed', 0.5):g} "
             f"m/s x dt {s.get('dt', 0.1):g} s), at most {step * meta['scale']['iterations']:.0f} m "
             f"in {meta['scale']['iterations']} iterations; the paper gives "
-            f"{setup['speed']:g} {setup['speed_unit']} but not the length of an iteration, so "
-            "how far its robots got is unknown")
+            f"{setup['speed']:g} {setup['speed_unit']} and says its 1000 iterations took "
+            "about 90 minutes, 5.4 s each; whether that is simulated time (2.7 m per "
+            "iteration at its speed) or the wall time of its simulator it does not say")
 
 
 def _why(gap_lower: bool, meta: dict[str, Any]) -> str:
@@ -86,7 +90,7 @@ def _section_strategy(st: dict[str, Any], paper: dict[str, Any], meta: dict[str,
               f"p = {p['alpha']}).", ""]
     ok, _ = claim_strategy(st)
     pairs = [(NAMES[k], t2[k]["mean"], pt["rows"][k]["mean"]) for k in ("ias-ss", "uniform")]
-    lines.append(f"The claim that IAS-SS explores more than uniform {verdict(ok)} here. "
+    lines.append(f"The claim that IAS-SS explores more than uniform: {verdict(ok)} here. "
                  + compare(pairs) + " " + _why(_lower(pairs), meta))
     if "versus" in st:
         lines += ["", *section_versus(st["versus"])]
@@ -176,7 +180,7 @@ def _section_integration(it: dict[str, Any], paper: dict[str, Any], meta: dict[s
 
 
 def _section_radius(rad: dict[str, Any], paper: dict[str, Any], meta: dict[str, Any],
-                    out: Path) -> list[str]:
+                    out: Path, trials: Sequence[dict[str, Any]]) -> list[str]:
     pt = paper["tables"]["9"]
     radii = sorted(rad, key=float)
     width = max(len(rad[r]["robots"]) for r in radii)
@@ -198,15 +202,18 @@ def _section_radius(rad: dict[str, Any], paper: dict[str, Any], meta: dict[str, 
     plot_radius(rad, paper, out / "radius_coverage.png")
     means = {r: rad[r]["average"]["mean"] for r in radii if rad[r]["average"]["mean"] is not None}
     best = max(means, key=lambda r: means[r]) if means else None
-    shape = (f"Our best radius is {best} m ({fmt_num(means[best])}); " + _paper_radius_shape()
-             if best else "")
+    ties = [r for r in radii if best and means.get(r) == means[best]]
+    shape = ((f"Our highest average is {fmt_num(means[best])}, at "
+              + (f"{', '.join(ties)} m alike" if len(ties) > 1 else f"{best} m") + "; "
+              + _paper_radius_shape()) if best else "")
     lines = ["## Table 9: communication radius", f"{pt['world']}, {width} robots, IAS-SS, "
              "integration on.", ""]
     lines += markdown_table(["radius", *[f"R{k + 1}" for k in range(width)], "average",
                      "integrations per robot", *(["ticks stood still per robot"] if still
                                                  else []), "failed"], rows)
     lines += ["", "![coverage by radius](radius_coverage.png)", "",
-              shape + " " + compare(pairs) + " " + _why(_lower(pairs), meta), ""]
+              shape + " " + compare(pairs) + " " + _why(_lower(pairs), meta), "",
+              *saturation_lines(trials)]
     return lines
 
 
@@ -258,9 +265,9 @@ def write_report(out: Path, stats: dict[str, Any], rows: Sequence[dict[str, Any]
         sc = meta["scale"]
         scale = "the paper's scale" if paper_suites else "the suite's default scale"
         full = meta["full_scale"]
-        lines += [f"> Not {scale} ({full[0]} trials of {full[1]} iterations): {sc['trials']} "
-                  f"trials of {sc['iterations']} iterations. Verdicts are about these numbers "
-                  "only.", ""]
+        lines += [f"> Not {scale} ({full[0]} trials of {full[1]} iterations): "
+                  f"{plural(sc['trials'], 'trial')} of {sc['iterations']} iterations. Verdicts "
+                  "are about these numbers only.", ""]
     if "explored_measure" in stats:
         lines += [explored_text(stats["explored_measure"], meta), ""]
     if paper_suites:
@@ -268,8 +275,8 @@ def write_report(out: Path, stats: dict[str, Any], rows: Sequence[dict[str, Any]
         lines += ["## Claims", "",
                   f"A claim holds when our mean is higher and the one-sided p < {ALPHA} (the "
                   "paper's tests compare t_cal with the one-sided t_tabled = "
-                  f"{t2['t_tabled']} at p = {t2['alpha']}); two-sided p-values are given too.",
-                  ""]
+                  f"{t2['t_tabled']} at p = {t2['alpha']}); two-sided p-values are given too. "
+                  f"{UNDECIDED_TEXT}", ""]
     if "strategy" in stats:
         ok, text = claim_strategy(stats["strategy"])
         lines.append(f"- IAS-SS explores more than uniform (Table 2): {verdict(ok)}. {text}")
@@ -286,13 +293,18 @@ def write_report(out: Path, stats: dict[str, Any], rows: Sequence[dict[str, Any]
                      f"{verdict(ok)}. {text}")
     if paper_suites and not any(k in stats for k in ("strategy", "integration")):
         lines.append("- No claim is tested by this suite.")
+    if paper_suites:
+        lines += ["", *section_record(rows)]
     if "faults" in stats:
         lines += [*([""] if paper_suites else []), "## Faults at a glance", "",
                   f"Paired against no fault on the same seeds (significant below {ALPHA}):",
                   "", *fault_claims(stats["faults"])]
-    lines += ["", "## Run", "", f"- command: `{meta['command']}`",
+    lines += ["", "## Run", "", f"- command: `{meta['command']}`"
+              + (f" (--out relative to the directory it ran in); this report was rebuilt "
+                 f"from its trials.csv by `{meta['rebuilt']}`, without runs" if meta.get(
+                     "rebuilt") else " (--out relative to the directory it ran in)"),
               f"- started {meta['started']} on {meta['machine']}",
-              f"- {meta['trials']} trials, {meta['distinct_runs']} distinct runs: "
+              f"- {plural(meta['trials'], 'trial')}, {plural(meta['distinct_runs'], 'distinct run')}: "
               f"{meta['ran']} run now, {meta['reused']} reused from an earlier call with the "
               f"same settings, {len(meta['failed'])} failed after a retry, "
               f"{len(meta['retried'])} needed a retry"
@@ -312,17 +324,21 @@ def write_report(out: Path, stats: dict[str, Any], rows: Sequence[dict[str, Any]
     if "integration" in stats:
         lines += _section_integration(stats["integration"], paper, meta, out)
     if "radius" in stats:
-        lines += _section_radius(stats["radius"], paper, meta, out)
+        lines += _section_radius(stats["radius"], paper, meta, out, rows)
     if "maps" in stats:
         lines += ["## Figures 5, 7, 8 and 11: maps", "",
                   "'Local' is the same-seed run with --no-integration, 'integrated' the run "
                   "with integration; maps are drawn in each robot's own frame (+ marks its "
                   "start).", ""]
-        try:
-            made = plot_maps(out, stats["maps"])
-        except Exception as exc:  # a picture must not cost the report
-            made = []
-            lines += [f"Could not draw the maps: {type(exc).__name__}: {exc}", ""]
+        if meta.get("map_figures") is not None:  # rebuilt without runs: the figures drawn then
+            made = [tuple(m) for m in meta["map_figures"]]
+        else:
+            try:
+                made = plot_maps(out, stats["maps"])
+            except Exception as exc:  # a picture must not cost the report
+                made = []
+                lines += [f"Could not draw the maps: {type(exc).__name__}: {exc}", ""]
+            meta["map_figures"] = [list(m) for m in made]
         for name, caption in made:
             lines += [f"![{caption}]({name})", "", caption + ".", ""]
         missing = {"fig5", "fig7-8", "fig11"} - {c.split("/")[0] for c, v in
@@ -336,7 +352,7 @@ def write_report(out: Path, stats: dict[str, Any], rows: Sequence[dict[str, Any]
     bad = [r for r in rows if r["status"] != "ok"]
     lines += ["## Failed and retried trials", ""]
     if bad:
-        lines += [f"{len(bad)} trials failed twice and count in no statistic (n in the "
+        lines += [f"{plural(len(bad), 'trial')} failed twice and count in no statistic (n in the "
                   "tables says how many remained):", ""]
         lines += [f"- {r['suite']} {r['condition']} trial {r['trial']} (seed {r['seed']}): "
                   f"{r['error']} - logs in `{r['run_dir']}`" for r in bad]
@@ -345,9 +361,13 @@ def write_report(out: Path, stats: dict[str, Any], rows: Sequence[dict[str, Any]
                                        f"{', '.join(meta['retried'])}." if meta["retried"]
                                        else ""))
     lines += ["", *(_differences(meta, paper) if paper_suites else []), "## Files", "",
-              "- `trials.csv`: one row per trial with its settings and figures "
-              "(`run_dir` holds its run.mcap and summary.json; `swarm replay RUN_DIR --render "
-              "DIR` draws its maps)",
+              "- `trials.csv`: one row per trial with its settings and figures (`run_dir` "
+              "holds its run.mcap and summary.json, "
+              + ("relative to the directory the command ran in, or absolute when --out lay "
+                 "outside it" if meta.get("run_dir_from") == "cwd" else
+                 "relative to the --out of the call that ran it")
+              + "; `swarm replay RUN_DIR --render DIR` draws its maps)"
+              + ("; the runs themselves are not kept here" if meta.get("rebuilt") else ""),
               "- `stats.json`: every number of this report", "- `*.png`: the plots above", ""]
     path = out / "report.md"
     path.write_text("\n".join(lines))
@@ -357,15 +377,19 @@ def write_report(out: Path, stats: dict[str, Any], rows: Sequence[dict[str, Any]
 def _differences(meta: dict[str, Any], paper: dict[str, Any]) -> list[str]:
     return ["## Why our figures may differ from the paper's", "",
            "- The world: our own 2-D simulation (disc robots, an ideal laser of "
-           "181 beams, walls drawn after the paper's Figure 4) against Player/Stage's "
-           "Pioneer 2DX with a SICK LMS 200.",
+           "181 beams) against Player/Stage's Pioneer 2DX with a SICK LMS 200. The paper's "
+           "Figure 4 is not in its text: what the text fixes is 30 m x 20 m, 24 sectors, empty "
+           "rooms defined by many walls, and the start areas (top left in Figure 4a's runs, "
+           "the left area in 4b's); the room layouts, doorways and any wall inside a room are "
+           "our reading (the comments of swarm/worlds/*.toml say which is which).",
            f"- The path length: {_reach(meta)}. Lower coverage is what a shorter path "
            "gives.",
            "- Idealised sensing: sensor and odometry noise are off by default (`noise`), and "
            "a rendezvous measures the relative pose exactly; both can make our maps and "
            "merges better than the paper's.",
-           "- The paper gives neither the deposit strength delta nor the length of an "
-           "iteration; both are settings here with documented defaults, not tuned per suite.",
+           "- The paper does not give the deposit strength delta, and its 5.4 s per iteration "
+           "is not said to be simulated time; delta and dt are settings here with documented "
+           "defaults, one reading for every suite.",
            "- The measure: a robot's explored fraction counts the sectors holding a cell of "
            "its trace layer (cells under a robot's disc, its own or merged from others), "
            "placed in the world with its true start pose; the paper counts sectors "

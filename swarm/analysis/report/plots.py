@@ -7,7 +7,7 @@ from typing import Any
 
 import numpy as np
 
-from swarm.analysis.report.claims import NAMES
+from swarm.analysis.report.claims import NAMES, plural
 from swarm.core import metrics
 from swarm.runlog.reader import open_run
 from swarm.runlog.render import map_panel
@@ -38,7 +38,7 @@ def plot_curves(curves: dict[str, Any], strategy: str, path: Path) -> Path:
     ax.set_ylim(0, 1.02)
     ax.set_xlabel("iteration")
     ax.set_ylabel("explored fraction of sectors")
-    ax.set_title(f"{NAMES[strategy]}: exploration, mean ± 1 sd over {c['n']} trials")
+    ax.set_title(f"{NAMES[strategy]}: exploration, mean ± 1 sd over {plural(c['n'], 'trial')}")
     ax.grid(alpha=0.3)
     ax.legend(loc="lower right", fontsize=8)
     fig.tight_layout()
@@ -120,8 +120,15 @@ def _trajectory_panel(ax, data, k: int, frame_of: Any = None, title: str = "") -
     ax.tick_params(labelsize=7)
 
 
+def run_dir_of(out: Path, text: str) -> Path:
+    """The folder a trials.csv `run_dir` names (`experiment.table.run_dir_text`): from the
+    working directory, or relative to the suite's --out as older trials.csv files wrote it."""
+    path = Path(text)
+    return path if path.is_absolute() or path.exists() else out / path
+
+
 def _load_run(out: Path, run_dir: str):
-    return load(open_run(out / run_dir), curves=False)
+    return load(open_run(run_dir_of(out, run_dir)), curves=False)
 
 
 def plot_maps(out: Path, maps: dict[str, Any]) -> list[tuple[str, str]]:

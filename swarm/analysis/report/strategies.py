@@ -6,7 +6,7 @@ from __future__ import annotations
 
 from typing import Any
 
-from swarm.analysis.report.claims import NAMES, fmt_mean_sd, fmt_p, markdown_table
+from swarm.analysis.report.claims import NAMES, fmt_mean_sd, fmt_p, markdown_table, plural
 from swarm.analysis.statistics import ALPHA
 
 
@@ -19,6 +19,13 @@ def _cell(c: dict[str, Any]) -> str:
     return fmt_mean_sd(c)
 
 
+def _se_cell(c: dict[str, Any]) -> str:
+    """SE, saying so when no trial visited every sector (the figure is then the run length)."""
+    if c["n"] and not c["se_reached"]:
+        return f"not reached in any trial (>= {c['exploration_time']['mean']:.0f})"
+    return _cell(c["exploration_time"])
+
+
 def versus_table(v: dict[str, Any]) -> list[str]:
     """Each figure's mean ± sd per strategy, and IAS-SS's paired difference to each other."""
     present = v["strategies"]
@@ -28,7 +35,8 @@ def versus_table(v: dict[str, Any]) -> list[str]:
     rows = []
     for col, label, higher in v["figures"]:
         row = [f"{label} ({'higher' if higher else 'lower'} is better)"]
-        row += [_cell(v["cells"][st][col]) for st in present]
+        row += [_se_cell(v["cells"][st]) if col == "exploration_time" else
+                _cell(v["cells"][st][col]) for st in present]
         if "ias-ss" in present:
             for o in others:
                 t = v["tests"][o][col]
@@ -107,7 +115,7 @@ def section_surveillance(v: dict[str, Any], meta: dict[str, Any]) -> list[str]:
     world = meta.get("world") or "rooms1"
     lines = ["## Surveillance: SE and SI over a long run", "",
              f"{world}, {sc.get('surveillance_robots', 3)} robots with integration, "
-             f"{sc['iterations']} iterations, {sc['trials']} trials per strategy on the same "
+             f"{sc['iterations']} iterations, {plural(sc['trials'], 'trial')} per strategy on the same "
              "seeds. SE: the tick by which every sector has been visited by some robot; SI: "
              "the longest interval between two consecutive visits of any sector, the start "
              "and the end of the run counting as visits (the paper's criteria, Section 5). "
