@@ -241,7 +241,8 @@ def experiment(suite, trials, iterations, jobs, cluster, world, overrides, out, 
 
 
 def _report_only(suite, out) -> None:
-    from swarm.analysis.experiment import ExperimentError, calibrate, suite as whole
+    from swarm.analysis.experiment import ExperimentError, calibrate
+    from swarm.analysis.experiment import suite as whole
 
     try:
         (calibrate.rebuild_report if suite == "calibrate" else

@@ -251,3 +251,15 @@ def _suite_runner(iterations: int, jobs: int, progress: bool,
         return stats, rows
 
     return run
+
+
+def rebuild_report(out: Path, echo: Callable[[str], None] = print) -> Path:
+    """OUT/report.md and OUT/gaps.png again from OUT/calibration.json, without a run."""
+    try:
+        result = json.loads((Path(out) / "calibration.json").read_text())
+    except (OSError, ValueError) as exc:
+        raise ExperimentError(f"--report-only: {out} needs the calibration.json of an "
+                              f"earlier calibration ({exc})") from None
+    report = write_calibration_report(Path(out), result)
+    echo(f"report: {report} (rebuilt from {Path(out) / 'calibration.json'})")
+    return report

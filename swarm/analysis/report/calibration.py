@@ -179,6 +179,15 @@ def claims(stats: dict[str, Any], rows: Sequence[dict[str, Any]]) -> dict[str, b
     return out
 
 
+# the choice rules: which readings may be chosen, by the claims that hold under the baseline
+RULES = {
+    "claims-hold": "every claim that holds under the baseline still holds",
+    "effects-point": "every claim that holds under the baseline still holds or still points "
+                     "the paper's way short of p < 0.05; a reading loses it only when its "
+                     "effect turns",
+}
+
+
 @dataclass(frozen=True)
 class Score:
     """One reading against the paper."""
@@ -190,9 +199,13 @@ class Score:
     cells: int
     directions: dict[str, bool | None] = field(default_factory=dict)
 
-    def keeps(self, claim: str) -> bool:
-        """Holds, or points the paper's way without reaching p < ALPHA at these trials."""
-        return bool(self.claims.get(claim) or self.directions.get(claim))
+    def keeps(self, claim: str, rule: str = "effects-point") -> bool:
+        """Under RULES' `claims-hold`: the claim holds; under `effects-point`: it holds, or
+        points the paper's way without reaching p < ALPHA at these trials."""
+        if rule not in RULES:
+            raise ValueError(f"choice rule {rule!r}: one of {', '.join(RULES)}")
+        return bool(self.claims.get(claim) or (rule == "effects-point"
+                                               and self.directions.get(claim)))
 
     @property
     def held(self) -> int:
@@ -211,8 +224,14 @@ def score(stats: dict[str, Any], rows: Sequence[dict[str, Any]], paper: dict[str
     return Score(g, se, per, claims(stats, rows), len(cs), directions(stats, rows))
 
 
+def score_of(d: dict[str, Any]) -> Score:
+    """A Score back from its `to_dict` (calibration.json)."""
+    return Score(d["gap"], d["se"], {t: (v["gap"], v["se"]) for t, v in d["per_table"].items()},
+                 dict(d["claims"]), int(d["cells"]), dict(d.get("directions", {})))
+
+
 def choose(scores: dict[str, Score], changes: dict[str, int],
-           baseline: str) -> tuple[str, str]:
+           baseline: str, rule: str = "effects-point") -> tuple[str, str]:
     """The one reading for every suite, and why.
 
     Eligible: every claim that holds under the baseline still holds, or still points the
@@ -223,10 +242,13 @@ def choose(scores: dict[str, Score], changes: dict[str, int],
     (the baseline first), so that noise never moves a default."""
     base = scores[baseline]
     kept = [n for n, s in scores.items() if s.gap is not None
-            and all(s.keeps(c) for c in CLAIMS if base.claims[c])]
+            and all(s.keeps(c, rule) for c in CLAIMS if base.claims[c])]
     if not kept:
         return baseline, ("no reading keeps the effect of every claim that holds under "
                           "today's defaults")
+    if kept == [baseline]:
+        return baseline, ("the only reading that keeps every claim that holds under "
+                          "today's defaults (rule " + rule + ")")
     best = min(kept, key=lambda n: (scores[n].gap, changes[n], n))
     b = scores[best]
     tie = [n for n in kept if scores[n].gap - b.gap  # type: ignore[operator]

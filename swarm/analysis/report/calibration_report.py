@@ -7,7 +7,7 @@ from typing import Any
 
 import numpy as np
 
-from swarm.analysis.report.calibration import CLAIMS, TABLES
+from swarm.analysis.report.calibration import CLAIMS, RULES, TABLES, choose, score_of
 from swarm.analysis.report.claims import markdown_table, plural
 from swarm.analysis.report.plots import new_figure
 
@@ -47,11 +47,27 @@ def plot_gaps(readings: dict[str, Any], path: Path) -> Path:
     return path
 
 
+TABLE2_CELLS = 2  # IAS-SS and uniform
+
+
+def _without_table2(r: dict[str, Any]) -> float | None:
+    g2 = r["per_table"]["2"]["gap"]
+    if r["gap"] is None or g2 is None or r["cells"] <= TABLE2_CELLS:
+        return None
+    return (r["gap"] * r["cells"] - g2 * TABLE2_CELLS) / (r["cells"] - TABLE2_CELLS)
+
+
+def _tables_mean(r: dict[str, Any]) -> float | None:
+    gs = [r["per_table"][t]["gap"] for t in TABLES]
+    return None if None in gs else float(np.mean(gs))
+
+
 def _rows(readings: dict[str, Any]) -> list[list[str]]:
     rows = []
     for n, r in readings.items():
         rows.append([n, ", ".join(f"`{s}`" for s in r["sets"]) or "(defaults)",
-                     str(r["trials"]), _g(r["gap"], r["se"]),
+                     str(r["trials"]), _g(r["gap"], r["se"]), _g(_without_table2(r)),
+                     _g(_tables_mean(r)),
                      *[_g(r["per_table"][t]["gap"]) for t in TABLES],
                      f"{r['held']} of {len(CLAIMS)}"])
     return rows
@@ -92,18 +108,67 @@ def _tradeoffs(readings: dict[str, Any], baseline: str) -> list[str]:
     return lines
 
 
+# a calibration run before plans were committed: the commits that changed its choice rule
+# after its first result and then made that result the default (`git show` tells the rest)
+UNPLANNED_RULE_CHANGE = ("dcfc792", "95b3a66")
+
+
+def rule_outcomes(result: dict[str, Any]) -> dict[str, tuple[str, str]]:
+    """The reading each choice rule picks from the scores of `result` (calibration.json)."""
+    readings = result["readings"]
+    scores = {n: score_of(r) for n, r in readings.items()}
+    changes = {n: len(r["sets"]) for n, r in readings.items()}
+    return {rule: choose(scores, changes, result["baseline"], rule) for rule in RULES}
+
+
+def _rule_lines(result: dict[str, Any]) -> list[str]:
+    """The rule the choice was made under, what every rule picks, and where the rule came
+    from: a plan committed before the run, or, without one, the commits that changed it."""
+    rule = result.get("rule", "effects-point")
+    lines = ["## The choice rule", "", f"Chosen under `{rule}`: {RULES[rule]}. What each rule "
+             "picks from the same scores:", ""]
+    lines += markdown_table(["rule", "chosen", "why"],
+                            [[f"`{r}`", f"`{c}`", why] for r, (c, why)
+                             in rule_outcomes(result).items()])
+    plans = result.get("plans") or []
+    if not plans:
+        change, default = UNPLANNED_RULE_CHANGE
+        lines += ["", "No plan was committed before this calibration ran, and its rule changed "
+                  f"after its first result: commit {change} replaced `claims-hold`, under which "
+                  "rate steering loses the claim of Table 8 (integration under IAS-SS, short "
+                  f"of p < 0.05 at {plural(result['trials'], 'trial')}), by `effects-point`, "
+                  "and commit "
+                  f"{default} made rate steering the default. At a few trials an effect that "
+                  "is not there points the paper's way about half the time, so "
+                  "`effects-point` rules out little. Both outcomes above are recomputed from "
+                  "calibration.json; later calibrations run from a committed plan "
+                  "(`--plan`)."]
+    else:
+        lines += ["", "Plans, each committed before its run:", ""]
+        lines += markdown_table(
+            ["plan", "commit", "rule", "outcome"],
+            [[f"`{p['name']}`", p.get("commit") or "not committed", f"`{p['rule']}`",
+              p.get("outcome") or "-"] for p in plans])
+    return lines + [""]
+
+
 def write_calibration_report(out: Path, result: dict[str, Any]) -> Path:
     readings = result["readings"]
     chosen = readings[result["chosen"]]
     plot_gaps(readings, out / "gaps.png")
-    head = ["reading", "settings", "trials", "gap ± SE (all cells)",
+    head = ["reading", "settings", "trials", "gap ± SE (all cells)", "cells but T2",
+            "mean of tables",
             *[f"T{t}" for t in TABLES], "claims held"]
     lines = ["# swarm-map: calibration of the paper's open readings", "",
              f"Each reading is one set of settings applied to every suite (Tables 2-9: the "
              f"strategy, integration and radius suites, {result['iterations']} iterations). "
              "The gap is the mean of |ours - paper| over the cells of the tables, with its "
              "standard error (our means' standard errors; the paper's figures taken as "
-             "exact). The explored measure of every cell is the suites' `explored` column. "
+             "exact). That error treats the cells as independent, which they are not (the "
+             "cells of one trial share its runs), so it understates: docs/results/all/report.md "
+             "gives the chosen reading's errors by a bootstrap over whole trials. Beside it: "
+             "the gap over the cells but Table 2's two, and the mean of the eight tables' "
+             "gaps, each table counted once. The explored measure of every cell is the suites' `explored` column. "
              f"The claims are the report's four and Table 9's decay (best radius at most "
              "24 m, the largest radius lower at one-sided p < 0.05).", "",
              *([f"`{result['baseline']}` is the defaults of the call: "
@@ -129,14 +194,16 @@ def write_calibration_report(out: Path, result: dict[str, Any]) -> Path:
     lines += markdown_table(head, _rows(readings))
     lines += ["", "## Claims per reading", ""]
     lines += ["\"Right way, p >= 0.05\": the effect points the paper's way, but its test "
-              f"misses p < 0.05 at {plural(result['trials'], 'trial')}. A reading does not lose a claim "
-              "for that, only when the effect turns; `swarm experiment all` at the paper's "
-              "scale tests the claims of the reading chosen.", ""]
+              f"misses p < 0.05 at {plural(result['trials'], 'trial')}; whether a reading "
+              "keeps the claim then depends on the choice rule (below). `swarm experiment "
+              "all` at the paper's scale tests the claims of the reading chosen.", ""]
     lines += markdown_table(["reading", *CLAIMS], _claims_rows(readings))
-    lines += ["", "## The trade-off against today's defaults", ""]
+    lines += ["", *_rule_lines(result)]
+    lines += ["## The trade-off against today's defaults", ""]
     lines += _tradeoffs(readings, result["baseline"]) or ["- only today's defaults were run."]
     if result["screen"]:
-        lines += ["", f"## First stage: one choice at a time ({plural(result['screen_trials'], 'trial')})", "",
+        lines += ["", "## First stage: one choice at a time "
+                  f"({plural(result['screen_trials'], 'trial')})", "",
                   "The second stage above runs today's defaults, the best single choice and "
                   "the greedy unions of the choices that narrowed the gap here.", ""]
         lines += markdown_table(head, _rows(result["screen"]))

@@ -1,0 +1,93 @@
+"""The committed record: the gaps and their trial-bootstrap errors, recomputed from
+docs/results/all/trials.csv with a few lines of this test's own, are the ones in the report
+and the README."""
+
+from __future__ import annotations
+
+import csv
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from swarm.analysis.paper import load_paper
+
+pytestmark = pytest.mark.unit
+
+ROOT = Path(__file__).resolve().parents[2]
+ALL = ROOT / "docs" / "results" / "all"
+
+
+def _cells() -> list[tuple[str, float, dict[int, float]]]:
+    """(table, paper mean, {trial: our value}) for every cell of Tables 2-9."""
+    t = load_paper()["tables"]  # the paper's printed numbers only
+    rows = [r for r in csv.DictReader(open(ALL / "trials.csv")) if r["status"] == "ok"]
+
+    def vals(col: str, **m: str) -> dict[int, float]:
+        return {int(r["trial"]): float(r[col]) for r in rows
+                if all(r[k] == v for k, v in m.items())}
+
+    out = [("2", t["2"]["rows"][s]["mean"], vals("robot_mean_explored", suite="strategy",
+                                                  strategy=s)) for s in ("ias-ss", "uniform")]
+    for num, st, on in (("3", "uniform", "True"), ("4", "uniform", "False"),
+                        ("6", "ias-ss", "True"), ("7", "ias-ss", "False")):
+        for n in range(1, 6):
+            for k, p in enumerate(t[num]["rows"][str(n)]):
+                out.append((num, p[0], vals(f"r{k}_explored", suite="integration", strategy=st,
+                                            robots=str(n), integration=on)))
+    for num, st in (("5", "uniform"), ("8", "ias-ss")):
+        for n in range(1, 6):
+            for side, on in (("yes", "True"), ("no", "False")):
+                if n > 1 or side == "yes":
+                    out.append((num, t[num]["rows"][str(n)][side]["mean"],
+                                vals("robot_mean_explored", suite="integration", strategy=st,
+                                     robots=str(n), integration=on)))
+    for rad in ("4", "8", "16", "24", "32", "40"):
+        for k, p in enumerate(t["9"]["rows"][rad]):
+            out.append(("9", p[0], vals(f"r{k}_explored", suite="radius", radius=f"{rad}.0")))
+    return out
+
+
+def _figures(values: np.ndarray, paper: np.ndarray, tables: np.ndarray) -> dict[str, np.ndarray]:
+    gaps = np.abs(values - paper)
+    per = {k: gaps[..., tables == k].mean(axis=-1) for k in "23456789"}
+    return {**per, "all": gaps.mean(axis=-1), "but2": gaps[..., tables != "2"].mean(axis=-1),
+            "tables": np.mean(list(per.values()), axis=0)}
+
+
+def test_gaps_and_bootstrap_errors_are_the_reports_and_readmes() -> None:
+    cells = _cells()
+    assert len(cells) == 110
+    v = np.array([[c[2][i] for i in range(10)] for c in cells])
+    paper = np.array([c[1] for c in cells])
+    tables = np.array([c[0] for c in cells])
+    point = _figures(v.mean(axis=1), paper, tables)
+    idx = np.random.default_rng(20260).integers(0, 10, size=(4000, 10))
+    boot = _figures(v[:, idx].mean(axis=2).T, paper, tables)
+    se = {k: float(np.std(b, ddof=1)) for k, b in boot.items()}
+    report = (ALL / "report.md").read_text()
+    readme = (ROOT / "README.md").read_text()
+    for k in "23456789":
+        assert f"| Table {k} | " in report and f"{point[k]:.3f} ± {se[k]:.4f}" in report
+        assert f"| {point[k]:.3f} |" in readme, f"Table {k}'s gap in the README"
+    for k, label in (("all", "all cells"), ("but2", "all cells but Table 2"),
+                     ("tables", "mean of the 8 tables' gaps")):
+        text = f"{point[k]:.3f} ± {se[k]:.4f}"
+        assert f"| {label} |" in report and text in report, label
+        assert text in readme, label
+    # the independent-cells error the bootstrap replaces is smaller: cells of a trial co-vary
+    assert se["all"] > 0.004 and point["tables"] > point["all"] > point["but2"]
+
+
+def test_table9_called_not_reproduced_with_its_saturation() -> None:
+    report = (ALL / "report.md").read_text()
+    assert "Table 9 is **not reproduced**" in report and "**partly**" not in report
+    rows = [r for r in csv.DictReader(open(ALL / "trials.csv")) if r["suite"] == "radius"]
+    figs = {(r["trial"], r["radius"]): tuple(v for k, v in sorted(r.items())
+                                             if k[:1] == "r" and k[1:2].isdigit())
+            for r in rows}
+    for rad in ("24.0", "32.0", "40.0"):
+        same = sum(1 for t in map(str, range(10))
+                   if any(figs[(t, rad)] == figs[(t, o)] for o in ("24.0", "32.0", "40.0")
+                          if o != rad))
+        assert f"| {float(rad):g} m | 72.00 | 72 | {same} of 10 |" in report
