@@ -226,11 +226,12 @@ def test_name_not_a_string():
 
 
 def test_builtin_worlds_load():
-    assert builtin_worlds() == ["empty", "rooms1", "rooms2"]
+    assert {"empty", "rooms1", "rooms2"} <= set(builtin_worlds())
     for name in builtin_worlds():
         w = load_world(name)
         assert w.name == name
-        assert (w.width, w.height, w.sectors) == (30.0, 20.0, (6, 4))
+        if not name.startswith("office"):  # the held-out floor plans have their own sizes
+            assert (w.width, w.height, w.sectors) == (30.0, 20.0, (6, 4))
         assert name in w.source
     assert len(load_world("empty").walls) == 0
     assert len(load_world("rooms1").walls) >= 8 and len(load_world("rooms2").walls) >= 8
@@ -251,7 +252,7 @@ def test_unknown_world_name_lists_builtins():
     with pytest.raises(WorldError) as info:
         load_world("rooms9")
     msg = str(info.value)
-    assert msg.startswith("rooms9: ") and "empty, rooms1, rooms2" in msg
+    assert msg.startswith("rooms9: ") and ", ".join(builtin_worlds()) in msg
 
 
 def test_missing_file():
@@ -428,7 +429,7 @@ def reachable_sectors(world: World, cell: float = 0.1) -> tuple[np.ndarray, np.n
     return some, every
 
 
-@pytest.mark.parametrize("name", ["empty", "rooms1", "rooms2"])
+@pytest.mark.parametrize("name", builtin_worlds())
 def test_builtin_world_is_connected(name):
     some, every = reachable_sectors(load_world(name))
     assert some.all(), f"sectors with no reachable free space: {np.flatnonzero(~some)}"
