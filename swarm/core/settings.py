@@ -78,8 +78,8 @@ class Settings:
     share_epsilon_logodds: float = _s(0.5, "logodds", "an occupancy tile is shared again "
                                       "once its cells changed by this much in log-odds")
     arc_samples: int = _s(3, "", "points averaged along each interval's arc")
-    # --- readings the paper leaves open; the other source is the public Player/Stage
-    # IAS-SS code of Calvo et al. 2011 ---------------------------------------------------
+    # --- readings the paper leaves open; the other source is a public Player/Stage
+    # reimplementation of IAS-SS (2016, with its own parameters), not the paper's code ---
     read_point: str = _s(
         "hit", "",
         "where an interval is read when the laser hits nearer than R_D (the paper leaves it "
