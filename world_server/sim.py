@@ -185,12 +185,15 @@ class WorldSim:
         if turns:  # spread each turn over the substeps, heading updated at each one's middle
             substeps = max(substeps, math.ceil(max(abs(v) for v in turns.values()) / MAX_SUBTURN))
         h = s.dt / substeps
+        touched = {k: r.collisions for k, r in self.robots.items()}
         for i in range(substeps):
             for k, r in self.robots.items():
                 if k in turns:
                     a = float(r.body.angle) + turns[k] / substeps * (0.5 if i == 0 else 1.0)
                     r.body.angle = wrap_angle(a)
                     velocity[k] = (s.speed * math.cos(a), s.speed * math.sin(a))
+                if s.contact == "stop" and r.collisions > touched[k]:
+                    velocity[k] = (0.0, 0.0)  # stalled for the rest of the iteration
                 r.body.velocity = velocity[k]
                 r.body.angular_velocity = 0.0
             self.space.step(h)

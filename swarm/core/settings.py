@@ -98,6 +98,10 @@ class Settings:
         "how the world applies a commanded turn (the paper leaves it open): 'jump' (at the "
         "start of the iteration) or 'arc' (spread evenly over the physics substeps, the "
         "default with steering=rate)", ("jump", "arc"))
+    contact: str = _s(
+        "slide", "", "what a robot does on touching a wall or a robot: 'slide' (along it) or "
+        "'stop' (no more translation for the rest of that iteration, as Stage stalls a robot)",
+        ("slide", "stop"))
     reflex_distance: float = _s(0.0, "m", "wall reflex: a laser range in the front cone "
                                 "below this turns the robot away instead of the pheromone "
                                 "(0: off, the paper; the public IAS-SS code uses 1 m)")
