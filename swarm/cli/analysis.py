@@ -253,13 +253,21 @@ def _report_only(suite, out) -> None:
 
 def _calibrate(trials, screen_trials, iterations, readings, overrides, world, out, jobs,
                quiet, plan_file=None) -> None:
-    from swarm.analysis.experiment import ExperimentError, Interrupted
+    from swarm.analysis.experiment import ExperimentError, Interrupted, calplan, planned
     from swarm.analysis.experiment import calibrate as cal
 
     if overrides or world:
         raise SwarmError("calibrate runs the paper's worlds with each reading's settings: "
                          "give the settings to compare with --readings, not --set or --world")
     try:
+        if plan_file is not None:
+            if readings is not None:
+                raise ExperimentError("--plan and --readings: not both (a plan has its "
+                                      "readings)")
+            planned.run_plan(calplan.load_plan(plan_file), out=out or Path("runs") /
+                             f"calibrate-{plan_file.stem}", jobs=jobs, progress=not quiet,
+                             echo=click.echo)
+            return
         chosen = None if readings is None else cal.parse_readings(readings)
         cal.calibrate(out=out or Path("runs") / "experiment-calibrate", trials=trials,
                       screen_trials=screen_trials, iterations=iterations, readings=chosen,

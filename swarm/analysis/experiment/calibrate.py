@@ -50,10 +50,11 @@ class Reading:
 
     name: str
     sets: tuple[str, ...]
+    worlds: tuple[tuple[str, str], ...] = ()  # (suite, world) in place of the paper's
 
     @property
     def slug(self) -> str:
-        return self.name.replace("/", "_").replace(" ", "")
+        return self.name.replace("/", "_").replace(" ", "").replace(":", "_")
 
 
 BASELINE = Reading("today", ())
@@ -238,11 +239,15 @@ def _suite_runner(iterations: int, jobs: int, progress: bool,
             if not link.exists() and not link.is_symlink():
                 link.parent.mkdir(parents=True, exist_ok=True)
                 link.symlink_to(cache.resolve(), target_is_directory=True)
+            # a trials.csv already there (committed without its runs) is not run again
+            done = read_csv(where / suite / "trials.csv") if (
+                where / suite / "trials.csv").exists() else []
             # the paper's two strategies: Table 2 has no frontier row to score
             res = run_experiment(suite, scale=Scale(trials=trials, iterations=iterations,
                                                     strategies=STRATEGIES),
-                                 overrides=list(r.sets), out=where / suite, jobs=jobs,
-                                 progress=progress, echo=echo)
+                                 world=dict(r.worlds).get(suite), overrides=list(r.sets),
+                                 out=where / suite, jobs=jobs, progress=progress, echo=echo,
+                                 done=done)
             if res.failed:
                 raise ExperimentError(f"reading {r.name}, {suite} suite: {len(res.failed)} "
                                       f"runs failed twice (see {where / suite})")

@@ -89,7 +89,8 @@ def run_experiment(suite: str, *, scale: Scale = Scale(), world: str | None = No
                    timeout: float | None = None, progress: bool = True,
                    echo: Callable[[str], None] = print,
                    run_fn: RunFn = default_run, views: bool = False,
-                   zygote: bool = True, cluster: Any = None) -> ExperimentResult:
+                   zygote: bool = True, cluster: Any = None,
+                   done: Sequence[dict[str, Any]] = ()) -> ExperimentResult:
     """Plan, run (or reuse), tabulate and report a suite; writes OUT/trials.csv,
     OUT/stats.json, OUT/report.md and OUT/*.png.
 
@@ -99,7 +100,9 @@ def run_experiment(suite: str, *, scale: Scale = Scale(), world: str | None = No
     their modules (`swarm.runtime.zygote`), instead of each starting a fresh one: the same runs.
     With `cluster` (`local`, `ssh:INVENTORY` or a scheduler address, or an open
     `cluster.Cluster`, left open), the trials are tasks of a Dask cluster
-    (`swarm.analysis.experiment.cluster`) instead of `jobs` threads here."""
+    (`swarm.analysis.experiment.cluster`) instead of `jobs` threads here. A trial whose
+    settings have a finished row in `done` (an earlier trials.csv, committed without its
+    runs) is not run again: its row is taken as it is."""
     import datetime
     import os
     import platform
@@ -111,6 +114,7 @@ def run_experiment(suite: str, *, scale: Scale = Scale(), world: str | None = No
         # and curves read (the final maps come whole): the same figures for less CPU
         base = base.replace(snapshot_layers="trace")
     trials = plan(suite, scale, base, world)
+    finished = {r["settings_key"]: r for r in done if r.get("status") == "ok"}
     out = Path(out) if out is not None else Path("runs") / f"experiment-{suite}"
     out.mkdir(parents=True, exist_ok=True)
     distinct = len({t.key for t in trials})
@@ -138,7 +142,7 @@ def run_experiment(suite: str, *, scale: Scale = Scale(), world: str | None = No
         job = TrialJob(timeout, views, zygote)
         remote = lambda todo, runs, done: pool.run(todo, runs, job, done)  # noqa: E731
     try:
-        outcomes = execute(trials, out, jobs=jobs, progress=progress, echo=echo,
+        outcomes = execute([t for t in trials if t.key not in finished], out, jobs=jobs, progress=progress, echo=echo,
                            run_fn=lambda s, launch: run_fn(s, trial_launch(
                                launch, limit(s), views, spawner)), remote=remote)
     finally:
@@ -149,13 +153,17 @@ def run_experiment(suite: str, *, scale: Scale = Scale(), world: str | None = No
     if spawner is not None and spawner.error:
         echo(f"{spawner.error}: every process started a fresh interpreter instead")
     run_phase = time.monotonic() - started
-    rows = [trial_row(t, outcomes[t.key], out) for t in trials]
+    rows = [trial_row(t, outcomes[t.key], out) if t.key in outcomes else
+            {**finished[t.key], "suite": t.suite, "condition": t.condition, "trial": t.index,
+             "reused": True} for t in trials]
     write_csv(rows, out / "trials.csv", workers=pool is not None)
     stats = analyse(read_csv(out / "trials.csv"))
     if "strategy" in names:
-        stats["strategy"]["curves"] = curve_stats(trials, outcomes)
+        stats["strategy"]["curves"] = curve_stats([t for t in trials if t.key in outcomes],
+                                                  outcomes)
     if "faults" in names:
-        stats["faults"]["curves"] = fault_curves(trials, outcomes)
+        stats["faults"]["curves"] = fault_curves([t for t in trials if t.key in outcomes],
+                                                 outcomes)
     ran = [o for o in outcomes.values() if not o.reused]
     walls = [o.wall_s for o in ran if o.wall_s is not None and o.status == "ok"]
     failed = sorted(o.run_dir.name for o in outcomes.values() if o.status != "ok")
@@ -175,7 +183,8 @@ def run_experiment(suite: str, *, scale: Scale = Scale(), world: str | None = No
             spawner.error or ("used" if spawner.zygote is not None else "not needed")),
         "settings": base.to_dict(),
         "trials": len(trials), "distinct_runs": distinct, "ran": len(ran),
-        "reused": len(outcomes) - len(ran), "failed": failed,
+        "reused": len(outcomes) - len(ran) + len({t.key for t in trials} & set(finished)),
+        "failed": failed,
         "retried": sorted(o.run_dir.name for o in outcomes.values() if o.attempts > 1),
         "run_phase_s": round(run_phase, 1), "run_wall_sum_s": round(sum(walls), 1),
         "run_wall_mean_s": round(float(np.mean(walls)), 2) if walls else None,

@@ -230,8 +230,20 @@ def score_of(d: dict[str, Any]) -> Score:
                  dict(d["claims"]), int(d["cells"]), dict(d.get("directions", {})))
 
 
+def by_tables(s: Score) -> Score:
+    """The same reading ranked by the mean of its tables' gaps, each table counted once
+    (the plans' `score = "tables"`), its error from the tables' errors."""
+    gs = [g for g, _ in s.per_table.values() if g is not None]
+    ses = [e for _, e in s.per_table.values() if e is not None]
+    if not gs or len(gs) < len(s.per_table):
+        return Score(None, None, s.per_table, s.claims, s.cells, s.directions)
+    se = math.sqrt(sum(e * e for e in ses)) / len(ses) if len(ses) == len(gs) else None
+    return Score(sum(gs) / len(gs), se, s.per_table, s.claims, s.cells, s.directions)
+
+
 def choose(scores: dict[str, Score], changes: dict[str, int],
-           baseline: str, rule: str = "effects-point") -> tuple[str, str]:
+           baseline: str, rule: str = "effects-point",
+           claims: Sequence[str] = CLAIMS) -> tuple[str, str]:
     """The one reading for every suite, and why.
 
     Eligible: every claim that holds under the baseline still holds, or still points the
@@ -242,7 +254,7 @@ def choose(scores: dict[str, Score], changes: dict[str, int],
     (the baseline first), so that noise never moves a default."""
     base = scores[baseline]
     kept = [n for n, s in scores.items() if s.gap is not None
-            and all(s.keeps(c, rule) for c in CLAIMS if base.claims[c])]
+            and all(s.keeps(c, rule) for c in claims if base.claims[c])]
     if not kept:
         return baseline, ("no reading keeps the effect of every claim that holds under "
                           "today's defaults")

@@ -7,7 +7,14 @@ from typing import Any
 
 import numpy as np
 
-from swarm.analysis.report.calibration import CLAIMS, RULES, TABLES, choose, score_of
+from swarm.analysis.report.calibration import (
+    CLAIMS,
+    RULES,
+    TABLES,
+    by_tables,
+    choose,
+    score_of,
+)
 from swarm.analysis.report.claims import markdown_table, plural
 from swarm.analysis.report.plots import new_figure
 
@@ -65,7 +72,9 @@ def _tables_mean(r: dict[str, Any]) -> float | None:
 def _rows(readings: dict[str, Any]) -> list[list[str]]:
     rows = []
     for n, r in readings.items():
-        rows.append([n, ", ".join(f"`{s}`" for s in r["sets"]) or "(defaults)",
+        rows.append([n, ", ".join([*(f"`{s}`" for s in r["sets"]),
+                                   *(f"{k} in `{w}`" for k, w in r.get("worlds", {}).items())])
+                     or "(defaults)",
                      str(r["trials"]), _g(r["gap"], r["se"]), _g(_without_table2(r)),
                      _g(_tables_mean(r)),
                      *[_g(r["per_table"][t]["gap"]) for t in TABLES],
@@ -115,10 +124,13 @@ UNPLANNED_RULE_CHANGE = ("dcfc792", "95b3a66")
 
 def rule_outcomes(result: dict[str, Any]) -> dict[str, tuple[str, str]]:
     """The reading each choice rule picks from the scores of `result` (calibration.json)."""
-    readings = result["readings"]
+    readings = {n: r for n, r in result["readings"].items() if not r.get("family")}
     scores = {n: score_of(r) for n, r in readings.items()}
-    changes = {n: len(r["sets"]) for n, r in readings.items()}
-    return {rule: choose(scores, changes, result["baseline"], rule) for rule in RULES}
+    if result.get("score") == "tables":
+        scores = {n: by_tables(s) for n, s in scores.items()}
+    changes = {n: len(r["sets"]) + len(r.get("worlds", {})) for n, r in readings.items()}
+    claims = (result.get("plan") or {}).get("claims") or CLAIMS
+    return {rule: choose(scores, changes, result["baseline"], rule, claims) for rule in RULES}
 
 
 def _rule_lines(result: dict[str, Any]) -> list[str]:
@@ -152,6 +164,60 @@ def _rule_lines(result: dict[str, Any]) -> list[str]:
     return lines + [""]
 
 
+def _family_lines(readings: dict[str, Any]) -> list[str]:
+    """Each layout family's range of every table's gap over its members (never its best)."""
+    families: dict[str, list[dict[str, Any]]] = {}
+    for r in readings.values():
+        if r.get("family"):
+            families.setdefault(r["family"], []).append(r)
+    if not families:
+        return []
+    lines = ["## Layout families", "", "Layouts consistent with the text, declared in the "
+             "plan before any was scored; each table's gap as a range over the members:", ""]
+    rows = []
+    for name, members in families.items():
+        cells = []
+        for t in TABLES:
+            gs = [m["per_table"][t]["gap"] for m in members if m["per_table"][t]["gap"]
+                  is not None]
+            cells.append(f"{min(gs):.3f}-{max(gs):.3f}" if gs else "-")
+        rows.append([name, str(len(members)), *cells])
+    return lines + markdown_table(["family", "layouts", *[f"T{t}" for t in TABLES]], rows) + [""]
+
+
+def _held_out_lines(result: dict[str, Any]) -> list[str]:
+    """The chosen reading against the printed one on worlds no score saw."""
+    checks = result.get("held_out") or []
+    if not checks:
+        return []
+    lines = ["## Held-out worlds", "", "Worlds the calibration never scored (IAS-SS with "
+             "integration, 3 robots), the candidate against the printed reading on the same "
+             "seeds; a candidate that explores less at one-sided p < 0.05 is not chosen.", ""]
+    rows = []
+    for c in checks:
+        for w, v in c["worlds"].items():
+            rows.append([f"`{c['reading']}`", w, str(v["n"]), f"{v['chosen']:.3f}",
+                         f"{v['printed']:.3f}", "-" if v["p_less"] is None else
+                         f"{v['p_less']:.3g}", "yes" if v["less"] else "no"])
+    return lines + markdown_table(["candidate", "world", "trials", "candidate explored",
+                                   "printed explored", "p (printed > candidate)",
+                                   "significantly less"], rows) + [""]
+
+
+def _plan_lines(result: dict[str, Any]) -> list[str]:
+    """Which plan the run followed, its commit, and whether the file held still."""
+    p = result.get("plan")
+    if not p:
+        return []
+    return [f"Plan `{p['name']}` (`{p['path']}`, sha256 {p['sha256'][:12]}): "
+            + (f"read from commit {p['commit'][:12]}, committed before the run" if p["commit"]
+               else "NOT committed as it was run: no plan is on record for this choice")
+            + (f"; the run's code at commit {p['code'][:12]}" if p.get("code") else "")
+            + f"; score `{p['score']}`, rule `{p['rule']}`. "
+            + ("The file was unchanged at the end of the run." if result.get("choice_written")
+               else "The file changed during the run, so no choice is written."), ""]
+
+
 def write_calibration_report(out: Path, result: dict[str, Any]) -> Path:
     readings = result["readings"]
     chosen = readings[result["chosen"]]
@@ -174,7 +240,9 @@ def write_calibration_report(out: Path, result: dict[str, Any]) -> Path:
              *([f"`{result['baseline']}` is the defaults of the call: "
                 + ", ".join(f"`{k}={v}`" for k, v in result["defaults"].items()) + ".", ""]
                if result.get("defaults") else []),
-             f"## Chosen reading: `{result['chosen']}`", "",
+             *_plan_lines(result),
+             (f"## Chosen reading: `{result['chosen']}`" if result.get("choice_written", True)
+              else f"## No choice written (the baseline `{result['chosen']}` is shown)"), "",
              f"Settings: {', '.join(f'`{s}`' for s in chosen['sets']) or 'today’s defaults'}. "
              f"Gap {_g(chosen['gap'], chosen['se'])} over {chosen['cells']} cells; "
              f"{chosen['held']} of {len(CLAIMS)} claims hold. Chosen as {result['why']}.", ""]
@@ -198,7 +266,7 @@ def write_calibration_report(out: Path, result: dict[str, Any]) -> Path:
               "keeps the claim then depends on the choice rule (below). `swarm experiment "
               "all` at the paper's scale tests the claims of the reading chosen.", ""]
     lines += markdown_table(["reading", *CLAIMS], _claims_rows(readings))
-    lines += ["", *_rule_lines(result)]
+    lines += ["", *_rule_lines(result), *_family_lines(readings), *_held_out_lines(result)]
     lines += ["## The trade-off against today's defaults", ""]
     lines += _tradeoffs(readings, result["baseline"]) or ["- only today's defaults were run."]
     if result["screen"]:

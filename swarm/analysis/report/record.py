@@ -84,7 +84,8 @@ def _summaries(gaps: np.ndarray, tables: Sequence[str]) -> dict[str, np.ndarray]
     t = np.asarray(tables)
     out = {f"table {k}": gaps[..., t == k].mean(axis=-1) for k in TABLES if (t == k).any()}
     out["cells"] = gaps.mean(axis=-1)
-    out["cells without Table 2"] = gaps[..., t != "2"].mean(axis=-1)
+    if (t == "2").any() and (t != "2").any():
+        out["cells without Table 2"] = gaps[..., t != "2"].mean(axis=-1)
     per = [out[f"table {k}"] for k in TABLES if f"table {k}" in out]
     out["tables"] = np.mean(per, axis=0)
     return out
@@ -107,15 +108,17 @@ def gap_record(rows: Sequence[dict[str, Any]], draws: int = BOOTSTRAP_DRAWS,
     idx = np.random.default_rng(seed).integers(0, len(trials), size=(draws, len(trials)))
     with warnings.catch_warnings():  # a draw with no trial of a cell: nan, left out
         warnings.simplefilter("ignore", RuntimeWarning)
-        boot = np.nanmean(v[:, idx], axis=2).T  # draws x cells
-    boot = _summaries(np.abs(boot - paper), [c.table for c in cs])
+        drawn = np.nanmean(v[:, idx], axis=2).T  # draws x cells
+        boot = _summaries(np.abs(drawn - paper), [c.table for c in cs])
+        se = {k: float(np.nanstd(b, ddof=1)) if len(trials) > 1 else None
+              for k, b in boot.items()}
     tabs = [c.table for c in cs]
     count = {f"table {k}": tabs.count(k) for k in TABLES if k in tabs}
     count.update({"cells": len(cs), "cells without Table 2": len(cs) - tabs.count("2"),
                   "tables": len(count)})
     return {"trials": len(trials), "draws": draws, "seed": seed,
-            "figures": {k: {"gap": float(point[k]), "se": float(np.nanstd(boot[k], ddof=1)),
-                            "cells": count[k]} for k in point}}
+            "figures": {k: {"gap": float(point[k]), "se": se[k], "cells": count[k]}
+                        for k in point}}
 
 
 def _fingerprint(r: dict[str, Any]) -> tuple[Any, ...]:
@@ -142,7 +145,7 @@ def saturation(rows: Sequence[dict[str, Any]]) -> dict[str, Any]:
 
 
 def _fmt(f: dict[str, Any]) -> str:
-    return f"{f['gap']:.3f} ± {f['se']:.4f}"
+    return f"{f['gap']:.3f} ± " + ("-" if f["se"] is None else f"{f['se']:.4f}")
 
 
 def section_record(rows: Sequence[dict[str, Any]]) -> list[str]:
@@ -161,10 +164,11 @@ def section_record(rows: Sequence[dict[str, Any]]) -> list[str]:
     lines += markdown_table(["cells", "count", "gap ± SE"],
                             [[k.replace("table", "Table"), str(f[k]["cells"]), _fmt(f[k])]
                              for k in per]
-                            + [["all cells", str(f["cells"]["cells"]), _fmt(f["cells"])],
-                               ["all cells but Table 2", str(f["cells without Table 2"]["cells"]),
-                                _fmt(f["cells without Table 2"])],
-                               [f"mean of the {len(per)} tables' gaps", str(len(per)),
+                            + [["all cells", str(f["cells"]["cells"]), _fmt(f["cells"])]]
+                            + ([["all cells but Table 2", str(f["cells without Table 2"]["cells"]),
+                                 _fmt(f["cells without Table 2"])]]
+                               if "cells without Table 2" in f else [])
+                            + [[f"mean of the {len(per)} tables' gaps", str(len(per)),
                                 _fmt(f["tables"])]])
     worst = max(per, key=lambda k: f[k]["gap"])
     lines += ["", f"The mean over all {f['cells']['cells']} cells ({f['cells']['gap']:.3f}) is "
