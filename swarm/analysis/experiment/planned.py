@@ -26,7 +26,7 @@ from swarm.analysis.experiment.calibrate import (
 )
 from swarm.analysis.experiment.calplan import Plan, head_commit
 from swarm.analysis.experiment.plan import ExperimentError, Scale
-from swarm.analysis.experiment.suite import run_experiment
+from swarm.analysis.experiment.suite import out_text, run_experiment
 from swarm.analysis.experiment.table import read_csv
 from swarm.analysis.paper import load_paper
 from swarm.analysis.report.calibration import Score, by_tables, choose, score
@@ -114,7 +114,7 @@ def run_plan(plan: Plan, *, out: Path, jobs: int = 1, progress: bool = True,
     unchanged = plan.unchanged()
     outcome = (f"`{chosen}`" if unchanged else "no choice: the plan file changed during "
                "the run")
-    record = {"name": plan.name, "path": str(plan.path), "sha256": plan.sha256,
+    record = {"name": plan.name, "path": out_text(plan.path), "sha256": plan.sha256,
               "commit": plan.commit, "rule": plan.rule, "score": plan.score,
               "claims": list(plan.claims), "code": code, "outcome": outcome}
     plans = _plans(out, record)
