@@ -91,3 +91,30 @@ def test_table9_called_not_reproduced_with_its_saturation() -> None:
                    if any(figs[(t, rad)] == figs[(t, o)] for o in ("24.0", "32.0", "40.0")
                           if o != rad))
         assert f"| {float(rad):g} m | 72.00 | 72 | {same} of 10 |" in report
+
+
+def test_report_only_rebuilds_the_committed_report_from_its_trials(tmp_path, monkeypatch):
+    from click.testing import CliRunner
+
+    from swarm.cli.main import cli
+
+    for name in ("trials.csv", "stats.json", "report.md"):
+        (tmp_path / name).write_bytes((ALL / name).read_bytes())
+    monkeypatch.chdir(tmp_path)
+    res = CliRunner().invoke(cli, ["experiment", "all", "--report-only", "--out", "."])
+    assert res.exit_code == 0, res.output
+    ours = (tmp_path / "report.md").read_text().splitlines()
+    theirs = (ALL / "report.md").read_text().splitlines()
+    differ = [(a, b) for a, b in zip(ours, theirs, strict=True) if a != b]
+    # only the command line names another --out
+    assert len(differ) == 1 and differ[0][1].startswith("- command: ")
+
+
+def test_report_only_needs_an_earlier_call(tmp_path):
+    from click.testing import CliRunner
+
+    from swarm.cli.main import cli
+
+    res = CliRunner().invoke(cli, ["experiment", "all", "--report-only", "--out",
+                                   str(tmp_path)])
+    assert res.exit_code == 2 and "trials.csv and stats.json" in res.output
