@@ -52,7 +52,9 @@ def fmt_mean_sd(cell: dict[str, Any] | Sequence[float] | None) -> str:
     if cell is None:
         return "-"
     m, s = (cell["mean"], cell["sd"]) if isinstance(cell, dict) else cell
-    return "-" if m is None else f"{m:.2f} ± {fmt_num(s)}"
+    if m is None:
+        return "-"
+    return f"{m:.2f} (one trial, no sd)" if s is None else f"{m:.2f} ± {s:.2f}"
 
 
 def markdown_table(head: Sequence[str], rows: Sequence[Sequence[str]]) -> list[str]:

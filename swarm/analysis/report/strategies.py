@@ -15,7 +15,8 @@ def _cell(c: dict[str, Any]) -> str:
     if c["mean"] is None:
         return "-"
     if abs(c["mean"]) > 2:
-        return f"{c['mean']:.0f} ± {'-' if c['sd'] is None else format(c['sd'], '.0f')}"
+        return (f"{c['mean']:.0f} (one trial, no sd)" if c["sd"] is None else
+                f"{c['mean']:.0f} ± {c['sd']:.0f}")
     return fmt_mean_sd(c)
 
 
