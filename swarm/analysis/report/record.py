@@ -133,7 +133,8 @@ def saturation(rows: Sequence[dict[str, Any]]) -> dict[str, Any]:
     by: dict[int, dict[float, dict[str, Any]]] = {}
     for r in rs:
         by.setdefault(int(r["trial"]), {})[float(r["radius"])] = r
-    out: dict[str, Any] = {}
+    out: dict[str, Any] = {"distinct": len({(int(r["trial"]), _fingerprint(r)) for r in rs}),
+                           "runs": len(rs)}
     for rad in sorted({float(r["radius"]) for r in rs}):
         mine = [r for r in rs if float(r["radius"]) == rad]
         merges = [[r[f"r{k}_integrations"] for k in range(int(r["robots"]))] for r in mine]
@@ -182,6 +183,7 @@ def section_record(rows: Sequence[dict[str, Any]]) -> list[str]:
 def saturation_lines(rows: Sequence[dict[str, Any]]) -> list[str]:
     """Table 9's saturation: why its shape cannot show in these runs."""
     sat = saturation(rows)
+    distinct, runs = sat.pop("distinct", 0), sat.pop("runs", 0)
     if not sat:
         return []
     cap = max(s["merges_max"] for s in sat.values())
@@ -198,5 +200,7 @@ def saturation_lines(rows: Sequence[dict[str, Any]]) -> list[str]:
               "made at any radius"
               + (f"; from {full[0]} m on every trial is the same run as at the other "
                  "saturated radii, so the best of those radii is a tie-break among equal "
-                 "values, not a peak" if full else "") + ".", ""]
+                 "values, not a peak" if full else "")
+              + f". Of the table's {runs} runs, {distinct} are distinct; the standard errors "
+              "above draw each trial whole, so a repeated run counts once.", ""]
     return lines
