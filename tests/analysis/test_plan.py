@@ -206,3 +206,17 @@ def test_a_suite_resumes_from_a_trials_csv_whose_runs_are_gone(tmp_path):
     old = {(r["strategy"], r["trial"]): r["robot_mean_explored"] for r in done}
     assert all(r["robot_mean_explored"] == old[(r["strategy"], r["trial"])]
                for r in rows if r["trial"] < 2)
+
+
+def test_cli_refuses_a_bad_plan_with_exit_2_naming_the_field(tmp_path):
+    from click.testing import CliRunner
+
+    from swarm.cli.main import cli
+
+    path = tmp_path / "plan.toml"
+    path.write_text(SMALL.replace('rule = "claims-hold"', 'rule = "whatever"'))
+    res = CliRunner().invoke(cli, ["experiment", "calibrate", "--plan", str(path), "--out",
+                                   str(tmp_path / "out")])
+    assert res.exit_code == 2 and "field 'rule'" in res.output
+    res = CliRunner().invoke(cli, ["experiment", "strategy", "--plan", str(path)])
+    assert res.exit_code == 2 and "--plan is calibrate's" in res.output
