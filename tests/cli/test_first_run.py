@@ -11,6 +11,7 @@ import pytest
 from click.testing import CliRunner
 
 from swarm.cli import cli
+from swarm.core.world import builtin_worlds
 
 pytestmark = pytest.mark.unit
 
@@ -39,8 +40,8 @@ def test_an_out_of_range_setting_names_its_range():
 def test_an_unknown_world_names_the_flag_and_the_built_ins():
     res = invoke("run", "--world", "nosuch")
     assert res.exit_code == 2
-    assert "--world nosuch: no built-in world of that name (built-in: empty, rooms1, rooms2;" \
-        in res.output
+    built_in = ", ".join(builtin_worlds())
+    assert f"--world nosuch: no built-in world of that name (built-in: {built_in};" in res.output
     assert "--world x/no.toml: no such file" in invoke("run", "--world", "x/no.toml").output
     assert "field '(world)'" not in res.output
 
