@@ -161,9 +161,11 @@ class WorldSim:
         return Truth(t=self.t, robots=robots, starts=starts, links=links)
 
     # -- motion -----------------------------------------------------------------------
-    def step(self, cmds: dict[int, Cmd]) -> None:
-        """Drive each commanded robot for dt; others stand still. Then tick t+1."""
+    def step(self, cmds: dict[int, Cmd], speeds: dict[int, float] | None = None) -> None:
+        """Drive each commanded robot for dt (at `speeds[k]`, default `speed`); others
+        stand still. Then tick t+1."""
         s = self.settings
+        speed = {k: s.speed if speeds is None else speeds.get(k, s.speed) for k in self.robots}
         for r in self.robots.values():
             r.collided = False
         velocity: dict[int, tuple[float, float]] = {}
@@ -180,7 +182,7 @@ class WorldSim:
                 turns[k] = turn
             else:
                 r.body.angle = wrap_angle(float(r.body.angle) + turn)
-            velocity[k] = (s.speed * math.cos(r.body.angle), s.speed * math.sin(r.body.angle))
+            velocity[k] = (speed[k] * math.cos(r.body.angle), speed[k] * math.sin(r.body.angle))
         substeps = max(1, math.ceil(s.speed * s.dt / MAX_SUBSTEP))
         if turns:  # spread each turn over the substeps, heading updated at each one's middle
             substeps = max(substeps, math.ceil(max(abs(v) for v in turns.values()) / MAX_SUBTURN))
@@ -190,7 +192,7 @@ class WorldSim:
                 if k in turns:
                     a = float(r.body.angle) + turns[k] / substeps * (0.5 if i == 0 else 1.0)
                     r.body.angle = wrap_angle(a)
-                    velocity[k] = (s.speed * math.cos(a), s.speed * math.sin(a))
+                    velocity[k] = (speed[k] * math.cos(a), speed[k] * math.sin(a))
                 r.body.velocity = velocity[k]
                 r.body.angular_velocity = 0.0
             self.space.step(h)

@@ -20,6 +20,7 @@ from swarm.cli.common import (
     world_check,
 )
 from swarm.core.settings import MAX_ROBOTS, Settings, SettingsError
+from swarm.ros2 import commands as ros2_commands
 
 
 @cli.command()
@@ -58,11 +59,11 @@ def router(listen, zenoh_config, ready_file) -> None:
 @click.option("--fault-plan", type=click.Path(exists=True, dir_okay=False, path_type=Path),
               default=None, help="Planned agent faults (JSON, as `swarm run` writes it): the "
                                  "clock holds each tick until its fault has taken effect.")
+@ros2_commands.sim_options
 def world(mode, connect, run_id, zenoh_config, config_file, world, robots, iterations, seed,
-          overrides, checkpoint_dir, join_timeout, wait_recorder, fault_plan) -> None:
+          overrides, checkpoint_dir, join_timeout, wait_recorder, fault_plan, ros2_sim) -> None:
     """The world server: pymunk physics, sensing and the lock-step clock."""
-    from world_server.server import serve
-
+    serve = ros2_commands.serve(ros2_sim)
     base = Settings()
     if config_file:
         try:
@@ -105,10 +106,11 @@ def read_fault_plan(path: Path, robots: int) -> list[dict]:
 
 @cli.command()
 @process_options
-@click.option("--id", "robot", type=click.IntRange(0), required=True, help="Robot id K.")
+@click.option("--id", "robot", type=click.IntRange(0), default=None, help="Robot id K.")
 @click.option("--checkpoint-dir", type=click.Path(file_okay=False, path_type=Path), default=None,
               help="Write checkpoints here; a restarted agent resumes from its latest.")
 @click.option("--join-timeout", type=float, default=60.0, show_default=True)
+@ros2_commands.robot_options
 def agent(mode, connect, run_id, zenoh_config, robot, checkpoint_dir, join_timeout) -> None:
     """One robot agent: its own maps, IAS-SS steering, shares with robots in range."""
     # numpy.random imports `secrets`, so hashlib, whose OpenSSL backend maps libcrypto

@@ -21,6 +21,7 @@ from swarm.cli.common import (
 from swarm.cli.deploy import profile_check
 from swarm.cli.ros2_options import run_ros2_options
 from swarm.core.settings import MAX_ROBOTS, Settings, describe
+from swarm.ros2 import commands as ros2_commands
 from swarm.runlog.run_table import legend
 
 FAULT_FORMS = """\b
@@ -88,9 +89,11 @@ FAULT_FORMS += "\n\b\n" + legend()  # and what the run table's columns mean
                    "agents CPU when nothing will be restarted.")
 @live_options
 @run_ros2_options
+@ros2_commands.run_option
 def run(world, robots, iterations, strategy, integration, radius, seed, out, run_id, listen,
         zenoh_config, profile, certs, overrides, realtime, timeout, quiet, kill, restart,
-        freeze, fault_plan, overwrite, views, checkpoints, live, live_insecure, ros2) -> None:
+        freeze, fault_plan, overwrite, views, checkpoints, live, live_insecure, ros2,
+        ros2_sim) -> None:
     """Run the whole system: router, recorder, world server and one agent per robot.
 
     Writes OUT/run.mcap (open it in Foxglove), OUT/summary.json, OUT/maps.png and prints
@@ -149,7 +152,8 @@ def run(world, robots, iterations, strategy, integration, radius, seed, out, run
                                               overwrite=overwrite, views=views,
                                               checkpoints=checkpoints,
                                               live=None if address is None else str(address),
-                                              live_insecure=live_insecure, ros2=ros2))
+                                              live_insecure=live_insecure, ros2=ros2,
+                                              ros2_sim=ros2_sim))
     sys.exit(code)
 
 

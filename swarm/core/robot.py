@@ -177,9 +177,10 @@ class RobotBrain:
         return self._steer()
 
     # -- phase 2 ---------------------------------------------------------------------
-    def accept_share(self, share: Share) -> str | None:
-        """Why a decoded share must be refused this tick (None: accept)."""
-        sense = self.sense
+    def accept_share(self, share: Share, observed: Sense | None = None) -> str | None:
+        """Why a decoded share must be refused this tick (None: accept); `observed`: the
+        observation it is integrated with (this tick's sense by default)."""
+        sense = observed or self.sense
         if sense is None:
             return "no-sense"
         if share.to != self.id:
@@ -198,19 +199,22 @@ class RobotBrain:
         return cmd
 
     def decide(self, shares: list[Share],
-               progress: Callable[[int, int], None] | None = None) -> Cmd:
+               progress: Callable[[int, int], None] | None = None,
+               observed: Sense | None = None) -> Cmd:
         """Integrate this tick's shares and steer: the tick's command (`settle` follows).
         `progress(done, of)` is called after each sender's share is dealt with (the
-        process layer tells the world that a long tick is still under way)."""
-        sense = self.sense
-        assert sense is not None, "on_sense must come first"
+        process layer tells the world that a long tick is still under way). `observed`:
+        the earlier sense whose tick, pose and neighbours the shares were stamped with
+        (an agent without a world's plan integrates a share after its tick)."""
+        assert self.sense is not None, "on_sense must come first"
+        sense = observed or self.sense
         t = sense.t
         pose = Pose2D(*sense.pose)
         # candidates per sender, in arrival order: the first that decodes is the share, so a
         # forged or broken copy next to the real one changes nothing
         by_sender: dict[int, list[Share]] = {}
         for share in shares:
-            why = self.accept_share(share)
+            why = self.accept_share(share, sense)
             if why is not None:
                 self.counters.reject(why)
                 continue

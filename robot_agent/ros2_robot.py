@@ -1,0 +1,321 @@
+"""`swarm agent --ros2-robot NAMESPACE`: the robot's brain on a ROS 2 robot's topics.
+
+The same `RobotBrain` as `robot_agent.agent`, fed by a `RobotLink` (scan, odometry,
+rendezvous, clock over rmw_zenoh) instead of a world's `sense`, and steering `cmd_vel`
+instead of answering `cmd`. Shares, map snapshots, status and events go on the run's keys
+as a native agent's do, and so does each tick's sense as the agent built it, so that the
+run's recorder logs what the robot saw.
+
+Ticks: tick t is robot time t * dt (its /clock where one is published, else this
+machine's clock, so robots whose clocks agree also agree on tick numbers). A tick runs
+once the robot's time reaches it, on the latest scan, odometry and rendezvous; with
+`lockstep` (a synchronous `--ros2-sim`) it waits for the scan and odometry stamped with it.
+
+Shares (docs/design.md, shares without a world): the agent keeps Algorithm 1's schedule
+itself. At tick t it shares with every peer in range that the schedule says is due, and
+expects the peer to do the same (a rendezvous measures both ends alike). A share stamped t
+is integrated at a later tick with this robot's own observation of tick t (or the one
+nearest in time), never waited for on a real robot; in `lockstep` it is integrated at t+1
+and waited for while its sender lives, so that such runs repeat.
+
+Safety: `Limits`. A scan older than `stale_after` of robot time, refused input, or no scan
+for `lost_after` wall seconds stops the robot (zero cmd_vel) and is logged; a return under
+`stop_distance` stops its forward motion (it may still turn in place); cmd_vel is zero on
+exit and on Ctrl-C.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import logging
+import re
+import time
+from dataclasses import dataclass
+
+import zenoh
+
+from swarm.core.errors import MessageError
+from swarm.core.integration import IntegrationSchedule
+from swarm.core.keys import Keys
+from swarm.core.messages import Event, Sense, Share, Status
+from swarm.core.robot import RobotBrain
+from swarm.core.settings import Settings
+from swarm.ros2 import rmw
+from swarm.ros2.robot_link import RobotLink
+from swarm.runtime.transport.mailbox import Mailbox
+from swarm.runtime.transport.presence import Presence, declare_token
+from swarm.runtime.transport.session import Publishers, StopFlag, open_session, put
+
+log = logging.getLogger("swarm.agent")
+HISTORY = 64  # own observations kept for shares that arrive late
+MAX_PENDING = 1024
+
+
+@dataclass(frozen=True)
+class Limits:
+    """The safety settings of an agent on a robot (`swarm agent --ros2-robot` flags)."""
+
+    max_speed: float = 0.5  # [m/s] forward speed never above this (nor the run's `speed`)
+    stop_distance: float = 0.3  # [m] a laser return nearer than this: no forward motion
+    stale_after: float = 0.5  # [s] of robot time: an older scan or odometry stops the robot
+    lost_after: float = 2.0  # [s] wall time without a scan: stop, and say so
+
+    def __post_init__(self) -> None:
+        for name in ("max_speed", "stop_distance", "stale_after", "lost_after"):
+            if not getattr(self, name) >= 0:
+                raise ValueError(f"{name} {getattr(self, name)}: must be >= 0")
+
+
+def robot_id(namespace: str, given: int | None) -> int:
+    """`--id`, else the number the namespace ends with (`/robot_3` -> 3)."""
+    if given is not None:
+        return given
+    m = re.search(r"(\d+)$", namespace)
+    if m is None:
+        raise ValueError(f"--ros2-robot {namespace!r} ends with no robot number; give --id")
+    return int(m.group(1))
+
+
+class Ros2RobotAgent:
+    """One robot's brain on its ROS 2 topics and the run's keys."""
+
+    def __init__(self, z: zenoh.Session, namespace: str, robot: int, settings: Settings,
+                 run_id: str, *, limits: Limits = Limits(), stamped: bool = False,
+                 lockstep: bool = False, domain: int = 0, distro: str = rmw.DEFAULT_DISTRO,
+                 stop: StopFlag | None = None):
+        self.z = z
+        self.namespace = rmw.check_name(namespace, "--ros2-robot")
+        self.id = robot
+        self.s = settings
+        self.keys = Keys(run_id)
+        self.limits = limits
+        self.stamped, self.lockstep = stamped, lockstep
+        self.domain, self.distro = domain, distro
+        self.stop = stop or StopFlag()
+        self.brain = RobotBrain(robot, settings)
+        self.plan = IntegrationSchedule.from_settings(settings)  # whom it shares with, when
+        self.dt_ns = int(round(settings.dt * 1e9))
+        self.history: dict[int, Sense] = {}
+        self.pending: dict[tuple[int, int], list[Share]] = {}
+        self.expect: tuple[int, tuple[int, ...]] | None = None  # (stamp, peers) due next
+        self.halted: str | None = None  # why the robot stands (logged once per episode)
+        self.guarded = False  # a return under stop_distance holds its forward motion
+        self.iterations = 0
+        self.pubs = Publishers(z)
+
+    # -- the run's keys ---------------------------------------------------------------------
+    def event(self, kind: str, text: str, reason: str = "", t: int | None = None) -> None:
+        t = self.brain.sense.t if t is None and self.brain.sense else (t or 0)
+        log.info("robot %d: %s", self.id, text)
+        put(self.z, self.keys.events, Event(t=t, kind=kind, robot=self.id,
+                                            source=f"robot/{self.id}", reason=reason,
+                                            text=text).encode())
+
+    def _reject(self, reason: str, detail: str) -> None:
+        self.brain.counters.reject(reason)
+        self.event("rejected", f"robot {self.id} dropped {detail}", reason=reason)
+
+    def _file_share(self, key: str, payload: bytes) -> None:
+        try:
+            parts = self.keys.strip(key).split("/")
+            share = Share.decode(payload, sender=int(parts[1]), max_bytes=self.s.max_message_bytes)
+            if share.to != self.id:
+                raise MessageError("wrong-recipient", f"share for robot {share.to}")
+            if share.t <= self.brain.last_tick - HISTORY:
+                raise MessageError("stale", f"share of tick {share.t}")
+            if len(self.pending) >= MAX_PENDING:
+                raise MessageError("flood", f"{MAX_PENDING} shares already wait")
+            self.pending.setdefault((share.t, share.sender), []).append(share)
+        except (MessageError, ValueError, IndexError) as err:
+            reason = err.reason if isinstance(err, MessageError) else "key"
+            self._reject(reason, f"a message on {self.keys.strip(key)}: {err}")
+
+    # -- stopping ---------------------------------------------------------------------------
+    def halt(self, link: RobotLink, reason: str, text: str) -> None:
+        """Zero cmd_vel; the first time for this reason in a row, log why."""
+        link.send(0.0, 0.0, link.now_ns())
+        if self.halted != reason:
+            self.halted = reason
+            self.event("robot-stop", f"robot {self.id} stops: {text}", reason=reason)
+
+    # -- a tick -----------------------------------------------------------------------------
+    def _observed(self, stamp: int) -> Sense | None:
+        """This robot's observation of tick `stamp`, or the nearest one it kept."""
+        if not self.history:
+            return None
+        t = min(self.history, key=lambda h: (abs(h - stamp), h))
+        return dataclasses.replace(self.history[t], t=stamp)
+
+    def _incoming(self, tick: int, presence: Presence) -> tuple[list[Share], Sense | None]:
+        """The shares to integrate this tick, and the observation they go with."""
+        if self.lockstep and self.expect is not None:
+            stamp, peers = self.expect
+            deadline = time.monotonic() + min(self.s.share_timeout, self.s.tick_timeout / 2)
+            box = self._box
+            while not self.stop.is_set():
+                missing = [j for j in peers if (stamp, j) not in self.pending
+                           and presence.is_alive(Keys.robot_alive_suffix(j))]
+                if not missing:
+                    break
+                if time.monotonic() > deadline:
+                    self.event("share-timeout", f"robot {self.id}: no share from {missing} "
+                               f"of tick {stamp}", t=tick)
+                    break
+                item = box.get(timeout=0.05)
+                if item is not None:
+                    self._file_share(*item)
+        stamps = sorted({t for t, _ in self.pending if t < tick})
+        if not stamps:
+            return [], None
+        # one observation per tick: the newest stamp's shares; older ones are superseded
+        # (the delta coding then asks for a full share, so nothing is lost)
+        use = stamps[-1]
+        for t, j in [x for x in self.pending if x[0] < use]:
+            self.pending.pop((t, j))
+            self._reject("superseded", f"the share from {j} of tick {t}: a newer one came")
+        shares = [m for (t, j) in sorted(self.pending) if t == use for m in self.pending[(t, j)]]
+        for key in [x for x in self.pending if x[0] == use]:
+            self.pending.pop(key)
+        return shares, self._observed(use)
+
+    def iterate(self, link: RobotLink, presence: Presence, tick: int,
+                pose: tuple[float, float, float]) -> Sense:
+        s, brain = self.s, self.brain
+        scan = link.scan
+        assert scan is not None
+        nbs = tuple(n for n in link.rendezvous if n.robot != self.id and n.robot < 1 << 16)
+        share_to: list[int] = []
+        if s.integration:
+            for n in nbs:
+                if n.range <= s.radius and self.plan.eligible(tick, n.robot):
+                    self.plan.record(tick, n.robot)
+                    share_to.append(n.robot)
+        final = tick >= s.iterations - 1 if link.clock_ns is not None \
+            else self.iterations >= s.iterations - 1
+        sense = Sense(t=tick, robot=self.id, pose=pose, ranges=scan.ranges, neighbours=nbs,
+                      collided=False, final=final, share_to=tuple(share_to),
+                      await_from=self.expect[1] if self.expect else ())
+        out = brain.on_sense(sense)
+        self.pubs.put(self.keys.sense(self.id), sense.encode())
+        for m in out:
+            self.pubs.put(self.keys.share(self.id, m.to), m.encode())
+        shares, observed = self._incoming(tick, presence)
+        self.expect = (tick, tuple(share_to)) if share_to else None
+        cmd = brain.decide(shares, observed=observed)
+        v, w = 0.0, 0.0
+        if not cmd.still:
+            from swarm.ros2.robot_io import heading_to_twist
+
+            v, w = heading_to_twist(cmd.heading, pose[2], s.dt,
+                                    min(s.speed, self.limits.max_speed))
+        guarded = scan.nearest < self.limits.stop_distance
+        if guarded:
+            v = 0.0
+            if not self.guarded:
+                self.event("robot-guard", f"robot {self.id}: a return at {scan.nearest:.2f} m, "
+                           f"under the stop distance {self.limits.stop_distance} m: no forward "
+                           "motion", reason="stop-distance", t=tick)
+        self.guarded = guarded
+        link.send(v, w, tick * self.dt_ns)
+        self.halted = None
+        brain.settle()
+        self.history[tick] = sense
+        for old in [h for h in self.history if h <= tick - HISTORY]:
+            del self.history[old]
+        if brain.snapshot_due(tick, final):
+            self.pubs.put(self.keys.map(self.id), brain.snapshot(tick, keyframe=final).encode())
+            self.pubs.put(self.keys.status(self.id), Status(
+                t=tick, robot=self.id, counters=brain.counters.as_dict()).encode())
+        self.iterations += 1
+        return sense
+
+    def _inputs(self, link: RobotLink, tick: int) -> tuple[tuple[float, float, float] | None, str]:
+        """The pose to run tick `tick` on, or None and why the robot must stand."""
+        now = tick * self.dt_ns
+        bound = int(self.limits.stale_after * 1e9)
+        if link.scan is None or link.odom is None:
+            return None, "no scan or odometry yet"
+        if now - link.scan.stamp_ns > bound:
+            return None, f"the scan is {(now - link.scan.stamp_ns) / 1e9:.2f} s old"
+        if now - link.odom[0] > bound:
+            return None, f"the odometry is {(now - link.odom[0]) / 1e9:.2f} s old"
+        return link.odom[1], ""
+
+    def run(self) -> int:
+        """Serve the robot until its last tick (0), a stop (0) or a failure (1)."""
+        k = self.keys
+        token = declare_token(self.z, k.prefix, Keys.robot_alive_suffix(self.id))
+        self._box = Mailbox(self.z, [k.shares_to(self.id)], capacity=4096)
+        presence = Presence(self.z, k.prefix)
+        link = RobotLink(self.z, self.namespace, self.brain.angles, self.s.laser_range,
+                         robot=self.id, domain=self.domain, distro=self.distro,
+                         stamped=self.stamped)
+        self.event("ros2-robot", f"robot {self.id} drives {self.namespace} over ROS 2 "
+                   f"(domain {self.domain}, cmd_vel as "
+                   f"{'TwistStamped' if self.stamped else 'Twist'})")
+        next_tick: int | None = None
+        try:
+            while not self.stop.is_set():
+                for key, payload in self._box.drain():
+                    self._file_share(key, payload)
+                for reason, detail in link.take_notes():
+                    self.brain.counters.reject(reason)
+                    self.event("rejected", f"robot {self.id} dropped a message on {detail}",
+                               reason=reason)
+                    self.halt(link, reason, f"it refused a message ({detail})")
+                with link.cond:
+                    ready = self._due(link, next_tick)
+                    if ready is None:
+                        link.cond.wait(0.02)
+                if ready is None:
+                    if time.monotonic() - link.scan_at > self.limits.lost_after:
+                        self.halt(link, "robot-lost", f"no scan on {self.namespace}/scan for "
+                                  f"{self.limits.lost_after} s")
+                    continue
+                pose, why = self._inputs(link, ready)
+                next_tick = ready + 1
+                if pose is None:
+                    self.halt(link, "stale", why)
+                    continue
+                if self.iterate(link, presence, ready, pose).final:
+                    presence.wait_gone("world", 5.0)
+                    return 0
+            return 0
+        finally:
+            try:
+                link.send(0.0, 0.0, link.now_ns())
+                self.pubs.put(k.status(self.id), Status(
+                    t=max(self.brain.last_tick, 0), robot=self.id,
+                    counters=self.brain.counters.as_dict()).encode())
+            finally:
+                link.close()
+                presence.close()
+                self._box.close()
+                self.pubs.close()
+                token.undeclare()
+
+    def _due(self, link: RobotLink, next_tick: int | None) -> int | None:
+        """The tick to run now, if any (under `link.cond`)."""
+        if self.lockstep:
+            if link.scan is None or link.odom is None:
+                return None
+            tick = link.scan.stamp_ns // self.dt_ns
+            if link.odom[0] // self.dt_ns != tick or (next_tick is not None and tick < next_tick):
+                return None
+            return tick
+        tick = link.now_ns() // self.dt_ns
+        if next_tick is not None and tick < next_tick:
+            return None
+        return tick
+
+
+def run_ros2_agent(conf: zenoh.Config, namespace: str, robot: int, settings: Settings,
+                   run_id: str, **kw) -> int:
+    """Open a session and drive one ROS 2 robot (the `swarm agent --ros2-robot` command)."""
+    stop = StopFlag()
+    try:
+        with open_session(conf) as session:
+            return Ros2RobotAgent(session, namespace, robot, settings, run_id, stop=stop,
+                                  **kw).run()
+    finally:
+        stop.restore()
