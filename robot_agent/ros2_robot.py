@@ -104,16 +104,17 @@ class Ros2RobotAgent:
         self.pubs = Publishers(z)
 
     # -- the run's keys ---------------------------------------------------------------------
-    def event(self, kind: str, text: str, reason: str = "", t: int | None = None) -> None:
+    def event(self, kind: str, text: str, reason: str = "", t: int | None = None,
+              warn: bool = False) -> None:
         t = self.brain.sense.t if t is None and self.brain.sense else (t or 0)
-        log.info("robot %d: %s", self.id, text)
+        log.log(logging.WARNING if warn else logging.INFO, "%s", text)
         put(self.z, self.keys.events, Event(t=t, kind=kind, robot=self.id,
                                             source=f"robot/{self.id}", reason=reason,
                                             text=text).encode())
 
     def _reject(self, reason: str, detail: str) -> None:
         self.brain.counters.reject(reason)
-        self.event("rejected", f"robot {self.id} dropped {detail}", reason=reason)
+        self.event("rejected", f"robot {self.id} dropped {detail}", reason=reason, warn=True)
 
     def _file_share(self, key: str, payload: bytes) -> None:
         try:
@@ -136,7 +137,8 @@ class Ros2RobotAgent:
         link.send(0.0, 0.0, link.now_ns())
         if self.halted != reason:
             self.halted = reason
-            self.event("robot-stop", f"robot {self.id} stops: {text}", reason=reason)
+            self.event("robot-stop", f"robot {self.id} stops: {text}", reason=reason,
+                       warn=True)
 
     # -- a tick -----------------------------------------------------------------------------
     def _observed(self, stamp: int) -> Sense | None:
@@ -214,9 +216,9 @@ class Ros2RobotAgent:
             if not self.guarded:
                 self.event("robot-guard", f"robot {self.id}: a return at {scan.nearest:.2f} m, "
                            f"under the stop distance {self.limits.stop_distance} m: no forward "
-                           "motion", reason="stop-distance", t=tick)
+                           "motion", reason="stop-distance", t=tick, warn=True)
         self.guarded = guarded
-        link.send(v, w, tick * self.dt_ns)
+        link.send(v, w, link.epoch_ns + tick * self.dt_ns)
         self.halted = None
         brain.settle()
         self.history[tick] = sense
@@ -231,7 +233,7 @@ class Ros2RobotAgent:
 
     def _inputs(self, link: RobotLink, tick: int) -> tuple[tuple[float, float, float] | None, str]:
         """The pose to run tick `tick` on, or None and why the robot must stand."""
-        now = tick * self.dt_ns
+        now = link.epoch_ns + tick * self.dt_ns
         bound = int(self.limits.stale_after * 1e9)
         if link.scan is None or link.odom is None:
             return None, "no scan or odometry yet"
@@ -254,6 +256,7 @@ class Ros2RobotAgent:
                    f"(domain {self.domain}, cmd_vel as "
                    f"{'TwistStamped' if self.stamped else 'Twist'})")
         next_tick: int | None = None
+        clocked = False
         try:
             while not self.stop.is_set():
                 for key, payload in self._box.drain():
@@ -261,8 +264,10 @@ class Ros2RobotAgent:
                 for reason, detail in link.take_notes():
                     self.brain.counters.reject(reason)
                     self.event("rejected", f"robot {self.id} dropped a message on {detail}",
-                               reason=reason)
+                               reason=reason, warn=True)
                     self.halt(link, reason, f"it refused a message ({detail})")
+                if clocked != (link.clock_ns is not None):  # a /clock came: its ticks count
+                    clocked, next_tick = True, None
                 with link.cond:
                     ready = self._due(link, next_tick)
                     if ready is None:
@@ -296,14 +301,14 @@ class Ros2RobotAgent:
 
     def _due(self, link: RobotLink, next_tick: int | None) -> int | None:
         """The tick to run now, if any (under `link.cond`)."""
-        if self.lockstep:
-            if link.scan is None or link.odom is None:
+        if self.lockstep:  # on a simulator's /clock
+            if link.scan is None or link.odom is None or link.clock_ns is None:
                 return None
-            tick = link.scan.stamp_ns // self.dt_ns
-            if link.odom[0] // self.dt_ns != tick or (next_tick is not None and tick < next_tick):
+            tick = (link.scan.stamp_ns - link.epoch_ns) // self.dt_ns
+            if (link.odom[0] - link.epoch_ns) // self.dt_ns != tick or (next_tick is not None and tick < next_tick):
                 return None
             return tick
-        tick = link.now_ns() // self.dt_ns
+        tick = (link.now_ns() - link.epoch_ns) // self.dt_ns
         if next_tick is not None and tick < next_tick:
             return None
         return tick

@@ -145,7 +145,9 @@ def neighbours_of(msg: Any, base_frame: str, me: int) -> tuple[Neighbour, ...]:
         if j is None or j == me or not (math.isfinite(x) and math.isfinite(y)):
             raise MessageError("rendezvous", f"transform to {tf.child_frame_id!r} names no "
                                "peer robot or is not finite")
-        found[j] = Neighbour(j, math.hypot(x, y), math.atan2(y, x))
+        # to the micrometre: the two ends of a rendezvous, which each read their own
+        # transform, then agree on the range (and on whether it is within the radius)
+        found[j] = Neighbour(j, round(math.hypot(x, y), 6), math.atan2(y, x))
     return tuple(found[j] for j in sorted(found))
 
 
