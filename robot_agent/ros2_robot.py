@@ -161,7 +161,7 @@ class Ros2RobotAgent:
                     break
                 if time.monotonic() > deadline:
                     self.event("share-timeout", f"robot {self.id}: no share from {missing} "
-                               f"of tick {stamp}", t=tick)
+                               f"of tick {stamp}", t=tick, warn=True)
                     break
                 item = box.get(timeout=0.05)
                 if item is not None:
@@ -246,12 +246,13 @@ class Ros2RobotAgent:
     def run(self) -> int:
         """Serve the robot until its last tick (0), a stop (0) or a failure (1)."""
         k = self.keys
-        token = declare_token(self.z, k.prefix, Keys.robot_alive_suffix(self.id))
         self._box = Mailbox(self.z, [k.shares_to(self.id)], capacity=4096)
         presence = Presence(self.z, k.prefix)
         link = RobotLink(self.z, self.namespace, self.brain.angles, self.s.laser_range,
                          robot=self.id, domain=self.domain, distro=self.distro,
                          stamped=self.stamped)
+        # after its subscriptions: a simulator that waits for the token then reaches them
+        token = declare_token(self.z, k.prefix, Keys.robot_alive_suffix(self.id))
         self.event("ros2-robot", f"robot {self.id} drives {self.namespace} over ROS 2 "
                    f"(domain {self.domain}, cmd_vel as "
                    f"{'TwistStamped' if self.stamped else 'Twist'})")

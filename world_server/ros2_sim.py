@@ -46,6 +46,7 @@ from world_server.server import WorldServer
 
 log = logging.getLogger("swarm.world")
 SIM_NODE = "swarm_sim"
+RESEND_S = 1.0  # [s] of silence after which a robot gets its tick's inputs again
 
 
 class Ros2SimServer(WorldServer):
@@ -102,18 +103,25 @@ class Ros2SimServer(WorldServer):
         node.publishers["/tf"].put(msgs.tf_message(tfs, stamp))
         node.publishers["/clock"].put(msgs.clock(stamp))
 
-    def _collect(self, expect: set[int], presence: Presence) -> dict[int, tuple[float, float]]:
-        """The (v, w) each robot drives this tick."""
+    def _collect(self, node: Node, senses: dict[int, Sense], expect: set[int],
+                 presence: Presence) -> dict[int, tuple[float, float]]:
+        """The (v, w) each robot drives this tick. In sync mode a robot still silent after
+        `RESEND_S` gets the tick's inputs again (the same stamp: an agent that had them
+        ignores the repeat), in case its subscriptions were not yet matched."""
         if not self.sync:
             with self.cond:
                 return {k: self.cmds[k] for k in expect if k in self.cmds}
         deadline = time.monotonic() + self.settings.tick_timeout
+        sent = time.monotonic()
         with self.cond:
             while not self.stop.is_set():
                 waiting = {k for k in expect - self.fresh
                            if presence.is_alive(Keys.robot_alive_suffix(k))}
                 if not waiting:
                     break
+                if time.monotonic() - sent > RESEND_S:
+                    self._publish_tick(node, senses, waiting)
+                    sent = time.monotonic()
                 if time.monotonic() > deadline:
                     for r in waiting:
                         self.clock.lost[r] = self.clock.lost.get(r, 0) + 1
@@ -181,7 +189,7 @@ class Ros2SimServer(WorldServer):
                     self.tick_ns = self.sim.t * self.dt_ns
                     self.fresh = set()
                 self._publish_tick(node, senses, alive)
-                twists = self._collect(set(senses) & alive, presence)
+                twists = self._collect(node, senses, set(senses) & alive, presence)
                 self.last_truth = self.sim.truth().encode()
                 pubs.put(k.truth, self.last_truth)
                 self.sim.step(*self._cmds(twists))
