@@ -133,8 +133,13 @@ class Ros2RobotAgent:
 
     # -- stopping ---------------------------------------------------------------------------
     def halt(self, link: RobotLink, reason: str, text: str) -> None:
-        """Zero cmd_vel; the first time for this reason in a row, log why."""
-        link.send(0.0, 0.0, link.now_ns())
+        """Zero cmd_vel; the first time for this reason in a row, log why. In lockstep the
+        zero is stamped with the last tick done, so that a simulator never takes it for the
+        command of a tick the brain has not run."""
+        if not self.lockstep:
+            link.send(0.0, 0.0, link.now_ns())
+        elif self.brain.last_tick >= 0:
+            link.send(0.0, 0.0, link.epoch_ns + self.brain.last_tick * self.dt_ns)
         if self.halted != reason:
             self.halted = reason
             self.event("robot-stop", f"robot {self.id} stops: {text}", reason=reason,
@@ -306,7 +311,7 @@ class Ros2RobotAgent:
             if link.scan is None or link.odom is None or link.clock_ns is None:
                 return None
             tick = (link.scan.stamp_ns - link.epoch_ns) // self.dt_ns
-            if (link.odom[0] - link.epoch_ns) // self.dt_ns != tick or (next_tick is not None and tick < next_tick):
+            if link.odom[0] != link.scan.stamp_ns or link.rendezvous_ns != link.scan.stamp_ns or (next_tick is not None and tick < next_tick):
                 return None
             return tick
         tick = (link.now_ns() - link.epoch_ns) // self.dt_ns

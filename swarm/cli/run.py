@@ -115,6 +115,10 @@ def run(world, robots, iterations, strategy, integration, radius, seed, out, run
     from swarm.core.faults import check_faults, parse_fault_plan, parse_faults
     from swarm.runtime import launcher
 
+    if ros2_sim and (ros2 is not None or kill or restart or freeze or fault_plan):
+        raise SwarmError("--ros2-sim: its world publishes the robots' topics itself (no "
+                         "--ros2) and has no agent faults (--kill/--restart/--freeze/--faults)")
+
     s = merged_settings(Settings(), overrides, world=world, robots=robots, iterations=iterations,
                   strategy=strategy, integration=integration, radius=radius, seed=seed,
                   realtime=realtime)

@@ -133,12 +133,18 @@ def peer_of(frame: str) -> int | None:
     return int(m.group(1)) if m else None
 
 
-def neighbours_of(msg: Any, base_frame: str, me: int) -> tuple[Neighbour, ...]:
-    """A rendezvous TFMessage -> this robot's neighbours (range, bearing in its body frame):
-    every transform from `base_frame` to another robot's base frame, the last per peer."""
+def neighbours_of(msg: Any, base_frame: str, me: int) -> tuple[int | None, tuple[Neighbour, ...]]:
+    """A rendezvous TFMessage -> (its stamp [ns] or None, this robot's neighbours: range and
+    bearing in its body frame): every transform from `base_frame` to another robot's base
+    frame, the last per peer. The identity `base_frame -> base_frame` stamps a detection
+    cycle that saw no peer."""
     found: dict[int, Neighbour] = {}
+    stamp = None
     for tf in msg.transforms:
         if tf.header.frame_id.lstrip("/") != base_frame:
+            continue
+        stamp = max(stamp or 0, stamp_ns(tf.header))
+        if tf.child_frame_id.lstrip("/") == base_frame:
             continue
         j = peer_of(tf.child_frame_id)
         x, y = float(tf.transform.translation.x), float(tf.transform.translation.y)
@@ -148,13 +154,15 @@ def neighbours_of(msg: Any, base_frame: str, me: int) -> tuple[Neighbour, ...]:
         # to the micrometre: the two ends of a rendezvous, which each read their own
         # transform, then agree on the range (and on whether it is within the radius)
         found[j] = Neighbour(j, round(math.hypot(x, y), 6), math.atan2(y, x))
-    return tuple(found[j] for j in sorted(found))
+    return stamp, tuple(found[j] for j in sorted(found))
 
 
 def rendezvous_tf(base_frame: str, peers: list[tuple[str, float, float]], stamp: int) -> bytes:
-    """The rendezvous TFMessage a detector publishes: (peer base frame, range, bearing)."""
-    return msgs.tf_message([(base_frame, child, d * math.cos(b), d * math.sin(b), 0.0)
-                            for child, d, b in peers], stamp)
+    """The rendezvous TFMessage a detector publishes: (peer base frame, range, bearing),
+    after the identity transform that stamps the cycle."""
+    return msgs.tf_message([(base_frame, base_frame, 0.0, 0.0, 0.0)]
+                           + [(base_frame, child, d * math.cos(b), d * math.sin(b), 0.0)
+                              for child, d, b in peers], stamp)
 
 
 def twist(v: float, w: float, *, stamped: bool = False, stamp: int = 0,

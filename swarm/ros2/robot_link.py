@@ -49,6 +49,7 @@ class RobotLink:
         self.scan_at = time.monotonic()  # wall time of the last scan (or of the start)
         self.odom: tuple[int, tuple[float, float, float]] | None = None
         self.rendezvous: tuple[Neighbour, ...] = ()
+        self.rendezvous_ns: int | None = None  # its stamp, where the detector gave one
         self.clock_ns: int | None = None
         self.rejected: dict[str, int] = {}
         self.notes: list[tuple[str, str]] = []  # (reason, detail) not yet logged
@@ -101,13 +102,14 @@ class RobotLink:
 
     def _on_rendezvous(self, data: bytes, _source_ns: int) -> None:
         try:
-            nbs = robot_io.neighbours_of(robot_io.decode(data, msgs.TF_MESSAGE), self.frame,
-                                         self.robot)
+            stamp, nbs = robot_io.neighbours_of(robot_io.decode(data, msgs.TF_MESSAGE),
+                                                self.frame, self.robot)
         except MessageError as err:
             self._refuse("rendezvous", err)
             return
         with self.cond:
             self.rendezvous = nbs
+            self.rendezvous_ns = stamp
             self.cond.notify_all()
 
     def _on_clock(self, data: bytes, _source_ns: int) -> None:

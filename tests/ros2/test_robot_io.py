@@ -112,13 +112,17 @@ def test_odometry_and_its_jumps():
 
 def test_rendezvous_round_trip():
     data = robot_io.rendezvous_tf("robot_0/base_link", [("robot_2/base_link", 3.0, -0.4),
-                                                        ("robot_1/base_link", 1.5, 2.0)], 0)
-    got = robot_io.neighbours_of(robot_io.decode(data, msgs.TF_MESSAGE), "robot_0/base_link", 0)
-    assert [n.robot for n in got] == [1, 2]
+                                                        ("robot_1/base_link", 1.5, 2.0)], 7)
+    stamp, got = robot_io.neighbours_of(robot_io.decode(data, msgs.TF_MESSAGE),
+                                        "robot_0/base_link", 0)
+    assert stamp == 7 and [n.robot for n in got] == [1, 2]
     assert got[0].range == pytest.approx(1.5) and got[0].bearing == pytest.approx(2.0)
     assert got[1].range == pytest.approx(3.0) and got[1].bearing == pytest.approx(-0.4)
     other = robot_io.neighbours_of(robot_io.decode(data, msgs.TF_MESSAGE), "robot_5/base_link", 5)
-    assert other == ()
+    assert other == (None, ())
+    alone = robot_io.rendezvous_tf("robot_0/base_link", [], 9)
+    assert robot_io.neighbours_of(robot_io.decode(alone, msgs.TF_MESSAGE),
+                                  "robot_0/base_link", 0) == (9, ())
 
 
 @pytest.mark.parametrize("stamped", [False, True])
