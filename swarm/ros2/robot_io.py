@@ -16,6 +16,7 @@ drops, counts and logs, and the robot stops rather than steers on it.
 
 from __future__ import annotations
 
+import functools
 import math
 import re
 from dataclasses import dataclass
@@ -79,6 +80,18 @@ def scan_beams(msg: Any) -> np.ndarray:
     return a0 + inc * np.arange(n, dtype=np.float64)
 
 
+@functools.lru_cache(maxsize=16)
+def _beam_map(a0: float, inc: float, n: int, angles: tuple[float, ...]
+              ) -> tuple[np.ndarray, np.ndarray]:
+    """For each model beam, the scan's nearest beam and whether it lies within one
+    increment of it (a scan's geometry rarely changes: computed once per geometry)."""
+    model = np.asarray(angles)
+    beams = a0 + inc * np.arange(n, dtype=np.float64)
+    gap = np.abs(np.angle(np.exp(1j * (model[:, None] - beams[None, :]))))
+    nearest = np.argmin(gap, axis=1)
+    return nearest, gap[np.arange(len(model)), nearest] <= abs(inc) + 1e-9
+
+
 def scan_to_model(msg: Any, angles: np.ndarray, laser_range: float) -> Scan:
     """A decoded LaserScan resampled onto the model beams `angles` (see the module)."""
     beams = scan_beams(msg)
@@ -88,10 +101,8 @@ def scan_to_model(msg: Any, angles: np.ndarray, laser_range: float) -> Scan:
     with np.errstate(invalid="ignore"):
         valid = np.isfinite(r) & (r >= lo) & (r <= hi)
         no_return = np.isposinf(r)
-    inc = abs(float(msg.angle_increment))
-    gap = np.abs(np.angle(np.exp(1j * (angles[:, None] - beams[None, :]))))
-    nearest = np.argmin(gap, axis=1)
-    covered = gap[np.arange(len(angles)), nearest] <= inc + 1e-9
+    nearest, covered = _beam_map(float(msg.angle_min), float(msg.angle_increment),
+                                 len(beams), tuple(angles.tolist()))
     pick = r[nearest]
     informed = covered & (valid[nearest] | no_return[nearest])
     if not informed.any():

@@ -32,6 +32,18 @@ def base_frame(namespace: str) -> str:
     return f"{namespace.strip('/')}/base_link" if namespace != "/" else "base_link"
 
 
+def _warm_up(stamped: bool) -> None:
+    """rosbags builds each type's CDR codec at its first use, which takes a noticeable
+    time: build them before the robot's messages flow, not on its first scan."""
+    robot_io.twist(0.0, 0.0, stamped=stamped)
+    for data, msgtype in ((msgs.clock(0), msgs.CLOCK), (msgs.tf_message([], 0), msgs.TF_MESSAGE),
+                          (msgs.odometry(0, (0.0, 0.0, 0.0), (0.0, 0.0), 0), msgs.ODOMETRY),
+                          (msgs.laser_scan(0, np.ones(2), angle_min=0.0, angle_max=1.0,
+                                           range_max=1.0, stamp_ns=0, scan_time=0.1),
+                           msgs.LASER_SCAN)):
+        robot_io.decode(data, msgtype)
+
+
 class RobotLink:
     """The latest inputs of one robot, and its cmd_vel."""
 
@@ -53,6 +65,7 @@ class RobotLink:
         self.clock_ns: int | None = None
         self.rejected: dict[str, int] = {}
         self.notes: list[tuple[str, str]] = []  # (reason, detail) not yet logged
+        _warm_up(stamped)
         day = 86_400 * 1_000_000_000
         self.midnight_ns = time.time_ns() // day * day
         self.node = Node(z, self.ns, NODE_NAME, domain=domain, distro=distro)
