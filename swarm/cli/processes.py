@@ -9,6 +9,7 @@ from pathlib import Path
 
 import click
 
+from swarm.cli import ros2_robot as ros2_commands
 from swarm.cli.common import (
     SwarmError,
     cli,
@@ -20,7 +21,6 @@ from swarm.cli.common import (
     world_check,
 )
 from swarm.core.settings import MAX_ROBOTS, Settings, SettingsError
-from swarm.ros2 import commands as ros2_commands
 
 
 @cli.command()

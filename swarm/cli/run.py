@@ -7,6 +7,7 @@ from pathlib import Path
 
 import click
 
+from swarm.cli import ros2_robot as ros2_commands
 from swarm.cli.common import (
     SwarmError,
     cli,
@@ -21,7 +22,6 @@ from swarm.cli.common import (
 from swarm.cli.deploy import profile_check
 from swarm.cli.ros2_options import run_ros2_options
 from swarm.core.settings import MAX_ROBOTS, Settings, describe
-from swarm.ros2 import commands as ros2_commands
 from swarm.runlog.run_table import legend
 
 FAULT_FORMS = """\b

@@ -26,7 +26,7 @@ from typing import Any
 from swarm.core.faults import Fault, parse_fault_plan, parse_faults  # noqa: F401
 from swarm.core.keys import Keys, check_run_id
 from swarm.core.settings import Settings
-from swarm.ros2 import commands as ros2_commands
+from swarm.runtime import ros2_launch
 
 # CHILD_MAIN and CHILD_PRELOAD: what a caller that makes its own zygote for runs loads
 from swarm.runtime.children import CHILD_MAIN, CHILD_PRELOAD, Children  # noqa: F401
@@ -86,7 +86,7 @@ class Launch:
     live: str | None = None  # [HOST:]PORT the recorder serves the run on (swarm.runtime.live)
     live_insecure: bool = False  # serve a non-loopback host beside TLS links all the same
     ros2: list[str] | None = None  # `swarm ros2 bridge`'s flags, to start one (swarm.ros2)
-    ros2_sim: str | None = None  # `--ros2-sim` sync or free: ROS 2 robots (swarm.ros2.commands)
+    ros2_sim: str | None = None  # `--ros2-sim` sync or free: ROS 2 robots (swarm.runtime.ros2_launch)
     # a `swarm.runtime.zygote.Zygote` to fork the children from, instead of a fresh interpreter
     # each (`swarm experiment` shares one among its trials: less CPU per process); None:
     # `python -m swarm ...`, which `swarm bench` and `swarm chaos` expect
@@ -184,11 +184,11 @@ class Launcher:
         self.children.spawn("world", ["world", *self._common("world"), "--config", str(config),
                                       *ckpt, *join, "--wait-recorder", str(RECORDER_START_S),
                                       *plan, *opts.extra_world_args,
-                                      *ros2_commands.world_args(opts.ros2_sim)])
+                                      *ros2_launch.world_args(opts.ros2_sim)])
         for k in range(self.settings.robots):
             self.children.spawn(f"robot-{k}", ["agent", *self._common(f"robot-{k}"), "--id",
                                                str(k), *ckpt, *join,
-                                               *ros2_commands.agent_args(opts.ros2_sim, k, config)])
+                                               *ros2_launch.agent_args(opts.ros2_sim, k, config)])
         deadline = time.monotonic() + RECORDER_START_S
         while not rec_ready.exists():
             if self.children["recorder"].proc.poll() is not None:

@@ -28,23 +28,13 @@ from swarm.ros2 import msgs, rmw
 from swarm.runtime.republish import start_router, stop_router
 from swarm.runtime.transport.config import zenoh_config
 from swarm.runtime.transport.session import open_session
+from tests.ros2.test_bridge import wait_for
 
 pytestmark = pytest.mark.net
 
 ROOT = Path(__file__).resolve().parents[2]
 GID = bytes(range(16))
 FRONT = 2  # beams either side of straight ahead that a "wall ahead" covers
-
-
-def wait_for(what, timeout: float, why: str):
-    """Poll `what()` until truthy; the deadline only ends a hung test."""
-    deadline = time.monotonic() + timeout
-    while True:
-        got = what()
-        if got:
-            return got
-        assert time.monotonic() < deadline, why
-        time.sleep(0.05)
 
 
 class Robot:

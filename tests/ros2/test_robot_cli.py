@@ -8,7 +8,7 @@ import pytest
 from click.testing import CliRunner
 
 from swarm.cli import cli
-from swarm.ros2 import commands
+from swarm.runtime import ros2_launch as commands
 
 pytestmark = pytest.mark.unit
 

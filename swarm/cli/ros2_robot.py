@@ -1,5 +1,5 @@
 """The flags of `swarm agent --ros2-robot`, `swarm world --ros2-sim` and `swarm run
---ros2-sim`, and the arguments `swarm run` gives its children for them."""
+--ros2-sim` (the children's arguments are `swarm.runtime.ros2_launch`'s)."""
 
 from __future__ import annotations
 
@@ -10,9 +10,9 @@ from pathlib import Path
 
 import click
 
+from swarm.cli.common import SwarmError, merged_settings, process_zenoh_conf
 from swarm.ros2.rmw import DEFAULT_DISTRO, DISTROS
-
-SIM_MODES = ("sync", "free")
+from swarm.runtime.ros2_launch import SIM_MODES
 
 
 def _common(f):
@@ -33,14 +33,11 @@ def robot_options(f):
     def wrapper(*args, ros2_robot, cmd_vel_stamped, ros2_domain, ros2_distro, lockstep,
                 settings_file, overrides, max_speed, stop_distance, stale_after, lost_after,
                 **kw):
-        from swarm.cli.common import SwarmError
-
         if ros2_robot is None:
             if kw.get("robot") is None:
                 raise SwarmError("--id is required (or --ros2-robot NAMESPACE)")
             return f(*args, **kw)
         from robot_agent.ros2_robot import Limits, robot_id, run_ros2_agent
-        from swarm.cli.common import merged_settings, process_zenoh_conf
         from swarm.core.settings import Settings, SettingsError
 
         base = Settings()
@@ -120,16 +117,3 @@ def run_option(f):
                         is_flag=False, flag_value="sync",
                         help="Run the world as a ROS 2 simulator and the agents as ROS 2 "
                              "robots' agents (sync: repeatable; free: at --realtime).")(f)
-
-
-def world_args(sim: str | None) -> list[str]:
-    """`swarm run --ros2-sim`'s flags for its world."""
-    return [] if sim is None else ["--ros2-sim", sim, "--cmd-vel-stamped"]
-
-
-def agent_args(sim: str | None, k: int, config: Path) -> list[str]:
-    """`swarm run --ros2-sim`'s flags for agent k."""
-    if sim is None:
-        return []
-    return ["--ros2-robot", f"/robot_{k}", "--config", str(config), "--cmd-vel-stamped",
-            *(["--lockstep"] if sim == "sync" else [])]
