@@ -25,15 +25,16 @@ import zenoh
 from swarm.core.keys import Keys
 from swarm.core.messages import Event
 from swarm.ros2 import msgs, rmw
-from swarm.runtime.republish import start_router, stop_router
 from swarm.runtime.transport.config import zenoh_config
 from swarm.runtime.transport.session import open_session
+from tests.ros2 import test_bridge
 from tests.ros2.test_bridge import wait_for
 
 pytestmark = pytest.mark.net
 
 ROOT = Path(__file__).resolve().parents[2]
 GID = bytes(range(16))
+router = test_bridge.router  # the bridge tests' fixture: a `swarm router` for the module
 FRONT = 2  # beams either side of straight ahead that a "wall ahead" covers
 
 
@@ -152,15 +153,6 @@ class Agent:
             self.sub.undeclare()
             self.log.close()
         return code
-
-
-@pytest.fixture(scope="module")
-def router() -> Iterator[str]:
-    proc, endpoint = start_router()
-    try:
-        yield endpoint
-    finally:
-        stop_router(proc)
 
 
 @pytest.fixture(scope="module")
