@@ -26,7 +26,6 @@ exit and on Ctrl-C.
 
 from __future__ import annotations
 
-import dataclasses
 import logging
 import re
 import time
@@ -151,7 +150,12 @@ class Ros2RobotAgent:
         if not self.history:
             return None
         t = min(self.history, key=lambda h: (abs(h - stamp), h))
-        return dataclasses.replace(self.history[t], t=stamp)
+        h = self.history[t]
+        if t == stamp:
+            return h
+        return Sense(t=stamp, robot=h.robot, pose=h.pose, ranges=h.ranges,
+                     neighbours=h.neighbours, collided=h.collided, final=h.final,
+                     share_to=h.share_to, await_from=h.await_from)
 
     def _incoming(self, tick: int, presence: Presence) -> tuple[list[Share], Sense | None]:
         """The shares to integrate this tick, and the observation they go with."""
