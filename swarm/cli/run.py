@@ -7,6 +7,7 @@ from pathlib import Path
 
 import click
 
+from swarm.cli import ros2_robot as ros2_commands
 from swarm.cli.common import (
     SwarmError,
     cli,
@@ -88,9 +89,11 @@ FAULT_FORMS += "\n\b\n" + legend()  # and what the run table's columns mean
                    "agents CPU when nothing will be restarted.")
 @live_options
 @run_ros2_options
+@ros2_commands.run_option
 def run(world, robots, iterations, strategy, integration, radius, seed, out, run_id, listen,
         zenoh_config, profile, certs, overrides, realtime, timeout, quiet, kill, restart,
-        freeze, fault_plan, overwrite, views, checkpoints, live, live_insecure, ros2) -> None:
+        freeze, fault_plan, overwrite, views, checkpoints, live, live_insecure, ros2,
+        ros2_sim) -> None:
     """Run the whole system: router, recorder, world server and one agent per robot.
 
     Writes OUT/run.mcap (open it in Foxglove), OUT/summary.json, OUT/maps.png and prints
@@ -111,6 +114,10 @@ def run(world, robots, iterations, strategy, integration, radius, seed, out, run
     """
     from swarm.core.faults import check_faults, parse_fault_plan, parse_faults
     from swarm.runtime import launcher
+
+    if ros2_sim and (ros2 is not None or kill or restart or freeze or fault_plan):
+        raise SwarmError("--ros2-sim: its world publishes the robots' topics itself (no "
+                         "--ros2) and has no agent faults (--kill/--restart/--freeze/--faults)")
 
     s = merged_settings(Settings(), overrides, world=world, robots=robots, iterations=iterations,
                   strategy=strategy, integration=integration, radius=radius, seed=seed,
@@ -149,7 +156,8 @@ def run(world, robots, iterations, strategy, integration, radius, seed, out, run
                                               overwrite=overwrite, views=views,
                                               checkpoints=checkpoints,
                                               live=None if address is None else str(address),
-                                              live_insecure=live_insecure, ros2=ros2))
+                                              live_insecure=live_insecure, ros2=ros2,
+                                              ros2_sim=ros2_sim))
     sys.exit(code)
 
 
