@@ -13,7 +13,6 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from scipy import ndimage
 
 from swarm.core import kernels
 from swarm.core.world import GroundTruth, World
@@ -25,6 +24,10 @@ NEVER = np.iinfo(np.int32).max  # first-seen tick of a cell never seen
 
 def explorable(world: World, truth: GroundTruth) -> np.ndarray:
     """bool [iy, ix]: the true free cells 4-connected to the world's start region."""
+    # here, not at the top: scipy loads numpy.random and with it OpenSSL's libcrypto,
+    # which `swarm agent` keeps out of its process, and every command imports this module
+    from scipy import ndimage
+
     labels, _ = ndimage.label(truth.free)
     x0, y0, x1, y1 = world.start
     c = truth.cell_size
