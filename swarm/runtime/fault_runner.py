@@ -19,7 +19,7 @@ from swarm.core.keys import Keys
 from swarm.core.messages import Event, FaultStep, MessageError
 from swarm.runtime.children import Children
 
-STALLED_RESTART_S = 1.0  # [s] a dead world or router is down before its restart fires
+STALLED_RESTART_S = 1.0  # [s] a dead world, router or recorder (the clock waits for each) is down before its restart fires
 
 
 def clock_steps(faults: list[Fault]) -> set[tuple[str, int, int]]:
@@ -101,7 +101,7 @@ class FaultRunner:
         """Carry out the timed faults due once `done` ticks are done, in plan order."""
         for fault in list(self.timed):
             down = self.down_since.get(fault.target)
-            stalled = (fault.action == "restart" and fault.target in ("world", "router")
+            stalled = (fault.action == "restart" and fault.target in ("world", "router", "recorder")
                        and down is not None and time.monotonic() - down > STALLED_RESTART_S)
             if fault.tick <= done or stalled:
                 self.timed.remove(fault)
