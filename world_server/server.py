@@ -158,7 +158,11 @@ class WorldServer:
             return False  # a run without a recorder
         self.event("recorder-lost", f"the recorder is gone at tick {self.sim.t}; the clock "
                    f"waits up to {self.settings.tick_timeout:.0f} s for it")
+        lost_at = time.monotonic()
         if presence.wait_for("recorder", self.settings.tick_timeout):
+            # the loss again, now that a recorder listens: the first one went unlogged
+            self.event("recorder-lost", f"the recorder was gone at tick {self.sim.t}; the "
+                       f"clock waited {time.monotonic() - lost_at:.1f} s for it")
             self.event("recorder-back", f"the recorder is back at tick {self.sim.t}")
             return True
         self.event("recorder-lost", f"no recorder after {self.settings.tick_timeout:.0f} s; the "
@@ -279,7 +283,8 @@ class WorldServer:
                                    "step_us": self.clock.step_us,
                                    "wait_us": self.clock.wait_us,
                                    "stalls": self.clock.stalls,
-                                   "fault_holds": self.clock.holds}))
+                                   "fault_holds": self.clock.holds,
+                                   "wall_s": round(time.monotonic() - t_wall, 3)}))
             if presence.is_alive("recorder") and \
                     not presence.wait_for(Keys.RECORDER_ENDED, END_RECEIPT_S):
                 log.warning("the recorder did not confirm the run's end within %.0f s; its log "

@@ -118,6 +118,8 @@ def load(log: RunLog, *, curves: bool = True, field_figures: bool = True) -> Run
             data.wall_time_s = float(rec["wall_time_s"])
     except KeyError:
         pass
+    if data.wall_time_s is None:  # a restarted recorder did not see the start: the world's
+        data.wall_time_s = _world_wall(data.events)
     data.field_figures = field_metrics(log, settings, world) if field_figures else None
     return data
 
@@ -382,6 +384,17 @@ def summarize(path: str | Path) -> dict[str, Any]:
 FIGURES = ("explored_fraction", "explored_mapped_fraction", "mapped_area_fraction",
            "map_accuracy", "integrations", "shares_sent", "bytes_sent", "full_map_bytes",
            "stood_still", "collisions", "alive", "deaths", "restarts")
+
+
+def _world_wall(events: list[Event]) -> float | None:
+    """The seconds from the clock's start to the world's end event, as the world timed them."""
+    for ev in reversed(events):
+        if ev.source == "world" and ev.kind in ("end", "stopped"):
+            try:
+                return float(json.loads(ev.text)["wall_s"])
+            except (ValueError, KeyError, TypeError):
+                return None
+    return None
 
 
 def comparable(summary: dict[str, Any]) -> dict[str, Any]:
