@@ -47,6 +47,9 @@ from swarm.runtime.transport.session import Publishers, StopFlag, open_session, 
 log = logging.getLogger("swarm.agent")
 MAX_PENDING = 1024  # shares held for a tick not yet reached (only a flood gets near it)
 BUSY_EVERY = 0.05  # of tick_timeout: how often a long tick says it is still under way
+# [s] a world gone this long without this agent being stopped too is lost, not interrupted
+# (Ctrl-C and the launcher's stop signal the world and the agents together)
+STOP_GRACE_S = 0.5
 
 
 def _heap_trimmer():
@@ -454,6 +457,10 @@ class Agent:
                     world_gone_since = None
                 elif world_gone_since is None:
                     world_gone_since = time.monotonic()
+                    if self.stop.wait(STOP_GRACE_S):
+                        self.event("stopped", f"robot {self.id}: the run was interrupted; "
+                                   "the world server stopped with it")
+                        break
                     self.event("world-lost", f"robot {self.id}: the world server is gone; "
                                f"waiting up to {self.join_timeout:.0f} s for it to come back")
                 elif time.monotonic() - world_gone_since > self.join_timeout:
