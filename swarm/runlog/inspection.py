@@ -10,6 +10,7 @@ deaths, restarts, rejected messages by reason).
 from __future__ import annotations
 
 import json
+import shutil
 import textwrap
 from collections import Counter
 from pathlib import Path
@@ -21,7 +22,7 @@ from swarm.runlog.reader import RunLog, open_run
 from swarm.runlog.recover import recover
 from swarm.runlog.summary import RunData, load, summarize_data, table
 
-__all__ = ["LOG_KEY", "inspect_log", "inspect_run", "recover_log", "report_json", "report_text"]
+__all__ = ["LOG_KEY", "event_text", "inspect_log", "inspect_run", "recover_log", "report_json", "report_text"]
 
 LOG_KEY = "log"  # the report's section that is not in summary.json
 EVENT_GROUPS = {  # event kind -> what the report calls it
@@ -103,8 +104,38 @@ def _kb(n: int) -> str:
     return f"{n / 1e6:.1f} MB" if n >= 1e6 else f"{n / 1e3:.1f} kB"
 
 
-def report_text(report: dict[str, Any]) -> str:
-    """The report for people: what the run was, its topics, its events, its figures."""
+def event_text(e: dict[str, Any]) -> str:
+    """An event's text for people: the world's `end`/`stopped` carry JSON figures."""
+    if e["source"] != "world" or e["kind"] not in ("end", "stopped"):
+        return str(e["text"])
+    try:
+        end = json.loads(e["text"])
+        ticks = int(end["ticks"])
+    except (ValueError, KeyError, TypeError):
+        return str(e["text"])
+    n = f"{ticks} tick{'' if ticks == 1 else 's'}"
+    said = (f"the run ended after {n}" if e["kind"] == "end"
+            else f"the world stopped (interrupted) after {n}")
+    parts = [f"{end.get('stalled_ticks', 0)} stalled ticks"]
+    lost = end.get("lost") or {}
+    parts.append("lost ticks " + ", ".join(f"robot {k}: {n}" for k, n in sorted(lost.items()))
+                 if lost else "no robot lost a tick")
+    rejected = sum((end.get("rejected") or {}).values())
+    parts.append(f"{rejected} messages rejected")
+    if end.get("stalls"):
+        parts.append(f"{len(end['stalls'])} clock stalls over 0.5 s")
+    if end.get("fault_holds"):
+        parts.append(f"the clock held for {len(end['fault_holds'])} planned faults")
+    if end.get("wall_s") is not None:
+        parts.append(f"{float(end['wall_s']):.1f} s of wall time")
+    return f"{said}: " + "; ".join(parts)
+
+
+def report_text(report: dict[str, Any], width: int | None = None) -> str:
+    """The report for people: what the run was, its topics, its events, its figures;
+    event texts wrap at `width` columns [the terminal's]."""
+    if width is None:
+        width = shutil.get_terminal_size((100, 24)).columns
     lg = report[LOG_KEY]
     cfg = report["config"]
     w = lg["world"]
@@ -142,17 +173,19 @@ def report_text(report: dict[str, Any]) -> str:
         lines.append(f"  {topic:<{width}}  {info['messages']:>7}  {info['encoding']} "
                      f"{info['schema']}")
     ev = lg["events"]
-    lines += ["", f"events ({ev['total']}): "
-              + (", ".join(f"{k} {n}" for k, n in ev["by_kind"].items()) or "none")]
+    lines += ["", *textwrap.wrap(f"events ({ev['total']}): " + (", ".join(
+        f"{k} {n}" for k, n in ev["by_kind"].items()) or "none"), width,
+        subsequent_indent="    ", break_on_hyphens=False)]
     if ev["rejected_by_reason"]:
         lines.append("  rejected messages by reason: " + ", ".join(
             f"{r} {n}" for r, n in ev["rejected_by_reason"].items()))
     for k, counts in ev["per_robot"].items():
         lines.append(f"  robot {k}: " + ", ".join(f"{g} {n}" for g, n in sorted(counts.items())))
-    quoted = [e for e in ev["list"] if e["kind"] != "end"]
+    quoted = ev["list"]
     for e in quoted[:LISTED_EVENTS]:
-        text = e["text"] if len(e["text"]) <= 100 else e["text"][:97] + "..."
-        lines.append(f"  t={e['t']:<6} {e['kind']:<12} {e['source']:<9} {text}")
+        head = f"  t={e['t']:<6} {e['kind']:<12} {e['source']:<9} "
+        lines += textwrap.wrap(event_text(e), max(width, len(head) + 20), initial_indent=head,
+                               subsequent_indent=" " * len(head), break_on_hyphens=False)
     if len(quoted) > LISTED_EVENTS:
         lines.append(f"  ... {len(quoted) - LISTED_EVENTS} more (see --json)")
     lines += ["", "figures:", table(report)]
