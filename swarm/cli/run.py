@@ -208,7 +208,7 @@ def settings(pattern) -> None:
 @cli.group(invoke_without_command=True)
 @click.pass_context
 def worlds(ctx) -> None:
-    """List the built-in worlds (`swarm worlds show NAME` draws one)."""
+    """List the built-in worlds (`swarm worlds show NAME` draws one, `--toml` prints its file)."""
     if ctx.invoked_subcommand is None:
         from swarm.core.world import builtin_worlds, load_world
 
@@ -222,13 +222,23 @@ def worlds(ctx) -> None:
 @click.argument("name")
 @click.option("--png", type=click.Path(dir_okay=False, path_type=Path), default=None,
               help="Write a picture instead of printing text.")
-def worlds_show(name, png) -> None:
-    """Print a world's layout as text, or write it as a PNG."""
-    from swarm.core.world import world_text
+@click.option("--toml", "as_toml", is_flag=True,
+              help="Print the world's TOML file (to start a world of your own from it).")
+def worlds_show(name, png, as_toml) -> None:
+    """Print a world's layout as text, write it as a PNG, or print its TOML file."""
+    from swarm.core.world import builtin_worlds, world_text
     from swarm.runlog.render import render_world
 
+    if png and as_toml:
+        raise SwarmError("give one of --png FILE and --toml, not both")
     w = world_check(name)
-    if png:
+    if as_toml:
+        from importlib import resources
+
+        source = (resources.files("swarm").joinpath("worlds", f"{name}.toml")
+                  if name in builtin_worlds() else Path(name))
+        click.echo(source.read_text(encoding="utf-8"), nl=False)
+    elif png:
         render_world(w, png)
         click.echo(f"wrote {png}")
     else:
