@@ -168,9 +168,9 @@ def report_text(report: dict[str, Any], width: int | None = None) -> str:
     lines += ["", "settings:", *textwrap.wrap(settings, 96, initial_indent="  ",
                                               subsequent_indent="  "), "",
               f"topics ({len(lg['topics'])}, {lg['messages']} messages):"]
-    width = max((len(t) for t in lg["topics"]), default=0)
+    name_w = max((len(t) for t in lg["topics"]), default=0)
     for topic, info in lg["topics"].items():
-        lines.append(f"  {topic:<{width}}  {info['messages']:>7}  {info['encoding']} "
+        lines.append(f"  {topic:<{name_w}}  {info['messages']:>7}  {info['encoding']} "
                      f"{info['schema']}")
     ev = lg["events"]
     lines += ["", *textwrap.wrap(f"events ({ev['total']}): " + (", ".join(

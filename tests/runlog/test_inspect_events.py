@@ -58,6 +58,8 @@ def test_inspect_lists_every_event_in_full_with_the_end_in_words(tmp_path):
     report, section = _check_report(tmp_path / "run", summary)
     assert set(report[LOG_KEY]["events"]["by_kind"]) == {"world-start", "start", "end"}
     assert "the run ended after 120 ticks" in " ".join(" ".join(section).split())
+    wide = [ln for ln in _events_section(report_text(report, width=300)) if ln]
+    assert len(wide) == 1 + len(report[LOG_KEY]["events"]["list"]), "one line each when wide"
     res = CliRunner().invoke(cli, ["inspect", "--json", str(tmp_path / "run")])
     assert json.loads(res.output)["wall_time_s"] == summary["wall_time_s"]
 
