@@ -25,7 +25,7 @@ NEVER = np.iinfo(np.int32).max  # first-seen tick of a cell never seen
 def explorable(world: World, truth: GroundTruth) -> np.ndarray:
     """bool [iy, ix]: the true free cells 4-connected to the world's start region."""
     # here, not at the top: scipy loads numpy.random and with it OpenSSL's libcrypto,
-    # which `swarm agent` keeps out of its process, and every command imports this module
+    # which `swarm agent` keeps out of its process
     from scipy import ndimage
 
     labels, _ = ndimage.label(truth.free)

@@ -14,7 +14,6 @@
 
 from __future__ import annotations
 
-import math
 from typing import Any
 
 import numpy as np
@@ -28,7 +27,7 @@ from swarm.core.settings import Settings
 from swarm.core.world import World, rasterise
 from swarm.runlog.reader import RunLog
 
-__all__ = ["CSV_COLUMNS", "csv_figures", "describe", "field_metrics", "figures"]
+__all__ = ["CSV_COLUMNS", "csv_figures", "field_metrics", "figures"]
 
 # trials.csv's columns of these figures (swarm/analysis/experiment/table.py)
 CSV_COLUMNS = ("time_to_90", "time_to_99", "coverage_spread", "overlap_rate",
@@ -110,19 +109,6 @@ def field_metrics(log: RunLog, s: Settings, world: World) -> dict[str, Any]:
         except MessageError:
             continue  # counted by the process that received it
     return figures(cov, ticks, tracks, sent, s.dt)
-
-
-def describe(fig: dict[str, Any]) -> str:
-    """One line of the figures, for `swarm inspect`."""
-    def when(key: str) -> str:
-        reached = fig[f"reached_{key}"]
-        return f"{fig[f'time_to_{key}']}" + ("" if reached else " (not reached)")
-
-    paths = [v for v in fig["path_length"].values() if math.isfinite(v)]
-    return (f"field metrics: T90 {when('90')}, T99 {when('99')} ticks; coverage spread "
-            f"{fig['coverage_spread']:.3f}, overlap {fig['overlap_rate']:.3f}; path "
-            f"{np.mean(paths) if paths else 0.0:.1f} m and "
-            f"{fig['bytes_sent_per_robot'] / 1e3:.0f} kB sent per robot")
 
 
 def csv_figures(summary: dict[str, Any]) -> dict[str, Any]:

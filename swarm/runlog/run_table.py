@@ -3,9 +3,10 @@ definition of each of its columns, which `swarm run --help` lists and the README
 
 from __future__ import annotations
 
+import math
 from typing import Any
 
-from swarm.runlog.field_metrics import describe
+import numpy as np
 
 # header -> what it counts, in one line; the order of the table
 COLUMNS: tuple[tuple[str, str], ...] = (
@@ -126,8 +127,21 @@ def table(summary: dict[str, Any]) -> str:
         lines.append(f"survivors explored {100 * team['explored_fraction_survivors']:.1f}%")
     lines.append(team_line(summary))
     if summary.get("field"):  # Explore-Bench's figures (runlog/field_metrics.py)
-        lines.append(describe(summary["field"]))
+        lines.append(field_line(summary["field"]))
     if team.get("share_kbit_s_per_robot") is not None:
         lines.append(f"shares: {team['share_kbit_s_per_robot']:.1f} kbit/s per robot in "
                      f"simulated time (dt = {summary['config']['dt']:g} s)")
     return "\n".join(lines)
+
+
+def field_line(fig: dict[str, Any]) -> str:
+    """One line of the field metrics (`summary.json`'s `field`), under the run table."""
+    def when(key: str) -> str:
+        reached = fig[f"reached_{key}"]
+        return f"{fig[f'time_to_{key}']}" + ("" if reached else " (not reached)")
+
+    paths = [v for v in fig["path_length"].values() if math.isfinite(v)]
+    return (f"field metrics: T90 {when('90')}, T99 {when('99')} ticks; coverage spread "
+            f"{fig['coverage_spread']:.3f}, overlap {fig['overlap_rate']:.3f}; path "
+            f"{np.mean(paths) if paths else 0.0:.1f} m and "
+            f"{fig['bytes_sent_per_robot'] / 1e3:.0f} kB sent per robot")
