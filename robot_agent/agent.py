@@ -2,8 +2,9 @@
 
 Per tick: take `sense`, run phase 1 (map update, the shares the world's plan in the
 sense names, published robot to robot), wait for exactly the shares the plan says come to
-it (`await_from`; a sender whose liveliness token is gone is not waited for,
-`share_timeout` bounds the rest), run phase 2 and publish `cmd`. A robot with no share
+it (`await_from`; a sender whose liveliness token is gone is not waited for, one that
+says it is working is waited for, and `share_timeout` bounds only a silence), run phase 2
+and publish `cmd`. A robot with no share
 due goes straight from phase 1 to phase 2.
 Map snapshots go to the log every `log_every` ticks, counters to `status`.
 
@@ -22,6 +23,7 @@ from pathlib import Path
 
 import zenoh
 
+from robot_agent.heartbeat import Heartbeat
 from swarm.core.errors import MessageError
 from swarm.core.keys import Keys
 from swarm.core.messages import (
@@ -95,6 +97,8 @@ class Agent:
         self.share_arrived = 0.0  # when the last share came in
         self.busy_at = 0.0  # when this tick's work began or last said it was under way
         self.held: list[Sense] = []  # later senses held back (see `_on_sense`)
+        self.beat = Heartbeat(session, self.keys, robot)  # its word of work, and its peers'
+        self.resync_asked = 0.0  # when the world was last asked for its tick (`_jump`)
         # what a planned fault's hold waits for and answers (DESIGN section 7): the last
         # tick fully done (cmd out, snapshot put, due checkpoint on disk), the tick of the
         # checkpoint on disk and that of the last snapshot and status put
@@ -213,6 +217,7 @@ class Agent:
         brain = self.brain
         assert brain is not None
         began = time.perf_counter()
+        self.beat.working = (sense.t, time.monotonic())
         if sense.share_to or sense.await_from:
             self.early_cmd = None
             shares = brain.on_sense(sense)
@@ -225,6 +230,7 @@ class Agent:
         self.current_out = out
         self.share_wait = None
         self.progress_at = self.busy_at = time.monotonic()
+        self.beat.working = None
         brain.counters.timing["work_us"] += int(1e6 * (time.perf_counter() - began))
 
     def _busy(self, done: int, of: int) -> None:
@@ -248,23 +254,24 @@ class Agent:
         want = set(self.current.await_from)
         if not want:
             return []
-        # at most half the world's patience: a robot waiting for a frozen peer's share
-        # still gets its own cmd in before the world gives up on it. The patience is with
-        # silence: while shares keep coming in (peers slow to code theirs), it waits on
-        # and tells the world so
+        # the patience is with silence only: a sender whose heartbeat says it is at work on
+        # this tick (or still on the last) is waited for however long it takes, and so is
+        # everyone while shares keep coming in; this robot tells the world it waits on
         patience = min(brain.s.share_timeout, brain.s.tick_timeout / 2)
         now = time.monotonic()
         if self.share_wait is None:
             self.share_wait = now
         missing = {j for j in want if (t, j) not in self.pending
                    and presence.is_alive(Keys.robot_alive_suffix(j))}
-        if missing and now < max(self.share_wait, self.share_arrived) + patience:
-            if self.share_arrived > self.busy_at:
+        since = max(self.share_wait, self.share_arrived)
+        working = {j for j in missing if self.beat.heard_at(j, t) + patience > now}
+        if working or (missing and now < since + patience):
+            if working or self.share_arrived > self.busy_at:
                 self._busy(len(want) - len(missing), len(want))
             return None
         if missing:
             self.event("share-timeout", f"robot {self.id}: no share from {sorted(missing)} "
-                       f"at tick {t}, and none from anyone for {patience} s")
+                       f"at tick {t}, and no word from them or any share for {patience} s")
         return [m for j in sorted(want) for m in self.pending.pop((t, j), [])]
 
     def _finish(self, shares: list[Share], publish: bool = True) -> Sense:
@@ -275,6 +282,7 @@ class Agent:
         assert brain is not None and sense is not None
         began = time.perf_counter()
         self.busy_at = time.monotonic()
+        self.beat.working = (sense.t, self.busy_at)
         cmd = (self.early_cmd if self.early_cmd is not None
                else brain.decide(shares, progress=self._busy if len(shares) > 1 else None))
         self.early_cmd = None
@@ -305,6 +313,7 @@ class Agent:
                                          f"{key[0]} that the world's plan did not name"))
         self.last_out = self.current_out + out
         self.current = None
+        self.beat.working = None
         self.progress_at = time.monotonic()
         with self._done:
             if saved:
@@ -430,6 +439,7 @@ class Agent:
             self.join()
             brain = self.brain
             assert brain is not None
+            self.beat.start(BUSY_EVERY * brain.s.tick_timeout, brain.s.max_message_bytes)
             world_gone_since: float | None = None
             while not self.stop.is_set():
                 waited = time.perf_counter()
@@ -464,6 +474,7 @@ class Agent:
                     return 1
             return 1
         finally:
+            self.beat.close()
             presence.close()
             box.close()
             self.pubs.close()
