@@ -1,17 +1,13 @@
 """The robot agent process: one `RobotBrain` wired to Zenoh. It never sees the world frame.
 
-Per tick: take `sense`, run phase 1 (map update, the shares the world's plan in the
-sense names, published robot to robot), wait for exactly the shares the plan says come to
-it (`await_from`; a sender whose liveliness token is gone is not waited for, one that
-says it is working is waited for, and `share_timeout` bounds only a silence), run phase 2
-and publish `cmd`. A robot with no share
-due goes straight from phase 1 to phase 2.
-Map snapshots go to the log every `log_every` ticks, counters to `status`.
-
-Faults: a sense repeated by a restarted world gets the same answers again (the tick is
-never computed twice); a sense newer than the tick in progress (after a freeze) closes
-that tick without publishing; a world gone for longer than the join timeout ends the
-agent with a message saying how to resume.
+Per tick: take `sense`, run phase 1 (map update, the shares the plan in the sense names,
+published robot to robot), wait for exactly the shares the plan says come to it
+(`await_from`: a dead sender is not waited for, one at work is, `share_timeout` bounds
+only a silence), run phase 2 and publish `cmd`; with no share due, phase 2 follows at once.
+Map snapshots go to the log every `log_every` ticks, counters to `status`. Faults: a sense
+repeated by a restarted world gets the same answers again; a sense newer than the tick in
+progress (after a freeze) closes that tick unpublished; a world gone for longer than the
+join timeout ends the agent with a message saying how to resume.
 """
 
 from __future__ import annotations
@@ -24,6 +20,7 @@ from pathlib import Path
 import zenoh
 
 from robot_agent.heartbeat import Heartbeat
+from robot_agent.resync import split_held, world_tick
 from swarm.core.errors import MessageError
 from swarm.core.keys import Keys
 from swarm.core.messages import (
@@ -254,18 +251,15 @@ class Agent:
         want = set(self.current.await_from)
         if not want:
             return []
-        # the patience is with silence only: a sender whose heartbeat says it is at work on
-        # this tick (or still on the last) is waited for however long it takes, and so is
-        # everyone while shares keep coming in; this robot tells the world it waits on
+        # patience with silence only: a sender whose heartbeat says it is at work (on t or
+        # t-1) is waited for, and so is everyone while shares come in; the world is told
         patience = min(brain.s.share_timeout, brain.s.tick_timeout / 2)
         now = time.monotonic()
-        if self.share_wait is None:
-            self.share_wait = now
+        self.share_wait = now if self.share_wait is None else self.share_wait
         missing = {j for j in want if (t, j) not in self.pending
                    and presence.is_alive(Keys.robot_alive_suffix(j))}
-        since = max(self.share_wait, self.share_arrived)
         working = {j for j in missing if self.beat.heard_at(j, t) + patience > now}
-        if working or (missing and now < since + patience):
+        if working or (missing and now < max(self.share_wait, self.share_arrived) + patience):
             if working or self.share_arrived > self.busy_at:
                 self._busy(len(want) - len(missing), len(want))
             return None
@@ -355,7 +349,8 @@ class Agent:
         """Start, repeat or hold a sense. Only the world sends senses, and only the next
         tick, the same tick again (after a world restart) or, after a restart or freeze of
         this robot, a later tick: a later sense while ticks still flow is held, and only
-        taken when nothing has moved for `resync_after` (so a forged one changes nothing)."""
+        taken when nothing has moved for `resync_after` and the world says it is at that
+        tick (so a forged one changes nothing, at any load)."""
         brain = self.brain
         assert brain is not None
         key = self.keys.sense(self.id)
@@ -399,9 +394,20 @@ class Agent:
             self.held = [m for m in keep if m is not nxt]
             self._start(nxt)
             return
-        if not keep or time.monotonic() - self.progress_at < brain.s.resync_after:
+        now = time.monotonic()
+        if not keep or now - self.progress_at < brain.s.resync_after \
+                or now - self.resync_asked < min(1.0, brain.s.resync_after):
             return
-        newest = max(keep, key=lambda m: m.t)
+        self.resync_asked = now  # skip only to the tick the world confirms
+        world_t = world_tick(self.z, self.keys)
+        if world_t is None:
+            return  # no answer yet: ask again
+        forged, self.held, newest = split_held(keep, world_t)
+        for m in forged:
+            self.reject(self.keys.sense(self.id), MessageError(
+                "future", f"sense of tick {m.t}; the world is at tick {world_t}"))
+        if newest is None:
+            return
         self.held = []
         if self.current is not None:
             self._finish([], publish=False)  # the world moved on without us

@@ -2,10 +2,12 @@
 silence past the patience makes it go on without: a real `swarm router`, `swarm world` and
 `swarm agent` (robot 0) process, and this test as robot 1 (a real `RobotBrain` over a real
 Zenoh session on loopback) that holds its share past the patience, once with heartbeats and
-once silent."""
+once silent. While robot 0 waits, a forged sense of a future tick on its key is refused:
+robot 0 asks the world for its tick before it skips ahead, however long it was stuck."""
 
 from __future__ import annotations
 
+import dataclasses
 import subprocess
 import threading
 import time
@@ -65,7 +67,7 @@ def test_a_busy_sender_is_waited_for_past_the_patience_a_silent_one_is_not(tmp_p
     run_id = f"wait-{uuid.uuid4().hex[:6]}"
     keys = Keys(run_id)
     sets = [f"share_timeout={PATIENCE}", "tick_timeout=30", "itbegin_threshold=2",
-            "it_interval=3", "resync_after=60"]
+            "it_interval=3", f"resync_after={PATIENCE / 4}"]
     cmd_at: dict[int, float] = {}  # tick -> when robot 0's cmd of it came
     share_at: dict[int, float] = {}  # tick -> when robot 1's held share went out
     modes: dict[int, str] = {}  # share tick -> "busy" or "silent"
@@ -103,6 +105,8 @@ def test_a_busy_sender_is_waited_for_past_the_patience_a_silent_one_is_not(tmp_p
                     out = brain.on_sense(sense)
                     if 0 in sense.share_to and len(modes) < 2:
                         modes[t] = "busy" if not modes else "silent"
+                        forged = dataclasses.replace(sense, robot=0, t=t + 5)
+                        put(z, keys.sense(0), forged.encode())  # any session can
                         end = time.monotonic() + HOLD
                         while time.monotonic() < end:  # robot 1 at work on its share
                             if modes[t] == "busy":
@@ -141,6 +145,11 @@ def test_a_busy_sender_is_waited_for_past_the_patience_a_silent_one_is_not(tmp_p
     # the silent one's was not: robot 0 went on without it and said so
     assert cmd_at[silent_t] < share_at[silent_t]
     assert timeouts == [silent_t], [(e.kind, e.t, e.text) for e in got_events]
+    # stuck past resync_after twice, robot 0 skipped to no forged tick: the world said no
+    assert not [e for e in got_events if e.kind == "resync"]
+    refused = [e for e in got_events if e.kind == "rejected" and e.robot == 0
+               and "the world is at tick" in e.text]
+    assert sorted(e.reason for e in refused) == ["future", "future"], refused
 
 
 def test_the_heartbeat_thread_says_busy_only_while_a_phase_runs() -> None:
