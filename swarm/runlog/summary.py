@@ -342,6 +342,7 @@ def summarize_data(data: RunData) -> dict[str, Any]:
         "robots": per_fault,  # per killed robot: retention, recovered, dropped_at, ...
         "failed": [[ev.t, ev.kind, ev.robot] for ev in data.events
                    if ev.kind in ("restart-failed", "thaw-failed", "fault-failed")],
+        "timeouts": timeouts(data.events),
     }
     visits = (np.array([v for _, v in sorted(data.visits, key=lambda p: p[0])])
               if data.visits else np.zeros((0, data.world.n_sectors), dtype=bool))
@@ -388,6 +389,14 @@ def summarize(path: str | Path) -> dict[str, Any]:
 FIGURES = ("explored_fraction", "explored_mapped_fraction", "mapped_area_fraction",
            "map_accuracy", "integrations", "shares_sent", "bytes_sent", "full_map_bytes",
            "stood_still", "collisions", "alive", "deaths", "restarts")
+
+
+def timeouts(events: list[Event]) -> int:
+    """Events at which a wall-clock patience, not the run's inputs, decided what happened
+    (docs/design.md, what a timeout costs): a run with any is not reproducible."""
+    return sum(1 for ev in events if ev.kind in ("share-timeout", "late", "restart-failed",
+                                                  "thaw-failed", "fault-failed")
+               or (ev.kind == "recorder-lost" and ev.text.startswith("no recorder")))
 
 
 def comparable(summary: dict[str, Any]) -> dict[str, Any]:
@@ -454,6 +463,8 @@ def table(summary: dict[str, Any]) -> str:
                  f"SE = {'not reached' if se is None else se}, "
                  f"SI = {team['surveillance_interval']}; rejected messages: "
                  f"{summary['rejected_messages']['total']}")
+    if n := summary.get("faults", {}).get("timeouts"):
+        lines.append(f"not deterministic: {n} timeouts (a patience decided; see the events)")
     if summary.get("field"):
         lines.append(describe(summary["field"]))
     if team.get("share_kbit_s_per_robot") is not None:
