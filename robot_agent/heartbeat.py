@@ -1,11 +1,13 @@
-"""An agent's word that it is at work, and what it hears of its peers' (`robot/<k>/busy`).
+"""An agent's word that it is alive in a tick, and what it hears of its peers'
+(`robot/<k>/busy`).
 
-While a phase of a tick runs longer than a period, a thread of the agent puts a `Busy` with
-`of` = WORKING every period: the world waits for a robot at work, and so do the peers
-waiting for its share. A `Busy` with `of` >= 1 counts shares or merges and may be a wait on
-a peer, so peers take only heartbeats as a word: two robots waiting on each other never
-keep each other waiting. A frozen or starved process says nothing, and is then waited for
-only as long as the patience with silence.
+Once a tick has lasted longer than a period, a thread of the agent puts a `Busy` with `of`
+= WORKING every period until the next tick begins: the world waits for a robot that says
+so, and so do the peers waiting for its share (at work on it, or sent and in flight: the
+transport loses nothing from a live sender, so only a death or a silence ends that wait).
+Heartbeats go at a priority above the data, so a router queue full of shares does not
+hold them back. A frozen process says nothing, and is then waited for only as long as
+the patience with silence.
 """
 
 from __future__ import annotations
@@ -19,7 +21,6 @@ import zenoh
 from swarm.core.errors import MessageError
 from swarm.core.keys import Keys
 from swarm.core.messages import Busy
-from swarm.runtime.transport.session import put
 
 log = logging.getLogger("swarm.agent")
 WORKING = 0  # `Busy.of` of a heartbeat: the agent's own work on a tick, which always ends
@@ -32,7 +33,7 @@ class Heartbeat:
         self.z = session
         self.keys = keys
         self.id = robot
-        # the tick whose phase 1 or 2 runs now, and since when (None: waiting)
+        # the tick this agent is in (its phase 1 began), and since when (None: not yet)
         self.working: tuple[int, float] | None = None
         self.heard: dict[int, tuple[int, float]] = {}  # peer -> (tick, when) of its last
         self.max_bytes = 1 << 16
@@ -52,7 +53,7 @@ class Heartbeat:
             self._sub.undeclare()
 
     def beat(self, every: float) -> None:
-        """(its own thread) Put a heartbeat every `every` s while a phase runs that long."""
+        """(its own thread) Put a heartbeat every `every` s once a tick has lasted that long."""
         last = 0.0
         while not self._quit.wait(every / 4):
             working = self.working
@@ -60,8 +61,10 @@ class Heartbeat:
             if working is None or now - max(working[1], last) < every:
                 continue
             last = now
-            put(self.z, self.keys.busy(self.id),
-                Busy(t=working[0], robot=self.id, done=0, of=WORKING).encode())
+            self.z.put(self.keys.busy(self.id),
+                       Busy(t=working[0], robot=self.id, done=0, of=WORKING).encode(),
+                       congestion_control=zenoh.CongestionControl.BLOCK,
+                       priority=zenoh.Priority.INTERACTIVE_HIGH, express=True)
 
     def on_busy(self, sample: zenoh.Sample) -> None:
         """`robot/<j>/busy` (zenoh's thread). A malformed one is dropped here without a
