@@ -6,7 +6,8 @@ Once a tick has lasted longer than a period, a thread of the agent puts a `Busy`
 so, and so do the peers waiting for its share (at work on it, or sent and in flight: the
 transport loses nothing from a live sender, so only a death or a silence ends that wait).
 Heartbeats go at a priority above the data, so a router queue full of shares does not
-hold them back. A frozen process says nothing, and is then waited for only as long as
+hold them back, and may be dropped (the next one comes a period later), so a slow
+receiver never holds the router up for them. A frozen process says nothing, and is then waited for only as long as
 the patience with silence.
 """
 
@@ -63,7 +64,7 @@ class Heartbeat:
             last = now
             self.z.put(self.keys.busy(self.id),
                        Busy(t=working[0], robot=self.id, done=0, of=WORKING).encode(),
-                       congestion_control=zenoh.CongestionControl.BLOCK,
+                       congestion_control=zenoh.CongestionControl.DROP,
                        priority=zenoh.Priority.INTERACTIVE_HIGH, express=True)
 
     def on_busy(self, sample: zenoh.Sample) -> None:
