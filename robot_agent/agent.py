@@ -91,11 +91,11 @@ class Agent:
         self.current_out: list[tuple[str, bytes]] = []  # what the tick in progress sent
         self.last_out: list[tuple[str, bytes]] = []  # what the last finished tick sent
         self.share_wait: float | None = None  # when the tick began waiting for shares
-        self.share_arrived = self.busy_at = 0.0  # the last share's arrival; the last busy put
+        self.share_arrived = 0.0  # when the last share came in
+        self.busy_at = 0.0  # when this tick's work began or last said it was under way
         self.held: list[Sense] = []  # later senses held back (see `_on_sense`)
         self.beat = Heartbeat(session, self.keys, robot)  # its word of work, and its peers'
         self.resync_asked = 0.0  # when the world was last asked for its tick (`_jump`)
-        self.silent_once = False  # the last share wait found its senders silent (`_ready`)
         # what a planned fault's hold waits for and answers (DESIGN section 7): the last
         # tick fully done (cmd out, snapshot put, due checkpoint on disk), the tick of the
         # checkpoint on disk and that of the last snapshot and status put
@@ -227,11 +227,13 @@ class Agent:
         self.current_out = out
         self.share_wait = None
         self.progress_at = self.busy_at = time.monotonic()
+        self.beat.working = None
         brain.counters.timing["work_us"] += int(1e6 * (time.perf_counter() - began))
 
     def _busy(self, done: int, of: int) -> None:
-        """A long tick makes progress (shares come in, merges are done): tell the world so,
-        at most every `BUSY_EVERY` of `tick_timeout`."""
+        """A long tick makes progress (shares come in, merges are done): tell the world it
+        is under way, at most every `BUSY_EVERY` of `tick_timeout` (the world waits for a
+        robot that says so)."""
         brain, sense = self.brain, self.current
         assert brain is not None and sense is not None
         now = time.monotonic()
@@ -253,17 +255,13 @@ class Agent:
         # t-1) is waited for, and so is everyone while shares come in; the world is told
         patience = min(brain.s.share_timeout, brain.s.tick_timeout / 2)
         now = time.monotonic()
-        self.share_wait = self.share_wait or now
+        self.share_wait = now if self.share_wait is None else self.share_wait
         missing = {j for j in want if (t, j) not in self.pending
                    and presence.is_alive(Keys.robot_alive_suffix(j))}
         working = {j for j in missing if self.beat.heard_at(j, t) + patience > now}
         if working or (missing and now < max(self.share_wait, self.share_arrived) + patience):
             if working or self.share_arrived > self.busy_at:
                 self._busy(len(want) - len(missing), len(want))
-            self.silent_once = False
-            return None
-        if missing and not self.silent_once:  # a starved process takes in what came first
-            self.silent_once = True
             return None
         if missing:
             self.event("share-timeout", f"robot {self.id}: no share from {sorted(missing)} "
@@ -278,6 +276,7 @@ class Agent:
         assert brain is not None and sense is not None
         began = time.perf_counter()
         self.busy_at = time.monotonic()
+        self.beat.working = (sense.t, self.busy_at)
         cmd = (self.early_cmd if self.early_cmd is not None
                else brain.decide(shares, progress=self._busy if len(shares) > 1 else None))
         self.early_cmd = None
@@ -308,6 +307,7 @@ class Agent:
                                          f"{key[0]} that the world's plan did not name"))
         self.last_out = self.current_out + out
         self.current = None
+        self.beat.working = None
         self.progress_at = time.monotonic()
         with self._done:
             if saved:

@@ -1,14 +1,11 @@
-"""An agent's word that it is alive in a tick, and what it hears of its peers'
-(`robot/<k>/busy`).
+"""An agent's word that it is at work, and what it hears of its peers' (`robot/<k>/busy`).
 
-Once a tick has lasted longer than a period, a thread of the agent puts a `Busy` with `of`
-= WORKING every period until the next tick begins: the world waits for a robot that says
-so, and so do the peers waiting for its share (at work on it, or sent and in flight: the
-transport loses nothing from a live sender, so only a death or a silence ends that wait).
-Heartbeats go at a priority above the data, so a router queue full of shares does not
-hold them back, and may be dropped (the next one comes a period later), so a slow
-receiver never holds the router up for them. A frozen process says nothing, and is then waited for only as long as
-the patience with silence.
+While a phase of a tick runs longer than a period, a thread of the agent puts a `Busy` with
+`of` = WORKING every period: the world waits for a robot at work, and so do the peers
+waiting for its share. A `Busy` with `of` >= 1 counts shares or merges and may be a wait on
+a peer, so peers take only heartbeats as a word: two robots waiting on each other never
+keep each other waiting. A frozen or starved process says nothing, and is then waited for
+only as long as the patience with silence.
 """
 
 from __future__ import annotations
@@ -22,6 +19,7 @@ import zenoh
 from swarm.core.errors import MessageError
 from swarm.core.keys import Keys
 from swarm.core.messages import Busy
+from swarm.runtime.transport.session import put
 
 log = logging.getLogger("swarm.agent")
 WORKING = 0  # `Busy.of` of a heartbeat: the agent's own work on a tick, which always ends
@@ -34,7 +32,7 @@ class Heartbeat:
         self.z = session
         self.keys = keys
         self.id = robot
-        # the tick this agent is in (its phase 1 began), and since when (None: not yet)
+        # the tick whose phase 1 or 2 runs now, and since when (None: waiting)
         self.working: tuple[int, float] | None = None
         self.heard: dict[int, tuple[int, float]] = {}  # peer -> (tick, when) of its last
         self.max_bytes = 1 << 16
@@ -54,7 +52,7 @@ class Heartbeat:
             self._sub.undeclare()
 
     def beat(self, every: float) -> None:
-        """(its own thread) Put a heartbeat every `every` s once a tick has lasted that long."""
+        """(its own thread) Put a heartbeat every `every` s while a phase runs that long."""
         last = 0.0
         while not self._quit.wait(every / 4):
             working = self.working
@@ -62,10 +60,8 @@ class Heartbeat:
             if working is None or now - max(working[1], last) < every:
                 continue
             last = now
-            self.z.put(self.keys.busy(self.id),
-                       Busy(t=working[0], robot=self.id, done=0, of=WORKING).encode(),
-                       congestion_control=zenoh.CongestionControl.DROP,
-                       priority=zenoh.Priority.INTERACTIVE_HIGH, express=True)
+            put(self.z, self.keys.busy(self.id),
+                Busy(t=working[0], robot=self.id, done=0, of=WORKING).encode())
 
     def on_busy(self, sample: zenoh.Sample) -> None:
         """`robot/<j>/busy` (zenoh's thread). A malformed one is dropped here without a

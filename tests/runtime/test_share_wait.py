@@ -152,9 +152,9 @@ def test_a_busy_sender_is_waited_for_past_the_patience_a_silent_one_is_not(tmp_p
     assert sorted(e.reason for e in refused) == ["future", "future"], refused
 
 
-def test_the_heartbeat_says_busy_once_a_tick_has_lasted_the_period() -> None:
-    """The heartbeat with a stand-in session: nothing before the first tick, a `Busy` of
-    `of` 0 for the tick the agent is in once it has lasted longer than the period."""
+def test_the_heartbeat_thread_says_busy_only_while_a_phase_runs() -> None:
+    """The heartbeat with a stand-in session: nothing while idle, a `Busy` of `of` 0 for
+    the tick at work once a phase has run longer than the period."""
     from robot_agent.heartbeat import WORKING, Heartbeat
 
     puts: list[tuple[str, bytes]] = []
@@ -169,7 +169,7 @@ def test_the_heartbeat_says_busy_once_a_tick_has_lasted_the_period() -> None:
     thread = threading.Thread(target=beat.beat, args=(0.05,), daemon=True)
     thread.start()
     try:
-        assert not said.wait(0.3)  # no tick yet: nothing said
+        assert not said.wait(0.3)  # idle: nothing said
         beat.working = (7, time.monotonic())
         assert said.wait(DEADLINE)
     finally:

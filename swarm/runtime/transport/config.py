@@ -18,11 +18,6 @@ MODES = ("peer", "client", "router")
 
 
 PEER_DEFAULT_LISTEN = "tcp/127.0.0.1:0"
-# [us] how long a put that must not be dropped may wait for room in a full queue before
-# zenoh closes the link (its default is 5 s): a live process starved of CPU for longer,
-# or a router's queue to it full of shares, must not count as dead. Past the lease a
-# silent link is closed anyway, so this only spares the live and slow
-BLOCK_CLOSE_US = 120_000_000
 
 
 _PORTED_PROTOCOLS = {"tcp": socket.SOCK_STREAM, "tls": socket.SOCK_STREAM, "ws": socket.SOCK_STREAM,
@@ -189,9 +184,6 @@ def zenoh_config(
                 f"transport/shared_memory/enabled: expected true/false, got {shared_memory!r}"
             )
         _insert(conf, "transport/shared_memory/enabled", shared_memory)
-    if not (config_file is not None and _file_sets(config_file, "wait_before_close")):
-        _insert(conf, "transport/link/tx/queue/congestion_control/block/wait_before_close",
-                BLOCK_CLOSE_US)
     if lease_ms is not None:
         _insert(conf, "transport/link/tx/lease", _check_int("transport/link/tx/lease", lease_ms, 1))
     if connect_timeout_ms is not None:
