@@ -299,7 +299,8 @@ def _gif_step(tl: Timeline, every: int | None) -> int:
 def render_replay(log: RunLog, out_dir: str | Path, *, at: Sequence[int] = (),
                   every: int | None = None, robots: Sequence[int] | None = None,
                   gif: bool = True, progress: bool = True) -> RenderReport:
-    """Write the world and robot-map PNGs at the chosen ticks, and `run.gif`.
+    """Write the world and robot-map PNGs at the chosen ticks, and `run.gif`, in place of
+    the frames an earlier replay left in `out_dir`.
 
     Raises:
         ValueError: a tick or robot that the log does not have.
@@ -320,6 +321,8 @@ def render_replay(log: RunLog, out_dir: str | Path, *, at: Sequence[int] = (),
     todo = sorted(set(png_ticks) | set(gif_ticks))
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
+    for stale in [*out.glob("world_t*.png"), *out.glob("robot*_t*.png"), out / "run.gif"]:
+        stale.unlink(missing_ok=True)  # an earlier replay's frames would mix with these
     width = max(5, len(str(ticks[-1])))
     maps = _Maps(tl)
     paths = _Paths(tl)

@@ -84,6 +84,12 @@ def map_panel(ax, arr: np.ndarray, corner, cell: float, kind: str, title: str) -
         img[arr > 0] = 1.0
         ax.imshow(img, origin="lower", extent=extent, cmap="gray", vmin=0, vmax=1,
                   interpolation="nearest")
+        from matplotlib.patches import Patch
+
+        ax.legend(handles=[Patch(facecolor=c, edgecolor="0.3", label=n) for c, n in
+                           (("black", "free"), ("white", "wall"), ("0.5", "unknown"))],
+                  loc="upper center", bbox_to_anchor=(0.5, -0.1), ncols=3, fontsize=6,
+                  frameon=False)
     else:
         ax.imshow(np.ma.masked_invalid(arr), origin="lower", extent=extent, cmap="jet",
                   vmin=0.0, vmax=1.0, interpolation="nearest")
@@ -126,7 +132,8 @@ def render_run(run_path: str | Path, path: str | Path, max_robots: int = 10,
     ax.set_xlim(-0.5, world.width + 0.5)
     ax.set_ylim(-0.5, world.height + 0.5)
     ax.set_aspect("equal")
-    ax.legend(loc="upper right", fontsize=7, ncols=min(5, max(n, 1)))
+    # beside the world, not on it: inside, it covered the start room
+    ax.legend(loc="upper left", bbox_to_anchor=(1.01, 1.0), fontsize=7)
     ax.set_title(f"{world.name}: true trajectories ({data.ticks} iterations; square = start, "
                  "dot = end)", fontsize=10)
     cell = data.settings.cell_size

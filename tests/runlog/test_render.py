@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import numpy as np
 import pytest
 from PIL import Image
@@ -9,9 +11,8 @@ from PIL import Image
 from swarm.core.world import load_world
 from swarm.runlog.render import render_world
 
-pytestmark = pytest.mark.unit
 
-
+@pytest.mark.unit
 def test_render_world_png(tmp_path):
     w = load_world("rooms2")
     traj = {0: np.array([[1.0, 15.0], [5.0, 13.0], [6.0, 9.0]]), "r1": np.zeros((0, 2))}
@@ -26,6 +27,7 @@ def test_render_world_png(tmp_path):
     assert (tmp_path / "e.png").stat().st_size > 5_000
 
 
+@pytest.mark.unit
 def test_a_trajectory_changes_the_picture(tmp_path):
     w = load_world("rooms1")
     bare = render_world(w, tmp_path / "bare.png", title="x")
@@ -40,3 +42,32 @@ def test_a_trajectory_changes_the_picture(tmp_path):
     again = render_world(w, tmp_path / "again.png", title="x")
     with Image.open(again) as c:
         assert np.array_equal(np.asarray(c.convert("RGB"), dtype=np.int16), pa)
+
+
+@pytest.mark.unit
+def test_an_occupancy_panel_says_which_shade_is_what():
+    from matplotlib.figure import Figure
+
+    from swarm.runlog.render import map_panel
+
+    ax = Figure().add_subplot(1, 1, 1)
+    grid = np.array([[-1.0, 0.0], [1.0, -1.0]])  # free, unknown, wall, free
+    map_panel(ax, grid, (0.0, 0.0), 0.1, "occupancy", "robot 0")
+    assert [t.get_text() for t in ax.get_legend().get_texts()] == ["free", "wall", "unknown"]
+
+
+@pytest.mark.sim
+def test_a_replay_into_a_used_directory_leaves_no_old_frame(tmp_path):
+    from swarm.runlog.frames import render_replay
+    from swarm.runlog.reader import open_run
+
+    log = Path(__file__).parents[1] / "data" / "wire-v2.mcap"
+    out = tmp_path / "pics"
+    out.mkdir()
+    for stale in ("world_t99999.png", "robot7_t00001.png", "run.gif"):
+        (out / stale).write_bytes(b"old")
+    (out / "notes.txt").write_text("mine")
+    render_replay(open_run(log), out, every=80, gif=False, progress=False)
+    names = {p.name for p in out.iterdir()}
+    assert not names & {"world_t99999.png", "robot7_t00001.png", "run.gif"}
+    assert "notes.txt" in names and any(n.startswith("world_t") for n in names)
