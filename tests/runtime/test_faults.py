@@ -87,12 +87,6 @@ def test_world_killed_and_restarted_resumes_the_clock(tmp_path):
     assert summary["iterations"] == 260
     assert "resume" in kinds(summary)
     assert all(r["alive"] and r["deaths"] == 0 for r in summary["robots"].values())
-    # the clock went on from where it was: one truth per tick, none missing
-    ticks = sorted({json.loads(json.dumps(t)) for t in _truth_ticks(out)})
-    assert ticks == list(range(260))
-    # the checkpoint keeps the last tick's truth, which a resumed world puts again: the
-    # killed world's last put may never have left its queue (seen once in `make test`:
-    # tick 122 missing after a kill at 120); the summary counts each tick once
     import pickle
 
     from swarm.core.messages import Truth
@@ -100,15 +94,50 @@ def test_world_killed_and_restarted_resumes_the_clock(tmp_path):
 
     (ckpt,) = (out / "checkpoints").glob("*-world.ckpt")
     assert Truth.decode(pickle.loads(SlotFile.read(ckpt))["truth"]).t == 259
+    # the restart rule (docs/design.md, checkpoints): at least once, identical repeats. A
+    # world resumed from its checkpoint of tick R puts the truth of R-1 again and redoes
+    # R, whichever of them the killed world had got out: only those two may repeat, each
+    # bit for bit, and no tick is missing
     resumed_at = next(e[0] for e in summary["faults"]["events"] if e[1] == "resume")
-    logged = _truth_ticks(out)
-    repeats = sorted(t for t in set(logged) if logged.count(t) > 1)
-    assert repeats in ([], [resumed_at - 1]), repeats  # only the re-put one, if any
+    logged: dict[int, list[bytes]] = {}
+    for t, payload in _truths(out):
+        logged.setdefault(t, []).append(payload)
+    assert sorted(logged) == list(range(260))
+    repeats = {t for t, got in logged.items() if len(got) > 1}
+    assert repeats <= {resumed_at - 1, resumed_at}, (sorted(repeats), resumed_at)
+    assert all(len(set(logged[t])) == 1 for t in repeats), "a repeated truth differs"
+    # the summary counts each tick once: its per-robot collisions are those of one truth
+    # per tick
+    once = {t: Truth.decode(got[0]) for t, got in logged.items()}
+    for k, r in summary["robots"].items():
+        hits = sum(1 for tr in once.values() for x in tr.robots if x.robot == int(k) and x.collided)
+        assert r["collisions"] == hits, k
+
+
+def _truths(out: Path) -> list[tuple[int, bytes]]:
+    from swarm.core.messages import Truth
+    return [(Truth.decode(p).t, bytes(p))
+            for _, _, p in open_run(out).iter_raw(topics=[Topics.WORLD_TRUTH])]
 
 
 def _truth_ticks(out: Path) -> list[int]:
-    from swarm.core.messages import Truth
-    return [Truth.decode(p).t for _, _, p in open_run(out).iter_raw(topics=[Topics.WORLD_TRUTH])]
+    return [t for t, _ in _truths(out)]
+
+
+def _wait_listening(endpoint: str, run: subprocess.Popen, deadline: float = 120.0) -> None:
+    """Until `swarm run`'s router accepts connections on `endpoint` (tcp/host:port)."""
+    import socket
+
+    host, port = endpoint.split("/", 1)[1].rsplit(":", 1)
+    end = time.monotonic() + deadline
+    while True:
+        assert run.poll() is None, "swarm run ended before its router listened"
+        assert time.monotonic() < end, f"nothing listens on {endpoint}"
+        try:
+            with socket.create_connection((host, int(port)), timeout=1.0):
+                return
+        except OSError:
+            time.sleep(0.05)
 
 
 def test_recorder_killed_and_restarted_writes_a_second_segment(tmp_path):
