@@ -5,6 +5,9 @@ Agent faults belong to the world's clock: the world holds the tick and asks for 
 World, recorder and router faults stay timed by the ticks the launcher sees on
 `world/truth` (`FaultRunner.fire_due`): a dead world or router stops the clock, so their
 restarts fire once the process has been down a moment instead.
+
+The events of a recorder's or router's kill and restart are put once the recorder is back
+(its token seen again after it went): put while it is away, nothing would log them.
 """
 
 from __future__ import annotations
@@ -13,6 +16,8 @@ import sys
 import threading
 import time
 from typing import Any
+
+import msgspec
 
 from swarm.core.faults import Fault
 from swarm.core.keys import Keys
@@ -64,6 +69,13 @@ class FaultRunner:
         self.followed_since = self.started  # when the launcher began to follow the clock
         self._resumes: list[tuple[dict[str, Any], float, int]] = []  # (record, since, tick)
         self._lock = threading.Lock()
+        # the log is away from a planned kill of the recorder or the router until the
+        # recorder's token shows again after it went; events meanwhile wait in `_unlogged`
+        self._log_lock = threading.Lock()
+        self._log_away = False
+        self._recorder_went = False
+        self._unlogged: list[Event] = []
+        self._presence: Any = None
 
     def fault_plan(self) -> list[dict[str, Any]]:
         """The clock's faults as the world reads them (`swarm world --fault-plan`)."""
@@ -72,8 +84,20 @@ class FaultRunner:
 
     def follow(self, session: Any) -> None:
         """From now on the clock is followed on `session`; the faults' events go there."""
+        from swarm.runtime.transport.presence import Presence
+
         self.session = session
         self.followed_since = time.monotonic()
+        self._presence = Presence(session, self.keys.prefix, on_join=self._recorder_joined,
+                                  on_leave=self._recorder_left)
+
+    def unfollow(self) -> None:
+        """The clock is no longer followed: events still waiting for the recorder go out
+        now (a recorder that came back unseen may log them yet), and the watch ends."""
+        if self._presence is not None:
+            self._presence.close()
+            self._presence = None
+        self._flush_unlogged()
 
     def inject(self, fault: Fault) -> None:
         """Carry out one planned fault on a child process."""
@@ -130,9 +154,44 @@ class FaultRunner:
         self.injected.append(record)
         self.children.note(fault.target, f"{fault.describe()} at tick {done} (planned for "
                                          f"tick {fault.tick})")
-        self._put_event(Event(t=done, kind="fault", robot=fault.robot, source="launcher",
-                              reason=fault.action, text=text))
+        event = Event(t=done, kind="fault", robot=fault.robot, source="launcher",
+                      reason=fault.action, text=text)
+        with self._log_lock:
+            if fault.target in ("recorder", "router") and fault.action == "kill":
+                self._log_away = True
+            held = self._log_away
+            if held:
+                self._unlogged.append(event)
+        if not held:
+            self._put_event(event)
         self._say(text)
+
+    # -- the log's own outage: events held until the recorder is back -------------------
+    def _recorder_left(self, suffix: str) -> None:
+        if suffix == "recorder":
+            with self._log_lock:
+                self._recorder_went = True
+
+    def _recorder_joined(self, suffix: str) -> None:
+        """zenoh's thread: a recorder's token shows. Once one has gone since the log went
+        away, this is the recorder back (its subscriptions precede its token): the held
+        events go out."""
+        if suffix != "recorder":
+            return
+        with self._log_lock:
+            back = self._log_away and self._recorder_went
+            self._recorder_went = False
+            if back:
+                self._log_away = False
+        if back:
+            self._flush_unlogged()
+
+    def _flush_unlogged(self) -> None:
+        with self._log_lock:
+            events, self._unlogged = self._unlogged, []
+        for event in events:
+            self._put_event(msgspec.structs.replace(
+                event, text=f"{event.text}; logged once the recorder was back"))
 
     # -- agents: the clock's requests on `launcher/fault` -------------------------------
     def on_fault(self, query: Any) -> None:

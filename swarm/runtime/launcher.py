@@ -268,6 +268,7 @@ class Launcher:
                 if world.returncode == 0 and done < self.settings.iterations:
                     bar.update(self.settings.iterations - done)
             finally:
+                self.faults.unfollow()
                 fault_token.undeclare()
                 fault_q.undeclare()
                 sub.undeclare()
