@@ -22,7 +22,12 @@ from pathlib import Path
 import pytest
 
 from swarm.analysis.experiment import Scale, run_experiment
-from swarm.analysis.experiment.cluster import ClusterError, check_spec, ssh_options
+from swarm.analysis.experiment.cluster import (
+    ClusterError,
+    check_spec,
+    ssh_cluster_args,
+    ssh_options,
+)
 from swarm.runtime.deploy.inventory import InventoryError, parse_inventory
 from tests.conftest import ROOT, swarm_cmd
 from tests.runtime.test_deploy import inventory, ssh_defaults, ssh_lab  # noqa: F401 - the SSH hosts
@@ -192,6 +197,18 @@ def test_local_cluster_gives_the_jobs_figures_though_a_worker_dies(jobs_run, tmp
           f"with {killed['worker']} killed during {killed['trial']}")
 
 
+@pytest.mark.unit
+def test_ssh_dials_ssh_address_and_the_scheduler_listens_on_address():
+    data = inventory(scheduler="base")
+    data["hosts"]["base"]["ssh_address"] = "station.example"
+    inv = parse_inventory(data, "hosts.toml")
+    base, pi = inv.hosts
+    args = ssh_cluster_args([base, pi, pi], base)
+    assert args["hosts"] == ["station.example", "10.0.0.2", "10.0.0.2"]
+    assert args["scheduler_options"]["host"] == "10.0.0.1"
+    assert len(args["connect_options"]) == len(args["remote_python"]) == 3
+
+
 # -- two hosts, a worker each, started over SSH --------------------------------------------
 
 @pytest.mark.net
@@ -213,7 +230,8 @@ workers = 0
 address = "{lab.hosts['h1'].address}"
 robots = [0]
 [hosts.pi-2]
-address = "{lab.hosts['h2'].address}"
+address = "192.0.2.22"  # what other hosts would dial (nothing answers); ssh goes to ssh_address
+ssh_address = "{lab.hosts['h2'].address}"
 robots = [1]
 """)
     tomllib.loads(hosts.read_text())

@@ -286,6 +286,31 @@ def ssh_options(options: Sequence[str]) -> dict[str, str]:
     return pairs
 
 
+def _connect_options(h: Any) -> dict[str, Any]:
+    """asyncssh's options for inventory host `h`: its login, key and known hosts."""
+    opts = ssh_options(h.ssh_options)
+    out: dict[str, Any] = {"port": h.ssh_port}
+    if h.user:
+        out["username"] = h.user
+    if h.identity:
+        out["client_keys"] = [os.path.expanduser(h.identity)]
+    if "userknownhostsfile" in opts:
+        out["known_hosts"] = os.path.expanduser(shlex.split(opts["userknownhostsfile"])[0])
+    return out
+
+
+def ssh_cluster_args(placed: Sequence[Any], sched: Any) -> dict[str, Any]:
+    """`distributed.SSHCluster`'s arguments for the inventory hosts `placed` (the
+    scheduler's first, then one entry per worker): SSH dials each host's `ssh_host`
+    (`ssh_address`, else `address`), while the scheduler listens on `sched.address`,
+    the one the other hosts reach it at."""
+    return {"hosts": [h.ssh_host for h in placed],
+            "connect_options": [_connect_options(h) for h in placed],
+            "remote_python": [h.python for h in placed],
+            "scheduler_options": {"host": sched.address, "port": 0, "dashboard": False},
+            "worker_options": {"nthreads": 1, "resources": {RESOURCE: 1}}}
+
+
 def _ssh_cluster(spec: str, path: str, echo: Callable[[str], None]) -> Cluster:
     """An SSHCluster on the inventory's hosts: the scheduler on its `scheduler` host, and
     `workers` workers (one trial each) on every host [its CPUs]."""
@@ -316,28 +341,13 @@ def _ssh_cluster(spec: str, path: str, echo: Callable[[str], None]) -> Cluster:
     if not sum(counts.values()):
         raise ClusterError(f"{inv.source}: hosts.*.workers: no host runs a worker")
 
-    def connect(h: Any) -> dict[str, Any]:
-        opts = ssh_options(h.ssh_options)
-        out: dict[str, Any] = {"port": h.ssh_port}
-        if h.user:
-            out["username"] = h.user
-        if h.identity:
-            out["client_keys"] = [os.path.expanduser(h.identity)]
-        if "userknownhostsfile" in opts:
-            out["known_hosts"] = os.path.expanduser(shlex.split(opts["userknownhostsfile"])[0])
-        return out
-
     distributed = _dask()
     sched = next(h for h in inv.hosts if h.name == inv.scheduler)
     placed = [sched, *(h for h in inv.hosts for _ in range(counts[h.name]))]
     echo(f"cluster: scheduler on {sched.name}, workers "
          + ", ".join(f"{counts[h.name]} on {h.name}" for h in inv.hosts if counts[h.name]))
     try:
-        cluster = distributed.SSHCluster(
-            [h.address for h in placed], connect_options=[connect(h) for h in placed],
-            remote_python=[h.python for h in placed],
-            scheduler_options={"host": sched.address, "port": 0, "dashboard": False},
-            worker_options={"nthreads": 1, "resources": {RESOURCE: 1}})
+        cluster = distributed.SSHCluster(**ssh_cluster_args(placed, sched))
     except Exception as exc:  # asyncssh's and Dask's own errors, raised as they are
         raise ClusterError(f"--cluster {spec}: the cluster did not start: "
                            f"{type(exc).__name__}: {exc}") from None
