@@ -66,3 +66,8 @@ def test_a_run_that_stopped_early_says_so():
                     "restarted": False, "recovered": None})
     s["iterations"] = 120
     assert "in 120 of 200 iterations (the run stopped early)" in table(s)
+
+
+def test_the_readme_stays_a_page_for_users():
+    lines = README.read_text().splitlines()
+    assert len(lines) <= 300, f"README.md has {len(lines)} lines; move guides to docs/"
