@@ -124,8 +124,8 @@ def deploy_check(hosts) -> None:
 @_HOSTS
 @_RUN_ID
 def deploy_status(hosts, run_id) -> None:
-    """What runs where (exit 0 while the world runs, 1 once it is gone)."""
-    from swarm.runtime.deploy.deployment import status_table
+    """What runs where (exit 0 while the world runs, or a field run's agents do; else 1)."""
+    from swarm.runtime.deploy.deployment import goes_on, status_table
 
     d = _deployment(hosts, run_id)
     st = _remote(d.statuses)
@@ -137,7 +137,7 @@ def deploy_status(hosts, run_id) -> None:
         click.echo(f"no `swarm deploy up` of {hosts} is recorded here ({where}); each host "
                    "as SSH finds it:")
     click.echo(status_table(st, d.inv))
-    sys.exit(0 if st.get("world", ("",))[0] == "running" else 1)
+    sys.exit(0 if goes_on(st, d.inv) else 1)
 
 
 @deploy_group.command("down")

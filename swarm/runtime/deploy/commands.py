@@ -61,7 +61,9 @@ def process_argv(inv: Inventory, name: str, run_id: str, rundir: str) -> list[st
         common += ["--mode", mode]
     if name == "recorder":
         live = ["--live", inv.live] if inv.live else []
-        return [*base, "record", *common, "--out", f"{rundir}/out/run.mcap",
+        # no world to answer world/info in a field run: the settings come with the recorder
+        field = ["--config", f"{rundir}/config.json"] if inv.field else []
+        return [*base, "record", *common, *field, "--out", f"{rundir}/out/run.mcap",
                 "--ready-file", f"{rundir}/out/recorder.ready", *live,
                 *(["--live-insecure"] if inv.live and inv.live_insecure else [])]
     if name == "world":
@@ -69,6 +71,10 @@ def process_argv(inv: Inventory, name: str, run_id: str, rundir: str) -> list[st
                 "--checkpoint-dir", f"{rundir}/checkpoints",
                 "--join-timeout", f"{inv.join_timeout:g}"]
     k = int(name.removeprefix("robot-"))
+    if host.ros2 is not None:  # through its robot's rmw_zenoh router, which reaches ours
+        common[1] = host.ros2.router
+        return [*base, "agent", *common, "--config", f"{rundir}/config.json",
+                "--checkpoint-dir", f"{rundir}/checkpoints", *host.ros2.agent_args(k)]
     return [*base, "agent", *common, "--id", str(k), "--checkpoint-dir",
             f"{rundir}/checkpoints", "--join-timeout", f"{inv.join_timeout:g}"]
 
@@ -126,3 +132,11 @@ def host_files(inv: Inventory, host: Host, zenoh_dir: Path) -> dict[str, list[Pa
                 certs.append(inv.certs / "users.txt")
         files["certs"] = certs
     return files
+
+
+def needs_config(inv: Inventory, host: Host) -> bool:
+    """The host gets the run's config.json: the world's, or in a field run (ROS 2 robots,
+    no world) the recorder's and the agents'."""
+    if inv.field:
+        return "recorder" in host.roles or bool(host.robots)
+    return "world" in host.roles

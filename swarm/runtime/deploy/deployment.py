@@ -17,6 +17,7 @@ from typing import Any
 from swarm.runtime.deploy.commands import (
     download_argv,
     host_files,
+    needs_config,
     parse_status,
     process_argv,
     signal_script,
@@ -173,10 +174,10 @@ class Deployment:
                                robots=inv.settings.robots,
                                certs_at=f"{self.rundirs[h.name]}/certs", extra=inv.zenoh)
         settings = inv.settings
-        world_host = inv.host_of("world")
+        world_host = None if inv.field else inv.host_of("world")
         world_file = Path(settings.world)
         extra_files: list[Path] = []
-        if world_file.suffix == ".toml" and world_file.is_file():
+        if world_host is not None and world_file.suffix == ".toml" and world_file.is_file():
             settings = settings.replace(world=f"{self.rundirs[world_host.name]}/"
                                               f"{world_file.name}")
             extra_files.append(world_file)
@@ -188,8 +189,9 @@ class Deployment:
                 continue
             for sub, files in host_files(inv, h, zenoh_dir).items():
                 self.copy(upload_argv(h, files, f"{self.rundirs[h.name]}/{sub}"), h)
-            if h is world_host:
-                self.copy(upload_argv(h, [config, *extra_files], self.rundirs[h.name]), h)
+            if needs_config(inv, h):
+                files = [config, *extra_files] if h is world_host else [config]
+                self.copy(upload_argv(h, files, self.rundirs[h.name]), h)
         self._save("up")
         router = inv.router
         self._start(router, ["router"])
@@ -198,18 +200,23 @@ class Deployment:
         self._start(recorder, ["recorder"])
         self._wait_file(recorder, "recorder",
                         f"{self.rundirs[recorder.name]}/out/recorder.ready", 60)
-        self._start(world_host, ["world"])
+        if world_host is not None:
+            self._start(world_host, ["world"])
         for h in inv.hosts:
             agents = [n for n in h.processes if n.startswith("robot-")]
             if agents:
                 self._start(h, agents)
         self.echo(f"run {self.run_id} is up; router at {router_endpoint(inv)}")
 
+    def running(self) -> bool:
+        """The run goes on: its world runs, or in a field run some agent does."""
+        return goes_on(self.statuses(carriers(self.inv)), self.inv)
+
     def wait(self, timeout: float | None = None, poll: float = 2.0) -> bool:
-        """Until the world process ends (True) or `timeout` [s] passes (False)."""
+        """Until the run ends (True: `running` no more) or `timeout` [s] passes (False)."""
         deadline = None if timeout is None else time.monotonic() + timeout
         while deadline is None or time.monotonic() < deadline:
-            if self.statuses(["world"]).get("world", ("absent", ""))[0] != "running":
+            if not self.running():
                 return True
             time.sleep(poll)
         return False
@@ -266,6 +273,15 @@ class Deployment:
         summary = summarize(self.out)
         (self.out / "summary.json").write_text(json.dumps(summary, indent=1, sort_keys=True))
         return summary
+
+
+def carriers(inv: Inventory) -> list[str]:
+    """The processes whose running is the run's: the world, or a field run's agents."""
+    return [f"robot-{k}" for k in range(inv.settings.robots)] if inv.field else ["world"]
+
+
+def goes_on(statuses: Mapping[str, tuple[str, str]], inv: Inventory) -> bool:
+    return any(statuses.get(n, ("absent", ""))[0] == "running" for n in carriers(inv))
 
 
 def status_table(statuses: Mapping[str, tuple[str, str]], inv: Inventory) -> str:

@@ -14,6 +14,7 @@ from typing import Any
 
 from swarm.core.keys import check_run_id
 from swarm.core.settings import Settings, SettingsError
+from swarm.runtime.deploy.ros2 import Ros2Robots, check_field_run, parse_ros2
 from swarm.runtime.profiles import (
     PROFILES,
     SERVER_ROLES,
@@ -45,6 +46,7 @@ class Host:
     robots: tuple[int, ...] = ()
     workers: int | None = None  # Dask workers of `--cluster ssh:` (one trial each) [its CPUs]
     ssh_address: str | None = None  # what the operator's ssh dials, when not `address`
+    ros2: Ros2Robots | None = None  # its robots are ROS 2 robots (`swarm agent --ros2-robot`)
 
     @property
     def ssh_host(self) -> str:
@@ -90,6 +92,11 @@ class Inventory:
     def router(self) -> Host:
         return self.host_of("router")
 
+    @property
+    def field(self) -> bool:
+        """The robots are ROS 2 robots: no world server, the agents end the run."""
+        return any(h.ros2 is not None for h in self.hosts)
+
     def out_dir(self, run_id: str) -> Path:
         return self.out if self.out is not None else Path("runs") / f"deploy-{run_id}"
 
@@ -99,7 +106,7 @@ _TOP = {"run_id", "profile", "certs", "port", "out", "join_timeout", "settings",
 
 
 _HOST = {"address", "ssh_address", "user", "ssh_port", "python", "workdir", "identity",
-         "ssh_options", "roles", "robots", "workers"}
+         "ssh_options", "roles", "robots", "workers", "ros2"}
 
 
 def _get(table: Mapping[str, Any], key: str, kinds: type | tuple[type, ...], where: str,
@@ -142,7 +149,7 @@ def _host(name: str, table: Any, defaults: Mapping[str, Any], src: str) -> Host:
     if not isinstance(table, dict):
         raise InventoryError(f"{where}: expected a table ([hosts.{name}])")
     _unknown(table, _HOST, where)
-    merged = {**{k: v for k, v in defaults.items() if k in _HOST - {"roles", "robots"}},
+    merged = {**{k: v for k, v in defaults.items() if k in _HOST - {"roles", "robots", "ros2"}},
               **table}
     address = _get(merged, "address", str, where, None, "a host name or IP address")
     if not address:
@@ -163,6 +170,8 @@ def _host(name: str, table: Any, defaults: Mapping[str, Any], src: str) -> Host:
     workers = _get(merged, "workers", int, where, None, "a number of Dask workers")
     if workers is not None and workers < 0:
         raise InventoryError(f"{where}.workers: expected 0 or more Dask workers, got {workers}")
+    ros2 = (parse_ros2(merged["ros2"], tuple(robots), where, InventoryError)
+            if "ros2" in merged else None)
     return Host(
         name=name, address=address,
         user=_get(merged, "user", str, where, None),
@@ -172,7 +181,8 @@ def _host(name: str, table: Any, defaults: Mapping[str, Any], src: str) -> Host:
         workdir=_get(merged, "workdir", str, where, "swarm-deploy"),
         identity=_get(merged, "identity", str, where, None, "the path of an SSH key"),
         ssh_options=_str_list(merged, "ssh_options", where),
-        roles=roles, robots=tuple(robots), workers=workers, ssh_address=ssh_address)
+        roles=roles, robots=tuple(robots), workers=workers, ssh_address=ssh_address,
+        ros2=ros2)
 
 
 def parse_inventory(data: Mapping[str, Any], source: str | Path = "hosts.toml") -> Inventory:
@@ -191,13 +201,18 @@ def parse_inventory(data: Mapping[str, Any], source: str | Path = "hosts.toml") 
     except SettingsError as exc:
         raise InventoryError(f"{src}: settings: {exc}") from None
     defaults = _get(data, "defaults", dict, src, {}, "a table ([defaults])")
-    _unknown(defaults, _HOST - {"address", "ssh_address", "roles", "robots"}, f"{src}: defaults")
+    _unknown(defaults, _HOST - {"address", "ssh_address", "roles", "robots", "ros2"},
+             f"{src}: defaults")
     tables = _get(data, "hosts", dict, src, None, "tables [hosts.NAME]")
     if not tables:
         raise InventoryError(f"{src}: hosts: no [hosts.NAME] table; every deployment needs "
                              "at least one host")
     hosts = tuple(_host(name, t, defaults, src) for name, t in tables.items())
+    check_field_run(hosts, profile, src, InventoryError)
+    field_run = any(h.ros2 is not None for h in hosts)
     for role in SERVER_ROLES:
+        if role == "world" and field_run:
+            continue  # checked: no world with ROS 2 robots
         on = [h.name for h in hosts if role in h.roles]
         if len(on) != 1:
             raise InventoryError(f"{src}: hosts.*.roles: {role!r} must be on exactly one host"
