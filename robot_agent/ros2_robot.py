@@ -18,6 +18,17 @@ is integrated at a later tick with this robot's own observation of tick t (or th
 nearest in time), never waited for on a real robot; in `lockstep` it is integrated at t+1
 and waited for while its sender lives, so that such runs repeat.
 
+The log: each tick's sense as the agent built it and its `cmd` (the brain's heading,
+before the safety limits) go on the run's keys, and an `integrate` event names the shares
+it integrated and the observation it took for them, so that `swarm replay --check-agent`
+runs the brain again on what it was fed (swarm.runlog.replay_ros2).
+
+Checkpoints (`--checkpoint-dir`): every `checkpoint_every` ticks, as a native agent's; a
+restarted agent resumes from its latest, and says so in its `ros2-robot` event at its
+first tick. Its ticks go on from the robot's clock, and its map stays good as long as the
+robot's odometry frame does (a restarted robot driver starts a new one: remove the
+checkpoint then).
+
 Safety: `Limits`. A scan older than `stale_after` of robot time, refused input, or no scan
 for `lost_after` wall seconds stops the robot (zero cmd_vel) and is logged; a return under
 `stop_distance` stops its forward motion (it may still turn in place); cmd_vel is zero on
@@ -30,6 +41,7 @@ import logging
 import re
 import time
 from dataclasses import dataclass
+from pathlib import Path
 
 import zenoh
 
@@ -40,7 +52,9 @@ from swarm.core.messages import Event, Sense, Share, Status
 from swarm.core.robot import RobotBrain
 from swarm.core.settings import Settings
 from swarm.ros2 import rmw
+from swarm.ros2.robot_io import heading_to_twist, observed_at
 from swarm.ros2.robot_link import RobotLink
+from swarm.runtime.atomic import open_atomic
 from swarm.runtime.transport.mailbox import Mailbox
 from swarm.runtime.transport.presence import Presence, declare_token
 from swarm.runtime.transport.session import Publishers, StopFlag, open_session, put
@@ -81,7 +95,7 @@ class Ros2RobotAgent:
     def __init__(self, z: zenoh.Session, namespace: str, robot: int, settings: Settings,
                  run_id: str, *, limits: Limits = Limits(), stamped: bool = False,
                  lockstep: bool = False, domain: int = 0, distro: str = rmw.DEFAULT_DISTRO,
-                 stop: StopFlag | None = None):
+                 stop: StopFlag | None = None, checkpoint_dir: Path | None = None):
         self.z = z
         self.namespace = rmw.check_name(namespace, "--ros2-robot")
         self.id = robot
@@ -91,7 +105,14 @@ class Ros2RobotAgent:
         self.stamped, self.lockstep = stamped, lockstep
         self.domain, self.distro = domain, distro
         self.stop = stop or StopFlag()
-        self.brain = RobotBrain(robot, settings)
+        self.checkpoint_path = (checkpoint_dir / f"{run_id}-robot-{robot}.ckpt"
+                                if checkpoint_dir else None)
+        self.resumed: int | None = None  # the tick of the checkpoint it resumed from
+        if self.checkpoint_path is not None and self.checkpoint_path.exists():
+            self.brain = RobotBrain.restore(self.checkpoint_path.read_bytes())
+            self.resumed = self.brain.last_tick
+        else:
+            self.brain = RobotBrain(robot, settings)
         self.plan = IntegrationSchedule.from_settings(settings)  # whom it shares with, when
         self.dt_ns = int(round(settings.dt * 1e9))
         self.history: dict[int, Sense] = {}
@@ -149,13 +170,10 @@ class Ros2RobotAgent:
         """This robot's observation of tick `stamp`, or the nearest one it kept."""
         if not self.history:
             return None
-        t = min(self.history, key=lambda h: (abs(h - stamp), h))
-        h = self.history[t]
-        if t == stamp:
-            return h
-        return Sense(t=stamp, robot=h.robot, pose=h.pose, ranges=h.ranges,
-                     neighbours=h.neighbours, collided=h.collided, final=h.final,
-                     share_to=h.share_to, await_from=h.await_from)
+        return observed_at(self.history[self._nearest(stamp)], stamp)
+
+    def _nearest(self, stamp: int) -> int:
+        return min(self.history, key=lambda h: (abs(h - stamp), h))
 
     def _incoming(self, tick: int, presence: Presence) -> tuple[list[Share], Sense | None]:
         """The shares to integrate this tick, and the observation they go with."""
@@ -187,13 +205,24 @@ class Ros2RobotAgent:
         shares = [m for (t, j) in sorted(self.pending) if t == use for m in self.pending[(t, j)]]
         for key in [x for x in self.pending if x[0] == use]:
             self.pending.pop(key)
-        return shares, self._observed(use)
+        observed = self._observed(use)
+        with_what = ("no observation kept" if observed is None else
+                     f"its observation of tick {self._nearest(use)}")
+        self.event("integrate", f"robot {self.id} integrates the shares of tick {use} from "
+                   f"{sorted({m.sender for m in shares})} with {with_what}", t=tick)
+        return shares, observed
 
     def iterate(self, link: RobotLink, presence: Presence, tick: int,
                 pose: tuple[float, float, float]) -> Sense:
         s, brain = self.s, self.brain
         scan = link.scan
         assert scan is not None
+        if self.iterations == 0:  # its first tick: where its life starts in the log
+            self.event("ros2-robot", f"robot {self.id} drives {self.namespace} over ROS 2 "
+                       f"(domain {self.domain}, cmd_vel as "
+                       f"{'TwistStamped' if self.stamped else 'Twist'}), "
+                       + (f"resumed from its checkpoint of tick {self.resumed}"
+                          if self.resumed is not None else "with empty maps"), t=tick)
         nbs = tuple(n for n in link.rendezvous if n.robot != self.id and n.robot < 1 << 16)
         share_to: list[int] = []
         if s.integration:
@@ -213,10 +242,9 @@ class Ros2RobotAgent:
         shares, observed = self._incoming(tick, presence)
         self.expect = (tick, tuple(share_to)) if share_to else None
         cmd = brain.decide(shares, observed=observed)
+        self.pubs.put(self.keys.cmd(self.id), cmd.encode())
         v, w = 0.0, 0.0
         if not cmd.still:
-            from swarm.ros2.robot_io import heading_to_twist
-
             v, w = heading_to_twist(cmd.heading, pose[2], s.dt,
                                     min(s.speed, self.limits.max_speed))
         guarded = scan.nearest < self.limits.stop_distance
@@ -237,6 +265,9 @@ class Ros2RobotAgent:
             self.pubs.put(self.keys.map(self.id), brain.snapshot(tick, keyframe=final).encode())
             self.pubs.put(self.keys.status(self.id), Status(
                 t=tick, robot=self.id, counters=brain.counters.as_dict()).encode())
+        if self.checkpoint_path is not None and brain.checkpoint_due(tick):
+            with open_atomic(self.checkpoint_path) as f:  # this or the previous, never half
+                brain.checkpoint_into(f)
         self.iterations += 1
         return sense
 
@@ -262,10 +293,9 @@ class Ros2RobotAgent:
                          stamped=self.stamped)
         # after its subscriptions: a simulator that waits for the token then reaches them
         token = declare_token(self.z, k.prefix, Keys.robot_alive_suffix(self.id))
-        self.event("ros2-robot", f"robot {self.id} drives {self.namespace} over ROS 2 "
-                   f"(domain {self.domain}, cmd_vel as "
-                   f"{'TwistStamped' if self.stamped else 'Twist'})")
-        next_tick: int | None = None
+        log.info("robot %d waits for %s/scan and odom", self.id, self.namespace)
+        # a resumed brain never takes up a tick it has done
+        next_tick: int | None = self.brain.last_tick + 1 if self.resumed is not None else None
         clocked = False
         try:
             while not self.stop.is_set():

@@ -30,6 +30,18 @@ def merged_settings(base: Settings, overrides: tuple[str, ...], **flags: object)
         raise SwarmError(f"{exc}. See `swarm settings` for every setting.") from None
 
 
+def settings_file(path: str | Path | None, flag: str = "--config") -> Settings:
+    """The settings of a JSON file as `swarm run` writes them (defaults without one)."""
+    if not path:
+        return Settings()
+    import json
+
+    try:
+        return Settings.from_dict(json.loads(Path(path).read_text()))
+    except (SettingsError, json.JSONDecodeError) as exc:
+        raise SwarmError(f"{flag} {path}: {exc}") from None
+
+
 def start_check(s: Settings, world: World) -> None:
     """Refuse, before any process starts, a robot count the world's start region cannot
     hold: the same seeded placement the world server makes."""

@@ -18,9 +18,10 @@ from swarm.cli.common import (
     merged_settings,
     process_options,
     process_zenoh_conf,
+    settings_file,
     world_check,
 )
-from swarm.core.settings import MAX_ROBOTS, Settings, SettingsError
+from swarm.core.settings import MAX_ROBOTS
 
 
 @cli.command()
@@ -64,13 +65,7 @@ def world(mode, connect, run_id, zenoh_config, config_file, world, robots, itera
           overrides, checkpoint_dir, join_timeout, wait_recorder, fault_plan, ros2_sim) -> None:
     """The world server: pymunk physics, sensing and the lock-step clock."""
     serve = ros2_commands.serve(ros2_sim)
-    base = Settings()
-    if config_file:
-        try:
-            base = Settings.from_dict(json.loads(Path(config_file).read_text()))
-        except (SettingsError, json.JSONDecodeError) as exc:
-            raise SwarmError(f"{config_file}: {exc}") from None
-    s = merged_settings(base, overrides, world=world, robots=robots, iterations=iterations, seed=seed)
+    s = merged_settings(settings_file(config_file), overrides, world=world, robots=robots, iterations=iterations, seed=seed)
     w = world_check(s.world)
     ckpt = None
     if checkpoint_dir:
@@ -142,9 +137,13 @@ def agent(mode, connect, run_id, zenoh_config, robot, checkpoint_dir, join_timeo
                    "--no-views keeps the wire channels only, which is all that the summary, "
                    "replay and experiments read, in a smaller file for less CPU; "
                    "`swarm log views` adds the topics later.")
+@click.option("--config", "config_file", type=click.Path(exists=True, dir_okay=False),
+              default=None, help="The run's settings (JSON, as `swarm run` writes them) "
+                                 "when no world server serves them: a run of ROS 2 robots "
+                                 "(docs/ros2.md); the log then has no ground truth.")
 @live_options
-def record(mode, connect, run_id, zenoh_config, out, ready_file, niceness, views, live,
-           live_insecure) -> None:
+def record(mode, connect, run_id, zenoh_config, out, ready_file, niceness, views, config_file,
+           live, live_insecure) -> None:
     """The recorder: every message of the run into one MCAP file."""
     from swarm.runtime.live import LiveError
     from swarm.runtime.recorder import record as rec
@@ -156,7 +155,8 @@ def record(mode, connect, run_id, zenoh_config, out, ready_file, niceness, views
         os.nice(niceness)  # before Zenoh starts its threads, which inherit it
     try:
         code = rec(conf, run_id, out, ready_file=ready_file, views=views, live=address,
-                   announce=lambda text: click.echo(text, err=True))
+                   announce=lambda text: click.echo(text, err=True),
+                   settings=settings_file(config_file) if config_file else None)
     except LiveError as exc:
         raise SwarmError(f"--live: {exc}") from None
     sys.exit(code)

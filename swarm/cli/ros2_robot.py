@@ -4,12 +4,11 @@
 from __future__ import annotations
 
 import functools
-import json
 import sys
-from pathlib import Path
 
 import click
 
+from swarm.cli import common
 from swarm.cli.common import SwarmError, merged_settings, process_zenoh_conf
 from swarm.ros2.rmw import DEFAULT_DISTRO, DISTROS
 from swarm.runtime.ros2_launch import SIM_MODES
@@ -38,15 +37,8 @@ def robot_options(f):
                 raise SwarmError("--id is required (or --ros2-robot NAMESPACE)")
             return f(*args, **kw)
         from robot_agent.ros2_robot import Limits, robot_id, run_ros2_agent
-        from swarm.core.settings import Settings, SettingsError
 
-        base = Settings()
-        if settings_file:
-            try:
-                base = Settings.from_dict(json.loads(Path(settings_file).read_text()))
-            except (SettingsError, json.JSONDecodeError) as exc:
-                raise SwarmError(f"--config {settings_file}: {exc}") from None
-        s = merged_settings(base, overrides)
+        s = merged_settings(common.settings_file(settings_file), overrides)
         try:
             k = robot_id(ros2_robot, kw.get("robot"))
             limits = Limits(max_speed, stop_distance, stale_after, lost_after)
@@ -56,9 +48,12 @@ def robot_options(f):
         except ValueError as exc:
             raise SwarmError(str(exc)) from None
         conf = process_zenoh_conf(kw["mode"], kw["connect"], kw["zenoh_config"])
+        ckpt = kw.get("checkpoint_dir")
+        if ckpt:
+            ckpt.mkdir(parents=True, exist_ok=True)
         sys.exit(run_ros2_agent(conf, ros2_robot, k, s, kw["run_id"], limits=limits,
                                 stamped=cmd_vel_stamped, lockstep=lockstep,
-                                domain=ros2_domain, distro=ros2_distro))
+                                domain=ros2_domain, distro=ros2_distro, checkpoint_dir=ckpt))
 
     w = _common(wrapper)
     for name, default, what in (("--lost-after", 2.0, "Wall seconds without a scan after "

@@ -64,6 +64,10 @@ def _segments(log: RunLog) -> list[dict[str, Any]]:
 
 def inspect_log(log: RunLog) -> dict[str, Any]:
     """The report of an opened run: summary figures plus the `log` section."""
+    from swarm.runlog.ros2_run import inspect_robots, is_robots_log
+
+    if is_robots_log(log):  # no world, no truth: what the log holds, said so
+        return inspect_robots(log)
     data = load(log)
     report = summarize_data(data)
     span = log.time_span()
@@ -137,6 +141,10 @@ def report_text(report: dict[str, Any], width: int | None = None) -> str:
     if width is None:
         width = shutil.get_terminal_size((100, 24)).columns
     lg = report[LOG_KEY]
+    if lg.get("ros2_robots"):
+        from swarm.runlog.ros2_run import robots_report_text
+
+        return robots_report_text(report)
     cfg = report["config"]
     w = lg["world"]
     lines = [f"run {report['run_id'] or '(no id)'}"]

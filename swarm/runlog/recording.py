@@ -131,6 +131,17 @@ class Recorder:
             self.derived = Views(self.w, settings, self.world)
             self.derived.declare()
 
+    def set_robots_run(self, settings: Settings) -> None:
+        """Start the log of a run without a world server (ROS 2 robots, docs/ros2.md) with
+        `settings`: no world, so no truth; the `ros2_robots` record says so."""
+        from swarm.runlog.ros2_run import start_robots_log
+
+        self.settings, self.dt = settings, settings.dt
+        start_robots_log(self.w, settings, self.keys.run_id)
+        if self.views:
+            self.derived = Views(self.w, settings, None)
+            self.derived.declare()
+
     def _route(self, stripped: str) -> Route:
         route = self._routes.get(stripped)
         if route is None:

@@ -271,6 +271,10 @@ def check_agent(log: RunLog, k: int) -> CheckResult:
     st = _read_streams(log, k)
     if not st.senses:
         raise ReplayError(f"the log holds no sense message of robot {k}")
+    from swarm.runlog.replay_ros2 import check_ros2_agent, is_ros2_agent
+
+    if is_ros2_agent(st.events, k):  # it drove a ROS 2 robot: no world's plan to follow
+        return check_ros2_agent(st, k, s)
     ticks = sorted(st.senses)
     first_out = min((t for _, t in st.outputs), default=ticks[0])
     if first_out < ticks[0]:

@@ -378,7 +378,10 @@ def summarize_data(data: RunData) -> dict[str, Any]:
 
 def summarize(path: str | Path) -> dict[str, Any]:
     """`summary.json` figures of the run logged at `path` (file or run directory)."""
-    return summarize_data(load(open_run(path)))
+    from swarm.runlog.ros2_run import is_robots_log, summarize_robots
+
+    log = open_run(path)
+    return summarize_robots(log) if is_robots_log(log) else summarize_data(load(log))
 
 
 FIGURES = ("explored_fraction", "explored_mapped_fraction", "mapped_area_fraction",

@@ -24,6 +24,7 @@ import foxglove
 from swarm.core.errors import MessageError
 from swarm.core.keys import Keys
 from swarm.core.messages import FaultStep, RunInfo, Status
+from swarm.core.settings import Settings
 from swarm.runlog.reader import BrokenLogError, check_segment, next_segment_path, segment_paths
 from swarm.runlog.recording import Recorder
 from swarm.runlog.recover import RecoveryReport, recover
@@ -97,11 +98,20 @@ def repair_segments(base: Path) -> list[tuple[Path, RecoveryReport]]:
     return repaired
 
 
+def robots_gone(presence: Presence, seen: set[str], settings: Settings | None) -> bool:
+    """A run without a world is over once every robot's agent came and went (`seen`
+    gathers the agents present so far)."""
+    alive = {a for a in presence.alive() if a.startswith("robot/")}
+    seen |= alive
+    return settings is not None and len(seen) >= settings.robots and not alive
+
+
 def record(conf, run_id: str, out: Path, *, quiet_after_end: float = 0.2,
            linger_after_end: float = 3.0,
            info_timeout: float = 120.0, ready_file: Path | None = None,
            views: bool = True, live: LiveAddress | None = None,
-           announce: Callable[[str], None] | None = None) -> int:
+           announce: Callable[[str], None] | None = None,
+           settings: Settings | None = None) -> int:
     """Record run `run_id` into `out` (a file path or a directory) until the run ends.
 
     `views=False` writes the wire channels only (see the module's doc). `live` serves the
@@ -114,6 +124,9 @@ def record(conf, run_id: str, out: Path, *, quiet_after_end: float = 0.2,
     world's `end`, it stops once no agent is left (each publishes its last snapshot and
     status before it goes) and `quiet_after_end` [s] passed without a message, or after
     `linger_after_end` [s] whatever agents remain.
+
+    `settings`: a run without a world server (ROS 2 robots): the log starts with them, and
+    the run ends once every robot's agent has been seen and none is left.
     """
     stop = StopFlag()
     server: LiveServer | None = None
@@ -138,6 +151,10 @@ def record(conf, run_id: str, out: Path, *, quiet_after_end: float = 0.2,
                 announce(server.describe())
         with open_session(conf) as z, RunWriter(path, views=views, context=context) as writer:
             rec = Recorder(writer, keys, views=views or server is not None)
+            robots_run = settings is not None
+            if settings is not None:
+                rec.set_robots_run(settings)
+            seen: set[str] = set()
             # subscribe first: whoever sees the token may rely on being recorded
             # the recorder is where nothing may be lost: a deep queue for a slow disk or a
             # burst, and beyond it zenoh is held back rather than a message dropped
@@ -167,6 +184,9 @@ def record(conf, run_id: str, out: Path, *, quiet_after_end: float = 0.2,
                         if rec.settings is None and time.monotonic() - started > info_timeout:
                             log.error("no world server answered %s within %.0f s", keys.info,
                                       info_timeout)
+                    if robots_run and end_seen_at is None and \
+                            robots_gone(presence, seen, rec.settings):
+                        rec.ended, end_seen_at = True, time.monotonic()
                     item = box.get(timeout=0.05)
                     if item is not None:
                         rec.handle(*item)

@@ -1,0 +1,145 @@
+"""`swarm replay --check-agent K` of an agent that drove a ROS 2 robot (`--ros2-robot`).
+
+Without a world's lock-step plan the agent decides itself which shares it integrates and
+when (docs/design.md, shares without a lock-step world), and logs it: an `integrate` event
+at the tick it integrates names the shares' stamp, their senders and the observation it
+took for them (its own of that tick, or the nearest it kept). The replay feeds a fresh
+`RobotBrain` robot k's senses in tick order and, at each tick with such an event, every
+logged copy of those shares (in ascending sender id, each sender's in arrival order) with
+that observation re-stamped, as the agent did; it requires its shares, `cmd` and map
+snapshots bit for bit. A `ros2-robot` event marks where a process of the agent started:
+with empty maps, or from its checkpoint of a tick the replay has passed.
+"""
+
+from __future__ import annotations
+
+import re
+
+from swarm.core.errors import MessageError
+from swarm.core.keys import Topics
+from swarm.core.messages import Message, Sense, Share
+from swarm.core.robot import RobotBrain
+from swarm.core.settings import Settings
+from swarm.ros2.robot_io import observed_at
+
+_INTEGRATE = re.compile(r"the shares of tick (\d+) from \[([0-9, ]*)\] with "
+                        r"(?:its observation of tick (\d+)|no observation kept)")
+_RESUMED = re.compile(r"resumed from its checkpoint of tick (\d+)")
+
+
+def is_ros2_agent(events: list, k: int) -> bool:
+    return any(ev.kind == "ros2-robot" and ev.source == f"robot/{k}" for ev in events)
+
+
+def check_ros2_agent(st, k: int, s: Settings):
+    """Replay robot k's brain on `st` (`replay._Streams`); a `replay.CheckResult`."""
+    from swarm.runlog.recording import key_kind
+    from swarm.runlog.replay import CheckResult, Divergence, ReplayError, first_difference
+
+    src = f"robot/{k}"
+    lives = sorted((ev.t, int(m.group(1)) if (m := _RESUMED.search(ev.text)) else None)
+                   for ev in st.events if ev.kind == "ros2-robot" and ev.source == src)
+    integrated: dict[int, tuple[int, list[int], int | None]] = {}
+    for ev in st.events:
+        if ev.kind == "integrate" and ev.source == src and (m := _INTEGRATE.search(ev.text)):
+            senders = [int(x) for x in m.group(2).replace(" ", "").split(",") if x]
+            integrated[ev.t] = (int(m.group(1)), senders,
+                                int(m.group(3)) if m.group(3) is not None else None)
+    own = Topics.robot_prefix(k)
+    cap = s.max_message_bytes
+    ticks = sorted(st.senses)
+    notes: list[str] = []
+    checkpoints: dict[int, bytes] = {}
+    compared = replayed = 0
+    produced: set[tuple[str, int]] = set()
+    brain = RobotBrain(k, s)
+    last = ticks[0]
+
+    def result(div: Divergence | None) -> CheckResult:
+        return CheckResult(robot=k, ticks=replayed, first_tick=ticks[0], last_tick=last,
+                           compared=compared, divergence=div, notes=tuple(notes))
+
+    def compare(topic: str, t: int, msg: Message) -> Divergence | None:
+        nonlocal compared
+        produced.add((topic, t))
+        theirs = st.outputs.get((topic, t))
+        if theirs is None:
+            return Divergence(t, topic, msg.TYPE, None, "nothing", f"a {msg.TYPE} message")
+        compared += 1
+        mine = msg.encode()
+        if theirs != mine:
+            name, a, b = first_difference(theirs, mine, s)
+            return Divergence(t, topic, msg.TYPE, name, a, b)
+        return None
+
+    def decoded(t: int) -> Sense:
+        return Sense.decode(st.senses[t], max_bytes=cap)
+
+    first_life = True
+    for i, t in enumerate(ticks):
+        while lives and t >= lives[0][0]:
+            _, resume = lives.pop(0)
+            if resume is None:
+                if not first_life:
+                    notes.append(f"a new process with empty maps from tick {t}")
+                brain = RobotBrain(k, s)
+            elif resume in checkpoints:
+                brain = RobotBrain.restore(checkpoints[resume])
+                notes.append(f"a new process from its checkpoint of tick {resume}, at tick {t}")
+            else:
+                raise ReplayError(f"robot {k} resumed from a checkpoint of tick {resume} that "
+                                  "the replay did not reach (the log starts later?)")
+            first_life = False
+        if t <= brain.last_tick:
+            continue
+        try:
+            sense = decoded(t)
+        except MessageError as err:
+            notes.append(f"tick {t}: the recorded sense does not decode ({err})")
+            continue
+        replayed += 1
+        last = t
+        for share in brain.on_sense(sense):
+            if div := compare(f"{own}share/{share.to}", t, share):
+                return result(div)
+        received: list[Share] = []
+        observed: Sense | None = None
+        if t in integrated:
+            stamp, senders, seen = integrated[t]
+            for j in sorted(senders):
+                for raw in st.shares_in.get((stamp, j), []):
+                    try:
+                        share = Share.decode(raw, sender=j, max_bytes=cap)
+                    except MessageError:
+                        continue
+                    if share.to == k:
+                        received.append(share)
+            if seen is not None:
+                if seen not in st.senses:
+                    raise ReplayError(f"tick {t}: robot {k} integrated with its observation "
+                                      f"of tick {seen}, which the log lacks")
+                observed = observed_at(decoded(seen), stamp)
+        cmd = brain.decide(received, observed=observed)
+        if (own + "cmd", t) not in st.outputs and i + 1 == len(ticks):
+            notes.append(f"tick {t}: no cmd (the agent or the log stopped there); its "
+                         "second half is not compared")
+            break
+        if div := compare(own + "cmd", t, cmd):
+            return result(div)
+        brain.settle()
+        if brain.snapshot_due(t, sense.final):
+            snap = brain.snapshot(t, keyframe=sense.final)
+            if (own + "map", t) in st.outputs or i + 1 < len(ticks):
+                if div := compare(own + "map", t, snap):
+                    return result(div)
+            else:
+                notes.append(f"tick {t}: the cmd went out but not the map snapshot (the "
+                             "process ended in between)")
+        if brain.checkpoint_due(t) and lives:
+            checkpoints[t] = brain.checkpoint()
+    extra = sorted((t, topic) for topic, t in set(st.outputs) - produced)
+    if extra:
+        t, topic = extra[0]
+        kind = key_kind(Topics.stripped_key(topic))
+        return result(Divergence(t, topic, kind, None, f"a {kind} message", "nothing"))
+    return result(None)
