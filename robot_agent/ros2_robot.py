@@ -43,6 +43,7 @@ import time
 from dataclasses import dataclass
 from pathlib import Path
 
+import msgspec
 import zenoh
 
 from swarm.core.errors import MessageError
@@ -52,7 +53,7 @@ from swarm.core.messages import Event, Sense, Share, Status
 from swarm.core.robot import RobotBrain
 from swarm.core.settings import Settings
 from swarm.ros2 import rmw
-from swarm.ros2.robot_io import heading_to_twist, observed_at
+from swarm.ros2.robot_io import heading_to_twist
 from swarm.ros2.robot_link import RobotLink
 from swarm.runtime.atomic import open_atomic
 from swarm.runtime.transport.mailbox import Mailbox
@@ -170,7 +171,8 @@ class Ros2RobotAgent:
         """This robot's observation of tick `stamp`, or the nearest one it kept."""
         if not self.history:
             return None
-        return observed_at(self.history[self._nearest(stamp)], stamp)
+        # its pose, scan and neighbours, stamped as the shares are (swarm.runlog.replay_ros2)
+        return msgspec.structs.replace(self.history[self._nearest(stamp)], t=stamp)
 
     def _nearest(self, stamp: int) -> int:
         return min(self.history, key=lambda h: (abs(h - stamp), h))

@@ -24,10 +24,17 @@ import re
 import struct
 from dataclasses import dataclass
 
+from swarm.core.ros2_names import (  # noqa: F401 - rmw's names, kept where they were
+    DEFAULT_DISTRO,
+    DISTROS,
+    check_distro,
+    check_domain,
+    check_name,
+)
+from swarm.core.ros2_names import NAME_TOKEN as _TOKEN
+
 ADMIN_SPACE = "@ros2_lv"
 HASH_NOT_SUPPORTED = "TypeHashNotSupported"
-DISTROS = ("humble", "jazzy", "kilted", "rolling")
-DEFAULT_DISTRO = "jazzy"
 
 NODE, PUBLISHER, SUBSCRIPTION, SERVICE, CLIENT = "NN", "MP", "MS", "SS", "SC"
 ENTITY_KINDS = (NODE, PUBLISHER, SUBSCRIPTION, SERVICE, CLIENT)
@@ -38,7 +45,6 @@ _ATTACHMENT_HEAD = struct.Struct("<qqB")
 
 # the ROS 2 name rules (design.ros2.org, topic and service names): tokens of letters,
 # digits and underscores, not starting with a digit
-_TOKEN = re.compile(r"^[A-Za-z_][A-Za-z0-9_]*$")
 _TYPE = re.compile(r"^([A-Za-z][A-Za-z0-9_]*)/(msg|srv)/([A-Z][A-Za-z0-9]*)$")
 
 # rmw's enums (rmw/types.h), as qos_to_keyexpr writes them
@@ -93,30 +99,6 @@ def parse_qos(text: str) -> QoS:
                    int(depth or DEFAULT_DEPTH))
     except ValueError as exc:
         raise ValueError(f"QoS {text!r}: {exc}") from None
-
-
-def check_distro(distro: str) -> str:
-    if distro not in DISTROS:
-        raise ValueError(f"ROS 2 distribution {distro!r}: use one of {', '.join(DISTROS)}")
-    return distro
-
-
-def check_domain(domain: int) -> int:
-    # ROS_DOMAIN_ID: 0..232 is what DDS port mapping allows, and what ROS 2 documents
-    if isinstance(domain, bool) or not isinstance(domain, int) or not 0 <= domain <= 232:
-        raise ValueError(f"ROS 2 domain {domain!r}: an integer in 0..232")
-    return domain
-
-
-def check_name(name: str, what: str = "name") -> str:
-    """A fully qualified ROS 2 name (`/robot_0/scan`) or namespace (`/`, `/robot_0`)."""
-    if name == "/":
-        return name
-    if not name.startswith("/") or name.endswith("/") or \
-            not all(_TOKEN.fullmatch(t) for t in name[1:].split("/")):
-        raise ValueError(f"{what} {name!r}: '/' then tokens of letters, digits and '_' "
-                         "separated by '/'")
-    return name
 
 
 def check_type(msgtype: str) -> tuple[str, str, str]:

@@ -26,7 +26,7 @@ import numpy as np
 
 from swarm.core.errors import MessageError
 from swarm.core.geometry import wrap_angle
-from swarm.core.messages import Neighbour, Sense
+from swarm.core.messages import Neighbour
 from swarm.ros2 import msgs
 
 TWIST = "geometry_msgs/msg/Twist"
@@ -207,13 +207,3 @@ def heading_to_twist(heading: float, theta: float, dt: float, speed: float
     """The brain's heading (in its map frame) for the next dt -> (v, w): turn by its
     difference to the current heading over dt, driving at `speed`."""
     return speed, wrap_angle(heading - theta) / dt
-
-
-def observed_at(h: Sense, stamp: int) -> Sense:
-    """Observation `h` as the one that shares stamped `stamp` are integrated with (an agent
-    without a world's plan takes the observation nearest in time; docs/design.md)."""
-    if h.t == stamp:
-        return h
-    return Sense(t=stamp, robot=h.robot, pose=h.pose, ranges=h.ranges,
-                 neighbours=h.neighbours, collided=h.collided, final=h.final,
-                 share_to=h.share_to, await_from=h.await_from)

@@ -46,6 +46,9 @@ DECODERS: dict[str, type[Message]] = {
 MAX_ROUTES = 4096  # keys whose topic is remembered (a flood of made-up keys is not)
 
 
+ROBOTS_RUN = "ros2_robots"  # the metadata record of a run without a world (ROS 2 robots)
+
+
 def key_kind(stripped: str) -> str:
     """`robot/3/share/1` -> `share`; `world/truth` -> `truth`."""
     parts = stripped.split("/")
@@ -134,10 +137,9 @@ class Recorder:
     def set_robots_run(self, settings: Settings) -> None:
         """Start the log of a run without a world server (ROS 2 robots, docs/ros2.md) with
         `settings`: no world, so no truth; the `ros2_robots` record says so."""
-        from swarm.runlog.ros2_run import start_robots_log
-
         self.settings, self.dt = settings, settings.dt
-        start_robots_log(self.w, settings, self.keys.run_id)
+        self.w.start({**settings.to_dict(), "run_id": self.keys.run_id})
+        self.w.add_metadata(ROBOTS_RUN, {"world": "none", "ground_truth": "none"})
         if self.views:
             self.derived = Views(self.w, settings, None)
             self.derived.declare()

@@ -15,12 +15,15 @@ from __future__ import annotations
 
 import re
 
+import msgspec
+
 from swarm.core.errors import MessageError
 from swarm.core.keys import Topics
 from swarm.core.messages import Message, Sense, Share
 from swarm.core.robot import RobotBrain
 from swarm.core.settings import Settings
-from swarm.ros2.robot_io import observed_at
+from swarm.runlog.recording import key_kind
+from swarm.runlog.replay_diff import CheckResult, Divergence, ReplayError, first_difference
 
 _INTEGRATE = re.compile(r"the shares of tick (\d+) from \[([0-9, ]*)\] with "
                         r"(?:its observation of tick (\d+)|no observation kept)")
@@ -31,10 +34,8 @@ def is_ros2_agent(events: list, k: int) -> bool:
     return any(ev.kind == "ros2-robot" and ev.source == f"robot/{k}" for ev in events)
 
 
-def check_ros2_agent(st, k: int, s: Settings):
+def check_ros2_agent(st, k: int, s: Settings) -> CheckResult:
     """Replay robot k's brain on `st` (`replay._Streams`); a `replay.CheckResult`."""
-    from swarm.runlog.recording import key_kind
-    from swarm.runlog.replay import CheckResult, Divergence, ReplayError, first_difference
 
     src = f"robot/{k}"
     lives = sorted((ev.t, int(m.group(1)) if (m := _RESUMED.search(ev.text)) else None)
@@ -118,7 +119,7 @@ def check_ros2_agent(st, k: int, s: Settings):
                 if seen not in st.senses:
                     raise ReplayError(f"tick {t}: robot {k} integrated with its observation "
                                       f"of tick {seen}, which the log lacks")
-                observed = observed_at(decoded(seen), stamp)
+                observed = msgspec.structs.replace(decoded(seen), t=stamp)  # as the agent
         cmd = brain.decide(received, observed=observed)
         if (own + "cmd", t) not in st.outputs and i + 1 == len(ticks):
             notes.append(f"tick {t}: no cmd (the agent or the log stopped there); its "

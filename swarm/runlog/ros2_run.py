@@ -22,12 +22,10 @@ from swarm.core.messages import Event, MapSnapshot, Status
 from swarm.core.settings import Settings
 from swarm.core.snapshot import TileMap, decode_tiles
 from swarm.runlog.reader import RunLog
-from swarm.runlog.recording import head_tick
-from swarm.runlog.writer import ChannelLog
+from swarm.runlog.recording import ROBOTS_RUN, head_tick
 
 LOG_KEY = "log"  # as swarm.runlog.inspection's report
 
-RECORD = "ros2_robots"  # the metadata record that marks such a log
 NO_TRUTH = ("none: a run of ROS 2 robots has no world server, so the log holds no ground "
             "truth; explored and visited fractions, map accuracy, collisions, exploration "
             "time and surveillance interval are not available")
@@ -35,15 +33,8 @@ UNAVAILABLE = ("explored_fraction", "explored_mapped_fraction", "mapped_area_fra
                "map_accuracy", "visited_fraction", "collisions")
 
 
-def start_robots_log(w: ChannelLog, settings: Settings, run_id: str) -> None:
-    """The header of a run of ROS 2 robots: its settings, and the record saying that no
-    world (and no truth) comes with it."""
-    w.start({**settings.to_dict(), "run_id": run_id})
-    w.add_metadata(RECORD, {"world": "none", "ground_truth": "none"})
-
-
 def is_robots_log(log: RunLog) -> bool:
-    return RECORD in log.metadata_names()
+    return ROBOTS_RUN in log.metadata_names()
 
 
 def _robots_seen(log: RunLog, s: Settings) -> dict[int, dict[str, Any]]:

@@ -14,7 +14,7 @@ from collections.abc import Mapping
 from dataclasses import dataclass
 from typing import Any
 
-from swarm.ros2.rmw import DEFAULT_DISTRO, DISTROS, check_name
+from swarm.core.ros2_names import DEFAULT_DISTRO, DISTROS, check_name
 
 FIELDS = {"router", "namespace", "cmd_vel_stamped", "domain", "distro", "max_speed",
           "stop_distance", "stale_after", "lost_after"}
