@@ -37,6 +37,8 @@ from swarm.runlog.replay_diff import (
     Divergence,
     ReplayError,
     first_difference,
+    logged_shares,
+    unreplayed,
 )
 from swarm.runlog.summary import run_header
 
@@ -250,14 +252,7 @@ def check_agent(log: RunLog, k: int) -> CheckResult:
         received: list[Share] = []
         if published:
             senders = sorted(set(sense.await_from) - timeouts.get(t, set()))
-            for j in senders:  # every copy that decodes, in arrival order: the brain picks
-                for raw in st.shares_in.get((t, j), []):
-                    try:
-                        share = Share.decode(raw, sender=j, max_bytes=cap)
-                    except MessageError:
-                        continue
-                    if share.to == k:
-                        received.append(share)
+            received = logged_shares(st.shares_in, t, senders, k, cap)
         elif not published and t == taken[-1]:
             notes.append(f"tick {t}: no cmd after its shares (the agent or the log "
                          "stopped there); phase 2 not compared")
@@ -286,9 +281,4 @@ def check_agent(log: RunLog, k: int) -> CheckResult:
             kind = key_kind(Topics.stripped_key(topic))
             name, a, b = first_difference(st.outputs[(topic, t)], payload, s)
             return result(Divergence(t, topic, kind, name, a, f"{b} (a repeated copy)"))
-    extra = sorted((t, topic) for topic, t in set(st.outputs) - produced)
-    if extra:
-        t, topic = extra[0]
-        kind = key_kind(Topics.stripped_key(topic))
-        return result(Divergence(t, topic, kind, None, f"a {kind} message", "nothing"))
-    return result(None)
+    return result(unreplayed(st.outputs, produced))

@@ -10,8 +10,11 @@ import msgpack
 import numpy as np
 
 from swarm.core.errors import MessageError
+from swarm.core.keys import Topics
+from swarm.core.messages import Share
 from swarm.core.settings import Settings
 from swarm.core.snapshot import decode_tiles
+from swarm.runlog.recording import key_kind
 
 
 class ReplayError(ValueError):
@@ -132,3 +135,30 @@ def first_difference(recorded: bytes, replayed: bytes,
         return str(key), _short(va), _short(vb)
     return "(encoding)", f"<{len(recorded)} bytes>", \
         f"<{len(replayed)} bytes>, {_bytes_difference(recorded, replayed)}"
+
+
+def logged_shares(shares_in: dict[tuple[int, int], list[bytes]], stamp: int,
+                  senders: list[int], k: int, cap: int) -> list[Share]:
+    """Every logged copy of the shares stamped `stamp` from `senders` to robot k that
+    decodes, by ascending sender, each sender's in arrival order: the brain picks."""
+    out: list[Share] = []
+    for j in sorted(senders):
+        for raw in shares_in.get((stamp, j), []):
+            try:
+                share = Share.decode(raw, sender=j, max_bytes=cap)
+            except MessageError:
+                continue
+            if share.to == k:
+                out.append(share)
+    return out
+
+
+def unreplayed(outputs: dict[tuple[str, int], bytes],
+               produced: set[tuple[str, int]]) -> Divergence | None:
+    """The first recorded output the replay did not produce, as a divergence."""
+    extra = sorted((t, topic) for topic, t in set(outputs) - produced)
+    if not extra:
+        return None
+    t, topic = extra[0]
+    kind = key_kind(Topics.stripped_key(topic))
+    return Divergence(t, topic, kind, None, f"a {kind} message", "nothing")

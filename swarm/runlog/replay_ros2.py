@@ -22,8 +22,14 @@ from swarm.core.keys import Topics
 from swarm.core.messages import Message, Sense, Share
 from swarm.core.robot import RobotBrain
 from swarm.core.settings import Settings
-from swarm.runlog.recording import key_kind
-from swarm.runlog.replay_diff import CheckResult, Divergence, ReplayError, first_difference
+from swarm.runlog.replay_diff import (
+    CheckResult,
+    Divergence,
+    ReplayError,
+    first_difference,
+    logged_shares,
+    unreplayed,
+)
 
 _INTEGRATE = re.compile(r"the shares of tick (\d+) from \[([0-9, ]*)\] with "
                         r"(?:its observation of tick (\d+)|no observation kept)")
@@ -107,14 +113,7 @@ def check_ros2_agent(st, k: int, s: Settings) -> CheckResult:
         observed: Sense | None = None
         if t in integrated:
             stamp, senders, seen = integrated[t]
-            for j in sorted(senders):
-                for raw in st.shares_in.get((stamp, j), []):
-                    try:
-                        share = Share.decode(raw, sender=j, max_bytes=cap)
-                    except MessageError:
-                        continue
-                    if share.to == k:
-                        received.append(share)
+            received = logged_shares(st.shares_in, stamp, senders, k, cap)
             if seen is not None:
                 if seen not in st.senses:
                     raise ReplayError(f"tick {t}: robot {k} integrated with its observation "
@@ -138,9 +137,4 @@ def check_ros2_agent(st, k: int, s: Settings) -> CheckResult:
                              "process ended in between)")
         if brain.checkpoint_due(t) and lives:
             checkpoints[t] = brain.checkpoint()
-    extra = sorted((t, topic) for topic, t in set(st.outputs) - produced)
-    if extra:
-        t, topic = extra[0]
-        kind = key_kind(Topics.stripped_key(topic))
-        return result(Divergence(t, topic, kind, None, f"a {kind} message", "nothing"))
-    return result(None)
+    return result(unreplayed(st.outputs, produced))
