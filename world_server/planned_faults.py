@@ -30,7 +30,8 @@ RECEIPT_S = 10.0  # [s] for the recorder to confirm a planned victim's last stat
 
 
 class PlannedFaults:
-    """A run's fault plan ({action, robot, tick, order} each), in the order the faults
+    """A run's fault plan ({action, robot, tick, order} each; robot -1 is the router), in
+    the order the faults
     land, and what the plan has done: `done` of them carried out, `down` the robots it
     took down ("killed"/"frozen": the plan's state, not liveliness's). `event` and
     `reject` are the world's (they put on `world/events`)."""
@@ -115,7 +116,8 @@ class PlannedFaults:
                          FaultStep(t=self.sim.t, robot=k, action=action),
                          self.settings.tick_timeout)
         if reply is None or not reply.ok:
-            self.event("fault-failed", f"the launcher did not {action} robot {k} at tick "
+            what = "the router" if k < 0 else f"robot {k}"
+            self.event("fault-failed", f"the launcher did not {action} {what} at tick "
                        f"{self.sim.t}: {reply.detail if reply else 'no answer'}", robot=k,
                        reason=action)
             return False
@@ -143,6 +145,10 @@ class PlannedFaults:
         """Carry out one planned fault; for a restart, the robot's join count before it
         (its join is awaited by `_await_joins`), else None."""
         k, action, t = int(f["robot"]), f["action"], self.sim.t
+        if k < 0:  # the router: the peers' direct links carry the clock meanwhile
+            self.event("fault", f"planned {action} of the router at tick {t}", reason=action)
+            self._launcher_do(action, k)
+            return None
         suffix = Keys.robot_alive_suffix(k)
         self.event("fault", f"planned {action} of robot {k} at tick {t}", robot=k,
                    reason=action)

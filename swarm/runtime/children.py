@@ -129,6 +129,18 @@ class Children:
             elif time.monotonic() - since > idle_s:
                 return False
 
+    def wait_ready(self, name: str, ready: Path, timeout: float) -> None:
+        """Wait until child `name` has written its ready file; RuntimeError if it exits
+        first or `timeout` passes."""
+        deadline = time.monotonic() + timeout
+        while not ready.exists():
+            if self.by_name[name].proc.poll() is not None:
+                raise RuntimeError(f"the {name} exited at start; see {self.logs / name}.log")
+            if time.monotonic() > deadline:
+                raise RuntimeError(f"the {name} did not start within {timeout:g} s; see "
+                                   f"{self.logs / name}.log")
+            time.sleep(0.02)
+
     def note(self, name: str, text: str) -> None:
         """Append the launcher's line about child `name` to its log: what a SIGKILL leaves
         the child no chance to write there itself."""

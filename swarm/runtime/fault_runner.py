@@ -1,13 +1,16 @@
 """The launcher's side of a run's planned faults: each carried out on a child process.
 
-Agent faults belong to the world's clock: the world holds the tick and asks for each on
-`launcher/fault` (`FaultRunner.on_fault`), and gets a reply once it has taken effect.
-World, recorder and router faults stay timed by the ticks the launcher sees on
-`world/truth` (`FaultRunner.fire_due`): a dead world or router stops the clock, so their
-restarts fire once the process has been down a moment instead.
+Agent and router faults belong to the world's clock: the world holds the tick and asks
+for each on `launcher/fault` (`FaultRunner.on_fault`), and gets a reply once it has taken
+effect. The world, the agents and the recorder are peers linked to one another directly,
+so the clock goes on while the router is down; a launcher with a router fault to carry out
+is a peer too, so that the world reaches it then. World and recorder faults stay timed by
+the ticks the launcher sees on `world/truth` (`FaultRunner.fire_due`): a dead world stops
+the clock and the world holds it while the recorder is away, so their restarts fire once
+the process has been down a moment instead.
 
-The events of a recorder's or router's kill and restart are put once the recorder is back
-(its token seen again after it went): put while it is away, nothing would log them.
+The events of a recorder's kill and restart are put once the recorder is back (its token
+seen again after it went): put while it is away, nothing would log them.
 """
 
 from __future__ import annotations
@@ -15,6 +18,7 @@ from __future__ import annotations
 import sys
 import threading
 import time
+from pathlib import Path
 from typing import Any
 
 import msgspec
@@ -24,15 +28,41 @@ from swarm.core.keys import Keys
 from swarm.core.messages import Event, FaultStep, MessageError
 from swarm.runtime.children import Children
 
-STALLED_RESTART_S = 1.0  # [s] a dead world, router or recorder (the clock waits for each) is down before its restart fires
+STALLED_RESTART_S = 1.0  # [s] a dead world or recorder (the clock waits for each) is down before its restart fires
+ROUTER = -1  # the "robot" of a router fault in the clock's plan and its fault steps
+ROUTER_READY_S = 20.0  # [s] for a restarted router to listen
+
+
+def on_clock(fault: Fault) -> bool:
+    """Whether the world's clock carries `fault` out (agents and the router)."""
+    return fault.robot >= 0 or fault.target == "router"
 
 
 def clock_steps(faults: list[Fault]) -> set[tuple[str, int, int]]:
     """(action, robot, tick) the clock may ask for on `launcher/fault`: the plan's agent
-    faults, and the kill that a restart of a robot still up begins with."""
-    agent = [f for f in faults if f.robot >= 0]
-    return {(f.action, f.robot, f.tick) for f in agent} | {
-        ("kill", f.robot, f.tick) for f in agent if f.action == "restart"}
+    and router faults (the router as robot -1), and the kill that a restart of a robot
+    still up begins with."""
+    clock = [f for f in faults if on_clock(f)]
+    return {(f.action, f.robot, f.tick) for f in clock} | {
+        ("kill", f.robot, f.tick) for f in clock if f.action == "restart" and f.robot >= 0}
+
+
+def check_router_faults(faults: list[Fault], *, robots: int, profile: str | None,
+                        mesh_robots: int) -> None:
+    """Refuse a router fault the clock cannot carry out; ValueError names the flag. With
+    the secure profile, or past `mesh_robots` robots, the agents are the router's clients:
+    a router down cuts every one of them off from the world, which drops them as dead."""
+    from swarm.core.faults import flag_of
+
+    clients = ("the secure profile makes every process a client of the router"
+               if profile == "secure" else
+               f"past {mesh_robots} robots (--robots {robots}) the agents are clients of "
+               "the router" if robots > mesh_robots else None)
+    for f in faults:
+        if f.target == "router" and clients:
+            raise ValueError(f"{flag_of(f, faults)}: {clients}, so while it is down no agent "
+                             "reaches the world and the world drops them all as dead; a "
+                             "router fault needs a run whose processes are peers")
 
 
 def step_done(asked: FaultStep) -> FaultStep:
@@ -55,10 +85,13 @@ class FaultRunner:
         self.children = children
         self.keys = Keys(run_id)
         self.quiet = quiet
-        # agent faults belong to the world's clock (it asks for them on `launcher/fault`);
-        # world, recorder and router faults stay timed by the ticks the launcher sees
-        self.clock_faults = [f for f in faults if f.robot >= 0]
-        self.timed = sorted((f for f in faults if f.robot < 0), key=lambda f: (f.tick, f.order))
+        # agent and router faults belong to the world's clock (it asks for them on
+        # `launcher/fault`); world and recorder faults stay timed by the ticks seen
+        self.clock_faults = [f for f in faults if on_clock(f)]
+        self.timed = sorted((f for f in faults if not on_clock(f)),
+                            key=lambda f: (f.tick, f.order))
+        self.planned = list(faults)
+        self.carried: set[tuple[str, str, int]] = set()  # (action, target, tick asked) done
         # what the clock may ask for; any other request is refused, counted and logged
         self.clock_steps = clock_steps(faults)
         self.refused_steps = 0
@@ -69,16 +102,23 @@ class FaultRunner:
         self.followed_since = self.started  # when the launcher began to follow the clock
         self._resumes: list[tuple[dict[str, Any], float, int]] = []  # (record, since, tick)
         self._lock = threading.Lock()
-        # the log is away from a planned kill of the recorder or the router until the
-        # recorder's token shows again after it went; events meanwhile wait in `_unlogged`
+        # the log is away from a planned kill of the recorder until its token shows again
+        # after it went; events meanwhile wait in `_unlogged`
         self._log_lock = threading.Lock()
         self._log_away = False
         self._recorder_went = False
         self._unlogged: list[Event] = []
         self._presence: Any = None
 
+    @property
+    def peer(self) -> bool:
+        """Whether the launcher must be a peer: the world asks it for a router fault while
+        no router carries the question."""
+        return any(f.target == "router" for f in self.clock_faults)
+
     def fault_plan(self) -> list[dict[str, Any]]:
-        """The clock's faults as the world reads them (`swarm world --fault-plan`)."""
+        """The clock's faults as the world reads them (`swarm world --fault-plan`; robot
+        -1 is the router)."""
         return [{"action": f.action, "robot": f.robot, "tick": f.tick, "order": f.order}
                 for f in self.clock_faults]
 
@@ -106,6 +146,8 @@ class FaultRunner:
             if fault.action == "kill":
                 self.children.kill(name)
                 self.down_since[name] = time.monotonic()
+            elif fault.action == "restart" and name == "router":
+                self._restart_router()
             elif fault.action == "restart":
                 self.children.restart(name)
                 self.down_since.pop(name, None)
@@ -114,7 +156,16 @@ class FaultRunner:
             elif fault.action == "thaw":
                 self.children.thaw(name)
 
-    # -- world, recorder and router: timed by the ticks seen ----------------------------
+    def _restart_router(self) -> None:
+        """Start the router again and return once it listens (its ready file is back)."""
+        args = self.children.args["router"]
+        ready = Path(args[args.index("--ready-file") + 1])
+        ready.unlink(missing_ok=True)
+        self.children.restart("router")
+        self.down_since.pop("router", None)
+        self.children.wait_ready("router", ready, ROUTER_READY_S)
+
+    # -- world and recorder: timed by the ticks seen -----------------------------------
     def world_comes_back(self) -> bool:
         """The world is down from a planned kill and a restart of it is still to come (a
         world that died by itself is not what the plan restarts)."""
@@ -125,13 +176,18 @@ class FaultRunner:
         """Carry out the timed faults due once `done` ticks are done, in plan order."""
         for fault in list(self.timed):
             down = self.down_since.get(fault.target)
-            stalled = (fault.action == "restart" and fault.target in ("world", "router", "recorder")
+            stalled = (fault.action == "restart" and fault.target in ("world", "recorder")
                        and down is not None and time.monotonic() - down > STALLED_RESTART_S)
             if fault.tick <= done or stalled:
                 self.timed.remove(fault)
                 self.inject(fault)
+                self.carried.add((fault.action, fault.target, fault.tick))
                 self._note(fault, done)
                 self._resumes.append((self.injected[-1], time.monotonic(), done))
+
+    def missed(self) -> list[Fault]:
+        """The planned faults never carried out (the run ended first, or the step failed)."""
+        return [f for f in self.planned if (f.action, f.target, f.tick) not in self.carried]
 
     def clock_moved(self, done: int) -> None:
         """`done` ticks are done: a timed fault's record gets how long the clock stood."""
@@ -147,9 +203,10 @@ class FaultRunner:
                   "wall_s": round(time.monotonic() - self.followed_since, 3)}
         if fault.tick != done:
             record["asked_tick"] = fault.tick
-            text += (f" (asked for {fault.tick}: the clock stands while the {fault.target} "
-                     f"is down, so its restart comes once it has been down "
-                     f"{STALLED_RESTART_S:g} s)" if fault.tick > done
+            stands = ("the clock stands while the world is down" if fault.target == "world"
+                      else f"the world holds the clock while the {fault.target} is away")
+            text += (f" (asked for {fault.tick}: {stands}, so its restart comes once it has "
+                     f"been down {STALLED_RESTART_S:g} s)" if fault.tick > done
                      else f" (asked for {fault.tick}, the first tick seen after it)")
         self.injected.append(record)
         self.children.note(fault.target, f"{fault.describe()} at tick {done} (planned for "
@@ -157,7 +214,7 @@ class FaultRunner:
         event = Event(t=done, kind="fault", robot=fault.robot, source="launcher",
                       reason=fault.action, text=text)
         with self._log_lock:
-            if fault.target in ("recorder", "router") and fault.action == "kill":
+            if fault.target == "recorder" and fault.action == "kill":
                 self._log_away = True
             held = self._log_away
             if held:
@@ -205,13 +262,15 @@ class FaultRunner:
             if (asked.action, asked.robot, asked.t) not in self.clock_steps:
                 raise MessageError("unplanned", f"{asked.action} of robot {asked.robot} at "
                                    f"tick {asked.t} is not in the run's fault plan")
-            fault = Fault(asked.action, f"robot-{asked.robot}", asked.t)
+            fault = Fault(asked.action, "router" if asked.robot == ROUTER
+                          else f"robot-{asked.robot}", asked.t)
             began = time.monotonic()
             self.inject(fault)
             self.injected.append({"tick": asked.t, "action": asked.action,
                                   "target": fault.target,
                                   "wall_s": round(began - self.started, 3), "clock": True,
                                   "took_s": round(time.monotonic() - began, 3)})
+            self.carried.add((fault.action, fault.target, asked.t))
             self._say(f"launcher: {fault.describe()} at tick {asked.t} (clock held)")
             self.children.note(fault.target, f"{fault.describe()} at tick {asked.t} (planned)")
             query.reply(query.key_expr, step_done(asked).encode())

@@ -30,11 +30,13 @@ from swarm.runtime import ros2_launch
 
 # CHILD_MAIN and CHILD_PRELOAD: what a caller that makes its own zygote for runs loads
 from swarm.runtime.children import CHILD_MAIN, CHILD_PRELOAD, Children  # noqa: F401
-from swarm.runtime.fault_runner import FaultRunner
+from swarm.runtime.fault_runner import ROUTER_READY_S, FaultRunner, check_router_faults
 from swarm.runtime.run_dir import clear_previous_run, clear_ready, previous_run, write_results
 
 # `swarm run`'s exit code when the world server dies and no restart of it is planned
 WORLD_DIED_EXIT = 3
+# `swarm run`'s exit code when the run finished but a planned fault never took place
+FAULT_MISSED_EXIT = 4
 
 
 def new_run_id(settings: Settings) -> str:
@@ -152,14 +154,7 @@ class Launcher:
         router_args = ["router", "--listen", self.endpoint, "--ready-file", str(ready)]
         router_args += self._zenoh_args("router")
         self.children.spawn("router", router_args)
-        deadline = time.monotonic() + 20
-        while not ready.exists():
-            if self.children["router"].proc.poll() is not None:
-                raise RuntimeError(f"the router exited at start; see {self.logs / 'router.log'}")
-            if time.monotonic() > deadline:
-                raise RuntimeError(f"the router did not start within 20 s; see "
-                                   f"{self.logs / 'router.log'}")
-            time.sleep(0.02)
+        self.children.wait_ready("router", ready, ROUTER_READY_S)
         config = self.out / "config.json"
         config.write_text(json.dumps(self.settings.to_dict(), indent=1))
         rec_ready = self.out / "recorder.ready"
@@ -223,7 +218,9 @@ class Launcher:
         from swarm.runtime.transport.presence import declare_token
         from swarm.runtime.transport.session import open_session
 
-        conf = zenoh_config(mode="client", connect=[self.endpoint or ""],
+        # a peer when the world must reach it with the router down (a router fault)
+        conf = zenoh_config(mode="peer" if self.faults.peer else "client",
+                            connect=[self.endpoint or ""],
                             config_file=self._config_of("recorder"), connect_timeout_ms=-1)
         import zenoh
 
@@ -281,6 +278,12 @@ def run(settings: Settings, launch: Launch) -> tuple[int, dict[str, Any] | None]
     from swarm.runtime.transport.session import StopFlag
 
     check_run_id(launch.run_id)
+    try:
+        check_router_faults(launch.faults, robots=settings.robots, profile=launch.profile,
+                            mesh_robots=MESH_ROBOTS)
+    except ValueError as exc:
+        print(f"swarm run: {exc}", file=sys.stderr)
+        return 2, None
     earlier = previous_run(launch.out)
     if earlier and not launch.overwrite:
         names = ", ".join(p.name for p in earlier[:4]) + (", ..." if len(earlier) > 4 else "")
@@ -330,6 +333,15 @@ def run(settings: Settings, launch: Launch) -> tuple[int, dict[str, Any] | None]
               f"continued: run it again, with --restart world@T after the kill to bring the "
               f"world back from its checkpoint.", file=sys.stderr)
         return WORLD_DIED_EXIT, summary
+    missed = [] if interrupted else launcher.faults.missed()
+    if missed:
+        from swarm.core.faults import flag_of
+
+        flags = sorted({flag_of(f, launch.faults) for f in missed})
+        print(f"swarm run: planned but never carried out: {', '.join(flags)} (the run ended "
+              "first, or the step failed: see the events and logs/); the summary's "
+              "faults.injected lists what was done", file=sys.stderr)
+        return (code or FAULT_MISSED_EXIT), summary
     return code, summary
 
 

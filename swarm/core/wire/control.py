@@ -10,6 +10,7 @@ from swarm.core.errors import MessageError
 from swarm.core.wire.base import Message
 from swarm.core.wire.fields import (
     Id,
+    IdOrNone,
     Name,
     Settings,
     Text,
@@ -72,7 +73,7 @@ class FaultStep(Message, frozen=True, kw_only=True):
     REFUSED_AS: ClassVar[dict[str, str]] = {"action": "value"}  # not one of FAULT_STEPS
     type: Literal["fault-step"] = wire_type("fault-step")
     t: TickOrNone
-    robot: Id
+    robot: IdOrNone  # -1: the router (a kill or restart on `launcher/fault`)
     action: Name  # one of FAULT_STEPS
     ok: bool = True
     value: TickOrNone = -1
