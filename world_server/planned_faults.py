@@ -70,7 +70,10 @@ class PlannedFaults:
             left = deadline - time.monotonic()
             if left <= 0:
                 return None
-            for reply in self.session.get(key, payload=step.encode(), timeout=min(left, 5.0)):
+            # each reply as it comes: the default consolidation holds replies until every
+            # route has answered, which a router coming back can delay to the timeout
+            for reply in self.session.get(key, payload=step.encode(), timeout=min(left, 5.0),
+                                          consolidation=zenoh.ConsolidationMode.NONE):
                 if timed_out(reply):  # no answer yet: again, until the deadline
                     continue
                 if reply.ok is None:

@@ -71,7 +71,7 @@ FAULT_FORMS += "\n\b\n" + legend()  # and what the run table's columns mean
 @click.option("--restart", multiple=True, metavar="NAME@TICK",
               help="Restart a process with the same identity (it resumes from its checkpoint): "
                    "after its --kill, or while it runs when none is planned. The clock stands "
-                   "while the world or router is down: their restart lands at the kill's tick.")
+                   "while the world is down: its restart lands at the kill's tick.")
 @click.option("--freeze", multiple=True, metavar="NAME@T1:T2",
               help="SIGSTOP a process (robot-K or recorder) at tick T1 and SIGCONT it at T2.")
 @click.option("--faults", "fault_plan", default=None, metavar="PLAN",
@@ -103,7 +103,8 @@ def run(world, robots, iterations, strategy, integration, radius, seed, out, run
     Faults on agents (--kill/--restart/--freeze robot-K@..., --faults) are events of the
     clock: the world holds tick T until the fault has taken effect (after the agent's cmd
     for T-1, before its sense for T), so a seed and a plan give one outcome at any load.
-    Faults on the world, recorder and router land when the launcher sees tick T.
+    So are faults on the router (the run goes on over the peers' direct links while it is
+    down). Faults on the world and the recorder land when the launcher sees tick T.
 
     \b
     Examples:

@@ -1,7 +1,7 @@
 """Planned faults of a run: `--kill/--restart/--freeze NAME@T` and seeded `--faults` plans.
 
-A fault on an agent (`robot-K`) is an event of the lock-step clock (DESIGN section 7);
-one on the world, recorder or router is carried out when the launcher sees its tick.
+A fault on an agent (`robot-K`) or the router is an event of the lock-step clock (DESIGN
+section 7); one on the world or the recorder is carried out when the launcher sees its tick.
 """
 
 from __future__ import annotations
@@ -153,8 +153,8 @@ def flag_of(fault: Fault, faults: list[Fault]) -> str:
 def check_faults(faults: list[Fault], iterations: int) -> None:
     """Refuse a plan that cannot happen as written; ValueError names the flag.
 
-    Every tick lies in the run (1..iterations-1); the world and the router are never
-    frozen (their thaw would never come); per process, a kill finds it running and a
+    Every tick lies in the run (1..iterations-1); the world (its thaw would never come)
+    and the router are never frozen; per process, a kill finds it running and a
     restart comes after its kill. A restart of a process the plan never kills is a
     restart while it runs (SIGKILL and start again at once), and is kept."""
     for f in faults:
@@ -164,9 +164,10 @@ def check_faults(faults: list[Fault], iterations: int) -> None:
                              f"so a fault takes a tick in 1..{iterations - 1}")
     for f in faults:
         if f.action == "freeze" and f.target in ("world", "router"):
-            raise ValueError(f"{flag_of(f, faults)}: while the {f.target} is frozen the "
-                             "launcher sees no ticks (the world's clock stands, or its ticks "
-                             "do not reach the launcher), so the thaw would never come; "
+            why = ("the clock stands, so the launcher sees no tick to thaw it at"
+                   if f.target == "world" else "it keeps its links open unanswered until "
+                   "Zenoh's lease declares it gone, which the clock does not hold for")
+            raise ValueError(f"{flag_of(f, faults)}: while the {f.target} is frozen {why}; "
                              "freeze a robot-K or the recorder, or --kill and --restart "
                              f"the {f.target}")
     for target in sorted({f.target for f in faults}):

@@ -109,6 +109,7 @@ class FaultRunner:
         self._recorder_went = False
         self._unlogged: list[Event] = []
         self._presence: Any = None
+        self._router_up: threading.Thread | None = None
 
     @property
     def peer(self) -> bool:
@@ -156,14 +157,46 @@ class FaultRunner:
             elif fault.action == "thaw":
                 self.children.thaw(name)
 
-    def _restart_router(self) -> None:
-        """Start the router again and return once it listens (its ready file is back)."""
+    def _router_ready(self) -> Path:
         args = self.children.args["router"]
-        ready = Path(args[args.index("--ready-file") + 1])
-        ready.unlink(missing_ok=True)
+        return Path(args[args.index("--ready-file") + 1])
+
+    def _restart_router(self) -> None:
+        """Start the router again (`watch_router` then sees whether it listens)."""
+        self._router_ready().unlink(missing_ok=True)
         self.children.restart("router")
         self.down_since.pop("router", None)
-        self.children.wait_ready("router", ready, ROUTER_READY_S)
+
+    def watch_router(self, record: dict[str, Any]) -> None:
+        """Whether the router restarted as `record` says comes to listen (its ready file is
+        back) is watched on a thread: the clock's reply must go before the peers connect
+        to it again, or the world's query can be held until its timeout."""
+        self._router_up = threading.Thread(target=self._await_router, args=(record,),
+                                           name="router-ready", daemon=True)
+        self._router_up.start()
+
+    def _await_router(self, record: dict[str, Any]) -> None:
+        """The restarted router listens: its record says after how long. If it never does,
+        the restart did not take place: it is struck off, logged and said."""
+        began = time.monotonic()
+        try:
+            self.children.wait_ready("router", self._router_ready(), ROUTER_READY_S)
+        except RuntimeError as exc:
+            with self._lock:
+                self.injected.remove(record)
+                self.carried.discard(("restart", "router", record["tick"]))
+            text = f"launcher: the router restarted at tick {record['tick']} never listened: {exc}"
+            self._put_event(Event(t=record["tick"], kind="fault-failed", robot=ROUTER,
+                                  source="launcher", reason="restart", text=text))
+            self._say(text)
+            return
+        record["listening_after_s"] = round(time.monotonic() - began, 3)
+
+    def router_settled(self, timeout: float = ROUTER_READY_S + 5) -> None:
+        """Wait (bounded) until a restarted router's fate is known, before the missed
+        faults are counted."""
+        if self._router_up is not None:
+            self._router_up.join(timeout)
 
     # -- world and recorder: timed by the ticks seen -----------------------------------
     def world_comes_back(self) -> bool:
@@ -264,13 +297,19 @@ class FaultRunner:
                                    f"tick {asked.t} is not in the run's fault plan")
             fault = Fault(asked.action, "router" if asked.robot == ROUTER
                           else f"robot-{asked.robot}", asked.t)
+            if asked.robot == ROUTER and (fault.action, fault.target, asked.t) in self.carried:
+                # asked again (its reply was lost): done once, not again
+                query.reply(query.key_expr, step_done(asked).encode())
+                return
             began = time.monotonic()
             self.inject(fault)
-            self.injected.append({"tick": asked.t, "action": asked.action,
-                                  "target": fault.target,
-                                  "wall_s": round(began - self.started, 3), "clock": True,
-                                  "took_s": round(time.monotonic() - began, 3)})
+            record = {"tick": asked.t, "action": asked.action, "target": fault.target,
+                      "wall_s": round(began - self.started, 3), "clock": True,
+                      "took_s": round(time.monotonic() - began, 3)}
+            self.injected.append(record)
             self.carried.add((fault.action, fault.target, asked.t))
+            if fault.target == "router" and fault.action == "restart":
+                self.watch_router(record)
             self._say(f"launcher: {fault.describe()} at tick {asked.t} (clock held)")
             self.children.note(fault.target, f"{fault.describe()} at tick {asked.t} (planned)")
             query.reply(query.key_expr, step_done(asked).encode())

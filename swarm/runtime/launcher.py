@@ -319,6 +319,7 @@ def run(settings: Settings, launch: Launch) -> tuple[int, dict[str, Any] | None]
         died = None if interrupted or launcher.world_died is None else world_death(launcher)
         if died:
             launcher.children.note("world", died)
+        launcher.faults.router_settled()
         launcher.children.stop_all()
         stop.restore()
         clear_ready(launch.out)
