@@ -77,26 +77,27 @@ def test_a_killed_recorder_leaves_its_loss_in_the_log(tmp_path):
     _check_fault_events(report, summary, "recorder")
 
 
-def _check_fault_events(report: dict, summary: dict, target: str) -> None:
-    """The kill and the restart of `target` are `fault` events, at the ticks the summary
-    gives, though the recorder could log neither when it was put."""
+def _check_fault_events(report: dict, summary: dict, target: str,
+                        source: str = "launcher") -> None:
+    """The kill and the restart of `target` are `fault` events of `source`, at the ticks
+    the summary gives, though the recorder could log neither when it was put."""
     faults = [e for e in report[LOG_KEY]["events"]["list"] if e["kind"] == "fault"]
     injected = summary["faults"]["injected"]
     assert [(r["action"], r["target"]) for r in injected] == [("kill", target),
                                                                ("restart", target)]
     assert [(e["reason"], e["t"]) for e in faults] == [(r["action"], r["tick"])
                                                        for r in injected], faults
-    assert all(e["source"] == "launcher" and f" {target} at tick" in e["text"]
+    assert all(e["source"] == source and f" {target} at tick" in e["text"]
                for e in faults), faults
 
 
 @pytest.mark.net
 def test_a_killed_router_leaves_its_kill_and_restart_in_the_log(tmp_path):
-    # paced, so that the run outlasts the second the router is down before its restart
-    summary = run_swarm(tmp_path / "run", *SHORT, "--realtime", "2", "--kill", "router@30",
-                        "--restart", "router@40")
+    # the world's clock carries both out, at their ticks, and logs them itself
+    summary = run_swarm(tmp_path / "run", *SHORT, "--kill", "router@30", "--restart",
+                        "router@40")
     report, _ = _check_report(tmp_path / "run", summary)
-    _check_fault_events(report, summary, "router")
+    _check_fault_events(report, summary, "router", source="world")
 
 
 @pytest.mark.net
