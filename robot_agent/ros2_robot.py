@@ -7,9 +7,11 @@ as a native agent's do, and so does each tick's sense as the agent built it, so 
 run's recorder logs what the robot saw.
 
 Ticks: tick t is robot time t * dt (its /clock where one is published, else this
-machine's clock, so robots whose clocks agree also agree on tick numbers). A tick runs
-once the robot's time reaches it, on the latest scan, odometry and rendezvous; with
-`lockstep` (a synchronous `--ros2-sim`) it waits for the scan and odometry stamped with it.
+machine's clock, so robots whose clocks agree also agree on tick numbers; never backwards:
+`swarm.ros2.ticks`). A tick runs once the robot's time reaches it, on the latest scan,
+odometry and rendezvous; with `lockstep` (a synchronous `--ros2-sim`) it waits for the scan
+and odometry stamped with it. The run ends after `iterations` ticks of the brain, or at
+tick `iterations - 1` of a /clock, whichever comes first.
 
 Shares (docs/design.md, shares without a world): the agent keeps Algorithm 1's schedule
 itself. At tick t it shares with every peer in range that the schedule says is due, and
@@ -23,9 +25,12 @@ before the safety limits) go on the run's keys, and an `integrate` event names t
 it integrated and the observation it took for them, so that `swarm replay --check-agent`
 runs the brain again on what it was fed (swarm.runlog.replay_ros2).
 
-Checkpoints (`--checkpoint-dir`): every `checkpoint_every` ticks, as a native agent's; a
-restarted agent resumes from its latest, and says so in its `ros2-robot` event at its
-first tick. Its ticks go on from the robot's clock, and its map stays good as long as the
+Checkpoints (`--checkpoint-dir`, `swarm.ros2.checkpoint`): every `checkpoint_every` ticks,
+as a native agent's, with the agent's iteration count, tick map and share schedule; a
+restarted agent resumes from its latest, keeps it as `<name>.resumed-<tick>`, and says so in
+its `ros2-robot` event at its first tick. It never runs a tick at or before its
+checkpoint's; the ticks its dead process ran after it are lost (not run again), and it ends
+at the same iteration count as a process never killed. Its map stays good as long as the
 robot's odometry frame does (a restarted robot driver starts a new one: remove the
 checkpoint then).
 
@@ -52,10 +57,10 @@ from swarm.core.keys import Keys
 from swarm.core.messages import Event, Sense, Share, Status
 from swarm.core.robot import RobotBrain
 from swarm.core.settings import Settings
-from swarm.ros2 import rmw
+from swarm.ros2 import checkpoint, rmw
 from swarm.ros2.robot_io import heading_to_twist
 from swarm.ros2.robot_link import RobotLink
-from swarm.runtime.atomic import open_atomic
+from swarm.ros2.ticks import Ticks
 from swarm.runtime.transport.mailbox import Mailbox
 from swarm.runtime.transport.presence import Presence, declare_token
 from swarm.runtime.transport.session import Publishers, StopFlag, open_session, put
@@ -109,19 +114,24 @@ class Ros2RobotAgent:
         self.checkpoint_path = (checkpoint_dir / f"{run_id}-robot-{robot}.ckpt"
                                 if checkpoint_dir else None)
         self.resumed: int | None = None  # the tick of the checkpoint it resumed from
-        if self.checkpoint_path is not None and self.checkpoint_path.exists():
-            self.brain = RobotBrain.restore(self.checkpoint_path.read_bytes())
-            self.resumed = self.brain.last_tick
-        else:
-            self.brain = RobotBrain(robot, settings)
         self.plan = IntegrationSchedule.from_settings(settings)  # whom it shares with, when
         self.dt_ns = int(round(settings.dt * 1e9))
+        self.ticks = Ticks(self.dt_ns)
+        self.iterations = 0  # ticks its brain has run, in this process and those before
+        if self.checkpoint_path is not None and self.checkpoint_path.exists():
+            self.brain, state, blob = checkpoint.read(self.checkpoint_path)
+            self.resumed = self.brain.last_tick
+            self.iterations, self.ticks = state.iterations, state.ticks
+            self.plan.last = dict(state.shared)
+            checkpoint.archive(self.checkpoint_path, blob, self.resumed)
+        else:
+            self.brain = RobotBrain(robot, settings)
+        self.started = False  # this process has run a tick
         self.history: dict[int, Sense] = {}
         self.pending: dict[tuple[int, int], list[Share]] = {}
         self.expect: tuple[int, tuple[int, ...]] | None = None  # (stamp, peers) due next
         self.halted: str | None = None  # why the robot stands (logged once per episode)
         self.guarded = False  # a return under stop_distance holds its forward motion
-        self.iterations = 0
         self.pubs = Publishers(z)
 
     # -- the run's keys ---------------------------------------------------------------------
@@ -160,7 +170,7 @@ class Ros2RobotAgent:
         if not self.lockstep:
             link.send(0.0, 0.0, link.now_ns())
         elif self.brain.last_tick >= 0:
-            link.send(0.0, 0.0, link.epoch_ns + self.brain.last_tick * self.dt_ns)
+            link.send(0.0, 0.0, self.ticks.stamp(self.brain.last_tick))
         if self.halted != reason:
             self.halted = reason
             self.event("robot-stop", f"robot {self.id} stops: {text}", reason=reason,
@@ -219,11 +229,13 @@ class Ros2RobotAgent:
         s, brain = self.s, self.brain
         scan = link.scan
         assert scan is not None
-        if self.iterations == 0:  # its first tick: where its life starts in the log
+        if not self.started:  # this process's first tick: where its life starts in the log
+            self.started = True
             self.event("ros2-robot", f"robot {self.id} drives {self.namespace} over ROS 2 "
                        f"(domain {self.domain}, cmd_vel as "
                        f"{'TwistStamped' if self.stamped else 'Twist'}), "
-                       + (f"resumed from its checkpoint of tick {self.resumed}"
+                       + (f"resumed from its checkpoint of tick {self.resumed} after "
+                          f"{self.iterations} of {s.iterations} iterations"
                           if self.resumed is not None else "with empty maps"), t=tick)
         nbs = tuple(n for n in link.rendezvous if n.robot != self.id and n.robot < 1 << 16)
         share_to: list[int] = []
@@ -232,8 +244,9 @@ class Ros2RobotAgent:
                 if n.range <= s.radius and self.plan.eligible(tick, n.robot):
                     self.plan.record(tick, n.robot)
                     share_to.append(n.robot)
-        final = tick >= s.iterations - 1 if link.clock_ns is not None \
-            else self.iterations >= s.iterations - 1
+        on_clock = self.ticks.clock_tick(tick)
+        final = self.iterations >= s.iterations - 1 or (
+            on_clock is not None and on_clock >= s.iterations - 1)
         sense = Sense(t=tick, robot=self.id, pose=pose, ranges=scan.ranges, neighbours=nbs,
                       collided=False, final=final, share_to=tuple(share_to),
                       await_from=self.expect[1] if self.expect else ())
@@ -257,7 +270,7 @@ class Ros2RobotAgent:
                            f"under the stop distance {self.limits.stop_distance} m: no forward "
                            "motion", reason="stop-distance", t=tick, warn=True)
         self.guarded = guarded
-        link.send(v, w, link.epoch_ns + tick * self.dt_ns)
+        link.send(v, w, self.ticks.stamp(tick))
         self.halted = None
         brain.settle()
         self.history[tick] = sense
@@ -267,15 +280,15 @@ class Ros2RobotAgent:
             self.pubs.put(self.keys.map(self.id), brain.snapshot(tick, keyframe=final).encode())
             self.pubs.put(self.keys.status(self.id), Status(
                 t=tick, robot=self.id, counters=brain.counters.as_dict()).encode())
-        if self.checkpoint_path is not None and brain.checkpoint_due(tick):
-            with open_atomic(self.checkpoint_path) as f:  # this or the previous, never half
-                brain.checkpoint_into(f)
         self.iterations += 1
+        if self.checkpoint_path is not None and brain.checkpoint_due(tick):
+            checkpoint.write(self.checkpoint_path, brain, checkpoint.AgentState(
+                self.iterations, self.ticks, dict(self.plan.last)))
         return sense
 
     def _inputs(self, link: RobotLink, tick: int) -> tuple[tuple[float, float, float] | None, str]:
         """The pose to run tick `tick` on, or None and why the robot must stand."""
-        now = link.epoch_ns + tick * self.dt_ns
+        now = self.ticks.stamp(tick)
         bound = int(self.limits.stale_after * 1e9)
         if link.scan is None or link.odom is None:
             return None, "no scan or odometry yet"
@@ -298,7 +311,6 @@ class Ros2RobotAgent:
         log.info("robot %d waits for %s/scan and odom", self.id, self.namespace)
         # a resumed brain never takes up a tick it has done
         next_tick: int | None = self.brain.last_tick + 1 if self.resumed is not None else None
-        clocked = False
         try:
             while not self.stop.is_set():
                 for key, payload in self._box.drain():
@@ -308,12 +320,14 @@ class Ros2RobotAgent:
                     self.event("rejected", f"robot {self.id} dropped a message on {detail}",
                                reason=reason, warn=True)
                     self.halt(link, reason, f"it refused a message ({detail})")
-                if clocked != (link.clock_ns is not None):  # a /clock came: its ticks count
-                    clocked, next_tick = True, None
                 with link.cond:
+                    rebased = self._rebase(link, next_tick)
                     ready = self._due(link, next_tick)
                     if ready is None:
                         link.cond.wait(0.02)
+                if rebased:
+                    self.event("ros2-clock", f"robot {self.id}: {rebased}",
+                               t=max(self.brain.last_tick, 0))
                 if ready is None:
                     if time.monotonic() - link.scan_at > self.limits.lost_after:
                         self.halt(link, "robot-lost", f"no scan on {self.namespace}/scan for "
@@ -341,16 +355,28 @@ class Ros2RobotAgent:
                 self.pubs.close()
                 token.undeclare()
 
+    def _rebase(self, link: RobotLink, next_tick: int | None) -> str | None:
+        """Count the ticks on the time the robot gives now (under `link.cond`): its /clock
+        once one has come, else this machine's; decided once the robot's inputs flow, so
+        that a /clock sent with them is not missed. What changed, if ticks had run."""
+        if link.scan is None or link.odom is None:
+            return None
+        return self.ticks.adopt("wall" if link.clock_ns is None else "clock", link.now_ns(),
+                                next_tick)
+
     def _due(self, link: RobotLink, next_tick: int | None) -> int | None:
         """The tick to run now, if any (under `link.cond`)."""
+        if self.ticks.base is None:
+            return None
         if self.lockstep:  # on a simulator's /clock
             if link.scan is None or link.odom is None or link.clock_ns is None:
                 return None
-            tick = (link.scan.stamp_ns - link.epoch_ns) // self.dt_ns
-            if link.odom[0] != link.scan.stamp_ns or link.rendezvous_ns != link.scan.stamp_ns or (next_tick is not None and tick < next_tick):
+            tick = self.ticks.tick(link.scan.stamp_ns)
+            if link.odom[0] != link.scan.stamp_ns or link.rendezvous_ns != link.scan.stamp_ns \
+                    or (next_tick is not None and tick < next_tick):
                 return None
             return tick
-        tick = (link.now_ns() - link.epoch_ns) // self.dt_ns
+        tick = self.ticks.tick(link.now_ns())
         if next_tick is not None and tick < next_tick:
             return None
         return tick

@@ -51,9 +51,15 @@ def robot_options(f):
         ckpt = kw.get("checkpoint_dir")
         if ckpt:
             ckpt.mkdir(parents=True, exist_ok=True)
-        sys.exit(run_ros2_agent(conf, ros2_robot, k, s, kw["run_id"], limits=limits,
-                                stamped=cmd_vel_stamped, lockstep=lockstep,
-                                domain=ros2_domain, distro=ros2_distro, checkpoint_dir=ckpt))
+        from swarm.ros2.checkpoint import CheckpointError
+
+        try:
+            code = run_ros2_agent(conf, ros2_robot, k, s, kw["run_id"], limits=limits,
+                                  stamped=cmd_vel_stamped, lockstep=lockstep,
+                                  domain=ros2_domain, distro=ros2_distro, checkpoint_dir=ckpt)
+        except CheckpointError as exc:  # a file in --checkpoint-dir it cannot resume from
+            raise SwarmError(f"--checkpoint-dir: {exc}") from None
+        sys.exit(code)
 
     w = _common(wrapper)
     for name, default, what in (("--lost-after", 2.0, "Wall seconds without a scan after "

@@ -66,8 +66,6 @@ class RobotLink:
         self.rejected: dict[str, int] = {}
         self.notes: list[tuple[str, str]] = []  # (reason, detail) not yet logged
         _warm_up(stamped)
-        day = 86_400 * 1_000_000_000
-        self.midnight_ns = time.time_ns() // day * day
         self.node = Node(z, self.ns, NODE_NAME, domain=domain, distro=distro)
         try:
             self.cmd_pub = self.node.publisher(
@@ -138,13 +136,6 @@ class RobotLink:
     def now_ns(self) -> int:
         """The robot's time: its /clock where one is published, else this machine's."""
         return self.clock_ns if self.clock_ns is not None else time.time_ns()
-
-    @property
-    def epoch_ns(self) -> int:
-        """Where tick 0 is on the robot's time: 0 on a /clock, else the UTC midnight
-        before the agent started (ticks stay small, and agree between robots whose
-        clocks agree)."""
-        return 0 if self.clock_ns is not None else self.midnight_ns
 
     def take_notes(self) -> list[tuple[str, str]]:
         with self.cond:
