@@ -8,7 +8,10 @@ took for them (its own of that tick, or the nearest it kept). The replay feeds a
 logged copy of those shares (in ascending sender id, each sender's in arrival order) with
 that observation re-stamped, as the agent did; it requires its shares, `cmd` and map
 snapshots bit for bit. A `ros2-robot` event marks where a process of the agent started:
-with empty maps, or from its checkpoint of a tick the replay has passed.
+with empty maps, or from its checkpoint of a tick the replay has passed. A process's
+last tick may lack some of its outputs (the process was killed, or the log ended, while it
+put them): what is missing there is named in a note, and the rest of that tick is not
+compared; anywhere else a missing output is a divergence.
 """
 
 from __future__ import annotations
@@ -79,6 +82,16 @@ def check_ros2_agent(st, k: int, s: Settings) -> CheckResult:
             return Divergence(t, topic, msg.TYPE, name, a, b)
         return None
 
+    def cut(i: int, t: int, topic: str, what: str) -> bool:
+        """True (and a note) when `topic` at t is missing at the end of a process's life."""
+        if (topic, t) in st.outputs:
+            return False
+        if i + 1 < len(ticks) and not (lives and ticks[i + 1] >= lives[0][0]):
+            return False
+        notes.append(f"tick {t}: no {what} (the process or the log ended there); the rest "
+                     "of that tick is not compared")
+        return True
+
     def decoded(t: int) -> Sense:
         return Sense.decode(st.senses[t], max_bytes=cap)
 
@@ -106,9 +119,14 @@ def check_ros2_agent(st, k: int, s: Settings) -> CheckResult:
             continue
         replayed += 1
         last = t
+        ended = False
         for share in brain.on_sense(sense):
-            if div := compare(f"{own}share/{share.to}", t, share):
+            if ended or cut(i, t, f"{own}share/{share.to}", f"share to robot {share.to}"):
+                ended = True
+            elif div := compare(f"{own}share/{share.to}", t, share):
                 return result(div)
+        if ended:
+            continue
         received: list[Share] = []
         observed: Sense | None = None
         if t in integrated:
@@ -120,21 +138,16 @@ def check_ros2_agent(st, k: int, s: Settings) -> CheckResult:
                                       f"of tick {seen}, which the log lacks")
                 observed = msgspec.structs.replace(decoded(seen), t=stamp)  # as the agent
         cmd = brain.decide(received, observed=observed)
-        if (own + "cmd", t) not in st.outputs and i + 1 == len(ticks):
-            notes.append(f"tick {t}: no cmd (the agent or the log stopped there); its "
-                         "second half is not compared")
-            break
+        if cut(i, t, own + "cmd", "cmd"):
+            continue
         if div := compare(own + "cmd", t, cmd):
             return result(div)
         brain.settle()
         if brain.snapshot_due(t, sense.final):
             snap = brain.snapshot(t, keyframe=sense.final)
-            if (own + "map", t) in st.outputs or i + 1 < len(ticks):
-                if div := compare(own + "map", t, snap):
-                    return result(div)
-            else:
-                notes.append(f"tick {t}: the cmd went out but not the map snapshot (the "
-                             "process ended in between)")
+            if not cut(i, t, own + "map", "map snapshot") and \
+                    (div := compare(own + "map", t, snap)):
+                return result(div)
         if brain.checkpoint_due(t) and lives:
             checkpoints[t] = brain.checkpoint()
     return result(unreplayed(st.outputs, produced))
