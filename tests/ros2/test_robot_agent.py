@@ -114,7 +114,7 @@ class Robot:
 class Agent:
     """`swarm agent --ros2-robot /robot_0` as a process, and the run's events it puts."""
 
-    def __init__(self, router: str, z: zenoh.Session, tmp: Path, stamped: bool):
+    def __init__(self, router: str, z: zenoh.Session, tmp: Path, stamped: bool, *extra: str):
         self.run_id = f"r2a-{uuid.uuid4().hex[:8]}"
         self.events: list[Event] = []
         self.lock = threading.Lock()
@@ -124,7 +124,7 @@ class Agent:
         self.proc = subprocess.Popen(
             [sys.executable, "-m", "swarm", "agent", "--ros2-robot", "/robot_0", "--run-id",
              self.run_id, "--connect", router, "--stop-distance", "0.3", "--lost-after", "1.0",
-             *(["--cmd-vel-stamped"] if stamped else [])],
+             *(["--cmd-vel-stamped"] if stamped else []), *extra],
             cwd=ROOT, stdout=self.log, stderr=subprocess.STDOUT, start_new_session=True)
 
     def _on_event(self, sample: zenoh.Sample) -> None:

@@ -55,20 +55,15 @@ class Seen(Robot):
                 f"robot_{self.k}/base_link", [(f"robot_{peer}/base_link", 2.0, 0.0)], stamp))
 
 
-def _inventory(router: str, python: str) -> dict:
+def _inventory(router: str, python: str, ticks: int = TICKS) -> dict:
     host, port = router.removeprefix("tcp/").rsplit(":", 1)
     return {"profile": "local", "port": int(port),
-            "settings": {"robots": 2, "iterations": TICKS,
+            "settings": {"robots": 2, "iterations": ticks,
                          "set": ["it_interval=8", "log_every=5", "checkpoint_every=10"]},
             "defaults": {"python": python},
             "hosts": {"base": {"address": host, "roles": ["router", "recorder"]},
                       "tb": {"address": host, "robots": [0, 1],
                              "ros2": {"router": router, "stop_distance": 0.3}}}}
-
-
-def _start(argv: list[str], log: Path) -> subprocess.Popen:
-    return subprocess.Popen(argv, cwd=ROOT, stdout=log.open("wb"), stderr=subprocess.STDOUT,
-                            start_new_session=True)
 
 
 def _finish(proc: subprocess.Popen, log: Path, timeout: float = 120) -> int:
@@ -85,35 +80,57 @@ def _events(log) -> list[Event]:
     return [Event.decode(p) for _t, _ns, p in log.iter_raw(topics=[Topics.WORLD_EVENTS])]
 
 
-def test_a_ros2_robot_run_is_recorded_summarised_and_replays(router, session, tmp_path):
-    inv = parse_inventory(_inventory(router, sys.executable), tmp_path / "hosts.toml")
-    run_id = f"field-{uuid.uuid4().hex[:6]}"
-    rundir = str(tmp_path)
-    for sub in ("out", "checkpoints"):
-        (tmp_path / sub).mkdir()
-    for role in ("recorder", "robot-0", "robot-1"):
-        render_profile("local", role, out_dir=tmp_path / "zenoh")
-    (tmp_path / "config.json").write_text(json.dumps(inv.settings.to_dict()))
-    robots = [Seen(session, 0), Seen(session, 1)]
-    procs: dict[str, subprocess.Popen] = {}
-    try:
-        name = "recorder"
-        procs[name] = _start(process_argv(inv, name, run_id, rundir), tmp_path / f"{name}.log")
-        wait_for(lambda: (tmp_path / "out" / "recorder.ready").exists(), 60,
-                 "the recorder did not start: " + (tmp_path / "recorder.log").read_text())
-        for name in ("robot-0", "robot-1"):
-            procs[name] = _start(process_argv(inv, name, run_id, rundir),
-                                 tmp_path / f"{name}.log")
-        for name in ("robot-0", "robot-1", "recorder"):  # the recorder ends with the agents
-            assert _finish(procs[name], tmp_path / f"{name}.log") == 0, \
-                (tmp_path / f"{name}.log").read_text()[-2000:]
-    finally:
-        for p in procs.values():
+class FieldRun:
+    """A run of two scripted robots as `swarm deploy` starts it: the inventory, the run's
+    directory (`tmp`), and its processes by role, which `start` starts and `close` kills."""
+
+    def __init__(self, router: str, session, tmp: Path, ticks: int = TICKS):
+        self.inv = parse_inventory(_inventory(router, sys.executable, ticks), tmp / "hosts.toml")
+        self.run_id = f"field-{uuid.uuid4().hex[:6]}"
+        self.tmp = tmp
+        for sub in ("out", "checkpoints"):
+            (tmp / sub).mkdir()
+        for role in ("recorder", "robot-0", "robot-1"):
+            render_profile("local", role, out_dir=tmp / "zenoh")
+        (tmp / "config.json").write_text(json.dumps(self.inv.settings.to_dict()))
+        self.robots = [Seen(session, 0), Seen(session, 1)]
+        self.procs: dict[str, subprocess.Popen] = {}
+        self.start("recorder")
+        wait_for(lambda: (tmp / "out" / "recorder.ready").exists(), 60,
+                 "the recorder did not start: " + (tmp / "recorder.log").read_text())
+
+    def log_path(self, name: str) -> Path:
+        return self.tmp / f"{name}.log"
+
+    def start(self, name: str) -> None:
+        log = self.log_path(name)  # a restarted process's output follows the first's
+        self.procs[name] = subprocess.Popen(
+            process_argv(self.inv, name, self.run_id, str(self.tmp)), cwd=ROOT,
+            stdout=log.open("ab"), stderr=subprocess.STDOUT, start_new_session=True)
+
+    def finish(self, *names: str) -> None:
+        for name in names:
+            assert _finish(self.procs[name], self.log_path(name)) == 0, \
+                self.log_path(name).read_text()[-2000:]
+
+    def close(self) -> None:
+        for p in self.procs.values():
             if p.poll() is None:
                 os.killpg(p.pid, signal.SIGKILL)
                 p.wait()
-        for r in robots:
+        for r in self.robots:
             r.close()
+
+
+def test_a_ros2_robot_run_is_recorded_summarised_and_replays(router, session, tmp_path):
+    run = FieldRun(router, session, tmp_path)
+    inv, run_id = run.inv, run.run_id
+    try:
+        run.start("robot-0")
+        run.start("robot-1")
+        run.finish("robot-0", "robot-1", "recorder")  # the recorder ends with the agents
+    finally:
+        run.close()
     log = open_run(tmp_path / "out")
     s = Settings.from_dict({k: v for k, v in log.metadata().items() if k != "run_id"})
     assert s == inv.settings
