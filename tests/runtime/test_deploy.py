@@ -10,6 +10,7 @@ import os
 import shutil
 import subprocess
 import sys
+import threading
 import time
 import tomllib
 from pathlib import Path
@@ -157,27 +158,46 @@ def test_secure_router_refuses_bad_certificates_and_passwords(secure, certs, tmp
 
 @pytest.mark.net
 def test_robot_7_cannot_publish_under_robot_8s_keys(secure):
-    got: list[str] = []
+    got: list[tuple[str, bytes]] = []
+    lock = threading.Lock()
+
+    def keep(sample) -> None:
+        with lock:
+            got.append((str(sample.key_expr), sample.payload.to_bytes()))
+
+    def wait_for(want: set[str], payload: bytes, send) -> None:
+        deadline = time.monotonic() + 60  # ends a hung test only
+        while not want <= {k for k, p in list(got) if p == payload}:
+            assert time.monotonic() < deadline, f"{want} never arrived: {got}"
+            send()
+            time.sleep(0.05)
+
     keys = Keys("acl-test")
     world = secure.client("world")
     robot8 = secure.client("robot-8")
     robot9 = secure.client("robot-9")
-    subs = [world.declare_subscriber(keys.all_cmds, lambda s: got.append(str(s.key_expr))),
-            robot8.declare_subscriber(keys.sense(8), lambda s: got.append(str(s.key_expr))),
-            robot9.declare_subscriber(keys.shares_to(9), lambda s: got.append(str(s.key_expr)))]
+    subs = [world.declare_subscriber(keys.all_cmds, keep),
+            robot8.declare_subscriber(keys.sense(8), keep),
+            robot8.declare_subscriber(keys.shares_to(8), keep),
+            robot9.declare_subscriber(keys.shares_to(9), keep)]
     robot7 = secure.client("robot-7")
-    time.sleep(0.5)
-    for key in (keys.cmd(8), keys.share(8, 9), keys.sense(8),  # robot 8's and the world's
-                keys.cmd(7), keys.share(7, 9)):  # its own: these arrive
-        robot7.put(key, b"x")
-    world.put(keys.sense(8), b"x")  # the world may sense for robot 8
-    deadline = time.monotonic() + 5
-    while len(got) < 3 and time.monotonic() < deadline:
-        time.sleep(0.05)
-    time.sleep(0.3)
+    ok = [keys.cmd(7), keys.share(7, 9), keys.share(7, 8)]  # robot 7's own: these arrive
+
+    def warm() -> None:  # until every route through the router is up
+        for key in ok:
+            robot7.put(key, b"warm")
+        world.put(keys.sense(8), b"warm")  # the world may sense for robot 8
+
+    wait_for({*ok, keys.sense(8)}, b"warm", warm)
+    # each forbidden put is followed by an allowed one to the same subscriber: the router
+    # keeps a session's order, so a forbidden put it let through arrives before that one
+    for bad, good in zip((keys.cmd(8), keys.share(8, 9), keys.sense(8)), ok, strict=True):
+        robot7.put(bad, b"test")
+        robot7.put(good, b"test")
+    wait_for(set(ok), b"test", lambda: None)
     for s in subs:
         s.undeclare()
-    assert sorted(got) == sorted([keys.cmd(7), keys.share(7, 9), keys.sense(8)]), got
+    assert sorted(k for k, p in got if p == b"test") == sorted(ok), got
 
 
 @pytest.mark.net
@@ -328,12 +348,12 @@ def test_start_status_signal_scripts_work_in_sh(tmp_path):
         return subprocess.run(["sh", "-c", script], capture_output=True, text=True,
                               timeout=20).stdout
 
-    t0 = time.monotonic()
-    sh(start_script("sleeper", ["sleep", "30"], d))
-    assert time.monotonic() - t0 < 5, "start must not wait for the process"
-    deadline = time.monotonic() + 5
+    # a process that ends only when signalled: a start that waited for it would hang (sh's
+    # timeout ends the test), and status must find it running
+    sh(start_script("sleeper", ["sleep", "3600"], d))
+    deadline = time.monotonic() + 30  # until start's detached child wrote its pid
     while "running" not in (st := sh(status_script(["sleeper", "ghost"], d))):
-        assert time.monotonic() < deadline, st
+        assert "exited" not in st and time.monotonic() < deadline, st
         time.sleep(0.05)
     assert "ghost absent" in st
     sh(signal_script(["sleeper"], d))
