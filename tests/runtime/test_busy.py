@@ -22,8 +22,8 @@ from tests.conftest import ROOT, swarm_cmd
 
 pytestmark = pytest.mark.net
 
-TICK_TIMEOUT = 1.0  # [s] the world's patience with a silent robot
-WORK = 3.0  # [s] each scripted tick's work: three times the patience
+TICK_TIMEOUT = 2.0  # [s] the world's patience with a silent robot (ten busy beats)
+WORK = 6.0  # [s] the busy tick's work: three times the patience
 
 
 def _start(args: list[str], log: Path) -> subprocess.Popen:
@@ -66,25 +66,33 @@ def test_a_busy_robot_is_waited_for_and_a_silent_one_is_skipped(tmp_path: Path) 
                 time.sleep(0.1)
             assert reply is not None and reply.accepted
 
-            def tick(t: int, busy: bool) -> None:
+            got: list[Event] = []
+
+            def sensed(t: int) -> None:
                 item = senses.get(timeout=30)
                 assert item is not None, "no sense"
                 assert Sense.decode(item[1]).t == t
-                end = time.monotonic() + WORK
-                while time.monotonic() < end:
-                    if busy:
-                        put(z, keys.busy(0), Busy(t=t, robot=0, done=1, of=2).encode())
-                    time.sleep(0.2)
-                put(z, keys.cmd(0), Cmd(t=t, robot=0, heading=0.0).encode())
 
             # a forged busy (robot 3's on robot 0's key) is dropped and counted
             put(z, keys.busy(0), Busy(t=0, robot=3, done=0, of=1).encode())
-            tick(0, busy=True)
-            tick(1, busy=False)
+            sensed(0)  # busy for three patiences, saying so, then the cmd
+            end = time.monotonic() + WORK
+            while time.monotonic() < end:
+                put(z, keys.busy(0), Busy(t=0, robot=0, done=1, of=2).encode())
+                time.sleep(0.2)
+            put(z, keys.cmd(0), Cmd(t=0, robot=0, heading=0.0).encode())
+            sensed(1)  # silent: no cmd until the world has given up on tick 1
+            def events_until(kind: str) -> None:
+                deadline = time.monotonic() + 60  # ends a hung test only
+                while not any(e.kind == kind for e in got):
+                    assert time.monotonic() < deadline, f"no {kind} event: {got}"
+                    if (item := events.get(timeout=0.5)) is not None:
+                        got.append(Event.decode(item[1]))
+
+            events_until("late")
+            put(z, keys.cmd(0), Cmd(t=1, robot=0, heading=0.0).encode())
             assert world.wait(timeout=30) == 0, (tmp_path / "world.log").read_text()
-            got = []
-            while (item := events.get(timeout=0.5)) is not None:
-                got.append(Event.decode(item[1]))
+            events_until("end")  # the world's last event: every earlier one came before it
             token.undeclare()
     finally:
         for proc in (world, router):
