@@ -168,48 +168,42 @@ def _complete_messages(path: Path) -> list[tuple[str, int, bytes]]:
 
 @pytest.mark.net
 def test_recover_after_sigkill_keeps_everything_up_to_the_last_flush(tmp_path):
-    import zenoh
-
-    from swarm.runtime.transport.config import zenoh_config
-    from swarm.runtime.transport.session import open_session
-
     out = tmp_path / "run"
-    run_id = "killed-recorder"
-    # paced at 5 ticks/s (~160 kB/s of log): a 1 MiB chunk would take ~6 s to fill, so a
-    # recorder that only wrote full chunks would lose several seconds, not one
+    chunk = 1024 * 1024  # the recorder's chunk size [bytes]
+    # paced at 5 ticks/s (~160 kB/s of log): a recorder that only wrote full chunks would
+    # put nothing of the run on disk until the log passed a chunk
     proc = subprocess.Popen(swarm_cmd("run", "--robots", "3", "--iterations", "100000",
-                                      "--realtime", "0.5", "--run-id", run_id,
-                                      "--out", str(out), "--quiet"),
+                                      "--realtime", "0.5", "--out", str(out), "--quiet"),
                             cwd=ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+    log, snap = out / "run.mcap", tmp_path / "snap.mcap"
     try:
-        deadline = time.monotonic() + 60
+        deadline = time.monotonic() + 120  # ends a hung test only
         while not (out / "processes.json").exists():
-            assert time.monotonic() < deadline, "the run did not start"
+            assert time.monotonic() < deadline and proc.poll() is None, "the run did not start"
             time.sleep(0.1)
         procs = json.loads((out / "processes.json").read_text())
-        conf = zenoh_config(mode="client", connect=[procs["endpoint"]])
-        with open_session(conf) as z:  # a live tool follows the clock on world/truth
-            sub = z.declare_subscriber(f"swarm/{run_id}/world/truth",
-                                       zenoh.handlers.RingChannel(4))
-            seen: list[tuple[float, int]] = []  # (wall [s], tick)
-            while not seen or seen[-1][0] - seen[0][0] < 3.0:
-                assert time.monotonic() < deadline, "the run does not tick"
-                sample = sub.try_recv()
-                if sample is None:
-                    time.sleep(0.002)
-                    continue
-                seen.append((time.monotonic(), Truth.decode(sample.payload.to_bytes()).t))
-            os.kill(procs["children"]["recorder"], signal.SIGKILL)
-            tick_at_kill = seen[-1][1]
-            shutil.copy(out / "run.mcap", tmp_path / "broken.mcap")
-            sub.undeclare()
+        # three flushes, each with ticks the last did not have, all inside the first chunk
+        size, ticks = -1, [-1]
+        while len(ticks) < 4:
+            assert time.monotonic() < deadline and proc.poll() is None, "the run does not tick"
+            if log.stat().st_size == size:
+                time.sleep(0.1)
+                continue
+            size = log.stat().st_size
+            shutil.copy(log, snap)
+            got = [Truth.decode(p).t for t, _, p in _complete_messages(snap)
+                   if t == "/zenoh/world/truth"]
+            assert size < chunk, f"a full chunk before three flushes of ticks: {ticks}"
+            if got and got[-1] > ticks[-1]:
+                ticks.append(got[-1])
+        os.kill(procs["children"]["recorder"], signal.SIGKILL)
+        shutil.copy(log, tmp_path / "broken.mcap")
         proc.send_signal(signal.SIGINT)
         proc.communicate(timeout=60)
     finally:
         if proc.poll() is None:
             proc.kill()
             proc.communicate()
-    rate = (seen[-1][1] - seen[0][1]) / (seen[-1][0] - seen[0][0])  # [tick/s]
     broken, fixed = tmp_path / "broken.mcap", tmp_path / "fixed.mcap"
     with pytest.raises(BrokenLogError, match="truncated"):
         open_run(broken)
@@ -220,8 +214,7 @@ def test_recover_after_sigkill_keeps_everything_up_to_the_last_flush(tmp_path):
     assert _messages(fixed) == complete, "every complete message, and nothing else"
     truth = [Truth.decode(p).t for t, _, p in complete if t == "/zenoh/world/truth"]
     assert truth[0] == 0 and truth == sorted(truth)
-    # flushed at least once a wall second: at most about a second of ticks is lost
-    lost = tick_at_kill - truth[-1]
-    assert lost <= 1.2 * rate + 2, f"lost {lost} ticks at {rate:.1f} ticks/s"
+    # what was flushed before the kill is kept: at least the last flush the test saw
+    assert truth[-1] >= ticks[-1], f"kept ticks up to {truth[-1]}, flushed {ticks}"
     assert open_run(fixed).metadata()["robots"] == 3
     assert b"walls" in open_run(fixed).attachments()["world.toml"]
