@@ -4,8 +4,10 @@ from __future__ import annotations
 
 import json
 import os
+import socket
 import subprocess
 import sys
+import time
 from pathlib import Path
 
 import pytest
@@ -25,6 +27,21 @@ def run_swarm(out: Path, *args: str, timeout: float = 240) -> dict:
                           capture_output=True, text=True, timeout=timeout, cwd=ROOT)
     assert proc.returncode == 0, f"swarm run failed ({proc.returncode}):\n{proc.stderr[-3000:]}"
     return json.loads((out / "summary.json").read_text())
+
+
+def wait_listening(endpoint: str, proc: subprocess.Popen, timeout: float = 120.0) -> None:
+    """Until something accepts TCP connections on `endpoint` (tcp/host:port), which `proc`
+    is to open; the deadline only ends a hung test."""
+    host, port = endpoint.split("/", 1)[1].rsplit(":", 1)
+    deadline = time.monotonic() + timeout
+    while True:
+        assert proc.poll() is None, f"{proc.args} ended before {endpoint} listened"
+        assert time.monotonic() < deadline, f"nothing listens on {endpoint}"
+        try:
+            with socket.create_connection((host, int(port)), timeout=1.0):
+                return
+        except OSError:
+            time.sleep(0.05)
 
 
 @pytest.fixture(scope="session")

@@ -15,7 +15,7 @@ import zenoh.ext as zx
 from swarm.ros2 import msgs, rmw
 from swarm.runtime.transport.config import free_tcp_endpoint, zenoh_config
 from swarm.runtime.transport.session import open_session
-from tests.conftest import ROOT, run_swarm, swarm_cmd
+from tests.conftest import ROOT, run_swarm, swarm_cmd, wait_listening
 
 pytestmark = pytest.mark.net
 
@@ -78,7 +78,7 @@ def test_run_with_ros2_is_seen_by_an_outside_client_and_changes_nothing(tmp_path
                                       str(out), "--quiet"), cwd=ROOT, stdout=subprocess.PIPE,
                             stderr=subprocess.PIPE, text=True)
     try:
-        time.sleep(0.5)
+        wait_listening(endpoint, proc)
         conf = zenoh_config(mode="client", connect=[endpoint], connect_timeout_ms=-1)
         with open_session(conf) as z:
             client = Client(z)
