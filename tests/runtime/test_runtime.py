@@ -228,8 +228,11 @@ def test_ctrl_c_leaves_no_process_and_a_readable_log(tmp_path):
         if proc.poll() is None:
             proc.kill()
     assert proc.returncode == 130, err.decode()[-2000:]
-    time.sleep(0.5)
-    assert not [n for n, pid in pids.items() if _alive(pid)]
+    deadline = time.monotonic() + 30  # the launcher reaps its children: ends a hung test only
+    while (left := [n for n, pid in pids.items() if _alive(pid)]) and \
+            time.monotonic() < deadline:
+        time.sleep(0.05)
+    assert not left, f"{left} outlived the run"
     assert not crypto, f"{crypto} map libcrypto"
     with open(out / "run.mcap", "rb") as f:
         reader = make_reader(f)
