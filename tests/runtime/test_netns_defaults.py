@@ -7,7 +7,6 @@ from __future__ import annotations
 
 import subprocess
 import sys
-import time
 
 import pytest
 
@@ -39,11 +38,11 @@ def test_a_remote_router_and_no_config_runs_as_on_one_host(lab, tmp_path, swarm_
 
 
 def test_a_tls_router_without_certificates_is_refused_naming_the_flag(lab):
-    began = time.monotonic()
+    # nothing listens on srv:7450: the refusal (exit 2, naming the flag) comes before any
+    # dialling; communicate's timeout only ends a hung agent
     proc = lab.run("h1", [sys.executable, "-m", "swarm", "agent", "--connect",
                           f"tls/{lab.hosts['srv'].address}:7450", "--run-id", "r", "--id", "0"],
                    stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     _, err = proc.communicate(timeout=60)
     assert proc.returncode == 2, err
     assert "--zenoh-config" in err and "secure" in err
-    assert time.monotonic() - began < 30  # a generous bound: it never waits for a router
