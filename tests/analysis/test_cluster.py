@@ -134,9 +134,39 @@ def running(pid: int) -> bool:
         return False
 
 
+def read_bytes(pid: int) -> int:
+    """How many bytes process `pid` has read so far (`rchar` of /proc/PID/io)."""
+    with open(f"/proc/{pid}/io") as f:
+        return next(int(ln.split()[1]) for ln in f if ln.startswith("rchar:"))
+
+
+def wait_until_read(listed: Path, below: list[int], deadline: float) -> None:
+    """Until the trial's watchdog (the process below the worker that watches `listed`) has
+    read the whole of `listed` once more after the test found it complete: from then on it
+    holds the pids it is to kill."""
+    def cmdline(p: int) -> bytes:
+        try:
+            return Path(f"/proc/{p}/cmdline").read_bytes()
+        except OSError:
+            return b""
+
+    watchdog = next(p for p in below if str(listed).encode() in cmdline(p).split(b"\0"))
+    while True:  # the launcher writes the file once, after its children are up
+        try:
+            json.loads(text := listed.read_text())["children"]
+            break
+        except (ValueError, KeyError):
+            assert time.monotonic() < deadline, "processes.json stays incomplete"
+            time.sleep(0.05)
+    start = read_bytes(watchdog)
+    while read_bytes(watchdog) - start < len(text.encode()):
+        assert time.monotonic() < deadline, "the watchdog does not read processes.json"
+        time.sleep(0.05)
+
+
 def kill_a_worker_mid_trial(pool, killed: dict) -> None:
-    """Wait until a worker's trial has all its processes running, then SIGKILL that
-    worker process alone."""
+    """Wait until a worker's trial has all its processes running and its watchdog knows
+    them, then SIGKILL that worker process alone."""
     client = pool.client
     deadline = time.monotonic() + 120
     while time.monotonic() < deadline and not killed:
@@ -146,8 +176,8 @@ def kill_a_worker_mid_trial(pool, killed: dict) -> None:
                 Path(dask_worker.local_directory, "swarm-trials").glob("*/processes.json")],
                 workers=[addr]).get(addr, [])
             if found:
-                time.sleep(1.0)  # the watchdog has read the pids
                 pid = client.run(os.getpid, workers=[addr])[addr]
+                wait_until_read(Path(found[0]), descendants(pid), deadline)
                 below = descendants(pid)
                 os.kill(pid, signal.SIGKILL)
                 killed.update(worker=addr, trial=Path(found[0]).parent.name, below=below)
