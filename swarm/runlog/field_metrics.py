@@ -27,7 +27,7 @@ from swarm.core.settings import Settings
 from swarm.core.world import World, rasterise
 from swarm.runlog.reader import RunLog
 
-__all__ = ["CSV_COLUMNS", "csv_figures", "field_metrics", "figures"]
+__all__ = ["CSV_COLUMNS", "FieldMetrics", "csv_figures", "field_metrics", "figures"]
 
 # trials.csv's columns of these figures (swarm/analysis/experiment/table.py)
 CSV_COLUMNS = ("time_to_90", "time_to_99", "coverage_spread", "overlap_rate",
@@ -66,49 +66,76 @@ def figures(cov: Coverage, ticks: int, tracks: dict[int, list[tuple[float, float
     }
 
 
+class FieldMetrics:
+    """Explore-Bench's metrics of a run of settings `s` in `world`, fed its logged
+    truths, senses and status counters in log order (`summary.load` feeds them in its
+    one pass over the log; `field_metrics` reads them from a log on their own)."""
+
+    def __init__(self, s: Settings, world: World) -> None:
+        truth = rasterise(world, s.cell_size)
+        self.robots = s.robots
+        self.dt = s.dt
+        self.cov = Coverage(truth, explorable(world, truth), beam_angles(s), s.laser_range,
+                            s.robots)
+        self.poses: dict[int, dict[int, tuple[float, float, float]]] = {}
+        self.waiting: dict[int, dict[int, np.ndarray]] = {}  # senses whose truth is yet to come
+        self.seen: set[tuple[int, int]] = set()
+        self.tracks: dict[int, list[tuple[float, float]]] = {}
+        self.sent: dict[int, int] = {}
+        self.ticks = 0
+
+    def truth(self, msg: Truth) -> None:
+        """A decoded truth (one already seen for its tick, as a resumed world repeats its
+        last, is skipped)."""
+        if msg.t in self.poses:
+            return
+        poses = self.poses[msg.t] = {r.robot: (r.x, r.y, r.theta) for r in msg.robots}
+        self.ticks = max(self.ticks, msg.t + 1)
+        for r in msg.robots:
+            self.tracks.setdefault(r.robot, []).append((r.x, r.y))
+        for k, ranges in self.waiting.pop(msg.t, {}).items():
+            if k in poses:
+                self.cov.add(k, msg.t, poses[k], ranges)
+
+    def sense(self, payload: bytes, sender: int) -> None:
+        """A logged sense on robot `sender`'s channel (MessageError: malformed)."""
+        t, k, _pose, ranges = Sense.decode_scan(payload)
+        if k != sender or (t, k) in self.seen or k >= self.robots:
+            return
+        self.seen.add((t, k))
+        if t in self.poses:
+            if k in self.poses[t]:
+                self.cov.add(k, t, self.poses[t][k], ranges)
+        else:
+            self.waiting.setdefault(t, {})[k] = ranges
+
+    def status(self, st: Status) -> None:
+        """A decoded status: its robot's shares' bytes so far."""
+        self.sent[st.robot] = int(dict(st.counters).get("bytes_sent", 0))
+
+    def figures(self) -> dict[str, Any]:
+        """The metrics of what was fed (module docstring)."""
+        return figures(self.cov, self.ticks, self.tracks, self.sent, self.dt)
+
+
 def field_metrics(log: RunLog, s: Settings, world: World) -> dict[str, Any]:
     """Explore-Bench's metrics of a logged run of settings `s` in `world` (its header,
     `summary.run_header`; module docstring), from one pass over its senses, truths and
     status counters."""
-    truth = rasterise(world, s.cell_size)
-    cov = Coverage(truth, explorable(world, truth), beam_angles(s), s.laser_range, s.robots)
-    poses: dict[int, dict[int, tuple[float, float, float]]] = {}
-    waiting: dict[int, dict[int, np.ndarray]] = {}  # senses whose truth is yet to come
-    seen: set[tuple[int, int]] = set()
-    tracks: dict[int, list[tuple[float, float]]] = {}
-    sent: dict[int, int] = {}
-    ticks = 0
+    acc = FieldMetrics(s, world)
     topics = [t for t in log.topics() if Topics.is_raw(t) and
               (t.endswith("/sense") or t.endswith("/status") or t == Topics.WORLD_TRUTH)]
     for topic, _ns, payload in log.iter_raw(topics=topics):
         try:
             if topic == Topics.WORLD_TRUTH:
-                msg = Truth.decode(payload)
-                if msg.t in poses:
-                    continue  # a resumed world puts its last tick's truth again
-                poses[msg.t] = {r.robot: (r.x, r.y, r.theta) for r in msg.robots}
-                ticks = max(ticks, msg.t + 1)
-                for r in msg.robots:
-                    tracks.setdefault(r.robot, []).append((r.x, r.y))
-                for k, ranges in waiting.pop(msg.t, {}).items():
-                    if k in poses[msg.t]:
-                        cov.add(k, msg.t, poses[msg.t][k], ranges)
+                acc.truth(Truth.decode(payload))
             elif topic.endswith("/sense"):
-                t, k, _pose, ranges = Sense.decode_scan(payload)
-                if k != Topics.sender_of(topic) or (t, k) in seen or k >= s.robots:
-                    continue
-                seen.add((t, k))
-                if t in poses:
-                    if k in poses[t]:
-                        cov.add(k, t, poses[t][k], ranges)
-                else:
-                    waiting.setdefault(t, {})[k] = ranges
+                acc.sense(payload, Topics.sender_of(topic))
             else:
-                st = Status.decode(payload, sender=Topics.sender_of(topic))
-                sent[st.robot] = int(dict(st.counters).get("bytes_sent", 0))
+                acc.status(Status.decode(payload, sender=Topics.sender_of(topic)))
         except MessageError:
             continue  # counted by the process that received it
-    return figures(cov, ticks, tracks, sent, s.dt)
+    return acc.figures()
 
 
 def csv_figures(summary: dict[str, Any]) -> dict[str, Any]:

@@ -24,7 +24,7 @@ from swarm.core.messages import Event, MapSnapshot, Sense, Status, Truth
 from swarm.core.settings import Settings
 from swarm.core.snapshot import TileMap, decode_tiles
 from swarm.core.world import World, load_world, parse_world, rasterise
-from swarm.runlog.field_metrics import field_metrics
+from swarm.runlog.field_metrics import FieldMetrics
 from swarm.runlog.reader import RunLog, open_run
 from swarm.runlog.run_table import table  # noqa: F401 - where its callers import it from
 
@@ -69,9 +69,10 @@ def run_header(log: RunLog) -> tuple[str, Settings, World]:
 
 
 def load(log: RunLog, *, curves: bool = True, field_figures: bool = True) -> RunData:
-    """One pass over a run's log (and one more for the field's metrics, if `field_figures`)."""
+    """One pass over a run's log, the field's metrics (if `field_figures`) fed in it."""
     run_id, settings, world = run_header(log)
     data = RunData(settings, world, run_id)
+    field = FieldMetrics(settings, world) if field_figures else None
     for k in range(settings.robots):
         data.collisions[k] = 0
         data.alive[k] = True
@@ -95,13 +96,19 @@ def load(log: RunLog, *, curves: bool = True, field_figures: bool = True) -> Run
                 if truth.t not in truths:
                     truths.add(truth.t)
                     _truth(data, truth)
+                    if field is not None:
+                        field.truth(truth)
             elif topic == Topics.WORLD_EVENTS:
                 data.events.append(Event.decode(payload))
             elif Topics.is_robot_channel(topic, "sense"):
                 _listed(data, payload, Topics.sender_of(topic))
+                if field is not None:
+                    field.sense(payload, Topics.sender_of(topic))
             elif Topics.is_robot_channel(topic, "status"):
                 st = Status.decode(payload, sender=Topics.sender_of(topic))
                 data.status[st.robot] = dict(st.counters)
+                if field is not None:
+                    field.status(st)
             elif Topics.is_robot_channel(topic, "map"):
                 _snapshot(data, MapSnapshot.decode(payload, sender=Topics.sender_of(topic)), curves)
         except MessageError:
@@ -120,7 +127,7 @@ def load(log: RunLog, *, curves: bool = True, field_figures: bool = True) -> Run
         pass
     if data.wall_time_s is None:  # a restarted recorder did not see the start: the world's
         data.wall_time_s = _world_wall(data.events)
-    data.field_figures = field_metrics(log, settings, world) if field_figures else None
+    data.field_figures = None if field is None else field.figures()
     return data
 
 
