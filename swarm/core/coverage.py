@@ -89,9 +89,11 @@ class Coverage:
         rs, re, cs, ce = max(r0, 0), min(r0 + size, rows), max(c0, 0), min(c0 + size, cols)
         if rs >= re or cs >= ce:
             return
-        seen = (win[rs - r0:re - r0, cs - c0:ce - c0] < 0) & self.area[rs:re, cs:ce]
+        seen = win[rs - r0:re - r0, cs - c0:ce - c0] < 0
+        seen &= self.area[rs:re, cs:ce]
         view = self.first[robot, rs:re, cs:ce]
-        view[seen] = np.minimum(view[seen], int(t))
+        seen &= view > t  # the cells this scan is the first to see
+        np.copyto(view, np.int32(t), where=seen)
 
     def seen_by(self, t: int) -> np.ndarray:
         """(robots,) fraction of the explorable area each robot had seen by tick t."""

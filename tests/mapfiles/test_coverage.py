@@ -90,3 +90,24 @@ def test_first_reached():
     assert first_reached(np.array([1, 0, 3, 5]), 10, 0.4) == 2
     assert first_reached(np.array([1, 0]), 10, 0.9) is None
     assert first_reached(np.array([]), 0, 0.9) is None
+
+
+def test_coverage_keeps_each_cells_first_tick_whatever_the_order_of_its_scans():
+    world = World("box", 10.0, 6.0, (1, 1), (0.5, 0.5, 9.5, 5.5), np.zeros((0, 4)))
+    truth = rasterise(world, 0.1)
+    angles = np.linspace(-np.pi / 2, np.pi / 2, 31)
+    cov = Coverage(truth, explorable(world, truth), angles, 4.0, robots=1)
+    rng = np.random.default_rng(0)
+    marks = {}
+    for t in rng.permutation(40):  # ticks out of order, as a sense before its truth gives
+        pose = (float(rng.uniform(1, 9)), float(rng.uniform(1, 5)), float(rng.uniform(-3, 3)))
+        ranges = rng.uniform(0.3, 4.0, angles.size).astype(np.float32)
+        alone = Coverage(truth, explorable(world, truth), angles, 4.0, robots=1)
+        alone.add(0, 0, pose, ranges)
+        marks[int(t)] = alone.first[0] == 0
+        cov.add(0, int(t), pose, ranges)
+    expect = np.full(cov.first.shape[1:], np.iinfo(np.int32).max, dtype=np.int32)
+    for t in sorted(marks, reverse=True):
+        expect[marks[t]] = t
+    assert np.array_equal(cov.first[0], expect)
+    assert (cov.first[0] < 40).sum() > 500
