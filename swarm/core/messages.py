@@ -15,12 +15,12 @@ from swarm.core.wire.control import FAULT_STEPS, FaultStep, JoinReply, JoinReque
 from swarm.core.wire.fields import MAX_MESSAGE_BYTES, PROTOCOL_VERSION
 from swarm.core.wire.peer import Share
 from swarm.core.wire.record import Event, MapSnapshot, RobotTruth, Status, Truth
-from swarm.core.wire.tick import Busy, Cmd, Neighbour, Sense
+from swarm.core.wire.tick import Busy, Cmd, Neighbour, Scan, Sense
 
 __all__ = [
     "FAULT_STEPS", "MAX_MESSAGE_BYTES", "MAX_ROBOTS", "MESSAGE_TYPES", "PROTOCOL_VERSION",
     "Busy", "Cmd", "Event", "FaultStep", "JoinReply", "JoinRequest", "MapSnapshot",
-    "Message", "MessageError", "Neighbour", "RobotTruth", "RunInfo", "Sense", "Share",
+    "Message", "MessageError", "Neighbour", "RobotTruth", "RunInfo", "Scan", "Sense", "Share",
     "Status", "Truth", "decode_any",
 ]
 

@@ -27,6 +27,7 @@ from swarm.core.messages import (
     Neighbour,
     RobotTruth,
     RunInfo,
+    Scan,
     Sense,
     Share,
     Status,
@@ -50,6 +51,10 @@ EXAMPLES = [
           final=False, share_to=(0, 2), await_from=(2,)),
     Sense(t=0, robot=0, pose=(0.0, 0.0, 0.0), ranges=np.full(3, 8.0, np.float32), neighbours=(),
           collided=True, final=True),
+    Sense(t=2, robot=0, pose=(0.2, 0.0, 0.0), ranges=np.full(3, 7.0, np.float32), neighbours=(),
+          collided=False, final=False,
+          sweep=(Scan(pose=(0.05, 0.0, 0.0), ranges=np.full(3, 7.9, np.float32)),
+                 Scan(pose=(0.1, 0.0, 0.0), ranges=np.array([1, 2, 3], np.float32)))),
     Cmd(t=4, robot=1, heading=-3.0),
     Share(t=100, sender=1, to=0, pose=(4.0, 5.0, -0.5), bearing=1.25, map_time=99, tiles=TILES,
           tile_count=1, full_bytes=len(TILES), seq=0, base=-1, want_full=False),
@@ -108,9 +113,11 @@ def names(msg) -> list[str]:
 
 
 def optional(msg) -> set[str]:
-    """The fields the message's class leaves off the wire at their defaults."""
+    """The fields the message's class leaves off the wire at their defaults (every field
+    left off at `UNSET`)."""
+    unset = {f.name for f in msgspec.structs.fields(msg) if f.default is msgspec.UNSET}
     if not msg.__struct_config__.omit_defaults:
-        return set()
+        return unset
     return {f.name for f in msgspec.structs.fields(msg) if not f.required and f.name != "type"}
 
 
@@ -145,6 +152,20 @@ def test_optional_field_off_the_wire():
     assert Cmd.decode(drive.encode()) == drive and Cmd.decode(stand.encode()) == stand
     assert Cmd.decode(pack({**wire(drive), "still": False})) == drive
     refused(Cmd, pack({**wire(drive), "still": 1}), "type")
+
+
+def test_a_sense_without_a_sweep_has_the_bytes_of_protocol_2():
+    """`sweep` is on the wire only when the sense has scans along the last command, so a
+    sense of an iteration of one scan, and the logs of such runs, are those of before."""
+    plain = first(Sense)
+    assert "sweep" not in wire(plain) and plain.swept() == ()
+    assert list(wire(plain)) == ["v", "type", "t", "robot", "pose", "ranges", "neighbours",
+                                 "collided", "final", "share_to", "await_from"]
+    swept = next(m for m in EXAMPLES if isinstance(m, Sense) and m.swept())
+    assert [sc.pose for sc in Sense.decode(swept.encode()).swept()] == [(0.05, 0.0, 0.0),
+                                                                       (0.1, 0.0, 0.0)]
+    refused(Sense, pack({**wire(swept), "sweep": [[(0.0, 0.0, 0.0)]]}), "shape")
+    refused(Sense, pack({**wire(swept), "sweep": [[(0.0, 0.0, 0.0), b"\0\0"]]}), "shape")
 
 
 @pytest.mark.parametrize("msg", EXAMPLES, ids=lambda m: type(m).__name__)

@@ -66,10 +66,11 @@ def read(cls: type[Message], decoder: msgspec.msgpack.Decoder, data: Any,
     if data[1:1 + len(head)] != head:  # not laid out as `encode` lays it out: look closer
         check_head(cls, data)
     entries = _entries(cls)
-    if entries and _map_len(data) != entries:  # msgspec reads an absent field as its default
+    exact = _map_len(data) == entries
+    if entries and not exact:  # msgspec reads an absent field as its default
         check_keys(cls, data)
     try:
-        return decoder.decode(data)
+        msg = decoder.decode(data)
     except msgspec.ValidationError as err:
         malformed = _malformed(data)  # msgspec checks a value before it reads the rest
         if malformed:
@@ -78,6 +79,10 @@ def read(cls: type[Message], decoder: msgspec.msgpack.Decoder, data: Any,
         raise refusal(cls, err, data) from None
     except msgspec.DecodeError as err:
         raise MessageError("msgpack", f"not msgpack: {err}") from None
+    if entries and exact and any(getattr(msg, f, msgspec.UNSET) is not msgspec.UNSET
+                                 for f in _unset(cls)):
+        check_keys(cls, data)  # an `UNSET` field came in the place of one left off
+    return msg
 
 
 class _Head(msgspec.Struct):
@@ -110,8 +115,8 @@ def check_head(cls: type[Message], data: Any) -> None:
 def check_keys(cls: type[Message], data: Any) -> None:
     """Refuse a payload with a field `cls` does not have, or without one it has (a field
     with a default included: the wire carries every field, but those `omit_defaults`
-    leaves off at their defaults). The keys come first: a payload of the wrong shape is
-    refused as such, whatever its values."""
+    leaves off at their defaults and those that are `UNSET`). The keys come first: a
+    payload of the wrong shape is refused as such, whatever its values."""
     try:
         keys = _KEYS.decode(data).keys()
     except (msgspec.DecodeError, msgspec.ValidationError):
@@ -129,7 +134,13 @@ def _on_the_wire(cls: type[Message]) -> frozenset[str]:
     """The fields every payload of `cls` carries."""
     omitted = cls.__struct_config__.omit_defaults
     return frozenset(f.name for f in msgspec.structs.fields(cls)
-                     if f.required or not omitted)
+                     if f.required or not (omitted or f.default is msgspec.UNSET))
+
+
+@functools.cache
+def _unset(cls: type[Message]) -> tuple[str, ...]:
+    """The fields of `cls` left off the wire when they are `UNSET`."""
+    return tuple(f.name for f in msgspec.structs.fields(cls) if f.default is msgspec.UNSET)
 
 
 _KEYS = msgspec.msgpack.Decoder(dict[str, msgspec.Raw])
@@ -143,9 +154,10 @@ def _map_len(data: Any) -> int:
 
 @functools.cache
 def _entries(cls: type[Message]) -> int:
-    """The entries of an encoded `cls`: `v` and every field; 0 for a class with
-    `omit_defaults`, whose encoding leaves some off."""
-    return 0 if cls.__struct_config__.omit_defaults else len(cls.__struct_fields__) + 1
+    """The entries of an encoded `cls` with every `UNSET` field off: `v` and every other
+    field (one with more has its keys checked); 0 for a class with `omit_defaults`, whose
+    encoding leaves some off."""
+    return 0 if cls.__struct_config__.omit_defaults else len(_on_the_wire(cls)) + 1
 
 
 def _read_head(data: Any, not_a_map: str) -> _Head:

@@ -8,7 +8,7 @@ from typing import Annotated, ClassVar, Literal
 
 import msgspec
 import numpy as np
-from msgspec import Meta
+from msgspec import UNSET, Meta, UnsetType
 
 from swarm.core.errors import MessageError
 from swarm.core.settings import MAX_ROBOTS
@@ -25,6 +25,9 @@ from swarm.core.wire.fields import (
     wire_type,
 )
 
+MAX_SWEEP = 10_000
+"""The most scans a sense's sweep may hold (an iteration of 1000 s at the laser's 0.1 s)."""
+
 
 class Neighbour(msgspec.Struct, frozen=True, array_like=True,
                 forbid_unknown_fields=True):
@@ -35,10 +38,29 @@ class Neighbour(msgspec.Struct, frozen=True, array_like=True,
     bearing: Angle  # [rad] in the sensing robot's body frame
 
 
+class Scan(msgspec.Struct, frozen=True, array_like=True, forbid_unknown_fields=True):
+    """A laser scan the world took while the robot held its last command, on the wire as
+    [pose, ranges]: the odometry pose in M_k at that moment and the ranges."""
+
+    pose: Pose
+    ranges: np.ndarray  # float32 [m], as a sense's
+
+    def __eq__(self, other: object) -> bool:
+        if type(other) is not type(self):
+            return NotImplemented
+        assert isinstance(other, Scan)
+        return self.pose == other.pose and np.array_equal(self.ranges, other.ranges)
+
+    __hash__ = None  # type: ignore[assignment]  # an array and equality by value
+
+
 class Sense(Message, frozen=True, kw_only=True):
     """World -> agent k at tick t: odometry pose in M_k, laser, neighbours, contact, and
     this tick's share plan (Algorithm 1, kept by the world for the whole swarm): the peers
-    k sends a share to (`share_to`) and the peers whose shares k waits for (`await_from`)."""
+    k sends a share to (`share_to`) and the peers whose shares k waits for (`await_from`).
+    `sweep`: the scans taken along the last iteration's command when it lasts longer than
+    the laser's period, oldest first; left off the wire when there are none, so that a
+    sense of an iteration of one scan has the bytes it had before the field was added."""
 
     TYPE: ClassVar[str] = "sense"
     type: Literal["sense"] = wire_type("sense")
@@ -51,6 +73,7 @@ class Sense(Message, frozen=True, kw_only=True):
     final: bool  # the last tick of the run
     share_to: Ids = ()
     await_from: Ids = ()
+    sweep: Annotated[tuple[Scan, ...], Meta(max_length=MAX_SWEEP)] | UnsetType = UNSET
 
     def __post_init__(self) -> None:
         for name, ids in (("share_to", self.share_to), ("await_from", self.await_from)):
@@ -67,6 +90,10 @@ class Sense(Message, frozen=True, kw_only=True):
                         if f != "ranges"))
 
     __hash__ = None  # type: ignore[assignment]  # an array and equality by value
+
+    def swept(self) -> tuple[Scan, ...]:
+        """The sweep's scans (none when the sense has no `sweep`)."""
+        return () if isinstance(self.sweep, UnsetType) else self.sweep
 
     @classmethod
     def decode_scan(cls, data: bytes, max_bytes: int = MAX_MESSAGE_BYTES
