@@ -4,6 +4,8 @@
 for the current tick, `step(cmds)` drives every alive robot along its commanded heading
 for dt simulated seconds and advances the tick. A robot with no command this tick (dead,
 frozen or late) stands still; a dead robot stays in the space as an obstacle.
+The laser samples at most `LASER_PERIOD` apart: an iteration longer than that scans
+along the held command too, and the next sense carries those scans (its `sweep`).
 """
 
 from __future__ import annotations
@@ -14,11 +16,12 @@ from dataclasses import dataclass
 
 import numpy as np
 import pymunk
+from msgspec import UNSET
 
 from swarm.core.geometry import Pose2D, wrap_angle
 from swarm.core.integration import IntegrationSchedule, plan_shares
 from swarm.core.maps import beam_angles
-from swarm.core.messages import Cmd, RobotTruth, Sense, Truth
+from swarm.core.messages import Cmd, RobotTruth, Scan, Sense, Truth
 from swarm.core.seeding import world_rng
 from swarm.core.sensing import Odometry, radio_links, rendezvous
 from swarm.core.settings import Settings
@@ -29,6 +32,12 @@ ROBOT = 2
 MAX_SUBSTEP = 0.025  # [m] robots move at most this far per physics substep
 MAX_SUBTURN = 0.05  # [rad] an arc turn (turn_profile=arc) turns at most this per substep
 WALL_RADIUS = 0.02  # [m] half thickness of a wall segment in the physics
+LASER_PERIOD = 0.1  # [s] of simulated time between two scans at most (Stage's step)
+
+
+def laser_scans(dt: float) -> int:
+    """Scans per iteration of `dt` [s]: the sense's own, and the sweep's along the command."""
+    return max(1, math.ceil(dt / LASER_PERIOD - 1e-9))
 
 
 @dataclass
@@ -75,6 +84,8 @@ class WorldSim:
             self.robots[k].odometry.update(p)
         self.walls = world.all_walls
         self._poses: tuple[int, dict[int, Pose2D]] | None = None  # (tick, poses) cache
+        # per robot, the scans of the last step along its command: the next sense's sweep
+        self.sweeps: dict[int, list[Scan]] = {}
         # Algorithm 1's share schedule, one per robot, owned here (docs/design.md, the tick)
         self.schedules = {k: IntegrationSchedule.from_settings(settings) for k in self.robots}
 
@@ -143,10 +154,12 @@ class WorldSim:
         for k in sorted(alive):
             r = self.robots[k]
             e = r.odometry.estimate
+            sweep = self.sweeps.get(k)
             out[k] = Sense(t=self.t, robot=k, pose=(e.x, e.y, e.theta),
                            ranges=self.scan(k, poses), neighbours=nbs[k], collided=r.collided,
                            final=final, share_to=share_to.get(k, ()),
-                           await_from=await_from.get(k, ()))
+                           await_from=await_from.get(k, ()),
+                           sweep=tuple(sweep) if sweep else UNSET)
         return out
 
     def truth(self) -> Truth:
@@ -186,7 +199,15 @@ class WorldSim:
         substeps = max(1, math.ceil(s.speed * s.dt / MAX_SUBSTEP))
         if turns:  # spread each turn over the substeps, heading updated at each one's middle
             substeps = max(substeps, math.ceil(max(abs(v) for v in turns.values()) / MAX_SUBTURN))
+        scans = laser_scans(s.dt)
+        substeps = scans * math.ceil(substeps / scans)  # whole substeps between two scans
+        per = substeps // scans
         h = s.dt / substeps
+        noise = s.odom_noise if s.noise else 0.0
+        # the robots that hold a command (moving or standing still for a merge) keep scanning
+        sweeping = [k for k in sorted(self.robots) if scans > 1 and self.robots[k].alive
+                    and cmds.get(k) is not None]
+        self.sweeps = {}
         touched = {k: r.collisions for k, r in self.robots.items()}
         for i in range(substeps):
             for k, r in self.robots.items():
@@ -199,10 +220,11 @@ class WorldSim:
                 r.body.velocity = velocity[k]
                 r.body.angular_velocity = 0.0
             self.space.step(h)
+            if sweeping and (i + 1) % per == 0 and i + 1 < substeps:
+                self._sweep(sweeping, noise)
         for k, r in self.robots.items():
             if k in turns:  # the last half substep of the turn
                 r.body.angle = wrap_angle(float(r.body.angle) + turns[k] / substeps * 0.5)
-        noise = s.odom_noise if s.noise else 0.0
         poses = {}
         for k, r in self.robots.items():
             r.body.velocity = (0.0, 0.0)
@@ -210,6 +232,15 @@ class WorldSim:
             r.odometry.update(poses[k], self.rng if noise > 0 else None, noise)
         self.t += 1
         self._poses = (self.t, poses)
+
+    def _sweep(self, robots: list[int], noise: float) -> None:
+        """A scan of each of `robots` in the middle of a step, at its odometry pose then."""
+        poses = {k: self.true_pose(k) for k in self.robots}
+        for k in robots:
+            r = self.robots[k]
+            e = r.odometry.update(poses[k], self.rng if noise > 0 else None, noise)
+            self.sweeps.setdefault(k, []).append(
+                Scan(pose=(e.x, e.y, e.theta), ranges=self.scan(k, poses)))
 
     # -- checkpoints ------------------------------------------------------------------
     def checkpoint(self) -> bytes:
@@ -223,6 +254,9 @@ class WorldSim:
                        for k, r in self.robots.items()},
             "schedules": {k: dict(sc.last) for k, sc in self.schedules.items()},
         }
+        if self.sweeps:  # the next sense's sweep
+            state["sweeps"] = {k: [(sc.pose, sc.ranges) for sc in v]
+                               for k, v in self.sweeps.items()}
         return pickle.dumps({"version": 1, "state": state})
 
     def restore(self, blob: bytes) -> None:
@@ -243,3 +277,5 @@ class WorldSim:
             self.space.reindex_shapes_for_body(r.body)
         for k, last in st.get("schedules", {}).items():
             self.schedules[k].last = dict(last)
+        self.sweeps = {k: [Scan(pose=pose, ranges=ranges) for pose, ranges in v]
+                       for k, v in st.get("sweeps", {}).items()}

@@ -160,6 +160,12 @@ class RobotBrain:
         return out
 
     def _observe(self, sense: Sense) -> None:
+        """Map the scans of the sweep along the last command, oldest first, then the
+        sense's own: each into the occupancy from its pose, the trace marked there."""
+        for scan in sense.swept():
+            at = Pose2D(*scan.pose)
+            self.map.occupancy.update_from_scan(at, scan.ranges, self.angles)
+            self.map.trace.mark(at)
         pose = Pose2D(*sense.pose)
         self.map.occupancy.update_from_scan(pose, sense.ranges, self.angles)
         self.map.trace.mark(pose)

@@ -189,7 +189,8 @@ class Settings:
         pos = {
             "robots": (1 <= self.robots <= MAX_ROBOTS, f"1 <= robots <= {MAX_ROBOTS}"),
             "iterations": (self.iterations >= 1, "iterations >= 1"),
-            "dt": (self.dt > 0, "dt > 0"),
+            # at most 1000 s: a sweep of the laser every 0.1 s fits a sense (`MAX_SWEEP`)
+            "dt": (0 < self.dt <= 1000, "0 < dt <= 1000"),
             "speed": (self.speed >= 0, "speed >= 0"),
             "robot_radius": (self.robot_radius > 0, "robot_radius > 0"),
             "sense_radius": (self.sense_radius > 0, "sense_radius > 0"),

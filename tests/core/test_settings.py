@@ -60,6 +60,7 @@ def test_with_overrides_converts_to_each_type():
     ("delta=1", "delta"),
     ("rho=inf", "rho"),
     ("u_fraction=0.95", "v_fraction"),  # U + V would exceed all intervals
+    ("dt=1001", "dt"),  # a sweep of the laser longer than a sense holds
     ("nosuch=1", "nosuch"),
     ("tile_cells=2", "tile_cells"),
     ("tile_cells=6", "pheromone_share_step"),  # 4 does not divide it
