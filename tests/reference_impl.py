@@ -267,7 +267,9 @@ def merge_tiles(robot, peer_tiles: list, transform: Pose2D) -> dict[str, int]:
         view = materialize(pm, rows, cols, robot.time)
         cur = view[mask]
         theirs = vals[mask]
-        fused = np.where(np.isnan(cur), theirs, 0.5 * (cur + theirs))
+        both = {"mean": 0.5 * (cur + theirs), "max": np.maximum(cur, theirs),
+                "own": cur}[s.pheromone_fusion]
+        fused = np.where(np.isnan(cur), theirs, both)
         change = np.zeros(mask.shape, dtype=np.float64)
         change[mask] = np.where(np.isnan(cur), np.inf, np.abs(fused - cur))
         view[mask] = fused

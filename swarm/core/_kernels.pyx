@@ -366,11 +366,12 @@ def merge_occupancy(float[:, :] view, const float[:, :] peer, double tx, double 
 
 def merge_pheromone(double[:, :] vals, const double[:, :] peer, double tx, double ty,
                     double ci, double si, double c, long wx0, long wy0, long px0, long py0,
-                    long tc):
+                    long tc, int rule=0):
     """Fuse a peer's pheromone (tau at this robot's map time, NaN unknown) into a
-    materialised, tile-aligned window of this robot's layer, in place: the mean of the two
-    where both are known, the peer's where only it is. Returns per tile the largest
-    |change| (float64; inf where a cell became known) and the cells changed."""
+    materialised, tile-aligned window of this robot's layer, in place: where both are
+    known, the mean of the two (`rule` 0), the larger (1) or this robot's (2); the peer's
+    where only it is. Returns per tile the largest |change| (float64; inf where a cell
+    became known) and the cells changed."""
     cdef Py_ssize_t h = vals.shape[0], w = vals.shape[1], i, j
     cdef long ph = peer.shape[0], pw = peer.shape[1], jx = 0, jy = 0, changed = 0, j0 = 0, j1 = 0
     blocks_arr = np.zeros((h // tc, w // tc), dtype=np.float64)
@@ -390,6 +391,11 @@ def merge_pheromone(double[:, :] vals, const double[:, :] peer, double tx, doubl
                 if isnan(cur):
                     fused = theirs
                     d = INFINITY
+                elif rule == 2:
+                    continue
+                elif rule == 1:
+                    fused = cur if cur >= theirs else theirs
+                    d = fused - cur
                 else:
                     fused = 0.5 * (cur + theirs)
                     d = fabs(fused - cur)

@@ -174,6 +174,7 @@ def _sigmoid(x: np.ndarray) -> np.ndarray:
     return 1.0 / (1.0 + np.exp(-x))
 
 
+PHEROMONE_RULES = ("mean", "max", "own")  # `pheromone_fusion`, as `merge_pheromone` numbers them
 KNOWN_EPS = 1e-3  # [log-odds] the smallest evidence a merge leaves on a cell seen by both
 
 
@@ -211,8 +212,8 @@ def merge_tiles(robot: RobotMap, peer_tiles: Iterable[Tile], transform: Pose2D) 
 
     Per layer one compiled pass over the window the peer's tiles cover: each cell takes
     the peer cell its centre maps to (nearest, inverse mapping) and fuses it where the peer
-    knows something: occupancy by `fuse_occupancy`'s rule, pheromone as the mean (the
-    peer's value where this robot has none), trace as the union. Pheromone tiles must hold
+    knows something: occupancy by `fuse_occupancy`'s rule, pheromone by `pheromone_fusion`
+    (the mean; the peer's value where this robot has none), trace as the union. Pheromone tiles must hold
     values at `robot.time` (the sender's map time). The numpy form is in
     `tests/reference_impl.py`.
     """
@@ -239,7 +240,8 @@ def merge_tiles(robot: RobotMap, peer_tiles: Iterable[Tile], transform: Pose2D) 
         pm.stamp.match_layout(pm.grid)
         view = pm.materialize(rows, cols, robot.time)
         blocks, n = kernels.merge_pheromone(view, ph.data, tx, ty, ci, si, c, wx0, wy0,
-                                            ph.ix0, ph.iy0, tc)
+                                            ph.ix0, ph.iy0, tc,
+                                            PHEROMONE_RULES.index(s.pheromone_fusion))
         pm.grid.note_blocks(rows, cols, blocks)
         stats.changed["pheromone"] = n
 

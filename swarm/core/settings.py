@@ -126,6 +126,16 @@ class Settings:
     merge_cost_kbit_s: float = _s(0.0, "kbit/s", "the time receiving costs: the robot stands "
                                   "still while the shares it received arrive at this radio "
                                   "bit rate, rounded up to whole ticks (0: off)")
+    pheromone_fusion: str = _s(
+        "mean",
+        "",
+        "how a merge fuses a cell of pheromone both robots know: 'mean' (the paper's average, "
+        "which dilutes a robot's fresh trail with a peer's older one and leaves two robots "
+        "that merged each other with the same map), 'max' (the stronger: no dilution, the "
+        "same map still) or 'own' (this robot's: no dilution, and each keeps its own map "
+        "where both knew); a cell only the peer knows is the peer's in all three",
+        ("mean", "max", "own"),
+    )
     # --- integration (Algorithm 1) ---------------------------------------------
     radius: float = _s(8.0, "m", "R_C: communication radius (8.00)")
     itbegin_threshold: int = _s(100, "ticks", "first iteration at which merging may start (100)")

@@ -151,6 +151,31 @@ def test_merge_with_a_quarter_turn_moves_cells_exactly():
     assert np.count_nonzero(arr) == 2
 
 
+@pytest.mark.parametrize("rule, both", [("mean", 0.4), ("max", 0.6), ("own", 0.2)])
+def test_pheromone_fusion_where_both_know_a_cell(rule, both):
+    """`pheromone_fusion`: a robot's own 0.2 against a peer's 0.6, merged both ways; a cell
+    only the peer knows is taken whatever the rule."""
+    s = small_settings(pheromone_fusion=rule)
+    maps = []
+    for mine, theirs in ((0.2, 0.6), (0.6, 0.2)):
+        robot = RobotMap(s)
+        robot.time = 5
+        own = np.full((8, 8), np.nan)
+        own[0, 0] = mine
+        robot.pheromone.grid.set_tile(0, 0, own)
+        robot.pheromone.stamp.match_layout(robot.pheromone.grid)
+        robot.pheromone.stamp.data[...] = 5
+        peer = np.full((8, 8), np.nan, dtype=np.float32)
+        peer[0, 0], peer[0, 1] = theirs, 0.9
+        stats = merge_tiles(robot, [Tile("pheromone", 0, 0, peer)], Pose2D(0.0, 0.0, 0.0))
+        maps.append(robot.pheromone.value_at(np.array([0, 1]), np.array([0, 0]), 5))
+        assert stats.changed["pheromone"] == (1 if rule == "own" or mine > theirs and
+                                              rule == "max" else 2)
+    np.testing.assert_allclose(maps[0], [both, 0.9], rtol=1e-6)
+    # the mean and the max leave the two robots with one map; each keeps its own under 'own'
+    assert np.allclose(maps[0], maps[1], rtol=1e-6) == (rule != "own")
+
+
 def test_merge_pheromone_and_trace():
     s = small_settings()
     robot = RobotMap(s)

@@ -136,15 +136,17 @@ def _grid_state(g) -> tuple:
 
 
 @pytest.mark.sim
-@pytest.mark.parametrize("fusion", ["average", "max"])
-def test_merge_matches_the_numpy_form(fusion):
+@pytest.mark.parametrize("fusion, pheromone", [("average", "mean"), ("max", "mean"),
+                                               ("average", "max"), ("average", "own")])
+def test_merge_matches_the_numpy_form(fusion, pheromone):
     """Two robots' maps of a walk through rooms1, merged under a few transforms: the
     compiled merge leaves every layer, tile version and pending change as numpy did."""
     from swarm.core.integration import merge_tiles
     from swarm.core.snapshot import map_tiles
     from world_server.inprocess import InProcessRun
 
-    s = Settings(robots=2, iterations=200, seed=3, fusion=fusion, pheromone_share_step=1)
+    s = Settings(robots=2, iterations=200, seed=3, fusion=fusion, pheromone_share_step=1,
+                 pheromone_fusion=pheromone)
     run = InProcessRun.create(s).run()
     me, peer = run.brains[0], run.brains[1]
     tiles = map_tiles(peer.map)[0]
