@@ -34,7 +34,7 @@ lint: $(STAMP)
 
 test: $(STAMP) lint deploy-deps
 	$(BYTECODE)
-	$(BIN)/python -m pytest -q
+	$(BIN)/python -m pytest -q --durations=25
 
 test-fast: $(STAMP)
 	$(BIN)/python -m pytest -q -m unit

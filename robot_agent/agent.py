@@ -1,16 +1,13 @@
 """The robot agent process: one `RobotBrain` wired to Zenoh. It never sees the world frame.
 
-Per tick: take `sense`, run phase 1 (map update, the shares the world's plan in the
-sense names, published robot to robot), wait for exactly the shares the plan says come to
-it (`await_from`; a sender whose liveliness token is gone is not waited for,
-`share_timeout` bounds the rest), run phase 2 and publish `cmd`. A robot with no share
-due goes straight from phase 1 to phase 2.
-Map snapshots go to the log every `log_every` ticks, counters to `status`.
-
-Faults: a sense repeated by a restarted world gets the same answers again (the tick is
-never computed twice); a sense newer than the tick in progress (after a freeze) closes
-that tick without publishing; a world gone for longer than the join timeout ends the
-agent with a message saying how to resume.
+Per tick: take `sense`, run phase 1 (map update, the shares the plan in the sense names,
+published robot to robot), wait for exactly the shares the plan says come to it
+(`await_from`: a dead sender is not waited for, one at work is, `share_timeout` bounds
+only a silence), run phase 2 and publish `cmd`; with no share due, phase 2 follows at once.
+Map snapshots go to the log every `log_every` ticks, counters to `status`. Faults: a sense
+repeated by a restarted world gets the same answers again; a sense newer than the tick in
+progress (after a freeze) closes that tick unpublished; a world gone for longer than the
+join timeout ends the agent with a message saying how to resume.
 """
 
 from __future__ import annotations
@@ -22,6 +19,9 @@ from pathlib import Path
 
 import zenoh
 
+from robot_agent.heap import heap_trimmer
+from robot_agent.heartbeat import Heartbeat
+from robot_agent.resync import split_held, world_tick
 from swarm.core.errors import MessageError
 from swarm.core.keys import Keys
 from swarm.core.messages import (
@@ -52,21 +52,6 @@ BUSY_EVERY = 0.05  # of tick_timeout: how often a long tick says it is still und
 STOP_GRACE_S = 0.5
 
 
-def _heap_trimmer():
-    """glibc's `malloc_trim(0)`, or a no-op elsewhere. An agent's merges and shares free
-    megabytes of numpy temporaries that glibc keeps inside its heap (the threshold for
-    giving large blocks back grows as they are freed); trimming after such a tick returns
-    them to the system."""
-    import ctypes
-
-    try:  # the symbols already loaded (libc's among them): no library search, no ldconfig
-        trim = ctypes.CDLL(None).malloc_trim
-    except (OSError, AttributeError):
-        return lambda: None
-    trim.argtypes, trim.restype = [ctypes.c_size_t], ctypes.c_int
-    return lambda: trim(0)
-
-
 class JoinError(RuntimeError):
     """The world refused this robot or never answered."""
 
@@ -90,7 +75,7 @@ class Agent:
         self.rejected: dict[str, int] = {}
         self.current: Sense | None = None  # the tick in progress (phase 1 done)
         self.pubs = Publishers(session)  # cmd, shares, map, status
-        self.trim_heap = _heap_trimmer()
+        self.trim_heap = heap_trimmer()
         self.early_cmd: Cmd | None = None  # its cmd, when steer_first already made it
         self.current_out: list[tuple[str, bytes]] = []  # what the tick in progress sent
         self.last_out: list[tuple[str, bytes]] = []  # what the last finished tick sent
@@ -98,6 +83,8 @@ class Agent:
         self.share_arrived = 0.0  # when the last share came in
         self.busy_at = 0.0  # when this tick's work began or last said it was under way
         self.held: list[Sense] = []  # later senses held back (see `_on_sense`)
+        self.beat = Heartbeat(session, self.keys, robot)  # its word of work, and its peers'
+        self.resync_asked = 0.0  # when the world was last asked for its tick (`_jump`)
         # what a planned fault's hold waits for and answers (DESIGN section 7): the last
         # tick fully done (cmd out, snapshot put, due checkpoint on disk), the tick of the
         # checkpoint on disk and that of the last snapshot and status put
@@ -216,6 +203,7 @@ class Agent:
         brain = self.brain
         assert brain is not None
         began = time.perf_counter()
+        self.beat.working = (sense.t, time.monotonic())
         if sense.share_to or sense.await_from:
             self.early_cmd = None
             shares = brain.on_sense(sense)
@@ -228,6 +216,7 @@ class Agent:
         self.current_out = out
         self.share_wait = None
         self.progress_at = self.busy_at = time.monotonic()
+        self.beat.working = None
         brain.counters.timing["work_us"] += int(1e6 * (time.perf_counter() - began))
 
     def _busy(self, done: int, of: int) -> None:
@@ -251,23 +240,21 @@ class Agent:
         want = set(self.current.await_from)
         if not want:
             return []
-        # at most half the world's patience: a robot waiting for a frozen peer's share
-        # still gets its own cmd in before the world gives up on it. The patience is with
-        # silence: while shares keep coming in (peers slow to code theirs), it waits on
-        # and tells the world so
+        # patience with silence only: a sender whose heartbeat says it is at work (on t or
+        # t-1) is waited for, and so is everyone while shares come in; the world is told
         patience = min(brain.settings.share_timeout, brain.settings.tick_timeout / 2)
         now = time.monotonic()
-        if self.share_wait is None:
-            self.share_wait = now
+        self.share_wait = now if self.share_wait is None else self.share_wait
         missing = {j for j in want if (t, j) not in self.pending
                    and presence.is_alive(Keys.robot_alive_suffix(j))}
-        if missing and now < max(self.share_wait, self.share_arrived) + patience:
-            if self.share_arrived > self.busy_at:
+        working = {j for j in missing if self.beat.heard_at(j, t) + patience > now}
+        if working or (missing and now < max(self.share_wait, self.share_arrived) + patience):
+            if working or self.share_arrived > self.busy_at:
                 self._busy(len(want) - len(missing), len(want))
             return None
         if missing:
             self.event("share-timeout", f"robot {self.id}: no share from {sorted(missing)} "
-                       f"at tick {t}, and none from anyone for {patience} s")
+                       f"at tick {t}, and no word from them or any share for {patience} s")
         return [m for j in sorted(want) for m in self.pending.pop((t, j), [])]
 
     def _finish(self, shares: list[Share], publish: bool = True) -> Sense:
@@ -278,6 +265,7 @@ class Agent:
         assert brain is not None and sense is not None
         began = time.perf_counter()
         self.busy_at = time.monotonic()
+        self.beat.working = (sense.t, self.busy_at)
         cmd = (self.early_cmd if self.early_cmd is not None
                else brain.decide(shares, progress=self._busy if len(shares) > 1 else None))
         self.early_cmd = None
@@ -308,6 +296,7 @@ class Agent:
                                          f"{key[0]} that the world's plan did not name"))
         self.last_out = self.current_out + out
         self.current = None
+        self.beat.working = None
         self.progress_at = time.monotonic()
         with self._done:
             if saved:
@@ -349,7 +338,8 @@ class Agent:
         """Start, repeat or hold a sense. Only the world sends senses, and only the next
         tick, the same tick again (after a world restart) or, after a restart or freeze of
         this robot, a later tick: a later sense while ticks still flow is held, and only
-        taken when nothing has moved for `resync_after` (so a forged one changes nothing)."""
+        taken when nothing has moved for `resync_after` and the world says it is at that
+        tick (so a forged one changes nothing, at any load)."""
         brain = self.brain
         assert brain is not None
         key = self.keys.sense(self.id)
@@ -393,9 +383,20 @@ class Agent:
             self.held = [m for m in keep if m is not nxt]
             self._start(nxt)
             return
-        if not keep or time.monotonic() - self.progress_at < brain.settings.resync_after:
+        now = time.monotonic()
+        if not keep or now - self.progress_at < brain.settings.resync_after \
+                or now - self.resync_asked < min(1.0, brain.settings.resync_after):
             return
-        newest = max(keep, key=lambda m: m.t)
+        self.resync_asked = now  # skip only to the tick the world confirms
+        world_t = world_tick(self.z, self.keys)
+        if world_t is None:
+            return  # no answer yet: ask again
+        forged, self.held, newest = split_held(keep, world_t)
+        for m in forged:
+            self.reject(self.keys.sense(self.id), MessageError(
+                "future", f"sense of tick {m.t}; the world is at tick {world_t}"))
+        if newest is None:
+            return
         self.held = []
         if self.current is not None:
             self._finish([], publish=False)  # the world moved on without us
@@ -433,6 +434,7 @@ class Agent:
             self.join()
             brain = self.brain
             assert brain is not None
+            self.beat.start(BUSY_EVERY * brain.settings.tick_timeout, brain.settings.max_message_bytes)
             world_gone_since: float | None = None
             while not self.stop.is_set():
                 waited = time.perf_counter()
@@ -471,6 +473,7 @@ class Agent:
                     return 1
             return 1
         finally:
+            self.beat.close()
             presence.close()
             box.close()
             self.pubs.close()

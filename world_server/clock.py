@@ -71,9 +71,10 @@ class Collector:
 
     def deadline(self, k: int, t: int, start: float) -> float:
         """When robot k counts as late for tick t: `tick_timeout` after the tick began or
-        after the robot last said it was still working on t, whichever is later."""
+        after the robot last said it was still working on t (or on t-1's phase 2),
+        whichever is later."""
         bt, at = self.busy.get(k, (-1, 0.0))
-        return (max(start, at) if bt == t else start) + self.settings.tick_timeout
+        return (max(start, at) if t - 1 <= bt <= t else start) + self.settings.tick_timeout
 
     def collect(self, box: Mailbox, kind: type[Cmd], t: int, expect: set[int],
                  presence: Presence) -> dict[int, Cmd]:

@@ -6,6 +6,7 @@ Commands only parse options and call one function each.
 from swarm.cli import (  # noqa: F401 - registers them
     analysis,
     chaos,
+    check,
     deploy,
     fuzz,
     logs,

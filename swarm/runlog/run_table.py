@@ -126,6 +126,8 @@ def table(summary: dict[str, Any]) -> str:
     if team.get("explored_fraction_survivors") is not None:
         lines.append(f"survivors explored {100 * team['explored_fraction_survivors']:.1f}%")
     lines.append(team_line(summary))
+    if n := summary.get("faults", {}).get("timeouts"):
+        lines.append(f"not deterministic: {n} timeouts (a patience decided; see the events)")
     if summary.get("field"):  # Explore-Bench's figures (runlog/field_metrics.py)
         lines.append(field_line(summary["field"]))
     if team.get("share_kbit_s_per_robot") is not None:

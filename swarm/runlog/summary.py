@@ -338,6 +338,7 @@ def summarize_data(data: RunData) -> dict[str, Any]:
         "robots": per_fault,  # per killed robot: retention, recovered, dropped_at, ...
         "failed": [[ev.t, ev.kind, ev.robot] for ev in data.events
                    if ev.kind in ("restart-failed", "thaw-failed", "fault-failed")],
+        "timeouts": timeouts(data.events),
     }
     visits = (np.array([v for _, v in sorted(data.visits, key=lambda p: p[0])])
               if data.visits else np.zeros((0, data.world.n_sectors), dtype=bool))
@@ -398,6 +399,14 @@ def _world_wall(events: list[Event]) -> float | None:
             except (ValueError, KeyError, TypeError):
                 return None
     return None
+
+
+def timeouts(events: list[Event]) -> int:
+    """Events at which a wall-clock patience, not the run's inputs, decided what happened
+    (docs/design.md, what a timeout costs): a run with any is not reproducible."""
+    return sum(1 for ev in events if ev.kind in ("share-timeout", "late", "restart-failed",
+                                                  "thaw-failed", "fault-failed")
+               or (ev.kind == "recorder-lost" and ev.text.startswith("no recorder")))
 
 
 def comparable(summary: dict[str, Any]) -> dict[str, Any]:

@@ -122,7 +122,7 @@ def role_rules(role: str) -> list[dict[str, Any]]:
     m = _ROBOT_ROLE.match(role)
     if m:
         k = int(m.group(1))
-        inbound = [keys.sense(k), keys.shares_to(k)]
+        inbound = [keys.sense(k), keys.shares_to(k), keys.all_busy]  # busy: peers' heartbeats
         hold = keys.hold(k)
         mine = [keys.robot_keys(k), keys.events]
         return [
@@ -131,8 +131,9 @@ def role_rules(role: str) -> list[dict[str, Any]]:
             _rule(f"{role}/listeners", ["declare_subscriber"], ["egress"], mine + wide),
             _rule(f"{role}/subscribe", ["declare_subscriber"], ["ingress"], inbound),
             _rule(f"{role}/receive", ["put"], ["egress"], inbound),
-            _rule(f"{role}/join", ["query"], ["ingress"], [keys.join]),
-            _rule(f"{role}/join-reply", ["reply"], ["egress"], [keys.join]),
+            # join, and the world's tick before a resync (`world/info`)
+            _rule(f"{role}/join", ["query"], ["ingress"], [keys.join, keys.info]),
+            _rule(f"{role}/join-reply", ["reply"], ["egress"], [keys.join, keys.info]),
             # a planned fault's hold: the world asks, robot k alone answers
             _rule(f"{role}/hold", ["declare_queryable", "reply"], ["ingress"], [hold]),
             _rule(f"{role}/hold-asked", ["query"], ["egress"], [hold]),

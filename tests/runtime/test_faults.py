@@ -185,7 +185,7 @@ def test_fuzzed_run_equals_the_clean_run(tmp_path):
                                      "--listen", endpoint, "--run-id", "fuzzed"),
                            cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE)
     try:
-        time.sleep(3.0)  # let the router come up
+        _wait_listening(endpoint, run)
         fuzz = subprocess.run(swarm_cmd("fuzz", "--connect", endpoint, "--run-id", "fuzzed",
                                         "--robots", "3", "--duration", "8", "--rate", "300"),
                               cwd=ROOT, capture_output=True, text=True, timeout=120)
@@ -216,7 +216,7 @@ def test_chaos_soak_the_run_completes(tmp_path):
                                      "--run-id", "soak", "--realtime", "2"),
                            cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE)
     try:
-        time.sleep(4.0)
+        _wait_listening(endpoint, run)
         chaos = subprocess.run(swarm_cmd("chaos", "--connect", endpoint, "--run-id", "soak",
                                          "--kill-rate", "0.5", "--seed", "3", "--duration", "60",
                                          "--log-dir", str(out / "logs")),

@@ -3,7 +3,9 @@
 from __future__ import annotations
 
 import contextlib
+import json
 import os
+import signal
 import subprocess
 import sys
 import time
@@ -164,17 +166,75 @@ def test_the_world_refuses_a_bad_fault_plan_naming_the_field(tmp_path, text, nee
 
 @pytest.mark.net
 def test_a_planned_restart_that_does_not_join_in_time_is_reported(tmp_path):
-    # a fresh agent takes longer than 0.05 s to start and join (about 0.2 s on an idle
-    # machine): the clock gives up on it, says so in the log and the summary, and treats
-    # it as unplanned from then on (the run is long enough for it to join before the end:
-    # an agent still joining holds up the launcher's shutdown)
-    summary = run_swarm(tmp_path / "run", "--robots", "2", "--iterations", "600", "--seed",
-                        "1", "--kill", "robot-1@50", "--restart", "robot-1@60",
-                        "--set", "tick_timeout=0.05")
-    assert [60, "restart-failed", 1] in summary["faults"]["failed"]
-    assert [60, "restart-failed", "world", 1] in summary["faults"]["events"]
-    assert [60, "rejoin", "world", 1] not in summary["faults"]["events"]
-    assert "did not join" in (tmp_path / "run" / "logs" / "world.log").read_text()
+    """The restarted agent is spawned frozen (its shell SIGSTOPs itself before it execs
+    the agent), so it cannot join however fast the machine: the clock gives up on it after
+    `tick_timeout`, says so, and treats it as unplanned from then on: the run completes. A real router, world and agents; this test is the launcher (the
+    real `FaultRunner` on its own Zenoh session)."""
+    from swarm.core.messages import Event
+    from swarm.runtime.children import Child
+    from swarm.runtime.transport.mailbox import Mailbox
+    from swarm.runtime.transport.presence import declare_token
+
+    hung = 120.0  # [s] ends a hung test only
+    endpoint = free_tcp_endpoint()
+    run_id = f"nojoin-{os.getpid()}"
+    keys = Keys(run_id)
+    children = Children(tmp_path / "logs")
+    plan = parse_faults({"kill": ["robot-1@20"], "restart": ["robot-1@30"]}, 2)
+    runner = FaultRunner(children, plan, run_id, quiet=True)
+    (tmp_path / "faults.json").write_text(json.dumps(runner.fault_plan()))
+    frozen: list[subprocess.Popen] = []
+
+    def frozen_restart(name: str) -> None:
+        children.kill(name)
+        log = open(tmp_path / "logs" / f"{name}.log", "ab")
+        proc = subprocess.Popen(["sh", "-c", 'kill -STOP $$; exec "$@"', "sh", sys.executable,
+                                 "-m", CHILD_MAIN, *children.args[name]],
+                                stdout=log, stderr=subprocess.STDOUT, start_new_session=True)
+        children.by_name[name] = Child(name, proc, log)
+        frozen.append(proc)
+
+    children.restart = frozen_restart  # type: ignore[method-assign]
+    common = ["--run-id", run_id, "--connect", endpoint]
+    try:
+        children.spawn("router", ["router", "--listen", endpoint,
+                                  "--ready-file", str(tmp_path / "router.json")])
+        deadline = time.monotonic() + hung
+        while not (tmp_path / "router.json").exists():
+            assert time.monotonic() < deadline, "no router"
+            time.sleep(0.05)
+        with open_session(zenoh_config(mode="peer", connect=[endpoint])) as z:
+            events = Mailbox(z, keys.events)
+            queryable = z.declare_queryable(keys.launcher_fault, runner.on_fault)
+            token = declare_token(z, keys.prefix, Keys.LAUNCHER)
+            runner.follow(z)
+            world = children.spawn("world", ["world", *common, "--world", "empty",
+                                             "--robots", "2", "--iterations", "60",
+                                             "--fault-plan", str(tmp_path / "faults.json"),
+                                             "--set", "tick_timeout=2"])
+            for k in (0, 1):
+                children.spawn(f"robot-{k}", ["agent", "--id", str(k), *common])
+            got: list[Event] = []
+            while not any(e.kind == "restart-failed" for e in got):
+                item = events.get(timeout=hung)
+                assert item is not None, "no restart-failed: " + repr([e.kind for e in got])
+                got.append(Event.decode(item[1]))
+            assert len(frozen) == 1 and frozen[0].poll() is None  # still frozen, not joined
+            os.kill(frozen[0].pid, signal.SIGCONT)
+            assert world.proc.wait(timeout=hung) == 0, (tmp_path / "logs" / "world.log").read_text()
+            while (item := events.get(timeout=1.0)) is not None:
+                got.append(Event.decode(item[1]))
+            token.undeclare()
+            queryable.undeclare()
+            events.close()
+    finally:
+        children.stop_all()
+    world_events = [(e.t, e.kind, e.robot) for e in got if e.source == "world"]
+    assert (30, "restart-failed", 1) in world_events, world_events
+    assert (30, "rejoin", 1) not in world_events
+    end = next(e for e in got if e.kind == "end")
+    assert json.loads(end.text)["ticks"] == 60
+    assert "did not join" in (tmp_path / "logs" / "world.log").read_text()
 
 
 class _Query:

@@ -193,7 +193,8 @@ def test_robot_k_may_publish_only_under_its_own_keys():
     assert sorted(puts_in) == ["swarm/*/robot/7/**", "swarm/*/world/events"]
     received = [k for r in rules if "put" in r["messages"] and r["flows"] == ["egress"]
                 for k in r["key_exprs"]]
-    assert sorted(received) == ["swarm/*/robot/*/share/7", "swarm/*/robot/7/sense"]
+    assert sorted(received) == ["swarm/*/robot/*/busy", "swarm/*/robot/*/share/7",
+                                "swarm/*/robot/7/sense"]
     world_puts = [k for r in role_rules("world") if "put" in r["messages"]
                   and r["flows"] == ["ingress"] for k in r["key_exprs"]]
     assert "swarm/*/robot/*/sense" in world_puts and "swarm/*/robot/*/cmd" not in world_puts
@@ -222,14 +223,16 @@ def test_each_role_may_send_what_its_process_sends_and_no_more(run_id):
     for key in (keys.cmd(j), keys.share(j, k), keys.map(j), keys.status(j), keys.busy(j),
                 keys.sense(j), keys.truth, keys.info):
         assert not allowed(robot, "put", "ingress", key), key
-    # what reaches robot k: its sense and the shares addressed to it, nothing else
-    for key in (keys.sense(k), keys.share(j, k)):
+    # what reaches robot k: its sense, the shares addressed to it and its peers' heartbeats
+    for key in (keys.sense(k), keys.share(j, k), keys.busy(j)):
         assert allowed(robot, "put", "egress", key), key
-    for key in (keys.sense(j), keys.share(j, m), keys.cmd(j), keys.busy(j), keys.truth):
+    for key in (keys.sense(j), keys.share(j, m), keys.cmd(j), keys.truth):
         assert not allowed(robot, "put", "egress", key), key
     assert allowed(robot, "declare_subscriber", "ingress", keys.shares_to(k))
     assert not allowed(robot, "declare_subscriber", "ingress", keys.shares_to(j))
     assert allowed(robot, "query", "ingress", keys.join)
+    assert allowed(robot, "query", "ingress", keys.info)
+    assert not allowed(robot, "query", "ingress", keys.hold(j))
     assert allowed(robot, "liveliness_token", "ingress",
                    keys.alive(Keys.robot_alive_suffix(k)))
     assert not allowed(robot, "liveliness_token", "ingress",

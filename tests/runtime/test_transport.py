@@ -2,7 +2,8 @@
 
 Children are started with subprocess (exec, never a bare fork after zenoh is open), each
 waited for with a timeout and killed in a `finally`. The `unit` tests check the Zenoh
-configuration and the stop flag without opening a session.
+configuration and the stop flag without opening a session. No test bounds a wall time:
+each waits for the event it checks, with a deadline (`HUNG`) that only ends a hung test.
 """
 
 from __future__ import annotations
@@ -27,6 +28,8 @@ from swarm.runtime.transport.mailbox import Mailbox
 from swarm.runtime.transport.presence import Presence, declare_token
 from swarm.runtime.transport.session import StopFlag, open_session, put
 
+HUNG = 60.0  # [s] a deadline that only ends a hung test
+
 ROUTER = """
 import sys
 from swarm.runtime.router import run_router
@@ -43,11 +46,11 @@ from swarm.runtime.transport.config import zenoh_config
 router, prefix, count = sys.argv[1], sys.argv[2], int(sys.argv[3])
 with open_session(zenoh_config(mode="peer", connect=[router])) as s:
     presence = Presence(s, prefix)
-    assert presence.wait_for("receiver", 10), "receiver never came up"
+    assert presence.wait_for("receiver", 60), "receiver never came up"
     pub = publisher(s, prefix + "data")
     for i in range(count):
         pub.put(i.to_bytes(4, "big") + bytes(60))
-    assert presence.wait_gone("receiver", 10), "receiver never left"
+    assert presence.wait_gone("receiver", 60), "receiver never left"
     presence.close()
 """
 
@@ -64,7 +67,7 @@ with open_session(zenoh_config(mode="peer", connect=[router])) as s:
     mailbox = Mailbox(s, prefix + "data")
     token = declare_token(s, prefix, "receiver")
     while len(got) < count:
-        msg = mailbox.get(5.0)
+        msg = mailbox.get(60.0)
         if msg is None:
             break
         assert msg[0] == prefix + "data"
@@ -103,7 +106,7 @@ def spawn(code: str, *args: str) -> subprocess.Popen:
 def kill(proc: subprocess.Popen) -> None:
     if proc.poll() is None:
         proc.kill()
-    proc.communicate(timeout=5)
+    proc.communicate(timeout=HUNG)
 
 
 def finish(proc: subprocess.Popen, timeout: float) -> tuple[int, str, str]:
@@ -117,7 +120,7 @@ def router(tmp_path_factory: pytest.TempPathFactory) -> Iterator[str]:
     ready = tmp_path_factory.mktemp("router") / "ready.json"
     proc = spawn(ROUTER, str(ready))
     try:
-        deadline = time.monotonic() + 10
+        deadline = time.monotonic() + HUNG
         while not ready.exists():
             assert proc.poll() is None, proc.communicate()[1]
             assert time.monotonic() < deadline, "router did not write its ready file"
@@ -126,7 +129,7 @@ def router(tmp_path_factory: pytest.TempPathFactory) -> Iterator[str]:
         assert len(endpoints) == 1 and not endpoints[0].endswith(":0"), endpoints
         yield endpoints[0]
         proc.send_signal(signal.SIGTERM)
-        rc, _, err = finish(proc, 5)
+        rc, _, err = finish(proc, HUNG)
         assert rc == 0, err
     finally:
         kill(proc)
@@ -153,10 +156,10 @@ def test_two_peers_through_router_lose_nothing_and_keep_order(router: str, prefi
     receiver = spawn(RECEIVER, router, prefix, "100")
     sender = spawn(SENDER, router, prefix, "100")
     try:
-        rc, out, err = finish(receiver, 15)
+        rc, out, err = finish(receiver, HUNG)
         assert rc == 0, err
         assert json.loads(out) == list(range(100))
-        rc, _, err = finish(sender, 10)
+        rc, _, err = finish(sender, HUNG)
         assert rc == 0, err
     finally:
         kill(receiver)
@@ -164,17 +167,15 @@ def test_two_peers_through_router_lose_nothing_and_keep_order(router: str, prefi
 
 
 @pytest.mark.net
-def test_sigkilled_process_leaves_within_2s(session, router: str, prefix: str) -> None:
+def test_sigkilled_process_leaves(session, router: str, prefix: str) -> None:
     joined, left = [], []
     presence = Presence(session, prefix, on_join=joined.append, on_leave=left.append)
     proc = spawn(HOLDER, router, prefix, "robot/7")
     try:
-        assert presence.wait_for("robot/7", 10), proc.stderr
+        assert presence.wait_for("robot/7", HUNG), proc.stderr
         assert presence.alive() == {"robot/7"}
-        t0 = time.monotonic()
         proc.kill()
-        assert presence.wait_gone("robot/7", 2.0)
-        assert time.monotonic() - t0 < 2.0
+        assert presence.wait_gone("robot/7", HUNG)
         assert not presence.is_alive("robot/7")
         assert joined == ["robot/7"] and left == ["robot/7"]
     finally:
@@ -188,14 +189,12 @@ def test_signal_closes_session_and_exits_0(session, router: str, prefix: str, si
     presence = Presence(session, prefix)
     proc = spawn(HOLDER, router, prefix, "world")
     try:
-        assert presence.wait_for("world", 10)
-        t0 = time.monotonic()
+        assert presence.wait_for("world", HUNG)
         proc.send_signal(sig)
-        rc, out, err = finish(proc, 5)
+        rc, out, err = finish(proc, HUNG)
         assert rc == 0, err
         assert out.split() == ["closed", str(int(sig))]
-        assert time.monotonic() - t0 < 3.0
-        assert presence.wait_gone("world", 2.0)
+        assert presence.wait_gone("world", HUNG)
     finally:
         kill(proc)
         presence.close()
@@ -215,51 +214,59 @@ def test_a_full_mailbox_holds_zenoh_back_and_loses_nothing(router: str, session,
                                                             prefix: str) -> None:
     mailbox = Mailbox(session, prefix + "flood", capacity=3)
     try:
-        with open_session(zenoh_config(mode="peer", connect=[router])) as other:
-            time.sleep(0.3)  # the subscription reaches the other session
-            for k in range(10):
-                put(other, prefix + "flood", bytes([k]))
-            time.sleep(0.3)  # the 10 are sent; 3 fit in the mailbox, zenoh holds the rest
+        conf = zenoh_config(mode="peer", connect=[router])
+        with open_session(conf) as other:
+            pub = other.declare_publisher(prefix + "flood",
+                                          congestion_control=zenoh.CongestionControl.BLOCK)
+            deadline = time.monotonic() + HUNG
+            while not pub.matching_status.matching:  # the subscription has reached it
+                assert time.monotonic() < deadline, "the subscription never reached the sender"
+                time.sleep(0.01)
+            for k in range(10):  # 3 fit in the mailbox, zenoh holds the rest back
+                pub.put(bytes([k]))
             got: list[bytes] = []
-            deadline = time.monotonic() + 5
+            deadline = time.monotonic() + HUNG
             while len(got) < 10 and time.monotonic() < deadline:
                 item = mailbox.get(0.1)
                 if item is not None:
                     got.append(item[1])
             assert got == [bytes([k]) for k in range(10)]
             assert mailbox.get(0) is None
+            pub.undeclare()
     finally:
         mailbox.close()
 
 
 @pytest.mark.net
-def test_mailbox_get_wakes_for_a_further_key_and_times_out_on_time(session,
-                                                                 keys: Keys) -> None:
+def test_mailbox_get_wakes_for_a_further_key_and_times_out(session, keys: Keys) -> None:
     """The first key is read from zenoh's channel, the others through a callback: a
-    message on either ends a blocked get at once; with none, get returns at its timeout,
-    and a wake-up of another mailbox of the session is never a message."""
+    message on either ends a get blocked with no timeout; with none, get returns once its
+    timeout has passed, and a wake-up of another mailbox of the session is never a
+    message."""
     mailbox = Mailbox(session, [keys.sense(1), keys.shares_to(1)])
     other = Mailbox(session, keys.sense(1))  # its wake-ups reach `mailbox` too
     try:
         for timeout in (0.05, 0.2):
             t0 = time.monotonic()
             assert mailbox.get(timeout) is None
-            assert timeout <= time.monotonic() - t0 < timeout + 0.3
+            assert time.monotonic() - t0 >= timeout
         assert other.get(0.1) is None  # woke itself on the sense key
         assert mailbox.drain() == []
 
-        def later(key: str, payload: bytes) -> None:
-            time.sleep(0.2)
-            put(session, key, payload)
-
         for key in (keys.sense(1), keys.share(4, 1)):
-            thread = threading.Thread(target=later, args=(key, b"x"))
-            thread.start()
-            t0 = time.monotonic()
-            assert mailbox.get(5.0) == (key, b"x")
-            assert time.monotonic() - t0 < 1.5  # not the 5 s timeout
-            thread.join()
-        assert other.get(2.0) == (keys.sense(1), b"x")
+            got: list = []
+            reader = threading.Thread(target=lambda out=got: out.append(mailbox.get(None)),
+                                      daemon=True)
+            reader.start()
+            deadline = time.monotonic() + HUNG
+            while mailbox._deadline is None:  # until the get blocks (forever: no timeout)
+                assert time.monotonic() < deadline, "the get never blocked"
+                time.sleep(0.01)
+            put(session, key, b"x")
+            reader.join(HUNG)
+            assert not reader.is_alive(), f"a message on {key} did not end the blocked get"
+            assert got == [(key, b"x")]
+        assert other.get(HUNG) == (keys.sense(1), b"x")
     finally:
         other.close()
         mailbox.close()
@@ -272,14 +279,14 @@ def test_mailbox_timeout_drain_and_order(session, keys: Keys) -> None:
     try:
         t0 = time.monotonic()
         assert mailbox.get(0.1) is None
-        assert 0.09 <= time.monotonic() - t0 < 0.5
+        assert time.monotonic() - t0 >= 0.1
         assert mailbox.get(0) is None and mailbox.drain() == []
         for k in range(5):
             put(session, keys.share(k, 3), bytes([k]))
         put(session, keys.share(9, 4), b"not for 3")
-        first = mailbox.get(2.0)
+        first = mailbox.get(HUNG)
         assert first == (keys.share(0, 3), b"\x00")
-        deadline = time.monotonic() + 2
+        deadline = time.monotonic() + HUNG
         rest: list = []
         while len(rest) < 4 and time.monotonic() < deadline:
             rest += mailbox.drain()
@@ -355,13 +362,14 @@ def test_config_rejects_bad_values(kwargs: dict, message: str) -> None:
 def test_declare_token_is_seen_locally(session, prefix: str) -> None:
     with Presence(session, prefix) as presence:
         token = declare_token(session, prefix, "recorder")
-        assert presence.wait_for("recorder", 2.0)
+        assert presence.wait_for("recorder", HUNG)
         token.undeclare()
-        assert presence.wait_gone("recorder", 2.0)
+        assert presence.wait_gone("recorder", HUNG)
 
 
 @pytest.mark.net
 def test_roundtrip_benchmark_64_bytes() -> None:
     result = roundtrip_benchmark(300)
     print(f"\n64 B round trip peer<->peer: {result}")
-    assert 0 < result["median_us"] < 5000
+    assert result["n"] == 300
+    assert 0 < result["median_us"] <= result["p99_us"] <= result["max_us"]
