@@ -336,10 +336,10 @@ class Agent:
 
     def _on_sense(self, sense: Sense) -> None:
         """Start, repeat or hold a sense. Only the world sends senses, and only the next
-        tick, the same tick again (after a world restart) or, after a restart or freeze of
-        this robot, a later tick: a later sense while ticks still flow is held, and only
-        taken when nothing has moved for `resync_after` and the world says it is at that
-        tick (so a forged one changes nothing, at any load)."""
+        tick, the same tick again (after a world restart) or the tick it offered when this
+        robot joined or resumed. Any later sense is held, and taken only once the world,
+        asked on its queryable, says it is at that tick: at once while joining, else when
+        nothing has moved for `resync_after` (so a forged one changes nothing, at any load)."""
         brain = self.brain
         assert brain is not None
         key = self.keys.sense(self.id)
@@ -357,8 +357,7 @@ class Agent:
         elif sense.t < brain.last_tick:
             self.reject(key, MessageError("stale", f"sense of tick {sense.t} after tick "
                                           f"{brain.last_tick}"))
-        elif sense.t == brain.last_tick + 1 or (self.join_tick is not None
-                                                and sense.t >= self.join_tick):
+        elif sense.t == brain.last_tick + 1 or sense.t == self.join_tick:
             self.join_tick = None
             self._start(sense)
         else:
@@ -384,7 +383,8 @@ class Agent:
             self._start(nxt)
             return
         now = time.monotonic()
-        if not keep or now - self.progress_at < brain.settings.resync_after \
+        joining = self.join_tick is not None  # the world moved on while this robot joined
+        if not keep or (not joining and now - self.progress_at < brain.settings.resync_after) \
                 or now - self.resync_asked < min(1.0, brain.settings.resync_after):
             return
         self.resync_asked = now  # skip only to the tick the world confirms
@@ -400,7 +400,9 @@ class Agent:
         self.held = []
         if self.current is not None:
             self._finish([], publish=False)  # the world moved on without us
-        self.event("resync", f"robot {self.id} was left behind; it skips to tick {newest.t}")
+        if not joining:
+            self.event("resync", f"robot {self.id} was left behind; it skips to tick {newest.t}")
+        self.join_tick = None
         self._start(newest)
 
     def _save(self) -> None:

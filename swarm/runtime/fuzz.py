@@ -84,6 +84,9 @@ def _valid_shaped(t: Target, tick: int) -> dict:
                  text="fuzz")
 
 
+STALE = 50  # ticks behind the last truth heard: far behind any robot, however late it heard
+
+
 def hostile_payloads(t: Target, tick: int, rng: np.random.Generator) -> Iterator[tuple[str, bytes]]:
     """(what, payload) pairs that every receiver of `t` must drop. `tick` is the current
     tick, so that stale and future ticks are near the real ones."""
@@ -110,7 +113,8 @@ def hostile_payloads(t: Target, tick: int, rng: np.random.Generator) -> Iterator
         who = "sender" if "sender" in good else "robot"
         yield "sender-mismatch", _pack({**good, who: (good[who] + 1) % 64})
     if "t" in good and t.kind in ("sense", "cmd", "share"):
-        yield "stale-tick", _pack({**good, "t": max(tick - 50, 0)})
+        if tick >= STALE:  # earlier, tick - STALE would be the tick the run awaits, not stale
+            yield "stale-tick", _pack({**good, "t": tick - STALE})
         yield "future-tick", _pack({**good, "t": tick + 1000})
     if t.kind in ("share", "map"):
         yield "zstd-bomb", _pack(good)  # current tick, right sender: only the cap stops it
