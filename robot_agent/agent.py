@@ -21,7 +21,8 @@ import zenoh
 
 from robot_agent.heap import heap_trimmer
 from robot_agent.heartbeat import Heartbeat
-from robot_agent.resync import split_held, world_tick
+from robot_agent.resync import split_held, world_progress, world_tick
+from robot_agent.share_wait import ShareWait
 from swarm.core.errors import MessageError
 from swarm.core.keys import Keys
 from swarm.core.messages import (
@@ -79,7 +80,7 @@ class Agent:
         self.early_cmd: Cmd | None = None  # its cmd, when steer_first already made it
         self.current_out: list[tuple[str, bytes]] = []  # what the tick in progress sent
         self.last_out: list[tuple[str, bytes]] = []  # what the last finished tick sent
-        self.share_wait: float | None = None  # when the tick began waiting for shares
+        self.share_wait = ShareWait()  # the tick's wait for its announced shares
         self.share_arrived = 0.0  # when the last share came in
         self.busy_at = 0.0  # when this tick's work began or last said it was under way
         self.held: list[Sense] = []  # later senses held back (see `_on_sense`)
@@ -214,7 +215,7 @@ class Agent:
         self._publish(out)
         self.current = sense
         self.current_out = out
-        self.share_wait = None
+        self.share_wait.reset()
         self.progress_at = self.busy_at = time.monotonic()
         self.beat.working = None
         brain.counters.timing["work_us"] += int(1e6 * (time.perf_counter() - began))
@@ -240,21 +241,21 @@ class Agent:
         want = set(self.current.await_from)
         if not want:
             return []
-        # patience with silence only: a sender whose heartbeat says it is at work (on t or
-        # t-1) is waited for, and so is everyone while shares come in; the world is told
         patience = min(brain.settings.share_timeout, brain.settings.tick_timeout / 2)
-        now = time.monotonic()
-        self.share_wait = now if self.share_wait is None else self.share_wait
-        missing = {j for j in want if (t, j) not in self.pending
-                   and presence.is_alive(Keys.robot_alive_suffix(j))}
-        working = {j for j in missing if self.beat.heard_at(j, t) + patience > now}
-        if working or (missing and now < max(self.share_wait, self.share_arrived) + patience):
-            if working or self.share_arrived > self.busy_at:
-                self._busy(len(want) - len(missing), len(want))
-            return None
+        wait = self.share_wait
+        missing = wait.missing(t, want, lambda j: (t, j) in self.pending,
+                               lambda j: presence.is_alive(Keys.robot_alive_suffix(j)))
         if missing:
-            self.event("share-timeout", f"robot {self.id}: no share from {sorted(missing)} "
-                       f"at tick {t}, and no word from them or any share for {patience} s")
+            missing, gone = wait.settle(t, missing, now=time.monotonic(), patience=patience,
+                                        heard_at=lambda j: self.beat.heard_at(j, t),
+                                        last_share=self.share_arrived,
+                                        ask=lambda: world_progress(self.z, self.keys))
+            if gone:
+                self.event("share-timeout", f"robot {self.id}: no share from {sorted(gone)} "
+                           f"at tick {t}, no word from them for {patience} s, {wait.why}")
+            if missing:  # the world waits for a robot that says it is waiting
+                self._busy(len(want) - len(missing), len(want))
+                return None
         return [m for j in sorted(want) for m in self.pending.pop((t, j), [])]
 
     def _finish(self, shares: list[Share], publish: bool = True) -> Sense:
@@ -429,7 +430,7 @@ class Agent:
         presence = Presence(self.z, k.prefix)
         self.current_out = []
         self.last_out = []
-        self.share_wait = None
+        self.share_wait.reset()
         self.held = []
         self.progress_at = time.monotonic()
         try:

@@ -1,11 +1,11 @@
 """An agent's word that it is at work, and what it hears of its peers' (`robot/<k>/busy`).
 
 While a phase of a tick runs longer than a period, a thread of the agent puts a `Busy` with
-`of` = WORKING every period: the world waits for a robot at work, and so do the peers
-waiting for its share. A `Busy` with `of` >= 1 counts shares or merges and may be a wait on
-a peer, so peers take only heartbeats as a word: two robots waiting on each other never
-keep each other waiting. A frozen or starved process says nothing, and is then waited for
-only as long as the patience with silence.
+`of` = WORKING every period; while it waits for shares or merges them, the agent's loop
+puts one with `of` >= 1 as often. Either is a word that the robot is alive and on that
+tick: the world waits for it, and so do the peers waiting for its share, which it put
+before it began to wait and which a live link delivers. A frozen or starved process says
+nothing, and is then waited for only as long as the patience with silence.
 """
 
 from __future__ import annotations
@@ -71,14 +71,13 @@ class Heartbeat:
             if j is None or j == self.id:
                 return
             msg = Busy.decode(sample.payload.to_bytes(), sender=j, max_bytes=self.max_bytes)
-            if msg.of == WORKING:
-                self.heard[j] = (msg.t, time.monotonic())
+            self.heard[j] = (msg.t, time.monotonic())
         except MessageError:
             return
         except Exception as exc:  # never raise out of a callback
             log.exception("busy handler failed: %s", exc)
 
     def heard_at(self, j: int, t: int) -> float:
-        """When peer j last said it was at work on tick t-1 or t (0: never)."""
+        """When peer j last said it was at work or waiting on tick t-1 or t (0: never)."""
         bt, at = self.heard.get(j, (-1, 0.0))
         return at if t - 1 <= bt <= t else 0.0

@@ -13,7 +13,7 @@ import zenoh
 
 from swarm.core.errors import MessageError
 from swarm.core.keys import Keys
-from swarm.core.messages import RunInfo, Sense
+from swarm.core.messages import Progress, RunInfo, Sense
 
 
 def world_tick(session: zenoh.Session, keys: Keys) -> int | None:
@@ -34,3 +34,15 @@ def split_held(held: list[Sense], world_t: int) -> tuple[list[Sense], list[Sense
     older = [m for m in held if m.t < world_t]
     real = [m for m in held if m.t == world_t]
     return forged, older, real[-1] if real else None
+
+
+def world_progress(session: zenoh.Session, keys: Keys) -> Progress | None:
+    """Where the world's tick stands (None: no well-formed answer within the query's
+    time)."""
+    for reply in session.get(keys.progress, timeout=2.0):
+        if reply.ok is not None:
+            try:
+                return Progress.decode(reply.ok.payload.to_bytes())
+            except MessageError:
+                continue
+    return None

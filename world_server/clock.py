@@ -16,7 +16,7 @@ import zenoh
 
 from swarm.core.errors import MessageError
 from swarm.core.keys import Keys
-from swarm.core.messages import Busy, Cmd
+from swarm.core.messages import Busy, Cmd, Progress
 from swarm.core.settings import Settings
 from swarm.runtime.transport.mailbox import Mailbox
 from swarm.runtime.transport.presence import Presence
@@ -53,6 +53,17 @@ class Collector:
         self.event = event
         self.reject = reject
         self.busy: dict[int, tuple[int, float]] = {}  # robot -> (tick, when) of its last Busy
+        self.progress = Progress(t=0)  # the tick being collected: whose cmd is in, who is owed
+
+    def on_progress(self, query: zenoh.Query) -> None:
+        """`world/progress` (zenoh's thread): an agent asks before it gives up on a share."""
+        try:
+            query.reply(query.key_expr, self.progress.encode())
+        except Exception as exc:  # never raise out of a callback
+            log.exception("progress handler failed: %s", exc)
+
+    def _stand(self, t: int, got: dict[int, Cmd], waiting: set[int]) -> None:
+        self.progress = Progress(t=t, done=tuple(sorted(got)), waiting=tuple(sorted(waiting)))
 
     def on_busy(self, sample: zenoh.Sample) -> None:
         """`robot/<k>/busy` (zenoh's thread): robot k is still working on a tick."""
@@ -84,6 +95,7 @@ class Collector:
         start = time.monotonic()
         waiting = set(expect)
         late: set[int] = set()
+        self._stand(t, got, waiting)
         while waiting and not self.stop.is_set():
             item = box.get(timeout=0.05)
             if item is None:
@@ -92,6 +104,7 @@ class Collector:
                 now = time.monotonic()
                 late |= {k for k in waiting if now > self.deadline(k, t, start)}
                 waiting -= late
+                self._stand(t, got, waiting)
                 continue
             key, payload = item
             k = self.keys.robot_of(key)
@@ -110,6 +123,7 @@ class Collector:
             got[k] = msg
             waiting.discard(k)
             late.discard(k)
+            self._stand(t, got, waiting)
         for r in sorted(late):
             self.clock.lost[r] = self.clock.lost.get(r, 0) + 1
             self.event("late", f"robot {r} sent no {kind.TYPE} for tick {t} and no word of "

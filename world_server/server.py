@@ -215,6 +215,7 @@ class WorldServer:
         token = declare_token(self.z, k.prefix, "world")
         join_q = self.z.declare_queryable(k.join, self._on_join)
         info_q = self.z.declare_queryable(k.info, self._on_info)
+        progress_q = self.z.declare_queryable(k.progress, self.collector.on_progress)
         cmd_box = Mailbox(self.z, k.all_cmds, capacity=4096)
         busy_sub = self.z.declare_subscriber(k.all_busy, self.collector.on_busy)
         presence = Presence(self.z, k.prefix)
@@ -297,6 +298,7 @@ class WorldServer:
             busy_sub.undeclare()
             join_q.undeclare()
             info_q.undeclare()
+            progress_q.undeclare()
             token.undeclare()
             if self._ckpt is not None:
                 self._ckpt.close()

@@ -39,6 +39,11 @@ class Keys:
         return self.prefix + "world/info"
 
     @property
+    def progress(self) -> str:
+        """The world's queryable: which robots' cmds of the tick are in (`Progress`)."""
+        return self.prefix + "world/progress"
+
+    @property
     def truth(self) -> str:
         return self.prefix + "world/truth"
 

@@ -11,7 +11,14 @@ from __future__ import annotations
 from swarm.core.errors import MessageError
 from swarm.core.settings import MAX_ROBOTS
 from swarm.core.wire.base import Message, head_type
-from swarm.core.wire.control import FAULT_STEPS, FaultStep, JoinReply, JoinRequest, RunInfo
+from swarm.core.wire.control import (
+    FAULT_STEPS,
+    FaultStep,
+    JoinReply,
+    JoinRequest,
+    Progress,
+    RunInfo,
+)
 from swarm.core.wire.fields import MAX_MESSAGE_BYTES, PROTOCOL_VERSION
 from swarm.core.wire.peer import Share
 from swarm.core.wire.record import Event, MapSnapshot, RobotTruth, Status, Truth
@@ -20,13 +27,14 @@ from swarm.core.wire.tick import Busy, Cmd, Neighbour, Sense
 __all__ = [
     "FAULT_STEPS", "MAX_MESSAGE_BYTES", "MAX_ROBOTS", "MESSAGE_TYPES", "PROTOCOL_VERSION",
     "Busy", "Cmd", "Event", "FaultStep", "JoinReply", "JoinRequest", "MapSnapshot",
-    "Message", "MessageError", "Neighbour", "RobotTruth", "RunInfo", "Sense", "Share",
+    "Message", "MessageError", "Neighbour", "Progress", "RobotTruth", "RunInfo", "Sense", "Share",
     "Status", "Truth", "decode_any",
 ]
 
 MESSAGE_TYPES: dict[str, type[Message]] = {
     cls.TYPE: cls for cls in (JoinRequest, JoinReply, Sense, Cmd, Share,
-                              MapSnapshot, Status, Busy, Truth, Event, RunInfo, FaultStep)
+                              MapSnapshot, Status, Busy, Truth, Event, RunInfo, FaultStep,
+                              Progress)
 }
 """Every message class by its `type`, for tools that read any message."""
 

@@ -125,15 +125,17 @@ def role_rules(role: str) -> list[dict[str, Any]]:
         inbound = [keys.sense(k), keys.shares_to(k), keys.all_busy]  # busy: peers' heartbeats
         hold = keys.hold(k)
         mine = [keys.robot_keys(k), keys.events]
+        asked = [keys.join, keys.info, keys.progress]
         return [
             _rule(f"{role}/publish", ["put"], ["ingress"], mine),
             # who listens to what it may publish (declared publishers send only then)
             _rule(f"{role}/listeners", ["declare_subscriber"], ["egress"], mine + wide),
             _rule(f"{role}/subscribe", ["declare_subscriber"], ["ingress"], inbound),
             _rule(f"{role}/receive", ["put"], ["egress"], inbound),
-            # join, and the world's tick before a resync (`world/info`)
-            _rule(f"{role}/join", ["query"], ["ingress"], [keys.join, keys.info]),
-            _rule(f"{role}/join-reply", ["reply"], ["egress"], [keys.join, keys.info]),
+            # join, the world's tick before a resync (`world/info`), and where the tick
+            # stands before it gives up on a share (`world/progress`)
+            _rule(f"{role}/join", ["query"], ["ingress"], asked),
+            _rule(f"{role}/join-reply", ["reply"], ["egress"], asked),
             # a planned fault's hold: the world asks, robot k alone answers
             _rule(f"{role}/hold", ["declare_queryable", "reply"], ["ingress"], [hold]),
             _rule(f"{role}/hold-asked", ["query"], ["egress"], [hold]),
@@ -142,7 +144,7 @@ def role_rules(role: str) -> list[dict[str, Any]]:
     if role == "world":
         out_keys = [keys.all_sense, keys.truth, keys.events]
         in_keys = [keys.all_cmds, keys.all_busy]
-        queries = [keys.join, keys.info]
+        queries = [keys.join, keys.info, keys.progress]
         # what the clock asks when it holds a tick for a planned fault
         asks = [keys.all_holds, keys.launcher_fault, keys.recorder_receipt]
         return [

@@ -1,9 +1,11 @@
-"""An agent waits for an announced share as long as its sender says it is at work, and only a
-silence past the patience makes it go on without: a real `swarm router`, `swarm world` and
-`swarm agent` (robot 0) process, and this test as robot 1 (a real `RobotBrain` over a real
-Zenoh session on loopback) that holds its share past the patience, once with heartbeats and
-once silent. While robot 0 waits, a forged sense of a future tick on its key is refused:
-robot 0 asks the world for its tick before it skips ahead, however long it was stuck."""
+"""An agent waits for an announced share as long as its sender says it is at work, and as
+long as the world still waits for that sender; only a sender the world has given up on
+(silent past `tick_timeout`) is given up: a real `swarm router`, `swarm world` and `swarm
+agent` (robot 0) process, and this test as robot 1 (a real `RobotBrain` over a real Zenoh
+session on loopback) that holds its share past the patience, once with heartbeats and
+twice silent, within the world's patience and past it. While robot 0 waits, a forged sense
+of a future tick on its key is refused: robot 0 asks the world for its tick before it
+skips ahead, however long it was stuck."""
 
 from __future__ import annotations
 
@@ -38,7 +40,11 @@ from tests.conftest import ROOT, swarm_cmd
 pytestmark = pytest.mark.net
 
 PATIENCE = 1.0  # [s] share_timeout: robot 0's patience with a silent sender
-HOLD = 3 * PATIENCE  # [s] how long robot 1 keeps its share back
+TICK_TIMEOUT = 4.0  # [s] the world's patience with a silent robot
+# [s] robot 1 keeps its share back: saying it is busy, silent while the world waits for it,
+# and silent past the world's patience
+HOLD = {"busy": 3 * PATIENCE, "quiet": 3 * PATIENCE, "silent": TICK_TIMEOUT + 2}
+MODES = ("busy", "quiet", "silent")
 DEADLINE = 60.0  # [s] ends a hung test only
 
 
@@ -66,7 +72,7 @@ def test_a_busy_sender_is_waited_for_past_the_patience_a_silent_one_is_not(tmp_p
     procs = [router]
     run_id = f"wait-{uuid.uuid4().hex[:6]}"
     keys = Keys(run_id)
-    sets = [f"share_timeout={PATIENCE}", "tick_timeout=30", "itbegin_threshold=2",
+    sets = [f"share_timeout={PATIENCE}", f"tick_timeout={TICK_TIMEOUT}", "itbegin_threshold=2",
             "it_interval=3", f"resync_after={PATIENCE / 4}"]
     cmd_at: dict[int, float] = {}  # tick -> when robot 0's cmd of it came
     share_at: dict[int, float] = {}  # tick -> when robot 1's held share went out
@@ -103,11 +109,11 @@ def test_a_busy_sender_is_waited_for_past_the_patience_a_silent_one_is_not(tmp_p
                     cmd = brain.steer_first(sense)
                 else:
                     out = brain.on_sense(sense)
-                    if 0 in sense.share_to and len(modes) < 2:
-                        modes[t] = "busy" if not modes else "silent"
+                    if 0 in sense.share_to and len(modes) < len(MODES):
+                        modes[t] = MODES[len(modes)]
                         forged = msgspec.structs.replace(sense, robot=0, t=t + 5)
                         put(z, keys.sense(0), forged.encode())  # any session can
-                        end = time.monotonic() + HOLD
+                        end = time.monotonic() + HOLD[modes[t]]
                         while time.monotonic() < end:  # robot 1 at work on its share
                             if modes[t] == "busy":
                                 put(z, keys.busy(1), Busy(t=t, robot=1, done=0, of=0).encode())
@@ -136,20 +142,24 @@ def test_a_busy_sender_is_waited_for_past_the_patience_a_silent_one_is_not(tmp_p
             if proc.poll() is None:
                 proc.kill()
                 proc.wait(timeout=10)
-    busy_t, silent_t = sorted(modes)
-    assert modes == {busy_t: "busy", silent_t: "silent"}, modes
+    busy_t, quiet_t, silent_t = sorted(modes)
+    assert [modes[t] for t in sorted(modes)] == list(MODES), modes
     timeouts = [e.t for e in got_events if e.kind == "share-timeout"]
-    # the busy sender's share was waited for: robot 0's cmd came after it, no timeout
-    assert cmd_at[busy_t] > share_at[busy_t]
-    assert busy_t not in timeouts
-    # the silent one's was not: robot 0 went on without it and said so
+    # the busy sender's share was waited for: robot 0's cmd came after it, no timeout; and
+    # so was the quiet one's, since the world still waited for robot 1
+    for t in (busy_t, quiet_t):
+        assert cmd_at[t] > share_at[t], modes[t]
+        assert t not in timeouts, modes[t]
+    # the silent one's was not, once the world gave up on robot 1: robot 0 went on
+    # without it and said so
     assert cmd_at[silent_t] < share_at[silent_t]
     assert timeouts == [silent_t], [(e.kind, e.t, e.text) for e in got_events]
+    assert [e.t for e in got_events if e.kind == "late" and e.robot == 1] == [silent_t]
     # stuck past resync_after twice, robot 0 skipped to no forged tick: the world said no
     assert not [e for e in got_events if e.kind == "resync"]
     refused = [e for e in got_events if e.kind == "rejected" and e.robot == 0
                and "the world is at tick" in e.text]
-    assert sorted(e.reason for e in refused) == ["future", "future"], refused
+    assert [e.reason for e in refused] == ["future"] * len(MODES), refused
 
 
 def test_the_heartbeat_thread_says_busy_only_while_a_phase_runs() -> None:

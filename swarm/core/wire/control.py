@@ -11,6 +11,7 @@ from swarm.core.wire.base import Message
 from swarm.core.wire.fields import (
     Id,
     IdOrNone,
+    Ids,
     Name,
     Settings,
     Text,
@@ -54,6 +55,18 @@ class RunInfo(Message, frozen=True, kw_only=True):
     settings: Settings
     world: Annotated[str, Meta(max_length=1 << 20)]  # the world file's TOML text
     tick: Tick
+
+
+class Progress(Message, frozen=True, kw_only=True):
+    """World -> an agent asking `world/progress`: where tick t stands. `done`: the robots
+    whose cmd for t is in (so their shares of t were put before it); `waiting`: the robots
+    the world still waits for (alive, and not silent past `tick_timeout`)."""
+
+    TYPE: ClassVar[str] = "progress"
+    type: Literal["progress"] = wire_type("progress")
+    t: Tick
+    done: Ids = ()
+    waiting: Ids = ()
 
 
 FAULT_STEPS = ("hold", "resume", "kill", "restart", "freeze", "thaw", "receipt")
