@@ -25,6 +25,7 @@ from swarm.core.messages import (
     JoinRequest,
     MapSnapshot,
     Neighbour,
+    Progress,
     RobotTruth,
     RunInfo,
     Sense,
@@ -65,6 +66,7 @@ EXAMPLES = [
     Event(t=0, kind="join", robot=2, source="world", reason="", text="robot 2 joined"),
     RunInfo(run_id="abc123", settings={"robots": 3}, world='name = "w"\n', tick=42),
     FaultStep(t=149, robot=2, action="hold"),
+    Progress(t=151, done=(0, 3), waiting=(7,)),
     FaultStep(t=148, robot=2, action="hold", ok=True, value=148, detail=""),
 ]
 
