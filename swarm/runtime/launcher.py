@@ -121,7 +121,15 @@ class Launcher:
     def _config_of(self, role: str) -> str | None:
         """The Zenoh config file of one child: its role's rendered profile, or --zenoh-config."""
         if not self.launch.profile:
-            return self.launch.zenoh_config
+            if self.launch.zenoh_config or self.settings.robots <= MESH_ROBOTS:
+                return self.launch.zenoh_config
+            from swarm.runtime.transport.config import routed_swarm_config
+
+            path = self.out / "zenoh" / "routed.json5"
+            if not path.exists():
+                path.parent.mkdir(parents=True, exist_ok=True)
+                path.write_text(json.dumps(routed_swarm_config(), indent=1))
+            return str(path)
         from swarm.runtime.profiles import render_profile
 
         if role not in self.zconf:

@@ -43,6 +43,20 @@ def split_host_port(address: str) -> tuple[str, str]:
 
 LAN_LISTEN = "tcp/0.0.0.0:0"  # the `lan` profile's listen endpoint: every interface
 _SECURED = ("tls", "quic")  # protocols that need certificates from a config file
+# A swarm routed through one router (more robots than a peer mesh takes): a starved agent's
+# full queue can hold the router's reader of another link for as long as it takes the
+# agent to drain it, so nothing may close a live link sooner than that (docs/design.md,
+# liveliness under CPU starvation).
+ROUTED_LEASE_MS = 60_000  # a frozen process is declared gone after this
+ROUTED_BLOCK_CLOSE_US = 60_000_000  # a put waits this long for room before the link closes
+
+
+def routed_swarm_config() -> dict:
+    """The link settings of every process of a routed swarm, as a Zenoh config tree."""
+    return {"transport": {"link": {"tx": {
+        "lease": ROUTED_LEASE_MS,
+        "queue": {"congestion_control": {"block": {"wait_before_close": ROUTED_BLOCK_CLOSE_US}}},
+    }}}}
 
 
 def is_loopback(endpoint: str) -> bool:
