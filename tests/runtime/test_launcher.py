@@ -117,3 +117,8 @@ def test_a_run_of_100_robots_completes_with_every_robot(tmp_path):
     children = json.loads((out / "processes.json").read_text())["children"]
     agents = {n: pid for n, pid in children.items() if n.startswith("robot-")}
     assert len(agents) == 100 and len(set(agents.values())) == 100
+    # a routed swarm's links outlast a starved agent's full queue (docs/design.md)
+    routed = json.loads((out / "zenoh" / "routed.json5").read_text())
+    tx = routed["transport"]["link"]["tx"]
+    assert tx["lease"] == 60_000
+    assert tx["queue"]["congestion_control"]["block"]["wait_before_close"] == 60_000_000
