@@ -24,8 +24,8 @@ def includes(wide: str, key: str) -> bool:
 def concrete(keys: Keys, k: int = 3, j: int = 5) -> dict[str, str]:
     """Every key of one robot k (and peer j) that a process puts or queries."""
     return {
-        "join": keys.join, "info": keys.info, "truth": keys.truth, "events": keys.events,
-        "sense": keys.sense(k), "cmd": keys.cmd(k), "share": keys.share(k, j),
+        "join": keys.join, "info": keys.info, "progress": keys.progress, "truth": keys.truth,
+        "events": keys.events, "sense": keys.sense(k), "cmd": keys.cmd(k), "share": keys.share(k, j),
         "map": keys.map(k), "status": keys.status(k), "busy": keys.busy(k),
         "alive-world": keys.alive("world"), "alive-robot": keys.alive(Keys.robot_alive_suffix(k)),
         "alive-recorder": keys.alive("recorder"), "recorder-ended": keys.alive(Keys.RECORDER_ENDED),
@@ -66,6 +66,7 @@ def test_the_layout():
     assert keys.prefix == "swarm/r1/"
     assert concrete(keys) == {
         "join": "swarm/r1/world/join", "info": "swarm/r1/world/info",
+        "progress": "swarm/r1/world/progress",
         "truth": "swarm/r1/world/truth", "events": "swarm/r1/world/events",
         "sense": "swarm/r1/robot/3/sense", "cmd": "swarm/r1/robot/3/cmd",
         "share": "swarm/r1/robot/3/share/5", "map": "swarm/r1/robot/3/map",
