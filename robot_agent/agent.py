@@ -1,16 +1,13 @@
 """The robot agent process: one `RobotBrain` wired to Zenoh. It never sees the world frame.
 
-Per tick: take `sense`, run phase 1 (map update, the shares the world's plan in the
-sense names, published robot to robot), wait for exactly the shares the plan says come to
-it (`await_from`; a sender whose liveliness token is gone is not waited for,
-`share_timeout` bounds the rest), run phase 2 and publish `cmd`. A robot with no share
-due goes straight from phase 1 to phase 2.
-Map snapshots go to the log every `log_every` ticks, counters to `status`.
-
-Faults: a sense repeated by a restarted world gets the same answers again (the tick is
-never computed twice); a sense newer than the tick in progress (after a freeze) closes
-that tick without publishing; a world gone for longer than the join timeout ends the
-agent with a message saying how to resume.
+Per tick: take `sense`, run phase 1 (map update, the shares the plan in the sense names,
+published robot to robot), wait for exactly the shares the plan says come to it
+(`await_from`: a dead sender is not waited for, one at work is, `share_timeout` bounds
+only a silence), run phase 2 and publish `cmd`; with no share due, phase 2 follows at once.
+Map snapshots go to the log every `log_every` ticks, counters to `status`. Faults: a sense
+repeated by a restarted world gets the same answers again; a sense newer than the tick in
+progress (after a freeze) closes that tick unpublished; a world gone for longer than the
+join timeout ends the agent with a message saying how to resume.
 """
 
 from __future__ import annotations
@@ -22,6 +19,10 @@ from pathlib import Path
 
 import zenoh
 
+from robot_agent.heap import heap_trimmer
+from robot_agent.heartbeat import Heartbeat
+from robot_agent.resync import split_held, world_progress, world_tick
+from robot_agent.share_wait import ShareWait
 from swarm.core.errors import MessageError
 from swarm.core.keys import Keys
 from swarm.core.messages import (
@@ -52,21 +53,6 @@ BUSY_EVERY = 0.05  # of tick_timeout: how often a long tick says it is still und
 STOP_GRACE_S = 0.5
 
 
-def _heap_trimmer():
-    """glibc's `malloc_trim(0)`, or a no-op elsewhere. An agent's merges and shares free
-    megabytes of numpy temporaries that glibc keeps inside its heap (the threshold for
-    giving large blocks back grows as they are freed); trimming after such a tick returns
-    them to the system."""
-    import ctypes
-
-    try:  # the symbols already loaded (libc's among them): no library search, no ldconfig
-        trim = ctypes.CDLL(None).malloc_trim
-    except (OSError, AttributeError):
-        return lambda: None
-    trim.argtypes, trim.restype = [ctypes.c_size_t], ctypes.c_int
-    return lambda: trim(0)
-
-
 class JoinError(RuntimeError):
     """The world refused this robot or never answered."""
 
@@ -90,14 +76,16 @@ class Agent:
         self.rejected: dict[str, int] = {}
         self.current: Sense | None = None  # the tick in progress (phase 1 done)
         self.pubs = Publishers(session)  # cmd, shares, map, status
-        self.trim_heap = _heap_trimmer()
+        self.trim_heap = heap_trimmer()
         self.early_cmd: Cmd | None = None  # its cmd, when steer_first already made it
         self.current_out: list[tuple[str, bytes]] = []  # what the tick in progress sent
         self.last_out: list[tuple[str, bytes]] = []  # what the last finished tick sent
-        self.share_wait: float | None = None  # when the tick began waiting for shares
+        self.share_wait = ShareWait()  # the tick's wait for its announced shares
         self.share_arrived = 0.0  # when the last share came in
         self.busy_at = 0.0  # when this tick's work began or last said it was under way
         self.held: list[Sense] = []  # later senses held back (see `_on_sense`)
+        self.beat = Heartbeat(session, self.keys, robot)  # its word of work, and its peers'
+        self.resync_asked = 0.0  # when the world was last asked for its tick (`_jump`)
         # what a planned fault's hold waits for and answers (DESIGN section 7): the last
         # tick fully done (cmd out, snapshot put, due checkpoint on disk), the tick of the
         # checkpoint on disk and that of the last snapshot and status put
@@ -216,6 +204,7 @@ class Agent:
         brain = self.brain
         assert brain is not None
         began = time.perf_counter()
+        self.beat.working = (sense.t, time.monotonic())
         if sense.share_to or sense.await_from:
             self.early_cmd = None
             shares = brain.on_sense(sense)
@@ -226,8 +215,9 @@ class Agent:
         self._publish(out)
         self.current = sense
         self.current_out = out
-        self.share_wait = None
+        self.share_wait.reset()
         self.progress_at = self.busy_at = time.monotonic()
+        self.beat.working = None
         brain.counters.timing["work_us"] += int(1e6 * (time.perf_counter() - began))
 
     def _busy(self, done: int, of: int) -> None:
@@ -251,23 +241,21 @@ class Agent:
         want = set(self.current.await_from)
         if not want:
             return []
-        # at most half the world's patience: a robot waiting for a frozen peer's share
-        # still gets its own cmd in before the world gives up on it. The patience is with
-        # silence: while shares keep coming in (peers slow to code theirs), it waits on
-        # and tells the world so
         patience = min(brain.settings.share_timeout, brain.settings.tick_timeout / 2)
-        now = time.monotonic()
-        if self.share_wait is None:
-            self.share_wait = now
-        missing = {j for j in want if (t, j) not in self.pending
-                   and presence.is_alive(Keys.robot_alive_suffix(j))}
-        if missing and now < max(self.share_wait, self.share_arrived) + patience:
-            if self.share_arrived > self.busy_at:
-                self._busy(len(want) - len(missing), len(want))
-            return None
+        wait = self.share_wait
+        missing = wait.missing(t, want, lambda j: (t, j) in self.pending,
+                               lambda j: presence.is_alive(Keys.robot_alive_suffix(j)))
         if missing:
-            self.event("share-timeout", f"robot {self.id}: no share from {sorted(missing)} "
-                       f"at tick {t}, and none from anyone for {patience} s")
+            missing, gone = wait.settle(t, missing, now=time.monotonic(), patience=patience,
+                                        heard_at=lambda j: self.beat.heard_at(j, t),
+                                        last_share=self.share_arrived,
+                                        ask=lambda: world_progress(self.z, self.keys))
+            if gone:
+                self.event("share-timeout", f"robot {self.id}: no share from {sorted(gone)} "
+                           f"at tick {t}, no word from them for {patience} s, {wait.why}")
+            if missing:  # the world waits for a robot that says it is waiting
+                self._busy(len(want) - len(missing), len(want))
+                return None
         return [m for j in sorted(want) for m in self.pending.pop((t, j), [])]
 
     def _finish(self, shares: list[Share], publish: bool = True) -> Sense:
@@ -278,6 +266,7 @@ class Agent:
         assert brain is not None and sense is not None
         began = time.perf_counter()
         self.busy_at = time.monotonic()
+        self.beat.working = (sense.t, self.busy_at)
         cmd = (self.early_cmd if self.early_cmd is not None
                else brain.decide(shares, progress=self._busy if len(shares) > 1 else None))
         self.early_cmd = None
@@ -308,6 +297,7 @@ class Agent:
                                          f"{key[0]} that the world's plan did not name"))
         self.last_out = self.current_out + out
         self.current = None
+        self.beat.working = None
         self.progress_at = time.monotonic()
         with self._done:
             if saved:
@@ -347,9 +337,10 @@ class Agent:
 
     def _on_sense(self, sense: Sense) -> None:
         """Start, repeat or hold a sense. Only the world sends senses, and only the next
-        tick, the same tick again (after a world restart) or, after a restart or freeze of
-        this robot, a later tick: a later sense while ticks still flow is held, and only
-        taken when nothing has moved for `resync_after` (so a forged one changes nothing)."""
+        tick, the same tick again (after a world restart) or the tick it offered when this
+        robot joined or resumed. Any later sense is held, and taken only once the world,
+        asked on its queryable, says it is at that tick: at once while joining, else when
+        nothing has moved for `resync_after` (so a forged one changes nothing, at any load)."""
         brain = self.brain
         assert brain is not None
         key = self.keys.sense(self.id)
@@ -367,8 +358,7 @@ class Agent:
         elif sense.t < brain.last_tick:
             self.reject(key, MessageError("stale", f"sense of tick {sense.t} after tick "
                                           f"{brain.last_tick}"))
-        elif sense.t == brain.last_tick + 1 or (self.join_tick is not None
-                                                and sense.t >= self.join_tick):
+        elif sense.t == brain.last_tick + 1 or sense.t == self.join_tick:
             self.join_tick = None
             self._start(sense)
         else:
@@ -393,13 +383,27 @@ class Agent:
             self.held = [m for m in keep if m is not nxt]
             self._start(nxt)
             return
-        if not keep or time.monotonic() - self.progress_at < brain.settings.resync_after:
+        now = time.monotonic()
+        joining = self.join_tick is not None  # the world moved on while this robot joined
+        if not keep or (not joining and now - self.progress_at < brain.settings.resync_after) \
+                or now - self.resync_asked < min(1.0, brain.settings.resync_after):
             return
-        newest = max(keep, key=lambda m: m.t)
+        self.resync_asked = now  # skip only to the tick the world confirms
+        world_t = world_tick(self.z, self.keys)
+        if world_t is None:
+            return  # no answer yet: ask again
+        forged, self.held, newest = split_held(keep, world_t)
+        for m in forged:
+            self.reject(self.keys.sense(self.id), MessageError(
+                "future", f"sense of tick {m.t}; the world is at tick {world_t}"))
+        if newest is None:
+            return
         self.held = []
         if self.current is not None:
             self._finish([], publish=False)  # the world moved on without us
-        self.event("resync", f"robot {self.id} was left behind; it skips to tick {newest.t}")
+        if not joining:
+            self.event("resync", f"robot {self.id} was left behind; it skips to tick {newest.t}")
+        self.join_tick = None
         self._start(newest)
 
     def _save(self) -> None:
@@ -426,13 +430,14 @@ class Agent:
         presence = Presence(self.z, k.prefix)
         self.current_out = []
         self.last_out = []
-        self.share_wait = None
+        self.share_wait.reset()
         self.held = []
         self.progress_at = time.monotonic()
         try:
             self.join()
             brain = self.brain
             assert brain is not None
+            self.beat.start(BUSY_EVERY * brain.settings.tick_timeout, brain.settings.max_message_bytes)
             world_gone_since: float | None = None
             while not self.stop.is_set():
                 waited = time.perf_counter()
@@ -471,6 +476,7 @@ class Agent:
                     return 1
             return 1
         finally:
+            self.beat.close()
             presence.close()
             box.close()
             self.pubs.close()

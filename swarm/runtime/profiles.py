@@ -122,17 +122,20 @@ def role_rules(role: str) -> list[dict[str, Any]]:
     m = _ROBOT_ROLE.match(role)
     if m:
         k = int(m.group(1))
-        inbound = [keys.sense(k), keys.shares_to(k)]
+        inbound = [keys.sense(k), keys.shares_to(k), keys.all_busy]  # busy: peers' heartbeats
         hold = keys.hold(k)
         mine = [keys.robot_keys(k), keys.events]
+        asked = [keys.join, keys.info, keys.progress]
         return [
             _rule(f"{role}/publish", ["put"], ["ingress"], mine),
             # who listens to what it may publish (declared publishers send only then)
             _rule(f"{role}/listeners", ["declare_subscriber"], ["egress"], mine + wide),
             _rule(f"{role}/subscribe", ["declare_subscriber"], ["ingress"], inbound),
             _rule(f"{role}/receive", ["put"], ["egress"], inbound),
-            _rule(f"{role}/join", ["query"], ["ingress"], [keys.join]),
-            _rule(f"{role}/join-reply", ["reply"], ["egress"], [keys.join]),
+            # join, the world's tick before a resync (`world/info`), and where the tick
+            # stands before it gives up on a share (`world/progress`)
+            _rule(f"{role}/join", ["query"], ["ingress"], asked),
+            _rule(f"{role}/join-reply", ["reply"], ["egress"], asked),
             # a planned fault's hold: the world asks, robot k alone answers
             _rule(f"{role}/hold", ["declare_queryable", "reply"], ["ingress"], [hold]),
             _rule(f"{role}/hold-asked", ["query"], ["egress"], [hold]),
@@ -141,7 +144,7 @@ def role_rules(role: str) -> list[dict[str, Any]]:
     if role == "world":
         out_keys = [keys.all_sense, keys.truth, keys.events]
         in_keys = [keys.all_cmds, keys.all_busy]
-        queries = [keys.join, keys.info]
+        queries = [keys.join, keys.info, keys.progress]
         # what the clock asks when it holds a tick for a planned fault
         asks = [keys.all_holds, keys.launcher_fault, keys.recorder_receipt]
         return [
