@@ -85,10 +85,11 @@ def test_a_planned_restart_that_fails_is_reported_and_exits_non_zero(tmp_path):
                              args=(endpoint, out / "logs" / "router.log", stop, held))
     watch.start()
     try:
-        # paced at real time: the 2 s between kill and restart leave room to take the port
+        # paced at real time: the 12 s between kill and restart leave the watcher, which
+        # polls every 2 ms, room to take the port however loaded the machine
         proc = subprocess.run(swarm_cmd("run", "--out", str(out), "--quiet", *RUN, "--listen",
                                         endpoint, "--kill", "router@60", "--restart",
-                                        "router@80", "--realtime", "1"),
+                                        "router@180", "--realtime", "1"),
                               capture_output=True, text=True, timeout=300, cwd=ROOT)
     finally:
         stop.set()
@@ -97,10 +98,10 @@ def test_a_planned_restart_that_fails_is_reported_and_exits_non_zero(tmp_path):
             s.close()
     assert held, "the router was never killed"
     assert proc.returncode == FAULT_MISSED_EXIT, proc.stderr[-3000:]
-    assert "planned but never carried out: --restart router@80" in proc.stderr
+    assert "planned but never carried out: --restart router@180" in proc.stderr
     summary = json.loads((out / "summary.json").read_text())
     assert [(r["action"], r["tick"]) for r in summary["faults"]["injected"]] == [("kill", 60)]
-    assert [80, "fault-failed", "launcher", -1] in summary["faults"]["events"]
+    assert [180, "fault-failed", "launcher", -1] in summary["faults"]["events"]
     assert summary["iterations"] == 200  # the run itself went on without its router
 
 
