@@ -9,22 +9,33 @@ hostile input).
 
 from __future__ import annotations
 
+from typing import TypeVar
+
 import zenoh
 
 from swarm.core.errors import MessageError
 from swarm.core.keys import Keys
-from swarm.core.messages import Progress, RunInfo, Sense
+from swarm.core.messages import Message, Progress, RunInfo, Sense
+
+M = TypeVar("M", bound=Message)
+
+
+def _ask(session: zenoh.Session, key: str, kind: type[M]) -> M | None:
+    """The first well-formed `kind` the world answers on `key` (None: none within the
+    query's time)."""
+    for reply in session.get(key, timeout=2.0):
+        if reply.ok is not None:
+            try:
+                return kind.decode(reply.ok.payload.to_bytes())
+            except MessageError:
+                continue
+    return None
 
 
 def world_tick(session: zenoh.Session, keys: Keys) -> int | None:
     """The tick the world is at (None: no well-formed answer within the query's time)."""
-    for reply in session.get(keys.info, timeout=2.0):
-        if reply.ok is not None:
-            try:
-                return RunInfo.decode(reply.ok.payload.to_bytes()).tick
-            except MessageError:
-                continue
-    return None
+    info = _ask(session, keys.info, RunInfo)
+    return None if info is None else info.tick
 
 
 def split_held(held: list[Sense], world_t: int) -> tuple[list[Sense], list[Sense], Sense | None]:
@@ -39,10 +50,4 @@ def split_held(held: list[Sense], world_t: int) -> tuple[list[Sense], list[Sense
 def world_progress(session: zenoh.Session, keys: Keys) -> Progress | None:
     """Where the world's tick stands (None: no well-formed answer within the query's
     time)."""
-    for reply in session.get(keys.progress, timeout=2.0):
-        if reply.ok is not None:
-            try:
-                return Progress.decode(reply.ok.payload.to_bytes())
-            except MessageError:
-                continue
-    return None
+    return _ask(session, keys.progress, Progress)
