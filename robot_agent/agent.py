@@ -243,7 +243,7 @@ class Agent:
             return []
         patience = min(brain.settings.share_timeout, brain.settings.tick_timeout / 2)
         wait = self.share_wait
-        missing = wait.missing(t, want, lambda j: (t, j) in self.pending,
+        missing = wait.missing(want, lambda j: (t, j) in self.pending,
                                lambda j: presence.is_alive(Keys.robot_alive_suffix(j)))
         if missing:
             missing, gone = wait.settle(t, missing, now=time.monotonic(), patience=patience,

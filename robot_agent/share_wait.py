@@ -31,7 +31,7 @@ class ShareWait:
         self.given_up: set[int] = set()  # senders this tick no longer waits for
         self.why = ""  # what made it give up, for the event
 
-    def missing(self, t: int, want: Iterable[int], have: Callable[[int], bool],
+    def missing(self, want: Iterable[int], have: Callable[[int], bool],
                 alive: Callable[[int], bool]) -> set[int]:
         """The senders still waited for: not in, alive, not given up."""
         return {j for j in want if not have(j) and alive(j) and j not in self.given_up}
