@@ -1,9 +1,10 @@
-"""Planned agent faults, carried out by the world's clock (DESIGN section 7).
+"""Planned faults, carried out by the world's clock (DESIGN section 7).
 
 Before the sense of tick T the world holds the clock, asks the agent to confirm that tick
 T-1 is done (`robot/<k>/hold`), has the launcher carry the fault out (`launcher/fault`)
 and registers its effect itself (death, rejoin, freeze, thaw at T), never from when
-liveliness changes.
+liveliness changes. The router's faults, and the kills of the recorder and of the world
+itself, are asked for the same way, so each lands at its tick.
 """
 
 from __future__ import annotations
@@ -27,19 +28,24 @@ from world_server.sim import WorldSim
 
 log = logging.getLogger("swarm.world")
 RECEIPT_S = 10.0  # [s] for the recorder to confirm a planned victim's last status
+PROCESSES = {-1: "router", -2: "recorder", -3: "world"}  # the plan's "robot" of a process
+WORLD = -3
 
 
 class PlannedFaults:
-    """A run's fault plan ({action, robot, tick, order} each; robot -1 is the router), in
-    the order the faults
-    land, and what the plan has done: `done` of them carried out, `down` the robots it
-    took down ("killed"/"frozen": the plan's state, not liveliness's). `event` and
-    `reject` are the world's (they put on `world/events`)."""
+    """A run's fault plan ({action, robot, tick, order} each; robot -1 is the router, -2
+    the recorder, -3 the world), in the order the faults land, and what the plan has
+    done: `done` of them carried out, `down` the robots it took down ("killed"/"frozen":
+    the plan's state, not liveliness's). `event` and `reject` are the world's (they put
+    on `world/events`); `unlogged` holds the events of a recorder's kill until one is
+    back to log them. A `resumed` world was killed by the plan's next fault (nothing
+    else brings it back)."""
 
     def __init__(self, session: zenoh.Session, keys: Keys, settings: Settings, sim: WorldSim,
                  clock: Clock, stop: StopFlag, plan: list[dict], *,
                  event: Callable[..., None], reject: Callable[[str, MessageError], None],
-                 done: int = 0, down: dict[int, str] | None = None):
+                 done: int = 0, down: dict[int, str] | None = None, resumed: bool = False,
+                 checkpoint: Callable[[], None] | None = None):
         self.session = session
         self.keys = keys
         self.settings = settings
@@ -52,6 +58,9 @@ class PlannedFaults:
         self.event = event
         self.reject = reject
         self.join_seq: dict[int, int] = {}  # joins per robot (a planned restart waits for one)
+        self.unlogged: list[tuple[str, str, str]] = []  # (kind, text, reason)
+        self.resumed = resumed
+        self.checkpoint = checkpoint
         self._lock = threading.Lock()
 
     def joined(self, k: int) -> None:
@@ -119,7 +128,7 @@ class PlannedFaults:
                          FaultStep(t=self.sim.t, robot=k, action=action),
                          self.settings.tick_timeout)
         if reply is None or not reply.ok:
-            what = "the router" if k < 0 else f"robot {k}"
+            what = f"the {PROCESSES[k]}" if k < 0 else f"robot {k}"
             self.event("fault-failed", f"the launcher did not {action} {what} at tick "
                        f"{self.sim.t}: {reply.detail if reply else 'no answer'}", robot=k,
                        reason=action)
@@ -148,9 +157,8 @@ class PlannedFaults:
         """Carry out one planned fault; for a restart, the robot's join count before it
         (its join is awaited by `_await_joins`), else None."""
         k, action, t = int(f["robot"]), f["action"], self.sim.t
-        if k < 0:  # the router: the peers' direct links carry the clock meanwhile
-            self.event("fault", f"planned {action} of the router at tick {t}", reason=action)
-            self._launcher_do(action, k)
+        if k < 0:
+            self._process_fault(PROCESSES[k], action, k, presence)
             return None
         suffix = Keys.robot_alive_suffix(k)
         self.event("fault", f"planned {action} of robot {k} at tick {t}", robot=k,
@@ -193,6 +201,32 @@ class PlannedFaults:
                            robot=k, reason="planned-timeout")
         return None
 
+    def _process_fault(self, name: str, action: str, k: int, presence: Presence) -> None:
+        """A fault of the router (the peers' direct links carry the clock meanwhile), the
+        recorder (the world then holds the clock until one is back) or the world itself
+        (its checkpoint of the tick before is on disk; the launcher restarts it)."""
+        text = f"planned {action} of the {name} at tick {self.sim.t}"
+        if name == "world" and self.resumed:
+            # this world's predecessor was killed here; it is not asked for again
+            self.resumed = False
+            self.event("fault", f"{text}: carried out, and the world resumed", reason=action)
+            return
+        if name == "recorder" and action == "kill":
+            self.unlogged.append(("fault", text + "; logged once a recorder was back", action))
+            if self._launcher_do(action, k):
+                presence.wait_gone("recorder", self.settings.tick_timeout)
+            return
+        self.event("fault", text, reason=action)
+        if name == "world" and self.checkpoint is not None:
+            # the faults done at this tick are in it: the resumed world goes on from here
+            self.checkpoint()
+        self._launcher_do(action, k)
+
+    def take_unlogged(self) -> list[tuple[str, str, str]]:
+        """The events held for a recorder, now that one listens."""
+        out, self.unlogged = self.unlogged, []
+        return out
+
     def _await_joins(self, pending: dict[int, tuple[int, float]], presence: Presence) -> None:
         """The restarted robots of `pending` (robot -> (join count before, when the fault
         began)) join together: each is back once it has joined again and its token shows,
@@ -234,10 +268,11 @@ class PlannedFaults:
             if k in pending:  # a second fault on a robot coming back: once it is back
                 self._await_joins(pending, presence)
             began = time.monotonic()
+            resuming = k == WORLD and self.resumed  # its predecessor held the clock for it
             seq = self._apply_fault(f, presence)
             if seq is not None:
                 pending[k] = (seq, began)
-            else:
+            elif not resuming:
                 self.clock.holds.append((self.sim.t, f["action"], k,
                                          round(time.monotonic() - began, 3)))
             self.done += 1

@@ -80,7 +80,8 @@ class WorldServer:
         self.faults = PlannedFaults(session, self.keys, settings, self.sim, self.clock,
                                     self.stop, fault_plan or [], event=self.event,
                                     reject=self.reject, done=state.get("plan_done", 0),
-                                    down=state.get("down", {}))
+                                    down=state.get("down", {}), resumed=self.resumed,
+                                    checkpoint=self.save_checkpoint if self._ckpt else None)
 
     # -- messages out -----------------------------------------------------------------
     def event(self, kind: str, text: str, *, robot: int = -1, reason: str = "") -> None:
@@ -164,6 +165,8 @@ class WorldServer:
             self.event("recorder-lost", f"the recorder was gone at tick {self.sim.t}; the "
                        f"clock waited {time.monotonic() - lost_at:.1f} s for it")
             self.event("recorder-back", f"the recorder is back at tick {self.sim.t}")
+            for kind, text, reason in self.faults.take_unlogged():
+                self.event(kind, text, reason=reason)
             return True
         self.event("recorder-lost", f"no recorder after {self.settings.tick_timeout:.0f} s; the "
                    "run goes on unlogged")
@@ -253,6 +256,8 @@ class WorldServer:
                 t = self.sim.t
                 recorder_seen = self._hold_for_recorder(presence, recorder_seen)
                 self.faults.apply_due(presence)
+                # a planned kill of the recorder just now: the restarted one logs this tick
+                recorder_seen = self._hold_for_recorder(presence, recorder_seen)
                 alive = self._alive_now(presence)
                 c0 = time.perf_counter()
                 senses = self.sim.sense_all()

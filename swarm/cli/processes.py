@@ -58,7 +58,7 @@ def router(listen, zenoh_config, ready_file) -> None:
               help="Seconds to wait for the run's recorder before tick 0, so that the log "
                    "has every tick (0: start without waiting; `swarm run` waits).")
 @click.option("--fault-plan", type=click.Path(exists=True, dir_okay=False, path_type=Path),
-              default=None, help="Planned agent and router faults (JSON, as `swarm run` "
+              default=None, help="Planned faults (JSON, as `swarm run` "
                                  "writes it): the clock holds each tick until its fault has "
                                  "taken effect.")
 @ros2_commands.sim_options
@@ -78,8 +78,8 @@ def world(mode, connect, run_id, zenoh_config, config_file, world, robots, itera
 
 
 def read_fault_plan(path: Path, robots: int) -> list[dict]:
-    """`--fault-plan FILE`: [{action, robot, tick, order}, ...] (robot -1: the router); a
-    bad entry is refused with its index and field."""
+    """`--fault-plan FILE`: [{action, robot, tick, order}, ...] (robot -1: the router, -2
+    the recorder, -3 the world); a bad entry is refused with its index and field."""
     try:
         plan = json.loads(path.read_text())
     except (OSError, json.JSONDecodeError) as exc:
@@ -93,7 +93,7 @@ def read_fault_plan(path: Path, robots: int) -> list[dict]:
         if f["action"] not in ("kill", "restart", "freeze", "thaw"):
             raise SwarmError(f"{where}: action {f['action']!r} is not kill, restart, freeze "
                              "or thaw")
-        for name, low, top in (("robot", -1, robots - 1), ("tick", 0, 1 << 40),
+        for name, low, top in (("robot", -3, robots - 1), ("tick", 0, 1 << 40),
                                ("order", 0, 1 << 40)):
             v = f[name]
             if type(v) is not int or not low <= v <= top:

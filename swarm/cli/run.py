@@ -104,7 +104,8 @@ def run(world, robots, iterations, strategy, integration, radius, seed, out, run
     clock: the world holds tick T until the fault has taken effect (after the agent's cmd
     for T-1, before its sense for T), so a seed and a plan give one outcome at any load.
     So are faults on the router (the run goes on over the peers' direct links while it is
-    down). Faults on the world and the recorder land when the launcher sees tick T.
+    down), and the kills of the world and the recorder; their restarts come once the
+    process has been down a second.
 
     \b
     Examples:

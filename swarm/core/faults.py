@@ -1,7 +1,7 @@
 """Planned faults of a run: `--kill/--restart/--freeze NAME@T` and seeded `--faults` plans.
 
-A fault on an agent (`robot-K`) or the router is an event of the lock-step clock (DESIGN
-section 7); one on the world or the recorder is carried out when the launcher sees its tick.
+A fault is an event of the lock-step clock (DESIGN section 7), but for the restart of the
+world or the recorder: the launcher carries it out once the process has been down a moment.
 """
 
 from __future__ import annotations
@@ -164,7 +164,7 @@ def check_faults(faults: list[Fault], iterations: int) -> None:
                              f"so a fault takes a tick in 1..{iterations - 1}")
     for f in faults:
         if f.action == "freeze" and f.target in ("world", "router"):
-            why = ("the clock stands, so the launcher sees no tick to thaw it at"
+            why = ("the clock stands, so no tick comes to thaw it at"
                    if f.target == "world" else "it keeps its links open unanswered until "
                    "Zenoh's lease declares it gone, which the clock does not hold for")
             raise ValueError(f"{flag_of(f, faults)}: while the {f.target} is frozen {why}; "

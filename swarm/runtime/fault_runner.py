@@ -1,13 +1,15 @@
 """The launcher's side of a run's planned faults: each carried out on a child process.
 
-Agent and router faults belong to the world's clock: the world holds the tick and asks
-for each on `launcher/fault` (`FaultRunner.on_fault`), and gets a reply once it has taken
-effect. The world, the agents and the recorder are peers linked to one another directly,
+Every fault that lands while the clock runs belongs to it: agent and router faults, and
+the kills (and a recorder's freeze and thaw) of the world and the recorder. The world
+holds the tick and asks for each on `launcher/fault` (`FaultRunner.on_fault`), and gets a
+reply once it has taken effect, so each lands at its tick however far behind the launcher
+follows. The world, the agents and the recorder are peers linked to one another directly,
 so the clock goes on while the router is down; a launcher with a router fault to carry out
-is a peer too, so that the world reaches it then. World and recorder faults stay timed by
-the ticks the launcher sees on `world/truth` (`FaultRunner.fire_due`): a dead world stops
-the clock and the world holds it while the recorder is away, so their restarts fire once
-the process has been down a moment instead.
+is a peer too, so that the world reaches it then. The restarts of the world and the
+recorder cannot be asked for by the clock (a dead world stops it, and the world holds it
+while the recorder is away): the launcher fires them once the process has been down a
+moment (`FaultRunner.fire_due`).
 
 The events of a recorder's kill and restart are put once the recorder is back (its token
 seen again after it went): put while it is away, nothing would log them.
@@ -30,20 +32,31 @@ from swarm.runtime.children import Children
 
 STALLED_RESTART_S = 1.0  # [s] a dead world or recorder (the clock waits for each) is down before its restart fires
 ROUTER = -1  # the "robot" of a router fault in the clock's plan and its fault steps
+RECORDER = -2  # ... of a recorder fault
+WORLD = -3  # ... of a world fault
+PROCESS_IDS = {"router": ROUTER, "recorder": RECORDER, "world": WORLD}
+PROCESS_NAMES = {v: k for k, v in PROCESS_IDS.items()}
 ROUTER_READY_S = 20.0  # [s] for a restarted router to listen
 
 
 def on_clock(fault: Fault) -> bool:
-    """Whether the world's clock carries `fault` out (agents and the router)."""
-    return fault.robot >= 0 or fault.target == "router"
+    """Whether the world's clock carries `fault` out: all but a restart of the world or
+    the recorder, which the clock, standing, waits for."""
+    return fault.robot >= 0 or fault.target == "router" or fault.action != "restart"
+
+
+def clock_id(fault: Fault) -> int:
+    """The "robot" of `fault` in the clock's plan: K for robot-K, else its process's id
+    (the router -1, the recorder -2, the world -3)."""
+    return fault.robot if fault.target.startswith("robot-") else PROCESS_IDS[fault.target]
 
 
 def clock_steps(faults: list[Fault]) -> set[tuple[str, int, int]]:
-    """(action, robot, tick) the clock may ask for on `launcher/fault`: the plan's agent
-    and router faults (the router as robot -1), and the kill that a restart of a robot
+    """(action, robot, tick) the clock may ask for on `launcher/fault`: the plan's faults
+    on the clock (a process as its `clock_id`), and the kill that a restart of a robot
     still up begins with."""
     clock = [f for f in faults if on_clock(f)]
-    return {(f.action, f.robot, f.tick) for f in clock} | {
+    return {(f.action, clock_id(f), f.tick) for f in clock} | {
         ("kill", f.robot, f.tick) for f in clock if f.action == "restart" and f.robot >= 0}
 
 
@@ -85,8 +98,8 @@ class FaultRunner:
         self.children = children
         self.keys = Keys(run_id)
         self.quiet = quiet
-        # agent and router faults belong to the world's clock (it asks for them on
-        # `launcher/fault`); world and recorder faults stay timed by the ticks seen
+        # the clock asks for its faults on `launcher/fault`; the restarts of the world and
+        # the recorder are timed here
         self.clock_faults = [f for f in faults if on_clock(f)]
         self.timed = sorted((f for f in faults if not on_clock(f)),
                             key=lambda f: (f.tick, f.order))
@@ -119,8 +132,8 @@ class FaultRunner:
 
     def fault_plan(self) -> list[dict[str, Any]]:
         """The clock's faults as the world reads them (`swarm world --fault-plan`; robot
-        -1 is the router)."""
-        return [{"action": f.action, "robot": f.robot, "tick": f.tick, "order": f.order}
+        -1 is the router, -2 the recorder, -3 the world)."""
+        return [{"action": f.action, "robot": clock_id(f), "tick": f.tick, "order": f.order}
                 for f in self.clock_faults]
 
     def follow(self, session: Any) -> None:
@@ -145,8 +158,10 @@ class FaultRunner:
         with self._lock:
             name = fault.target
             if fault.action == "kill":
-                self.children.kill(name)
+                # marked down first: the supervisor must never see a killed world that the
+                # plan does not bring back
                 self.down_since[name] = time.monotonic()
+                self.children.kill(name)
             elif fault.action == "restart" and name == "router":
                 self._restart_router()
             elif fault.action == "restart":
@@ -198,7 +213,7 @@ class FaultRunner:
         if self._router_up is not None:
             self._router_up.join(timeout)
 
-    # -- world and recorder: timed by the ticks seen -----------------------------------
+    # -- restarts of the world and the recorder: timed by the ticks seen ---------------
     def world_comes_back(self) -> bool:
         """The world is down from a planned kill and a restart of it is still to come (a
         world that died by itself is not what the plan restarts)."""
@@ -206,7 +221,8 @@ class FaultRunner:
             f.target == "world" and f.action == "restart" for f in self.timed)
 
     def fire_due(self, done: int) -> None:
-        """Carry out the timed faults due once `done` ticks are done, in plan order."""
+        """Carry out the timed faults due once `done` ticks are done, or whose process has
+        been down `STALLED_RESTART_S`, in plan order."""
         for fault in list(self.timed):
             down = self.down_since.get(fault.target)
             stalled = (fault.action == "restart" and fault.target in ("world", "recorder")
@@ -247,8 +263,6 @@ class FaultRunner:
         event = Event(t=done, kind="fault", robot=fault.robot, source="launcher",
                       reason=fault.action, text=text)
         with self._log_lock:
-            if fault.target == "recorder" and fault.action == "kill":
-                self._log_away = True
             held = self._log_away
             if held:
                 self._unlogged.append(event)
@@ -295,13 +309,16 @@ class FaultRunner:
             if (asked.action, asked.robot, asked.t) not in self.clock_steps:
                 raise MessageError("unplanned", f"{asked.action} of robot {asked.robot} at "
                                    f"tick {asked.t} is not in the run's fault plan")
-            fault = Fault(asked.action, "router" if asked.robot == ROUTER
-                          else f"robot-{asked.robot}", asked.t)
-            if asked.robot == ROUTER and (fault.action, fault.target, asked.t) in self.carried:
+            fault = Fault(asked.action, PROCESS_NAMES.get(asked.robot, f"robot-{asked.robot}"),
+                          asked.t)
+            if asked.robot < 0 and (fault.action, fault.target, asked.t) in self.carried:
                 # asked again (its reply was lost): done once, not again
                 query.reply(query.key_expr, step_done(asked).encode())
                 return
             began = time.monotonic()
+            if fault.target == "recorder" and fault.action == "kill":
+                with self._log_lock:  # the launcher's events wait for the next recorder
+                    self._log_away = True
             self.inject(fault)
             record = {"tick": asked.t, "action": asked.action, "target": fault.target,
                       "wall_s": round(began - self.started, 3), "clock": True,

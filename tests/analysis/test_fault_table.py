@@ -52,13 +52,17 @@ def test_the_fault_table_is_measured_and_written_between_the_markers(tmp_path):
     ]
     for r in rows:
         assert len(r) == 4 and r[1].startswith("run completed 60/60 ticks"), r
-    kill, world, _recorder, router, freeze = rows
+    kill, world, recorder, router, freeze = rows
     # a planned kill and a freeze cost the robot exactly the ticks between fault and return
     assert "sensing lost: robot 1 for 8 ticks" in kill[2] and "deaths: robot 1 (1)" in kill[2]
     assert "events death@22, rejoin@30" in kill[3]
     assert "sensing lost: robot 1 for 8 ticks" in freeze[2] and "deaths: none" in freeze[2]
     assert "events freeze@22, thaw@30" in freeze[3]
     assert "deaths: none" in world[2] and "clock moving again" in world[3]
+    # the clock holds for the recorder's kill and waits for the restarted one; a world
+    # resumed from its checkpoint loses no tick
+    assert "0 ticks missing from the log" in world[2]
+    assert "clock held for the kill" in recorder[3] and "clock moving again" in recorder[3]
     assert "sensing lost: none" in router[2]
     # the table says what the JSON figures say
     data = json.loads(figures.read_text())["faults"]

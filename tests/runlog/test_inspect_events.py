@@ -74,12 +74,13 @@ def test_a_killed_recorder_leaves_its_loss_in_the_log(tmp_path):
     assert kinds.get("recorder-lost") == 1 and kinds.get("recorder-back") == 1
     lost = next(e for e in report[LOG_KEY]["events"]["list"] if e["kind"] == "recorder-lost")
     assert 60 <= lost["t"] <= 70 and "the recorder was gone" in lost["text"]
-    _check_fault_events(report, summary, "recorder")
+    # the clock asks for the kill; the launcher restarts it once it has been down a moment
+    _check_fault_events(report, summary, "recorder", sources=("world", "launcher"))
 
 
 def _check_fault_events(report: dict, summary: dict, target: str,
-                        source: str = "launcher") -> None:
-    """The kill and the restart of `target` are `fault` events of `source`, at the ticks
+                        sources: tuple[str, str]) -> None:
+    """The kill and the restart of `target` are `fault` events of `sources`, at the ticks
     the summary gives, though the recorder could log neither when it was put."""
     faults = [e for e in report[LOG_KEY]["events"]["list"] if e["kind"] == "fault"]
     injected = summary["faults"]["injected"]
@@ -87,8 +88,8 @@ def _check_fault_events(report: dict, summary: dict, target: str,
                                                                ("restart", target)]
     assert [(e["reason"], e["t"]) for e in faults] == [(r["action"], r["tick"])
                                                        for r in injected], faults
-    assert all(e["source"] == source and f" {target} at tick" in e["text"]
-               for e in faults), faults
+    assert [e["source"] for e in faults] == list(sources), faults
+    assert all(f" {target} at tick" in e["text"] for e in faults), faults
 
 
 @pytest.mark.net
@@ -97,7 +98,7 @@ def test_a_killed_router_leaves_its_kill_and_restart_in_the_log(tmp_path):
     summary = run_swarm(tmp_path / "run", *SHORT, "--kill", "router@30", "--restart",
                         "router@40")
     report, _ = _check_report(tmp_path / "run", summary)
-    _check_fault_events(report, summary, "router", source="world")
+    _check_fault_events(report, summary, "router", sources=("world", "world"))
 
 
 @pytest.mark.net

@@ -99,6 +99,7 @@ def test_world_killed_and_restarted_resumes_the_clock(tmp_path):
     # R, whichever of them the killed world had got out: only those two may repeat, each
     # bit for bit, and no tick is missing
     resumed_at = next(e[0] for e in summary["faults"]["events"] if e[1] == "resume")
+    assert resumed_at == 120  # the clock itself asked for the kill, before tick 120's senses
     logged: dict[int, list[bytes]] = {}
     for t, payload in _truths(out):
         logged.setdefault(t, []).append(payload)
@@ -147,8 +148,14 @@ def test_recorder_killed_and_restarted_writes_a_second_segment(tmp_path):
     assert [p.name for p in segments] == ["run.mcap", "run.1.mcap"]
     assert readable(out) > 1000  # both segments open with the plain mcap reader
     assert summary["iterations"] == 260
+    # the clock kills the recorder at its tick and holds until the restarted one listens:
+    # from then on every tick is in the log, and so is the kill (what the killed one had
+    # not flushed, up to a second of the run, is lost with it)
     ticks = set(_truth_ticks(out))
-    assert 0 in ticks and 259 in ticks
+    assert 0 in ticks and set(range(100, 260)) <= ticks
+    assert [100, "fault", "world", -1] in summary["faults"]["events"]
+    assert any(i["target"] == "recorder" and i["action"] == "kill" and i["tick"] == 100
+               for i in summary["faults"]["injected"])
     assert all(r["map_digest"] for r in summary["robots"].values())
 
 

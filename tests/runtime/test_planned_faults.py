@@ -283,6 +283,32 @@ def test_the_launcher_carries_out_only_the_steps_of_its_plan(tmp_path, monkeypat
 
 
 @pytest.mark.unit
+def test_the_clock_asks_for_the_kills_of_the_world_and_the_recorder(tmp_path, monkeypatch):
+    """A kill of the world or the recorder lands at its tick (the clock asks for it, as
+    robot -3 or -2); their restarts stay with the launcher, since the clock stands."""
+    plan = parse_faults({"kill": ["world@40", "recorder@20"],
+                         "restart": ["world@41", "recorder@21"]}, 2)
+    runner = _runner(tmp_path, plan)
+    assert sorted((f["action"], f["robot"], f["tick"]) for f in runner.fault_plan()) == [
+        ("kill", -3, 40), ("kill", -2, 20)]
+    assert [(f.action, f.target) for f in runner.timed] == [("restart", "recorder"),
+                                                          ("restart", "world")]
+    done: list[tuple[str, str, int]] = []
+    monkeypatch.setattr(runner, "inject", lambda f: done.append((f.action, f.target, f.tick)))
+    asks = [FaultStep(t=20, robot=-2, action="kill"), FaultStep(t=40, robot=-3, action="kill"),
+            FaultStep(t=40, robot=-3, action="kill"),  # asked again: done once
+            FaultStep(t=21, robot=-2, action="restart")]  # not the clock's: refused
+    queries = [_Query(a.encode()) for a in asks]
+    for q in queries:
+        runner.on_fault(q)
+    assert done == [("kill", "recorder", 20), ("kill", "world", 40)]
+    assert [FaultStep.decode(q.replies[0]).ok for q in queries] == [True, True, True, False]
+    # the kills are carried out; the restarts are still the launcher's to fire
+    assert sorted((f.action, f.target, f.tick) for f in runner.missed()) == [
+        ("restart", "recorder", 21), ("restart", "world", 41)]
+
+
+@pytest.mark.unit
 def test_a_step_not_carried_out_is_answered_with_the_step_asked():
     for action in ("kill", "restart", "freeze", "thaw"):
         asked = FaultStep(t=12, robot=3, action=action)

@@ -147,13 +147,14 @@ def _cells(row: dict[str, Any]) -> list[str]:
     lost = (f"sensing lost: {_robots(row['sensing_lost'], 'robot {k} for {n} ticks')}; "
             f"deaths: {_robots(row['deaths'], 'robot {k} ({n})')}; "
             f"{row['truth_ticks_missing']} ticks missing from the log")
+    parts = []
     if row["holds"]:
-        recovery = (f"clock held for the {', '.join(f'{a} {w:.2f} s' for a, w in row['holds'])}"
-                    f"; events {', '.join(row['events']) or 'none'}")
-    elif row["resumed_after_s"] is not None:
-        recovery = f"clock moving again {row['resumed_after_s']:.2f} s after the fault"
-    else:
-        recovery = "the clock never stopped"
+        parts.append(f"clock held for the {', '.join(f'{a} {w:.2f} s' for a, w in row['holds'])}")
+    if row["resumed_after_s"] is not None:
+        parts.append(f"clock moving again {row['resumed_after_s']:.2f} s after the restart")
+    if row["holds"]:
+        parts.append(f"events {', '.join(row['events']) or 'none'}")
+    recovery = "; ".join(parts) or "the clock never stopped"
     stall = row["longest_tick_s"]
     return [row["scenario"], survived, lost,
             recovery + (f"; longest tick {figure_text(stall, '.2f')} s" if stall else "")]

@@ -10,7 +10,7 @@ from swarm.core.errors import MessageError
 from swarm.core.wire.base import Message
 from swarm.core.wire.fields import (
     Id,
-    IdOrNone,
+    IdOrProcess,
     Ids,
     Name,
     Settings,
@@ -86,7 +86,7 @@ class FaultStep(Message, frozen=True, kw_only=True):
     REFUSED_AS: ClassVar[dict[str, str]] = {"action": "value"}  # not one of FAULT_STEPS
     type: Literal["fault-step"] = wire_type("fault-step")
     t: TickOrNone
-    robot: IdOrNone  # -1: the router (a kill or restart on `launcher/fault`)
+    robot: IdOrProcess  # <0: a process's fault on `launcher/fault` (-1 router, -2 recorder, -3 world)
     action: Name  # one of FAULT_STEPS
     ok: bool = True
     value: TickOrNone = -1

@@ -24,6 +24,9 @@ Id = Annotated[int, Meta(ge=0, le=MAX_ROBOTS - 1)]
 """A robot's id: one of the run's robots (the ids in the keys are the same)."""
 IdOrNone = Annotated[int, Meta(ge=-1, le=MAX_ROBOTS - 1)]
 """A robot's id, or -1 where a message is about no robot."""
+IdOrProcess = Annotated[int, Meta(ge=-3, le=MAX_ROBOTS - 1)]
+"""A robot's id, or the process a planned fault falls on: -1 the router, -2 the
+recorder, -3 the world."""
 RobotCount = Annotated[int, Meta(ge=0, le=MAX_ROBOTS)]
 """A number of robots (of peers waited for, shares merged...)."""
 Ids = Annotated[tuple[Id, ...], Meta(max_length=MAX_ROBOTS)]
