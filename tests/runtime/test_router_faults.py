@@ -86,10 +86,12 @@ def test_a_planned_restart_that_fails_is_reported_and_exits_non_zero(tmp_path):
     watch.start()
     try:
         # paced at real time: the 12 s between kill and restart leave the watcher, which
-        # polls every 2 ms, room to take the port however loaded the machine
-        proc = subprocess.run(swarm_cmd("run", "--out", str(out), "--quiet", *RUN, "--listen",
-                                        endpoint, "--kill", "router@60", "--restart",
-                                        "router@180", "--realtime", "1"),
+        # polls every 2 ms, room to take the port however loaded the machine, and the 10 s
+        # after it leave the restarted router time to fail while the recorder still logs
+        proc = subprocess.run(swarm_cmd("run", "--out", str(out), "--quiet", "--robots", "3",
+                                        "--iterations", "260", "--seed", "4", "--listen",
+                                        endpoint, "--kill", "router@40", "--restart",
+                                        "router@160", "--realtime", "1"),
                               capture_output=True, text=True, timeout=300, cwd=ROOT)
     finally:
         stop.set()
@@ -98,11 +100,11 @@ def test_a_planned_restart_that_fails_is_reported_and_exits_non_zero(tmp_path):
             s.close()
     assert held, "the router was never killed"
     assert proc.returncode == FAULT_MISSED_EXIT, proc.stderr[-3000:]
-    assert "planned but never carried out: --restart router@180" in proc.stderr
+    assert "planned but never carried out: --restart router@160" in proc.stderr
     summary = json.loads((out / "summary.json").read_text())
-    assert [(r["action"], r["tick"]) for r in summary["faults"]["injected"]] == [("kill", 60)]
-    assert [180, "fault-failed", "launcher", -1] in summary["faults"]["events"]
-    assert summary["iterations"] == 200  # the run itself went on without its router
+    assert [(r["action"], r["tick"]) for r in summary["faults"]["injected"]] == [("kill", 40)]
+    assert [160, "fault-failed", "launcher", -1] in summary["faults"]["events"]
+    assert summary["iterations"] == 260  # the run itself went on without its router
 
 
 @pytest.mark.unit
