@@ -43,12 +43,14 @@ def bench(core_only, system_only, faults_only, write_path, robots, iterations, r
     """Time the core per robot-tick and the whole system per robot count, against targets;
     or, with --faults, measure the fault table of docs/design.md.
 
-    Without --core, --system or --faults, the first two. Prints tables; --json writes
-    every figure.
+    Without --core, --system or --faults, the first two. Prints tables, the verdict of
+    each target among them; --json writes every figure. A robot count that the default
+    world's start region cannot hold runs on `empty`.
 
     \b
     Examples:
       swarm bench --core
+      swarm bench --system --robots 5,20,100 --iterations 300
       swarm bench --faults --write docs/design.md
     """
     from swarm.analysis import bench as benchmark

@@ -14,16 +14,27 @@ from swarm.analysis.bench.faults import (
     table_span,
     write_fault_table,
 )
+from swarm.analysis.bench.report import story_table, system_table
 from swarm.analysis.bench.system import (
+    bench_settings,
+    bench_world,
     cpu_ratio,
     harness_run,
     system_bench,
     system_run,
+)
+from swarm.analysis.bench.targets import (
+    TARGETS,
+    Target,
+    judge,
+    row_verdicts,
     targets,
     targets_table,
 )
 
-__all__ = ["DEFAULT_ROBOTS", "FAULT_ITERATIONS", "FAULT_ROBOTS", "FaultTableError",
-           "core_bench", "core_table", "cpu_ratio", "fault_bench", "fault_table", "faults_main",
-           "harness_run", "main", "system_bench", "system_run", "table_span", "targets",
-           "targets_table", "write_fault_table"]
+__all__ = ["DEFAULT_ROBOTS", "FAULT_ITERATIONS", "FAULT_ROBOTS", "TARGETS", "FaultTableError",
+           "Target",
+           "bench_settings", "bench_world", "core_bench", "core_table", "cpu_ratio",
+           "fault_bench", "fault_table", "faults_main", "harness_run", "judge", "main",
+           "row_verdicts", "story_table", "system_bench", "system_run", "system_table",
+           "table_span", "targets", "targets_table", "write_fault_table"]

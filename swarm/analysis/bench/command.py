@@ -12,7 +12,9 @@ from pathlib import Path
 from typing import Any
 
 from swarm.analysis.bench.core import core_bench, core_table
-from swarm.analysis.bench.system import system_bench, system_table, targets, targets_table
+from swarm.analysis.bench.report import story_table, system_table
+from swarm.analysis.bench.system import system_bench
+from swarm.analysis.bench.targets import row_verdicts, targets, targets_table
 
 DEFAULT_ROBOTS = (1, 3, 5, 10, 20)
 
@@ -38,11 +40,14 @@ def main(*, core: bool = True, system: bool = True, robots: Sequence[int] = DEFA
                             zenoh_config=zenoh_config, progress=progress)
         result["system"] = rows
         result["targets"] = targets(rows)
+        row_verdicts(rows, result["targets"])
         if core:
             print()
-        print(system_table(rows))
+        print(story_table(rows))
         print()
         print(targets_table(result["targets"]))
+        print()
+        print(system_table(rows))
         print(f"\nruns: {root}")
         for r in rows:
             if r["exit_code"] != 0:

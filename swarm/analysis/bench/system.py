@@ -1,6 +1,7 @@
 """What the whole system sustains: `swarm run` for several robot counts, with wall time per 1000
 ticks, ticks per second, share bytes against full-map bytes, and each process's peak RSS and
-CPU read from /proc while it runs, beside the targets.
+CPU read from /proc while it runs. A count the default world's start region cannot hold
+runs on `empty`.
 
 Beside each run the in-process harness (`world_server.inprocess`: the same brains, world and
 messages, no Zenoh, no log) runs the same settings in this process: the method's own CPU per
@@ -17,27 +18,20 @@ import os
 import sys
 import threading
 import time
-from collections.abc import Callable, Sequence
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
-from swarm.analysis.bench.tables import figure_text, text_table
+from swarm.analysis.bench.tables import figure_text
+from swarm.analysis.bench.targets import BENCH_DT
 from swarm.core.keys import Topics
 from swarm.core.settings import Settings
 
 MB = 1e6  # [bytes]
-BENCH_DT = 0.1  # [s] per iteration of every bench run, whatever Settings' default: the
-# share bit rate is judged per simulated second, which a longer iteration would dilute
-
-
-# the targets (docs/benchmarks.md)
-CPU_RATIO = 1.5  # the system's CPU per tick over the in-process harness's, at 5 and 20 robots
-AGENT_RSS_MB = 100.0  # peak resident memory of one agent, at every robot count [MB]
-TICKS_100_ROBOTS = 2.0  # 100 robots [ticks/s]
-SHARE_KBIT_S = 250.0  # share bit rate per robot at 20 robots, simulated time [kbit/s]
+LARGE_WORLD = "empty"  # the world of a count the default world's start region cannot hold
 
 
 def _child_pids(parent: int) -> set[int]:
@@ -210,13 +204,29 @@ def _mean(values: list[float | None]) -> float | None:
     return sum(vals) / len(vals) if vals and len(vals) == len(values) else None
 
 
+def bench_world(robots: int, seed: int = 0) -> str:
+    """The default world when its start region holds `robots` robots (the placement the
+    world server makes with `seed`), else `LARGE_WORLD`."""
+    from swarm.core.seeding import world_rng
+    from swarm.core.world import StartPoseError, load_world, start_poses
+
+    s = Settings(robots=robots, seed=seed)
+    try:
+        start_poses(load_world(s.world), robots, s.robot_radius, world_rng(seed))
+    except StartPoseError:
+        return LARGE_WORLD
+    return s.world
+
+
 def bench_settings(robots: int, iterations: int, seed: int = 0) -> Settings:
     """The settings of one bench run, system and harness alike."""
-    return Settings(robots=robots, iterations=iterations, seed=seed, dt=BENCH_DT)
+    return Settings(robots=robots, iterations=iterations, seed=seed, dt=BENCH_DT,
+                    world=bench_world(robots, seed))
 
 
 def harness_run(s: Settings, *, progress: bool = False) -> dict[str, Any]:
-    """The in-process harness on `s`, in this process: CPU and wall time of its tick loop."""
+    """The in-process harness on `s`, in this process: CPU and wall time of its tick loop,
+    and the CPU of the ticks in which some robot merged a peer's share (`merge_ticks`)."""
     from tqdm import tqdm
 
     from world_server.inprocess import InProcessRun
@@ -224,17 +234,30 @@ def harness_run(s: Settings, *, progress: bool = False) -> dict[str, Any]:
     run = InProcessRun.create(s)
     bar = tqdm(total=s.iterations, unit="tick", disable=not progress, file=sys.stderr,
                dynamic_ncols=True, leave=False, desc=f"harness {s.robots} robots")
+    brains = list(run.brains.values())
+    merged = 0  # integrations so far, over every robot
+    merge_ticks: list[tuple[int, float]] = []  # (tick, CPU [s]) of each tick that merged
     c0, w0 = time.process_time(), time.perf_counter()
     for t in range(s.iterations):
+        c = time.process_time()
         run.tick()
+        cpu = time.process_time() - c
+        now = sum(b.counters.integrations for b in brains)
+        if now > merged:
+            merge_ticks.append((t, cpu))
+        merged = now
         if t % 50 == 49:
             bar.update(50)
     cpu_s, wall_s = time.process_time() - c0, time.perf_counter() - w0
     bar.close()
-    return {"ticks": s.iterations, "cpu_s": cpu_s, "wall_s": wall_s,
+    merge_cpu = sum(c for _, c in merge_ticks)
+    return {"ticks": s.iterations, "world": s.world, "cpu_s": cpu_s, "wall_s": wall_s,
             "cpu_ms_per_tick": 1e3 * cpu_s / s.iterations if s.iterations else None,
             "ticks_per_s": s.iterations / wall_s if wall_s else None,
-            "bytes_sent": sum(b.counters.bytes_sent for b in run.brains.values())}
+            "bytes_sent": sum(b.counters.bytes_sent for b in brains),
+            "merge_ticks": len(merge_ticks), "merge_cpu_s": merge_cpu,
+            "merge_cpu_share": merge_cpu / cpu_s if cpu_s else None,
+            "merge_tick_cpu_s": [[t, round(c, 4)] for t, c in merge_ticks]}
 
 
 def cpu_ratio(robots: int, agent_ms: float | None, world_ms: float | None,
@@ -307,7 +330,8 @@ def system_run(robots: int, iterations: int, out: Path, *, seed: int = 0,
         except Exception as exc:  # one broken run must not cost the other rows
             code, summary, error = 1, None, f"{type(exc).__name__}: {exc}"
     total_s = time.perf_counter() - t0
-    row: dict[str, Any] = {"robots": robots, "iterations": iterations, "exit_code": code,
+    row: dict[str, Any] = {"robots": robots, "world": s.world, "iterations": iterations,
+                           "exit_code": code,
                            "error": error, "out": str(out), "total_wall_s": round(total_s, 3)}
     ticks = int(summary["iterations"]) if summary else 0
     sent = full = 0
@@ -356,6 +380,8 @@ def system_run(robots: int, iterations: int, out: Path, *, seed: int = 0,
         "agent_peak_rss_mb": max((p.peak_rss_kb * 1024 / MB for p in agents), default=None),
         "agent_peak_rss_mb_mean": (sum(p.peak_rss_kb for p in agents) * 1024 / MB / len(agents)
                                    if agents else None),
+        "agent_peak_rss_mb_median": (float(np.median([p.peak_rss_kb for p in agents])) * 1024
+                                     / MB if agents else None),
         "agent_peak_anon_mb": max((p.peak_anon_kb * 1024 / MB for p in agents), default=None),
         "world_peak_rss_mb": max((p.peak_rss_kb * 1024 / MB for p in world), default=None),
         "agent_cpu_ms_per_tick": agent_cpu / len(agents) if agent_cpu and agents else None,
@@ -411,87 +437,3 @@ def system_bench(robot_counts: Sequence[int], iterations: int, out_root: Path, *
                             f"cpu_ratio {figure_text(row['cpu_ratio'], '.2f')}")
     bar.close()
     return rows
-
-
-def system_table(rows: list[dict[str, Any]]) -> str:
-    main = [[str(r["robots"]), str(r["ticks"]), figure_text(r["loop_wall_s"]),
-             figure_text(r["total_wall_s"]), figure_text(r["s_per_1000_ticks"]),
-             figure_text(r["ticks_per_s"]), figure_text(r["shares_pct"]),
-             figure_text(r.get("share_kbit_s_per_robot")),
-             *(figure_text(r[k], ".0f") for k in ("agent_peak_rss_mb", "agent_peak_anon_mb",
-                                                  "world_peak_rss_mb")),
-             str(r["exit_code"])] for r in rows]
-    split = [[str(r["robots"]), *(figure_text(r[k], ".2f") for k in (
-        "world_step_ms_per_tick", "world_wait_ms_per_tick", "agent_work_ms_per_tick",
-        "agent_wait_ms_per_tick", "agent_cpu_ms_per_tick", "world_cpu_ms_per_tick",
-        "recorder_cpu_ms_per_tick", "router_cpu_ms_per_tick", "cores_busy"))] for r in rows]
-    ratio = [[str(r["robots"]), *(figure_text(r.get(k), ".2f") for k in (
-        "system_cpu_ms_per_tick", "harness_cpu_ms_per_tick", "cpu_ratio",
-        "cpu_ratio_no_recorder"))] for r in rows]
-    return "\n".join([
-        f"system (swarm run, {os.cpu_count()} CPUs; loop = ticks / the rate at which "
-        "world/truth arrives; total = the launcher's, incl. start-up, shutdown, summary; "
-        "share kbit/s = bits sent in shares per robot per simulated second, dt = "
-        f"{BENCH_DT:g} s; RSS = peak VmHWM, which counts mapped Zenoh shared memory; anon = "
-        "largest RssAnon polled)",
-        text_table(["robots", "ticks", "loop s", "total s", "s/1000 ticks", "ticks/s",
-                    "shares/full %", "share kbit/s", "agent RSS MB", "agent anon MB", "world RSS MB", "exit"],
-                   main),
-        "",
-        "per tick [ms]: wall split from the processes' counters (world end event "
-        "step_us/wait_us; agent status timing.work_us/wait_us, mean over agents) and CPU "
-        "from /proc over the tick loop (agent: mean per agent)",
-        text_table(["robots", "world step", "world wait", "agent work", "agent wait",
-                    "CPU agent", "CPU world", "CPU recorder", "CPU router", "cores busy"],
-                   split),
-        "",
-        "CPU per tick [ms]: the whole system (agents, world, recorder, router) against the "
-        "in-process harness on the same settings (no Zenoh, no log); cpu_ratio = system / "
-        "harness",
-        text_table(["robots", "CPU system", "CPU harness", "cpu_ratio", "without recorder"],
-                   ratio),
-    ])
-
-
-def targets(rows: list[dict[str, Any]]) -> list[dict[str, Any]]:
-    """Each target with the figure it is judged on, and PASS / MISS (None: not measured)."""
-    by_n = {r["robots"]: r for r in rows}
-
-    def judge(value: float | None, ok: Callable[[float], bool]) -> str | None:
-        return None if value is None else ("PASS" if ok(value) else "MISS")
-
-    def worst(key: str, most: int) -> tuple[float | None, str]:
-        vals = [(r[key], r["robots"]) for r in rows
-                if r.get(key) is not None and r["robots"] <= most]
-        if not vals:
-            return None, "no run"
-        v, n = max(vals)
-        return v, f"worst: {n} robots"
-
-    out = []
-    for n in (5, 20):
-        v = by_n.get(n, {}).get("cpu_ratio")
-        out.append({"target": f"cpu_ratio <= {CPU_RATIO:g} at {n} robots (recorder counted)",
-                    "value": v, "unit": "", "where": f"{n} robots" if n in by_n else "not run",
-                    "verdict": judge(v, lambda x: x <= CPU_RATIO)})
-    v, where = worst("agent_peak_rss_mb", 100)
-    out.append({"target": f"agent RSS < {AGENT_RSS_MB:g} MB up to 100 robots", "value": v, "unit": "MB",
-                "where": where, "verdict": judge(v, lambda x: x < AGENT_RSS_MB)})
-    if 100 in by_n:
-        v = by_n[100].get("ticks_per_s")
-        out.append({"target": f"100 robots >= {TICKS_100_ROBOTS:g} ticks/s", "value": v,
-                    "unit": "ticks/s", "where": "tick loop",
-                    "verdict": judge(v, lambda x: x >= TICKS_100_ROBOTS)})
-    r20 = by_n.get(20, {})
-    v = r20.get("share_kbit_s_per_robot")
-    out.append({"target": f"shares <= {SHARE_KBIT_S:g} kbit/s per robot at 20 robots "
-                          f"(dt = {BENCH_DT:g} s)",
-                "value": v, "unit": "kbit/s", "where": "20 robots" if r20 else "not run",
-                "verdict": judge(v, lambda x: x <= SHARE_KBIT_S)})
-    return out
-
-
-def targets_table(tgts: list[dict[str, Any]]) -> str:
-    rows = [[t["target"], f"{figure_text(t['value'], '.2f' if t['unit'] == '' else '.1f')} "
-             f"{t['unit']}".rstrip(), t["where"], t["verdict"] or "n/a"] for t in tgts]
-    return text_table(["target", "measured", "on", "verdict"], rows)
