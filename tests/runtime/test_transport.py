@@ -259,7 +259,7 @@ def test_mailbox_get_wakes_for_a_further_key_and_times_out(session, keys: Keys) 
                                       daemon=True)
             reader.start()
             deadline = time.monotonic() + HUNG
-            while mailbox._deadline is None:  # until the get blocks (forever: no timeout)
+            while mailbox._blocking is None:  # until the get blocks (forever: no timeout)
                 assert time.monotonic() < deadline, "the get never blocked"
                 time.sleep(0.01)
             put(session, key, b"x")
@@ -271,6 +271,31 @@ def test_mailbox_get_wakes_for_a_further_key_and_times_out(session, keys: Keys) 
         other.close()
         mailbox.close()
     assert mailbox.get(0.1) is None and mailbox.drain() == []  # closed: nothing, no error
+
+
+@pytest.mark.net
+def test_mailbox_waker_sleeps_while_no_get_blocks(session, keys: Keys) -> None:
+    """Between gets the waker waits to be kicked (no polling), and a get that blocks
+    after that still ends at its timeout; a message ends it sooner."""
+    mailbox = Mailbox(session, keys.sense(2))
+    try:
+        for _ in range(3):
+            assert mailbox.get(0.05) is None
+            deadline = time.monotonic() + HUNG
+            while not mailbox._idle:  # the waker has nothing to wait for
+                assert time.monotonic() < deadline, "the waker never went idle"
+                time.sleep(0.01)
+            assert mailbox._waker is not None and mailbox._waker.is_alive()
+        t0 = time.monotonic()
+        assert mailbox.get(0.1) is None
+        assert time.monotonic() - t0 >= 0.1
+        put(session, keys.sense(2), b"y")
+        assert mailbox.get(HUNG) == (keys.sense(2), b"y")
+    finally:
+        mailbox.close()
+    assert mailbox._waker is not None
+    mailbox._waker.join(HUNG)
+    assert not mailbox._waker.is_alive()  # close ends an idle waker
 
 
 @pytest.mark.net

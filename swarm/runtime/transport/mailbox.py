@@ -2,11 +2,13 @@
 
 from __future__ import annotations
 
+import atexit
 import logging
 import os
 import threading
 import time
-from collections.abc import Sequence
+import weakref
+from collections.abc import Iterator, Sequence
 from typing import Any
 
 import zenoh
@@ -15,6 +17,22 @@ log = logging.getLogger(__name__)
 
 
 _WAKE = b"\x00swarm-mailbox-wake:"  # a wake-up's payload prefix (never a msgpack message)
+
+
+_LIVE: weakref.WeakSet[Mailbox] = weakref.WeakSet()  # mailboxes whose waker may run
+
+
+@atexit.register
+def _stop_wakers() -> None:
+    """Stop every waker before the interpreter ends: one killed while inside zenoh (it puts
+    its wake-ups there) aborts the process."""
+    boxes = list(_LIVE)
+    for box in boxes:
+        box._closed = True
+        box._kick.set()
+    for box in boxes:
+        if box._waker is not None:
+            box._waker.join(1.0)
 
 
 def _wake_key(expr: str) -> str:
@@ -33,9 +51,11 @@ class Mailbox:
     the message and wakes the reader. What the loop sees depends only on what arrived, in
     arrival order per key expression.
 
-    `get(timeout)` must return when nothing came: a waker thread, polling a few times per
-    timeout, puts a wake-up on a key the expression matches, for this session only
-    (`Locality.SESSION_LOCAL`: it never reaches the network). A full channel (`capacity`
+    `get(timeout)` must return when nothing came: a waker thread, asleep until the deadline
+    of the get that blocks (or until a get blocks), puts a wake-up on a key the expression
+    matches, for this session only (`Locality.SESSION_LOCAL`: it never reaches the
+    network). So it wakes about once per timeout while gets block, and not at all while
+    none does (a long computation between gets costs no wake-ups). A full channel (`capacity`
     messages waiting) holds zenoh back instead of dropping messages, so a flood is read,
     validated and counted by its reader like any other message. DELETE samples are
     skipped, and so are wake-ups of other mailboxes of the same session.
@@ -51,14 +71,18 @@ class Mailbox:
         self._z = session
         self._token = _WAKE + os.urandom(8).hex().encode()
         self._wake_key = _wake_key(keys[0])
-        self._gen = 0  # the blocking `get` in progress (its wake-ups name it)
-        self._deadline: float | None = None  # when that get times out (None: no get blocks)
-        self._period = 0.05  # the waker's poll [s]: half the shortest timeout asked for
+        self._gen = 0  # the last blocking `get` (its wake-ups name it)
+        # (gen, when it times out) of the get that blocks now, set and read as one; None:
+        # no get blocks
+        self._blocking: tuple[int, float] | None = None
+        self._idle = False  # the waker waits for a get to block (`_kick`)
+        self._kick = threading.Event()  # set by a get that blocks while the waker is idle
         self._closed = False
         self._waker: threading.Thread | None = None
         self._extra: deque[tuple[str, bytes]] = deque()  # what the callbacks queued
         self._sub = session.declare_subscriber(keys[0], zenoh.handlers.FifoChannel(capacity))
         self._others = [session.declare_subscriber(k, self._on_sample) for k in keys[1:]]
+        _LIVE.add(self)
 
     def _on_sample(self, sample: zenoh.Sample) -> None:
         """Callback of the further key expressions: queue, and wake a blocked reader."""
@@ -66,7 +90,7 @@ class Mailbox:
             if sample.kind != zenoh.SampleKind.PUT:
                 return
             self._extra.append((str(sample.key_expr), sample.payload.to_bytes()))
-            if self._deadline is not None:
+            if self._blocking is not None:
                 self._wake(-1)
         except Exception:  # never raise into zenoh
             log.exception("mailbox %s: callback failed", self.key)
@@ -76,14 +100,33 @@ class Mailbox:
                     allowed_destination=zenoh.Locality.SESSION_LOCAL)
 
     def _waker_loop(self) -> None:
+        woken = -1  # the get already woken (it returns once it reads its wake-up)
+
+        def waiting() -> tuple[int, float] | None:
+            b = self._blocking
+            return None if b is None or b[1] == float("inf") or b[0] == woken else b
+
         while not self._closed:
-            time.sleep(self._period)
-            deadline, gen = self._deadline, self._gen
-            if deadline is not None and time.monotonic() >= deadline:
-                try:
-                    self._wake(gen)
-                except Exception:  # the session is closing
-                    return
+            blocking = waiting()
+            if blocking is None:
+                # idle until a get blocks: say so, then look again (a get that blocked
+                # before it could see `_idle` is seen here; one after it kicks)
+                self._kick.clear()
+                self._idle = True
+                if waiting() is None:
+                    self._kick.wait()
+                self._idle = False
+                continue
+            gen, deadline = blocking
+            left = deadline - time.monotonic()
+            if left > 0:
+                self._kick.wait(left)  # only `close` kicks a waker that is not idle
+                continue
+            try:
+                self._wake(gen)
+            except Exception:  # the session is closing
+                return
+            woken = gen
 
     def _item(self, sample: Any) -> tuple[str, bytes] | int | None:
         """(key, payload) of a sample; the generation of one of our wake-ups; None to skip."""
@@ -115,15 +158,15 @@ class Mailbox:
         if timeout == 0:
             return None
         deadline = None if timeout is None else time.monotonic() + timeout
-        if timeout is not None:
-            self._period = min(self._period, max(timeout / 2, 0.005))
-            if self._waker is None:
-                self._waker = threading.Thread(target=self._waker_loop, daemon=True,
-                                               name=f"mailbox-waker {self.key}")
-                self._waker.start()
+        if timeout is not None and self._waker is None:
+            self._waker = threading.Thread(target=self._waker_loop, daemon=True,
+                                           name=f"mailbox-waker {self.key}")
+            self._waker.start()
         self._gen += 1
         gen = self._gen
-        self._deadline = deadline if deadline is not None else float("inf")
+        self._blocking = (gen, deadline if deadline is not None else float("inf"))
+        if self._idle and deadline is not None:
+            self._kick.set()
         try:
             while True:
                 if self._extra:
@@ -138,24 +181,28 @@ class Mailbox:
                 if item == gen and deadline is not None and time.monotonic() >= deadline:
                     return self._extra.popleft() if self._extra else None
         finally:
-            self._deadline = None
+            self._blocking = None
 
     def drain(self) -> list[tuple[str, bytes]]:
         """Everything queued now, without waiting: what the further key expressions
         brought, then the first's, each oldest first."""
-        out = []
+        return list(self.each())
+
+    def each(self) -> Iterator[tuple[str, bytes]]:
+        """`drain`'s messages one at a time, each taken off its queue as it is reached: a
+        reader that is done with one lets its payload go before the next is taken."""
         while self._extra:
-            out.append(self._extra.popleft())
+            yield self._extra.popleft()
         if self._closed:
-            return out
+            return
         while (sample := self._sub.try_recv()) is not None:
             item = self._item(sample)
             if isinstance(item, tuple):
-                out.append(item)
-        return out
+                yield item
 
     def close(self) -> None:
         self._closed = True
+        self._kick.set()
         subs: list[zenoh.Subscriber[Any]] = [self._sub, *self._others]
         for sub in subs:
             try:
