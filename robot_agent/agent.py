@@ -19,7 +19,7 @@ from pathlib import Path
 
 import zenoh
 
-from robot_agent.heap import heap_trimmer
+from robot_agent.heap import heap_trimmer, one_arena
 from robot_agent.heartbeat import Heartbeat
 from robot_agent.resync import split_held, world_progress, world_tick
 from robot_agent.share_wait import ShareWait
@@ -33,6 +33,7 @@ from swarm.core.messages import (
     FaultStep,
     JoinReply,
     JoinRequest,
+    Message,
     Sense,
     Share,
     Status,
@@ -78,8 +79,11 @@ class Agent:
         self.pubs = Publishers(session)  # cmd, shares, map, status
         self.trim_heap = heap_trimmer()
         self.early_cmd: Cmd | None = None  # its cmd, when steer_first already made it
-        self.current_out: list[tuple[str, bytes]] = []  # what the tick in progress sent
-        self.last_out: list[tuple[str, bytes]] = []  # what the last finished tick sent
+        # what the tick in progress and the last finished tick sent, to send again after a
+        # world restart: the messages, encoded again then (a broadcast's shares hold one
+        # blob between them, their payloads one copy each)
+        self.current_out: list[tuple[str, Message]] = []
+        self.last_out: list[tuple[str, Message]] = []
         self.share_wait = ShareWait()  # the tick's wait for its announced shares
         self.share_arrived = 0.0  # when the last share came in
         self.busy_at = 0.0  # when this tick's work began or last said it was under way
@@ -193,9 +197,9 @@ class Agent:
         except MessageError as err:
             self.reject(key, err)
 
-    def _publish(self, out: list[tuple[str, bytes]]) -> None:
-        for key, payload in out:
-            self.pubs.put(key, payload)
+    def _publish(self, out: list[tuple[str, Message]]) -> None:
+        for key, msg in out:
+            self.pubs.put(key, msg.encode())
 
     def _start(self, sense: Sense) -> None:
         """Phase 1 of a tick: map the scan, send the shares the plan names. A tick with
@@ -211,7 +215,7 @@ class Agent:
         else:
             self.early_cmd = brain.steer_first(sense)
             shares = []
-        out = [(self.keys.share(self.id, m.to), m.encode()) for m in shares]
+        out: list[tuple[str, Message]] = [(self.keys.share(self.id, m.to), m) for m in shares]
         self._publish(out)
         self.current = sense
         self.current_out = out
@@ -270,12 +274,12 @@ class Agent:
         cmd = (self.early_cmd if self.early_cmd is not None
                else brain.decide(shares, progress=self._busy if len(shares) > 1 else None))
         self.early_cmd = None
-        out: list[tuple[str, bytes]] = [(self.keys.cmd(self.id), cmd.encode())]
+        out: list[tuple[str, Message]] = [(self.keys.cmd(self.id), cmd)]
         if publish:
             self._publish(out)
         brain.settle()
         if brain.snapshot_due(sense.t, sense.final):
-            snap = (self.keys.map(self.id), brain.snapshot(sense.t, keyframe=sense.final).encode())
+            snap = (self.keys.map(self.id), brain.snapshot(sense.t, keyframe=sense.final))
             out.append(snap)
             if publish:
                 self._publish([snap])
@@ -444,7 +448,7 @@ class Agent:
                 item = box.get(timeout=0.1)
                 if item is not None:
                     self._file(*item)
-                    for extra in box.drain():
+                    for extra in box.each():  # each payload let go once filed
                         self._file(*extra)
                 brain.counters.timing["wait_us"] += int(1e6 * (time.perf_counter() - waited))
                 self._jump()
@@ -487,6 +491,7 @@ class Agent:
 def run_agent(conf: zenoh.Config, robot: int, run_id: str, *,
               checkpoint_dir: Path | None = None, join_timeout: float = 60.0) -> int:
     """Open a session and run robot `robot` until the run ends (the `swarm agent` command)."""
+    one_arena()
     stop = StopFlag()
     try:
         with open_session(conf) as session:
