@@ -8,6 +8,7 @@ that tick and counted as lost.
 from __future__ import annotations
 
 import logging
+import threading
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -53,7 +54,16 @@ class Collector:
         self.event = event
         self.reject = reject
         self.busy: dict[int, tuple[int, float]] = {}  # robot -> (tick, when) of its last Busy
-        self.progress = Progress(t=0)  # the tick being collected: whose cmd is in, who is owed
+        # the tick being collected, whose cmd is in and who is owed: `collect`'s own dict and
+        # set, changed under the lock; a `Progress` is made of them only when asked for
+        self._lock = threading.Lock()
+        self._stand: tuple[int, dict[int, Cmd], set[int]] = (0, {}, set())
+
+    @property
+    def progress(self) -> Progress:
+        with self._lock:
+            t, got, waiting = self._stand
+            return Progress(t=t, done=tuple(sorted(got)), waiting=tuple(sorted(waiting)))
 
     def on_progress(self, query: zenoh.Query) -> None:
         """`world/progress` (zenoh's thread): an agent asks before it gives up on a share."""
@@ -61,9 +71,6 @@ class Collector:
             query.reply(query.key_expr, self.progress.encode())
         except Exception as exc:  # never raise out of a callback
             log.exception("progress handler failed: %s", exc)
-
-    def _stand(self, t: int, got: dict[int, Cmd], waiting: set[int]) -> None:
-        self.progress = Progress(t=t, done=tuple(sorted(got)), waiting=tuple(sorted(waiting)))
 
     def on_busy(self, sample: zenoh.Sample) -> None:
         """`robot/<k>/busy` (zenoh's thread): robot k is still working on a tick."""
@@ -95,16 +102,17 @@ class Collector:
         start = time.monotonic()
         waiting = set(expect)
         late: set[int] = set()
-        self._stand(t, got, waiting)
+        with self._lock:
+            self._stand = (t, got, waiting)
         while waiting and not self.stop.is_set():
             item = box.get(timeout=0.05)
             if item is None:
-                waiting = {k for k in waiting
-                           if presence.is_alive(Keys.robot_alive_suffix(k))}
+                gone = {k for k in waiting
+                        if not presence.is_alive(Keys.robot_alive_suffix(k))}
                 now = time.monotonic()
-                late |= {k for k in waiting if now > self.deadline(k, t, start)}
-                waiting -= late
-                self._stand(t, got, waiting)
+                late |= {k for k in waiting - gone if now > self.deadline(k, t, start)}
+                with self._lock:
+                    waiting -= gone | late
                 continue
             key, payload = item
             k = self.keys.robot_of(key)
@@ -120,10 +128,10 @@ class Collector:
             except MessageError as err:
                 self.reject(key, err)
                 continue
-            got[k] = msg
-            waiting.discard(k)
+            with self._lock:
+                got[k] = msg
+                waiting.discard(k)
             late.discard(k)
-            self._stand(t, got, waiting)
         for r in sorted(late):
             self.clock.lost[r] = self.clock.lost.get(r, 0) + 1
             self.event("late", f"robot {r} sent no {kind.TYPE} for tick {t} and no word of "

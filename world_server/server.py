@@ -134,8 +134,8 @@ class WorldServer:
         with self._lock:
             joined = set(self.joined)
         down = self.faults.down
-        alive = {k for k in joined if k not in down
-                 and presence.is_alive(Keys.robot_alive_suffix(k))}
+        tokens = presence.alive()  # one look at the tokens, not one per robot
+        alive = {k for k in joined if k not in down and Keys.robot_alive_suffix(k) in tokens}
         for k in range(self.settings.robots):
             if k in down:  # a planned fault's: its state changes with the plan only
                 continue
