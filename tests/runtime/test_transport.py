@@ -277,7 +277,15 @@ def test_mailbox_get_wakes_for_a_further_key_and_times_out(session, keys: Keys) 
 def test_mailbox_waker_sleeps_while_no_get_blocks(session, keys: Keys) -> None:
     """Between gets the waker waits to be kicked (no polling), and a get that blocks
     after that still ends at its timeout; a message ends it sooner."""
+    class Counted(threading.Event):
+        waits = 0
+
+        def wait(self, timeout=None):
+            Counted.waits += 1
+            return super().wait(timeout)
+
     mailbox = Mailbox(session, keys.sense(2))
+    mailbox._kick = Counted()  # before the first get starts the waker
     try:
         for _ in range(3):
             assert mailbox.get(0.05) is None
@@ -289,6 +297,9 @@ def test_mailbox_waker_sleeps_while_no_get_blocks(session, keys: Keys) -> None:
         t0 = time.monotonic()
         assert mailbox.get(0.1) is None
         assert time.monotonic() - t0 >= 0.1
+        # four gets, each a kick out of the idle wait and a wait for its deadline (a
+        # stray kick can cost one more): the waker never spins on a kick
+        assert Counted.waits <= 4 * 3
         put(session, keys.sense(2), b"y")
         assert mailbox.get(HUNG) == (keys.sense(2), b"y")
     finally:

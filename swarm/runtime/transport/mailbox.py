@@ -113,14 +113,18 @@ class Mailbox:
                 # before it could see `_idle` is seen here; one after it kicks)
                 self._kick.clear()
                 self._idle = True
-                if waiting() is None:
+                if waiting() is None and not self._closed:
                     self._kick.wait()
                 self._idle = False
                 continue
             gen, deadline = blocking
             left = deadline - time.monotonic()
             if left > 0:
-                self._kick.wait(left)  # only `close` kicks a waker that is not idle
+                # a kick that came late for the idle wait ends this wait once at most;
+                # `close` sets the flag before it kicks
+                self._kick.clear()
+                if not self._closed:
+                    self._kick.wait(left)
                 continue
             try:
                 self._wake(gen)
