@@ -4,7 +4,8 @@ This is the one encoder of the log's Foxglove topics (the recorder, `swarm log v
 `swarm replay --serve`). A protobuf message is the concatenation of its fields, so
 `ViewEncoder` serialises each constant part of a run's messages once (frame names, colours,
 primitive sizes) and per message joins it with the parts that change (timestamps, poses,
-ranges, points, grid data), packed with `struct`. The field numbers are those of Foxglove's
+ranges, points, grid data), packed with `struct`, or as numpy records for the poses and
+points of a whole message at once. The field numbers are those of Foxglove's
 schemas, whose descriptors the channels declare (`SCHEMAS`, from the Foxglove SDK), so a
 reader decodes these bytes with the schema in the file. Decoded, each message equals the
 one `foxglove_schemas_protobuf` builds from the same values (tests check each).
@@ -144,10 +145,52 @@ def _line_list(thickness: float, rgba: RGBA, points: bytes) -> bytes:
             + points + _color(6, rgba))
 
 
+# The fixed-size fields that the per-tick views repeat, as packed numpy records filled for a
+# whole message at once: a line list's point (field 5, a Point3), and a pose (a field tag
+# and length, or none, then its position and its rotation about +z)
+_POINT = np.dtype([("head", "u1", (3,)), ("x", "<f8"), ("ty", "u1"), ("y", "<f8"),
+                   ("tz", "u1"), ("z", "<f8")])
+
+
+def _pose_dtype(head: int) -> np.dtype:
+    return np.dtype([("head", "u1", (head,)), ("x", "<f8"), ("ty", "u1"), ("y", "<f8"),
+                     ("tz", "u1"), ("z", "<f8"), ("rot", "u1", (3,)), ("qx", "<f8"),
+                     ("tqy", "u1"), ("qy", "<f8"), ("tqz", "u1"), ("qz", "<f8"),
+                     ("tqw", "u1"), ("qw", "<f8")])
+
+
+# a FrameTransform's translation (4) and rotation (5); a Pose field 1 of a primitive
+_TF_POSE, _TF_HEAD, _TF_ROT = _pose_dtype(3), (0x22, 0x1B, 0x09), (0x2A, 0x24, 0x09)
+_POSE_FIELD, _POSE_HEAD, _POSE_ROT = _pose_dtype(5), (0x0A, 0x43, 0x0A, 0x1B, 0x09), \
+    (0x12, 0x24, 0x09)
+
+
+def _poses(dtype: np.dtype, head: tuple[int, ...], rot: tuple[int, ...],
+           rows: Sequence[tuple[float, float, float, float]]) -> bytes:
+    """The packed poses (x, y, z, theta) of `rows`, each `dtype.itemsize` bytes: what
+    `_vec3` and `_yaw` write after `head`, with `rot` between (the same doubles)."""
+    out = np.empty(len(rows), dtype)
+    out["head"] = head
+    out["rot"] = rot
+    out["ty"], out["tz"], out["tqy"], out["tqz"], out["tqw"] = 0x11, 0x19, 0x11, 0x19, 0x21
+    if rows:
+        x, y, z, theta = zip(*rows, strict=True)
+        out["x"], out["y"], out["z"] = x, y, z
+        out["qx"] = out["qy"] = 0.0
+        out["qz"] = [math.sin(t / 2.0) for t in theta]
+        out["qw"] = [math.cos(t / 2.0) for t in theta]
+    return out.tobytes()
+
+
 def _points(segments: Sequence[Sequence[float]]) -> bytes:
     """The points (field 5) of a line list: both ends of each segment, at z = 0."""
-    return b"".join(b"\x2a\x1b" + _vec3(float(px), float(py), 0.0)
-                    for x0, y0, x1, y1 in segments for px, py in ((x0, y0), (x1, y1)))
+    seg = np.asarray(segments, dtype=np.float64).reshape(-1, 4)
+    out = np.empty(2 * len(seg), _POINT)
+    out["head"] = (0x2A, 0x1B, 0x09)
+    out["ty"], out["tz"], out["z"] = 0x11, 0x19, 0.0
+    out["x"] = seg[:, 0::2].ravel()
+    out["y"] = seg[:, 1::2].ravel()
+    return out.tobytes()
 
 
 def _entity(entity_id: str) -> bytes:
@@ -160,6 +203,11 @@ GRID_TYPES: dict[np.dtype, int] = {np.dtype(np.uint8): 1, np.dtype(np.int8): 2,
                                    np.dtype("<f4"): 7}
 
 
+# a robot's scene entity without its poses: its head, then the field head and the rest of
+# its cylinder, arrow and label, and its length without timestamp
+RobotParts = tuple[bytes, bytes, bytes, bytes, bytes, bytes, bytes, int]
+
+
 class ViewEncoder:
     """Byte encoders of the views of one run (its cell size, its laser's span), each
     constant part serialised once and kept."""
@@ -169,7 +217,7 @@ class ViewEncoder:
         self.scan_span = scan_span
         self._scan: dict[int, bytes] = {}
         self._tf: dict[tuple[str, str], bytes] = {}
-        self._robot: dict[tuple[int, bool, float], tuple[bytes, bytes, bytes, bytes]] = {}
+        self._robot: dict[tuple[int, bool, float], RobotParts] = {}
         self._grid: dict[tuple[str, str, np.dtype], bytes] = {}
         self._static: list[bytes] = []
         self._links = _entity("links")
@@ -194,14 +242,16 @@ class ViewEncoder:
         """A foxglove.FrameTransforms of (parent, child, x, y, theta): child's pose in
         parent."""
         stamp = _stamp(ns)
-        parts = []
-        for parent, child, x, y, theta in transforms:
+        size = _TF_POSE.itemsize
+        poses = _poses(_TF_POSE, _TF_HEAD, _TF_ROT,
+                       [(x, y, 0.0, theta) for _, _, x, y, theta in transforms])
+        parts: list[bytes] = []
+        for i, (parent, child, *_) in enumerate(transforms):
             names = self._tf.get((parent, child))
             if names is None:
                 names = self._tf[(parent, child)] = _text(2, parent) + _text(3, child)
-            body = (stamp + names + b"\x22\x1b" + _vec3(x, y, 0.0) + b"\x2a\x24"
-                    + _yaw(theta))
-            parts.append(_len_field(1, body))
+            parts += (b"\x0a", _varint(len(stamp) + len(names) + size), stamp, names,
+                      poses[i * size:(i + 1) * size])
         return b"".join(parts)
 
     # -- /scene ----------------------------------------------------------------------------
@@ -223,9 +273,10 @@ class ViewEncoder:
             self._static.append(_entity("sectors") + _len_field(
                 11, _line_list(0.02, SECTOR_EDGE, _points(edges))))
 
-    def _robot_parts(self, robot: int, alive: bool, radius: float
-                     ) -> tuple[bytes, bytes, bytes, bytes]:
-        """Robot k's entity head and its cylinder, arrow and label without their poses."""
+    def _robot_parts(self, robot: int, alive: bool, radius: float) -> RobotParts:
+        """Robot k's entity head, then its cylinder, arrow and label after their poses, each
+        with the tag and length of its field before the pose; and the entity's length
+        without its timestamp."""
         key = (robot, alive, radius)
         parts = self._robot.get(key)
         if parts is None:
@@ -237,7 +288,14 @@ class ViewEncoder:
                      + _double(5, 0.5 * radius) + _color(6, WHITE))
             label = (_flag(2, True) + _double(3, 14.0) + _flag(4, True) + _color(5, rgba)
                      + _text(6, str(robot)))
-            parts = self._robot[key] = (_entity(f"robot_{robot}"), cylinder, arrow, label)
+            pose = _POSE_FIELD.itemsize
+            heads = [_varint(number << 3 | 2) + _varint(pose + len(rest))
+                     for number, rest in ((10, cylinder), (7, arrow), (13, label))]
+            entity = _entity(f"robot_{robot}")
+            parts = self._robot[key] = (
+                entity, heads[0], cylinder, heads[1], arrow, heads[2], label,
+                len(entity) + sum(map(len, heads)) + 3 * pose + len(cylinder) + len(arrow)
+                + len(label))
         return parts
 
     def scene_update(self, ns: int, *, static: bool,
@@ -249,13 +307,19 @@ class ViewEncoder:
         an empty list clears the old links)."""
         stamp = _stamp(ns)
         out = [_len_field(2, stamp + e) for e in self._static] if static else []
-        for robot, x, y, theta, radius, alive in robots:
-            entity, cyl, arrow, text = self._robot_parts(int(robot), bool(alive), float(radius))
-            body = (stamp + entity
-                    + _len_field(10, _pose_field(1, x, y, theta, 0.1) + cyl)
-                    + _len_field(7, _pose_field(1, x, y, theta, 0.21) + arrow)
-                    + _len_field(13, _pose_field(1, x, y, 0.0, 0.4) + text))
-            out.append(_len_field(2, body))
+        # each robot's cylinder, arrow and label poses, all in one pass
+        size = _POSE_FIELD.itemsize
+        poses = _poses(_POSE_FIELD, _POSE_HEAD, _POSE_ROT, [
+            pose for _, x, y, theta, _, _ in robots
+            for pose in ((x, y, 0.1, theta), (x, y, 0.21, theta), (x, y, 0.4, 0.0))])
+        for i, (robot, _, _, _, radius, alive) in enumerate(robots):
+            entity, h_cyl, cyl, h_arrow, arrow, h_text, text, n = self._robot_parts(
+                int(robot), bool(alive), float(radius))
+            at = 3 * i * size
+            out += (b"\x12", _varint(len(stamp) + n), stamp, entity,
+                    h_cyl, poses[at:at + size], cyl,
+                    h_arrow, poses[at + size:at + 2 * size], arrow,
+                    h_text, poses[at + 2 * size:at + 3 * size], text)
         body = stamp + self._links
         if links:
             body += _len_field(11, self._link_head + _points(links) + self._link_color)
