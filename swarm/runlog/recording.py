@@ -6,10 +6,10 @@ simulated time (t * dt), so a run's log is the same whatever the machine's speed
 
 The per-message work is kept small: a key's topic is looked up once, a message the views
 do not read is not unpacked past its tick, and a sense is checked only in what its scan
-needs. Without views (`views=False`) only the wire channels, the metadata and the
+needs. Without views (`views=None`) only the wire channels, the metadata and the
 attachment are written: everything that the summary, replay and the experiments read.
 `derive_views` adds the Foxglove topics to such a log afterwards, exactly as the recorder
-would have written them (`swarm log views`).
+would have written them (`swarm log views`), light or full (`swarm.runlog.view_modes`).
 """
 
 from __future__ import annotations
@@ -28,6 +28,7 @@ from swarm.core.messages import Event, MapSnapshot, Message, RunInfo, Sense, Sta
 from swarm.core.settings import Settings
 from swarm.core.world import World, parse_world
 from swarm.runlog.reader import open_run
+from swarm.runlog.view_modes import CHUNK_COMPRESSION, LIGHT, ViewOptions
 from swarm.runlog.views import Scan, Views
 from swarm.runlog.writer import RUN_METADATA, ChannelLog, RunWriter
 
@@ -84,13 +85,16 @@ def head_tick(payload: bytes) -> int | None:
 class Recorder:
     """Turns the run's messages into MCAP records; no I/O but the log's channels.
 
-    `views=False`: the wire channels only (no Foxglove topics are built).
+    `views`: the Foxglove topics to build (None: none, the wire channels only); `finish`
+    once the run's messages are all in.
     """
 
-    def __init__(self, writer: ChannelLog, keys: Keys, views: bool = True):
+    def __init__(self, writer: ChannelLog, keys: Keys,
+                 views: ViewOptions | None = LIGHT):
         self.w = writer
         self.keys = keys
-        self.views = views
+        self.view_options = views
+        self.views = views is not None
         self.settings: Settings | None = None
         self.world: World | None = None
         self.derived: Views | None = None  # once the run's info came, with views
@@ -130,9 +134,17 @@ class Recorder:
         meta["run_id"] = info.run_id
         self.w.start(meta)
         self.w.attach("world.toml", info.world.encode(), "application/toml")
-        if self.views:
-            self.derived = Views(self.w, settings, self.world)
+        self._start_views(settings, self.world)
+
+    def _start_views(self, settings: Settings, world: World | None) -> None:
+        if self.view_options is not None:
+            self.derived = Views(self.w, settings, world, self.view_options, self._reject)
             self.derived.declare()
+
+    def finish(self) -> None:
+        """The views' last grids (`Views.finish`); the run's messages are all in."""
+        if self.derived is not None:
+            self.derived.finish()
 
     def set_robots_run(self, settings: Settings) -> None:
         """Start the log of a run without a world server (ROS 2 robots, docs/ros2.md) with
@@ -140,9 +152,7 @@ class Recorder:
         self.settings, self.dt = settings, settings.dt
         self.w.start({**settings.to_dict(), "run_id": self.keys.run_id})
         self.w.add_metadata(ROBOTS_RUN, {"world": "none", "ground_truth": "none"})
-        if self.views:
-            self.derived = Views(self.w, settings, None)
-            self.derived.declare()
+        self._start_views(settings, None)
 
     def _route(self, stripped: str) -> Route:
         route = self._routes.get(stripped)
@@ -202,18 +212,15 @@ class Recorder:
         elif isinstance(msg, Truth):
             views.truth(msg, ns)
         elif isinstance(msg, MapSnapshot) and self.keys.robot_of(stripped) == msg.robot:
-            try:
-                views.map(msg, ns)
-            except MessageError as err:
-                self._reject(err)
+            views.map(msg, ns)
         elif isinstance(msg, Event):
             views.event(msg, ns)
 
 
-def derive_views(source: Path, out: Path) -> int:
+def derive_views(source: Path, out: Path, views: ViewOptions = LIGHT) -> int:
     """Write a copy of a logged run (file or directory, all its segments) with the Foxglove
-    topics, from its wire channels, as the recorder writes them live; returns the number of
-    wire messages. The copy's `recorder` metadata says where it came from."""
+    topics `views`, from its wire channels, as the recorder writes them live; returns the
+    number of wire messages. The copy's `recorder` metadata says where it came from."""
     run = open_run(source)
     # a recorder that never heard the world writes no `run` metadata: the missing info below
     # is then what to report
@@ -221,15 +228,17 @@ def derive_views(source: Path, out: Path) -> int:
     keys = Keys(str(meta.get("run_id", "derived")))
     out = Path(out)
     out.parent.mkdir(parents=True, exist_ok=True)
-    with RunWriter(out) as writer:
-        rec = Recorder(writer, keys, views=True)
+    with RunWriter(out, compression=CHUNK_COMPRESSION[views.mode]) as writer:
+        rec = Recorder(writer, keys, views=views)
         for topic, _ns, payload in run.iter_raw():
             if Topics.is_raw(topic):
                 rec.handle_stripped(Topics.stripped_key(topic), payload)
         if rec.settings is None:
             raise ValueError(f"{source}: no world/info message, so no settings to derive "
                              "the views from")
-        writer.add_metadata("recorder", {"messages": rec.messages, "views": True,
+        rec.finish()
+        writer.add_metadata("recorder", {"messages": rec.messages, "views": views.mode,
+                                         "view_every": views.interval(rec.settings),
                                          "derived_from": str(source),
                                          "undecodable": json.dumps(rec.rejected)})
     return rec.messages

@@ -11,11 +11,13 @@ tile by tile (`swarm.core.snapshot.TileCanvas`), and every message is serialised
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from typing import Any, NamedTuple
 
 import foxglove
 import numpy as np
 
+from swarm.core.errors import MessageError
 from swarm.core.geometry import Pose2D
 from swarm.core.keys import Topics
 from swarm.core.maps import LAYERS, beam_angles
@@ -26,6 +28,7 @@ from swarm.core.snapshot import TileCanvas, decode_tile_blocks
 from swarm.core.tiles import LAYER_DTYPES
 from swarm.core.world import World
 from swarm.runlog.view_bytes import GRID_TYPES, SCHEMAS, ViewEncoder
+from swarm.runlog.view_modes import LIGHT, ViewOptions
 from swarm.runlog.writer import ChannelLog
 
 SCENE_WALLS_EVERY = 50  # ticks between repeats of the static scene (walls, sectors)
@@ -74,6 +77,16 @@ def occupancy_percent(logodds: np.ndarray) -> np.ndarray:
     out = p.astype(np.int8)
     out[l_odds == 0.0] = -1
     return out
+
+
+def tau_uint8(tau: np.ndarray) -> np.ndarray:
+    """float32 tau (NaN unknown) -> the uint8 of light views: 0 unknown, else tau in 1/255
+    steps, round(255 tau), at least 1 (a known cell never reads as unknown)."""
+    v = np.multiply(tau, np.float32(255.0), dtype=np.float32)
+    np.rint(v, out=v)
+    np.clip(v, 1.0, 255.0, out=v)  # NaN stays NaN
+    np.nan_to_num(v, copy=False, nan=0.0)
+    return v.astype(np.uint8)
 
 
 _DTYPE_OF: dict[int, np.dtype] = {number: dtype for dtype, number in GRID_TYPES.items()}
@@ -148,12 +161,22 @@ Scan = tuple[int, int, tuple[float, float, float], np.ndarray]  # `Sense.decode_
 
 class Views:
     """The Foxglove views of one run (its settings and world, None if its world did not
-    parse), written on `log` as its messages come."""
+    parse), written on `log` as its messages come, as `options` say (light or full);
+    `finish` once the run's messages are all in."""
 
-    def __init__(self, log: ChannelLog, settings: Settings, world: World | None):
+    def __init__(self, log: ChannelLog, settings: Settings, world: World | None,
+                 options: ViewOptions | None = None,
+                 reject: Callable[[MessageError], None] | None = None):
         self.w = log
         self.settings = settings
         self.world = world
+        self.options = options if options is not None else LIGHT
+        self.every = self.options.interval(settings)
+        self.reject = reject
+        # robot -> the `every`-tick window of its last grids; -> its snapshots (with their
+        # log times) whose grids wait for the next window or `finish`
+        self._window: dict[int, int] = {}
+        self._queued: dict[int, list[tuple[MapSnapshot, int]]] = {}
         ang = beam_angles(settings)
         self.enc = ViewEncoder(settings.cell_size, (float(ang[0]), float(ang[-1])))
         if world is not None:
@@ -213,48 +236,98 @@ class Views:
             ns, static=static, robots=robots, links=links), ns)
 
     def map(self, msg: MapSnapshot, ns: int) -> None:
-        """Robot k's grids and explored fraction after its snapshot.
+        """Robot k's grids and explored fraction after its snapshot: at once in full views;
+        in light views with its first snapshot in each `every`-tick window and its final
+        one, the snapshots between kept undecoded till then (those before a keyframe are
+        dropped unread: it re-sends every tile).
 
-        Raises:
-            MessageError: for tiles that do not decode (nothing is written then).
-        """
-        s = self.settings
+        A snapshot whose tiles do not decode is left out (its error goes to `reject`, or
+        is raised as MessageError without one)."""
         k = msg.robot
-        blocks = decode_tile_blocks(msg.tiles, s.tile_cells, s.max_message_bytes)
+        queue = self._queued.setdefault(k, [])
+        if msg.keyframe:
+            queue.clear()
+        queue.append((msg, ns))
+        if self._grids_due(k, msg.t):
+            self._apply(k)
+
+    def finish(self) -> None:
+        """The grids of each robot's snapshots that wait for their window (light views), so
+        that a robot's last grids are its final map however the run ended."""
+        for k in sorted(k for k, queue in self._queued.items() if queue):
+            self._apply(k)
+
+    def _grids_due(self, k: int, t: int) -> bool:
+        """Robot k's grids go out with its first snapshot in each `every`-tick window, and
+        with the run's final one."""
+        if self.every is None or t >= self.settings.iterations - 1:
+            return True
+        window = t // self.every
+        if self._window.get(k) == window:
+            return False
+        self._window[k] = window
+        return True
+
+    def _apply(self, k: int) -> None:
+        """Robot k's queued snapshots into its canvases, in order; then its grids and its
+        explored fraction, once."""
+        s = self.settings
+        queue, self._queued[k] = self._queued[k], []
         grids = self.grids.get(k)
         if grids is None:
             grids = self.grids[k] = RobotGrids(s)
-        if msg.keyframe:
-            grids.clear()
-        for layer, (txs, tys, vals) in blocks.items():
-            grids.canvases[layer].put(txs, tys, occupancy_percent(vals)
-                                      if layer == "occupancy" else vals, msg.map_time)
+        changed: set[tuple[int, int]] = set()
+        applied: list[tuple[MapSnapshot, int]] = []
+        for msg, ns in queue:
+            try:
+                blocks = decode_tile_blocks(msg.tiles, s.tile_cells, s.max_message_bytes)
+            except MessageError as err:
+                if self.reject is None:
+                    raise
+                self.reject(err)
+                continue
+            if msg.keyframe:
+                grids.clear()
+                changed = set()
+            for layer, (txs, tys, vals) in blocks.items():
+                grids.canvases[layer].put(txs, tys, occupancy_percent(vals)
+                                          if layer == "occupancy" else vals, msg.map_time)
+            trace = blocks.get("trace")
+            if trace is not None:
+                txs, tys, vals = trace
+                for i, key in enumerate(zip(txs.tolist(), tys.tolist(), strict=True)):
+                    grids.trace[key] = vals[i]
+                    changed.add(key)
+            applied.append((msg, ns))
+        if not applied:
+            return
+        last, ns = applied[-1]
+        self._write_grids(k, grids, last.map_time, ns)
+        self._stats(k, grids, changed, any(m.keyframe for m, _ in applied), last.t, ns)
+
+    def _write_grids(self, k: int, grids: RobotGrids, map_time: int, ns: int) -> None:
         names = self.names(k)
+        light = self.options.light
         for layer, canvas in grids.canvases.items():
-            arr, corner = canvas.dense(msg.map_time)
+            arr, corner = canvas.dense(map_time)
             if arr.size:
+                if light and layer == "pheromone":
+                    arr = tau_uint8(arr)
                 self.w.write_proto(names.grids[layer], SCHEMAS["Grid"], self.enc.grid(
                     arr, frame_id=names.map_frame, origin_xy=corner, ns=ns,
                     field_name=GRID_FIELDS[layer]), ns)
-        self._stats(k, grids, blocks.get("trace"), msg, ns)
 
-    def _stats(self, k: int, grids: RobotGrids,
-               trace: tuple[np.ndarray, np.ndarray, np.ndarray] | None, msg: MapSnapshot,
-               ns: int) -> None:
-        """`/robot_<k>/stats` and `/team/stats` after robot k's snapshot."""
-        changed: set[tuple[int, int]] = set()
-        if trace is not None:
-            txs, tys, vals = trace
-            for i, key in enumerate(zip(txs.tolist(), tys.tolist(), strict=True)):
-                grids.trace[key] = vals[i]
-                changed.add(key)
+    def _stats(self, k: int, grids: RobotGrids, changed: set[tuple[int, int]],
+               keyframe: bool, t: int, ns: int) -> None:
+        """`/robot_<k>/stats` and `/team/stats` after robot k's snapshots of tick `t` and
+        before, which sent the trace tiles `changed` (every tile: `keyframe`)."""
         if self.world is None:
             return
         # what robot k's explored fraction needs is its start, from the world's truth of the
         # same tick, which may come after the snapshot: then the figure waits for it, so that
         # every snapshot has one whatever the order of arrival
         now = k in self.starts and not self._pending
-        self._pending.append((k, msg.t, ns, msg.keyframe, changed,
+        self._pending.append((k, t, ns, keyframe, changed,
                               grids.trace if now else dict(grids.trace)))
         # a robot whose start never comes (not in the run) keeps only its latest few; its
         # first figure is computed from its whole trace layer anyway

@@ -1,4 +1,4 @@
-"""Writing a run's MCAP log: raw wire messages and Foxglove views, chunked, zstd, flushed often.
+"""Writing a run's MCAP log: raw wire messages and Foxglove views, chunked, flushed often.
 
 The file is written by the Foxglove SDK's MCAP writer (Rust, `foxglove.open_mcap`) as a sink
 of a `foxglove.Context` of the writer's own: a message is logged once on its channel, and
@@ -29,6 +29,8 @@ RAW_ENCODING = MessageEncoding.MessagePack  # "msgpack"
 PROTO_ENCODING = MessageEncoding.Protobuf  # "protobuf"
 JSON_ENCODING = MessageEncoding.JSON  # "json"
 
+# the chunks' compression (`swarm.runlog.view_modes` picks one by the log's views)
+COMPRESSIONS = {"zstd": MCAPCompression.Zstd, "lz4": MCAPCompression.Lz4}
 # zstd level of the log's chunks: compression is most of the writer's CPU, and level 1
 # costs about half of the default level 3 for a few per cent more bytes
 CHUNK_ZSTD_LEVEL = 1
@@ -187,7 +189,8 @@ class ChannelLog:
 
 
 class RunWriter(ChannelLog):
-    """Writes one MCAP segment of a run: chunked, zstd, flushed on a wall-clock interval.
+    """Writes one MCAP segment of a run: chunked, compressed with `compression` (zstd or
+    lz4), flushed on a wall-clock interval.
 
     `views=False` keeps the Foxglove topics out of the file: only the `/zenoh/` channels,
     the metadata and the attachments are written, while every message still reaches the
@@ -205,17 +208,22 @@ class RunWriter(ChannelLog):
         chunk_size: int = 1024 * 1024,
         views: bool = True,
         context: foxglove.Context | None = None,
+        compression: str = "zstd",
     ) -> None:
+        if compression not in COMPRESSIONS:
+            raise ValueError(f"compression {compression!r}: use {' or '.join(COMPRESSIONS)}")
         super().__init__(context)
         self.path = Path(path)
         self.flush_interval_s = float(flush_interval_s)
+        zstd = compression == "zstd"
         self._mcap = foxglove.open_mcap(
             self.path, context=self.context, allow_overwrite=True,
             channel_filter=None if views else _is_raw,
             writer_options=MCAPWriteOptions(
-                compression=MCAPCompression.Zstd, compression_level=CHUNK_ZSTD_LEVEL,
-                compression_threads=CHUNK_ZSTD_THREADS, chunk_size=chunk_size,
-                profile=profile or None))
+                compression=COMPRESSIONS[compression],
+                compression_level=CHUNK_ZSTD_LEVEL if zstd else 0,
+                compression_threads=CHUNK_ZSTD_THREADS if zstd else 0,
+                chunk_size=chunk_size, profile=profile or None))
         self._last_flush = time.monotonic()
 
     def __repr__(self) -> str:

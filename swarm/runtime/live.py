@@ -24,6 +24,7 @@ import foxglove
 from swarm.core.keys import Keys, Topics
 from swarm.runlog.reader import RunLog
 from swarm.runlog.recording import Recorder
+from swarm.runlog.view_modes import LIGHT
 from swarm.runlog.writer import RUN_METADATA, ChannelLog
 from swarm.runtime.transport.session import StopFlag
 
@@ -195,7 +196,7 @@ def serve_log(run: RunLog, address: LiveAddress, *, speed: float = 1.0,
         keys = Keys(str(meta.get("run_id", "replay")))
     except ValueError:
         keys = Keys("replay")
-    rec = Recorder(channels, keys, views=True)
+    rec = Recorder(channels, keys, views=LIGHT)  # as `swarm run --live` serves a run
     server = LiveServer(channels.context, address, name=f"swarm-map replay {keys.run_id}",
                         server_listener=first)
     stop = StopFlag()
@@ -231,6 +232,7 @@ def serve_log(run: RunLog, address: LiveAddress, *, speed: float = 1.0,
             rec.handle_stripped(Topics.stripped_key(topic), payload)
             played += 1
         if not stop.is_set():
+            rec.finish()
             time.sleep(linger_s)  # what the server still holds for its clients goes out
     finally:
         server.stop()

@@ -1,12 +1,13 @@
 """The recorder process: every message of a run into one MCAP file (docs/design.md, the log).
 
 What it writes is `swarm.runlog.recording.Recorder`'s: each wire message raw on
-`/zenoh/<key>` and, with views, the run's Foxglove topics (`swarm.runlog.views`). The file
-is flushed at least once a wall-clock second; a restarted recorder first repairs the
-segments a killed one left, then writes the next segment (`run.1.mcap`, ...). `--live`
-serves the views over the Foxglove WebSocket protocol as they are written
-(`swarm.runtime.live`). Without views (`swarm record --no-views`) only the wire channels,
-the metadata and the attachment go into the file; `swarm log views` adds the views later.
+`/zenoh/<key>` and, with views, the run's Foxglove topics (`swarm.runlog.views`), light or
+full (`swarm.runlog.view_modes`). The file is flushed at least once a wall-clock second; a
+restarted recorder first repairs the segments a killed one left, then writes the next
+segment (`run.1.mcap`, ...). `--live` serves the views over the Foxglove WebSocket
+protocol as they are written (`swarm.runtime.live`). Without views (`swarm record --views
+none`) only the wire channels, the metadata and the attachment go into the file; `swarm
+log views` adds the views later.
 """
 
 from __future__ import annotations
@@ -28,6 +29,7 @@ from swarm.core.settings import Settings
 from swarm.runlog.reader import BrokenLogError, check_segment, next_segment_path, segment_paths
 from swarm.runlog.recording import Recorder
 from swarm.runlog.recover import RecoveryReport, recover
+from swarm.runlog.view_modes import CHUNK_COMPRESSION, LIGHT, ViewOptions
 from swarm.runlog.writer import RunWriter
 from swarm.runtime.atomic import write_atomic
 from swarm.runtime.live import LiveAddress, LiveServer
@@ -109,14 +111,15 @@ def robots_gone(presence: Presence, seen: set[str], settings: Settings | None) -
 def record(conf, run_id: str, out: Path, *, quiet_after_end: float = 0.2,
            linger_after_end: float = 3.0,
            info_timeout: float = 120.0, ready_file: Path | None = None,
-           views: bool = True, live: LiveAddress | None = None,
+           views: ViewOptions | None = LIGHT, live: LiveAddress | None = None,
            announce: Callable[[str], None] | None = None,
            settings: Settings | None = None) -> int:
     """Record run `run_id` into `out` (a file path or a directory) until the run ends.
 
-    `views=False` writes the wire channels only (see the module's doc). `live` serves the
-    Foxglove topics over the Foxglove WebSocket protocol as they are written (views or
-    not: they stay out of the file then), and `announce` is told its address.
+    `views=None` writes the wire channels only (see the module's doc). `live` serves the
+    Foxglove topics over the Foxglove WebSocket protocol as they are written (`views`, or
+    light ones without: they stay out of the file then), and `announce` is told its
+    address.
 
     `ready_file` is written once the recorder listens, so that a launcher can hold the
     clock back until then (a run's first ticks are not lost to a slow start); it holds JSON
@@ -149,8 +152,13 @@ def record(conf, run_id: str, out: Path, *, quiet_after_end: float = 0.2,
             server = LiveServer(context, live, name=f"swarm-map {run_id}")
             if announce is not None:
                 announce(server.describe())
-        with open_session(conf) as z, RunWriter(path, views=views, context=context) as writer:
-            rec = Recorder(writer, keys, views=views or server is not None)
+        mode = "none" if views is None else views.mode
+        if views is None and server is not None:
+            views = LIGHT
+        with open_session(conf) as z, RunWriter(
+                path, views=mode != "none", context=context,
+                compression=CHUNK_COMPRESSION[mode]) as writer:
+            rec = Recorder(writer, keys, views=views)
             robots_run = settings is not None
             if settings is not None:
                 rec.set_robots_run(settings)
@@ -209,6 +217,7 @@ def record(conf, run_id: str, out: Path, *, quiet_after_end: float = 0.2,
                     writer.maybe_flush()
                 for extra in box.drain():
                     rec.handle(*extra)
+                rec.finish()
             finally:
                 box.close()
                 receipts.close()
@@ -218,10 +227,12 @@ def record(conf, run_id: str, out: Path, *, quiet_after_end: float = 0.2,
                     ended_token.undeclare()
             wall = (round(rec.ended_wall - rec.started_wall, 3)
                     if rec.started_wall is not None and rec.ended_wall is not None else None)
+            every = (views.interval(rec.settings) if views is not None and mode != "none"
+                     and rec.settings is not None else None)
             writer.add_metadata("recorder", {"messages": rec.messages, "wall_time_s": wall,
                                              "undecodable": json.dumps(rec.rejected),
-                                             "segment": path.name,
-                                             "ended": rec.ended, "views": views})
+                                             "segment": path.name, "ended": rec.ended,
+                                             "views": mode, "view_every": every})
         return 0
     finally:
         if server is not None:

@@ -30,6 +30,7 @@ from swarm.core.settings import Settings
 from swarm.core.world import load_world
 from swarm.runlog.reader import BrokenLogError, open_run
 from swarm.runlog.recording import SCHEMA_OF_KIND, Recorder, derive_views, key_kind
+from swarm.runlog.view_modes import LIGHT, ViewOptions
 from swarm.runlog.views import SCENE_WALLS_EVERY
 from swarm.runlog.writer import RunWriter
 from swarm.runtime.recorder import repair_segments
@@ -38,6 +39,7 @@ RUN = "rec-test"
 S = Settings(robots=2, iterations=60, seed=1, log_every=5)
 TICKS = 60
 STARTS = {0: (2.0, 2.0, 0.0), 1: (3.0, 2.5, 1.0)}
+FULL = ViewOptions("full")  # a robot's grids at each of its snapshots
 
 
 def wire_run() -> list[tuple[str, bytes]]:
@@ -77,11 +79,14 @@ def messages() -> list[tuple[str, bytes]]:
     return wire_run()
 
 
-def record_to(path: Path, messages, views: bool = True, run_id: str = RUN) -> Recorder:
+def record_to(path: Path, messages, views: ViewOptions | None = FULL,
+              run_id: str = RUN) -> Recorder:
+    """`messages` recorded into `path`, with full views unless `views` says otherwise."""
     with RunWriter(path) as w:
         rec = Recorder(w, Keys(run_id), views=views)
         for key, payload in messages:
             rec.handle(key, payload)
+        rec.finish()
     return rec
 
 
@@ -219,7 +224,7 @@ def test_the_explored_fraction_is_logged_at_each_snapshot(messages, tmp_path):
 
 @pytest.mark.unit
 def test_without_views_only_the_wire_channels_are_written(messages, tmp_path):
-    rec = record_to(tmp_path / "wire.mcap", messages, views=False)
+    rec = record_to(tmp_path / "wire.mcap", messages, views=None)
     assert rec.ended and rec.messages == len(messages)
     log = open_run(tmp_path / "wire.mcap")
     assert all(Topics.is_raw(t) for t in log.topics())
@@ -229,10 +234,10 @@ def test_without_views_only_the_wire_channels_are_written(messages, tmp_path):
 
 @pytest.mark.unit
 def test_views_served_without_views_in_the_file(messages, tmp_path):
-    """`--live --no-views`: the recorder builds the Foxglove topics and logs them on the
+    """`--live --views none`: the recorder builds the Foxglove topics and logs them on the
     context (which a live server is a sink of), and the file keeps the wire channels only."""
     with RunWriter(tmp_path / "wire.mcap", views=False) as w:
-        rec = Recorder(w, Keys(RUN), views=True)
+        rec = Recorder(w, Keys(RUN), views=LIGHT)
         for key, payload in messages:
             rec.handle(key, payload)
         logged = dict(w.counts)
@@ -247,8 +252,8 @@ def test_views_served_without_views_in_the_file(messages, tmp_path):
 def test_derived_views_are_the_live_ones(messages, tmp_path):
     """`swarm log views`: a wire-only log's Foxglove topics, derived afterwards, are the
     recorder's live ones, message for message and byte for byte."""
-    record_to(tmp_path / "live.mcap", messages, views=True)
-    record_to(tmp_path / "wire.mcap", messages, views=False)
+    record_to(tmp_path / "live.mcap", messages, views=LIGHT)
+    record_to(tmp_path / "wire.mcap", messages, views=None)
     n = derive_views(tmp_path / "wire.mcap", tmp_path / "derived" / "run.mcap")
     assert n == len(messages)
     live, derived = open_run(tmp_path / "live.mcap"), open_run(tmp_path / "derived" / "run.mcap")
@@ -258,7 +263,7 @@ def test_derived_views_are_the_live_ones(messages, tmp_path):
     assert list(derived.iter_raw()) == list(live.iter_raw())
     assert derived.metadata() == live.metadata()
     where = derived.metadata("recorder")
-    assert where["derived_from"] == str(tmp_path / "wire.mcap") and where["views"] is True
+    assert where["derived_from"] == str(tmp_path / "wire.mcap") and where["views"] == "light"
     # a log with the run's metadata but not its info message: nothing to draw from
     with RunWriter(tmp_path / "no-info.mcap") as w:
         w.start(open_run(tmp_path / "wire.mcap").metadata())
@@ -270,7 +275,7 @@ def test_derived_views_are_the_live_ones(messages, tmp_path):
 
 @pytest.mark.unit
 def test_views_of_a_log_that_never_got_the_runs_info_are_refused(messages, tmp_path):
-    record_to(tmp_path / "no-info.mcap", messages[1:], views=False)
+    record_to(tmp_path / "no-info.mcap", messages[1:], views=None)
     with pytest.raises(ValueError, match="no world/info message"):
         derive_views(tmp_path / "no-info.mcap", tmp_path / "x.mcap")
 
@@ -321,7 +326,7 @@ def test_a_log_without_the_runs_info_has_no_settings(messages, tmp_path):
 def test_repair_segments_recovers_a_cut_segment_in_place(messages, tmp_path):
     base = tmp_path / "run.mcap"
     record_to(base, messages)
-    record_to(tmp_path / "run.1.mcap", messages[:200], views=False)  # 200 messages
+    record_to(tmp_path / "run.1.mcap", messages[:200], views=None)  # 200 messages
     whole = (tmp_path / "run.1.mcap").read_bytes()
     (tmp_path / "run.1.mcap").write_bytes(whole[: len(whole) * 2 // 3])
     before = base.read_bytes()
@@ -369,6 +374,6 @@ def test_a_real_runs_log_has_every_channel_of_the_recorder(swarm_run):
     assert all(ns == int(round(t * 0.1 * 1e9)) for ns, t in truths)
     meta = log.metadata("recorder")
     wire = sum(n for t, n in counts.items() if Topics.is_raw(t))
-    assert meta["messages"] == wire and meta["ended"] and meta["views"] is True
+    assert meta["messages"] == wire and meta["ended"] and meta["views"] == "light"
     assert meta["segment"] == "run.mcap" and json.loads(meta["undecodable"]) == {}
     assert summary["iterations"] == 60
