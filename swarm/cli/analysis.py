@@ -9,6 +9,7 @@ from pathlib import Path
 import click
 
 from swarm.cli.common import SwarmError, cli, number_list
+from swarm.cli.view_options import views_options
 from swarm.core.settings import MAX_ROBOTS
 
 
@@ -118,10 +119,10 @@ def _when_list(name: str, text: str | None) -> tuple[str, ...] | None:
 @click.option("--timeout", type=click.FloatRange(1), default=None,
               help="Wall seconds before one run counts as failed [scaled to its size].")
 @click.option("--quiet", is_flag=True, help="No progress bar.")
-@click.option("--views/--no-views", default=False, show_default=True,
-              help="Log each trial's Foxglove topics too; without, trials keep the wire "
-                   "channels only (all the tables read, in smaller files; `swarm log views` "
-                   "adds the topics to one trial's log).")
+@views_options("none", every=False, help_text=(
+    "Each trial's Foxglove topics: light, full or none (`swarm run --help` says what they "
+    "hold); with none, trials keep the wire channels only (all the tables read, in smaller "
+    "files; `swarm log views` adds the topics to one trial's log)."))
 @click.option("--zygote/--no-zygote", default=True, show_default=True,
               help="Fork every trial's processes from one interpreter that has loaded "
                    "their modules, instead of starting a fresh interpreter for each: the "

@@ -9,6 +9,7 @@ import click
 
 from swarm.cli.common import SwarmError, cli, int_list
 from swarm.cli.ros2_options import run_ros2_options
+from swarm.cli.view_options import EVERY_HELP, check_view_every
 
 
 class BrokenLog(SwarmError):
@@ -187,17 +188,24 @@ def log_recover(broken, output) -> None:
 @click.argument("source", type=click.Path(exists=True, path_type=Path))
 @click.option("-o", "--output", type=click.Path(dir_okay=False, path_type=Path), required=True,
               help="Where to write the copy with the Foxglove topics.")
-def log_views(source, output) -> None:
-    """Copy a run logged with --no-views (RUN.mcap or its directory), adding the Foxglove
+@click.option("--views", type=click.Choice(["light", "full"]), default="light",
+              show_default=True, help="The views to add, as `swarm run --views` writes them.")
+@click.option("--view-every", type=click.IntRange(1), default=None, metavar="TICKS",
+              help=EVERY_HELP)
+def log_views(source, output, views, view_every) -> None:
+    """Copy a run logged with --views none (RUN.mcap or its directory), adding the Foxglove
     topics (/tf, grids, scans, /scene, /log) from its wire channels, as the recorder writes
     them live. Experiment trials are logged that way: open one in Foxglove after this."""
     from swarm.runlog.recording import derive_views
+    from swarm.runlog.view_modes import ViewOptions
 
-    _run_log(source)  # a clear error for a broken or missing log
+    run = _run_log(source)  # a clear error for a broken or missing log
     if output.exists():
         raise SwarmError(f"--output: {output} exists; choose another path or remove it")
+    if view_every is not None and "run" in run.metadata_names():
+        check_view_every(view_every, int(run.metadata().get("log_every", 1)))
     try:
-        n = _reading(lambda: derive_views(source, output))
+        n = _reading(lambda: derive_views(source, output, ViewOptions(views, view_every)))
     except ValueError as exc:
         raise SwarmError(str(exc)) from None
-    click.echo(f"{output}: {n} wire messages with their Foxglove topics")
+    click.echo(f"{output}: {n} wire messages with their {views} Foxglove topics")

@@ -21,6 +21,7 @@ from swarm.cli.common import (
     settings_file,
     world_check,
 )
+from swarm.cli.view_options import views_options
 from swarm.core.settings import MAX_ROBOTS
 
 
@@ -134,19 +135,16 @@ def agent(mode, connect, run_id, zenoh_config, robot, checkpoint_dir, join_timeo
               help="Lower the recorder's CPU priority by this much (`swarm run` uses 10): on "
                    "a machine it shares with the robots it then takes the idle time and "
                    "catches up from its queue, instead of slowing the clock.")
-@click.option("--views/--no-views", default=True, show_default=True,
-              help="Also write the Foxglove topics (/tf, grids, scans, /scene, /log). "
-                   "--no-views keeps the wire channels only, which is all that the summary, "
-                   "replay and experiments read, in a smaller file for less CPU; "
-                   "`swarm log views` adds the topics later.")
+@views_options("light")
 @click.option("--config", "config_file", type=click.Path(exists=True, dir_okay=False),
               default=None, help="The run's settings (JSON, as `swarm run` writes them) "
                                  "when no world server serves them: a run of ROS 2 robots "
                                  "(docs/ros2.md); the log then has no ground truth.")
 @live_options
-def record(mode, connect, run_id, zenoh_config, out, ready_file, niceness, views, config_file,
-           live, live_insecure) -> None:
+def record(mode, connect, run_id, zenoh_config, out, ready_file, niceness, views, view_every,
+           config_file, live, live_insecure) -> None:
     """The recorder: every message of the run into one MCAP file."""
+    from swarm.runlog.view_modes import view_options
     from swarm.runtime.live import LiveError
     from swarm.runtime.recorder import record as rec
     from swarm.runtime.transport.config import uses_tls
@@ -156,7 +154,8 @@ def record(mode, connect, run_id, zenoh_config, out, ready_file, niceness, views
     if niceness:
         os.nice(niceness)  # before Zenoh starts its threads, which inherit it
     try:
-        code = rec(conf, run_id, out, ready_file=ready_file, views=views, live=address,
+        code = rec(conf, run_id, out, ready_file=ready_file,
+                   views=view_options(views, view_every), live=address,
                    announce=lambda text: click.echo(text, err=True),
                    settings=settings_file(config_file) if config_file else None)
     except LiveError as exc:

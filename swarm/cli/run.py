@@ -21,6 +21,7 @@ from swarm.cli.common import (
 )
 from swarm.cli.deploy import profile_check
 from swarm.cli.ros2_options import run_ros2_options
+from swarm.cli.view_options import check_view_every, views_options
 from swarm.core.settings import MAX_ROBOTS, Settings, describe
 from swarm.runlog.run_table import legend
 
@@ -80,9 +81,7 @@ FAULT_FORMS += "\n\b\n" + legend()  # and what the run table's columns mean
 @click.option("--overwrite", is_flag=True,
               help="Replace an earlier run in OUT (its log, summary, checkpoints, logs); "
                    "without it such an OUT is refused.")
-@click.option("--views/--no-views", default=True, show_default=True,
-              help="Log the Foxglove topics beside the wire channels; --no-views makes the "
-                   "recorder lighter and the file smaller (`swarm log views` adds them later).")
+@views_options("light")
 @click.option("--checkpoints/--no-checkpoints", default=True, show_default=True,
               help="Write OUT/checkpoints, from which a restarted process resumes (the "
                    "world's every tick, each agent's every 50); --no-checkpoints saves the "
@@ -92,8 +91,8 @@ FAULT_FORMS += "\n\b\n" + legend()  # and what the run table's columns mean
 @ros2_commands.run_option
 def run(world, robots, iterations, strategy, integration, radius, seed, out, run_id, listen,
         zenoh_config, profile, certs, overrides, realtime, timeout, quiet, kill, restart,
-        freeze, fault_plan, overwrite, views, checkpoints, live, live_insecure, ros2,
-        ros2_sim) -> None:
+        freeze, fault_plan, overwrite, views, view_every, checkpoints, live, live_insecure,
+        ros2, ros2_sim) -> None:
     """Run the whole system: router, recorder, world server and one agent per robot.
 
     Writes OUT/run.mcap (open it in Foxglove), OUT/summary.json, OUT/maps.png and prints
@@ -127,6 +126,7 @@ def run(world, robots, iterations, strategy, integration, radius, seed, out, run
     world_named(s.world)
     start_check(s, world_check(s.world))
     strategy_check(s.strategy)
+    check_view_every(view_every, s.log_every)
     rid = run_id or launcher.new_run_id(s)
     try:
         from swarm.core.keys import check_run_id
@@ -156,6 +156,7 @@ def run(world, robots, iterations, strategy, integration, radius, seed, out, run
                                               progress=not quiet, timeout=timeout,
                                               faults=faults, profile=profile, certs=certs,
                                               overwrite=overwrite, views=views,
+                                              view_every=view_every,
                                               checkpoints=checkpoints,
                                               live=None if address is None else str(address),
                                               live_insecure=live_insecure, ros2=ros2,

@@ -80,7 +80,10 @@ class Launch:
     certs: Path | None = None  # deploy/make-certs.sh output, for the secure profile
     overwrite: bool = False  # replace an earlier run found in `out`
     draw_maps: bool = True  # OUT/maps.png (costly to draw; experiments skip it)
-    views: bool = True  # the log's Foxglove topics (experiments log the wire channels only)
+    # the log's Foxglove topics, light, full or none (swarm.runlog.view_modes; experiments
+    # log the wire channels only), and the ticks between a robot's grids [the views']
+    views: str = "light"
+    view_every: int | None = None
     # the world's (every tick) and agents' (every 50 ticks) checkpoints, from which a
     # restarted process resumes; a run with planned restarts always has them. Experiments
     # go without: they cost the agents CPU and are never read there
@@ -170,7 +173,8 @@ class Launcher:
         self.children.spawn("recorder", [
             "record", *self._common("recorder"), "--out", str(self.out / "run.mcap"),
             "--ready-file", str(rec_ready), "--nice", str(RECORDER_NICE),
-            *([] if opts.views else ["--no-views"]),
+            "--views", opts.views,
+            *([] if opts.view_every is None else ["--view-every", str(opts.view_every)]),
             *(["--live", opts.live] if opts.live else []),
             *(["--live-insecure"] if opts.live_insecure else [])])
         if opts.ros2 is not None:  # it only listens to the run, as the recorder does

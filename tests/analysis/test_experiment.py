@@ -229,7 +229,7 @@ def test_a_lone_robot_runs_once_for_both_integration_conditions(tmp_path):
 
 
 @pytest.mark.unit
-@pytest.mark.parametrize("views", [False, True])
+@pytest.mark.parametrize("views", ["none", "light", "full"])
 def test_trials_run_without_checkpoints_and_views_as_asked(tmp_path, views):
     runs = FakeRuns()
     ex.run_experiment("strategy", scale=ex.Scale(trials=1, iterations=20), out=tmp_path,
@@ -238,7 +238,7 @@ def test_trials_run_without_checkpoints_and_views_as_asked(tmp_path, views):
                                  and not la.draw_maps for la in runs.launches)
     # without views the snapshots between keyframes carry the trace only (the figures read
     # nothing else); with views, or when --set says otherwise, every layer
-    want = "all" if views else "trace"
+    want = "all" if views != "none" else "trace"
     assert {s.snapshot_layers for s in runs.calls} == {want}
     again = FakeRuns()
     ex.run_experiment("strategy", scale=ex.Scale(trials=1, iterations=20),

@@ -159,7 +159,7 @@ def _run(tmp_path: Path, name: str, zygote) -> dict:
     s = Settings(robots=2, iterations=60, seed=3)
     code, summary = launcher_mod.run(s, Launch(
         out=tmp_path / name, run_id=f"zy-{name}-{os.getpid()}", quiet=True, progress=False,
-        draw_maps=False, views=False, checkpoints=False, zygote=zygote, timeout=120))
+        draw_maps=False, views="none", checkpoints=False, zygote=zygote, timeout=120))
     assert code == 0 and summary is not None
     return summary
 

@@ -68,7 +68,7 @@ class TrialJob:
     """How a worker runs a trial: the run function of `run_trial`, picklable."""
 
     timeout: float | None = None  # [s] per run [default_timeout]
-    views: bool = False
+    views: str = "none"
     zygote: bool = True
 
     def __call__(self, s: Settings, launch: Any) -> tuple[int, dict[str, Any] | None]:

@@ -207,7 +207,7 @@ def default_timeout(s: Settings) -> float:
     return 120.0 + 0.5 * s.iterations * s.robots
 
 
-def trial_launch(launch: Any, seconds: float, views: bool = False, zygote: Any = None) -> Any:
+def trial_launch(launch: Any, seconds: float, views: str = "none", zygote: Any = None) -> Any:
     """A trial's launch options: its wall limit (unless one is set), its views, its
     zygote, and checkpoints only with a fault plan (its restarts resume from them; a
     failed trial is run again from the start)."""

@@ -88,14 +88,15 @@ def run_experiment(suite: str, *, scale: Scale = Scale(), world: str | None = No
                    overrides: Sequence[str] = (), out: Path | None = None, jobs: int = 1,
                    timeout: float | None = None, progress: bool = True,
                    echo: Callable[[str], None] = print,
-                   run_fn: RunFn = default_run, views: bool = False,
+                   run_fn: RunFn = default_run, views: str = "none",
                    zygote: bool = True, cluster: Any = None,
                    done: Sequence[dict[str, Any]] = ()) -> ExperimentResult:
     """Plan, run (or reuse), tabulate and report a suite; writes OUT/trials.csv,
     OUT/stats.json, OUT/report.md and OUT/*.png.
 
-    Trials log the wire channels only unless `views` (everything the tables and figures
-    read; `swarm log views` adds the Foxglove topics to any trial's log afterwards).
+    Trials log the wire channels only unless `views` is light or full (the wire channels
+    are everything the tables and figures read; `swarm log views` adds the Foxglove topics
+    to any trial's log afterwards).
     With `zygote`, every trial's processes are forked from one interpreter that has loaded
     their modules (`swarm.runtime.zygote`), instead of each starting a fresh one: the same runs.
     With `cluster` (`local`, `ssh:INVENTORY` or a scheduler address, or an open
@@ -109,7 +110,7 @@ def run_experiment(suite: str, *, scale: Scale = Scale(), world: str | None = No
 
     names = suites_of(suite)
     base = base_settings(scale.iterations, overrides)
-    if not views and "snapshot_layers" not in map(override_key, overrides):
+    if views == "none" and "snapshot_layers" not in map(override_key, overrides):
         # between keyframes the snapshots carry the trace only, which is what the tables
         # and curves read (the final maps come whole): the same figures for less CPU
         base = base.replace(snapshot_layers="trace")
