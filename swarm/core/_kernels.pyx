@@ -432,6 +432,155 @@ def merge_trace(unsigned char[:, :] view, const unsigned char[:, :] peer, double
     return blocks_arr, changed
 
 
+cdef inline int _peer_code(const int[:, :] index, long jx, long jy, long tc) noexcept nogil:
+    """The stack index of the peer tile holding peer cell (jx, jy) of a tile-indexed layer
+    (cells from the index's first tile), -1 where the peer sent no such tile."""
+    return index[jy // tc, jx // tc]
+
+
+def merge_occupancy_codes(float[:, :] view, const unsigned char[:, :, :] codes,
+                          const int[:, :] index, const float[:] lut, double tx, double ty,
+                          double ci, double si, double c, long wx0, long wy0, long px0,
+                          long py0, bint rule_max, double l_max, double known_eps, long tc):
+    """`merge_occupancy` of a peer layer given as quantised tiles: `codes` (n, tc, tc) the
+    tiles' codes, `index` per tile of the peer's tile box (its first cell (px0, py0)) the
+    tile's place in `codes` (-1: not sent, unknown), `lut` each code's log-odds. The same
+    cells, values and arithmetic as `merge_occupancy` on the assembled layer (the peer's
+    sigmoid is taken once per code)."""
+    cdef Py_ssize_t h = view.shape[0], w = view.shape[1], i, j
+    cdef long ph = index.shape[0] * tc, pw = index.shape[1] * tc
+    cdef long jx = 0, jy = 0, changed = 0, j0 = 0, j1 = 0
+    cdef int k, q
+    blocks_arr = np.zeros((h // tc, w // tc), dtype=np.float32)
+    cdef float[:, :] blocks = blocks_arr
+    cdef float theirs, mine, fused, d
+    cdef double m64, t64, p, both, out
+    cdef double sig[256]
+    for q in range(256):
+        sig[q] = 1.0 / (1.0 + exp(-<double>lut[q]))
+    # the last pair fused, as in `merge_occupancy`
+    cdef double last_m = 0.0, last_t = 0.0, last_out = 0.0
+    with nogil:
+        for i in range(h):
+            _row_span(tx, ty, ci, si, c, wx0, wy0 + i, px0, py0, pw, ph, w, &j0, &j1)
+            for j in range(j0, j1):
+                if not _peer_cell(tx, ty, ci, si, c, wx0 + j, wy0 + i, px0, py0, pw, ph,
+                                  &jx, &jy):
+                    continue
+                k = _peer_code(index, jx, jy, tc)
+                if k < 0:
+                    continue
+                q = codes[k, jy % tc, jx % tc]
+                theirs = lut[q]
+                if theirs == 0:
+                    continue
+                mine = view[i, j]
+                m64 = mine
+                t64 = theirs
+                if rule_max:
+                    out = t64 if fabs(t64) > fabs(m64) else m64
+                elif m64 == 0:
+                    out = t64
+                elif m64 == last_m and t64 == last_t:
+                    out = last_out
+                else:
+                    p = 0.5 * (1.0 / (1.0 + exp(-m64)) + sig[q])
+                    if p < 1e-12:
+                        p = 1e-12
+                    elif p > 1 - 1e-12:
+                        p = 1 - 1e-12
+                    both = log(p / (1.0 - p))
+                    if both == 0.0:
+                        both = copysign(known_eps, m64)
+                    out = both
+                    last_m, last_t, last_out = m64, t64, out
+                if out < -l_max:
+                    out = -l_max
+                elif out > l_max:
+                    out = l_max
+                fused = <float>out
+                d = fabs(fused - mine)
+                view[i, j] = fused
+                if d != 0:
+                    changed += 1
+                    if d > blocks[i // tc, j // tc]:
+                        blocks[i // tc, j // tc] = d
+    return blocks_arr, changed
+
+
+def merge_pheromone_codes(double[:, :] vals, const unsigned char[:, :, :] codes,
+                          const int[:, :] index, const double[:] lut, double tx, double ty,
+                          double ci, double si, double c, long wx0, long wy0, long px0,
+                          long py0, long tc, int rule=0):
+    """`merge_pheromone` of a peer layer given as quantised tiles (see
+    `merge_occupancy_codes`; `lut`: each code's tau, NaN for unknown)."""
+    cdef Py_ssize_t h = vals.shape[0], w = vals.shape[1], i, j
+    cdef long ph = index.shape[0] * tc, pw = index.shape[1] * tc
+    cdef long jx = 0, jy = 0, changed = 0, j0 = 0, j1 = 0
+    cdef int k
+    blocks_arr = np.zeros((h // tc, w // tc), dtype=np.float64)
+    cdef double[:, :] blocks = blocks_arr
+    cdef double theirs, cur, fused, d
+    with nogil:
+        for i in range(h):
+            _row_span(tx, ty, ci, si, c, wx0, wy0 + i, px0, py0, pw, ph, w, &j0, &j1)
+            for j in range(j0, j1):
+                if not _peer_cell(tx, ty, ci, si, c, wx0 + j, wy0 + i, px0, py0, pw, ph,
+                                  &jx, &jy):
+                    continue
+                k = _peer_code(index, jx, jy, tc)
+                if k < 0:
+                    continue
+                theirs = lut[codes[k, jy % tc, jx % tc]]
+                if isnan(theirs):
+                    continue
+                cur = vals[i, j]
+                if isnan(cur):
+                    fused = theirs
+                    d = INFINITY
+                elif rule == 2:
+                    continue
+                elif rule == 1:
+                    fused = cur if cur >= theirs else theirs
+                    d = fused - cur
+                else:
+                    fused = 0.5 * (cur + theirs)
+                    d = fabs(fused - cur)
+                vals[i, j] = fused
+                if d != 0:
+                    changed += 1
+                    if d > blocks[i // tc, j // tc]:
+                        blocks[i // tc, j // tc] = d
+    return blocks_arr, changed
+
+
+def merge_trace_codes(unsigned char[:, :] view, const unsigned char[:, :, :] codes,
+                      const int[:, :] index, double tx, double ty, double ci, double si,
+                      double c, long wx0, long wy0, long px0, long py0, long tc):
+    """`merge_trace` of a peer layer given as tiles (see `merge_occupancy_codes`)."""
+    cdef Py_ssize_t h = view.shape[0], w = view.shape[1], i, j
+    cdef long ph = index.shape[0] * tc, pw = index.shape[1] * tc
+    cdef long jx = 0, jy = 0, changed = 0, j0 = 0, j1 = 0
+    cdef int k
+    blocks_arr = np.zeros((h // tc, w // tc), dtype=np.bool_)
+    cdef unsigned char[:, :] blocks = blocks_arr.view(np.uint8)
+    with nogil:
+        for i in range(h):
+            _row_span(tx, ty, ci, si, c, wx0, wy0 + i, px0, py0, pw, ph, w, &j0, &j1)
+            for j in range(j0, j1):
+                if view[i, j] != 0:
+                    continue
+                if not _peer_cell(tx, ty, ci, si, c, wx0 + j, wy0 + i, px0, py0, pw, ph,
+                                  &jx, &jy):
+                    continue
+                k = _peer_code(index, jx, jy, tc)
+                if k >= 0 and codes[k, jy % tc, jx % tc] != 0:
+                    view[i, j] = 1
+                    changed += 1
+                    blocks[i // tc, j // tc] = 1
+    return blocks_arr, changed
+
+
 def materialize(double[:, :] vals, int[:, :] stamp, long t, const double[:] table):
     """Bring a window's stored pheromone to tick t in place (vals *= (1 - rho) ** lag,
     stamps to t), as `PheromoneMap.materialize` does; False, with nothing changed, when

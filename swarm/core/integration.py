@@ -17,8 +17,9 @@ import numpy as np
 from swarm.core import kernels
 from swarm.core.geometry import Pose2D, wrap_angle
 from swarm.core.grid import TileGrid
-from swarm.core.maps import RobotMap
+from swarm.core.maps import LAYERS, RobotMap
 from swarm.core.settings import Settings
+from swarm.core.share import PeerCodes, code_values
 from swarm.core.tiles import Tile, by_layer
 
 
@@ -135,10 +136,15 @@ def _peer_window(grid: TileGrid, peer: PeerLayer, transform: Pose2D
                  ) -> tuple[slice, slice, int, int, tuple[float, float, float, float]]:
     """The tile-aligned window of `grid` that a peer layer covers under `transform` (the
     grid grows to hold it) and the inverse transform as (x, y, cos, sin)."""
-    c = grid.cell_size
     h, w = peer.data.shape
-    corners = np.array([[peer.ix0, peer.iy0], [peer.ix0 + w, peer.iy0],
-                        [peer.ix0, peer.iy0 + h], [peer.ix0 + w, peer.iy0 + h]],
+    return _box_window(grid, peer.ix0, peer.iy0, w, h, transform)
+
+
+def _box_window(grid: TileGrid, ix0: int, iy0: int, w: int, h: int, transform: Pose2D
+                ) -> tuple[slice, slice, int, int, tuple[float, float, float, float]]:
+    """`_peer_window` of a peer's box of w x h cells from its cell (ix0, iy0)."""
+    c = grid.cell_size
+    corners = np.array([[ix0, iy0], [ix0 + w, iy0], [ix0, iy0 + h], [ix0 + w, iy0 + h]],
                        dtype=np.float64) * c
     mine = transform.apply(corners)
     lo = np.floor(mine.min(axis=0) / c).astype(int) - 1
@@ -253,4 +259,56 @@ def merge_tiles(robot: RobotMap, peer_tiles: Iterable[Tile], transform: Pose2D) 
                                         wy0, tr.ix0, tr.iy0, tc)
         g.touch_blocks(rows, cols, blocks)
         stats.changed["trace"] = n
+    return stats
+
+
+# -- the merge of quantised tiles -----------------------------------------------------
+
+def tile_index(keys: list[tuple[int, int]]) -> tuple[np.ndarray, int, int]:
+    """Per tile of the box that `keys` (tx, ty) span, its place in `keys` (int32, -1 for
+    a tile not among them), and the box's first tile (tx0, ty0)."""
+    txs = np.fromiter((k[0] for k in keys), dtype=np.int64, count=len(keys))
+    tys = np.fromiter((k[1] for k in keys), dtype=np.int64, count=len(keys))
+    tx0, ty0 = int(txs.min()), int(tys.min())
+    index = np.full((int(tys.max()) - ty0 + 1, int(txs.max()) - tx0 + 1), -1, dtype=np.int32)
+    index[tys - ty0, txs - tx0] = np.arange(len(keys), dtype=np.int32)
+    return index, tx0, ty0
+
+
+def merge_codes(robot: RobotMap, peer: PeerCodes, transform: Pose2D) -> MergeStats:
+    """`merge_tiles` of a peer's tiles given quantised (`swarm.core.share`'s codes, the
+    pheromone's aged to `robot.time`), read in place through a tile index: the same cells
+    fused with the same values and arithmetic, so the same map bit for bit."""
+    s = robot.settings
+    stats = MergeStats()
+    tc = s.tile_cells
+    c = s.cell_size
+    occ_lut, ph_lut = code_values(s.l_max)
+    for layer in LAYERS:
+        keys, codes = peer.get(layer, ([], None))
+        if not keys:
+            continue
+        index, tx0, ty0 = tile_index(keys)
+        px0, py0 = tx0 * tc, ty0 * tc
+        g = robot.layer(layer)
+        rows, cols, wx0, wy0, (tx, ty, ci, si) = _box_window(
+            g, px0, py0, index.shape[1] * tc, index.shape[0] * tc, transform)
+        if layer == "occupancy":
+            blocks, n = kernels.merge_occupancy_codes(
+                g.data[rows, cols], codes, index, occ_lut, tx, ty, ci, si, c, wx0, wy0, px0,
+                py0, s.fusion == "max", s.l_max, KNOWN_EPS, tc)
+            g.note_blocks(rows, cols, blocks)
+        elif layer == "pheromone":
+            pm = robot.pheromone
+            pm.stamp.match_layout(g)
+            view = pm.materialize(rows, cols, robot.time)
+            blocks, n = kernels.merge_pheromone_codes(
+                view, codes, index, ph_lut, tx, ty, ci, si, c, wx0, wy0, px0, py0, tc,
+                PHEROMONE_RULES.index(s.pheromone_fusion))
+            g.note_blocks(rows, cols, blocks)
+        else:
+            blocks, n = kernels.merge_trace_codes(g.data[rows, cols], codes, index, tx, ty, ci,
+                                                  si, c, wx0, wy0, px0, py0, tc)
+            g.touch_blocks(rows, cols, blocks)
+        stats.changed[layer] = n
     return stats

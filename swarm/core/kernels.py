@@ -10,8 +10,11 @@ try:
         deposit,
         materialize,
         merge_occupancy,
+        merge_occupancy_codes,
         merge_pheromone,
+        merge_pheromone_codes,
         merge_trace,
+        merge_trace_codes,
         note_blocks,
         pheromone_at,
         ray_cast,
@@ -25,6 +28,7 @@ except ImportError as exc:  # a source tree nobody installed, or a stale build
         "`make venv` or `pip install -e .` (it needs a C compiler and the Python headers, "
         f"e.g. `apt install gcc python3-dev`): {exc}") from exc
 
-__all__ = ["deposit", "materialize", "merge_occupancy", "merge_pheromone",
-           "merge_trace", "note_blocks", "pheromone_at", "ray_cast", "sample_intervals", "scan_update",
+__all__ = ["deposit", "materialize", "merge_occupancy", "merge_occupancy_codes",
+           "merge_pheromone", "merge_pheromone_codes", "merge_trace", "merge_trace_codes",
+           "note_blocks", "pheromone_at", "ray_cast", "sample_intervals", "scan_update",
            "warp_index"]

@@ -39,7 +39,7 @@ from swarm.core import share as share_codec
 from swarm.core.errors import MessageError
 from swarm.core.geometry import Pose2D, wrap_angle
 from swarm.core.ias import reflex, turn_of
-from swarm.core.integration import IntegrationSchedule, frame_transform, merge_tiles
+from swarm.core.integration import IntegrationSchedule, frame_transform, merge_codes
 from swarm.core.maps import LAYERS, RobotMap, beam_angles
 from swarm.core.messages import Cmd, MapSnapshot, Sense, Share
 from swarm.core.seeding import robot_rng
@@ -267,7 +267,7 @@ class RobotBrain:
             transform = frame_transform(pose, Pose2D(*share.pose), n.range, n.bearing,
                                         share.bearing)
             tiles = share_codec.take_unmerged(link, share.map_time, self.settings)
-            merge_tiles(self.map, tiles, transform)
+            merge_codes(self.map, tiles, transform)
             self.counters.integrations += 1
             merged += 1
         self.still_ticks += merge_cost(merged, received, self.settings)

@@ -382,8 +382,13 @@ def _dequantised(keys: list[TileKey], qs: list[np.ndarray], settings: Settings) 
     return cast("list[Tile]", out)  # every index was filled: each key's layer is in QDTYPES
 
 
-def take_unmerged(link: PeerLink, map_time: int, settings: Settings) -> list[Tile]:
-    """Float tiles of the peer's map that changed since i last merged it (at `map_time`).
+PeerCodes = dict[str, tuple[list[tuple[int, int]], np.ndarray]]  # layer -> (tx, ty), codes
+
+
+def take_unmerged(link: PeerLink, map_time: int, settings: Settings) -> PeerCodes:
+    """The peer's tiles that changed since i last merged it, quantised, per layer: their
+    (tx, ty) and their codes stacked (n, tc, tc), pheromone aged to `map_time`
+    (`code_values` reads them; `integration.merge_codes` merges them as they are).
 
     The receiver keeps an exact copy of the peer's map (`ref_in`), so shares it decodes
     but may not merge yet (Algorithm 1's schedule) lose nothing: their tiles wait here.
@@ -392,18 +397,40 @@ def take_unmerged(link: PeerLink, map_time: int, settings: Settings) -> list[Til
     tc = settings.tile_cells
     fresh = link.fresh
     packed = packs(settings)
-    qs: list[np.ndarray] = [fresh[key][0] if key in fresh else
-                            _unpack(link.ref_in[key][0], key[0], tc, packed) for key in keys]
-    for layer in ("pheromone",):  # the one layer that ages
-        idx = [i for i, key in enumerate(keys) if key[0] == layer]
-        if idx:
-            old = aged_stack(layer, np.stack([qs[i] for i in idx]),
-                             [link.ref_in[keys[i]][1] for i in idx], map_time, settings)
-            for n, i in enumerate(idx):
-                qs[i] = old[n]
-    out = _dequantised(keys, qs, settings)
+    out: PeerCodes = {}
+    for layer in QDTYPES:
+        mine = [key for key in keys if key[0] == layer]
+        if not mine:
+            continue
+        qs = np.stack([fresh[key][0] if key in fresh else
+                       _unpack(link.ref_in[key][0], layer, tc, packed) for key in mine])
+        # the one layer that ages
+        qs = aged_stack(layer, qs, [link.ref_in[key][1] for key in mine], map_time, settings)
+        out[layer] = ([(key[1], key[2]) for key in mine], qs)
     link.unmerged.clear()
     link.fresh = {}
+    return out
+
+
+@functools.lru_cache(maxsize=8)
+def code_values(l_max: float) -> tuple[np.ndarray, np.ndarray]:
+    """What each of the 256 codes reads as: occupancy log-odds (float32) and pheromone tau
+    (float64 of the float32 value, NaN unknown): `dequantise` of the codes themselves, so
+    a table lookup gives the bits that dequantising a tile does."""
+    q = np.arange(256, dtype=np.uint8)
+    occ = dequantise("occupancy", q, l_max)
+    ph = dequantise("pheromone", q, l_max).astype(np.float64)
+    occ.setflags(write=False)
+    ph.setflags(write=False)
+    return occ, ph
+
+
+def code_tiles(codes: PeerCodes, settings: Settings) -> list[Tile]:
+    """Float tiles of quantised ones (`take_unmerged`'s), layer by layer."""
+    out = []
+    for layer, (keys, qs) in codes.items():
+        vals = dequantise(layer, qs, settings.l_max)
+        out += [Tile(layer, tx, ty, vals[n]) for n, (tx, ty) in enumerate(keys)]
     return out
 
 

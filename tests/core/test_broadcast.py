@@ -35,7 +35,8 @@ def received(enc: share.Encoded, to: int, link: share.PeerLink, map_time: int,
     return ({k: q.tobytes() for k, q in dec.quantised.items()},
             {k: (share._unpack(b, k[0], S.tile_cells, False).tobytes(), t)
              for k, (b, t) in link.ref_in.items()},
-            [(t[:3], t[3].tobytes()) for t in merged], link.ref_in_seq)
+            [(layer, keys, qs.tobytes()) for layer, (keys, qs) in merged.items()],
+            link.ref_in_seq)
 
 
 def test_each_peer_decodes_what_its_own_share_would_carry():

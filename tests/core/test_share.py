@@ -96,8 +96,8 @@ def test_packed_and_raw_copies_code_the_same_shares():
             dec = share.decode_share(as_share(enc, m.time), into, sizes[packs])
             dec.commit(into)
             blobs[packs] = (enc.blob, [(k, v.tobytes()) for k, v in dec.quantised.items()],
-                            [(t[:3], t[3].tobytes()) for t in
-                             share.take_unmerged(into, m.time, sizes[packs])])
+                            [(layer, keys, qs.tobytes()) for layer, (keys, qs) in
+                             share.take_unmerged(into, m.time, sizes[packs]).items()])
         assert blobs[False] == blobs[True], f"share {step}"
         pose = Pose2D(1.0 + step, 0.5 * step, 0.3 * step)
         m.occupancy.update_from_scan(pose, np.full(S.laser_beams, 3.0), beam_angles(S))
@@ -108,7 +108,7 @@ def test_packed_and_raw_copies_code_the_same_shares():
 def test_unmerged_tiles_read_the_same_from_the_fresh_tiles_as_from_the_kept_copy():
     """A share merged in the tick it came takes its tiles unpacked from the decode; one whose
     merge the schedule deferred, and the tiles left from it, are read back from the packed
-    copy, aged to the merge's map time. Both give the same floats, bit for bit."""
+    copy, aged to the merge's map time. Both give the same codes, bit for bit."""
     m = busy_map(3)
     out, fast, slow = share.PeerLink(), share.PeerLink(), share.PeerLink()
 
@@ -122,9 +122,10 @@ def test_unmerged_tiles_read_the_same_from_the_fresh_tiles_as_from_the_kept_copy
     def same(map_time: int) -> None:
         got = share.take_unmerged(fast, map_time, S)
         want = share.take_unmerged(slow, map_time, S)
-        assert got and [g[:3] for g in got] == [w[:3] for w in want]
-        for g, w in zip(got, want, strict=True):
-            np.testing.assert_array_equal(g[3], w[3])
+        assert got and list(got) == list(want)
+        for layer, (keys, qs) in got.items():
+            assert keys == want[layer][0]
+            np.testing.assert_array_equal(qs, want[layer][1])
         assert fast.fresh == {} and not fast.unmerged
 
     receive()
@@ -220,7 +221,7 @@ def test_coarse_pheromone_merged_on_and_on_stays_where_it_was_laid():
     """Robot A's map merged into B, B's into C (same frame): with 4 x 4 blocks each keeps
     exactly A's known pheromone cells, where a block spread over all its cells would grow
     them at every hop."""
-    from swarm.core.integration import merge_tiles
+    from swarm.core.integration import merge_codes
     from swarm.core.maps import RobotMap
 
     s = S.replace(pheromone_share_step=4, robots=3)
@@ -232,7 +233,7 @@ def test_coarse_pheromone_merged_on_and_on_stays_where_it_was_laid():
                            s).commit(into)
         dst = RobotMap(s)
         dst.time = src.time
-        merge_tiles(dst, share.take_unmerged(into, src.time, s), Pose2D(0.0, 0.0, 0.0))
+        merge_codes(dst, share.take_unmerged(into, src.time, s), Pose2D(0.0, 0.0, 0.0))
         known.append(int(np.isfinite(dst.pheromone.grid.data).sum()))
         src = dst
     assert known[0] > 1000 and known == [known[0]] * 3, known
