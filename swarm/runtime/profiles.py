@@ -142,7 +142,8 @@ def role_rules(role: str) -> list[dict[str, Any]]:
             *presence(role, Keys.robot_alive_suffix(k)),
         ]
     if role == "world":
-        out_keys = [keys.all_sense, keys.truth, keys.events]
+        # `world/info` is put as well as served: a short run can end before a query
+        out_keys = [keys.all_sense, keys.truth, keys.events, keys.info]
         in_keys = [keys.all_cmds, keys.all_busy]
         queries = [keys.join, keys.info, keys.progress]
         # what the clock asks when it holds a tick for a planned fault

@@ -17,7 +17,8 @@ from pathlib import Path
 
 import pytest
 
-from swarm.core.keys import Keys
+from swarm.core.keys import Keys, Topics
+from swarm.runlog.reader import open_run
 from swarm.runlog.summary import comparable
 from swarm.runtime.deploy.commands import (
     download_argv,
@@ -198,6 +199,11 @@ def test_robot_7_cannot_publish_under_robot_8s_keys(secure):
     for s in subs:
         s.undeclare()
     assert sorted(k for k, p in got if p == b"test") == sorted(ok), got
+    # the world's run info, put at its start, reaches whoever subscribes to everything
+    recorder = secure.client("recorder")
+    sub = recorder.declare_subscriber(keys.everything, keep)
+    wait_for({keys.info}, b"info", lambda: world.put(keys.info, b"info"))
+    sub.undeclare()
 
 
 @pytest.mark.net
@@ -223,6 +229,8 @@ def test_a_planned_fault_goes_through_the_secure_router(certs, tmp_path):
     assert summary["iterations"] == 60
     assert [h[:3] for h in summary["faults"]["fault_holds"]] == [[30, "kill", 1]]
     assert summary["robots"]["1"]["deaths"] == 1 and summary["robots"]["0"]["alive"]
+    # the world's put of its info passed the access control (the recorder need not ask)
+    assert open_run(tmp_path / "run").topics().get(Topics.raw("world/info"), 0) >= 1
 
 
 @pytest.mark.net
