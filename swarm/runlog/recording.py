@@ -105,6 +105,8 @@ class Recorder:
         self.ended_wall: float | None = None
         self.messages = 0
         self.rejected: dict[str, int] = {}
+        # a run without a world: the robots whose last tick's sense is in (None otherwise)
+        self.finished: set[int] | None = None
         self._routes: dict[str, Route] = {}
 
     def stamp(self, t: int) -> int:
@@ -150,6 +152,7 @@ class Recorder:
         """Start the log of a run without a world server (ROS 2 robots, docs/ros2.md) with
         `settings`: no world, so no truth; the `ros2_robots` record says so."""
         self.settings, self.dt = settings, settings.dt
+        self.finished = set()
         self.w.start({**settings.to_dict(), "run_id": self.keys.run_id})
         self.w.add_metadata(ROBOTS_RUN, {"world": "none", "ground_truth": "none"})
         self._start_views(settings, None)
@@ -176,9 +179,17 @@ class Recorder:
         # without views only the run's info and its start and end matter (so the
         # `undecodable` figure in the metadata counts those alone; every receiver still
         # counts its own)
-        decoder = DECODERS.get(kind) if self.views or kind in ("info", "events") else None
+        # a run without a world also reads each sense's `final`: the run ends with them
+        finals = self.finished is not None and kind == "sense"
+        decoder = DECODERS.get(kind) if self.views or finals or kind in ("info", "events") \
+            else None
         try:
-            if decoder is Sense:
+            if finals:
+                sense = Sense.decode(payload)
+                if sense.final and self.finished is not None:
+                    self.finished.add(sense.robot)
+                scan = sense.t, sense.robot, sense.pose, sense.ranges
+            elif decoder is Sense:
                 scan = Sense.decode_scan(payload)  # the scan is all the views read of it
             elif decoder is not None:
                 msg = decoder.decode(payload)

@@ -100,16 +100,21 @@ def repair_segments(base: Path) -> list[tuple[Path, RecoveryReport]]:
     return repaired
 
 
-def robots_gone(presence: Presence, seen: set[str], settings: Settings | None) -> bool:
+def robots_gone(presence: Presence, seen: set[str], settings: Settings | None,
+                finished: set[int] | None) -> bool | None:
     """A run without a world is over once every robot's agent came and went (`seen`
-    gathers the agents present so far)."""
+    gathers the agents present so far): True when each put its last tick's sense, None
+    when none is left but some stopped short (killed, and perhaps restarted soon), False
+    while agents remain."""
     alive = {a for a in presence.alive() if a.startswith("robot/")}
     seen |= alive
-    return settings is not None and len(seen) >= settings.robots and not alive
+    if settings is None or len(seen) < settings.robots or alive:
+        return False
+    return True if finished is None or len(finished) >= settings.robots else None
 
 
 def record(conf, run_id: str, out: Path, *, quiet_after_end: float = 0.2,
-           linger_after_end: float = 3.0,
+           linger_after_end: float = 3.0, restart_patience: float = 60.0,
            info_timeout: float = 120.0, ready_file: Path | None = None,
            views: ViewOptions | None = LIGHT, live: LiveAddress | None = None,
            announce: Callable[[str], None] | None = None,
@@ -129,7 +134,9 @@ def record(conf, run_id: str, out: Path, *, quiet_after_end: float = 0.2,
     `linger_after_end` [s] whatever agents remain.
 
     `settings`: a run without a world server (ROS 2 robots): the log starts with them, and
-    the run ends once every robot's agent has been seen and none is left.
+    the run ends once every robot's agent has been seen and none is left, each having put
+    its last tick; a robot that stopped short is waited for `restart_patience` [s] (a
+    killed agent that its supervisor restarts resumes from its checkpoint).
     """
     stop = StopFlag()
     server: LiveServer | None = None
@@ -178,6 +185,7 @@ def record(conf, run_id: str, out: Path, *, quiet_after_end: float = 0.2,
             last_ask = 0.0
             end_seen_at: float | None = None
             ended_token = None
+            short_since: float | None = None
             last_item_at = time.monotonic()
             try:
                 while not stop.is_set():
@@ -192,8 +200,19 @@ def record(conf, run_id: str, out: Path, *, quiet_after_end: float = 0.2,
                         if rec.settings is None and time.monotonic() - started > info_timeout:
                             log.error("no world server answered %s within %.0f s", keys.info,
                                       info_timeout)
-                    if robots_run and end_seen_at is None and \
-                            robots_gone(presence, seen, rec.settings):
+                    gone = robots_run and end_seen_at is None and \
+                        robots_gone(presence, seen, rec.settings, rec.finished)
+                    if gone is None and settings is not None:  # one stopped short: a restart?
+                        if short_since is None:
+                            short_since = time.monotonic()
+                            log.warning("no agent left, but robots %s did not reach their "
+                                        "last tick; waiting %.0f s for them to come back",
+                                        sorted(set(range(settings.robots))
+                                               - (rec.finished or set())), restart_patience)
+                        gone = time.monotonic() - short_since > restart_patience
+                    else:
+                        short_since = None if gone is False else short_since
+                    if gone:
                         rec.ended, end_seen_at = True, time.monotonic()
                     item = box.get(timeout=0.05)
                     if item is not None:

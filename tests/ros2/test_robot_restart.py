@@ -2,7 +2,8 @@
 command line (its `--checkpoint-dir` included), as `swarm deploy` starts it, beside a peer
 that is never killed; the robots are scripted ones on their own clock (no /clock) that see
 each other (tests/ros2/test_robot_record.py's). The restarted agent resumes from its latest
-checkpoint, runs no tick twice, and stops at the run's iteration count as its peer does;
+checkpoint, runs no tick twice, and stops at the run's iteration count as its peer does
+(which ended first: the recorder waits for a robot that stopped short);
 `swarm replay --check-agent` replays both of its processes from the recorded log."""
 
 from __future__ import annotations
@@ -64,8 +65,13 @@ def test_a_killed_ros2_agent_resumes_from_its_checkpoint(router, session, tmp_pa
         brain, state, _ = checkpoint.read(ckpt)
         resumed_from = brain.last_tick
         assert resumed_from % EVERY == 0 and state.iterations < ITERATIONS
+        # the peer ends its run while robot 0 is down: the recorder waits for robot 0
+        run.finish("robot-1")
+        wait_for(lambda: "did not reach their last tick" in run.log_path("recorder").read_text(),
+                 60, "the recorder did not notice robot 0 stopped short")
+        assert run.procs["recorder"].poll() is None, run.log_path("recorder").read_text()
         run.start("robot-0")  # the same command line, the same --checkpoint-dir
-        run.finish("robot-0", "robot-1", "recorder")
+        run.finish("robot-0", "recorder")
     finally:
         sub.undeclare()
         run.close()
