@@ -37,8 +37,7 @@ class PlannedFaults:
     the recorder, -3 the world), in the order the faults land, and what the plan has
     done: `done` of them carried out, `down` the robots it took down ("killed"/"frozen":
     the plan's state, not liveliness's). `event` and `reject` are the world's (they put
-    on `world/events`); `unlogged` holds the events of a recorder's kill until one is
-    back to log them. A `resumed` world was killed by the plan's next fault (nothing
+    on `world/events`). A `resumed` world was killed by the plan's next fault (nothing
     else brings it back)."""
 
     def __init__(self, session: zenoh.Session, keys: Keys, settings: Settings, sim: WorldSim,
@@ -58,7 +57,6 @@ class PlannedFaults:
         self.event = event
         self.reject = reject
         self.join_seq: dict[int, int] = {}  # joins per robot (a planned restart waits for one)
-        self.unlogged: list[tuple[str, str, str]] = []  # (kind, text, reason)
         self.resumed = resumed
         self.checkpoint = checkpoint
         self._lock = threading.Lock()
@@ -212,7 +210,7 @@ class PlannedFaults:
             self.event("fault", f"{text}: carried out, and the world resumed", reason=action)
             return
         if name == "recorder" and action == "kill":
-            self.unlogged.append(("fault", text + "; logged once a recorder was back", action))
+            # no log to put it in: the launcher logs the kill with the restart, in order
             if self._launcher_do(action, k):
                 presence.wait_gone("recorder", self.settings.tick_timeout)
             return
@@ -221,11 +219,6 @@ class PlannedFaults:
             # the faults done at this tick are in it: the resumed world goes on from here
             self.checkpoint()
         self._launcher_do(action, k)
-
-    def take_unlogged(self) -> list[tuple[str, str, str]]:
-        """The events held for a recorder, now that one listens."""
-        out, self.unlogged = self.unlogged, []
-        return out
 
     def _await_joins(self, pending: dict[int, tuple[int, float]], presence: Presence) -> None:
         """The restarted robots of `pending` (robot -> (join count before, when the fault

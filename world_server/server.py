@@ -165,8 +165,6 @@ class WorldServer:
             self.event("recorder-lost", f"the recorder was gone at tick {self.sim.t}; the "
                        f"clock waited {time.monotonic() - lost_at:.1f} s for it")
             self.event("recorder-back", f"the recorder is back at tick {self.sim.t}")
-            for kind, text, reason in self.faults.take_unlogged():
-                self.event(kind, text, reason=reason)
             return True
         self.event("recorder-lost", f"no recorder after {self.settings.tick_timeout:.0f} s; the "
                    "run goes on unlogged")

@@ -325,6 +325,13 @@ class FaultRunner:
                       "took_s": round(time.monotonic() - began, 3)}
             self.injected.append(record)
             self.carried.add((fault.action, fault.target, asked.t))
+            if fault.target == "recorder" and fault.action == "kill":
+                # the world cannot log it (no log): it goes out with the restart's, in order
+                with self._log_lock:
+                    self._unlogged.append(Event(
+                        t=asked.t, kind="fault", robot=fault.robot, source="launcher",
+                        reason="kill", text=f"launcher: {fault.describe()} at tick {asked.t} "
+                        "(clock held)"))
             if fault.target == "router" and fault.action == "restart":
                 self.watch_router(record)
             self._say(f"launcher: {fault.describe()} at tick {asked.t} (clock held)")
@@ -354,8 +361,9 @@ class FaultRunner:
     def _put_event(self, event: Event) -> None:
         from swarm.runtime.transport.session import put
 
+        payload = event.encode()  # a bad event is a bug here, not a network's fault
         try:
-            put(self.session, self.keys.events, event.encode())
+            put(self.session, self.keys.events, payload)
         except Exception:  # the router may be the one that is down
             pass
 

@@ -74,8 +74,9 @@ def test_a_killed_recorder_leaves_its_loss_in_the_log(tmp_path):
     assert kinds.get("recorder-lost") == 1 and kinds.get("recorder-back") == 1
     lost = next(e for e in report[LOG_KEY]["events"]["list"] if e["kind"] == "recorder-lost")
     assert 60 <= lost["t"] <= 70 and "the recorder was gone" in lost["text"]
-    # the clock asks for the kill; the launcher restarts it once it has been down a moment
-    _check_fault_events(report, summary, "recorder", sources=("world", "launcher"))
+    # the clock asks for the kill; the launcher restarts it once it has been down a moment,
+    # and logs both, in order, once the recorder is back
+    _check_fault_events(report, summary, "recorder", sources=("launcher", "launcher"))
 
 
 def _check_fault_events(report: dict, summary: dict, target: str,

@@ -153,7 +153,9 @@ def test_recorder_killed_and_restarted_writes_a_second_segment(tmp_path):
     # not flushed, up to a second of the run, is lost with it)
     ticks = set(_truth_ticks(out))
     assert 0 in ticks and set(range(100, 260)) <= ticks
-    assert [100, "fault", "world", -1] in summary["faults"]["events"]
+    # the kill and the restart, logged by the launcher once the recorder is back
+    faults = [e for e in summary["faults"]["events"] if e[1] == "fault"]
+    assert faults == [[100, "fault", "launcher", -1]] * 2, summary["faults"]["events"]
     assert any(i["target"] == "recorder" and i["action"] == "kill" and i["tick"] == 100
                for i in summary["faults"]["injected"])
     assert all(r["map_digest"] for r in summary["robots"].values())
