@@ -140,9 +140,13 @@ def agent(mode, connect, run_id, zenoh_config, robot, checkpoint_dir, join_timeo
               default=None, help="The run's settings (JSON, as `swarm run` writes them) "
                                  "when no world server serves them: a run of ROS 2 robots "
                                  "(docs/ros2.md); the log then has no ground truth.")
+@click.option("--restart-patience", type=click.FloatRange(0), default=60.0, show_default=True,
+              metavar="SECONDS", help="With --config: how long to wait, once no agent is "
+              "left, for a robot that stopped before its last tick (a killed agent that its "
+              "supervisor restarts from its checkpoint) before the recording ends.")
 @live_options
 def record(mode, connect, run_id, zenoh_config, out, ready_file, niceness, views, view_every,
-           config_file, live, live_insecure) -> None:
+           config_file, restart_patience, live, live_insecure) -> None:
     """The recorder: every message of the run into one MCAP file."""
     from swarm.runlog.view_modes import view_options
     from swarm.runtime.live import LiveError
@@ -157,7 +161,8 @@ def record(mode, connect, run_id, zenoh_config, out, ready_file, niceness, views
         code = rec(conf, run_id, out, ready_file=ready_file,
                    views=view_options(views, view_every), live=address,
                    announce=lambda text: click.echo(text, err=True),
-                   settings=settings_file(config_file) if config_file else None)
+                   settings=settings_file(config_file) if config_file else None,
+                   restart_patience=restart_patience)
     except LiveError as exc:
         raise SwarmError(f"--live: {exc}") from None
     sys.exit(code)

@@ -377,3 +377,39 @@ def test_a_real_runs_log_has_every_channel_of_the_recorder(swarm_run):
     assert meta["messages"] == wire and meta["ended"] and meta["views"] == "light"
     assert meta["segment"] == "run.mcap" and json.loads(meta["undecodable"]) == {}
     assert summary["iterations"] == 60
+
+
+class _Tokens:
+    """The liveliness tokens a presence sees, set by the test."""
+
+    def __init__(self) -> None:
+        self.tokens: set[str] = set()
+
+    def alive(self) -> set[str]:
+        return set(self.tokens)
+
+
+@pytest.mark.unit
+def test_a_run_without_a_world_ends_when_each_robot_put_its_last_tick(messages, tmp_path):
+    """robots_gone: False while an agent is left or one was never seen, None once all are
+    gone but one stopped short (the recorder then waits for a restart), True once each
+    robot's final sense is in."""
+    from swarm.runtime.recorder import robots_gone
+
+    with RunWriter(tmp_path / "run.mcap") as w:
+        rec = Recorder(w, Keys(RUN), views=None)
+        rec.set_robots_run(S)
+        presence, seen = _Tokens(), set()
+        presence.tokens = {"robot/0"}
+        assert robots_gone(presence, seen, S, rec.finished) is False  # robot 1 never seen
+        senses = [(k, p) for k, p in messages if k.endswith("/sense")]
+        for key, payload in senses[:-2]:  # robot 0's and robot 1's last senses held back
+            rec.handle(key, payload)
+        presence.tokens = {"robot/1"}
+        assert robots_gone(presence, seen, S, rec.finished) is False  # robot 1 is here
+        presence.tokens = set()
+        assert robots_gone(presence, seen, S, rec.finished) is None  # both stopped short
+        rec.handle(*senses[-2])
+        assert rec.finished == {0} and robots_gone(presence, seen, S, rec.finished) is None
+        rec.handle(*senses[-1])
+        assert robots_gone(presence, seen, S, rec.finished) is True
