@@ -222,7 +222,10 @@ def test_a_planned_restart_that_does_not_join_in_time_is_reported(tmp_path):
             assert len(frozen) == 1 and frozen[0].poll() is None  # still frozen, not joined
             os.kill(frozen[0].pid, signal.SIGCONT)
             assert world.proc.wait(timeout=hung) == 0, (tmp_path / "logs" / "world.log").read_text()
-            while (item := events.get(timeout=1.0)) is not None:
+            # the world put its end before it exited; what follows it is not the test's
+            while not any(e.kind == "end" and e.source == "world" for e in got):
+                item = events.get(timeout=hung)
+                assert item is not None, "no end: " + repr([e.kind for e in got])
                 got.append(Event.decode(item[1]))
             token.undeclare()
             queryable.undeclare()
