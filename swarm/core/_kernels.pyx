@@ -432,14 +432,50 @@ def merge_trace(unsigned char[:, :] view, const unsigned char[:, :] peer, double
     return blocks_arr, changed
 
 
-cdef inline int _peer_code(const int[:, :] index, long jx, long jy, long tc) noexcept nogil:
-    """The stack index of the peer tile holding peer cell (jx, jy) of a tile-indexed layer
-    (cells from the index's first tile), -1 where the peer sent no such tile."""
-    return index[jy // tc, jx // tc]
+cdef inline long _ifloor(double v) noexcept nogil:
+    """floor(v) as an integer, exact for any finite v within a long's range (a cast and a
+    compare: libm's floor is a call where the target has no SSE4.1)."""
+    cdef long r = <long>v
+    return r - 1 if v < r else r
 
 
-def merge_occupancy_codes(float[:, :] view, const unsigned char[:, :, :] codes,
-                          const int[:, :] index, const float[:] lut, double tx, double ty,
+cdef inline int _peer_code(const unsigned char* codes, const int* index, long tw, long tc,
+                           const int* tile_of, const int* cell_of, double tx, double ty,
+                           double ci, double si, double c, long x, long y, long px0,
+                           long py0, long pw, long ph) noexcept nogil:
+    """The code of the peer cell that the centre of this robot's cell (x, y) maps to (the
+    arithmetic of `_peer_cell`), or -1 outside the peer's tile box or in a tile it did not
+    send. `codes` (n, tc, tc) and `index` (rows, tw) are C-contiguous; `tile_of` and
+    `cell_of` split a peer cell offset into its tile and its place in it (tables: an
+    integer division per cell costs more than the rest of the lookup). Raw pointers: a
+    memoryview passed to a function costs a reference count."""
+    cdef double cx = (x + 0.5) * c, cy = (y + 0.5) * c
+    cdef double px = tx + ci * cx - si * cy
+    cdef double py = ty + si * cx + ci * cy
+    cdef long jx = _ifloor(px / c) - px0, jy = _ifloor(py / c) - py0
+    cdef long k
+    if not (0 <= jx < pw and 0 <= jy < ph):
+        return -1
+    k = index[tile_of[jy] * tw + tile_of[jx]]
+    if k < 0:
+        return -1
+    return codes[(k * tc + cell_of[jy]) * tc + cell_of[jx]]
+
+
+cdef _splits(long n, long tc):
+    """(tile, place in tile) of offsets 0 .. n-1, as int32 arrays (see `_peer_code`)."""
+    cdef long i
+    tile_arr = np.empty(n + 1, dtype=np.int32)
+    cell_arr = np.empty(n + 1, dtype=np.int32)
+    cdef int[::1] tile = tile_arr, cell = cell_arr
+    for i in range(n + 1):
+        tile[i] = i // tc
+        cell[i] = i % tc
+    return tile_arr, cell_arr
+
+
+def merge_occupancy_codes(float[:, :] view, const unsigned char[:, :, ::1] codes,
+                          const int[:, ::1] index, const float[::1] lut, double tx, double ty,
                           double ci, double si, double c, long wx0, long wy0, long px0,
                           long py0, bint rule_max, double l_max, double known_eps, long tc):
     """`merge_occupancy` of a peer layer given as quantised tiles: `codes` (n, tc, tc) the
@@ -449,8 +485,8 @@ def merge_occupancy_codes(float[:, :] view, const unsigned char[:, :, :] codes,
     sigmoid is taken once per code)."""
     cdef Py_ssize_t h = view.shape[0], w = view.shape[1], i, j
     cdef long ph = index.shape[0] * tc, pw = index.shape[1] * tc
-    cdef long jx = 0, jy = 0, changed = 0, j0 = 0, j1 = 0
-    cdef int k, q
+    cdef long changed = 0, j0 = 0, j1 = 0, bi
+    cdef int q
     blocks_arr = np.zeros((h // tc, w // tc), dtype=np.float32)
     cdef float[:, :] blocks = blocks_arr
     cdef float theirs, mine, fused, d
@@ -458,19 +494,22 @@ def merge_occupancy_codes(float[:, :] view, const unsigned char[:, :, :] codes,
     cdef double sig[256]
     for q in range(256):
         sig[q] = 1.0 / (1.0 + exp(-<double>lut[q]))
+    tile_arr, cell_arr = _splits(max(pw, ph, h, w), tc)
+    cdef int[::1] tile_of = tile_arr, cell_of = cell_arr
+    cdef const unsigned char* cp = &codes[0, 0, 0]
+    cdef const int* ip = &index[0, 0]
+    cdef long tw = index.shape[1]
     # the last pair fused, as in `merge_occupancy`
     cdef double last_m = 0.0, last_t = 0.0, last_out = 0.0
     with nogil:
         for i in range(h):
             _row_span(tx, ty, ci, si, c, wx0, wy0 + i, px0, py0, pw, ph, w, &j0, &j1)
+            bi = tile_of[i]
             for j in range(j0, j1):
-                if not _peer_cell(tx, ty, ci, si, c, wx0 + j, wy0 + i, px0, py0, pw, ph,
-                                  &jx, &jy):
+                q = _peer_code(cp, ip, tw, tc, &tile_of[0], &cell_of[0], tx, ty, ci, si, c,
+                               wx0 + j, wy0 + i, px0, py0, pw, ph)
+                if q < 0:
                     continue
-                k = _peer_code(index, jx, jy, tc)
-                if k < 0:
-                    continue
-                q = codes[k, jy % tc, jx % tc]
                 theirs = lut[q]
                 if theirs == 0:
                     continue
@@ -503,35 +542,39 @@ def merge_occupancy_codes(float[:, :] view, const unsigned char[:, :, :] codes,
                 view[i, j] = fused
                 if d != 0:
                     changed += 1
-                    if d > blocks[i // tc, j // tc]:
-                        blocks[i // tc, j // tc] = d
+                    if d > blocks[bi, tile_of[j]]:
+                        blocks[bi, tile_of[j]] = d
     return blocks_arr, changed
 
 
-def merge_pheromone_codes(double[:, :] vals, const unsigned char[:, :, :] codes,
-                          const int[:, :] index, const double[:] lut, double tx, double ty,
+def merge_pheromone_codes(double[:, :] vals, const unsigned char[:, :, ::1] codes,
+                          const int[:, ::1] index, const double[::1] lut, double tx, double ty,
                           double ci, double si, double c, long wx0, long wy0, long px0,
                           long py0, long tc, int rule=0):
     """`merge_pheromone` of a peer layer given as quantised tiles (see
     `merge_occupancy_codes`; `lut`: each code's tau, NaN for unknown)."""
     cdef Py_ssize_t h = vals.shape[0], w = vals.shape[1], i, j
     cdef long ph = index.shape[0] * tc, pw = index.shape[1] * tc
-    cdef long jx = 0, jy = 0, changed = 0, j0 = 0, j1 = 0
-    cdef int k
+    cdef long changed = 0, j0 = 0, j1 = 0, bi
+    cdef int q
     blocks_arr = np.zeros((h // tc, w // tc), dtype=np.float64)
     cdef double[:, :] blocks = blocks_arr
     cdef double theirs, cur, fused, d
+    tile_arr, cell_arr = _splits(max(pw, ph, h, w), tc)
+    cdef int[::1] tile_of = tile_arr, cell_of = cell_arr
+    cdef const unsigned char* cp = &codes[0, 0, 0]
+    cdef const int* ip = &index[0, 0]
+    cdef long tw = index.shape[1]
     with nogil:
         for i in range(h):
             _row_span(tx, ty, ci, si, c, wx0, wy0 + i, px0, py0, pw, ph, w, &j0, &j1)
+            bi = tile_of[i]
             for j in range(j0, j1):
-                if not _peer_cell(tx, ty, ci, si, c, wx0 + j, wy0 + i, px0, py0, pw, ph,
-                                  &jx, &jy):
+                q = _peer_code(cp, ip, tw, tc, &tile_of[0], &cell_of[0], tx, ty, ci, si, c,
+                               wx0 + j, wy0 + i, px0, py0, pw, ph)
+                if q < 0:
                     continue
-                k = _peer_code(index, jx, jy, tc)
-                if k < 0:
-                    continue
-                theirs = lut[codes[k, jy % tc, jx % tc]]
+                theirs = lut[q]
                 if isnan(theirs):
                     continue
                 cur = vals[i, j]
@@ -549,35 +592,37 @@ def merge_pheromone_codes(double[:, :] vals, const unsigned char[:, :, :] codes,
                 vals[i, j] = fused
                 if d != 0:
                     changed += 1
-                    if d > blocks[i // tc, j // tc]:
-                        blocks[i // tc, j // tc] = d
+                    if d > blocks[bi, tile_of[j]]:
+                        blocks[bi, tile_of[j]] = d
     return blocks_arr, changed
 
 
-def merge_trace_codes(unsigned char[:, :] view, const unsigned char[:, :, :] codes,
-                      const int[:, :] index, double tx, double ty, double ci, double si,
+def merge_trace_codes(unsigned char[:, :] view, const unsigned char[:, :, ::1] codes,
+                      const int[:, ::1] index, double tx, double ty, double ci, double si,
                       double c, long wx0, long wy0, long px0, long py0, long tc):
     """`merge_trace` of a peer layer given as tiles (see `merge_occupancy_codes`)."""
     cdef Py_ssize_t h = view.shape[0], w = view.shape[1], i, j
     cdef long ph = index.shape[0] * tc, pw = index.shape[1] * tc
-    cdef long jx = 0, jy = 0, changed = 0, j0 = 0, j1 = 0
-    cdef int k
+    cdef long changed = 0, j0 = 0, j1 = 0, bi
     blocks_arr = np.zeros((h // tc, w // tc), dtype=np.bool_)
     cdef unsigned char[:, :] blocks = blocks_arr.view(np.uint8)
+    tile_arr, cell_arr = _splits(max(pw, ph, h, w), tc)
+    cdef int[::1] tile_of = tile_arr, cell_of = cell_arr
+    cdef const unsigned char* cp = &codes[0, 0, 0]
+    cdef const int* ip = &index[0, 0]
+    cdef long tw = index.shape[1]
     with nogil:
         for i in range(h):
             _row_span(tx, ty, ci, si, c, wx0, wy0 + i, px0, py0, pw, ph, w, &j0, &j1)
+            bi = tile_of[i]
             for j in range(j0, j1):
                 if view[i, j] != 0:
                     continue
-                if not _peer_cell(tx, ty, ci, si, c, wx0 + j, wy0 + i, px0, py0, pw, ph,
-                                  &jx, &jy):
-                    continue
-                k = _peer_code(index, jx, jy, tc)
-                if k >= 0 and codes[k, jy % tc, jx % tc] != 0:
+                if _peer_code(cp, ip, tw, tc, &tile_of[0], &cell_of[0], tx, ty, ci, si, c,
+                              wx0 + j, wy0 + i, px0, py0, pw, ph) > 0:
                     view[i, j] = 1
                     changed += 1
-                    blocks[i // tc, j // tc] = 1
+                    blocks[bi, tile_of[j]] = 1
     return blocks_arr, changed
 
 
