@@ -18,8 +18,8 @@ from swarm.core import kernels
 from swarm.core.geometry import Pose2D, wrap_angle
 from swarm.core.grid import TileGrid
 from swarm.core.maps import LAYERS, RobotMap
+from swarm.core.receive import PeerCodes, code_values
 from swarm.core.settings import Settings
-from swarm.core.share import PeerCodes, code_values
 from swarm.core.tiles import Tile, by_layer
 
 

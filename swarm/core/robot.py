@@ -35,6 +35,7 @@ from typing import BinaryIO
 
 import numpy as np
 
+from swarm.core import receive
 from swarm.core import share as share_codec
 from swarm.core.errors import MessageError
 from swarm.core.geometry import Pose2D, wrap_angle
@@ -239,7 +240,7 @@ class RobotBrain:
                     self.counters.reject("duplicate")
                     continue
                 try:
-                    decoded = share_codec.decode_share(share, link, self.settings)
+                    decoded = receive.decode_share(share, link, self.settings)
                 except MessageError as err:
                     self.counters.reject(err.reason)
                     base_missing |= err.reason == "delta-base"
@@ -266,7 +267,7 @@ class RobotBrain:
             assert n is not None
             transform = frame_transform(pose, Pose2D(*share.pose), n.range, n.bearing,
                                         share.bearing)
-            tiles = share_codec.take_unmerged(link, share.map_time, self.settings)
+            tiles = receive.take_unmerged(link, share.map_time, self.settings)
             merge_codes(self.map, tiles, transform)
             self.counters.integrations += 1
             merged += 1

@@ -31,21 +31,15 @@ from __future__ import annotations
 import functools
 from collections.abc import Callable
 from dataclasses import dataclass, field
-from typing import cast
 
 import numpy as np
 
-from swarm.core.errors import MessageError
 from swarm.core.maps import RobotMap
-from swarm.core.messages import Share
 from swarm.core.settings import Settings
 from swarm.core.tiles import (
-    Tile,
     TileKey,
     changed_blocks,
     compress,
-    decode_broadcast_list,
-    decode_tile_list,
     decompress_own,
     encode_broadcast_list,
     encode_tile_list,
@@ -311,29 +305,6 @@ def _known_bits(q: np.ndarray, step: int) -> bytes:
     return np.packbits(q != 0).tobytes() if step > 1 else b""
 
 
-def _spread(codes: np.ndarray, bits: bytes, tc: int) -> np.ndarray:
-    """A coarse tile from its block codes and its known-cell bitmap."""
-    step = tc // codes.shape[0]
-    known = np.unpackbits(np.frombuffer(bits, dtype=np.uint8), count=tc * tc).reshape(tc, tc)
-    full = np.repeat(np.repeat(codes, step, axis=0), step, axis=1)
-    return np.where(known.astype(bool), full, np.uint8(0))
-
-
-def _cells(layer: str, cells: bytes, tc: int, settings: Settings,
-           base: np.ndarray | None = None) -> np.ndarray:
-    """A received item's cells as a (tc, tc) tile: a difference is added to `base`, the
-    copy's tile as it reads now (pheromone blocks are spread over their known cells)."""
-    step = settings.pheromone_share_step if layer == "pheromone" else 1
-    if step == 1:
-        q = np.frombuffer(cells, dtype=QDTYPES[layer]).reshape(tc, tc)
-        return q if base is None else base + q
-    side = tc // step
-    codes = np.frombuffer(cells[:side * side], dtype=np.uint8).reshape(side, side)
-    if base is not None:
-        codes = block_codes(base, step) + codes  # modular, as the sender took it
-    return _spread(codes, cells[side * side:], tc)
-
-
 def full_map_bytes(robot: RobotMap, settings: Settings) -> int:
     """Bytes the whole map would cost in the same quantised, compressed form."""
     blocks, _ = changed_blocks(robot, None)
@@ -342,163 +313,3 @@ def full_map_bytes(robot: RobotMap, settings: Settings) -> int:
         q = quantise(layer, vals, settings.l_max)
         body += [[layer, tx, ty, RAW, q[i].tobytes()] for i, (tx, ty) in enumerate(keys)]
     return len(encode_tile_list(body))
-
-
-@dataclass(frozen=True)
-class Decoded:
-    """A decoded share: its quantised tiles (at `map_time`) and the copy of the peer's
-    map it leaves."""
-
-    quantised: dict[TileKey, np.ndarray]
-    ref_in: dict[TileKey, tuple[bytes, int]]
-    seq: int
-    map_time: int
-    settings: Settings
-
-    @property
-    def tiles(self) -> list[Tile]:
-        """The share's tiles as float values, in the order they came."""
-        return _dequantised(list(self.quantised), list(self.quantised.values()), self.settings)
-
-    def commit(self, link: PeerLink) -> None:
-        """Make this share the link's copy of the peer's map, its tiles waiting to be
-        merged (once the share is accepted, not before)."""
-        link.ref_in, link.ref_in_seq, link.want_full = self.ref_in, self.seq, False
-        link.unmerged.update(self.quantised)
-        # the copy's new tiles unpacked, for `take_unmerged` in this tick (a merge deferred
-        # by the schedule unpacks them then): what `ref_in` holds, not a second state
-        link.fresh = {key: (q, self.map_time) for key, q in self.quantised.items()}
-
-
-def _dequantised(keys: list[TileKey], qs: list[np.ndarray], settings: Settings) -> list[Tile]:
-    """Float tiles of quantised ones, dequantised layer by layer."""
-    out: list[Tile | None] = [None] * len(keys)
-    for layer in QDTYPES:
-        idx = [i for i, key in enumerate(keys) if key[0] == layer]
-        if idx:
-            vals = dequantise(layer, np.stack([qs[i] for i in idx]), settings.l_max)
-            for n, i in enumerate(idx):
-                out[i] = Tile(layer, keys[i][1], keys[i][2], vals[n])
-    return cast("list[Tile]", out)  # every index was filled: each key's layer is in QDTYPES
-
-
-PeerCodes = dict[str, tuple[list[tuple[int, int]], np.ndarray]]  # layer -> (tx, ty), codes
-
-
-def take_unmerged(link: PeerLink, map_time: int, settings: Settings) -> PeerCodes:
-    """The peer's tiles that changed since i last merged it, quantised, per layer: their
-    (tx, ty) and their codes stacked (n, tc, tc), pheromone aged to `map_time`
-    (`code_values` reads them; `integration.merge_codes` merges them as they are).
-
-    The receiver keeps an exact copy of the peer's map (`ref_in`), so shares it decodes
-    but may not merge yet (Algorithm 1's schedule) lose nothing: their tiles wait here.
-    """
-    keys = sorted(link.unmerged)
-    tc = settings.tile_cells
-    fresh = link.fresh
-    packed = packs(settings)
-    out: PeerCodes = {}
-    for layer in QDTYPES:
-        mine = [key for key in keys if key[0] == layer]
-        if not mine:
-            continue
-        qs = np.stack([fresh[key][0] if key in fresh else
-                       _unpack(link.ref_in[key][0], layer, tc, packed) for key in mine])
-        # the one layer that ages
-        qs = aged_stack(layer, qs, [link.ref_in[key][1] for key in mine], map_time, settings)
-        out[layer] = ([(key[1], key[2]) for key in mine], qs)
-    link.unmerged.clear()
-    link.fresh = {}
-    return out
-
-
-@functools.lru_cache(maxsize=8)
-def code_values(l_max: float) -> tuple[np.ndarray, np.ndarray]:
-    """What each of the 256 codes reads as: occupancy log-odds (float32) and pheromone tau
-    (float64 of the float32 value, NaN unknown): `dequantise` of the codes themselves, so
-    a table lookup gives the bits that dequantising a tile does."""
-    q = np.arange(256, dtype=np.uint8)
-    occ = dequantise("occupancy", q, l_max)
-    ph = dequantise("pheromone", q, l_max).astype(np.float64)
-    occ.setflags(write=False)
-    ph.setflags(write=False)
-    return occ, ph
-
-
-def code_tiles(codes: PeerCodes, settings: Settings) -> list[Tile]:
-    """Float tiles of quantised ones (`take_unmerged`'s), layer by layer."""
-    out = []
-    for layer, (keys, qs) in codes.items():
-        vals = dequantise(layer, qs, settings.l_max)
-        out += [Tile(layer, tx, ty, vals[n]) for n, (tx, ty) in enumerate(keys)]
-    return out
-
-
-def item_sizes(settings: Settings) -> dict[str, int]:
-    """Bytes of one share item's cells per layer: a byte a cell; for the pheromone layer in
-    blocks (`pheromone_share_step`), a byte a block and a bit a cell."""
-    tc = settings.tile_cells
-    sizes = {layer: tc * tc for layer in QDTYPES}
-    step = settings.pheromone_share_step
-    if step > 1:  # a code a block, and a bit a cell for the cells known
-        sizes["pheromone"] = (tc // step) ** 2 + (tc * tc + 7) // 8
-    return sizes
-
-
-def decode_share(share: Share, link: PeerLink, settings: Settings) -> Decoded:
-    """Float tiles of a peer's share and the new copy of its map; `link` is not changed
-    (call `Decoded.commit`), so a forged share can not disturb the real one's decoding.
-
-    Raises MessageError when the share is malformed or coded against a copy this robot
-    does not have (reason `delta-base`: the caller then asks the peer for a full share).
-    """
-    base, seq, map_time = share.base, share.seq, share.map_time
-    if base >= 0 and base != link.ref_in_seq:
-        raise MessageError("delta-base", f"share coded against copy {base}, this robot has "
-                           f"{link.ref_in_seq}; asking for a full share")
-    tc = settings.tile_cells
-    packed = packs(settings)
-    sizes = item_sizes(settings)
-    if settings.exchange == "radio":
-        body = decode_broadcast_list(share.tiles, settings.max_message_bytes, sizes,
-                                     (RAW, DIFF), share.to)
-    else:
-        body = decode_tile_list(share.tiles, settings.max_message_bytes, sizes,
-                                kinds=(RAW, DIFF))
-    ref = {} if base < 0 else link.ref_in
-    updates: dict[TileKey, np.ndarray] = {}  # the peer's new tiles (quantised)
-    qs: list[np.ndarray] = []  # the peer's quantised tiles, in body order
-    keys: list[TileKey] = []
-    aging: list[tuple[int, np.ndarray, int]] = []  # pheromone differences: (i, copy, since)
-    cells_of: dict[int, bytes] = {}  # the pheromone differences' cells, added after aging
-    for i, (layer, tx, ty, kind, cells) in enumerate(body):
-        key = (layer, tx, ty)
-        if kind == DIFF:
-            prev = ref.get(key)
-            if prev is None:
-                raise MessageError("delta-base", f"tile {i}: difference to a tile this robot "
-                                   "never received; asking for a full share")
-            prev_q = _unpack(prev[0], layer, tc, packed)
-            if layer == "pheromone" and map_time > prev[1]:
-                aging.append((i, prev_q, prev[1]))  # evaporated below, all at once
-                cells_of[i] = cells
-                q = prev_q  # a placeholder until then
-            else:
-                q = _cells(layer, cells, tc, settings, prev_q)
-        else:
-            q = _cells(layer, cells, tc, settings)
-        if layer == "trace" and np.any(q > 1):
-            raise MessageError("value", f"tile {i}: trace values must be 0 or 1")
-        updates[key] = q
-        qs.append(q)
-        keys.append(key)
-    if aging:
-        old = aged_stack("pheromone", np.stack([a[1] for a in aging]), [a[2] for a in aging],
-                         map_time, settings)
-        for n, (i, _, _) in enumerate(aging):
-            qs[i] = _cells("pheromone", cells_of[i], tc, settings, old[n])
-            updates[keys[i]] = qs[i]
-    new_ref = dict(ref)
-    new_ref.update((key, (_pack(q.tobytes(), packed), map_time)) for key, q in updates.items())
-    return Decoded(dict(zip(keys, qs, strict=True)), new_ref, seq, map_time, settings)
-

@@ -6,7 +6,7 @@ import msgpack
 import numpy as np
 import pytest
 
-from swarm.core import share
+from swarm.core import receive, share
 from swarm.core.errors import MessageError
 from swarm.core.geometry import Pose2D
 from swarm.core.maps import beam_angles
@@ -17,7 +17,7 @@ from tests.core.sample_maps import CAP, S, busy_map
 pytestmark = pytest.mark.unit
 
 PAPER, RADIO = S.replace(exchange="paper"), S.replace(exchange="radio")
-SIZES = share.item_sizes(S)
+SIZES = receive.item_sizes(S)
 
 
 def wire(enc: share.Encoded, to: int, map_time: int) -> Share:
@@ -29,9 +29,9 @@ def wire(enc: share.Encoded, to: int, map_time: int) -> Share:
 def received(enc: share.Encoded, to: int, link: share.PeerLink, map_time: int,
              settings) -> tuple:
     """What peer `to` holds after decoding and merging a share: its tiles, copy, merge."""
-    dec = share.decode_share(wire(enc, to, map_time), link, settings)
+    dec = receive.decode_share(wire(enc, to, map_time), link, settings)
     dec.commit(link)
-    merged = share.take_unmerged(link, map_time, settings)
+    merged = receive.take_unmerged(link, map_time, settings)
     return ({k: q.tobytes() for k, q in dec.quantised.items()},
             {k: (share._unpack(b, k[0], S.tile_cells, False).tobytes(), t)
              for k, (b, t) in link.ref_in.items()},

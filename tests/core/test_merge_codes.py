@@ -10,7 +10,7 @@ import math
 import numpy as np
 import pytest
 
-from swarm.core import share
+from swarm.core import receive, share
 from swarm.core.geometry import Pose2D
 from swarm.core.integration import merge_codes, merge_tiles, tile_index
 from swarm.core.maps import LAYERS, RobotMap, beam_angles
@@ -38,11 +38,11 @@ def random_map(rng: np.random.Generator, steps: int, s: Settings = S) -> RobotMa
     return m
 
 
-def random_codes(rng: np.random.Generator, tiles: int, s: Settings = S) -> share.PeerCodes:
+def random_codes(rng: np.random.Generator, tiles: int, s: Settings = S) -> receive.PeerCodes:
     """Quantised tiles of every layer at random places, any code (trace: 0 or 1), about
     a third of the cells unknown."""
     tc = s.tile_cells
-    out: share.PeerCodes = {}
+    out: receive.PeerCodes = {}
     for layer in LAYERS:
         spots = rng.choice(144, size=tiles, replace=False)
         keys = [(int(k % 12) - 6, int(k // 12) - 6) for k in spots]
@@ -82,7 +82,7 @@ def test_merging_codes_equals_merging_their_floats(seed, fusion, pheromone):
             if rng.random() < 0.25:  # an axis-aligned one: the row spans' zero slopes
                 tf = Pose2D(tf.x, tf.y, float(rng.integers(-2, 3)) * math.pi / 2)
             got = merge_codes(fast, codes, tf)
-            want = merge_tiles(slow, share.code_tiles(codes, s), tf)
+            want = merge_tiles(slow, receive.code_tiles(codes, s), tf)
             assert got.changed == want.changed
             assert sum(got.changed.values()) > 0
             assert grid_state(fast) == grid_state(slow)
@@ -107,7 +107,7 @@ def test_tile_index_places_each_tile():
 
 def test_code_values_read_as_dequantised_tiles():
     q = np.arange(256, dtype=np.uint8)
-    occ, ph = share.code_values(S.l_max)
+    occ, ph = receive.code_values(S.l_max)
     np.testing.assert_array_equal(occ, share.dequantise("occupancy", q, S.l_max))
     np.testing.assert_array_equal(ph, share.dequantise("pheromone", q, S.l_max))
     assert occ.dtype == np.float32 and ph.dtype == np.float64 and np.isnan(ph[0])

@@ -6,7 +6,7 @@ import msgpack
 import numpy as np
 import pytest
 
-from swarm.core import share, snapshot
+from swarm.core import receive, share, snapshot
 from swarm.core.errors import MessageError
 from swarm.core.geometry import Pose2D
 from swarm.core.maps import beam_angles
@@ -33,7 +33,7 @@ def test_share_deltas_full_first_then_changes_only():
     out, into = share.PeerLink(), share.PeerLink()
     first = share.encode_share(m, out, s)
     assert first.base == -1 and first.tiles == len(snapshot.map_tiles(m)[0])
-    dec = share.decode_share(as_share(first, m.time), into, s)
+    dec = receive.decode_share(as_share(first, m.time), into, s)
     assert into.ref_in_seq == -1, "decoding alone leaves the link as it was"
     dec.commit(into)
     got = dec.tiles
@@ -47,13 +47,13 @@ def test_share_deltas_full_first_then_changes_only():
     # nothing changed: an empty delta, coded against the first
     second = share.encode_share(m, out, s)
     assert second.tiles == 0 and second.base == first.seq
-    dec = share.decode_share(as_share(second, m.time), into, s)
+    dec = receive.decode_share(as_share(second, m.time), into, s)
     assert dec.tiles == []
     dec.commit(into)
     # one new tile: only it
     m.trace.mark(Pose2D(20.0, 20.0, 0.0))
     third = share.encode_share(m, out, s)
-    got = share.decode_share(as_share(third, m.time), into, s).tiles
+    got = receive.decode_share(as_share(third, m.time), into, s).tiles
     assert [(layer, tx, ty) for layer, tx, ty, _ in got] == [("trace", 6, 6)]
 
 
@@ -65,7 +65,7 @@ def test_kept_copies_are_packed_in_large_swarms_and_equal_on_both_sides(robots):
     m = busy_map(3)
     out, into = share.PeerLink(), share.PeerLink()
     first = share.encode_share(m, out, s)
-    share.decode_share(as_share(first, m.time), into, s).commit(into)
+    receive.decode_share(as_share(first, m.time), into, s).commit(into)
     assert out.ref_out.keys() == into.ref_in.keys() and out.ref_out
     tc = s.tile_cells
     raw = packed = 0
@@ -93,11 +93,11 @@ def test_packed_and_raw_copies_code_the_same_shares():
         blobs = {}
         for packs, (out, into) in links.items():
             enc = share.encode_share(m, out, sizes[packs])
-            dec = share.decode_share(as_share(enc, m.time), into, sizes[packs])
+            dec = receive.decode_share(as_share(enc, m.time), into, sizes[packs])
             dec.commit(into)
             blobs[packs] = (enc.blob, [(k, v.tobytes()) for k, v in dec.quantised.items()],
                             [(layer, keys, qs.tobytes()) for layer, (keys, qs) in
-                             share.take_unmerged(into, m.time, sizes[packs]).items()])
+                             receive.take_unmerged(into, m.time, sizes[packs]).items()])
         assert blobs[False] == blobs[True], f"share {step}"
         pose = Pose2D(1.0 + step, 0.5 * step, 0.3 * step)
         m.occupancy.update_from_scan(pose, np.full(S.laser_beams, 3.0), beam_angles(S))
@@ -112,34 +112,34 @@ def test_unmerged_tiles_read_the_same_from_the_fresh_tiles_as_from_the_kept_copy
     m = busy_map(3)
     out, fast, slow = share.PeerLink(), share.PeerLink(), share.PeerLink()
 
-    def receive() -> None:
+    def arrive() -> None:
         enc = share.encode_share(m, out, S)
         for link in (fast, slow):
-            share.decode_share(as_share(enc, m.time), link, S).commit(link)
+            receive.decode_share(as_share(enc, m.time), link, S).commit(link)
         assert fast.fresh and set(fast.fresh) <= fast.unmerged
         slow.fresh = {}  # as if the share had been decoded in an earlier tick
 
     def same(map_time: int) -> None:
-        got = share.take_unmerged(fast, map_time, S)
-        want = share.take_unmerged(slow, map_time, S)
+        got = receive.take_unmerged(fast, map_time, S)
+        want = receive.take_unmerged(slow, map_time, S)
         assert got and list(got) == list(want)
         for layer, (keys, qs) in got.items():
             assert keys == want[layer][0]
             np.testing.assert_array_equal(qs, want[layer][1])
         assert fast.fresh == {} and not fast.unmerged
 
-    receive()
+    arrive()
     same(m.time)
     # deferred: two shares before a merge, the first one's tiles aged to the second's time
     for t in (3, 4):
         m.pheromone.deposit(t, Pose2D(2.0, 1.0, 0.4), np.full(S.laser_beams, 3.0),
                             beam_angles(S))
         m.time = t
-    receive()
+    arrive()
     first = set(fast.unmerged)
     m.trace.mark(Pose2D(20.0, 20.0, 0.0))
     m.time = 60
-    receive()
+    arrive()
     assert first - set(fast.fresh), "some tiles come from the packed copy only"
     same(60)
 
@@ -170,14 +170,14 @@ def test_share_against_an_unknown_base_is_refused():
     share.encode_share(m, out, S)  # lost on the way
     second = share.encode_share(m, out, S)
     with pytest.raises(MessageError) as exc:
-        share.decode_share(as_share(second, m.time), into, S)
+        receive.decode_share(as_share(second, m.time), into, S)
     assert exc.value.reason == "delta-base" and into.ref_in_seq == -1
 
 
 def test_share_with_an_unhashable_layer_is_refused():
     blob = pack([[[1], 0, 0, 0, b""]])
     with pytest.raises(MessageError):
-        share.decode_share(as_share(share.Encoded(blob, 1, -1, 0, 0), 0), share.PeerLink(), S)
+        receive.decode_share(as_share(share.Encoded(blob, 1, -1, 0, 0), 0), share.PeerLink(), S)
 
 
 def test_coarse_pheromone_blocks_round_trip_and_both_sides_keep_the_same_copy():
@@ -204,7 +204,7 @@ def test_coarse_pheromone_blocks_round_trip_and_both_sides_keep_the_same_copy():
         assert {len(item[4]) for item in body if item[0] == "pheromone"} <= \
             {(TC // 4) ** 2 + TC * TC // 8}
         assert any(item[0] == "pheromone" for item in body)
-        share.decode_share(as_share(enc, m.time), into, s).commit(into)
+        receive.decode_share(as_share(enc, m.time), into, s).commit(into)
         assert out.ref_out.keys() == into.ref_in.keys()
         for key, (blob, t) in out.ref_out.items():
             assert (blob, t) == into.ref_in[key], f"share {step}, tile {key}"
@@ -229,11 +229,11 @@ def test_coarse_pheromone_merged_on_and_on_stays_where_it_was_laid():
     known = [int(np.isfinite(src.pheromone.grid.data).sum())]
     for _ in range(2):
         link, into = share.PeerLink(), share.PeerLink()
-        share.decode_share(as_share(share.encode_share(src, link, s), src.time), into,
+        receive.decode_share(as_share(share.encode_share(src, link, s), src.time), into,
                            s).commit(into)
         dst = RobotMap(s)
         dst.time = src.time
-        merge_codes(dst, share.take_unmerged(into, src.time, s), Pose2D(0.0, 0.0, 0.0))
+        merge_codes(dst, receive.take_unmerged(into, src.time, s), Pose2D(0.0, 0.0, 0.0))
         known.append(int(np.isfinite(dst.pheromone.grid.data).sum()))
         src = dst
     assert known[0] > 1000 and known == [known[0]] * 3, known
