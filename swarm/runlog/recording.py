@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import json
 import logging
+import struct
 import time
 from pathlib import Path
 from typing import NamedTuple
@@ -66,9 +67,38 @@ class Route(NamedTuple):
     schema: str
 
 
+# the msgpack int encodings after the 0xcc..0xd3 markers (u8..u64, i8..i64)
+_INTS = {0xCC: ">B", 0xCD: ">H", 0xCE: ">I", 0xCF: ">Q", 0xD0: ">b", 0xD1: ">h", 0xD2: ">i",
+         0xD3: ">q"}
+
+
+def _usual_head_tick(p: bytes) -> int | None:
+    """`head_tick` of a payload that begins as every message of the wire does,
+    {"v": <small int>, "type": <short str>, "t": <int>, ...}, read from its bytes; None for
+    any other beginning."""
+    if len(p) < 13 or not 0x83 <= p[0] <= 0x8F or p[1:3] != b"\xa1v" or p[3] >= 0x80 \
+            or p[4:9] != b"\xa4type" or not 0xA0 <= p[9] <= 0xBF:
+        return None
+    i = 10 + p[9] - 0xA0
+    if p[i:i + 2] != b"\xa1t" or len(p) <= i + 2:
+        return None
+    c = p[i + 2]
+    if c < 0x80:
+        return c
+    if c >= 0xE0:
+        return c - 0x100
+    fmt = _INTS.get(c)
+    if fmt is None or len(p) < i + 3 + struct.calcsize(fmt):
+        return None
+    return int(struct.unpack_from(fmt, p, i + 3)[0])
+
+
 def head_tick(payload: bytes) -> int | None:
     """The `t` of a msgpack map, read without unpacking the fields after it (a share's
     tiles); None when there is none."""
+    t = _usual_head_tick(payload)
+    if t is not None:
+        return t
     try:
         unpacker = msgpack.Unpacker(raw=False, max_buffer_size=max(len(payload), 1))
         unpacker.feed(payload)

@@ -182,7 +182,7 @@ def _poses(dtype: np.dtype, head: tuple[int, ...], rot: tuple[int, ...],
     return out.tobytes()
 
 
-def _points(segments: Sequence[Sequence[float]]) -> bytes:
+def _points(segments: Sequence[Sequence[float]] | np.ndarray) -> bytes:
     """The points (field 5) of a line list: both ends of each segment, at z = 0."""
     seg = np.asarray(segments, dtype=np.float64).reshape(-1, 4)
     out = np.empty(2 * len(seg), _POINT)
@@ -300,7 +300,7 @@ class ViewEncoder:
 
     def scene_update(self, ns: int, *, static: bool,
                      robots: Sequence[tuple[int, float, float, float, float, bool]],
-                     links: Sequence[tuple[float, float, float, float]]) -> bytes:
+                     links: Sequence[Sequence[float]] | np.ndarray) -> bytes:
         """A foxglove.SceneUpdate in frame "world" with stable entity ids: the entities of
         `set_static` when `static`; robots (id, x, y, theta, radius, alive) -> `robot_<id>`
         (cylinder, heading arrow, label); `links` segments -> `links` (always sent, so that
@@ -321,7 +321,7 @@ class ViewEncoder:
                     h_arrow, poses[at + size:at + 2 * size], arrow,
                     h_text, poses[at + 2 * size:at + 3 * size], text)
         body = stamp + self._links
-        if links:
+        if len(links):
             body += _len_field(11, self._link_head + _points(links) + self._link_color)
         out.append(_len_field(2, body))
         return b"".join(out)

@@ -12,6 +12,7 @@ tile by tile (`swarm.core.snapshot.TileCanvas`), and every message is serialised
 from __future__ import annotations
 
 from collections.abc import Callable
+from itertools import chain
 from typing import Any, NamedTuple
 
 import foxglove
@@ -23,7 +24,7 @@ from swarm.core.keys import Topics
 from swarm.core.maps import LAYERS, beam_angles
 from swarm.core.messages import Event, MapSnapshot, Truth
 from swarm.core.metrics import TraceSectors
-from swarm.core.settings import Settings
+from swarm.core.settings import MAX_ROBOTS, Settings
 from swarm.core.snapshot import TileCanvas, decode_tile_blocks
 from swarm.core.tiles import LAYER_DTYPES
 from swarm.core.world import World
@@ -116,6 +117,21 @@ def grid_to_array(msg: Any) -> tuple[np.ndarray, tuple[float, float], float, str
     rows = len(msg.data) // msg.row_stride
     arr = np.frombuffer(msg.data, dtype=dtype).reshape(rows, width).copy()
     return arr, (msg.pose.position.x, msg.pose.position.y), msg.cell_size.x, msg.frame_id
+
+
+def link_segments(msg: Truth) -> np.ndarray:
+    """(n, 4) x0, y0, x1, y1 [m] of each radio link of a truth whose both robots it has
+    (a robot listed twice is where it is listed last)."""
+    if not msg.links:
+        return np.empty((0, 4))
+    row = {r.robot: i for i, r in enumerate(msg.robots)}
+    row_of = np.full(MAX_ROBOTS, -1, dtype=np.int64)
+    row_of[list(row)] = list(row.values())
+    xy = np.array([(r.x, r.y) for r in msg.robots], dtype=np.float64).reshape(-1, 2)
+    pairs = row_of[np.fromiter(chain.from_iterable(msg.links), dtype=np.int64,
+                               count=2 * len(msg.links)).reshape(-1, 2)]
+    pairs = pairs[(pairs >= 0).all(axis=1)]
+    return np.concatenate((xy[pairs[:, 0]], xy[pairs[:, 1]]), axis=1)
 
 
 class RobotNames(NamedTuple):
@@ -227,11 +243,10 @@ class Views:
         tfs += [("world", names(r.robot).truth_frame, r.x, r.y, r.theta) for r in msg.robots]
         self.w.write_proto(Topics.TF, SCHEMAS["FrameTransforms"],
                            self.enc.frame_transforms(tfs, ns), ns)
-        pos = {r.robot: (r.x, r.y) for r in msg.robots}
         radius = self.settings.robot_radius
         robots = [(r.robot, r.x, r.y, r.theta, radius, r.alive) for r in msg.robots]
-        links = [(*pos[i], *pos[j]) for i, j in msg.links if i in pos and j in pos]
         static = self.world is not None and msg.t % SCENE_WALLS_EVERY == 0
+        links = link_segments(msg)
         self.w.write_proto(Topics.SCENE, SCHEMAS["SceneUpdate"], self.enc.scene_update(
             ns, static=static, robots=robots, links=links), ns)
 

@@ -29,7 +29,13 @@ from swarm.core.robot import RobotBrain
 from swarm.core.settings import Settings
 from swarm.core.world import load_world
 from swarm.runlog.reader import BrokenLogError, open_run
-from swarm.runlog.recording import SCHEMA_OF_KIND, Recorder, derive_views, key_kind
+from swarm.runlog.recording import (
+    SCHEMA_OF_KIND,
+    Recorder,
+    derive_views,
+    head_tick,
+    key_kind,
+)
 from swarm.runlog.view_modes import LIGHT, ViewOptions
 from swarm.runlog.views import SCENE_WALLS_EVERY
 from swarm.runlog.writer import RunWriter
@@ -116,6 +122,47 @@ def test_key_kind_names_the_message_of_a_key():
         "sense": "swarm.Sense", "cmd": "swarm.Cmd", "share": "swarm.Share",
         "map": "swarm.MapSnapshot", "status": "swarm.Status", "busy": "swarm.Busy",
         "truth": "swarm.Truth", "events": "swarm.Event", "info": "swarm.RunInfo"}
+
+
+def unpacked_head_tick(payload: bytes) -> int | None:
+    """The reference of `head_tick`: msgpack's own reading of the first `t` among a map's
+    first eight keys, its value only if an int."""
+    try:
+        unpacker = msgpack.Unpacker(raw=False, max_buffer_size=max(len(payload), 1))
+        unpacker.feed(payload)
+        for _ in range(min(unpacker.read_map_header(), 8)):
+            if unpacker.unpack() == "t":
+                t = unpacker.unpack()
+                return t if type(t) is int else None
+            unpacker.skip()
+    except Exception:  # msgpack raises several unrelated types
+        return None
+    return None
+
+
+@pytest.mark.unit
+def test_head_tick_reads_what_msgpack_reads(messages):
+    """Every message of the wire begins {v, type, t}, which `head_tick` reads from its bytes;
+    whatever else, cut or garbled, it reads as msgpack does."""
+    import random
+
+    payloads = [p for _, p in messages]
+    for t in (0, 127, 128, 255, 256, 65535, 65536, 1 << 32, (1 << 64) - 1, -1, -32, -33,
+              -129, -(1 << 63)):
+        payloads += [msgpack.packb({"v": 2, "type": "cmd", "t": t, "robot": 1}),
+                     msgpack.packb({"v": 300, "type": "x" * 40, "t": t})]
+    payloads += [msgpack.packb(m) for m in ({"v": 2, "type": "c", "t": 1.5},
+                                            {"v": 2, "type": "c", "t": True},
+                                            {"t": 3, "v": 2}, {"v": 2, "type": "c"}, [1, 2])]
+    share = next(p for k, p in messages if "/map" in k)
+    payloads += [share[:n] for n in range(40)]
+    rng = random.Random(5)
+    for _ in range(3000):
+        garbled = bytearray(share[:32])
+        garbled[rng.randrange(32)] = rng.randrange(256)
+        payloads.append(bytes(garbled))
+    assert [head_tick(p) for p in payloads] == [unpacked_head_tick(p) for p in payloads]
+    assert {head_tick(p) for p in payloads[:len(messages)]} >= set(range(TICKS))
 
 
 # -- a run recorded in this process ---------------------------------------------------------

@@ -19,7 +19,7 @@ from swarm.runlog.reader import open_run
 from swarm.runlog.recording import Recorder, derive_views
 from swarm.runlog.view_bytes import GRID_TYPES
 from swarm.runlog.view_modes import CHUNK_COMPRESSION, LIGHT, ViewOptions, view_options
-from swarm.runlog.views import grid_to_array, tau_uint8
+from swarm.runlog.views import grid_to_array, link_segments, tau_uint8
 from swarm.runlog.writer import RunWriter
 from tests.runtime.test_recorder import RUN, TICKS, S, wire_run
 
@@ -79,6 +79,22 @@ def test_tau_as_uint8_is_in_steps_of_1_over_255_with_0_unknown():
     assert (got[~known] == 0).all() and (got[known] >= 1).all()
     err = np.abs(got[known] / 255.0 - tau[known])
     assert err.max() <= 0.5 / 255 + 1e-6  # each known cell to the nearest step
+
+
+def test_link_segments_are_the_links_between_robots_of_the_truth():
+    from swarm.core.messages import RobotTruth, Truth
+
+    rng = np.random.default_rng(8)
+    for _ in range(200):
+        ids = rng.integers(0, 12, rng.integers(0, 9)).tolist()  # repeats: the last counts
+        robots = tuple(RobotTruth(int(k), *map(float, rng.normal(size=3)), True, 0, False)
+                       for k in ids)
+        links = tuple((int(i), int(j)) for i, j in rng.integers(0, 12, (rng.integers(0, 20), 2)))
+        msg = Truth(t=1, robots=robots, starts=(), links=links)
+        pos = {r.robot: (r.x, r.y) for r in robots}
+        want = [(*pos[i], *pos[j]) for i, j in links if i in pos and j in pos]
+        got = link_segments(msg)
+        assert got.shape == (len(want), 4) and got.tolist() == [list(w) for w in want]
 
 
 def test_the_grid_types_are_foxglove_s():
