@@ -168,8 +168,12 @@ def report_text(report: dict[str, Any], width: int | None = None) -> str:
     elif not rec.get("ended", True):
         lines.append("  recorder  stopped before the world's end event")
     if lg["topics"] and all(Topics.is_raw(t) for t in lg["topics"]):
-        lines.append("  views     none (recorded with --no-views): `swarm log views "
+        lines.append("  views     none (recorded with --views none): `swarm log views "
                      f"{lg['segments'][0]['path']} -o views.mcap` adds the Foxglove topics")
+    elif rec is not None and rec.get("views") in ("light", "full"):
+        every = rec.get("view_every")
+        lines.append(f"  views     {rec['views']}, a robot's grids "
+                     + (f"every {every} ticks" if every else "at each snapshot"))
     settings = ", ".join(f"{k}={v}" for k, v in sorted(cfg.items())
                          if k not in ("robots", "strategy", "integration", "fusion", "radius",
                                       "seed", "iterations", "dt", "world"))

@@ -247,6 +247,11 @@ def test_a_live_run_serves_the_logs_topics_and_its_last_grid(tmp_path, swarm_run
     assert received.SerializeToString() == last_grid.SerializeToString()
     arr, origin, _, frame = grid_to_array(received)
     assert frame == "robot_0/map" and arr.dtype == np.int8 and (arr >= 0).any()
+    # the light views, as in the file: τ as uint8, a robot's grids at its keyframes
+    tau = Grid()
+    tau.ParseFromString(client.got["/robot_0/pheromone"][-1][1])
+    assert grid_to_array(tau)[0].dtype == np.uint8
+    assert log.topics()["/robot_0/occupancy"] == 2  # its first snapshot and its last
     assert [t for t, _ in client.got["/tf"]] == sorted(t for t, _ in client.got["/tf"])
     # serving changes nothing in the run
     _, plain = swarm_run(*RUN_ARGS)

@@ -15,6 +15,7 @@ from mcap.reader import make_reader
 
 from swarm.core.keys import Keys, Topics
 from swarm.core.robot import KEYFRAME_EVERY
+from swarm.runlog.inspection import inspect_log, report_text
 from swarm.runlog.reader import open_run
 from swarm.runlog.recording import Recorder, derive_views
 from swarm.runlog.view_bytes import GRID_TYPES
@@ -139,12 +140,11 @@ def test_light_views_are_full_s_but_the_grids_and_their_explored_fractions(logs)
             assert [(ns, m.SerializeToString()) for _, ns, m in full.iter_proto(topic)] == \
                 [(ns, m.SerializeToString()) for _, ns, m in light.iter_proto(topic)], topic
     for k in (0, 1):
-        stats = {f"/robot_{k}/stats", "/team/stats"}
         want = dict(json_records(logs["full"], f"/robot_{k}/stats"))
         got = dict(json_records(logs["light"], f"/robot_{k}/stats"))
         # with each robot's grids, the same figure as full's at that snapshot
         assert sorted(got) == sorted(grids(logs["light"], f"/robot_{k}/trace"))
-        assert all(got[ns] == want[ns] for ns in got), stats
+        assert all(got[ns] == want[ns] for ns in got), k
     assert full.metadata() == light.metadata()
 
 
@@ -236,3 +236,6 @@ def test_derived_views_are_the_recorded_ones_in_either_mode(logs, tmp_path):
         with open(out, "rb") as f:
             chunks = make_reader(f).get_summary().chunk_indexes
         assert {c.compression for c in chunks} == {CHUNK_COMPRESSION[mode]}
+        said = report_text(inspect_log(derived))  # `swarm inspect` says which views
+        assert ("views     light, a robot's grids every 50 ticks" if mode == "light" else
+                "views     full, a robot's grids at each snapshot") in said
