@@ -97,8 +97,12 @@ def head_tick(payload: bytes) -> int | None:
     """The `t` of a msgpack map, read without unpacking the fields after it (a share's
     tiles); None when there is none."""
     t = _usual_head_tick(payload)
-    if t is not None:
-        return t
+    return t if t is not None else unpacked_head_tick(payload)
+
+
+def unpacked_head_tick(payload: bytes) -> int | None:
+    """`head_tick` as msgpack reads it: the first `t` among a map's first eight keys, its
+    value only if an int."""
     try:
         unpacker = msgpack.Unpacker(raw=False, max_buffer_size=max(len(payload), 1))
         unpacker.feed(payload)

@@ -35,6 +35,7 @@ from swarm.runlog.recording import (
     derive_views,
     head_tick,
     key_kind,
+    unpacked_head_tick,
 )
 from swarm.runlog.view_modes import LIGHT, ViewOptions
 from swarm.runlog.views import SCENE_WALLS_EVERY
@@ -122,22 +123,6 @@ def test_key_kind_names_the_message_of_a_key():
         "sense": "swarm.Sense", "cmd": "swarm.Cmd", "share": "swarm.Share",
         "map": "swarm.MapSnapshot", "status": "swarm.Status", "busy": "swarm.Busy",
         "truth": "swarm.Truth", "events": "swarm.Event", "info": "swarm.RunInfo"}
-
-
-def unpacked_head_tick(payload: bytes) -> int | None:
-    """The reference of `head_tick`: msgpack's own reading of the first `t` among a map's
-    first eight keys, its value only if an int."""
-    try:
-        unpacker = msgpack.Unpacker(raw=False, max_buffer_size=max(len(payload), 1))
-        unpacker.feed(payload)
-        for _ in range(min(unpacker.read_map_header(), 8)):
-            if unpacker.unpack() == "t":
-                t = unpacker.unpack()
-                return t if type(t) is int else None
-            unpacker.skip()
-    except Exception:  # msgpack raises several unrelated types
-        return None
-    return None
 
 
 @pytest.mark.unit
