@@ -39,7 +39,7 @@ from swarm.runtime.transport.session import StopFlag, open_session
 
 log = logging.getLogger("swarm.recorder")
 
-BATCH_S = 0.01  # [s] the recorder sleeps this long after each batch it writes
+BATCH_S = 0.03  # [s] the recorder sleeps this long after each batch it writes
 
 
 class Receipts:
