@@ -15,11 +15,12 @@ from mcap.reader import make_reader
 
 from swarm.core.keys import Keys, Topics
 from swarm.core.robot import KEYFRAME_EVERY
+from swarm.runlog.inspection import inspect_log, report_text
 from swarm.runlog.reader import open_run
 from swarm.runlog.recording import Recorder, derive_views
 from swarm.runlog.view_bytes import GRID_TYPES
 from swarm.runlog.view_modes import CHUNK_COMPRESSION, LIGHT, ViewOptions, view_options
-from swarm.runlog.views import grid_to_array, tau_uint8
+from swarm.runlog.views import grid_to_array, link_segments, tau_uint8
 from swarm.runlog.writer import RunWriter
 from tests.runtime.test_recorder import RUN, TICKS, S, wire_run
 
@@ -81,6 +82,22 @@ def test_tau_as_uint8_is_in_steps_of_1_over_255_with_0_unknown():
     assert err.max() <= 0.5 / 255 + 1e-6  # each known cell to the nearest step
 
 
+def test_link_segments_are_the_links_between_robots_of_the_truth():
+    from swarm.core.messages import RobotTruth, Truth
+
+    rng = np.random.default_rng(8)
+    for _ in range(200):
+        ids = rng.integers(0, 12, rng.integers(0, 9)).tolist()  # repeats: the last counts
+        robots = tuple(RobotTruth(int(k), *map(float, rng.normal(size=3)), True, 0, False)
+                       for k in ids)
+        links = tuple((int(i), int(j)) for i, j in rng.integers(0, 12, (rng.integers(0, 20), 2)))
+        msg = Truth(t=1, robots=robots, starts=(), links=links)
+        pos = {r.robot: (r.x, r.y) for r in robots}
+        want = [(*pos[i], *pos[j]) for i, j in links if i in pos and j in pos]
+        got = link_segments(msg)
+        assert got.shape == (len(want), 4) and got.tolist() == [list(w) for w in want]
+
+
 def test_the_grid_types_are_foxglove_s():
     from foxglove.messages import PackedElementFieldNumericType as T
 
@@ -123,12 +140,11 @@ def test_light_views_are_full_s_but_the_grids_and_their_explored_fractions(logs)
             assert [(ns, m.SerializeToString()) for _, ns, m in full.iter_proto(topic)] == \
                 [(ns, m.SerializeToString()) for _, ns, m in light.iter_proto(topic)], topic
     for k in (0, 1):
-        stats = {f"/robot_{k}/stats", "/team/stats"}
         want = dict(json_records(logs["full"], f"/robot_{k}/stats"))
         got = dict(json_records(logs["light"], f"/robot_{k}/stats"))
         # with each robot's grids, the same figure as full's at that snapshot
         assert sorted(got) == sorted(grids(logs["light"], f"/robot_{k}/trace"))
-        assert all(got[ns] == want[ns] for ns in got), stats
+        assert all(got[ns] == want[ns] for ns in got), k
     assert full.metadata() == light.metadata()
 
 
@@ -220,3 +236,6 @@ def test_derived_views_are_the_recorded_ones_in_either_mode(logs, tmp_path):
         with open(out, "rb") as f:
             chunks = make_reader(f).get_summary().chunk_indexes
         assert {c.compression for c in chunks} == {CHUNK_COMPRESSION[mode]}
+        said = report_text(inspect_log(derived))  # `swarm inspect` says which views
+        assert ("views     light, a robot's grids every 50 ticks" if mode == "light" else
+                "views     full, a robot's grids at each snapshot") in said
