@@ -208,6 +208,28 @@ def test_a_suite_resumes_from_a_trials_csv_whose_runs_are_gone(tmp_path):
                for r in rows if r["trial"] < 2)
 
 
+def test_a_resumed_lone_robot_keeps_each_trials_integration_column(tmp_path):
+    # one robot with and without integration is one run: its reused row must still say
+    # which condition it stands for, or the resumed tables lose their one-robot cells
+    scale = Scale(trials=2, iterations=20, robot_counts=(1, 2))
+    ex.run_experiment("integration", scale=scale, out=tmp_path, run_fn=FakeRuns(),
+                      progress=False, echo=lambda _: None)
+    first = read_csv(tmp_path / "trials.csv")
+    shutil.rmtree(tmp_path / "runs")
+    again = FakeRuns()
+    ex.run_experiment("integration", scale=scale, out=tmp_path, run_fn=again, progress=False,
+                      echo=lambda _: None, done=first)
+    assert again.calls == [], "every trial is taken from the earlier trials.csv"
+    rows = read_csv(tmp_path / "trials.csv")
+    key = ("condition", "trial", "integration", "robot_mean_explored")
+    assert [tuple(r[k] for k in key) for r in rows] == [tuple(r[k] for k in key)
+                                                        for r in first]
+    lone = [r for r in rows if r["robots"] == 1]
+    assert {r["integration"] for r in lone} == {True, False}
+    stats = json.loads((tmp_path / "stats.json").read_text())["stats"]
+    assert stats == json.loads(json.dumps(ex.analyse(first))), "the same tables as the first call"
+
+
 def test_cli_refuses_a_bad_plan_with_exit_2_naming_the_field(tmp_path):
     from click.testing import CliRunner
 

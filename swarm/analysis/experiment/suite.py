@@ -154,9 +154,13 @@ def run_experiment(suite: str, *, scale: Scale = Scale(), world: str | None = No
     if spawner is not None and spawner.error:
         echo(f"{spawner.error}: every process started a fresh interpreter instead")
     run_phase = time.monotonic() - started
+    # trials that share a run (a lone robot with and without integration) share its figures,
+    # never its settings: those columns are the trial's own, as trial_row writes them
     rows = [trial_row(t, outcomes[t.key], out) if t.key in outcomes else
             {**finished[t.key], "suite": t.suite, "condition": t.condition, "trial": t.index,
-             "reused": True} for t in trials]
+             "integration": t.settings.integration,
+             "explored_measure": t.settings.explored_measure, "reused": True}
+            for t in trials]
     write_csv(rows, out / "trials.csv", workers=pool is not None)
     stats = analyse(read_csv(out / "trials.csv"))
     if "strategy" in names:
