@@ -19,6 +19,7 @@ from pathlib import Path
 
 import zenoh
 
+from robot_agent.checkpoint_file import CheckpointFile
 from robot_agent.heap import heap_trimmer, one_arena
 from robot_agent.heartbeat import Heartbeat
 from robot_agent.resync import split_held, world_progress, world_tick
@@ -41,7 +42,7 @@ from swarm.core.messages import (
 from swarm.core.robot import RobotBrain
 from swarm.core.settings import Settings
 from swarm.core.share import packs
-from swarm.runtime.atomic import open_atomic, write_atomic
+from swarm.runtime.atomic import write_atomic
 from swarm.runtime.transport.mailbox import Mailbox
 from swarm.runtime.transport.presence import Presence, declare_token
 from swarm.runtime.transport.session import Publishers, StopFlag, open_session, put, timed_out
@@ -70,6 +71,8 @@ class Agent:
         self.stop = stop or StopFlag()
         self.checkpoint_path = (checkpoint_dir / f"{run_id}-robot-{robot}.ckpt"
                                 if checkpoint_dir else None)
+        self.checkpoint_file = (CheckpointFile(self.checkpoint_path)
+                                if self.checkpoint_path is not None else None)
         self.join_timeout = join_timeout
         self.brain: RobotBrain | None = None
         self.pending: dict[tuple[int, int], list[Share]] = {}  # (t, sender) -> candidates
@@ -412,10 +415,10 @@ class Agent:
 
     def _save(self) -> None:
         """Stream a checkpoint into its file once the tick's cmd is out (the world is
-        stepping meanwhile): atomic rename, no fsync, so a killed process leaves the
-        previous or this checkpoint, never half of one."""
-        assert self.brain is not None and self.checkpoint_path is not None
-        with open_atomic(self.checkpoint_path) as f:
+        stepping meanwhile): atomic exchange with the spare, no fsync, so a killed process
+        leaves the previous or this checkpoint, never half of one."""
+        assert self.brain is not None and self.checkpoint_file is not None
+        with self.checkpoint_file.open() as f:
             self.brain.checkpoint_into(f)
 
     def status(self) -> Status:
