@@ -19,7 +19,6 @@ from pathlib import Path
 
 import zenoh
 
-from robot_agent.checkpoint_file import CheckpointFile
 from robot_agent.heap import heap_trimmer, one_arena
 from robot_agent.heartbeat import Heartbeat
 from robot_agent.resync import split_held, world_progress, world_tick
@@ -42,7 +41,7 @@ from swarm.core.messages import (
 from swarm.core.robot import RobotBrain
 from swarm.core.settings import Settings
 from swarm.core.share import packs
-from swarm.runtime.atomic import write_atomic
+from swarm.runtime.atomic import CheckpointFile, write_atomic
 from swarm.runtime.transport.mailbox import Mailbox
 from swarm.runtime.transport.presence import Presence, declare_token
 from swarm.runtime.transport.session import Publishers, StopFlag, open_session, put, timed_out

@@ -16,7 +16,7 @@ from pathlib import Path
 
 from swarm.core.robot import RobotBrain
 from swarm.ros2.ticks import Ticks
-from swarm.runtime.atomic import open_atomic, write_atomic
+from swarm.runtime.atomic import CheckpointFile, write_atomic
 
 MAGIC = b"swarm-ros2-agent "
 
@@ -41,7 +41,7 @@ class AgentState:
 
 def write(path: Path, brain: RobotBrain, state: AgentState) -> None:
     """Replace `path` with this checkpoint (a killed process leaves this or the previous)."""
-    with open_atomic(path) as f:
+    with CheckpointFile(path).open() as f:
         f.write(state.header())
         brain.checkpoint_into(f)
 

@@ -9,8 +9,8 @@ import sys
 
 import pytest
 
-from robot_agent import checkpoint_file
-from robot_agent.checkpoint_file import CheckpointFile, exchange
+from swarm.runtime import atomic
+from swarm.runtime.atomic import CheckpointFile, exchange
 
 
 def _save(ckpt: CheckpointFile, data: bytes) -> None:
@@ -26,7 +26,7 @@ def test_each_save_reuses_the_file_of_the_save_before_the_last(tmp_path):
     first = os.stat(ckpt.path).st_ino
     _save(ckpt, b"two" * 1000)
     assert ckpt.path.read_bytes() == b"two" * 1000
-    if checkpoint_file._RENAMEAT2 is None:
+    if atomic._RENAMEAT2 is None:
         pytest.skip("no renameat2 here: the fallback renames")
     assert ckpt.spare.read_bytes() == b"one" * 1000  # the spare holds the one before
     second = os.stat(ckpt.path).st_ino
@@ -52,7 +52,7 @@ def test_an_error_while_saving_leaves_the_last_checkpoint(tmp_path):
 
 @pytest.mark.unit
 def test_without_the_exchange_the_spare_is_renamed_over(tmp_path, monkeypatch):
-    monkeypatch.setattr(checkpoint_file, "_RENAMEAT2", None)
+    monkeypatch.setattr(atomic, "_RENAMEAT2", None)
     ckpt = CheckpointFile(tmp_path / "r.ckpt")
     for data in (b"a" * 50, b"b"):
         _save(ckpt, data)
@@ -71,7 +71,7 @@ def test_exchange_of_a_missing_file_changes_nothing(tmp_path):
 @pytest.mark.proc
 def test_a_process_killed_while_saving_leaves_a_whole_checkpoint(tmp_path):
     path = tmp_path / "r.ckpt"
-    code = ("import sys\nfrom robot_agent.checkpoint_file import CheckpointFile\n"
+    code = ("import sys\nfrom swarm.runtime.atomic import CheckpointFile\n"
             "c = CheckpointFile(sys.argv[1])\ni = 0\n"
             "while True:\n    i += 1\n"
             "    with c.open() as f:\n"
