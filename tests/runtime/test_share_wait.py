@@ -40,10 +40,11 @@ from tests.conftest import ROOT, swarm_cmd
 pytestmark = pytest.mark.net
 
 PATIENCE = 1.0  # [s] share_timeout: robot 0's patience with a silent sender
-TICK_TIMEOUT = 4.0  # [s] the world's patience with a silent robot
-# [s] robot 1 keeps its share back: saying it is busy, silent while the world waits for it,
-# and silent past the world's patience
-HOLD = {"busy": 3 * PATIENCE, "quiet": 3 * PATIENCE, "silent": TICK_TIMEOUT + 2}
+TICK_TIMEOUT = 10.0  # [s] the world's patience with a silent robot, far beyond a quiet hold
+# [s] robot 1 keeps its share back past robot 0's patience: saying it is busy, and silent
+# while the world waits for it; silent past the world's patience, it holds its share until
+# robot 0 has gone on without it (its cmd of the tick came)
+HOLD = {"busy": 3 * PATIENCE, "quiet": 3 * PATIENCE}
 MODES = ("busy", "quiet", "silent")
 DEADLINE = 60.0  # [s] ends a hung test only
 
@@ -113,11 +114,15 @@ def test_a_busy_sender_is_waited_for_past_the_patience_a_silent_one_is_not(tmp_p
                         modes[t] = MODES[len(modes)]
                         forged = msgspec.structs.replace(sense, robot=0, t=t + 5)
                         put(z, keys.sense(0), forged.encode())  # any session can
-                        end = time.monotonic() + HOLD[modes[t]]
+                        end = time.monotonic() + HOLD.get(modes[t], DEADLINE)
                         while time.monotonic() < end:  # robot 1 at work on its share
+                            if modes[t] == "silent" and t in cmd_at:
+                                break
                             if modes[t] == "busy":
                                 put(z, keys.busy(1), Busy(t=t, robot=1, done=0, of=0).encode())
                             time.sleep(PATIENCE / 10)
+                        assert modes[t] != "silent" or t in cmd_at, \
+                            "robot 0 never went on without the silent robot's share"
                         share_at[t] = time.monotonic()
                     for m in out:
                         put(z, keys.share(1, m.to), m.encode())
@@ -151,7 +156,7 @@ def test_a_busy_sender_is_waited_for_past_the_patience_a_silent_one_is_not(tmp_p
         assert cmd_at[t] > share_at[t], modes[t]
         assert t not in timeouts, modes[t]
     # the silent one's was not, once the world gave up on robot 1: robot 0 went on
-    # without it and said so
+    # without it (the hold ended on its cmd, not on the deadline) and said so
     assert cmd_at[silent_t] < share_at[silent_t]
     assert timeouts == [silent_t], [(e.kind, e.t, e.text) for e in got_events]
     assert [e.t for e in got_events if e.kind == "late" and e.robot == 1] == [silent_t]
