@@ -274,6 +274,35 @@ def test_mailbox_get_wakes_for_a_further_key_and_times_out(session, keys: Keys) 
 
 
 @pytest.mark.net
+def test_a_short_get_after_a_long_one_ends_at_its_own_timeout(session, keys: Keys) -> None:
+    """A get with a long timeout that a message ends leaves the waker asleep until that
+    timeout; a shorter get after it still returns at its own, long before a message put
+    seconds later (it would return that message if it overran)."""
+    mailbox = Mailbox(session, keys.sense(3))
+    try:
+        long_get: list = []
+        reader = threading.Thread(target=lambda: long_get.append(mailbox.get(30.0)),
+                                  daemon=True)
+        reader.start()
+        deadline = time.monotonic() + HUNG
+        while mailbox._until == float("inf"):  # until the waker sleeps for the long get
+            assert time.monotonic() < deadline, "the waker never slept for the long get"
+            time.sleep(0.01)
+        put(session, keys.sense(3), b"a")
+        reader.join(HUNG)
+        assert long_get == [(keys.sense(3), b"a")], "the message ends the long get"
+        late = threading.Timer(3.0, lambda: put(session, keys.sense(3), b"late"))
+        late.start()
+        try:
+            assert mailbox.get(0.05) is None, "the short get overran its timeout"
+        finally:
+            late.join(HUNG)
+        assert mailbox.get(HUNG) == (keys.sense(3), b"late")
+    finally:
+        mailbox.close()
+
+
+@pytest.mark.net
 def test_mailbox_waker_sleeps_while_no_get_blocks(session, keys: Keys) -> None:
     """Between gets the waker waits to be kicked (no polling), and a get that blocks
     after that still ends at its timeout; a message ends it sooner."""

@@ -77,6 +77,8 @@ class Mailbox:
         self._blocking: tuple[int, float] | None = None
         self._idle = False  # the waker waits for a get to block (`_kick`)
         self._kick = threading.Event()  # set by a get that blocks while the waker is idle
+        # the deadline the waker's timed wait ends at: a get due sooner kicks it
+        self._until = float("inf")
         self._closed = False
         self._waker: threading.Thread | None = None
         self._extra: deque[tuple[str, bytes]] = deque()  # what the callbacks queued
@@ -121,9 +123,12 @@ class Mailbox:
             left = deadline - time.monotonic()
             if left > 0:
                 # a kick that came late for the idle wait ends this wait once at most;
-                # `close` sets the flag before it kicks
+                # `close` sets the flag before it kicks. `_until` is set before the get
+                # is looked at again, so a get that blocks after that look sees it and
+                # kicks if it is due sooner
                 self._kick.clear()
-                if not self._closed:
+                self._until = deadline
+                if waiting() == blocking and not self._closed:
                     self._kick.wait(left)
                 continue
             try:
@@ -169,7 +174,7 @@ class Mailbox:
         self._gen += 1
         gen = self._gen
         self._blocking = (gen, deadline if deadline is not None else float("inf"))
-        if self._idle and deadline is not None:
+        if deadline is not None and (self._idle or deadline < self._until):
             self._kick.set()
         try:
             while True:
