@@ -167,7 +167,7 @@ class WorldServer:
             self.event("recorder-back", f"the recorder is back at tick {self.sim.t}")
             return True
         self.event("recorder-lost", f"no recorder after {self.settings.tick_timeout:.0f} s; the "
-                   "run goes on unlogged")
+                   "run goes on unlogged", reason="timeout")
         return False
 
     def save_checkpoint(self) -> None:

@@ -87,7 +87,8 @@ def check_args(args: list[str]) -> None:
 
 def run_once(args: list[str], out: Path, hogs: int = 0) -> dict[str, Any]:
     """`swarm run ARGS --out OUT --quiet --overwrite`, beside `hogs` CPU-bound busy loops
-    (started before, killed after); returns its summary. Raises RuntimeError on failure."""
+    (started before, killed after); returns its summary. Raises ValueError when `swarm run`
+    refuses ARGS (exit 2), RuntimeError on any other failure."""
     loops = [subprocess.Popen([sys.executable, "-c", HOG]) for _ in range(hogs)]
     try:
         proc = subprocess.run([sys.executable, "-m", "swarm", "run", *args, "--out", str(out),
@@ -96,6 +97,8 @@ def run_once(args: list[str], out: Path, hogs: int = 0) -> dict[str, Any]:
         for loop in loops:
             loop.kill()
             loop.wait()
+    if proc.returncode == 2:  # a usage error of RUN_ARGS: its own message names the flag
+        raise ValueError(proc.stderr.strip()[-3000:])
     if proc.returncode != 0:
         raise RuntimeError(f"swarm run {' '.join(args)} exited {proc.returncode}:\n"
                            f"{proc.stderr[-3000:]}")

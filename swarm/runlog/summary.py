@@ -413,7 +413,7 @@ def timeouts(events: list[Event]) -> int:
     (docs/design.md, what a timeout costs): a run with any is not reproducible."""
     return sum(1 for ev in events if ev.kind in ("share-timeout", "late", "restart-failed",
                                                   "thaw-failed", "fault-failed")
-               or (ev.kind == "recorder-lost" and ev.text.startswith("no recorder")))
+               or (ev.kind == "recorder-lost" and ev.reason == "timeout"))
 
 
 def comparable(summary: dict[str, Any]) -> dict[str, Any]:

@@ -59,13 +59,16 @@ def test_flags_the_check_sets_are_refused() -> None:
 
 
 @pytest.mark.unit
-def test_a_timeout_makes_the_table_say_not_deterministic() -> None:
+def test_timeouts_count_the_patiences_that_decided_and_nothing_else() -> None:
     evs = [Event(t=3, kind="share-timeout", robot=1, source="robot/1", reason="", text="x"),
            Event(t=4, kind="late", robot=2, source="world", reason="", text="y"),
            Event(t=5, kind="recorder-lost", robot=-1, source="world", reason="",
                  text="the recorder is gone at tick 5"),
            Event(t=6, kind="death", robot=2, source="world", reason="", text="z")]
     assert timeouts(evs) == 2
+    gave_up = Event(t=7, kind="recorder-lost", robot=-1, source="world", reason="timeout",
+                    text="no recorder after 30 s; the run goes on unlogged")
+    assert timeouts([*evs, gave_up]) == 3
 
 
 @pytest.mark.net
@@ -86,3 +89,7 @@ def test_swarm_check_determinism_at_small_scale(tmp_path: Path) -> None:
     refused = subprocess.run(swarm_cmd("check", "determinism", "--robots", "2", "--out", "x"),
                              cwd=ROOT, capture_output=True, text=True, timeout=120)
     assert refused.returncode == 2 and "--out" in refused.stderr
+    bad = subprocess.run(swarm_cmd("check", "determinism", "--dir", str(tmp_path / "bad"),
+                                   "--robots", "0"),
+                         cwd=ROOT, capture_output=True, text=True, timeout=120)
+    assert bad.returncode == 2 and "--robots" in bad.stderr, bad.stderr  # swarm run's message
