@@ -40,6 +40,9 @@ def settings_file(path: str | Path | None, flag: str = "--config") -> Settings:
         return Settings.from_dict(json.loads(Path(path).read_text()))
     except (SettingsError, json.JSONDecodeError) as exc:
         raise SwarmError(f"{flag} {path}: {exc}") from None
+    except (OSError, UnicodeDecodeError) as exc:
+        raise SwarmError(f"{flag} {path}: cannot read it as JSON settings ({exc}); give the "
+                         "config.json a run wrote") from None
 
 
 def start_check(s: Settings, world: World) -> None:

@@ -21,7 +21,7 @@ from swarm.cli.common import (
     settings_file,
     world_check,
 )
-from swarm.cli.view_options import views_options
+from swarm.cli.view_options import check_view_every, views_options
 from swarm.core.settings import MAX_ROBOTS
 
 
@@ -148,11 +148,21 @@ def agent(mode, connect, run_id, zenoh_config, robot, checkpoint_dir, join_timeo
 def record(mode, connect, run_id, zenoh_config, out, ready_file, niceness, views, view_every,
            config_file, restart_patience, live, live_insecure) -> None:
     """The recorder: every message of the run into one MCAP file."""
+    from click.core import ParameterSource
+
     from swarm.runlog.view_modes import view_options
     from swarm.runtime.live import LiveError
     from swarm.runtime.recorder import record as rec
     from swarm.runtime.transport.config import uses_tls
 
+    given = click.get_current_context().get_parameter_source("restart_patience")
+    if config_file is None and given is ParameterSource.COMMANDLINE:
+        raise SwarmError("--restart-patience: only a recorder given --config waits for a "
+                         "robot that stopped short (a run of ROS 2 robots); with a world "
+                         "server the world's clock does")
+    settings = settings_file(config_file) if config_file else None
+    if settings is not None:
+        check_view_every(view_every, settings.log_every)
     conf = process_zenoh_conf(mode, connect, zenoh_config)
     address = live_address(live, live_insecure, tls=uses_tls(conf))
     if niceness:
@@ -161,8 +171,7 @@ def record(mode, connect, run_id, zenoh_config, out, ready_file, niceness, views
         code = rec(conf, run_id, out, ready_file=ready_file,
                    views=view_options(views, view_every), live=address,
                    announce=lambda text: click.echo(text, err=True),
-                   settings=settings_file(config_file) if config_file else None,
-                   restart_patience=restart_patience)
+                   settings=settings, restart_patience=restart_patience)
     except LiveError as exc:
         raise SwarmError(f"--live: {exc}") from None
     sys.exit(code)

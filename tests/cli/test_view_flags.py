@@ -131,3 +131,26 @@ def test_log_views_adds_light_or_full_views_only(tmp_path):
     res = CliRunner().invoke(cli, ["log", "views", str(log), "-o", str(tmp_path / "v.mcap"),
                                    "--views", "none"])
     assert res.exit_code == 2 and "'--views': 'none' is not one of 'light', 'full'" in res.output
+
+
+def test_record_refuses_what_only_a_recorder_with_config_reads(recordings, tmp_path):
+    """--restart-patience without --config, a --view-every below the --config's
+    log_every and a --config that is not JSON settings: exit 2 naming the flag, before any
+    recorder starts."""
+    conf = tmp_path / "config.json"
+    conf.write_text('{"log_every": 20}')
+    binary = tmp_path / "binary.json"
+    binary.write_bytes(b"\xff\xfe\x00not json")
+    base = ["record", "--run-id", "flags", "--out", str(tmp_path / "run.mcap")]
+    for args, needle in [
+        (("--restart-patience", "5"), "--restart-patience: only a recorder given --config"),
+        (("--config", str(conf), "--view-every", "10"), "--view-every 10"),
+        (("--config", str(binary)), f"--config {binary}: cannot read it as JSON settings"),
+    ]:
+        res = CliRunner().invoke(cli, [*base, *args])
+        assert res.exit_code == 2, res.output
+        assert needle in res.output, res.output
+    assert recordings == []
+    res = CliRunner().invoke(cli, [*base, "--config", str(conf), "--restart-patience", "5"])
+    assert res.exit_code == 0, res.output
+    assert recordings == [LIGHT]
