@@ -158,7 +158,7 @@ def test_optional_field_off_the_wire():
 
 def test_a_sense_without_a_sweep_has_the_bytes_of_protocol_2():
     """`sweep` is on the wire only when the sense has scans along the last command, so a
-    sense of an iteration of one scan, and the logs of such runs, are those of before."""
+    sense of an iteration of one scan, and the logs of such runs, are protocol 2's."""
     plain = first(Sense)
     assert "sweep" not in wire(plain) and plain.swept() == ()
     assert list(wire(plain)) == ["v", "type", "t", "robot", "pose", "ranges", "neighbours",

@@ -101,7 +101,7 @@ def test_a_resumed_world_sends_the_same_sweep():
     b.restore(blob)
     assert b.sense_all() == a.sense_all()
     assert len(a.sense_all()[0].swept()) == 4
-    # a world of one scan per iteration checkpoints as it did: no sweep in its state
+    # a world of one scan per iteration keeps no sweep in its checkpoint
     c = _sim(0.1)
     c.step({0: _ahead(c)})
     assert b"sweeps" not in c.checkpoint()

@@ -1,5 +1,5 @@
-"""The laser's sweep in real runs: an iteration of 0.1 s makes the maps it made before the
-sweep existed, and one of 5.4 s puts every scan along the held command into the maps."""
+"""The laser's sweep in real runs: an iteration of 0.1 s takes one scan and makes the
+pinned maps, and one of 5.4 s puts every scan along the held command into the maps."""
 
 from __future__ import annotations
 
@@ -14,14 +14,14 @@ from swarm.runlog.summary import run_header
 
 pytestmark = pytest.mark.net
 
-# `swarm run --robots 3 --iterations 200 --seed 0`: the map digests of the release before
-# the laser swept (x86-64; docs/design.md on the same inputs)
+# `swarm run --robots 3 --iterations 200 --seed 0`: the pinned map digests of a run of one
+# scan per iteration (x86-64; docs/design.md on the same inputs)
 DIGESTS = {"0": "ac5fde2a1d4de0121e186e981a2337009967ba225e65ea8ae470ef04202367b3",
            "1": "7cfeb5f051e9b82b7a04a08b7b08a7ae57e9bd1dfa919cc727fc32bf85804be0",
            "2": "ceb8addf871f7f08bffd0ee36346f096ab73e063519d8680c9975b538f81f5af"}
 
 
-def test_an_iteration_of_one_scan_makes_the_maps_of_before(swarm_run):
+def test_an_iteration_of_one_scan_matches_the_pinned_digests(swarm_run):
     out, summary = swarm_run("--robots", "3", "--iterations", "200", "--seed", "0")
     assert {k: r["map_digest"] for k, r in summary["robots"].items()} == DIGESTS
     log = open_run(out)

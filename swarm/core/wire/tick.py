@@ -60,7 +60,7 @@ class Sense(Message, frozen=True, kw_only=True):
     k sends a share to (`share_to`) and the peers whose shares k waits for (`await_from`).
     `sweep`: the scans taken along the last iteration's command when it lasts longer than
     the laser's period, oldest first; left off the wire when there are none, so that a
-    sense of an iteration of one scan has the bytes it had before the field was added."""
+    sense of an iteration of one scan is protocol 2's sense, byte for byte."""
 
     TYPE: ClassVar[str] = "sense"
     type: Literal["sense"] = wire_type("sense")
@@ -123,8 +123,8 @@ def _scan_decoder() -> msgspec.msgpack.Decoder:
 
 class Cmd(Message, frozen=True, kw_only=True, omit_defaults=True):
     """Agent k -> world: the heading (in M_k) to drive at during tick t, or stand still.
-    `still` is on the wire only when true, so a cmd that drives has the bytes it had
-    before the field was added."""
+    `still` is on the wire only when true, so a cmd that drives is protocol 2's cmd, byte
+    for byte."""
 
     TYPE: ClassVar[str] = "cmd"
     type: Literal["cmd"] = wire_type("cmd")
