@@ -6,9 +6,9 @@ instead of answering `cmd`. Shares, map snapshots, status and events go on the r
 as a native agent's do, and so does each tick's sense as the agent built it, so that the
 run's recorder logs what the robot saw.
 
-Ticks: tick t is robot time t * dt (its /clock where one is published, else this
-machine's clock, so robots whose clocks agree also agree on tick numbers; never backwards:
-`swarm.ros2.ticks`). A tick runs once the robot's time reaches it, on the latest scan,
+Ticks: tick t is robot time t * dt from an epoch (its /clock's 0 where one is published,
+else this machine's clock from 2025-01-01T00:00Z, the same epoch in every agent, so robots
+whose clocks agree also agree on tick numbers; never backwards: `swarm.ros2.ticks`). A tick runs once the robot's time reaches it, on the latest scan,
 odometry and rendezvous; with `lockstep` (a synchronous `--ros2-sim`) it waits for the scan
 and odometry stamped with it. The run ends after `iterations` ticks of the brain, or at
 tick `iterations - 1` of a /clock, whichever comes first.

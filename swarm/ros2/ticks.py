@@ -1,20 +1,24 @@
 """Tick numbers of an agent on a ROS 2 robot's time (`robot_agent.ros2_robot`).
 
 Tick t is robot time `epoch + (t - shift) * dt`. The time is the robot's /clock where it
-publishes one (epoch 0), else this machine's clock (epoch: the UTC midnight before the
-agent's first tick, so that robots whose clocks agree also agree on tick numbers). The
-shift is 0 unless the time the ticks count changed under ticks already run: when a /clock
-first appears after ticks ran on this machine's clock, or a resumed agent finds the other
-kind of time than its checkpoint's. The ticks then shift so that the robot's time maps to
-no tick before the next one due: tick numbers never go backwards, and `clock_tick` still
-gives the /clock's own tick, which ends a run on a simulator's time.
+publishes one (epoch 0), else this machine's clock (epoch `WALL_EPOCH_NS`, 2025-01-01T00:00Z,
+the same for every agent of every run, so that robots whose clocks agree also agree on tick
+numbers). From that epoch a tick stays within the wire's bound (`MAX_TICK`, 2**40) for dt of
+1 ms or more until 2059, and of 0.1 s for millennia. The shift is 0 unless the time the
+ticks count changed under ticks already run: when a /clock first appears after ticks ran on
+this machine's clock, or a resumed agent finds the other kind of time than its checkpoint's.
+The ticks then shift so that the robot's time maps to no tick before the next one due: tick
+numbers never go backwards, and `clock_tick` still gives the /clock's own tick, which ends a
+run on a simulator's time. A time before its epoch (a machine clock never set) shifts the
+ticks so that they start at 0, as the wire's ticks do.
 """
 
 from __future__ import annotations
 
 from dataclasses import asdict, dataclass
 
-DAY_NS = 86_400 * 1_000_000_000
+# 2025-01-01T00:00Z: this machine's clock counts ticks from here, in every agent and run
+WALL_EPOCH_NS = 1_735_689_600 * 1_000_000_000
 BASES = ("clock", "wall")
 _NAMES = {"clock": "the robot's /clock", "wall": "this machine's clock"}
 
@@ -56,11 +60,12 @@ class Ticks:
             return None
         old = self.base
         self.base = base
-        self.epoch_ns = 0 if base == "clock" else robot_ns // DAY_NS * DAY_NS
+        self.epoch_ns = 0 if base == "clock" else WALL_EPOCH_NS
         self.shift = 0
         raw = self.tick(robot_ns)
-        if next_tick is not None and raw < next_tick:
-            self.shift = next_tick - raw
+        first = 0 if next_tick is None else next_tick
+        if raw < first:
+            self.shift = first - raw
         if old is None or next_tick is None:
             return None
         return (f"its ticks now count {_NAMES[base]}, not {_NAMES[old]}: shifted by "
