@@ -331,6 +331,10 @@ def test_command_lines():
     assert router[router.index("--listen") + 1] == "tls/0.0.0.0:7447"
     world = process_argv(inv, "world", "r1", "/w/r1")
     assert world[world.index("--config") + 1] == "/w/r1/config.json"
+    patient = dataclasses.replace(inv, join_timeout=1234567.25)  # passed on exactly
+    for name in ("world", "robot-2"):
+        argv = process_argv(patient, name, "r1", "/w/r1")
+        assert float(argv[argv.index("--join-timeout") + 1]) == 1234567.25, name
     assert "--live" not in process_argv(inv, "recorder", "r1", "/w/r1")
     live = dataclasses.replace(inv, live="127.0.0.1:8765")
     recorder = process_argv(live, "recorder", "r1", "/w/r1")

@@ -62,6 +62,16 @@ def test_ros2_command_lines():
 
 
 @pytest.mark.unit
+def test_safety_limits_reach_the_agent_exactly():
+    limits = {"max_speed": 0.1234567, "stop_distance": 1234567.25, "stale_after": 1e-7,
+              "lost_after": 3}
+    agent = process_argv(parse_inventory(inventory(**limits), "hosts.toml"), "robot-1", "r",
+                         "/w")
+    for name, value in limits.items():
+        assert float(agent[agent.index(f"--{name.replace('_', '-')}") + 1]) == value, name
+
+
+@pytest.mark.unit
 @pytest.mark.parametrize("edit, field", [
     (lambda d: d["hosts"]["tb"]["ros2"].pop("router"), "hosts.tb.ros2.router: missing"),
     (lambda d: d["hosts"]["tb"]["ros2"].update(router="localhost"), "hosts.tb.ros2.router"),

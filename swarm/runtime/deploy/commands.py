@@ -69,14 +69,14 @@ def process_argv(inv: Inventory, name: str, run_id: str, rundir: str) -> list[st
     if name == "world":
         return [*base, "world", *common, "--config", f"{rundir}/config.json",
                 "--checkpoint-dir", f"{rundir}/checkpoints",
-                "--join-timeout", f"{inv.join_timeout:g}"]
+                "--join-timeout", repr(inv.join_timeout)]
     k = int(name.removeprefix("robot-"))
     if host.ros2 is not None:  # through its robot's rmw_zenoh router, which reaches ours
         common[1] = host.ros2.router
         return [*base, "agent", *common, "--config", f"{rundir}/config.json",
                 "--checkpoint-dir", f"{rundir}/checkpoints", *host.ros2.agent_args(k)]
     return [*base, "agent", *common, "--id", str(k), "--checkpoint-dir",
-            f"{rundir}/checkpoints", "--join-timeout", f"{inv.join_timeout:g}"]
+            f"{rundir}/checkpoints", "--join-timeout", repr(inv.join_timeout)]
 
 
 def start_script(name: str, argv: Sequence[str], rundir: str) -> str:

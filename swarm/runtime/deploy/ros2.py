@@ -44,7 +44,7 @@ class Ros2Robots:
         if self.cmd_vel_stamped:
             args.append("--cmd-vel-stamped")
         for name, value in self.limits:
-            args += [f"--{name.replace('_', '-')}", f"{value:g}"]
+            args += [f"--{name.replace('_', '-')}", repr(value)]  # exact: a safety limit
         return args
 
 
