@@ -21,7 +21,7 @@ import zenoh
 
 from robot_agent.heap import heap_trimmer, one_arena
 from robot_agent.heartbeat import Heartbeat
-from robot_agent.resync import split_held, world_progress, world_tick
+from robot_agent.resync import ask_timeout, split_held, world_progress, world_tick
 from robot_agent.share_wait import ShareWait
 from swarm.core.errors import MessageError
 from swarm.core.keys import Keys
@@ -255,7 +255,8 @@ class Agent:
             missing, gone = wait.settle(t, missing, now=time.monotonic(), patience=patience,
                                         heard_at=lambda j: self.beat.heard_at(j, t),
                                         last_share=self.share_arrived,
-                                        ask=lambda: world_progress(self.z, self.keys))
+                                        ask=lambda: world_progress(
+                                            self.z, self.keys, ask_timeout(brain.settings)))
             if gone:
                 self.event("share-timeout", f"robot {self.id}: no share from {sorted(gone)} "
                            f"at tick {t}, no word from them for {patience} s, {wait.why}")
@@ -395,7 +396,7 @@ class Agent:
                 or now - self.resync_asked < min(1.0, brain.settings.resync_after):
             return
         self.resync_asked = now  # skip only to the tick the world confirms
-        world_t = world_tick(self.z, self.keys)
+        world_t = world_tick(self.z, self.keys, ask_timeout(brain.settings))
         if world_t is None:
             return  # no answer yet: ask again
         forged, self.held, newest = split_held(keep, world_t)

@@ -5,6 +5,9 @@ sense newer than the agent's tick is taken only once the world, asked on its `wo
 queryable, says it is at that tick; the newer ones are forged and dropped. Only the
 `secure` profile stops a process that impersonates the world itself (docs/design.md,
 hostile input).
+
+The agent's loop waits on these queries, saying nothing meanwhile: each lasts at most
+`ask_timeout`, within the patience that its world and peers have with its silence.
 """
 
 from __future__ import annotations
@@ -16,14 +19,23 @@ import zenoh
 from swarm.core.errors import MessageError
 from swarm.core.keys import Keys
 from swarm.core.messages import Message, Progress, RunInfo, Sense
+from swarm.core.settings import Settings
 
 M = TypeVar("M", bound=Message)
+ASK_TIMEOUT = 2.0  # [s] longest wait for the world's answer
 
 
-def _ask(session: zenoh.Session, key: str, kind: type[M]) -> M | None:
-    """The first well-formed `kind` the world answers on `key` (None: none within the
-    query's time)."""
-    for reply in session.get(key, timeout=2.0):
+def ask_timeout(s: Settings) -> float:
+    """How long a query may hold the agent's loop: no longer than its share patience
+    (`min(share_timeout, tick_timeout / 2)`), so that the world, which waits out a silence
+    of `tick_timeout`, and its peers do not take it for gone."""
+    return min(ASK_TIMEOUT, s.share_timeout, s.tick_timeout / 2)
+
+
+def _ask(session: zenoh.Session, key: str, kind: type[M], timeout: float) -> M | None:
+    """The first well-formed `kind` the world answers on `key` (None: none within
+    `timeout` seconds)."""
+    for reply in session.get(key, timeout=timeout):
         if reply.ok is not None:
             try:
                 return kind.decode(reply.ok.payload.to_bytes())
@@ -32,9 +44,9 @@ def _ask(session: zenoh.Session, key: str, kind: type[M]) -> M | None:
     return None
 
 
-def world_tick(session: zenoh.Session, keys: Keys) -> int | None:
-    """The tick the world is at (None: no well-formed answer within the query's time)."""
-    info = _ask(session, keys.info, RunInfo)
+def world_tick(session: zenoh.Session, keys: Keys, timeout: float = ASK_TIMEOUT) -> int | None:
+    """The tick the world is at (None: no well-formed answer within `timeout` s)."""
+    info = _ask(session, keys.info, RunInfo, timeout)
     return None if info is None else info.tick
 
 
@@ -47,7 +59,7 @@ def split_held(held: list[Sense], world_t: int) -> tuple[list[Sense], list[Sense
     return forged, older, real[-1] if real else None
 
 
-def world_progress(session: zenoh.Session, keys: Keys) -> Progress | None:
-    """Where the world's tick stands (None: no well-formed answer within the query's
-    time)."""
-    return _ask(session, keys.progress, Progress)
+def world_progress(session: zenoh.Session, keys: Keys,
+                   timeout: float = ASK_TIMEOUT) -> Progress | None:
+    """Where the world's tick stands (None: no well-formed answer within `timeout` s)."""
+    return _ask(session, keys.progress, Progress, timeout)
