@@ -23,8 +23,8 @@ from swarm.core.share import (
     QDTYPES,
     RAW,
     PeerLink,
-    _pack,
-    _unpack,
+    _pack_stack,
+    _unpack_stack,
     aged_stack,
     block_codes,
     dequantise,
@@ -90,8 +90,13 @@ def take_unmerged(link: PeerLink, map_time: int, settings: Settings) -> PeerCode
         mine = [key for key in keys if key[0] == layer]
         if not mine:
             continue
-        qs = np.stack([fresh[key][0] if key in fresh else
-                       _unpack(link.ref_in[key][0], layer, tc, packed) for key in mine])
+        kept = [key for key in mine if key not in fresh]
+        if kept:
+            unpacked = dict(zip(kept, _unpack_stack([link.ref_in[key][0] for key in kept],
+                                                    layer, tc, packed), strict=True))
+            qs = np.stack([fresh[key][0] if key in fresh else unpacked[key] for key in mine])
+        else:
+            qs = np.stack([fresh[key][0] for key in mine])
         # the one layer that ages
         qs = aged_stack(layer, qs, [link.ref_in[key][1] for key in mine], map_time, settings)
         out[layer] = ([(key[1], key[2]) for key in mine], qs)
@@ -187,6 +192,7 @@ def decode_share(share: Share, link: PeerLink, settings: Settings) -> Decoded:
             raise MessageError("delta-base", f"tile {i}: difference to a tile this robot "
                                "never received; asking for a full share")
     qs: list[np.ndarray | None] = [None] * len(body)
+    blobs: list[bytes | None] = [None] * len(body)  # each item's tile as the copy keeps it
     for layer in QDTYPES:
         idx = [i for i, key in enumerate(keys) if key[0] == layer]
         if not idx:
@@ -195,7 +201,7 @@ def decode_share(share: Share, link: PeerLink, settings: Settings) -> Decoded:
         bases = None
         if diff:
             kept = [ref[keys[idx[n]]] for n in diff]
-            bases = aged_stack(layer, np.stack([_unpack(k[0], layer, tc, packed) for k in kept]),
+            bases = aged_stack(layer, _unpack_stack([k[0] for k in kept], layer, tc, packed),
                                [k[1] for k in kept], map_time, settings)
         tiles = _layer_tiles(layer, [body[i][4] for i in idx], diff, bases, settings)
         if layer == "trace":
@@ -205,9 +211,12 @@ def decode_share(share: Share, link: PeerLink, settings: Settings) -> Decoded:
                                    "0 or 1")
         for n, i in enumerate(idx):
             qs[i] = tiles[n]
+        for i, blob in zip(idx, _pack_stack(tiles, packed), strict=True):
+            blobs[i] = blob
     quantised = cast("dict[TileKey, np.ndarray]", dict(zip(keys, qs, strict=True)))
     new_ref = dict(ref)
-    new_ref.update((key, (_pack(q.tobytes(), packed), map_time)) for key, q in quantised.items())
+    new_ref.update((key, (cast(bytes, blob), map_time))
+                   for key, blob in zip(keys, blobs, strict=True))
     return Decoded(quantised, new_ref, seq, map_time, settings)
 
 
@@ -220,8 +229,8 @@ def _check_trace(body: list[list], keys: list[TileKey], upto: int,
         return
     diff = [n for n, i in enumerate(idx) if body[i][3] == DIFF]
     tc = settings.tile_cells
-    bases = (np.stack([_unpack(ref[keys[idx[n]]][0], "trace", tc, packs(settings))
-                       for n in diff]) if diff else None)
+    bases = (_unpack_stack([ref[keys[idx[n]]][0] for n in diff], "trace", tc, packs(settings))
+             if diff else None)
     tiles = _layer_tiles("trace", [body[i][4] for i in idx], diff, bases, settings)
     bad = np.flatnonzero((tiles > 1).reshape(len(idx), -1).any(axis=1))
     if bad.size:

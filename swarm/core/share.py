@@ -40,7 +40,9 @@ from swarm.core.tiles import (
     TileKey,
     changed_blocks,
     compress,
+    compress_each,
     decompress_own,
+    decompress_own_each,
     encode_broadcast_list,
     encode_tile_list,
 )
@@ -70,6 +72,20 @@ def _unpack(blob: bytes, layer: str, tc: int, packed: bool = True) -> np.ndarray
     """The quantised tile (tc, tc) of a kept copy (read-only)."""
     raw = decompress_own(blob) if packed else blob
     return np.frombuffer(raw, dtype=QDTYPES[layer]).reshape(tc, tc)
+
+
+def _pack_stack(q: np.ndarray, packed: bool = True) -> list[bytes]:
+    """`_pack` of each tile of a stack (n, tc, tc) of quantised tiles: the same bytes, the
+    tiles compressed in one call (a tile is small, so the per-call cost is most of it)."""
+    if not packed:
+        return [t.tobytes() for t in q]
+    return compress_each(q.reshape(len(q), q[0].size if len(q) else 0), REF_LEVEL)
+
+
+def _unpack_stack(blobs: list[bytes], layer: str, tc: int, packed: bool = True) -> np.ndarray:
+    """The quantised tiles (n, tc, tc) of a kept copy's `blobs` (read-only), stacked."""
+    raw = decompress_own_each(blobs) if packed else b"".join(blobs)
+    return np.frombuffer(raw, dtype=QDTYPES[layer]).reshape(len(blobs), tc, tc)
 
 
 @functools.lru_cache(maxsize=256)
@@ -224,7 +240,7 @@ def _body_items(robot: RobotMap, link: PeerLink, settings: Settings
         have = [i for i, _ in known]
         diff: dict[int, np.ndarray | None] = {}  # tile index -> its diff (None: unchanged)
         if have:
-            ref_q = np.stack([_unpack(r[0], layer, tc, packed) for _, r in known])
+            ref_q = _unpack_stack([r[0] for _, r in known], layer, tc, packed)
             ref_t = [r[1] for _, r in known]
             aged = aged_stack(layer, ref_q, ref_t, now, settings)
             d = q[have] - aged  # modular
@@ -232,9 +248,14 @@ def _body_items(robot: RobotMap, link: PeerLink, settings: Settings
             if step > 1:  # a block's difference, beside the cells known now
                 d = block_codes(q[have], step) - block_codes(aged, step)
             diff = {i: d[n] if changed[n] else None for n, i in enumerate(have)}
+        # the peer's copy from now on: a tile the peer holds as it is now keeps its bytes
+        # (a layer that does not age holds the same cells); the others are packed anew
+        same = {} if layer == "pheromone" else {i: r[0] for i, r in known if diff[i] is None}
+        todo = [i for i in range(len(keys)) if i not in same]
+        fresh = iter(_pack_stack(q[todo] if len(todo) < len(keys) else q, packed))
         for i, (tx, ty) in enumerate(keys):
-            raw = q[i].tobytes()
-            new_ref[(layer, tx, ty)] = (_pack(raw, packed), now)  # the peer's copy from now on
+            new_ref[(layer, tx, ty)] = (same[i] if i in same else next(fresh), now)
+        for i, (tx, ty) in enumerate(keys):
             if i not in diff:
                 cells = (block_codes(q[i], step) if step > 1 else q[i]).tobytes()
                 body.append([layer, tx, ty, RAW, cells + _known_bits(q[i], step)])

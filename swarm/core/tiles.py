@@ -70,6 +70,26 @@ def compress(data: bytes, level: int = 3) -> bytes:
     return _compressor(level).compress(data)
 
 
+def compress_each(rows: np.ndarray, level: int = 3) -> list[bytes]:
+    """`compress` of each row of a 2-D uint8 array, in one call to the compressor (each
+    row its own frame, the same bytes as row by row)."""
+    n, size = rows.shape
+    if n == 0:
+        return []
+    seg = np.empty((n, 2), dtype=np.uint64)
+    seg[:, 0] = np.arange(n, dtype=np.uint64) * np.uint64(size)
+    seg[:, 1] = size
+    buf = zstandard.BufferWithSegments(np.ascontiguousarray(rows).reshape(-1), seg.tobytes())
+    out = _compressor(level).multi_compress_to_buffer(buf)
+    return [out[i].tobytes() for i in range(n)]
+
+
+def decompress_own_each(blobs: list[bytes]) -> bytes:
+    """The frames of `blobs` (this process's own) decompressed and joined."""
+    dec = _decompressor().decompress
+    return b"".join([dec(b) for b in blobs])
+
+
 def decompress_own(blob: bytes) -> bytes:
     """Decompress a frame this process made itself (no cap: not for received data)."""
     return _decompressor().decompress(blob)

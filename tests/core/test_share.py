@@ -237,3 +237,42 @@ def test_coarse_pheromone_merged_on_and_on_stays_where_it_was_laid():
         known.append(int(np.isfinite(dst.pheromone.grid.data).sum()))
         src = dst
     assert known[0] > 1000 and known == [known[0]] * 3, known
+
+
+@pytest.mark.parametrize("packs", [False, True])
+def test_kept_tiles_pack_and_unpack_as_a_stack(packs):
+    """A stack of tiles packed in one call reads back as `_pack` and `_unpack` tile by tile."""
+    rng = np.random.default_rng(5)
+    q = rng.integers(0, 3, size=(4, TC, TC), dtype=np.uint8)
+    blobs = share._pack_stack(q, packs)
+    assert blobs == [share._pack(t.tobytes(), packs) for t in q]
+    back = share._unpack_stack(blobs, "occupancy", TC, packs)
+    np.testing.assert_array_equal(back, q)
+    for blob, t in zip(blobs, q, strict=True):
+        np.testing.assert_array_equal(share._unpack(blob, "occupancy", TC, packs), t)
+
+
+def test_a_tile_the_peer_holds_unchanged_keeps_its_kept_bytes():
+    """A tile whose version moved but whose quantised cells did not goes to no one and
+    keeps its kept bytes (the same object: not packed again); a pheromone tile is aged,
+    so it is packed anew."""
+    s = S.replace(robots=20)
+    m = busy_map(3)
+    out, into = share.PeerLink(), share.PeerLink()
+    receive.decode_share(as_share(share.encode_share(m, out, s), m.time), into, s).commit(into)
+    kept = dict(out.ref_out)
+    for layer in ("occupancy", "pheromone"):
+        grid = m.layer(layer)
+        r, c = (int(v[0]) for v in np.nonzero(grid.allocated))
+        grid.version[r, c] += 1
+    m.time += 1
+    enc = share.encode_share(m, out, s)
+    occ = ("occupancy", c + m.occupancy.grid.tx0, r + m.occupancy.grid.ty0)
+    assert occ in kept and out.ref_out[occ][0] is kept[occ][0]
+    assert out.ref_out[occ][1] == m.time
+    assert all(k[0] == "pheromone" for k in out.ref_out if out.ref_out[k][0] is not kept[k][0])
+    dec = receive.decode_share(as_share(enc, m.time), into, s)
+    dec.commit(into)
+    for key, (blob, _) in out.ref_out.items():
+        np.testing.assert_array_equal(share._unpack(blob, key[0], TC),
+                                      share._unpack(into.ref_in[key][0], key[0], TC))

@@ -173,3 +173,17 @@ def test_a_bad_tile_among_good_ones_is_named_by_its_place():
     assert [(t[0], t[1]) for t in tiles] == [("trace", 0), ("pheromone", 0), ("trace", 1),
                                              ("pheromone", 2)]
     assert tiles[1][3].shape == (TC, TC) and float(tiles[1][3][0, 0]) == 0.5
+
+
+@pytest.mark.unit
+def test_compress_each_gives_each_rows_own_frame():
+    """One call for many tiles: the frames `compress` makes of each, and back again."""
+    rng = np.random.default_rng(3)
+    rows = rng.integers(0, 4, size=(5, 64), dtype=np.uint8)
+    rows[2] = 0
+    frames = tiles_module.compress_each(rows, -1)
+    assert frames == [compress(r.tobytes(), -1) for r in rows]
+    assert tiles_module.decompress_own_each(frames) == rows.tobytes()
+    assert tiles_module.compress_each(rows[:0], -1) == []
+    assert tiles_module.decompress_own_each([]) == b""
+
