@@ -792,3 +792,50 @@ def note_blocks(double[:, :] pending, unsigned char[:, :] allocated, long long[:
                     version[r0 + i, c0 + j] += 1
                 else:
                     pending[r0 + i, c0 + j] = p
+
+
+def broadcast_items(list groups, list items, object robot, dict sizes, tuple kinds,
+                    long max_tiles, long max_index):
+    """The items of a broadcast `[groups, items]` meant for `robot`, as `[layer, tx, ty,
+    kind, cells]` (each `item[1:]`), when every recipient list and every item looks as
+    `tiles.decode_broadcast_list` requires and no tile repeats; None otherwise, for the
+    checks in Python to name what is wrong (this is their fast path, not a second rule)."""
+    cdef Py_ssize_t r, i, n = len(items)
+    cdef list mine = [], group, item, body = []
+    cdef set seen = set()
+    cdef object size, tx, ty, key
+    if len(groups) > max_tiles or n > max_tiles:
+        return None
+    for r in range(len(groups)):
+        if type(groups[r]) is not list:
+            return None
+        group = groups[r]
+        for i in range(len(group)):
+            if type(group[i]) is not int:
+                return None
+        mine.append(robot in group)
+    for i in range(n):
+        if type(items[i]) is not list:
+            return None
+        item = items[i]
+        if len(item) == 0 or type(item[0]) is not int or not 0 <= item[0] < len(groups):
+            return None
+        if not mine[item[0]]:
+            continue
+        if len(item) != 6 or type(item[1]) is not str or type(item[5]) is not bytes:
+            return None
+        size = sizes.get(item[1])
+        tx, ty = item[2], item[3]
+        if (size is None or len(<bytes>item[5]) != size or type(tx) is not int
+                or type(ty) is not int or not -max_index <= tx <= max_index
+                or not -max_index <= ty <= max_index or type(item[4]) is not int
+                or item[4] not in kinds):
+            return None
+        key = (item[1], tx, ty)
+        if key in seen:
+            return None
+        seen.add(key)
+        body.append(item[1:])
+    if len(body) > max_tiles:
+        return None
+    return body

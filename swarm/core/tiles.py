@@ -20,6 +20,7 @@ import msgpack
 import numpy as np
 import zstandard
 
+from swarm.core import kernels
 from swarm.core.errors import MessageError
 from swarm.core.maps import LAYERS, RobotMap
 
@@ -169,6 +170,10 @@ def decode_broadcast_list(blob: bytes, cap: int, sizes: dict[str, int],
             and isinstance(top[1], list)):
         raise MessageError("shape", "a broadcast must be [recipients, tiles]")
     groups, items = top
+    if type(groups) is list and type(items) is list:  # msgpack's own lists: the fast path
+        fast = kernels.broadcast_items(groups, items, robot, sizes, kinds, MAX_TILES, MAX_INDEX)
+        if fast is not None:
+            return fast
     if len(groups) > MAX_TILES or len(items) > MAX_TILES:
         raise MessageError("oversized", f"a broadcast exceeds {MAX_TILES} tiles")
     mine = []

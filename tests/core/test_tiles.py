@@ -187,3 +187,42 @@ def test_compress_each_gives_each_rows_own_frame():
     assert tiles_module.compress_each(rows[:0], -1) == []
     assert tiles_module.decompress_own_each([]) == b""
 
+
+@pytest.mark.unit
+def test_broadcast_fast_path_takes_what_the_checks_take_and_nothing_malformed():
+    """`kernels.broadcast_items` gives a well-formed broadcast's items for one robot as the
+    checks in Python do, and None (the checks then name the fault) for anything else."""
+    from swarm.core import kernels
+
+    sizes = {"occupancy": TC * TC, "trace": TC * TC}
+    cells = bytes(TC * TC)
+    groups = [[1, 2], [2], [3]]
+    items = [[0, "occupancy", 0, 0, 0, cells], [1, "occupancy", 1, 0, 1, cells],
+             [2, "occupancy", 0, 0, 0, cells], [1, "trace", -3, 4, 0, cells]]
+
+    def fast(g, it, robot=2):
+        return kernels.broadcast_items(g, it, robot, sizes, (0, 1), tiles_module.MAX_TILES,
+                                       tiles_module.MAX_INDEX)
+
+    want = tiles_module._checked_items([it[1:] for it in items if 2 in groups[it[0]]], sizes,
+                                       (0, 1))
+    assert fast(groups, items) == want and len(want) == 3
+    assert fast(groups, items, robot=9) == []
+    bad_items = [
+        [[0, "occupancy", 0, 0, 0, cells], [1, "occupancy", 0, 0, 1, cells]],  # a repeat
+        [[0, "nope", 0, 0, 0, cells]],
+        [[0, "occupancy", 0, 0, 2, cells]],  # kind
+        [[0, "occupancy", True, 0, 0, cells]],
+        [[0, "occupancy", 0, tiles_module.MAX_INDEX + 1, 0, cells]],
+        [[0, "occupancy", 0, 0, 0, cells[1:]]],
+        [[0, "occupancy", 0, 0, 0, "text"]],
+        [[0, "occupancy", 0, 0, 0]],
+        [[3, "occupancy", 0, 0, 0, cells]],  # no such recipients
+        [(0, "occupancy", 0, 0, 0, cells)],
+    ]
+    for bad in bad_items:
+        assert fast(groups, bad) is None, bad
+    assert fast([[1, "2"]], items[:1]) is None
+    assert fast([(2,)], items[:1]) is None
+    # an item for someone else is not looked at past its recipients
+    assert fast(groups, [[2, "nope"]]) == []
