@@ -144,12 +144,14 @@ def _box_window(grid: TileGrid, ix0: int, iy0: int, w: int, h: int, transform: P
                 ) -> tuple[slice, slice, int, int, tuple[float, float, float, float]]:
     """`_peer_window` of a peer's box of w x h cells from its cell (ix0, iy0)."""
     c = grid.cell_size
-    corners = np.array([[ix0, iy0], [ix0 + w, iy0], [ix0, iy0 + h], [ix0 + w, iy0 + h]],
-                       dtype=np.float64) * c
-    mine = transform.apply(corners)
-    lo = np.floor(mine.min(axis=0) / c).astype(int) - 1
-    hi = np.floor(mine.max(axis=0) / c).astype(int) + 1
-    rows, cols, wx0, wy0 = grid.window(int(lo[0]), int(lo[1]), int(hi[0]), int(hi[1]))
+    # the box's corners in this frame: `transform.apply`'s operations in its order, on
+    # four points (numpy's fixed cost per call is most of it on so few)
+    x0, x1, y0, y1 = float(ix0) * c, float(ix0 + w) * c, float(iy0) * c, float(iy0 + h) * c
+    co, si = math.cos(transform.theta), math.sin(transform.theta)
+    xs = [transform.x + co * x - si * y for x, y in ((x0, y0), (x1, y0), (x0, y1), (x1, y1))]
+    ys = [transform.y + si * x + co * y for x, y in ((x0, y0), (x1, y0), (x0, y1), (x1, y1))]
+    rows, cols, wx0, wy0 = grid.window(math.floor(min(xs) / c) - 1, math.floor(min(ys) / c) - 1,
+                                       math.floor(max(xs) / c) + 1, math.floor(max(ys) / c) + 1)
     inv = transform.inverse()
     return rows, cols, wx0, wy0, (inv.x, inv.y, math.cos(inv.theta), math.sin(inv.theta))
 
@@ -267,8 +269,8 @@ def merge_tiles(robot: RobotMap, peer_tiles: Iterable[Tile], transform: Pose2D) 
 def tile_index(keys: list[tuple[int, int]]) -> tuple[np.ndarray, int, int]:
     """Per tile of the box that `keys` (tx, ty) span, its place in `keys` (int32, -1 for
     a tile not among them), and the box's first tile (tx0, ty0)."""
-    txs = np.fromiter((k[0] for k in keys), dtype=np.int64, count=len(keys))
-    tys = np.fromiter((k[1] for k in keys), dtype=np.int64, count=len(keys))
+    both = np.array(keys, dtype=np.int64).reshape(len(keys), 2)
+    txs, tys = both[:, 0], both[:, 1]
     tx0, ty0 = int(txs.min()), int(tys.min())
     index = np.full((int(tys.max()) - ty0 + 1, int(txs.max()) - tx0 + 1), -1, dtype=np.int32)
     index[tys - ty0, txs - tx0] = np.arange(len(keys), dtype=np.int32)

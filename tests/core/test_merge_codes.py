@@ -12,7 +12,7 @@ import pytest
 
 from swarm.core import receive, share
 from swarm.core.geometry import Pose2D
-from swarm.core.integration import merge_codes, merge_tiles, tile_index
+from swarm.core.integration import _box_window, merge_codes, merge_tiles, tile_index
 from swarm.core.maps import LAYERS, RobotMap, beam_angles
 from swarm.core.settings import Settings
 
@@ -103,6 +103,27 @@ def test_tile_index_places_each_tile():
     index, tx0, ty0 = tile_index([(3, -1), (5, 0), (4, -2)])
     assert (tx0, ty0) == (3, -2)
     assert index.tolist() == [[-1, 2, -1], [0, -1, -1], [-1, -1, 1]]
+
+
+def test_box_window_is_the_window_of_the_box_corners_moved():
+    """The window a peer's box covers: its corners through `Pose2D.apply`, floored to
+    cells a cell wider each way, on many random boxes and transforms."""
+    rng = np.random.default_rng(11)
+    for _ in range(300):
+        ix0, iy0 = (int(v) for v in rng.integers(-400, 400, 2))
+        w, h = (int(v) * S.tile_cells for v in rng.integers(1, 6, 2))
+        t = Pose2D(*rng.uniform(-30, 30, 2), rng.uniform(-math.pi, math.pi))
+        mine, want = RobotMap(S).occupancy.grid, RobotMap(S).occupancy.grid
+        corners = np.array([[ix0, iy0], [ix0 + w, iy0], [ix0, iy0 + h], [ix0 + w, iy0 + h]],
+                           dtype=np.float64) * want.cell_size
+        pts = t.apply(corners)
+        lo = np.floor(pts.min(axis=0) / want.cell_size).astype(int) - 1
+        hi = np.floor(pts.max(axis=0) / want.cell_size).astype(int) + 1
+        expect = want.window(int(lo[0]), int(lo[1]), int(hi[0]), int(hi[1]))
+        rows, cols, wx0, wy0, inv = _box_window(mine, ix0, iy0, w, h, t)
+        assert (rows, cols, wx0, wy0) == expect and mine.data.shape == want.data.shape
+        back = t.inverse()
+        assert inv == (back.x, back.y, math.cos(back.theta), math.sin(back.theta))
 
 
 def test_code_values_read_as_dequantised_tiles():
