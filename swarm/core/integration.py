@@ -9,6 +9,7 @@ T(M_i <- M_j); `merge_tiles` warps j's tiles into M_i and fuses them cell by cel
 from __future__ import annotations
 
 import math
+import operator
 from collections.abc import Iterable
 from dataclasses import dataclass, field
 
@@ -73,6 +74,9 @@ class SharePlan:
     await_from: dict[int, tuple[int, ...]]
 
 
+_robot_of = operator.attrgetter("robot")
+
+
 def plan_shares(t: int, neighbours: dict[int, tuple], schedules: dict[int, IntegrationSchedule],
                 radius: float) -> SharePlan:
     """Algorithm 1's share schedule for the whole swarm at tick t (the world keeps it).
@@ -88,13 +92,18 @@ def plan_shares(t: int, neighbours: dict[int, tuple], schedules: dict[int, Integ
     for k in sorted(neighbours):
         sched = schedules[k]
         to = []
-        for n in sorted(neighbours[k], key=lambda n: n.robot):
-            if n.robot == k or n.range > radius or n.robot not in neighbours:
-                continue
-            if not sched.eligible(t, n.robot):
-                continue
-            sched.record(t, n.robot)
-            to.append(n.robot)
+        if t >= sched.itbegin_threshold:  # before it, no peer is eligible
+            # `eligible` and `record` inlined: this runs for every pair of every tick
+            last, gap = sched.last, sched.it_interval
+            for n in sorted(neighbours[k], key=_robot_of):
+                j = n.robot
+                if j == k or n.range > radius or j not in neighbours:
+                    continue
+                before = last.get(j)
+                if before is not None and t - before <= gap:
+                    continue
+                last[j] = t
+                to.append(j)
         share_to[k] = tuple(to)
         for j in to:
             await_from[j].append(k)

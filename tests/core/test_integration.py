@@ -19,8 +19,10 @@ from swarm.core.integration import (
     frame_transform,
     fuse_occupancy,
     merge_tiles,
+    plan_shares,
 )
 from swarm.core.maps import RobotMap, beam_angles
+from swarm.core.messages import Neighbour
 from swarm.core.sensing import rendezvous
 from swarm.core.settings import Settings
 from swarm.core.snapshot import decode_tiles, encode_tiles, map_tiles
@@ -94,6 +96,37 @@ def test_schedule_waits_for_itbegin_then_spaces_by_more_than_interval():
             done.append(t)
     assert done == [100, 151, 202, 253, 304, 355]
     assert all(b - a > 50 for a, b in zip(done, done[1:], strict=False))
+
+
+def test_plan_shares_is_each_robots_schedule_over_its_peers_in_range():
+    """The plan is, per robot in id order, its peers in range (ascending) that its
+    schedule finds eligible, each recorded: the schedule's own `eligible` and `record`."""
+    rng = np.random.default_rng(4)
+    robots = list(range(7))
+    plans = {k: IntegrationSchedule(20, 5) for k in robots}
+    mine = {k: IntegrationSchedule(20, 5) for k in robots}
+    radius = 3.0
+    pairs = 0
+    for t in range(80):
+        alive = [k for k in robots if rng.random() > 0.1]
+        nbs = {k: tuple(Neighbour(int(j), float(rng.uniform(0, 5)), 0.0)
+                        for j in rng.permutation(robots) if rng.random() > 0.3)
+               for k in alive}
+        plan = plan_shares(t, nbs, plans, radius)
+        want: dict[int, list[int]] = {}
+        for k in sorted(nbs):
+            want[k] = []
+            for n in sorted(nbs[k], key=lambda n: n.robot):
+                if n.robot != k and n.range <= radius and n.robot in nbs \
+                        and mine[k].eligible(t, n.robot):
+                    mine[k].record(t, n.robot)
+                    want[k].append(n.robot)
+        assert plan.share_to == {k: tuple(v) for k, v in want.items()}, t
+        assert plan.await_from == {k: tuple(sorted(i for i in want if k in want[i]))
+                                   for k in nbs}
+        assert {k: p.last for k, p in plans.items()} == {k: p.last for k, p in mine.items()}
+        pairs += sum(map(len, want.values()))
+    assert pairs > 50
 
 
 def test_schedule_is_per_peer():
