@@ -272,11 +272,11 @@ def encode_broadcast(robot: RobotMap, links: dict[int, PeerLink], settings: Sett
     Every peer's `Encoded` has the same blob (with its own tile count, base and seq; the
     links advance as with `encode_share`), so a receiver decodes exactly the tiles a share
     of its own would have carried: `decode_share` picks the items tagged with its id."""
-    records: dict[tuple, list[int]] = {}  # an item -> its recipients, in first-seen order
     heads: dict[int, tuple[int, int, int]] = {}  # peer -> (tiles, base, seq)
     # peers whose copies of this map are one object (they got the same shares) get the
     # same items: coded once, and the copy they are left with stays one object
     coded: dict[tuple[int, int] | None, tuple] = {}
+    peers: dict[tuple[int, int] | None, list[int]] = {}  # such a group -> its peers, ascending
     versions = None  # every tile's version now: the same for every peer
     for j in sorted(links):
         link = links[j]
@@ -286,12 +286,21 @@ def encode_broadcast(robot: RobotMap, links: dict[int, PeerLink], settings: Sett
             items, new_ref, vers, _ = _body_items(robot, link, settings)
             versions = vers if versions is None else versions
             coded[same] = (items, new_ref, versions, full)
+            peers[same] = []
         body = _advance(link, *coded[same])
-        for item in body.items:
-            records.setdefault(tuple(item), []).append(j)
+        peers[same].append(j)
         heads[j] = (len(body.items), body.base, body.seq)
+    # an item -> the groups that get it, in first-seen order (a group's peers all get its
+    # items, so an item's recipients are its groups' peers, ascending)
+    records: dict[tuple, list[list[int]]] = {}
+    for same, group in peers.items():
+        for item in coded[same][0]:
+            records.setdefault(tuple(item), []).append(group)
+    named = {id(g): tuple(g) for g in peers.values()}
     groups: dict[tuple[int, ...], int] = {}
-    items = [[groups.setdefault(tuple(to), len(groups)), *item] for item, to in records.items()]
+    items = [[groups.setdefault(named[id(to[0])] if len(to) == 1 else
+                                tuple(sorted(j for g in to for j in g)), len(groups)), *item]
+             for item, to in records.items()]
     blob = encode_broadcast_list([list(g) for g in groups], items)
     whole = full_size()
     return {j: Encoded(blob, n, base, seq, whole) for j, (n, base, seq) in heads.items()}

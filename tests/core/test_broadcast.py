@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import copy
+
 import msgpack
 import numpy as np
 import pytest
@@ -73,6 +75,47 @@ def test_each_peer_decodes_what_its_own_share_would_carry():
         m.pheromone.deposit(m.time + 1, pose, np.full(S.laser_beams, 3.0), angles)
         m.trace.mark(pose)
         m.time += 20
+
+
+def _broadcast_peer_by_peer(m, links, settings) -> bytes:
+    """`encode_broadcast`'s blob with every peer's items recorded one peer at a time."""
+    records: dict[tuple, list[int]] = {}
+    coded: dict = {}
+    for j in sorted(links):
+        link = links[j]
+        same = None if link.sends_whole else (id(link.ref_out), id(link.versions_out))
+        if same not in coded:
+            coded[same] = share._body_items(m, link, settings)
+        for item in share._advance(link, *coded[same]).items:
+            records.setdefault(tuple(item), []).append(j)
+    groups: dict[tuple[int, ...], int] = {}
+    items = [[groups.setdefault(tuple(to), len(groups)), *item] for item, to in records.items()]
+    return share.encode_broadcast_list([list(g) for g in groups], items)
+
+
+def test_a_broadcast_records_each_group_once_as_peer_by_peer():
+    """Peers in several groups (coded alike within each, some items alike across them):
+    the blob and every link come out as recording each peer's items one by one does."""
+    m = busy_map(3)
+    angles = beam_angles(S)
+    links = {j: share.PeerLink() for j in range(2, 9)}
+    rounds = [(2, 3, 4, 5), (2, 3), (4, 6), (2, 3, 4, 5, 6, 7, 8), (3, 5, 8), (2, 3, 4, 5, 6, 7, 8)]
+    seen_groups = set()
+    for step, due in enumerate(rounds):
+        mine = {j: links[j] for j in due}
+        theirs = copy.deepcopy(mine)  # the same sharing of copies between the links
+        enc = share.encode_broadcast(m, mine, RADIO, lambda: 0)
+        want = _broadcast_peer_by_peer(m, theirs, RADIO)
+        assert next(iter(enc.values())).blob == want, f"round {step}"
+        for j in due:
+            assert mine[j].ref_out == theirs[j].ref_out and mine[j].out_seq == theirs[j].out_seq
+        groups, _ = msgpack.unpackb(share.decompress_own(want))
+        seen_groups.add(len(groups))
+        pose = Pose2D(1.0 + step, 0.5 * step, 0.3 * step)
+        m.occupancy.update_from_scan(pose, np.full(S.laser_beams, 3.0), angles)
+        m.trace.mark(pose)
+        m.time += 20
+    assert max(seen_groups) >= 3, "some broadcast had items for several groups"
 
 
 def test_a_broadcast_carries_an_item_the_peers_get_alike_once():
