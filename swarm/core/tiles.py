@@ -80,7 +80,8 @@ def compress_each(rows: np.ndarray, level: int = 3) -> list[bytes]:
     seg = np.empty((n, 2), dtype=np.uint64)
     seg[:, 0] = np.arange(n, dtype=np.uint64) * np.uint64(size)
     seg[:, 1] = size
-    buf = zstandard.BufferWithSegments(np.ascontiguousarray(rows).reshape(-1), seg.tobytes())
+    buf = zstandard.BufferWithSegments(np.ascontiguousarray(rows).reshape(-1).data,
+                                       seg.tobytes())
     out = _compressor(level).multi_compress_to_buffer(buf)
     return [out[i].tobytes() for i in range(n)]
 
