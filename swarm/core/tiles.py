@@ -20,6 +20,7 @@ import msgpack
 import numpy as np
 import zstandard
 
+from swarm.core import kernels
 from swarm.core.errors import MessageError
 from swarm.core.maps import LAYERS, RobotMap
 
@@ -68,6 +69,27 @@ def _decompressor() -> zstandard.ZstdDecompressor:
 def compress(data: bytes, level: int = 3) -> bytes:
     """zstd-compress `data` at `level`, with this thread's compressor."""
     return _compressor(level).compress(data)
+
+
+def compress_each(rows: np.ndarray, level: int = 3) -> list[bytes]:
+    """`compress` of each row of a 2-D uint8 array, in one call to the compressor (each
+    row its own frame, the same bytes as row by row)."""
+    n, size = rows.shape
+    if n == 0:
+        return []
+    seg = np.empty((n, 2), dtype=np.uint64)
+    seg[:, 0] = np.arange(n, dtype=np.uint64) * np.uint64(size)
+    seg[:, 1] = size
+    buf = zstandard.BufferWithSegments(np.ascontiguousarray(rows).reshape(-1).data,
+                                       seg.tobytes())
+    out = _compressor(level).multi_compress_to_buffer(buf)
+    return [out[i].tobytes() for i in range(n)]
+
+
+def decompress_own_each(blobs: list[bytes]) -> bytes:
+    """The frames of `blobs` (this process's own) decompressed and joined."""
+    dec = _decompressor().decompress
+    return b"".join([dec(b) for b in blobs])
 
 
 def decompress_own(blob: bytes) -> bytes:
@@ -149,6 +171,10 @@ def decode_broadcast_list(blob: bytes, cap: int, sizes: dict[str, int],
             and isinstance(top[1], list)):
         raise MessageError("shape", "a broadcast must be [recipients, tiles]")
     groups, items = top
+    if type(groups) is list and type(items) is list:  # msgpack's own lists: the fast path
+        fast = kernels.broadcast_items(groups, items, robot, sizes, kinds, MAX_TILES, MAX_INDEX)
+        if fast is not None:
+            return fast
     if len(groups) > MAX_TILES or len(items) > MAX_TILES:
         raise MessageError("oversized", f"a broadcast exceeds {MAX_TILES} tiles")
     mine = []
