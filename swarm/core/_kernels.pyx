@@ -303,6 +303,61 @@ cdef inline void _row_span(double tx, double ty, double ci, double si, double c,
     stop[0] = min(<long>floor(j1) + 3, w)
 
 
+cdef inline float _fuse_occupancy(float mine, float theirs, double sig_theirs, bint have_sig,
+                                  bint rule_max, double l_max, double known_eps,
+                                  double* last) noexcept nogil:
+    """`fuse_occupancy`'s rule on one known peer cell: the larger magnitude (`rule_max`), or
+    the mean of the two probabilities as log-odds (never exactly 0: `known_eps` keeps the
+    cell known), within +-l_max. `sig_theirs` is the peer value's sigmoid where `have_sig`
+    (a table of it per code), else taken here. `last` holds the last pair averaged and its
+    result: neighbouring cells often hold the same pair (saturated free space, walls), and
+    the same pair gives the same bits, so the two exp and the log are taken once per run."""
+    cdef double m64 = mine, t64 = theirs, p, out
+    if rule_max:
+        out = t64 if fabs(t64) > fabs(m64) else m64
+    elif m64 == 0:
+        out = t64
+    elif m64 == last[0] and t64 == last[1]:
+        out = last[2]
+    else:
+        if not have_sig:
+            sig_theirs = 1.0 / (1.0 + exp(-t64))
+        p = 0.5 * (1.0 / (1.0 + exp(-m64)) + sig_theirs)
+        if p < 1e-12:
+            p = 1e-12
+        elif p > 1 - 1e-12:
+            p = 1 - 1e-12
+        out = log(p / (1.0 - p))
+        if out == 0.0:
+            out = copysign(known_eps, m64)
+        last[0] = m64
+        last[1] = t64
+        last[2] = out
+    if out < -l_max:
+        out = -l_max
+    elif out > l_max:
+        out = l_max
+    return <float>out
+
+
+cdef inline bint _fuse_pheromone(double cur, double theirs, int rule, double* fused,
+                                 double* d) noexcept nogil:
+    """`merge_pheromone`'s rule on one known peer cell: its tau where this robot knows none
+    (`d` inf), else the mean (`rule` 0) or the larger (1); False for this robot's own (2)."""
+    if isnan(cur):
+        fused[0] = theirs
+        d[0] = INFINITY
+    elif rule == 2:
+        return False
+    elif rule == 1:
+        fused[0] = cur if cur >= theirs else theirs
+        d[0] = fused[0] - cur
+    else:
+        fused[0] = 0.5 * (cur + theirs)
+        d[0] = fabs(fused[0] - cur)
+    return True
+
+
 def merge_occupancy(float[:, :] view, const float[:, :] peer, double tx, double ty,
                     double ci, double si, double c, long wx0, long wy0, long px0, long py0,
                     bint rule_max, double l_max, double known_eps, long tc):
@@ -315,11 +370,9 @@ def merge_occupancy(float[:, :] view, const float[:, :] peer, double tx, double 
     blocks_arr = np.zeros((h // tc, w // tc), dtype=np.float32)
     cdef float[:, :] blocks = blocks_arr
     cdef float theirs, mine, fused, d
-    cdef double m64, t64, p, both, out
-    # the fusion of the last pair of values (mine, theirs) fused: neighbouring cells often
-    # hold the same pair (saturated free space, walls), and the same pair gives the same
-    # bits, so the two exp and the log are taken once per run of equal pairs
-    cdef double last_m = 0.0, last_t = 0.0, last_out = 0.0
+    # the last pair of values (mine, theirs) fused and its result (`_fuse_occupancy`)
+    cdef double last[3]
+    last[0] = last[1] = last[2] = 0.0
     with nogil:
         for i in range(h):
             _row_span(tx, ty, ci, si, c, wx0, wy0 + i, px0, py0, pw, ph, w, &j0, &j1)
@@ -331,30 +384,8 @@ def merge_occupancy(float[:, :] view, const float[:, :] peer, double tx, double 
                 if theirs == 0:
                     continue
                 mine = view[i, j]
-                m64 = mine
-                t64 = theirs
-                if rule_max:
-                    out = t64 if fabs(t64) > fabs(m64) else m64
-                elif m64 == 0:
-                    out = t64
-                elif m64 == last_m and t64 == last_t:
-                    out = last_out
-                else:
-                    p = 0.5 * (1.0 / (1.0 + exp(-m64)) + 1.0 / (1.0 + exp(-t64)))
-                    if p < 1e-12:
-                        p = 1e-12
-                    elif p > 1 - 1e-12:
-                        p = 1 - 1e-12
-                    both = log(p / (1.0 - p))
-                    if both == 0.0:
-                        both = copysign(known_eps, m64)
-                    out = both
-                    last_m, last_t, last_out = m64, t64, out
-                if out < -l_max:
-                    out = -l_max
-                elif out > l_max:
-                    out = l_max
-                fused = <float>out
+                fused = _fuse_occupancy(mine, theirs, 0.0, False, rule_max, l_max, known_eps,
+                                        last)
                 d = fabs(fused - mine)
                 view[i, j] = fused
                 if d != 0:
@@ -388,17 +419,8 @@ def merge_pheromone(double[:, :] vals, const double[:, :] peer, double tx, doubl
                 if isnan(theirs):
                     continue
                 cur = vals[i, j]
-                if isnan(cur):
-                    fused = theirs
-                    d = INFINITY
-                elif rule == 2:
+                if not _fuse_pheromone(cur, theirs, rule, &fused, &d):
                     continue
-                elif rule == 1:
-                    fused = cur if cur >= theirs else theirs
-                    d = fused - cur
-                else:
-                    fused = 0.5 * (cur + theirs)
-                    d = fabs(fused - cur)
                 vals[i, j] = fused
                 if d != 0:
                     changed += 1
@@ -490,7 +512,6 @@ def merge_occupancy_codes(float[:, :] view, const unsigned char[:, :, ::1] codes
     blocks_arr = np.zeros((h // tc, w // tc), dtype=np.float32)
     cdef float[:, :] blocks = blocks_arr
     cdef float theirs, mine, fused, d
-    cdef double m64, t64, p, both, out
     cdef double sig[256]
     for q in range(256):
         sig[q] = 1.0 / (1.0 + exp(-<double>lut[q]))
@@ -500,7 +521,8 @@ def merge_occupancy_codes(float[:, :] view, const unsigned char[:, :, ::1] codes
     cdef const int* ip = &index[0, 0]
     cdef long tw = index.shape[1]
     # the last pair fused, as in `merge_occupancy`
-    cdef double last_m = 0.0, last_t = 0.0, last_out = 0.0
+    cdef double last[3]
+    last[0] = last[1] = last[2] = 0.0
     with nogil:
         for i in range(h):
             _row_span(tx, ty, ci, si, c, wx0, wy0 + i, px0, py0, pw, ph, w, &j0, &j1)
@@ -514,30 +536,8 @@ def merge_occupancy_codes(float[:, :] view, const unsigned char[:, :, ::1] codes
                 if theirs == 0:
                     continue
                 mine = view[i, j]
-                m64 = mine
-                t64 = theirs
-                if rule_max:
-                    out = t64 if fabs(t64) > fabs(m64) else m64
-                elif m64 == 0:
-                    out = t64
-                elif m64 == last_m and t64 == last_t:
-                    out = last_out
-                else:
-                    p = 0.5 * (1.0 / (1.0 + exp(-m64)) + sig[q])
-                    if p < 1e-12:
-                        p = 1e-12
-                    elif p > 1 - 1e-12:
-                        p = 1 - 1e-12
-                    both = log(p / (1.0 - p))
-                    if both == 0.0:
-                        both = copysign(known_eps, m64)
-                    out = both
-                    last_m, last_t, last_out = m64, t64, out
-                if out < -l_max:
-                    out = -l_max
-                elif out > l_max:
-                    out = l_max
-                fused = <float>out
+                fused = _fuse_occupancy(mine, theirs, sig[q], True, rule_max, l_max, known_eps,
+                                        last)
                 d = fabs(fused - mine)
                 view[i, j] = fused
                 if d != 0:
@@ -578,17 +578,8 @@ def merge_pheromone_codes(double[:, :] vals, const unsigned char[:, :, ::1] code
                 if isnan(theirs):
                     continue
                 cur = vals[i, j]
-                if isnan(cur):
-                    fused = theirs
-                    d = INFINITY
-                elif rule == 2:
+                if not _fuse_pheromone(cur, theirs, rule, &fused, &d):
                     continue
-                elif rule == 1:
-                    fused = cur if cur >= theirs else theirs
-                    d = fused - cur
-                else:
-                    fused = 0.5 * (cur + theirs)
-                    d = fabs(fused - cur)
                 vals[i, j] = fused
                 if d != 0:
                     changed += 1
