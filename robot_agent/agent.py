@@ -21,18 +21,16 @@ import zenoh
 
 from robot_agent.heap import heap_trimmer, one_arena
 from robot_agent.heartbeat import Heartbeat
+from robot_agent.join import ask_to_join
 from robot_agent.resync import ask_timeout, split_held, world_progress, world_tick
 from robot_agent.share_wait import ShareWait
 from swarm.core.errors import MessageError
 from swarm.core.keys import Keys
 from swarm.core.messages import (
-    PROTOCOL_VERSION,
     Busy,
     Cmd,
     Event,
     FaultStep,
-    JoinReply,
-    JoinRequest,
     Message,
     Sense,
     Share,
@@ -44,7 +42,7 @@ from swarm.core.share import packs
 from swarm.runtime.atomic import CheckpointFile, write_atomic
 from swarm.runtime.transport.mailbox import Mailbox
 from swarm.runtime.transport.presence import Presence, declare_token
-from swarm.runtime.transport.session import Publishers, StopFlag, open_session, put, timed_out
+from swarm.runtime.transport.session import Publishers, StopFlag, open_session, put
 
 log = logging.getLogger("swarm.agent")
 MAX_PENDING = 1024  # shares held for a tick not yet reached (only a flood gets near it)
@@ -52,10 +50,6 @@ BUSY_EVERY = 0.05  # of tick_timeout: how often a long tick says it is still und
 # [s] a world gone this long without this agent being stopped too is lost, not interrupted
 # (Ctrl-C and the launcher's stop signal the world and the agents together)
 STOP_GRACE_S = 0.5
-
-
-class JoinError(RuntimeError):
-    """The world refused this robot or never answered."""
 
 
 class Agent:
@@ -122,51 +116,28 @@ class Agent:
         if self.checkpoint_path is not None and self.checkpoint_path.exists():
             blob = self.checkpoint_path.read_bytes()
             resume = RobotBrain.restore(blob).last_tick
-        req = JoinRequest(robot=self.id, protocol=PROTOCOL_VERSION, resume_tick=resume).encode()
-        deadline = time.monotonic() + self.join_timeout
-        warned = False
-        while not self.stop.is_set():
-            for reply in self.z.get(self.keys.join, payload=req, timeout=2.0):
-                if timed_out(reply):  # a world too busy to answer in time: ask again
-                    continue
-                if reply.ok is None:
-                    assert reply.err is not None  # a reply is either ok or an error
-                    raise JoinError(f"the world refused robot {self.id}: "
-                                    f"{reply.err.payload.to_bytes().decode(errors='replace')}")
-                msg = JoinReply.decode(reply.ok.payload.to_bytes())
-                if not msg.accepted:
-                    raise JoinError(f"the world refused robot {self.id}: {msg.reason}")
-                settings = Settings.from_dict(msg.settings)
-                if blob is not None:
-                    self.brain = RobotBrain.restore(blob)
-                    with self._done:
-                        self.done_tick = self.ckpt_tick = self.brain.last_tick
-                    # keep the checkpoint it resumed from, for the record (and the tests)
-                    assert self.checkpoint_path is not None
-                    archive = self.checkpoint_path.with_name(
-                        f"{self.checkpoint_path.name}.resumed-{self.brain.last_tick}")
-                    write_atomic(archive, blob, fsync=False)
-                    self.event("restart", f"robot {self.id} resumed from its checkpoint of tick "
-                               f"{self.brain.last_tick} (world at tick {msg.tick}); it lost "
-                               f"the sensing of {max(msg.tick - self.brain.last_tick - 1, 0)} "
-                               "ticks", t=msg.tick)
-                else:
-                    self.brain = RobotBrain(self.id, settings)
-                    if msg.tick > 0:
-                        self.event("restart", f"robot {self.id} joined at tick {msg.tick} with "
-                                   "no checkpoint: it starts with empty maps", t=msg.tick)
-                self.join_tick = msg.tick
-                return settings
-            if time.monotonic() > deadline:
-                raise JoinError(f"no world server answered on {self.keys.join} within "
-                                f"{self.join_timeout:.0f} s; is `swarm world --run-id "
-                                f"{self.keys.run_id}` running and connected to the same router?")
-            if not warned:
-                log.info("robot %d: waiting for the world server of run %s", self.id,
-                         self.keys.run_id)
-                warned = True
-            self.stop.wait(0.2)
-        raise JoinError("stopped before joining")
+        msg = ask_to_join(self.z, self.keys, self.id, resume, self.join_timeout, self.stop)
+        settings = Settings.from_dict(msg.settings)
+        if blob is not None:
+            self.brain = RobotBrain.restore(blob)
+            with self._done:
+                self.done_tick = self.ckpt_tick = self.brain.last_tick
+            # keep the checkpoint it resumed from, for the record (and the tests)
+            assert self.checkpoint_path is not None
+            archive = self.checkpoint_path.with_name(
+                f"{self.checkpoint_path.name}.resumed-{self.brain.last_tick}")
+            write_atomic(archive, blob, fsync=False)
+            self.event("restart", f"robot {self.id} resumed from its checkpoint of tick "
+                       f"{self.brain.last_tick} (world at tick {msg.tick}); it lost "
+                       f"the sensing of {max(msg.tick - self.brain.last_tick - 1, 0)} "
+                       "ticks", t=msg.tick)
+        else:
+            self.brain = RobotBrain(self.id, settings)
+            if msg.tick > 0:
+                self.event("restart", f"robot {self.id} joined at tick {msg.tick} with "
+                           "no checkpoint: it starts with empty maps", t=msg.tick)
+        self.join_tick = msg.tick
+        return settings
 
     # -- the tick -------------------------------------------------------------------------
     def _file(self, key: str, payload: bytes) -> None:

@@ -114,7 +114,8 @@ def agent(mode, connect, run_id, zenoh_config, robot, checkpoint_dir, join_timeo
     # numpy.random imports `secrets`, so hashlib, whose OpenSSL backend maps libcrypto
     # into an agent that hashes nothing; without it hashlib uses CPython's own code.
     sys.modules.setdefault("_hashlib", None)  # type: ignore[arg-type]  # typeshed omits None, which blocks the import
-    from robot_agent.agent import JoinError, run_agent
+    from robot_agent.agent import run_agent
+    from robot_agent.join import JoinError
 
     if checkpoint_dir:
         checkpoint_dir.mkdir(parents=True, exist_ok=True)
