@@ -153,6 +153,28 @@ def test_a_candidate_that_explores_less_on_a_held_out_world_is_not_chosen(tmp_pa
     assert result["held_out"][0]["worlds"]["office-a"]["less"] is True
 
 
+def test_a_tables_plan_says_reading_by_reading_what_keeps_it_from_the_target(tmp_path,
+                                                                            recorded):
+    path = tmp_path / "plan.toml"
+    path.write_text(SMALL)
+    result = run_plan(load_plan(path), out=tmp_path / "out", run_suites=_fake_suites(
+        recorded, []), held_out=lambda *a: {0: 0.5, 1: 0.6, 2: 0.7}, echo=lambda _: None)
+    report = (tmp_path / "out" / "report.md").read_text()
+    section = report.split("### The target")[1].split("\n## ")[0]
+    for name, r in result["readings"].items():
+        gaps = {t: v["gap"] for t, v in r["per_table"].items()}
+        mean = sum(gaps.values()) / len(gaps)
+        row = next(x for x in section.splitlines() if x.startswith(f"| `{name}`"))
+        assert f"| {mean:.3f} |" in row
+        worst = max(gaps, key=lambda t: gaps[t])
+        need = 0.06 * 8 - (sum(gaps.values()) - gaps[worst])
+        if mean > 0.06 and need >= 0:
+            assert f"only if Table {worst} came to {need:.3f}" in row
+        assert ("reaches it" in row) == (mean <= 0.06)
+        for t, g in gaps.items():
+            assert (f"{t} ({g:.3f})" in row.split("|")[3]) == (g > 0.06)
+
+
 def test_a_plan_changed_during_the_run_gets_no_choice(tmp_path, recorded):
     path = tmp_path / "plan.toml"
     path.write_text(SMALL)

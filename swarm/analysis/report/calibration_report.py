@@ -19,6 +19,7 @@ from swarm.analysis.report.claims import markdown_table, plural
 from swarm.analysis.report.plots import new_figure
 
 GAP_TARGET = 0.05  # mean absolute gap to the paper over every cell that counts as a match
+TABLES_TARGET = 0.06  # the mean of the eight tables' gaps a plan scored by tables aims for
 
 
 def _g(g: float | None, se: float | None = None) -> str:
@@ -27,8 +28,9 @@ def _g(g: float | None, se: float | None = None) -> str:
     return f"{g:.3f}" + ("" if se is None else f" ± {se:.3f}")
 
 
-def plot_gaps(readings: dict[str, Any], path: Path) -> Path:
-    """Grouped bars: per table (and over every cell) the gap of each reading, ± 1 SE."""
+def plot_gaps(readings: dict[str, Any], path: Path, tables: bool = False) -> Path:
+    """Grouped bars: per table (and over every cell, or the mean of the tables with
+    `tables`) the gap of each reading, ± 1 SE."""
     names = list(readings)
     groups = [*TABLES, "all"]
     fig = new_figure(max(8.0, 1.1 * len(groups) + 0.25 * len(names) * len(groups) / 2), 4.8)
@@ -37,14 +39,17 @@ def plot_gaps(readings: dict[str, Any], path: Path) -> Path:
     x = np.arange(len(groups))
     for i, n in enumerate(names):
         r = readings[n]
-        g = [r["per_table"][t]["gap"] for t in TABLES] + [r["gap"]]
-        s = [r["per_table"][t]["se"] for t in TABLES] + [r["se"]]
+        g = [r["per_table"][t]["gap"] for t in TABLES] + [_tables_mean(r) if tables
+                                                         else r["gap"]]
+        s = [r["per_table"][t]["se"] for t in TABLES] + [None if tables else r["se"]]
         ax.bar(x + (i - (len(names) - 1) / 2) * width,
                [np.nan if v is None else v for v in g], width,
                yerr=[0.0 if v is None else v for v in s], capsize=2, label=n)
-    ax.axhline(GAP_TARGET, color="black", linestyle=":", linewidth=1,
-               label=f"target {GAP_TARGET:g}")
-    ax.set_xticks(x, [f"Table {t}" for t in TABLES] + ["all cells"], fontsize=8)
+    target = TABLES_TARGET if tables else GAP_TARGET
+    ax.axhline(target, color="black", linestyle=":", linewidth=1,
+               label=f"target {target:g}" + (" (mean of tables)" if tables else ""))
+    ax.set_xticks(x, [f"Table {t}" for t in TABLES] + ["mean of tables" if tables
+                                                       else "all cells"], fontsize=8)
     ax.set_ylabel("mean |ours - paper|")
     ax.set_title("gap to the paper per table, by reading (± 1 standard error)")
     ax.grid(axis="y", alpha=0.3)
@@ -204,6 +209,35 @@ def _held_out_lines(result: dict[str, Any]) -> list[str]:
                                    "significantly less"], rows) + [""]
 
 
+def _tables_target_lines(readings: dict[str, Any]) -> list[str]:
+    """Reading by reading, whether the mean of the eight tables' gaps reaches TABLES_TARGET,
+    and if not, which tables keep it above: the gap its worst table would need, the others
+    as they are (none, if the others alone already pass the target)."""
+    lines = [f"### The target: the mean of the eight tables' gaps at most {TABLES_TARGET:g}",
+             ""]
+    rows = []
+    for n, r in readings.items():
+        gs = {t: r["per_table"][t]["gap"] for t in TABLES}
+        if None in gs.values():
+            rows.append([f"`{n}`", "-", "-", "a table without a gap"])
+            continue
+        mean = float(np.mean(list(gs.values())))
+        above = [t for t in TABLES if gs[t] > TABLES_TARGET]
+        worst = max(TABLES, key=lambda t: gs[t])
+        need = TABLES_TARGET * len(TABLES) - (sum(gs.values()) - gs[worst])
+        if mean <= TABLES_TARGET:
+            why = "reaches it"
+        elif need < 0:
+            why = (f"not even with Table {worst} at 0: the other tables alone sum past "
+                   f"{TABLES_TARGET * len(TABLES):.2f}")
+        else:
+            why = f"only if Table {worst} came to {need:.3f} (it is {gs[worst]:.3f})"
+        rows.append([f"`{n}`", f"{mean:.3f}",
+                     ", ".join(f"{t} ({gs[t]:.3f})" for t in above) or "none", why])
+    return lines + markdown_table(["reading", "mean of tables", f"tables above "
+                                   f"{TABLES_TARGET:g}", "reaches the target"], rows) + [""]
+
+
 def _plan_lines(result: dict[str, Any]) -> list[str]:
     """Which plan the run followed, its commit, and whether the file held still."""
     p = result.get("plan")
@@ -221,7 +255,7 @@ def _plan_lines(result: dict[str, Any]) -> list[str]:
 def write_calibration_report(out: Path, result: dict[str, Any]) -> Path:
     readings = result["readings"]
     chosen = readings[result["chosen"]]
-    plot_gaps(readings, out / "gaps.png")
+    plot_gaps(readings, out / "gaps.png", tables=result.get("score") == "tables")
     head = ["reading", "settings", "trials", "gap ± SE (all cells)", "cells but T2",
             "mean of tables",
             *[f"T{t}" for t in TABLES], "claims held"]
@@ -244,10 +278,13 @@ def write_calibration_report(out: Path, result: dict[str, Any]) -> Path:
              (f"## Chosen reading: `{result['chosen']}`" if result.get("choice_written", True)
               else f"## No choice written (the baseline `{result['chosen']}` is shown)"), "",
              f"Settings: {', '.join(f'`{s}`' for s in chosen['sets']) or 'today’s defaults'}. "
-             f"Gap {_g(chosen['gap'], chosen['se'])} over {chosen['cells']} cells; "
+             f"Gap {_g(chosen['gap'], chosen['se'])} over {chosen['cells']} cells, "
+             f"mean of the tables' gaps {_g(_tables_mean(chosen))}; "
              f"{chosen['held']} of {len(CLAIMS)} claims hold. Chosen as {result['why']}.", ""]
     reached = [n for n, r in readings.items() if r["gap"] is not None and r["gap"] <= GAP_TARGET]
-    if reached:
+    if result.get("score") == "tables":
+        lines += _tables_target_lines(readings)
+    elif reached:
         lines += [f"Readings within the target gap of {GAP_TARGET:g}: "
                   + ", ".join(f"`{n}`" for n in reached) + ".", ""]
     else:
