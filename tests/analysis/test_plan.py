@@ -252,6 +252,32 @@ def test_a_resumed_lone_robot_keeps_each_trials_integration_column(tmp_path):
     assert stats == json.loads(json.dumps(ex.analyse(first))), "the same tables as the first call"
 
 
+def test_a_reading_takes_a_suite_it_shares_from_another_readings_trials_csv(tmp_path,
+                                                                          monkeypatch):
+    # readings that change one suite's world run the others as the defaults do: those
+    # trials come from the defaults' committed trials.csv, not from runs made again
+    from swarm.analysis.experiment import calibrate as cal
+
+    runs = FakeRuns()
+    real = cal.run_experiment
+    monkeypatch.setattr(cal, "run_experiment",
+                        lambda *a, **k: real(*a, **k, run_fn=runs))
+    suites = cal._suite_runner(20, 1, False, lambda _: None)
+    suites(cal.Reading("defaults", ()), 1, tmp_path / "defaults")
+    assert {s.world for s in runs.calls} == {"rooms2", "rooms1", "empty"}
+    shutil.rmtree(tmp_path / "runs")  # as committed: the trials.csv files without runs
+    runs.calls.clear()
+    stats, rows = suites(cal.Reading("bare", (), (("strategy", "rooms2-bare"),)), 1,
+                         tmp_path / "bare")
+    assert runs.calls and {s.world for s in runs.calls} == {"rooms2-bare"}
+    ours = {(r["suite"], r["condition"], r["trial"]): r["robot_mean_explored"] for r in rows
+            if r["suite"] != "strategy"}
+    theirs = {(r["suite"], r["condition"], r["trial"]): r["robot_mean_explored"]
+              for suite in ("integration", "radius")
+              for r in read_csv(tmp_path / "defaults" / suite / "trials.csv")}
+    assert ours == theirs
+
+
 def test_cli_refuses_a_bad_plan_with_exit_2_naming_the_field(tmp_path):
     from click.testing import CliRunner
 

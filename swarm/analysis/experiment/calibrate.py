@@ -226,9 +226,10 @@ def calibrate(*, out: Path, trials: int = 4, screen_trials: int = 2, iterations:
 def _suite_runner(iterations: int, jobs: int, progress: bool,
                   echo: Callable[[str], None]) -> RunSuites:
     """Each reading's Table suites as real runs, in OUT/<reading>/<suite>/, whose `runs`
-    all link to OUT/runs: a run is reused wherever it was made, so a reading run again with
-    more trials only runs the new ones, and readings that differ only in what the tables
-    read (`explored_measure`) share every run."""
+    all link to OUT/runs: a run is reused wherever it was made, and a trial any reading's
+    trials.csv in OUT already holds is taken from it, so a reading run again with more
+    trials only runs the new ones, and readings that differ only in what the tables read
+    (`explored_measure`) or in another suite's world share every run."""
     def run(r: Reading, trials: int, where: Path) -> tuple[dict[str, Any], list[dict[str, Any]]]:
         stats: dict[str, Any] = {}
         rows: list[dict[str, Any]] = []
@@ -239,9 +240,10 @@ def _suite_runner(iterations: int, jobs: int, progress: bool,
             if not link.exists() and not link.is_symlink():
                 link.parent.mkdir(parents=True, exist_ok=True)
                 link.symlink_to(cache.resolve(), target_is_directory=True)
-            # a trials.csv already there (committed without its runs) is not run again
-            done = read_csv(where / suite / "trials.csv") if (
-                where / suite / "trials.csv").exists() else []
+            # a trial in a trials.csv already here, this reading's or another's (committed
+            # without its runs), is not run again: its settings key names the run
+            done = [row for f in sorted(where.parent.glob(f"*/{suite}/trials.csv"))
+                    for row in read_csv(f)]
             # the paper's two strategies: Table 2 has no frontier row to score
             res = run_experiment(suite, scale=Scale(trials=trials, iterations=iterations,
                                                     strategies=STRATEGIES),
