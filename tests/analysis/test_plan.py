@@ -290,3 +290,40 @@ def test_cli_refuses_a_bad_plan_with_exit_2_naming_the_field(tmp_path):
     assert res.exit_code == 2 and "field 'rule'" in res.output
     res = CliRunner().invoke(cli, ["experiment", "strategy", "--plan", str(path)])
     assert res.exit_code == 2 and "--plan is calibrate's" in res.output
+
+
+def test_a_plans_report_gives_trial_bootstrap_errors_saturation_and_the_earlier_rule(
+        tmp_path, recorded):
+    from swarm.analysis.experiment.calibrate import add_trial_records
+    from swarm.analysis.report.record import gap_record
+
+    path = tmp_path / "cal" / "plan.toml"
+    path.parent.mkdir()
+    path.write_text(SMALL)
+    out = tmp_path / "cal" / "out"
+    for slug in ("defaults", "dt=0.5", "Figure4a_rooms1", "Figure4a_rooms1-bare"):
+        (out / slug / "all").mkdir(parents=True)
+        shutil.copy(RESULTS, out / slug / "all" / "trials.csv")
+    # the unplanned calibration beside OUT, whose pick the plan's defaults hold
+    shutil.copy(ROOT / "docs" / "results" / "calibrate" / "calibration.json",
+                tmp_path / "cal" / "calibration.json")
+    result = run_plan(load_plan(path), out=out, run_suites=_fake_suites(recorded, []),
+                      held_out=lambda *a: {0: 0.5, 1: 0.6, 2: 0.7}, echo=lambda _: None)
+    want = gap_record(read_csv(RESULTS))["figures"]
+    got = result["readings"]["defaults"]["bootstrap"]
+    assert got["cells"]["se"] == want["cells"]["se"] and got["tables"] == want["tables"]
+    report = (out / "report.md").read_text()
+    row = next(x for x in report.splitlines() if x.startswith("| defaults |"))
+    assert f"± {want['cells']['se']:.3f}" in row and f"± {want['tables']['se']:.3f}" in row
+    assert "bootstrap draws of whole trials" in report
+    assert "With the bootstrap's errors in the tie, the rule picks" in report
+    # every reading here has the same radius suite: one row, saturated from 24 m on
+    table9 = report.split("## Table 9: merges and identical runs by radius")[1]
+    assert "| 72.0 (10/10) | 72.0 (10/10) | 72.0 (10/10) | 34 of 60 |" in table9
+    assert "`defaults`, `dt=0.5`" in table9
+    # the defaults' own history: the rule that changed, and what it lost
+    assert "commit dcfc792 replaced `claims-hold`" in report
+    assert "Table 8 (integration ias-ss) and Tables 3 and 6 (growth)" in report
+    rebuilt = add_trial_records(out, json.loads((out / "calibration.json").read_text()))
+    assert rebuilt["readings"]["dt=0.5"]["saturation"] == result["readings"]["dt=0.5"][
+        "saturation"]

@@ -25,6 +25,7 @@ from swarm.analysis.experiment.table import read_csv
 from swarm.analysis.paper import load_paper
 from swarm.analysis.report.calibration import Score, choose, score
 from swarm.analysis.report.calibration_report import write_calibration_report
+from swarm.analysis.report.record import gap_record, saturation
 from swarm.core.settings import Settings, SettingsError
 
 SUITES = ("strategy", "integration", "radius")  # Tables 2, 3-8 and 9
@@ -260,6 +261,23 @@ def _suite_runner(iterations: int, jobs: int, progress: bool,
     return run
 
 
+def add_trial_records(out: Path, result: dict[str, Any]) -> dict[str, Any]:
+    """Each reading of `result` that has its suites' trials.csv in OUT/<reading>/ gets
+    `bootstrap` (its gap figures with standard errors from resampling whole trials) and
+    `saturation` (Table 9's merges and identical runs by radius)."""
+    for name, r in result["readings"].items():
+        slug = Reading(name, tuple(r.get("sets", ()))).slug
+        rows = [row for f in sorted((Path(out) / slug).glob("*/trials.csv"))
+                for row in read_csv(f)]
+        if rows:
+            rec = gap_record(rows)
+            if rec:
+                r["bootstrap"] = {"trials": rec["trials"], "draws": rec["draws"],
+                                  "seed": rec["seed"], **rec["figures"]}
+            r["saturation"] = saturation(rows)
+    return result
+
+
 def rebuild_report(out: Path, echo: Callable[[str], None] = print) -> Path:
     """OUT/report.md and OUT/gaps.png again from OUT/calibration.json, without a run."""
     try:
@@ -267,6 +285,6 @@ def rebuild_report(out: Path, echo: Callable[[str], None] = print) -> Path:
     except (OSError, ValueError) as exc:
         raise ExperimentError(f"--report-only: {out} needs the calibration.json of an "
                               f"earlier calibration ({exc})") from None
-    report = write_calibration_report(Path(out), result)
+    report = write_calibration_report(Path(out), add_trial_records(Path(out), result))
     echo(f"report: {report} (rebuilt from {Path(out) / 'calibration.json'})")
     return report

@@ -21,6 +21,7 @@ from swarm.analysis.experiment.calibrate import (
     Reading,
     RunSuites,
     _suite_runner,
+    add_trial_records,
     open_defaults,
     reading_of,
 )
@@ -101,7 +102,8 @@ def run_plan(plan: Plan, *, out: Path, jobs: int = 1, progress: bool = True,
     printed = Reading("printed", reading_of(plan.printed).sets)
     excluded: list[str] = []
     checks: list[dict[str, Any]] = []
-    chosen, why = choose(ranked, changes, baseline, plan.rule, plan.claims)
+    measure = "mean of the tables' gaps" if plan.score == "tables" else "gap"
+    chosen, why = choose(ranked, changes, baseline, plan.rule, plan.claims, measure)
     runner = held_out or _held_out_runner(plan.iterations, jobs, progress, echo)
     while plan.held_out:
         check = held_out_check(plan, by_name[chosen], printed, out, runner)
@@ -110,7 +112,7 @@ def run_plan(plan: Plan, *, out: Path, jobs: int = 1, progress: bool = True,
             break
         excluded.append(chosen)
         chosen, why = choose({n: s for n, s in ranked.items() if n not in excluded},
-                             changes, baseline, plan.rule, plan.claims)
+                             changes, baseline, plan.rule, plan.claims, measure)
     unchanged = plan.unchanged()
     outcome = (f"`{chosen}`" if unchanged else "no choice: the plan file changed during "
                "the run")
@@ -133,6 +135,7 @@ def run_plan(plan: Plan, *, out: Path, jobs: int = 1, progress: bool = True,
         "wall_s": round(time.monotonic() - started, 1),
         "machine": f"{platform.machine()}, {os.cpu_count()} CPUs",
     }
+    add_trial_records(out, result)
     (out / "calibration.json").write_text(json.dumps(result, indent=1))
     report = write_calibration_report(out, result)
     echo(f"chosen reading: {outcome}\nreport: {report}")

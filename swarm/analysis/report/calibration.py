@@ -126,9 +126,12 @@ def radius_decay(rows: Sequence[dict[str, Any]]) -> tuple[bool | None, str]:
     if best is None:
         return None, "fewer than two radii were run"
     last = max(by)
-    if best > DECAY_PEAK_MAX or best == last:
+    tied = sorted(rad for rad in means if means[rad] == means[best])
+    if best > DECAY_PEAK_MAX or last in tied:
         paper = radius_averages()
-        return False, (f"the best radius is {best:g} m ({means[best]:.2f}); the paper peaks at "
+        where = (f"the best radius is {best:g} m" if len(tied) == 1 else
+                 "the best radii are " + ", ".join(f"{rad:g}" for rad in tied) + " m alike")
+        return False, (f"{where} ({means[best]:.2f}); the paper peaks at "
                        f"{max(paper, key=lambda r: paper[r]):g} m and decays beyond "
                        f"{DECAY_PEAK_MAX:g} m")
     test = welch(by[best], by[last])
@@ -243,7 +246,7 @@ def by_tables(s: Score) -> Score:
 
 def choose(scores: dict[str, Score], changes: dict[str, int],
            baseline: str, rule: str = "effects-point",
-           claims: Sequence[str] = CLAIMS) -> tuple[str, str]:
+           claims: Sequence[str] = CLAIMS, measure: str = "gap") -> tuple[str, str]:
     """The one reading for every suite, and why.
 
     Eligible: every claim that holds under the baseline still holds, or still points the
@@ -251,29 +254,31 @@ def choose(scores: dict[str, Score], changes: dict[str, int],
     the paper's scale is the test of the reading chosen). Among them the lowest
     gap wins, but a reading whose gap is within two standard errors of the best's counts as
     as good, and of those the one with the fewest changes from today's defaults is taken
-    (the baseline first), so that noise never moves a default."""
+    (the baseline first), so that noise never moves a default. `measure` names the score
+    in the reason (a plan scored by tables: "mean of the tables' gaps")."""
     base = scores[baseline]
     kept = [n for n, s in scores.items() if s.gap is not None
             and all(s.keeps(c, rule) for c in claims if base.claims[c])]
+    keep = ("keep every claim" if rule == "claims-hold" else "keep the effect of every claim")
     if not kept:
-        return baseline, ("no reading keeps the effect of every claim that holds under "
-                          "today's defaults")
+        return baseline, f"no reading {keep.replace('keep', 'keeps', 1)} that holds under today's defaults"
     if kept == [baseline]:
-        return baseline, ("the only reading that keeps every claim that holds under "
-                          "today's defaults (rule " + rule + ")")
+        return baseline, (f"the only reading that {keep.replace('keep', 'keeps', 1)} that "
+                          f"holds under today's defaults (rule {rule})")
     best = min(kept, key=lambda n: (scores[n].gap, changes[n], n))
     b = scores[best]
     tie = [n for n in kept if scores[n].gap - b.gap  # type: ignore[operator]
            <= 2 * math.hypot(scores[n].se or 0.0, b.se or 0.0)]
     pick = min(tie, key=lambda n: (n != baseline, changes[n], scores[n].gap, n))
     if pick == best:
-        why = (f"the lowest gap ({_pm(b)}) of the readings that keep the effect of every "
-               "claim today's defaults hold, and no reading with fewer changes comes within "
-               "two standard errors of it")
+        why = (f"the lowest {measure} ({_pm(b)}) of the readings that {keep} today's "
+               "defaults hold, and no reading with fewer changes comes within two standard "
+               "errors of it")
     else:
         p = scores[pick]
-        why = (f"within two standard errors of the lowest gap ({best}: {_pm(b)}) at "
-               f"{_pm(p)}, with fewer changes from today's defaults")
+        why = (f"within two standard errors of the lowest {measure} ({best}: {_pm(b)}) at "
+               f"{_pm(p)}, of the readings that {keep} today's defaults hold, with fewer "
+               "changes from today's defaults")
     return pick, why
 
 

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 from pathlib import Path
 from typing import Any
 
@@ -11,6 +12,7 @@ from swarm.analysis.report.calibration import (
     CLAIMS,
     RULES,
     TABLES,
+    Score,
     by_tables,
     choose,
     score_of,
@@ -74,16 +76,24 @@ def _tables_mean(r: dict[str, Any]) -> float | None:
     return None if None in gs else float(np.mean(gs))
 
 
-def _rows(readings: dict[str, Any]) -> list[list[str]]:
+def _boot(r: dict[str, Any], key: str) -> float | None:
+    """The trial bootstrap's standard error of one gap figure, when the reading has one."""
+    return ((r.get("bootstrap") or {}).get(key) or {}).get("se")
+
+
+def _rows(readings: dict[str, Any], claims: tuple[str, ...] = CLAIMS) -> list[list[str]]:
     rows = []
     for n, r in readings.items():
+        boot = "bootstrap" in r
         rows.append([n, ", ".join([*(f"`{s}`" for s in r["sets"]),
                                    *(f"{k} in `{w}`" for k, w in r.get("worlds", {}).items())])
                      or "(defaults)",
-                     str(r["trials"]), _g(r["gap"], r["se"]), _g(_without_table2(r)),
-                     _g(_tables_mean(r)),
+                     str(r["trials"]),
+                     _g(r["gap"], _boot(r, "cells") if boot else r["se"]),
+                     _g(_without_table2(r), _boot(r, "cells without Table 2")),
+                     _g(_tables_mean(r), _boot(r, "tables")),
                      *[_g(r["per_table"][t]["gap"]) for t in TABLES],
-                     f"{r['held']} of {len(CLAIMS)}"])
+                     f"{sum(r['claims'][c] is True for c in claims)} of {len(claims)}"])
     return rows
 
 
@@ -135,12 +145,36 @@ def rule_outcomes(result: dict[str, Any]) -> dict[str, tuple[str, str]]:
         scores = {n: by_tables(s) for n, s in scores.items()}
     changes = {n: len(r["sets"]) + len(r.get("worlds", {})) for n, r in readings.items()}
     claims = (result.get("plan") or {}).get("claims") or CLAIMS
-    return {rule: choose(scores, changes, result["baseline"], rule, claims) for rule in RULES}
+    measure = "mean of the tables' gaps" if result.get("score") == "tables" else "gap"
+    return {rule: choose(scores, changes, result["baseline"], rule, claims, measure)
+            for rule in RULES}
 
 
-def _rule_lines(result: dict[str, Any]) -> list[str]:
+CLAIM_TABLES = {"strategy": "Table 2", "integration ias-ss": "Table 8",
+                "integration uniform": "Table 5", "growth": "Tables 3 and 6",
+                "radius decay": "Table 9"}
+
+
+def _unplanned_history(result: dict[str, Any]) -> str:
+    """How the unplanned calibration's rule changed and what either rule picks from its
+    scores (`result` is its calibration.json)."""
+    change, default = UNPLANNED_RULE_CHANGE
+    picks = rule_outcomes(result)
+    held, loose = picks["claims-hold"][0], picks["effects-point"][0]
+    base, pick = result["readings"][result["baseline"]], result["readings"][loose]
+    lost = [c for c in CLAIMS if base["claims"][c] is True and pick["claims"][c] is not True]
+    return (f"commit {change} replaced `claims-hold`, under which `{loose}` loses the claims "
+            "of " + " and ".join(f"{CLAIM_TABLES[c]} ({c})" for c in lost)
+            + f" (short of p < 0.05 at {plural(result['trials'], 'trial')}) and `{held}` "
+            f"stays, by `effects-point`, which picks `{loose}`; commit {default} made "
+            f"`{loose}` the default. At a few trials an effect that is not there points the "
+            "paper's way about half the time, so `effects-point` rules out little.")
+
+
+def _rule_lines(result: dict[str, Any], earlier: dict[str, Any] | None = None) -> list[str]:
     """The rule the choice was made under, what every rule picks, and where the rule came
-    from: a plan committed before the run, or, without one, the commits that changed it."""
+    from: a plan committed before the run, or, without one, the commits that changed it
+    (`earlier`: the unplanned calibration whose pick the defaults of a plan's run hold)."""
     rule = result.get("rule", "effects-point")
     lines = ["## The choice rule", "", f"Chosen under `{rule}`: {RULES[rule]}. What each rule "
              "picks from the same scores:", ""]
@@ -149,23 +183,24 @@ def _rule_lines(result: dict[str, Any]) -> list[str]:
                              in rule_outcomes(result).items()])
     plans = result.get("plans") or []
     if not plans:
-        change, default = UNPLANNED_RULE_CHANGE
         lines += ["", "No plan was committed before this calibration ran, and its rule changed "
-                  f"after its first result: commit {change} replaced `claims-hold`, under which "
-                  "rate steering loses the claim of Table 8 (integration under IAS-SS, short "
-                  f"of p < 0.05 at {plural(result['trials'], 'trial')}), by `effects-point`, "
-                  "and commit "
-                  f"{default} made rate steering the default. At a few trials an effect that "
-                  "is not there points the paper's way about half the time, so "
-                  "`effects-point` rules out little. Both outcomes above are recomputed from "
-                  "calibration.json; later calibrations run from a committed plan "
-                  "(`--plan`)."]
+                  "after its first result: " + _unplanned_history(result) + " Both outcomes "
+                  "above are recomputed from calibration.json (this calibration's runs and "
+                  "trials.csv were not committed); later calibrations run from a committed "
+                  "plan (`--plan`)."]
     else:
         lines += ["", "Plans, each committed before its run:", ""]
         lines += markdown_table(
             ["plan", "commit", "rule", "outcome"],
             [[f"`{p['name']}`", p.get("commit") or "not committed", f"`{p['rule']}`",
               p.get("outcome") or "-"] for p in plans])
+        if earlier is not None:
+            lines += ["", "The defaults these plans start from hold the pick of an earlier "
+                      "calibration that ran without a plan (../report.md), and its rule "
+                      "changed after its first result: " + _unplanned_history(earlier)
+                      + " Under the rule it replaced, the printed heading jump would have "
+                      "stayed the default; the held-out check below runs the chosen reading "
+                      "against it."]
     return lines + [""]
 
 
@@ -177,8 +212,12 @@ def _family_lines(readings: dict[str, Any]) -> list[str]:
             families.setdefault(r["family"], []).append(r)
     if not families:
         return []
-    lines = ["## Layout families", "", "Layouts consistent with the text, declared in the "
-             "plan before any was scored; each table's gap as a range over the members:", ""]
+    lines = ["## Layout families", "", "Our layouts of each of the paper's two worlds, "
+             "declared in the plan before any was scored, every one 30 m x 20 m with 24 "
+             "sectors and rooms joined by doorways; each world file says which of its parts "
+             "the text fixes and which are our reading, and a member with walls inside a room "
+             "departs from the text's empty rooms. Each table's gap as a range over the "
+             "members (never the best member):", ""]
     rows = []
     for name, members in families.items():
         cells = []
@@ -197,7 +236,8 @@ def _held_out_lines(result: dict[str, Any]) -> list[str]:
         return []
     lines = ["## Held-out worlds", "", "Worlds the calibration never scored (IAS-SS with "
              "integration, 3 robots), the candidate against the printed reading on the same "
-             "seeds; a candidate that explores less at one-sided p < 0.05 is not chosen.", ""]
+             "seeds; a candidate that explores less at one-sided p < 0.05 is not chosen "
+             "(the baseline, today's defaults, stays even then, and the check shows it).", ""]
     rows = []
     for c in checks:
         for w, v in c["worlds"].items():
@@ -252,8 +292,83 @@ def _plan_lines(result: dict[str, Any]) -> list[str]:
                else "The file changed during the run, so no choice is written."), ""]
 
 
+def _boot_intro(readings: dict[str, Any]) -> str:
+    r = next(iter(readings.values()))["bootstrap"]
+    return (f"Its standard error is the sd of that figure over {r['draws']} bootstrap draws "
+            f"of whole trials (seed {r['seed']}; trial i of every condition shares its seed, "
+            "so a draw keeps the cells of one trial together and counts a run that several "
+            "conditions repeat once), recomputed here from each reading's trials.csv. The "
+            "choice follows the plan's code, whose two-standard-error tie takes the errors "
+            "that treat the cells as independent (smaller ones); the pick under the "
+            "bootstrap's errors is given beside it. ")
+
+
+def _boot_choice_lines(result: dict[str, Any], claims: tuple[str, ...]) -> list[str]:
+    """The reading the same rule picks when its tie margin takes the bootstrap's errors."""
+    readings = {n: r for n, r in result["readings"].items() if not r.get("family")}
+    if not all("bootstrap" in r for r in readings.values()):
+        return [""]
+    tables = result.get("score") == "tables"
+    scores = {n: Score(_tables_mean(r) if tables else r["gap"],
+                       _boot(r, "tables" if tables else "cells"),
+                       score_of(r).per_table, dict(r["claims"]), int(r["cells"]),
+                       dict(r.get("directions", {}))) for n, r in readings.items()}
+    changes = {n: len(r["sets"]) + len(r.get("worlds", {})) for n, r in readings.items()}
+    rule = result.get("rule", "effects-point")
+    pick, why = choose(scores, changes, result["baseline"], rule, claims,
+                       "mean of the tables' gaps" if tables else "gap")
+    same = pick == result["chosen"]
+    return ["", f"With the bootstrap's errors in the tie, the rule picks `{pick}`"
+            + (" too" if same else f" instead ({why})") + ".", ""]
+
+
+def _saturation_lines(readings: dict[str, Any]) -> list[str]:
+    """Table 9 by radius for each distinct radius suite: merges per robot and the trials
+    that are the same run as the same seed's at another radius."""
+    groups: list[tuple[list[str], dict[str, Any]]] = []
+    for n, r in readings.items():
+        sat = r.get("saturation") or {}
+        if not any(k[:1].isdigit() for k in sat):
+            continue
+        for names, other in groups:
+            if other == sat:
+                names.append(n)
+                break
+        else:
+            groups.append(([n], sat))
+    if not groups:
+        return []
+    radii = sorted({k for _, sat in groups for k in sat if k[:1].isdigit()}, key=float)
+    rows = [[", ".join(f"`{n}`" for n in names),
+             *[f"{sat[k]['merges_mean']:.1f} ({sat[k]['identical']}/{sat[k]['trials']})"
+               if k in sat else "-" for k in radii],
+             f"{sat['distinct']} of {sat['runs']}"] for names, sat in groups]
+    return ["## Table 9: merges and identical runs by radius", "",
+            "Merges per robot (mean), and in brackets the trials that are the same run as "
+            "the same seed's at another radius (every per-robot figure equal). Where every "
+            "pair merges at every chance, the radius changes nothing, so no setting that acts "
+            "through merges can make those radii differ.", ""] + markdown_table(
+        ["readings", *[f"{k} m" for k in radii], "distinct runs"], rows) + [""]
+
+
+def _earlier(out: Path, result: dict[str, Any]) -> dict[str, Any] | None:
+    """The unplanned calibration.json beside OUT, for a plan's report (None if none)."""
+    path = Path(out).parent / "calibration.json"
+    if not result.get("plans") or not path.exists():
+        return None
+    try:
+        data = json.loads(path.read_text())
+    except (OSError, ValueError):
+        return None
+    return None if data.get("plan") or data.get("chosen") not in data.get("readings", {}) \
+        else data
+
+
 def write_calibration_report(out: Path, result: dict[str, Any]) -> Path:
     readings = result["readings"]
+    earlier = _earlier(out, result)
+    claims = tuple((result.get("plan") or {}).get("claims") or CLAIMS)
+    boot = all("bootstrap" in r for r in readings.values())
     chosen = readings[result["chosen"]]
     plot_gaps(readings, out / "gaps.png", tables=result.get("score") == "tables")
     head = ["reading", "settings", "trials", "gap ± SE (all cells)", "cells but T2",
@@ -262,15 +377,18 @@ def write_calibration_report(out: Path, result: dict[str, Any]) -> Path:
     lines = ["# swarm-map: calibration of the paper's open readings", "",
              f"Each reading is one set of settings applied to every suite (Tables 2-9: the "
              f"strategy, integration and radius suites, {result['iterations']} iterations). "
-             "The gap is the mean of |ours - paper| over the cells of the tables, with its "
-             "standard error (our means' standard errors; the paper's figures taken as "
-             "exact). That error treats the cells as independent, which they are not (the "
-             "cells of one trial share its runs), so it understates: docs/results/all/report.md "
-             "gives the chosen reading's errors by a bootstrap over whole trials. Beside it: "
-             "the gap over the cells but Table 2's two, and the mean of the eight tables' "
-             "gaps, each table counted once. The explored measure of every cell is the suites' `explored` column. "
-             f"The claims are the report's four and Table 9's decay (best radius at most "
-             "24 m, the largest radius lower at one-sided p < 0.05).", "",
+             "The gap is the mean of |ours - paper| over the cells of the tables. "
+             + (_boot_intro(readings) if boot else
+                "Its standard error is our means' standard errors with the paper's figures "
+                "taken as exact; that treats the cells as independent, which they are not "
+                "(the cells of one trial share its runs), so it understates. ")
+             + "Beside it: the gap over the cells but Table 2's two, and the mean of the "
+             "eight tables' gaps, each table counted once. The explored measure of every "
+             "cell is the suites' `explored` column. The claims are "
+             + ", ".join(f"{c} ({CLAIM_TABLES[c]})" for c in claims)
+             + ("; Table 9's decay (best radius at most 24 m, the largest radius lower at "
+                "one-sided p < 0.05) is shown too" if "radius decay" not in claims else "")
+             + ".", "",
              *([f"`{result['baseline']}` is the defaults of the call: "
                 + ", ".join(f"`{k}={v}`" for k, v in result["defaults"].items()) + ".", ""]
                if result.get("defaults") else []),
@@ -280,7 +398,8 @@ def write_calibration_report(out: Path, result: dict[str, Any]) -> Path:
              f"Settings: {', '.join(f'`{s}`' for s in chosen['sets']) or 'today’s defaults'}. "
              f"Gap {_g(chosen['gap'], chosen['se'])} over {chosen['cells']} cells, "
              f"mean of the tables' gaps {_g(_tables_mean(chosen))}; "
-             f"{chosen['held']} of {len(CLAIMS)} claims hold. Chosen as {result['why']}.", ""]
+             f"{sum(chosen['claims'][c] is True for c in claims)} of {len(claims)} claims "
+             f"hold. Chosen as {result['why']}.", *_boot_choice_lines(result, claims)]
     reached = [n for n, r in readings.items() if r["gap"] is not None and r["gap"] <= GAP_TARGET]
     if result.get("score") == "tables":
         lines += _tables_target_lines(readings)
@@ -296,14 +415,15 @@ def write_calibration_report(out: Path, result: dict[str, Any]) -> Path:
                   f"largest table gap is Table {worst} "
                   f"({_g(readings[best]['per_table'][worst]['gap'])}).", ""]
     lines += ["![gap per table](gaps.png)", "", "## Readings", ""]
-    lines += markdown_table(head, _rows(readings))
+    lines += markdown_table(head, _rows(readings, claims))
     lines += ["", "## Claims per reading", ""]
     lines += ["\"Right way, p >= 0.05\": the effect points the paper's way, but its test "
               f"misses p < 0.05 at {plural(result['trials'], 'trial')}; whether a reading "
               "keeps the claim then depends on the choice rule (below). `swarm experiment "
               "all` at the paper's scale tests the claims of the reading chosen.", ""]
     lines += markdown_table(["reading", *CLAIMS], _claims_rows(readings))
-    lines += ["", *_rule_lines(result), *_family_lines(readings), *_held_out_lines(result)]
+    lines += ["", *_rule_lines(result, earlier), *_family_lines(readings),
+              *_held_out_lines(result), *_saturation_lines(readings)]
     lines += ["## The trade-off against today's defaults", ""]
     lines += _tradeoffs(readings, result["baseline"]) or ["- only today's defaults were run."]
     if result["screen"]:
