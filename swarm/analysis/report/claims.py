@@ -74,18 +74,20 @@ def verdict(ok: bool | None) -> str:
 
 
 def compare(pairs: Sequence[tuple[str, float | None, float | None]]) -> str:
-    """One sentence on how our means sit against the paper's: (label, ours, paper)."""
+    """One sentence on how our means sit against the paper's: (label, ours, paper). It gives
+    the signed mean beside the mean |ours - paper|, which alone hides gaps that cancel."""
     both = [(lab, o, p) for lab, o, p in pairs if o is not None and p is not None]
     if not both:
         return "No cell has both our figure and the paper's."
     d = np.array([o - p for _, o, p in both])
     lab, o, p = both[int(np.argmax(np.abs(d)))]
-    lower = int((d < 0).sum())
-    side = ("lower than" if lower > len(d) / 2 else "higher than" if lower < len(d) / 2
-            else "split around")
-    return (f"Our means are {side} the paper's ({lower} of {len(d)} cells lower), by "
-            f"{np.abs(d).mean():.2f} on average; the largest gap is {lab}: {o:.2f} against "
-            f"{p:.2f}.")
+    lower, higher = int((d < 0).sum()), int((d > 0).sum())
+    equal = len(d) - lower - higher
+    return (f"Over these {plural(len(d), 'cell')}, our means are lower than the paper's in "
+            f"{lower} and higher in {higher}" + (f" (equal in {equal})" if equal else "")
+            + f"; ours - paper is {d.mean():+.3f} on average and |ours - paper| "
+            f"{np.abs(d).mean():.3f} (the gap of 'How far from the paper'); the largest gap "
+            f"is {lab}: {o:.2f} against {p:.2f}.")
 
 
 def claim_strategy(st: dict[str, Any]) -> tuple[bool | None, str]:

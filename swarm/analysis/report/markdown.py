@@ -48,13 +48,30 @@ def _reach(meta: dict[str, Any]) -> str:
             "iteration at its speed) or the wall time of its simulator it does not say")
 
 
-def _why(gap_lower: bool, meta: dict[str, Any]) -> str:
-    """A pointer to the likeliest cause of a gap (spelt out once, under 'Why ...')."""
-    if gap_lower:
-        return ("The likeliest cause is the path length: " + _reach(meta).split(";")[0]
-                + " (see 'Why our figures may differ').")
-    return ("Higher figures can come from our idealised world: noise off, exact rendezvous "
-            "(see 'Why our figures may differ').")
+# Where a world of ours departs from the paper's text (empty rooms; Figure 4b's robots start
+# "in the left area"): the comments of swarm/worlds/*.toml say the same.
+DEPARTS = {
+    "rooms1": "rooms1 has walls inside rooms (a wall in room C, a partition in F)",
+    "rooms2": "rooms2 has walls inside rooms (an L-shaped wall in room B1, a partition in B3) "
+              "and starts its robots in room T1",
+    "rooms2-left": "rooms2-left has walls inside rooms (an L-shaped wall in room B1, a "
+                   "partition in B3)",
+}
+TEXT_ROOMS2 = ("rooms2-left follows the text's starts (the left area) and rooms2-bare its "
+               "starts and empty rooms; a calibration scores them (docs/results/calibrate)")
+
+
+def _why(gap_lower: bool, meta: dict[str, Any], world: str | None = None) -> str:
+    """A possible cause of a gap (spelt out once, under 'Why ...'); no run here tests it."""
+    see = " (see 'Why our figures may differ')."
+    if not gap_lower:
+        return "Where ours are higher, a possible cause is our idealised world: noise off, " \
+               "exact rendezvous" + see
+    cause = "A possible cause of the lower figures is the path length: " + _reach(meta).split(";")[0]
+    if world and world.startswith("rooms2") and world in DEPARTS:
+        cause += (f"; another is the layout: {DEPARTS[world]}, where the text has empty rooms "
+                  "and robots that start \"in the left area\" in Figures 7-8")
+    return cause + see
 
 
 def _lower(pairs: Sequence[tuple[str, float | None, float | None]]) -> bool:
@@ -63,7 +80,7 @@ def _lower(pairs: Sequence[tuple[str, float | None, float | None]]) -> bool:
 
 
 def _section_strategy(st: dict[str, Any], paper: dict[str, Any], meta: dict[str, Any],
-                      out: Path) -> list[str]:
+                      out: Path, world: str | None = None) -> list[str]:
     t2, pt = st["table2"], paper["tables"]["2"]
     lines = ["## Table 2: IAS-SS against the uniform strategy",
              f"{pt['world']}, {pt['robots']} robots, integration on. Value of a trial: the mean "
@@ -91,7 +108,7 @@ def _section_strategy(st: dict[str, Any], paper: dict[str, Any], meta: dict[str,
     ok, _ = claim_strategy(st)
     pairs = [(NAMES[k], t2[k]["mean"], pt["rows"][k]["mean"]) for k in ("ias-ss", "uniform")]
     lines.append(f"The claim that IAS-SS explores more than uniform: {verdict(ok)} here. "
-                 + compare(pairs) + " " + _why(_lower(pairs), meta))
+                 + compare(pairs) + " " + _why(_lower(pairs), meta, world))
     if "versus" in st:
         lines += ["", *section_versus(st["versus"])]
     curves = st.get("curves")
@@ -156,7 +173,7 @@ def _section_integration(it: dict[str, Any], paper: dict[str, Any], meta: dict[s
                              fmt_p(test["p"]) if first else "",
                              fmt_p(test["p_one"]) if first else "",
                              (fmt_num(pr["t"]) if pr else "-") if first else ""])
-                if pr:
+                if pr and not (n == 1 and label == "no"):  # a lone robot: one run, one cell
                     pairs.append((f"{robots_label(n)}, integration {label}", c["mean"],
                                   pr[label]["mean"]))
         lines += markdown_table(["robots", "integration", "ours mean", "ours sd (robots)",
@@ -320,7 +337,9 @@ def write_report(out: Path, stats: dict[str, Any], rows: Sequence[dict[str, Any]
               f"- base seed {meta['base_seed']}, trial i seeded from (base seed, i); "
               f"settings changed by --set: {', '.join(meta['overrides']) or 'none'}", ""]
     if "strategy" in stats:
-        lines += _section_strategy(stats["strategy"], paper, meta, out)
+        worlds = sorted({r["world"] for r in rows if r["suite"] == "strategy" and r.get("world")})
+        lines += _section_strategy(stats["strategy"], paper, meta, out,
+                                   worlds[0] if len(worlds) == 1 else None)
     if "integration" in stats:
         lines += _section_integration(stats["integration"], paper, meta, out)
     if "radius" in stats:
@@ -341,6 +360,13 @@ def write_report(out: Path, stats: dict[str, Any], rows: Sequence[dict[str, Any]
             meta["map_figures"] = [list(m) for m in made]
         for name, caption in made:
             lines += [f"![{caption}]({name})", "", caption + ".", ""]
+        w78 = {r["world"] for r in rows if r["suite"] == "maps"
+               and str(r["condition"]).startswith("fig7-8") and r.get("world") in DEPARTS}
+        if w78:
+            lines += [f"Figures 7 and 8 here contradict the paper's text, whose robots start "
+                      f"\"in the left area\" of Figure 4b among empty rooms: "
+                      f"{'; '.join(DEPARTS[w] for w in sorted(w78))}. Of our worlds, "
+                      f"{TEXT_ROOMS2}.", ""]
         missing = {"fig5", "fig7-8", "fig11"} - {c.split("/")[0] for c, v in
                                                  stats["maps"].items() if v["status"] == "ok"}
         if missing:
@@ -360,7 +386,8 @@ def write_report(out: Path, stats: dict[str, Any], rows: Sequence[dict[str, Any]
         lines.append("None failed." + (f" Retried once and then fine: "
                                        f"{', '.join(meta['retried'])}." if meta["retried"]
                                        else ""))
-    lines += ["", *(_differences(meta, paper) if paper_suites else []), "## Files", "",
+    lines += ["", *(_differences(meta, paper, sorted({str(r.get("world")) for r in rows}))
+                     if paper_suites else []), "## Files", "",
               "- `trials.csv`: one row per trial with its settings and figures (`run_dir` "
               "holds its run.mcap and summary.json, "
               + ("relative to the directory the command ran in, or absolute when --out lay "
@@ -374,14 +401,19 @@ def write_report(out: Path, stats: dict[str, Any], rows: Sequence[dict[str, Any]
     return path
 
 
-def _differences(meta: dict[str, Any], paper: dict[str, Any]) -> list[str]:
+def _differences(meta: dict[str, Any], paper: dict[str, Any],
+                 worlds: Sequence[str] = ()) -> list[str]:
     return ["## Why our figures may differ from the paper's", "",
            "- The world: our own 2-D simulation (disc robots, an ideal laser of "
            "181 beams) against Player/Stage's Pioneer 2DX with a SICK LMS 200. The paper's "
-           "Figure 4 is not in its text: what the text fixes is 30 m x 20 m, 24 sectors, empty "
-           "rooms defined by many walls, and the start areas (top left in Figure 4a's runs, "
-           "the left area in 4b's); the room layouts, doorways and any wall inside a room are "
-           "our reading (the comments of swarm/worlds/*.toml say which is which).",
+           "Figure 4 is not in its text: what the text fixes is 30 m x 20 m, 24 sectors, rooms "
+           "that are empty and defined by many walls, and the start areas (top left in Figure "
+           "4a's runs, the left area in 4b's); the room layouts and doorways are our reading"
+           + ("; and these runs' worlds contradict the text where "
+              + "; ".join(DEPARTS[w] for w in worlds if w in DEPARTS)
+              + ". Of our worlds, rooms1-bare follows the text's empty rooms, "
+              + TEXT_ROOMS2 if any(w in DEPARTS for w in worlds) else "")
+           + ". The comments of swarm/worlds/*.toml say which is which.",
            f"- The path length: {_reach(meta)}. Lower coverage is what a shorter path "
            "gives.",
            "- Idealised sensing: sensor and odometry noise are off by default (`noise`), and "
