@@ -57,9 +57,10 @@ class Settings:
         ("average", "max"),
     )
     # --- motion ----------------------------------------------------------------
-    dt: float = _s(0.1, "s", "simulated seconds per iteration (not given by the paper; "
-                   "0.1 s is Player/Stage's default step, the public IAS-SS code "
-                   "iterates every 0.5 s)")
+    dt: float = _s(0.1, "s", "simulated seconds per iteration (the paper: 'each iteration "
+                   "spends 5.4 seconds', a simulation's 90 minutes over 1000 iterations, not "
+                   "said to be simulated time; 0.1 s is Player/Stage's default step, the "
+                   "public IAS-SS code iterates every 0.5 s)")
     speed: float = _s(0.5, "m/s", "forward speed (Table 1: 0.5)")
     robot_radius: float = _s(0.22, "m", "robot disc radius (Pioneer 2DX is 0.44 m x 0.38 m)")
     # --- IAS-SS (Table 1, equations 1-6) -----------------------------------------
