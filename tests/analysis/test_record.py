@@ -5,6 +5,7 @@ and the README."""
 from __future__ import annotations
 
 import csv
+import re
 from pathlib import Path
 
 import numpy as np
@@ -66,17 +67,47 @@ def test_gaps_and_bootstrap_errors_are_the_reports_and_readmes() -> None:
     boot = _figures(v[:, idx].mean(axis=2).T, paper, tables)
     se = {k: float(np.std(b, ddof=1)) for k, b in boot.items()}
     report = (ALL / "report.md").read_text()
-    readme = (ROOT / "README.md").read_text()
+    readme = _readme_gaps()
     for k in "23456789":
         assert f"| Table {k} | " in report and f"{point[k]:.3f} ± {se[k]:.4f}" in report
-        assert f"| {point[k]:.3f} |" in readme, f"Table {k}'s gap in the README"
-    for k, label in (("all", "all cells"), ("but2", "all cells but Table 2"),
-                     ("tables", "mean of the 8 tables' gaps")):
+        assert readme[f"Table {k}"] == f"{point[k]:.3f}", f"Table {k}'s gap in the README"
+    for k, label, head in (("all", "all cells", "all 110 cells"),
+                           ("but2", "all cells but Table 2", "all cells but Table 2"),
+                           ("tables", "mean of the 8 tables' gaps", "mean of the 8 tables")):
         text = f"{point[k]:.3f} ± {se[k]:.4f}"
         assert f"| {label} |" in report and text in report, label
-        assert text in readme, label
+        assert readme[head] == text, label
     # the independent-cells error the bootstrap replaces is smaller: cells of a trial co-vary
     assert se["all"] > 0.004 and point["tables"] > point["all"] > point["but2"]
+
+
+def _readme_gaps() -> dict[str, str]:
+    """The README's gap table: its column heads against the one row of figures."""
+    lines = (ROOT / "README.md").read_text().splitlines()
+    at = next(i for i, line in enumerate(lines) if line.startswith("| Table 2 | Table 3 |"))
+    head, sep, row = (lines[at + j].strip().strip("|").split("|") for j in range(3))
+    assert set("".join(sep)) <= set("- ") and len(head) == len(row)
+    return {h.strip(): v.strip() for h, v in zip(head, row, strict=True)}
+
+
+def _sections(report: str) -> dict[str, str]:
+    """Each `Table K:` section of the report, heading to the next heading."""
+    out: dict[str, str] = {}
+    for part in re.split(r"^#+ ", report, flags=re.M):
+        m = re.match(r"Table (\d):", part)
+        if m:
+            out[m.group(1)] = part
+    return out
+
+
+def test_report_gives_each_tables_signed_mean_beside_its_gap() -> None:
+    cells = _cells()
+    sections = _sections((ALL / "report.md").read_text())
+    for k in "23456789":
+        d = np.array([np.mean(list(c[2].values())) - c[1] for c in cells if c[0] == k])
+        said = re.findall(r"Over these (\d+) cells, [^;]*; ours - paper is ([-+]\d\.\d{3}) on "
+                          r"average and \|ours - paper\| (\d\.\d{3})", sections[k])
+        assert said == [(str(len(d)), f"{d.mean():+.3f}", f"{np.abs(d).mean():.3f}")], k
 
 
 def test_table9_called_not_reproduced_with_its_saturation() -> None:
