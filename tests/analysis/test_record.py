@@ -19,10 +19,10 @@ ROOT = Path(__file__).resolve().parents[2]
 ALL = ROOT / "docs" / "results" / "all"
 
 
-def _cells() -> list[tuple[str, float, dict[int, float]]]:
+def _cells(path: Path = ALL / "trials.csv") -> list[tuple[str, float, dict[int, float]]]:
     """(table, paper mean, {trial: our value}) for every cell of Tables 2-9."""
     t = load_paper()["tables"]  # the paper's printed numbers only
-    rows = [r for r in csv.DictReader(open(ALL / "trials.csv")) if r["status"] == "ok"]
+    rows = [r for r in csv.DictReader(open(path)) if r["status"] == "ok"]
 
     def vals(col: str, **m: str) -> dict[int, float]:
         return {int(r["trial"]): float(r[col]) for r in rows
@@ -81,6 +81,35 @@ def test_gaps_and_bootstrap_errors_are_the_reports_and_readmes() -> None:
     assert se["all"] > 0.004 and point["tables"] > point["all"] > point["but2"]
 
 
+def _gap_texts(path: Path, trials: list[int]) -> dict[str, str]:
+    """Each gap figure of a trials.csv over some of its trials, as `gap ± SE`."""
+    cells = _cells(path)
+    v = np.array([[c[2][i] for i in trials] for c in cells])
+    paper = np.array([c[1] for c in cells])
+    tables = np.array([c[0] for c in cells])
+    point = _figures(v.mean(axis=1), paper, tables)
+    n = len(trials)
+    boot = _figures(v[:, np.random.default_rng(20260).integers(0, n, size=(4000, n))]
+                    .mean(axis=2).T, paper, tables)
+    return {k: f"{point[k]:.3f} ± {float(np.std(b, ddof=1)):.4f}" for k, b in boot.items()}
+
+
+def test_the_papers_own_exchange_is_shown_beside_the_defaults_on_the_same_seeds() -> None:
+    other = ROOT / "docs" / "results" / "paper-exchange" / "trials.csv"
+    trials = sorted({int(r["trial"]) for r in csv.DictReader(open(other))})
+    assert trials == [0, 1, 2, 3]
+    ours, same, theirs = (_gap_texts(ALL / "trials.csv", list(range(10))),
+                          _gap_texts(ALL / "trials.csv", trials), _gap_texts(other, trials))
+    section = (ALL / "report.md").read_text().split("## Beside it: paper-exchange")[1]
+    section = section.split("\n## ")[0]
+    for k, label in [*((k, f"Table {k}") for k in "23456789"), ("all", "all cells"),
+                     ("but2", "all cells but Table 2"), ("tables", "mean of the tables' gaps")]:
+        assert f"| {label} | {ours[k]} | {same[k]} | {theirs[k]} |" in section, label
+    # the exchange changes only what merges pheromone: uniform and no-integration tables agree
+    for k in "3457":
+        assert same[k] == theirs[k]
+
+
 def _readme_gaps() -> dict[str, str]:
     """The README's gap table: its column heads against the one row of figures."""
     lines = (ROOT / "README.md").read_text().splitlines()
@@ -129,12 +158,16 @@ def test_report_only_rebuilds_the_committed_report_from_its_trials(tmp_path, mon
 
     from swarm.cli.main import cli
 
+    (tmp_path / "all").mkdir()
+    (tmp_path / "paper-exchange").mkdir()  # the reading the report shows beside its own
     for name in ("trials.csv", "stats.json", "report.md"):
-        (tmp_path / name).write_bytes((ALL / name).read_bytes())
-    monkeypatch.chdir(tmp_path)
+        (tmp_path / "all" / name).write_bytes((ALL / name).read_bytes())
+    (tmp_path / "paper-exchange" / "trials.csv").write_bytes(
+        (ALL.parent / "paper-exchange" / "trials.csv").read_bytes())
+    monkeypatch.chdir(tmp_path / "all")
     res = CliRunner().invoke(cli, ["experiment", "all", "--report-only", "--out", "."])
     assert res.exit_code == 0, res.output
-    ours = (tmp_path / "report.md").read_text().splitlines()
+    ours = (tmp_path / "all" / "report.md").read_text().splitlines()
     theirs = (ALL / "report.md").read_text().splitlines()
     differ = [(a, b) for a, b in zip(ours, theirs, strict=True) if a != b]
     # only the command line names another --out

@@ -35,6 +35,7 @@ from swarm.analysis.experiment.stats import analyse
 from swarm.analysis.experiment.table import read_csv, trial_row, write_csv
 from swarm.analysis.paper import paper_scale
 from swarm.analysis.report.markdown import write_report
+from swarm.analysis.report.record import BESIDE
 from swarm.core.settings import Settings
 
 
@@ -82,6 +83,13 @@ def out_text(out: Path) -> str:
     """--out as a report records it: relative to the working directory, never a path of
     the machine it ran on."""
     return os.path.relpath(Path(out).resolve())
+
+
+def beside_of(out: Path) -> dict[str, list[dict[str, Any]]]:
+    """The trials of the readings kept beside OUT (record.BESIDE), for its report."""
+    here = Path(out).resolve()
+    return {name: read_csv(here.parent / name / "trials.csv") for name in BESIDE
+            if here.name != name and (here.parent / name / "trials.csv").exists()}
 
 
 def run_experiment(suite: str, *, scale: Scale = Scale(), world: str | None = None,
@@ -198,7 +206,7 @@ def run_experiment(suite: str, *, scale: Scale = Scale(), world: str | None = No
                    + " ".join(f"{x:.1f}" for x in os.getloadavg()),
     }
     meta["total_s"] = round(time.monotonic() - started, 1)
-    report = write_report(out, stats, rows, meta)
+    report = write_report(out, stats, rows, meta, beside_of(out))
     meta["total_s"] = round(time.monotonic() - started, 1)
     (out / "stats.json").write_text(json.dumps({"meta": meta, "stats": stats}, indent=1))
     echo(f"{len(ran)} runs done, {meta['reused']} reused, {len(failed)} failed; "
@@ -234,7 +242,7 @@ def rebuild_report(suite: str, out: Path, echo: Callable[[str], None] = print) -
     meta["rebuilt"] = f"swarm experiment {suite} --report-only --out {out_text(out)}"
     if "maps" in stats and "map_figures" not in meta:
         meta["map_figures"] = _figures_in(out / "report.md")
-    report = write_report(out, stats, rows, meta)
+    report = write_report(out, stats, rows, meta, beside_of(out))
     (out / "stats.json").write_text(json.dumps({"meta": meta, "stats": stats}, indent=1))
     echo(f"report: {report} (rebuilt from {out / 'trials.csv'})")
     return report

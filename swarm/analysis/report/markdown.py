@@ -4,7 +4,7 @@
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -30,7 +30,12 @@ from swarm.analysis.report.claims import (
 )
 from swarm.analysis.report.faults import fault_claims, section_faults
 from swarm.analysis.report.plots import plot_curves, plot_integration, plot_maps, plot_radius
-from swarm.analysis.report.record import saturation_lines, section_record
+from swarm.analysis.report.record import (
+    BESIDE,
+    beside_lines,
+    saturation_lines,
+    section_record,
+)
 from swarm.analysis.report.strategies import section_surveillance, section_versus
 from swarm.analysis.statistics import ALPHA
 
@@ -273,8 +278,10 @@ def _zygote_text(state: str) -> str:
 
 
 def write_report(out: Path, stats: dict[str, Any], rows: Sequence[dict[str, Any]],
-                 meta: dict[str, Any]) -> Path:
-    """OUT/report.md and its PNGs from the statistics and the run's facts."""
+                 meta: dict[str, Any],
+                 beside: Mapping[str, Sequence[dict[str, Any]]] | None = None) -> Path:
+    """OUT/report.md and its PNGs from the statistics and the run's facts; `beside`: the
+    trials of other readings (record.BESIDE's) whose gaps the report shows beside ours."""
     paper = load_paper()
     lines = [f"# swarm-map experiments: {meta['suite']}", ""]
     paper_suites = any(k in stats for k in ("strategy", "integration", "radius", "maps"))
@@ -312,6 +319,8 @@ def write_report(out: Path, stats: dict[str, Any], rows: Sequence[dict[str, Any]
         lines.append("- No claim is tested by this suite.")
     if paper_suites:
         lines += ["", *section_record(rows)]
+        for name, other in (beside or {}).items():
+            lines += beside_lines(rows, other, name, BESIDE[name])
     if "faults" in stats:
         lines += [*([""] if paper_suites else []), "## Faults at a glance", "",
                   f"Paired against no fault on the same seeds (significant below {ALPHA}):",

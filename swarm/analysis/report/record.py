@@ -204,3 +204,40 @@ def saturation_lines(rows: Sequence[dict[str, Any]]) -> list[str]:
               + f". Of the table's {runs} runs, {distinct} are distinct; the standard errors "
               "above draw each trial whole, so a repeated run counts once.", ""]
     return lines
+
+
+# other readings of the paper kept beside docs/results/all, by their folder's name
+BESIDE = {"paper-exchange": "the paper's own exchange (`exchange=paper`, "
+                            "`pheromone_share_step=1`: one share per peer, the pheromone cell "
+                            "by cell), which the defaults' broadcast of 4 x 4-cell blocks "
+                            "departs from to save bandwidth"}
+
+
+def beside_lines(rows: Sequence[dict[str, Any]], other: Sequence[dict[str, Any]], name: str,
+                 what: str) -> list[str]:
+    """Another reading's gaps beside ours: ours over all trials, ours over the other's trials
+    only (the same seeds, so the pair differs only in the reading), and the other's."""
+    theirs = gap_record(other)
+    if not theirs:
+        return []
+    picked = {int(r["trial"]) for r in other}
+    same = gap_record([r for r in rows if int(r["trial"]) in picked])
+    ours = gap_record(rows)
+    keys = [k for k in theirs["figures"] if k.startswith("table ")] + [
+        "cells", "cells without Table 2", "tables"]
+    label = {"cells": "all cells", "cells without Table 2": "all cells but Table 2",
+             "tables": "mean of the tables' gaps"}
+
+    def cell(rec: dict[str, Any], k: str) -> str:
+        f = rec.get("figures", {}).get(k)
+        return _fmt(f) if f else "-"
+
+    return [f"## Beside it: {name}", "",
+            f"The same suites under {what} ([{name}/report.md](../{name}/report.md), "
+            f"{theirs['trials']} trials, trial i on the same seed as ours; its report gives the "
+            "claims at its trials), gap ± bootstrap SE:",
+            ""] + markdown_table(
+        ["cells", f"ours, {ours['trials']} trials", f"ours, the same {same['trials']} trials",
+         name],
+        [[label.get(k, k.replace("table", "Table")), cell(ours, k), cell(same, k),
+          cell(theirs, k)] for k in keys]) + [""]
