@@ -196,7 +196,8 @@ def _rule_lines(result: dict[str, Any], earlier: dict[str, Any] | None = None) -
               p.get("outcome") or "-"] for p in plans])
         if earlier is not None:
             lines += ["", "The defaults these plans start from hold the pick of an earlier "
-                      "calibration that ran without a plan (../report.md), and its rule "
+                      "calibration that ran without a plan ([its report](../report.md)), and "
+                      "its rule "
                       "changed after its first result: " + _unplanned_history(earlier)
                       + " Under the rule it replaced, the printed heading jump would have "
                       "stayed the default; the held-out check below runs the chosen reading "
@@ -290,6 +291,14 @@ def _plan_lines(result: dict[str, Any]) -> list[str]:
             + f"; score `{p['score']}`, rule `{p['rule']}`. "
             + ("The file was unchanged at the end of the run." if result.get("choice_written")
                else "The file changed during the run, so no choice is written."), ""]
+
+
+def _why(result: dict[str, Any]) -> str:
+    """Why the chosen reading was chosen, worded as the rule's table below words it."""
+    if not result.get("choice_written", True) or result.get("excluded_by_held_out"):
+        return str(result["why"])  # a held-out exclusion or no choice: as the run wrote it
+    pick, why = rule_outcomes(result).get(result.get("rule", "effects-point"), (None, ""))
+    return why if pick == result["chosen"] else str(result["why"])
 
 
 def _boot_intro(readings: dict[str, Any]) -> str:
@@ -396,10 +405,11 @@ def write_calibration_report(out: Path, result: dict[str, Any]) -> Path:
              (f"## Chosen reading: `{result['chosen']}`" if result.get("choice_written", True)
               else f"## No choice written (the baseline `{result['chosen']}` is shown)"), "",
              f"Settings: {', '.join(f'`{s}`' for s in chosen['sets']) or 'today’s defaults'}. "
-             f"Gap {_g(chosen['gap'], chosen['se'])} over {chosen['cells']} cells, "
-             f"mean of the tables' gaps {_g(_tables_mean(chosen))}; "
+             f"Gap {_g(chosen['gap'], _boot(chosen, 'cells') if boot else chosen['se'])} "
+             f"over {chosen['cells']} cells, mean of the tables' gaps "
+             f"{_g(_tables_mean(chosen), _boot(chosen, 'tables'))}; "
              f"{sum(chosen['claims'][c] is True for c in claims)} of {len(claims)} claims "
-             f"hold. Chosen as {result['why']}.", *_boot_choice_lines(result, claims)]
+             f"hold. Chosen as {_why(result)}.", *_boot_choice_lines(result, claims)]
     reached = [n for n, r in readings.items() if r["gap"] is not None and r["gap"] <= GAP_TARGET]
     if result.get("score") == "tables":
         lines += _tables_target_lines(readings)
