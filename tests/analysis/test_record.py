@@ -182,3 +182,33 @@ def test_report_only_needs_an_earlier_call(tmp_path):
     res = CliRunner().invoke(cli, ["experiment", "all", "--report-only", "--out",
                                    str(tmp_path)])
     assert res.exit_code == 2 and "trials.csv and stats.json" in res.output
+
+
+CAL = ROOT / "docs" / "results" / "calibrate" / "sources-1"
+
+
+def _mean(path: Path, col: str = "robot_mean_explored", **match: str) -> float:
+    vals = [float(r[col]) for r in csv.DictReader(open(path)) if r["status"] == "ok"
+            and all(r[k] == v for k, v in match.items())]
+    return sum(vals) / len(vals)
+
+
+def test_the_readmes_calibration_figures_follow_from_the_committed_trials() -> None:
+    readme = " ".join((ROOT / "README.md").read_text().split())
+    t2 = load_paper()["tables"]["2"]["rows"]
+    for world, reading in (("rooms2-left", "rooms2leftstarts"), ("rooms2-bare", "emptyrooms")):
+        f = CAL / reading / "strategy" / "trials.csv"
+        gap = sum(abs(_mean(f, strategy=s) - t2[s]["mean"]) for s in ("ias-ss", "uniform")) / 2
+        assert f"`{world}` {gap:.3f}" in readme, world
+    held = [f"{_mean(CAL / 'held-out' / r / w / 'trials.csv', strategy='ias-ss'):.2f}"
+            for r in ("defaults", "printed") for w in ("office-a", "office-b")]
+    assert (f"the defaults explore {held[0]} and {held[1]} against the printed heading "
+            f"jump's {held[2]} and {held[3]}") in readme
+    spread = CAL / "Table9spread" / "radius" / "trials.csv"
+    at = {rad: _mean(spread, radius=f"{rad}.0") for rad in (16, 24, 32, 40)}
+    assert at[24] == at[32] == at[40], "from 24 m on, the same runs"
+    assert f"peaks at 16 m ({at[16]:.2f}) and is {at[24]:.2f} from 24 m on" in readme
+    other = ROOT / "docs" / "results" / "paper-exchange" / "trials.csv"
+    theirs = _gap_texts(other, [0, 1, 2, 3])["tables"].split(" ")[0]
+    same = _gap_texts(ALL / "trials.csv", [0, 1, 2, 3])["tables"].split(" ")[0]
+    assert f"tables' gaps is {theirs} against the defaults' {same} on the same seeds" in readme
