@@ -193,6 +193,9 @@ def test_calibrate_screens_then_runs_the_best_and_writes_the_report(tmp_path, re
     assert "closer on Tables 2" in report
     assert "`today` is the defaults of the call: `choice=draw`, `dt=0.1`" in report
     assert (tmp_path / "gaps.png").stat().st_size > 10_000
+    # a fresh calibration without a plan says so, and claims no rule change of its own
+    assert "No plan was committed before this calibration ran: its rule is" in report
+    assert "dcfc792" not in report
 
 
 def test_cli_refuses_bad_readings_and_set(tmp_path):

@@ -208,6 +208,7 @@ def calibrate(*, out: Path, trials: int = 4, screen_trials: int = 2, iterations:
     result: dict[str, Any] = {
         "iterations": iterations, "trials": trials, "screen_trials": screen_trials,
         "jobs": jobs, "baseline": baseline, "chosen": chosen, "why": why,
+        "rule": "effects-point",
         "readings": {r.name: {"sets": list(r.sets), "stage": stage_of[r.name],
                               "trials": ntrials[r.name], **scores[r.name].to_dict()}
                      for r in final},

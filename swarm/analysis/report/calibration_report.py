@@ -182,12 +182,16 @@ def _rule_lines(result: dict[str, Any], earlier: dict[str, Any] | None = None) -
                             [[f"`{r}`", f"`{c}`", why] for r, (c, why)
                              in rule_outcomes(result).items()])
     plans = result.get("plans") or []
-    if not plans:
+    if not plans and "rule" not in result:  # the calibration from before the rule was kept
         lines += ["", "No plan was committed before this calibration ran, and its rule changed "
                   "after its first result: " + _unplanned_history(result) + " Both outcomes "
                   "above are recomputed from calibration.json (this calibration's runs and "
                   "trials.csv were not committed); later calibrations run from a committed "
                   "plan (`--plan`)."]
+    elif not plans:
+        lines += ["", f"No plan was committed before this calibration ran: its rule is the "
+                  f"code's, `{rule}`. A calibration whose choice is to count runs from a plan "
+                  "committed before it (`--plan`)."]
     else:
         lines += ["", "Plans, each committed before its run:", ""]
         lines += markdown_table(
@@ -369,8 +373,8 @@ def _earlier(out: Path, result: dict[str, Any]) -> dict[str, Any] | None:
         data = json.loads(path.read_text())
     except (OSError, ValueError):
         return None
-    return None if data.get("plan") or data.get("chosen") not in data.get("readings", {}) \
-        else data
+    historic = "rule" not in data and data.get("chosen") in data.get("readings", {})
+    return data if historic else None
 
 
 def write_calibration_report(out: Path, result: dict[str, Any]) -> Path:
