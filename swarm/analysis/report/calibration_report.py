@@ -259,7 +259,9 @@ def _tables_target_lines(readings: dict[str, Any]) -> list[str]:
     and if not, which tables keep it above: the gap its worst table would need, the others
     as they are (none, if the others alone already pass the target)."""
     lines = [f"### The target: the mean of the eight tables' gaps at most {TABLES_TARGET:g}",
-             ""]
+             "", "The target is the report's (the plan names the score, not a bound). Every "
+             "reading is shown, the layout families' members too, though only the plan's "
+             "readings may be chosen.", ""]
     rows = []
     for n, r in readings.items():
         gs = {t: r["per_table"][t]["gap"] for t in TABLES}
@@ -356,12 +358,19 @@ def _saturation_lines(readings: dict[str, Any]) -> list[str]:
              *[f"{sat[k]['merges_mean']:.1f} ({sat[k]['identical']}/{sat[k]['trials']})"
                if k in sat else "-" for k in radii],
              f"{sat['distinct']} of {sat['runs']}"] for names, sat in groups]
+    step = [n for names, sat in groups for n in names
+            if readings[n]["claims"].get("radius decay") is True
+            and all(sat[k]["identical"] == sat[k]["trials"] for k in radii
+                    if float(k) >= 24.0)]
+    note = ([f"Where Table 9's decay holds here ({', '.join(f'`{n}`' for n in step)}), the "
+             "radii from 24 m on are one run: it is a step down from the peak to 24 m, and "
+             "the paper's fall from 24 to 40 m is not tested.", ""] if step else [])
     return ["## Table 9: merges and identical runs by radius", "",
             "Merges per robot (mean), and in brackets the trials that are the same run as "
             "the same seed's at another radius (every per-robot figure equal). Where every "
             "pair merges at every chance, the radius changes nothing, so no setting that acts "
             "through merges can make those radii differ.", ""] + markdown_table(
-        ["readings", *[f"{k} m" for k in radii], "distinct runs"], rows) + [""]
+        ["readings", *[f"{k} m" for k in radii], "distinct runs"], rows) + ["", *note]
 
 
 def _earlier(out: Path, result: dict[str, Any]) -> dict[str, Any] | None:
@@ -448,8 +457,10 @@ def write_calibration_report(out: Path, result: dict[str, Any]) -> Path:
         lines += markdown_table(head, _rows(result["screen"]))
     lines += ["", "## Run", "",
               f"- Trials per reading in the final stage: {result['trials']}; "
-              f"{result['jobs']} runs at a time; the whole call took {result['wall_s']:.0f} s "
-              f"on {result.get('machine', 'this machine')}.",
+              f"{result['jobs']} runs at a time; the call took {result['wall_s']:.0f} s "
+              f"on {result.get('machine', 'this machine')} (a call run again resumes: "
+              "it reuses the runs and trials.csv of the calls before it, whose time this "
+              "does not count).",
               *([f"- {result['runs']} distinct runs, whose own wall times, whether run in "
                  f"this call or reused from an earlier one, sum to {result['runs_wall_s']:.0f} s: "
                  f"{result['runs_wall_s'] / result['jobs'] / 60:.0f} min at {result['jobs']} "
