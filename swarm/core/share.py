@@ -255,12 +255,14 @@ def _body_items(robot: RobotMap, link: PeerLink, settings: Settings
         fresh = iter(_pack_stack(q[todo] if len(todo) < len(keys) else q, packed))
         for i, (tx, ty) in enumerate(keys):
             new_ref[(layer, tx, ty)] = (same[i] if i in same else next(fresh), now)
+        # a coarse layer's block codes and known bits, for the whole stack at once
+        codes = block_codes(q, step) if step > 1 else q
+        bits = _known_bits(q, step)
         for i, (tx, ty) in enumerate(keys):
             if i not in diff:
-                cells = (block_codes(q[i], step) if step > 1 else q[i]).tobytes()
-                body.append([layer, tx, ty, RAW, cells + _known_bits(q[i], step)])
+                body.append([layer, tx, ty, RAW, codes[i].tobytes() + bits[i]])
             elif (di := diff[i]) is not None:
-                body.append([layer, tx, ty, DIFF, di.tobytes() + _known_bits(q[i], step)])
+                body.append([layer, tx, ty, DIFF, di.tobytes() + bits[i]])
     return body, new_ref, versions, full
 
 
@@ -327,12 +329,25 @@ def block_codes(q: np.ndarray, step: int) -> np.ndarray:
     its known cells all hold it, unknown ones 0, so it is the block's largest."""
     tc = q.shape[-1]
     side = tc // step
-    return q.reshape(*q.shape[:-2], side, step, side, step).max(axis=(-3, -1))
+    blocks = q.reshape(*q.shape[:-2], side, step, side, step)
+    # the largest by `step` elementwise maxima of slices: numpy reduces an axis of a few
+    # elements hundreds of times slower
+    rows = blocks[..., 0, :, :]
+    for k in range(1, step):
+        rows = np.maximum(rows, blocks[..., k, :, :])
+    out = rows[..., 0]
+    for k in range(1, step):
+        out = np.maximum(out, rows[..., k])
+    return out
 
 
-def _known_bits(q: np.ndarray, step: int) -> bytes:
-    """The known cells of a quantised coarse tile as a bitmap (nothing at step 1)."""
-    return np.packbits(q != 0).tobytes() if step > 1 else b""
+def _known_bits(q: np.ndarray, step: int) -> list[bytes]:
+    """The known cells of each quantised coarse tile of a stack (n, tc, tc) as a bitmap
+    (nothing at step 1)."""
+    if step == 1:
+        return [b""] * len(q)
+    rows = np.packbits(q.reshape(len(q), -1) != 0, axis=1)
+    return [row.tobytes() for row in rows]
 
 
 def full_map_bytes(robot: RobotMap, settings: Settings) -> int:

@@ -276,3 +276,16 @@ def test_a_tile_the_peer_holds_unchanged_keeps_its_kept_bytes():
     for key, (blob, _) in out.ref_out.items():
         np.testing.assert_array_equal(share._unpack(blob, key[0], TC),
                                       share._unpack(into.ref_in[key][0], key[0], TC))
+
+
+@pytest.mark.parametrize("step", [2, 4, 8])
+def test_block_codes_are_each_blocks_largest_code(step):
+    """A tile's, a stack's and a stack of stacks' block codes: each block's largest code."""
+    rng = np.random.default_rng(step)
+    side = TC // step
+    for shape in [(TC, TC), (5, TC, TC), (2, 3, TC, TC)]:
+        q = rng.integers(0, 256, size=shape, dtype=np.uint8)
+        want = q.reshape(*shape[:-2], side, step, side, step).max(axis=(-3, -1))
+        got = share.block_codes(q, step)
+        assert got.dtype == np.uint8 and got.shape == want.shape
+        np.testing.assert_array_equal(got, want)
