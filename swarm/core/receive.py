@@ -10,7 +10,8 @@ share is refused naming the first item that is wrong, as that decode would.
 from __future__ import annotations
 
 import functools
-from dataclasses import dataclass
+from dataclasses import dataclass, field
+from itertools import repeat
 from typing import cast
 
 import numpy as np
@@ -45,6 +46,8 @@ class Decoded:
     seq: int
     map_time: int
     settings: Settings
+    # per layer the share's tiles as decoded, stacked (n, tc, tc), and their keys in order
+    stacks: dict[str, tuple[list[TileKey], np.ndarray]] = field(default_factory=dict)
 
     @property
     def tiles(self) -> list[Tile]:
@@ -59,6 +62,7 @@ class Decoded:
         # the copy's new tiles unpacked, for `take_unmerged` in this tick (a merge deferred
         # by the schedule unpacks them then): what `ref_in` holds, not a second state
         link.fresh = {key: (q, self.map_time) for key, q in self.quantised.items()}
+        link.fresh_stacks = self.stacks
 
 
 def _dequantised(keys: list[TileKey], qs: list[np.ndarray], settings: Settings) -> list[Tile]:
@@ -91,7 +95,13 @@ def take_unmerged(link: PeerLink, map_time: int, settings: Settings) -> PeerCode
         if not mine:
             continue
         kept = [key for key in mine if key not in fresh]
-        if kept:
+        stack = link.fresh_stacks.get(layer)
+        if not kept and stack is not None and len(stack[0]) == len(mine):
+            # the layer's tiles are the last share's, all of them: its stack, in key order
+            # (one gather, not a stack of one view per tile)
+            place = {key: n for n, key in enumerate(stack[0])}
+            qs = stack[1][[place[key] for key in mine]]
+        elif kept:
             unpacked = dict(zip(kept, _unpack_stack([link.ref_in[key][0] for key in kept],
                                                     layer, tc, packed), strict=True))
             qs = np.stack([fresh[key][0] if key in fresh else unpacked[key] for key in mine])
@@ -102,6 +112,7 @@ def take_unmerged(link: PeerLink, map_time: int, settings: Settings) -> PeerCode
         out[layer] = ([(key[1], key[2]) for key in mine], qs)
     link.unmerged.clear()
     link.fresh = {}
+    link.fresh_stacks = {}
     return out
 
 
@@ -192,6 +203,7 @@ def decode_share(share: Share, link: PeerLink, settings: Settings) -> Decoded:
             raise MessageError("delta-base", f"tile {i}: difference to a tile this robot "
                                "never received; asking for a full share")
     qs: list[np.ndarray | None] = [None] * len(body)
+    stacks: dict[str, tuple[list[TileKey], np.ndarray]] = {}
     blobs: list[bytes | None] = [None] * len(body)  # each item's tile as the copy keeps it
     for layer in QDTYPES:
         idx = [i for i, key in enumerate(keys) if key[0] == layer]
@@ -211,13 +223,13 @@ def decode_share(share: Share, link: PeerLink, settings: Settings) -> Decoded:
                                    "0 or 1")
         for n, i in enumerate(idx):
             qs[i] = tiles[n]
+        stacks[layer] = ([keys[i] for i in idx], tiles)
         for i, blob in zip(idx, _pack_stack(tiles, packed), strict=True):
             blobs[i] = blob
     quantised = cast("dict[TileKey, np.ndarray]", dict(zip(keys, qs, strict=True)))
     new_ref = dict(ref)
-    new_ref.update((key, (cast(bytes, blob), map_time))
-                   for key, blob in zip(keys, blobs, strict=True))
-    return Decoded(quantised, new_ref, seq, map_time, settings)
+    new_ref.update(zip(keys, zip(cast("list[bytes]", blobs), repeat(map_time)), strict=False))
+    return Decoded(quantised, new_ref, seq, map_time, settings, stacks)
 
 
 def _check_trace(body: list[list], keys: list[TileKey], upto: int,

@@ -157,8 +157,15 @@ class PeerLink:
     unmerged: set[TileKey] = field(default_factory=set)  # tiles of ref_in not merged yet
     # the last committed share's tiles, unpacked: ref_in's values for those keys
     fresh: dict[TileKey, tuple[np.ndarray, int]] = field(default_factory=dict, repr=False)
+    # those tiles as decoded: per layer their keys and their stack (n, tc, tc)
+    fresh_stacks: dict[str, tuple[list[TileKey], np.ndarray]] = field(default_factory=dict,
+                                                                     repr=False)
     want_full: bool = False  # i could not decode j's last share: ask j for a full one
     peer_wants_full: bool = False  # j asked i for a full share
+
+    def __setstate__(self, state: dict) -> None:
+        # a link pickled without the stacks reads its fresh tiles one by one
+        self.__dict__.update({"fresh_stacks": {}, **state})
 
     @property
     def sends_whole(self) -> bool:

@@ -117,6 +117,10 @@ def test_unmerged_tiles_read_the_same_from_the_fresh_tiles_as_from_the_kept_copy
         for link in (fast, slow):
             receive.decode_share(as_share(enc, m.time), link, S).commit(link)
         assert fast.fresh and set(fast.fresh) <= fast.unmerged
+        # the decode's own stacks, a layer each, holding the fresh tiles
+        assert fast.fresh_stacks and all(
+            np.array_equal(stack[n], fast.fresh[key][0])
+            for keys, stack in fast.fresh_stacks.values() for n, key in enumerate(keys))
         slow.fresh = {}  # as if the share had been decoded in an earlier tick
 
     def same(map_time: int) -> None:
@@ -126,7 +130,7 @@ def test_unmerged_tiles_read_the_same_from_the_fresh_tiles_as_from_the_kept_copy
         for layer, (keys, qs) in got.items():
             assert keys == want[layer][0]
             np.testing.assert_array_equal(qs, want[layer][1])
-        assert fast.fresh == {} and not fast.unmerged
+        assert fast.fresh == {} and fast.fresh_stacks == {} and not fast.unmerged
 
     arrive()
     same(m.time)
@@ -289,3 +293,23 @@ def test_block_codes_are_each_blocks_largest_code(step):
         got = share.block_codes(q, step)
         assert got.dtype == np.uint8 and got.shape == want.shape
         np.testing.assert_array_equal(got, want)
+
+
+def test_a_link_pickled_before_the_decode_stacks_restores_without_them():
+    """A checkpoint's link that holds no stacks of its fresh tiles reads them one by one."""
+    import pickle
+
+    m = busy_map(3)
+    out, into = share.PeerLink(), share.PeerLink()
+    receive.decode_share(as_share(share.encode_share(m, out, S), m.time), into, S).commit(into)
+    want = receive.take_unmerged(pickle.loads(pickle.dumps(into)), m.time, S)
+    state = dict(into.__dict__)
+    del state["fresh_stacks"]
+    old = share.PeerLink.__new__(share.PeerLink)
+    old.__setstate__(state)
+    assert old.fresh_stacks == {}
+    got = receive.take_unmerged(old, m.time, S)
+    assert list(got) == list(want)
+    for layer, (keys, qs) in got.items():
+        assert keys == want[layer][0]
+        np.testing.assert_array_equal(qs, want[layer][1])
