@@ -29,6 +29,8 @@ from swarm.core.share import (
     aged_stack,
     block_codes,
     dequantise,
+    expand_blocks,
+    expand_coded,
     packs,
 )
 from swarm.core.tiles import Tile, TileKey, decode_broadcast_list, decode_tile_list
@@ -103,7 +105,8 @@ def take_unmerged(link: PeerLink, map_time: int, settings: Settings) -> PeerCode
             qs = stack[1][[place[key] for key in mine]]
         elif kept:
             unpacked = dict(zip(kept, _unpack_stack([link.ref_in[key][0] for key in kept],
-                                                    layer, tc, packed), strict=True))
+                                                    layer, tc, packed, _step(layer, settings)),
+                                strict=True))
             qs = np.stack([fresh[key][0] if key in fresh else unpacked[key] for key in mine])
         else:
             qs = np.stack([fresh[key][0] for key in mine])
@@ -164,14 +167,17 @@ def _layer_tiles(layer: str, cells: list[bytes], diff: list[int], bases: np.ndar
         return q
     side = tc // step
     nb = side * side
-    codes = np.frombuffer(b"".join(c[:nb] for c in cells), dtype=np.uint8)
-    codes = codes.reshape(n, side, side).copy()
-    if diff:
-        codes[diff] += block_codes(cast(np.ndarray, bases), step)
-    bits = np.frombuffer(b"".join(c[nb:] for c in cells), dtype=np.uint8).reshape(n, -1)
-    known = np.unpackbits(bits, axis=1, count=tc * tc).reshape(n, tc, tc).astype(bool)
-    full = np.repeat(np.repeat(codes, step, axis=1), step, axis=2)
-    return np.where(known, full, np.uint8(0))
+    items = np.frombuffer(b"".join(cells), dtype=np.uint8).reshape(n, -1)
+    if not diff:
+        return expand_blocks(items, step, tc)
+    codes = items[:, :nb].reshape(n, side, side).copy()
+    codes[diff] += block_codes(cast(np.ndarray, bases), step)
+    return expand_coded(codes, items[:, nb:], step, tc)
+
+
+def _step(layer: str, settings: Settings) -> int:
+    """The block side a layer's tiles are coarse in (pheromone only)."""
+    return settings.pheromone_share_step if layer == "pheromone" else 1
 
 
 def decode_share(share: Share, link: PeerLink, settings: Settings) -> Decoded:
@@ -210,10 +216,12 @@ def decode_share(share: Share, link: PeerLink, settings: Settings) -> Decoded:
         if not idx:
             continue
         diff = [n for n, i in enumerate(idx) if body[i][3] == DIFF]
+        step = _step(layer, settings)
         bases = None
         if diff:
             kept = [ref[keys[idx[n]]] for n in diff]
-            bases = aged_stack(layer, _unpack_stack([k[0] for k in kept], layer, tc, packed),
+            bases = aged_stack(layer, _unpack_stack([k[0] for k in kept], layer, tc, packed,
+                                                    step),
                                [k[1] for k in kept], map_time, settings)
         tiles = _layer_tiles(layer, [body[i][4] for i in idx], diff, bases, settings)
         if layer == "trace":
@@ -224,7 +232,7 @@ def decode_share(share: Share, link: PeerLink, settings: Settings) -> Decoded:
         for n, i in enumerate(idx):
             qs[i] = tiles[n]
         stacks[layer] = ([keys[i] for i in idx], tiles)
-        for i, blob in zip(idx, _pack_stack(tiles, packed), strict=True):
+        for i, blob in zip(idx, _pack_stack(tiles, packed, layer, step), strict=True):
             blobs[i] = blob
     quantised = cast("dict[TileKey, np.ndarray]", dict(zip(keys, qs, strict=True)))
     new_ref = dict(ref)

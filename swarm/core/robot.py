@@ -49,8 +49,8 @@ from swarm.core.snapshot import SnapshotTracker
 from swarm.core.strategy import View, checked_turn, reads_occupancy
 from swarm.core.strategy_registry import load_strategy
 
-CHECKPOINT_VERSION = 6  # 2: int32 stamps; 3: PeerLink.fresh; 4: still_ticks; 5: the strategy;
-# 6: the maps' settings attribute named `settings`
+CHECKPOINT_VERSION = 7  # 2: int32 stamps; 3: PeerLink.fresh; 4: still_ticks; 5: the strategy;
+# 6: the maps' settings attribute named `settings`; 7: the kept copies' trace and pheromone forms
 KEYFRAME_EVERY = 10  # snapshots between keyframes
 
 

@@ -21,14 +21,17 @@ same result whatever copy they hold) is carried once, tagged with the peers it i
 receiver takes only the items tagged with its id, so it decodes the same tiles as with
 the `paper` exchange (one share per peer) and every map comes out the same.
 
-In swarms of PACK_FROM_ROBOTS robots and more those copies are kept zstd-compressed, tile
-by tile (`_pack`): a robot holds two per peer, which in a large swarm is most of an agent's
-memory; in smaller swarms they are small and stay raw, which costs less CPU.
+In swarms of PACK_FROM_ROBOTS robots and more those copies are kept packed, tile by tile
+(`_pack_stack`): a robot holds two per peer, which in a large swarm is most of an agent's
+memory; in smaller swarms they are small and stay raw, which costs less CPU. Packed, a
+trace tile is kept as bits and a coarse pheromone tile as its block codes and known bits
+(about as many bytes as zstd leaves, at no compressor's cost); occupancy is zstd-compressed.
 """
 
 from __future__ import annotations
 
 import functools
+import math
 from collections.abc import Callable
 from dataclasses import dataclass, field
 
@@ -39,9 +42,7 @@ from swarm.core.settings import Settings
 from swarm.core.tiles import (
     TileKey,
     changed_blocks,
-    compress,
     compress_each,
-    decompress_own,
     decompress_own_each,
     encode_broadcast_list,
     encode_tile_list,
@@ -63,29 +64,79 @@ def packs(settings: Settings) -> bool:
     return settings.robots >= PACK_FROM_ROBOTS
 
 
-def _pack(raw: bytes, packed: bool = True) -> bytes:
-    """A kept copy's tile (its quantised cells' bytes), compressed when `packed`."""
-    return compress(raw, REF_LEVEL) if packed else raw
+def _pack(raw: bytes, packed: bool = True, layer: str = "occupancy", step: int = 1) -> bytes:
+    """A kept copy's tile (its quantised cells' bytes) in its kept form (`_pack_stack`)."""
+    if not packed:
+        return raw
+    tc = int(round(math.sqrt(len(raw))))
+    q = np.frombuffer(raw, dtype=QDTYPES[layer]).reshape(1, tc, tc)
+    return _pack_stack(q, packed, layer, step)[0]
 
 
-def _unpack(blob: bytes, layer: str, tc: int, packed: bool = True) -> np.ndarray:
+def _unpack(blob: bytes, layer: str, tc: int, packed: bool = True, step: int = 1
+            ) -> np.ndarray:
     """The quantised tile (tc, tc) of a kept copy (read-only)."""
-    raw = decompress_own(blob) if packed else blob
-    return np.frombuffer(raw, dtype=QDTYPES[layer]).reshape(tc, tc)
+    return _unpack_stack([blob], layer, tc, packed, step)[0]
 
 
-def _pack_stack(q: np.ndarray, packed: bool = True) -> list[bytes]:
-    """`_pack` of each tile of a stack (n, tc, tc) of quantised tiles: the same bytes, the
-    tiles compressed in one call (a tile is small, so the per-call cost is most of it)."""
+def _pack_stack(q: np.ndarray, packed: bool = True, layer: str = "occupancy",
+                step: int = 1) -> list[bytes]:
+    """The kept form of each tile of a stack (n, tc, tc) of quantised tiles of `layer`
+    (pheromone coarse in blocks of `step`), all tiles in one call (a tile is small, so a
+    call per tile would cost most of it). Packed: trace cells (0 or 1) as bits; coarse
+    pheromone as the block codes and the known cells' bits, as a share carries them;
+    occupancy zstd-compressed. Each form holds the tile exactly (ValueError otherwise)."""
+    n = len(q)
     if not packed:
         return [t.tobytes() for t in q]
-    return compress_each(q.reshape(len(q), q[0].size if len(q) else 0), REF_LEVEL)
+    if not n:
+        return []
+    flat = q.reshape(n, -1)
+    if layer == "trace":
+        if flat.max() > 1:
+            raise ValueError("a trace tile holds a value other than 0 and 1")
+        rows = np.packbits(flat, axis=1)
+    elif layer == "pheromone" and step > 1:
+        codes = block_codes(q, step)
+        rows = np.concatenate([codes.reshape(n, -1), np.packbits(flat != 0, axis=1)], axis=1)
+        if not np.array_equal(expand_blocks(rows, step, q.shape[-1]), q):
+            raise ValueError(f"a pheromone tile is not coarse in blocks of {step}")
+    else:
+        return compress_each(flat, REF_LEVEL)
+    size = rows.shape[1]
+    data = rows.tobytes()
+    return [data[i:i + size] for i in range(0, n * size, size)]
 
 
-def _unpack_stack(blobs: list[bytes], layer: str, tc: int, packed: bool = True) -> np.ndarray:
+def _unpack_stack(blobs: list[bytes], layer: str, tc: int, packed: bool = True,
+                  step: int = 1) -> np.ndarray:
     """The quantised tiles (n, tc, tc) of a kept copy's `blobs` (read-only), stacked."""
+    n = len(blobs)
+    if packed and layer == "trace":
+        rows = np.frombuffer(b"".join(blobs), dtype=np.uint8).reshape(n, -1)
+        return np.unpackbits(rows, axis=1, count=tc * tc).reshape(n, tc, tc)
+    if packed and layer == "pheromone" and step > 1:
+        rows = np.frombuffer(b"".join(blobs), dtype=np.uint8).reshape(n, -1)
+        return expand_blocks(rows, step, tc)
     raw = decompress_own_each(blobs) if packed else b"".join(blobs)
-    return np.frombuffer(raw, dtype=QDTYPES[layer]).reshape(len(blobs), tc, tc)
+    return np.frombuffer(raw, dtype=QDTYPES[layer]).reshape(n, tc, tc)
+
+
+def expand_blocks(items: np.ndarray, step: int, tc: int) -> np.ndarray:
+    """Quantised coarse tiles (n, tc, tc) from rows (n, ...) of each tile's block codes
+    ((tc / step) ** 2 bytes) then its known cells' bits: a known cell holds its block's
+    code, an unknown one 0."""
+    n = len(items)
+    side = tc // step
+    codes = items[:, :side * side].reshape(n, side, side)
+    return expand_coded(codes, items[:, side * side:], step, tc)
+
+
+def expand_coded(codes: np.ndarray, bits: np.ndarray, step: int, tc: int) -> np.ndarray:
+    """`expand_blocks` of block codes (n, side, side) and bit rows (n, tc * tc / 8)."""
+    n = len(codes)
+    known = np.unpackbits(bits, axis=1, count=tc * tc).reshape(n, tc, tc)  # 0 or 1
+    return np.repeat(np.repeat(codes, step, axis=1), step, axis=2) * known
 
 
 @functools.lru_cache(maxsize=256)
@@ -247,7 +298,7 @@ def _body_items(robot: RobotMap, link: PeerLink, settings: Settings
         have = [i for i, _ in known]
         diff: dict[int, np.ndarray | None] = {}  # tile index -> its diff (None: unchanged)
         if have:
-            ref_q = _unpack_stack([r[0] for _, r in known], layer, tc, packed)
+            ref_q = _unpack_stack([r[0] for _, r in known], layer, tc, packed, step)
             ref_t = [r[1] for _, r in known]
             aged = aged_stack(layer, ref_q, ref_t, now, settings)
             d = q[have] - aged  # modular
@@ -259,7 +310,7 @@ def _body_items(robot: RobotMap, link: PeerLink, settings: Settings
         # (a layer that does not age holds the same cells); the others are packed anew
         same = {} if layer == "pheromone" else {i: r[0] for i, r in known if diff[i] is None}
         todo = [i for i in range(len(keys)) if i not in same]
-        fresh = iter(_pack_stack(q[todo] if len(todo) < len(keys) else q, packed))
+        fresh = iter(_pack_stack(q[todo] if len(todo) < len(keys) else q, packed, layer, step))
         for i, (tx, ty) in enumerate(keys):
             new_ref[(layer, tx, ty)] = (same[i] if i in same else next(fresh), now)
         # a coarse layer's block codes and known bits, for the whole stack at once

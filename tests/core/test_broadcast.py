@@ -13,7 +13,7 @@ from swarm.core.errors import MessageError
 from swarm.core.geometry import Pose2D
 from swarm.core.maps import beam_angles
 from swarm.core.messages import Share
-from swarm.core.tiles import compress, decode_broadcast_list
+from swarm.core.tiles import compress, decode_broadcast_list, decompress_own
 from tests.core.sample_maps import CAP, S, busy_map
 
 pytestmark = pytest.mark.unit
@@ -109,7 +109,7 @@ def test_a_broadcast_records_each_group_once_as_peer_by_peer():
         assert next(iter(enc.values())).blob == want, f"round {step}"
         for j in due:
             assert mine[j].ref_out == theirs[j].ref_out and mine[j].out_seq == theirs[j].out_seq
-        groups, _ = msgpack.unpackb(share.decompress_own(want))
+        groups, _ = msgpack.unpackb(decompress_own(want))
         seen_groups.add(len(groups))
         pose = Pose2D(1.0 + step, 0.5 * step, 0.3 * step)
         m.occupancy.update_from_scan(pose, np.full(S.laser_beams, 3.0), angles)
@@ -125,7 +125,7 @@ def test_a_broadcast_carries_an_item_the_peers_get_alike_once():
     one = share.encode_share(m, share.PeerLink(), PAPER)
     blob = enc[2].blob
     assert len(blob) < 1.05 * len(one.blob)
-    groups, items = msgpack.unpackb(share.decompress_own(blob))
+    groups, items = msgpack.unpackb(decompress_own(blob))
     assert groups == [[2, 3, 4, 5, 6]] and len(items) == one.tiles
     # a robot the broadcast is not meant for finds nothing in it
     assert decode_broadcast_list(blob, CAP, SIZES, (share.RAW, share.DIFF), 9) == []

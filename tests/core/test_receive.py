@@ -16,7 +16,7 @@ from swarm.core.geometry import Pose2D
 from swarm.core.maps import beam_angles
 from swarm.core.messages import Share
 from swarm.core.settings import Settings
-from swarm.core.tiles import compress, decode_tile_list
+from swarm.core.tiles import compress, decode_tile_list, decompress_own
 
 pytestmark = pytest.mark.unit
 
@@ -38,7 +38,7 @@ def item_by_item(sh: Share, link: share.PeerLink, s: Settings) -> dict:
         base = None
         if kind == share.DIFF:
             blob, since = ref[(layer, tx, ty)]
-            base = share.aged_stack(layer, share._unpack(blob, layer, tc, packed)[None],
+            base = share.aged_stack(layer, share._unpack(blob, layer, tc, packed, step)[None],
                                     [since], sh.map_time, s)[0]
         if step == 1:
             q = np.frombuffer(cells, dtype=np.uint8).reshape(tc, tc)
@@ -85,7 +85,7 @@ def test_layer_at_once_decode_equals_item_by_item(seed, step, robots):
             walk(m, rng, t)
         enc = share.encode_share(m, out, s)
         sh = as_share(enc, m.time)
-        kinds |= {item[3] for item in msgpack.unpackb(share.decompress_own(enc.blob))}
+        kinds |= {item[3] for item in msgpack.unpackb(decompress_own(enc.blob))}
         want = item_by_item(sh, into, s)
         dec = receive.decode_share(sh, into, s)
         assert list(dec.quantised) == list(want)

@@ -11,6 +11,7 @@ from swarm.core.errors import MessageError
 from swarm.core.geometry import Pose2D
 from swarm.core.maps import beam_angles
 from swarm.core.messages import Share
+from swarm.core.tiles import decompress_own
 from tests.core.sample_maps import TC, busy_map, pack
 from tests.core.sample_maps import S as DEFAULTS
 
@@ -71,10 +72,11 @@ def test_kept_copies_are_packed_in_large_swarms_and_equal_on_both_sides(robots):
     raw = packed = 0
     for key, (blob, t) in out.ref_out.items():
         assert isinstance(blob, bytes) and into.ref_in[key][1] == t == m.time
-        mine = share._unpack(blob, key[0], tc, packs)
+        step = receive._step(key[0], s)
+        mine = share._unpack(blob, key[0], tc, packs, step)
         assert mine.shape == (tc, tc) and mine.dtype == share.QDTYPES[key[0]]
         np.testing.assert_array_equal(mine, share._unpack(into.ref_in[key][0], key[0], tc,
-                                                          packs))
+                                                          packs, step))
         raw += mine.nbytes
         packed += len(blob)
     if packs:
@@ -204,7 +206,7 @@ def test_coarse_pheromone_blocks_round_trip_and_both_sides_keep_the_same_copy():
     angles = beam_angles(S)
     for step in range(3):
         enc = share.encode_share(m, out, s)
-        body = msgpack.unpackb(share.decompress_own(enc.blob))
+        body = msgpack.unpackb(decompress_own(enc.blob))
         assert {len(item[4]) for item in body if item[0] == "pheromone"} <= \
             {(TC // 4) ** 2 + TC * TC // 8}
         assert any(item[0] == "pheromone" for item in body)
@@ -278,8 +280,9 @@ def test_a_tile_the_peer_holds_unchanged_keeps_its_kept_bytes():
     dec = receive.decode_share(as_share(enc, m.time), into, s)
     dec.commit(into)
     for key, (blob, _) in out.ref_out.items():
-        np.testing.assert_array_equal(share._unpack(blob, key[0], TC),
-                                      share._unpack(into.ref_in[key][0], key[0], TC))
+        step = receive._step(key[0], s)
+        np.testing.assert_array_equal(share._unpack(blob, key[0], TC, True, step),
+                                      share._unpack(into.ref_in[key][0], key[0], TC, True, step))
 
 
 @pytest.mark.parametrize("step", [2, 4, 8])
@@ -313,3 +316,38 @@ def test_a_link_pickled_before_the_decode_stacks_restores_without_them():
     for layer, (keys, qs) in got.items():
         assert keys == want[layer][0]
         np.testing.assert_array_equal(qs, want[layer][1])
+
+
+@pytest.mark.parametrize("step", [1, 4])
+def test_kept_trace_and_coarse_pheromone_tiles_are_bits_and_blocks(step):
+    """Packed, a trace tile is kept as its bits and a coarse pheromone tile as its block
+    codes and known bits (no compressor), each read back exactly; a tile those forms
+    can not hold is refused, not kept wrong. Occupancy, and pheromone cell by cell, stay
+    zstd frames."""
+    rng = np.random.default_rng(9)
+    side = TC // 4
+    trace = rng.integers(0, 2, size=(5, TC, TC), dtype=np.uint8)
+    codes = rng.integers(1, 256, size=(5, side, side), dtype=np.uint8)
+    known = rng.random((5, TC, TC)) < 0.6
+    coarse = np.where(known, np.repeat(np.repeat(codes, 4, axis=1), 4, axis=2), 0)
+    coarse = coarse.astype(np.uint8)
+    blobs = share._pack_stack(trace, True, "trace", step)
+    assert [len(b) for b in blobs] == [TC * TC // 8] * 5
+    np.testing.assert_array_equal(share._unpack_stack(blobs, "trace", TC, True, step), trace)
+    blobs = share._pack_stack(coarse, True, "pheromone", step)
+    if step > 1:
+        assert [len(b) for b in blobs] == [side * side + TC * TC // 8] * 5
+    else:
+        assert all(b.startswith(b"\x28\xb5\x2f\xfd") for b in blobs)  # zstd frames
+    np.testing.assert_array_equal(share._unpack_stack(blobs, "pheromone", TC, True, step),
+                                  coarse)
+    for blob, t in zip(blobs, coarse, strict=True):
+        assert share._pack(t.tobytes(), True, "pheromone", step) == blob
+        np.testing.assert_array_equal(share._unpack(blob, "pheromone", TC, True, step), t)
+    with pytest.raises(ValueError, match="0 and 1"):
+        share._pack_stack(trace * 2, True, "trace", step)
+    if step > 1:
+        rough = coarse.copy()
+        rough[0, 0, 0], rough[0, 0, 1] = 7, 9  # two codes in one block
+        with pytest.raises(ValueError, match="coarse"):
+            share._pack_stack(rough, True, "pheromone", step)
