@@ -23,29 +23,45 @@ def rendezvous(poses: dict[int, Pose2D], alive: set[int], radius: float,
     """Neighbours of every alive robot, ascending id; noise drawn in a fixed order."""
     ids = sorted(k for k in poses if k in alive)
     out: dict[int, list[Neighbour]] = {k: [] for k in ids}
+    noisy = rng is not None and (range_noise > 0 or bearing_noise > 0)
+    # this runs for every pair of every tick: `wrap_angle` inlined, the poses read once
+    pi, tau = math.pi, 2.0 * math.pi
+    hypot, atan2 = math.hypot, math.atan2
+    at = [poses[k] for k in ids]
     for a_i, i in enumerate(ids):
-        for j in ids[a_i + 1:]:
-            pi, pj = poses[i], poses[j]
-            dx, dy = pj.x - pi.x, pj.y - pi.y
-            d = math.hypot(dx, dy)
+        xi, yi, thi = at[a_i]
+        mine = out[i]
+        for a_j in range(a_i + 1, len(ids)):
+            xj, yj, thj = at[a_j]
+            dx, dy = xj - xi, yj - yi
+            d = hypot(dx, dy)
             if d > radius:
                 continue
-            b_ij = wrap_angle(math.atan2(dy, dx) - pi.theta)
-            b_ji = wrap_angle(math.atan2(-dy, -dx) - pj.theta)
-            if rng is not None and (range_noise > 0 or bearing_noise > 0):
+            j = ids[a_j]
+            b_ij = (atan2(dy, dx) - thi + pi) % tau - pi
+            if b_ij >= pi:
+                b_ij = -pi
+            b_ji = (atan2(-dy, -dx) - thj + pi) % tau - pi
+            if b_ji >= pi:
+                b_ji = -pi
+            if noisy:
+                assert rng is not None
                 d = max(0.0, d + rng.normal(0.0, range_noise))
                 b_ij = wrap_angle(b_ij + rng.normal(0.0, bearing_noise))
                 b_ji = wrap_angle(b_ji + rng.normal(0.0, bearing_noise))
-            out[i].append(Neighbour(j, d, b_ij))
+            mine.append(Neighbour(j, d, b_ij))
             out[j].append(Neighbour(i, d, b_ji))
-    return {k: tuple(sorted(v, key=lambda n: n.robot)) for k, v in out.items()}
+    # each list is in ascending id already: the lower ids' rounds came first, then its own
+    return {k: tuple(v) for k, v in out.items()}
 
 
 def radio_links(poses: dict[int, Pose2D], alive: set[int], radius: float) -> list[tuple[int, int]]:
     """Pairs (i < j) of alive robots within the radio radius."""
     ids = sorted(k for k in poses if k in alive)
-    return [(i, j) for a, i in enumerate(ids) for j in ids[a + 1:]
-            if math.hypot(poses[j].x - poses[i].x, poses[j].y - poses[i].y) <= radius]
+    at = [(poses[k].x, poses[k].y) for k in ids]
+    hypot = math.hypot
+    return [(i, ids[b]) for a, i in enumerate(ids) for b in range(a + 1, len(ids))
+            if hypot(at[b][0] - at[a][0], at[b][1] - at[a][1]) <= radius]
 
 
 @dataclass

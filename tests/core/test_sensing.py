@@ -218,3 +218,50 @@ def test_zero_noise_with_a_generator_is_exact_and_draws_nothing():
     for p in walk(30):
         assert close(odo.update(p, rng, 0.0), start.inverse() * p)
     assert rng.bit_generator.state == before
+
+
+def _rendezvous_pair_by_pair(poses, alive, radius, rng=None, range_noise=0.0,
+                             bearing_noise=0.0):
+    """The plain form of `rendezvous`: each pair's figures by `wrap_angle`, sorted at the end."""
+    ids = sorted(k for k in poses if k in alive)
+    out = {k: [] for k in ids}
+    for a_i, i in enumerate(ids):
+        for j in ids[a_i + 1:]:
+            pi, pj = poses[i], poses[j]
+            dx, dy = pj.x - pi.x, pj.y - pi.y
+            d = math.hypot(dx, dy)
+            if d > radius:
+                continue
+            b_ij = wrap_angle(math.atan2(dy, dx) - pi.theta)
+            b_ji = wrap_angle(math.atan2(-dy, -dx) - pj.theta)
+            if rng is not None and (range_noise > 0 or bearing_noise > 0):
+                d = max(0.0, d + rng.normal(0.0, range_noise))
+                b_ij = wrap_angle(b_ij + rng.normal(0.0, bearing_noise))
+                b_ji = wrap_angle(b_ji + rng.normal(0.0, bearing_noise))
+            out[i].append(Neighbour(j, d, b_ij))
+            out[j].append(Neighbour(i, d, b_ji))
+    links = [(i, j) for a, i in enumerate(ids) for j in ids[a + 1:]
+             if math.hypot(poses[j].x - poses[i].x, poses[j].y - poses[i].y) <= radius]
+    return {k: tuple(sorted(v, key=lambda n: n.robot)) for k, v in out.items()}, links
+
+
+@pytest.mark.parametrize("noise", [0.0, 0.05])
+def test_rendezvous_gives_the_bits_of_the_pair_by_pair_form(noise):
+    """The swarm's rendezvous and radio links, bit for bit those of the plain per-pair
+    form (ranges, bearings, order, noise drawn in the same order) on crowded random poses,
+    headings on the wrap boundary among them."""
+    rng = np.random.default_rng(11)
+    for trial in range(20):
+        n = int(rng.integers(2, 40))
+        poses = {int(k): Pose2D(float(rng.uniform(-10, 10)), float(rng.uniform(-10, 10)),
+                                float(rng.choice([-math.pi, math.pi, rng.uniform(-4, 4)])))
+                 for k in rng.permutation(60)[:n]}
+        alive = {k for k in poses if rng.random() < 0.9}
+        got = rendezvous(poses, alive, 8.0, np.random.default_rng(trial), noise, noise)
+        want, links = _rendezvous_pair_by_pair(poses, alive, 8.0, np.random.default_rng(trial),
+                                               noise, noise)
+        assert list(got) == list(want)
+        for k in want:
+            assert [(m.robot, m.range, m.bearing) for m in got[k]] == \
+                [(m.robot, m.range, m.bearing) for m in want[k]], (trial, k)
+        assert radio_links(poses, alive, 8.0) == links
