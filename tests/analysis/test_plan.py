@@ -327,3 +327,11 @@ def test_a_plans_report_gives_trial_bootstrap_errors_saturation_and_the_earlier_
     rebuilt = add_trial_records(out, json.loads((out / "calibration.json").read_text()))
     assert rebuilt["readings"]["dt=0.5"]["saturation"] == result["readings"]["dt=0.5"][
         "saturation"]
+    assert "Where Table 9's decay holds here" not in report  # it holds nowhere here
+    # a decay that holds where 24-40 m are one run is called a step, not the paper's fall
+    from swarm.analysis.report.calibration_report import write_calibration_report
+
+    rebuilt["readings"]["dt=0.5"]["claims"]["radius decay"] = True
+    text = write_calibration_report(out, rebuilt).read_text()
+    assert "Where Table 9's decay holds here (`dt=0.5`), the radii from 24 m on are one run" \
+        in text
