@@ -31,6 +31,7 @@ from swarm.core.share import (
     dequantise,
     expand_blocks,
     expand_coded,
+    layer_step,
     packs,
 )
 from swarm.core.tiles import Tile, TileKey, decode_broadcast_list, decode_tile_list
@@ -104,9 +105,9 @@ def take_unmerged(link: PeerLink, map_time: int, settings: Settings) -> PeerCode
             place = {key: n for n, key in enumerate(stack[0])}
             qs = stack[1][[place[key] for key in mine]]
         elif kept:
-            unpacked = dict(zip(kept, _unpack_stack([link.ref_in[key][0] for key in kept],
-                                                    layer, tc, packed, _step(layer, settings)),
-                                strict=True))
+            blobs = [link.ref_in[key][0] for key in kept]
+            unpacked = dict(zip(kept, _unpack_stack(blobs, layer, tc, packed,
+                                                    layer_step(layer, settings)), strict=True))
             qs = np.stack([fresh[key][0] if key in fresh else unpacked[key] for key in mine])
         else:
             qs = np.stack([fresh[key][0] for key in mine])
@@ -158,7 +159,7 @@ def _layer_tiles(layer: str, cells: list[bytes], diff: list[int], bases: np.ndar
     positions of the differences and `bases` the kept tiles they are added to, as those
     read now (a difference is modular, as the sender took it)."""
     tc = settings.tile_cells
-    step = settings.pheromone_share_step if layer == "pheromone" else 1
+    step = layer_step(layer, settings)
     n = len(cells)
     if step == 1:
         q = np.frombuffer(b"".join(cells), dtype=QDTYPES[layer]).reshape(n, tc, tc).copy()
@@ -173,11 +174,6 @@ def _layer_tiles(layer: str, cells: list[bytes], diff: list[int], bases: np.ndar
     codes = items[:, :nb].reshape(n, side, side).copy()
     codes[diff] += block_codes(cast(np.ndarray, bases), step)
     return expand_coded(codes, items[:, nb:], step, tc)
-
-
-def _step(layer: str, settings: Settings) -> int:
-    """The block side a layer's tiles are coarse in (pheromone only)."""
-    return settings.pheromone_share_step if layer == "pheromone" else 1
 
 
 def decode_share(share: Share, link: PeerLink, settings: Settings) -> Decoded:
@@ -216,7 +212,7 @@ def decode_share(share: Share, link: PeerLink, settings: Settings) -> Decoded:
         if not idx:
             continue
         diff = [n for n, i in enumerate(idx) if body[i][3] == DIFF]
-        step = _step(layer, settings)
+        step = layer_step(layer, settings)
         bases = None
         if diff:
             kept = [ref[keys[idx[n]]] for n in diff]

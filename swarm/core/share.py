@@ -64,6 +64,11 @@ def packs(settings: Settings) -> bool:
     return settings.robots >= PACK_FROM_ROBOTS
 
 
+def layer_step(layer: str, settings: Settings) -> int:
+    """The block side a layer's tiles are shared and kept in (coarse: pheromone only)."""
+    return settings.pheromone_share_step if layer == "pheromone" else 1
+
+
 def _pack(raw: bytes, packed: bool = True, layer: str = "occupancy", step: int = 1) -> bytes:
     """A kept copy's tile (its quantised cells' bytes) in its kept form (`_pack_stack`)."""
     if not packed:
@@ -289,7 +294,7 @@ def _body_items(robot: RobotMap, link: PeerLink, settings: Settings
     for layer, (keys, vals) in blocks.items():
         if not keys:
             continue
-        step = settings.pheromone_share_step if layer == "pheromone" else 1
+        step = layer_step(layer, settings)
         if step > 1:
             vals = coarse(vals, step)
         q = quantise(layer, vals, settings.l_max)  # (n, tc, tc), all tiles at once

@@ -72,7 +72,7 @@ def test_kept_copies_are_packed_in_large_swarms_and_equal_on_both_sides(robots):
     raw = packed = 0
     for key, (blob, t) in out.ref_out.items():
         assert isinstance(blob, bytes) and into.ref_in[key][1] == t == m.time
-        step = receive._step(key[0], s)
+        step = share.layer_step(key[0], s)
         mine = share._unpack(blob, key[0], tc, packs, step)
         assert mine.shape == (tc, tc) and mine.dtype == share.QDTYPES[key[0]]
         np.testing.assert_array_equal(mine, share._unpack(into.ref_in[key][0], key[0], tc,
@@ -280,7 +280,7 @@ def test_a_tile_the_peer_holds_unchanged_keeps_its_kept_bytes():
     dec = receive.decode_share(as_share(enc, m.time), into, s)
     dec.commit(into)
     for key, (blob, _) in out.ref_out.items():
-        step = receive._step(key[0], s)
+        step = share.layer_step(key[0], s)
         np.testing.assert_array_equal(share._unpack(blob, key[0], TC, True, step),
                                       share._unpack(into.ref_in[key][0], key[0], TC, True, step))
 
