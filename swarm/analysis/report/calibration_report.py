@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import json
 from pathlib import Path
 from typing import Any
@@ -12,7 +13,6 @@ from swarm.analysis.report.calibration import (
     CLAIMS,
     RULES,
     TABLES,
-    Score,
     by_tables,
     choose,
     score_of,
@@ -137,16 +137,27 @@ def _tradeoffs(readings: dict[str, Any], baseline: str) -> list[str]:
 UNPLANNED_RULE_CHANGE = ("dcfc792", "95b3a66")
 
 
-def rule_outcomes(result: dict[str, Any]) -> dict[str, tuple[str, str]]:
-    """The reading each choice rule picks from the scores of `result` (calibration.json)."""
+def _claims(result: dict[str, Any]) -> tuple[str, ...]:
+    """The claims the choice keeps: the plan's, or without a plan every claim."""
+    return tuple((result.get("plan") or {}).get("claims") or CLAIMS)
+
+
+def rule_outcomes(result: dict[str, Any], bootstrap: bool = False
+                  ) -> dict[str, tuple[str, str]]:
+    """The reading each choice rule picks from the scores of `result` (calibration.json);
+    with `bootstrap`, the tie margin takes the trial bootstrap's errors (every reading must
+    have them) instead of those that treat the cells as independent."""
     readings = {n: r for n, r in result["readings"].items() if not r.get("family")}
-    scores = {n: score_of(r) for n, r in readings.items()}
-    if result.get("score") == "tables":
-        scores = {n: by_tables(s) for n, s in scores.items()}
+    tables = result.get("score") == "tables"
+    scores = {n: by_tables(score_of(r)) if tables else score_of(r)
+              for n, r in readings.items()}
+    if bootstrap:
+        scores = {n: dataclasses.replace(s, se=_boot(readings[n], "tables" if tables
+                                                     else "cells"))
+                  for n, s in scores.items()}
     changes = {n: len(r["sets"]) + len(r.get("worlds", {})) for n, r in readings.items()}
-    claims = (result.get("plan") or {}).get("claims") or CLAIMS
-    measure = "mean of the tables' gaps" if result.get("score") == "tables" else "gap"
-    return {rule: choose(scores, changes, result["baseline"], rule, claims, measure)
+    measure = "mean of the tables' gaps" if tables else "gap"
+    return {rule: choose(scores, changes, result["baseline"], rule, _claims(result), measure)
             for rule in RULES}
 
 
@@ -318,20 +329,11 @@ def _boot_intro(readings: dict[str, Any]) -> str:
             "bootstrap's errors is given beside it. ")
 
 
-def _boot_choice_lines(result: dict[str, Any], claims: tuple[str, ...]) -> list[str]:
+def _boot_choice_lines(result: dict[str, Any]) -> list[str]:
     """The reading the same rule picks when its tie margin takes the bootstrap's errors."""
-    readings = {n: r for n, r in result["readings"].items() if not r.get("family")}
-    if not all("bootstrap" in r for r in readings.values()):
+    if not all("bootstrap" in r for r in result["readings"].values() if not r.get("family")):
         return [""]
-    tables = result.get("score") == "tables"
-    scores = {n: Score(_tables_mean(r) if tables else r["gap"],
-                       _boot(r, "tables" if tables else "cells"),
-                       score_of(r).per_table, dict(r["claims"]), int(r["cells"]),
-                       dict(r.get("directions", {}))) for n, r in readings.items()}
-    changes = {n: len(r["sets"]) + len(r.get("worlds", {})) for n, r in readings.items()}
-    rule = result.get("rule", "effects-point")
-    pick, why = choose(scores, changes, result["baseline"], rule, claims,
-                       "mean of the tables' gaps" if tables else "gap")
+    pick, why = rule_outcomes(result, bootstrap=True)[result.get("rule", "effects-point")]
     same = pick == result["chosen"]
     return ["", f"With the bootstrap's errors in the tie, the rule picks `{pick}`"
             + (" too" if same else f" instead ({why})") + ".", ""]
@@ -389,7 +391,7 @@ def _earlier(out: Path, result: dict[str, Any]) -> dict[str, Any] | None:
 def write_calibration_report(out: Path, result: dict[str, Any]) -> Path:
     readings = result["readings"]
     earlier = _earlier(out, result)
-    claims = tuple((result.get("plan") or {}).get("claims") or CLAIMS)
+    claims = _claims(result)
     boot = all("bootstrap" in r for r in readings.values())
     chosen = readings[result["chosen"]]
     plot_gaps(readings, out / "gaps.png", tables=result.get("score") == "tables")
@@ -422,7 +424,7 @@ def write_calibration_report(out: Path, result: dict[str, Any]) -> Path:
              f"over {chosen['cells']} cells, mean of the tables' gaps "
              f"{_g(_tables_mean(chosen), _boot(chosen, 'tables'))}; "
              f"{sum(chosen['claims'][c] is True for c in claims)} of {len(claims)} claims "
-             f"hold. Chosen as {_why(result)}.", *_boot_choice_lines(result, claims)]
+             f"hold. Chosen as {_why(result)}.", *_boot_choice_lines(result)]
     reached = [n for n, r in readings.items() if r["gap"] is not None and r["gap"] <= GAP_TARGET]
     if result.get("score") == "tables":
         lines += _tables_target_lines(readings)
