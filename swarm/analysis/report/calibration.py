@@ -259,12 +259,13 @@ def choose(scores: dict[str, Score], changes: dict[str, int],
     base = scores[baseline]
     kept = [n for n, s in scores.items() if s.gap is not None
             and all(s.keeps(c, rule) for c in claims if base.claims[c])]
-    keep = ("keep every claim" if rule == "claims-hold" else "keep the effect of every claim")
+    claim = "every claim" if rule == "claims-hold" else "the effect of every claim"
+    keep, keeps = f"keep {claim}", f"keeps {claim}"
     if not kept:
-        return baseline, f"no reading {keep.replace('keep', 'keeps', 1)} that holds under today's defaults"
+        return baseline, f"no reading {keeps} that holds under today's defaults"
     if kept == [baseline]:
-        return baseline, (f"the only reading that {keep.replace('keep', 'keeps', 1)} that "
-                          f"holds under today's defaults (rule {rule})")
+        return baseline, (f"the only reading that {keeps} that holds under today's "
+                          f"defaults (rule {rule})")
     best = min(kept, key=lambda n: (scores[n].gap, changes[n], n))
     b = scores[best]
     tie = [n for n in kept if scores[n].gap - b.gap  # type: ignore[operator]
