@@ -50,6 +50,9 @@ BUSY_EVERY = 0.05  # of tick_timeout: how often a long tick says it is still und
 # [s] a world gone this long without this agent being stopped too is lost, not interrupted
 # (Ctrl-C and the launcher's stop signal the world and the agents together)
 STOP_GRACE_S = 0.5
+# [s] the loop's longest sleep: how late it may notice a stop signal, a lost world or a
+# patience run out; each wake-up costs a thread switch in each of up to 256 agents
+WAIT_S = 0.5
 
 
 class Agent:
@@ -220,8 +223,13 @@ class Agent:
             return []
         patience = min(brain.settings.share_timeout, brain.settings.tick_timeout / 2)
         wait = self.share_wait
-        missing = wait.missing(want, lambda j: (t, j) in self.pending,
-                               lambda j: presence.is_alive(Keys.robot_alive_suffix(j)))
+        have = [j for (tick, j) in self.pending if tick == t]
+
+        def alive(senders: set[int]) -> set[int]:
+            up = presence.alive()  # one look under the lock, not one per sender
+            return {j for j in senders if Keys.robot_alive_suffix(j) in up}
+
+        missing = wait.missing(want, have, alive)
         if missing:
             missing, gone = wait.settle(t, missing, now=time.monotonic(), patience=patience,
                                         heard_at=lambda j: self.beat.heard_at(j, t),
@@ -419,7 +427,7 @@ class Agent:
             world_gone_since: float | None = None
             while not self.stop.is_set():
                 waited = time.perf_counter()
-                item = box.get(timeout=0.1)
+                item = box.get(timeout=WAIT_S)
                 if item is not None:
                     self._file(*item)
                     for extra in box.each():  # each payload let go once filed

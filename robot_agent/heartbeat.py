@@ -54,7 +54,9 @@ class Heartbeat:
     def beat(self, every: float) -> None:
         """(its own thread) Put a heartbeat every `every` s while a phase runs that long."""
         last = 0.0
-        while not self._quit.wait(every / 4):
+        # looked at twice a period: beats go 1 to 1.5 periods apart, far within the patience
+        # with silence, and each wake-up of this thread takes the GIL from the agent's loop
+        while not self._quit.wait(every / 2):
             working = self.working
             now = time.monotonic()
             if working is None or now - max(working[1], last) < every:

@@ -31,18 +31,21 @@ class ShareWait:
         self.given_up: set[int] = set()  # senders this tick no longer waits for
         self.why = ""  # what made it give up, for the event
 
-    def missing(self, want: Iterable[int], have: Callable[[int], bool],
-                alive: Callable[[int], bool]) -> set[int]:
-        """The senders still waited for: not in, alive, not given up."""
-        return {j for j in want if not have(j) and alive(j) and j not in self.given_up}
+    def missing(self, want: Iterable[int], have: Iterable[int],
+                alive: Callable[[set[int]], set[int]]) -> set[int]:
+        """The senders still waited for: not in (`have`), alive, not given up. `alive`
+        picks the live ones of a set of senders, and is asked only about those not in."""
+        out = set(want).difference(have, self.given_up)
+        return alive(out) if out else out
 
     def settle(self, t: int, missing: set[int], *, now: float, patience: float,
                heard_at: Callable[[int], float], last_share: float,
                ask: Callable[[], Progress | None]) -> tuple[set[int], set[int]]:
         """(senders to wait for now, senders just given up) for tick t."""
         self.began = now if self.began is None else self.began
-        working = {j for j in missing if heard_at(j) + patience > now}
-        if working or now < max(self.began, last_share) + patience:
+        # within the patience nothing is asked of the senders' heartbeats
+        if now < max(self.began, last_share) + patience or any(
+                heard_at(j) + patience > now for j in missing):
             return missing, set()
         if now > self.began + CEILING * patience:
             self.why = f"after {CEILING * patience:.0f} s, though the world had their cmds"

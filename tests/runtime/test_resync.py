@@ -65,8 +65,8 @@ def test_an_agent_waiting_for_a_share_asks_the_world_within_its_patience():
     agent.share_wait.began = time.monotonic() - 2.0  # silent past the patience: it asks
 
     class Alive:
-        def is_alive(self, suffix: str) -> bool:
-            return True
+        def alive(self) -> frozenset[str]:
+            return frozenset({"robot/1", "world"})
 
     assert agent._ready(Alive()) is None  # type: ignore[arg-type]
     assert z.asked == [(agent.keys.progress, 0.5)]

@@ -53,7 +53,7 @@ def test_only_the_senders_the_world_gave_up_are_given_up():
     left, gone, asked = settle(wait, {1, 2, 3}, 102.0,
                                answer=Progress(t=7, done=(1,), waiting=(2,)))
     assert (left, gone, asked) == ({1, 2}, {3}, 1)
-    assert wait.missing([1, 2, 3], lambda j: False, lambda j: True) == {1, 2}
+    assert wait.missing([1, 2, 3], (), lambda js: js) == {1, 2}
 
 
 def test_no_answer_or_an_earlier_tick_keeps_waiting_a_later_tick_gives_up():
