@@ -19,7 +19,7 @@ from pathlib import Path
 
 import zenoh
 
-from robot_agent.heap import heap_trimmer, one_arena
+from robot_agent.heap import TRIM_ABOVE_ROBOTS, heap_trimmer, one_arena
 from robot_agent.heartbeat import Heartbeat
 from robot_agent.join import ask_to_join
 from robot_agent.resync import ask_timeout, split_held, world_progress, world_tick
@@ -38,7 +38,6 @@ from swarm.core.messages import (
 )
 from swarm.core.robot import RobotBrain
 from swarm.core.settings import Settings
-from swarm.core.share import packs
 from swarm.runtime.atomic import CheckpointFile, write_atomic
 from swarm.runtime.transport.mailbox import Mailbox
 from swarm.runtime.transport.presence import Presence, declare_token
@@ -273,8 +272,9 @@ class Agent:
         if saved:
             self._save()
         # trim after the ticks that free large temporaries, and only in swarms large enough
-        # for memory to be tight: in small ones trimming costs page faults and saves nothing
-        if (shares or self.current_out or saved) and packs(brain.settings):
+        # for memory to be tight: elsewhere the pages given back are faulted in again on the
+        # next merge, which costs CPU and saves no peak
+        if (shares or self.current_out or saved) and brain.settings.robots > TRIM_ABOVE_ROBOTS:
             self.trim_heap()
         for key in [x for x in self.pending if x[0] <= sense.t]:
             for _ in self.pending.pop(key):

@@ -8,6 +8,9 @@ from collections.abc import Callable
 from typing import Any
 
 M_ARENA_MAX = -8  # glibc's mallopt parameter
+# swarms whose agents trim their heap: each agent keeps copies of dozens of peers' maps and
+# merges as many in a tick, so that the peak is what a freed heap left behind
+TRIM_ABOVE_ROBOTS = 32
 
 
 def _libc_function(name: str, *argtypes: Any) -> Any:
