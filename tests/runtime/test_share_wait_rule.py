@@ -71,3 +71,19 @@ def test_a_share_that_never_comes_from_a_counted_sender_ends_at_the_ceiling():
     assert settle(wait, {1}, 100.0 + CEILING * P + 0.5)[:2] == (set(), {1})
     wait.reset()
     assert wait.given_up == set() and wait.began is None
+
+
+def test_missing_asks_the_presence_only_about_the_senders_not_in():
+    wait = ShareWait()
+    wait.given_up = {4}
+    asked: list[set[int]] = []
+
+    def alive(senders: set[int]) -> set[int]:
+        asked.append(set(senders))
+        return senders - {3}  # robot 3's token is gone
+
+    assert wait.missing((1, 2, 3, 4, 5), [1, 5], alive) == {2}
+    assert asked == [{2, 3}]  # not the senders in (1, 5) nor the one given up (4)
+    asked.clear()
+    assert wait.missing((1, 2), [1, 2], alive) == set()
+    assert asked == []  # all in: no look at the presence at all
