@@ -33,6 +33,7 @@ from swarm.analysis.report.plots import plot_curves, plot_integration, plot_maps
 from swarm.analysis.report.record import (
     BESIDE,
     beside_lines,
+    gap_record,
     saturation_lines,
     section_record,
 )
@@ -318,9 +319,10 @@ def write_report(out: Path, stats: dict[str, Any], rows: Sequence[dict[str, Any]
     if paper_suites and not any(k in stats for k in ("strategy", "integration")):
         lines.append("- No claim is tested by this suite.")
     if paper_suites:
-        lines += ["", *section_record(rows)]
+        ours = gap_record(rows)  # its bootstrap serves both sections
+        lines += ["", *section_record(ours)]
         for name, other in (beside or {}).items():
-            lines += beside_lines(rows, other, name, BESIDE[name])
+            lines += beside_lines(rows, ours, other, name, BESIDE[name])
     if "faults" in stats:
         lines += [*([""] if paper_suites else []), "## Faults at a glance", "",
                   f"Paired against no fault on the same seeds (significant below {ALPHA}):",

@@ -149,9 +149,9 @@ def _fmt(f: dict[str, Any]) -> str:
     return f"{f['gap']:.3f} ± " + ("-" if f["se"] is None else f"{f['se']:.4f}")
 
 
-def section_record(rows: Sequence[dict[str, Any]]) -> list[str]:
-    """The report's account of how far our means are from the paper's, table by table."""
-    rec = gap_record(rows)
+def section_record(rec: dict[str, Any]) -> list[str]:
+    """The report's account of how far our means are from the paper's, table by table
+    (`rec`: `gap_record` of our rows)."""
     if not rec:
         return []
     f = rec["figures"]
@@ -213,16 +213,16 @@ BESIDE = {"paper-exchange": "the paper's own exchange (`exchange=paper`, "
                             "departs from to save bandwidth"}
 
 
-def beside_lines(rows: Sequence[dict[str, Any]], other: Sequence[dict[str, Any]], name: str,
-                 what: str) -> list[str]:
-    """Another reading's gaps beside ours: ours over all trials, ours over the other's trials
-    only (the same seeds, so the pair differs only in the reading), and the other's."""
+def beside_lines(rows: Sequence[dict[str, Any]], ours: dict[str, Any],
+                 other: Sequence[dict[str, Any]], name: str, what: str) -> list[str]:
+    """Another reading's gaps beside ours: ours over all trials (`ours`, `gap_record` of
+    `rows`), ours over the other's trials only (the same seeds, so the pair differs only in
+    the reading), and the other's."""
     theirs = gap_record(other)
     if not theirs:
         return []
     picked = {int(r["trial"]) for r in other}
     same = gap_record([r for r in rows if int(r["trial"]) in picked])
-    ours = gap_record(rows)
     keys = [k for k in theirs["figures"] if k.startswith("table ")] + [
         "cells", "cells without Table 2", "tables"]
     label = {"cells": "all cells", "cells without Table 2": "all cells but Table 2",
